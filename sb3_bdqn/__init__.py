@@ -1,0 +1,20 @@
+"""Boosted Deep Q-Network (BDQN) for Stable-Baselines3."""
+
+import importlib.util
+
+from sb3_bdqn.bdqn import BDQN, BoostedQPolicy, FusedEnsemble, MlpPolicy, MultiInputBoostedQPolicy, MultiInputPolicy
+from sb3_bdqn.version import __version__
+
+# Importing the package registers the thesis environments with gymnasium
+if importlib.util.find_spec("sb3_bdqn.envs") is not None:
+    import sb3_bdqn.envs  # noqa: F401
+
+__all__ = [
+    "BDQN",
+    "BoostedQPolicy",
+    "FusedEnsemble",
+    "MlpPolicy",
+    "MultiInputBoostedQPolicy",
+    "MultiInputPolicy",
+    "__version__",
+]

@@ -1,0 +1,412 @@
+import math
+import time
+import warnings
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import LinearSchedule
+from torch.nn import functional as F
+
+from sb3_bdqn.bdqn.policies import (
+    BoostedQNetwork,
+    BoostedQPolicy,
+    BoostedTargetNetwork,
+    MlpPolicy,
+    MultiInputPolicy,
+    _check_spaces,
+)
+
+SelfBDQN = TypeVar("SelfBDQN", bound="BDQN")
+
+EXPLORATION_SCHEDULES = ("linear", "exponential")
+
+
+class BDQN(OffPolicyAlgorithm):
+    """
+    Boosted Deep Q-Network (BDQN)
+
+    Thesis: "Boosted Deep Q-Network", B. Hoffmann (2019), Algorithm 2. The Q-function is the additive model
+    ``Q~ = Q^T + Q^R``: ``Q^T`` is the frozen sum of all earlier residual networks (one fused forward pass), ``Q^R``
+    a trainable residual fitted to the Bellman residual ``r + gamma * max_a' Q^T(s', a') - Q^T(s, a)``. Every
+    ``target_update_interval`` environment steps the residual is merged (``Q^T <- Q^T + Q^R``) and a new one starts.
+
+    Before the first merge ``Q^T`` is the empty sum (zero), so the first residual fits the immediate reward.
+    A merge is skipped when the residual has had no gradient step since it started (e.g. before ``learning_starts``):
+    an untrained network is not added to the ensemble.
+
+    Not to be confused with Bayesian DQN or Branching Dueling Q-Networks, also abbreviated BDQN.
+
+    :param policy: The policy model to use (MlpPolicy, MultiInputPolicy, ...)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: The learning rate, it can be a function
+        of the current progress remaining (from 1 to 0)
+    :param buffer_size: size of the replay buffer
+    :param learning_starts: how many steps of the model to collect transitions for before learning starts
+    :param batch_size: Minibatch size for each gradient update
+    :param gamma: the discount factor
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
+        like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout (see ``train_freq``)
+        Set to ``-1`` means to do as many gradient steps as steps done in the environment
+        during the rollout.
+    :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
+        If ``None``, it will be automatically selected.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
+    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
+        at a cost of more complexity.
+        See https://github.com/DLR-RM/stable-baselines3/issues/37#issuecomment-637501195
+    :param n_steps: When n_step > 1, uses n-step return (with the NStepReplayBuffer) in the Bellman residual.
+        Note: it is only used when ``replay_buffer_class`` is ``None``, and is not supported for Dict
+        observation spaces yet.
+    :param target_update_interval: the boosting interval ``C``: merge the residual into the target
+        every ``target_update_interval`` environment steps (counted over all environments, as SB3's DQN does).
+    :param double_q: Double BDQN (thesis section 4.2.5): the next action is chosen by ``Q~`` and evaluated by ``Q^T``,
+        ``y = r + gamma * Q^T(s', argmax_a' Q~(s', a')) - Q^T(s, a)``
+    :param exploration_schedule: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
+        ``"exponential"`` (the thesis' schedule, ``eps = final + (initial - final) * exp(-exploration_decay * steps)``)
+    :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
+        (``"linear"`` schedule only)
+    :param exploration_initial_eps: initial value of random action probability
+    :param exploration_final_eps: final value of random action probability
+    :param exploration_decay: decay rate per environment step of the ``"exponential"`` schedule
+        (thesis Table 4.1: 0.0005 Pendulum, 0.00002 Mountain Car, 0.00006 Lunar Lander)
+    :param max_grad_norm: The maximum value for the gradient clipping, ``None`` for no clipping
+    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
+        the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation
+        (``net_arch``, ``activation_fn``, ``residual_init``, ``reset_optimizer``, ...), see :class:`BoostedQPolicy`
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
+        debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run.
+        Setting it to auto, the code will be run on the GPU if possible.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    exploration_schedule_fn: Schedule
+    q_net: BoostedQNetwork
+    q_net_target: BoostedTargetNetwork
+    policy: BoostedQPolicy
+
+    def __init__(
+        self,
+        policy: str | type[BoostedQPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-4,
+        buffer_size: int = 1_000_000,  # 1e6
+        learning_starts: int = 100,
+        batch_size: int = 32,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 4,
+        gradient_steps: int = 1,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        target_update_interval: int = 10000,
+        double_q: bool = False,
+        exploration_schedule: str = "linear",
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 1.0,
+        exploration_final_eps: float = 0.05,
+        exploration_decay: float = 0.0,
+        max_grad_norm: float | None = 10,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            1.0,  # tau: a merge is not a soft update
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=None,  # No action noise
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            # Checked in _setup_model with a clearer error (also for models built by ``load``)
+            supported_action_spaces=None,
+            support_multi_env=True,
+        )
+
+        self.target_update_interval = target_update_interval
+        self.double_q = double_q
+        self.exploration_schedule = exploration_schedule
+        self.exploration_initial_eps = exploration_initial_eps
+        self.exploration_final_eps = exploration_final_eps
+        self.exploration_fraction = exploration_fraction
+        self.exploration_decay = exploration_decay
+        self.max_grad_norm = max_grad_norm
+        # For merging with multiple envs:
+        self._n_calls = 0
+        # Gradient steps of the current residual (a merge needs at least one)
+        self._residual_updates = 0
+        # "epsilon" for the epsilon-greedy exploration
+        self.exploration_rate = 0.0
+
+        if _init_setup_model:
+            self._setup_model()
+
+    def _validate_hyperparameters(self) -> None:  # noqa: C901
+        """Clear errors for values SB3 would accept silently. Called by ``_setup_model``, so also after ``load``."""
+
+        def check(ok: bool, name: str, allowed: str) -> None:
+            if not ok:
+                raise ValueError(f"BDQN: {name} must be {allowed}, got {getattr(self, name)!r}")
+
+        def is_number(value: Any) -> bool:
+            return isinstance(value, (int, float, np.number)) and not isinstance(value, bool) and math.isfinite(value)
+
+        def is_int(value: Any) -> bool:
+            return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+        check(is_int(self.buffer_size) and self.buffer_size > 0, "buffer_size", "a positive integer")
+        check(is_int(self.batch_size) and self.batch_size > 0, "batch_size", "a positive integer")
+        check(is_int(self.learning_starts) and self.learning_starts >= 0, "learning_starts", "an integer >= 0")
+        check(
+            is_int(self.target_update_interval) and self.target_update_interval > 0,
+            "target_update_interval",
+            "a positive integer (the boosting interval C, in environment steps)",
+        )
+        check(
+            is_int(self.gradient_steps) and (self.gradient_steps >= 1 or self.gradient_steps == -1),
+            "gradient_steps",
+            "a positive integer, or -1 (as many gradient steps as environment steps)",
+        )
+        check(is_number(self.gamma) and 0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
+        if not callable(self.learning_rate):
+            check(is_number(self.learning_rate) and self.learning_rate > 0, "learning_rate", "a positive number or a schedule")
+        check(self.exploration_schedule in EXPLORATION_SCHEDULES, "exploration_schedule", f"one of {EXPLORATION_SCHEDULES}")
+        for name in ("exploration_initial_eps", "exploration_final_eps", "exploration_fraction"):
+            check(is_number(getattr(self, name)) and 0.0 <= getattr(self, name) <= 1.0, name, "in [0, 1]")
+        check(is_number(self.exploration_decay) and self.exploration_decay >= 0, "exploration_decay", "a number >= 0")
+        if self.exploration_schedule == "exponential" and self.exploration_decay == 0 and self.exploration_initial_eps:
+            warnings.warn("BDQN: exploration_schedule='exponential' with exploration_decay=0 keeps exploration_initial_eps")
+        check(
+            self.max_grad_norm is None or (is_number(self.max_grad_norm) and self.max_grad_norm > 0),
+            "max_grad_norm",
+            "a positive number, or None for no clipping",
+        )
+        check(isinstance(self.double_q, (bool, np.bool_)), "double_q", "a bool")
+        _check_spaces(self.observation_space, self.action_space)
+
+    def _setup_model(self) -> None:
+        self._validate_hyperparameters()
+        super()._setup_model()
+        self._create_aliases()
+        if self.exploration_schedule == "linear":
+            self.exploration_schedule_fn = LinearSchedule(
+                self.exploration_initial_eps,
+                self.exploration_final_eps,
+                self.exploration_fraction,
+            )
+        if self.n_envs > 1 and self.n_envs > self.target_update_interval:
+            warnings.warn(
+                "The number of environments used is greater than the boosting interval "
+                f"({self.n_envs} > {self.target_update_interval}), "
+                "therefore the residual will be merged after each call to env.step() "
+                f"which corresponds to {self.n_envs} steps."
+            )
+
+    def _create_aliases(self) -> None:
+        self.q_net = self.policy.q_net
+        self.q_net_target = self.policy.q_net_target
+
+    @property
+    def n_members(self) -> int:
+        """Number of merged members in the target ``Q^T``."""
+        return self.policy.n_members
+
+    def _current_exploration_rate(self) -> float:
+        if self.exploration_schedule == "exponential":
+            decay = math.exp(-self.exploration_decay * self.num_timesteps)
+            return self.exploration_final_eps + (self.exploration_initial_eps - self.exploration_final_eps) * decay
+        return self.exploration_schedule_fn(self._current_progress_remaining)
+
+    def _on_step(self) -> None:
+        """
+        Update the exploration rate and merge the residual into the target if needed.
+        This method is called in ``collect_rollouts()`` after each step in the environment.
+        """
+        self._n_calls += 1
+        # Account for multiple environments: each call to step() corresponds to n_envs transitions
+        if self._n_calls % max(self.target_update_interval // self.n_envs, 1) == 0:
+            self.merge()
+
+        self.exploration_rate = self._current_exploration_rate()
+        self.logger.record("rollout/exploration_rate", self.exploration_rate)
+
+    def merge(self) -> bool:
+        """
+        ``Q^T <- Q^T + Q^R`` and start a fresh residual (and optimizer state). Called every
+        ``target_update_interval`` environment steps; a residual without any gradient step is not merged.
+
+        :return: Whether a member was added
+        """
+        if self._residual_updates == 0:
+            return False
+        start = time.perf_counter()
+        self.policy.merge()
+        self._residual_updates = 0
+        self.logger.record("train/merge_time_ms", 1000 * (time.perf_counter() - start))
+        self.logger.record("train/n_members", self.n_members)
+        return True
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        # Switch to train mode (this affects batch norm / dropout of the residual only)
+        self.policy.set_training_mode(True)
+        # Update learning rate according to schedule
+        self._update_learning_rate(self.policy.optimizer)
+
+        residual = self.policy.residual
+        losses = []
+        bellman_residuals = []
+        q_values = []
+        for _ in range(gradient_steps):
+            # Sample replay buffer
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            # For n-step replay, discount factor is gamma**n_steps (when no early termination)
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+
+            features = self.q_net.extract_features(replay_data.observations, self.q_net.features_extractor)
+            next_features = self.q_net.extract_features(replay_data.next_observations, self.q_net.features_extractor)
+            with th.no_grad():
+                target_q, bellman_residual = self._bellman_residual(replay_data, features, next_features, discounts)
+
+            residual_q = residual(features).gather(1, replay_data.actions.long())
+            loss = F.smooth_l1_loss(residual_q, bellman_residual)
+
+            self.policy.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if self.max_grad_norm is not None:
+                th.nn.utils.clip_grad_norm_(residual.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+
+            losses.append(loss.detach())
+            bellman_residuals.append(bellman_residual.abs().mean())
+            q_values.append((target_q + residual_q.detach()).mean())
+
+        self._n_updates += gradient_steps
+        self._residual_updates += gradient_steps
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/loss", th.stack(losses).mean().item())
+        self.logger.record("train/bellman_residual", th.stack(bellman_residuals).mean().item())
+        self.logger.record("train/q_value", th.stack(q_values).mean().item())
+        self.logger.record("train/n_members", self.n_members)
+
+    def _bellman_residual(
+        self,
+        replay_data: Any,
+        features: th.Tensor,
+        next_features: th.Tensor,
+        discounts: th.Tensor | float,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        The regression target of the residual (Algorithm 2, line 9), with SB3's done / timeout semantics
+        (``dones`` is 0 for a time-limit truncation, which therefore bootstraps).
+
+        :param replay_data: A batch from the replay buffer
+        :param features: Features of the observations ``[batch, features_dim]``
+        :param next_features: Features of the next observations ``[batch, features_dim]``
+        :param discounts: ``gamma`` or, for n-step returns, the per-sample discount ``[batch, 1]``
+        :return: ``Q^T(s, a)`` and the Bellman residual ``y = r + discount * (1 - done) * V^T(s') - Q^T(s, a)``,
+            both ``[batch, 1]``, where ``V^T(s') = max_a' Q^T(s', a')``, or ``Q^T(s', argmax_a' Q~(s', a'))``
+            with ``double_q``
+        """
+        # Q^T(s, .) and Q^T(s', .) in one fused pass
+        target_q, next_target_q = self.q_net_target.ensemble(th.cat([features, next_features])).split(features.shape[0])
+        if self.double_q:
+            # Choose with Q~ = Q^T + Q^R, evaluate with Q^T
+            next_actions = (next_target_q + self.policy.residual(next_features)).argmax(dim=1, keepdim=True)
+            next_q = next_target_q.gather(1, next_actions)
+        else:
+            next_q = next_target_q.max(dim=1, keepdim=True)[0]
+        target_q = target_q.gather(1, replay_data.actions.long())
+        bellman_residual = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q - target_q
+        return target_q, bellman_residual
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        Overrides the base_class predict function to include epsilon-greedy exploration.
+
+        :param observation: the input observation
+        :param state: The last states (can be None, used in recurrent policies)
+        :param episode_start: The last masks (can be None, used in recurrent policies)
+        :param deterministic: Whether or not to return deterministic actions.
+        :return: the model's action and the next state
+            (used in recurrent policies)
+        """
+        if not deterministic and np.random.rand() < self.exploration_rate:
+            if self.policy.is_vectorized_observation(observation):
+                if isinstance(observation, dict):
+                    n_batch = observation[next(iter(observation.keys()))].shape[0]
+                else:
+                    n_batch = observation.shape[0]
+                action = np.array([self.action_space.sample() for _ in range(n_batch)])
+            else:
+                action = np.array(self.action_space.sample())
+        else:
+            action, state = self.policy.predict(observation, state, episode_start, deterministic)
+        return action, state
+
+    def learn(
+        self: SelfBDQN,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "BDQN",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfBDQN:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "q_net", "q_net_target", "exploration_schedule_fn"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts = ["policy", "policy.optimizer"]
+        return state_dicts, []
+
+

@@ -1,0 +1,553 @@
+"""
+Policies for Boosted DQN.
+
+The boosted Q-function is the additive model ``Q~ = Q^T + Q^R``:
+
+- ``Q^T`` (:class:`FusedEnsemble`, wrapped by :class:`BoostedTargetNetwork`) is the frozen sum of all merged residual
+  networks, evaluated in one fused pass: the first layers of all members are one concatenated matrix product, the
+  deeper hidden layers are batched per-member products (the block-diagonal product of the thesis, eq. 4.2, without
+  storing its zeros), and the output layers are again one concatenated product whose result is the sum over members.
+- ``Q^R`` is a fresh trainable MLP (the *residual*), the only part handed to the optimizer.
+
+:meth:`BoostedQPolicy.merge` adds the residual to the ensemble and starts a new one.
+"""
+
+from typing import Any, ClassVar
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    create_mlp,
+)
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+RESIDUAL_INITS = ("default", "zero_output")
+
+
+def _frozen(tensor: th.Tensor) -> nn.Parameter:
+    return nn.Parameter(tensor, requires_grad=False)
+
+
+class FusedEnsemble(nn.Module):
+    """
+    The frozen sum of merged MLP members, evaluated in one pass with no Python loop over members.
+
+    With ``M`` members, input dimension ``D``, hidden sizes ``h_1 .. h_L`` and ``A`` outputs, it stores:
+
+    - ``first_weight`` ``[M * h_1, D]`` and ``first_bias`` ``[M * h_1]``: the first layers of all members concatenated
+      (thesis eq. 4.1), one ``F.linear`` for all members;
+    - ``hidden_weights[i]`` ``[M, h_{i+2}, h_{i+1}]`` and ``hidden_biases[i]`` ``[M, h_{i+2}]``: deeper hidden layers,
+      applied as one batched matrix product (``baddbmm``), the block-diagonal product without its zeros;
+    - ``output_weight`` ``[M * h_L, A]`` (transposed, so the concatenated product needs no copy) and
+      ``output_bias`` ``[M, A]``: the output layers; the concatenated product sums the members' outputs.
+
+    Memory is linear in the number of members. With no hidden layer (``net_arch=[]``) the members are linear maps
+    and only ``output_weight`` ``[M * D, A]`` is stored.
+
+    :param input_dim: Dimension of the (flattened) features
+    :param n_outputs: Number of outputs (actions)
+    :param net_arch: Hidden layer sizes of every member
+    :param activation_fn: Element-wise activation function applied after each hidden layer
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        n_outputs: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+    ) -> None:
+        super().__init__()
+        self.input_dim = input_dim
+        self.n_outputs = n_outputs
+        self.net_arch = list(net_arch)
+        self.activation = activation_fn()
+        self._init_empty()
+
+    def _init_empty(self) -> None:
+        arch = self.net_arch
+        if arch:
+            self.first_weight = _frozen(th.empty(0, self.input_dim))
+            self.first_bias = _frozen(th.empty(0))
+        self.hidden_weights = nn.ParameterList([_frozen(th.empty(0, out, inp)) for inp, out in zip(arch[:-1], arch[1:])])
+        self.hidden_biases = nn.ParameterList([_frozen(th.empty(0, out)) for out in arch[1:]])
+        self.output_weight = _frozen(th.empty(0, self.n_outputs))
+        self.output_bias = _frozen(th.empty(0, self.n_outputs))
+
+    @property
+    def n_members(self) -> int:
+        """Number of merged members."""
+        return self.output_bias.shape[0]
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        """
+        Sum of all members' outputs.
+
+        :param features: Input features ``[batch, input_dim]``
+        :return: ``[batch, n_outputs]``, zeros when the ensemble is empty
+        """
+        n_members = self.n_members
+        if n_members == 0:
+            return features.new_zeros(features.shape[0], self.n_outputs)
+        bias = self.output_bias.sum(dim=0)
+        if not self.net_arch:
+            # Linear members: the sum of linear maps is one linear map
+            return th.addmm(bias, features, self.output_weight.view(n_members, self.input_dim, self.n_outputs).sum(dim=0))
+        batch_size = features.shape[0]
+        # [batch, n_members * h_1]
+        hidden = self.activation(nn.functional.linear(features, self.first_weight, self.first_bias))
+        if len(self.net_arch) == 1:
+            # [batch, n_members * h_1] @ [n_members * h_1, n_outputs]: sums the members' outputs
+            return th.addmm(bias, hidden, self.output_weight)
+        # [n_members, batch, h_1]
+        hidden = hidden.view(batch_size, n_members, self.net_arch[0]).transpose(0, 1)
+        for weight, layer_bias in zip(self.hidden_weights, self.hidden_biases):
+            # [n_members, batch, h_out] = bias + [n_members, batch, h_in] @ [n_members, h_in, h_out]
+            hidden = self.activation(th.baddbmm(layer_bias.unsqueeze(1), hidden, weight.transpose(1, 2)))
+        out_weight = self.output_weight.view(n_members, self.net_arch[-1], self.n_outputs)
+        # [n_members, batch, n_outputs] summed over members
+        return th.bmm(hidden, out_weight).sum(dim=0) + bias
+
+    @staticmethod
+    def _linears(mlp: nn.Module) -> list[nn.Linear]:
+        return [module for module in mlp.modules() if isinstance(module, nn.Linear)]
+
+    @th.no_grad()
+    def append(self, mlp: nn.Module) -> None:
+        """
+        Add a copy of an MLP (built by ``create_mlp`` with this ensemble's architecture) as a new member.
+
+        :param mlp: The network to add; its parameters are copied, it stays independent of the ensemble
+        """
+        linears = self._linears(mlp)
+        dims = [self.input_dim, *self.net_arch, self.n_outputs]
+        expected = list(zip(dims[:-1], dims[1:]))
+        shapes = [(linear.in_features, linear.out_features) for linear in linears]
+        if shapes != expected:
+            raise ValueError(f"Cannot merge a network with layers {shapes} into an ensemble with layers {expected}")
+        last = linears[-1]
+        if self.net_arch:
+            first = linears[0]
+            self.first_weight = _frozen(th.cat([self.first_weight, first.weight]))
+            self.first_bias = _frozen(th.cat([self.first_bias, first.bias]))
+        for i, linear in enumerate(linears[1:-1]):
+            self.hidden_weights[i] = _frozen(th.cat([self.hidden_weights[i], linear.weight.unsqueeze(0)]))
+            self.hidden_biases[i] = _frozen(th.cat([self.hidden_biases[i], linear.bias.unsqueeze(0)]))
+        self.output_weight = _frozen(th.cat([self.output_weight, last.weight.t()]))
+        self.output_bias = _frozen(th.cat([self.output_bias, last.bias.unsqueeze(0)]))
+
+    def member_state(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
+        """
+        The ``(weight, bias)`` pairs of one member, in ``nn.Linear`` layout (``weight`` is ``[out, in]``).
+
+        :param index: Index of the member, in merge order
+        :return: One pair per layer, first to last
+        """
+        if not -self.n_members <= index < self.n_members:
+            raise IndexError(f"member index {index} out of range for an ensemble of {self.n_members} members")
+        index %= self.n_members
+        layers = []
+        if self.net_arch:
+            h_1 = self.net_arch[0]
+            rows = slice(index * h_1, (index + 1) * h_1)
+            layers.append((self.first_weight[rows], self.first_bias[rows]))
+        for weight, bias in zip(self.hidden_weights, self.hidden_biases):
+            layers.append((weight[index], bias[index]))
+        last_dim = self.net_arch[-1] if self.net_arch else self.input_dim
+        rows = slice(index * last_dim, (index + 1) * last_dim)
+        layers.append((self.output_weight[rows].t(), self.output_bias[index]))
+        return layers
+
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
+        # Resize to the stored member count before loading, so a checkpoint of a grown ensemble loads into a fresh one.
+        # Shapes other than the member dimension are left alone: a different architecture still fails loudly.
+        key = prefix + "output_bias"
+        if key in state_dict:
+            n_members = state_dict[key].shape[0]
+            if n_members != self.n_members:
+                self._resize(n_members)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def _resize(self, n_members: int) -> None:
+        device = self.output_bias.device
+        dtype = self.output_bias.dtype
+        arch = self.net_arch
+        if arch:
+            self.first_weight = _frozen(th.zeros(n_members * arch[0], self.input_dim, device=device, dtype=dtype))
+            self.first_bias = _frozen(th.zeros(n_members * arch[0], device=device, dtype=dtype))
+        for i, (inp, out) in enumerate(zip(arch[:-1], arch[1:])):
+            self.hidden_weights[i] = _frozen(th.zeros(n_members, out, inp, device=device, dtype=dtype))
+            self.hidden_biases[i] = _frozen(th.zeros(n_members, out, device=device, dtype=dtype))
+        last_dim = arch[-1] if arch else self.input_dim
+        self.output_weight = _frozen(th.zeros(n_members * last_dim, self.n_outputs, device=device, dtype=dtype))
+        self.output_bias = _frozen(th.zeros(n_members, self.n_outputs, device=device, dtype=dtype))
+
+    def extra_repr(self) -> str:
+        return f"n_members={self.n_members}, input_dim={self.input_dim}, net_arch={self.net_arch}, n_outputs={self.n_outputs}"
+
+
+class BoostedTargetNetwork(BasePolicy):
+    """
+    The frozen target ``Q^T``: the sum of all merged residuals, with the features extractor in front.
+
+    It plays the role of SB3 DQN's ``q_net_target``: ``q_net_target(obs)`` gives ``Q^T(obs, .)``.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param features_extractor: Features extractor (shared with the residual; it has no trainable parameters)
+    :param features_dim: Number of features
+    :param net_arch: Hidden layer sizes of each member
+    :param activation_fn: Activation function
+    :param normalize_images: Whether to normalize images or not
+    """
+
+    action_space: spaces.Discrete
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+    ) -> None:
+        super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images)
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.features_dim = features_dim
+        self.ensemble = FusedEnsemble(features_dim, int(action_space.n), net_arch, activation_fn)
+        self.set_training_mode(False)
+
+    @property
+    def n_members(self) -> int:
+        """Number of merged members."""
+        return self.ensemble.n_members
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: Observation
+        :return: ``Q^T(obs, .)``, ``[batch, n_actions]``
+        """
+        return self.ensemble(self.extract_features(obs, self.features_extractor))
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self(observation).argmax(dim=1).reshape(-1)
+
+    def set_training_mode(self, mode: bool) -> None:
+        # Merged members never train: always in evaluation mode
+        super().set_training_mode(False)
+
+
+class BoostedQNetwork(BasePolicy):
+    """
+    The acting Q-network ``Q~ = Q^T + Q^R`` (SB3 DQN's ``q_net``).
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param features_extractor: Features extractor (no trainable parameters)
+    :param features_dim: Number of features
+    :param net_arch: Hidden layer sizes of the residual (and of every member)
+    :param activation_fn: Activation function
+    :param normalize_images: Whether to normalize images or not
+    :param residual_init: How each new residual starts: ``"default"`` (PyTorch's initialisation of every layer,
+        the thesis' Algorithm 2) or ``"zero_output"`` (default hidden layers, output layer zero, so ``Q~`` is
+        unchanged by a merge and by the start of a new residual)
+    """
+
+    action_space: spaces.Discrete
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        residual_init: str = "default",
+    ) -> None:
+        super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images)
+        if residual_init not in RESIDUAL_INITS:
+            raise ValueError(f"residual_init must be one of {RESIDUAL_INITS}, got {residual_init!r}")
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.features_dim = features_dim
+        self.residual_init = residual_init
+        self.target = BoostedTargetNetwork(
+            observation_space,
+            action_space,
+            features_extractor,
+            features_dim,
+            net_arch,
+            activation_fn,
+            normalize_images,
+        )
+        self.residual = nn.Sequential(*create_mlp(features_dim, int(action_space.n), net_arch, activation_fn))
+        self.reset_residual()
+
+    @th.no_grad()
+    def reset_residual(self) -> None:
+        """Re-initialise the residual network in place according to ``residual_init``."""
+        linears = FusedEnsemble._linears(self.residual)
+        for linear in linears:
+            linear.reset_parameters()
+        if self.residual_init == "zero_output":
+            linears[-1].weight.zero_()
+            linears[-1].bias.zero_()
+
+    @property
+    def n_members(self) -> int:
+        """Number of merged members."""
+        return self.target.n_members
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: Observation
+        :return: ``Q~(obs, .) = Q^T(obs, .) + Q^R(obs, .)``, ``[batch, n_actions]``
+        """
+        features = self.extract_features(obs, self.features_extractor)
+        return self.target.ensemble(features) + self.residual(features)
+
+    def residual_forward(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: Observation
+        :return: ``Q^R(obs, .)``, ``[batch, n_actions]``
+        """
+        return self.residual(self.extract_features(obs, self.features_extractor))
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self(observation).argmax(dim=1).reshape(-1)
+
+    def merge(self) -> None:
+        """``Q^T <- Q^T + Q^R``, then a freshly initialised residual. ``Q~`` before equals ``Q^T`` after."""
+        self.target.ensemble.append(self.residual)
+        self.reset_residual()
+
+    def set_training_mode(self, mode: bool) -> None:
+        # Only the residual trains; the merged members stay in evaluation mode
+        self.residual.train(mode)
+        self.features_extractor.train(mode)
+        self.training = mode
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                features_dim=self.features_dim,
+                activation_fn=self.activation_fn,
+                features_extractor=self.features_extractor,
+                residual_init=self.residual_init,
+            )
+        )
+        return data
+
+
+class BoostedQPolicy(BasePolicy):
+    """
+    Policy class for Boosted DQN: the frozen fused target ``Q^T``, the trainable residual ``Q^R`` and their sum.
+
+    As in SB3's DQN, ``q_net`` is the network used for acting (``Q~``) and ``q_net_target`` is ``Q^T``.
+    Only the residual's parameters are handed to the optimizer.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param lr_schedule: Learning rate schedule (could be constant)
+    :param net_arch: Hidden layer sizes of the residual network (and so of every member). Default ``[64, 64]``
+        as SB3's DQN; the thesis uses one hidden layer (e.g. ``[10]``)
+    :param activation_fn: Activation function (element-wise)
+    :param features_extractor_class: Features extractor to use; it must have no trainable parameters
+        (``FlattenExtractor``, or ``CombinedExtractor`` over vector observations)
+    :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
+    :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
+    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    :param residual_init: How each new residual starts: ``"default"`` (PyTorch's initialisation, the thesis'
+        Algorithm 2) or ``"zero_output"`` (output layer zero, so ``Q~`` is continuous across a merge)
+    :param reset_optimizer: Whether the optimizer state (e.g. Adam's moments) starts afresh with every new residual
+        (the thesis' "initialize new residual network") or carries over
+    """
+
+    q_net: BoostedQNetwork
+    _supported_extractors: ClassVar[tuple[type[BaseFeaturesExtractor], ...]] = (FlattenExtractor, CombinedExtractor)
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        residual_init: str = "default",
+        reset_optimizer: bool = True,
+    ) -> None:
+        _check_spaces(observation_space, action_space)
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+        )
+        if net_arch is None:
+            net_arch = [64, 64]
+        if any(not isinstance(size, int) or size <= 0 for size in net_arch):
+            raise ValueError(f"net_arch must be a list of positive layer sizes, got {net_arch!r}")
+        if residual_init not in RESIDUAL_INITS:
+            raise ValueError(f"residual_init must be one of {RESIDUAL_INITS}, got {residual_init!r}")
+        self.net_arch = list(net_arch)
+        self.activation_fn = activation_fn
+        self.residual_init = residual_init
+        self.reset_optimizer = reset_optimizer
+        self.net_args = {
+            "observation_space": self.observation_space,
+            "action_space": self.action_space,
+            "net_arch": self.net_arch,
+            "activation_fn": self.activation_fn,
+            "normalize_images": normalize_images,
+            "residual_init": residual_init,
+        }
+        self._build(lr_schedule)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        net_args = self._update_features_extractor(self.net_args, features_extractor=None)
+        extractor = net_args["features_extractor"]
+        if any(param.requires_grad for param in extractor.parameters()):
+            raise ValueError(
+                f"BDQN's {type(self).__name__} needs a features extractor without trainable parameters "
+                f"(FlattenExtractor, or CombinedExtractor over vector observations); {type(extractor).__name__} has some. "
+                "A fused CnnPolicy is not available yet."
+            )
+        self.q_net = BoostedQNetwork(**net_args).to(self.device)
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.q_net.residual.parameters(),
+            lr=lr_schedule(1),
+            **self.optimizer_kwargs,
+        )
+
+    @property
+    def q_net_target(self) -> BoostedTargetNetwork:
+        """The frozen target ``Q^T`` (sum of merged members)."""
+        return self.q_net.target
+
+    @property
+    def residual(self) -> nn.Sequential:
+        """The trainable residual network ``Q^R`` (acting on features)."""
+        return self.q_net.residual
+
+    @property
+    def n_members(self) -> int:
+        """Number of merged members."""
+        return self.q_net.n_members
+
+    def merge(self) -> None:
+        """
+        ``Q^T <- Q^T + Q^R``; start a fresh residual and, if ``reset_optimizer``, a fresh optimizer state.
+        The learning rate and other hyperparameters of the optimizer are kept.
+        """
+        self.q_net.merge()
+        if self.reset_optimizer:
+            # Keep param groups (learning rate set by the schedule), drop moments and step counters
+            self.optimizer.state.clear()
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self.q_net._predict(obs, deterministic=deterministic)
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.q_net.set_training_mode(mode)
+        self.training = mode
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                lr_schedule=self._dummy_schedule,  # dummy lr schedule, not needed for loading policy alone
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+                features_extractor_class=self.features_extractor_class,
+                features_extractor_kwargs=self.features_extractor_kwargs,
+                residual_init=self.residual_init,
+                reset_optimizer=self.reset_optimizer,
+            )
+        )
+        return data
+
+
+def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    """Clear errors for spaces BDQN cannot handle (SB3 would fail later or silently)."""
+    if not isinstance(action_space, spaces.Discrete):
+        raise ValueError(f"BDQN supports only Discrete action spaces, got {action_space}")
+    if int(action_space.start) != 0:
+        raise ValueError(
+            f"BDQN supports only Discrete action spaces starting at 0, got {action_space} (start={int(action_space.start)}); "
+            "wrap the environment to shift its actions"
+        )
+    obs_spaces = observation_space.spaces.values() if isinstance(observation_space, spaces.Dict) else [observation_space]
+    for space in obs_spaces:
+        if is_image_space(space, check_channels=False):
+            raise ValueError(
+                f"BDQN does not support image observations yet (got {space}); a fused CnnPolicy is planned. "
+                "Flatten the observation with a wrapper or use vector features."
+            )
+
+
+class MultiInputBoostedQPolicy(BoostedQPolicy):
+    """
+    Boosted Q policy for ``Dict`` observations of vectors (features are flattened and concatenated).
+    See :class:`BoostedQPolicy` for the parameters.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        residual_init: str = "default",
+        reset_optimizer: bool = True,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            residual_init,
+            reset_optimizer,
+        )
+
+
+MlpPolicy = BoostedQPolicy
+MultiInputPolicy = MultiInputBoostedQPolicy
