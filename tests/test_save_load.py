@@ -1,0 +1,113 @@
+import io
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_bdqn import BDQN, BoostedQPolicy
+
+KWARGS = dict(
+    learning_starts=50,
+    batch_size=16,
+    buffer_size=2000,
+    train_freq=1,
+    target_update_interval=100,
+    seed=0,
+)
+
+
+@pytest.fixture(params=[[8], [8, 6]], ids=["one_hidden", "two_hidden"])
+def grown_model(request) -> BDQN:
+    model = BDQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=request.param), **KWARGS)
+    model.learn(750)
+    assert model.n_members == 7
+    return model
+
+
+def _q_values(model_or_policy, obs: th.Tensor) -> th.Tensor:
+    with th.no_grad():
+        return model_or_policy.q_net(obs), model_or_policy.q_net_target(obs)
+
+
+OBS = th.randn(32, 4, generator=th.Generator().manual_seed(0))
+
+
+def test_model_save_load(grown_model, tmp_path):
+    grown_model.save(tmp_path / "model.zip")
+    loaded = BDQN.load(tmp_path / "model.zip")
+    assert loaded.n_members == grown_model.n_members
+    for a, b in zip(_q_values(loaded, OBS), _q_values(grown_model, OBS)):
+        assert th.equal(a, b)
+    # optimizer state restored too
+    state = grown_model.policy.optimizer.state_dict()
+    loaded_state = loaded.policy.optimizer.state_dict()
+    assert state["param_groups"] == loaded_state["param_groups"]
+    for key, value in state["state"].items():
+        assert th.equal(value["exp_avg"], loaded_state["state"][key]["exp_avg"])
+
+
+def test_save_to_file_like(grown_model):
+    buffer = io.BytesIO()
+    grown_model.save(buffer)
+    buffer.seek(0)
+    assert BDQN.load(buffer).n_members == grown_model.n_members
+
+
+def test_policy_save_load(grown_model, tmp_path):
+    grown_model.policy.save(tmp_path / "policy.pt")
+    policy = BoostedQPolicy.load(tmp_path / "policy.pt")
+    assert policy.n_members == grown_model.n_members
+    for a, b in zip(_q_values(policy, OBS), _q_values(grown_model, OBS)):
+        assert th.equal(a, b)
+    action, _ = policy.predict(OBS[0].numpy(), deterministic=True)
+    expected, _ = grown_model.predict(OBS[0].numpy(), deterministic=True)
+    assert action == expected
+
+
+def test_get_set_parameters_resize(grown_model):
+    fresh = BDQN("MlpPolicy", "CartPole-v1", policy_kwargs=grown_model.policy_kwargs, **KWARGS)
+    assert fresh.n_members == 0
+    fresh.set_parameters(grown_model.get_parameters(), exact_match=True)
+    assert fresh.n_members == grown_model.n_members
+    for a, b in zip(_q_values(fresh, OBS), _q_values(grown_model, OBS)):
+        assert th.equal(a, b)
+
+
+def test_other_architecture_does_not_load_silently(grown_model):
+    other = BDQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[5]), **KWARGS)
+    with pytest.raises(RuntimeError, match="size mismatch"):
+        other.set_parameters(grown_model.get_parameters())
+
+
+def test_continue_training_keeps_merging_on_schedule(grown_model, tmp_path):
+    grown_model.save(tmp_path / "model.zip")
+    grown_model.save_replay_buffer(tmp_path / "buffer.pkl")
+    loaded = BDQN.load(tmp_path / "model.zip", env=grown_model.get_env())
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert loaded.replay_buffer.size() == grown_model.replay_buffer.size()
+    assert np.array_equal(loaded.replay_buffer.observations, grown_model.replay_buffer.observations)
+    assert loaded.num_timesteps == 750
+    loaded.learn(500, reset_num_timesteps=False)
+    # merges at 800, 900, ..., 1200: five more
+    assert loaded.num_timesteps == 1250
+    assert loaded.n_members == 7 + 5
+
+
+def test_load_keeps_hyperparameters(tmp_path):
+    model = BDQN(
+        "MlpPolicy",
+        "CartPole-v1",
+        double_q=True,
+        exploration_schedule="exponential",
+        exploration_decay=0.001,
+        max_grad_norm=None,
+        policy_kwargs=dict(net_arch=[4], residual_init="zero_output", reset_optimizer=False),
+        **KWARGS,
+    )
+    model.learn(200)
+    model.save(tmp_path / "model.zip")
+    loaded = BDQN.load(tmp_path / "model.zip")
+    assert loaded.double_q and loaded.exploration_schedule == "exponential" and loaded.exploration_decay == 0.001
+    assert loaded.max_grad_norm is None
+    assert loaded.policy.residual_init == "zero_output" and not loaded.policy.reset_optimizer
+    assert loaded.target_update_interval == 100
