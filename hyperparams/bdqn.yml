@@ -1,5 +1,5 @@
 # RL Zoo hyperparameters for BDQN (``--algo bdqn``).
-# Thesis values: B. Hoffmann, "Boosted Deep Q-Network" (2019), Table 4.1 and section 4.2.
+# Thesis values: J. E. Tschirner, "Boosted Deep Q-Network", Bachelor thesis, TU Darmstadt, Table 4.1 and section 4.2.
 
 # Thesis Swing-Up Pendulum (section 4.1.2): 30 iterations of C = 200 (section 4.2.1, Fig. 4.3)
 sb3_bdqn/PendulumSwingUp-v0:

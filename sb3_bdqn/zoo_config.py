@@ -10,7 +10,16 @@ import yaml
 from rl_zoo3.utils import get_wrapper_class
 
 # Keys of a Zoo block that configure the experiment, not the model constructor
-_ZOO_ONLY_KEYS = ("n_timesteps", "n_envs", "env_wrapper", "vec_env_wrapper", "env_kwargs", "normalize", "frame_stack", "callback")
+_ZOO_ONLY_KEYS = (
+    "n_timesteps",
+    "n_envs",
+    "env_wrapper",
+    "vec_env_wrapper",
+    "env_kwargs",
+    "normalize",
+    "frame_stack",
+    "callback",
+)
 
 
 def hyperparams_dir() -> Path:

@@ -78,7 +78,9 @@ def test_image_observations_rejected():
         BDQN("MlpPolicy", env, buffer_size=100)
 
 
-@pytest.mark.parametrize("policy_kwargs, match", [(dict(residual_init="xavier"), "residual_init"), (dict(net_arch=[0]), "net_arch")])
+@pytest.mark.parametrize(
+    "policy_kwargs, match", [(dict(residual_init="xavier"), "residual_init"), (dict(net_arch=[0]), "net_arch")]
+)
 def test_bad_policy_kwargs(policy_kwargs, match):
     with pytest.raises(ValueError, match=match):
         BDQN("MlpPolicy", IdentityEnv(3), buffer_size=100, policy_kwargs=policy_kwargs)

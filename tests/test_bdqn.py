@@ -10,7 +10,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-from sb3_bdqn import BDQN, BoostedQPolicy
+from sb3_bdqn import BDQN
 
 SMALL = dict(
     learning_starts=50,
@@ -133,7 +133,7 @@ def test_default_init_restarts_the_residual():
     residual_before = [p.detach().clone() for p in model.policy.residual.parameters()]
     model.policy.merge()
     residual_after = list(model.policy.residual.parameters())
-    assert all(not th.equal(a, b) for a, b in zip(residual_before, residual_after))
+    assert all(not th.equal(a, b) for a, b in zip(residual_before, residual_after, strict=True))
 
 
 def test_merged_members_unchanged_by_train():
@@ -146,7 +146,7 @@ def test_merged_members_unchanged_by_train():
     assert all(not p.requires_grad for p in model.q_net_target.parameters())
     for name, param in model.q_net_target.named_parameters():
         assert th.equal(param, frozen[name]), name
-    assert any(not th.equal(a, b) for a, b in zip(residual, model.policy.residual.parameters()))
+    assert any(not th.equal(a, b) for a, b in zip(residual, model.policy.residual.parameters(), strict=True))
     assert not model.q_net_target.training
 
 
@@ -237,7 +237,9 @@ def test_logged_values(tmp_path):
 
 def test_callbacks_and_progress_bar(tmp_path):
     model = make_model()
-    eval_callback = EvalCallback(make_vec_env("CartPole-v1", n_envs=1), eval_freq=100, n_eval_episodes=2, log_path=str(tmp_path))
+    eval_callback = EvalCallback(
+        make_vec_env("CartPole-v1", n_envs=1), eval_freq=100, n_eval_episodes=2, log_path=str(tmp_path)
+    )
     checkpoint = CheckpointCallback(save_freq=200, save_path=str(tmp_path / "ckpt"), name_prefix="bdqn")
     model.learn(400, callback=[eval_callback, checkpoint], progress_bar=True)
     assert len(np.load(tmp_path / "evaluations.npz")["timesteps"]) == 4

@@ -1,3 +1,4 @@
+import itertools
 import pytest
 import torch as th
 from stable_baselines3.common.torch_layers import create_mlp
@@ -69,7 +70,7 @@ def test_memory_is_linear_in_members():
         ensemble.append(_mlp(4, 2, net_arch))
         counts.append(sum(param.numel() for param in ensemble.parameters()))
     per_member = sum(p.numel() for p in _mlp(4, 2, net_arch).parameters())
-    assert [b - a for a, b in zip(counts[:-1], counts[1:])] == [per_member] * 5
+    assert [b - a for a, b in itertools.pairwise(counts)] == [per_member] * 5
 
 
 def test_append_rejects_other_architectures():

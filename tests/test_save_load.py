@@ -36,7 +36,7 @@ def test_model_save_load(grown_model, tmp_path):
     grown_model.save(tmp_path / "model.zip")
     loaded = BDQN.load(tmp_path / "model.zip")
     assert loaded.n_members == grown_model.n_members
-    for a, b in zip(_q_values(loaded, OBS), _q_values(grown_model, OBS)):
+    for a, b in zip(_q_values(loaded, OBS), _q_values(grown_model, OBS), strict=True):
         assert th.equal(a, b)
     # optimizer state restored too
     state = grown_model.policy.optimizer.state_dict()
@@ -57,7 +57,7 @@ def test_policy_save_load(grown_model, tmp_path):
     grown_model.policy.save(tmp_path / "policy.pt")
     policy = BoostedQPolicy.load(tmp_path / "policy.pt")
     assert policy.n_members == grown_model.n_members
-    for a, b in zip(_q_values(policy, OBS), _q_values(grown_model, OBS)):
+    for a, b in zip(_q_values(policy, OBS), _q_values(grown_model, OBS), strict=True):
         assert th.equal(a, b)
     action, _ = policy.predict(OBS[0].numpy(), deterministic=True)
     expected, _ = grown_model.predict(OBS[0].numpy(), deterministic=True)
@@ -69,7 +69,7 @@ def test_get_set_parameters_resize(grown_model):
     assert fresh.n_members == 0
     fresh.set_parameters(grown_model.get_parameters(), exact_match=True)
     assert fresh.n_members == grown_model.n_members
-    for a, b in zip(_q_values(fresh, OBS), _q_values(grown_model, OBS)):
+    for a, b in zip(_q_values(fresh, OBS), _q_values(grown_model, OBS), strict=True):
         assert th.equal(a, b)
 
 

@@ -30,10 +30,11 @@ class BDQN(OffPolicyAlgorithm):
     """
     Boosted Deep Q-Network (BDQN)
 
-    Thesis: "Boosted Deep Q-Network", B. Hoffmann (2019), Algorithm 2. The Q-function is the additive model
-    ``Q~ = Q^T + Q^R``: ``Q^T`` is the frozen sum of all earlier residual networks (one fused forward pass), ``Q^R``
-    a trainable residual fitted to the Bellman residual ``r + gamma * max_a' Q^T(s', a') - Q^T(s, a)``. Every
-    ``target_update_interval`` environment steps the residual is merged (``Q^T <- Q^T + Q^R``) and a new one starts.
+    Thesis: J. E. Tschirner, "Boosted Deep Q-Network", Bachelor thesis, TU Darmstadt, Algorithm 2.
+    The Q-function is the additive model ``Q~ = Q^T + Q^R``: ``Q^T`` is the frozen sum of all earlier residual
+    networks (one fused forward pass), ``Q^R`` a trainable residual fitted to the Bellman residual
+    ``r + gamma * max_a' Q^T(s', a') - Q^T(s, a)``. Every ``target_update_interval`` environment steps the residual
+    is merged (``Q^T <- Q^T + Q^R``) and a new one starts.
 
     Before the first merge ``Q^T`` is the empty sum (zero), so the first residual fits the immediate reward.
     A merge is skipped when the residual has had no gradient step since it started (e.g. before ``learning_starts``):
@@ -175,7 +176,7 @@ class BDQN(OffPolicyAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
-    def _validate_hyperparameters(self) -> None:  # noqa: C901
+    def _validate_hyperparameters(self) -> None:
         """Clear errors for values SB3 would accept silently. Called by ``_setup_model``, so also after ``load``."""
 
         def check(ok: bool, name: str, allowed: str) -> None:
@@ -408,5 +409,3 @@ class BDQN(OffPolicyAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer"]
         return state_dicts, []
-
-

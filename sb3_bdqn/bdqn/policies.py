@@ -12,6 +12,7 @@ The boosted Q-function is the additive model ``Q~ = Q^T + Q^R``:
 :meth:`BoostedQPolicy.merge` adds the residual to the ensemble and starts a new one.
 """
 
+import itertools
 from typing import Any, ClassVar
 
 import torch as th
@@ -75,7 +76,7 @@ class FusedEnsemble(nn.Module):
         if arch:
             self.first_weight = _frozen(th.empty(0, self.input_dim))
             self.first_bias = _frozen(th.empty(0))
-        self.hidden_weights = nn.ParameterList([_frozen(th.empty(0, out, inp)) for inp, out in zip(arch[:-1], arch[1:])])
+        self.hidden_weights = nn.ParameterList([_frozen(th.empty(0, out, inp)) for inp, out in itertools.pairwise(arch)])
         self.hidden_biases = nn.ParameterList([_frozen(th.empty(0, out)) for out in arch[1:]])
         self.output_weight = _frozen(th.empty(0, self.n_outputs))
         self.output_bias = _frozen(th.empty(0, self.n_outputs))
@@ -107,7 +108,7 @@ class FusedEnsemble(nn.Module):
             return th.addmm(bias, hidden, self.output_weight)
         # [n_members, batch, h_1]
         hidden = hidden.view(batch_size, n_members, self.net_arch[0]).transpose(0, 1)
-        for weight, layer_bias in zip(self.hidden_weights, self.hidden_biases):
+        for weight, layer_bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
             # [n_members, batch, h_out] = bias + [n_members, batch, h_in] @ [n_members, h_in, h_out]
             hidden = self.activation(th.baddbmm(layer_bias.unsqueeze(1), hidden, weight.transpose(1, 2)))
         out_weight = self.output_weight.view(n_members, self.net_arch[-1], self.n_outputs)
@@ -127,7 +128,7 @@ class FusedEnsemble(nn.Module):
         """
         linears = self._linears(mlp)
         dims = [self.input_dim, *self.net_arch, self.n_outputs]
-        expected = list(zip(dims[:-1], dims[1:]))
+        expected = list(itertools.pairwise(dims))
         shapes = [(linear.in_features, linear.out_features) for linear in linears]
         if shapes != expected:
             raise ValueError(f"Cannot merge a network with layers {shapes} into an ensemble with layers {expected}")
@@ -157,7 +158,7 @@ class FusedEnsemble(nn.Module):
             h_1 = self.net_arch[0]
             rows = slice(index * h_1, (index + 1) * h_1)
             layers.append((self.first_weight[rows], self.first_bias[rows]))
-        for weight, bias in zip(self.hidden_weights, self.hidden_biases):
+        for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
             layers.append((weight[index], bias[index]))
         last_dim = self.net_arch[-1] if self.net_arch else self.input_dim
         rows = slice(index * last_dim, (index + 1) * last_dim)
@@ -181,7 +182,7 @@ class FusedEnsemble(nn.Module):
         if arch:
             self.first_weight = _frozen(th.zeros(n_members * arch[0], self.input_dim, device=device, dtype=dtype))
             self.first_bias = _frozen(th.zeros(n_members * arch[0], device=device, dtype=dtype))
-        for i, (inp, out) in enumerate(zip(arch[:-1], arch[1:])):
+        for i, (inp, out) in enumerate(itertools.pairwise(arch)):
             self.hidden_weights[i] = _frozen(th.zeros(n_members, out, inp, device=device, dtype=dtype))
             self.hidden_biases[i] = _frozen(th.zeros(n_members, out, device=device, dtype=dtype))
         last_dim = arch[-1] if arch else self.input_dim
@@ -219,7 +220,9 @@ class BoostedTargetNetwork(BasePolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
     ) -> None:
-        super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images)
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
+        )
         self.net_arch = net_arch
         self.activation_fn = activation_fn
         self.features_dim = features_dim
@@ -275,7 +278,9 @@ class BoostedQNetwork(BasePolicy):
         normalize_images: bool = True,
         residual_init: str = "default",
     ) -> None:
-        super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images)
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
+        )
         if residual_init not in RESIDUAL_INITS:
             raise ValueError(f"residual_init must be one of {RESIDUAL_INITS}, got {residual_init!r}")
         self.net_arch = net_arch

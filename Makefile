@@ -1,0 +1,45 @@
+# sb3-bdqn: `make pendulum` (the main job) and `make test` set themselves up in .venv on first use.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+LINT_PATHS := sb3_bdqn tests benchmarks
+PYTEST_ARGS ?=
+
+.PHONY: setup pendulum test lint format type docs clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	# The CPU build of torch that lies on this machine's disk, before anything can ask for a CUDA build
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -e ".[tests,docs]"
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+## Main job: train and evaluate BDQN on the thesis' Swing-Up Pendulum (progress bar, TensorBoard log, PNG plot)
+pendulum: $(STAMP)
+	$(PY) -m sb3_bdqn.quickstart --out runs/quickstart
+
+## The test suite (what CI runs)
+test: $(STAMP)
+	$(PY) -m pytest -n 2 $(PYTEST_ARGS)
+
+lint: $(STAMP)
+	$(PY) -m ruff check $(LINT_PATHS)
+	$(PY) -m ruff format --check $(LINT_PATHS)
+
+format: $(STAMP)
+	$(PY) -m ruff format $(LINT_PATHS)
+	$(PY) -m ruff check --fix $(LINT_PATHS)
+
+type: $(STAMP)
+	$(PY) -m mypy sb3_bdqn
+
+docs: $(STAMP)
+	$(PY) -m sphinx -W --keep-going -b html docs docs/_build/html
+
+clean:
+	rm -rf docs/_build .pytest_cache .ruff_cache .mypy_cache
