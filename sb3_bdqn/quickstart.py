@@ -53,7 +53,7 @@ def plot_learning_curve(timesteps: np.ndarray, scores: np.ndarray, interval: int
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> dict[str, float]:
+def main(argv: list[str] | None = None) -> dict[str, float | None]:
     """
     :param argv: Command line arguments (``sys.argv[1:]`` when ``None``)
     :return: The summary that is also printed and written to ``summary.json``
@@ -101,14 +101,15 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         "n_timesteps": int(model.num_timesteps),
         "n_members": model.n_members,
         "final_score": float(scores[-1].mean()),
-        "mean_score_iterations_20_30": float(scores[late].mean()) if late.any() else float("nan"),
+        "mean_score_iterations_20_30": float(scores[late].mean()) if late.any() else None,
         "best_score": float(scores.mean(axis=1).max()),
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    late_mean = summary["mean_score_iterations_20_30"]
     print(
         f"BDQN on {PENDULUM_SWING_UP_ID}: {summary['n_members']} members after {summary['n_timesteps']} steps; "
-        f"greedy score {summary['final_score']:.1f} (mean of iterations 20-30: {summary['mean_score_iterations_20_30']:.1f}, "
-        f"best {summary['best_score']:.1f})"
+        f"greedy score {summary['final_score']:.1f} "
+        f"(mean of iterations 20-30: {'n/a' if late_mean is None else f'{late_mean:.1f}'}, best {summary['best_score']:.1f})"
     )
     print(f"Learning curve: {plot_path}\nTensorBoard: tensorboard --logdir {args.out / 'tensorboard'}")
     return summary

@@ -272,3 +272,29 @@ def test_learn_tb_log_name(tmp_path):
     model = make_model(tensorboard_log=str(tmp_path))
     model.learn(200)
     assert (tmp_path / "BDQN_1").is_dir()
+
+
+def test_n_step_returns_use_the_n_step_buffer():
+    from stable_baselines3.common.buffers import NStepReplayBuffer
+
+    model = make_model(n_steps=3, gamma=0.9)
+    assert isinstance(model.replay_buffer, NStepReplayBuffer)
+    model.learn(300)
+    data = model.replay_buffer.sample(32)
+    assert data.discounts is not None
+    # discounts are gamma ** k with k <= 3 steps (fewer at an episode end)
+    assert {round(float(d), 5) for d in data.discounts.numpy().ravel()} <= {0.9, 0.81, 0.729}
+    assert model.n_members == 3
+
+
+def test_tensorboard_shows_members_merging(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    model = make_model(tensorboard_log=str(tmp_path), target_update_interval=100)
+    model.learn(1000, log_interval=1)
+    events = EventAccumulator(str(next((tmp_path / "BDQN_1").glob("events.*"))))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"train/n_members", "train/bellman_residual", "train/loss", "train/q_value", "rollout/exploration_rate"} <= tags
+    members = [event.value for event in events.Scalars("train/n_members")]
+    assert members == sorted(members) and members[-1] >= 5
