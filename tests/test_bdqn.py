@@ -177,7 +177,13 @@ def test_bellman_residual_target(double_q):
     model.learn(300)
     data = _batch(model, dones=th.tensor([[0.0], [1.0]] * 4))
     with th.no_grad():
-        target_q, y = model._bellman_residual(data, data.observations, data.next_observations, model.gamma)
+        target_q, y = model._bellman_residual(
+            data,
+            model.q_net_target(data.observations),
+            model.q_net_target(data.next_observations),
+            model.policy.residual(data.next_observations),
+            model.gamma,
+        )
         q_t = model.q_net_target(data.observations).gather(1, data.actions)
         next_q_t = model.q_net_target(data.next_observations)
         if double_q:
@@ -196,7 +202,8 @@ def test_first_residual_fits_the_reward():
     # Before the first merge Q^T is the empty sum: y = r
     model = make_model()
     data = _batch(model)
-    _, y = model._bellman_residual(data, data.observations, data.next_observations, model.gamma)
+    zeros = model.q_net_target(data.observations)
+    _, y = model._bellman_residual(data, zeros, zeros, None, model.gamma)
     assert model.n_members == 0
     th.testing.assert_close(y, data.rewards)
 
@@ -275,10 +282,10 @@ def test_learn_tb_log_name(tmp_path):
 
 
 def test_n_step_returns_use_the_n_step_buffer():
-    from stable_baselines3.common.buffers import NStepReplayBuffer
+    from sb3_bdqn.common.indexed_buffers import IndexedReplayBuffer
 
     model = make_model(n_steps=3, gamma=0.9)
-    assert isinstance(model.replay_buffer, NStepReplayBuffer)
+    assert isinstance(model.replay_buffer, IndexedReplayBuffer) and model.replay_buffer.n_steps == 3
     model.learn(300)
     data = model.replay_buffer.sample(32)
     assert data.discounts is not None

@@ -101,3 +101,23 @@ def test_state_dict_of_other_architecture_fails_loudly():
     grown.append(_mlp(3, 2, [4]))
     with pytest.raises(RuntimeError, match="size mismatch"):
         FusedEnsemble(3, 2, [5]).load_state_dict(grown.state_dict())
+
+
+def test_fingerprint_tracks_content():
+    th.manual_seed(0)
+    members = [_mlp(3, 2, [4, 4]) for _ in range(3)]
+    a, b = FusedEnsemble(3, 2, [4, 4]), FusedEnsemble(3, 2, [4, 4])
+    assert a.fingerprint == b.fingerprint == ""
+    seen = set()
+    for member in members:
+        a.append(member)
+        b.append(member)
+        assert a.fingerprint == b.fingerprint and a.fingerprint not in seen
+        seen.add(a.fingerprint)
+    loaded = FusedEnsemble(3, 2, [4, 4])
+    loaded.load_state_dict(a.state_dict())
+    assert loaded.fingerprint == a.fingerprint
+    other = FusedEnsemble(3, 2, [4, 4])
+    for member in reversed(members):
+        other.append(member)
+    assert other.fingerprint != a.fingerprint

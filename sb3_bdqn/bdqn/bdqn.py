@@ -5,12 +5,15 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import LinearSchedule
+from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor
 from torch.nn import functional as F
+
+from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin, TargetCache
 
 from sb3_bdqn.bdqn.policies import (
     BoostedQNetwork,
@@ -66,6 +69,12 @@ class BDQN(OffPolicyAlgorithm):
         observation spaces yet.
     :param target_update_interval: the boosting interval ``C``: merge the residual into the target
         every ``target_update_interval`` environment steps (counted over all environments, as SB3's DQN does).
+    :param cache_targets: Keep ``Q^T(s, .)`` and ``Q^T(s', .)`` of every stored transition (thesis section 5.1):
+        a gradient step then evaluates only the residual, so its cost does not grow with the number of members.
+        The cached values are kept exact: computed when a transition is stored, and the new member's outputs are
+        added to all stored transitions at each merge. Needs a buffer whose samples carry their indices (the default
+        buffers, :class:`~sb3_bdqn.common.indexed_buffers.IndexedReplayBuffer` and its subclasses) and no observation
+        normalization by ``VecNormalize``. ``False`` evaluates ``Q^T`` on every batch, as the thesis does.
     :param double_q: Double BDQN (thesis section 4.2.5): the next action is chosen by ``Q~`` and evaluated by ``Q^T``,
         ``y = r + gamma * Q^T(s', argmax_a' Q~(s', a')) - Q^T(s, a)``
     :param exploration_schedule: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
@@ -115,6 +124,7 @@ class BDQN(OffPolicyAlgorithm):
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
         target_update_interval: int = 10000,
+        cache_targets: bool = True,
         double_q: bool = False,
         exploration_schedule: str = "linear",
         exploration_fraction: float = 0.1,
@@ -159,6 +169,7 @@ class BDQN(OffPolicyAlgorithm):
         )
 
         self.target_update_interval = target_update_interval
+        self.cache_targets = cache_targets
         self.double_q = double_q
         self.exploration_schedule = exploration_schedule
         self.exploration_initial_eps = exploration_initial_eps
@@ -217,12 +228,19 @@ class BDQN(OffPolicyAlgorithm):
             "a positive number, or None for no clipping",
         )
         check(isinstance(self.double_q, (bool, np.bool_)), "double_q", "a bool")
+        check(isinstance(self.cache_targets, (bool, np.bool_)), "cache_targets", "a bool")
         _check_spaces(self.observation_space, self.action_space)
 
     def _setup_model(self) -> None:
         self._validate_hyperparameters()
-        super()._setup_model()
+        with warnings.catch_warnings():
+            if self._select_default_buffer():
+                # n_steps goes to our default buffer: SB3's note about custom buffers ignoring n_steps does not apply
+                warnings.filterwarnings("ignore", message=r"`n_steps=.*` is ignored because a custom `replay_buffer_class`")
+            super()._setup_model()
         self._create_aliases()
+        if self.cache_targets:
+            self._setup_target_cache()
         if self.exploration_schedule == "linear":
             self.exploration_schedule_fn = LinearSchedule(
                 self.exploration_initial_eps,
@@ -236,6 +254,105 @@ class BDQN(OffPolicyAlgorithm):
                 "therefore the residual will be merged after each call to env.step() "
                 f"which corresponds to {self.n_envs} steps."
             )
+
+    def _select_default_buffer(self) -> bool:
+        """
+        Use the indexed buffers by default (their samples carry indices, needed for cached targets and n-step returns
+        with Dict observations). ``replay_buffer_class`` stays ``None``-equivalent: ``_default_replay_buffer`` records it.
+
+        :return: Whether the default buffer is used
+        """
+        if self.replay_buffer_class is None or getattr(self, "_default_replay_buffer", False):
+            is_dict = isinstance(self.observation_space, spaces.Dict)
+            self.replay_buffer_class = IndexedDictReplayBuffer if is_dict else IndexedReplayBuffer
+            self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "n_steps": self.n_steps, "gamma": self.gamma}
+            self._default_replay_buffer = True
+            return True
+        self._default_replay_buffer = False
+        return False
+
+    def _setup_target_cache(self) -> None:
+        if not isinstance(self.replay_buffer, IndexedSamplingMixin):
+            raise ValueError(
+                "BDQN: cache_targets=True needs a replay buffer whose samples carry their indices "
+                "(sb3_bdqn's IndexedReplayBuffer, IndexedDictReplayBuffer or PrioritizedReplayBuffer), "
+                f"got {type(self.replay_buffer).__name__}; pass cache_targets=False to use it"
+            )
+        if self._vec_normalize_env is not None and self._vec_normalize_env.norm_obs:
+            raise ValueError(
+                "BDQN: cache_targets=True cannot be used with VecNormalize(norm_obs=True): the normalization of stored "
+                "observations changes over time; pass cache_targets=False"
+            )
+        if self.replay_buffer.target_cache is None:
+            buffer = self.replay_buffer
+            buffer.target_cache = TargetCache(buffer.buffer_size, buffer.n_envs, int(self.action_space.n))  # type: ignore[attr-defined]
+        self._sync_target_cache()
+
+    @property
+    def target_cache(self) -> TargetCache | None:
+        """The cached target values of the replay buffer (``None`` without ``cache_targets``)."""
+        return getattr(self.replay_buffer, "target_cache", None) if self.cache_targets else None
+
+    def _stored_observation_chunks(self, next_obs: bool, chunk_size: int = 8192) -> Any:
+        """Yield ``(rows, tensor)`` over all stored (next) observations, flattened over ``[position, env]``."""
+        stored = self.replay_buffer.stored_observations(next_obs)  # type: ignore[union-attr]
+        flat: Any
+        if isinstance(stored, dict):
+            n_rows = next(iter(stored.values())).shape[0] * self.n_envs
+            flat = {key: value.reshape(n_rows, *value.shape[2:]) for key, value in stored.items()}
+        else:
+            n_rows = stored.shape[0] * self.n_envs
+            flat = stored.reshape(n_rows, *stored.shape[2:])
+        for start in range(0, n_rows, chunk_size):
+            rows = slice(start, min(start + chunk_size, n_rows))
+            chunk = {key: value[rows] for key, value in flat.items()} if isinstance(flat, dict) else flat[rows]
+            yield rows, obs_as_tensor(chunk, self.device)  # type: ignore[arg-type]
+
+    @th.no_grad()
+    def _apply_to_cache(self, network: Any, replace: bool) -> None:
+        """Set (``replace``) or add ``network``'s outputs for all stored transitions to the cache."""
+        cache = self.target_cache
+        assert cache is not None
+        for target, next_obs in ((cache.values, False), (cache.next_values, True)):
+            flat = target.reshape(-1, cache.n_actions)
+            for rows, obs in self._stored_observation_chunks(next_obs):
+                values = network(obs).cpu().numpy()
+                if replace:
+                    flat[rows] = values
+                else:
+                    flat[rows] += values
+
+    def _sync_target_cache(self) -> None:
+        """Recompute all cached values if they do not belong to the current ensemble (e.g. after loading)."""
+        cache = self.target_cache
+        if cache is not None and cache.version != self.q_net_target.ensemble.fingerprint:
+            self._apply_to_cache(self.q_net_target, replace=True)
+            cache.version = self.q_net_target.ensemble.fingerprint
+
+    def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any, **kwargs: Any) -> None:
+        super()._store_transition(replay_buffer, *args, **kwargs)
+        cache = self.target_cache
+        if cache is None:
+            return
+        position = (replay_buffer.pos - 1) % replay_buffer.buffer_size
+        if self.n_members == 0:
+            cache.values[position] = 0.0
+            cache.next_values[position] = 0.0
+            return
+        stored: Any = replay_buffer.observations
+        next_stored: Any = replay_buffer.next_observations
+        if isinstance(stored, dict):
+            obs = {key: np.concatenate([stored[key][position], next_stored[key][position]]) for key in stored}
+        else:
+            next_obs = (
+                stored[(position + 1) % replay_buffer.buffer_size]
+                if replay_buffer.optimize_memory_usage
+                else next_stored[position]
+            )
+            obs = np.concatenate([stored[position], next_obs])
+        with th.no_grad():
+            values = self.q_net_target(obs_as_tensor(obs, self.device)).cpu().numpy()  # type: ignore[arg-type]
+        cache.values[position], cache.next_values[position] = np.split(values, 2)
 
     def _create_aliases(self) -> None:
         self.q_net = self.policy.q_net
@@ -275,7 +392,14 @@ class BDQN(OffPolicyAlgorithm):
         if self._residual_updates == 0:
             return False
         start = time.perf_counter()
+        cache = self.target_cache
+        if cache is not None:
+            self._sync_target_cache()
+            # Q^T + Q^R for every stored transition: only the new member's outputs are computed
+            self._apply_to_cache(self.q_net.residual_forward, replace=False)
         self.policy.merge()
+        if cache is not None:
+            cache.version = self.q_net_target.ensemble.fingerprint
         self._residual_updates = 0
         self.logger.record("train/merge_time_ms", 1000 * (time.perf_counter() - start))
         self.logger.record("train/n_members", self.n_members)
@@ -288,6 +412,9 @@ class BDQN(OffPolicyAlgorithm):
         self._update_learning_rate(self.policy.optimizer)
 
         residual = self.policy.residual
+        cache = self.target_cache
+        if cache is not None:
+            self._sync_target_cache()
         losses = []
         bellman_residuals = []
         q_values = []
@@ -298,11 +425,27 @@ class BDQN(OffPolicyAlgorithm):
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
             features = self.q_net.extract_features(replay_data.observations, self.q_net.features_extractor)
-            next_features = self.q_net.extract_features(replay_data.next_observations, self.q_net.features_extractor)
+            if self.double_q:
+                # Q^R(s, .) and Q^R(s', .) in one pass; only the first half gets gradients
+                next_features = self.q_net.extract_features(replay_data.next_observations, self.q_net.features_extractor)
+                residual_values, next_residual_values = residual(th.cat([features, next_features])).split(batch_size)
+                next_residual_values = next_residual_values.detach()
+            else:
+                residual_values, next_residual_values = residual(features), None
             with th.no_grad():
-                target_q, bellman_residual = self._bellman_residual(replay_data, features, next_features, discounts)
+                if cache is not None:
+                    target_values, next_target_values = replay_data.target_q, replay_data.next_target_q
+                else:
+                    # Q^T(s, .) and Q^T(s', .) in one fused pass
+                    next_features = self.q_net.extract_features(replay_data.next_observations, self.q_net.features_extractor)
+                    target_values, next_target_values = self.q_net_target.ensemble(th.cat([features, next_features])).split(
+                        batch_size
+                    )
+                target_q, bellman_residual = self._bellman_residual(
+                    replay_data, target_values, next_target_values, next_residual_values, discounts
+                )
 
-            residual_q = residual(features).gather(1, replay_data.actions.long())
+            residual_q = residual_values.gather(1, replay_data.actions.long())
             loss = F.smooth_l1_loss(residual_q, bellman_residual)
 
             self.policy.optimizer.zero_grad(set_to_none=True)
@@ -327,33 +470,46 @@ class BDQN(OffPolicyAlgorithm):
     def _bellman_residual(
         self,
         replay_data: Any,
-        features: th.Tensor,
-        next_features: th.Tensor,
+        target_values: th.Tensor,
+        next_target_values: th.Tensor,
+        next_residual_values: th.Tensor | None,
         discounts: th.Tensor | float,
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         The regression target of the residual (Algorithm 2, line 9), with SB3's done / timeout semantics
         (``dones`` is 0 for a time-limit truncation, which therefore bootstraps).
 
-        :param replay_data: A batch from the replay buffer
-        :param features: Features of the observations ``[batch, features_dim]``
-        :param next_features: Features of the next observations ``[batch, features_dim]``
+        :param replay_data: A batch from the replay buffer (``actions``, ``rewards``, ``dones`` are used)
+        :param target_values: ``Q^T(s, .)`` ``[batch, n_actions]``
+        :param next_target_values: ``Q^T(s', .)`` ``[batch, n_actions]``
+        :param next_residual_values: ``Q^R(s', .)`` ``[batch, n_actions]``, needed with ``double_q``
         :param discounts: ``gamma`` or, for n-step returns, the per-sample discount ``[batch, 1]``
         :return: ``Q^T(s, a)`` and the Bellman residual ``y = r + discount * (1 - done) * V^T(s') - Q^T(s, a)``,
             both ``[batch, 1]``, where ``V^T(s') = max_a' Q^T(s', a')``, or ``Q^T(s', argmax_a' Q~(s', a'))``
             with ``double_q``
         """
-        # Q^T(s, .) and Q^T(s', .) in one fused pass
-        target_q, next_target_q = self.q_net_target.ensemble(th.cat([features, next_features])).split(features.shape[0])
         if self.double_q:
+            assert next_residual_values is not None, "double_q needs Q^R(s', .)"
             # Choose with Q~ = Q^T + Q^R, evaluate with Q^T
-            next_actions = (next_target_q + self.policy.residual(next_features)).argmax(dim=1, keepdim=True)
-            next_q = next_target_q.gather(1, next_actions)
+            next_actions = (next_target_values + next_residual_values).argmax(dim=1, keepdim=True)
+            next_q = next_target_values.gather(1, next_actions)
         else:
-            next_q = next_target_q.max(dim=1, keepdim=True)[0]
-        target_q = target_q.gather(1, replay_data.actions.long())
+            next_q = next_target_values.max(dim=1, keepdim=True)[0]
+        target_q = target_values.gather(1, replay_data.actions.long())
         bellman_residual = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q - target_q
         return target_q, bellman_residual
+
+    def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
+        """
+        Load a replay buffer from a pickle file; its cached target values are recomputed if they do not belong
+        to the current ensemble.
+
+        :param path: Path to the pickled replay buffer.
+        :param truncate_last_traj: See SB3's ``OffPolicyAlgorithm.load_replay_buffer``
+        """
+        super().load_replay_buffer(path, truncate_last_traj)
+        if self.cache_targets:
+            self._setup_target_cache()
 
     def predict(
         self,

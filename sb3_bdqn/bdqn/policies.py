@@ -12,6 +12,7 @@ The boosted Q-function is the additive model ``Q~ = Q^T + Q^R``:
 :meth:`BoostedQPolicy.merge` adds the residual to the ensemble and starts a new one.
 """
 
+import hashlib
 import itertools
 from typing import Any, ClassVar
 
@@ -33,6 +34,10 @@ RESIDUAL_INITS = ("default", "zero_output")
 
 def _frozen(tensor: th.Tensor) -> nn.Parameter:
     return nn.Parameter(tensor, requires_grad=False)
+
+
+def _recompute_fingerprint_hook(module: "FusedEnsemble", incompatible_keys: Any) -> None:
+    module._recompute_fingerprint()
 
 
 class FusedEnsemble(nn.Module):
@@ -70,6 +75,9 @@ class FusedEnsemble(nn.Module):
         self.net_arch = list(net_arch)
         self.activation = activation_fn()
         self._init_empty()
+        self._fingerprint = ""
+        # after the whole ensemble (children included) is loaded
+        self.register_load_state_dict_post_hook(_recompute_fingerprint_hook)
 
     def _init_empty(self) -> None:
         arch = self.net_arch
@@ -85,6 +93,27 @@ class FusedEnsemble(nn.Module):
     def n_members(self) -> int:
         """Number of merged members."""
         return self.output_bias.shape[0]
+
+    @property
+    def fingerprint(self) -> str:
+        """
+        A digest of the members' values, chained member by member (O(one member) per merge): equal for equal
+        ensembles in any process, so values computed from the ensemble (e.g. cached targets) can be checked against it.
+        """
+        return self._fingerprint
+
+    def _chain_fingerprint(self, previous: str, index: int) -> str:
+        digest = hashlib.blake2b(previous.encode(), digest_size=16)
+        for weight, bias in self.member_state(index):
+            digest.update(weight.detach().cpu().contiguous().numpy().tobytes())
+            digest.update(bias.detach().cpu().contiguous().numpy().tobytes())
+        return digest.hexdigest()
+
+    def _recompute_fingerprint(self) -> None:
+        fingerprint = ""
+        for index in range(self.n_members):
+            fingerprint = self._chain_fingerprint(fingerprint, index)
+        self._fingerprint = fingerprint
 
     def forward(self, features: th.Tensor) -> th.Tensor:
         """
@@ -142,6 +171,7 @@ class FusedEnsemble(nn.Module):
             self.hidden_biases[i] = _frozen(th.cat([self.hidden_biases[i], linear.bias.unsqueeze(0)]))
         self.output_weight = _frozen(th.cat([self.output_weight, last.weight.t()]))
         self.output_bias = _frozen(th.cat([self.output_bias, last.bias.unsqueeze(0)]))
+        self._fingerprint = self._chain_fingerprint(self._fingerprint, self.n_members - 1)
 
     def member_state(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
         """

@@ -1,0 +1,332 @@
+"""
+Replay buffers whose samples carry their storage indices, optional n-step returns and cached target values.
+
+SB3's buffers draw the environment index of each sample inside ``_get_samples``, so a caller cannot tell which
+stored transitions it got. These buffers draw ``(position, env)`` pairs first (in the same order and with the same
+NumPy calls as SB3's ``ReplayBuffer`` / ``NStepReplayBuffer``, so a seed gives the same batches) and gather every
+field, including per-transition extras, at those indices:
+
+- ``indices``: flat storage index ``position * n_envs + env`` of each sampled transition;
+- ``next_indices``: flat index of the transition whose ``next_observation`` is used (differs for n-step returns);
+- ``target_q`` / ``next_target_q``: cached ``Q^T(s, .)`` and ``Q^T(s', .)`` (see :class:`TargetCache`),
+  when the buffer holds one;
+- ``weights``: importance-sampling weights (prioritized replay; ``None`` here).
+"""
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+from stable_baselines3.common.vec_env import VecNormalize
+
+
+class IndexedReplayBufferSamples(NamedTuple):
+    """A batch of transitions with the storage indices and per-transition extras it was gathered from."""
+
+    observations: Any  # th.Tensor, or a dict of tensors for Dict observations
+    actions: th.Tensor
+    next_observations: Any
+    dones: th.Tensor
+    rewards: th.Tensor
+    discounts: th.Tensor | None = None
+    indices: np.ndarray | None = None
+    next_indices: np.ndarray | None = None
+    target_q: th.Tensor | None = None
+    next_target_q: th.Tensor | None = None
+    weights: th.Tensor | None = None
+
+
+class TargetCache:
+    """
+    Per-transition cache of the frozen target's outputs, ``Q^T(s, .)`` and ``Q^T(s', .)``, aligned with a replay
+    buffer's storage ``[position, env]``. Pickled with the buffer, so ``save_replay_buffer`` keeps it.
+
+    The algorithm keeps it exact: new transitions get the whole target's outputs when stored, and at every merge
+    the new member's outputs are added to all stored transitions. ``version`` names the state of the ensemble the
+    values belong to, so a cache that no longer matches (e.g. after loading other parameters) is detected.
+
+    :param buffer_size: Number of positions of the buffer (per environment)
+    :param n_envs: Number of parallel environments
+    :param n_actions: Number of actions
+    """
+
+    def __init__(self, buffer_size: int, n_envs: int, n_actions: int) -> None:
+        self.values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
+        self.next_values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
+        self.version: Any = None
+
+    @property
+    def n_actions(self) -> int:
+        return self.values.shape[-1]
+
+
+class IndexedSamplingMixin:
+    """
+    Sampling by explicit ``(position, env)`` pairs, with optional n-step returns, for SB3 replay buffers.
+    Subclasses provide ``_observations_at``.
+    """
+
+    # provided by SB3's ReplayBuffer
+    buffer_size: int
+    n_envs: int
+    pos: int
+    full: bool
+    optimize_memory_usage: bool
+    actions: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    timeouts: np.ndarray
+    device: th.device
+
+    n_steps: int
+    gamma: float
+    target_cache: TargetCache | None
+
+    def _init_indexing(self, n_steps: int, gamma: float) -> None:
+        if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+            raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
+        if n_steps > 1 and self.optimize_memory_usage:
+            raise ValueError("n_steps > 1 is not supported with optimize_memory_usage=True")
+        self.n_steps = int(n_steps)
+        self.gamma = float(gamma)
+        self.target_cache = None
+
+    def _observations_at(
+        self, positions: np.ndarray, env_indices: np.ndarray, next_obs: bool, env: VecNormalize | None
+    ) -> Any:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _sample_positions(self, batch_size: int) -> np.ndarray:
+        """Positions to sample, exactly as SB3's ``ReplayBuffer.sample`` draws them."""
+        if self.optimize_memory_usage:
+            # Do not sample the element with index `self.pos`: its next observation has been overwritten
+            if self.full:
+                return (np.random.randint(1, self.buffer_size, size=batch_size) + self.pos) % self.buffer_size
+            return np.random.randint(0, self.pos, size=batch_size)
+        upper_bound = self.buffer_size if self.full else self.pos
+        return np.random.randint(0, upper_bound, size=batch_size)
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> IndexedReplayBufferSamples:
+        """
+        Sample a batch uniformly.
+
+        :param batch_size: Number of transitions to sample
+        :param env: associated VecEnv to normalize the observations/rewards when sampling
+        :return: The batch with its indices
+        """
+        positions = self._sample_positions(batch_size)
+        env_indices = np.random.randint(0, high=self.n_envs, size=(batch_size,))
+        return self._get_samples_at(positions, env_indices, env)
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> IndexedReplayBufferSamples:  # type: ignore[override]
+        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
+        return self._get_samples_at(batch_inds, env_indices, env)
+
+    def _tensor(self, array: np.ndarray) -> th.Tensor:
+        # Only for arrays made fresh by fancy indexing: no second copy on the CPU
+        return th.as_tensor(array, device=self.device)
+
+    def _get_samples_at(
+        self,
+        positions: np.ndarray,
+        env_indices: np.ndarray,
+        env: VecNormalize | None = None,
+        weights: np.ndarray | None = None,
+    ) -> IndexedReplayBufferSamples:
+        """
+        Gather the transitions at ``(positions, env_indices)``.
+
+        :param positions: Buffer positions ``[batch]``
+        :param env_indices: Environment indices ``[batch]``
+        :param env: associated VecEnv to normalize the observations/rewards when sampling
+        :param weights: Importance-sampling weights to attach ``[batch]``
+        :return: The batch
+        """
+        discounts = None
+        if self.n_steps == 1:
+            last_positions = positions
+            rewards = self._normalize_reward(self.rewards[positions, env_indices].reshape(-1, 1), env)  # type: ignore[attr-defined]
+            # Only use dones that are not due to timeouts
+            dones = (self.dones[positions, env_indices] * (1 - self.timeouts[positions, env_indices])).reshape(-1, 1)
+        else:
+            last_positions, rewards, dones, discounts = self._n_step_returns(positions, env_indices, env)
+
+        indices = positions * self.n_envs + env_indices
+        next_indices = last_positions * self.n_envs + env_indices
+        target_q = next_target_q = None
+        if self.target_cache is not None:
+            target_q = self._tensor(self.target_cache.values[positions, env_indices])
+            next_target_q = self._tensor(self.target_cache.next_values[last_positions, env_indices])
+        return IndexedReplayBufferSamples(
+            observations=self._observations_at(positions, env_indices, False, env),
+            actions=self._tensor(self.actions[positions, env_indices]),
+            next_observations=self._observations_at(last_positions, env_indices, True, env),
+            dones=self._tensor(dones.astype(np.float32, copy=False)),
+            rewards=self._tensor(rewards.astype(np.float32, copy=False)),
+            discounts=None if discounts is None else self._tensor(discounts),
+            indices=indices,
+            next_indices=next_indices,
+            target_q=target_q,
+            next_target_q=next_target_q,
+            weights=None if weights is None else self._tensor(weights.astype(np.float32, copy=False).reshape(-1, 1)),
+        )
+
+    def _n_step_returns(
+        self, positions: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """
+        n-step returns with SB3's ``NStepReplayBuffer`` semantics: rewards are summed up to the first done or
+        truncation (inclusive), the bootstrap discount is ``gamma ** steps`` and a truncation bootstraps.
+
+        :return: last positions ``[batch]``, returns ``[batch, 1]``, dones ``[batch, 1]``, discounts ``[batch, 1]``
+        """
+        # self.pos - 1 would run into the oldest transition when the buffer is full: treat it as truncated
+        last_valid = self.pos - 1
+        original_timeouts = self.timeouts[last_valid].copy()
+        self.timeouts[last_valid] = np.logical_or(original_timeouts, np.logical_not(self.dones[last_valid]))
+        try:
+            steps = np.arange(self.n_steps).reshape(1, -1)  # [1, n_steps]
+            sequence = (positions[:, None] + steps) % self.buffer_size  # [batch, n_steps]
+            rewards_seq = self._normalize_reward(self.rewards[sequence, env_indices[:, None]], env)  # type: ignore[attr-defined]
+            dones_seq = self.dones[sequence, env_indices[:, None]]
+            truncated_seq = self.timeouts[sequence, env_indices[:, None]]
+            done_or_truncated = np.logical_or(dones_seq, truncated_seq)
+            end = np.where(done_or_truncated.any(axis=1), done_or_truncated.argmax(axis=1), self.n_steps - 1)  # [batch]
+            mask = steps <= end[:, None]  # [batch, n_steps]
+            discounts = (self.gamma ** mask.sum(axis=1, keepdims=True)).astype(np.float32)  # [batch, 1]
+            returns = (rewards_seq * (self.gamma ** steps) * mask).sum(axis=1, keepdims=True)  # [batch, 1]
+            last_positions = (positions + end) % self.buffer_size
+            next_dones = self.dones[last_positions, env_indices][:, None]
+            next_timeouts = self.timeouts[last_positions, env_indices][:, None]
+            dones = next_dones * (1.0 - next_timeouts)
+        finally:
+            self.timeouts[last_valid] = original_timeouts
+        return last_positions, returns.astype(np.float32), dones, discounts
+
+
+class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):
+    """
+    SB3's ``ReplayBuffer`` whose samples carry their storage indices (and cached target values when the buffer
+    holds a :class:`TargetCache`), with optional n-step returns (SB3's ``NStepReplayBuffer`` semantics).
+    BDQN's default buffer.
+
+    :param buffer_size: Max number of element in the buffer
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param device: PyTorch device
+    :param n_envs: Number of parallel environments
+    :param optimize_memory_usage: Enable a memory efficient variant (not with ``n_steps > 1``)
+    :param handle_timeout_termination: Handle timeout termination (due to timelimit)
+        separately and treat the task as infinite horizon task.
+    :param n_steps: Number of steps to accumulate rewards for n-step returns (1: one-step transitions)
+    :param gamma: Discount factor of the n-step returns
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_steps: int = 1,
+        gamma: float = 0.99,
+    ) -> None:
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        self._init_indexing(n_steps, gamma)
+
+    def _observations_at(
+        self, positions: np.ndarray, env_indices: np.ndarray, next_obs: bool, env: VecNormalize | None
+    ) -> th.Tensor:
+        if not next_obs:
+            obs = self.observations[positions, env_indices]
+        elif self.optimize_memory_usage:
+            obs = self.observations[(positions + 1) % self.buffer_size, env_indices]
+        else:
+            obs = self.next_observations[positions, env_indices]
+        return self._tensor(self._normalize_obs(obs, env))  # type: ignore[arg-type]
+
+    def stored_observations(self, next_obs: bool) -> np.ndarray:
+        """
+        All stored (next) observations, ``[size, n_envs, *obs_shape]``, in storage order.
+
+        :param next_obs: Next observations instead of observations
+        """
+        size = self.buffer_size if self.full else self.pos
+        if not next_obs:
+            return self.observations[:size]
+        if self.optimize_memory_usage:
+            return np.roll(self.observations, -1, axis=0)[:size]
+        return self.next_observations[:size]
+
+
+class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):
+    """
+    SB3's ``DictReplayBuffer`` whose samples carry their storage indices and cached target values,
+    with optional n-step returns. See :class:`IndexedReplayBuffer`.
+
+    :param buffer_size: Max number of element in the buffer
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param device: PyTorch device
+    :param n_envs: Number of parallel environments
+    :param optimize_memory_usage: Not supported for Dict observations
+    :param handle_timeout_termination: Handle timeout termination (due to timelimit)
+        separately and treat the task as infinite horizon task.
+    :param n_steps: Number of steps to accumulate rewards for n-step returns
+    :param gamma: Discount factor of the n-step returns
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Dict,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_steps: int = 1,
+        gamma: float = 0.99,
+    ) -> None:
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        self._init_indexing(n_steps, gamma)
+
+    def _observations_at(
+        self, positions: np.ndarray, env_indices: np.ndarray, next_obs: bool, env: VecNormalize | None
+    ) -> dict[str, th.Tensor]:
+        store = self.next_observations if next_obs else self.observations
+        obs = self._normalize_obs({key: value[positions, env_indices] for key, value in store.items()}, env)  # type: ignore[attr-defined]
+        return {key: self._tensor(value) for key, value in obs.items()}
+
+    def stored_observations(self, next_obs: bool) -> dict[str, np.ndarray]:
+        """
+        All stored (next) observations, each ``[size, n_envs, *shape]``, in storage order.
+
+        :param next_obs: Next observations instead of observations
+        """
+        size = self.buffer_size if self.full else self.pos
+        store = self.next_observations if next_obs else self.observations
+        return {key: value[:size] for key, value in store.items()}

@@ -1,0 +1,124 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_bdqn import BDQN
+
+KWARGS = dict(
+    learning_starts=50,
+    batch_size=16,
+    buffer_size=600,
+    train_freq=1,
+    target_update_interval=100,
+    seed=0,
+    policy_kwargs=dict(net_arch=[16, 8]),
+)
+
+
+def _expected_cache(model: BDQN) -> tuple[np.ndarray, np.ndarray]:
+    buffer = model.replay_buffer
+    with th.no_grad():
+        values = [
+            model.q_net_target(th.as_tensor(buffer.stored_observations(next_obs).reshape(-1, 4))).numpy()
+            for next_obs in (False, True)
+        ]
+    return values[0], values[1]
+
+
+def _cached(model: BDQN) -> tuple[np.ndarray, np.ndarray]:
+    size = model.replay_buffer.size()
+    cache = model.target_cache
+    return cache.values[:size].reshape(-1, 2), cache.next_values[:size].reshape(-1, 2)
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+@pytest.mark.parametrize("n_steps", [1, 3])
+def test_cache_matches_target_after_many_merges(n_envs, n_steps):
+    # buffer of 600 wraps around during 2,000 steps: transitions from before and after merges are overwritten
+    env = make_vec_env("CartPole-v1", n_envs=n_envs, seed=0)
+    model = BDQN("MlpPolicy", env, n_steps=n_steps, **KWARGS)
+    model.learn(2000)
+    assert model.n_members == 20
+    assert model.replay_buffer.full
+    for cached, expected in zip(_cached(model), _expected_cache(model), strict=True):
+        np.testing.assert_allclose(cached, expected, rtol=1e-5, atol=1e-5)
+    assert model.target_cache.version == model.q_net_target.ensemble.fingerprint
+
+
+def test_samples_carry_cached_targets():
+    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+    model.learn(500)
+    data = model.replay_buffer.sample(32)
+    with th.no_grad():
+        th.testing.assert_close(data.target_q, model.q_net_target(data.observations), rtol=1e-5, atol=1e-5)
+        th.testing.assert_close(data.next_target_q, model.q_net_target(data.next_observations), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("double_q", [False, True])
+def test_same_trajectory_with_and_without_cache(double_q):
+    params = []
+    for cache_targets in (True, False):
+        model = BDQN("MlpPolicy", "CartPole-v1", cache_targets=cache_targets, double_q=double_q, **KWARGS)
+        model.learn(600)
+        params.append(th.nn.utils.parameters_to_vector(model.policy.parameters()).detach())
+        assert model.n_members == 6
+    th.testing.assert_close(params[0], params[1], rtol=1e-4, atol=1e-5)
+
+
+def test_cache_survives_save_and_load_of_the_buffer(tmp_path):
+    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+    model.learn(450)
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    loaded = BDQN.load(tmp_path / "model.zip", env=model.get_env())
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert np.array_equal(loaded.target_cache.values, model.target_cache.values)
+    assert loaded.target_cache.version == loaded.q_net_target.ensemble.fingerprint
+    loaded.learn(300, reset_num_timesteps=False)
+    for cached, expected in zip(_cached(loaded), _expected_cache(loaded), strict=True):
+        np.testing.assert_allclose(cached, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_stale_cache_is_recomputed(tmp_path):
+    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+    model.learn(350)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    model.learn(300, reset_num_timesteps=False)
+    # the buffer's cache belongs to the ensemble of 3 members, the model now has 6
+    model.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert model.target_cache.version == model.q_net_target.ensemble.fingerprint
+    for cached, expected in zip(_cached(model), _expected_cache(model), strict=True):
+        np.testing.assert_allclose(cached, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_dict_observations_are_cached():
+    env = gym.make("CartPole-v1")
+    space = spaces.Dict(
+        {"a": spaces.Box(-np.inf, np.inf, (2,), np.float32), "b": spaces.Box(-np.inf, np.inf, (2,), np.float32)}
+    )
+    env = gym.wrappers.TransformObservation(env, lambda obs: {"a": obs[:2], "b": obs[2:]}, space)
+    model = BDQN("MultiInputPolicy", env, **KWARGS)
+    model.learn(400)
+    data = model.replay_buffer.sample(16)
+    with th.no_grad():
+        th.testing.assert_close(data.target_q, model.q_net_target(data.observations), rtol=1e-5, atol=1e-5)
+
+
+def test_cache_refuses_buffers_without_indices():
+    with pytest.raises(ValueError, match="cache_targets"):
+        BDQN("MlpPolicy", "CartPole-v1", replay_buffer_class=ReplayBuffer, buffer_size=100)
+    model = BDQN("MlpPolicy", "CartPole-v1", replay_buffer_class=ReplayBuffer, buffer_size=100, cache_targets=False)
+    model.learn(200)
+
+
+def test_cache_refuses_observation_normalization():
+    env = VecNormalize(make_vec_env("CartPole-v1"), norm_obs=True, norm_reward=False)
+    with pytest.raises(ValueError, match="cache_targets"):
+        BDQN("MlpPolicy", env, buffer_size=100)
+    env = VecNormalize(make_vec_env("CartPole-v1"), norm_obs=False, norm_reward=True)
+    BDQN("MlpPolicy", env, buffer_size=100).learn(100)
