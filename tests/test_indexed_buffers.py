@@ -12,7 +12,7 @@ ACTION_SPACE = spaces.Discrete(4)
 
 def _fill(buffers, n_envs: int, n_add: int, seed: int = 0, dict_obs: bool = False) -> None:
     rng = np.random.default_rng(seed)
-    for t in range(n_add):
+    for _ in range(n_add):
         obs = rng.normal(size=(n_envs, 3)).astype(np.float32)
         next_obs = rng.normal(size=(n_envs, 3)).astype(np.float32)
         if dict_obs:
