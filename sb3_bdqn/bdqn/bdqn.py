@@ -29,6 +29,33 @@ SelfBDQN = TypeVar("SelfBDQN", bound="BDQN")
 EXPLORATION_SCHEDULES = ("linear", "exponential")
 
 
+def clip_grad_norm(parameters: Any, max_norm: float) -> th.Tensor:
+    """
+    Scale gradients so that their joint norm is at most ``max_norm``: the result of ``th.nn.utils.clip_grad_norm_``,
+    at a fraction of its cost for small networks (one concatenated norm; on the CPU, no multiplication when the
+    norm is within bounds).
+
+    :param parameters: Parameters whose ``.grad`` to clip
+    :param max_norm: Maximum norm
+    :return: The total norm before clipping
+    """
+    grads = [param.grad for param in parameters if param.grad is not None]
+    if not grads:
+        return th.tensor(0.0)
+    total_norm = th.linalg.vector_norm(th.cat([grad.reshape(-1) for grad in grads]))
+    if total_norm.device.type == "cpu":
+        if total_norm > max_norm:
+            scale = max_norm / (float(total_norm) + 1e-6)
+            for grad in grads:
+                grad.mul_(scale)
+    else:
+        # no host synchronisation on accelerators
+        scale_tensor = th.clamp(max_norm / (total_norm + 1e-6), max=1.0)
+        for grad in grads:
+            grad.mul_(scale_tensor)
+    return total_norm
+
+
 class BDQN(OffPolicyAlgorithm):
     """
     Boosted Deep Q-Network (BDQN)
@@ -415,9 +442,9 @@ class BDQN(OffPolicyAlgorithm):
         cache = self.target_cache
         if cache is not None:
             self._sync_target_cache()
-        losses = []
-        bellman_residuals = []
-        q_values = []
+        residual_params = list(residual.parameters())
+        # [loss, mean |bellman residual|, mean Q~(s, a)] of each gradient step, read out once at the end
+        stats = []
         for _ in range(gradient_steps):
             # Sample replay buffer
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -448,23 +475,24 @@ class BDQN(OffPolicyAlgorithm):
             residual_q = residual_values.gather(1, replay_data.actions.long())
             loss = F.smooth_l1_loss(residual_q, bellman_residual)
 
-            self.policy.optimizer.zero_grad(set_to_none=True)
+            for param in residual_params:  # zero_grad(set_to_none=True) without the optimizer's hooks
+                param.grad = None
             loss.backward()
             if self.max_grad_norm is not None:
-                th.nn.utils.clip_grad_norm_(residual.parameters(), self.max_grad_norm)
+                clip_grad_norm(residual_params, self.max_grad_norm)
             self.policy.optimizer.step()
 
-            losses.append(loss.detach())
-            bellman_residuals.append(bellman_residual.abs().mean())
-            q_values.append((target_q + residual_q.detach()).mean())
+            with th.no_grad():
+                stats.append(th.stack([loss, bellman_residual.abs().mean(), (target_q + residual_q).mean()]))
 
         self._n_updates += gradient_steps
         self._residual_updates += gradient_steps
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", th.stack(losses).mean().item())
-        self.logger.record("train/bellman_residual", th.stack(bellman_residuals).mean().item())
-        self.logger.record("train/q_value", th.stack(q_values).mean().item())
+        loss_mean, bellman_residual_mean, q_value_mean = th.stack(stats).mean(dim=0).tolist()
+        self.logger.record("train/loss", loss_mean)
+        self.logger.record("train/bellman_residual", bellman_residual_mean)
+        self.logger.record("train/q_value", q_value_mean)
         self.logger.record("train/n_members", self.n_members)
 
     def _bellman_residual(

@@ -368,10 +368,12 @@ class BoostedQNetwork(BasePolicy):
         self.reset_residual()
 
     def set_training_mode(self, mode: bool) -> None:
-        # Only the residual trains; the merged members stay in evaluation mode
-        self.residual.train(mode)
-        self.features_extractor.train(mode)
-        self.training = mode
+        # Only the residual (and the features extractor) switch; the merged members stay in evaluation mode.
+        # Called twice per environment step by SB3 (acting, training): set the flags without Module.train's recursion.
+        if not hasattr(self, "_mode_modules"):
+            self._mode_modules = [self, *self.residual.modules(), *self.features_extractor.modules()]
+        for module in self._mode_modules:
+            object.__setattr__(module, "training", mode)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -470,10 +472,14 @@ class BoostedQPolicy(BasePolicy):
                 "A fused CnnPolicy is not available yet."
             )
         self.q_net = BoostedQNetwork(**net_args).to(self.device)
+        optimizer_kwargs = dict(self.optimizer_kwargs)
+        if self.optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(optimizer_kwargs):
+            # The fused implementation: the same update, about 3x cheaper for a small residual
+            optimizer_kwargs["fused"] = True
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.q_net.residual.parameters(),
             lr=lr_schedule(1),
-            **self.optimizer_kwargs,
+            **optimizer_kwargs,
         )
 
     @property
@@ -509,7 +515,7 @@ class BoostedQPolicy(BasePolicy):
 
     def set_training_mode(self, mode: bool) -> None:
         self.q_net.set_training_mode(mode)
-        self.training = mode
+        object.__setattr__(self, "training", mode)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

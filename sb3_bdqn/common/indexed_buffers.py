@@ -198,7 +198,7 @@ class IndexedSamplingMixin:
             end = np.where(done_or_truncated.any(axis=1), done_or_truncated.argmax(axis=1), self.n_steps - 1)  # [batch]
             mask = steps <= end[:, None]  # [batch, n_steps]
             discounts = (self.gamma ** mask.sum(axis=1, keepdims=True)).astype(np.float32)  # [batch, 1]
-            returns = (rewards_seq * (self.gamma ** steps) * mask).sum(axis=1, keepdims=True)  # [batch, 1]
+            returns = (rewards_seq * (self.gamma**steps) * mask).sum(axis=1, keepdims=True)  # [batch, 1]
             last_positions = (positions + end) % self.buffer_size
             next_dones = self.dones[last_positions, env_indices][:, None]
             next_timeouts = self.timeouts[last_positions, env_indices][:, None]
