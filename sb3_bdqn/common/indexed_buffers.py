@@ -64,8 +64,8 @@ class TargetCache:
 
 class IndexedSamplingMixin:
     """
-    Sampling by explicit ``(position, env)`` pairs, with optional n-step returns, for SB3 replay buffers.
-    Subclasses provide ``_observations_at``.
+    Sampling by flat storage indices ``position * n_envs + env``, with optional n-step returns, for SB3 replay
+    buffers. Subclasses provide ``_observations_at``; prioritized replay overrides ``sample`` only.
     """
 
     # provided by SB3's ReplayBuffer
@@ -74,6 +74,7 @@ class IndexedSamplingMixin:
     pos: int
     full: bool
     optimize_memory_usage: bool
+    handle_timeout_termination: bool
     actions: np.ndarray
     rewards: np.ndarray
     dones: np.ndarray
@@ -83,22 +84,54 @@ class IndexedSamplingMixin:
     n_steps: int
     gamma: float
     target_cache: TargetCache | None
+    _row_views: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]]
 
     def _init_indexing(self, n_steps: int, gamma: float) -> None:
-        if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
             raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
+        if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.number)) or not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
         if n_steps > 1 and self.optimize_memory_usage:
             raise ValueError("n_steps > 1 is not supported with optimize_memory_usage=True")
         self.n_steps = int(n_steps)
         self.gamma = float(gamma)
         self.target_cache = None
+        # Raw-row views of the storage arrays for _gather_rows, by id(array): (array, rows view, row shape)
+        self._row_views = {}
 
-    def _observations_at(
-        self, positions: np.ndarray, env_indices: np.ndarray, next_obs: bool, env: VecNormalize | None
-    ) -> Any:  # pragma: no cover - abstract
+    def __getstate__(self) -> dict[str, Any]:
+        # Views are not pickled (a pickled view is a copy of the data)
+        state = self.__dict__.copy()
+        state["_row_views"] = {}
+        return state
+
+    def _observations_at(self, indices: np.ndarray, next_obs: bool, env: VecNormalize | None) -> Any:  # pragma: no cover
         raise NotImplementedError
+
+    def _gather_rows(self, array: np.ndarray, indices: np.ndarray) -> np.ndarray:
+        """
+        ``array.reshape(buffer_size * n_envs, ...)[indices]`` as a 1-D gather of raw rows (faster than NumPy's
+        multi-dimensional fancy indexing).
+
+        :param array: A storage array of shape ``[buffer_size, n_envs, *shape]``
+        :param indices: Flat indices ``[batch]``
+        :return: ``[batch, *shape]``, a new array
+        """
+        cached = self._row_views.get(id(array))
+        if cached is None or cached[0] is not array:
+            shape = array.shape[2:]
+            row_bytes = array.itemsize * int(np.prod(shape, dtype=np.int64))
+            if row_bytes == 0 or not array.flags.c_contiguous:
+                return array.reshape(-1, *shape)[indices]
+            cached = self._row_views[id(array)] = (array, array.reshape(-1).view(np.dtype((np.void, row_bytes))), shape)
+        _, rows, shape = cached
+        return rows[indices].view(array.dtype).reshape(len(indices), *shape)
+
+    def _tensor(self, array: np.ndarray) -> th.Tensor:
+        # Only for arrays made fresh by a gather: no second copy on the CPU
+        if self.device.type == "cpu":
+            return th.from_numpy(np.ascontiguousarray(array))
+        return th.as_tensor(array, device=self.device)
 
     def _sample_positions(self, batch_size: int) -> np.ndarray:
         """Positions to sample, exactly as SB3's ``ReplayBuffer.sample`` draws them."""
@@ -112,7 +145,7 @@ class IndexedSamplingMixin:
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> IndexedReplayBufferSamples:
         """
-        Sample a batch uniformly.
+        Sample a batch uniformly (the same draws as SB3's ``ReplayBuffer.sample``).
 
         :param batch_size: Number of transitions to sample
         :param env: associated VecEnv to normalize the observations/rewards when sampling
@@ -120,51 +153,44 @@ class IndexedSamplingMixin:
         """
         positions = self._sample_positions(batch_size)
         env_indices = np.random.randint(0, high=self.n_envs, size=(batch_size,))
-        return self._get_samples_at(positions, env_indices, env)
+        return self._get_samples_at(positions * self.n_envs + env_indices, env)
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> IndexedReplayBufferSamples:  # type: ignore[override]
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
-        return self._get_samples_at(batch_inds, env_indices, env)
-
-    def _tensor(self, array: np.ndarray) -> th.Tensor:
-        # Only for arrays made fresh by fancy indexing: no second copy on the CPU
-        return th.as_tensor(array, device=self.device)
+        return self._get_samples_at(batch_inds * self.n_envs + env_indices, env)
 
     def _get_samples_at(
         self,
-        positions: np.ndarray,
-        env_indices: np.ndarray,
+        indices: np.ndarray,
         env: VecNormalize | None = None,
         weights: np.ndarray | None = None,
     ) -> IndexedReplayBufferSamples:
         """
-        Gather the transitions at ``(positions, env_indices)``.
+        Gather the transitions at flat storage indices.
 
-        :param positions: Buffer positions ``[batch]``
-        :param env_indices: Environment indices ``[batch]``
+        :param indices: Flat indices ``position * n_envs + env`` ``[batch]``
         :param env: associated VecEnv to normalize the observations/rewards when sampling
-        :param weights: Importance-sampling weights to attach ``[batch]``
+        :param weights: Importance-sampling weights to attach ``[batch]`` or ``[batch, 1]``
         :return: The batch
         """
         discounts = None
         if self.n_steps == 1:
-            last_positions = positions
-            rewards = self._normalize_reward(self.rewards[positions, env_indices].reshape(-1, 1), env)  # type: ignore[attr-defined]
+            next_indices = indices
+            rewards = self._normalize_reward(self.rewards.reshape(-1)[indices].reshape(-1, 1), env)  # type: ignore[attr-defined]
             # Only use dones that are not due to timeouts
-            dones = (self.dones[positions, env_indices] * (1 - self.timeouts[positions, env_indices])).reshape(-1, 1)
+            dones = self.dones.reshape(-1)[indices] * (1 - self.timeouts.reshape(-1)[indices])
+            dones = dones.reshape(-1, 1)  # [batch, 1]
         else:
-            last_positions, rewards, dones, discounts = self._n_step_returns(positions, env_indices, env)
+            next_indices, rewards, dones, discounts = self._n_step_returns(indices, env)
 
-        indices = positions * self.n_envs + env_indices
-        next_indices = last_positions * self.n_envs + env_indices
         target_q = next_target_q = None
         if self.target_cache is not None:
-            target_q = self._tensor(self.target_cache.values[positions, env_indices])
-            next_target_q = self._tensor(self.target_cache.next_values[last_positions, env_indices])
+            target_q = self._tensor(self._gather_rows(self.target_cache.values, indices))
+            next_target_q = self._tensor(self._gather_rows(self.target_cache.next_values, next_indices))
         return IndexedReplayBufferSamples(
-            observations=self._observations_at(positions, env_indices, False, env),
-            actions=self._tensor(self.actions[positions, env_indices]),
-            next_observations=self._observations_at(last_positions, env_indices, True, env),
+            observations=self._observations_at(indices, False, env),
+            actions=self._tensor(self._gather_rows(self.actions, indices)),
+            next_observations=self._observations_at(next_indices, True, env),
             dones=self._tensor(dones.astype(np.float32, copy=False)),
             rewards=self._tensor(rewards.astype(np.float32, copy=False)),
             discounts=None if discounts is None else self._tensor(discounts),
@@ -176,36 +202,37 @@ class IndexedSamplingMixin:
         )
 
     def _n_step_returns(
-        self, positions: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None
+        self, indices: np.ndarray, env: VecNormalize | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """
         n-step returns with SB3's ``NStepReplayBuffer`` semantics: rewards are summed up to the first done or
         truncation (inclusive), the bootstrap discount is ``gamma ** steps`` and a truncation bootstraps.
 
-        :return: last positions ``[batch]``, returns ``[batch, 1]``, dones ``[batch, 1]``, discounts ``[batch, 1]``
+        :param indices: Flat indices of the first transitions ``[batch]``
+        :param env: associated VecEnv to normalize the rewards
+        :return: flat indices of the last transitions ``[batch]``, returns ``[batch, 1]``, dones ``[batch, 1]``,
+            discounts ``[batch, 1]``
         """
-        # self.pos - 1 would run into the oldest transition when the buffer is full: treat it as truncated
-        last_valid = self.pos - 1
-        original_timeouts = self.timeouts[last_valid].copy()
-        self.timeouts[last_valid] = np.logical_or(original_timeouts, np.logical_not(self.dones[last_valid]))
-        try:
-            steps = np.arange(self.n_steps).reshape(1, -1)  # [1, n_steps]
-            sequence = (positions[:, None] + steps) % self.buffer_size  # [batch, n_steps]
-            rewards_seq = self._normalize_reward(self.rewards[sequence, env_indices[:, None]], env)  # type: ignore[attr-defined]
-            dones_seq = self.dones[sequence, env_indices[:, None]]
-            truncated_seq = self.timeouts[sequence, env_indices[:, None]]
-            done_or_truncated = np.logical_or(dones_seq, truncated_seq)
-            end = np.where(done_or_truncated.any(axis=1), done_or_truncated.argmax(axis=1), self.n_steps - 1)  # [batch]
-            mask = steps <= end[:, None]  # [batch, n_steps]
-            discounts = (self.gamma ** mask.sum(axis=1, keepdims=True)).astype(np.float32)  # [batch, 1]
-            returns = (rewards_seq * (self.gamma**steps) * mask).sum(axis=1, keepdims=True)  # [batch, 1]
-            last_positions = (positions + end) % self.buffer_size
-            next_dones = self.dones[last_positions, env_indices][:, None]
-            next_timeouts = self.timeouts[last_positions, env_indices][:, None]
-            dones = next_dones * (1.0 - next_timeouts)
-        finally:
-            self.timeouts[last_valid] = original_timeouts
-        return last_positions, returns.astype(np.float32), dones, discounts
+        positions, env_indices = np.divmod(indices, self.n_envs)  # [batch] each
+        steps = np.arange(self.n_steps).reshape(1, -1)  # [1, n_steps]
+        sequence = (positions[:, None] + steps) % self.buffer_size  # [batch, n_steps]
+        flat = sequence * self.n_envs + env_indices[:, None]  # [batch, n_steps]
+        rewards_seq = self._normalize_reward(self.rewards.reshape(-1)[flat], env)  # type: ignore[attr-defined]
+        dones_seq = self.dones.reshape(-1)[flat]
+        truncated_seq = self.timeouts.reshape(-1)[flat]
+        # The last written step runs into the oldest transition once the buffer is full: treat it as truncated
+        last_written = (self.pos - 1) % self.buffer_size
+        truncated_seq = np.logical_or(truncated_seq, (sequence == last_written) & np.logical_not(dones_seq))
+        done_or_truncated = np.logical_or(dones_seq, truncated_seq)
+        end = np.where(done_or_truncated.any(axis=1), done_or_truncated.argmax(axis=1), self.n_steps - 1)  # [batch]
+        mask = steps <= end[:, None]  # [batch, n_steps]
+        discounts = (self.gamma ** mask.sum(axis=1, keepdims=True)).astype(np.float32)  # [batch, 1]
+        step_discounts = self.gamma ** np.arange(self.n_steps, dtype=np.float32).reshape(1, -1)  # [1, n_steps]
+        returns = (rewards_seq * step_discounts * mask).sum(axis=1, keepdims=True)  # [batch, 1]
+        last = ((positions + end) % self.buffer_size) * self.n_envs + env_indices  # [batch]
+        next_dones = self.dones.reshape(-1)[last][:, None]
+        next_timeouts = self.timeouts.reshape(-1)[last][:, None]
+        return last, returns.astype(np.float32), next_dones * (1.0 - next_timeouts), discounts
 
 
 class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):
@@ -249,15 +276,14 @@ class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):
         )
         self._init_indexing(n_steps, gamma)
 
-    def _observations_at(
-        self, positions: np.ndarray, env_indices: np.ndarray, next_obs: bool, env: VecNormalize | None
-    ) -> th.Tensor:
+    def _observations_at(self, indices: np.ndarray, next_obs: bool, env: VecNormalize | None) -> th.Tensor:
         if not next_obs:
-            obs = self.observations[positions, env_indices]
+            obs = self._gather_rows(self.observations, indices)
         elif self.optimize_memory_usage:
+            positions, env_indices = np.divmod(indices, self.n_envs)
             obs = self.observations[(positions + 1) % self.buffer_size, env_indices]
         else:
-            obs = self.next_observations[positions, env_indices]
+            obs = self._gather_rows(self.next_observations, indices)
         return self._tensor(self._normalize_obs(obs, env))  # type: ignore[arg-type]
 
     def stored_observations(self, next_obs: bool) -> np.ndarray:
@@ -314,11 +340,9 @@ class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):
         )
         self._init_indexing(n_steps, gamma)
 
-    def _observations_at(
-        self, positions: np.ndarray, env_indices: np.ndarray, next_obs: bool, env: VecNormalize | None
-    ) -> dict[str, th.Tensor]:
+    def _observations_at(self, indices: np.ndarray, next_obs: bool, env: VecNormalize | None) -> dict[str, th.Tensor]:
         store = self.next_observations if next_obs else self.observations
-        obs = self._normalize_obs({key: value[positions, env_indices] for key, value in store.items()}, env)  # type: ignore[attr-defined]
+        obs = self._normalize_obs({key: self._gather_rows(value, indices) for key, value in store.items()}, env)  # type: ignore[attr-defined]
         return {key: self._tensor(value) for key, value in obs.items()}
 
     def stored_observations(self, next_obs: bool) -> dict[str, np.ndarray]:
