@@ -1,0 +1,349 @@
+"""Prioritized experience replay for Stable-Baselines3 off-policy algorithms."""
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_bdqn.common.sum_tree import SumTree
+
+
+class PrioritizedReplayBufferSamples(NamedTuple):
+    """
+    SB3's ``ReplayBufferSamples`` fields (same order, so positional unpacking of the first six still works),
+    plus the ``indices`` to pass back to
+    :meth:`PrioritizedReplayBuffer.update_priorities` and the importance-sampling ``weights``.
+    """
+
+    observations: th.Tensor  # [batch, *obs_shape]
+    actions: th.Tensor  # [batch, action_dim]
+    next_observations: th.Tensor  # [batch, *obs_shape]
+    dones: th.Tensor  # [batch, 1]
+    rewards: th.Tensor  # [batch, 1]
+    # gamma ** k for the k steps of an n-step return ([batch, 1]), None for 1-step samples (the algorithm uses gamma)
+    discounts: th.Tensor | None
+    indices: np.ndarray  # [batch], int64, flat (position, env) index ``pos * n_envs + env``
+    weights: th.Tensor  # [batch, 1], float32, max weight over the buffer = 1
+
+
+def _check_unit_interval(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not 0.0 <= value <= 1.0:
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+    return float(value)
+
+
+class PrioritizedReplayBuffer(ReplayBuffer):
+    """
+    Prioritized Experience Replay (proportional variant), a drop-in ``replay_buffer_class`` for SB3 off-policy
+    algorithms, with optional n-step returns.
+
+    Paper: https://arxiv.org/abs/1511.05952
+
+    A transition with TD error ``delta`` gets priority ``p = (|delta| + eps) ** alpha`` and is sampled with
+    probability ``P_i = p_i / sum_k p_k``; new transitions get the maximum priority seen so far (1 at first).
+    Each batch is drawn stratified: ``[0, sum_k p_k)`` is cut into ``batch_size`` equal segments, one sample in each.
+    Samples carry importance-sampling weights ``w_i = (N * P_i) ** -beta / max_k (N * P_k) ** -beta``
+    (``N`` = number of stored transitions) and their ``indices``; after computing the new TD errors, call
+    :meth:`update_priorities`. ``beta`` is annealed to ``final_beta`` by :meth:`update_beta`.
+
+    With ``n_envs > 1`` every (position, env) pair is its own transition with its own priority, at flat index
+    ``pos * n_envs + env``. Timeouts are handled as in SB3 (``handle_timeout_termination``). With ``n_steps > 1``
+    samples hold n-step returns exactly as SB3's ``NStepReplayBuffer`` computes them (the priority belongs to the
+    first transition), and ``discounts`` holds ``gamma ** k`` for the ``k`` rewards summed.
+
+    Usage::
+
+        model = DQN("MlpPolicy", env, replay_buffer_class=PrioritizedReplayBuffer,
+                    replay_buffer_kwargs=dict(alpha=0.6, beta=0.4, n_steps=3, gamma=0.99))
+
+    :param buffer_size: Max number of element in the buffer
+    :param observation_space: Observation space (``spaces.Dict`` is not supported)
+    :param action_space: Action space
+    :param device: PyTorch device
+    :param n_envs: Number of parallel environments
+    :param optimize_memory_usage: Not supported (must be ``False``): the memory-efficient layout makes the
+        transition at the write position invalid, which a priority cannot express
+    :param handle_timeout_termination: Handle timeout termination (due to timelimit)
+        separately and treat the task as infinite horizon task.
+        https://github.com/DLR-RM/stable-baselines3/issues/284
+    :param alpha: Prioritization exponent in ``[0, 1]`` (0 = uniform sampling)
+    :param beta: Initial importance-sampling exponent in ``[0, 1]`` (1 = full correction)
+    :param final_beta: Value of ``beta`` at the end of training, in ``[0, 1]``, reached through :meth:`update_beta`
+    :param eps: Positive constant added to ``|delta|`` so that no transition has zero priority
+    :param n_steps: Number of steps to accumulate rewards for n-step returns (1 = one-step transitions)
+    :param gamma: Discount factor for the n-step returns (only used when ``n_steps > 1``)
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        alpha: float = 0.6,
+        beta: float = 0.4,
+        final_beta: float = 1.0,
+        eps: float = 1e-6,
+        n_steps: int = 1,
+        gamma: float = 0.99,
+    ):
+        if optimize_memory_usage:
+            raise ValueError(
+                "PrioritizedReplayBuffer does not support optimize_memory_usage=True: the memory-efficient layout "
+                "leaves the transition at the write position invalid. Use optimize_memory_usage=False."
+            )
+        if isinstance(observation_space, spaces.Dict):
+            raise ValueError("PrioritizedReplayBuffer does not support Dict observation spaces")
+        self.alpha = _check_unit_interval("alpha", alpha)
+        self.initial_beta = _check_unit_interval("beta", beta)
+        self.final_beta = _check_unit_interval("final_beta", final_beta)
+        if isinstance(eps, bool) or not isinstance(eps, (int, float, np.integer, np.floating)) or not 0.0 < eps < math.inf:
+            raise ValueError(f"eps must be a finite number > 0, got {eps!r}")
+        self.eps = float(eps)
+        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+            raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+        self.n_steps = int(n_steps)
+        self.gamma = _check_unit_interval("gamma", gamma)
+        self.beta = self.initial_beta
+
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=False,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        # One leaf per (position, env) pair, flat index pos * n_envs + env (the C order of the storage arrays)
+        self._tree = SumTree(self.buffer_size * self.n_envs)
+        self._env_offsets = np.arange(self.n_envs, dtype=np.int64)
+        # Raw-row views of the storage arrays for _gather_rows, by id(array): (array, rows view, row shape)
+        self._row_views: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]] = {}
+
+    def __getstate__(self) -> dict[str, Any]:
+        # Views are not pickled (a pickled view is a copy of the data)
+        state = self.__dict__.copy()
+        state["_row_views"] = {}
+        return state
+
+    # ------------------------------------------------------------------ priorities
+
+    @property
+    def max_priority(self) -> float:
+        """Priority given to new transitions: the maximum ``(|delta| + eps) ** alpha`` seen so far, at least 1."""
+        return max(1.0, self._tree.max_value)
+
+    @property
+    def priorities(self) -> np.ndarray:
+        """Read-only view of the stored priorities ``p = (|delta| + eps) ** alpha``, shape ``[buffer_size, n_envs]``
+        (0 for empty slots)."""
+        return self._tree.leaves.reshape(self.buffer_size, self.n_envs)
+
+    @property
+    def sum_tree(self) -> SumTree:
+        """The sum tree over the flat (position, env) indices."""
+        return self._tree
+
+    def update_beta(self, progress_remaining: float) -> None:
+        """
+        Anneal ``beta`` linearly from its initial value to ``final_beta`` over training:
+        ``beta = beta_initial + (final_beta - beta_initial) * (1 - progress_remaining)``.
+
+        :param progress_remaining: Remaining progress of training, from 1 (start) to 0 (end), clipped to ``[0, 1]``
+        """
+        progress = min(max(float(progress_remaining), 0.0), 1.0)
+        self.beta = self.initial_beta + (self.final_beta - self.initial_beta) * (1.0 - progress)
+
+    def update_priorities(self, indices: Any, td_errors: Any) -> None:
+        """
+        Set the priorities of sampled transitions from their new TD errors: ``p = (|delta| + eps) ** alpha``.
+
+        :param indices: The ``indices`` field of the samples (flat ``pos * n_envs + env`` indices), shape ``[batch]``
+        :param td_errors: The new TD errors, any array-like of ``batch`` numbers (NumPy array, list, torch tensor on
+            any device, with or without grad), shape ``[batch]`` or ``[batch, 1]``
+        """
+        if isinstance(td_errors, th.Tensor):
+            td_errors = td_errors.detach()
+            if td_errors.device.type != "cpu":
+                td_errors = td_errors.cpu()
+            td_errors = td_errors.numpy()
+        abs_errors = np.abs(np.asarray(td_errors), dtype=np.float64).reshape(-1)  # [batch]
+        indices = np.asarray(indices)
+        if indices.dtype != np.int64:
+            if indices.dtype.kind not in "iu":
+                raise ValueError(f"indices must be integers, got dtype {indices.dtype}")
+            indices = indices.astype(np.int64)
+        if indices.ndim != 1:
+            indices = indices.reshape(-1)
+        if len(indices) != len(abs_errors):
+            raise ValueError(f"got {len(indices)} indices but {len(abs_errors)} TD errors")
+        if len(indices) == 0:
+            return
+        # Indices straight from the last sample() are valid; otherwise check both ends at once
+        # (negative indices become huge as uint64)
+        if indices is not self._tree._last_sample:
+            n_stored = self.size() * self.n_envs
+            if np.maximum.reduce(indices.view(np.uint64)) >= n_stored:
+                bad = indices[(indices < 0) | (indices >= n_stored)][0]
+                raise ValueError(f"index {bad} is not a stored transition (valid: [0, {n_stored}))")
+        priorities = abs_errors + self.eps
+        if self.alpha != 1.0:
+            np.power(priorities, self.alpha, out=priorities)
+        max_priority = np.maximum.reduce(priorities)
+        if not max_priority < math.inf:
+            raise ValueError("td_errors must be finite")
+        self._tree._set(indices, priorities, max_priority, positive=True)
+
+    # ------------------------------------------------------------------ storage
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        pos = self.pos
+        super().add(obs, next_obs, action, reward, done, infos)
+        priority = self.max_priority
+        self._tree._set(
+            self._env_offsets + pos * self.n_envs,
+            np.full(self.n_envs, priority),
+            priority,
+            unique=True,
+            positive=True,
+        )
+
+    def reset(self) -> None:
+        super().reset()
+        self._tree.clear()
+
+    # ------------------------------------------------------------------ sampling
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> PrioritizedReplayBufferSamples:  # type: ignore[override]
+        """
+        Sample ``batch_size`` transitions with probability proportional to their priority (stratified).
+
+        :param batch_size: Number of element to sample
+        :param env: associated gym VecEnv
+            to normalize the observations/rewards when sampling
+        :return: The samples, with importance-sampling ``weights`` and ``indices``
+        """
+        if self.size() == 0:
+            raise ValueError("cannot sample from an empty PrioritizedReplayBuffer")
+        indices, priorities = self._tree.sample(batch_size)
+        # (N P_i)^-beta / max_k (N P_k)^-beta = (p_i / min_k p_k)^-beta, the min taken over the stored p (= p**alpha)
+        weights = np.power(priorities / self._tree.min(), -self.beta, dtype=np.float32).reshape(-1, 1)  # [batch, 1]
+        return self._get_prioritized_samples(indices, weights, env)
+
+    def _gather_rows(self, array: np.ndarray, indices: np.ndarray) -> np.ndarray:
+        """
+        ``array.reshape(buffer_size * n_envs, ...)[indices]``, one row per index, as a 1-D gather of raw rows
+        (faster than NumPy's multi-dimensional fancy indexing).
+
+        :param array: A storage array of shape ``[buffer_size, n_envs, *shape]``, C-contiguous
+        :param indices: Flat indices, shape ``[batch]``
+        :return: Shape ``[batch, *shape]``, a new array
+        """
+        cached = self._row_views.get(id(array))
+        if cached is None or cached[0] is not array:
+            shape = array.shape[2:]
+            row_bytes = array.itemsize * math.prod(shape)
+            if row_bytes == 0 or not array.flags.c_contiguous:
+                return array.reshape(-1, *shape)[indices]
+            cached = self._row_views[id(array)] = (array, array.reshape(-1).view(np.dtype((np.void, row_bytes))), shape)
+        _, rows, shape = cached
+        return rows[indices].view(array.dtype).reshape(len(indices), *shape)
+
+    def _to_torch(self, array: np.ndarray) -> th.Tensor:
+        """Convert a freshly gathered array (not aliased anywhere) without copying it on the CPU."""
+        if self.device.type == "cpu":
+            return th.from_numpy(array)
+        return th.as_tensor(array, device=self.device)
+
+    def _get_prioritized_samples(
+        self, indices: np.ndarray, weights: np.ndarray, env: VecNormalize | None = None
+    ) -> PrioritizedReplayBufferSamples:
+        """
+        :param indices: Flat ``pos * n_envs + env`` indices of the sampled transitions, shape ``[batch]``
+        :param weights: Importance-sampling weights, shape ``[batch, 1]``
+        :param env: associated gym VecEnv to normalize the observations/rewards when sampling
+        """
+        if self.n_steps > 1:
+            rewards, dones, next_obs, discounts = self._n_step_returns(indices, env)
+        else:
+            rewards = self._normalize_reward(self.rewards.reshape(-1)[indices].reshape(-1, 1), env)  # [batch, 1]
+            dones = self.dones.reshape(-1)[indices]
+            if self.handle_timeout_termination:
+                # Only use dones that are not due to timeouts
+                dones = dones * (1 - self.timeouts.reshape(-1)[indices])
+            dones = dones.reshape(-1, 1)  # [batch, 1]
+            next_obs = self._normalize_obs(self._gather_rows(self.next_observations, indices), env)  # type: ignore[assignment]
+            discounts = None
+        obs = self._normalize_obs(self._gather_rows(self.observations, indices), env)
+        actions = self._gather_rows(self.actions, indices)
+        to_torch = th.from_numpy if self.device.type == "cpu" else self._to_torch
+        return PrioritizedReplayBufferSamples(
+            observations=to_torch(obs),  # type: ignore[arg-type]
+            actions=to_torch(actions),
+            next_observations=to_torch(next_obs),  # type: ignore[arg-type]
+            dones=to_torch(dones),
+            rewards=to_torch(rewards),
+            discounts=None if discounts is None else to_torch(discounts),
+            indices=indices,
+            weights=to_torch(weights),
+        )
+
+    def _n_step_returns(
+        self, indices: np.ndarray, env: VecNormalize | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """
+        n-step returns for the sampled first transitions, computed as in SB3's ``NStepReplayBuffer._get_samples``
+        (same masks, same float32 arithmetic) but for the given (position, env) pairs.
+
+        :param indices: Flat ``pos * n_envs + env`` indices, shape ``[batch]``
+        :param env: associated gym VecEnv to normalize the observations/rewards when sampling
+        :return: n-step returns, final dones, final next observations and target discounts ``gamma ** k``
+        """
+        batch_inds, env_indices = np.divmod(indices, self.n_envs)  # [batch] each
+        steps = np.arange(self.n_steps).reshape(1, -1)  # [1, n_steps]
+        positions = (batch_inds[:, None] + steps) % self.buffer_size  # [batch, n_steps]
+        flat = positions * self.n_envs + env_indices[:, None]  # [batch, n_steps]
+
+        rewards_seq = self._normalize_reward(self.rewards.reshape(-1)[flat], env)  # [batch, n_steps]
+        dones_seq = self.dones.reshape(-1)[flat]  # [batch, n_steps]
+        truncated_seq = self.timeouts.reshape(-1)[flat]  # [batch, n_steps]
+        # The write position is dangerous (the next slot holds an older episode once the buffer is full):
+        # treat the last written step as truncated unless it is done, like SB3 does
+        last_valid_index = (self.pos - 1) % self.buffer_size
+        truncated_seq = np.logical_or(truncated_seq, (positions == last_valid_index) & np.logical_not(dones_seq))
+
+        # Masks: 1 until first done/truncation (inclusive)
+        done_or_truncated = np.logical_or(dones_seq, truncated_seq)
+        done_idx = done_or_truncated.argmax(axis=1)
+        has_done_or_truncated = done_or_truncated.any(axis=1)
+        done_idx = np.where(has_done_or_truncated, done_idx, self.n_steps - 1)  # [batch]
+        mask = steps <= done_idx[:, None]  # [batch, n_steps]
+        # gamma ** n_steps by default, fewer steps in case of early termination/truncation
+        target_q_discounts = self.gamma ** mask.sum(axis=1, keepdims=True).astype(np.float32)  # [batch, 1]
+
+        discounts = self.gamma ** np.arange(self.n_steps, dtype=np.float32).reshape(1, -1)  # [1, n_steps]
+        n_step_returns = (rewards_seq * discounts * mask).sum(axis=1, keepdims=True)  # [batch, 1]
+
+        # next_obs / done at the final point of the n-step transition
+        last = ((batch_inds + done_idx) % self.buffer_size) * self.n_envs + env_indices  # [batch]
+        next_obs: np.ndarray = self._normalize_obs(self._gather_rows(self.next_observations, last), env)  # type: ignore[assignment]
+        next_dones = self.dones.reshape(-1)[last][:, None].astype(np.float32)
+        next_timeouts = self.timeouts.reshape(-1)[last][:, None].astype(np.float32)
+        final_dones = next_dones * (1.0 - next_timeouts)  # [batch, 1]
+        return n_step_returns, final_dones, next_obs, target_q_discounts

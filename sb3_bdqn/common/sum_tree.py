@@ -1,0 +1,417 @@
+"""
+Vectorised sum tree (with minimum tracking) for prioritized experience replay.
+
+Layout and costs, for ``capacity`` leaves and a batch of ``b`` indices / queries:
+
+- **Sums** live in a binary tree stored level by level in one flat ``float64`` array (leaves first, precomputed level
+  offsets). The tree is cut where a level has at most ``max_top`` nodes: that *top* level is scanned once per batch
+  (a cumulative sum + ``np.searchsorted``) instead of descending its last ``log2(max_top)`` binary levels one NumPy call
+  at a time. Sampling is then one scan of at most ``max_top`` nodes plus ``log2(capacity / max_top)`` vectorised
+  binary steps, i.e. ``O(log n)`` per query plus a constant per batch.
+- **Updates** write the leaves exactly and propagate ``new - old`` to every ancestor level in a single ``np.add.at``
+  call (``O(log n)`` per element, one NumPy call for all levels). Duplicate indices follow sequential "last write
+  wins" semantics, deduplicated with a stamp array and ``np.maximum.at`` (no sort, no ``np.unique``). Rounding drift
+  of the propagated deltas is bounded by an exact rebuild from the leaves every ``capacity`` leaf writes
+  (amortised ``O(1)`` per write).
+- **Minimum** of the positive leaves (what importance-sampling weights are normalised with) lives in a separate
+  8-ary min tree over the *same* values, recomputed exactly bottom-up for the touched blocks, cut like the sum tree
+  at a top of at most ``max_min_top`` nodes.
+
+The tree stores whatever non-negative values it is given; :class:`~sb3_bdqn.common.buffers.PrioritizedReplayBuffer`
+stores ``p = (|delta| + eps) ** alpha``, so :meth:`SumTree.min` is the minimum of ``p`` (already raised to ``alpha``),
+which is what the maximum weight ``(N * min_k P_k) ** -beta`` needs. A leaf of value ``0`` is empty: it is never
+sampled and does not count for the minimum.
+"""
+
+import math
+from typing import Any
+
+import numpy as np
+import torch as th
+
+# The min tree has fanout 2 ** _MIN_FANOUT_LOG2: a block of 8 float64 is gathered as one 64-byte record
+_MIN_FANOUT_LOG2 = 3
+_MIN_FANOUT = 1 << _MIN_FANOUT_LOG2
+_MIN_RECORD = np.dtype((np.void, 8 * _MIN_FANOUT))
+
+# Reductions without the Python wrappers of ndarray.min() & co. (they cost about a microsecond per call)
+_min = np.minimum.reduce
+_max = np.maximum.reduce
+_any = np.logical_or.reduce
+_all = np.logical_and.reduce
+
+
+class SumTree:
+    """
+    Sum tree over ``capacity`` non-negative leaves, with batched updates, batched prefix-sum descent,
+    the total, the minimum positive leaf and the maximum value written.
+
+    :param capacity: Number of leaves (any positive integer, not necessarily a power of two)
+    :param max_top: Largest number of nodes in the top level of the sum tree, scanned once per batch
+        (cumulative sum + ``np.searchsorted``); larger values trade binary levels for a longer scan
+    :param max_min_top: Largest number of nodes in the top level of the min tree, scanned by :meth:`min`
+    """
+
+    def __init__(self, capacity: int, max_top: int = 4096, max_min_top: int = 16384) -> None:
+        if not isinstance(capacity, (int, np.integer)) or isinstance(capacity, bool) or capacity < 1:
+            raise ValueError(f"capacity must be a positive integer, got {capacity!r}")
+        for name, value in (("max_top", max_top), ("max_min_top", max_min_top)):
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        self.capacity = int(capacity)
+        self.max_top = int(max_top)
+        self.max_min_top = int(max_min_top)
+
+        # Sum tree: n_levels binary levels below a top level of top_size nodes
+        n_levels = 0
+        while -(-self.capacity // (1 << n_levels)) > self.max_top:
+            n_levels += 1
+        self._n_levels = n_levels
+        top_size = -(-self.capacity // (1 << n_levels))
+        self._sum_sizes = [top_size << (n_levels - level) for level in range(n_levels + 1)]
+        self._sum_offsets = np.cumsum([0, *self._sum_sizes[:-1]]).astype(np.int64)
+        self._sums = np.zeros(sum(self._sum_sizes), dtype=np.float64)
+        # For np.add.at over all levels above the leaves at once: [n_levels, 1]
+        self._anc_shifts = np.arange(1, n_levels + 1, dtype=np.int64)[:, None]
+        self._anc_offsets = self._sum_offsets[1:, None].copy()
+
+        # Min tree: n_min_levels 8-ary levels below a top level
+        n_min_levels = 0
+        while -(-self.capacity // (1 << (_MIN_FANOUT_LOG2 * n_min_levels))) > self.max_min_top:
+            n_min_levels += 1
+        self._n_min_levels = n_min_levels
+        min_top_size = -(-self.capacity // (1 << (_MIN_FANOUT_LOG2 * n_min_levels)))
+        self._min_sizes = [min_top_size << (_MIN_FANOUT_LOG2 * (n_min_levels - level)) for level in range(n_min_levels + 1)]
+        self._min_offsets = np.cumsum([0, *self._min_sizes[:-1]]).astype(np.int64)
+        self._mins = np.full(sum(self._min_sizes), np.inf, dtype=np.float64)
+
+        self.max_value = 0.0
+        self._writes_since_rebuild = 0
+        self._build_scratch()
+
+    # ------------------------------------------------------------------ internals
+
+    def _build_scratch(self) -> None:
+        """(Re)create the views and scratch arrays that are not part of the state (they are not pickled)."""
+        sizes, offsets = self._sum_sizes, self._sum_offsets
+        self._sum_levels = [self._sums[offsets[level] : offsets[level] + sizes[level]] for level in range(len(sizes))]
+        # Left children of level ``level + 1`` nodes: element j is the left child of node j one level up
+        self._left_children = [lvl[0::2] for lvl in self._sum_levels[:-1]]
+        self._left_children_top_down = self._left_children[::-1]
+        self._leaves = self._sum_levels[0]
+        self._top = self._sum_levels[-1]
+        self._top_cumsum = np.zeros(len(self._top) + 1, dtype=np.float64)  # exclusive prefix sums, [0] stays 0
+        self._top_cumsum_inclusive = self._top_cumsum[1:]
+        # Torch views of the same memory: th.cumsum is ~3x faster than np.cumsum on a few thousand float64
+        self._top_torch = th.from_numpy(self._top)
+        self._top_cumsum_torch = th.from_numpy(self._top_cumsum_inclusive)
+
+        sizes, offsets = self._min_sizes, self._min_offsets
+        self._min_levels = [self._mins[offsets[level] : offsets[level] + sizes[level]] for level in range(len(sizes))]
+        # Level ``level`` seen as blocks of the 8 children of one level ``level + 1`` node
+        self._min_blocks = [lvl.view(_MIN_RECORD) for lvl in self._min_levels[:-1]]
+        self._min_leaves = self._min_levels[0]
+        self._min_top = self._min_levels[-1]
+
+        # Dedup stamps: the last occurrence of an index in a batch holds the largest stamp
+        self._stamps = np.full(self.capacity, -1, dtype=np.int64)
+        self._stamp_base = 0
+        self._aranges: dict[int, np.ndarray] = {}
+        # The last result of sample() and whether it holds no duplicate (a stratified sample is sorted, so any
+        # duplicates are adjacent): an update with that very array skips the general deduplication
+        self._last_sample: np.ndarray | None = None
+        self._last_sample_unique = False
+
+    def _arange(self, n: int) -> np.ndarray:
+        arange = self._aranges.get(n)
+        if arange is None:
+            if len(self._aranges) > 16:
+                self._aranges.clear()
+            arange = self._aranges[n] = np.arange(n, dtype=np.int64)
+        return arange
+
+    def _last_occurrences(self, indices: np.ndarray) -> np.ndarray | None:
+        """
+        Mask of the last occurrence of each index, or ``None`` when there are no duplicates.
+
+        :param indices: Leaf indices, already validated, ``int64``
+        """
+        stamps = self._arange(len(indices)) + self._stamp_base
+        self._stamp_base += len(indices)
+        np.maximum.at(self._stamps, indices, stamps)
+        last = self._stamps[indices] == stamps
+        return None if _all(last) else last
+
+    def _set(
+        self, indices: np.ndarray, values: np.ndarray, max_value: float, unique: bool = False, positive: bool = False
+    ) -> None:
+        """
+        Write leaves without validation.
+
+        :param indices: Leaf indices in ``[0, capacity)``, ``int64``, shape ``[b]``
+        :param values: Finite non-negative ``float64`` values, shape ``[b]``
+        :param max_value: ``values.max()`` (the caller usually has it already)
+        :param unique: Whether ``indices`` is known to hold no duplicates
+        :param positive: Whether ``values`` is known to be strictly positive
+        """
+        if not unique and not (indices is self._last_sample and self._last_sample_unique):
+            last = self._last_occurrences(indices)
+            if last is not None:
+                indices, values = indices[last], values[last]
+        if self._n_levels > 0:
+            # One call for all levels: the ancestor of leaf i at level l is offset_l + (i >> l), [n_levels, b]
+            ancestors = np.right_shift(indices, self._anc_shifts)
+            ancestors += self._anc_offsets
+            deltas = np.empty(ancestors.shape, dtype=np.float64)  # [n_levels, b]
+            np.subtract(values, self._leaves[indices], out=deltas)
+            # Same shape for indices and values: NumPy 2.4's ufunc.at mis-handles broadcast values (wrong sums, crashes)
+            np.add.at(self._sums, ancestors.ravel(), deltas.ravel())
+        self._leaves[indices] = values
+
+        self._min_leaves[indices] = values if positive else np.where(values > 0.0, values, np.inf)
+        blocks = indices
+        for level in range(self._n_min_levels):
+            blocks = blocks >> _MIN_FANOUT_LOG2
+            children = self._min_blocks[level][blocks].view(np.float64).reshape(-1, _MIN_FANOUT)  # [b, 8]
+            self._min_levels[level + 1][blocks] = _min(np.ascontiguousarray(children.T), axis=0)
+
+        if max_value > self.max_value:
+            self.max_value = float(max_value)
+        self._writes_since_rebuild += len(indices)
+        if self._writes_since_rebuild >= self.capacity:
+            self._rebuild_sums()
+
+    def _descend(self, values: np.ndarray, top_cumsum: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Leaf index for each prefix sum, without validation.
+
+        :param values: Prefix sums in ``[0, top_cumsum[-1])``, ``float64``, shape ``[b]`` (modified in place)
+        :param top_cumsum: Exclusive prefix sums of the top level (``[0, t_0, t_0 + t_1, ...]``), from :meth:`_scan_top`
+        :return: Leaf indices and their values, shape ``[b]`` each
+        """
+        nodes = self._top_cumsum_inclusive.searchsorted(values, side="right")
+        values -= top_cumsum[nodes]
+        for left_children in self._left_children_top_down:
+            left = left_children[nodes]
+            go_right = values >= left
+            values -= left * go_right
+            nodes = nodes + nodes + go_right
+        # Rounding (or drift) can push a query past the last positive leaf of its subtree onto an empty one
+        leaf_values = self._leaves[nodes]
+        if not _min(leaf_values) > 0.0:
+            empty = leaf_values <= 0.0
+            nodes[empty] = self._fix_empty(nodes[empty])
+            leaf_values = self._leaves[nodes]
+        return nodes, leaf_values
+
+    def _fix_empty(self, nodes: np.ndarray) -> np.ndarray:
+        """Rare path: move each query that landed on an empty leaf to the nearest positive leaf (left first)."""
+        positive = np.flatnonzero(self._leaves[: self.capacity] > 0.0)
+        if len(positive) == 0:
+            raise ValueError("the tree has no positive leaf to sample")
+        after = np.searchsorted(positive, nodes)
+        before = np.maximum(after - 1, 0)
+        return np.where(after > 0, positive[before], positive[np.minimum(after, len(positive) - 1)])
+
+    def _scan_top(self) -> np.ndarray:
+        """:return: The exclusive prefix sums of the top level, ``[0, t_0, t_0 + t_1, ..., total]``"""
+        th.cumsum(self._top_torch, dim=0, out=self._top_cumsum_torch)
+        return self._top_cumsum
+
+    @staticmethod
+    def _check_indices(indices: Any, capacity: int) -> np.ndarray:
+        indices = np.asarray(indices)
+        if indices.dtype.kind not in "iu":
+            if indices.size == 0:
+                indices = indices.astype(np.int64)
+            else:
+                raise ValueError(f"indices must be integers, got dtype {indices.dtype}")
+        indices = indices.astype(np.int64, copy=False).reshape(-1)
+        # Negative indices become huge as uint64: one comparison checks both ends
+        if len(indices) > 0 and _max(indices.view(np.uint64)) >= capacity:
+            bad = indices[(indices < 0) | (indices >= capacity)][0]
+            raise ValueError(f"index {bad} out of range [0, {capacity})")
+        return indices
+
+    # ------------------------------------------------------------------ public API
+
+    def update(self, indices: Any, values: Any) -> None:
+        """
+        Set ``leaf[indices] = values``, in order: for a duplicated index the last value wins.
+
+        :param indices: Leaf indices in ``[0, capacity)``, shape ``[b]`` (or a scalar)
+        :param values: Finite non-negative values, shape ``[b]`` or a scalar broadcast to it
+        """
+        indices = self._check_indices(indices, self.capacity)
+        values = np.asarray(values, dtype=np.float64).reshape(-1)
+        if len(values) == 1 and len(indices) != 1:
+            values = np.full(len(indices), values[0])
+        if len(values) != len(indices):
+            raise ValueError(f"got {len(indices)} indices but {len(values)} values")
+        if len(indices) == 0:
+            return
+        max_value = values.max()
+        if not (values.min() >= 0.0 and max_value < np.inf):
+            raise ValueError("values must be finite and non-negative")
+        self._set(indices, values.copy(), max_value)
+
+    def get(self, indices: Any) -> np.ndarray:
+        """
+        :param indices: Leaf indices in ``[0, capacity)``
+        :return: The leaf values (``float64``), same shape as ``indices``
+        """
+        shape = np.shape(indices)
+        return self._leaves[self._check_indices(indices, self.capacity)].reshape(shape)
+
+    __getitem__ = get
+
+    def find_prefixsum_idx(self, prefix_sums: Any) -> np.ndarray:
+        """
+        For each ``v``, the leaf ``i`` with ``sum(leaf[:i]) <= v < sum(leaf[:i + 1])``, i.e. the leaf a uniform
+        ``v`` in ``[0, total)`` falls in; never an empty (zero) leaf. ``v == total`` gives the last positive leaf.
+
+        :param prefix_sums: Values in ``[0, total]``, shape ``[b]`` (or a scalar)
+        :return: Leaf indices (``int64``), same shape as ``prefix_sums``
+        """
+        shape = np.shape(prefix_sums)
+        values = np.array(prefix_sums, dtype=np.float64).reshape(-1)
+        top_cumsum = self._scan_top()
+        total = top_cumsum[-1]
+        if not total > 0.0:
+            raise ValueError("cannot query an empty tree (total is 0)")
+        if len(values) > 0 and not (values.min() >= 0.0 and values.max() <= total):
+            raise ValueError(f"prefix sums must lie in [0, total] = [0, {total}]")
+        np.minimum(values, math.nextafter(total, 0.0), out=values)
+        return self._descend(values, top_cumsum)[0].reshape(shape)
+
+    def sample(self, batch_size: int, random: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Stratified sampling: split ``[0, total)`` into ``batch_size`` equal segments and draw one leaf in each,
+        with probability proportional to its value.
+
+        :param batch_size: Number of leaves to draw
+        :param random: Uniform numbers in ``[0, 1)``, shape ``[batch_size]``;
+            drawn with ``np.random.random`` (the generator SB3 seeds) if ``None``
+        :return: Leaf indices (``int64``) sorted by segment, and their values (``float64``), shape ``[batch_size]`` each
+        """
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be a positive integer, got {batch_size}")
+        top_cumsum = self._scan_top()
+        total = top_cumsum[-1]
+        if not total > 0.0:
+            raise ValueError("cannot sample from an empty tree (total is 0)")
+        values = np.random.random(batch_size) if random is None else np.array(random, dtype=np.float64)  # [batch]
+        values += self._arange(batch_size)
+        values *= total / batch_size
+        np.minimum(values, math.nextafter(total, 0.0), out=values)
+        nodes, leaf_values = self._descend(values, top_cumsum)
+        self._last_sample = nodes
+        self._last_sample_unique = batch_size == 1 or not _any(nodes[1:] == nodes[:-1])
+        return nodes, leaf_values
+
+    def total(self) -> float:
+        """:return: The sum of all leaves"""
+        return float(self._scan_top()[-1])
+
+    def min(self) -> float:
+        """:return: The smallest positive leaf (``inf`` when there is none)"""
+        return float(_min(self._min_top))
+
+    def clear(self) -> None:
+        """Set every leaf to 0 and forget the maximum value."""
+        self._last_sample = None
+        self._sums.fill(0.0)
+        self._mins.fill(np.inf)
+        self.max_value = 0.0
+        self._writes_since_rebuild = 0
+
+    def rebuild(self) -> None:
+        """Recompute every internal node exactly from the leaves."""
+        leaves = self._leaves[: self.capacity]
+        self._min_leaves[: self.capacity] = np.where(leaves > 0.0, leaves, np.inf)
+        for level in range(self._n_min_levels):
+            children = self._min_levels[level].reshape(-1, _MIN_FANOUT)
+            self._min_levels[level + 1][:] = np.ascontiguousarray(children.T).min(axis=0)
+        self._rebuild_sums()
+
+    def _rebuild_sums(self) -> None:
+        """Recompute the sum nodes exactly from the leaves (bounds the rounding drift of the delta updates)."""
+        for level in range(self._n_levels):
+            lower = self._sum_levels[level]
+            np.add(lower[0::2], lower[1::2], out=self._sum_levels[level + 1])
+        self._writes_since_rebuild = 0
+
+    @property
+    def leaves(self) -> np.ndarray:
+        """A read-only view of the ``capacity`` leaf values."""
+        view = self._leaves[: self.capacity]
+        view.flags.writeable = False
+        return view
+
+    def __len__(self) -> int:
+        return self.capacity
+
+    # ------------------------------------------------------------------ persistence
+
+    def state_dict(self) -> dict[str, Any]:
+        """:return: A copy of the state (leaf and node arrays, maximum value), enough to restore the tree exactly"""
+        return {
+            "capacity": self.capacity,
+            "max_top": self.max_top,
+            "max_min_top": self.max_min_top,
+            "sums": self._sums.copy(),
+            "mins": self._mins.copy(),
+            "max_value": self.max_value,
+            "writes_since_rebuild": self._writes_since_rebuild,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """
+        :param state: A dictionary from :meth:`state_dict` of a tree with the same ``capacity``, ``max_top``
+            and ``max_min_top``
+        """
+        layout = ("capacity", "max_top", "max_min_top")
+        if any(state[key] != getattr(self, key) for key in layout):
+            raise ValueError(
+                "state is for "
+                + ", ".join(f"{key}={state[key]}" for key in layout)
+                + ", this tree has "
+                + ", ".join(f"{key}={getattr(self, key)}" for key in layout)
+            )
+        if state["sums"].shape != self._sums.shape or state["mins"].shape != self._mins.shape:
+            raise ValueError("state arrays do not match this tree's layout")
+        self._sums[:] = state["sums"]
+        self._mins[:] = state["mins"]
+        self.max_value = float(state["max_value"])
+        self._writes_since_rebuild = int(state["writes_since_rebuild"])
+
+    def __getstate__(self) -> dict[str, Any]:
+        # Views and scratch arrays are rebuilt on load (pickling a view would copy it and break the aliasing)
+        scratch = {
+            "_sum_levels",
+            "_left_children",
+            "_left_children_top_down",
+            "_last_sample",
+            "_last_sample_unique",
+            "_leaves",
+            "_top",
+            "_top_cumsum",
+            "_top_cumsum_inclusive",
+            "_top_torch",
+            "_top_cumsum_torch",
+            "_min_levels",
+            "_min_blocks",
+            "_min_leaves",
+            "_min_top",
+            "_stamps",
+            "_stamp_base",
+            "_aranges",
+        }
+        return {key: value for key, value in self.__dict__.items() if key not in scratch}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._build_scratch()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(capacity={self.capacity}, max_top={self.max_top}, max_min_top={self.max_min_top})"

@@ -1,0 +1,284 @@
+import math
+import warnings
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3 import DQN
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, MultiInputPolicy
+from torch.nn import functional as F
+
+from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
+
+SelfBaselineDQN = TypeVar("SelfBaselineDQN", bound="BaselineDQN")
+
+EXPLORATION_SCHEDULES = ("linear", "exponential")
+
+
+class BaselineDQN(DQN):
+    """
+    Deep Q-Network (DQN) baseline: SB3's ``DQN`` (same defaults, same policies) plus the options the Boosted DQN
+    thesis compares against: Double DQN targets, prioritized experience replay and an exponential exploration
+    schedule.
+
+    Paper: https://arxiv.org/abs/1312.5602 (DQN), https://arxiv.org/abs/1509.06461 (Double DQN),
+    https://arxiv.org/abs/1511.05952 (prioritized replay)
+
+    Prioritized replay is used when ``replay_buffer_class`` is
+    :class:`~sb3_bdqn.common.buffers.PrioritizedReplayBuffer` (or a subclass): each ``train`` call anneals its
+    ``beta`` with the remaining progress, the Huber loss of each sample is weighted by its importance-sampling weight,
+    and ``|Q(s, a) - y|`` is written back as the new TD error after every gradient step. With ``n_steps > 1`` the
+    n-step settings are passed to that buffer (``replay_buffer_kwargs`` entries win).
+
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, ...)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: The learning rate, it can be a function
+        of the current progress remaining (from 1 to 0)
+    :param buffer_size: size of the replay buffer
+    :param learning_starts: how many steps of the model to collect transitions for before learning starts
+    :param batch_size: Minibatch size for each gradient update
+    :param tau: the soft update coefficient ("Polyak update", between 0 and 1) default 1 for hard update
+    :param gamma: the discount factor
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
+        like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout (see ``train_freq``)
+        Set to ``-1`` means to do as many gradient steps as steps done in the environment
+        during the rollout.
+    :param replay_buffer_class: Replay buffer class to use (for instance ``PrioritizedReplayBuffer``).
+        If ``None``, it will be automatically selected.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
+        (for ``PrioritizedReplayBuffer``: ``alpha``, ``beta``, ``final_beta``, ``eps``, ``n_steps``, ``gamma``).
+    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
+        at a cost of more complexity (not supported by ``PrioritizedReplayBuffer``).
+        See https://github.com/DLR-RM/stable-baselines3/issues/37#issuecomment-637501195
+    :param n_steps: When n_step > 1, uses n-step return when updating the Q-value network
+        (SB3's ``NStepReplayBuffer`` by default, or passed on to a ``PrioritizedReplayBuffer``).
+    :param target_update_interval: update the target network every ``target_update_interval``
+        environment steps.
+    :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
+        (``"linear"`` schedule only)
+    :param exploration_initial_eps: initial value of random action probability
+    :param exploration_final_eps: final value of random action probability
+    :param exploration_schedule: ``"linear"`` (SB3's: from initial to final over ``exploration_fraction`` of
+        training) or ``"exponential"`` (the thesis':
+        ``eps = final + (initial - final) * exp(-exploration_decay * num_timesteps)``)
+    :param exploration_decay: decay rate per environment step of the ``"exponential"`` schedule (> 0 there)
+    :param double_q: Use the Double DQN target ``r + gamma * Q_target(s', argmax_a' Q(s', a'))``
+    :param max_grad_norm: The maximum value for the gradient clipping
+    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
+        the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation. See :ref:`dqn_policies`
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
+        debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run.
+        Setting it to auto, the code will be run on the GPU if possible.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+
+    def __init__(
+        self,
+        policy: str | type[DQNPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-4,
+        buffer_size: int = 1_000_000,  # 1e6
+        learning_starts: int = 100,
+        batch_size: int = 32,
+        tau: float = 1.0,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 4,
+        gradient_steps: int = 1,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        target_update_interval: int = 10000,
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 1.0,
+        exploration_final_eps: float = 0.05,
+        exploration_schedule: str = "linear",
+        exploration_decay: float = 0.0,
+        double_q: bool = False,
+        max_grad_norm: float = 10,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if exploration_schedule not in EXPLORATION_SCHEDULES:
+            raise ValueError(f"exploration_schedule must be one of {EXPLORATION_SCHEDULES}, got {exploration_schedule!r}")
+        if (
+            isinstance(exploration_decay, bool)
+            or not isinstance(exploration_decay, (int, float, np.integer, np.floating))
+            or not 0.0 <= exploration_decay < math.inf
+        ):
+            raise ValueError(f"exploration_decay must be a finite number >= 0, got {exploration_decay!r}")
+        if exploration_schedule == "exponential" and exploration_decay <= 0.0:
+            raise ValueError(
+                "exploration_decay must be > 0 with exploration_schedule='exponential' "
+                f"(got {exploration_decay!r}: the exploration rate would never decay)"
+            )
+        if not isinstance(double_q, (bool, np.bool_)):
+            raise ValueError(f"double_q must be True or False, got {double_q!r}")
+
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            target_update_interval=target_update_interval,
+            exploration_fraction=exploration_fraction,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+            max_grad_norm=max_grad_norm,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        # DQN's ``exploration_schedule`` attribute holds the schedule callable: the name of the kind lives here
+        self.exploration_schedule_type = exploration_schedule
+        self.exploration_decay = float(exploration_decay)
+        self.double_q = bool(double_q)
+
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        uses_per = self.replay_buffer_class is not None and issubclass(self.replay_buffer_class, PrioritizedReplayBuffer)
+        if uses_per and self.n_steps > 1:
+            # SB3 only sets up n-step returns for its own buffer: hand the settings to the prioritized one
+            self.replay_buffer_kwargs.setdefault("n_steps", self.n_steps)
+            self.replay_buffer_kwargs.setdefault("gamma", self.gamma)
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=r"`n_steps=\d+` is ignored because a custom")
+                super()._setup_model()
+        else:
+            super()._setup_model()
+
+    def _exploration_rate(self) -> float:
+        """:return: The exploration rate for the current step, following ``exploration_schedule``"""
+        if self.exploration_schedule_type == "exponential":
+            decay = math.exp(-self.exploration_decay * self.num_timesteps)
+            return self.exploration_final_eps + (self.exploration_initial_eps - self.exploration_final_eps) * decay
+        return self.exploration_schedule(self._current_progress_remaining)
+
+    def _on_step(self) -> None:
+        """
+        Update the exploration rate and target network if needed.
+        This method is called in ``collect_rollouts()`` after each step in the environment.
+        """
+        super()._on_step()  # target network update, linear exploration rate
+        if self.exploration_schedule_type != "linear":
+            self.exploration_rate = self._exploration_rate()
+            self.logger.record("rollout/exploration_rate", self.exploration_rate)
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        # Switch to train mode (this affects batch norm / dropout)
+        self.policy.set_training_mode(True)
+        # Update learning rate according to schedule
+        self._update_learning_rate(self.policy.optimizer)
+        replay_buffer = self.replay_buffer
+        prioritized = isinstance(replay_buffer, PrioritizedReplayBuffer)
+        if prioritized:
+            replay_buffer.update_beta(self._current_progress_remaining)  # type: ignore[union-attr]
+
+        losses = []
+        for _ in range(gradient_steps):
+            # Sample replay buffer
+            replay_data = replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            # For n-step replay, discount factor is gamma**n_steps (when no early termination)
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+
+            with th.no_grad():
+                # Compute the next Q-values using the target network
+                next_q_values = self.q_net_target(replay_data.next_observations)
+                if self.double_q:
+                    # Double DQN: the online network picks the action, the target network evaluates it
+                    next_actions = self.q_net(replay_data.next_observations).argmax(dim=1, keepdim=True)
+                    next_q_values = th.gather(next_q_values, dim=1, index=next_actions)
+                else:
+                    # Follow greedy policy: use the one with the highest value
+                    next_q_values, _ = next_q_values.max(dim=1)
+                # Avoid potential broadcast issue
+                next_q_values = next_q_values.reshape(-1, 1)
+                # 1-step (or n-step) TD target, [batch, 1]
+                target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
+
+            # Get current Q-values estimates
+            current_q_values = self.q_net(replay_data.observations)
+
+            # Retrieve the q-values for the actions from the replay buffer, [batch, 1]
+            current_q_values = th.gather(current_q_values, dim=1, index=replay_data.actions.long())
+
+            if prioritized:
+                # Huber loss of each sample, weighted by its importance-sampling weight
+                elementwise_loss = F.smooth_l1_loss(current_q_values, target_q_values, reduction="none")  # [batch, 1]
+                loss = (replay_data.weights * elementwise_loss).mean()  # type: ignore[union-attr]
+                td_errors = (current_q_values - target_q_values).detach()  # [batch, 1]
+            else:
+                # Compute Huber loss (less sensitive to outliers)
+                loss = F.smooth_l1_loss(current_q_values, target_q_values)
+            losses.append(loss.item())
+
+            # Optimize the policy
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            # Clip gradient norm
+            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+
+            if prioritized:
+                replay_buffer.update_priorities(replay_data.indices, td_errors)  # type: ignore[union-attr]
+
+        # Increase update counter
+        self._n_updates += gradient_steps
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/loss", np.mean(losses))
+        if prioritized:
+            self.logger.record("train/per_beta", replay_buffer.beta)  # type: ignore[union-attr]
+
+    def learn(
+        self: SelfBaselineDQN,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "BaselineDQN",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfBaselineDQN:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
