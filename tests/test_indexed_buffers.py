@@ -61,7 +61,7 @@ def test_same_batches_as_sb3_n_step_buffer(n_envs, n_add):
     np.random.seed(5)
     got = ours.sample(128)
     for name in ("observations", "actions", "next_observations", "dones", "rewards", "discounts"):
-        th.testing.assert_close(getattr(got, name), getattr(expected, name), msg=name)
+        assert th.equal(getattr(got, name), getattr(expected, name)), name
     # next observations come from the transition at next_indices
     positions, env_indices = np.divmod(got.next_indices, n_envs)
     assert np.array_equal(ours.next_observations[positions, env_indices], got.next_observations.numpy())

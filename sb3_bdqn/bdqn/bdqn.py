@@ -13,6 +13,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor
 from torch.nn import functional as F
 
+from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin, TargetCache
 
 from sb3_bdqn.bdqn.policies import (
@@ -284,18 +285,18 @@ class BDQN(OffPolicyAlgorithm):
 
     def _select_default_buffer(self) -> bool:
         """
-        Use the indexed buffers by default (their samples carry indices, needed for cached targets and n-step returns
-        with Dict observations). ``replay_buffer_class`` stays ``None``-equivalent: ``_default_replay_buffer`` records it.
+        Use the indexed buffers by default (their samples carry indices, needed for cached targets, and they compute
+        n-step returns also for Dict observations), and hand ``n_steps`` and ``gamma`` to any indexed buffer class
+        (e.g. ``PrioritizedReplayBuffer``) unless its kwargs set them.
 
-        :return: Whether the default buffer is used
+        :return: Whether ``n_steps`` is handled by the buffer (SB3's warning about custom buffers does not apply)
         """
-        if self.replay_buffer_class is None or getattr(self, "_default_replay_buffer", False):
+        if self.replay_buffer_class is None:
             is_dict = isinstance(self.observation_space, spaces.Dict)
             self.replay_buffer_class = IndexedDictReplayBuffer if is_dict else IndexedReplayBuffer
-            self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "n_steps": self.n_steps, "gamma": self.gamma}
-            self._default_replay_buffer = True
+        if issubclass(self.replay_buffer_class, IndexedSamplingMixin):
+            self.replay_buffer_kwargs = {"n_steps": self.n_steps, "gamma": self.gamma, **self.replay_buffer_kwargs}
             return True
-        self._default_replay_buffer = False
         return False
 
     def _setup_target_cache(self) -> None:
@@ -442,6 +443,9 @@ class BDQN(OffPolicyAlgorithm):
         cache = self.target_cache
         if cache is not None:
             self._sync_target_cache()
+        prioritized = isinstance(self.replay_buffer, PrioritizedReplayBuffer)
+        if prioritized:
+            self.replay_buffer.update_beta(self._current_progress_remaining)  # type: ignore[union-attr]
         residual_params = list(residual.parameters())
         # [loss, mean |bellman residual|, mean Q~(s, a)] of each gradient step, read out once at the end
         stats = []
@@ -473,7 +477,11 @@ class BDQN(OffPolicyAlgorithm):
                 )
 
             residual_q = residual_values.gather(1, replay_data.actions.long())
-            loss = F.smooth_l1_loss(residual_q, bellman_residual)
+            if prioritized:
+                # Huber loss of each sample weighted by its importance-sampling weight
+                loss = (replay_data.weights * F.smooth_l1_loss(residual_q, bellman_residual, reduction="none")).mean()
+            else:
+                loss = F.smooth_l1_loss(residual_q, bellman_residual)
 
             for param in residual_params:  # zero_grad(set_to_none=True) without the optimizer's hooks
                 param.grad = None
@@ -484,6 +492,9 @@ class BDQN(OffPolicyAlgorithm):
 
             with th.no_grad():
                 stats.append(th.stack([loss, bellman_residual.abs().mean(), (target_q + residual_q).mean()]))
+                if prioritized:
+                    # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7)
+                    self.replay_buffer.update_priorities(replay_data.indices, residual_q - bellman_residual)  # type: ignore[union-attr]
 
         self._n_updates += gradient_steps
         self._residual_updates += gradient_steps
@@ -493,6 +504,8 @@ class BDQN(OffPolicyAlgorithm):
         self.logger.record("train/loss", loss_mean)
         self.logger.record("train/bellman_residual", bellman_residual_mean)
         self.logger.record("train/q_value", q_value_mean)
+        if prioritized:
+            self.logger.record("train/per_beta", self.replay_buffer.beta)  # type: ignore[union-attr]
         self.logger.record("train/n_members", self.n_members)
 
     def _bellman_residual(

@@ -1,33 +1,21 @@
 """Prioritized experience replay for Stable-Baselines3 off-policy algorithms."""
 
 import math
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_bdqn.common.indexed_buffers import IndexedReplayBuffer, IndexedReplayBufferSamples
 from sb3_bdqn.common.sum_tree import SumTree
 
 
-class PrioritizedReplayBufferSamples(NamedTuple):
-    """
-    SB3's ``ReplayBufferSamples`` fields (same order, so positional unpacking of the first six still works),
-    plus the ``indices`` to pass back to
-    :meth:`PrioritizedReplayBuffer.update_priorities` and the importance-sampling ``weights``.
-    """
-
-    observations: th.Tensor  # [batch, *obs_shape]
-    actions: th.Tensor  # [batch, action_dim]
-    next_observations: th.Tensor  # [batch, *obs_shape]
-    dones: th.Tensor  # [batch, 1]
-    rewards: th.Tensor  # [batch, 1]
-    # gamma ** k for the k steps of an n-step return ([batch, 1]), None for 1-step samples (the algorithm uses gamma)
-    discounts: th.Tensor | None
-    indices: np.ndarray  # [batch], int64, flat (position, env) index ``pos * n_envs + env``
-    weights: th.Tensor  # [batch, 1], float32, max weight over the buffer = 1
+#: Samples of :class:`PrioritizedReplayBuffer`: SB3's ``ReplayBufferSamples`` fields (same order), plus ``indices``
+#: (flat ``pos * n_envs + env``, to pass back to :meth:`PrioritizedReplayBuffer.update_priorities`), ``next_indices``,
+#: cached target values when the buffer holds a target cache, and the importance-sampling ``weights`` ``[batch, 1]``.
+PrioritizedReplayBufferSamples = IndexedReplayBufferSamples
 
 
 def _check_unit_interval(name: str, value: float) -> float:
@@ -36,7 +24,7 @@ def _check_unit_interval(name: str, value: float) -> float:
     return float(value)
 
 
-class PrioritizedReplayBuffer(ReplayBuffer):
+class PrioritizedReplayBuffer(IndexedReplayBuffer):
     """
     Prioritized Experience Replay (proportional variant), a drop-in ``replay_buffer_class`` for SB3 off-policy
     algorithms, with optional n-step returns.
@@ -107,10 +95,6 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         if isinstance(eps, bool) or not isinstance(eps, (int, float, np.integer, np.floating)) or not 0.0 < eps < math.inf:
             raise ValueError(f"eps must be a finite number > 0, got {eps!r}")
         self.eps = float(eps)
-        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-            raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
-        self.n_steps = int(n_steps)
-        self.gamma = _check_unit_interval("gamma", gamma)
         self.beta = self.initial_beta
 
         super().__init__(
@@ -121,18 +105,12 @@ class PrioritizedReplayBuffer(ReplayBuffer):
             n_envs=n_envs,
             optimize_memory_usage=False,
             handle_timeout_termination=handle_timeout_termination,
+            n_steps=n_steps,
+            gamma=gamma,
         )
         # One leaf per (position, env) pair, flat index pos * n_envs + env (the C order of the storage arrays)
         self._tree = SumTree(self.buffer_size * self.n_envs)
         self._env_offsets = np.arange(self.n_envs, dtype=np.int64)
-        # Raw-row views of the storage arrays for _gather_rows, by id(array): (array, rows view, row shape)
-        self._row_views: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]] = {}
-
-    def __getstate__(self) -> dict[str, Any]:
-        # Views are not pickled (a pickled view is a copy of the data)
-        state = self.__dict__.copy()
-        state["_row_views"] = {}
-        return state
 
     # ------------------------------------------------------------------ priorities
 
@@ -244,106 +222,4 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         indices, priorities = self._tree.sample(batch_size)
         # (N P_i)^-beta / max_k (N P_k)^-beta = (p_i / min_k p_k)^-beta, the min taken over the stored p (= p**alpha)
         weights = np.power(priorities / self._tree.min(), -self.beta, dtype=np.float32).reshape(-1, 1)  # [batch, 1]
-        return self._get_prioritized_samples(indices, weights, env)
-
-    def _gather_rows(self, array: np.ndarray, indices: np.ndarray) -> np.ndarray:
-        """
-        ``array.reshape(buffer_size * n_envs, ...)[indices]``, one row per index, as a 1-D gather of raw rows
-        (faster than NumPy's multi-dimensional fancy indexing).
-
-        :param array: A storage array of shape ``[buffer_size, n_envs, *shape]``, C-contiguous
-        :param indices: Flat indices, shape ``[batch]``
-        :return: Shape ``[batch, *shape]``, a new array
-        """
-        cached = self._row_views.get(id(array))
-        if cached is None or cached[0] is not array:
-            shape = array.shape[2:]
-            row_bytes = array.itemsize * math.prod(shape)
-            if row_bytes == 0 or not array.flags.c_contiguous:
-                return array.reshape(-1, *shape)[indices]
-            cached = self._row_views[id(array)] = (array, array.reshape(-1).view(np.dtype((np.void, row_bytes))), shape)
-        _, rows, shape = cached
-        return rows[indices].view(array.dtype).reshape(len(indices), *shape)
-
-    def _to_torch(self, array: np.ndarray) -> th.Tensor:
-        """Convert a freshly gathered array (not aliased anywhere) without copying it on the CPU."""
-        if self.device.type == "cpu":
-            return th.from_numpy(array)
-        return th.as_tensor(array, device=self.device)
-
-    def _get_prioritized_samples(
-        self, indices: np.ndarray, weights: np.ndarray, env: VecNormalize | None = None
-    ) -> PrioritizedReplayBufferSamples:
-        """
-        :param indices: Flat ``pos * n_envs + env`` indices of the sampled transitions, shape ``[batch]``
-        :param weights: Importance-sampling weights, shape ``[batch, 1]``
-        :param env: associated gym VecEnv to normalize the observations/rewards when sampling
-        """
-        if self.n_steps > 1:
-            rewards, dones, next_obs, discounts = self._n_step_returns(indices, env)
-        else:
-            rewards = self._normalize_reward(self.rewards.reshape(-1)[indices].reshape(-1, 1), env)  # [batch, 1]
-            dones = self.dones.reshape(-1)[indices]
-            if self.handle_timeout_termination:
-                # Only use dones that are not due to timeouts
-                dones = dones * (1 - self.timeouts.reshape(-1)[indices])
-            dones = dones.reshape(-1, 1)  # [batch, 1]
-            next_obs = self._normalize_obs(self._gather_rows(self.next_observations, indices), env)  # type: ignore[assignment]
-            discounts = None
-        obs = self._normalize_obs(self._gather_rows(self.observations, indices), env)
-        actions = self._gather_rows(self.actions, indices)
-        to_torch = th.from_numpy if self.device.type == "cpu" else self._to_torch
-        return PrioritizedReplayBufferSamples(
-            observations=to_torch(obs),  # type: ignore[arg-type]
-            actions=to_torch(actions),
-            next_observations=to_torch(next_obs),  # type: ignore[arg-type]
-            dones=to_torch(dones),
-            rewards=to_torch(rewards),
-            discounts=None if discounts is None else to_torch(discounts),
-            indices=indices,
-            weights=to_torch(weights),
-        )
-
-    def _n_step_returns(
-        self, indices: np.ndarray, env: VecNormalize | None = None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """
-        n-step returns for the sampled first transitions, computed as in SB3's ``NStepReplayBuffer._get_samples``
-        (same masks, same float32 arithmetic) but for the given (position, env) pairs.
-
-        :param indices: Flat ``pos * n_envs + env`` indices, shape ``[batch]``
-        :param env: associated gym VecEnv to normalize the observations/rewards when sampling
-        :return: n-step returns, final dones, final next observations and target discounts ``gamma ** k``
-        """
-        batch_inds, env_indices = np.divmod(indices, self.n_envs)  # [batch] each
-        steps = np.arange(self.n_steps).reshape(1, -1)  # [1, n_steps]
-        positions = (batch_inds[:, None] + steps) % self.buffer_size  # [batch, n_steps]
-        flat = positions * self.n_envs + env_indices[:, None]  # [batch, n_steps]
-
-        rewards_seq = self._normalize_reward(self.rewards.reshape(-1)[flat], env)  # [batch, n_steps]
-        dones_seq = self.dones.reshape(-1)[flat]  # [batch, n_steps]
-        truncated_seq = self.timeouts.reshape(-1)[flat]  # [batch, n_steps]
-        # The write position is dangerous (the next slot holds an older episode once the buffer is full):
-        # treat the last written step as truncated unless it is done, like SB3 does
-        last_valid_index = (self.pos - 1) % self.buffer_size
-        truncated_seq = np.logical_or(truncated_seq, (positions == last_valid_index) & np.logical_not(dones_seq))
-
-        # Masks: 1 until first done/truncation (inclusive)
-        done_or_truncated = np.logical_or(dones_seq, truncated_seq)
-        done_idx = done_or_truncated.argmax(axis=1)
-        has_done_or_truncated = done_or_truncated.any(axis=1)
-        done_idx = np.where(has_done_or_truncated, done_idx, self.n_steps - 1)  # [batch]
-        mask = steps <= done_idx[:, None]  # [batch, n_steps]
-        # gamma ** n_steps by default, fewer steps in case of early termination/truncation
-        target_q_discounts = self.gamma ** mask.sum(axis=1, keepdims=True).astype(np.float32)  # [batch, 1]
-
-        discounts = self.gamma ** np.arange(self.n_steps, dtype=np.float32).reshape(1, -1)  # [1, n_steps]
-        n_step_returns = (rewards_seq * discounts * mask).sum(axis=1, keepdims=True)  # [batch, 1]
-
-        # next_obs / done at the final point of the n-step transition
-        last = ((batch_inds + done_idx) % self.buffer_size) * self.n_envs + env_indices  # [batch]
-        next_obs: np.ndarray = self._normalize_obs(self._gather_rows(self.next_observations, last), env)  # type: ignore[assignment]
-        next_dones = self.dones.reshape(-1)[last][:, None].astype(np.float32)
-        next_timeouts = self.timeouts.reshape(-1)[last][:, None].astype(np.float32)
-        final_dones = next_dones * (1.0 - next_timeouts)  # [batch, 1]
-        return n_step_returns, final_dones, next_obs, target_q_discounts
+        return self._get_samples_at(indices, env, weights)

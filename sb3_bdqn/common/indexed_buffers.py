@@ -226,13 +226,14 @@ class IndexedSamplingMixin:
         done_or_truncated = np.logical_or(dones_seq, truncated_seq)
         end = np.where(done_or_truncated.any(axis=1), done_or_truncated.argmax(axis=1), self.n_steps - 1)  # [batch]
         mask = steps <= end[:, None]  # [batch, n_steps]
-        discounts = (self.gamma ** mask.sum(axis=1, keepdims=True)).astype(np.float32)  # [batch, 1]
+        # float32 arithmetic, as SB3's NStepReplayBuffer (bit-identical batches)
+        discounts = self.gamma ** mask.sum(axis=1, keepdims=True).astype(np.float32)  # [batch, 1]
         step_discounts = self.gamma ** np.arange(self.n_steps, dtype=np.float32).reshape(1, -1)  # [1, n_steps]
         returns = (rewards_seq * step_discounts * mask).sum(axis=1, keepdims=True)  # [batch, 1]
         last = ((positions + end) % self.buffer_size) * self.n_envs + env_indices  # [batch]
         next_dones = self.dones.reshape(-1)[last][:, None]
         next_timeouts = self.timeouts.reshape(-1)[last][:, None]
-        return last, returns.astype(np.float32), next_dones * (1.0 - next_timeouts), discounts
+        return last, returns, next_dones * (1.0 - next_timeouts), discounts
 
 
 class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):
