@@ -3,6 +3,9 @@
 import importlib.util
 
 from sb3_bdqn.bdqn import BDQN, BoostedQPolicy, FusedEnsemble, MlpPolicy, MultiInputBoostedQPolicy, MultiInputPolicy
+from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
+from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer
+from sb3_bdqn.dqn import BaselineDQN
 from sb3_bdqn.version import __version__
 
 # Importing the package registers the thesis environments with gymnasium
@@ -11,10 +14,14 @@ if importlib.util.find_spec("sb3_bdqn.envs") is not None:
 
 __all__ = [
     "BDQN",
+    "BaselineDQN",
     "BoostedQPolicy",
     "FusedEnsemble",
+    "IndexedDictReplayBuffer",
+    "IndexedReplayBuffer",
     "MlpPolicy",
     "MultiInputBoostedQPolicy",
     "MultiInputPolicy",
+    "PrioritizedReplayBuffer",
     "__version__",
 ]
