@@ -84,3 +84,14 @@ def test_image_observations_rejected():
 def test_bad_policy_kwargs(policy_kwargs, match):
     with pytest.raises(ValueError, match=match):
         BDQN("MlpPolicy", IdentityEnv(3), buffer_size=100, policy_kwargs=policy_kwargs)
+
+
+@pytest.mark.parametrize("shrinkage", [0.0, -0.5, 1.5])
+def test_bad_shrinkage(shrinkage):
+    with pytest.raises(ValueError, match="shrinkage"):
+        BDQN("MlpPolicy", IdentityEnv(3), buffer_size=100, policy_kwargs=dict(shrinkage=shrinkage))
+
+
+def test_bad_loss():
+    with pytest.raises(ValueError, match="loss"):
+        BDQN("MlpPolicy", IdentityEnv(3), buffer_size=100, loss="l1")

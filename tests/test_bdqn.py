@@ -305,3 +305,52 @@ def test_tensorboard_shows_members_merging(tmp_path):
     assert {"train/n_members", "train/bellman_residual", "train/loss", "train/q_value", "rollout/exploration_rate"} <= tags
     members = [event.value for event in events.Scalars("train/n_members")]
     assert members == sorted(members) and members[-1] >= 5
+
+
+@pytest.mark.parametrize("shrinkage", [0.5, 0.1])
+def test_shrinkage_scales_each_merged_member(shrinkage):
+    model = make_model(policy_kwargs=dict(net_arch=[8, 8], shrinkage=shrinkage))
+    model.learn(250)
+    obs = th.randn(32, 4)
+    with th.no_grad():
+        target_before, residual = model.q_net_target(obs), model.policy.residual(obs)
+        model.policy.merge()
+        # Q^T <- Q^T + nu * Q^R exactly
+        th.testing.assert_close(model.q_net_target(obs), target_before + shrinkage * residual, rtol=1e-5, atol=1e-5)
+    assert model.policy.shrinkage == shrinkage
+    # the cache follows the shrunk member too
+    model.learn(200, reset_num_timesteps=False)
+    data = model.replay_buffer.sample(32)
+    with th.no_grad():
+        th.testing.assert_close(data.target_q, model.q_net_target(data.observations), rtol=1e-5, atol=1e-5)
+
+
+def test_warm_start_keeps_hidden_layers_and_zeroes_the_output():
+    model = make_model(policy_kwargs=dict(net_arch=[8, 8], residual_init="warm_start"))
+    linears = [m for m in model.policy.residual if isinstance(m, th.nn.Linear)]
+    assert th.count_nonzero(linears[-1].weight) == 0
+    model.learn(250)
+    hidden = [linear.weight.detach().clone() for linear in linears[:-1]]
+    obs = th.randn(16, 4)
+    with th.no_grad():
+        before = model.q_net(obs)
+    model.policy.merge()
+    for weight, linear in zip(hidden, linears[:-1], strict=True):
+        assert th.equal(weight, linear.weight)
+    assert th.count_nonzero(linears[-1].weight) == 0 and th.count_nonzero(linears[-1].bias) == 0
+    with th.no_grad():
+        th.testing.assert_close(model.q_net(obs), before, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("loss", ["huber", "mse"])
+def test_loss_option(loss, monkeypatch):
+    from torch.nn import functional as F
+
+    called = []
+    original = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}[loss]
+    from sb3_bdqn.bdqn import bdqn as bdqn_module
+
+    monkeypatch.setitem(bdqn_module.LOSSES, loss, lambda *a, **k: called.append(loss) or original(*a, **k))
+    model = make_model(loss=loss)
+    model.learn(100)
+    assert called and set(called) == {loss}

@@ -28,6 +28,7 @@ from sb3_bdqn.bdqn.policies import (
 SelfBDQN = TypeVar("SelfBDQN", bound="BDQN")
 
 EXPLORATION_SCHEDULES = ("linear", "exponential")
+LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
 
 
 def clip_grad_norm(parameters: Any, max_norm: float) -> th.Tensor:
@@ -113,6 +114,8 @@ class BDQN(OffPolicyAlgorithm):
     :param exploration_final_eps: final value of random action probability
     :param exploration_decay: decay rate per environment step of the ``"exponential"`` schedule
         (thesis Table 4.1: 0.0005 Pendulum, 0.00002 Mountain Car, 0.00006 Lunar Lander)
+    :param loss: Regression loss of the residual on the Bellman residual: ``"huber"`` (smooth L1, the thesis' choice,
+        section 4.1.1) or ``"mse"`` (squared error, Algorithm 2's formula)
     :param max_grad_norm: The maximum value for the gradient clipping, ``None`` for no clipping
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
@@ -159,6 +162,7 @@ class BDQN(OffPolicyAlgorithm):
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.05,
         exploration_decay: float = 0.0,
+        loss: str = "huber",
         max_grad_norm: float | None = 10,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -204,6 +208,7 @@ class BDQN(OffPolicyAlgorithm):
         self.exploration_final_eps = exploration_final_eps
         self.exploration_fraction = exploration_fraction
         self.exploration_decay = exploration_decay
+        self.loss = loss
         self.max_grad_norm = max_grad_norm
         # For merging with multiple envs:
         self._n_calls = 0
@@ -257,6 +262,7 @@ class BDQN(OffPolicyAlgorithm):
         )
         check(isinstance(self.double_q, (bool, np.bool_)), "double_q", "a bool")
         check(isinstance(self.cache_targets, (bool, np.bool_)), "cache_targets", "a bool")
+        check(self.loss in LOSSES, "loss", f"one of {tuple(LOSSES)}")
         _check_spaces(self.observation_space, self.action_space)
 
     def _setup_model(self) -> None:
@@ -423,8 +429,12 @@ class BDQN(OffPolicyAlgorithm):
         cache = self.target_cache
         if cache is not None:
             self._sync_target_cache()
-            # Q^T + Q^R for every stored transition: only the new member's outputs are computed
-            self._apply_to_cache(self.q_net.residual_forward, replace=False)
+            # Q^T + nu * Q^R for every stored transition: only the new member's outputs are computed
+            shrinkage = self.policy.shrinkage
+            self._apply_to_cache(
+                self.q_net.residual_forward if shrinkage == 1.0 else lambda obs: shrinkage * self.q_net.residual_forward(obs),
+                replace=False,
+            )
         self.policy.merge()
         if cache is not None:
             cache.version = self.q_net_target.ensemble.fingerprint
@@ -447,6 +457,7 @@ class BDQN(OffPolicyAlgorithm):
         if prioritized:
             self.replay_buffer.update_beta(self._current_progress_remaining)  # type: ignore[union-attr]
         residual_params = list(residual.parameters())
+        loss_fn = LOSSES[self.loss]
         # [loss, mean |bellman residual|, mean Q~(s, a)] of each gradient step, read out once at the end
         stats = []
         for _ in range(gradient_steps):
@@ -478,10 +489,10 @@ class BDQN(OffPolicyAlgorithm):
 
             residual_q = residual_values.gather(1, replay_data.actions.long())
             if prioritized:
-                # Huber loss of each sample weighted by its importance-sampling weight
-                loss = (replay_data.weights * F.smooth_l1_loss(residual_q, bellman_residual, reduction="none")).mean()
+                # loss of each sample weighted by its importance-sampling weight
+                loss = (replay_data.weights * loss_fn(residual_q, bellman_residual, reduction="none")).mean()
             else:
-                loss = F.smooth_l1_loss(residual_q, bellman_residual)
+                loss = loss_fn(residual_q, bellman_residual)
 
             for param in residual_params:  # zero_grad(set_to_none=True) without the optimizer's hooks
                 param.grad = None

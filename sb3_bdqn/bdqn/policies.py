@@ -29,7 +29,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-RESIDUAL_INITS = ("default", "zero_output")
+RESIDUAL_INITS = ("default", "zero_output", "warm_start")
 
 
 def _frozen(tensor: th.Tensor) -> nn.Parameter:
@@ -149,11 +149,13 @@ class FusedEnsemble(nn.Module):
         return [module for module in mlp.modules() if isinstance(module, nn.Linear)]
 
     @th.no_grad()
-    def append(self, mlp: nn.Module) -> None:
+    def append(self, mlp: nn.Module, scale: float = 1.0) -> None:
         """
         Add a copy of an MLP (built by ``create_mlp`` with this ensemble's architecture) as a new member.
 
         :param mlp: The network to add; its parameters are copied, it stays independent of the ensemble
+        :param scale: Factor on the member's output (its output layer is scaled): the ensemble becomes
+            ``sum + scale * mlp``
         """
         linears = self._linears(mlp)
         dims = [self.input_dim, *self.net_arch, self.n_outputs]
@@ -169,8 +171,8 @@ class FusedEnsemble(nn.Module):
         for i, linear in enumerate(linears[1:-1]):
             self.hidden_weights[i] = _frozen(th.cat([self.hidden_weights[i], linear.weight.unsqueeze(0)]))
             self.hidden_biases[i] = _frozen(th.cat([self.hidden_biases[i], linear.bias.unsqueeze(0)]))
-        self.output_weight = _frozen(th.cat([self.output_weight, last.weight.t()]))
-        self.output_bias = _frozen(th.cat([self.output_bias, last.bias.unsqueeze(0)]))
+        self.output_weight = _frozen(th.cat([self.output_weight, scale * last.weight.t()]))
+        self.output_bias = _frozen(th.cat([self.output_bias, scale * last.bias.unsqueeze(0)]))
         self._fingerprint = self._chain_fingerprint(self._fingerprint, self.n_members - 1)
 
     def member_state(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
@@ -291,8 +293,10 @@ class BoostedQNetwork(BasePolicy):
     :param activation_fn: Activation function
     :param normalize_images: Whether to normalize images or not
     :param residual_init: How each new residual starts: ``"default"`` (PyTorch's initialisation of every layer,
-        the thesis' Algorithm 2) or ``"zero_output"`` (default hidden layers, output layer zero, so ``Q~`` is
-        unchanged by a merge and by the start of a new residual)
+        the thesis' Algorithm 2), ``"zero_output"`` (default hidden layers, output layer zero, so ``Q~`` is
+        unchanged by a merge and by the start of a new residual) or ``"warm_start"`` (the hidden layers of the
+        residual just merged, output layer zero)
+    :param shrinkage: Step size ``nu`` in ``(0, 1]`` of each merge, ``Q^T <- Q^T + nu * Q^R``, as in gradient boosting
     """
 
     action_space: spaces.Discrete
@@ -307,12 +311,13 @@ class BoostedQNetwork(BasePolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
         residual_init: str = "default",
+        shrinkage: float = 1.0,
     ) -> None:
         super().__init__(
             observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
         )
-        if residual_init not in RESIDUAL_INITS:
-            raise ValueError(f"residual_init must be one of {RESIDUAL_INITS}, got {residual_init!r}")
+        _check_residual_options(residual_init, shrinkage)
+        self.shrinkage = float(shrinkage)
         self.net_arch = net_arch
         self.activation_fn = activation_fn
         self.features_dim = features_dim
@@ -327,15 +332,19 @@ class BoostedQNetwork(BasePolicy):
             normalize_images,
         )
         self.residual = nn.Sequential(*create_mlp(features_dim, int(action_space.n), net_arch, activation_fn))
-        self.reset_residual()
+        self.reset_residual(initial=True)
 
     @th.no_grad()
-    def reset_residual(self) -> None:
-        """Re-initialise the residual network in place according to ``residual_init``."""
+    def reset_residual(self, initial: bool = False) -> None:
+        """
+        Re-initialise the residual network in place according to ``residual_init``.
+
+        :param initial: The first residual (``"warm_start"`` has no previous residual to start from)
+        """
         linears = FusedEnsemble._linears(self.residual)
-        for linear in linears:
+        for linear in linears if initial or self.residual_init != "warm_start" else linears[-1:]:
             linear.reset_parameters()
-        if self.residual_init == "zero_output":
+        if self.residual_init in ("zero_output", "warm_start"):
             linears[-1].weight.zero_()
             linears[-1].bias.zero_()
 
@@ -363,8 +372,11 @@ class BoostedQNetwork(BasePolicy):
         return self(observation).argmax(dim=1).reshape(-1)
 
     def merge(self) -> None:
-        """``Q^T <- Q^T + Q^R``, then a freshly initialised residual. ``Q~`` before equals ``Q^T`` after."""
-        self.target.ensemble.append(self.residual)
+        """
+        ``Q^T <- Q^T + nu * Q^R``, then a new residual according to ``residual_init``.
+        With ``shrinkage`` 1, ``Q~`` before equals ``Q^T`` after.
+        """
+        self.target.ensemble.append(self.residual, scale=self.shrinkage)
         self.reset_residual()
 
     def set_training_mode(self, mode: bool) -> None:
@@ -384,6 +396,7 @@ class BoostedQNetwork(BasePolicy):
                 activation_fn=self.activation_fn,
                 features_extractor=self.features_extractor,
                 residual_init=self.residual_init,
+                shrinkage=self.shrinkage,
             )
         )
         return data
@@ -409,7 +422,10 @@ class BoostedQPolicy(BasePolicy):
     :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
     :param residual_init: How each new residual starts: ``"default"`` (PyTorch's initialisation, the thesis'
-        Algorithm 2) or ``"zero_output"`` (output layer zero, so ``Q~`` is continuous across a merge)
+        Algorithm 2), ``"zero_output"`` (output layer zero, so ``Q~`` is continuous across a merge) or
+        ``"warm_start"`` (a copy of the merged residual's hidden layers, output layer zero)
+    :param shrinkage: Step size ``nu`` in ``(0, 1]`` of each merge, ``Q^T <- Q^T + nu * Q^R`` (gradient boosting's
+        shrinkage; 1 is the thesis' merge)
     :param reset_optimizer: Whether the optimizer state (e.g. Adam's moments) starts afresh with every new residual
         (the thesis' "initialize new residual network") or carries over
     """
@@ -430,6 +446,7 @@ class BoostedQPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         residual_init: str = "default",
+        shrinkage: float = 1.0,
         reset_optimizer: bool = True,
     ) -> None:
         _check_spaces(observation_space, action_space)
@@ -446,11 +463,11 @@ class BoostedQPolicy(BasePolicy):
             net_arch = [64, 64]
         if any(not isinstance(size, int) or size <= 0 for size in net_arch):
             raise ValueError(f"net_arch must be a list of positive layer sizes, got {net_arch!r}")
-        if residual_init not in RESIDUAL_INITS:
-            raise ValueError(f"residual_init must be one of {RESIDUAL_INITS}, got {residual_init!r}")
+        _check_residual_options(residual_init, shrinkage)
         self.net_arch = list(net_arch)
         self.activation_fn = activation_fn
         self.residual_init = residual_init
+        self.shrinkage = float(shrinkage)
         self.reset_optimizer = reset_optimizer
         self.net_args = {
             "observation_space": self.observation_space,
@@ -459,6 +476,7 @@ class BoostedQPolicy(BasePolicy):
             "activation_fn": self.activation_fn,
             "normalize_images": normalize_images,
             "residual_init": residual_init,
+            "shrinkage": self.shrinkage,
         }
         self._build(lr_schedule)
 
@@ -529,10 +547,18 @@ class BoostedQPolicy(BasePolicy):
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,
                 residual_init=self.residual_init,
+                shrinkage=self.shrinkage,
                 reset_optimizer=self.reset_optimizer,
             )
         )
         return data
+
+
+def _check_residual_options(residual_init: str, shrinkage: float) -> None:
+    if residual_init not in RESIDUAL_INITS:
+        raise ValueError(f"residual_init must be one of {RESIDUAL_INITS}, got {residual_init!r}")
+    if isinstance(shrinkage, bool) or not isinstance(shrinkage, (int, float)) or not 0.0 < shrinkage <= 1.0:
+        raise ValueError(f"shrinkage must be a number in (0, 1], got {shrinkage!r}")
 
 
 def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -572,6 +598,7 @@ class MultiInputBoostedQPolicy(BoostedQPolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         residual_init: str = "default",
+        shrinkage: float = 1.0,
         reset_optimizer: bool = True,
     ) -> None:
         super().__init__(
@@ -586,6 +613,7 @@ class MultiInputBoostedQPolicy(BoostedQPolicy):
             optimizer_class,
             optimizer_kwargs,
             residual_init,
+            shrinkage,
             reset_optimizer,
         )
 
