@@ -383,7 +383,7 @@ class BDQN(OffPolicyAlgorithm):
                 if replay_buffer.optimize_memory_usage
                 else next_stored[position]
             )
-            obs = np.concatenate([stored[position], next_obs])
+            obs = np.concatenate([stored[position], next_obs])  # type: ignore[assignment]
         with th.no_grad():
             values = self.q_net_target(obs_as_tensor(obs, self.device)).cpu().numpy()  # type: ignore[arg-type]
         cache.values[position], cache.next_values[position] = np.split(values, 2)
@@ -462,7 +462,7 @@ class BDQN(OffPolicyAlgorithm):
         stats = []
         for _ in range(gradient_steps):
             # Sample replay buffer
-            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            replay_data: Any = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 

@@ -236,7 +236,7 @@ class IndexedSamplingMixin:
         return last, returns, next_dones * (1.0 - next_timeouts), discounts
 
 
-class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):
+class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):  # type: ignore[misc]
     """
     SB3's ``ReplayBuffer`` whose samples carry their storage indices (and cached target values when the buffer
     holds a :class:`TargetCache`), with optional n-step returns (SB3's ``NStepReplayBuffer`` semantics).
@@ -301,7 +301,7 @@ class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):
         return self.next_observations[:size]
 
 
-class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):
+class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):  # type: ignore[misc]
     """
     SB3's ``DictReplayBuffer`` whose samples carry their storage indices and cached target values,
     with optional n-step returns. See :class:`IndexedReplayBuffer`.
@@ -342,8 +342,10 @@ class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):
         self._init_indexing(n_steps, gamma)
 
     def _observations_at(self, indices: np.ndarray, next_obs: bool, env: VecNormalize | None) -> dict[str, th.Tensor]:
-        store = self.next_observations if next_obs else self.observations
-        obs = self._normalize_obs({key: self._gather_rows(value, indices) for key, value in store.items()}, env)  # type: ignore[attr-defined]
+        store: dict[str, np.ndarray] = self.next_observations if next_obs else self.observations  # type: ignore[assignment]
+        obs: dict[str, np.ndarray] = self._normalize_obs(  # type: ignore[assignment]
+            {key: self._gather_rows(value, indices) for key, value in store.items()}, env
+        )
         return {key: self._tensor(value) for key, value in obs.items()}
 
     def stored_observations(self, next_obs: bool) -> dict[str, np.ndarray]:
