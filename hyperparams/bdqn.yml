@@ -1,10 +1,15 @@
-# RL Zoo hyperparameters for BDQN (``--algo bdqn``).
+# RL Zoo hyperparameters for BDQN (``sb3-bdqn train --algo bdqn``), in RL Zoo's format.
 # Thesis values: J. E. Tschirner, "Boosted Deep Q-Network", Bachelor thesis, TU Darmstadt, Table 4.1 and section 4.2.
+# In all three thesis blocks: one hidden ReLU layer (section 4.1.1); Adam and the Huber loss (BDQN's own);
+# learning starts once one batch is collected (section 4.2); one gradient step per environment step
+# (Algorithm 2, lines 8-10); eps = eps_fin + (1 - eps_fin) exp(-decay * steps) (Table 4.1).
+# Evaluation: `sb3-bdqn train` evaluates Lunar Lander for at most 500 steps (section 4.2.4) and Mountain Car for
+# at most 1000 (its training episodes have no time limit) unless --eval-env-kwargs is given; see docs/zoo.md.
 
 # Thesis Swing-Up Pendulum (section 4.1.2): 30 iterations of C = 200 (section 4.2.1, Fig. 4.3)
 sb3_bdqn/PendulumSwingUp-v0:
   n_timesteps: 6000                  # 30 iterations x C = 200 (section 4.2.1)
-  policy: 'MlpPolicy'
+  policy: 'MlpPolicy'                # fully connected Q-network, one output per action (section 4.1.1)
   policy_kwargs: "dict(net_arch=[20])"  # one hidden layer (section 4.1.1); Fig. 4.3 spans 2-20 neurons
   env_wrapper:
     - sb3_bdqn.envs.ScaleReward:       # r / 10 while training only; Monitor (inside) records unscaled returns
@@ -15,9 +20,117 @@ sb3_bdqn/PendulumSwingUp-v0:
   learning_rate: 0.003               # Table 4.1
   learning_starts: 128               # learning starts once one batch is collected (section 4.2)
   train_freq: 1                      # one update per environment step (Algorithm 2, line 8)
-  gradient_steps: 1
+  gradient_steps: 1                  # one gradient step per update
   target_update_interval: 200        # C (section 4.2.1)
   exploration_schedule: 'exponential'  # Table 4.1: eps = eps_fin + (1 - eps_fin) exp(-decay * steps)
   exploration_initial_eps: 1.0       # Table 4.1
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.0005          # Table 4.1
+
+# Thesis Mountain Car (sections 4.1.2, 4.2.3): no time limit, trained until 50 episodes are finished (Fig. 4.6)
+sb3_bdqn/MountainCarThesis-v0:
+  n_timesteps: 300000                # upper bound only: the callback below ends training after 50 episodes
+  callback:
+    - stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes:
+        max_episodes: 50             # section 4.2.3: "each experiment lasted until the agent had finished 50 episodes"
+        verbose: 1
+  policy: 'MlpPolicy'                # fully connected Q-network, one output per action (section 4.1.1)
+  policy_kwargs: "dict(net_arch=[50])"  # Fig. 4.6 uses 10 and 50 hidden neurons; 50 gave the most consistent results
+  batch_size: 128                    # Table 4.1
+  buffer_size: 100000                # Table 4.1
+  gamma: 0.99                        # Table 4.1
+  learning_rate: 0.001               # Table 4.1
+  learning_starts: 128               # learning starts once one batch is collected (section 4.2)
+  train_freq: 1                      # one update per environment step (Algorithm 2, line 8)
+  gradient_steps: 1                  # one gradient step per update
+  target_update_interval: 500        # C: Fig. 4.6 compares several C that the text does not list; our choice
+  exploration_schedule: 'exponential'  # Table 4.1
+  exploration_initial_eps: 1.0       # Table 4.1
+  exploration_final_eps: 0.01        # Table 4.1
+  exploration_decay: 0.00002         # Table 4.1
+
+# Thesis Lunar Lander (sections 4.1.2, 4.2.4): 2,000-step training episodes, greedy evaluation for 500 steps
+sb3_bdqn/LunarLanderThesis-v0:
+  n_timesteps: 150000                # Fig. 4.7: 250 episodes or about 150,000 steps
+  policy: 'MlpPolicy'                # fully connected Q-network, one output per action (section 4.1.1)
+  policy_kwargs: "dict(net_arch=[50])"  # Fig. 4.7 compares three sizes that the text does not list; our choice
+  batch_size: 400                    # Table 4.1
+  buffer_size: 100000                # Table 4.1
+  gamma: 0.999                       # Table 4.1
+  learning_rate: 0.001               # Table 4.1
+  learning_starts: 400               # learning starts once one batch is collected (section 4.2)
+  train_freq: 1                      # one update per environment step (Algorithm 2, line 8)
+  gradient_steps: 1                  # one gradient step per update
+  target_update_interval: 10000      # C (section 4.2.4: "set much slower to C = 10.000 for BDQN")
+  exploration_schedule: 'exponential'  # Table 4.1
+  exploration_initial_eps: 1.0       # Table 4.1
+  exploration_final_eps: 0.01        # Table 4.1
+  exploration_decay: 0.00006         # Table 4.1
+
+# RL Zoo's usual environments: starting points so that `--algo bdqn` runs there, not tuned (`-optimize` tunes them).
+# One hidden layer as in the thesis; C sized so that a full run merges a few dozen members (the target's cost grows
+# with every member); CartPole and Acrobot in the thesis' style (one update per step, exponential decay), Mountain Car
+# and Lunar Lander after RL Zoo's DQN values (its dqn.yml). Greedy score (10 episodes) at the end of one run, seed 0,
+# sb3-bdqn 0.1.0: CartPole-v1 about 180 (best 270), Acrobot-v1 about -200, MountainCar-v0 about -165,
+# LunarLander-v3 about -25.
+CartPole-v1:
+  n_timesteps: !!float 5e4
+  policy: 'MlpPolicy'
+  policy_kwargs: "dict(net_arch=[64])"
+  learning_rate: !!float 1e-3
+  batch_size: 128
+  buffer_size: 100000
+  learning_starts: 128
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  target_update_interval: 500
+  exploration_schedule: 'exponential'
+  exploration_final_eps: 0.01
+  exploration_decay: !!float 1e-4
+
+Acrobot-v1:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  policy_kwargs: "dict(net_arch=[64])"
+  learning_rate: !!float 1e-3
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 128
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  target_update_interval: 1000
+  exploration_schedule: 'exponential'
+  exploration_final_eps: 0.01
+  exploration_decay: !!float 1e-4
+
+MountainCar-v0:
+  n_timesteps: !!float 1.2e5
+  policy: 'MlpPolicy'
+  policy_kwargs: "dict(net_arch=[64])"
+  learning_rate: !!float 4e-3
+  batch_size: 128
+  buffer_size: 10000
+  learning_starts: 1000
+  gamma: 0.98
+  train_freq: 16
+  gradient_steps: 8
+  target_update_interval: 2000
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.07
+
+LunarLander-v3:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  policy_kwargs: "dict(net_arch=[64])"
+  learning_rate: !!float 6.3e-4
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 128
+  gamma: 0.99
+  train_freq: 4
+  gradient_steps: 4
+  target_update_interval: 2500
+  exploration_fraction: 0.12
+  exploration_final_eps: 0.1

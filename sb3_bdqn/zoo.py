@@ -1,0 +1,254 @@
+"""
+RL Zoo integration: this package's algorithms, their Optuna search space and hyperparameter files, registered with
+``rl_zoo3`` through its public tables (``rl_zoo3.ALGOS``, ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` and
+``HYPERPARAMS_CONVERTER``).
+
+The ``sb3-bdqn`` command (:mod:`sb3_bdqn.cli`) calls :func:`register_zoo` and then runs RL Zoo's own command line.
+From Python, the same works with Zoo's scripts::
+
+    from sb3_bdqn.zoo import register_zoo
+
+    register_zoo()  # now "bdqn" is an RL Zoo algorithm key
+
+Importing this module imports ``rl_zoo3`` (slow, and it patches Gymnasium's ``TimeLimit``); ``import sb3_bdqn`` does
+not.
+"""
+
+import importlib
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, NamedTuple, cast
+
+import optuna
+import rl_zoo3  # noqa: F401  (Zoo's Gymnasium patches, as for Zoo's own commands)
+import yaml
+from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+from rl_zoo3.utils import ALGOS
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.utils import ConstantSchedule
+
+from sb3_bdqn.envs import LUNAR_LANDER_EVAL_MAX_EPISODE_STEPS, LUNAR_LANDER_ID, MOUNTAIN_CAR_ID
+from sb3_bdqn.zoo_config import hyperparams_dir
+
+__all__ = [
+    "BDQN_SEARCH_SPACE",
+    "EVAL_ENV_KWARGS",
+    "MOUNTAIN_CAR_EVAL_MAX_EPISODE_STEPS",
+    "ZOO_ALGORITHMS",
+    "ReplayFreeLoader",
+    "ZooAlgorithm",
+    "convert_bdqn_params",
+    "default_config",
+    "register_zoo",
+    "replay_free_loading",
+    "sample_bdqn_params",
+]
+
+#: ``(trial, n_actions, n_envs, additional_args) -> hyperparameters``, the signature of RL Zoo's samplers.
+Sampler = Callable[[optuna.Trial, int, int, dict[str, Any]], dict[str, Any]]
+#: ``trial.params -> hyperparameters``, the signature of RL Zoo's converters (used by ``--trial-id``).
+Converter = Callable[[dict[str, Any]], dict[str, Any]]
+
+#: Search space of :func:`sample_bdqn_params`: ``name: (low, high)``, sampled log-uniformly (``batch_size_pow`` uniformly).
+#: Thesis values for reference: hidden 2-200, C 50-10,000, learning rate 0.001-0.003, batch 16-400,
+#: 1 - gamma 0.001-0.05, decay 0.00002-0.0005 (Table 4.1, section 4.2).
+BDQN_SEARCH_SPACE: dict[str, tuple[float, float]] = {
+    "n_hidden": (2, 256),
+    "target_update_interval": (50, 20_000),
+    "learning_rate": (1e-4, 1e-2),
+    "batch_size_pow": (4, 9),  # 16 to 512 (uniform over the exponent)
+    "one_minus_gamma": (5e-4, 0.1),
+    "exploration_decay": (1e-6, 1e-2),
+}
+
+
+def convert_bdqn_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Turn the parameters of a trial of :func:`sample_bdqn_params` into constructor keyword arguments
+    (RL Zoo's ``HYPERPARAMS_CONVERTER``, also used to train with ``--storage ... --study-name ... --trial-id N``).
+
+    ``n_hidden`` becomes ``policy_kwargs=dict(net_arch=[n_hidden])`` (one hidden layer, thesis section 4.1.1),
+    replacing the file's ``policy_kwargs``; ``batch_size_pow`` becomes ``batch_size`` and ``learning_starts``
+    (learning starts once one batch is collected, section 4.2); ``one_minus_gamma`` becomes ``gamma``; a sampled
+    ``exploration_decay`` selects the exponential schedule.
+
+    :param sampled_params: ``trial.params``
+    :return: Keyword arguments for the algorithm's constructor
+    """
+    hyperparams = dict(sampled_params)
+    if "one_minus_gamma" in hyperparams:
+        hyperparams["gamma"] = 1.0 - hyperparams.pop("one_minus_gamma")
+    if "batch_size_pow" in hyperparams:
+        hyperparams["batch_size"] = 2 ** int(hyperparams.pop("batch_size_pow"))
+        hyperparams["learning_starts"] = hyperparams["batch_size"]
+    if "n_hidden" in hyperparams:
+        hyperparams["policy_kwargs"] = dict(net_arch=[int(hyperparams.pop("n_hidden"))])
+    if "exploration_decay" in hyperparams:
+        hyperparams["exploration_schedule"] = "exponential"
+    return hyperparams
+
+
+def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
+    """
+    Optuna sampler for BDQN (RL Zoo's ``HYPERPARAMS_SAMPLER`` for ``--algo bdqn -optimize``; ``dqn_baseline``,
+    whose constructor has the same vocabulary, uses it too): the hidden size of the one hidden layer, the boosting
+    interval C (``target_update_interval``, the target update interval for DQN), the learning rate, the batch size,
+    gamma, the decay of the thesis' exponential exploration schedule and ``double_q``; see
+    :data:`BDQN_SEARCH_SPACE` for the ranges. The other hyperparameters come from the file's block.
+
+    :param trial: The Optuna trial
+    :param n_actions: Size of a continuous action space (unused: BDQN's actions are discrete)
+    :param n_envs: Number of training environments (unused)
+    :param additional_args: RL Zoo's extra arguments (unused)
+    :return: Keyword arguments for the constructor (see :func:`convert_bdqn_params`)
+    """
+    space = BDQN_SEARCH_SPACE
+    sampled = {
+        "n_hidden": trial.suggest_int("n_hidden", *map(int, space["n_hidden"]), log=True),
+        "target_update_interval": trial.suggest_int(
+            "target_update_interval", *map(int, space["target_update_interval"]), log=True
+        ),
+        "learning_rate": trial.suggest_float("learning_rate", *space["learning_rate"], log=True),
+        "batch_size_pow": trial.suggest_int("batch_size_pow", *map(int, space["batch_size_pow"])),
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", *space["one_minus_gamma"], log=True),
+        "exploration_decay": trial.suggest_float("exploration_decay", *space["exploration_decay"], log=True),
+        "double_q": trial.suggest_categorical("double_q", [False, True]),
+    }
+    hyperparams = convert_bdqn_params(sampled)
+    # Shown in the study's report, as RL Zoo does for its own samplers
+    trial.set_user_attr("gamma", hyperparams["gamma"])
+    trial.set_user_attr("batch_size", hyperparams["batch_size"])
+    return hyperparams
+
+
+class ZooAlgorithm(NamedTuple):
+    """
+    One algorithm of this package as RL Zoo sees it.
+
+    :param algo_class: ``"module:Class"`` of the algorithm
+    :param sampler: Its Optuna sampler (``-optimize``)
+    :param converter: Turns a trial's parameters into hyperparameters (``--trial-id``)
+    :param off_policy: Whether ``enjoy`` should load it without a full-size replay buffer
+    """
+
+    algo_class: str
+    sampler: Sampler = sample_bdqn_params
+    converter: Converter = convert_bdqn_params
+    off_policy: bool = True
+
+    def load_class(self) -> type[BaseAlgorithm]:
+        """:return: The algorithm class named by ``algo_class``"""
+        module_name, _, class_name = self.algo_class.partition(":")
+        return cast(type[BaseAlgorithm], getattr(importlib.import_module(module_name), class_name))
+
+
+#: This package's algorithms under their RL Zoo keys (``--algo KEY``), each with ``hyperparams/KEY.yml`` as its
+#: default configuration. SB3's and sb3-contrib's keys keep their meaning (``dqn`` is SB3's DQN). Both algorithms
+#: speak DQN's vocabulary plus ``double_q`` and the exponential schedule, so they share the sampler. Registering
+#: another algorithm is one line here (plus its ``hyperparams/KEY.yml``).
+ZOO_ALGORITHMS: dict[str, ZooAlgorithm] = {
+    "bdqn": ZooAlgorithm("sb3_bdqn.bdqn:BDQN"),
+    "dqn_baseline": ZooAlgorithm("sb3_bdqn.dqn:BaselineDQN"),
+}
+
+#: Greedy evaluation episodes on Mountain Car (no time limit while training) are cut after this many steps,
+#: so that ``train``'s evaluation cannot loop forever on a policy that never reaches the goal.
+MOUNTAIN_CAR_EVAL_MAX_EPISODE_STEPS = 1000
+
+#: ``--eval-env-kwargs`` that ``sb3-bdqn train`` adds for these env ids when none are given: Lunar Lander is
+#: evaluated for at most 500 steps (thesis section 4.2.4), Mountain Car for at most
+#: :data:`MOUNTAIN_CAR_EVAL_MAX_EPISODE_STEPS` (the thesis did not evaluate there).
+EVAL_ENV_KWARGS: dict[str, dict[str, Any]] = {
+    LUNAR_LANDER_ID: {"max_episode_steps": LUNAR_LANDER_EVAL_MAX_EPISODE_STEPS},
+    MOUNTAIN_CAR_ID: {"max_episode_steps": MOUNTAIN_CAR_EVAL_MAX_EPISODE_STEPS},
+}
+
+
+def register_zoo() -> None:
+    """
+    Register :data:`ZOO_ALGORITHMS` with RL Zoo: the classes in ``rl_zoo3.ALGOS`` (the table behind ``--algo``),
+    their samplers and converters in ``rl_zoo3.hyperparams_opt``. Calling it again changes nothing.
+
+    :raises ValueError: If a key is already taken by another algorithm
+    """
+    # RL Zoo's tables, typed by their signatures (mypy infers them from their first entries)
+    samplers = cast(dict[str, Sampler], HYPERPARAMS_SAMPLER)
+    converters = cast(dict[str, Converter], HYPERPARAMS_CONVERTER)
+    for key, entry in ZOO_ALGORITHMS.items():
+        algo_class = entry.load_class()
+        if ALGOS.get(key, algo_class) is not algo_class:
+            raise ValueError(f"RL Zoo algorithm key {key!r} is already taken by {ALGOS[key]}")
+        ALGOS[key] = algo_class
+        samplers[key] = entry.sampler
+        converters[key] = entry.converter
+
+
+def _env_ids_in(path: Path) -> frozenset[str]:
+    with open(path) as file:
+        return frozenset(yaml.safe_load(file) or {})
+
+
+def default_config(algo: str, env_id: str | None = None) -> Path | None:
+    """
+    The hyperparameter file that ``sb3-bdqn train`` gives RL Zoo when no ``-conf`` is passed.
+
+    For this package's keys it is ``hyperparams/{algo}.yml``. For a key of RL Zoo that also has a file here
+    (``dqn``: SB3's DQN with thesis values), this package's file is used for the env ids it has a block for and
+    RL Zoo's own file for every other id.
+
+    :param algo: RL Zoo algorithm key
+    :param env_id: Environment id
+    :return: The file, or ``None`` for RL Zoo's default
+    """
+    path = hyperparams_dir() / f"{algo}.yml"
+    if not path.is_file():
+        return None
+    if algo in ZOO_ALGORITHMS or (env_id is not None and env_id in _env_ids_in(path)):
+        return path
+    return None
+
+
+class ReplayFreeLoader:
+    """
+    Stands in for an off-policy algorithm class in ``rl_zoo3.ALGOS`` while ``enjoy`` runs: ``load`` passes
+    ``buffer_size=1`` and ``optimize_memory_usage=False``, as RL Zoo's ``enjoy`` does for its own off-policy
+    algorithms, so that no full-size replay buffer is allocated to watch an agent. It returns an instance of the
+    real class.
+
+    :param algo_class: The algorithm class
+    """
+
+    def __init__(self, algo_class: type[BaseAlgorithm]) -> None:
+        self.algo_class = algo_class
+
+    def load(self, path: str | Path, **kwargs: Any) -> BaseAlgorithm:
+        """
+        :param path: The saved model (``.zip``)
+        :param kwargs: Passed on to ``algo_class.load``
+        :return: The model, with a replay buffer of one transition
+        """
+        kwargs.setdefault("buffer_size", 1)
+        kwargs.setdefault("optimize_memory_usage", False)
+        custom_objects = dict(kwargs.get("custom_objects") or {})
+        if custom_objects.get("learning_rate") == 0:
+            # RL Zoo's enjoy replaces the learning rate by 0.0, which BDQN's checks reject as a number;
+            # the same rate as a schedule passes (nothing is trained here)
+            custom_objects["learning_rate"] = ConstantSchedule(0.0)
+            kwargs["custom_objects"] = custom_objects
+        return self.algo_class.load(path, **kwargs)
+
+
+@contextmanager
+def replay_free_loading() -> Iterator[None]:
+    """
+    Within this context, ``rl_zoo3.ALGOS`` holds a :class:`ReplayFreeLoader` for each off-policy algorithm of this
+    package (what ``sb3-bdqn enjoy`` uses); the classes are restored on exit. Call :func:`register_zoo` first.
+    """
+    saved = {key: ALGOS[key] for key, entry in ZOO_ALGORITHMS.items() if entry.off_policy and key in ALGOS}
+    try:
+        for key, algo_class in saved.items():
+            ALGOS[key] = cast(type[BaseAlgorithm], ReplayFreeLoader(algo_class))
+        yield
+    finally:
+        ALGOS.update(saved)
