@@ -24,7 +24,7 @@ from sb3_bdqn import BDQN
         ("learning_starts", -1),
         ("gradient_steps", 0),
         ("gradient_steps", -2),
-        ("learning_rate", 0.0),
+        ("learning_rate", -1e-3),
         ("max_grad_norm", 0.0),
         ("exploration_schedule", "cosine"),
     ],

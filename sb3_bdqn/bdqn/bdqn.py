@@ -248,7 +248,8 @@ class BDQN(OffPolicyAlgorithm):
         )
         check(is_number(self.gamma) and 0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
         if not callable(self.learning_rate):
-            check(is_number(self.learning_rate) and self.learning_rate > 0, "learning_rate", "a positive number or a schedule")
+            # 0 is allowed: a frozen model (RL Zoo's enjoy loads models with learning_rate=0)
+            check(is_number(self.learning_rate) and self.learning_rate >= 0, "learning_rate", "a number >= 0 or a schedule")
         check(self.exploration_schedule in EXPLORATION_SCHEDULES, "exploration_schedule", f"one of {EXPLORATION_SCHEDULES}")
         for name in ("exploration_initial_eps", "exploration_final_eps", "exploration_fraction"):
             check(is_number(getattr(self, name)) and 0.0 <= getattr(self, name) <= 1.0, name, "in [0, 1]")
