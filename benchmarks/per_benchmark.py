@@ -12,8 +12,10 @@ tianshou does not pull a CUDA build)::
 
 Without tianshou the script times our buffer only. Both buffers hold LunarLander-like transitions
 (8 float32 observations, 4 discrete actions). Each round times every contender with the ``bench`` helper below
-(median of 9 repeats of ~20 ms); the rounds interleave the contenders so that machine noise hits both alike, and the
-medians over rounds are reported.
+(median of 5 repeats of ~20 ms, timed with the thread's CPU time, or the wall clock with ``--wall``); the rounds
+interleave the contenders so that machine noise hits both alike. The
+script reports each contender's median over rounds, and the ratio ours / tianshou as the median over 40 pairs of
+alternating ~20 ms timings (robust to the load of the machine changing during the run).
 """
 
 import argparse
@@ -37,6 +39,9 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 
+# Thread CPU time by default: on a shared machine, wall time also counts the time other processes hold the core
+CLOCK = time.thread_time
+
 TIANSHOU_HINT = (
     "tianshou is not installed in this interpreter; to compare, create a separate venv:\n"
     "  python3 -m venv /work/bench-venv && /work/bench-venv/bin/pip install torch==2.13.0 && "
@@ -45,27 +50,50 @@ TIANSHOU_HINT = (
 )
 
 
-def bench(fn: Callable[[], object], target_s: float = 0.02, repeats: int = 9, warmup_s: float = 0.05) -> float:
+def bench(fn: Callable[[], object], target_s: float = 0.02, repeats: int = 5, warmup_s: float = 0.05) -> float:
     """
     Median seconds per call of ``fn``: it is called ``n`` times per repeat, ``n`` chosen so that one repeat takes
     about ``target_s``, after ``warmup_s`` of warm-up (the approach of the project's anchor ``benchutil.bench``).
     """
-    t_end = time.perf_counter() + warmup_s
+    t_end = CLOCK() + warmup_s
     while True:
         fn()
-        if time.perf_counter() >= t_end:
+        if CLOCK() >= t_end:
             break
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     fn()
-    one = max(time.perf_counter() - t0, 1e-7)
+    one = max(CLOCK() - t0, 1e-7)
     n = int(min(100_000, max(1, target_s / one)))
     results = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         for _ in range(n):
             fn()
-        results.append((time.perf_counter() - t0) / n)
+        results.append((CLOCK() - t0) / n)
     return statistics.median(results)
+
+
+def paired_ratios(
+    fn_a: Callable[[], object], fn_b: Callable[[], object], pairs: int = 40, target_s: float = 0.02
+) -> list[float]:
+    """
+    Time ``fn_a`` and ``fn_b`` alternately, ~``target_s`` each, ``pairs`` times: the per-pair ratios a / b (each
+    pair shares the load the machine had during those ~40 ms).
+    """
+    counts = [max(1, int(target_s / bench(fn, target_s=0.005, repeats=3))) for fn in (fn_a, fn_b)]
+    ratios = []
+    for pair in range(pairs):
+        elapsed = [0.0, 0.0]
+        # Alternate which one goes first
+        order = (0, 1) if pair % 2 == 0 else (1, 0)
+        for which in order:
+            fn, n = (fn_a, fn_b)[which], counts[which]
+            t0 = CLOCK()
+            for _ in range(n):
+                fn()
+            elapsed[which] = (CLOCK() - t0) / n
+        ratios.append(elapsed[0] / elapsed[1])
+    return ratios
 
 
 def fill_ours(capacity: int, obs_dim: int, rng: np.random.Generator) -> PrioritizedReplayBuffer:
@@ -120,9 +148,13 @@ def main() -> None:
     parser.add_argument("--capacity", type=int, default=100_000)
     parser.add_argument("--batch-size", type=int, default=128)
     parser.add_argument("--obs-dim", type=int, default=8)
-    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--wall", action="store_true", help="time with the wall clock instead of the thread's CPU time")
     args = parser.parse_args()
+    global CLOCK
+    if args.wall:
+        CLOCK = time.perf_counter
     th.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
     np.random.seed(args.seed)
@@ -186,7 +218,8 @@ def main() -> None:
     import stable_baselines3
 
     print(
-        f"capacity={args.capacity} batch={batch_size} obs_dim={args.obs_dim} rounds={args.rounds} | "
+        f"capacity={args.capacity} batch={batch_size} obs_dim={args.obs_dim} rounds={args.rounds} "
+        f"clock={'wall' if args.wall else 'thread CPU'} | "
         f"python {platform.python_version()} numpy {np.__version__} torch {th.__version__} "
         f"sb3 {stable_baselines3.__version__} tianshou {tianshou_version}"
     )
@@ -196,9 +229,15 @@ def main() -> None:
         print(f"{name:<{width}}  {value:8.1f} us/call   (rounds: {spread})")
     result: dict[str, object] = {"us_per_call": {name: round(value, 2) for name, value in medians.items()}}
     if tianshou_version is not None:
-        ratio = medians["ours sample+update"] / medians["tianshou sample+update"]
-        print(f"ratio ours/tianshou (sample+update): {ratio:.3f}")
-        result["ratio_ours_over_tianshou"] = round(ratio, 3)
+        for label, ours_fn in (("", ours_step), (" (td as torch tensor)", ours_step_tensor)):
+            pairs = paired_ratios(ours_fn, contenders["tianshou sample+update"])
+            quartiles = statistics.quantiles(pairs, n=4)
+            ratio = statistics.median(pairs)
+            print(
+                f"ratio ours{label}/tianshou (sample+update): {ratio:.3f}   "
+                f"(median of {len(pairs)} alternating pairs; quartiles {quartiles[0]:.3f}, {quartiles[2]:.3f})"
+            )
+            result["ratio_ours_over_tianshou" + ("_td_tensor" if label else "")] = round(ratio, 3)
     print(json.dumps(result))
 
 

@@ -93,6 +93,8 @@ def test_layouts_not_power_of_two(capacity: int, max_top: int) -> None:
     ref.values[:] = values
     check_queries(tree, ref, rng.random(500) * tree.total())
     assert np.array_equal(tree.find_prefixsum_idx([0.0]), [0])
+    assert tree.find_prefixsum_idx([]).shape == (0,) and tree.get([]).shape == (0,)
+    assert tree.find_prefixsum_idx(0.0).shape == ()  # scalars in, scalars out
     assert tree.find_prefixsum_idx([tree.total()])[0] == capacity - 1  # v == total: the last positive leaf
 
 
@@ -177,6 +179,12 @@ def test_out_of_range_errors() -> None:
         SumTree(0)
     with pytest.raises(ValueError, match="max_top"):
         SumTree(10, max_top=0)
+    with pytest.raises(ValueError, match="batch_size"):
+        tree.sample(0)
+    with pytest.raises(ValueError, match="random"):
+        tree.sample(2, random=np.array([0.5, 1.5]))
+    indices, _ = tree.sample(3, random=np.array([0.0, 0.5, 1.0]))
+    assert indices.tolist() == [2, 2, 2]
 
 
 def test_persistence_exact() -> None:
@@ -208,3 +216,19 @@ def test_clear() -> None:
     tree.update(np.arange(100), np.ones(100))
     tree.clear()
     assert tree.total() == 0.0 and tree.min() == np.inf and tree.max_value == 0.0
+
+
+def test_update_of_a_sample_with_duplicates() -> None:
+    tree = SumTree(50, max_top=4)
+    values = np.full(50, 0.01)
+    values[7] = 100.0  # one leaf holds most of the mass: a stratified sample repeats it
+    tree.update(np.arange(50), values)
+    indices, _ = tree.sample(32)
+    assert np.sum(indices == 7) > 20
+    new_values = np.arange(32, dtype=np.float64) + 1.0
+    tree.update(indices, new_values)
+    ref = ReferenceTree(50)
+    ref.values[:] = values
+    ref.update(indices, new_values)
+    assert np.array_equal(tree.leaves, ref.values)
+    assert tree.total() == pytest.approx(ref.values.sum(), rel=1e-12) and tree.min() == ref.min()

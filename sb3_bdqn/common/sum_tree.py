@@ -5,12 +5,14 @@ Layout and costs, for ``capacity`` leaves and a batch of ``b`` indices / queries
 
 - **Sums** live in a binary tree stored level by level in one flat ``float64`` array (leaves first, precomputed level
   offsets). The tree is cut where a level has at most ``max_top`` nodes: that *top* level is scanned once per batch
-  (a cumulative sum + ``np.searchsorted``) instead of descending its last ``log2(max_top)`` binary levels one NumPy call
-  at a time. Sampling is then one scan of at most ``max_top`` nodes plus ``log2(capacity / max_top)`` vectorised
-  binary steps, i.e. ``O(log n)`` per query plus a constant per batch.
+  (``torch.cumsum`` on the same memory, ~3x faster than ``np.cumsum``, then ``np.searchsorted``) instead of
+  descending its last ``log2(max_top)`` binary levels one NumPy call at a time. Sampling is then one scan of at most
+  ``max_top`` nodes plus ``log2(capacity / max_top)`` vectorised binary steps, i.e. ``O(log n)`` per query plus a
+  constant per batch (the branchy ``searchsorted`` over the top still costs less per level than a vectorised step).
 - **Updates** write the leaves exactly and propagate ``new - old`` to every ancestor level in a single ``np.add.at``
   call (``O(log n)`` per element, one NumPy call for all levels). Duplicate indices follow sequential "last write
-  wins" semantics, deduplicated with a stamp array and ``np.maximum.at`` (no sort, no ``np.unique``). Rounding drift
+  wins" semantics, deduplicated with a stamp array and ``np.maximum.at`` (no sort, no ``np.unique``); the result of
+  :meth:`SumTree.sample` is sorted, so updating exactly those indices only compares neighbours. Rounding drift
   of the propagated deltas is bounded by an exact rebuild from the leaves every ``capacity`` leaf writes
   (amortised ``O(1)`` per write).
 - **Minimum** of the positive leaves (what importance-sampling weights are normalised with) lives in a separate
@@ -37,7 +39,6 @@ _MIN_RECORD = np.dtype((np.void, 8 * _MIN_FANOUT))
 # Reductions without the Python wrappers of ndarray.min() & co. (they cost about a microsecond per call)
 _min = np.minimum.reduce
 _max = np.maximum.reduce
-_any = np.logical_or.reduce
 _all = np.logical_and.reduce
 
 
@@ -117,10 +118,12 @@ class SumTree:
         self._stamps = np.full(self.capacity, -1, dtype=np.int64)
         self._stamp_base = 0
         self._aranges: dict[int, np.ndarray] = {}
-        # The last result of sample() and whether it holds no duplicate (a stratified sample is sorted, so any
-        # duplicates are adjacent): an update with that very array skips the general deduplication
+        self._float_aranges: dict[int, np.ndarray] = {}
+        # The last result of sample() and the mask of the last occurrence of each of its indices (None: no
+        # duplicates). A stratified sample is sorted, so duplicates are adjacent and the mask is cheap; an update with
+        # that very array uses it instead of the general deduplication
         self._last_sample: np.ndarray | None = None
-        self._last_sample_unique = False
+        self._last_sample_last: np.ndarray | None = None
 
     def _arange(self, n: int) -> np.ndarray:
         arange = self._aranges.get(n)
@@ -154,8 +157,8 @@ class SumTree:
         :param unique: Whether ``indices`` is known to hold no duplicates
         :param positive: Whether ``values`` is known to be strictly positive
         """
-        if not unique and not (indices is self._last_sample and self._last_sample_unique):
-            last = self._last_occurrences(indices)
+        if not unique:
+            last = self._last_sample_last if indices is self._last_sample else self._last_occurrences(indices)
             if last is not None:
                 indices, values = indices[last], values[last]
         if self._n_levels > 0:
@@ -275,11 +278,13 @@ class SumTree:
         """
         shape = np.shape(prefix_sums)
         values = np.array(prefix_sums, dtype=np.float64).reshape(-1)
+        if len(values) == 0:
+            return np.zeros(shape, dtype=np.int64)
         top_cumsum = self._scan_top()
         total = top_cumsum[-1]
         if not total > 0.0:
             raise ValueError("cannot query an empty tree (total is 0)")
-        if len(values) > 0 and not (values.min() >= 0.0 and values.max() <= total):
+        if not (values.min() >= 0.0 and values.max() <= total):
             raise ValueError(f"prefix sums must lie in [0, total] = [0, {total}]")
         np.minimum(values, math.nextafter(total, 0.0), out=values)
         return self._descend(values, top_cumsum)[0].reshape(shape)
@@ -297,16 +302,34 @@ class SumTree:
         if batch_size < 1:
             raise ValueError(f"batch_size must be a positive integer, got {batch_size}")
         top_cumsum = self._scan_top()
-        total = top_cumsum[-1]
+        total = float(top_cumsum[-1])
         if not total > 0.0:
             raise ValueError("cannot sample from an empty tree (total is 0)")
-        values = np.random.random(batch_size) if random is None else np.array(random, dtype=np.float64)  # [batch]
-        values += self._arange(batch_size)
-        values *= total / batch_size
-        np.minimum(values, math.nextafter(total, 0.0), out=values)
+        segments = self._float_aranges.get(batch_size)
+        if segments is None:
+            if len(self._float_aranges) > 16:
+                self._float_aranges.clear()
+            segments = self._float_aranges[batch_size] = np.arange(batch_size, dtype=np.float64)
+        if random is None:
+            values = np.random.random(batch_size)  # [batch], in [0, 1)
+            values += segments
+            values *= total / batch_size
+            # Sorted: only the last value can round up to the total
+            if values[-1] >= total:
+                values[-1] = math.nextafter(total, 0.0)
+        else:
+            values = np.array(random, dtype=np.float64).reshape(batch_size)
+            if not (values.min() >= 0.0 and values.max() <= 1.0):
+                raise ValueError("random must hold numbers in [0, 1)")
+            values += segments
+            values *= total / batch_size
+            np.minimum(values, math.nextafter(total, 0.0), out=values)
         nodes, leaf_values = self._descend(values, top_cumsum)
         self._last_sample = nodes
-        self._last_sample_unique = batch_size == 1 or not _any(nodes[1:] == nodes[:-1])
+        last = np.empty(batch_size, dtype=bool)  # last occurrence of each index: the next one differs
+        last[-1] = True
+        np.not_equal(nodes[1:], nodes[:-1], out=last[:-1])
+        self._last_sample_last = None if _all(last) else last
         return nodes, leaf_values
 
     def total(self) -> float:
@@ -392,7 +415,7 @@ class SumTree:
             "_left_children",
             "_left_children_top_down",
             "_last_sample",
-            "_last_sample_unique",
+            "_last_sample_last",
             "_leaves",
             "_top",
             "_top_cumsum",
@@ -406,6 +429,7 @@ class SumTree:
             "_stamps",
             "_stamp_base",
             "_aranges",
+            "_float_aranges",
         }
         return {key: value for key, value in self.__dict__.items() if key not in scratch}
 
