@@ -130,7 +130,7 @@ class IndexedSamplingMixin:
     def _tensor(self, array: np.ndarray) -> th.Tensor:
         # Only for arrays made fresh by a gather: no second copy on the CPU
         if self.device.type == "cpu":
-            return th.from_numpy(np.ascontiguousarray(array))
+            return th.from_numpy(array)
         return th.as_tensor(array, device=self.device)
 
     def _sample_positions(self, batch_size: int) -> np.ndarray:
@@ -170,7 +170,7 @@ class IndexedSamplingMixin:
 
         :param indices: Flat indices ``position * n_envs + env`` ``[batch]``
         :param env: associated VecEnv to normalize the observations/rewards when sampling
-        :param weights: Importance-sampling weights to attach ``[batch]`` or ``[batch, 1]``
+        :param weights: Importance-sampling weights to attach, float32 ``[batch]`` or ``[batch, 1]``
         :return: The batch
         """
         discounts = None
@@ -191,14 +191,14 @@ class IndexedSamplingMixin:
             observations=self._observations_at(indices, False, env),
             actions=self._tensor(self._gather_rows(self.actions, indices)),
             next_observations=self._observations_at(next_indices, True, env),
-            dones=self._tensor(dones.astype(np.float32, copy=False)),
-            rewards=self._tensor(rewards.astype(np.float32, copy=False)),
+            dones=self._tensor(dones if dones.dtype == np.float32 else dones.astype(np.float32)),
+            rewards=self._tensor(rewards if rewards.dtype == np.float32 else rewards.astype(np.float32)),
             discounts=None if discounts is None else self._tensor(discounts),
             indices=indices,
             next_indices=next_indices,
             target_q=target_q,
             next_target_q=next_target_q,
-            weights=None if weights is None else self._tensor(weights.astype(np.float32, copy=False).reshape(-1, 1)),
+            weights=None if weights is None else self._tensor(weights.reshape(-1, 1)),
         )
 
     def _n_step_returns(
