@@ -320,6 +320,7 @@ def test_shrinkage_scales_each_merged_member(shrinkage):
     assert model.policy.shrinkage == shrinkage
     # the cache follows the shrunk member too
     model.learn(200, reset_num_timesteps=False)
+    model.refresh_target_cache()  # the newest transitions' values are computed lazily
     data = model.replay_buffer.sample(32)
     with th.no_grad():
         th.testing.assert_close(data.target_q, model.q_net_target(data.observations), rtol=1e-5, atol=1e-5)

@@ -92,6 +92,7 @@ def test_bdqn_per_multi_env_n_step_and_cache(n_envs):
     assert model.replay_buffer.n_steps == 3
     model.learn(600)
     assert model.n_members == 6
+    model.refresh_target_cache()  # the newest transitions' values are computed lazily
     data = model.replay_buffer.sample(32)
     with th.no_grad():
         th.testing.assert_close(data.target_q, model.q_net_target(data.observations), rtol=1e-5, atol=1e-5)

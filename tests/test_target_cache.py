@@ -31,6 +31,7 @@ def _expected_cache(model: BDQN) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _cached(model: BDQN) -> tuple[np.ndarray, np.ndarray]:
+    model.refresh_target_cache()
     size = model.replay_buffer.size()
     cache = model.target_cache
     return cache.values[:size].reshape(-1, 2), cache.next_values[:size].reshape(-1, 2)
@@ -53,6 +54,7 @@ def test_cache_matches_target_after_many_merges(n_envs, n_steps):
 def test_samples_carry_cached_targets():
     model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
     model.learn(500)
+    model.refresh_target_cache()  # the newest transitions' values are computed lazily
     data = model.replay_buffer.sample(32)
     with th.no_grad():
         th.testing.assert_close(data.target_q, model.q_net_target(data.observations), rtol=1e-5, atol=1e-5)
@@ -77,6 +79,8 @@ def test_cache_survives_save_and_load_of_the_buffer(tmp_path):
     model.save_replay_buffer(tmp_path / "buffer.pkl")
     loaded = BDQN.load(tmp_path / "model.zip", env=model.get_env())
     loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+    # the saved cache was complete (refreshed before saving) and matches the loaded ensemble: loaded as is
+    assert loaded.target_cache.n_stale == 0
     assert np.array_equal(loaded.target_cache.values, model.target_cache.values)
     assert loaded.target_cache.version == loaded.q_net_target.ensemble.fingerprint
     loaded.learn(300, reset_num_timesteps=False)
@@ -104,6 +108,7 @@ def test_dict_observations_are_cached():
     env = gym.wrappers.TransformObservation(env, lambda obs: {"a": obs[:2], "b": obs[2:]}, space)
     model = BDQN("MultiInputPolicy", env, **KWARGS)
     model.learn(400)
+    model.refresh_target_cache()  # the newest transitions' values are computed lazily
     data = model.replay_buffer.sample(16)
     with th.no_grad():
         th.testing.assert_close(data.target_q, model.q_net_target(data.observations), rtol=1e-5, atol=1e-5)
@@ -122,3 +127,35 @@ def test_cache_refuses_observation_normalization():
         BDQN("MlpPolicy", env, buffer_size=100)
     env = VecNormalize(make_vec_env("CartPole-v1"), norm_obs=False, norm_reward=True)
     BDQN("MlpPolicy", env, buffer_size=100).learn(100)
+
+
+def test_new_transitions_are_filled_in_batches():
+    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+    model.learn(350)
+    cache = model.target_cache
+    # positions written since the last merge wait for a refresh unless a batch needed them
+    assert 0 <= cache.n_stale <= 50
+    model.refresh_target_cache()
+    assert cache.n_stale == 0
+    for cached, expected in zip(_cached(model), _expected_cache(model), strict=True):
+        np.testing.assert_allclose(cached, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_training_never_uses_stale_values(monkeypatch):
+    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+    model.learn(250)
+    checked = []
+    bellman = model._bellman_residual
+
+    def check(replay_data, target_values, next_target_values, *args):
+        with th.no_grad():
+            th.testing.assert_close(target_values, model.q_net_target(replay_data.observations), rtol=1e-5, atol=1e-5)
+            th.testing.assert_close(
+                next_target_values, model.q_net_target(replay_data.next_observations), rtol=1e-5, atol=1e-5
+            )
+        checked.append(True)
+        return bellman(replay_data, target_values, next_target_values, *args)
+
+    monkeypatch.setattr(model, "_bellman_residual", check)
+    model.learn(300, reset_num_timesteps=False)
+    assert len(checked) == 300

@@ -363,31 +363,41 @@ class BDQN(OffPolicyAlgorithm):
         if cache is not None and cache.version != self.q_net_target.ensemble.fingerprint:
             self._apply_to_cache(self.q_net_target, replace=True)
             cache.version = self.q_net_target.ensemble.fingerprint
+            cache.stale_start, cache.n_stale = self.replay_buffer.pos, 0  # type: ignore[union-attr]
+
+    @th.no_grad()
+    def refresh_target_cache(self) -> None:
+        """
+        Compute the cached target values of the transitions stored since the last refresh, in one batched pass.
+        Training does this by itself before a batch uses any of them; call it before reading the cache directly.
+        """
+        cache = self.target_cache
+        if cache is None or cache.n_stale == 0:
+            return
+        self._sync_target_cache()
+        buffer: Any = self.replay_buffer
+        positions = cache.stale_positions()
+        if len(positions) > 0 and self.n_members > 0:
+            for target, next_obs in ((cache.values, False), (cache.next_values, True)):
+                stored = buffer.stored_observations(next_obs, positions)
+                if isinstance(stored, dict):
+                    obs = {key: value.reshape(-1, *value.shape[2:]) for key, value in stored.items()}
+                else:
+                    obs = stored.reshape(-1, *stored.shape[2:])
+                values = self.q_net_target(obs_as_tensor(obs, self.device)).cpu().numpy()  # type: ignore[arg-type]
+                target[positions] = values.reshape(len(positions), self.n_envs, -1)
+        elif len(positions) > 0:
+            # The empty ensemble: Q^T = 0
+            cache.values[positions] = 0.0
+            cache.next_values[positions] = 0.0
+        cache.stale_start, cache.n_stale = buffer.pos, 0
 
     def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any, **kwargs: Any) -> None:
         super()._store_transition(replay_buffer, *args, **kwargs)
         cache = self.target_cache
-        if cache is None:
-            return
-        position = (replay_buffer.pos - 1) % replay_buffer.buffer_size
-        if self.n_members == 0:
-            cache.values[position] = 0.0
-            cache.next_values[position] = 0.0
-            return
-        stored: Any = replay_buffer.observations
-        next_stored: Any = replay_buffer.next_observations
-        if isinstance(stored, dict):
-            obs = {key: np.concatenate([stored[key][position], next_stored[key][position]]) for key in stored}
-        else:
-            next_obs = (
-                stored[(position + 1) % replay_buffer.buffer_size]
-                if replay_buffer.optimize_memory_usage
-                else next_stored[position]
-            )
-            obs = np.concatenate([stored[position], next_obs])  # type: ignore[assignment]
-        with th.no_grad():
-            values = self.q_net_target(obs_as_tensor(obs, self.device)).cpu().numpy()  # type: ignore[arg-type]
-        cache.values[position], cache.next_values[position] = np.split(values, 2)
+        if cache is not None:
+            # The new position's values are computed in a batch with the others before they are used
+            cache.n_stale += 1
 
     def _create_aliases(self) -> None:
         self.q_net = self.policy.q_net
@@ -430,6 +440,7 @@ class BDQN(OffPolicyAlgorithm):
         cache = self.target_cache
         if cache is not None:
             self._sync_target_cache()
+            self.refresh_target_cache()
             # Q^T + nu * Q^R for every stored transition: only the new member's outputs are computed
             shrinkage = self.policy.shrinkage
             self._apply_to_cache(
@@ -464,6 +475,8 @@ class BDQN(OffPolicyAlgorithm):
         for _ in range(gradient_steps):
             # Sample replay buffer
             replay_data: Any = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            if cache is not None and cache.n_stale > 0:
+                replay_data = self._with_fresh_targets(replay_data)
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
@@ -520,6 +533,20 @@ class BDQN(OffPolicyAlgorithm):
             self.logger.record("train/per_beta", self.replay_buffer.beta)  # type: ignore[union-attr]
         self.logger.record("train/n_members", self.n_members)
 
+    def _with_fresh_targets(self, replay_data: Any) -> Any:
+        """The batch, with its cached target values recomputed if any of them waited for a refresh."""
+        cache = self.target_cache
+        assert cache is not None
+        if not (cache.is_stale(replay_data.indices).any() or cache.is_stale(replay_data.next_indices).any()):
+            return replay_data
+        self.refresh_target_cache()
+        flat_values = cache.values.reshape(-1, cache.n_actions)
+        flat_next_values = cache.next_values.reshape(-1, cache.n_actions)
+        return replay_data._replace(
+            target_q=th.as_tensor(flat_values[replay_data.indices], device=self.device),
+            next_target_q=th.as_tensor(flat_next_values[replay_data.next_indices], device=self.device),
+        )
+
     def _bellman_residual(
         self,
         replay_data: Any,
@@ -551,6 +578,15 @@ class BDQN(OffPolicyAlgorithm):
         target_q = target_values.gather(1, replay_data.actions.long())
         bellman_residual = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q - target_q
         return target_q, bellman_residual
+
+    def save_replay_buffer(self, path: Any) -> None:
+        """
+        Save the replay buffer (with its cached target values, complete) as a pickle file.
+
+        :param path: Path to the file where the replay buffer should be saved.
+        """
+        self.refresh_target_cache()
+        super().save_replay_buffer(path)
 
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
         """

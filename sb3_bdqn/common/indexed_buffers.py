@@ -43,9 +43,11 @@ class TargetCache:
     Per-transition cache of the frozen target's outputs, ``Q^T(s, .)`` and ``Q^T(s', .)``, aligned with a replay
     buffer's storage ``[position, env]``. Pickled with the buffer, so ``save_replay_buffer`` keeps it.
 
-    The algorithm keeps it exact: new transitions get the whole target's outputs when stored, and at every merge
-    the new member's outputs are added to all stored transitions. ``version`` names the state of the ensemble the
-    values belong to, so a cache that no longer matches (e.g. after loading other parameters) is detected.
+    The algorithm keeps it exact: at every merge the new member's outputs are added to all stored transitions, and
+    positions written since the last refresh (``n_stale`` positions from ``stale_start``, all environments) get the
+    whole target's outputs in one batched pass before any of them is used. ``version`` names the state of the
+    ensemble the values belong to, so a cache that no longer matches (e.g. after loading other parameters) is
+    detected.
 
     :param buffer_size: Number of positions of the buffer (per environment)
     :param n_envs: Number of parallel environments
@@ -56,6 +58,23 @@ class TargetCache:
         self.values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
         self.next_values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
         self.version: Any = None
+        self.stale_start = 0
+        self.n_stale = 0
+
+    def stale_positions(self) -> np.ndarray:
+        """Buffer positions written since the last refresh, oldest first ``[n_stale]`` (all of them when it wrapped)."""
+        n_positions = self.values.shape[0]
+        return (self.stale_start + np.arange(min(self.n_stale, n_positions))) % n_positions
+
+    def is_stale(self, indices: np.ndarray) -> np.ndarray:
+        """
+        :param indices: Flat storage indices ``position * n_envs + env`` ``[batch]``
+        :return: Whether each one's values still wait for a refresh ``[batch]``
+        """
+        n_positions, n_envs = self.values.shape[:2]
+        if self.n_stale >= n_positions:
+            return np.ones(len(indices), dtype=bool)
+        return (indices // n_envs - self.stale_start) % n_positions < self.n_stale
 
     @property
     def n_actions(self) -> int:
@@ -287,18 +306,22 @@ class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):  # type: ignore[m
             obs = self._gather_rows(self.next_observations, indices)
         return self._tensor(self._normalize_obs(obs, env))  # type: ignore[arg-type]
 
-    def stored_observations(self, next_obs: bool) -> np.ndarray:
+    def stored_observations(self, next_obs: bool, positions: np.ndarray | None = None) -> np.ndarray:
         """
-        All stored (next) observations, ``[size, n_envs, *obs_shape]``, in storage order.
+        Stored (next) observations, ``[n_positions, n_envs, *obs_shape]``.
 
         :param next_obs: Next observations instead of observations
+        :param positions: Buffer positions to read (default: all stored, in storage order)
         """
-        size = self.buffer_size if self.full else self.pos
+        if positions is None:
+            positions = np.arange(self.buffer_size if self.full else self.pos)
+            if not (next_obs and self.optimize_memory_usage):
+                return (self.next_observations if next_obs else self.observations)[: len(positions)]
         if not next_obs:
-            return self.observations[:size]
+            return self.observations[positions]
         if self.optimize_memory_usage:
-            return np.roll(self.observations, -1, axis=0)[:size]
-        return self.next_observations[:size]
+            return self.observations[(positions + 1) % self.buffer_size]
+        return self.next_observations[positions]
 
 
 class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):  # type: ignore[misc]
@@ -348,12 +371,15 @@ class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):  # type: 
         )
         return {key: self._tensor(value) for key, value in obs.items()}
 
-    def stored_observations(self, next_obs: bool) -> dict[str, np.ndarray]:
+    def stored_observations(self, next_obs: bool, positions: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """
-        All stored (next) observations, each ``[size, n_envs, *shape]``, in storage order.
+        Stored (next) observations, each ``[n_positions, n_envs, *shape]``.
 
         :param next_obs: Next observations instead of observations
+        :param positions: Buffer positions to read (default: all stored, in storage order)
         """
-        size = self.buffer_size if self.full else self.pos
         store = self.next_observations if next_obs else self.observations
-        return {key: value[:size] for key, value in store.items()}
+        if positions is None:
+            size = self.buffer_size if self.full else self.pos
+            return {key: value[:size] for key, value in store.items()}
+        return {key: value[positions] for key, value in store.items()}
