@@ -15,6 +15,9 @@ the flag is not given:
 - ``--eval-env-kwargs max_episode_steps:N`` for Lunar Lander (500, the thesis' evaluation) and Mountain Car
   (1000, so a greedy evaluation ends), see :data:`sb3_bdqn.zoo.EVAL_ENV_KWARGS`.
 
+With ``--save-freq N --save-replay-buffer`` every checkpoint saves the replay buffer too, and
+``-i .../rl_model_{n}_steps.zip`` resumes with that checkpoint's buffer (see :func:`sb3_bdqn.zoo.resumable_checkpoints`).
+
 ``enjoy`` loads this package's off-policy algorithms without a full-size replay buffer, as RL Zoo does for its own.
 """
 
@@ -159,7 +162,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sb3-bdqn {__version__} (rl_zoo3 {version('rl_zoo3')})")
         return 0
 
-    from sb3_bdqn.zoo import register_zoo, replay_free_loading
+    from sb3_bdqn.zoo import register_zoo, replay_free_loading, resumable_checkpoints
 
     command, args = argv[0], argv[1:]
     run = _zoo_command(command)
@@ -171,7 +174,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     # RL Zoo's scripts parse sys.argv; "sb3-bdqn train" is the program name in their help and errors
     sys.argv = [f"{PROG} {command}", *args]
     try:
-        with replay_free_loading() if command == "enjoy" else nullcontext():
+        context = {"enjoy": replay_free_loading, "train": resumable_checkpoints}.get(command, nullcontext)
+        with context():
             run()
     finally:
         sys.argv = saved_argv

@@ -15,6 +15,7 @@ not.
 """
 
 import importlib
+import re
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -23,9 +24,12 @@ from typing import Any, NamedTuple, cast
 import optuna
 import rl_zoo3  # noqa: F401  (Zoo's Gymnasium patches, as for Zoo's own commands)
 import yaml
+from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import CheckpointCallback
+from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.utils import ConstantSchedule
 
 from sb3_bdqn.envs import LUNAR_LANDER_EVAL_MAX_EPISODE_STEPS, LUNAR_LANDER_ID, MOUNTAIN_CAR_ID
@@ -38,10 +42,13 @@ __all__ = [
     "ZOO_ALGORITHMS",
     "ReplayFreeLoader",
     "ZooAlgorithm",
+    "checkpoint_replay_buffer",
     "convert_bdqn_params",
     "default_config",
+    "last_checkpoint",
     "register_zoo",
     "replay_free_loading",
+    "resumable_checkpoints",
     "sample_bdqn_params",
 ]
 
@@ -252,3 +259,82 @@ def replay_free_loading() -> Iterator[None]:
         yield
     finally:
         ALGOS.update(saved)
+
+
+#: SB3's ``CheckpointCallback`` names: ``{prefix}_{n}_steps.zip`` and ``{prefix}_replay_buffer_{n}_steps.pkl``.
+_CHECKPOINT = re.compile(r"^(?P<prefix>.+)_(?P<steps>\d+)_steps\.zip$")
+
+
+def checkpoint_replay_buffer(model_path: str | Path) -> Path | None:
+    """
+    The replay buffer that SB3's ``CheckpointCallback`` saved with a checkpoint.
+
+    :param model_path: A checkpoint ``{prefix}_{n}_steps.zip``
+    :return: ``{prefix}_replay_buffer_{n}_steps.pkl`` next to it, or ``None`` if there is none (or the name is not a
+        checkpoint's)
+    """
+    path = Path(model_path)
+    match = _CHECKPOINT.match(path.name)
+    if match is None:
+        return None
+    buffer_path = path.with_name(f"{match['prefix']}_replay_buffer_{match['steps']}_steps.pkl")
+    return buffer_path if buffer_path.is_file() else None
+
+
+def last_checkpoint(folder: str | Path, prefix: str = "rl_model", with_replay_buffer: bool = True) -> Path | None:
+    """
+    The newest complete checkpoint of a run folder, to resume from with ``sb3-bdqn train -i``: the
+    ``{prefix}_{n}_steps.zip`` of largest ``n`` (with its replay buffer, when ``with_replay_buffer``). A checkpoint
+    is written model first, replay buffer second, each atomically, so a run killed between the two has a newest model
+    without a buffer: it is skipped.
+
+    :param folder: The run folder (RL Zoo's ``logs/{algo}/{env}_{n}``)
+    :param prefix: The checkpoints' ``name_prefix`` (RL Zoo's is ``rl_model``)
+    :param with_replay_buffer: Only checkpoints whose replay buffer was saved too
+    :return: The model file, or ``None`` if there is none
+    """
+    candidates = []
+    for path in Path(folder).glob(f"{prefix}_*_steps.zip"):
+        match = _CHECKPOINT.match(path.name)
+        if match is None or match["prefix"] != prefix:
+            continue
+        if with_replay_buffer and checkpoint_replay_buffer(path) is None:
+            continue
+        candidates.append((int(match["steps"]), path))
+    return max(candidates)[1] if candidates else None
+
+
+@contextmanager
+def resumable_checkpoints() -> Iterator[None]:
+    """
+    Within this context (what ``sb3-bdqn train`` uses), RL Zoo's periodic checkpoints (``--save-freq``) save the
+    replay buffer too when ``--save-replay-buffer`` is given (SB3's ``CheckpointCallback`` with
+    ``save_replay_buffer=True``: ``rl_model_replay_buffer_{n}_steps.pkl`` next to ``rl_model_{n}_steps.zip``), and
+    ``-i .../rl_model_{n}_steps.zip`` loads that buffer (RL Zoo itself only loads the ``replay_buffer.pkl`` that a
+    finished run writes), so that a run killed at any moment resumes from its last checkpoint with its replay buffer.
+    RL Zoo's ``ExperimentManager`` is restored on exit.
+    """
+    create_callbacks = ExperimentManager.create_callbacks
+    load_pretrained_agent = ExperimentManager._load_pretrained_agent
+
+    def create_callbacks_saving_buffers(self: ExperimentManager) -> None:
+        create_callbacks(self)
+        for callback in self.callbacks:
+            if isinstance(callback, CheckpointCallback) and self.save_replay_buffer:
+                callback.save_replay_buffer = True
+
+    def load_pretrained_agent_with_its_buffer(self: ExperimentManager, hyperparams: dict[str, Any], env: VecEnv) -> Any:
+        model = load_pretrained_agent(self, hyperparams, env)
+        buffer_path = checkpoint_replay_buffer(self.trained_agent)
+        if buffer_path is not None and hasattr(model, "load_replay_buffer"):
+            print(f"Loading replay buffer of the checkpoint: {buffer_path}")
+            model.load_replay_buffer(buffer_path, truncate_last_traj=self.truncate_last_trajectory)
+        return model
+
+    ExperimentManager.create_callbacks = create_callbacks_saving_buffers  # type: ignore[method-assign]
+    ExperimentManager._load_pretrained_agent = load_pretrained_agent_with_its_buffer  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        ExperimentManager.create_callbacks = create_callbacks  # type: ignore[method-assign]
+        ExperimentManager._load_pretrained_agent = load_pretrained_agent  # type: ignore[method-assign]

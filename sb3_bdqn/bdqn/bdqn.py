@@ -1,16 +1,28 @@
+import io
 import math
+import os
+import pathlib
+import pickle
+import secrets
 import time
 import warnings
+import zipfile
+from collections.abc import Callable, Iterable
 from typing import Any, ClassVar, TypeVar
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import is_wrapped
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TensorDict, TrainFreq
 from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor
+from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
@@ -56,6 +68,120 @@ def clip_grad_norm(parameters: Any, max_norm: float) -> th.Tensor:
         for grad in grads:
             grad.mul_(scale_tensor)
     return total_norm
+
+
+class NonFiniteError(ValueError):
+    """A NaN or inf in an observation, a reward, the loss or the residual's outputs or parameters (``check_finite``)."""
+
+
+class EnsembleMemoryWarning(UserWarning):
+    """``learn`` will grow the ensemble beyond ``ensemble_memory_budget``."""
+
+
+def atomic_write(
+    path: str | os.PathLike | io.BufferedIOBase, suffix: str, write: Callable[[Any], None]
+) -> pathlib.Path | None:
+    """
+    Write a file so that a crash at any moment leaves either the previous file or the complete new one: ``write`` fills
+    a temporary file next to the target, which is flushed to disk and renamed over the target (``os.replace``).
+    Paths follow SB3's ``open_path`` rules: ``suffix`` is added to a path without one, and missing folders are created.
+    A file object is handed to ``write`` as it is.
+
+    :param path: Where to write (a path), or a writable file object
+    :param suffix: Suffix for a path without one (``"zip"``, ``"pkl"``)
+    :param write: Writes the content into the file object it gets
+    :return: The path written, ``None`` for a file object
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        write(path)
+        return None
+    target = pathlib.Path(path)
+    if target.suffix == "" and suffix:
+        target = pathlib.Path(f"{target}.{suffix}")
+    if target.is_dir():
+        warnings.warn(f"Path '{target}' is a folder. Will save instead to {target}_2")
+        target = pathlib.Path(f"{target}_2")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    temporary = target.with_name(f".{target.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    # O_EXCL: a fresh file; mode 0o666 minus the umask, as open() would give the target
+    descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(descriptor, "wb") as file:
+            write(file)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, target)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+    try:  # make the rename itself durable (not possible on every platform)
+        directory = os.open(target.parent, os.O_RDONLY)
+    except OSError:
+        return target
+    try:
+        os.fsync(directory)
+    except OSError:
+        pass
+    finally:
+        os.close(directory)
+    return target
+
+
+def _observation_layout(obs: Any) -> Any:
+    """Shape and dtype of an array observation (of each entry of a dict observation); ``None`` for other values."""
+    if isinstance(obs, dict):
+        return {key: _observation_layout(value) for key, value in obs.items()}
+    return (obs.shape, obs.dtype) if isinstance(obs, np.ndarray) else None
+
+
+def _layout_changed(reference: Any, layout: Any) -> bool:
+    """Whether two layouts of :func:`_observation_layout` differ (``None`` matches anything)."""
+    if reference is None or layout is None:
+        return False
+    if isinstance(reference, dict) or isinstance(layout, dict):
+        if not (isinstance(reference, dict) and isinstance(layout, dict)) or reference.keys() != layout.keys():
+            return True
+        return any(_layout_changed(reference[key], layout[key]) for key in reference)
+    return bool(reference != layout)
+
+
+class ObservationGuard(gym.Wrapper):
+    """
+    Raise a clear error when the environment changes the shape or dtype of its (array) observations during a run: the
+    layout of the first observation is the reference for every later one (resets included). Without it, SB3's
+    ``DummyVecEnv`` casts a different dtype silently into its buffer. BDQN puts it below the ``DummyVecEnv`` it makes
+    for a ``gym.Env`` or an env id; a shape and a dtype comparison per step. Observations that are not NumPy arrays
+    (e.g. Python ints of a ``Discrete`` space) are not checked.
+
+    :param env: The environment to check
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._layout: Any = None
+        self._steps = 0
+
+    def _check(self, obs: Any, when: str) -> None:
+        layout = _observation_layout(obs)
+        if self._layout is None:
+            self._layout = layout
+        elif _layout_changed(self._layout, layout):
+            raise ValueError(
+                f"BDQN: the environment changed its observations {when}: shape and dtype {layout}, "
+                f"where its first observation had {self._layout} (observation space {self.observation_space}); "
+                "an environment must keep the layout of its observations"
+            )
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self._check(obs, "at reset")
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._steps += 1
+        self._check(obs, f"at its step {self._steps}")
+        return obs, reward, terminated, truncated, info
 
 
 class BDQN(OffPolicyAlgorithm):
@@ -127,6 +253,17 @@ class BDQN(OffPolicyAlgorithm):
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run.
         Setting it to auto, the code will be run on the GPU if possible.
+    :param check_finite: Stop training with a :class:`NonFiniteError` (naming the step and the member count) when a NaN
+        or inf appears in a stored observation or reward, the loss, the Bellman residual or the residual's outputs on a
+        batch, or in the residual's parameters before a merge, so that it never reaches the ensemble; also checks
+        the parameters of a loaded model and the transitions of a loaded replay buffer. About 1 % of the step time
+        (see the benchmarks page); ``False`` turns the checks off (a merge still refuses a non-finite member)
+    :param max_members: Largest number of members of ``Q^T`` (``None``: no limit). Once reached, merges stop (a warning
+        is given once, ``train/max_members_reached`` is logged) and the residual keeps training against the final
+        target, so memory and acting cost stop growing
+    :param ensemble_memory_budget: Bytes that the members' parameters may take: ``learn`` warns when the ensemble it
+        will grow to (``n_members + total_timesteps // target_update_interval``, at most ``max_members``) exceeds
+        it. ``None``: half of the device's memory (the physical memory on the CPU)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -170,6 +307,9 @@ class BDQN(OffPolicyAlgorithm):
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
+        check_finite: bool = True,
+        max_members: int | None = None,
+        ensemble_memory_budget: int | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         super().__init__(
@@ -210,6 +350,11 @@ class BDQN(OffPolicyAlgorithm):
         self.exploration_decay = exploration_decay
         self.loss = loss
         self.max_grad_norm = max_grad_norm
+        self.check_finite = check_finite
+        self.max_members = max_members
+        self.ensemble_memory_budget = ensemble_memory_budget
+        # num_timesteps at the end of the last completed environment step (see save)
+        self._completed_timesteps = 0
         # For merging with multiple envs:
         self._n_calls = 0
         # Gradient steps of the current residual (a merge needs at least one)
@@ -233,6 +378,11 @@ class BDQN(OffPolicyAlgorithm):
         def is_int(value: Any) -> bool:
             return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
+        if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, BoostedQPolicy)):
+            raise ValueError(
+                f"BDQN needs a BoostedQPolicy (MlpPolicy, MultiInputPolicy), got {self.policy_class!r}. Loading a "
+                "checkpoint of another algorithm (e.g. DQN) with BDQN.load? Load it with the class that saved it."
+            )
         check(is_int(self.buffer_size) and self.buffer_size > 0, "buffer_size", "a positive integer")
         check(is_int(self.batch_size) and self.batch_size > 0, "batch_size", "a positive integer")
         check(is_int(self.learning_starts) and self.learning_starts >= 0, "learning_starts", "an integer >= 0")
@@ -264,10 +414,24 @@ class BDQN(OffPolicyAlgorithm):
         check(isinstance(self.double_q, (bool, np.bool_)), "double_q", "a bool")
         check(isinstance(self.cache_targets, (bool, np.bool_)), "cache_targets", "a bool")
         check(self.loss in LOSSES, "loss", f"one of {tuple(LOSSES)}")
+        check(isinstance(self.check_finite, (bool, np.bool_)), "check_finite", "a bool")
+        check(
+            self.max_members is None or (is_int(self.max_members) and self.max_members >= 0),
+            "max_members",
+            "an integer >= 0, or None for no limit",
+        )
+        check(
+            self.ensemble_memory_budget is None
+            or (is_number(self.ensemble_memory_budget) and self.ensemble_memory_budget > 0),
+            "ensemble_memory_budget",
+            "a positive number of bytes, or None for half of the device's memory",
+        )
         _check_spaces(self.observation_space, self.action_space)
 
     def _setup_model(self) -> None:
         self._validate_hyperparameters()
+        self._completed_timesteps = self.num_timesteps
+        self._max_members_warned = False
         with warnings.catch_warnings():
             if self._select_default_buffer():
                 # n_steps goes to our default buffer: SB3's note about custom buffers ignoring n_steps does not apply
@@ -394,10 +558,99 @@ class BDQN(OffPolicyAlgorithm):
 
     def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any, **kwargs: Any) -> None:
         super()._store_transition(replay_buffer, *args, **kwargs)
+        if self.check_finite:
+            self._check_stored_transition(replay_buffer, (replay_buffer.pos - 1) % replay_buffer.buffer_size)
         cache = self.target_cache
         if cache is not None:
             # The new position's values are computed in a batch with the others before they are used
             cache.n_stale += 1
+
+    def _check_stored_transition(self, replay_buffer: ReplayBuffer, position: int) -> None:
+        """
+        Check the transition just stored (``n_envs`` rows): finite observations, next observations and rewards, and
+        actions in ``[0, n_actions)``. The fast path is one sum per array.
+
+        :param replay_buffer: The buffer
+        :param position: Its position that was written
+        """
+        stored: Any = replay_buffer.observations
+        next_stored: Any = replay_buffer.next_observations
+        next_position = position
+        if replay_buffer.optimize_memory_usage:
+            next_stored, next_position = stored, (position + 1) % replay_buffer.buffer_size
+        arrays = [("reward", replay_buffer.rewards[position])]
+        if isinstance(stored, dict):
+            arrays += [(f"observation[{key!r}]", stored[key][position]) for key in stored]
+            arrays += [(f"next observation[{key!r}]", next_stored[key][next_position]) for key in next_stored]
+        else:
+            arrays += [("observation", stored[position]), ("next observation", next_stored[next_position])]
+        total = 0.0
+        for _, array in arrays:
+            if array.dtype.kind == "f":
+                total += float(np.add.reduce(array, axis=None))
+        if not math.isfinite(total):
+            # Rare path (or an overflow of the sum): find the culprit
+            for name, array in arrays:
+                finite = np.isfinite(array) if array.dtype.kind == "f" else True
+                if not np.all(finite):
+                    envs = np.flatnonzero(~np.reshape(finite, (replay_buffer.n_envs, -1)).all(axis=1)).tolist()
+                    raise NonFiniteError(
+                        f"BDQN: non-finite {name} (NaN or inf) from the environment at step {self.num_timesteps} "
+                        f"(env index {envs}), with {self.n_members} members merged: training stopped before it reached "
+                        "a gradient step. Check the environment (check_finite=False turns this check off)"
+                    )
+        actions = replay_buffer.actions[position]
+        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
+        if np.minimum.reduce(actions, axis=None) < 0 or np.maximum.reduce(actions, axis=None) >= n_actions:
+            raise ValueError(
+                f"BDQN: action {actions.reshape(-1).tolist()} stored at step {self.num_timesteps} is outside the action "
+                f"space {self.action_space} (valid: 0 to {n_actions - 1}); did a wrapper or a custom predict change it?"
+            )
+
+    def _check_residual_parameters(self) -> None:
+        """:raises NonFiniteError: If a parameter of the residual is NaN or inf (one pass over the residual)."""
+        parameters = list(self.policy.residual.parameters())
+        if not bool(th.isfinite(th.cat([param.detach().reshape(-1) for param in parameters])).all()):
+            names = [name for name, param in self.policy.residual.named_parameters() if not th.isfinite(param).all()]
+            raise NonFiniteError(
+                f"BDQN: the residual has non-finite parameters ({', '.join(names)}) at step {self.num_timesteps}, with "
+                f"{self.n_members} members merged: it is not merged (a merged member would corrupt Q^T for good). "
+                "Resume from the last checkpoint, e.g. with a lower learning_rate or max_grad_norm"
+            )
+
+    def _update_priorities(self, indices: np.ndarray, td_errors: th.Tensor, gradient_step: int) -> None:
+        """``update_priorities`` of the prioritized buffer; a non-finite TD error raises :class:`NonFiniteError`."""
+        try:
+            self.replay_buffer.update_priorities(indices, td_errors)  # type: ignore[union-attr]
+        except ValueError as error:
+            if not self.check_finite:
+                raise
+            raise self._non_finite_training_error("TD error", self._n_updates + gradient_step) from error
+
+    def _non_finite_training_error(self, what: str, update: int) -> NonFiniteError:
+        """:param update: Number of gradient steps before the one that failed (counted over the whole run)"""
+        return NonFiniteError(
+            f"BDQN: non-finite {what} (NaN or inf) at step {self.num_timesteps}, gradient step {update + 1}, with "
+            f"{self.n_members} members merged: training stopped before the residual was merged. Resume from the last "
+            "checkpoint, e.g. with a lower learning_rate or max_grad_norm (check_finite=False turns the training checks off)"
+        )
+
+    def _check_training_values(self, stats: list[Any], residual_sums: list[th.Tensor], stats_sum: float) -> None:
+        """
+        :param stats: ``(loss, mean |Bellman residual|, mean Q~(s, a))`` of each gradient step of this ``train`` call
+        :param residual_sums: Sum of the residual's outputs on each batch
+        :param stats_sum: Sum of the means of ``stats`` (already computed for the logs)
+        :raises NonFiniteError: Naming the first gradient step with a non-finite value
+        """
+        sums = th.stack(residual_sums).tolist()
+        if math.isfinite(stats_sum) and math.isfinite(math.fsum(sums)):
+            return
+        first_update = self._n_updates - len(stats)
+        names = ("loss", "Bellman residual (reward or target values)", "Q-value", "residual output")
+        for step, (values, residual_sum) in enumerate(zip(stats, sums, strict=True)):
+            for name, value in zip(names, [*(float(v) for v in values), residual_sum], strict=True):
+                if not math.isfinite(value):
+                    raise self._non_finite_training_error(name, first_update + step)
 
     def _create_aliases(self) -> None:
         self.q_net = self.policy.q_net
@@ -426,16 +679,29 @@ class BDQN(OffPolicyAlgorithm):
 
         self.exploration_rate = self._current_exploration_rate()
         self.logger.record("rollout/exploration_rate", self.exploration_rate)
+        self._completed_timesteps = self.num_timesteps
 
     def merge(self) -> bool:
         """
         ``Q^T <- Q^T + Q^R`` and start a fresh residual (and optimizer state). Called every
-        ``target_update_interval`` environment steps; a residual without any gradient step is not merged.
+        ``target_update_interval`` environment steps; a residual without any gradient step is not merged, and none is
+        once ``max_members`` is reached.
 
         :return: Whether a member was added
+        :raises NonFiniteError: If a parameter of the residual is NaN or inf (always checked: a merged member stays)
         """
         if self._residual_updates == 0:
             return False
+        if self.max_members is not None and self.n_members >= self.max_members:
+            if not self._max_members_warned:
+                warnings.warn(
+                    f"BDQN: max_members={self.max_members} reached at step {self.num_timesteps}: no more merges; the "
+                    "residual keeps training against the final target"
+                )
+                self._max_members_warned = True
+            self.logger.record("train/max_members_reached", 1)
+            return False
+        self._check_residual_parameters()
         start = time.perf_counter()
         cache = self.target_cache
         if cache is not None:
@@ -472,7 +738,9 @@ class BDQN(OffPolicyAlgorithm):
         loss_fn = LOSSES[self.loss]
         # [loss, mean |bellman residual|, mean Q~(s, a)] of each gradient step, read out once at the end
         stats = []
-        for _ in range(gradient_steps):
+        # sum of the residual's outputs on each batch (check_finite)
+        residual_sums: list[th.Tensor] = []
+        for gradient_step in range(gradient_steps):
             # Sample replay buffer
             replay_data: Any = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             if cache is not None and cache.n_stale > 0:
@@ -517,15 +785,19 @@ class BDQN(OffPolicyAlgorithm):
 
             with th.no_grad():
                 stats.append(th.stack([loss, bellman_residual.abs().mean(), (target_q + residual_q).mean()]))
+                if self.check_finite:
+                    residual_sums.append(residual_values.detach().sum())
                 if prioritized:
                     # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7)
-                    self.replay_buffer.update_priorities(replay_data.indices, residual_q - bellman_residual)  # type: ignore[union-attr]
+                    self._update_priorities(replay_data.indices, residual_q - bellman_residual, gradient_step)
 
         self._n_updates += gradient_steps
         self._residual_updates += gradient_steps
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         loss_mean, bellman_residual_mean, q_value_mean = th.stack(stats).mean(dim=0).tolist()
+        if self.check_finite:
+            self._check_training_values(stats, residual_sums, loss_mean + bellman_residual_mean + q_value_mean)
         self.logger.record("train/loss", loss_mean)
         self.logger.record("train/bellman_residual", bellman_residual_mean)
         self.logger.record("train/q_value", q_value_mean)
@@ -581,12 +853,16 @@ class BDQN(OffPolicyAlgorithm):
 
     def save_replay_buffer(self, path: Any) -> None:
         """
-        Save the replay buffer (with its cached target values, complete) as a pickle file.
+        Save the replay buffer (with its cached target values, complete, and a prioritized buffer's sum tree) as a
+        pickle file. A path is written atomically (a temporary file renamed over it, see :func:`atomic_write`):
+        a crash during the save leaves the previous file intact.
 
-        :param path: Path to the file where the replay buffer should be saved.
+        :param path: Path to the file where the replay buffer should be saved, or a writable file object
         """
+        assert self.replay_buffer is not None, "The replay buffer is not defined"
         self.refresh_target_cache()
-        super().save_replay_buffer(path)
+        save = super().save_replay_buffer
+        atomic_write(path, "pkl", save)
 
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
         """
@@ -596,9 +872,67 @@ class BDQN(OffPolicyAlgorithm):
         :param path: Path to the pickled replay buffer.
         :param truncate_last_traj: See SB3's ``OffPolicyAlgorithm.load_replay_buffer``
         """
-        super().load_replay_buffer(path, truncate_last_traj)
-        if self.cache_targets:
-            self._setup_target_cache()
+        previous = self.replay_buffer
+        try:
+            super().load_replay_buffer(path, truncate_last_traj)
+        except OSError:
+            self.replay_buffer = previous
+            raise
+        except Exception as error:
+            self.replay_buffer = previous
+            raise ValueError(
+                f"BDQN: cannot read the replay buffer {path!r}: the file is truncated or corrupted, or holds no replay "
+                f"buffer ({type(error).__name__}: {error})"
+            ) from error
+        try:
+            self._check_replay_buffer(path)
+            if self.cache_targets:
+                self._setup_target_cache()
+        except BaseException:
+            self.replay_buffer = previous
+            raise
+
+    def _check_replay_buffer(self, path: Any) -> None:
+        """
+        Check a loaded replay buffer against the model: spaces, number of environments, stored actions in range,
+        the layout of the sum tree and of the cached targets, and (``check_finite``) finite observations and rewards.
+
+        :param path: Where it came from (for the messages)
+        :raises ValueError: If the buffer does not belong to this model (its previous buffer is kept)
+        """
+        buffer: Any = self.replay_buffer
+        for name in ("observation_space", "action_space"):
+            if getattr(buffer, name) != getattr(self, name):
+                raise ValueError(
+                    f"BDQN: the replay buffer {path!r} was filled with {name} {getattr(buffer, name)}, but the model has "
+                    f"{getattr(self, name)}: it belongs to another environment"
+                )
+        if buffer.n_envs != self.n_envs:
+            raise ValueError(
+                f"BDQN: the replay buffer {path!r} was filled by {buffer.n_envs} environments, the model steps {self.n_envs}"
+            )
+        size = buffer.size()
+        actions = buffer.actions[:size]
+        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
+        if size and (actions.min() < 0 or actions.max() >= n_actions):
+            raise ValueError(f"BDQN: the replay buffer {path!r} holds actions outside the action space {self.action_space}")
+        if isinstance(buffer, PrioritizedReplayBuffer):
+            tree = buffer.sum_tree
+            if tree.capacity != buffer.buffer_size * buffer.n_envs or not np.isfinite(tree.leaves).all():
+                raise ValueError(f"BDQN: the sum tree of the prioritized replay buffer {path!r} is inconsistent with it")
+        cache = getattr(buffer, "target_cache", None)
+        if cache is not None and cache.values.shape != (buffer.buffer_size, buffer.n_envs, n_actions):
+            buffer.target_cache = None  # recomputed by _setup_target_cache
+        if self.check_finite and size:
+            stored = [("reward", buffer.rewards[:size])]
+            for name, values in (("observation", buffer.observations), ("next observation", buffer.next_observations)):
+                if isinstance(values, dict):
+                    stored += [(f"{name}[{key!r}]", value[:size]) for key, value in values.items()]
+                elif values is not None:
+                    stored.append((name, values[:size]))
+            for name, values in stored:
+                if values.dtype.kind == "f" and not np.isfinite(values).all():
+                    raise NonFiniteError(f"BDQN: the replay buffer {path!r} holds a non-finite {name} (NaN or inf)")
 
     def predict(
         self,
@@ -639,6 +973,7 @@ class BDQN(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfBDQN:
+        self._warn_memory_budget(total_timesteps)
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -648,8 +983,201 @@ class BDQN(OffPolicyAlgorithm):
             progress_bar=progress_bar,
         )
 
+    def _warn_memory_budget(self, total_timesteps: int) -> None:
+        """Warn when the ensemble that ``learn(total_timesteps)`` grows would exceed ``ensemble_memory_budget``."""
+        ensemble = self.q_net_target.ensemble
+        projected = self.n_members + max(int(total_timesteps), 0) // self.target_update_interval
+        if self.max_members is not None:
+            projected = min(projected, max(self.max_members, self.n_members))
+        member_bytes = ensemble.member_numel * ensemble.output_bias.element_size()
+        budget = self.ensemble_memory_budget if self.ensemble_memory_budget is not None else self._default_memory_budget()
+        if budget is not None and projected * member_bytes > budget:
+            mib = 2**20
+            warnings.warn(
+                f"BDQN: learn({total_timesteps}) will grow the ensemble to about {projected} members "
+                f"({projected * member_bytes / mib:.0f} MiB of parameters, {member_bytes} bytes each), more than "
+                f"ensemble_memory_budget ({budget / mib:.0f} MiB); acting and merging cost grow with it. "
+                "Set max_members, a larger target_update_interval or a smaller net_arch (or raise ensemble_memory_budget)",
+                EnsembleMemoryWarning,
+                stacklevel=3,
+            )
+
+    def _default_memory_budget(self) -> int | None:
+        """Half of the device's memory: the GPU's for CUDA, the physical memory otherwise (``None`` if unknown)."""
+        if self.device.type == "cuda":
+            return th.cuda.get_device_properties(self.device).total_memory // 2
+        try:
+            return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+        except (AttributeError, ValueError, OSError):
+            return None
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        if reset_num_timesteps or self._last_obs is None:
+            # The environment is reset: the stored episodes do not go on
+            self._truncate_last_transitions()
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        self._completed_timesteps = self.num_timesteps
+        return result
+
+    def _truncate_last_transitions(self) -> None:
+        """
+        Mark the last stored transition of each environment whose episode was still running as a truncation, so that
+        n-step returns do not run on into the first transitions after the reset (a truncation bootstraps from its own
+        next observation). One-step targets are unchanged.
+        """
+        buffer = self.replay_buffer
+        if (
+            isinstance(buffer, IndexedSamplingMixin)
+            and buffer.n_steps > 1
+            and not buffer.optimize_memory_usage  # SB3 marks that case itself
+            and (buffer.full or buffer.pos > 0)
+        ):
+            last = (buffer.pos - 1) % buffer.buffer_size
+            running = buffer.dones[last] == 0
+            buffer.timeouts[last][running] = 1.0
+
+    @staticmethod
+    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        # A gym.Env gets the ObservationGuard below the DummyVecEnv that SB3 makes for it
+        if isinstance(env, gym.Env) and not is_wrapped(env, ObservationGuard):
+            env = ObservationGuard(env)
+        return OffPolicyAlgorithm._wrap_env(env, verbose, monitor_wrapper)
+
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        train_freq: TrainFreq,
+        replay_buffer: ReplayBuffer,
+        action_noise: ActionNoise | None = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
+    ) -> RolloutReturn:
+        try:
+            return super().collect_rollouts(
+                env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
+            )
+        except ValueError as error:
+            if "could not broadcast" not in str(error):
+                raise
+            # NumPy's message from a VecEnv's or the buffer's storage: say what it means
+            raise ValueError(
+                f"BDQN: at step {self._completed_timesteps + self.n_envs} ({self.n_members} members) the environment "
+                "returned an observation "
+                f"that does not fit its observation space {self.observation_space} ({error}): an environment must keep "
+                "the shape of its observations"
+            ) from error
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        Save all the attributes of the object and the model parameters in a zip-file. A path is written atomically
+        (a temporary file renamed over it, see :func:`atomic_write`): a crash during the save leaves the previous
+        file intact. A file object is written as SB3 does.
+
+        Saved by a callback during an environment step (e.g. ``CheckpointCallback``), the model is saved as it was
+        after the previous step, whose transition is the last one stored: ``num_timesteps``, the member count, the
+        merge schedule and the exploration rate belong to that step, and resuming redoes the current one.
+
+        :param path: path to the file where the rl agent should be saved, or a writable file object
+        :param exclude: name of parameters that should be excluded in addition to the default ones
+        :param include: name of parameters that might be excluded but should be included anyway
+        """
+        num_timesteps = self.num_timesteps
+        if num_timesteps == self._completed_timesteps + self.n_envs:
+            # Between the step's num_timesteps += n_envs and the end of its _on_step: the state of the previous step
+            self.num_timesteps = self._completed_timesteps
+        save = super().save
+        try:
+            atomic_write(path, "zip", lambda file: save(file, exclude, include))
+        finally:
+            self.num_timesteps = num_timesteps
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfBDQN],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfBDQN:
+        """
+        Load the model from a zip-file (see SB3's ``BaseAlgorithm.load``), with clear errors for a file that is not a
+        complete BDQN checkpoint: truncated or corrupted, saved by another algorithm, or holding non-finite parameters
+        (``check_finite``).
+
+        :param path: path to the file (or a file-like) where to load the agent from
+        :param env: the new environment to run the loaded model on (can be None if you only need prediction from a
+            trained model); it has priority over any saved environment
+        :param device: Device on which the code should run.
+        :param custom_objects: Dictionary of objects to replace upon loading (see SB3)
+        :param print_system_info: Whether to print system info from the saved model and the current system info
+        :param force_reset: Force call to ``reset()`` before training to avoid unexpected behavior
+        :param kwargs: extra arguments to change the model when loading
+        :return: new model instance with loaded parameters
+        """
+        try:
+            return super().load(  # type: ignore[return-value]
+                path, env, device, custom_objects, print_system_info, force_reset, **kwargs
+            )
+        except ValueError as error:
+            if isinstance(error.__cause__, zipfile.BadZipFile):
+                raise ValueError(
+                    f"BDQN: cannot load {path!r}: not a complete zip file (truncated or corrupted: {error.__cause__})"
+                ) from error
+            raise
+        except (zipfile.BadZipFile, EOFError, pickle.UnpicklingError, RuntimeError) as error:
+            raise ValueError(
+                f"BDQN: cannot load {path!r}: the checkpoint is truncated or corrupted ({type(error).__name__}: {error})"
+            ) from error
+
+    def set_parameters(
+        self,
+        load_path_or_dict: str | TensorDict,
+        exact_match: bool = True,
+        device: th.device | str = "auto",
+    ) -> None:
+        """
+        Load parameters from a given zip-file or a nested dictionary containing parameters for different modules
+        (see SB3's ``BaseAlgorithm.set_parameters``); with ``check_finite``, non-finite parameters are refused.
+
+        :param load_path_or_dict: Location of the saved data (path or file-like), or a nested dictionary
+        :param exact_match: If True, the given parameters should include parameters for each module and each of their
+            parameters, otherwise raises an Exception.
+        :param device: Device on which the code should run.
+        """
+        super().set_parameters(load_path_or_dict, exact_match, device)
+        if self.check_finite:
+            bad = [name for name, param in self.policy.named_parameters() if not bool(th.isfinite(param).all())]
+            if bad:
+                raise NonFiniteError(
+                    f"BDQN: the loaded parameters {', '.join(bad)} hold non-finite values (NaN or inf): the checkpoint is "
+                    "corrupted (check_finite=False loads it anyway)"
+                )
+
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "q_net", "q_net_target", "exploration_schedule_fn"]
+        return [
+            *super()._excluded_save_params(),
+            "q_net",
+            "q_net_target",
+            "exploration_schedule_fn",
+            "_completed_timesteps",
+            "_max_members_warned",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer"]

@@ -14,6 +14,7 @@ The boosted Q-function is the additive model ``Q~ = Q^T + Q^R``:
 
 import hashlib
 import itertools
+import math
 from typing import Any, ClassVar
 
 import torch as th
@@ -40,6 +41,22 @@ def _recompute_fingerprint_hook(module: "FusedEnsemble", incompatible_keys: Any)
     module._recompute_fingerprint()
 
 
+def _compact_state_dict_hook(module: "FusedEnsemble", state_dict: dict[str, Any], prefix: str, local_metadata: Any) -> None:
+    # The parameters are views of storages with spare capacity: save only the members' values, not the spare rows
+    for key, value in state_dict.items():
+        if key.startswith(prefix) and not isinstance(value, nn.Parameter) and _has_spare_capacity(value):
+            state_dict[key] = value.clone()
+
+
+def _has_spare_capacity(tensor: th.Tensor) -> bool:
+    return tensor.untyped_storage().nbytes() > tensor.numel() * tensor.element_size()
+
+
+#: Growth factor of the storages of :class:`FusedEnsemble` when they are full: a merge then copies the ensemble once,
+#: so merges cost amortised O(one member) and the storages hold at most this factor times the members' bytes.
+CAPACITY_GROWTH = 1.5
+
+
 class FusedEnsemble(nn.Module):
     """
     The frozen sum of merged MLP members, evaluated in one pass with no Python loop over members.
@@ -55,6 +72,10 @@ class FusedEnsemble(nn.Module):
 
     Memory is linear in the number of members. With no hidden layer (``net_arch=[]``) the members are linear maps
     and only ``output_weight`` ``[M * D, A]`` is stored.
+
+    The parameters are views of storages with spare capacity (grown by :data:`CAPACITY_GROWTH` when full), so a
+    merge copies one member, not the whole ensemble (amortised); ``state_dict`` holds only the members' values.
+    A member with a non-finite parameter (NaN or inf) is refused.
 
     :param input_dim: Dimension of the (flattened) features
     :param n_outputs: Number of outputs (actions)
@@ -76,8 +97,11 @@ class FusedEnsemble(nn.Module):
         self.activation = activation_fn()
         self._init_empty()
         self._fingerprint = ""
+        # Storages with spare capacity behind the parameters, by parameter name (not part of the state)
+        self._storages: dict[str, th.Tensor] = {}
         # after the whole ensemble (children included) is loaded
         self.register_load_state_dict_post_hook(_recompute_fingerprint_hook)
+        self.register_state_dict_post_hook(_compact_state_dict_hook)
 
     def _init_empty(self) -> None:
         arch = self.net_arch
@@ -93,6 +117,17 @@ class FusedEnsemble(nn.Module):
     def n_members(self) -> int:
         """Number of merged members."""
         return self.output_bias.shape[0]
+
+    @property
+    def member_numel(self) -> int:
+        """Number of parameters of one member."""
+        dims = [self.input_dim, *self.net_arch, self.n_outputs]
+        return sum(n_in * n_out + n_out for n_in, n_out in itertools.pairwise(dims))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the members' parameters (without the storages' spare capacity)."""
+        return self.n_members * self.member_numel * self.output_bias.element_size()
 
     @property
     def fingerprint(self) -> str:
@@ -163,17 +198,56 @@ class FusedEnsemble(nn.Module):
         shapes = [(linear.in_features, linear.out_features) for linear in linears]
         if shapes != expected:
             raise ValueError(f"Cannot merge a network with layers {shapes} into an ensemble with layers {expected}")
+        values = th.cat([tensor.reshape(-1) for linear in linears for tensor in (linear.weight, linear.bias)])
+        if not (math.isfinite(scale) and bool(th.isfinite(values).all())):
+            raise ValueError(
+                f"Cannot merge a network with non-finite parameters (NaN or inf) into the ensemble of {self.n_members} "
+                "members: it would corrupt every later output"
+            )
         last = linears[-1]
         if self.net_arch:
             first = linears[0]
-            self.first_weight = _frozen(th.cat([self.first_weight, first.weight]))
-            self.first_bias = _frozen(th.cat([self.first_bias, first.bias]))
+            self.first_weight = self._appended("first_weight", self.first_weight, first.weight)
+            self.first_bias = self._appended("first_bias", self.first_bias, first.bias)
         for i, linear in enumerate(linears[1:-1]):
-            self.hidden_weights[i] = _frozen(th.cat([self.hidden_weights[i], linear.weight.unsqueeze(0)]))
-            self.hidden_biases[i] = _frozen(th.cat([self.hidden_biases[i], linear.bias.unsqueeze(0)]))
-        self.output_weight = _frozen(th.cat([self.output_weight, scale * last.weight.t()]))
-        self.output_bias = _frozen(th.cat([self.output_bias, scale * last.bias.unsqueeze(0)]))
+            self.hidden_weights[i] = self._appended(f"hidden_weights.{i}", self.hidden_weights[i], linear.weight.unsqueeze(0))
+            self.hidden_biases[i] = self._appended(f"hidden_biases.{i}", self.hidden_biases[i], linear.bias.unsqueeze(0))
+        self.output_weight = self._appended("output_weight", self.output_weight, scale * last.weight.t())
+        self.output_bias = self._appended("output_bias", self.output_bias, scale * last.bias.unsqueeze(0))
         self._fingerprint = self._chain_fingerprint(self._fingerprint, self.n_members - 1)
+
+    def _appended(self, name: str, current: th.Tensor, rows: th.Tensor) -> nn.Parameter:
+        """
+        ``th.cat([current, rows])`` as a frozen parameter that is a prefix view of a storage with spare capacity:
+        only ``rows`` is copied unless the storage is full (then it grows by :data:`CAPACITY_GROWTH`).
+
+        :param name: Name of the parameter (key of its storage)
+        :param current: The parameter now, ``[n, *shape]``
+        :param rows: The rows to append, ``[k, *shape]``
+        :return: The parameter ``[n + k, *shape]``
+        """
+        n_rows, n_new = current.shape[0], rows.shape[0]
+        storages: dict[str, th.Tensor] = self.__dict__.setdefault("_storages", {})  # also for ensembles unpickled from before
+        storage = storages.get(name)
+        is_prefix = (
+            storage is not None
+            and storage.device == current.device
+            and storage.dtype == current.dtype
+            and storage.shape[1:] == current.shape[1:]
+            and (n_rows == 0 or storage.data_ptr() == current.data_ptr())
+        )
+        if storage is None or not is_prefix or storage.shape[0] < n_rows + n_new:
+            capacity = max(n_rows + n_new, math.ceil(CAPACITY_GROWTH * (n_rows + n_new)))
+            storage = current.new_empty((capacity, *current.shape[1:]))
+            storage[:n_rows] = current
+            storages[name] = storage
+        storage[n_rows : n_rows + n_new] = rows
+        return _frozen(storage[: n_rows + n_new])
+
+    def _apply(self, fn: Any, recurse: bool = True) -> "FusedEnsemble":
+        # Moved or converted parameters are no longer views of the storages: new ones are made at the next merge
+        self.__dict__.get("_storages", {}).clear()
+        return super()._apply(fn, recurse)
 
     def member_state(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
         """
@@ -208,6 +282,7 @@ class FusedEnsemble(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def _resize(self, n_members: int) -> None:
+        self.__dict__.get("_storages", {}).clear()
         device = self.output_bias.device
         dtype = self.output_bias.dtype
         arch = self.net_arch
