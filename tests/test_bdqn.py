@@ -198,6 +198,25 @@ def test_bellman_residual_target(double_q):
     th.testing.assert_close(y[1::2], (data.rewards - q_t)[1::2])
 
 
+@pytest.mark.parametrize("double_q", [False, True])
+@pytest.mark.parametrize("n_step_discounts", [False, True])
+def test_numpy_bellman_residual_equals_torch(double_q, n_step_discounts):
+    model = make_model(double_q=double_q, gamma=0.9)
+    model.learn(300)
+    data = _batch(model, dones=th.tensor([[0.0], [1.0]] * 4))
+    discounts = th.tensor([[0.9], [0.81], [0.729], [0.9]] * 2) if n_step_discounts else model.gamma
+    with th.no_grad():
+        args = (
+            data,
+            model.q_net_target(data.observations),
+            model.q_net_target(data.next_observations),
+            model.policy.residual(data.next_observations),
+            discounts,
+        )
+        for expected, got in zip(model._bellman_residual(*args), model._bellman_residual_cpu(*args), strict=True):
+            th.testing.assert_close(got, expected)
+
+
 def test_first_residual_fits_the_reward():
     # Before the first merge Q^T is the empty sum: y = r
     model = make_model()

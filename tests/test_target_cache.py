@@ -145,7 +145,7 @@ def test_training_never_uses_stale_values(monkeypatch):
     model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
     model.learn(250)
     checked = []
-    bellman = model._bellman_residual
+    bellman = model._bellman_residual_cpu  # the path train() takes on the CPU
 
     def check(replay_data, target_values, next_target_values, *args):
         with th.no_grad():
@@ -156,6 +156,6 @@ def test_training_never_uses_stale_values(monkeypatch):
         checked.append(True)
         return bellman(replay_data, target_values, next_target_values, *args)
 
-    monkeypatch.setattr(model, "_bellman_residual", check)
+    monkeypatch.setattr(model, "_bellman_residual_cpu", check)
     model.learn(300, reset_num_timesteps=False)
     assert len(checked) == 300

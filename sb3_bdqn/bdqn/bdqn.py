@@ -736,7 +736,7 @@ class BDQN(OffPolicyAlgorithm):
             self.replay_buffer.update_beta(self._current_progress_remaining)  # type: ignore[union-attr]
         residual_params = list(residual.parameters())
         loss_fn = LOSSES[self.loss]
-        # [loss, mean |bellman residual|, mean Q~(s, a)] of each gradient step, read out once at the end
+        # [loss, mean |bellman residual|, mean Q~(s, a)] of each gradient step
         stats = []
         # sum of the residual's outputs on each batch (check_finite)
         residual_sums: list[th.Tensor] = []
@@ -748,10 +748,10 @@ class BDQN(OffPolicyAlgorithm):
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
-            features = self.q_net.extract_features(replay_data.observations, self.q_net.features_extractor)
+            features = self.q_net.features(replay_data.observations)
             if self.double_q:
                 # Q^R(s, .) and Q^R(s', .) in one pass; only the first half gets gradients
-                next_features = self.q_net.extract_features(replay_data.next_observations, self.q_net.features_extractor)
+                next_features = self.q_net.features(replay_data.next_observations)
                 residual_values, next_residual_values = residual(th.cat([features, next_features])).split(batch_size)
                 next_residual_values = next_residual_values.detach()
             else:
@@ -761,13 +761,19 @@ class BDQN(OffPolicyAlgorithm):
                     target_values, next_target_values = replay_data.target_q, replay_data.next_target_q
                 else:
                     # Q^T(s, .) and Q^T(s', .) in one fused pass
-                    next_features = self.q_net.extract_features(replay_data.next_observations, self.q_net.features_extractor)
+                    next_features = self.q_net.features(replay_data.next_observations)
                     target_values, next_target_values = self.q_net_target.ensemble(th.cat([features, next_features])).split(
                         batch_size
                     )
-                target_q, bellman_residual = self._bellman_residual(
-                    replay_data, target_values, next_target_values, next_residual_values, discounts
-                )
+                if target_values.device.type == "cpu":
+                    # The same arithmetic in NumPy, on the same memory: a fraction of PyTorch's per-operation cost
+                    target_q, bellman_residual = self._bellman_residual_cpu(
+                        replay_data, target_values, next_target_values, next_residual_values, discounts
+                    )
+                else:
+                    target_q, bellman_residual = self._bellman_residual(
+                        replay_data, target_values, next_target_values, next_residual_values, discounts
+                    )
 
             residual_q = residual_values.gather(1, replay_data.actions.long())
             if prioritized:
@@ -784,7 +790,7 @@ class BDQN(OffPolicyAlgorithm):
             self.policy.optimizer.step()
 
             with th.no_grad():
-                stats.append(th.stack([loss, bellman_residual.abs().mean(), (target_q + residual_q).mean()]))
+                stats.append((loss.item(), bellman_residual.abs().mean().item(), (target_q + residual_q).mean().item()))
                 if self.check_finite:
                     residual_sums.append(residual_values.detach().sum())
                 if prioritized:
@@ -795,7 +801,7 @@ class BDQN(OffPolicyAlgorithm):
         self._residual_updates += gradient_steps
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        loss_mean, bellman_residual_mean, q_value_mean = th.stack(stats).mean(dim=0).tolist()
+        loss_mean, bellman_residual_mean, q_value_mean = np.mean(stats, axis=0).tolist()
         if self.check_finite:
             self._check_training_values(stats, residual_sums, loss_mean + bellman_residual_mean + q_value_mean)
         self.logger.record("train/loss", loss_mean)
@@ -863,6 +869,27 @@ class BDQN(OffPolicyAlgorithm):
         self.refresh_target_cache()
         save = super().save_replay_buffer
         atomic_write(path, "pkl", save)
+
+    def _bellman_residual_cpu(
+        self,
+        replay_data: Any,
+        target_values: th.Tensor,
+        next_target_values: th.Tensor,
+        next_residual_values: th.Tensor | None,
+        discounts: th.Tensor | float,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """:meth:`_bellman_residual` computed with NumPy on CPU tensors (same formula, same float32 results)."""
+        next_target = next_target_values.numpy()
+        if self.double_q:
+            assert next_residual_values is not None, "double_q needs Q^R(s', .)"
+            next_actions = (next_target + next_residual_values.numpy()).argmax(axis=1)[:, None]
+            next_q = np.take_along_axis(next_target, next_actions, axis=1)
+        else:
+            next_q = next_target.max(axis=1, keepdims=True)
+        target_q = np.take_along_axis(target_values.numpy(), replay_data.actions.numpy().astype(np.int64, copy=False), axis=1)
+        discount = discounts.numpy() if isinstance(discounts, th.Tensor) else np.float32(discounts)
+        bellman_residual = replay_data.rewards.numpy() + (1 - replay_data.dones.numpy()) * discount * next_q - target_q
+        return th.from_numpy(target_q), th.from_numpy(bellman_residual)
 
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
         """

@@ -408,6 +408,24 @@ class BoostedQNetwork(BasePolicy):
         )
         self.residual = nn.Sequential(*create_mlp(features_dim, int(action_space.n), net_arch, activation_fn))
         self.reset_residual(initial=True)
+        # Vector observations through a FlattenExtractor: the features are the observations as float
+        self._features_are_obs = (
+            type(features_extractor) is FlattenExtractor
+            and isinstance(observation_space, spaces.Box)
+            and len(observation_space.shape) == 1
+        )
+
+    def features(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        The features of a (preprocessed) observation batch, as ``extract_features`` computes them, without the
+        extractor's module calls for vector observations.
+
+        :param obs: Observation
+        :return: ``[batch, features_dim]``
+        """
+        if self._features_are_obs:
+            return obs.float()  # type: ignore[union-attr]
+        return self.extract_features(obs, self.features_extractor)
 
     @th.no_grad()
     def reset_residual(self, initial: bool = False) -> None:
@@ -433,7 +451,7 @@ class BoostedQNetwork(BasePolicy):
         :param obs: Observation
         :return: ``Q~(obs, .) = Q^T(obs, .) + Q^R(obs, .)``, ``[batch, n_actions]``
         """
-        features = self.extract_features(obs, self.features_extractor)
+        features = self.features(obs)
         return self.target.ensemble(features) + self.residual(features)
 
     def residual_forward(self, obs: PyTorchObs) -> th.Tensor:
@@ -441,7 +459,7 @@ class BoostedQNetwork(BasePolicy):
         :param obs: Observation
         :return: ``Q^R(obs, .)``, ``[batch, n_actions]``
         """
-        return self.residual(self.extract_features(obs, self.features_extractor))
+        return self.residual(self.features(obs))
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         return self(observation).argmax(dim=1).reshape(-1)
