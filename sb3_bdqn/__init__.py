@@ -2,7 +2,16 @@
 
 import importlib.util
 
-from sb3_bdqn.bdqn import BDQN, BoostedQPolicy, FusedEnsemble, MlpPolicy, MultiInputBoostedQPolicy, MultiInputPolicy
+from sb3_bdqn.bdqn import (
+    BDQN,
+    BoostedQPolicy,
+    EnsembleMemoryWarning,
+    FusedEnsemble,
+    MlpPolicy,
+    MultiInputBoostedQPolicy,
+    MultiInputPolicy,
+    NonFiniteError,
+)
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer
 from sb3_bdqn.dqn import BaselineDQN
@@ -16,12 +25,14 @@ __all__ = [
     "BDQN",
     "BaselineDQN",
     "BoostedQPolicy",
+    "EnsembleMemoryWarning",
     "FusedEnsemble",
     "IndexedDictReplayBuffer",
     "IndexedReplayBuffer",
     "MlpPolicy",
     "MultiInputBoostedQPolicy",
     "MultiInputPolicy",
+    "NonFiniteError",
     "PrioritizedReplayBuffer",
     "__version__",
 ]

@@ -1,4 +1,4 @@
-from sb3_bdqn.bdqn.bdqn import BDQN
+from sb3_bdqn.bdqn.bdqn import BDQN, EnsembleMemoryWarning, NonFiniteError, ObservationGuard
 from sb3_bdqn.bdqn.policies import (
     BoostedQNetwork,
     BoostedQPolicy,
@@ -11,6 +11,9 @@ from sb3_bdqn.bdqn.policies import (
 
 __all__ = [
     "BDQN",
+    "EnsembleMemoryWarning",
+    "NonFiniteError",
+    "ObservationGuard",
     "BoostedQNetwork",
     "BoostedQPolicy",
     "BoostedTargetNetwork",
