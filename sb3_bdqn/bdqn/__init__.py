@@ -11,14 +11,14 @@ from sb3_bdqn.bdqn.policies import (
 
 __all__ = [
     "BDQN",
-    "EnsembleMemoryWarning",
-    "NonFiniteError",
-    "ObservationGuard",
     "BoostedQNetwork",
     "BoostedQPolicy",
     "BoostedTargetNetwork",
+    "EnsembleMemoryWarning",
     "FusedEnsemble",
     "MlpPolicy",
     "MultiInputBoostedQPolicy",
     "MultiInputPolicy",
+    "NonFiniteError",
+    "ObservationGuard",
 ]
