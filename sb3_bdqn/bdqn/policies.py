@@ -367,10 +367,10 @@ class BoostedQNetwork(BasePolicy):
     :param net_arch: Hidden layer sizes of the residual (and of every member)
     :param activation_fn: Activation function
     :param normalize_images: Whether to normalize images or not
-    :param residual_init: How each new residual starts: ``"default"`` (PyTorch's initialisation of every layer,
-        the thesis' Algorithm 2), ``"zero_output"`` (default hidden layers, output layer zero, so ``Q~`` is
-        unchanged by a merge and by the start of a new residual) or ``"warm_start"`` (the hidden layers of the
-        residual just merged, output layer zero)
+    :param residual_init: How each new residual starts: ``"zero_output"`` (the default: PyTorch's initialisation of
+        the hidden layers, output layer zero, so ``Q~`` is unchanged by a merge and by the start of a new residual),
+        ``"default"`` (PyTorch's initialisation of every layer, the thesis' Algorithm 2) or ``"warm_start"`` (the
+        hidden layers of the residual just merged, output layer zero)
     :param shrinkage: Step size ``nu`` in ``(0, 1]`` of each merge, ``Q^T <- Q^T + nu * Q^R``, as in gradient boosting
     """
 
@@ -385,7 +385,7 @@ class BoostedQNetwork(BasePolicy):
         net_arch: list[int],
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
-        residual_init: str = "default",
+        residual_init: str = "zero_output",
         shrinkage: float = 1.0,
     ) -> None:
         super().__init__(
@@ -514,9 +514,10 @@ class BoostedQPolicy(BasePolicy):
     :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
     :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
-    :param residual_init: How each new residual starts: ``"default"`` (PyTorch's initialisation, the thesis'
-        Algorithm 2), ``"zero_output"`` (output layer zero, so ``Q~`` is continuous across a merge) or
-        ``"warm_start"`` (a copy of the merged residual's hidden layers, output layer zero)
+    :param residual_init: How each new residual starts: ``"zero_output"`` (the default: PyTorch's initialisation of
+        the hidden layers, output layer zero, so ``Q~`` is continuous across a merge; chosen by the Pendulum ablation
+        of ``docs/learning_quality.md``), ``"default"`` (PyTorch's initialisation of every layer, the thesis'
+        Algorithm 2) or ``"warm_start"`` (a copy of the merged residual's hidden layers, output layer zero)
     :param shrinkage: Step size ``nu`` in ``(0, 1]`` of each merge, ``Q^T <- Q^T + nu * Q^R`` (gradient boosting's
         shrinkage; 1 is the thesis' merge)
     :param reset_optimizer: Whether the optimizer state (e.g. Adam's moments) starts afresh with every new residual
@@ -538,7 +539,7 @@ class BoostedQPolicy(BasePolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
-        residual_init: str = "default",
+        residual_init: str = "zero_output",
         shrinkage: float = 1.0,
         reset_optimizer: bool = True,
     ) -> None:
@@ -690,7 +691,7 @@ class MultiInputBoostedQPolicy(BoostedQPolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
-        residual_init: str = "default",
+        residual_init: str = "zero_output",
         shrinkage: float = 1.0,
         reset_optimizer: bool = True,
     ) -> None:
