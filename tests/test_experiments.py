@@ -1,0 +1,167 @@
+"""The experiment runner: tidy rows, thesis evaluation (unscaled scores), resumption, aggregation."""
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sb3_bdqn.experiments import RunSpec, aggregate, bootstrap_ci, resolve_hyperparams, run_metrics, run_specs
+from sb3_bdqn.experiments.runner import ROW_COLUMNS, _is_finished, make_envs
+
+# Tiny runs: C = 50 steps, learning after one batch of 32
+TINY = dict(target_update_interval=50, learning_starts=32, batch_size=32)
+# Worst Pendulum step cost: pi^2 + 0.1 * 8^2 + 0.001 * 2^2
+WORST_STEP = math.pi**2 + 0.1 * 8**2 + 0.001 * 2**2
+
+
+def tiny_specs() -> list[RunSpec]:
+    return [
+        RunSpec("bdqn", seed=0, hidden=4, overrides=TINY, variant="bdqn tiny", n_iterations=2),
+        RunSpec("dqn_baseline", seed=1, hidden=4, overrides=TINY, variant="dqn tiny", n_iterations=2),
+    ]
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke")
+    return out, run_specs(tiny_specs(), out, jobs=2, progress=False)
+
+
+def test_smoke_rows(smoke_run):
+    out, rows = smoke_run
+    assert tuple(rows.columns) == ROW_COLUMNS
+    assert len(rows) == 2 * 2
+    for spec in tiny_specs():
+        run = rows[rows["run_id"] == spec.run_id].sort_values("iteration")
+        assert run["iteration"].tolist() == [1, 2]
+        assert run["steps"].tolist() == [50, 100]
+        assert (run["C"] == 50).all() and (run["hidden"] == 4).all() and (run["seed"] == spec.seed).all()
+        assert (run["algo"] == spec.algo).all() and (run["variant"] == spec.variant).all()
+        assert (run["wall_time_s"].diff().dropna() > 0).all()
+        assert (out / "runs" / f"{spec.run_id}.csv").exists()
+        meta = json.loads((out / "runs" / f"{spec.run_id}.json").read_text())
+        assert meta["spec"] == spec.identity()
+    bdqn = rows[rows["algo"] == "bdqn"].sort_values("iteration")
+    # evaluated before the merge at the end of each iteration: Q^T has k - 1 members; DQN has none
+    assert bdqn["n_members"].tolist() == [0, 1]
+    assert rows[rows["algo"] == "dqn_baseline"]["n_members"].isna().all()
+    combined = pd.read_csv(out / "results.csv")
+    pd.testing.assert_frame_equal(combined, rows)
+
+
+def test_scores_are_unscaled(smoke_run):
+    _, rows = smoke_run
+    # 5 episodes of 200 steps, each step's reward in [-WORST_STEP, 0]; the mean is as well
+    assert (rows["score_max"] <= 0).all() and (rows["score_min"] >= -200 * WORST_STEP).all()
+    assert (rows["score"] <= rows["score_max"]).all() and (rows["score"] >= rows["score_min"]).all()
+
+
+def test_train_env_scaled_eval_env_not():
+    spec = tiny_specs()[0]
+    train_env, eval_env = make_envs(spec)
+    assert eval_env.num_envs == spec.n_eval_episodes
+    train_env.seed(3)
+    eval_env.seed(3)
+    train_env.reset()
+    eval_env.reset()
+    for _ in range(5):
+        _, train_reward, _, _ = train_env.step(np.array([1]))
+        _, eval_rewards, _, _ = eval_env.step(np.ones(eval_env.num_envs, dtype=int))
+        # same seed, same actions: the Zoo block's ScaleReward(0.1) acts on the training env only
+        np.testing.assert_allclose(train_reward[0], 0.1 * eval_rewards[0], rtol=1e-5)
+    train_env.close()
+    eval_env.close()
+
+
+def test_resumption_skips_finished_runs(smoke_run):
+    out, rows = smoke_run
+    csvs = {spec.run_id: out / "runs" / f"{spec.run_id}.csv" for spec in tiny_specs()}
+    stamps = {run_id: path.stat().st_mtime_ns for run_id, path in csvs.items()}
+    again = run_specs(tiny_specs(), out, jobs=2, progress=False)
+    pd.testing.assert_frame_equal(again, rows)
+    assert {run_id: path.stat().st_mtime_ns for run_id, path in csvs.items()} == stamps
+
+
+def test_changed_settings_rerun(smoke_run):
+    out, _ = smoke_run
+    spec = tiny_specs()[0]
+    assert _is_finished(spec, out / "runs")
+    meta_path = out / "runs" / f"{spec.run_id}.json"
+    meta = json.loads(meta_path.read_text())
+    meta["settings_digest"] = "stale"
+    meta_path.write_text(json.dumps(meta))
+    with pytest.warns(UserWarning, match="settings changed"):
+        assert not _is_finished(spec, out / "runs")
+
+
+def test_run_id():
+    spec = tiny_specs()[0]
+    assert spec.run_id == RunSpec("bdqn", seed=0, hidden=4, overrides=dict(TINY), n_iterations=2).run_id  # label-free
+    assert spec.run_id.startswith("bdqn-h4-s0-")
+    assert spec.run_id != RunSpec("bdqn", seed=0, hidden=4, overrides={**TINY, "loss": "mse"}, n_iterations=2).run_id
+    assert spec.run_id != RunSpec("bdqn", seed=1, hidden=4, overrides=TINY, n_iterations=2).run_id
+    with pytest.raises(ValueError, match="algo"):
+        RunSpec("ppo")
+    with pytest.raises(ValueError, match="JSON"):
+        RunSpec("bdqn", overrides=dict(loss=object()))
+
+
+def test_resolve_hyperparams():
+    spec = RunSpec("bdqn", hidden=7, overrides=dict(policy_kwargs=dict(residual_init="zero_output"), max_grad_norm=None))
+    block, kwargs, source = resolve_hyperparams(spec)
+    assert source == "bdqn.yml" and "env_wrapper" in block
+    # the Zoo block's Table 4.1 values, the overrides on top, policy_kwargs merged
+    assert kwargs["learning_rate"] == 0.003 and kwargs["target_update_interval"] == 200
+    assert kwargs["policy_kwargs"] == dict(net_arch=[7], residual_init="zero_output")
+    assert kwargs["max_grad_norm"] is None
+    _, dqn_kwargs, _ = resolve_hyperparams(RunSpec("dqn_baseline", hidden=7))
+    shared = ("batch_size", "buffer_size", "gamma", "learning_rate", "learning_starts", "exploration_decay")
+    assert {key: dqn_kwargs[key] for key in shared} == {key: kwargs[key] for key in shared}
+    with pytest.raises(ValueError, match="n_timesteps"):
+        resolve_hyperparams(RunSpec("bdqn", overrides=dict(n_timesteps=10)))
+
+
+def test_bootstrap_ci_known_data():
+    mean, low, high = bootstrap_ci([1.0, 2.0, 3.0, 4.0, 5.0])
+    assert mean == 3.0 and 1.0 <= low < 3.0 < high <= 5.0
+    # the sample mean's spread: roughly mean -+ 1.96 * std / sqrt(n) for a large sample
+    data = np.random.default_rng(0).normal(10.0, 2.0, size=400)
+    mean, low, high = bootstrap_ci(data)
+    assert mean == pytest.approx(data.mean())
+    assert high - low == pytest.approx(2 * 1.96 * data.std() / 20, rel=0.1)
+    assert bootstrap_ci([4.0, 4.0, 4.0]) == (4.0, 4.0, 4.0)
+    mean, low, high = bootstrap_ci([2.0, math.nan])
+    assert mean == 2.0 and math.isnan(low) and math.isnan(high)
+    assert bootstrap_ci([1.0, 5.0], seed=3) == bootstrap_ci([1.0, 5.0], seed=3)
+
+
+def test_run_metrics_and_aggregate():
+    rows = []
+    for seed in range(3):
+        for iteration in range(1, 31):
+            rows.append(
+                dict(
+                    run_id=f"r{seed}",
+                    algo="bdqn",
+                    variant="v",
+                    env_id="e",
+                    hidden=10,
+                    C=200,
+                    gradient_steps=1,
+                    seed=seed,
+                    iteration=iteration,
+                    score=-float(iteration) - 10 * seed,
+                    wall_time_s=float(iteration),
+                )
+            )
+    per_run = run_metrics(pd.DataFrame(rows))
+    assert per_run["final"].tolist() == [-30.0, -40.0, -50.0]
+    assert per_run["late_mean"].tolist() == [-25.0, -35.0, -45.0]  # mean of iterations 20..30
+    assert per_run["best"].tolist() == [-1.0, -11.0, -21.0]
+    summary = aggregate(per_run, ["variant", "hidden"], ["final", "late_mean"])
+    assert len(summary) == 1 and summary["n"].iloc[0] == 3
+    assert summary["final_mean"].iloc[0] == pytest.approx(-40.0)
+    assert summary["late_mean_mean"].iloc[0] == pytest.approx(-35.0)
+    assert summary["final_low"].iloc[0] <= -40.0 <= summary["final_high"].iloc[0]
