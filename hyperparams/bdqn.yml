@@ -2,7 +2,8 @@
 # Thesis values: J. E. Tschirner, "Boosted Deep Q-Network", Bachelor thesis, TU Darmstadt, Table 4.1 and section 4.2.
 # In all three thesis blocks: one hidden ReLU layer (section 4.1.1); Adam and the Huber loss (BDQN's own);
 # learning starts once one batch is collected (section 4.2); one gradient step per environment step
-# (Algorithm 2, lines 8-10); eps = eps_fin + (1 - eps_fin) exp(-decay * steps) (Table 4.1).
+# (Algorithm 2, lines 8-10; the Pendulum block takes two, chosen by docs/learning_quality.md);
+# eps = eps_fin + (1 - eps_fin) exp(-decay * steps) (Table 4.1).
 # Evaluation: `sb3-bdqn train` evaluates Lunar Lander for at most 500 steps (section 4.2.4) and Mountain Car for
 # at most 1000 (its training episodes have no time limit) unless --eval-env-kwargs is given; see docs/zoo.md.
 
@@ -10,7 +11,7 @@
 sb3_bdqn/PendulumSwingUp-v0:
   n_timesteps: 6000                  # 30 iterations x C = 200 (section 4.2.1)
   policy: 'MlpPolicy'                # fully connected Q-network, one output per action (section 4.1.1)
-  policy_kwargs: "dict(net_arch=[20])"  # one hidden layer (section 4.1.1); Fig. 4.3 spans 2-20 neurons
+  policy_kwargs: "dict(net_arch=[20], residual_init='zero_output')"  # one hidden layer (section 4.1.1); Fig. 4.3 spans 2-20 neurons; zero output layer: docs/learning_quality.md
   env_wrapper:
     - sb3_bdqn.envs.ScaleReward:       # r / 10 while training only; Monitor (inside) records unscaled returns
         scale: 0.1
@@ -20,7 +21,9 @@ sb3_bdqn/PendulumSwingUp-v0:
   learning_rate: 0.003               # Table 4.1
   learning_starts: 128               # learning starts once one batch is collected (section 4.2)
   train_freq: 1                      # one update per environment step (Algorithm 2, line 8)
-  gradient_steps: 1                  # one gradient step per update
+  gradient_steps: 2                  # two gradient steps per environment step: the biggest lever of docs/learning_quality.md
+                                     # (twice Algorithm 2's compute; DQN at equal compute: -params gradient_steps:2)
+  max_grad_norm: null                # no clipping (the thesis names none; at 10 it never fired here)
   target_update_interval: 200        # C (section 4.2.1)
   exploration_schedule: 'exponential'  # Table 4.1: eps = eps_fin + (1 - eps_fin) exp(-decay * steps)
   exploration_initial_eps: 1.0       # Table 4.1

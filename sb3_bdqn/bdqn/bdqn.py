@@ -242,7 +242,9 @@ class BDQN(OffPolicyAlgorithm):
         (thesis Table 4.1: 0.0005 Pendulum, 0.00002 Mountain Car, 0.00006 Lunar Lander)
     :param loss: Regression loss of the residual on the Bellman residual: ``"huber"`` (smooth L1, the thesis' choice,
         section 4.1.1) or ``"mse"`` (squared error, Algorithm 2's formula)
-    :param max_grad_norm: The maximum value for the gradient clipping, ``None`` for no clipping
+    :param max_grad_norm: The maximum value for the gradient clipping, ``None`` (the default) for no clipping: the
+        thesis clips nothing, and on its Pendulum clipping at SB3's 10 never fired with the Huber loss
+        (docs/learning_quality.md); SB3's DQN default is 10
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -300,7 +302,7 @@ class BDQN(OffPolicyAlgorithm):
         exploration_final_eps: float = 0.05,
         exploration_decay: float = 0.0,
         loss: str = "huber",
-        max_grad_norm: float | None = 10,
+        max_grad_norm: float | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
