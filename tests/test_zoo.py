@@ -160,7 +160,12 @@ def test_thesis_blocks(algo: str, env_id: str) -> None:
         assert block[key] == table[key], key
     assert block["learning_starts"] == block["batch_size"]  # from one full batch on
     assert block["exploration_initial_eps"] == 1.0 and block["exploration_final_eps"] == 0.01
-    assert block["train_freq"] == 1 and block["gradient_steps"] == 1
+    # one update per environment step (Algorithm 2); BDQN's Pendulum block takes two gradient steps each, the choice
+    # of docs/learning_quality.md, without clipping
+    bdqn_pendulum = algo == "bdqn" and env_id == PENDULUM_SWING_UP_ID
+    assert block["train_freq"] == 1 and block["gradient_steps"] == (2 if bdqn_pendulum else 1)
+    if bdqn_pendulum:
+        assert block["max_grad_norm"] is None
     if algo != "dqn":
         assert block["exploration_schedule"] == "exponential" and block["exploration_decay"] == table["decay"]
     else:
