@@ -620,7 +620,7 @@ class BDQN(OffPolicyAlgorithm):
                 "Resume from the last checkpoint, e.g. with a lower learning_rate or max_grad_norm"
             )
 
-    def _update_priorities(self, indices: np.ndarray, td_errors: th.Tensor, gradient_step: int) -> None:
+    def _update_priorities(self, indices: np.ndarray, td_errors: th.Tensor | np.ndarray, gradient_step: int) -> None:
         """``update_priorities`` of the prioritized buffer; a non-finite TD error raises :class:`NonFiniteError`."""
         try:
             self.replay_buffer.update_priorities(indices, td_errors)  # type: ignore[union-attr]
@@ -797,7 +797,11 @@ class BDQN(OffPolicyAlgorithm):
                     residual_sums.append(residual_values.detach().sum())
                 if prioritized:
                     # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7)
-                    self._update_priorities(replay_data.indices, residual_q - bellman_residual, gradient_step)
+                    td_errors = residual_q - bellman_residual
+                    # NumPy on the CPU: the buffer's cheapest input (no tensor conversion)
+                    self._update_priorities(
+                        replay_data.indices, td_errors.numpy() if td_errors.device.type == "cpu" else td_errors, gradient_step
+                    )
 
         self._n_updates += gradient_steps
         self._residual_updates += gradient_steps
