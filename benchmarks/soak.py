@@ -24,6 +24,7 @@ import numpy as np
 import torch as th
 from _common import bench, machine
 from stable_baselines3.common.callbacks import BaseCallback
+from throughput import SETTINGS
 
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
 
@@ -156,18 +157,8 @@ def soak(args: argparse.Namespace) -> None:
 
 # --- check_finite overhead
 
-OVERHEAD_SETTINGS: dict[str, Any] = dict(
-    # benchmarks/throughput.py's settings
-    learning_rate=1e-3,
-    buffer_size=100_000,
-    learning_starts=1000,
-    batch_size=128,
-    train_freq=1,
-    gradient_steps=1,
-    target_update_interval=500,
-    policy_kwargs=dict(net_arch=[50]),
-    device="cpu",
-)
+# The settings of benchmarks/throughput.py
+OVERHEAD_SETTINGS: dict[str, Any] = SETTINGS
 
 
 def cpu_seconds_of_run(steps: int, seed: int, **kwargs: Any) -> float:
