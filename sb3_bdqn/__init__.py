@@ -5,6 +5,7 @@ import importlib.util
 from sb3_bdqn.bdqn import (
     BDQN,
     BoostedQPolicy,
+    CnnPolicy,
     EnsembleMemoryWarning,
     FusedEnsemble,
     MlpPolicy,
@@ -25,6 +26,7 @@ __all__ = [
     "BDQN",
     "BaselineDQN",
     "BoostedQPolicy",
+    "CnnPolicy",
     "EnsembleMemoryWarning",
     "FusedEnsemble",
     "IndexedDictReplayBuffer",

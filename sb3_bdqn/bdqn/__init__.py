@@ -1,4 +1,5 @@
 from sb3_bdqn.bdqn.bdqn import BDQN, EnsembleMemoryWarning, NonFiniteError, ObservationGuard
+from sb3_bdqn.bdqn.cnn import CnnBoostedQPolicy, CnnPolicy, FusedMemberEnsemble, MemberBoostedQNetwork
 from sb3_bdqn.bdqn.policies import (
     BoostedQNetwork,
     BoostedQPolicy,
@@ -14,8 +15,12 @@ __all__ = [
     "BoostedQNetwork",
     "BoostedQPolicy",
     "BoostedTargetNetwork",
+    "CnnBoostedQPolicy",
+    "CnnPolicy",
     "EnsembleMemoryWarning",
     "FusedEnsemble",
+    "FusedMemberEnsemble",
+    "MemberBoostedQNetwork",
     "MlpPolicy",
     "MultiInputBoostedQPolicy",
     "MultiInputPolicy",

@@ -20,6 +20,7 @@ from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TensorDict, TrainFreq
 from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
@@ -28,6 +29,7 @@ from torch.nn import functional as F
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin, TargetCache
 
+from sb3_bdqn.bdqn.cnn import CnnPolicy
 from sb3_bdqn.bdqn.policies import (
     BoostedQNetwork,
     BoostedQPolicy,
@@ -35,11 +37,15 @@ from sb3_bdqn.bdqn.policies import (
     MlpPolicy,
     MultiInputPolicy,
     _check_spaces,
+    _takes_images,
 )
 
 SelfBDQN = TypeVar("SelfBDQN", bound="BDQN")
 
 EXPLORATION_SCHEDULES = ("linear", "exponential")
+#: Bytes of preprocessed (float32) observations per pass over stored observations (cached targets): bounds the memory
+#: of those passes for image observations
+OBSERVATION_CHUNK_BYTES = 64 * 2**20
 LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
 
 
@@ -271,6 +277,7 @@ class BDQN(OffPolicyAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
         "MultiInputPolicy": MultiInputPolicy,
     }
     exploration_schedule_fn: Schedule
@@ -382,7 +389,7 @@ class BDQN(OffPolicyAlgorithm):
 
         if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, BoostedQPolicy)):
             raise ValueError(
-                f"BDQN needs a BoostedQPolicy (MlpPolicy, MultiInputPolicy), got {self.policy_class!r}. Loading a "
+                f"BDQN needs a BoostedQPolicy (MlpPolicy, CnnPolicy, MultiInputPolicy), got {self.policy_class!r}. Loading a "
                 "checkpoint of another algorithm (e.g. DQN) with BDQN.load? Load it with the class that saved it."
             )
         check(is_int(self.buffer_size) and self.buffer_size > 0, "buffer_size", "a positive integer")
@@ -428,7 +435,7 @@ class BDQN(OffPolicyAlgorithm):
             "ensemble_memory_budget",
             "a positive number of bytes, or None for half of the device's memory",
         )
-        _check_spaces(self.observation_space, self.action_space)
+        _check_spaces(self.observation_space, self.action_space, images=_takes_images(self.policy_class, self.policy_kwargs))
 
     def _setup_model(self) -> None:
         self._validate_hyperparameters()
@@ -494,8 +501,16 @@ class BDQN(OffPolicyAlgorithm):
         """The cached target values of the replay buffer (``None`` without ``cache_targets``)."""
         return getattr(self.replay_buffer, "target_cache", None) if self.cache_targets else None
 
-    def _stored_observation_chunks(self, next_obs: bool, chunk_size: int = 8192) -> Any:
+    def _observation_chunk_rows(self) -> int:
+        """Observations per pass over stored observations: at most 8192, and :data:`OBSERVATION_CHUNK_BYTES` of them."""
+        space = self.observation_space
+        obs_spaces = space.spaces.values() if isinstance(space, spaces.Dict) else [space]
+        row_bytes = 4 * sum(get_flattened_obs_dim(subspace) for subspace in obs_spaces)
+        return max(1, min(8192, OBSERVATION_CHUNK_BYTES // max(row_bytes, 1)))
+
+    def _stored_observation_chunks(self, next_obs: bool, chunk_size: int | None = None) -> Any:
         """Yield ``(rows, tensor)`` over all stored (next) observations, flattened over ``[position, env]``."""
+        chunk_size = chunk_size or self._observation_chunk_rows()
         stored = self.replay_buffer.stored_observations(next_obs)  # type: ignore[union-attr]
         flat: Any
         if isinstance(stored, dict):
@@ -544,14 +559,16 @@ class BDQN(OffPolicyAlgorithm):
         buffer: Any = self.replay_buffer
         positions = cache.stale_positions()
         if len(positions) > 0 and self.n_members > 0:
+            chunk_size = max(1, self._observation_chunk_rows() // self.n_envs)
             for target, next_obs in ((cache.values, False), (cache.next_values, True)):
-                stored = buffer.stored_observations(next_obs, positions)
-                if isinstance(stored, dict):
-                    obs = {key: value.reshape(-1, *value.shape[2:]) for key, value in stored.items()}
-                else:
-                    obs = stored.reshape(-1, *stored.shape[2:])
-                values = self.q_net_target(obs_as_tensor(obs, self.device)).cpu().numpy()  # type: ignore[arg-type]
-                target[positions] = values.reshape(len(positions), self.n_envs, -1)
+                for chunk in np.split(positions, range(chunk_size, len(positions), chunk_size)):
+                    stored = buffer.stored_observations(next_obs, chunk)
+                    if isinstance(stored, dict):
+                        obs = {key: value.reshape(-1, *value.shape[2:]) for key, value in stored.items()}
+                    else:
+                        obs = stored.reshape(-1, *stored.shape[2:])
+                    values = self.q_net_target(obs_as_tensor(obs, self.device)).cpu().numpy()  # type: ignore[arg-type]
+                    target[chunk] = values.reshape(len(chunk), self.n_envs, -1)
         elif len(positions) > 0:
             # The empty ensemble: Q^T = 0
             cache.values[positions] = 0.0
@@ -1022,7 +1039,7 @@ class BDQN(OffPolicyAlgorithm):
         projected = self.n_members + max(int(total_timesteps), 0) // self.target_update_interval
         if self.max_members is not None:
             projected = min(projected, max(self.max_members, self.n_members))
-        member_bytes = ensemble.member_numel * ensemble.output_bias.element_size()
+        member_bytes = ensemble.member_nbytes
         budget = self.ensemble_memory_budget if self.ensemble_memory_budget is not None else self._default_memory_budget()
         if budget is not None and projected * member_bytes > budget:
             mib = 2**20

@@ -13,6 +13,7 @@ The boosted Q-function is the additive model ``Q~ = Q^T + Q^R``:
 """
 
 import hashlib
+import inspect
 import itertools
 import math
 from typing import Any, ClassVar
@@ -125,9 +126,14 @@ class FusedEnsemble(nn.Module):
         return sum(n_in * n_out + n_out for n_in, n_out in itertools.pairwise(dims))
 
     @property
+    def member_nbytes(self) -> int:
+        """Bytes of one member's parameters."""
+        return self.member_numel * self.output_bias.element_size()
+
+    @property
     def nbytes(self) -> int:
         """Bytes of the members' parameters (without the storages' spare capacity)."""
-        return self.n_members * self.member_numel * self.output_bias.element_size()
+        return self.n_members * self.member_nbytes
 
     @property
     def fingerprint(self) -> str:
@@ -508,8 +514,10 @@ class BoostedQPolicy(BasePolicy):
     :param net_arch: Hidden layer sizes of the residual network (and so of every member). Default ``[64, 64]``
         as SB3's DQN; the thesis uses one hidden layer (e.g. ``[10]``)
     :param activation_fn: Activation function (element-wise)
-    :param features_extractor_class: Features extractor to use; it must have no trainable parameters
-        (``FlattenExtractor``, or ``CombinedExtractor`` over vector observations)
+    :param features_extractor_class: Features extractor to use. One without trainable parameters
+        (``FlattenExtractor``, ``CombinedExtractor`` over vector observations) is shared by all members; one with
+        trainable parameters (``NatureCNN``, ``CombinedExtractor`` with image keys, ...) is part of every member and of
+        the residual (see :mod:`sb3_bdqn.bdqn.cnn`)
     :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
     :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
     :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
@@ -543,7 +551,7 @@ class BoostedQPolicy(BasePolicy):
         shrinkage: float = 1.0,
         reset_optimizer: bool = True,
     ) -> None:
-        _check_spaces(observation_space, action_space)
+        _check_spaces(observation_space, action_space, images=features_extractor_class is not FlattenExtractor)
         super().__init__(
             observation_space,
             action_space,
@@ -578,12 +586,12 @@ class BoostedQPolicy(BasePolicy):
         net_args = self._update_features_extractor(self.net_args, features_extractor=None)
         extractor = net_args["features_extractor"]
         if any(param.requires_grad for param in extractor.parameters()):
-            raise ValueError(
-                f"BDQN's {type(self).__name__} needs a features extractor without trainable parameters "
-                f"(FlattenExtractor, or CombinedExtractor over vector observations); {type(extractor).__name__} has some. "
-                "A fused CnnPolicy is not available yet."
-            )
-        self.q_net = BoostedQNetwork(**net_args).to(self.device)
+            # A trainable extractor (NatureCNN, CombinedExtractor with image keys, ...): one per member
+            from sb3_bdqn.bdqn.cnn import MemberBoostedQNetwork
+
+            self.q_net = MemberBoostedQNetwork(**net_args).to(self.device)
+        else:
+            self.q_net = BoostedQNetwork(**net_args).to(self.device)
         optimizer_kwargs = dict(self.optimizer_kwargs)
         if self.optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(optimizer_kwargs):
             # The fused implementation: the same update, about 3x cheaper for a small residual
@@ -655,8 +663,15 @@ def _check_residual_options(residual_init: str, shrinkage: float) -> None:
         raise ValueError(f"shrinkage must be a number in (0, 1], got {shrinkage!r}")
 
 
-def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
-    """Clear errors for spaces BDQN cannot handle (SB3 would fail later or silently)."""
+def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space, images: bool = False) -> None:
+    """
+    Clear errors for spaces BDQN cannot handle (SB3 would fail later or silently).
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param images: Whether the policy takes image observations (``CnnPolicy``, ``MultiInputPolicy``); an ``MlpPolicy``
+        (``FlattenExtractor``) does not
+    """
     if not isinstance(action_space, spaces.Discrete):
         raise ValueError(f"BDQN supports only Discrete action spaces, got {action_space}")
     if int(action_space.start) != 0:
@@ -666,16 +681,25 @@ def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -
         )
     obs_spaces = observation_space.spaces.values() if isinstance(observation_space, spaces.Dict) else [observation_space]
     for space in obs_spaces:
-        if is_image_space(space, check_channels=False):
+        if not images and is_image_space(space, check_channels=False):
             raise ValueError(
-                f"BDQN does not support image observations yet (got {space}); a fused CnnPolicy is planned. "
-                "Flatten the observation with a wrapper or use vector features."
+                f"BDQN's MlpPolicy does not take image observations (got {space}): use policy='CnnPolicy' "
+                "(a fused ensemble of per-member CNNs), or flatten the observation with a wrapper."
             )
+
+
+def _takes_images(policy_class: type[BoostedQPolicy], policy_kwargs: dict[str, Any]) -> bool:
+    """Whether a policy class with these keyword arguments takes image observations (its extractor is not a flatten)."""
+    extractor_class = policy_kwargs.get(
+        "features_extractor_class", inspect.signature(policy_class).parameters["features_extractor_class"].default
+    )
+    return extractor_class is not FlattenExtractor
 
 
 class MultiInputBoostedQPolicy(BoostedQPolicy):
     """
-    Boosted Q policy for ``Dict`` observations of vectors (features are flattened and concatenated).
+    Boosted Q policy for ``Dict`` observations: vector entries are flattened and concatenated; with image entries,
+    every member has its own ``CombinedExtractor`` (a ``NatureCNN`` per image key, see :mod:`sb3_bdqn.bdqn.cnn`).
     See :class:`BoostedQPolicy` for the parameters.
     """
 

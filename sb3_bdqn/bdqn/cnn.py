@@ -1,0 +1,463 @@
+"""
+Boosted DQN with a features extractor per member: ``CnnPolicy`` (images) and ``MultiInputPolicy`` with image keys.
+
+With a trainable features extractor (SB3's ``NatureCNN`` by default, or any ``features_extractor_class``), every
+member of ``Q^T`` is a whole network, extractor and Q head, and so is the residual ``Q^R``. The members are frozen
+copies with the same architecture; :class:`FusedMemberEnsemble` stacks their parameters along a leading member
+dimension and evaluates them all in one ``torch.func.vmap`` of a ``functional_call`` (no Python loop over members):
+vmap's batching rule turns each convolution into one grouped convolution (``groups = members``; the first one, whose
+input all members share, into one convolution with the members' filters concatenated) and each linear layer into one
+batched matrix product. Parameters and activations are linear in the number of members.
+
+Observations reach the networks as one ``[batch, D]`` tensor (:class:`PackedObservations`: preprocessed, flattened
+and, for ``Dict`` observations, concatenated), so the algorithm's training loop is the same as for vector
+observations; each member unpacks them to the shapes its extractor expects.
+"""
+
+import copy
+import hashlib
+import math
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, NatureCNN, create_mlp
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+from torch.func import functional_call, vmap
+
+from sb3_bdqn.bdqn.policies import (
+    CAPACITY_GROWTH,
+    BoostedQNetwork,
+    BoostedQPolicy,
+    BoostedTargetNetwork,
+    _check_residual_options,
+    _compact_state_dict_hook,
+    _frozen,
+    _recompute_fingerprint_hook,
+)
+
+#: Rows (members x batch) of one vmapped pass of :class:`FusedMemberEnsemble`: larger batches are split into chunks
+#: of ``max(1, MAX_MEMBER_ROWS // n_members)`` observations, so that the activations of a pass stay bounded.
+MAX_MEMBER_ROWS = 8192
+
+
+class PackedObservations(BaseFeaturesExtractor):
+    """
+    The preprocessed observation as one flat tensor ``[batch, D]``: a ``Box`` observation flattened, the entries of a
+    ``Dict`` observation flattened and concatenated in key order. No parameters; :meth:`unpack` is its inverse.
+
+    :param observation_space: Observation space
+    """
+
+    def __init__(self, observation_space: spaces.Space) -> None:
+        subspaces = (
+            list(observation_space.spaces.items())
+            if isinstance(observation_space, spaces.Dict)
+            else [(None, observation_space)]
+        )
+        self.keys = [key for key, _ in subspaces]
+        # shapes after SB3's preprocess_obs (one-hot encodings flattened)
+        self.shapes = [
+            tuple(space.shape) if isinstance(space, spaces.Box) else (get_flattened_obs_dim(space),) for _, space in subspaces
+        ]
+        self.sizes = [math.prod(shape) for shape in self.shapes]
+        super().__init__(observation_space, sum(self.sizes))
+
+    def forward(self, observations: PyTorchObs) -> th.Tensor:
+        if isinstance(observations, dict):
+            return th.cat([observations[key].flatten(1) for key in self.keys], dim=1)
+        return observations.flatten(1)
+
+    def unpack(self, features: th.Tensor) -> PyTorchObs:
+        """
+        :param features: Packed observations ``[batch, D]``
+        :return: The preprocessed observations, a tensor or (``Dict`` spaces) a dict of tensors
+        """
+        if self.keys == [None]:
+            return features.view(-1, *self.shapes[0])
+        parts = features.split(self.sizes, dim=1)
+        return {key: part.view(-1, *shape) for key, part, shape in zip(self.keys, parts, self.shapes, strict=True)}
+
+
+class MemberNetwork(nn.Module):
+    """
+    One member of the boosted Q-function (and the residual): a features extractor and a Q head, on packed observations.
+
+    :param packing: How observations are packed (see :class:`PackedObservations`)
+    :param extractor: Features extractor (its own parameters)
+    :param head: Q head, ``create_mlp(features_dim, n_actions, net_arch)``
+    """
+
+    def __init__(self, packing: PackedObservations, extractor: BaseFeaturesExtractor, head: nn.Sequential) -> None:
+        super().__init__()
+        self.packing = packing
+        self.extractor = extractor
+        self.head = head
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        """
+        :param features: Packed observations ``[batch, D]``
+        :return: Q-values ``[batch, n_actions]``
+        """
+        return self.head(self.extractor(self.packing.unpack(features)))
+
+
+def _last_linear_name(member: MemberNetwork) -> str:
+    names = [f"head.{name}" for name, module in member.head.named_modules() if isinstance(module, nn.Linear)]
+    if not names:
+        raise ValueError("The Q head of a member needs a linear output layer")
+    return names[-1]
+
+
+class FusedMemberEnsemble(nn.Module):
+    """
+    The frozen sum of merged :class:`MemberNetwork` members (extractor and head each), evaluated in one vmapped pass.
+
+    Every parameter (and buffer) of the members' architecture is stored once, stacked over members ``[M, *shape]``,
+    as a frozen parameter in ``member_params`` (``member_buffers``), in the order of ``template.named_parameters()``
+    (``named_buffers()``). The storages keep spare capacity (grown by
+    :data:`~sb3_bdqn.bdqn.policies.CAPACITY_GROWTH`), so a merge copies one member (amortised); ``state_dict`` holds
+    only the members' values and loading resizes to the stored member count.
+
+    :param template: A network with the members' architecture (copied; its values are not used)
+    :param n_outputs: Number of outputs (actions)
+    """
+
+    def __init__(self, template: MemberNetwork, n_outputs: int) -> None:
+        super().__init__()
+        self.n_outputs = n_outputs
+        # Not a submodule: the architecture only, on the meta device (functional_call supplies every tensor)
+        self.__dict__["_template"] = copy.deepcopy(template).to("meta").eval()
+        self.param_names = [name for name, _ in template.named_parameters()]
+        self.buffer_names = [name for name, _ in template.named_buffers()]
+        self._scaled = {f"{_last_linear_name(template)}.weight", f"{_last_linear_name(template)}.bias"}
+        self.member_params = nn.ParameterList(
+            [_frozen(param.detach().new_empty(0, *param.shape)) for param in template.parameters()]
+        )
+        self.member_buffers = nn.ParameterList(
+            [_frozen(buffer.detach().new_empty(0, *buffer.shape)) for buffer in template.buffers()]
+        )
+        self._member_numel = sum(param.numel() for param in template.parameters()) + sum(
+            buffer.numel() for buffer in template.buffers()
+        )
+        self._member_nbytes = sum(param.numel() * param.element_size() for param in template.parameters()) + sum(
+            buffer.numel() * buffer.element_size() for buffer in template.buffers()
+        )
+        self._fingerprint = ""
+        self._storages: dict[str, th.Tensor] = {}
+        self.register_load_state_dict_post_hook(_recompute_fingerprint_hook)
+        self.register_state_dict_post_hook(_compact_state_dict_hook)
+
+    @property
+    def n_members(self) -> int:
+        """Number of merged members."""
+        return self.member_params[0].shape[0]
+
+    @property
+    def member_numel(self) -> int:
+        """Number of parameters (and buffer values) of one member."""
+        return self._member_numel
+
+    @property
+    def member_nbytes(self) -> int:
+        """Bytes of one member's parameters and buffers."""
+        return self._member_nbytes
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the members' parameters (without the storages' spare capacity)."""
+        return self.n_members * self._member_nbytes
+
+    @property
+    def fingerprint(self) -> str:
+        """A digest of the members' values, chained member by member (see ``FusedEnsemble.fingerprint``)."""
+        return self._fingerprint
+
+    def _chain_fingerprint(self, previous: str, index: int) -> str:
+        digest = hashlib.blake2b(previous.encode(), digest_size=16)
+        for stacked in [*self.member_params, *self.member_buffers]:
+            digest.update(stacked[index].detach().cpu().contiguous().numpy().tobytes())
+        return digest.hexdigest()
+
+    def _recompute_fingerprint(self) -> None:
+        fingerprint = ""
+        for index in range(self.n_members):
+            fingerprint = self._chain_fingerprint(fingerprint, index)
+        self._fingerprint = fingerprint
+
+    def _members_output(self, params: tuple[th.Tensor, ...], buffers: tuple[th.Tensor, ...], features: th.Tensor) -> th.Tensor:
+        state = {**dict(zip(self.param_names, params, strict=True)), **dict(zip(self.buffer_names, buffers, strict=True))}
+        return functional_call(self._template, state, (features,))
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        """
+        Sum of all members' outputs.
+
+        :param features: Packed observations ``[batch, D]``
+        :return: ``[batch, n_outputs]``, zeros when the ensemble is empty
+        """
+        n_members = self.n_members
+        if n_members == 0:
+            return features.new_zeros(features.shape[0], self.n_outputs)
+        members_output = vmap(self._members_output, in_dims=(0, 0, None))
+        params, buffers = tuple(self.member_params), tuple(self.member_buffers)
+        chunk = max(1, MAX_MEMBER_ROWS // n_members)
+        # [n_members, rows, n_outputs] summed over members, chunk by chunk of rows
+        outputs = [members_output(params, buffers, rows).sum(dim=0) for rows in features.split(chunk)]
+        return outputs[0] if len(outputs) == 1 else th.cat(outputs)
+
+    @th.no_grad()
+    def append(self, member: MemberNetwork, scale: float = 1.0) -> None:
+        """
+        Add a copy of a network with the members' architecture as a new member.
+
+        :param member: The network to add; its values are copied, it stays independent of the ensemble
+        :param scale: Factor on the member's output (its output layer is scaled): the ensemble becomes
+            ``sum + scale * member``
+        """
+        params = dict(member.named_parameters())
+        buffers = dict(member.named_buffers())
+        expected = [
+            (name, tuple(stacked.shape[1:])) for name, stacked in zip(self.param_names, self.member_params, strict=True)
+        ]
+        got = [(name, tuple(param.shape)) for name, param in params.items()]
+        if got != expected or list(buffers) != self.buffer_names:
+            raise ValueError(f"Cannot merge a network with parameters {got} into an ensemble of members with {expected}")
+        values = [param.detach() * scale if name in self._scaled else param.detach() for name, param in params.items()]
+        if not (math.isfinite(scale) and all(bool(th.isfinite(value).all()) for value in values)):
+            raise ValueError(
+                f"Cannot merge a network with non-finite parameters (NaN or inf) into the ensemble of {self.n_members} "
+                "members: it would corrupt every later output"
+            )
+        for i, value in enumerate(values):
+            self.member_params[i] = self._appended(f"p{i}", self.member_params[i], value)
+        for i, buffer in enumerate(buffers.values()):
+            self.member_buffers[i] = self._appended(f"b{i}", self.member_buffers[i], buffer.detach())
+        self._fingerprint = self._chain_fingerprint(self._fingerprint, self.n_members - 1)
+
+    def _appended(self, name: str, current: th.Tensor, row: th.Tensor) -> nn.Parameter:
+        """``th.cat([current, row[None]])`` as a frozen prefix view of a storage with spare capacity."""
+        n_rows = current.shape[0]
+        storages: dict[str, th.Tensor] = self.__dict__.setdefault("_storages", {})
+        storage = storages.get(name)
+        if (
+            storage is None
+            or storage.shape[0] <= n_rows
+            or storage.device != current.device
+            or storage.dtype != current.dtype
+            or (n_rows > 0 and storage.data_ptr() != current.data_ptr())
+        ):
+            capacity = max(n_rows + 1, math.ceil(CAPACITY_GROWTH * (n_rows + 1)))
+            storage = current.new_empty((capacity, *current.shape[1:]))
+            storage[:n_rows] = current
+            storages[name] = storage
+        storage[n_rows] = row.to(storage)
+        return _frozen(storage[: n_rows + 1])
+
+    def _apply(self, fn: Any, recurse: bool = True) -> "FusedMemberEnsemble":
+        # Moved or converted parameters are no longer views of the storages: new ones are made at the next merge
+        self.__dict__.get("_storages", {}).clear()
+        return super()._apply(fn, recurse)
+
+    def member(self, index: int) -> MemberNetwork:
+        """
+        A copy of one member as an independent network (for inspection and tests).
+
+        :param index: Index of the member, in merge order
+        :return: The member, on the ensemble's device
+        """
+        if not -self.n_members <= index < self.n_members:
+            raise IndexError(f"member index {index} out of range for an ensemble of {self.n_members} members")
+        network = copy.deepcopy(self._template).to_empty(device=self.member_params[0].device)
+        state = {name: stacked[index] for name, stacked in zip(self.param_names, self.member_params, strict=True)}
+        state.update({name: stacked[index] for name, stacked in zip(self.buffer_names, self.member_buffers, strict=True)})
+        network.load_state_dict(state)
+        return network.eval()
+
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
+        # Resize to the stored member count before loading (a checkpoint of a grown ensemble loads into a fresh one)
+        key = prefix + "member_params.0"
+        if key in state_dict and state_dict[key].shape[0] != self.n_members:
+            n_members = state_dict[key].shape[0]
+            self.__dict__.get("_storages", {}).clear()
+            for stacked_list in (self.member_params, self.member_buffers):
+                for i, stacked in enumerate(stacked_list):
+                    stacked_list[i] = _frozen(stacked.new_zeros(n_members, *stacked.shape[1:]))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def extra_repr(self) -> str:
+        return f"n_members={self.n_members}, member_numel={self.member_numel}, n_outputs={self.n_outputs}"
+
+
+def _reset_member(member: MemberNetwork, residual_init: str, initial: bool) -> None:
+    """Re-initialise a residual member in place (see ``BoostedQNetwork.reset_residual``)."""
+    last = member.get_submodule(_last_linear_name(member))
+    if initial or residual_init != "warm_start":
+        for module in member.modules():
+            if module is not member and hasattr(module, "reset_parameters"):
+                module.reset_parameters()  # type: ignore[operator]
+    else:
+        last.reset_parameters()
+    if residual_init in ("zero_output", "warm_start"):
+        last.weight.zero_()
+        last.bias.zero_()
+
+
+class MemberTargetNetwork(BoostedTargetNetwork):
+    """
+    The frozen target ``Q^T`` when every member has its own features extractor: :class:`FusedMemberEnsemble` on
+    packed observations.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param packing: The observation packing (parameter-free features extractor)
+    :param template: A network with the members' architecture
+    :param normalize_images: Whether to normalize images or not
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        packing: PackedObservations,
+        template: MemberNetwork,
+        normalize_images: bool = True,
+    ) -> None:
+        BasePolicy.__init__(
+            self, observation_space, action_space, features_extractor=packing, normalize_images=normalize_images
+        )
+        self.features_dim = packing.features_dim
+        self.ensemble = FusedMemberEnsemble(template, int(action_space.n))  # type: ignore[assignment]
+        self.set_training_mode(False)
+
+
+class MemberBoostedQNetwork(BoostedQNetwork):
+    """
+    ``Q~ = Q^T + Q^R`` where the residual ``Q^R`` is a whole :class:`MemberNetwork` (its own trainable features
+    extractor and Q head) and ``Q^T`` the fused sum of the merged ones.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param features_extractor: The residual's features extractor (trainable; each new residual re-initialises it
+        according to ``residual_init``)
+    :param features_dim: Number of features of the extractor
+    :param net_arch: Hidden layer sizes of the Q head
+    :param activation_fn: Activation function of the Q head
+    :param normalize_images: Whether to normalize images or not
+    :param residual_init: How each new residual starts, see :class:`~sb3_bdqn.bdqn.policies.BoostedQNetwork`
+        (``"warm_start"`` keeps the merged residual's extractor and hidden layers)
+    :param shrinkage: Step size ``nu`` in ``(0, 1]`` of each merge
+    """
+
+    residual: MemberNetwork  # type: ignore[assignment]
+    target: MemberTargetNetwork
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        residual_init: str = "zero_output",
+        shrinkage: float = 1.0,
+    ) -> None:
+        packing = PackedObservations(observation_space)
+        BasePolicy.__init__(
+            self, observation_space, action_space, features_extractor=packing, normalize_images=normalize_images
+        )
+        _check_residual_options(residual_init, shrinkage)
+        self.shrinkage = float(shrinkage)
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.features_dim = features_dim
+        self.residual_init = residual_init
+        head = nn.Sequential(*create_mlp(features_dim, int(action_space.n), net_arch, activation_fn))
+        self.residual = MemberNetwork(packing, features_extractor, head)
+        self.target = MemberTargetNetwork(observation_space, action_space, packing, self.residual, normalize_images)
+        self.reset_residual(initial=True)
+        self._features_are_obs = False
+
+    @th.no_grad()
+    def reset_residual(self, initial: bool = False) -> None:
+        """
+        Re-initialise the residual (extractor and head) in place according to ``residual_init``.
+
+        :param initial: The first residual (``"warm_start"`` has no previous residual to start from)
+        """
+        _reset_member(self.residual, self.residual_init, initial)
+
+
+class CnnBoostedQPolicy(BoostedQPolicy):
+    """
+    Boosted Q policy for image observations: every member has its own features extractor (SB3's ``NatureCNN`` by
+    default) and Q head, and the frozen members are evaluated in one fused pass (:class:`FusedMemberEnsemble`).
+    See :class:`~sb3_bdqn.bdqn.policies.BoostedQPolicy` for the parameters; here ``net_arch`` is the Q head on top of
+    the extractor's features and ``features_extractor_class`` any extractor with trainable parameters.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param lr_schedule: Learning rate schedule (could be constant)
+    :param net_arch: Hidden layer sizes of the Q head of every member. Default ``[64, 64]``, as SB3's DQN
+    :param activation_fn: Activation function of the Q head
+    :param features_extractor_class: Features extractor of every member (``NatureCNN`` by default)
+    :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
+    :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
+    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    :param residual_init: How each new residual starts (``"zero_output"``, ``"default"`` or ``"warm_start"``)
+    :param shrinkage: Step size ``nu`` in ``(0, 1]`` of each merge
+    :param reset_optimizer: Whether the optimizer state starts afresh with every new residual
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        residual_init: str = "zero_output",
+        shrinkage: float = 1.0,
+        reset_optimizer: bool = True,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            residual_init,
+            shrinkage,
+            reset_optimizer,
+        )
+
+
+def packed_rows_nbytes(observation_space: spaces.Space) -> int:
+    """Bytes of one observation once preprocessed to float32 (to size chunks of observations)."""
+    return 4 * int(np.sum([get_flattened_obs_dim(space) for space in _leaf_spaces(observation_space)]))
+
+
+def _leaf_spaces(observation_space: spaces.Space) -> list[spaces.Space]:
+    if isinstance(observation_space, spaces.Dict):
+        return list(observation_space.spaces.values())
+    return [observation_space]
+
+
+CnnPolicy = CnnBoostedQPolicy
