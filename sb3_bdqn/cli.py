@@ -19,6 +19,9 @@ With ``--save-freq N --save-replay-buffer`` every checkpoint saves the replay bu
 ``-i .../rl_model_{n}_steps.zip`` resumes with that checkpoint's buffer (see :func:`sb3_bdqn.zoo.resumable_checkpoints`).
 
 ``enjoy`` loads this package's off-policy algorithms without a full-size replay buffer, as RL Zoo does for its own.
+
+``sb3-bdqn experiment NAME`` is this package's own: it reproduces a figure of the thesis
+(:mod:`sb3_bdqn.experiments.cli`).
 """
 
 import argparse
@@ -41,6 +44,10 @@ commands (RL Zoo's; '{PROG} COMMAND --help' lists the flags):
   plot_train      plot training curves
   plot_from_file  plot results saved by all_plots
   all_plots       compare the evaluations of several runs
+
+this package's:
+  experiment      reproduce a thesis figure: '{PROG} experiment NAME [--profile smoke|full] [--seeds N]
+                  [--jobs N] [--out DIR] [--backend local|ray [--address ADDR]]' ('--list' names them)
 
 options:
   -h, --help      show this message and exit
@@ -162,9 +169,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sb3-bdqn {__version__} (rl_zoo3 {version('rl_zoo3')})")
         return 0
 
+    command, args = argv[0], argv[1:]
+    if command == "experiment":
+        from sb3_bdqn.experiments.cli import main as experiment_main
+
+        return experiment_main(args)
+
     from sb3_bdqn.zoo import register_zoo, replay_free_loading, resumable_checkpoints
 
-    command, args = argv[0], argv[1:]
     run = _zoo_command(command)
     register_zoo()
     if command == "train":

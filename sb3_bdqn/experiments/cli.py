@@ -1,0 +1,92 @@
+"""
+``sb3-bdqn experiment``: reproduce a figure of the thesis' chapter 4 (:mod:`sb3_bdqn.experiments.thesis`).
+
+::
+
+    sb3-bdqn experiment --list
+    sb3-bdqn experiment model-complexity --profile smoke
+    sb3-bdqn experiment model-complexity --profile full --jobs 2 --out runs/thesis-full
+    sb3-bdqn experiment all --profile full --backend ray --address auto
+
+Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once.
+"""
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+
+PROG = "sb3-bdqn experiment"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``sb3-bdqn experiment``."""
+    from sb3_bdqn.experiments.thesis import EXPERIMENTS, PROFILES
+
+    listing = "\n".join(f"  {name:18s} Fig. {e.figure:9s} {e.title}" for name, e in EXPERIMENTS.items())
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Reproduce a figure of the thesis' chapter 4: runs (resumable), tidy CSV results, PNG figures.",
+        epilog=f"experiments:\n{listing}\n  {'all':18s} every experiment above, in this order",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("name", nargs="?", choices=[*EXPERIMENTS, "all"], metavar="NAME", help="experiment (see below)")
+    parser.add_argument("--list", action="store_true", help="list the experiments and their runs per profile, then exit")
+    parser.add_argument("--profile", choices=PROFILES, default="full", help="full: thesis protocol; smoke: seconds")
+    parser.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the profile's)")
+    parser.add_argument(
+        "--jobs", type=int, default=os.cpu_count() or 1, help="local worker processes (default: one per CPU core)"
+    )
+    parser.add_argument("--out", default=None, help="output directory (default: runs/thesis-PROFILE)")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local", help="local processes or Ray tasks")
+    parser.add_argument("--address", default=None, help="Ray cluster address (--backend ray; default: a local Ray)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """
+    Run ``sb3-bdqn experiment``.
+
+    :param argv: Arguments after ``experiment`` (``sys.argv[2:]`` when ``None``)
+    :return: Exit status
+    """
+    from sb3_bdqn.experiments.thesis import EXPERIMENTS, run_experiment
+
+    parser = build_parser()
+    args = parser.parse_args(sys.argv[2:] if argv is None else list(argv))
+    if args.list:
+        for name, experiment in EXPERIMENTS.items():
+            runs = {profile: len({s.run_id for s in experiment.specs(profile, args.seeds)}) for profile in ("smoke", "full")}
+            print(
+                f"{name:18s} Fig. {experiment.figure:9s} runs: smoke {runs['smoke']}, full {runs['full']}  {experiment.title}"
+            )
+        return 0
+    if args.name is None:
+        parser.error("NAME is required (or --list)")
+    if args.seeds is not None and args.seeds <= 0:
+        parser.error("--seeds must be positive")
+    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    for name in names:
+        summary = run_experiment(
+            name,
+            profile=args.profile,
+            seeds=args.seeds,
+            jobs=max(1, args.jobs),
+            out=args.out,
+            backend=args.backend,
+            address=args.address,
+            progress=not args.no_progress,
+        )
+        where = os.path.join(args.out or os.path.join("runs", f"thesis-{args.profile}"), name)
+        print(
+            f"{name}: {summary['n_runs']} runs, {summary['wall_time_s']:.0f} s wall, {summary['compute_time_s']:.0f} s "
+            f"compute; figures {', '.join(summary['figures'])} and summary.csv / summary.json in {where}"
+        )
+        print(json.dumps(summary["headline"], default=str)[:2000])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,887 @@
+"""
+The thesis' experiments (chapter 4), one per figure: which runs each needs, and the figures and summary tables made
+from their tidy rows.
+
+======================  ==============  ==========================================================================
+name                    thesis figure   what
+======================  ==============  ==========================================================================
+``model-complexity``    4.3             Pendulum, score over hidden neurons x iterations, DQN, BDQN, difference
+``update-rate``         4.4, 4.5        Pendulum, score over C x iterations (10 neurons); score after 30
+                                        iterations vs hidden neurons per C
+``sparse-rewards``      4.6             Mountain Car, steps per training episode over 50 episodes
+``lunar-lander``        4.7             Lunar Lander, greedy score after each of 250 episodes (5-episode average)
+``double``              4.8             Pendulum, BDQN vs Double BDQN over C and hidden neurons
+``value-function``      4.9             Pendulum, ``max_a Q`` over (angle, velocity), DQN / BDQN / Double BDQN
+``per``                 4.10            Pendulum, BDQN with prioritized vs uniform replay, batch 16 and 32
+``timing``              4.11            Pendulum, time between target updates, 200 neurons, C = 1000
+======================  ==============  ==========================================================================
+
+Every run takes its settings from the Zoo files (``hyperparams/bdqn.yml``, ``hyperparams/dqn_baseline.yml``) and
+the experiment's explicit overrides (hidden neurons, C, batch size, ``double_q``, prioritized replay), through
+:class:`~sb3_bdqn.experiments.runner.RunSpec`. Each experiment has a ``full`` profile (the thesis' protocol) and a
+``smoke`` profile (seconds, for the tests). Pendulum runs record the value grid (``value_grid``), so that runs that
+two experiments share (e.g. BDQN with 15 neurons and C = 400 in ``double`` and ``value-function``) run once when the
+experiments share an output directory.
+
+Run with ``sb3-bdqn experiment NAME`` (:mod:`sb3_bdqn.experiments.cli`) or :func:`run_experiment`.
+"""
+
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID, MOUNTAIN_CAR_ID
+from sb3_bdqn.experiments.runner import (
+    RunSpec,
+    _pyplot,
+    aggregate,
+    bootstrap_ci,
+    bootstrap_difference_ci,
+    load_values,
+    plot_heatmaps,
+    run_metrics,
+    run_specs,
+    value_grid_states,
+)
+
+PROFILES = ("smoke", "full")
+
+#: Points per axis of the value grid that every Pendulum run records
+VALUE_GRID = 41
+
+#: Prioritized replay of thesis section 4.2.7 (eps = 0.01, alpha = 0.3), as JSON-able overrides
+PER_OVERRIDES: dict[str, Any] = dict(
+    replay_buffer_class="sb3_bdqn.PrioritizedReplayBuffer", replay_buffer_kwargs=dict(alpha=0.3, eps=0.01)
+)
+
+# Smoke profiles: learning starts after one small batch
+_SMOKE_PENDULUM: dict[str, Any] = dict(learning_starts=16, batch_size=16)
+
+_DQN, _BDQN, _DOUBLE = "DQN", "BDQN", "Double BDQN"
+
+
+def pendulum_spec(
+    algo: str, hidden: int, C: int, seed: int, n_iterations: int, variant: str, smoke: bool, **overrides: Any
+) -> RunSpec:
+    """
+    A Pendulum run of the thesis protocol (section 4.2): greedy score after every iteration, value grid recorded.
+
+    :param algo: ``"bdqn"`` or ``"dqn_baseline"``
+    :param hidden: Hidden neurons
+    :param C: Target update interval
+    :param seed: Seed
+    :param n_iterations: Iterations
+    :param variant: Label
+    :param smoke: Smoke profile (a small first batch)
+    :param overrides: Further overrides of the Zoo block
+    :return: The run
+    """
+    settings = {**(_SMOKE_PENDULUM if smoke else {}), "target_update_interval": C, **overrides}
+    return RunSpec(
+        algo, seed=seed, hidden=hidden, overrides=settings, variant=variant, n_iterations=n_iterations, value_grid=VALUE_GRID
+    )
+
+
+@dataclass(frozen=True)
+class Context:
+    """What a report needs besides the rows."""
+
+    out: Path
+    profile: str
+    specs: Sequence[RunSpec]
+    settings: dict[str, Any]
+
+
+class Experiment:
+    """
+    One thesis figure: its runs per profile and its report.
+
+    :param name: Command-line name
+    :param figure: Thesis figure(s)
+    :param title: One line
+    :param full: Settings of the full profile (thesis section 4.2)
+    :param smoke: Settings of the smoke profile
+    :param build: ``settings, seeds, smoke -> runs``
+    :param report: ``rows, context -> (summary table, headline numbers)`` (writes the figures)
+    """
+
+    def __init__(
+        self,
+        name: str,
+        figure: str,
+        title: str,
+        full: dict[str, Any],
+        smoke: dict[str, Any],
+        build: Callable[[dict[str, Any], Sequence[int], bool], list[RunSpec]],
+        report: Callable[[pd.DataFrame, Context], tuple[pd.DataFrame, dict[str, Any]]],
+    ) -> None:
+        self.name = name
+        self.figure = figure
+        self.title = title
+        self.profiles = dict(full=full, smoke=smoke)
+        self.build = build
+        self.report = report
+
+    def settings(self, profile: str) -> dict[str, Any]:
+        """The settings of a profile (``seeds`` is the number of seeds)."""
+        if profile not in self.profiles:
+            raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
+        return dict(self.profiles[profile])
+
+    def specs(self, profile: str = "full", seeds: int | None = None) -> list[RunSpec]:
+        """
+        The runs of a profile.
+
+        :param profile: ``"full"`` or ``"smoke"``
+        :param seeds: Number of seeds (``0..seeds-1``); ``None``: the profile's
+        :return: The runs
+        """
+        settings = self.settings(profile)
+        n_seeds = settings["seeds"] if seeds is None else seeds
+        if n_seeds <= 0:
+            raise ValueError(f"seeds must be positive, got {n_seeds}")
+        return self.build(settings, range(n_seeds), profile == "smoke")
+
+
+# ----------------------------------------------------------------------------------------------------------- plots
+
+
+def _smoothed(rows: pd.DataFrame, x: str, y: str, window: int) -> pd.DataFrame:
+    """``y`` replaced by its trailing moving average over ``window`` points of each run."""
+    if window <= 1:
+        return rows
+    rows = rows.sort_values(["run_id", "variant", x])
+    smooth = rows.groupby(["run_id", "variant"], sort=False)[y].transform(lambda s: s.rolling(window, min_periods=1).mean())
+    return rows.assign(**{y: smooth})
+
+
+def curves(rows: pd.DataFrame, x: str, y: str, hue: str = "variant", window: int = 1) -> pd.DataFrame:
+    """
+    Mean of ``y`` over seeds at each ``x`` per ``hue``, with bootstrap 95% intervals.
+
+    :param rows: Tidy rows (or per-run metrics)
+    :param x: Column along the curve (``iteration``, ``episode``, ``hidden``)
+    :param y: Column to average
+    :param hue: Column naming the curves
+    :param window: Trailing moving average over this many points of each run first (thesis Fig. 4.7: 5)
+    :return: Columns ``hue, x, n, {y}_mean, {y}_low, {y}_high``
+    """
+    if "run_id" in rows and "variant" in rows:
+        rows = _smoothed(rows, x, y, window)
+    return aggregate(rows, [hue, x], [y], n_resamples=2000)
+
+
+def plot_panels(
+    rows: pd.DataFrame,
+    path: Path,
+    panels: Sequence[tuple[str, dict[str, Any]]],
+    x: str,
+    y: str,
+    hues: Sequence[str],
+    xlabel: str,
+    ylabel: str,
+    title: str = "",
+    hue: str = "variant",
+    window: int = 1,
+    log_y: bool = False,
+    reference: float | None = None,
+    ncols: int | None = None,
+) -> pd.DataFrame:
+    """
+    Curves of ``y`` over ``x``, mean over seeds with a bootstrap 95% band, one panel per filter.
+
+    :param rows: Tidy rows or per-run metrics
+    :param path: PNG file
+    :param panels: ``(panel title, {column: value})`` per panel
+    :param x: Horizontal column
+    :param y: Vertical column
+    :param hues: Values of ``hue`` to draw, in this order
+    :param xlabel: Horizontal label
+    :param ylabel: Vertical label
+    :param title: Figure title
+    :param hue: Column naming the curves
+    :param window: Moving average per run (see :func:`curves`)
+    :param log_y: Logarithmic vertical axis
+    :param reference: A value to mark with a dotted line
+    :param ncols: Panels per row (default: all in one row)
+    :return: The curves of all panels (a ``panel`` column added)
+    """
+    plt = _pyplot()
+    ncols = ncols or len(panels)
+    nrows = math.ceil(len(panels) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.9 * nrows), dpi=110, squeeze=False)
+    colors = plt.get_cmap("tab10")
+    tables = []
+    for index, (panel, selection) in enumerate(panels):
+        ax = axes[index // ncols][index % ncols]
+        subset = rows
+        for column, value in selection.items():
+            subset = subset[subset[column] == value]
+        for color, name in enumerate(hues):
+            data = subset[subset[hue] == name]
+            if data.empty:
+                continue
+            table = curves(data, x, y, hue, window)
+            tables.append(table.assign(panel=panel))
+            ax.plot(table[x], table[f"{y}_mean"], color=colors(color % 10), label=name, linewidth=1.4)
+            ax.fill_between(table[x], table[f"{y}_low"], table[f"{y}_high"], color=colors(color % 10), alpha=0.15)
+        if reference is not None:
+            ax.axhline(reference, color="grey", linestyle=":", linewidth=1)
+        if log_y:
+            ax.set_yscale("log")
+        ax.set_title(panel, fontsize=10)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for index in range(len(panels), nrows * ncols):
+        axes[index // ncols][index % ncols].set_visible(False)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+
+
+def _final_table(rows: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
+    """Score after the last iteration: mean over seeds with a bootstrap 95% interval per group."""
+    return aggregate(run_metrics(rows), by, ["final"])
+
+
+# ------------------------------------------------------------------------------------------------ model-complexity
+
+
+def _build_model_complexity(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
+    return [
+        pendulum_spec(algo, hidden, settings["C"], seed, settings["iterations"], label, smoke)
+        for algo, label in (("dqn_baseline", _DQN), ("bdqn", _BDQN))
+        for hidden in settings["hidden"]
+        for seed in seeds
+    ]
+
+
+def _window_difference(rows: pd.DataFrame, column: str, values: Sequence[int], iterations: tuple[int, int]) -> dict:
+    """BDQN - DQN of the mean score over a window of the heat-map (per seed), with a bootstrap 95% interval."""
+    window = rows[rows[column].isin(values) & rows["iteration"].between(*iterations)]
+    per_run = window.groupby(["variant", "run_id"])["score"].mean()
+    bdqn = per_run.get(_BDQN, pd.Series(dtype=float)).to_numpy()
+    dqn = per_run.get(_DQN, pd.Series(dtype=float)).to_numpy()
+    difference, low, high = bootstrap_difference_ci(bdqn, dqn)
+    return dict(
+        window={column: list(values), "iterations": list(iterations)},
+        bdqn=float(np.mean(bdqn)) if bdqn.size else math.nan,
+        dqn=float(np.mean(dqn)) if dqn.size else math.nan,
+        difference=difference,
+        difference_ci95=[low, high],
+    )
+
+
+def _heatmap_report(rows: pd.DataFrame, context: Context, row: str, row_values: Sequence[int], name: str) -> dict:
+    settings = context.settings
+    iterations = int(rows["iteration"].max())
+    label = "hidden neurons" if row == "hidden" else "C"
+    difference = plot_heatmaps(
+        rows[rows["variant"] == _BDQN],
+        rows[rows["variant"] == _DQN],
+        context.out / f"{name}.png",
+        (_BDQN, _DQN),
+        list(row_values),
+        iterations,
+        title=f"Pendulum, greedy score (mean over {rows['seed'].nunique()} seeds); {settings['caption']}",
+        row=row,
+        row_label=label,
+    )
+    means = rows.groupby(["variant", row, "iteration"])["score"].mean()
+    peaks = {}
+    for variant in (_BDQN, _DQN):
+        if variant in means.index.get_level_values(0):
+            cell = means.loc[variant].idxmax()
+            peaks[variant] = dict(score=float(means.loc[variant].max()), **{row: int(cell[0]), "iteration": int(cell[1])})
+    best = np.unravel_index(np.nanargmax(difference), difference.shape) if np.isfinite(difference).any() else None
+    return dict(
+        peaks=peaks,
+        largest_difference=None
+        if best is None
+        else dict(difference=float(difference[best]), **{row: int(row_values[best[0]]), "iteration": int(best[1]) + 1}),
+        share_of_cells_bdqn_better=float(np.nanmean(difference > 0)) if np.isfinite(difference).any() else math.nan,
+    )
+
+
+def _report_model_complexity(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
+    settings = context.settings
+    headline = _heatmap_report(rows, context, "hidden", settings["hidden"], "model_complexity_heatmaps")
+    window_hidden = [h for h in settings["hidden"] if settings["window"][0] <= h <= settings["window"][1]]
+    headline["thesis_window"] = _window_difference(rows, "hidden", window_hidden, settings["window_iterations"])
+    return _final_table(rows, ["variant", "hidden"]), headline
+
+
+# ------------------------------------------------------------------------------------------------------ update-rate
+
+
+def _build_update_rate(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
+    specs = []
+    for algo, label in (("dqn_baseline", _DQN), ("bdqn", _BDQN)):
+        for C in settings["C"]:
+            for hidden in sorted({settings["heatmap_hidden"], *settings["hidden"]}):
+                specs += [pendulum_spec(algo, hidden, C, seed, settings["iterations"], label, smoke) for seed in seeds]
+    return specs
+
+
+def _report_update_rate(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
+    settings = context.settings
+    at_hidden = rows[rows["hidden"] == settings["heatmap_hidden"]]
+    headline = _heatmap_report(at_hidden, context, "C", settings["C"], "update_rate_heatmaps")
+    metrics = run_metrics(rows)
+    table = plot_panels(
+        metrics,
+        context.out / "update_rate_final_vs_hidden.png",
+        [(f"C = {C}", {"C": C}) for C in settings["C"]],
+        x="hidden",
+        y="final",
+        hues=(_DQN, _BDQN),
+        xlabel="hidden neurons",
+        ylabel=f"score after {settings['iterations']} iterations (95% CI)",
+        title="Pendulum, score after the last iteration (thesis Fig. 4.5)",
+        ncols=min(3, len(settings["C"])),
+    )
+    return table, headline
+
+
+# --------------------------------------------------------------------------------------------------- sparse-rewards
+
+
+def _build_sparse_rewards(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
+    overrides = dict(learning_starts=16, batch_size=16) if smoke else {}
+    return [
+        RunSpec(
+            algo,
+            seed=seed,
+            hidden=hidden,
+            env_id=MOUNTAIN_CAR_ID,
+            overrides={**overrides, "target_update_interval": C},
+            variant=label,
+            n_episodes=settings["episodes"],
+            max_steps=settings.get("max_steps"),
+            env_kwargs=settings.get("env_kwargs", {}),
+            n_eval_episodes=0,  # thesis: "without any evaluation policy"
+        )
+        for algo, label in (("dqn_baseline", _DQN), ("bdqn", _BDQN))
+        for hidden in settings["hidden"]
+        for C in settings["C"]
+        for seed in seeds
+    ]
+
+
+def _report_sparse_rewards(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
+    settings = context.settings
+    panels = [(f"{h} hidden, C = {C}", {"hidden": h, "C": C}) for h in settings["hidden"] for C in settings["C"]]
+    table = plot_panels(
+        rows,
+        context.out / "sparse_rewards_steps_per_episode.png",
+        panels,
+        x="episode",
+        y="episode_length",
+        hues=(_DQN, _BDQN),
+        xlabel="finished training episode",
+        ylabel="steps in the episode (95% CI)",
+        title="Mountain Car, steps per training episode (thesis Fig. 4.6)",
+        log_y=True,
+        ncols=len(settings["C"]),
+    )
+    late = rows[rows["episode"] > settings["late_after"]]
+    per_run = late.groupby(["variant", "hidden", "C", "run_id"])["episode_length"].median().reset_index()
+    headline = dict(
+        median_steps_after_episode=settings["late_after"],
+        table=aggregate(per_run, ["variant", "hidden", "C"], ["episode_length"]).to_dict("records"),
+        first_episode=aggregate(rows[rows["episode"] == 1], ["variant", "hidden", "C"], ["episode_length"]).to_dict("records"),
+    )
+    return table, headline
+
+
+# ----------------------------------------------------------------------------------------------------- lunar-lander
+
+
+def _build_lunar_lander(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
+    # C from the Zoo blocks: 600 for DQN (dqn_baseline.yml), 10,000 for BDQN (bdqn.yml), thesis section 4.2.4
+    overrides = settings.get("overrides", {})
+    return [
+        RunSpec(
+            algo,
+            seed=seed,
+            hidden=hidden,
+            env_id=LUNAR_LANDER_ID,
+            eval_env_id=LUNAR_LANDER_EVAL_ID,
+            overrides=overrides,
+            variant=label,
+            n_episodes=settings["episodes"],
+            max_steps=settings.get("max_steps"),
+            env_kwargs=settings.get("env_kwargs", {}),
+            n_eval_episodes=settings["eval_episodes"],
+        )
+        for algo, label in (("dqn_baseline", _DQN), ("bdqn", _BDQN))
+        for hidden in settings["hidden"]
+        for seed in seeds
+    ]
+
+
+def _report_lunar_lander(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
+    settings = context.settings
+    table = plot_panels(
+        rows,
+        context.out / "lunar_lander_scores.png",
+        [(f"{h} hidden", {"hidden": h}) for h in settings["hidden"]],
+        x="episode",
+        y="score",
+        hues=(_DQN, _BDQN),
+        xlabel="training episode",
+        ylabel="greedy score, 5-episode moving average",
+        title="Lunar Lander (thesis Fig. 4.7): DQN C = 600, BDQN C = 10,000",
+        window=5,
+        reference=200.0,
+    )
+    smooth = _smoothed(rows, "episode", "score", 5)
+    best = smooth.groupby(["variant", "hidden", "run_id"])["score"].max().reset_index()
+    last = smooth.sort_values("episode").groupby(["variant", "hidden", "run_id"])["score"].last().reset_index()
+    headline = dict(
+        best_moving_average=aggregate(best, ["variant", "hidden"], ["score"]).to_dict("records"),
+        last_moving_average=aggregate(last, ["variant", "hidden"], ["score"]).to_dict("records"),
+    )
+    return table, headline
+
+
+# ----------------------------------------------------------------------------------------------------------- double
+
+
+def _build_double(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
+    specs = []
+    for hidden in settings["hidden"]:
+        for C in settings["C"]:
+            for seed in seeds:
+                specs.append(pendulum_spec("bdqn", hidden, C, seed, settings["iterations"], _BDQN, smoke))
+                specs.append(pendulum_spec("bdqn", hidden, C, seed, settings["iterations"], _DOUBLE, smoke, double_q=True))
+    return specs
+
+
+def _report_double(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
+    settings = context.settings
+    panels = [(f"{h} hidden, C = {C}", {"hidden": h, "C": C}) for h in settings["hidden"] for C in settings["C"]]
+    plot_panels(
+        rows,
+        context.out / "double_bdqn.png",
+        panels,
+        x="iteration",
+        y="score",
+        hues=(_BDQN, _DOUBLE),
+        xlabel="iteration",
+        ylabel="greedy score (95% CI)",
+        title="Pendulum, BDQN vs Double BDQN (thesis Fig. 4.8)",
+        ncols=len(settings["C"]),
+    )
+    metrics = run_metrics(rows, late=settings["late"])
+    differences = []
+    for (hidden, C), group in metrics.groupby(["hidden", "C"]):
+        double = group[group["variant"] == _DOUBLE]["late_mean"]
+        single = group[group["variant"] == _BDQN]["late_mean"]
+        difference, low, high = bootstrap_difference_ci(double.to_numpy(), single.to_numpy())
+        differences.append(dict(hidden=hidden, C=C, double_minus_bdqn=difference, low=low, high=high))
+    headline = dict(late_window=list(settings["late"]), late_mean_difference=differences)
+    return aggregate(metrics, ["variant", "hidden", "C"], ["final", "late_mean"]), headline
+
+
+# --------------------------------------------------------------------------------------------------- value-function
+
+
+def _build_value_function(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
+    hidden, C, n = settings["hidden"], settings["C"], settings["iterations"]
+    specs = []
+    for seed in seeds:
+        specs.append(pendulum_spec("dqn_baseline", hidden, C, seed, n, _DQN, smoke))
+        specs.append(pendulum_spec("bdqn", hidden, C, seed, n, _BDQN, smoke))
+        specs.append(pendulum_spec("bdqn", hidden, C, seed, n, _DOUBLE, smoke, double_q=True))
+    return specs
+
+
+def _report_value_function(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
+    from matplotlib.colors import TwoSlopeNorm
+
+    settings = context.settings
+    plt = _pyplot()
+    shown = [k for k in settings["shown_iterations"] if k <= rows["iteration"].max()]
+    by_variant = {spec.variant: spec for spec in context.specs if spec.seed == min(s.seed for s in context.specs)}
+    order = [v for v in (_DQN, _BDQN, _DOUBLE) if v in by_variant]
+    grids = {v: load_values(context.out.parent, by_variant[v]) for v in order}
+    low = min(float(grids[v][[k - 1 for k in shown]].min()) for v in order)
+    high = max(float(grids[v][[k - 1 for k in shown]].max()) for v in order)
+    norm = TwoSlopeNorm(vmin=min(low, -1e-6), vcenter=0.0, vmax=max(high, 1e-6))
+    theta, velocity, _ = value_grid_states(VALUE_GRID)
+    fig, axes = plt.subplots(len(order), len(shown), figsize=(3.3 * len(shown), 2.9 * len(order)), dpi=110, squeeze=False)
+    image = None
+    for i, variant in enumerate(order):
+        for j, k in enumerate(shown):
+            ax = axes[i][j]
+            extent = (theta[0], theta[-1], velocity[0], velocity[-1])
+            image = ax.imshow(grids[variant][k - 1], origin="lower", aspect="auto", extent=extent, cmap="RdBu_r", norm=norm)
+            ax.set_title(f"{variant}, iteration {k}", fontsize=9)
+            ax.set_xlabel("angle θ")
+            ax.set_ylabel("velocity θ̇")
+    fig.colorbar(image, ax=axes, label="max_a Q(s, a) (training reward scale; true values ≤ 0)", shrink=0.8)
+    seed = by_variant[order[0]].seed
+    fig.suptitle(f"Pendulum value function, {settings['hidden']} hidden, C = {settings['C']}, seed {seed} (thesis Fig. 4.9)")
+    fig.savefig(context.out / "value_function.png", bbox_inches="tight")
+    plt.close(fig)
+
+    last = rows[rows["iteration"] == rows["iteration"].max()]
+    summary = aggregate(last, ["variant"], ["q_max", "q_min", "score"])
+    positive = last.groupby("variant")["q_max"].apply(lambda s: float((s > 0).mean()))
+    summary["share_of_runs_with_positive_values"] = summary["variant"].map(positive)
+    overall = rows.groupby(["variant", "run_id"])["q_max"].max().reset_index()
+    headline = dict(
+        iteration=int(rows["iteration"].max()),
+        colour_range=[low, high],
+        max_over_all_iterations=aggregate(overall, ["variant"], ["q_max"]).to_dict("records"),
+    )
+    return summary, headline
+
+
+# -------------------------------------------------------------------------------------------------------------- per
+
+
+def _build_per(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
+    specs = []
+    for batch in settings["batch"]:
+        for C in settings["C"]:
+            # learning starts once one batch is collected (thesis section 4.2)
+            batch_settings = dict(batch_size=batch, learning_starts=batch)
+            for seed in seeds:
+                args = (settings["hidden"], C, seed, settings["iterations"])
+                specs.append(pendulum_spec("bdqn", *args, "uniform", smoke, **batch_settings))
+                specs.append(pendulum_spec("bdqn", *args, "prioritized", smoke, **batch_settings, **PER_OVERRIDES))
+    return specs
+
+
+def _report_per(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
+    settings = context.settings
+    rows = rows.assign(batch=rows["run_id"].map({s.run_id: s.overrides["batch_size"] for s in context.specs}))
+    panels = [(f"batch {b}, C = {C}", {"batch": b, "C": C}) for b in settings["batch"] for C in settings["C"]]
+    plot_panels(
+        rows,
+        context.out / "per.png",
+        panels,
+        x="iteration",
+        y="score",
+        hues=("uniform", "prioritized"),
+        xlabel="iteration",
+        ylabel="greedy score (95% CI)",
+        title=f"Pendulum, BDQN, prioritized replay (alpha 0.3, eps 0.01), {settings['hidden']} hidden (thesis Fig. 4.10)",
+        ncols=len(settings["C"]),
+    )
+    metrics = run_metrics(rows, late=settings["late"])
+    metrics["batch"] = metrics["run_id"].map({s.run_id: s.overrides["batch_size"] for s in context.specs})
+    differences = []
+    for (batch, C), group in metrics.groupby(["batch", "C"]):
+        per = group[group["variant"] == "prioritized"]["late_mean"].to_numpy()
+        uniform = group[group["variant"] == "uniform"]["late_mean"].to_numpy()
+        difference, low, high = bootstrap_difference_ci(per, uniform)
+        differences.append(dict(batch=batch, C=C, per_minus_uniform=difference, low=low, high=high))
+    headline = dict(late_window=list(settings["late"]), late_mean_difference=differences)
+    return aggregate(metrics, ["variant", "batch", "C"], ["final", "late_mean"]), headline
+
+
+# ----------------------------------------------------------------------------------------------------------- timing
+
+#: Variants of the timing experiment (label -> algorithm and overrides), thesis Fig. 4.11
+TIMING_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "DQN": ("dqn_baseline", {}),
+    "BDQN, cached targets": ("bdqn", {}),
+    "BDQN, uncached (thesis)": ("bdqn", {"cache_targets": False}),
+    "Double BDQN": ("bdqn", {"double_q": True}),
+    "BDQN + PER": ("bdqn", PER_OVERRIDES),
+}
+
+
+def timing_devices() -> list[str]:
+    """``["cpu"]``, plus ``"cuda"`` when a GPU is available."""
+    import torch as th
+
+    return ["cpu", "cuda"] if th.cuda.is_available() else ["cpu"]
+
+
+def _build_timing(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
+    specs = []
+    for device in settings.get("devices") or timing_devices():
+        for label, (algo, overrides) in TIMING_VARIANTS.items():
+            # One gradient step per environment step, as in the thesis' Algorithms 1 and 2 (the Pendulum block of
+            # bdqn.yml takes two): equal update counts for all variants
+            settings_ = {
+                **(_SMOKE_PENDULUM if smoke else {}),
+                "target_update_interval": settings["C"],
+                "gradient_steps": 1,
+                "device": device,
+                **overrides,
+            }
+            specs += [
+                RunSpec(
+                    algo,
+                    seed=seed,
+                    hidden=settings["hidden"],
+                    overrides=settings_,
+                    variant=label,
+                    n_iterations=settings["iterations"],
+                    n_eval_episodes=0,  # thesis: "No evaluation took place during training"
+                )
+                for seed in seeds
+            ]
+    return specs
+
+
+def _report_timing(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
+    settings = context.settings
+    device_of = {s.run_id: s.overrides["device"] for s in context.specs}
+    rows = rows.assign(device=rows["run_id"].map(device_of))
+    devices = [d for d in ("cpu", "cuda") if d in set(rows["device"])]
+    plot_panels(
+        rows,
+        context.out / "timing.png",
+        [(device.upper(), {"device": device}) for device in devices],
+        x="iteration",
+        y="iteration_time_s",
+        hues=tuple(TIMING_VARIANTS),
+        xlabel=f"iteration (C = {settings['C']} steps)",
+        ylabel="seconds between target updates",
+        title=f"Pendulum, {settings['hidden']} hidden, time between target updates (thesis Fig. 4.11)",
+    )
+    first = rows[rows["iteration"] == 2].assign(point="iteration 2")
+    last = rows[rows["iteration"] == rows["iteration"].max()].assign(point=f"iteration {rows['iteration'].max()}")
+    total = rows.groupby(["variant", "device", "run_id"])["iteration_time_s"].sum().reset_index().assign(point="total")
+    table = aggregate(pd.concat([first, last, total]), ["device", "variant", "point"], ["iteration_time_s"])
+    headline = dict(machine=machine())
+    return table, headline
+
+
+# ------------------------------------------------------------------------------------------------------- registry
+
+_PENDULUM_FULL = dict(seeds=10, iterations=30)
+_PENDULUM_SMOKE = dict(seeds=2, iterations=3)
+
+EXPERIMENTS: dict[str, Experiment] = {
+    experiment.name: experiment
+    for experiment in (
+        Experiment(
+            "model-complexity",
+            "4.3",
+            "Pendulum: score over hidden neurons x iterations for DQN, BDQN and their difference",
+            full=dict(
+                _PENDULUM_FULL,
+                hidden=(2, 4, 6, 8, 10, 12, 15, 20),
+                C=200,
+                window=(8, 10),
+                window_iterations=(9, 15),
+                caption="C = 200",
+            ),
+            smoke=dict(_PENDULUM_SMOKE, hidden=(2, 4), C=50, window=(2, 4), window_iterations=(2, 3), caption="C = 50"),
+            build=_build_model_complexity,
+            report=_report_model_complexity,
+        ),
+        Experiment(
+            "update-rate",
+            "4.4, 4.5",
+            "Pendulum: score over C x iterations (10 hidden) and the score after 30 iterations vs hidden neurons per C",
+            full=dict(
+                _PENDULUM_FULL,
+                C=(50, 100, 200, 400, 800),
+                heatmap_hidden=10,
+                hidden=(2, 4, 6, 10, 15, 20),
+                caption="10 hidden",
+            ),
+            smoke=dict(_PENDULUM_SMOKE, C=(25, 50), heatmap_hidden=4, hidden=(2,), caption="4 hidden"),
+            build=_build_update_rate,
+            report=_report_update_rate,
+        ),
+        Experiment(
+            "sparse-rewards",
+            "4.6",
+            "Mountain Car: steps per training episode over 50 finished episodes, 10 and 50 hidden neurons, two C",
+            full=dict(seeds=10, episodes=50, hidden=(10, 50), C=(500, 1000), late_after=20),
+            smoke=dict(seeds=2, episodes=3, hidden=(4,), C=(25, 50), late_after=1, env_kwargs=dict(max_episode_steps=40)),
+            build=_build_sparse_rewards,
+            report=_report_sparse_rewards,
+        ),
+        Experiment(
+            "lunar-lander",
+            "4.7",
+            "Lunar Lander: greedy score after each of 250 training episodes, three model sizes, 5-episode average",
+            full=dict(seeds=2, episodes=250, hidden=(25, 50, 100), eval_episodes=1),
+            smoke=dict(
+                seeds=1,
+                episodes=3,
+                hidden=(4,),
+                eval_episodes=1,
+                env_kwargs=dict(max_episode_steps=30),
+                overrides=dict(learning_starts=16, batch_size=16, target_update_interval=40),
+            ),
+            build=_build_lunar_lander,
+            report=_report_lunar_lander,
+        ),
+        Experiment(
+            "double",
+            "4.8",
+            "Pendulum: BDQN vs Double BDQN over C and hidden neurons",
+            full=dict(_PENDULUM_FULL, hidden=(10, 15), C=(200, 400), late=(20, 30)),
+            smoke=dict(_PENDULUM_SMOKE, hidden=(4,), C=(25, 50), late=(2, 3)),
+            build=_build_double,
+            report=_report_double,
+        ),
+        Experiment(
+            "value-function",
+            "4.9",
+            "Pendulum: max_a Q over (angle, velocity) for DQN, BDQN and Double BDQN, 15 hidden, C = 400",
+            full=dict(_PENDULUM_FULL, hidden=15, C=400, shown_iterations=(1, 5, 10, 20, 30)),
+            smoke=dict(_PENDULUM_SMOKE, hidden=4, C=50, shown_iterations=(1, 3)),
+            build=_build_value_function,
+            report=_report_value_function,
+        ),
+        Experiment(
+            "per",
+            "4.10",
+            "Pendulum: BDQN with prioritized vs uniform replay, batch 16 and 32, eps = 0.01, alpha = 0.3, 15 hidden",
+            full=dict(_PENDULUM_FULL, hidden=15, batch=(16, 32), C=(100, 200), late=(20, 30)),
+            smoke=dict(_PENDULUM_SMOKE, hidden=4, batch=(8, 16), C=(25, 50), late=(2, 3)),
+            build=_build_per,
+            report=_report_per,
+        ),
+        Experiment(
+            "timing",
+            "4.11",
+            "Pendulum: time between target updates over 50 iterations, 200 hidden, C = 1000, CPU (and GPU)",
+            full=dict(seeds=5, iterations=50, hidden=200, C=1000),
+            smoke=dict(seeds=1, iterations=3, hidden=8, C=50),
+            build=_build_timing,
+            report=_report_timing,
+        ),
+    )
+}
+
+
+# --------------------------------------------------------------------------------------------------------- running
+
+
+def machine() -> str:
+    """One line: processor, cores, GPU (if any), library versions."""
+    import stable_baselines3
+    import torch as th
+
+    gpu = th.cuda.get_device_name(0) if th.cuda.is_available() else "no GPU"
+    return (
+        f"{platform.machine()} {platform.processor() or ''}".strip()
+        + f", {os.cpu_count()} cores, {gpu}, python {platform.python_version()}, torch {th.__version__}, "
+        f"SB3 {stable_baselines3.__version__}"
+    )
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, (np.integer, np.floating)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, tuple):
+        return list(value)
+    return str(value)
+
+
+def run_experiment(
+    name: str,
+    profile: str = "full",
+    seeds: int | None = None,
+    jobs: int = 1,
+    out: str | Path | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """
+    Run an experiment's runs (finished runs are reused) and write its results and figures.
+
+    Under ``out``: ``runs/`` (one CSV per run, shared by all experiments written there), and ``<name>/`` with
+    ``results.csv`` (tidy rows, one per run and evaluation point), ``summary.csv`` (the figure's numbers),
+    ``summary.json`` (headline numbers, settings, wall time, compute time, machine) and the PNG figures.
+
+    :param name: One of :data:`EXPERIMENTS`
+    :param profile: ``"full"`` (thesis protocol) or ``"smoke"`` (seconds)
+    :param seeds: Number of seeds; ``None``: the profile's (10; 2 for Lunar Lander; 5 for timing)
+    :param jobs: Local worker processes
+    :param out: Output directory; ``None``: ``runs/thesis-<profile>``
+    :param backend: ``"local"`` or ``"ray"``
+    :param address: Ray cluster address
+    :param progress: Progress bar over runs
+    :return: The contents of ``summary.json``
+    """
+    if name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; one of {', '.join(EXPERIMENTS)}")
+    experiment = EXPERIMENTS[name]
+    start = time.perf_counter()
+    root = Path(out) if out is not None else Path("runs") / f"thesis-{profile}"
+    directory = root / name
+    directory.mkdir(parents=True, exist_ok=True)
+    specs = experiment.specs(profile, seeds)
+    rows = run_specs(specs, directory, jobs=jobs, progress=progress, backend=backend, address=address, runs_dir=root / "runs")
+    settings = experiment.settings(profile)
+    context = Context(out=directory, profile=profile, specs=specs, settings=settings)
+    table, headline = experiment.report(rows, context)
+    table.to_csv(directory / "summary.csv", index=False)
+    compute = 0.0
+    for spec in {spec.run_id: spec for spec in specs}.values():
+        meta = json.loads((root / "runs" / f"{spec.run_id}.json").read_text())
+        compute += float(meta.get("total_wall_time_s", math.nan))
+    summary = dict(
+        experiment=name,
+        figure=experiment.figure,
+        title=experiment.title,
+        profile=profile,
+        seeds=len({spec.seed for spec in specs}),
+        n_runs=len({spec.run_id for spec in specs}),
+        settings=settings,
+        headline=headline,
+        wall_time_s=time.perf_counter() - start,
+        compute_time_s=compute,
+        jobs=jobs,
+        backend=backend,
+        machine=machine(),
+        command=" ".join(["sb3-bdqn", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("sb3-bdqn", "__main__.py") else None,
+        figures=sorted(path.name for path in directory.glob("*.png")),
+    )
+    (directory / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    return summary
+
+
+def ci_text(mean: float, low: float, high: float, digits: int = 0) -> str:
+    """``"-150 [-170, -130]"``: a mean and its interval for tables."""
+    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+__all__ = [
+    "EXPERIMENTS",
+    "PER_OVERRIDES",
+    "PROFILES",
+    "TIMING_VARIANTS",
+    "VALUE_GRID",
+    "Experiment",
+    "bootstrap_ci",
+    "ci_text",
+    "curves",
+    "machine",
+    "pendulum_spec",
+    "plot_panels",
+    "run_experiment",
+    "timing_devices",
+]
