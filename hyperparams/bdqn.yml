@@ -137,3 +137,42 @@ LunarLander-v3:
   target_update_interval: 2500
   exploration_fraction: 0.12
   exploration_final_eps: 0.1
+
+# Image observations (CnnPolicy: every member has its own features extractor, docs/modules/bdqn.md). Starting
+# points, not tuned; docs/results_images.md compares the MinAtar block with dqn_baseline.yml's.
+# MinAtar Breakout (pip install 'sb3-bdqn[atari]'): 10 x 10 images, MinAtar's network (Young and Tian 2019:
+# one 3 x 3 convolution with 16 filters, 128 units), its replay and exploration values scaled to a 1e5-step run.
+# C = 2000: 50 members in a full run; warm_start: each new residual starts from the merged one's extractor
+sb3_bdqn/MinAtar-Breakout-v1:
+  n_timesteps: !!float 1e5
+  policy: 'CnnPolicy'
+  policy_kwargs: "dict(features_extractor_class=__import__('sb3_bdqn').MinAtarCNN, net_arch=[], residual_init='warm_start')"
+  learning_rate: !!float 2.5e-4
+  batch_size: 32
+  buffer_size: 100000
+  learning_starts: 5000
+  gamma: 0.99
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 2000
+  exploration_fraction: 0.25
+  exploration_final_eps: 0.05
+
+# Atari Pong with SB3's Atari wrappers and 4 stacked frames, as RL Zoo's DQN `atari` block (NatureCNN per member);
+# C = 10000 keeps the ensemble at 100 members in 1e6 steps (acting cost grows with members: docs/benchmarks.md)
+PongNoFrameskip-v4:
+  env_wrapper:
+    - stable_baselines3.common.atari_wrappers.AtariWrapper
+  frame_stack: 4
+  n_timesteps: !!float 1e6
+  policy: 'CnnPolicy'
+  policy_kwargs: "dict(net_arch=[], residual_init='warm_start')"
+  buffer_size: 100000
+  learning_rate: !!float 1e-4
+  batch_size: 32
+  learning_starts: 100000
+  target_update_interval: 10000
+  train_freq: 4
+  gradient_steps: 1
+  exploration_fraction: 0.1
+  exploration_final_eps: 0.01

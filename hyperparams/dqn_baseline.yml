@@ -71,3 +71,20 @@ sb3_bdqn/LunarLanderThesis-v0:
   exploration_initial_eps: 1.0       # Table 4.1
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.00006         # Table 4.1
+
+# MinAtar Breakout: the DQN that docs/results_images.md compares BDQN's block (hyperparams/bdqn.yml) with; MinAtar's
+# network and values (Young and Tian 2019; target network copied every 1000 steps), scaled to a 1e5-step run
+sb3_bdqn/MinAtar-Breakout-v1:
+  n_timesteps: !!float 1e5
+  policy: 'CnnPolicy'
+  policy_kwargs: "dict(features_extractor_class=__import__('sb3_bdqn').MinAtarCNN, net_arch=[])"
+  learning_rate: !!float 2.5e-4
+  batch_size: 32
+  buffer_size: 100000
+  learning_starts: 5000
+  gamma: 0.99
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 1000
+  exploration_fraction: 0.25
+  exploration_final_eps: 0.05

@@ -15,6 +15,7 @@ from sb3_bdqn.bdqn import (
 )
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer
+from sb3_bdqn.common.torch_layers import MinAtarCNN
 from sb3_bdqn.dqn import BaselineDQN
 from sb3_bdqn.version import __version__
 
@@ -31,6 +32,7 @@ __all__ = [
     "FusedEnsemble",
     "IndexedDictReplayBuffer",
     "IndexedReplayBuffer",
+    "MinAtarCNN",
     "MlpPolicy",
     "MultiInputBoostedQPolicy",
     "MultiInputPolicy",

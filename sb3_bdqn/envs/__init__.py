@@ -8,6 +8,7 @@ id                                        environment
 ``sb3_bdqn/MountainCarThesis-v0``         :class:`MountainCarThesisEnv`, no time limit
 ``sb3_bdqn/LunarLanderThesis-v0``         :class:`LunarLanderThesisEnv`, 2,000-step training episodes
 ``sb3_bdqn/LunarLanderThesisEval-v0``     :class:`LunarLanderThesisEnv`, 500-step evaluation episodes
+``sb3_bdqn/MinAtar-Breakout-v1``, ...     MinAtar's games as ``uint8`` images (:mod:`sb3_bdqn.envs.minatar`)
 ========================================  =====================================================
 
 Registration is idempotent: importing (or reloading) this module, or calling :func:`register_envs`,
@@ -19,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 
+from sb3_bdqn.envs.minatar import MINATAR_GAMES, MinAtarImage, make_minatar, minatar_id
 from sb3_bdqn.envs.mountain_car import MountainCarThesisEnv
 from sb3_bdqn.envs.pendulum import PendulumSwingUpEnv, discrete_torques
 from sb3_bdqn.envs.wrappers import ScaleReward
@@ -31,15 +33,19 @@ __all__ = [
     "LUNAR_LANDER_EVAL_MAX_EPISODE_STEPS",
     "LUNAR_LANDER_ID",
     "LUNAR_LANDER_MAX_EPISODE_STEPS",
+    "MINATAR_GAMES",
     "MOUNTAIN_CAR_ID",
     "PENDULUM_MAX_EPISODE_STEPS",
     "PENDULUM_SWING_UP_ID",
     "THESIS_ENV_IDS",
     "LunarLanderThesisEnv",
+    "MinAtarImage",
     "MountainCarThesisEnv",
     "PendulumSwingUpEnv",
     "ScaleReward",
     "discrete_torques",
+    "make_minatar",
+    "minatar_id",
     "register_envs",
 ]
 
@@ -76,6 +82,9 @@ _SPECS: dict[str, dict[str, Any]] = {
         reward_threshold=200.0,
     ),
 }
+# MinAtar's games (the minatar package is imported when one is made)
+for _game in MINATAR_GAMES:
+    _SPECS[minatar_id(_game)] = dict(entry_point="sb3_bdqn.envs.minatar:make_minatar", kwargs=dict(game=_game))
 
 
 def register_envs() -> None:
