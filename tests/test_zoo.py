@@ -8,6 +8,7 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import optuna
 import pytest
@@ -196,6 +197,10 @@ def test_blocks_build_models(algo: str) -> None:
     if algo == "bdqn":
         assert set(ZOO_IDS) <= set(blocks)
     for env_id, block in blocks.items():
+        if env_id not in gym.registry:
+            # Atari blocks need the optional ale-py (the 'atari' extra)
+            assert "NoFrameskip" in env_id
+            continue
         kwargs = model_kwargs(block)
         kwargs.pop("callback", None)
         kwargs.update(buffer_size=10)
