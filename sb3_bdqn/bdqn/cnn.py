@@ -19,11 +19,10 @@ import hashlib
 import math
 from typing import Any
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import get_flattened_obs_dim
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim, is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, NatureCNN, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
@@ -432,6 +431,16 @@ class CnnBoostedQPolicy(BoostedQPolicy):
         shrinkage: float = 1.0,
         reset_optimizer: bool = True,
     ) -> None:
+        if issubclass(features_extractor_class, NatureCNN) and not is_image_space(
+            observation_space,
+            check_channels=False,
+            normalized_image=bool((features_extractor_kwargs or {}).get("normalized_image")),
+        ):
+            raise ValueError(
+                f"BDQN's CnnPolicy with features_extractor_class={features_extractor_class.__name__} needs image observations "
+                f"(uint8 in [0, 255], shape [channels, height, width] or [height, width, channels]), got {observation_space}; "
+                "use MlpPolicy for vectors or MultiInputPolicy for Dict observations"
+            )
         super().__init__(
             observation_space,
             action_space,
@@ -447,17 +456,6 @@ class CnnBoostedQPolicy(BoostedQPolicy):
             shrinkage,
             reset_optimizer,
         )
-
-
-def packed_rows_nbytes(observation_space: spaces.Space) -> int:
-    """Bytes of one observation once preprocessed to float32 (to size chunks of observations)."""
-    return 4 * int(np.sum([get_flattened_obs_dim(space) for space in _leaf_spaces(observation_space)]))
-
-
-def _leaf_spaces(observation_space: spaces.Space) -> list[spaces.Space]:
-    if isinstance(observation_space, spaces.Dict):
-        return list(observation_space.spaces.values())
-    return [observation_space]
 
 
 CnnPolicy = CnnBoostedQPolicy
