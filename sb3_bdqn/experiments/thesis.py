@@ -525,7 +525,8 @@ def _report_value_function(rows: pd.DataFrame, context: Context) -> tuple[pd.Dat
     high = max(float(grids[v][[k - 1 for k in shown]].max()) for v in order)
     norm = TwoSlopeNorm(vmin=min(low, -1e-6), vcenter=0.0, vmax=max(high, 1e-6))
     theta, velocity, _ = value_grid_states(VALUE_GRID)
-    fig, axes = plt.subplots(len(order), len(shown), figsize=(3.3 * len(shown), 2.9 * len(order)), dpi=110, squeeze=False)
+    size = (3.0 * len(shown) + 1.2, 2.6 * len(order) + 0.6)
+    fig, axes = plt.subplots(len(order), len(shown), figsize=size, dpi=110, squeeze=False, layout="constrained")
     image = None
     for i, variant in enumerate(order):
         for j, k in enumerate(shown):
@@ -533,12 +534,14 @@ def _report_value_function(rows: pd.DataFrame, context: Context) -> tuple[pd.Dat
             extent = (theta[0], theta[-1], velocity[0], velocity[-1])
             image = ax.imshow(grids[variant][k - 1], origin="lower", aspect="auto", extent=extent, cmap="RdBu_r", norm=norm)
             ax.set_title(f"{variant}, iteration {k}", fontsize=9)
-            ax.set_xlabel("angle θ")
-            ax.set_ylabel("velocity θ̇")
+            if i == len(order) - 1:
+                ax.set_xlabel("angle θ")
+            if j == 0:
+                ax.set_ylabel("velocity θ̇")
     fig.colorbar(image, ax=axes, label="max_a Q(s, a) (training reward scale; true values ≤ 0)", shrink=0.8)
     seed = by_variant[order[0]].seed
     fig.suptitle(f"Pendulum value function, {settings['hidden']} hidden, C = {settings['C']}, seed {seed} (thesis Fig. 4.9)")
-    fig.savefig(context.out / "value_function.png", bbox_inches="tight")
+    fig.savefig(context.out / "value_function.png")
     plt.close(fig)
 
     last = rows[rows["iteration"] == rows["iteration"].max()]
