@@ -143,6 +143,36 @@ def test_fused_pass_equals_per_member_reference(policy_class, space, kwargs):
         th.testing.assert_close(policy.q_net_target.ensemble.member(index)(features), member(features), rtol=0, atol=0)
 
 
+@pytest.mark.parametrize(
+    "space, kwargs",
+    [
+        (IMAGE, SMALL_CNN),
+        (spaces.Box(0, 255, (4, 10, 10), np.uint8), dict(net_arch=[], features_extractor_class=MinAtarCNN)),
+        (IMAGE, dict(net_arch=[6], activation_fn=nn.Tanh, features_extractor_kwargs=dict(features_dim=5))),
+    ],
+    ids=["nature_cnn", "minatar_cnn", "tanh_head"],
+)
+def test_grouped_layer_plan_equals_vmap(space, kwargs):
+    # NatureCNN-like chains take the grouped-convolution plan; any other architecture takes vmap: both are exact
+    policy = _policy(CnnPolicy, space, **kwargs)
+    _grow(policy, 5)
+    ensemble = policy.q_net_target.ensemble
+    assert ensemble._plan is not None
+    features = policy.q_net.features(_obs(space))
+    with th.no_grad():
+        planned = ensemble(features)
+        ensemble._plan = None
+        th.testing.assert_close(planned, ensemble(features), rtol=1e-5, atol=1e-5)
+
+
+def test_other_architectures_take_vmap():
+    for policy in (
+        _policy(CnnPolicy, IMAGE, net_arch=[6], features_extractor_class=BatchNormExtractor),
+        _policy(MultiInputPolicy, DICT, net_arch=[8], features_extractor_kwargs=dict(cnn_output_dim=16)),
+    ):
+        assert policy.q_net_target.ensemble._plan is None
+
+
 def test_members_are_independent_of_the_residual():
     policy = _policy(**SMALL_CNN)
     _grow(policy, 2)

@@ -27,6 +27,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, NatureC
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.func import functional_call, vmap
+from torch.nn import functional as F
 
 from sb3_bdqn.bdqn.policies import (
     CAPACITY_GROWTH,
@@ -104,6 +105,62 @@ class MemberNetwork(nn.Module):
         """
         return self.head(self.extractor(self.packing.unpack(features)))
 
+    def buffer_names_of(self) -> list[str]:
+        """Names of the network's buffers (e.g. batch-norm statistics)."""
+        return [name for name, _ in self.named_buffers()]
+
+
+#: Element-wise activations that the layer plan of :class:`FusedMemberEnsemble` applies as they are
+ELEMENTWISE_ACTIVATIONS: tuple[type[nn.Module], ...] = (
+    nn.ReLU, nn.Tanh, nn.Sigmoid, nn.ELU, nn.LeakyReLU, nn.SiLU, nn.GELU, nn.Softplus, nn.Identity,
+)  # fmt: skip
+
+
+def _sequential_extractors() -> tuple[type[BaseFeaturesExtractor], ...]:
+    """Extractors whose ``forward`` is ``self.linear(self.cnn(x))`` (exact classes: a subclass may change it)."""
+    from sb3_bdqn.common.torch_layers import MinAtarCNN
+
+    return (NatureCNN, MinAtarCNN)
+
+
+def _layer_plan(template: MemberNetwork, param_names: list[str]) -> list[tuple[Any, ...]] | None:
+    """
+    The members' layers as a flat list for the fused grouped pass, or ``None`` if the architecture is not a chain of
+    convolutions, linear layers, flattening and element-wise activations on a single image or vector observation.
+
+    :param template: A network with the members' architecture
+    :param param_names: Names of its parameters, in the order of the stacked storages
+    :return: ``("conv", weight, bias, stride, padding, dilation)``, ``("linear", weight, bias)``, ``("flatten",)``
+        and ``("act", module)`` steps (``weight``, ``bias``: indices into ``param_names``, ``bias`` may be ``None``)
+    """
+    extractor = template.extractor
+    if template.packing.keys != [None] or template.buffer_names_of() or type(extractor) not in _sequential_extractors():
+        return None
+    modules = [
+        *((f"extractor.cnn.{name}", module) for name, module in extractor.cnn.named_children()),  # type: ignore[union-attr]
+        *((f"extractor.linear.{name}", module) for name, module in extractor.linear.named_children()),  # type: ignore[union-attr]
+        *((f"head.{name}", module) for name, module in template.head.named_children()),
+    ]
+    index = {name: i for i, name in enumerate(param_names)}
+    plan: list[tuple[Any, ...]] = []
+    for name, module in modules:
+        bias = index.get(f"{name}.bias")
+        if type(module) is nn.Conv2d:
+            if module.groups != 1 or module.padding_mode != "zeros" or isinstance(module.padding, str):
+                return None
+            plan.append(("conv", index[f"{name}.weight"], bias, module.stride, module.padding, module.dilation))
+        elif type(module) is nn.Linear:
+            plan.append(("linear", index[f"{name}.weight"], bias))
+        elif type(module) is nn.Flatten and module.start_dim == 1 and module.end_dim == -1:
+            plan.append(("flatten",))
+        elif type(module) in ELEMENTWISE_ACTIVATIONS:
+            plan.append(("act", module))
+        else:
+            return None
+    # every parameter is used once, in order
+    used = [step[i] for step in plan for i in (1, 2) if step[0] in ("conv", "linear") and step[i] is not None]
+    return plan if used == list(range(len(param_names))) else None
+
 
 def _last_linear_name(member: MemberNetwork) -> str:
     names = [f"head.{name}" for name, module in member.head.named_modules() if isinstance(module, nn.Linear)]
@@ -134,6 +191,8 @@ class FusedMemberEnsemble(nn.Module):
         self.param_names = [name for name, _ in template.named_parameters()]
         self.buffer_names = [name for name, _ in template.named_buffers()]
         self._scaled = {f"{_last_linear_name(template)}.weight", f"{_last_linear_name(template)}.bias"}
+        # Chains of convolutions and linear layers (NatureCNN, MinAtarCNN): grouped convolutions, batched products
+        self._plan = _layer_plan(template, self.param_names)
         self.member_params = nn.ParameterList(
             [_frozen(param.detach().new_empty(0, *param.shape)) for param in template.parameters()]
         )
@@ -202,12 +261,60 @@ class FusedMemberEnsemble(nn.Module):
         n_members = self.n_members
         if n_members == 0:
             return features.new_zeros(features.shape[0], self.n_outputs)
-        members_output = vmap(self._members_output, in_dims=(0, 0, None))
         params, buffers = tuple(self.member_params), tuple(self.member_buffers)
+        if self._plan is not None:
+            members_output: Any = self._planned_output
+        else:
+            members_output = vmap(self._members_output, in_dims=(0, 0, None))
         chunk = max(1, MAX_MEMBER_ROWS // n_members)
         # [n_members, rows, n_outputs] summed over members, chunk by chunk of rows
         outputs = [members_output(params, buffers, rows).sum(dim=0) for rows in features.split(chunk)]
         return outputs[0] if len(outputs) == 1 else th.cat(outputs)
+
+    def _planned_output(self, params: tuple[th.Tensor, ...], buffers: tuple[th.Tensor, ...], features: th.Tensor) -> th.Tensor:
+        """
+        All members' outputs ``[n_members, batch, n_outputs]`` by the layer plan: the first layer, whose input all
+        members share, is one convolution (linear layer) with the members' filters concatenated; later convolutions
+        are grouped (``groups = members``) and later linear layers batched products over members.
+        """
+        n_members, batch = params[0].shape[0], features.shape[0]
+        hidden = self._template.packing.unpack(features)
+        # "shared": [batch, ...] for all members; "channels": [batch, members * channels, h, w]; "rows": [members, batch, f]
+        layout = "shared"
+        for step in self._plan:  # type: ignore[union-attr]
+            kind = step[0]
+            if kind == "act":
+                hidden = step[1](hidden)
+            elif kind == "conv":
+                _, weight_index, bias_index, stride, padding, dilation = step
+                weight = params[weight_index]
+                bias = None if bias_index is None else params[bias_index].reshape(-1)
+                if layout == "rows":
+                    raise RuntimeError("a convolution after a linear layer is not planned")
+                groups = 1 if layout == "shared" else n_members
+                hidden = F.conv2d(hidden, weight.reshape(-1, *weight.shape[2:]), bias, stride, padding, dilation, groups)
+                layout = "channels"
+            elif kind == "flatten":
+                if layout == "channels":
+                    # [batch, members * c, h, w] -> [members, batch, c * h * w] (each member's nn.Flatten order)
+                    hidden = hidden.reshape(batch, n_members, -1).transpose(0, 1)
+                    layout = "rows"
+                else:
+                    hidden = hidden.flatten(1) if layout == "shared" else hidden
+            else:  # linear
+                _, weight_index, bias_index = step
+                weight = params[weight_index]
+                if layout == "shared":
+                    bias = None if bias_index is None else params[bias_index].reshape(-1)
+                    # [batch, members * out] -> [members, batch, out]
+                    hidden = F.linear(hidden, weight.reshape(-1, weight.shape[-1]), bias)
+                    hidden = hidden.view(batch, n_members, -1).transpose(0, 1)
+                elif bias_index is None:
+                    hidden = th.bmm(hidden, weight.transpose(1, 2))
+                else:
+                    hidden = th.baddbmm(params[bias_index].unsqueeze(1), hidden, weight.transpose(1, 2))
+                layout = "rows"
+        return hidden
 
     @th.no_grad()
     def append(self, member: MemberNetwork, scale: float = 1.0) -> None:
