@@ -371,6 +371,7 @@ def test_loss_option(loss, monkeypatch):
     from sb3_bdqn.bdqn import bdqn as bdqn_module
 
     monkeypatch.setitem(bdqn_module.LOSSES, loss, lambda *a, **k: called.append(loss) or original(*a, **k))
-    model = make_model(loss=loss)
+    # autograd's step (the NumPy step's losses are compared with these in test_numpy_update.py)
+    model = make_model(loss=loss, numpy_update=False)
     model.learn(100)
     assert called and set(called) == {loss}

@@ -145,17 +145,19 @@ def test_training_never_uses_stale_values(monkeypatch):
     model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
     model.learn(250)
     checked = []
-    bellman = model._bellman_residual_cpu  # the path train() takes on the CPU
+    bellman = model._bellman_residual_numpy  # the path train() takes on the CPU (NumPy step or autograd)
 
     def check(replay_data, target_values, next_target_values, *args):
         with th.no_grad():
-            th.testing.assert_close(target_values, model.q_net_target(replay_data.observations), rtol=1e-5, atol=1e-5)
-            th.testing.assert_close(
-                next_target_values, model.q_net_target(replay_data.next_observations), rtol=1e-5, atol=1e-5
+            np.testing.assert_allclose(
+                target_values, model.q_net_target(replay_data.observations).numpy(), rtol=1e-5, atol=1e-5
+            )
+            np.testing.assert_allclose(
+                next_target_values, model.q_net_target(replay_data.next_observations).numpy(), rtol=1e-5, atol=1e-5
             )
         checked.append(True)
         return bellman(replay_data, target_values, next_target_values, *args)
 
-    monkeypatch.setattr(model, "_bellman_residual_cpu", check)
+    monkeypatch.setattr(model, "_bellman_residual_numpy", check)
     model.learn(300, reset_num_timesteps=False)
     assert len(checked) == 300

@@ -30,6 +30,7 @@ from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin, TargetCache
 
 from sb3_bdqn.bdqn.cnn import CnnPolicy
+from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
 from sb3_bdqn.bdqn.policies import (
     BoostedQNetwork,
     BoostedQPolicy,
@@ -272,6 +273,12 @@ class BDQN(OffPolicyAlgorithm):
     :param ensemble_memory_budget: Bytes that the members' parameters may take: ``learn`` warns when the ensemble it
         will grow to (``n_members + total_timesteps // target_update_interval``, at most ``max_members``) exceeds
         it. ``None``: half of the device's memory (the physical memory on the CPU)
+    :param numpy_update: On the CPU, train a residual that is a plain MLP (``Linear`` layers with ``ReLU`` or
+        ``Tanh``) on vector observations with ``th.optim.Adam`` by a hand-written NumPy step
+        (:mod:`sb3_bdqn.bdqn.numpy_update`): the same forward, backward, clipping and Adam update as autograd and
+        PyTorch's Adam, up to float32 rounding, at a fraction of PyTorch's per-operation cost on small networks.
+        Any other case (an accelerator, another optimizer, activation or module, image or Dict observations) is
+        trained by autograd, as with ``False``
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -319,6 +326,7 @@ class BDQN(OffPolicyAlgorithm):
         check_finite: bool = True,
         max_members: int | None = None,
         ensemble_memory_budget: int | None = None,
+        numpy_update: bool = True,
         _init_setup_model: bool = True,
     ) -> None:
         super().__init__(
@@ -362,6 +370,7 @@ class BDQN(OffPolicyAlgorithm):
         self.check_finite = check_finite
         self.max_members = max_members
         self.ensemble_memory_budget = ensemble_memory_budget
+        self.numpy_update = numpy_update
         # num_timesteps at the end of the last completed environment step (see save)
         self._completed_timesteps = 0
         # For merging with multiple envs:
@@ -424,6 +433,7 @@ class BDQN(OffPolicyAlgorithm):
         check(isinstance(self.cache_targets, (bool, np.bool_)), "cache_targets", "a bool")
         check(self.loss in LOSSES, "loss", f"one of {tuple(LOSSES)}")
         check(isinstance(self.check_finite, (bool, np.bool_)), "check_finite", "a bool")
+        check(isinstance(self.numpy_update, (bool, np.bool_)), "numpy_update", "a bool")
         check(
             self.max_members is None or (is_int(self.max_members) and self.max_members >= 0),
             "max_members",
@@ -654,14 +664,14 @@ class BDQN(OffPolicyAlgorithm):
             "checkpoint, e.g. with a lower learning_rate or max_grad_norm (check_finite=False turns the training checks off)"
         )
 
-    def _check_training_values(self, stats: list[Any], residual_sums: list[th.Tensor], stats_sum: float) -> None:
+    def _check_training_values(self, stats: list[Any], residual_sums: list[th.Tensor | float], stats_sum: float) -> None:
         """
         :param stats: ``(loss, mean |Bellman residual|, mean Q~(s, a))`` of each gradient step of this ``train`` call
         :param residual_sums: Sum of the residual's outputs on each batch
         :param stats_sum: Sum of the means of ``stats`` (already computed for the logs)
         :raises NonFiniteError: Naming the first gradient step with a non-finite value
         """
-        sums = th.stack(residual_sums).tolist()
+        sums = [float(value) for value in residual_sums]
         if math.isfinite(stats_sum) and math.isfinite(math.fsum(sums)):
             return
         first_update = self._n_updates - len(stats)
@@ -746,19 +756,18 @@ class BDQN(OffPolicyAlgorithm):
         # Update learning rate according to schedule
         self._update_learning_rate(self.policy.optimizer)
 
-        residual = self.policy.residual
         cache = self.target_cache
         if cache is not None:
             self._sync_target_cache()
         prioritized = isinstance(self.replay_buffer, PrioritizedReplayBuffer)
         if prioritized:
             self.replay_buffer.update_beta(self._current_progress_remaining)  # type: ignore[union-attr]
-        residual_params = list(residual.parameters())
-        loss_fn = LOSSES[self.loss]
+        numpy_step = self._numpy_step()
+        residual_params = list(self.policy.residual.parameters()) if numpy_step is None else []
         # [loss, mean |bellman residual|, mean Q~(s, a)] of each gradient step
         stats = []
         # sum of the residual's outputs on each batch (check_finite)
-        residual_sums: list[th.Tensor] = []
+        residual_sums: list[th.Tensor | float] = []
         for gradient_step in range(gradient_steps):
             # Sample replay buffer
             replay_data: Any = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -767,64 +776,18 @@ class BDQN(OffPolicyAlgorithm):
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
-            features = self.q_net.features(replay_data.observations)
-            if self.double_q:
-                # Q^R(s, .) and Q^R(s', .) in one pass; only the first half gets gradients
-                next_features = self.q_net.features(replay_data.next_observations)
-                residual_values, next_residual_values = residual(th.cat([features, next_features])).split(batch_size)
-                next_residual_values = next_residual_values.detach()
+            if numpy_step is not None:
+                stats.append(self._numpy_gradient_step(numpy_step, replay_data, discounts, residual_sums, gradient_step))
             else:
-                residual_values, next_residual_values = residual(features), None
-            with th.no_grad():
-                if cache is not None:
-                    target_values, next_target_values = replay_data.target_q, replay_data.next_target_q
-                else:
-                    # Q^T(s, .) and Q^T(s', .) in one fused pass
-                    next_features = self.q_net.features(replay_data.next_observations)
-                    target_values, next_target_values = self.q_net_target.ensemble(th.cat([features, next_features])).split(
-                        batch_size
-                    )
-                if target_values.device.type == "cpu":
-                    # The same arithmetic in NumPy, on the same memory: a fraction of PyTorch's per-operation cost
-                    target_q, bellman_residual = self._bellman_residual_cpu(
-                        replay_data, target_values, next_target_values, next_residual_values, discounts
-                    )
-                else:
-                    target_q, bellman_residual = self._bellman_residual(
-                        replay_data, target_values, next_target_values, next_residual_values, discounts
-                    )
-
-            residual_q = residual_values.gather(1, replay_data.actions.long())
-            if prioritized:
-                # loss of each sample weighted by its importance-sampling weight
-                loss = (replay_data.weights * loss_fn(residual_q, bellman_residual, reduction="none")).mean()
-            else:
-                loss = loss_fn(residual_q, bellman_residual)
-
-            for param in residual_params:  # zero_grad(set_to_none=True) without the optimizer's hooks
-                param.grad = None
-            loss.backward()
-            if self.max_grad_norm is not None:
-                clip_grad_norm(residual_params, self.max_grad_norm)
-            self.policy.optimizer.step()
-
-            with th.no_grad():
-                stats.append((loss.item(), bellman_residual.abs().mean().item(), (target_q + residual_q).mean().item()))
-                if self.check_finite:
-                    residual_sums.append(residual_values.detach().sum())
-                if prioritized:
-                    # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7)
-                    td_errors = residual_q - bellman_residual
-                    # NumPy on the CPU: the buffer's cheapest input (no tensor conversion)
-                    self._update_priorities(
-                        replay_data.indices, td_errors.numpy() if td_errors.device.type == "cpu" else td_errors, gradient_step
-                    )
+                stats.append(
+                    self._autograd_gradient_step(replay_data, discounts, residual_params, residual_sums, gradient_step)
+                )
 
         self._n_updates += gradient_steps
         self._residual_updates += gradient_steps
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        loss_mean, bellman_residual_mean, q_value_mean = np.mean(stats, axis=0).tolist()
+        loss_mean, bellman_residual_mean, q_value_mean = stats[0] if len(stats) == 1 else np.mean(stats, axis=0).tolist()
         if self.check_finite:
             self._check_training_values(stats, residual_sums, loss_mean + bellman_residual_mean + q_value_mean)
         self.logger.record("train/loss", loss_mean)
@@ -833,6 +796,151 @@ class BDQN(OffPolicyAlgorithm):
         if prioritized:
             self.logger.record("train/per_beta", self.replay_buffer.beta)  # type: ignore[union-attr]
         self.logger.record("train/n_members", self.n_members)
+
+    def _autograd_gradient_step(
+        self,
+        replay_data: Any,
+        discounts: th.Tensor | float,
+        residual_params: list[th.nn.Parameter],
+        residual_sums: list[th.Tensor | float],
+        gradient_step: int,
+    ) -> tuple[float, float, float]:
+        """
+        One gradient step of the residual with autograd and the policy's optimizer.
+
+        :return: The loss, the mean absolute Bellman residual and the mean ``Q~(s, a)`` of the batch
+        """
+        residual = self.policy.residual
+        cache = self.target_cache
+        batch_size = len(replay_data.actions)
+        prioritized = getattr(replay_data, "weights", None) is not None
+        loss_fn = LOSSES[self.loss]
+
+        features = self.q_net.features(replay_data.observations)
+        if self.double_q:
+            # Q^R(s, .) and Q^R(s', .) in one pass; only the first half gets gradients
+            next_features = self.q_net.features(replay_data.next_observations)
+            residual_values, next_residual_values = residual(th.cat([features, next_features])).split(batch_size)
+            next_residual_values = next_residual_values.detach()
+        else:
+            residual_values, next_residual_values = residual(features), None
+        with th.no_grad():
+            if cache is not None:
+                target_values, next_target_values = replay_data.target_q, replay_data.next_target_q
+            else:
+                # Q^T(s, .) and Q^T(s', .) in one fused pass
+                next_features = self.q_net.features(replay_data.next_observations)
+                target_values, next_target_values = self.q_net_target.ensemble(th.cat([features, next_features])).split(
+                    batch_size
+                )
+            if target_values.device.type == "cpu":
+                # The same arithmetic in NumPy, on the same memory: a fraction of PyTorch's per-operation cost
+                target_q, bellman_residual = self._bellman_residual_cpu(
+                    replay_data, target_values, next_target_values, next_residual_values, discounts
+                )
+            else:
+                target_q, bellman_residual = self._bellman_residual(
+                    replay_data, target_values, next_target_values, next_residual_values, discounts
+                )
+
+        residual_q = residual_values.gather(1, replay_data.actions.long())
+        if prioritized:
+            # loss of each sample weighted by its importance-sampling weight
+            loss = (replay_data.weights * loss_fn(residual_q, bellman_residual, reduction="none")).mean()
+        else:
+            loss = loss_fn(residual_q, bellman_residual)
+
+        for param in residual_params:  # zero_grad(set_to_none=True) without the optimizer's hooks
+            param.grad = None
+        loss.backward()
+        if self.max_grad_norm is not None:
+            clip_grad_norm(residual_params, self.max_grad_norm)
+        self.policy.optimizer.step()
+
+        with th.no_grad():
+            if self.check_finite:
+                residual_sums.append(residual_values.detach().sum())
+            if prioritized:
+                # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7)
+                td_errors = residual_q - bellman_residual
+                # NumPy on the CPU: the buffer's cheapest input (no tensor conversion)
+                self._update_priorities(
+                    replay_data.indices, td_errors.numpy() if td_errors.device.type == "cpu" else td_errors, gradient_step
+                )
+            return loss.item(), bellman_residual.abs().mean().item(), (target_q + residual_q).mean().item()
+
+    def _numpy_step(self) -> NumpyResidualUpdate | None:
+        """The NumPy gradient step for the current residual and optimizer, or ``None`` if autograd trains it."""
+        if not getattr(self, "numpy_update", False):
+            return None
+        residual, optimizer = self.policy.residual, self.policy.optimizer
+        numpy_step = getattr(self, "_numpy_step_cache", None)
+        if numpy_step is not None and numpy_step.matches(residual, optimizer) and numpy_step.loss == self.loss:
+            return numpy_step
+        self._numpy_step_cache = None
+        if not self.q_net._features_are_obs:
+            return None
+        # Decided once per residual and optimizer (a loaded policy brings new ones)
+        key = (id(residual), id(optimizer), self.loss)
+        if getattr(self, "_numpy_step_refused", None) == key:
+            return None
+        if numpy_update_unsupported(residual, optimizer, self.device) is not None:
+            self._numpy_step_refused = key
+            return None
+        self._numpy_step_cache = NumpyResidualUpdate(residual, optimizer, self.loss)
+        return self._numpy_step_cache
+
+    def _numpy_gradient_step(
+        self,
+        numpy_step: NumpyResidualUpdate,
+        replay_data: Any,
+        discounts: th.Tensor | float,
+        residual_sums: list[th.Tensor | float],
+        gradient_step: int,
+    ) -> tuple[float, float, float]:
+        """
+        One gradient step by :class:`~sb3_bdqn.bdqn.numpy_update.NumpyResidualUpdate`: the step of :meth:`train`
+        (same targets, loss, clipping, priorities and checks) without autograd.
+
+        :return: The loss, the mean absolute Bellman residual and the mean ``Q~(s, a)`` of the batch
+        """
+        batch_size = len(replay_data.actions)
+        observations = replay_data.observations.float().numpy()
+        if self.double_q:
+            # Q^R(s, .) and Q^R(s', .) in one pass
+            activations = numpy_step.forward(np.concatenate([observations, replay_data.next_observations.float().numpy()]))
+            next_residual_values = activations[-1][batch_size:]
+        else:
+            activations, next_residual_values = numpy_step.forward(observations), None
+        if getattr(replay_data, "target_q", None) is not None:
+            target_values, next_target_values = replay_data.target_q.numpy(), replay_data.next_target_q.numpy()
+        else:
+            with th.no_grad():
+                # Q^T(s, .) and Q^T(s', .) in one fused pass
+                all_values = self.q_net_target.ensemble(
+                    th.cat([replay_data.observations.float(), replay_data.next_observations.float()])
+                ).numpy()
+            target_values, next_target_values = all_values[:batch_size], all_values[batch_size:]
+        target_q, bellman_residual = self._bellman_residual_numpy(
+            replay_data, target_values, next_target_values, next_residual_values, discounts
+        )
+        residual_values = activations[-1][:batch_size]
+        residual_q = np.take_along_axis(residual_values, replay_data.actions.numpy().astype(np.int64, copy=False), axis=1)
+        if self.check_finite:
+            residual_sums.append(float(np.add.reduce(residual_values, axis=None)))
+        prioritized = getattr(replay_data, "weights", None) is not None
+        loss, td_errors = numpy_step.step(
+            activations,
+            replay_data.actions.numpy(),
+            bellman_residual,
+            replay_data.weights.numpy() if prioritized else None,
+            self.max_grad_norm,
+        )
+        if prioritized:
+            # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7), before the step
+            self._update_priorities(replay_data.indices, td_errors, gradient_step)
+        residual_q += target_q
+        return loss, float(np.abs(bellman_residual).mean()), float(residual_q.mean())
 
     def _with_fresh_targets(self, replay_data: Any) -> Any:
         """The batch, with its cached target values recomputed if any of them waited for a refresh."""
@@ -902,17 +1010,34 @@ class BDQN(OffPolicyAlgorithm):
         discounts: th.Tensor | float,
     ) -> tuple[th.Tensor, th.Tensor]:
         """:meth:`_bellman_residual` computed with NumPy on CPU tensors (same formula, same float32 results)."""
-        next_target = next_target_values.numpy()
+        target_q, bellman_residual = self._bellman_residual_numpy(
+            replay_data,
+            target_values.numpy(),
+            next_target_values.numpy(),
+            None if next_residual_values is None else next_residual_values.numpy(),
+            discounts,
+        )
+        return th.from_numpy(target_q), th.from_numpy(bellman_residual)
+
+    def _bellman_residual_numpy(
+        self,
+        replay_data: Any,
+        target_values: np.ndarray,
+        next_target_values: np.ndarray,
+        next_residual_values: np.ndarray | None,
+        discounts: th.Tensor | float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_bellman_residual` on NumPy arrays (``replay_data`` holds CPU tensors)."""
         if self.double_q:
             assert next_residual_values is not None, "double_q needs Q^R(s', .)"
-            next_actions = (next_target + next_residual_values.numpy()).argmax(axis=1)[:, None]
-            next_q = np.take_along_axis(next_target, next_actions, axis=1)
+            next_actions = (next_target_values + next_residual_values).argmax(axis=1)[:, None]
+            next_q = np.take_along_axis(next_target_values, next_actions, axis=1)
         else:
-            next_q = next_target.max(axis=1, keepdims=True)
-        target_q = np.take_along_axis(target_values.numpy(), replay_data.actions.numpy().astype(np.int64, copy=False), axis=1)
+            next_q = next_target_values.max(axis=1, keepdims=True)
+        target_q = np.take_along_axis(target_values, replay_data.actions.numpy().astype(np.int64, copy=False), axis=1)
         discount = discounts.numpy() if isinstance(discounts, th.Tensor) else np.float32(discounts)
         bellman_residual = replay_data.rewards.numpy() + (1 - replay_data.dones.numpy()) * discount * next_q - target_q
-        return th.from_numpy(target_q), th.from_numpy(bellman_residual)
+        return target_q, bellman_residual
 
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
         """

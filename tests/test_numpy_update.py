@@ -1,0 +1,188 @@
+"""The NumPy gradient step of the residual (``numpy_update``) against autograd + PyTorch's Adam."""
+
+import io
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.utils import set_random_seed
+from torch import nn
+
+from sb3_bdqn import BDQN, PrioritizedReplayBuffer
+from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
+
+KWARGS = dict(
+    learning_starts=60,
+    batch_size=16,
+    buffer_size=1000,
+    train_freq=1,
+    target_update_interval=120,
+    learning_rate=3e-3,
+    seed=3,
+)
+
+
+def _parameters(model: BDQN) -> th.Tensor:
+    return th.cat([param.detach().reshape(-1) for param in model.policy.parameters()])
+
+
+def _pair(steps: int = 500, env: str | gym.Env = "CartPole-v1", **kwargs: object) -> tuple[BDQN, BDQN]:
+    settings = {**KWARGS, **kwargs}
+    models = []
+    for numpy_update in (True, False):
+        model = BDQN("MlpPolicy", env, numpy_update=numpy_update, **settings)  # type: ignore[arg-type]
+        model.learn(steps)
+        models.append(model)
+    return models[0], models[1]
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"double_q": True},
+        {"max_grad_norm": 0.05},
+        {"loss": "mse"},
+        {"cache_targets": False},
+        {"policy_kwargs": {"net_arch": [16, 8], "activation_fn": nn.Tanh}},
+        {"policy_kwargs": {"net_arch": []}},
+        {"gradient_steps": 3, "policy_kwargs": {"residual_init": "default", "reset_optimizer": False}},
+        {"replay_buffer_class": PrioritizedReplayBuffer, "replay_buffer_kwargs": {"alpha": 0.6}},
+        {"n_steps": 3},
+    ],
+)
+def test_same_training_as_autograd(kwargs: dict) -> None:
+    prioritized = "replay_buffer_class" in kwargs
+    # Prioritized sampling is chaotic: a rounding difference in one priority can move a stratified draw to a
+    # neighbouring transition, after which the runs differ (here between steps 130 and 160); compare it over a
+    # shorter run, to one merge
+    fast, reference = _pair(steps=125 if prioritized else 500, **kwargs)
+    assert fast._numpy_step() is not None and reference._numpy_step() is None
+    assert fast.n_members == reference.n_members >= (1 if prioritized else 3)
+    assert fast._n_updates == reference._n_updates
+    np.testing.assert_allclose(_parameters(fast).numpy(), _parameters(reference).numpy(), atol=1e-4 if prioritized else 1e-5)
+    if prioritized:
+        np.testing.assert_allclose(
+            fast.replay_buffer.sum_tree.leaves, reference.replay_buffer.sum_tree.leaves, rtol=1e-3, atol=1e-3
+        )
+
+
+def test_same_training_with_several_envs() -> None:
+    fast, reference = _pair(env=make_vec_env("CartPole-v1", n_envs=2, seed=0))  # type: ignore[arg-type]
+    np.testing.assert_allclose(_parameters(fast).numpy(), _parameters(reference).numpy(), atol=1e-5)
+
+
+def test_one_step_equals_autograd_and_adam() -> None:
+    th.manual_seed(0)
+    rng = np.random.default_rng(0)
+    residual = nn.Sequential(nn.Linear(5, 7), nn.ReLU(), nn.Linear(7, 6), nn.Tanh(), nn.Linear(6, 3))
+    reference = nn.Sequential(nn.Linear(5, 7), nn.ReLU(), nn.Linear(7, 6), nn.Tanh(), nn.Linear(6, 3))
+    reference.load_state_dict(residual.state_dict())
+    optimizer = th.optim.Adam(residual.parameters(), lr=0.01, betas=(0.8, 0.95), eps=1e-6)
+    reference_optimizer = th.optim.Adam(reference.parameters(), lr=0.01, betas=(0.8, 0.95), eps=1e-6)
+    step = NumpyResidualUpdate(residual, optimizer, "huber")
+    for _ in range(5):
+        x = rng.standard_normal((32, 5)).astype(np.float32)
+        actions = rng.integers(0, 3, size=(32, 1))
+        y = (3 * rng.standard_normal((32, 1))).astype(np.float32)  # |diff| on both sides of the Huber kink
+        weights = rng.random((32, 1)).astype(np.float32)
+        activations = step.forward(x)
+        with th.no_grad():
+            np.testing.assert_allclose(activations[-1], reference(th.from_numpy(x)).numpy(), atol=1e-6)
+        loss, td_errors = step.step(activations, actions, y, weights, max_grad_norm=0.5)
+
+        q = reference(th.from_numpy(x)).gather(1, th.from_numpy(actions))
+        reference_loss = (th.from_numpy(weights) * F_huber(q, th.from_numpy(y))).mean()
+        reference_optimizer.zero_grad()
+        reference_loss.backward()
+        th.nn.utils.clip_grad_norm_(reference.parameters(), 0.5)
+        reference_optimizer.step()
+        assert loss == pytest.approx(reference_loss.item(), rel=1e-5)
+        np.testing.assert_allclose(td_errors, (q - th.from_numpy(y)).detach().numpy(), atol=1e-6)
+        for param, reference_param in zip(residual.parameters(), reference.parameters(), strict=True):
+            np.testing.assert_allclose(param.detach().numpy(), reference_param.detach().numpy(), atol=1e-6)
+    # The optimizer's state is PyTorch's: same moments and step counts
+    for param, reference_param in zip(residual.parameters(), reference.parameters(), strict=True):
+        ours, theirs = optimizer.state[param], reference_optimizer.state[reference_param]
+        assert float(ours["step"]) == float(theirs["step"]) == 5
+        np.testing.assert_allclose(ours["exp_avg"].numpy(), theirs["exp_avg"].numpy(), atol=1e-6)
+        np.testing.assert_allclose(ours["exp_avg_sq"].numpy(), theirs["exp_avg_sq"].numpy(), atol=1e-7)
+
+
+def F_huber(q: th.Tensor, y: th.Tensor) -> th.Tensor:
+    return th.nn.functional.smooth_l1_loss(q, y, reduction="none")
+
+
+def test_switching_to_autograd_continues_the_same_optimizer_state() -> None:
+    """NumPy steps, then PyTorch's Adam on the state they left: the same as PyTorch's Adam throughout."""
+    fast, reference = _pair(steps=300)
+    fast.numpy_update = False
+    for model in (fast, reference):
+        set_random_seed(7)  # the global generators the two continuations draw from
+        model.learn(200, reset_num_timesteps=False)
+    assert fast._numpy_step() is None
+    np.testing.assert_allclose(_parameters(fast).numpy(), _parameters(reference).numpy(), atol=1e-5)
+
+
+def test_save_load_continues_identically(tmp_path) -> None:
+    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+    model.learn(200)  # 140 NumPy steps into the second residual: Adam's state matters
+    assert model._numpy_step() is not None
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    loaded = BDQN.load(tmp_path / "model.zip", env=model.get_env())
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+    steps = [float(loaded.policy.optimizer.state[param]["step"]) for param in loaded.policy.residual.parameters()]
+    assert steps == [float(model.policy.optimizer.state[param]["step"]) for param in model.policy.residual.parameters()]
+    assert steps[0] > 50
+    loaded.set_logger(model.logger)
+    for current in (model, loaded):
+        th.manual_seed(5)
+        np.random.seed(5)
+        current.train(gradient_steps=20, batch_size=16)
+    np.testing.assert_allclose(_parameters(model).numpy(), _parameters(loaded).numpy(), atol=1e-6)
+    # The saved optimizer state holds no view of the live buffers
+    buffer = io.BytesIO()
+    th.save(loaded.policy.optimizer.state_dict(), buffer)
+    buffer.seek(0)
+    assert th.load(buffer)["state"][0]["exp_avg"].shape == loaded.policy.residual[0].weight.shape
+
+
+def test_merge_with_reset_optimizer_restarts_the_moments() -> None:
+    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+    model.learn(130)  # one merge at step 120 (before that step's training), then 11 gradient steps (120-130)
+    assert model.n_members == 1
+    steps = {float(entry["step"]) for entry in model.policy.optimizer.state.values()}
+    assert steps == {11.0}
+
+
+def test_refused_cases_train_with_autograd() -> None:
+    residual = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))
+    adam = th.optim.Adam(residual.parameters())
+    assert numpy_update_unsupported(residual, adam, th.device("cpu")) is None
+    assert "cuda" in numpy_update_unsupported(residual, adam, th.device("cuda"))
+    assert "SGD" in numpy_update_unsupported(residual, th.optim.SGD(residual.parameters(), lr=0.1), th.device("cpu"))
+    assert "amsgrad" in numpy_update_unsupported(
+        residual, th.optim.Adam(residual.parameters(), amsgrad=True), th.device("cpu")
+    )
+    leaky = nn.Sequential(nn.Linear(4, 8), nn.LeakyReLU(), nn.Linear(8, 2))
+    assert "LeakyReLU" in numpy_update_unsupported(leaky, th.optim.Adam(leaky.parameters()), th.device("cpu"))
+    # In BDQN: another optimizer, and Dict observations, go through autograd (and still learn)
+    model = BDQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(optimizer_class=th.optim.RMSprop), **KWARGS)
+    model.learn(100)
+    assert model._numpy_step() is None and model._n_updates == 40
+    model = BDQN("MlpPolicy", "CartPole-v1", numpy_update=False, **KWARGS)
+    assert model._numpy_step() is None
+
+
+def test_bad_numpy_update() -> None:
+    with pytest.raises(ValueError, match="numpy_update must be a bool"):
+        BDQN("MlpPolicy", "CartPole-v1", numpy_update="yes")  # type: ignore[arg-type]
+
+
+def test_loss_is_huber_or_mse() -> None:
+    residual = nn.Sequential(nn.Linear(4, 2))
+    with pytest.raises(ValueError, match="loss must be"):
+        NumpyResidualUpdate(residual, th.optim.Adam(residual.parameters()), "l1")
