@@ -594,8 +594,8 @@ def _local_results(todo: Sequence[RunSpec], jobs: int) -> Iterator[_Outcome]:
     with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=context, initializer=_init_worker) as executor:
         futures: dict[Future, RunSpec] = {executor.submit(_run_worker, spec): spec for spec in todo}
         for future in as_completed(futures):
-            error = future.exception()
-            yield futures[future], None if error is not None else future.result(), error
+            failure = future.exception()
+            yield futures[future], None if failure is not None else future.result(), failure
 
 
 def _ray_results(todo: Sequence[RunSpec], address: str | None) -> Iterator[_Outcome]:

@@ -313,7 +313,7 @@ def _heatmap_report(rows: pd.DataFrame, context: Context, row: str, row_values: 
         peaks=peaks,
         largest_difference=None
         if best is None
-        else dict(difference=float(difference[best]), **{row: int(row_values[best[0]]), "iteration": int(best[1]) + 1}),
+        else dict(difference=float(difference[best]), **{row: int(row_values[int(best[0])]), "iteration": int(best[1]) + 1}),
         share_of_cells_bdqn_better=float(np.nanmean(difference > 0)) if np.isfinite(difference).any() else math.nan,
     )
 
@@ -564,12 +564,23 @@ def _build_per(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> l
     specs = []
     for batch in settings["batch"]:
         for C in settings["C"]:
-            # learning starts once one batch is collected (thesis section 4.2)
-            batch_settings = dict(batch_size=batch, learning_starts=batch)
             for seed in seeds:
-                args = (settings["hidden"], C, seed, settings["iterations"])
-                specs.append(pendulum_spec("bdqn", *args, "uniform", smoke, **batch_settings))
-                specs.append(pendulum_spec("bdqn", *args, "prioritized", smoke, **batch_settings, **PER_OVERRIDES))
+                for variant, per in (("uniform", {}), ("prioritized", PER_OVERRIDES)):
+                    # learning starts once one batch is collected (thesis section 4.2)
+                    specs.append(
+                        pendulum_spec(
+                            "bdqn",
+                            settings["hidden"],
+                            C,
+                            seed,
+                            settings["iterations"],
+                            variant,
+                            smoke,
+                            batch_size=batch,
+                            learning_starts=batch,
+                            **per,
+                        )
+                    )
     return specs
 
 
