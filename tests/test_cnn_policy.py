@@ -404,3 +404,65 @@ def test_minatar_cnn_refuses_vectors():
 
 def test_fused_ensemble_type():
     assert isinstance(_policy(**SMALL_CNN).q_net_target.ensemble, FusedMemberEnsemble)
+
+
+# --- Shared, frozen extractor ---
+
+SHARED = dict(SMALL_CNN, share_features_extractor=True)
+
+
+def test_shared_extractor_pass_equals_reference_and_merges_exactly():
+    policy = _policy(**SHARED)
+    obs = _obs(IMAGE)
+    _randomize(policy.residual, 0)
+    first = copy.deepcopy(policy.residual)
+    with th.no_grad():
+        expected = policy.q_net(obs)
+        policy.merge()
+        th.testing.assert_close(policy.q_net_target(obs), expected, rtol=1e-5, atol=1e-5)
+    # the extractor is frozen and shared; later residuals are Q heads on its features
+    ensemble = policy.q_net_target.ensemble
+    assert policy.residual.extractor is ensemble.extractor
+    assert all(not param.requires_grad for param in policy.residual.extractor.parameters())
+    assert all(param.requires_grad for param in policy.residual.head.parameters())
+    heads = [first.head]
+    for seed in (1, 2):
+        _randomize(policy.residual.head, seed)
+        heads.append(copy.deepcopy(policy.residual.head))
+        with th.no_grad():
+            expected = policy.q_net(obs)
+            policy.merge()
+            th.testing.assert_close(policy.q_net_target(obs), expected, rtol=1e-5, atol=1e-5)
+    with th.no_grad():
+        features = first.extractor(policy.q_net.features(obs).view(-1, *IMAGE.shape))
+        th.testing.assert_close(policy.q_net_target(obs), sum(head(features) for head in heads), rtol=1e-5, atol=1e-5)
+    assert policy.n_members == 3 and ensemble.member_numel == sum(p.numel() for p in first.head.parameters())
+
+
+def test_shared_extractor_training_and_save_load(tmp_path):
+    model = BDQN("CnnPolicy", BrightnessEnv(), policy_kwargs=SHARED, **KWARGS)
+    model.learn(70)  # one merge at 60
+    extractor = copy.deepcopy(model.policy.residual.extractor)
+    model.learn(130, reset_num_timesteps=False)
+    assert model.n_members == 3
+    # trained residual heads, unchanged shared extractor
+    for a, b in zip(extractor.parameters(), model.policy.residual.extractor.parameters(), strict=True):
+        assert th.equal(a, b)
+    model.refresh_target_cache()  # exact cached targets with the shared extractor too
+    stored = th.as_tensor(model.replay_buffer.stored_observations(False)[:, 0])
+    with th.no_grad():
+        expected = model.q_net_target(stored).numpy()
+    np.testing.assert_allclose(model.target_cache.values[: len(stored), 0], expected, rtol=1e-5, atol=1e-5)
+    model.save(tmp_path / "shared.zip")
+    loaded = BDQN.load(tmp_path / "shared.zip", env=BrightnessEnv())
+    assert loaded.policy.share_features_extractor and loaded.n_members == 3
+    assert loaded.policy.residual.extractor is loaded.q_net_target.ensemble.extractor
+    obs = _obs(IMAGE)
+    with th.no_grad():
+        assert th.equal(loaded.q_net(obs), model.q_net(obs))
+        assert th.equal(loaded.q_net_target(obs), model.q_net_target(obs))
+
+
+def test_bad_share_features_extractor():
+    with pytest.raises(ValueError, match="share_features_extractor must be a bool"):
+        _policy(share_features_extractor="yes")

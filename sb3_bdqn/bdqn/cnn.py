@@ -19,6 +19,7 @@ import hashlib
 import math
 from typing import Any
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
@@ -34,6 +35,7 @@ from sb3_bdqn.bdqn.policies import (
     BoostedQNetwork,
     BoostedQPolicy,
     BoostedTargetNetwork,
+    FusedEnsemble,
     _check_residual_options,
     _compact_state_dict_hook,
     _frozen,
@@ -500,6 +502,171 @@ class MemberBoostedQNetwork(BoostedQNetwork):
         _reset_member(self.residual, self.residual_init, initial)
 
 
+class SharedExtractorEnsemble(nn.Module):
+    """
+    ``Q^T`` whose members share one frozen features extractor (``share_features_extractor=True``): the first merged
+    residual's extractor, and a :class:`~sb3_bdqn.bdqn.policies.FusedEnsemble` of all members' Q heads on its
+    features. One extractor pass whatever the number of members.
+
+    :param packing: The observation packing
+    :param extractor: A features extractor with the members' architecture (copied; its values are set at the first
+        merge)
+    :param features_dim: Number of features of the extractor
+    :param n_outputs: Number of outputs (actions)
+    :param net_arch: Hidden layer sizes of the Q heads
+    :param activation_fn: Activation function of the Q heads
+    """
+
+    def __init__(
+        self,
+        packing: PackedObservations,
+        extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        n_outputs: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module],
+    ) -> None:
+        super().__init__()
+        self.packing = packing
+        self.extractor = copy.deepcopy(extractor).requires_grad_(False).eval()
+        self.heads = FusedEnsemble(features_dim, n_outputs, net_arch, activation_fn)
+        self.n_outputs = n_outputs
+
+    @property
+    def n_members(self) -> int:
+        """Number of merged members."""
+        return self.heads.n_members
+
+    @property
+    def member_numel(self) -> int:
+        """Number of parameters of one member's Q head (the extractor is stored once)."""
+        return self.heads.member_numel
+
+    @property
+    def member_nbytes(self) -> int:
+        """Bytes of one member's Q head."""
+        return self.heads.member_nbytes
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the Q heads and of the shared extractor."""
+        return self.heads.nbytes + sum(param.numel() * param.element_size() for param in self.extractor.parameters())
+
+    @property
+    def fingerprint(self) -> str:
+        """The Q heads' fingerprint (the extractor is fixed by the first member)."""
+        return self.heads.fingerprint
+
+    def shared_features(self, features: th.Tensor) -> th.Tensor:
+        """
+        :param features: Packed observations ``[batch, D]``
+        :return: The shared extractor's features ``[batch, features_dim]``
+        """
+        return self.extractor(self.packing.unpack(features))
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        """
+        :param features: Packed observations ``[batch, D]``
+        :return: Sum of the members' outputs ``[batch, n_outputs]``, zeros when the ensemble is empty
+        """
+        if self.n_members == 0:
+            return features.new_zeros(features.shape[0], self.n_outputs)
+        return self.heads(self.shared_features(features))
+
+    @th.no_grad()
+    def append(self, member: MemberNetwork, scale: float = 1.0) -> None:
+        """
+        Add a member: its Q head, and at the first merge its extractor, which becomes the shared one.
+
+        :param member: The network to add (its extractor must equal the shared one after the first merge)
+        :param scale: Factor on the member's output
+        """
+        if self.n_members == 0:
+            values = [param.detach() for param in member.extractor.parameters()]
+            if not all(bool(th.isfinite(value).all()) for value in values):
+                raise ValueError("Cannot merge a network with non-finite parameters (NaN or inf) into the ensemble")
+            self.heads.append(member.head, scale=scale)
+            self.extractor.load_state_dict(member.extractor.state_dict())
+        else:
+            self.heads.append(member.head, scale=scale)
+
+
+class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
+    """
+    ``Q~ = Q^T + Q^R`` with one features extractor for all members (``share_features_extractor=True``): the first
+    residual trains its extractor and Q head; at the first merge the extractor is frozen and shared, and every later
+    residual is a Q head on its features. See :class:`MemberBoostedQNetwork` for the parameters.
+    """
+
+    target: MemberTargetNetwork
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.target.ensemble = SharedExtractorEnsemble(  # type: ignore[assignment]
+            self.residual.packing,
+            self.residual.extractor,
+            self.features_dim,
+            int(self.action_space.n),  # type: ignore[attr-defined]
+            self.net_arch,
+            self.activation_fn,
+        )
+        self.register_load_state_dict_post_hook(_freeze_shared_extractor_hook)
+
+    @property
+    def shared(self) -> bool:
+        """Whether the extractor is frozen and shared (after the first merge)."""
+        return self.n_members > 0
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        features = self.features(obs)
+        if not self.shared:
+            return self.residual(features)
+        # one extractor pass for Q^T and Q^R
+        shared = self.target.ensemble.shared_features(features)  # type: ignore[operator]
+        return self.target.ensemble.heads(shared) + self.residual.head(shared)  # type: ignore[operator]
+
+    def merge(self) -> None:
+        """``Q^T <- Q^T + nu * Q^R``; at the first merge the residual's extractor is frozen and shared."""
+        self.target.ensemble.append(self.residual, scale=self.shrinkage)  # type: ignore[operator]
+        self._freeze_extractor()
+        self.reset_residual()
+
+    def _freeze_extractor(self) -> None:
+        if self.shared and self.residual.extractor is not self.target.ensemble.extractor:
+            # the residual uses the frozen shared module itself (in evaluation mode, see set_training_mode)
+            self.residual.extractor = self.target.ensemble.extractor  # type: ignore[assignment]
+            self.__dict__.pop("_mode_modules", None)
+
+    def set_training_mode(self, mode: bool) -> None:
+        super().set_training_mode(mode)
+        if mode and self.shared:
+            for module in self.residual.extractor.modules():
+                object.__setattr__(module, "training", False)
+
+    @th.no_grad()
+    def reset_residual(self, initial: bool = False) -> None:
+        """
+        Re-initialise the residual according to ``residual_init``: extractor and Q head before the first merge, the
+        Q head only afterwards.
+
+        :param initial: The first residual
+        """
+        if getattr(self, "target", None) is None or not self.shared:
+            super().reset_residual(initial)
+            return
+        linears = [module for module in self.residual.head.modules() if isinstance(module, nn.Linear)]
+        for linear in linears if self.residual_init != "warm_start" else linears[-1:]:
+            linear.reset_parameters()
+        if self.residual_init in ("zero_output", "warm_start"):
+            linears[-1].weight.zero_()
+            linears[-1].bias.zero_()
+
+
+def _freeze_shared_extractor_hook(module: SharedExtractorBoostedQNetwork, incompatible_keys: Any) -> None:
+    # a loaded grown ensemble: the residual's extractor is the frozen shared one
+    module._freeze_extractor()
+
+
 class CnnBoostedQPolicy(BoostedQPolicy):
     """
     Boosted Q policy for image observations: every member has its own features extractor (SB3's ``NatureCNN`` by
@@ -520,6 +687,11 @@ class CnnBoostedQPolicy(BoostedQPolicy):
     :param residual_init: How each new residual starts (``"zero_output"``, ``"default"`` or ``"warm_start"``)
     :param shrinkage: Step size ``nu`` in ``(0, 1]`` of each merge
     :param reset_optimizer: Whether the optimizer state starts afresh with every new residual
+    :param share_features_extractor: ``False`` (default): every member has its own extractor, trained with its
+        residual. ``True``: the first residual's extractor is frozen at the first merge and shared by all members,
+        whose later residuals are Q heads on its features: acting and merging then cost one extractor pass whatever
+        the number of members, but the features are learned in the first boosting iteration only (on its target,
+        the immediate reward) and never adapt afterwards
     """
 
     def __init__(
@@ -537,7 +709,12 @@ class CnnBoostedQPolicy(BoostedQPolicy):
         residual_init: str = "zero_output",
         shrinkage: float = 1.0,
         reset_optimizer: bool = True,
+        share_features_extractor: bool = False,
     ) -> None:
+        if not isinstance(share_features_extractor, (bool, np.bool_)):
+            raise ValueError(f"share_features_extractor must be a bool, got {share_features_extractor!r}")
+        # read by _make_q_net, which the base class' __init__ calls
+        self.share_features_extractor = bool(share_features_extractor)
         if issubclass(features_extractor_class, NatureCNN) and not is_image_space(
             observation_space,
             check_channels=False,
@@ -563,6 +740,21 @@ class CnnBoostedQPolicy(BoostedQPolicy):
             shrinkage,
             reset_optimizer,
         )
+
+    def _make_q_net(self, net_args: dict[str, Any]) -> BoostedQNetwork:
+        if not any(param.requires_grad for param in net_args["features_extractor"].parameters()):
+            raise ValueError(
+                f"BDQN's CnnPolicy needs a features extractor with trainable parameters, got "
+                f"{type(net_args['features_extractor']).__name__}; use MlpPolicy"
+            )
+        if self.share_features_extractor:
+            return SharedExtractorBoostedQNetwork(**net_args)
+        return MemberBoostedQNetwork(**net_args)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(share_features_extractor=self.share_features_extractor)
+        return data
 
 
 CnnPolicy = CnnBoostedQPolicy

@@ -584,14 +584,7 @@ class BoostedQPolicy(BasePolicy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         net_args = self._update_features_extractor(self.net_args, features_extractor=None)
-        extractor = net_args["features_extractor"]
-        if any(param.requires_grad for param in extractor.parameters()):
-            # A trainable extractor (NatureCNN, CombinedExtractor with image keys, ...): one per member
-            from sb3_bdqn.bdqn.cnn import MemberBoostedQNetwork
-
-            self.q_net = MemberBoostedQNetwork(**net_args).to(self.device)
-        else:
-            self.q_net = BoostedQNetwork(**net_args).to(self.device)
+        self.q_net = self._make_q_net(net_args).to(self.device)
         optimizer_kwargs = dict(self.optimizer_kwargs)
         if self.optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(optimizer_kwargs):
             # The fused implementation: the same update, about 3x cheaper for a small residual
@@ -601,6 +594,15 @@ class BoostedQPolicy(BasePolicy):
             lr=lr_schedule(1),
             **optimizer_kwargs,
         )
+
+    def _make_q_net(self, net_args: dict[str, Any]) -> BoostedQNetwork:
+        """The acting network: a shared parameter-free extractor, or (trainable extractors) one per member."""
+        if any(param.requires_grad for param in net_args["features_extractor"].parameters()):
+            # A trainable extractor (NatureCNN, CombinedExtractor with image keys, ...): one per member
+            from sb3_bdqn.bdqn.cnn import MemberBoostedQNetwork
+
+            return MemberBoostedQNetwork(**net_args)
+        return BoostedQNetwork(**net_args)
 
     @property
     def q_net_target(self) -> BoostedTargetNetwork:
