@@ -14,26 +14,33 @@ import torch as th
 th.set_num_threads(1)
 
 
-def bench(fn: Callable[[], object], target_s: float = 0.02, repeats: int = 9, warmup_s: float = 0.05) -> float:
+def bench(
+    fn: Callable[[], object],
+    target_s: float = 0.02,
+    repeats: int = 9,
+    warmup_s: float = 0.05,
+    clock: Callable[[], float] = time.perf_counter,
+) -> float:
     """
     Median seconds per call of ``fn``: called ``n`` times per repeat, ``n`` chosen so that a repeat takes about
-    ``target_s``, after ``warmup_s`` of warm-up.
+    ``target_s``, after ``warmup_s`` of warm-up. ``clock=time.thread_time`` counts this thread's CPU time only (on a
+    shared machine, wall time also counts the time other processes hold the core).
     """
-    t_end = time.perf_counter() + warmup_s
+    t_end = clock() + warmup_s
     while True:
         fn()
-        if time.perf_counter() >= t_end:
+        if clock() >= t_end:
             break
-    t0 = time.perf_counter()
+    t0 = clock()
     fn()
-    one = max(time.perf_counter() - t0, 1e-7)
+    one = max(clock() - t0, 1e-7)
     n = int(min(100_000, max(1, target_s / one)))
     results = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(n):
             fn()
-        results.append((time.perf_counter() - t0) / n)
+        results.append((clock() - t0) / n)
     return statistics.median(results)
 
 

@@ -5,12 +5,14 @@ For SB3's ``NatureCNN`` on Atari frames (``[4, 84, 84]``, 6 actions) and MinAtar
 MinAtar frames (``[4, 10, 10]``, 3 actions), each with a linear Q head (``net_arch=[]``), at 1, 10, 50, 100 members:
 
 1. acting time per environment step (``model.predict`` of one observation, fused pass of all members), with the same
-   sum computed by a Python loop over the members as a reference;
+   sum computed by a Python loop over the members as a reference; ``nature_shared`` is ``NatureCNN`` with
+   ``share_features_extractor=True`` (one frozen extractor, the members' Q heads fused);
 2. update time per gradient step (``model.train(1, 32)``, sampling included) with cached targets (default) and without;
 3. the cost that cached targets move to the merge: adding the new member's outputs to every stored transition, per
    1000 stored transitions.
 
-One model per extractor is grown member by member (members with PyTorch's random initialisation: the cost is what
+Times are this thread's CPU time (``time.thread_time``; torch with one thread). One model per extractor is grown
+member by member (members with PyTorch's random initialisation: the cost is what
 matters; the cache's values are not computed). SB3's DQN with the same network is the reference. Usage::
 
     python benchmarks/cnn_cost.py [--members 1 10 50 100] [--nets nature minatar] [--json out.json]
@@ -19,11 +21,13 @@ matters; the cache's values are not computed). SB3's DQN with the same network i
 import argparse
 import json
 import statistics
+import time
 from typing import Any
 
 import numpy as np
 import torch as th
-from _common import bench, machine
+from _common import bench as _bench
+from _common import machine
 from stable_baselines3 import DQN
 from stable_baselines3.common.envs import FakeImageEnv
 from stable_baselines3.common.torch_layers import NatureCNN
@@ -32,9 +36,15 @@ from sb3_bdqn import BDQN, MinAtarCNN
 
 NETS: dict[str, dict[str, Any]] = {
     "nature": dict(shape=(4, 84, 84), n_actions=6, extractor=NatureCNN),
+    "nature_shared": dict(shape=(4, 84, 84), n_actions=6, extractor=NatureCNN, share=True),
     "minatar": dict(shape=(4, 10, 10), n_actions=3, extractor=MinAtarCNN),
 }
 N_TRANSITIONS = 2000
+
+
+def bench(fn: Any, repeats: int = 5) -> float:
+    """Median thread CPU seconds per call (this machine is shared: wall time would count the others' processes)."""
+    return _bench(fn, repeats=repeats, clock=time.thread_time)
 
 
 class _ImageEnv(FakeImageEnv):
@@ -56,7 +66,11 @@ def _model(algo: type, net: dict[str, Any]) -> Any:
         batch_size=32,
         train_freq=1,
         target_update_interval=10**9,
-        policy_kwargs=dict(net_arch=[], features_extractor_class=net["extractor"]),
+        policy_kwargs=dict(
+            net_arch=[],
+            features_extractor_class=net["extractor"],
+            **({"share_features_extractor": True} if net.get("share") and algo is BDQN else {}),
+        ),
         seed=0,
         device="cpu",
     )
@@ -83,7 +97,9 @@ def measure(name: str, net: dict[str, Any], member_counts: list[int], rounds: in
         while model.n_members < n_members:
             model.policy.merge()
         cache.version = model.q_net_target.ensemble.fingerprint  # values not computed: the cost is what matters
-        model._loop_members = [model.q_net_target.ensemble.member(i) for i in range(n_members)]  # type: ignore[attr-defined]
+        shared = bool(net.get("share"))
+        if not shared:
+            model._loop_members = [model.q_net_target.ensemble.member(i) for i in range(n_members)]  # type: ignore[attr-defined]
 
         def update(cached: bool) -> float:
             model.cache_targets = cached
@@ -94,7 +110,7 @@ def measure(name: str, net: dict[str, Any], member_counts: list[int], rounds: in
 
         with th.no_grad():
             act = [1e6 * bench(lambda: model.predict(obs, deterministic=True)) for _ in range(rounds)]
-            loop = [1e6 * bench(lambda: _loop_sum(model, obs)) for _ in range(rounds)]
+            loop = [float("nan")] if shared else [1e6 * bench(lambda: _loop_sum(model, obs)) for _ in range(rounds)]
         cached = [update(True) for _ in range(rounds)]
         uncached = [update(False) for _ in range(rounds)]
         merge_pass = 1e3 * bench(lambda: model._apply_to_cache(model.q_net.residual_forward, replace=False), repeats=3)
@@ -113,7 +129,7 @@ def measure(name: str, net: dict[str, Any], member_counts: list[int], rounds: in
             )
         )
         print(rows[-1], flush=True)
-        del model._loop_members  # type: ignore[attr-defined]
+        model.__dict__.pop("_loop_members", None)
     return rows
 
 
