@@ -47,6 +47,7 @@ def main() -> None:
     contenders = {
         "SB3 DQN": (DQN, {}),
         "BDQN (cached targets)": (BDQN, {}),
+        "BDQN (cached targets, autograd step)": (BDQN, {"numpy_update": False}),
         "BDQN (uncached, thesis)": (BDQN, {"cache_targets": False}),
     }
     print("| env | algorithm | steps/s (median of rounds) | all rounds | ratio to SB3 DQN |\n|---|---|---|---|---|")
