@@ -3,9 +3,10 @@ Whole runs: environment steps per second of BDQN against SB3's DQN with identica
 (train_freq 1, gradient_steps 1, batch 128, one hidden layer of 50, buffer 100,000, learning from step 1,000,
 target / boosting interval 500, 20,000 steps), alternating the two so machine noise hits both alike.
 
-Usage::
+Steps per second of the process's CPU time by default (one thread: robust to other processes on a shared
+machine), of the wall clock with ``--wall``. Usage::
 
-    python benchmarks/throughput.py [--envs CartPole-v1 LunarLander-v3] [--steps 20000] [--rounds 3]
+    python benchmarks/throughput.py [--envs CartPole-v1 LunarLander-v3] [--steps 20000] [--rounds 3] [--wall]
 """
 
 import argparse
@@ -30,11 +31,14 @@ SETTINGS = dict(
 )
 
 
+CLOCK = time.process_time
+
+
 def steps_per_second(algo: type, env_id: str, steps: int, seed: int, **kwargs: object) -> float:
     model = algo("MlpPolicy", env_id, seed=seed, **SETTINGS, **kwargs)
-    start = time.perf_counter()
+    start = CLOCK()
     model.learn(steps)
-    return steps / (time.perf_counter() - start)
+    return steps / (CLOCK() - start)
 
 
 def main() -> None:
@@ -42,7 +46,12 @@ def main() -> None:
     parser.add_argument("--envs", nargs="+", default=["CartPole-v1", "LunarLander-v3"])
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--wall", action="store_true", help="time with the wall clock instead of the CPU time")
     args = parser.parse_args()
+    global CLOCK
+    if args.wall:
+        CLOCK = time.perf_counter
+    print(f"clock: {'wall' if args.wall else 'process CPU time'}")
     print(machine())
     contenders = {
         "SB3 DQN": (DQN, {}),
