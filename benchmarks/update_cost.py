@@ -6,14 +6,15 @@ Cost of BDQN's gradient step and of acting, against the number of merged members
    with the NumPy step (``numpy_update=True``, the default) and, cached, with autograd's step.
 2. Acting time per environment step (``model.predict`` of one observation) at the same member counts.
 
-Ratios are measured side by side in one run. Usage::
+Ratios are measured side by side in one run, in this thread's CPU time (``--wall``: the wall clock). Usage::
 
-    python benchmarks/update_cost.py [--members 1 10 50 100] [--hidden 15 50 200] [--depth 1 2] [--json out.json]
+    python benchmarks/update_cost.py [--members 1 10 50 100] [--hidden 15 50 200] [--depth 1 2] [--json out.json] [--wall]
 """
 
 import argparse
 import json
 import statistics
+import time
 from collections.abc import Callable
 
 from _common import bench, machine
@@ -55,8 +56,10 @@ def main() -> None:
     parser.add_argument("--depth", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--rounds", type=int, default=3, help="interleaved measurement rounds (medians are reported)")
     parser.add_argument("--json", type=str, default=None, help="also write the results as JSON")
+    parser.add_argument("--wall", action="store_true", help="time with the wall clock instead of the thread's CPU time")
     args = parser.parse_args()
-    print(machine())
+    clock = time.perf_counter if args.wall else time.thread_time
+    print(machine(), "| clock:", "wall" if args.wall else "thread CPU time")
     rows = []
     for hidden in args.hidden:
         for depth in args.depth:
@@ -81,7 +84,7 @@ def main() -> None:
             timings: dict[tuple[str, int | None], list[float]] = {key: [] for key in contenders}
             for _ in range(args.rounds):
                 for key, fn in contenders.items():
-                    timings[key].append(1e6 * bench(fn))
+                    timings[key].append(1e6 * bench(fn, clock=clock))
             median = {key: statistics.median(values) for key, values in timings.items()}
             for n_members in args.members:
                 rows.append(
