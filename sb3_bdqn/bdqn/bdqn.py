@@ -7,7 +7,7 @@ import secrets
 import time
 import warnings
 import zipfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -29,6 +29,7 @@ from torch.nn import functional as F
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin, TargetCache
 
+from sb3_bdqn.bdqn.boosting import BoostingStop, check_boosting_stop, check_residual_schedule, scheduled_arch
 from sb3_bdqn.bdqn.cnn import CnnPolicy
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
 from sb3_bdqn.bdqn.policies import (
@@ -279,6 +280,21 @@ class BDQN(OffPolicyAlgorithm):
         PyTorch's Adam, up to float32 rounding, at a fraction of PyTorch's per-operation cost on small networks.
         Any other case (an accelerator, another optimizer, activation or module, image or Dict observations) is
         trained by autograd, as with ``False``
+    :param residual_schedule: Hidden sizes of each new residual (thesis section 5.1; ``None``, the default: every
+        residual has the policy's ``net_arch``, as in the thesis). ``{"type": "geometric", "factor": f, "min": m}``:
+        the residual that starts after ``k`` merges has the sizes ``max(m, round(h * f ** k))`` of each size ``h`` of
+        ``net_arch``; ``{"type": "bellman", "min": m, "power": p}``: ``max(m, round(h * min(1, b / b_1) ** p))``,
+        where ``b`` is the mean absolute Bellman residual the last merged residual was fitted to and ``b_1`` the
+        first's (:func:`~sb3_bdqn.bdqn.boosting.scheduled_arch`). Members of different sizes live in the same fused
+        target (one pass per size); a new size starts a new optimizer (fresh state). ``MlpPolicy`` and
+        ``MultiInputPolicy`` over vector observations only, not with ``residual_init="warm_start"``
+    :param boosting_stop: Early stopping of boosting (``None``, the default: boost until the end or ``max_members``).
+        ``{"criterion": "bellman", "patience": p, "tol": t, "min_members": n}``: at each scheduled merge after the
+        first ``n`` (default 1), the mean absolute Bellman residual over the residual's gradient steps must fall
+        below ``(1 - t)`` times (default ``t = 0``) the lowest of the earlier merges; after ``p`` (default 3) failures
+        in a row boosting stops for good (that merge is not made, ``train/boosting_stopped`` is logged, a warning is
+        given, ``boosting_stopped_at`` holds the step) and the residual keeps training against the final target, as
+        after ``max_members`` (:class:`~sb3_bdqn.bdqn.boosting.BoostingStop`)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -327,6 +343,8 @@ class BDQN(OffPolicyAlgorithm):
         max_members: int | None = None,
         ensemble_memory_budget: int | None = None,
         numpy_update: bool = True,
+        residual_schedule: dict[str, Any] | None = None,
+        boosting_stop: dict[str, Any] | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         super().__init__(
@@ -371,6 +389,16 @@ class BDQN(OffPolicyAlgorithm):
         self.max_members = max_members
         self.ensemble_memory_budget = ensemble_memory_budget
         self.numpy_update = numpy_update
+        # copies (plain data, saved with the model); anything else is refused by _validate_hyperparameters
+        self.residual_schedule = dict(residual_schedule) if isinstance(residual_schedule, Mapping) else residual_schedule
+        self.boosting_stop = dict(boosting_stop) if isinstance(boosting_stop, Mapping) else boosting_stop
+        # Early stopping's state (built by _setup_model, kept by save and load)
+        self._boosting_stopper: BoostingStop | None = None
+        #: Step at which early stopping stopped boosting (``None`` while it goes on)
+        self.boosting_stopped_at: int | None = None
+        # Sum over the current residual's gradient steps of the batch's mean |Bellman residual|; the first member's mean
+        self._residual_bellman_sum = 0.0
+        self._first_bellman: float | None = None
         # num_timesteps at the end of the last completed environment step (see save)
         self._completed_timesteps = 0
         # For merging with multiple envs:
@@ -434,6 +462,8 @@ class BDQN(OffPolicyAlgorithm):
         check(self.loss in LOSSES, "loss", f"one of {tuple(LOSSES)}")
         check(isinstance(self.check_finite, (bool, np.bool_)), "check_finite", "a bool")
         check(isinstance(self.numpy_update, (bool, np.bool_)), "numpy_update", "a bool")
+        check_residual_schedule(getattr(self, "residual_schedule", None))
+        check_boosting_stop(getattr(self, "boosting_stop", None))
         check(
             self.max_members is None or (is_int(self.max_members) and self.max_members >= 0),
             "max_members",
@@ -457,6 +487,7 @@ class BDQN(OffPolicyAlgorithm):
                 warnings.filterwarnings("ignore", message=r"`n_steps=.*` is ignored because a custom `replay_buffer_class`")
             super()._setup_model()
         self._create_aliases()
+        self._setup_boosting_options()
         if self.cache_targets:
             self._setup_target_cache()
         if self.exploration_schedule == "linear":
@@ -472,6 +503,30 @@ class BDQN(OffPolicyAlgorithm):
                 "therefore the residual will be merged after each call to env.step() "
                 f"which corresponds to {self.n_envs} steps."
             )
+
+    def _setup_boosting_options(self) -> None:
+        """Check ``residual_schedule`` against the policy and build the early stopping state (kept when loaded)."""
+        for name, default in (("residual_schedule", None), ("boosting_stop", None), ("_boosting_stopper", None)):
+            # models saved before these options existed
+            self.__dict__.setdefault(name, default)
+        self.__dict__.setdefault("boosting_stopped_at", None)
+        self.__dict__.setdefault("_residual_bellman_sum", 0.0)
+        self.__dict__.setdefault("_first_bellman", None)
+        if self.residual_schedule is not None:
+            if type(self.q_net) is not BoostedQNetwork or type(self.policy.residual) is not th.nn.Sequential:
+                raise ValueError(
+                    "BDQN: residual_schedule needs MlpPolicy or MultiInputPolicy over vector observations (a residual that "
+                    f"is an MLP), got {type(self.policy).__name__} with {type(self.q_net).__name__}"
+                )
+            if self.policy.residual_init == "warm_start":
+                raise ValueError(
+                    "BDQN: residual_schedule cannot be combined with residual_init='warm_start' (a residual of another "
+                    "size cannot start from the merged one): use 'zero_output' or 'default'"
+                )
+        if self.boosting_stop is None:
+            self._boosting_stopper = None
+        elif self._boosting_stopper is None:
+            self._boosting_stopper = BoostingStop.from_spec(self.boosting_stop)
 
     def _select_default_buffer(self) -> bool:
         """
@@ -712,14 +767,17 @@ class BDQN(OffPolicyAlgorithm):
 
     def merge(self) -> bool:
         """
-        ``Q^T <- Q^T + Q^R`` and start a fresh residual (and optimizer state). Called every
-        ``target_update_interval`` environment steps; a residual without any gradient step is not merged, and none is
-        once ``max_members`` is reached.
+        ``Q^T <- Q^T + nu * Q^R`` and start a fresh residual (and optimizer state), of the sizes ``residual_schedule``
+        gives. Called every ``target_update_interval`` environment steps; a residual without any gradient step is not
+        merged, and none is once ``max_members`` is reached or ``boosting_stop`` has stopped boosting.
 
         :return: Whether a member was added
         :raises NonFiniteError: If a parameter of the residual is NaN or inf (always checked: a merged member stays)
         """
         if self._residual_updates == 0:
+            return False
+        if self.boosting_stopped_at is not None:
+            self.logger.record("train/boosting_stopped", 1)
             return False
         if self.max_members is not None and self.n_members >= self.max_members:
             if not self._max_members_warned:
@@ -729,6 +787,17 @@ class BDQN(OffPolicyAlgorithm):
                 )
                 self._max_members_warned = True
             self.logger.record("train/max_members_reached", 1)
+            return False
+        bellman_residual = self._residual_bellman_sum / self._residual_updates
+        stopper = self._boosting_stopper
+        if stopper is not None and not stopper.update(bellman_residual, self.n_members):
+            self.boosting_stopped_at = self.num_timesteps
+            warnings.warn(
+                f"BDQN: boosting stopped at step {self.num_timesteps} with {self.n_members} members (boosting_stop="
+                f"{self.boosting_stop}: mean |Bellman residual| {bellman_residual:.4g}, lowest {stopper.best:.4g}); the "
+                "residual keeps training against the final target"
+            )
+            self.logger.record("train/boosting_stopped", 1)
             return False
         self._check_residual_parameters()
         start = time.perf_counter()
@@ -743,9 +812,17 @@ class BDQN(OffPolicyAlgorithm):
                 replace=False,
             )
         self.policy.merge()
+        if self._first_bellman is None:
+            self._first_bellman = bellman_residual
+        if self.residual_schedule is not None:
+            ratio = bellman_residual / self._first_bellman if self._first_bellman > 0 else 1.0
+            arch = scheduled_arch(self.residual_schedule, self.policy.net_arch, self.n_members, ratio)
+            self.policy.set_residual_arch(arch)
+            self.logger.record("train/residual_width", sum(arch))
         if cache is not None:
             cache.version = self.q_net_target.ensemble.fingerprint
         self._residual_updates = 0
+        self._residual_bellman_sum = 0.0
         self.logger.record("train/merge_time_ms", 1000 * (time.perf_counter() - start))
         self.logger.record("train/n_members", self.n_members)
         return True
@@ -785,6 +862,7 @@ class BDQN(OffPolicyAlgorithm):
 
         self._n_updates += gradient_steps
         self._residual_updates += gradient_steps
+        self._residual_bellman_sum += float(sum(step[1] for step in stats))
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         loss_mean, bellman_residual_mean, q_value_mean = stats[0] if len(stats) == 1 else np.mean(stats, axis=0).tolist()

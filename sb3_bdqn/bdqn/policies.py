@@ -47,6 +47,11 @@ def _compact_state_dict_hook(module: "FusedEnsemble", state_dict: dict[str, Any]
     for key, value in state_dict.items():
         if key.startswith(prefix) and not isinstance(value, nn.Parameter) and _has_spare_capacity(value):
             state_dict[key] = value.clone()
+    if module._modules.get("groups"):  # FusedEnsemble (the CNN ensembles share this hook)
+        # Members of several architectures: their hidden sizes in merge order rebuild the groups at loading
+        state_dict[prefix + "member_widths"] = th.tensor(module.member_widths, dtype=th.int64).reshape(
+            module.n_members, len(module.net_arch)
+        )
 
 
 def _has_spare_capacity(tensor: th.Tensor) -> bool:
@@ -78,6 +83,12 @@ class FusedEnsemble(nn.Module):
     merge copies one member, not the whole ensemble (amortised); ``state_dict`` holds only the members' values.
     A member with a non-finite parameter (NaN or inf) is refused.
 
+    Members of other hidden sizes (same depth, e.g. from ``BDQN(residual_schedule=...)``) live in ``groups``: one
+    ensemble of this class per architecture, in order of first appearance, each evaluated in its own fused pass, so
+    ``forward`` loops over architectures, never over members. Their order of merge is kept (:meth:`member_state`,
+    :attr:`fingerprint`); ``state_dict`` then carries ``member_widths`` ``[M, L]`` (hidden sizes of every member, in
+    merge order) so that loading rebuilds the groups.
+
     :param input_dim: Dimension of the (flattened) features
     :param n_outputs: Number of outputs (actions)
     :param net_arch: Hidden layer sizes of every member
@@ -97,6 +108,10 @@ class FusedEnsemble(nn.Module):
         self.net_arch = list(net_arch)
         self.activation = activation_fn()
         self._init_empty()
+        # Ensembles of the members of other hidden sizes, one per architecture (see the class docstring)
+        self.groups = nn.ModuleList()
+        # Group of every member in merge order (0: this ensemble's own members, g + 1: groups[g]); empty while all are own
+        self._member_groups: list[int] = []
         self._fingerprint = ""
         # Storages with spare capacity behind the parameters, by parameter name (not part of the state)
         self._storages: dict[str, th.Tensor] = {}
@@ -116,8 +131,30 @@ class FusedEnsemble(nn.Module):
 
     @property
     def n_members(self) -> int:
-        """Number of merged members."""
-        return self.output_bias.shape[0]
+        """Number of merged members (of all groups)."""
+        return self.output_bias.shape[0] + sum(group.output_bias.shape[0] for group in self.groups)
+
+    @property
+    def member_widths(self) -> list[list[int]]:
+        """The hidden sizes of every member, in merge order."""
+        archs = [self.net_arch, *(group.net_arch for group in self.groups)]
+        return [list(archs[group]) for group in self._group_of_members()]
+
+    def _group_of_members(self) -> list[int]:
+        """Group of every member in merge order (0 for this ensemble's own members)."""
+        if len(self._member_groups) != self.n_members:
+            # all members are this ensemble's own (no group was ever used)
+            return [0] * self.n_members
+        return self._member_groups
+
+    def _locate(self, index: int) -> tuple["FusedEnsemble", int]:
+        """The ensemble (this one or a group) holding member ``index`` and the member's index there."""
+        if not self.groups:
+            return self, index
+        member_groups = self._group_of_members()
+        group = member_groups[index]
+        local = member_groups[:index].count(group)
+        return (self if group == 0 else self.groups[group - 1]), local
 
     @property
     def member_numel(self) -> int:
@@ -133,7 +170,8 @@ class FusedEnsemble(nn.Module):
     @property
     def nbytes(self) -> int:
         """Bytes of the members' parameters (without the storages' spare capacity)."""
-        return self.n_members * self.member_nbytes
+        own = self.output_bias.shape[0] * self.member_nbytes
+        return own + sum(group.nbytes for group in self.groups)
 
     @property
     def fingerprint(self) -> str:
@@ -163,7 +201,30 @@ class FusedEnsemble(nn.Module):
         :param features: Input features ``[batch, input_dim]``
         :return: ``[batch, n_outputs]``, zeros when the ensemble is empty
         """
-        n_members = self.n_members
+        values = self._forward_own(features)
+        for group in self.groups:
+            values = values + group._forward_own(features)
+        return values
+
+    def member_outputs(self, features: th.Tensor) -> th.Tensor:
+        """
+        Every member's output separately (for analysis: one pass per member).
+
+        :param features: Input features ``[batch, input_dim]``
+        :return: ``[n_members, batch, n_outputs]``, in merge order; they sum to ``forward(features)``
+        """
+        outputs = []
+        for index in range(self.n_members):
+            hidden = features
+            layers = self.member_state(index)
+            for weight, bias in layers[:-1]:
+                hidden = self.activation(nn.functional.linear(hidden, weight, bias))
+            outputs.append(nn.functional.linear(hidden, *layers[-1]))
+        return th.stack(outputs) if outputs else features.new_zeros(0, features.shape[0], self.n_outputs)
+
+    def _forward_own(self, features: th.Tensor) -> th.Tensor:
+        """Sum of this ensemble's own members' outputs (not its groups')."""
+        n_members = self.output_bias.shape[0]
         if n_members == 0:
             return features.new_zeros(features.shape[0], self.n_outputs)
         bias = self.output_bias.sum(dim=0)
@@ -190,26 +251,53 @@ class FusedEnsemble(nn.Module):
         return [module for module in mlp.modules() if isinstance(module, nn.Linear)]
 
     @th.no_grad()
-    def append(self, mlp: nn.Module, scale: float = 1.0) -> None:
+    def append(self, mlp: nn.Module, scale: float = 1.0, other_widths: bool = False) -> None:
         """
         Add a copy of an MLP (built by ``create_mlp`` with this ensemble's architecture) as a new member.
 
         :param mlp: The network to add; its parameters are copied, it stays independent of the ensemble
         :param scale: Factor on the member's output (its output layer is scaled): the ensemble becomes
             ``sum + scale * mlp``
+        :param other_widths: Accept hidden sizes other than ``net_arch`` (same depth, same input and output): the
+            member joins the group of its architecture (see the class docstring). ``False`` refuses them
         """
         linears = self._linears(mlp)
         dims = [self.input_dim, *self.net_arch, self.n_outputs]
         expected = list(itertools.pairwise(dims))
         shapes = [(linear.in_features, linear.out_features) for linear in linears]
+        widths = [linear.out_features for linear in linears[:-1]]
+        same_depth = len(widths) == len(self.net_arch) and bool(self.net_arch)
+        if other_widths and shapes != expected and same_depth and shapes[0][0] == self.input_dim:
+            if shapes[-1][1] == self.n_outputs:
+                self._append_to_group(mlp, widths, scale)
+                return
         if shapes != expected:
             raise ValueError(f"Cannot merge a network with layers {shapes} into an ensemble with layers {expected}")
-        values = th.cat([tensor.reshape(-1) for linear in linears for tensor in (linear.weight, linear.bias)])
-        if not (math.isfinite(scale) and bool(th.isfinite(values).all())):
-            raise ValueError(
-                f"Cannot merge a network with non-finite parameters (NaN or inf) into the ensemble of {self.n_members} "
-                "members: it would corrupt every later output"
-            )
+        self._append_own(linears, scale)
+        if self.groups:
+            self._member_groups.append(0)
+        self._fingerprint = self._chain_fingerprint(self._fingerprint, self.n_members - 1)
+
+    def _append_to_group(self, mlp: nn.Module, widths: list[int], scale: float) -> None:
+        """Add a member of other hidden sizes (same depth) to the group of its architecture."""
+        linears = self._linears(mlp)
+        self._check_finite(linears, scale)
+        archs = [group.net_arch for group in self.groups]
+        if widths in archs:
+            position = archs.index(widths)
+        else:
+            group = FusedEnsemble(self.input_dim, self.n_outputs, widths, type(self.activation))
+            self.groups.append(group.to(device=self.output_bias.device, dtype=self.output_bias.dtype))
+            position = len(self.groups) - 1
+        member_groups = self._group_of_members()
+        group = self.groups[position]
+        group._append_own(linears, scale)
+        self._member_groups = [*member_groups, position + 1]
+        self._fingerprint = self._chain_fingerprint(self._fingerprint, self.n_members - 1)
+
+    def _append_own(self, linears: list[nn.Linear], scale: float) -> None:
+        """Append a member of this ensemble's architecture (shapes already checked) to its own storages."""
+        self._check_finite(linears, scale)
         last = linears[-1]
         if self.net_arch:
             first = linears[0]
@@ -220,7 +308,14 @@ class FusedEnsemble(nn.Module):
             self.hidden_biases[i] = self._appended(f"hidden_biases.{i}", self.hidden_biases[i], linear.bias.unsqueeze(0))
         self.output_weight = self._appended("output_weight", self.output_weight, scale * last.weight.t())
         self.output_bias = self._appended("output_bias", self.output_bias, scale * last.bias.unsqueeze(0))
-        self._fingerprint = self._chain_fingerprint(self._fingerprint, self.n_members - 1)
+
+    def _check_finite(self, linears: list[nn.Linear], scale: float) -> None:
+        values = th.cat([tensor.reshape(-1) for linear in linears for tensor in (linear.weight, linear.bias)])
+        if not (math.isfinite(scale) and bool(th.isfinite(values).all())):
+            raise ValueError(
+                f"Cannot merge a network with non-finite parameters (NaN or inf) into the ensemble of {self.n_members} "
+                "members: it would corrupt every later output"
+            )
 
     def _appended(self, name: str, current: th.Tensor, rows: th.Tensor) -> nn.Parameter:
         """
@@ -265,6 +360,10 @@ class FusedEnsemble(nn.Module):
         if not -self.n_members <= index < self.n_members:
             raise IndexError(f"member index {index} out of range for an ensemble of {self.n_members} members")
         index %= self.n_members
+        ensemble, index = self._locate(index)
+        return ensemble._own_member_state(index)
+
+    def _own_member_state(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
         layers = []
         if self.net_arch:
             h_1 = self.net_arch[0]
@@ -280,12 +379,34 @@ class FusedEnsemble(nn.Module):
     def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
         # Resize to the stored member count before loading, so a checkpoint of a grown ensemble loads into a fresh one.
         # Shapes other than the member dimension are left alone: a different architecture still fails loudly.
+        widths = state_dict.pop(prefix + "member_widths", None)
+        if widths is not None or self.groups or self._member_groups:
+            self._rebuild_groups([] if widths is None else [list(map(int, row)) for row in widths.tolist()])
         key = prefix + "output_bias"
         if key in state_dict:
             n_members = state_dict[key].shape[0]
-            if n_members != self.n_members:
+            if n_members != self.output_bias.shape[0]:
                 self._resize(n_members)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def _rebuild_groups(self, widths: list[list[int]]) -> None:
+        """Empty groups for members of these hidden sizes (merge order), before their values are loaded."""
+        archs: list[list[int]] = []
+        member_groups = []
+        for row in widths:
+            if row == self.net_arch:
+                member_groups.append(0)
+                continue
+            if row not in archs:
+                archs.append(row)
+            member_groups.append(archs.index(row) + 1)
+        groups = []
+        for arch in archs:
+            group = FusedEnsemble(self.input_dim, self.n_outputs, arch, type(self.activation))
+            group._resize(sum(1 for g in member_groups if g == len(groups) + 1))
+            groups.append(group.to(device=self.output_bias.device, dtype=self.output_bias.dtype))
+        self.groups = nn.ModuleList(groups)
+        self._member_groups = member_groups if archs else []
 
     def _resize(self, n_members: int) -> None:
         self.__dict__.get("_storages", {}).clear()
@@ -452,6 +573,33 @@ class BoostedQNetwork(BasePolicy):
         """Number of merged members."""
         return self.target.n_members
 
+    @property
+    def residual_arch(self) -> list[int]:
+        """Hidden layer sizes of the current residual (``net_arch`` unless a residual schedule changed them)."""
+        return [linear.out_features for linear in FusedEnsemble._linears(self.residual)[:-1]]
+
+    def set_residual_arch(self, net_arch: list[int]) -> bool:
+        """
+        Replace the residual by a new one with these hidden sizes (same depth as ``net_arch``), initialised by
+        ``residual_init`` (``"warm_start"`` cannot copy hidden layers of another size: it is refused with a schedule).
+
+        :param net_arch: Hidden layer sizes of the new residual
+        :return: Whether the residual was replaced (``False`` when it already has these sizes)
+        """
+        net_arch = [int(size) for size in net_arch]
+        if net_arch == self.residual_arch:
+            return False
+        if len(net_arch) != len(self.net_arch) or any(size <= 0 for size in net_arch):
+            raise ValueError(f"a residual needs {len(self.net_arch)} positive hidden sizes (as net_arch), got {net_arch}")
+        reference = next(self.residual.parameters())
+        residual = nn.Sequential(*create_mlp(self.features_dim, int(self.action_space.n), net_arch, self.activation_fn))
+        self.residual = residual.to(device=reference.device, dtype=reference.dtype)
+        self.reset_residual(initial=True)
+        # the modules switched by set_training_mode changed
+        self.__dict__.pop("_mode_modules", None)
+        self.set_training_mode(self.training)
+        return True
+
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         """
         :param obs: Observation
@@ -475,7 +623,12 @@ class BoostedQNetwork(BasePolicy):
         ``Q^T <- Q^T + nu * Q^R``, then a new residual according to ``residual_init``.
         With ``shrinkage`` 1, ``Q~`` before equals ``Q^T`` after.
         """
-        self.target.ensemble.append(self.residual, scale=self.shrinkage)
+        ensemble = self.target.ensemble
+        if isinstance(ensemble, FusedEnsemble):
+            # the residual may have other hidden sizes than net_arch (BDQN's residual_schedule)
+            ensemble.append(self.residual, scale=self.shrinkage, other_widths=True)
+        else:
+            ensemble.append(self.residual, scale=self.shrinkage)
         self.reset_residual()
 
     def set_training_mode(self, mode: bool) -> None:
@@ -585,14 +738,10 @@ class BoostedQPolicy(BasePolicy):
     def _build(self, lr_schedule: Schedule) -> None:
         net_args = self._update_features_extractor(self.net_args, features_extractor=None)
         self.q_net = self._make_q_net(net_args).to(self.device)
-        optimizer_kwargs = dict(self.optimizer_kwargs)
-        if self.optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(optimizer_kwargs):
-            # The fused implementation: the same update, about 3x cheaper for a small residual
-            optimizer_kwargs["fused"] = True
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.q_net.residual.parameters(),
             lr=lr_schedule(1),
-            **optimizer_kwargs,
+            **self._optimizer_kwargs(),
         )
 
     def _make_q_net(self, net_args: dict[str, Any]) -> BoostedQNetwork:
@@ -621,13 +770,54 @@ class BoostedQPolicy(BasePolicy):
 
     def merge(self) -> None:
         """
-        ``Q^T <- Q^T + Q^R``; start a fresh residual and, if ``reset_optimizer``, a fresh optimizer state.
+        ``Q^T <- Q^T + nu * Q^R``; start a fresh residual and, if ``reset_optimizer``, a fresh optimizer state.
         The learning rate and other hyperparameters of the optimizer are kept.
         """
         self.q_net.merge()
         if self.reset_optimizer:
             # Keep param groups (learning rate set by the schedule), drop moments and step counters
             self.optimizer.state.clear()
+
+    def set_residual_arch(self, net_arch: list[int]) -> bool:
+        """
+        Replace the residual by a new one of these hidden sizes (see :meth:`BoostedQNetwork.set_residual_arch`), with a
+        new optimizer over its parameters (same class, keyword arguments and current learning rate; a fresh state
+        whatever ``reset_optimizer``: moments of other shapes cannot carry over).
+
+        :param net_arch: Hidden layer sizes of the new residual
+        :return: Whether the residual was replaced
+        """
+        if not self.q_net.set_residual_arch(net_arch):
+            return False
+        learning_rate = self.optimizer.param_groups[0]["lr"]
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.q_net.residual.parameters(), lr=learning_rate, **self._optimizer_kwargs()
+        )
+        return True
+
+    def _optimizer_kwargs(self) -> dict[str, Any]:
+        optimizer_kwargs = dict(self.optimizer_kwargs)
+        if self.optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(optimizer_kwargs):
+            # The fused implementation: the same update, about 3x cheaper for a small residual
+            optimizer_kwargs["fused"] = True
+        return optimizer_kwargs
+
+    def load_state_dict(self, state_dict: Any, strict: bool = True, assign: bool = False) -> Any:
+        """
+        ``nn.Module.load_state_dict``; a residual of other hidden sizes (saved by a model with a residual schedule)
+        first rebuilds this policy's residual and optimizer with those sizes.
+        """
+        prefix = "q_net.residual."
+        weights = sorted(
+            (int(key[len(prefix) :].split(".")[0]), value)
+            for key, value in state_dict.items()
+            if key.startswith(prefix) and key.endswith(".weight") and key[len(prefix) :].split(".")[0].isdigit()
+        )
+        if weights and isinstance(self.q_net, BoostedQNetwork) and type(self.q_net.residual) is nn.Sequential:
+            saved_arch = [int(value.shape[0]) for _, value in weights[:-1]]
+            if len(saved_arch) == len(self.net_arch) and saved_arch != self.q_net.residual_arch:
+                self.set_residual_arch(saved_arch)
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
