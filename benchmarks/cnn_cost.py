@@ -9,7 +9,7 @@ MinAtar frames (``[4, 10, 10]``, 3 actions), each with a linear Q head (``net_ar
    ``share_features_extractor=True`` (one frozen extractor, the members' Q heads fused);
 2. update time per gradient step (``model.train(1, 32)``, sampling included) with cached targets (default) and without;
 3. the cost that cached targets move to the merge: adding the new member's outputs to every stored transition, per
-   1000 stored transitions.
+   1000 stored observations (a transition has two, s and s').
 
 Times are this thread's CPU time (``time.thread_time``; torch with one thread). One model per extractor is grown
 member by member (members with PyTorch's random initialisation: the cost is what
@@ -122,7 +122,7 @@ def measure(name: str, net: dict[str, Any], member_counts: list[int], rounds: in
                 loop_us=statistics.median(loop),
                 update_cached_us=statistics.median(cached),
                 update_uncached_us=statistics.median(uncached),
-                merge_pass_ms_per_1000=merge_pass * 1000 / (2 * N_TRANSITIONS),
+                merge_pass_ms_per_1000_obs=merge_pass * 1000 / (2 * N_TRANSITIONS),
                 dqn_act_us=dqn_act,
                 dqn_update_us=dqn_update,
                 member_mib=model.q_net_target.ensemble.member_nbytes / 2**20,
@@ -144,13 +144,13 @@ def main() -> None:
     rows = [row for name in args.nets for row in measure(name, NETS[name], args.members, args.rounds)]
     print(
         "\n| network | members | act (ms) | act, Python loop (ms) | update, cached (ms) | update, uncached (ms) "
-        "| merge pass (ms / 1000 transitions) | SB3 DQN act (ms) | SB3 DQN update (ms) |\n" + "|---" * 9 + "|"
+        "| merge pass (ms / 1000 observations) | SB3 DQN act (ms) | SB3 DQN update (ms) |\n" + "|---" * 9 + "|"
     )
     for row in rows:
         print(
             f"| {row['net']} | {row['members']} | {row['act_us'] / 1e3:.2f} | {row['loop_us'] / 1e3:.2f} "
             f"| {row['update_cached_us'] / 1e3:.2f} | {row['update_uncached_us'] / 1e3:.2f} "
-            f"| {row['merge_pass_ms_per_1000']:.1f} | {row['dqn_act_us'] / 1e3:.2f} | {row['dqn_update_us'] / 1e3:.2f} |"
+            f"| {row['merge_pass_ms_per_1000_obs']:.1f} | {row['dqn_act_us'] / 1e3:.2f} | {row['dqn_update_us'] / 1e3:.2f} |"
         )
     print("\nRatios to 1 member:\n\n| network | members | act | update, cached | update, uncached |\n|---|---|---|---|---|")
     for name in args.nets:
