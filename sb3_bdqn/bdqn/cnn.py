@@ -61,7 +61,7 @@ class PackedObservations(BaseFeaturesExtractor):
             if isinstance(observation_space, spaces.Dict)
             else [(None, observation_space)]
         )
-        self.keys = [key for key, _ in subspaces]
+        self.keys: list[Any] = [key for key, _ in subspaces]
         # shapes after SB3's preprocess_obs (one-hot encodings flattened)
         self.shapes = [
             tuple(space.shape) if isinstance(space, spaces.Box) else (get_flattened_obs_dim(space),) for _, space in subspaces
@@ -185,6 +185,8 @@ class FusedMemberEnsemble(nn.Module):
     :param n_outputs: Number of outputs (actions)
     """
 
+    _template: MemberNetwork
+
     def __init__(self, template: MemberNetwork, n_outputs: int) -> None:
         super().__init__()
         self.n_outputs = n_outputs
@@ -280,7 +282,7 @@ class FusedMemberEnsemble(nn.Module):
         are grouped (``groups = members``) and later linear layers batched products over members.
         """
         n_members, batch = params[0].shape[0], features.shape[0]
-        hidden = self._template.packing.unpack(features)
+        hidden: th.Tensor = self._template.packing.unpack(features)  # type: ignore[assignment]  # one Box observation
         # "shared": [batch, ...] for all members; "channels": [batch, members * channels, h, w]; "rows": [members, batch, f]
         layout = "shared"
         for step in self._plan:  # type: ignore[union-attr]
@@ -403,7 +405,7 @@ class FusedMemberEnsemble(nn.Module):
 
 def _reset_member(member: MemberNetwork, residual_init: str, initial: bool) -> None:
     """Re-initialise a residual member in place (see ``BoostedQNetwork.reset_residual``)."""
-    last = member.get_submodule(_last_linear_name(member))
+    last: nn.Linear = member.get_submodule(_last_linear_name(member))  # type: ignore[assignment]
     if initial or residual_init != "warm_start":
         for module in member.modules():
             if module is not member and hasattr(module, "reset_parameters"):
