@@ -326,6 +326,15 @@ def test_smoke_channels_last_frame_stack():
     assert actions.shape == (2,)
 
 
+def test_deterministic_with_seed_and_single_observation():
+    models = [BDQN("CnnPolicy", BrightnessEnv(), policy_kwargs=SMALL_CNN, **KWARGS).learn(130) for _ in range(2)]
+    obs = _obs(IMAGE)
+    with th.no_grad():
+        assert th.equal(models[0].q_net(obs), models[1].q_net(obs))
+    action, _ = models[0].predict(obs[0].numpy(), deterministic=True)
+    assert action.shape == () and 0 <= int(action) < 2
+
+
 def test_smoke_dict_with_image_and_cache_off():
     model = BDQN(
         "MultiInputPolicy",
