@@ -411,6 +411,22 @@ def test_minatar_cnn_refuses_vectors():
         MinAtarCNN(spaces.Box(-1, 1, (4,), np.float32))
 
 
+@pytest.mark.skipif(importlib.util.find_spec("minatar") is None, reason="needs minatar (tests extra)")
+def test_minatar_images():
+    from minatar.gym import BaseEnv
+
+    from sb3_bdqn.envs import make_minatar
+
+    with pytest.raises(ValueError, match="game must be one of"):
+        make_minatar("pong")
+    env = gym.make("sb3_bdqn/MinAtar-Breakout-v1")
+    raw = BaseEnv("breakout", use_minimal_action_set=True)
+    obs, _ = env.reset(seed=3)
+    raw_obs, _ = raw.reset(seed=3)
+    assert env.observation_space == spaces.Box(0, 255, (4, 10, 10), np.uint8) and env.action_space.n == 3
+    np.testing.assert_array_equal(obs, np.moveaxis(raw_obs, -1, 0).astype(np.uint8) * 255)
+
+
 def test_fused_ensemble_type():
     assert isinstance(_policy(**SMALL_CNN).q_net_target.ensemble, FusedMemberEnsemble)
 
