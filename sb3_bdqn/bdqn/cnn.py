@@ -4,10 +4,18 @@ Boosted DQN with a features extractor per member: ``CnnPolicy`` (images) and ``M
 With a trainable features extractor (SB3's ``NatureCNN`` by default, or any ``features_extractor_class``), every
 member of ``Q^T`` is a whole network, extractor and Q head, and so is the residual ``Q^R``. The members are frozen
 copies with the same architecture; :class:`FusedMemberEnsemble` stacks their parameters along a leading member
-dimension and evaluates them all in one ``torch.func.vmap`` of a ``functional_call`` (no Python loop over members):
-vmap's batching rule turns each convolution into one grouped convolution (``groups = members``; the first one, whose
-input all members share, into one convolution with the members' filters concatenated) and each linear layer into one
-batched matrix product. Parameters and activations are linear in the number of members.
+dimension and evaluates them all in one pass, with no Python loop over members:
+
+- chains of convolutions, linear layers, flattening and element-wise activations (``NatureCNN``, ``MinAtarCNN``
+  and the Q head) follow a layer plan: the first convolution, whose input all members share, is one convolution with
+  the members' filters concatenated, later convolutions are grouped (``groups = members``) and linear layers are
+  batched matrix products;
+- any other architecture goes through ``torch.func.vmap`` of a ``functional_call`` over the stacked parameters and
+  buffers (the same computation by vmap's batching rules, with more per-call overhead).
+
+Parameters and activations are linear in the number of members. With ``share_features_extractor=True``
+(:class:`SharedExtractorBoostedQNetwork`) the first residual's extractor is frozen at the first merge and shared,
+and the members are Q heads fused by :class:`~sb3_bdqn.bdqn.policies.FusedEnsemble`.
 
 Observations reach the networks as one ``[batch, D]`` tensor (:class:`PackedObservations`: preprocessed, flattened
 and, for ``Dict`` observations, concatenated), so the algorithm's training loop is the same as for vector
@@ -42,7 +50,7 @@ from sb3_bdqn.bdqn.policies import (
     _recompute_fingerprint_hook,
 )
 
-#: Rows (members x batch) of one vmapped pass of :class:`FusedMemberEnsemble`: larger batches are split into chunks
+#: Rows (members x batch) of one fused pass of :class:`FusedMemberEnsemble`: larger batches are split into chunks
 #: of ``max(1, MAX_MEMBER_ROWS // n_members)`` observations, so that the activations of a pass stay bounded.
 MAX_MEMBER_ROWS = 8192
 
@@ -173,7 +181,8 @@ def _last_linear_name(member: MemberNetwork) -> str:
 
 class FusedMemberEnsemble(nn.Module):
     """
-    The frozen sum of merged :class:`MemberNetwork` members (extractor and head each), evaluated in one vmapped pass.
+    The frozen sum of merged :class:`MemberNetwork` members (extractor and head each), evaluated in one fused pass
+    (a layer plan of grouped convolutions and batched products, or ``vmap`` for other architectures).
 
     Every parameter (and buffer) of the members' architecture is stored once, stacked over members ``[M, *shape]``,
     as a frozen parameter in ``member_params`` (``member_buffers``), in the order of ``template.named_parameters()``
