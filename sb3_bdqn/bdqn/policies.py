@@ -882,10 +882,9 @@ def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space, i
 
 def _takes_images(policy_class: type[BoostedQPolicy], policy_kwargs: dict[str, Any]) -> bool:
     """Whether a policy class with these keyword arguments takes image observations (its extractor is not a flatten)."""
-    extractor_class = policy_kwargs.get(
-        "features_extractor_class", inspect.signature(policy_class).parameters["features_extractor_class"].default
-    )
-    return extractor_class is not FlattenExtractor
+    parameter = inspect.signature(policy_class).parameters.get("features_extractor_class")
+    default = FlattenExtractor if parameter is None else parameter.default
+    return policy_kwargs.get("features_extractor_class", default) is not FlattenExtractor
 
 
 class MultiInputBoostedQPolicy(BoostedQPolicy):
