@@ -90,6 +90,8 @@ CONFIGS.update(
         # this package's DQN (SB3's DQN with the thesis' options) with RL Zoo's target update interval for Lunar Lander
         "dqn": _goal("dqn_baseline", **_with(_BASE, target_update_interval=250)),
         "bdqn_c2500": _goal("bdqn", **_with(_BASE, target_update_interval=2500)),
+        # hyperparams/bdqn.yml's LunarLander-v3 block as it is (bdqn_c2500 written into the Zoo file)
+        "bdqn_zoo": _goal("bdqn"),
         # 3-step Bellman residuals: each merge backs values up 3 steps instead of 1
         "bdqn_c2500_n3": _goal("bdqn", **_with(_BASE, target_update_interval=2500, n_steps=3)),
         "dqn_n3": _goal("dqn_baseline", **_with(_BASE, target_update_interval=250, n_steps=3)),
@@ -104,7 +106,9 @@ CONFIGS.update(
 
 def _kwargs(config: str) -> tuple[str, str, str, dict[str, Any]]:
     algo, block_env, train_env, overrides = CONFIGS[config]
-    _, kwargs, _ = resolve_hyperparams(RunSpec(algo, env_id=block_env, overrides=overrides))
+    block, kwargs, _ = resolve_hyperparams(RunSpec(algo, env_id=block_env, overrides=overrides))
+    if not overrides and train_env != LUNAR_LANDER_ID and int(block.get("n_envs", 1)) != N_ENVS:
+        raise ValueError(f"{config}: the Zoo block has n_envs={block.get('n_envs')}, the script steps {N_ENVS}")
     return algo, block_env, train_env, kwargs
 
 
@@ -242,15 +246,25 @@ def heuristic_trajectories(out: Path, n_episodes: int = 30, seed: int = 0) -> di
     return data
 
 
-def returns_to_go(data: dict[str, np.ndarray], gamma: float) -> np.ndarray:
-    """The heuristic's discounted return from every state to the end of its episode (a lower bound of V*)."""
+def returns_to_go(data: dict[str, np.ndarray], gamma: float, horizon: int | None = None) -> np.ndarray:
+    """
+    The heuristic's discounted return from every state to the end of its episode (a lower bound of V*), or over its
+    next ``horizon`` rewards only (what ``horizon`` exact Bellman backups from zero would see along its path).
+    """
     values = np.zeros(len(data["rewards"]), dtype=np.float64)
     for index in np.unique(data["episode"]):
         rows = np.flatnonzero(data["episode"] == index)
-        running = 0.0
-        for row in rows[::-1]:
-            running = data["rewards"][row] + gamma * running
-            values[row] = running
+        rewards = data["rewards"][rows].astype(np.float64)
+        if horizon is None:
+            running = 0.0
+            for position in range(len(rows) - 1, -1, -1):
+                running = rewards[position] + gamma * running
+                values[rows[position]] = running
+        else:
+            discounts = gamma ** np.arange(horizon)
+            for position in range(len(rows)):
+                window = rewards[position : position + horizon]
+                values[rows[position]] = float(window @ discounts[: len(window)])
     return values
 
 
@@ -302,6 +316,7 @@ def contributions(config: str, seed: int, out: Path) -> None:
     counts = sorted({c for c in (1, 2, 4, 8, 16, 32, 64, 128, 256, n_total - 1, n_total) if 1 <= c <= n_total})
     for count in counts:
         values = cumulative[count - 1].max(axis=1)
+        horizon_go = returns_to_go(data, model.gamma, horizon=count)
         for low, high in itertools.pairwise(STEP_BINS):
             rows_in = (steps_before >= low) & (steps_before < high)
             if rows_in.any():
@@ -313,6 +328,7 @@ def contributions(config: str, seed: int, out: Path) -> None:
                         bin_high=high - 1,
                         value=float(values[rows_in].mean()),
                         return_to_go=float(go[rows_in].mean()),
+                        return_over_m_steps=float(horizon_go[rows_in].mean()),
                         n_states=int(rows_in.sum()),
                     )
                 )
@@ -397,15 +413,17 @@ def plot_contributions(out: Path, config: str, seed: int, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     ax = axes[0]
     for count, part in profile.groupby("member"):
-        centers = (part["bin_low"] + part["bin_high"]) / 2
+        centers = np.sqrt(part["bin_low"] * part["bin_high"])
         label = "residual included" if count == members["member"].max() and len(members) > 1 else f"first {count}"
-        ax.plot(centers, part["value"], marker=".", label=label)
+        line = ax.plot(centers, part["value"], marker=".", label=label)[0]
+        if "return_over_m_steps" in part and len(members) > 1 and count < members["member"].max():
+            ax.plot(centers, part["return_over_m_steps"], ls=":", color=line.get_color())
     reference = profile[profile["member"] == profile["member"].max()]
     ax.plot(
-        (reference["bin_low"] + reference["bin_high"]) / 2,
+        np.sqrt(reference["bin_low"] * reference["bin_high"]),
         reference["return_to_go"],
         "k--",
-        label="heuristic's discounted return",
+        label="heuristic's discounted return (dotted: over its next m rewards)",
     )
     ax.set_xscale("log")
     ax.set_xlabel("steps before the landing (heuristic controller's episodes)")

@@ -74,8 +74,8 @@ sb3_bdqn/LunarLanderThesis-v0:
 # One hidden layer as in the thesis; C sized so that a full run merges a few dozen members (the target's cost grows
 # with every member); CartPole and Acrobot in the thesis' style (one update per step, exponential decay), Mountain Car
 # and Lunar Lander after RL Zoo's DQN values (its dqn.yml). Greedy score (10 episodes) at the end of one run, seed 0,
-# sb3-bdqn 0.1.0: CartPole-v1 about 180 (best 270), Acrobot-v1 about -200, MountainCar-v0 about -165,
-# LunarLander-v3 about -25.
+# sb3-bdqn 0.1.0: CartPole-v1 about 180 (best 270), Acrobot-v1 about -200, MountainCar-v0 about -165
+# (LunarLander-v3: its own block below).
 CartPole-v1:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
@@ -123,18 +123,23 @@ MountainCar-v0:
   exploration_fraction: 0.2
   exploration_final_eps: 0.07
 
+# LunarLander-v3: the configuration of docs/beyond_the_thesis.md (issue 9), experiments/lunar_lander.py's `bdqn_zoo`.
+# The thesis' BDQN failed here because 15 merges are a 15-step lookahead (C = 10000, gamma 0.999): this block makes
+# 200 merges in 5e5 steps with gamma 0.99, members of one hidden layer of 256 (zero output layer at the start, the
+# default), RL Zoo's DQN values otherwise; 4 environments stepped together, 2 gradient steps per 4 environment steps.
 LunarLander-v3:
-  n_timesteps: !!float 1e5
+  n_timesteps: !!float 5e5
+  n_envs: 4
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[64])"
+  policy_kwargs: "dict(net_arch=[256])"
   learning_rate: !!float 6.3e-4
   batch_size: 128
   buffer_size: 50000
-  learning_starts: 128
+  learning_starts: 1000
   gamma: 0.99
-  train_freq: 4
-  gradient_steps: 4
-  target_update_interval: 2500
+  train_freq: 1
+  gradient_steps: 2
+  target_update_interval: 2500       # C in environment steps (all 4 environments): 200 members in 5e5 steps
   exploration_fraction: 0.12
   exploration_final_eps: 0.1
 
