@@ -201,6 +201,7 @@ def train(config: str, seed: int, steps: int, eval_every: int, out: Path) -> Non
     rows.insert(0, "seed", seed)
     rows.insert(0, "config", config)
     rows.to_csv(path.with_suffix(".csv"), index=False)
+    final_evaluation(config, seed, out)
 
 
 #: Bins of "steps before the landing" of the contribution analysis
@@ -266,6 +267,43 @@ def returns_to_go(data: dict[str, np.ndarray], gamma: float, horizon: int | None
                 window = rewards[position : position + horizon]
                 values[rows[position]] = float(window @ discounts[: len(window)])
     return values
+
+
+#: Episodes of the final evaluation of a trained model, from environments seeded ``seed + FINAL_SEED_OFFSET + i``
+FINAL_EPISODES = 20
+FINAL_SEED_OFFSET = 20_000
+
+
+def final_evaluation(config: str, seed: int, out: Path) -> dict[str, Any]:
+    """
+    Greedy score of the final model over :data:`FINAL_EPISODES` episodes of at most 500 steps (environments not used
+    during training), written to ``<out>/<config>-s<seed>-final.json``.
+    """
+    path = run_path(out, config, seed)
+    algo, _, train_env_id, _ = CONFIGS[config]
+    th.set_num_threads(1)
+    model = (BDQN if algo == "bdqn" else BaselineDQN).load(path.with_suffix(".zip"), device="cpu")
+    thesis = train_env_id == LUNAR_LANDER_ID
+    env = make_vec_env(
+        LUNAR_LANDER_EVAL_ID if thesis else "LunarLander-v3",
+        n_envs=FINAL_EPISODES,
+        seed=seed + FINAL_SEED_OFFSET,
+        env_kwargs=None if thesis else dict(max_episode_steps=EVAL_MAX_STEPS),
+    )
+    returns, lengths = evaluate_policy(
+        model, env, n_eval_episodes=FINAL_EPISODES, deterministic=True, return_episode_rewards=True
+    )
+    result = dict(
+        config=config,
+        seed=seed,
+        mean=float(np.mean(returns)),
+        std=float(np.std(returns)),
+        solved_episodes=int(np.sum(np.asarray(returns) >= 200)),
+        mean_length=float(np.mean(lengths)),
+        returns=[float(r) for r in returns],
+    )
+    path.with_name(path.name + "-final.json").write_text(json.dumps(result, indent=1))
+    return result
 
 
 def member_outputs(model: Any, observations: np.ndarray) -> np.ndarray:
@@ -341,7 +379,7 @@ def load_runs(out: Path) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
-def summarize(runs: pd.DataFrame, final_window: int = 5) -> pd.DataFrame:
+def summarize(runs: pd.DataFrame, out: Path, final_window: int = 5) -> pd.DataFrame:
     """Per configuration: seeds, final score (mean over seeds of the last evaluation), each run's mean over its last
     ``final_window`` evaluations, best evaluation, wall time."""
     rows = []
@@ -361,6 +399,8 @@ def summarize(runs: pd.DataFrame, final_window: int = 5) -> pd.DataFrame:
                 )
             )
         table = pd.DataFrame(per_seed)
+        finals = [run_path(out, str(config), int(seed)).with_name(f"{config}-s{seed}-final.json") for seed in table["seed"]]
+        table["final20"] = [json.loads(f.read_text())["mean"] if f.exists() else np.nan for f in finals]
         rows.append(
             dict(
                 config=config,
@@ -371,6 +411,10 @@ def summarize(runs: pd.DataFrame, final_window: int = 5) -> pd.DataFrame:
                 final_max=table["final"].max(),
                 late_mean=table["late"].mean(),
                 best_mean=table["best"].mean(),
+                final20_mean=table["final20"].mean(),
+                final20_min=table["final20"].min(),
+                curve_peak=frame.groupby("steps")["score"].mean().max(),
+                curve_peak_steps=int(frame.groupby("steps")["score"].mean().idxmax()),
                 members=table["members"].mean(),
                 wall_s=table["wall"].mean(),
             )
@@ -449,13 +493,17 @@ def plot_contributions(out: Path, config: str, seed: int, path: Path) -> None:
 
 def report(out: Path, publish: bool) -> None:
     runs = load_runs(out)
-    summary = summarize(runs)
-    header = "| config | seeds | steps | final mean [min, max] | last-5 mean | best mean | members | wall s |"
-    lines = [header, "|" + "---|" * 8]
+    summary = summarize(runs, out)
+    header = (
+        "| config | seeds | steps | last evaluation: mean [min, max] | last 5 evaluations | best evaluation | "
+        "peak of the seed mean (steps) | final model, 20 episodes: mean (lowest seed) | members | wall s |"
+    )
+    lines = [header, "|" + "---|" * 10]
     for r in summary.itertuples():
         lines.append(
             f"| {r.config} | {r.seeds} | {r.steps} | {r.final_mean:.0f} [{r.final_min:.0f}, {r.final_max:.0f}] | "
-            f"{r.late_mean:.0f} | {r.best_mean:.0f} | {r.members:.0f} | {r.wall_s:.0f} |"
+            f"{r.late_mean:.0f} | {r.best_mean:.0f} | {r.curve_peak:.0f} ({r.curve_peak_steps}) | "
+            f"{r.final20_mean:.0f} ({r.final20_min:.0f}) | {r.members:.0f} | {r.wall_s:.0f} |"
         )
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
@@ -471,7 +519,7 @@ def report(out: Path, publish: bool) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("command", choices=("train", "contributions", "report"))
+    parser.add_argument("command", choices=("train", "final", "contributions", "report"))
     parser.add_argument("config", nargs="?", choices=tuple(CONFIGS))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=500_000)
@@ -481,6 +529,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.command == "train":
         train(args.config, args.seed, args.steps, args.eval_every, args.out)
+    elif args.command == "final":
+        print(final_evaluation(args.config, args.seed, args.out))
     elif args.command == "contributions":
         contributions(args.config, args.seed, args.out)
     else:
