@@ -120,10 +120,13 @@ def _landed(reward: float) -> bool:
 class Recorder(BaseCallback):
     """Greedy evaluation every ``eval_every`` steps; the training steps of landings and crashes."""
 
-    def __init__(self, eval_every: int, eval_env: Any) -> None:
+    def __init__(self, eval_every: int, eval_env: Any, partial_path: Path | None = None, label: str = "") -> None:
         super().__init__()
         self.eval_every = eval_every
         self.eval_env = eval_env
+        # the evaluations so far, rewritten after each (so that a run stopped early still shows its curve)
+        self.partial_path = partial_path
+        self.label = label
         self.rows: list[dict[str, Any]] = []
         self.landings: list[int] = []
         self.start = time.perf_counter()
@@ -157,6 +160,13 @@ class Recorder(BaseCallback):
             )
         )
         print(json.dumps(self.rows[-1]), flush=True)
+        if self.partial_path is not None:
+            config, seed = self.label.rsplit("-s", 1)
+            rows = pd.DataFrame(self.rows)
+            rows.insert(0, "seed", int(seed))
+            rows.insert(0, "config", config)
+            self.partial_path.parent.mkdir(parents=True, exist_ok=True)
+            rows.to_csv(self.partial_path, index=False)
 
 
 def run_path(out: Path, config: str, seed: int) -> Path:
@@ -180,7 +190,7 @@ def train(config: str, seed: int, steps: int, eval_every: int, out: Path) -> Non
     )
     model_class = BDQN if algo == "bdqn" else BaselineDQN
     model = model_class(env=env, seed=seed, verbose=0, **kwargs)
-    recorder = Recorder(eval_every, eval_env)
+    recorder = Recorder(eval_every, eval_env, path.with_name(path.name + "-partial.csv"), path.name)
     model.learn(steps, callback=recorder)
     out.mkdir(parents=True, exist_ok=True)
     model.save(path.with_suffix(".zip"))
@@ -201,6 +211,7 @@ def train(config: str, seed: int, steps: int, eval_every: int, out: Path) -> Non
     rows.insert(0, "seed", seed)
     rows.insert(0, "config", config)
     rows.to_csv(path.with_suffix(".csv"), index=False)
+    path.with_name(path.name + "-partial.csv").unlink(missing_ok=True)
     final_evaluation(config, seed, out)
 
 
@@ -374,8 +385,14 @@ def contributions(config: str, seed: int, out: Path) -> None:
 
 
 def load_runs(out: Path) -> pd.DataFrame:
-    """Every finished run's evaluations (one row per evaluation)."""
-    frames = [pd.read_csv(path) for path in sorted(out.glob("*-s*.csv")) if not path.name.endswith("-contributions.csv")]
+    """Every run's evaluations (one row per evaluation): finished runs, and the evaluations so far of unfinished ones."""
+    paths = [path for path in sorted(out.glob("*-s*.csv")) if not path.name.endswith(("-contributions.csv", "-partial.csv"))]
+    paths += [
+        path
+        for path in sorted(out.glob("*-partial.csv"))
+        if not path.with_name(path.name.removesuffix("-partial.csv") + ".csv").exists()
+    ]
+    frames = [pd.read_csv(path) for path in paths]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
