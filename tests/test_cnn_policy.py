@@ -482,6 +482,13 @@ def test_shared_extractor_training_and_save_load(tmp_path):
     loaded = BDQN.load(tmp_path / "shared.zip", env=BrightnessEnv())
     assert loaded.policy.share_features_extractor and loaded.n_members == 3
     assert loaded.policy.residual.extractor is loaded.q_net_target.ensemble.extractor
+    assert loaded.q_net_target.ensemble.fingerprint == model.q_net_target.ensemble.fingerprint
+    with th.no_grad():  # another shared extractor is another ensemble (cached targets are recomputed)
+        next(loaded.q_net_target.ensemble.extractor.parameters()).add_(1.0)
+    loaded.q_net_target.ensemble._recompute_extractor_digest()
+    assert loaded.q_net_target.ensemble.fingerprint != model.q_net_target.ensemble.fingerprint
+    loaded.set_parameters(model.get_parameters())
+    assert loaded.q_net_target.ensemble.fingerprint == model.q_net_target.ensemble.fingerprint
     obs = _obs(IMAGE)
     with th.no_grad():
         assert th.equal(loaded.q_net(obs), model.q_net(obs))

@@ -542,6 +542,8 @@ class SharedExtractorEnsemble(nn.Module):
         self.extractor = copy.deepcopy(extractor).requires_grad_(False).eval()
         self.heads = FusedEnsemble(features_dim, n_outputs, net_arch, activation_fn)
         self.n_outputs = n_outputs
+        self._extractor_digest = ""
+        self.register_load_state_dict_post_hook(_recompute_extractor_digest_hook)
 
     @property
     def n_members(self) -> int:
@@ -565,8 +567,14 @@ class SharedExtractorEnsemble(nn.Module):
 
     @property
     def fingerprint(self) -> str:
-        """The Q heads' fingerprint (the extractor is fixed by the first member)."""
-        return self.heads.fingerprint
+        """The Q heads' fingerprint and a digest of the shared extractor (fixed by the first member)."""
+        return f"{self.heads.fingerprint}:{self._extractor_digest}" if self.n_members else self.heads.fingerprint
+
+    def _recompute_extractor_digest(self) -> None:
+        digest = hashlib.blake2b(digest_size=16)
+        for tensor in [*self.extractor.parameters(), *self.extractor.buffers()]:
+            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+        self._extractor_digest = digest.hexdigest()
 
     def shared_features(self, features: th.Tensor) -> th.Tensor:
         """
@@ -598,8 +606,13 @@ class SharedExtractorEnsemble(nn.Module):
                 raise ValueError("Cannot merge a network with non-finite parameters (NaN or inf) into the ensemble")
             self.heads.append(member.head, scale=scale)
             self.extractor.load_state_dict(member.extractor.state_dict())
+            self._recompute_extractor_digest()
         else:
             self.heads.append(member.head, scale=scale)
+
+
+def _recompute_extractor_digest_hook(module: SharedExtractorEnsemble, incompatible_keys: Any) -> None:
+    module._recompute_extractor_digest()
 
 
 class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
