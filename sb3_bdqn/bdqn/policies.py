@@ -201,10 +201,34 @@ class FusedEnsemble(nn.Module):
         :param features: Input features ``[batch, input_dim]``
         :return: ``[batch, n_outputs]``, zeros when the ensemble is empty
         """
+        if self.groups and len(self.net_arch) == 1 and self.n_members:
+            # One hidden layer: members of any widths fuse into one concatenated pass
+            first_weight, first_bias, output_weight, bias = self._one_layer_concatenation()
+            hidden = self.activation(nn.functional.linear(features, first_weight, first_bias))
+            return th.addmm(bias, hidden, output_weight)
         values = self._forward_own(features)
         for group in self.groups:
             values = values + group._forward_own(features)
         return values
+
+    def _one_layer_concatenation(self) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """
+        The first layers, output layers and summed output biases of all groups of one-hidden-layer members,
+        concatenated along the hidden units (rebuilt when the members change: cached by fingerprint and device).
+        """
+        key = (self._fingerprint, self.output_bias.device, self.output_bias.dtype)
+        cached = self.__dict__.get("_concatenation")
+        if cached is None or cached[0] != key:
+            ensembles = [self, *self.groups]
+            tensors = (
+                th.cat([ensemble.first_weight for ensemble in ensembles]),
+                th.cat([ensemble.first_bias for ensemble in ensembles]),
+                th.cat([ensemble.output_weight for ensemble in ensembles]),
+                th.cat([ensemble.output_bias for ensemble in ensembles]).sum(dim=0),
+            )
+            cached = (key, tuple(tensor.detach() for tensor in tensors))
+            self.__dict__["_concatenation"] = cached
+        return cached[1]
 
     def member_outputs(self, features: th.Tensor) -> th.Tensor:
         """
