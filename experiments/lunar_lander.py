@@ -95,6 +95,11 @@ CONFIGS.update(
         # 3-step Bellman residuals: each merge backs values up 3 steps instead of 1
         "bdqn_c2500_n3": _goal("bdqn", **_with(_BASE, target_update_interval=2500, n_steps=3)),
         "dqn_n3": _goal("dqn_baseline", **_with(_BASE, target_update_interval=250, n_steps=3)),
+        # as many merges as DQN's target updates (C = 250: 2000 merges), residuals shrinking from 256 to 16 neurons
+        "bdqn_c250_geo": _goal(
+            "bdqn",
+            **_with(_BASE, target_update_interval=250, residual_schedule={"type": "geometric", "factor": 0.99, "min": 16}),
+        ),
         # more, smaller members: C = 1000 with residuals shrinking from 256 to 32 neurons (factor 0.99 per merge)
         "bdqn_c1000_geo": _goal(
             "bdqn",
