@@ -426,7 +426,11 @@ def summarize(runs: pd.DataFrame, out: Path, final_window: int = 5) -> pd.DataFr
         rows.append(
             dict(
                 config=config,
-                seeds=" ".join(str(s) for s in table["seed"]),
+                # a run stopped early: its seed with the steps it reached
+                seeds=" ".join(
+                    str(seed) if steps == table["steps"].max() else f"{seed} (to {steps // 1000}k)"
+                    for seed, steps in zip(table["seed"], table["steps"], strict=True)
+                ),
                 steps=int(table["steps"].max()),
                 final_mean=table["final"].mean(),
                 final_min=table["final"].min(),
