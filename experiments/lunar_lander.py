@@ -454,20 +454,21 @@ def plot_curves(runs: pd.DataFrame, configs: list[str], path: Path, title: str) 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
-    for config in configs:
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    styles = ("-", "--", ":", "-.")
+    for index, config in enumerate(configs):
         frame = runs[runs["config"] == config]
-        if frame.empty:
-            continue
-        table = frame.pivot_table(index="steps", columns="seed", values="score")
-        mean = table.mean(axis=1)
-        line = ax.plot(table.index, mean, label=f"{config} ({table.shape[1]} seeds)")[0]
-        ax.fill_between(table.index, table.min(axis=1), table.max(axis=1), color=line.get_color(), alpha=0.15)
+        color = f"C{index}"
+        # every run: few seeds per configuration, and some runs were stopped early
+        for position, (seed, run) in enumerate(frame.groupby("seed")):
+            run = run.sort_values("steps")
+            style = styles[position % len(styles)]
+            ax.plot(run["steps"], run["score"], style, color=color, lw=1.2, label=f"{config}, seed {seed}")
     ax.axhline(200, color="black", lw=0.8, ls="--")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("greedy score (5 episodes, 500 steps)")
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, ncol=2)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
