@@ -219,7 +219,8 @@ def plot_panels(
     plt = _pyplot()
     ncols = ncols or len(panels)
     nrows = math.ceil(len(panels) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.9 * nrows), dpi=110, squeeze=False)
+    # at least 8 inches wide, so that the title fits over a single panel
+    fig, axes = plt.subplots(nrows, ncols, figsize=(max(5.2 * ncols, 8.0), 3.9 * nrows), dpi=110, squeeze=False)
     colors = plt.get_cmap("tab10")
     tables = []
     for index, (panel, selection) in enumerate(panels):
