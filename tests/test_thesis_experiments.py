@@ -245,3 +245,18 @@ def test_cli(capsys, tmp_path):
     assert "value-function: 3 runs" in capsys.readouterr().out
     assert (out / "value-function" / "value_function.png").exists()
     assert pd.read_csv(out / "value-function" / "results.csv")["seed"].unique().tolist() == [0]
+
+
+def test_only_selects_a_subset(tmp_path, capsys):
+    out = tmp_path / "only"
+    args = ["experiment", "sparse-rewards", "--profile", "smoke", "--jobs", "1", "--out", str(out), "--no-progress"]
+    assert sb3_bdqn_main([*args, "--only", "C=25", "algo=bdqn"]) == 0
+    assert "sparse-rewards: 2 runs" in capsys.readouterr().out
+    rows = pd.read_csv(out / "sparse-rewards" / "results.csv")
+    assert set(rows["C"]) == {25} and set(rows["algo"]) == {"bdqn"} and rows["seed"].nunique() == 2
+    summary = json.loads((out / "sparse-rewards" / "summary.json").read_text())
+    assert summary["only"] == {"C": "25", "algo": "bdqn"} and summary["settings"]["C"] == [25]
+    with pytest.raises(ValueError, match="no run"):
+        run_experiment("sparse-rewards", profile="smoke", out=out, only={"hidden": "999"})
+    with pytest.raises(SystemExit):
+        sb3_bdqn_main([*args, "--only", "C25"])

@@ -7,6 +7,7 @@
     sb3-bdqn experiment model-complexity --profile smoke
     sb3-bdqn experiment model-complexity --profile full --jobs 2 --out runs/thesis-full
     sb3-bdqn experiment all --profile full --backend ray --address auto
+    sb3-bdqn experiment sparse-rewards --seeds 2 --only hidden=50 C=500
 
 Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once.
 """
@@ -41,6 +42,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", default=None, help="output directory (default: runs/thesis-PROFILE)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local", help="local processes or Ray tasks")
     parser.add_argument("--address", default=None, help="Ray cluster address (--backend ray; default: a local Ray)")
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        default=None,
+        metavar="KEY=VALUE",
+        help="a subset of the runs, e.g. --only hidden=50 C=500 (keys: hidden, C, seed, algo, variant, an override)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -67,6 +75,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("NAME is required (or --list)")
     if args.seeds is not None and args.seeds <= 0:
         parser.error("--seeds must be positive")
+    only = None
+    if args.only:
+        if any("=" not in item for item in args.only):
+            parser.error("--only takes KEY=VALUE pairs")
+        only = dict(item.split("=", 1) for item in args.only)
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     for name in names:
         summary = run_experiment(
@@ -78,6 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             backend=args.backend,
             address=args.address,
             progress=not args.no_progress,
+            only=only,
         )
         where = os.path.join(args.out or os.path.join("runs", f"thesis-{args.profile}"), name)
         print(

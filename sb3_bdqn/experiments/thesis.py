@@ -814,6 +814,27 @@ def _json_default(value: Any) -> Any:
     return str(value)
 
 
+def _spec_value(spec: RunSpec, key: str) -> Any:
+    """A field of a run for :func:`select_specs`: ``C`` is ``target_update_interval``, other names are RunSpec fields or
+    overrides."""
+    if key == "C":
+        return spec.overrides.get("target_update_interval")
+    if key in ("hidden", "seed", "algo", "variant"):
+        return getattr(spec, key)
+    return spec.overrides.get(key)
+
+
+def select_specs(specs: Sequence[RunSpec], only: dict[str, str]) -> list[RunSpec]:
+    """
+    The runs whose fields match ``only`` (values compared as text), e.g. ``{"hidden": "50", "C": "500"}``.
+
+    :param specs: Runs of an experiment
+    :param only: ``hidden``, ``C``, ``seed``, ``algo``, ``variant`` or the name of an override, and its value
+    :return: The matching runs
+    """
+    return [spec for spec in specs if all(str(_spec_value(spec, key)) == value for key, value in only.items())]
+
+
 def run_experiment(
     name: str,
     profile: str = "full",
@@ -823,6 +844,7 @@ def run_experiment(
     backend: str = "local",
     address: str | None = None,
     progress: bool = True,
+    only: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """
     Run an experiment's runs (finished runs are reused) and write its results and figures.
@@ -839,6 +861,8 @@ def run_experiment(
     :param backend: ``"local"`` or ``"ray"``
     :param address: Ray cluster address
     :param progress: Progress bar over runs
+    :param only: Run and report a subset of the runs (:func:`select_specs`), e.g. ``{"hidden": "50"}``; the
+        figure's panels over ``hidden`` or ``C`` shrink to the selected value
     :return: The contents of ``summary.json``
     """
     if name not in EXPERIMENTS:
@@ -849,8 +873,15 @@ def run_experiment(
     directory = root / name
     directory.mkdir(parents=True, exist_ok=True)
     specs = experiment.specs(profile, seeds)
-    rows = run_specs(specs, directory, jobs=jobs, progress=progress, backend=backend, address=address, runs_dir=root / "runs")
     settings = experiment.settings(profile)
+    if only:
+        specs = select_specs(specs, only)
+        if not specs:
+            raise ValueError(f"no run of {name!r} matches {only}")
+        for key, value in only.items():
+            if isinstance(settings.get(key), tuple):
+                settings[key] = tuple(v for v in settings[key] if str(v) == value)
+    rows = run_specs(specs, directory, jobs=jobs, progress=progress, backend=backend, address=address, runs_dir=root / "runs")
     context = Context(out=directory, profile=profile, specs=specs, settings=settings)
     table, headline = experiment.report(rows, context)
     table.to_csv(directory / "summary.csv", index=False)
@@ -863,6 +894,7 @@ def run_experiment(
         figure=experiment.figure,
         title=experiment.title,
         profile=profile,
+        only=only or None,
         seeds=len({spec.seed for spec in specs}),
         n_runs=len({spec.run_id for spec in specs}),
         settings=settings,
@@ -898,5 +930,6 @@ __all__ = [
     "pendulum_spec",
     "plot_panels",
     "run_experiment",
+    "select_specs",
     "timing_devices",
 ]
