@@ -420,7 +420,10 @@ def summarize(runs: pd.DataFrame, out: Path, final_window: int = 5) -> pd.DataFr
                     wall=run["wall_time_s"].iloc[-1],
                 )
             )
-        table = pd.DataFrame(per_seed)
+        everything = pd.DataFrame(per_seed)
+        # the statistics are over the runs that reached the configuration's longest budget; the others are named
+        table = everything[everything["steps"] == everything["steps"].max()].reset_index(drop=True)
+        frame = frame[frame["seed"].isin(table["seed"])]
         finals = [run_path(out, str(config), int(seed)).with_name(f"{config}-s{seed}-final.json") for seed in table["seed"]]
         table["final20"] = [json.loads(f.read_text())["mean"] if f.exists() else np.nan for f in finals]
         rows.append(
@@ -428,8 +431,8 @@ def summarize(runs: pd.DataFrame, out: Path, final_window: int = 5) -> pd.DataFr
                 config=config,
                 # a run stopped early: its seed with the steps it reached
                 seeds=" ".join(
-                    str(seed) if steps == table["steps"].max() else f"{seed} (to {steps // 1000}k)"
-                    for seed, steps in zip(table["seed"], table["steps"], strict=True)
+                    str(seed) if steps == table["steps"].max() else f"(stopped: {seed} at {steps // 1000}k)"
+                    for seed, steps in zip(everything["seed"], everything["steps"], strict=True)
                 ),
                 steps=int(table["steps"].max()),
                 final_mean=table["final"].mean(),
