@@ -529,11 +529,14 @@ def report(out: Path, publish: bool) -> None:
         "peak of the seed mean (steps) | final model, 20 episodes: mean (lowest seed) | members | wall s |"
     )
     lines = [header, "|" + "---|" * 10]
+    def number(value: float) -> str:
+        return "–" if np.isnan(value) else f"{value:.0f}"
+
     for r in summary.itertuples():
         lines.append(
             f"| {r.config} | {r.seeds} | {r.steps} | {r.final_mean:.0f} [{r.final_min:.0f}, {r.final_max:.0f}] | "
             f"{r.late_mean:.0f} | {r.best_mean:.0f} | {r.curve_peak:.0f} ({r.curve_peak_steps}) | "
-            f"{r.final20_mean:.0f} ({r.final20_min:.0f}) | {r.members:.0f} | {r.wall_s:.0f} |"
+            f"{number(r.final20_mean)} ({number(r.final20_min)}) | {number(r.members)} | {r.wall_s:.0f} |"
         )
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
