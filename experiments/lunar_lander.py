@@ -529,8 +529,9 @@ def report(out: Path, publish: bool) -> None:
         "peak of the seed mean (steps) | final model, 20 episodes: mean (lowest seed) | members | wall s |"
     )
     lines = [header, "|" + "---|" * 10]
+
     def number(value: float) -> str:
-        return "–" if np.isnan(value) else f"{value:.0f}"
+        return "n/a" if np.isnan(value) else f"{value:.0f}"
 
     for r in summary.itertuples():
         lines.append(
