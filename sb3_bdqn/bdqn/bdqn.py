@@ -1003,13 +1003,14 @@ class BDQN(OffPolicyAlgorithm):
             replay_data, target_values, next_target_values, next_residual_values, discounts
         )
         residual_values = activations[-1][:batch_size]
-        residual_q = np.take_along_axis(residual_values, replay_data.actions.numpy().astype(np.int64, copy=False), axis=1)
+        actions = replay_data.actions.numpy().astype(np.int64, copy=False)
+        residual_q = np.take_along_axis(residual_values, actions, axis=1)
         if self.check_finite:
             residual_sums.append(float(np.add.reduce(residual_values, axis=None)))
         prioritized = getattr(replay_data, "weights", None) is not None
         loss, td_errors = numpy_step.step(
             activations,
-            replay_data.actions.numpy(),
+            actions,
             bellman_residual,
             replay_data.weights.numpy() if prioritized else None,
             self.max_grad_norm,
