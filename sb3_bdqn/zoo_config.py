@@ -7,7 +7,7 @@ from typing import Any
 import gymnasium as gym
 import torch as th
 import yaml
-from rl_zoo3.utils import get_wrapper_class
+from rl_zoo3.utils import get_wrapper_class, linear_schedule
 
 # Keys of a Zoo block that configure the experiment, not the model constructor
 _ZOO_ONLY_KEYS = (
@@ -63,6 +63,22 @@ def model_kwargs(hyperparams: dict[str, Any]) -> dict[str, Any]:
             kwargs[key] = eval(kwargs[key], {"dict": dict, "nn": th.nn, "th": th})
     if isinstance(kwargs.get("train_freq"), list):
         kwargs["train_freq"] = tuple(kwargs["train_freq"])
+    return schedules(kwargs)
+
+
+def schedules(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """
+    RL Zoo's schedule strings evaluated as the Zoo does: ``learning_rate: lin_6.3e-4`` is a learning rate decayed
+    linearly from 6.3e-4 to 0 over training (``rl_zoo3.utils.linear_schedule``).
+
+    :param kwargs: Constructor keyword arguments (changed in place)
+    :return: ``kwargs``
+    """
+    value = kwargs.get("learning_rate")
+    if isinstance(value, str):
+        if not value.startswith("lin_"):
+            raise ValueError(f"learning_rate must be a number or RL Zoo's 'lin_<initial value>', got {value!r}")
+        kwargs["learning_rate"] = linear_schedule(float(value[len("lin_") :]))
     return kwargs
 
 

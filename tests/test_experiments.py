@@ -6,7 +6,9 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+import torch as th
 
+from sb3_bdqn import BDQN
 from sb3_bdqn.experiments import RunSpec, aggregate, bootstrap_ci, resolve_hyperparams, run_metrics, run_specs
 from sb3_bdqn.experiments.runner import ROW_COLUMNS, _is_finished, make_envs
 
@@ -121,6 +123,21 @@ def test_resolve_hyperparams():
     assert {key: dqn_kwargs[key] for key in shared} == {key: kwargs[key] for key in shared}
     with pytest.raises(ValueError, match="n_timesteps"):
         resolve_hyperparams(RunSpec("bdqn", overrides=dict(n_timesteps=10)))
+
+
+def test_resolve_hyperparams_schedule_and_activation():
+    # RL Zoo's "lin_<value>" learning rate and an activation named by its import path (overrides are JSON values)
+    spec = RunSpec("bdqn", overrides=dict(learning_rate="lin_0.002", policy_kwargs=dict(activation_fn="torch.nn.Tanh")))
+    _, kwargs, _ = resolve_hyperparams(spec)
+    assert kwargs["learning_rate"](1.0) == pytest.approx(0.002) and kwargs["learning_rate"](0.25) == pytest.approx(5e-4)
+    assert kwargs["policy_kwargs"]["activation_fn"] is th.nn.Tanh
+    model = BDQN(env="CartPole-v1", **{**kwargs, "learning_starts": 0})
+    model.learn(8)
+    # the schedule reaches the optimizer (progress remaining after 8 of 8 steps is 0)
+    learning_rate = model.policy.optimizer.param_groups[0]["lr"]
+    assert learning_rate == pytest.approx(0.002 * model._current_progress_remaining) and learning_rate < 0.002
+    with pytest.raises(ValueError, match="learning_rate"):
+        resolve_hyperparams(RunSpec("bdqn", overrides=dict(learning_rate="cosine_0.1")))
 
 
 def test_bootstrap_ci_known_data():

@@ -51,7 +51,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_bdqn.envs import PENDULUM_SWING_UP_ID
-from sb3_bdqn.zoo_config import env_wrapper, hyperparams_dir, load_hyperparams, model_kwargs
+from sb3_bdqn.zoo_config import env_wrapper, hyperparams_dir, load_hyperparams, model_kwargs, schedules
 
 #: Zoo keys of the algorithms the runner knows
 ALGOS = ("bdqn", "dqn_baseline")
@@ -248,7 +248,8 @@ def resolve_hyperparams(spec: RunSpec) -> tuple[dict[str, Any], dict[str, Any], 
     """
     The settings of a run: its Zoo block with the spec's overrides applied.
 
-    ``replay_buffer_class`` may be given as a dotted import path, e.g. ``"sb3_bdqn.PrioritizedReplayBuffer"``.
+    ``replay_buffer_class``, and ``activation_fn`` in ``policy_kwargs``, may be given as a dotted import path, e.g.
+    ``"sb3_bdqn.PrioritizedReplayBuffer"`` or ``"torch.nn.Tanh"``; ``learning_rate`` as RL Zoo's ``"lin_<value>"``.
 
     :param spec: The run
     :return: The block, the constructor keyword arguments (``policy`` included, ``policy_kwargs`` evaluated) and
@@ -268,8 +269,10 @@ def resolve_hyperparams(spec: RunSpec) -> tuple[dict[str, Any], dict[str, Any], 
             kwargs[key] = tuple(value) if key == "train_freq" and isinstance(value, list) else value
     if spec.hidden is not None:
         policy_kwargs["net_arch"] = [spec.hidden]
+    if isinstance(policy_kwargs.get("activation_fn"), str):
+        policy_kwargs["activation_fn"] = _import_object(policy_kwargs["activation_fn"])
     kwargs["policy_kwargs"] = policy_kwargs
-    return block, kwargs, source
+    return block, schedules(kwargs), source
 
 
 def value_grid_states(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
