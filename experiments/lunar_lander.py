@@ -90,7 +90,8 @@ CONFIGS.update(
         # this package's DQN (SB3's DQN with the thesis' options) with RL Zoo's target update interval for Lunar Lander
         "dqn": _goal("dqn_baseline", **_with(_BASE, target_update_interval=250)),
         "bdqn_c2500": _goal("bdqn", **_with(_BASE, target_update_interval=2500)),
-        # hyperparams/bdqn.yml's LunarLander-v3 block as it is (bdqn_c2500 written into the Zoo file)
+        # hyperparams/bdqn.yml's LunarLander-v3 block as it is (bdqn_c2500_g8 written into the Zoo file; until
+        # session 3 it was bdqn_c2500)
         "bdqn_zoo": _goal("bdqn"),
         # 3-step Bellman residuals: each merge backs values up 3 steps instead of 1
         "bdqn_c2500_n3": _goal("bdqn", **_with(_BASE, target_update_interval=2500, n_steps=3)),
@@ -100,6 +101,28 @@ CONFIGS.update(
             "bdqn",
             **_with(_BASE, target_update_interval=250, residual_schedule={"type": "geometric", "factor": 0.99, "min": 16}),
         ),
+        # twice the merges of bdqn_c2500 (C = 1250: 400 members of 256): the horizon limit of the thesis' failure
+        "bdqn_c1250": _goal("bdqn", **_with(_BASE, target_update_interval=1250)),
+        # bdqn_c2500 with the learning rate decayed linearly to 0 over training: later residuals, fitting ever
+        # smaller corrections, take ever smaller Adam steps (Adam's step does not shrink with the loss)
+        "bdqn_c2500_lin": _goal("bdqn", **_with(_BASE, target_update_interval=2500, learning_rate="lin_6.3e-4")),
+        # twice the gradient steps per residual (2500 instead of 1250: 4 per 4 environment steps, RL Zoo's value)
+        "bdqn_c2500_g4": _goal("bdqn", **_with(_BASE, target_update_interval=2500, gradient_steps=4)),
+        # each residual starts from the hidden layers of the one just merged (its features), output layer zero
+        "bdqn_c2500_g4_warm": _goal(
+            "bdqn",
+            **_with(_BASE, policy_kwargs=dict(residual_init="warm_start"), target_update_interval=2500, gradient_steps=4),
+        ),
+        # four times the gradient steps per residual of bdqn_c2500 (5000: 8 per 4 environment steps)
+        "bdqn_c2500_g8": _goal("bdqn", **_with(_BASE, target_update_interval=2500, gradient_steps=8)),
+        # the DQN baseline of the reporting seeds: RL Zoo's gradient steps for DQN on Lunar Lander (1 per environment
+        # step), the other values as every run here
+        "dqn_g4": _goal("dqn_baseline", **_with(_BASE, target_update_interval=250, gradient_steps=4)),
+        # tanh members: a ReLU member extrapolates linearly away from the states it was fitted on, and 200 of them
+        # add up their extrapolations where the policy goes next; a tanh member's output stays bounded there
+        "bdqn_c2500_tanh": _goal(
+            "bdqn", **_with(_BASE, policy_kwargs=dict(activation_fn="torch.nn.Tanh"), target_update_interval=2500)
+        ),
         # more, smaller members: C = 1000 with residuals shrinking from 256 to 32 neurons (factor 0.99 per merge)
         "bdqn_c1000_geo": _goal(
             "bdqn",
@@ -107,6 +130,13 @@ CONFIGS.update(
         ),
     }
 )
+
+
+#: The seed the configurations were chosen on, the seeds they are reported on (never used to choose anything), and the
+#: configurations reported on them: the chosen BDQN and this package's DQN with the same values
+SEARCH_SEED = 100
+REPORTING_SEEDS = (0, 1, 2, 3, 4)
+REPORTED = ("bdqn_zoo", "dqn_g4")
 
 
 def _kwargs(config: str) -> tuple[str, str, str, dict[str, Any]]:
@@ -287,14 +317,20 @@ def returns_to_go(data: dict[str, np.ndarray], gamma: float, horizon: int | None
 
 #: Episodes of the final evaluation of a trained model, from environments seeded ``seed + FINAL_SEED_OFFSET + i``
 FINAL_EPISODES = 20
+#: Episodes of the longer final evaluation (``final CONFIG --seed S --episodes 100``), ``-final100.json``
+LONG_FINAL_EPISODES = 100
 FINAL_SEED_OFFSET = 20_000
 
 
-def final_evaluation(config: str, seed: int, out: Path) -> dict[str, Any]:
+def final_evaluation(config: str, seed: int, out: Path, episodes: int = FINAL_EPISODES) -> dict[str, Any]:
     """
-    Greedy score of the final model over :data:`FINAL_EPISODES` episodes of at most 500 steps (environments not used
-    during training), written to ``<out>/<config>-s<seed>-final.json``.
+    Greedy score of the final model over ``episodes`` episodes of at most 500 steps, from :data:`FINAL_EPISODES`
+    environments not used during training (each runs ``episodes / FINAL_EPISODES`` episodes: a longer evaluation
+    extends the 20-episode one), written to ``<out>/<config>-s<seed>-final.json`` (``-final<episodes>.json`` for
+    another number of episodes).
     """
+    if episodes < 1 or episodes % FINAL_EPISODES:
+        raise ValueError(f"episodes must be a positive multiple of {FINAL_EPISODES}, got {episodes}")
     path = run_path(out, config, seed)
     algo, _, train_env_id, _ = CONFIGS[config]
     th.set_num_threads(1)
@@ -306,9 +342,7 @@ def final_evaluation(config: str, seed: int, out: Path) -> dict[str, Any]:
         seed=seed + FINAL_SEED_OFFSET,
         env_kwargs=None if thesis else dict(max_episode_steps=EVAL_MAX_STEPS),
     )
-    returns, lengths = evaluate_policy(
-        model, env, n_eval_episodes=FINAL_EPISODES, deterministic=True, return_episode_rewards=True
-    )
+    returns, lengths = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True)
     result = dict(
         config=config,
         seed=seed,
@@ -318,7 +352,8 @@ def final_evaluation(config: str, seed: int, out: Path) -> dict[str, Any]:
         mean_length=float(np.mean(lengths)),
         returns=[float(r) for r in returns],
     )
-    path.with_name(path.name + "-final.json").write_text(json.dumps(result, indent=1))
+    suffix = "-final.json" if episodes == FINAL_EPISODES else f"-final{episodes}.json"
+    path.with_name(path.name + suffix).write_text(json.dumps(result, indent=1))
     return result
 
 
@@ -426,6 +461,8 @@ def summarize(runs: pd.DataFrame, out: Path, final_window: int = 5) -> pd.DataFr
         frame = frame[frame["seed"].isin(table["seed"])]
         finals = [run_path(out, str(config), int(seed)).with_name(f"{config}-s{seed}-final.json") for seed in table["seed"]]
         table["final20"] = [json.loads(f.read_text())["mean"] if f.exists() else np.nan for f in finals]
+        longer = [f.with_name(f.name.replace("-final.json", f"-final{LONG_FINAL_EPISODES}.json")) for f in finals]
+        table["final_long"] = [json.loads(f.read_text())["mean"] if f.exists() else np.nan for f in longer]
         rows.append(
             dict(
                 config=config,
@@ -439,9 +476,12 @@ def summarize(runs: pd.DataFrame, out: Path, final_window: int = 5) -> pd.DataFr
                 final_min=table["final"].min(),
                 final_max=table["final"].max(),
                 late_mean=table["late"].mean(),
+                late_min=table["late"].min(),
                 best_mean=table["best"].mean(),
                 final20_mean=table["final20"].mean(),
                 final20_min=table["final20"].min(),
+                final_long_mean=table["final_long"].mean(),
+                final_long_min=table["final_long"].min(),
                 curve_peak=frame.groupby("steps")["score"].mean().max(),
                 curve_peak_steps=int(frame.groupby("steps")["score"].mean().idxmax()),
                 members=table["members"].mean(),
@@ -472,6 +512,35 @@ def plot_curves(runs: pd.DataFrame, configs: list[str], path: Path, title: str) 
     ax.set_ylabel("greedy score (5 episodes, 500 steps)")
     ax.set_title(title)
     ax.legend(fontsize=7, ncol=2)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_goal(runs: pd.DataFrame, configs: list[str], seeds: list[int], path: Path) -> None:
+    """Learning curves on the reporting seeds: per configuration the mean over ``seeds``, the band between the lowest
+    and the highest seed, and each seed thinly."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    for index, config in enumerate(configs):
+        frame = runs[(runs["config"] == config) & runs["seed"].isin(seeds)]
+        if frame.empty:
+            continue
+        curves = frame.pivot_table(index="steps", columns="seed", values="score")
+        color = f"C{index}"
+        for seed in curves.columns:
+            ax.plot(curves.index, curves[seed], color=color, lw=0.5, alpha=0.35)
+        ax.fill_between(curves.index, curves.min(axis=1), curves.max(axis=1), color=color, alpha=0.12, lw=0)
+        label = f"{config}: mean of seeds {' '.join(str(seed) for seed in curves.columns)}"
+        ax.plot(curves.index, curves.mean(axis=1), color=color, lw=2.0, label=label)
+    ax.axhline(200, color="black", lw=0.8, ls="--")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("greedy score (5 episodes, 500 steps)")
+    ax.set_title("LunarLander-v3, reporting seeds (band: lowest to highest seed)")
+    ax.legend(fontsize=8, loc="lower right")
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -525,8 +594,9 @@ def report(out: Path, publish: bool) -> None:
     runs = load_runs(out)
     summary = summarize(runs, out)
     header = (
-        "| config | seeds | steps | last evaluation: mean [min, max] | last 5 evaluations | best evaluation | "
-        "peak of the seed mean (steps) | final model, 20 episodes: mean (lowest seed) | members | wall s |"
+        "| config | seeds | steps | last evaluation: mean [min, max] | last 5 evaluations: mean (lowest seed) | "
+        "peak of the seed mean (steps) | final model, 20 episodes: mean (lowest seed) | "
+        "final model, 100 episodes: mean (lowest seed) | members | wall s |"
     )
     lines = [header, "|" + "---|" * 10]
 
@@ -536,16 +606,25 @@ def report(out: Path, publish: bool) -> None:
     for r in summary.itertuples():
         lines.append(
             f"| {r.config} | {r.seeds} | {r.steps} | {r.final_mean:.0f} [{r.final_min:.0f}, {r.final_max:.0f}] | "
-            f"{r.late_mean:.0f} | {r.best_mean:.0f} | {r.curve_peak:.0f} ({r.curve_peak_steps}) | "
-            f"{number(r.final20_mean)} ({number(r.final20_min)}) | {number(r.members)} | {r.wall_s:.0f} |"
+            f"{r.late_mean:.0f} ({r.late_min:.0f}) | {r.curve_peak:.0f} ({r.curve_peak_steps}) | "
+            f"{number(r.final20_mean)} ({number(r.final20_min)}) | {number(r.final_long_mean)} ({number(r.final_long_min)}) | "
+            f"{number(r.members)} | {r.wall_s:.0f} |"
         )
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     images = (REPO / "docs" / "images") if publish else out
     images.mkdir(parents=True, exist_ok=True)
-    plot_curves(runs, ["thesis_bdqn", "thesis_dqn"], images / "beyond_thesis_failure.png", "thesis settings (section 4.2.4)")
-    goal = [c for c in CONFIGS if not c.startswith("thesis")]
-    plot_curves(runs, goal, images / "beyond_lunar_lander.png", "LunarLander-v3")
+    present = set(runs["config"]) if not runs.empty else set()
+    thesis = [c for c in ("thesis_bdqn", "thesis_dqn") if c in present]
+    if thesis:
+        plot_curves(runs, thesis, images / "beyond_thesis_failure.png", "thesis settings (section 4.2.4)")
+    search = [c for c in CONFIGS if not c.startswith("thesis") and c in present]
+    search_runs = runs[runs["seed"] == SEARCH_SEED] if search else runs
+    if not search_runs.empty:
+        plot_curves(search_runs, search, images / "beyond_lunar_search.png", f"LunarLander-v3, search seed {SEARCH_SEED}")
+    reporting = [c for c in REPORTED if c in present]
+    if reporting:
+        plot_goal(runs, reporting, list(REPORTING_SEEDS), images / "beyond_lunar_lander.png")
     for config, seed in ((c, s) for c in CONFIGS for s in range(200)):
         if run_path(out, config, seed).with_name(f"{config}-s{seed}-contributions.csv").exists():
             plot_contributions(out, config, seed, images / f"beyond_contributions_{config}_s{seed}.png")
@@ -558,13 +637,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=500_000)
     parser.add_argument("--eval-every", type=int, default=10_000)
+    parser.add_argument("--episodes", type=int, default=FINAL_EPISODES, help="episodes of the final evaluation (final)")
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "lunar")
     parser.add_argument("--publish", action="store_true", help="write the figures to docs/images/")
     args = parser.parse_args(argv)
     if args.command == "train":
         train(args.config, args.seed, args.steps, args.eval_every, args.out)
     elif args.command == "final":
-        print(final_evaluation(args.config, args.seed, args.out))
+        print(final_evaluation(args.config, args.seed, args.out, args.episodes))
     elif args.command == "contributions":
         contributions(args.config, args.seed, args.out)
     else:

@@ -72,6 +72,25 @@ sb3_bdqn/LunarLanderThesis-v0:
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.00006         # Table 4.1
 
+# LunarLander-v3: the DQN that docs/beyond_the_thesis.md compares BDQN's LunarLander-v3 block with
+# (experiments/lunar_lander.py's `dqn_g4`): the same values, RL Zoo's target update interval (250) and gradient
+# steps (one per environment step: 4 per 4 environment steps stepped together)
+LunarLander-v3:
+  n_timesteps: !!float 5e5
+  n_envs: 4
+  policy: 'MlpPolicy'
+  policy_kwargs: "dict(net_arch=[256])"
+  learning_rate: !!float 6.3e-4
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 1000
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 4
+  target_update_interval: 250
+  exploration_fraction: 0.12
+  exploration_final_eps: 0.1
+
 # MinAtar Breakout: the DQN that docs/results_images.md compares BDQN's block (hyperparams/bdqn.yml) with; MinAtar's
 # network and values (Young and Tian 2019; target network copied every 1000 steps), scaled to a 1e5-step run
 sb3_bdqn/MinAtar-Breakout-v1:
