@@ -438,7 +438,7 @@ def load_runs(out: Path) -> pd.DataFrame:
 
 def summarize(runs: pd.DataFrame, out: Path, final_window: int = 5) -> pd.DataFrame:
     """Per configuration: seeds, final score (mean over seeds of the last evaluation), each run's mean over its last
-    ``final_window`` evaluations, best evaluation, wall time."""
+    ``final_window`` evaluations, the peak of the mean curve, the final models' scores, wall time."""
     rows = []
     for config, frame in runs.groupby("config", sort=False):
         per_seed = []
@@ -450,7 +450,6 @@ def summarize(runs: pd.DataFrame, out: Path, final_window: int = 5) -> pd.DataFr
                     steps=int(run["steps"].iloc[-1]),
                     final=run["score"].iloc[-1],
                     late=run["score"].iloc[-final_window:].mean(),
-                    best=run["score"].max(),
                     members=run["n_members"].iloc[-1],
                     wall=run["wall_time_s"].iloc[-1],
                 )
@@ -477,7 +476,6 @@ def summarize(runs: pd.DataFrame, out: Path, final_window: int = 5) -> pd.DataFr
                 final_max=table["final"].max(),
                 late_mean=table["late"].mean(),
                 late_min=table["late"].min(),
-                best_mean=table["best"].mean(),
                 final20_mean=table["final20"].mean(),
                 final20_min=table["final20"].min(),
                 final_long_mean=table["final_long"].mean(),
@@ -618,9 +616,9 @@ def report(out: Path, publish: bool) -> None:
     thesis = [c for c in ("thesis_bdqn", "thesis_dqn") if c in present]
     if thesis:
         plot_curves(runs, thesis, images / "beyond_thesis_failure.png", "thesis settings (section 4.2.4)")
-    search = [c for c in CONFIGS if not c.startswith("thesis") and c in present]
-    search_runs = runs[runs["seed"] == SEARCH_SEED] if search else runs
-    if not search_runs.empty:
+    search_runs = runs[runs["seed"] == SEARCH_SEED] if present else runs
+    search = [c for c in CONFIGS if not c.startswith("thesis") and c in set(search_runs["config"])]
+    if search:
         plot_curves(search_runs, search, images / "beyond_lunar_search.png", f"LunarLander-v3, search seed {SEARCH_SEED}")
     reporting = [c for c in REPORTED if c in present]
     if reporting:
