@@ -90,8 +90,8 @@ CONFIGS.update(
         # this package's DQN (SB3's DQN with the thesis' options) with RL Zoo's target update interval for Lunar Lander
         "dqn": _goal("dqn_baseline", **_with(_BASE, target_update_interval=250)),
         "bdqn_c2500": _goal("bdqn", **_with(_BASE, target_update_interval=2500)),
-        # hyperparams/bdqn.yml's LunarLander-v3 block as it is (bdqn_c2500_g8 written into the Zoo file; until
-        # session 3 it was bdqn_c2500)
+        # hyperparams/bdqn.yml's LunarLander-v3 block as it is (bdqn_c2500_g16 since session 4; bdqn_c2500_g8 in
+        # session 3, bdqn_c2500 before)
         "bdqn_zoo": _goal("bdqn"),
         # 3-step Bellman residuals: each merge backs values up 3 steps instead of 1
         "bdqn_c2500_n3": _goal("bdqn", **_with(_BASE, target_update_interval=2500, n_steps=3)),
@@ -115,6 +115,9 @@ CONFIGS.update(
         ),
         # four times the gradient steps per residual of bdqn_c2500 (5000: 8 per 4 environment steps)
         "bdqn_c2500_g8": _goal("bdqn", **_with(_BASE, target_update_interval=2500, gradient_steps=8)),
+        # the underfitting finding pushed one step further (session 4): 16 gradient steps per 4 environment steps
+        # (10,000 per residual), run on the search seed and, chosen beforehand, on the reporting seeds
+        "bdqn_c2500_g16": _goal("bdqn", **_with(_BASE, target_update_interval=2500, gradient_steps=16)),
         # the DQN baseline of the reporting seeds: RL Zoo's gradient steps for DQN on Lunar Lander (1 per environment
         # step), the other values as every run here
         "dqn_g4": _goal("dqn_baseline", **_with(_BASE, target_update_interval=250, gradient_steps=4)),
@@ -133,10 +136,11 @@ CONFIGS.update(
 
 
 #: The seed the configurations were chosen on, the seeds they are reported on (never used to choose anything), and the
-#: configurations reported on them: the chosen BDQN and this package's DQN with the same values
+#: configurations reported on them: the chosen BDQN (the Zoo block, first), session 3's choice and this package's DQN
+#: with the same values
 SEARCH_SEED = 100
 REPORTING_SEEDS = (0, 1, 2, 3, 4)
-REPORTED = ("bdqn_zoo", "dqn_g4")
+REPORTED = ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4")
 
 
 def _kwargs(config: str) -> tuple[str, str, str, dict[str, Any]]:

@@ -123,12 +123,13 @@ MountainCar-v0:
   exploration_fraction: 0.2
   exploration_final_eps: 0.07
 
-# LunarLander-v3: the configuration of docs/beyond_the_thesis.md (issue 9), experiments/lunar_lander.py's `bdqn_zoo`.
-# The thesis' BDQN failed here because 15 merges are a 15-step lookahead (C = 10000, gamma 0.999): this block makes
-# 200 merges in 5e5 steps with gamma 0.99, members of one hidden layer of 256 (zero output layer at the start, the
-# default), RL Zoo's DQN values otherwise; 4 environments stepped together. Each residual is fitted with 5000 gradient
-# steps (8 per 4 environment steps): with 1250 a residual makes less than one Bellman backup per merge and the values
-# stay too low to land (the search of docs/beyond_the_thesis.md).
+# LunarLander-v3: the configuration of docs/beyond_the_thesis.md (issue 9), experiments/lunar_lander.py's
+# `bdqn_c2500_g16` (`bdqn_zoo` runs this block as it is). The thesis' BDQN failed here because 15 merges are a 15-step
+# lookahead (C = 10000, gamma 0.999): this block makes 200 merges in 5e5 steps with gamma 0.99, members of one hidden
+# layer of 256 (zero output layer at the start, the default), RL Zoo's DQN values otherwise; 4 environments stepped
+# together. Each residual is fitted with 10000 gradient steps (16 per 4 environment steps): with fewer a residual
+# makes less than one Bellman backup per merge and the values stay too low to land (the searches of
+# docs/beyond_the_thesis.md: 1250, 2500, 5000 and 10000 steps per residual).
 LunarLander-v3:
   n_timesteps: !!float 5e5
   n_envs: 4
@@ -140,7 +141,7 @@ LunarLander-v3:
   learning_starts: 1000
   gamma: 0.99
   train_freq: 1
-  gradient_steps: 8                  # per 4 environment steps (train_freq 1 counts steps of all 4 environments)
+  gradient_steps: 16                 # per 4 environment steps (train_freq 1 counts steps of all 4 environments)
   target_update_interval: 2500       # C in environment steps (all 4 environments): 200 members in 5e5 steps
   exploration_fraction: 0.12
   exploration_final_eps: 0.1

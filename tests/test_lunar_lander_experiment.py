@@ -46,11 +46,11 @@ def test_reported_configurations_are_the_zoo_blocks():
     from sb3_bdqn.experiments import RunSpec, resolve_hyperparams
 
     script = _script()
-    assert script.REPORTED == ("bdqn_zoo", "dqn_g4")
+    assert script.REPORTED == ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4")
     bdqn = script._kwargs("bdqn_zoo")[3]
     # the same settings; the Zoo block leaves exploration_schedule at its default, "linear"
-    assert {**bdqn, "exploration_schedule": "linear"} == script._kwargs("bdqn_c2500_g8")[3]
-    assert bdqn["gradient_steps"] == 8 and bdqn["target_update_interval"] == 2500
+    assert {**bdqn, "exploration_schedule": "linear"} == script._kwargs(script.REPORTED[0])[3]
+    assert bdqn["gradient_steps"] == 16 and bdqn["target_update_interval"] == 2500
     _, dqn_block, _ = resolve_hyperparams(RunSpec("dqn_baseline", env_id="LunarLander-v3"))
     dqn = script._kwargs("dqn_g4")[3]
     assert {**dqn_block, "exploration_schedule": "linear"} == dqn
@@ -73,7 +73,7 @@ def test_report_goal_plot(tmp_path):
             wall_time_s=1.0,
             train_time_s=1.0,
         )
-        for config, score in (("bdqn_zoo", 100.0), ("dqn_g4", 150.0))
+        for config, score in (("bdqn_c2500_g16", 100.0), ("dqn_g4", 150.0))
         for seed in (0, 1, 100)
         for steps in (10_000, 20_000)
     ]
@@ -82,6 +82,6 @@ def test_report_goal_plot(tmp_path):
     pd.DataFrame(rows).to_csv(out / "all-s0.csv", index=False)
     script.report(out, publish=False)
     summary = (out / "summary.md").read_text()
-    assert "| bdqn_zoo | 0 1 100 | 20000 |" in summary
+    assert "| bdqn_c2500_g16 | 0 1 100 | 20000 |" in summary
     # the search seed's curves and the reporting seeds' (0 and 1 of 0-4 here)
     assert (out / "beyond_lunar_search.png").exists() and (out / "beyond_lunar_lander.png").exists()
