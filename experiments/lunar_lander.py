@@ -592,9 +592,8 @@ def plot_contributions(out: Path, config: str, seed: int, path: Path) -> None:
     plt.close(fig)
 
 
-def report(out: Path, publish: bool) -> None:
-    runs = load_runs(out)
-    summary = summarize(runs, out)
+def summary_table(summary: pd.DataFrame) -> list[str]:
+    """:return: The Markdown lines of a :func:`summarize` table"""
     header = (
         "| config | seeds | steps | last evaluation: mean [min, max] | last 5 evaluations: mean (lowest seed) | "
         "peak of the seed mean (steps) | final model, 20 episodes: mean (lowest seed) | "
@@ -612,7 +611,22 @@ def report(out: Path, publish: bool) -> None:
             f"{number(r.final20_mean)} ({number(r.final20_min)}) | {number(r.final_long_mean)} ({number(r.final_long_min)}) | "
             f"{number(r.members)} | {r.wall_s:.0f} |"
         )
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    return lines
+
+
+def report(out: Path, publish: bool) -> None:
+    runs = load_runs(out)
+    # The search seed's runs and the others (the reporting seeds') in tables of their own: a configuration run on
+    # both is never averaged over the seed it was chosen on
+    lines = []
+    if not runs.empty:
+        for title, part in (
+            (f"## Search seed ({SEARCH_SEED})", runs[runs["seed"] == SEARCH_SEED]),
+            ("## Other seeds", runs[runs["seed"] != SEARCH_SEED]),
+        ):
+            if not part.empty:
+                lines += [title, "", *summary_table(summarize(part, out)), ""]
+    (out / "summary.md").write_text("\n".join(lines))
     print("\n".join(lines))
     images = (REPO / "docs" / "images") if publish else out
     images.mkdir(parents=True, exist_ok=True)

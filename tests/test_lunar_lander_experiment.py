@@ -82,6 +82,9 @@ def test_report_goal_plot(tmp_path):
     pd.DataFrame(rows).to_csv(out / "all-s0.csv", index=False)
     script.report(out, publish=False)
     summary = (out / "summary.md").read_text()
-    assert "| bdqn_c2500_g16 | 0 1 100 | 20000 |" in summary
+    # the search seed in a table of its own, never averaged with the reporting seeds
+    search, others = summary.split("## Other seeds")
+    assert "## Search seed (100)" in search and "| bdqn_c2500_g16 | 100 | 20000 |" in search
+    assert "| bdqn_c2500_g16 | 0 1 | 20000 |" in others
     # the search seed's curves and the reporting seeds' (0 and 1 of 0-4 here)
     assert (out / "beyond_lunar_search.png").exists() and (out / "beyond_lunar_lander.png").exists()
