@@ -618,14 +618,12 @@ def report(out: Path, publish: bool) -> None:
     runs = load_runs(out)
     # The search seed's runs and the others (the reporting seeds') in tables of their own: a configuration run on
     # both is never averaged over the seed it was chosen on
+    is_search = runs["seed"] == SEARCH_SEED if not runs.empty else pd.Series(dtype=bool)
+    search_runs, other_runs = runs[is_search], runs[~is_search]
     lines = []
-    if not runs.empty:
-        for title, part in (
-            (f"## Search seed ({SEARCH_SEED})", runs[runs["seed"] == SEARCH_SEED]),
-            ("## Other seeds", runs[runs["seed"] != SEARCH_SEED]),
-        ):
-            if not part.empty:
-                lines += [title, "", *summary_table(summarize(part, out)), ""]
+    for title, part in ((f"## Search seed ({SEARCH_SEED})", search_runs), ("## Other seeds", other_runs)):
+        if not part.empty:
+            lines += [title, "", *summary_table(summarize(part, out)), ""]
     (out / "summary.md").write_text("\n".join(lines))
     print("\n".join(lines))
     images = (REPO / "docs" / "images") if publish else out
@@ -634,7 +632,6 @@ def report(out: Path, publish: bool) -> None:
     thesis = [c for c in ("thesis_bdqn", "thesis_dqn") if c in present]
     if thesis:
         plot_curves(runs, thesis, images / "beyond_thesis_failure.png", "thesis settings (section 4.2.4)")
-    search_runs = runs[runs["seed"] == SEARCH_SEED] if present else runs
     search = [c for c in CONFIGS if not c.startswith("thesis") and c in set(search_runs["config"])]
     if search:
         plot_curves(search_runs, search, images / "beyond_lunar_search.png", f"LunarLander-v3, search seed {SEARCH_SEED}")
