@@ -293,7 +293,7 @@ def test_replay_buffer_persistence(tmp_path) -> None:
     assert isinstance(loaded, PrioritizedReplayBuffer)
     assert np.array_equal(loaded.priorities, buffer.priorities)
     assert np.array_equal(loaded.sum_tree._sums, buffer.sum_tree._sums)
-    assert np.array_equal(loaded.sum_tree._mins, buffer.sum_tree._mins)
+    assert loaded.sum_tree.min() == buffer.sum_tree.min()
     assert loaded.max_priority == buffer.max_priority and loaded.beta == buffer.beta
     np.random.seed(0)
     expected = buffer.sample(32)

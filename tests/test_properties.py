@@ -16,17 +16,18 @@ from torch import nn
 from sb3_bdqn import FusedEnsemble
 from sb3_bdqn.common.sum_tree import SumTree
 
-# Small layout limits (max_top, max_min_top) give trees with several binary and 8-ary levels at small capacities
+# Small layout limits (max_top) give trees with several binary levels at small capacities
 PROPERTY_SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 # --- Sum tree
 
 
 @st.composite
-def _tree_operations(draw: st.DrawFn) -> tuple[int, int, int, list[tuple[np.ndarray, np.ndarray]]]:
+def _tree_operations(draw: st.DrawFn) -> tuple[int, int, bool, list[tuple[np.ndarray, np.ndarray]]]:
     capacity = draw(st.integers(1, 300))
     max_top = draw(st.sampled_from([1, 2, 3, 8, 64, 4096]))
-    max_min_top = draw(st.sampled_from([1, 2, 7, 64, 16384]))
+    # Whether to read the (lazily kept) minimum after every batch, or only at the end
+    check_every = draw(st.booleans())
     value = st.one_of(st.just(0.0), st.floats(1e-6, 1e3, allow_nan=False, allow_infinity=False))
     batches = []
     for _ in range(draw(st.integers(1, 6))):
@@ -35,7 +36,7 @@ def _tree_operations(draw: st.DrawFn) -> tuple[int, int, int, list[tuple[np.ndar
         indices = draw(st.lists(st.integers(0, capacity - 1), min_size=size, max_size=size))
         values = draw(st.lists(value, min_size=size, max_size=size))
         batches.append((np.array(indices, dtype=np.int64), np.array(values, dtype=np.float64)))
-    return capacity, max_top, max_min_top, batches
+    return capacity, max_top, check_every, batches
 
 
 def _brute_force(capacity: int, batches: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
@@ -49,10 +50,13 @@ def _brute_force(capacity: int, batches: list[tuple[np.ndarray, np.ndarray]]) ->
 @PROPERTY_SETTINGS
 @given(operations=_tree_operations(), queries=st.lists(st.floats(0.0, 1.0, exclude_max=True), min_size=1, max_size=40))
 def test_sum_tree_matches_brute_force(operations, queries):
-    capacity, max_top, max_min_top, batches = operations
-    tree = SumTree(capacity, max_top=max_top, max_min_top=max_min_top)
-    for indices, values in batches:
+    capacity, max_top, check_every, batches = operations
+    tree = SumTree(capacity, max_top=max_top)
+    for done, (indices, values) in enumerate(batches, start=1):
         tree.update(indices, values)
+        if check_every:
+            so_far = _brute_force(capacity, batches[:done])
+            assert tree.min() == (so_far[so_far > 0].min() if (so_far > 0).any() else math.inf)
     expected = _brute_force(capacity, batches)
     np.testing.assert_array_equal(tree.leaves, expected)
     np.testing.assert_array_equal(tree.get(np.arange(capacity)), expected)
@@ -88,11 +92,11 @@ def test_sum_tree_matches_brute_force(operations, queries):
 @PROPERTY_SETTINGS
 @given(operations=_tree_operations())
 def test_sum_tree_state_round_trip_and_rebuild(operations):
-    capacity, max_top, max_min_top, batches = operations
-    tree = SumTree(capacity, max_top=max_top, max_min_top=max_min_top)
+    capacity, max_top, _, batches = operations
+    tree = SumTree(capacity, max_top=max_top)
     for indices, values in batches:
         tree.update(indices, values)
-    copy = SumTree(capacity, max_top=max_top, max_min_top=max_min_top)
+    copy = SumTree(capacity, max_top=max_top)
     copy.load_state_dict(tree.state_dict())
     np.testing.assert_array_equal(copy.leaves, tree.leaves)
     assert copy.total() == tree.total() and copy.min() == tree.min() and copy.max_value == tree.max_value

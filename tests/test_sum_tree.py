@@ -1,3 +1,4 @@
+import math
 import pickle
 
 import numpy as np
@@ -34,8 +35,8 @@ def check_queries(tree: SumTree, ref: ReferenceTree, queries: np.ndarray) -> Non
     assert np.all(queries <= inclusive[leaves] + tolerance)
 
 
-# capacity, max_top, max_min_top: small tops force several binary levels and min levels
-layouts = st.tuples(st.integers(1, 300), st.integers(1, 9), st.integers(1, 40))
+# capacity, max_top: small tops force several binary levels
+layouts = st.tuples(st.integers(1, 300), st.integers(1, 9))
 
 
 @st.composite
@@ -61,8 +62,8 @@ def update_batches(draw, capacity: int):
 @settings(max_examples=150, deadline=None)
 @given(data=st.data(), layout=layouts)
 def test_against_brute_force(data, layout) -> None:
-    capacity, max_top, max_min_top = layout
-    tree = SumTree(capacity, max_top=max_top, max_min_top=max_min_top)
+    capacity, max_top = layout
+    tree = SumTree(capacity, max_top=max_top)
     ref = ReferenceTree(capacity)
     for indices, values in data.draw(update_batches(capacity)):
         tree.update(indices, values)
@@ -70,7 +71,7 @@ def test_against_brute_force(data, layout) -> None:
         assert np.array_equal(tree.leaves, ref.values)  # last write wins, exactly
         assert tree.get(indices).tolist() == ref.values[indices].tolist()
         assert tree.total() == pytest.approx(ref.values.sum(), rel=1e-12, abs=1e-12)
-        assert tree.min() == ref.min()  # exact: the min tree is recomputed, not accumulated
+        assert tree.min() == ref.min()  # exact: rescanned after the minimum's leaf is overwritten
         assert tree.max_value == max(ref.values.max(), tree.max_value)
         if ref.values.sum() > 0:
             fractions = np.array(data.draw(st.lists(st.floats(0.0, 1.0), min_size=1, max_size=20)))
@@ -84,7 +85,7 @@ def test_against_brute_force(data, layout) -> None:
 @pytest.mark.parametrize("max_top", [1, 3, 4096])
 def test_layouts_not_power_of_two(capacity: int, max_top: int) -> None:
     rng = np.random.default_rng(capacity)
-    tree = SumTree(capacity, max_top=max_top, max_min_top=max_top)
+    tree = SumTree(capacity, max_top=max_top)
     values = rng.random(capacity)
     tree.update(np.arange(capacity), values)  # one large batch (all levels in one np.add.at)
     assert tree.total() == pytest.approx(values.sum(), rel=1e-12)
@@ -107,6 +108,37 @@ def test_duplicates_last_write_wins() -> None:
     assert tree.max_value == 5.0  # the maximum value ever written, not the current one
     tree.update([3], [0.0])
     assert tree.min() == 0.5 and tree.total() == pytest.approx(0.5)
+
+
+def test_minimum_rises_when_its_leaf_is_overwritten() -> None:
+    tree = SumTree(8, max_top=2)
+    tree.update(np.arange(8), [5.0, 3.0, 0.5, 7.0, 0.5, 2.0, 0.0, 9.0])
+    assert tree.min() == 0.5
+    tree.update([2], [4.0])  # one of the two leaves holding the minimum: it stays
+    assert tree.min() == 0.5
+    tree.update([4], [6.0])  # the last one: the minimum rises to the next smallest positive leaf
+    assert tree.min() == 2.0
+    # Several writes before the next read, over the minimum's leaf and others, and a lower value elsewhere
+    tree.update([5, 1], [8.0, 2.5])
+    tree.update([0], [1.5])
+    assert tree.min() == 1.5
+    tree.update([0, 6], [0.0, 0.25])  # emptying the minimum's leaf; a new, lower value in an empty one
+    assert tree.min() == 0.25
+    tree.update([6], [0.0])
+    assert tree.min() == 2.5
+    tree.update(np.arange(8), np.zeros(8))
+    assert tree.min() == math.inf
+    tree.update([3], [1.0])
+    assert tree.min() == 1.0
+    # The path prioritized replay takes: the indices of the last sample, written with positive=True
+    tree.update(np.arange(8), [5.0, 3.0, 0.5, 7.0, 0.6, 2.0, 0.7, 9.0])
+    indices, _ = tree.sample(8, random=np.full(8, 0.5))
+    tree._set(indices, np.full(8, 10.0), 10.0, positive=True)
+    expected = np.array([5.0, 3.0, 0.5, 7.0, 0.6, 2.0, 0.7, 9.0])
+    expected[indices] = 10.0
+    assert tree.min() == expected.min()
+    tree.clear()
+    assert tree.min() == math.inf
 
 
 def test_zero_leaves_are_never_sampled() -> None:
@@ -147,7 +179,7 @@ def test_rebuild_bounds_drift() -> None:
     assert tree.total() == pytest.approx(exact.total(), rel=1e-12)
     tree.rebuild()
     exact.rebuild()
-    assert np.array_equal(tree._sums, exact._sums) and np.array_equal(tree._mins, exact._mins)
+    assert np.array_equal(tree._sums, exact._sums) and tree.min() == exact.min()
 
 
 def test_out_of_range_errors() -> None:
@@ -193,7 +225,7 @@ def test_persistence_exact() -> None:
     for _ in range(20):
         tree.update(rng.integers(0, 5000, 128), rng.random(128))
     restored = pickle.loads(pickle.dumps(tree))
-    assert np.array_equal(restored._sums, tree._sums) and np.array_equal(restored._mins, tree._mins)
+    assert np.array_equal(restored._sums, tree._sums) and restored.min() == tree.min()
     assert restored.max_value == tree.max_value
     np.random.seed(0)
     expected = tree.sample(64)

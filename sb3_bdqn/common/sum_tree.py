@@ -15,9 +15,12 @@ Layout and costs, for ``capacity`` leaves and a batch of ``b`` indices / queries
   :meth:`SumTree.sample` is sorted, so updating exactly those indices only compares neighbours. Rounding drift
   of the propagated deltas is bounded by an exact rebuild from the leaves every ``capacity`` leaf writes
   (amortised ``O(1)`` per write).
-- **Minimum** of the positive leaves (what importance-sampling weights are normalised with) lives in a separate
-  8-ary min tree over the *same* values, recomputed exactly bottom-up for the touched blocks, cut like the sum tree
-  at a top of at most ``max_min_top`` nodes.
+- **Minimum** of the positive leaves (what importance-sampling weights are normalised with) is kept exactly and
+  lazily: a write lowers it in ``O(b)``; a write over a leaf that holds the minimum marks it stale, and the next
+  :meth:`SumTree.min` rescans a dense copy of the leaves (empty ones as ``inf``) in one reduction, ``O(n)``. In
+  prioritized replay the minimum is the least likely leaf to be sampled, so the rescan is rare (it happens when the
+  oldest transitions are overwritten or the least likely one is drawn): it replaced an 8-ary min tree whose
+  per-update cost was larger than the rescans it saves (docs/benchmarks.md).
 
 The tree stores whatever non-negative values it is given; :class:`~sb3_bdqn.common.buffers.PrioritizedReplayBuffer`
 stores ``p = (|delta| + eps) ** alpha``, so :meth:`SumTree.min` is the minimum of ``p`` (already raised to ``alpha``),
@@ -31,15 +34,11 @@ from typing import Any
 import numpy as np
 import torch as th
 
-# The min tree has fanout 2 ** _MIN_FANOUT_LOG2: a block of 8 float64 is gathered as one 64-byte record
-_MIN_FANOUT_LOG2 = 3
-_MIN_FANOUT = 1 << _MIN_FANOUT_LOG2
-_MIN_RECORD = np.dtype((np.void, 8 * _MIN_FANOUT))
-
 # Reductions without the Python wrappers of ndarray.min() & co. (they cost about a microsecond per call)
 _min = np.minimum.reduce
 _max = np.maximum.reduce
 _all = np.logical_and.reduce
+_any = np.logical_or.reduce
 
 
 class SumTree:
@@ -50,18 +49,15 @@ class SumTree:
     :param capacity: Number of leaves (any positive integer, not necessarily a power of two)
     :param max_top: Largest number of nodes in the top level of the sum tree, scanned once per batch
         (cumulative sum + ``np.searchsorted``); larger values trade binary levels for a longer scan
-    :param max_min_top: Largest number of nodes in the top level of the min tree, scanned by :meth:`min`
     """
 
-    def __init__(self, capacity: int, max_top: int = 4096, max_min_top: int = 16384) -> None:
+    def __init__(self, capacity: int, max_top: int = 4096) -> None:
         if not isinstance(capacity, (int, np.integer)) or isinstance(capacity, bool) or capacity < 1:
             raise ValueError(f"capacity must be a positive integer, got {capacity!r}")
-        for name, value in (("max_top", max_top), ("max_min_top", max_min_top)):
-            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not isinstance(max_top, (int, np.integer)) or isinstance(max_top, bool) or max_top < 1:
+            raise ValueError(f"max_top must be a positive integer, got {max_top!r}")
         self.capacity = int(capacity)
         self.max_top = int(max_top)
-        self.max_min_top = int(max_min_top)
 
         # Sum tree: n_levels binary levels below a top level of top_size nodes
         n_levels = 0
@@ -76,15 +72,11 @@ class SumTree:
         self._anc_shifts = np.arange(1, n_levels + 1, dtype=np.int64)[:, None]
         self._anc_offsets = self._sum_offsets[1:, None].copy()
 
-        # Min tree: n_min_levels 8-ary levels below a top level
-        n_min_levels = 0
-        while -(-self.capacity // (1 << (_MIN_FANOUT_LOG2 * n_min_levels))) > self.max_min_top:
-            n_min_levels += 1
-        self._n_min_levels = n_min_levels
-        min_top_size = -(-self.capacity // (1 << (_MIN_FANOUT_LOG2 * n_min_levels)))
-        self._min_sizes = [min_top_size << (_MIN_FANOUT_LOG2 * (n_min_levels - level)) for level in range(n_min_levels + 1)]
-        self._min_offsets = np.cumsum([0, *self._min_sizes[:-1]]).astype(np.int64)
-        self._mins = np.full(sum(self._min_sizes), np.inf, dtype=np.float64)
+        # The leaves again, with inf for empty (zero) leaves: the minimum's rescan is one reduction
+        self._min_leaves = np.full(self.capacity, np.inf, dtype=np.float64)
+        # Exact minimum of the positive leaves, unless _min_stale (a leaf holding it was overwritten)
+        self._min_value = math.inf
+        self._min_stale = False
 
         self.max_value = 0.0
         self._writes_since_rebuild = 0
@@ -106,13 +98,6 @@ class SumTree:
         # Torch views of the same memory: th.cumsum is ~3x faster than np.cumsum on a few thousand float64
         self._top_torch = th.from_numpy(self._top)
         self._top_cumsum_torch = th.from_numpy(self._top_cumsum_inclusive)
-
-        sizes, offsets = self._min_sizes, self._min_offsets
-        self._min_levels = [self._mins[offsets[level] : offsets[level] + sizes[level]] for level in range(len(sizes))]
-        # Level ``level`` seen as blocks of the 8 children of one level ``level + 1`` node
-        self._min_blocks = [lvl.view(_MIN_RECORD) for lvl in self._min_levels[:-1]]
-        self._min_leaves = self._min_levels[0]
-        self._min_top = self._min_levels[-1]
 
         # Dedup stamps: the last occurrence of an index in a batch holds the largest stamp
         self._stamps = np.full(self.capacity, -1, dtype=np.int64)
@@ -161,22 +146,27 @@ class SumTree:
             last = self._last_sample_last if indices is self._last_sample else self._last_occurrences(indices)
             if last is not None:
                 indices, values = indices[last], values[last]
+        old = self._leaves[indices]
         if self._n_levels > 0:
             # One call for all levels: the ancestor of leaf i at level l is offset_l + (i >> l), [n_levels, b]
             ancestors = np.right_shift(indices, self._anc_shifts)
             ancestors += self._anc_offsets
             deltas = np.empty(ancestors.shape, dtype=np.float64)  # [n_levels, b]
-            np.subtract(values, self._leaves[indices], out=deltas)
+            np.subtract(values, old, out=deltas)
             # Same shape for indices and values: NumPy 2.4's ufunc.at mis-handles broadcast values (wrong sums, crashes)
             np.add.at(self._sums, ancestors.ravel(), deltas.ravel())
         self._leaves[indices] = values
 
-        self._min_leaves[indices] = values if positive else np.where(values > 0.0, values, np.inf)
-        blocks = indices
-        for level in range(self._n_min_levels):
-            blocks = blocks >> _MIN_FANOUT_LOG2
-            children = self._min_blocks[level][blocks].view(np.float64).reshape(-1, _MIN_FANOUT)  # [b, 8]
-            self._min_levels[level + 1][blocks] = _min(np.ascontiguousarray(children.T), axis=0)
+        min_values = values if positive else np.where(values > 0.0, values, np.inf)
+        self._min_leaves[indices] = min_values
+        if not self._min_stale:
+            # Only a positive leaf can equal a finite minimum: overwriting one that holds it may raise the minimum
+            if _any(old == self._min_value):
+                self._min_stale = True
+            else:
+                new_min = _min(min_values)
+                if new_min < self._min_value:
+                    self._min_value = float(new_min)
 
         if max_value > self.max_value:
             self.max_value = float(max_value)
@@ -338,23 +328,27 @@ class SumTree:
 
     def min(self) -> float:
         """:return: The smallest positive leaf (``inf`` when there is none)"""
-        return float(_min(self._min_top))
+        if self._min_stale:
+            self._min_value = float(_min(self._min_leaves))
+            self._min_stale = False
+        return self._min_value
 
     def clear(self) -> None:
         """Set every leaf to 0 and forget the maximum value."""
         self._last_sample = None
         self._sums.fill(0.0)
-        self._mins.fill(np.inf)
+        self._min_leaves.fill(np.inf)
+        self._min_value = math.inf
+        self._min_stale = False
         self.max_value = 0.0
         self._writes_since_rebuild = 0
 
     def rebuild(self) -> None:
         """Recompute every internal node exactly from the leaves."""
         leaves = self._leaves[: self.capacity]
-        self._min_leaves[: self.capacity] = np.where(leaves > 0.0, leaves, np.inf)
-        for level in range(self._n_min_levels):
-            children = self._min_levels[level].reshape(-1, _MIN_FANOUT)
-            self._min_levels[level + 1][:] = np.ascontiguousarray(children.T).min(axis=0)
+        self._min_leaves[:] = np.where(leaves > 0.0, leaves, np.inf)
+        self._min_value = float(_min(self._min_leaves))
+        self._min_stale = False
         self._rebuild_sums()
 
     def _rebuild_sums(self) -> None:
@@ -381,19 +375,16 @@ class SumTree:
         return {
             "capacity": self.capacity,
             "max_top": self.max_top,
-            "max_min_top": self.max_min_top,
             "sums": self._sums.copy(),
-            "mins": self._mins.copy(),
             "max_value": self.max_value,
             "writes_since_rebuild": self._writes_since_rebuild,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """
-        :param state: A dictionary from :meth:`state_dict` of a tree with the same ``capacity``, ``max_top``
-            and ``max_min_top``
+        :param state: A dictionary from :meth:`state_dict` of a tree with the same ``capacity`` and ``max_top``
         """
-        layout = ("capacity", "max_top", "max_min_top")
+        layout = ("capacity", "max_top")
         if any(state[key] != getattr(self, key) for key in layout):
             raise ValueError(
                 "state is for "
@@ -401,10 +392,13 @@ class SumTree:
                 + ", this tree has "
                 + ", ".join(f"{key}={getattr(self, key)}" for key in layout)
             )
-        if state["sums"].shape != self._sums.shape or state["mins"].shape != self._mins.shape:
+        if state["sums"].shape != self._sums.shape:
             raise ValueError("state arrays do not match this tree's layout")
         self._sums[:] = state["sums"]
-        self._mins[:] = state["mins"]
+        leaves = self._leaves[: self.capacity]
+        self._min_leaves[:] = np.where(leaves > 0.0, leaves, np.inf)
+        self._min_value = float(_min(self._min_leaves))
+        self._min_stale = False
         self.max_value = float(state["max_value"])
         self._writes_since_rebuild = int(state["writes_since_rebuild"])
 
@@ -422,10 +416,6 @@ class SumTree:
             "_top_cumsum_inclusive",
             "_top_torch",
             "_top_cumsum_torch",
-            "_min_levels",
-            "_min_blocks",
-            "_min_leaves",
-            "_min_top",
             "_stamps",
             "_stamp_base",
             "_aranges",
@@ -438,4 +428,4 @@ class SumTree:
         self._build_scratch()
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(capacity={self.capacity}, max_top={self.max_top}, max_min_top={self.max_min_top})"
+        return f"{type(self).__name__}(capacity={self.capacity}, max_top={self.max_top})"
