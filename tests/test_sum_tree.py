@@ -141,6 +141,24 @@ def test_minimum_rises_when_its_leaf_is_overwritten() -> None:
     assert tree.min() == math.inf
 
 
+def test_minimum_rescans_only_when_no_leaf_holds_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    rescans = []
+    rescan = SumTree._rescan_min
+    monkeypatch.setattr(SumTree, "_rescan_min", lambda self: (rescans.append(1), rescan(self))[1])
+    tree = SumTree(1000, max_top=8)
+    tree.update(np.arange(1000), np.ones(1000))  # equal priorities, as with alpha = 0
+    for _ in range(20):
+        indices, _ = tree.sample(64)
+        tree._set(indices, np.ones(64), 1.0, positive=True)
+        assert tree.min() == 1.0
+    assert rescans == []
+    tree.update([5, 9], [0.5, 0.5])
+    tree.update([5], [2.0])  # leaf 9 still holds the minimum
+    assert tree.min() == 0.5 and rescans == []
+    tree.update([9, 9], [0.5, 3.0])  # a duplicate: the last write wins, so no leaf holds 0.5 any more
+    assert tree.min() == 1.0 and len(rescans) == 1
+
+
 def test_zero_leaves_are_never_sampled() -> None:
     rng = np.random.default_rng(0)
     tree = SumTree(1000, max_top=4)

@@ -16,11 +16,12 @@ Layout and costs, for ``capacity`` leaves and a batch of ``b`` indices / queries
   of the propagated deltas is bounded by an exact rebuild from the leaves every ``capacity`` leaf writes
   (amortised ``O(1)`` per write).
 - **Minimum** of the positive leaves (what importance-sampling weights are normalised with) is kept exactly and
-  lazily: a write lowers it in ``O(b)``; a write over a leaf that holds the minimum marks it stale, and the next
-  :meth:`SumTree.min` rescans a dense copy of the leaves (empty ones as ``inf``) in one reduction, ``O(n)``. In
-  prioritized replay the minimum is the least likely leaf to be sampled, so the rescan is rare (it happens when the
-  oldest transitions are overwritten or the least likely one is drawn): it replaced an 8-ary min tree whose
-  per-update cost was larger than the rescans it saves (docs/benchmarks.md).
+  lazily, with the number of leaves holding it: a write updates both in ``O(b)``; once every leaf holding the
+  minimum has been overwritten with a larger value, the next :meth:`SumTree.min` rescans a dense copy of the leaves
+  (empty ones as ``inf``), ``O(n)``. In prioritized replay the minimum is the least likely leaf to be sampled, so
+  the rescan is rare (it happens when the oldest transitions are overwritten or the least likely one is drawn;
+  equal priorities, as with ``alpha = 0``, never cause one). It replaced an 8-ary min tree whose per-update cost
+  was larger than the rescans it saves (docs/benchmarks.md).
 
 The tree stores whatever non-negative values it is given; :class:`~sb3_bdqn.common.buffers.PrioritizedReplayBuffer`
 stores ``p = (|delta| + eps) ** alpha``, so :meth:`SumTree.min` is the minimum of ``p`` (already raised to ``alpha``),
@@ -38,7 +39,6 @@ import torch as th
 _min = np.minimum.reduce
 _max = np.maximum.reduce
 _all = np.logical_and.reduce
-_any = np.logical_or.reduce
 
 
 class SumTree:
@@ -74,8 +74,10 @@ class SumTree:
 
         # The leaves again, with inf for empty (zero) leaves: the minimum's rescan is one reduction
         self._min_leaves = np.full(self.capacity, np.inf, dtype=np.float64)
-        # Exact minimum of the positive leaves, unless _min_stale (a leaf holding it was overwritten)
+        # Exact minimum of the positive leaves and how many leaves hold it, unless _min_stale (all of them were
+        # overwritten with larger values since)
         self._min_value = math.inf
+        self._min_count = 0
         self._min_stale = False
 
         self.max_value = 0.0
@@ -160,13 +162,19 @@ class SumTree:
         min_values = values if positive else np.where(values > 0.0, values, np.inf)
         self._min_leaves[indices] = min_values
         if not self._min_stale:
-            # Only a positive leaf can equal a finite minimum: overwriting one that holds it may raise the minimum
-            if _any(old == self._min_value):
-                self._min_stale = True
-            else:
-                new_min = _min(min_values)
-                if new_min < self._min_value:
-                    self._min_value = float(new_min)
+            minimum = self._min_value
+            new_min = _min(min_values)
+            if new_min < minimum:
+                # The leaves not written are all >= the old minimum > new_min
+                self._min_value = float(new_min)
+                self._min_count = int(np.count_nonzero(min_values == new_min))
+            elif minimum < math.inf:
+                # Leaves holding the minimum: less the overwritten ones (the indices are unique here), plus the new
+                count = self._min_count - np.count_nonzero(old == minimum)
+                if new_min == minimum:
+                    count += np.count_nonzero(min_values == minimum)
+                self._min_count = int(count)
+                self._min_stale = count == 0
 
         if max_value > self.max_value:
             self.max_value = float(max_value)
@@ -329,9 +337,14 @@ class SumTree:
     def min(self) -> float:
         """:return: The smallest positive leaf (``inf`` when there is none)"""
         if self._min_stale:
-            self._min_value = float(_min(self._min_leaves))
-            self._min_stale = False
+            self._rescan_min()
         return self._min_value
+
+    def _rescan_min(self) -> None:
+        """Recompute the minimum and the number of leaves holding it from the leaves (``O(n)``)."""
+        self._min_value = float(_min(self._min_leaves))
+        self._min_count = int(np.count_nonzero(self._min_leaves == self._min_value)) if self._min_value < math.inf else 0
+        self._min_stale = False
 
     def clear(self) -> None:
         """Set every leaf to 0 and forget the maximum value."""
@@ -339,6 +352,7 @@ class SumTree:
         self._sums.fill(0.0)
         self._min_leaves.fill(np.inf)
         self._min_value = math.inf
+        self._min_count = 0
         self._min_stale = False
         self.max_value = 0.0
         self._writes_since_rebuild = 0
@@ -347,8 +361,7 @@ class SumTree:
         """Recompute every internal node exactly from the leaves."""
         leaves = self._leaves[: self.capacity]
         self._min_leaves[:] = np.where(leaves > 0.0, leaves, np.inf)
-        self._min_value = float(_min(self._min_leaves))
-        self._min_stale = False
+        self._rescan_min()
         self._rebuild_sums()
 
     def _rebuild_sums(self) -> None:
@@ -397,8 +410,7 @@ class SumTree:
         self._sums[:] = state["sums"]
         leaves = self._leaves[: self.capacity]
         self._min_leaves[:] = np.where(leaves > 0.0, leaves, np.inf)
-        self._min_value = float(_min(self._min_leaves))
-        self._min_stale = False
+        self._rescan_min()
         self.max_value = float(state["max_value"])
         self._writes_since_rebuild = int(state["writes_since_rebuild"])
 
