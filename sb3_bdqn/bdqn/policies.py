@@ -16,7 +16,7 @@ import hashlib
 import inspect
 import itertools
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import torch as th
 from gymnasium import spaces
@@ -130,14 +130,19 @@ class FusedEnsemble(nn.Module):
         self.output_bias = _frozen(th.empty(0, self.n_outputs))
 
     @property
+    def _group_list(self) -> list["FusedEnsemble"]:
+        """:attr:`groups` as a typed list (``nn.ModuleList`` is typed as holding any ``nn.Module``)."""
+        return cast(list[FusedEnsemble], list(self.groups))
+
+    @property
     def n_members(self) -> int:
         """Number of merged members (of all groups)."""
-        return self.output_bias.shape[0] + sum(group.output_bias.shape[0] for group in self.groups)
+        return self.output_bias.shape[0] + sum(group.output_bias.shape[0] for group in self._group_list)
 
     @property
     def member_widths(self) -> list[list[int]]:
         """The hidden sizes of every member, in merge order."""
-        archs = [self.net_arch, *(group.net_arch for group in self.groups)]
+        archs = [self.net_arch, *(group.net_arch for group in self._group_list)]
         return [list(archs[group]) for group in self._group_of_members()]
 
     def _group_of_members(self) -> list[int]:
@@ -154,7 +159,7 @@ class FusedEnsemble(nn.Module):
         member_groups = self._group_of_members()
         group = member_groups[index]
         local = member_groups[:index].count(group)
-        return (self if group == 0 else self.groups[group - 1]), local
+        return (self if group == 0 else self._group_list[group - 1]), local
 
     @property
     def member_numel(self) -> int:
@@ -171,7 +176,7 @@ class FusedEnsemble(nn.Module):
     def nbytes(self) -> int:
         """Bytes of the members' parameters (without the storages' spare capacity)."""
         own = self.output_bias.shape[0] * self.member_nbytes
-        return own + sum(group.nbytes for group in self.groups)
+        return own + sum(group.nbytes for group in self._group_list)
 
     @property
     def fingerprint(self) -> str:
@@ -207,7 +212,7 @@ class FusedEnsemble(nn.Module):
             hidden = self.activation(nn.functional.linear(features, first_weight, first_bias))
             return th.addmm(bias, hidden, output_weight)
         values = self._forward_own(features)
-        for group in self.groups:
+        for group in self._group_list:
             values = values + group._forward_own(features)
         return values
 
@@ -217,16 +222,17 @@ class FusedEnsemble(nn.Module):
         concatenated along the hidden units (rebuilt when the members change: cached by fingerprint and device).
         """
         key = (self._fingerprint, self.output_bias.device, self.output_bias.dtype)
-        cached = self.__dict__.get("_concatenation")
+        cached: tuple[Any, tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]] | None = self.__dict__.get("_concatenation")
         if cached is None or cached[0] != key:
-            ensembles = [self, *self.groups]
+            ensembles = [self, *self._group_list]
             tensors = (
                 th.cat([ensemble.first_weight for ensemble in ensembles]),
                 th.cat([ensemble.first_bias for ensemble in ensembles]),
                 th.cat([ensemble.output_weight for ensemble in ensembles]),
                 th.cat([ensemble.output_bias for ensemble in ensembles]).sum(dim=0),
             )
-            cached = (key, tuple(tensor.detach() for tensor in tensors))
+            first_weight, first_bias, output_weight, bias = (tensor.detach() for tensor in tensors)
+            cached = (key, (first_weight, first_bias, output_weight, bias))
             self.__dict__["_concatenation"] = cached
         return cached[1]
 
@@ -306,7 +312,7 @@ class FusedEnsemble(nn.Module):
         """Add a member of other hidden sizes (same depth) to the group of its architecture."""
         linears = self._linears(mlp)
         self._check_finite(linears, scale)
-        archs = [group.net_arch for group in self.groups]
+        archs = [group.net_arch for group in self._group_list]
         if widths in archs:
             position = archs.index(widths)
         else:
@@ -314,7 +320,7 @@ class FusedEnsemble(nn.Module):
             self.groups.append(group.to(device=self.output_bias.device, dtype=self.output_bias.dtype))
             position = len(self.groups) - 1
         member_groups = self._group_of_members()
-        group = self.groups[position]
+        group = self._group_list[position]
         group._append_own(linears, scale)
         self._member_groups = [*member_groups, position + 1]
         self._fingerprint = self._chain_fingerprint(self._fingerprint, self.n_members - 1)
@@ -424,7 +430,7 @@ class FusedEnsemble(nn.Module):
             if row not in archs:
                 archs.append(row)
             member_groups.append(archs.index(row) + 1)
-        groups = []
+        groups: list[FusedEnsemble] = []
         for arch in archs:
             group = FusedEnsemble(self.input_dim, self.n_outputs, arch, type(self.activation))
             group._resize(sum(1 for g in member_groups if g == len(groups) + 1))
