@@ -16,6 +16,7 @@ import hashlib
 import inspect
 import itertools
 import math
+from collections.abc import Sequence
 from typing import Any, ClassVar, cast
 
 import torch as th
@@ -130,9 +131,9 @@ class FusedEnsemble(nn.Module):
         self.output_bias = _frozen(th.empty(0, self.n_outputs))
 
     @property
-    def _group_list(self) -> list["FusedEnsemble"]:
-        """:attr:`groups` as a typed list (``nn.ModuleList`` is typed as holding any ``nn.Module``)."""
-        return cast(list[FusedEnsemble], list(self.groups))
+    def _group_list(self) -> Sequence["FusedEnsemble"]:
+        """:attr:`groups`, typed (``nn.ModuleList`` is typed as holding any ``nn.Module``); no copy, for the forward pass."""
+        return cast(Sequence[FusedEnsemble], self.groups)
 
     @property
     def n_members(self) -> int:

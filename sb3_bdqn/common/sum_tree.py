@@ -340,6 +340,12 @@ class SumTree:
             self._rescan_min()
         return self._min_value
 
+    def _rebuild_min(self) -> None:
+        """Rederive the dense copy of the leaves (``inf`` for empty ones) and the minimum from the leaves."""
+        leaves = self._leaves[: self.capacity]
+        self._min_leaves[:] = np.where(leaves > 0.0, leaves, np.inf)
+        self._rescan_min()
+
     def _rescan_min(self) -> None:
         """Recompute the minimum and the number of leaves holding it from the leaves (``O(n)``)."""
         self._min_value = float(_min(self._min_leaves))
@@ -359,9 +365,7 @@ class SumTree:
 
     def rebuild(self) -> None:
         """Recompute every internal node exactly from the leaves."""
-        leaves = self._leaves[: self.capacity]
-        self._min_leaves[:] = np.where(leaves > 0.0, leaves, np.inf)
-        self._rescan_min()
+        self._rebuild_min()
         self._rebuild_sums()
 
     def _rebuild_sums(self) -> None:
@@ -408,9 +412,7 @@ class SumTree:
         if state["sums"].shape != self._sums.shape:
             raise ValueError("state arrays do not match this tree's layout")
         self._sums[:] = state["sums"]
-        leaves = self._leaves[: self.capacity]
-        self._min_leaves[:] = np.where(leaves > 0.0, leaves, np.inf)
-        self._rescan_min()
+        self._rebuild_min()
         self.max_value = float(state["max_value"])
         self._writes_since_rebuild = int(state["writes_since_rebuild"])
 
