@@ -1,0 +1,245 @@
+"""
+BDQN against SB3's DQN on RL Zoo's classic suite (CartPole-v1, Acrobot-v1, MountainCar-v0, LunarLander-v3), at the
+environment steps of RL Zoo's DQN blocks.
+
+Protocol of every run (one process, one torch thread):
+
+- settings: an arm of :data:`ARMS` — a Zoo block (RL Zoo's own ``dqn.yml`` or this package's ``hyperparams/bdqn.yml``)
+  and the arm's overrides; the block's ``n_timesteps`` environment steps;
+- training environment ``make_vec_env(env_id, n_envs, seed=seed)``; model seed ``seed``;
+- learning curve: the greedy policy every ``n_timesteps / 10`` steps over 10 episodes of a separate environment
+  (seed ``seed + 10000``), written as RL Zoo's ``evaluations.npz`` (``timesteps``, ``results``, ``ep_lengths``);
+- score: the final model's greedy return over 100 episodes (seed ``seed + 20000``);
+- compute: gradient steps (``model._n_updates``) and the wall time of ``learn`` without the evaluations.
+
+Subcommands::
+
+    python benchmarks/classic_suite.py run ARM ENV_ID --seed S [--out runs/classic]
+    python benchmarks/classic_suite.py queue ARM[,ARM...] ENV_ID[,ENV_ID...] --seeds 0-4 [--jobs 2] [--out ...]
+    python benchmarks/classic_suite.py table [--out runs/classic]
+
+``run`` writes ``<out>/<arm>/<env_id>_<seed>/`` (``evaluations.npz``, ``run.json``); a finished run (its
+``run.json`` exists) is not rerun. ``queue`` runs the missing runs of a product of arms, environments and seeds,
+``--jobs`` processes at a time. ``table`` prints one line per arm and environment.
+"""
+
+import argparse
+import itertools
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np
+import yaml
+
+ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "LunarLander-v3")
+N_CURVE_POINTS = 10
+CURVE_EPISODES = 10
+FINAL_EPISODES = 100
+CURVE_SEED_OFFSET = 10_000
+FINAL_SEED_OFFSET = 20_000
+
+#: arm -> (algorithm, block source, overrides per env id ("*": every env))
+#: block source: "zoo_dqn" (RL Zoo's dqn.yml) or "bdqn" (hyperparams/bdqn.yml)
+ARMS: dict[str, tuple[str, str, dict[str, dict[str, Any]]]] = {
+    # SB3's DQN with RL Zoo's block: the bar
+    "dqn": ("dqn", "zoo_dqn", {}),
+    # BDQN with RL Zoo's DQN block, as a user who swaps the class would run it
+    "bdqn_zoo": ("bdqn", "zoo_dqn", {}),
+    # BDQN with this package's block for the env id
+    "bdqn": ("bdqn", "bdqn", {}),
+}
+
+
+def _zoo_dqn_block(env_id: str) -> dict[str, Any]:
+    import rl_zoo3
+
+    with open(Path(rl_zoo3.__file__).parent / "hyperparams" / "dqn.yml") as file:
+        return dict(yaml.safe_load(file)[env_id])
+
+
+def arm_settings(arm: str, env_id: str, extra: dict[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
+    """:return: The algorithm key and the Zoo block of an arm on an environment, overrides applied (strings as written)"""
+    from sb3_bdqn.zoo_config import load_hyperparams
+
+    algo, source, overrides = ARMS[arm] if arm in ARMS else ("bdqn", "bdqn", {})
+    block = _zoo_dqn_block(env_id) if source == "zoo_dqn" else load_hyperparams("bdqn", env_id)
+    for key in ("*", env_id):
+        block.update(overrides.get(key, {}))
+    block.update(extra or {})
+    return algo, block
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _greedy(model: Any, env_id: str, n_episodes: int, seed: int) -> tuple[list[float], list[int]]:
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    returns, lengths = [], []
+    for episode in range(n_episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        done, total, length = False, 0.0, 0
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, _ = env.step(int(action))
+            total += float(reward)
+            length += 1
+            done = terminated or truncated
+        returns.append(total)
+        lengths.append(length)
+    env.close()
+    return returns, lengths
+
+
+def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | None = None, label: str | None = None) -> Path:
+    """One run of the protocol; :return: its folder"""
+    import torch as th
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_bdqn import BDQN
+    from sb3_bdqn.zoo_config import model_kwargs
+
+    th.set_num_threads(1)
+    folder = out / (label or arm) / f"{env_id}_{seed}"
+    if (folder / "run.json").exists():
+        return folder
+    folder.mkdir(parents=True, exist_ok=True)
+    algo, block = arm_settings(arm, env_id, extra)
+    n_timesteps = int(float(block["n_timesteps"]))
+    kwargs = model_kwargs(block)
+    policy = kwargs.pop("policy")
+    env = make_vec_env(env_id, n_envs=int(block.get("n_envs", 1)), seed=seed)
+    cls = DQN if algo == "dqn" else BDQN
+    model = cls(policy, env, seed=seed, verbose=0, **kwargs)
+
+    every = n_timesteps // N_CURVE_POINTS
+    curve: dict[str, list[Any]] = dict(timesteps=[], results=[], ep_lengths=[])
+    eval_time = [0.0]
+
+    class Curve(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % every < self.training_env.num_envs and self.num_timesteps >= every:
+                start = time.perf_counter()
+                returns, lengths = _greedy(self.model, env_id, CURVE_EPISODES, seed + CURVE_SEED_OFFSET)
+                curve["timesteps"].append(self.num_timesteps)
+                curve["results"].append(returns)
+                curve["ep_lengths"].append(lengths)
+                eval_time[0] += time.perf_counter() - start
+            return True
+
+    start = time.perf_counter()
+    model.learn(n_timesteps, callback=Curve())
+    wall = time.perf_counter() - start - eval_time[0]
+    returns, lengths = _greedy(model, env_id, FINAL_EPISODES, seed + FINAL_SEED_OFFSET)
+    np.savez(folder / "evaluations.npz", **{key: np.asarray(value) for key, value in curve.items()})
+    record = dict(
+        arm=label or arm,
+        algo=algo,
+        env_id=env_id,
+        seed=seed,
+        hyperparams={
+            key: (value if isinstance(value, (int, float, str, bool, type(None))) else repr(value))
+            for key, value in block.items()
+        },
+        env_steps=int(model.num_timesteps),
+        gradient_steps=int(model._n_updates),
+        train_wall_s=round(wall, 2),
+        n_members=int(getattr(model, "n_members", 0)),
+        final_mean=float(np.mean(returns)),
+        final_std=float(np.std(returns)),
+        final_returns=[round(value, 2) for value in returns],
+        final_lengths=lengths,
+        commit=_commit(),
+        date=time.strftime("%Y-%m-%d"),
+    )
+    (folder / "run.json").write_text(json.dumps(record, indent=1))
+    return folder
+
+
+def _seeds(text: str) -> list[int]:
+    seeds: list[int] = []
+    for part in text.split(","):
+        low, _, high = part.partition("-")
+        seeds.extend(range(int(low), int(high or low) + 1))
+    return seeds
+
+
+def queue(
+    arms: list[str], envs: list[str], seeds: list[int], jobs: int, out: Path, extra: str | None, label: str | None
+) -> None:
+    todo = [
+        (arm, env_id, seed)
+        for seed, env_id, arm in itertools.product(seeds, envs, arms)
+        if not (out / (label or arm) / f"{env_id}_{seed}" / "run.json").exists()
+    ]
+    running: list[subprocess.Popen] = []
+    for arm, env_id, seed in todo:
+        while len(running) >= jobs:
+            running = [process for process in running if process.poll() is None]
+            time.sleep(1)
+        command = [sys.executable, __file__, "run", arm, env_id, "--seed", str(seed), "--out", str(out)]
+        if extra:
+            command += ["--extra", extra]
+        if label:
+            command += ["--label", label]
+        print(" ".join(command), flush=True)
+        running.append(subprocess.Popen(command))
+    for process in running:
+        process.wait()
+
+
+def table(out: Path) -> None:
+    for path in sorted(out.glob("*/*/run.json")):
+        record = json.loads(path.read_text())
+        print(
+            f"{record['arm']:28s} {record['env_id']:16s} s{record['seed']:<4d} {record['final_mean']:8.1f} "
+            f"gs={record['gradient_steps']:7d} wall={record['train_wall_s']:7.1f}s members={record['n_members']}"
+        )
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run_parser = sub.add_parser("run")
+    run_parser.add_argument("arm")
+    run_parser.add_argument("env_id")
+    run_parser.add_argument("--seed", type=int, default=0)
+    queue_parser = sub.add_parser("queue")
+    queue_parser.add_argument("arms")
+    queue_parser.add_argument("envs")
+    queue_parser.add_argument("--seeds", default="0-4")
+    queue_parser.add_argument("--jobs", type=int, default=2)
+    table_parser = sub.add_parser("table")
+    for each in (run_parser, queue_parser):
+        each.add_argument("--extra", default=None, help="JSON object of block entries that replace the arm's")
+        each.add_argument("--label", default=None, help="folder name of the runs (default: the arm)")
+    for each in (run_parser, queue_parser, table_parser):
+        each.add_argument("--out", type=Path, default=Path("runs/classic"))
+    args = parser.parse_args(argv)
+    if args.command == "run":
+        run(args.arm, args.env_id, args.seed, args.out, json.loads(args.extra) if args.extra else None, args.label)
+    elif args.command == "queue":
+        queue(args.arms.split(","), args.envs.split(","), _seeds(args.seeds), args.jobs, args.out, args.extra, args.label)
+    else:
+        table(args.out)
+
+
+if __name__ == "__main__":
+    main()
