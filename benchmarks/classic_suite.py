@@ -16,6 +16,7 @@ Subcommands::
 
     python benchmarks/classic_suite.py run ARM ENV_ID --seed S [--out runs/classic]
     python benchmarks/classic_suite.py queue ARM[,ARM...] ENV_ID[,ENV_ID...] --seeds 0-4 [--jobs 2] [--out ...]
+    python benchmarks/classic_suite.py batch RUNS.json [--jobs 2] [--out ...]
     python benchmarks/classic_suite.py table [--out runs/classic]
 
 ``run`` writes ``<out>/<arm>/<env_id>_<seed>/`` (``evaluations.npz``, ``run.json``); a finished run (its
@@ -184,13 +185,30 @@ def _seeds(text: str) -> list[int]:
 def queue(
     arms: list[str], envs: list[str], seeds: list[int], jobs: int, out: Path, extra: str | None, label: str | None
 ) -> None:
+    """The runs of a product of arms, environments and seeds (the same ``extra`` and ``label`` for all)."""
+    _run_all([(arm, env_id, seed, extra, label) for seed, env_id, arm in itertools.product(seeds, envs, arms)], jobs, out)
+
+
+def batch(path: Path, jobs: int, out: Path) -> None:
+    """The runs listed in a JSON file: ``[{"arm": ..., "env_id": ..., "seed": ..., "extra": {...}, "label": ...}]``."""
     todo = [
-        (arm, env_id, seed)
-        for seed, env_id, arm in itertools.product(seeds, envs, arms)
-        if not (out / (label or arm) / f"{env_id}_{seed}" / "run.json").exists()
+        (
+            item["arm"],
+            item["env_id"],
+            int(item["seed"]),
+            json.dumps(item["extra"]) if item.get("extra") else None,
+            item.get("label"),
+        )
+        for item in json.loads(path.read_text())
     ]
+    _run_all(todo, jobs, out)
+
+
+def _run_all(todo: list[tuple[str, str, int, str | None, str | None]], jobs: int, out: Path) -> None:
+    """Each run that has not finished, in its own process, ``jobs`` at a time."""
+    todo = [item for item in todo if not (out / (item[4] or item[0]) / f"{item[1]}_{item[2]}" / "run.json").exists()]
     running: list[subprocess.Popen] = []
-    for arm, env_id, seed in todo:
+    for arm, env_id, seed, extra, label in todo:
         while len(running) >= jobs:
             running = [process for process in running if process.poll() is None]
             time.sleep(1)
@@ -226,15 +244,20 @@ def main(argv: list[str] | None = None) -> None:
     queue_parser.add_argument("envs")
     queue_parser.add_argument("--seeds", default="0-4")
     queue_parser.add_argument("--jobs", type=int, default=2)
+    batch_parser = sub.add_parser("batch")
+    batch_parser.add_argument("file", type=Path)
+    batch_parser.add_argument("--jobs", type=int, default=2)
     table_parser = sub.add_parser("table")
     for each in (run_parser, queue_parser):
         each.add_argument("--extra", default=None, help="JSON object of block entries that replace the arm's")
         each.add_argument("--label", default=None, help="folder name of the runs (default: the arm)")
-    for each in (run_parser, queue_parser, table_parser):
+    for each in (run_parser, queue_parser, batch_parser, table_parser):
         each.add_argument("--out", type=Path, default=Path("runs/classic"))
     args = parser.parse_args(argv)
     if args.command == "run":
         run(args.arm, args.env_id, args.seed, args.out, json.loads(args.extra) if args.extra else None, args.label)
+    elif args.command == "batch":
+        batch(args.file, args.jobs, args.out)
     elif args.command == "queue":
         queue(args.arms.split(","), args.envs.split(","), _seeds(args.seeds), args.jobs, args.out, args.extra, args.label)
     else:
