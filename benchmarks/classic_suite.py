@@ -10,7 +10,9 @@ Protocol of every run (one process, one torch thread):
 - learning curve: the greedy policy every ``n_timesteps / 10`` steps over 10 episodes of a separate environment
   (seed ``seed + 10000``), written as RL Zoo's ``evaluations.npz`` (``timesteps``, ``results``, ``ep_lengths``);
 - score: the final model's greedy return over 100 episodes (seed ``seed + 20000``);
-- compute: gradient steps (``model._n_updates``) and the wall time of ``learn`` without the evaluations.
+- compute: gradient steps (``model._n_updates``) and the wall time of ``learn`` without the evaluations;
+- value accuracy: ``max_a Q(s_0, a)`` against the discounted return, on the first state of each final episode;
+- the final model, ``model.zip`` (not committed).
 
 Subcommands::
 
@@ -87,24 +89,35 @@ def _commit() -> str:
         return "unknown"
 
 
-def _greedy(model: Any, env_id: str, n_episodes: int, seed: int) -> tuple[list[float], list[int]]:
+def _greedy(model: Any, env_id: str, n_episodes: int, seed: int) -> tuple[list[float], list[int], list[float], list[float]]:
+    """
+    Greedy episodes of a model.
+
+    :return: Each episode's return and length, and for its first state the discounted return (``model.gamma``) and
+        ``max_a Q(s_0, a)`` of the network that acts (the value-accuracy diagnostic)
+    """
     import gymnasium as gym
+    import torch as th
 
     env = gym.make(env_id)
-    returns, lengths = [], []
+    returns, lengths, discounted, predicted = [], [], [], []
     for episode in range(n_episodes):
         obs, _ = env.reset(seed=seed + episode)
-        done, total, length = False, 0.0, 0
+        with th.no_grad():
+            predicted.append(float(model.q_net(model.policy.obs_to_tensor(obs)[0]).max()))
+        done, total, length, value = False, 0.0, 0, 0.0
         while not done:
             action, _ = model.predict(obs, deterministic=True)
             obs, reward, terminated, truncated, _ = env.step(int(action))
             total += float(reward)
+            value += model.gamma**length * float(reward)
             length += 1
             done = terminated or truncated
         returns.append(total)
         lengths.append(length)
+        discounted.append(value)
     env.close()
-    return returns, lengths
+    return returns, lengths, discounted, predicted
 
 
 def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | None = None, label: str | None = None) -> Path:
@@ -138,7 +151,7 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
         def _on_step(self) -> bool:
             if self.num_timesteps % every < self.training_env.num_envs and self.num_timesteps >= every:
                 start = time.perf_counter()
-                returns, lengths = _greedy(self.model, env_id, CURVE_EPISODES, seed + CURVE_SEED_OFFSET)
+                returns, lengths, _, _ = _greedy(self.model, env_id, CURVE_EPISODES, seed + CURVE_SEED_OFFSET)
                 curve["timesteps"].append(self.num_timesteps)
                 curve["results"].append(returns)
                 curve["ep_lengths"].append(lengths)
@@ -148,7 +161,8 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
     start = time.perf_counter()
     model.learn(n_timesteps, callback=Curve())
     wall = time.perf_counter() - start - eval_time[0]
-    returns, lengths = _greedy(model, env_id, FINAL_EPISODES, seed + FINAL_SEED_OFFSET)
+    returns, lengths, discounted, predicted = _greedy(model, env_id, FINAL_EPISODES, seed + FINAL_SEED_OFFSET)
+    model.save(folder / "model.zip")
     np.savez(folder / "evaluations.npz", **{key: np.asarray(value) for key, value in curve.items()})
     record = dict(
         arm=label or arm,
@@ -167,6 +181,9 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
         final_std=float(np.std(returns)),
         final_returns=[round(value, 2) for value in returns],
         final_lengths=lengths,
+        # value accuracy on the first state of each final episode: max_a Q(s_0, a) and the discounted return
+        start_value_predicted=float(np.mean(predicted)),
+        start_value_returned=float(np.mean(discounted)),
         commit=_commit(),
         date=time.strftime("%Y-%m-%d"),
     )
@@ -224,7 +241,7 @@ def _run_all(todo: list[tuple[str, str, int, str | None, str | None]], jobs: int
 
 
 def table(out: Path) -> None:
-    for path in sorted(out.glob("*/*/run.json")):
+    for path in sorted(out.rglob("run.json")):
         record = json.loads(path.read_text())
         print(
             f"{record['arm']:28s} {record['env_id']:16s} s{record['seed']:<4d} {record['final_mean']:8.1f} "
