@@ -20,6 +20,7 @@ Subcommands::
     python benchmarks/classic_suite.py queue ARM[,ARM...] ENV_ID[,ENV_ID...] --seeds 0-4 [--jobs 2] [--out ...]
     python benchmarks/classic_suite.py batch RUNS.json [--jobs 2] [--out ...]
     python benchmarks/classic_suite.py table [--out runs/classic]
+    python benchmarks/classic_suite.py collect [--out runs/classic] [--data docs/data]
 
 ``run`` writes ``<out>/<arm>/<env_id>_<seed>/`` (``evaluations.npz``, ``run.json``); a finished run (its
 ``run.json`` exists) is not rerun. ``queue`` runs the missing runs of a product of arms, environments and seeds,
@@ -49,6 +50,15 @@ FINAL_EPISODES = 100
 CURVE_SEED_OFFSET = 10_000
 FINAL_SEED_OFFSET = 20_000
 
+#: RL Zoo's published DQN scores (its benchmark table, one run each; LunarLander: v2) and the goal for BDQN
+ZOO_DQN_SCORE = {"CartPole-v1": 500.0, "Acrobot-v1": -76.6, "MountainCar-v0": -100.8, "LunarLander-v3": 154.4}
+GOAL = {"CartPole-v1": 475.0, "Acrobot-v1": -80.0, "MountainCar-v0": -110.0, "LunarLander-v3": 150.0}
+#: A uniformly random policy's mean return over the 100 final-evaluation episodes (seeds 20000-20099, actions seeded 0):
+#: the zero of the normalised score, whose one is RL Zoo's published DQN score
+RANDOM_SCORE = {"CartPole-v1": 23.37, "Acrobot-v1": -498.91, "MountainCar-v0": -200.0, "LunarLander-v3": -183.35}
+#: Seeds that report (no choice was made on them); the searches ran on seeds from 100 on
+REPORT_SEEDS = (0, 1, 2, 3, 4)
+
 #: arm -> (algorithm, block source, overrides per env id ("*": every env))
 #: block source: "zoo_dqn" (RL Zoo's dqn.yml) or "bdqn" (hyperparams/bdqn.yml)
 ARMS: dict[str, tuple[str, str, dict[str, dict[str, Any]]]] = {
@@ -58,6 +68,8 @@ ARMS: dict[str, tuple[str, str, dict[str, dict[str, Any]]]] = {
     "bdqn_zoo": ("bdqn", "zoo_dqn", {}),
     # BDQN with this package's block for the env id
     "bdqn": ("bdqn", "bdqn", {}),
+    # SB3's DQN with RL Zoo's block at the gradient steps per environment step of the bdqn arm, where they differ
+    "dqn_gs": ("dqn", "zoo_dqn", {"CartPole-v1": {"gradient_steps": 512}}),
 }
 
 
@@ -249,6 +261,43 @@ def table(out: Path) -> None:
         )
 
 
+def collect(out: Path, data: Path) -> None:
+    """
+    The per-run data of ``out`` as three tidy CSV files in ``data``: ``classic_suite_runs.csv`` (a row per reporting
+    run), ``classic_suite_search.csv`` (a row per search run, labels ``search/...``) and ``classic_suite_curves.csv``
+    (a row per run and evaluation point, the mean greedy return of its 10 episodes).
+    """
+    import pandas as pd
+
+    runs, curves = [], []
+    for path in sorted(out.rglob("run.json")):
+        record = json.loads(path.read_text())
+        row = {key: value for key, value in record.items() if key not in ("hyperparams", "final_returns", "final_lengths")}
+        row["hyperparams"] = json.dumps(record["hyperparams"], sort_keys=True)
+        runs.append(row)
+        evaluations = np.load(path.parent / "evaluations.npz")
+        for timestep, returns in zip(evaluations["timesteps"], evaluations["results"], strict=True):
+            curves.append(
+                dict(
+                    arm=record["arm"],
+                    env_id=record["env_id"],
+                    seed=record["seed"],
+                    timestep=int(timestep),
+                    mean_return=float(np.mean(returns)),
+                )
+            )
+    frame = pd.DataFrame(runs)
+    search = frame.arm.str.startswith("search/")
+    data.mkdir(parents=True, exist_ok=True)
+    frame[~search].to_csv(data / "classic_suite_runs.csv", index=False)
+    frame[search].assign(arm=frame[search].arm.str.removeprefix("search/")).to_csv(
+        data / "classic_suite_search.csv", index=False
+    )
+    curve_frame = pd.DataFrame(curves)
+    curve_frame[~curve_frame.arm.str.startswith("search/")].to_csv(data / "classic_suite_curves.csv", index=False)
+    print(f"{len(frame)} runs -> {data}")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -265,10 +314,12 @@ def main(argv: list[str] | None = None) -> None:
     batch_parser.add_argument("file", type=Path)
     batch_parser.add_argument("--jobs", type=int, default=2)
     table_parser = sub.add_parser("table")
+    collect_parser = sub.add_parser("collect")
+    collect_parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "data")
     for each in (run_parser, queue_parser):
         each.add_argument("--extra", default=None, help="JSON object of block entries that replace the arm's")
         each.add_argument("--label", default=None, help="folder name of the runs (default: the arm)")
-    for each in (run_parser, queue_parser, batch_parser, table_parser):
+    for each in (run_parser, queue_parser, batch_parser, table_parser, collect_parser):
         each.add_argument("--out", type=Path, default=Path("runs/classic"))
     args = parser.parse_args(argv)
     if args.command == "run":
@@ -277,6 +328,8 @@ def main(argv: list[str] | None = None) -> None:
         batch(args.file, args.jobs, args.out)
     elif args.command == "queue":
         queue(args.arms.split(","), args.envs.split(","), _seeds(args.seeds), args.jobs, args.out, args.extra, args.label)
+    elif args.command == "collect":
+        collect(args.out, args.data)
     else:
         table(args.out)
 

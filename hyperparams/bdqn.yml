@@ -70,27 +70,24 @@ sb3_bdqn/LunarLanderThesis-v0:
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.00006         # Table 4.1
 
-# RL Zoo's usual environments: starting points so that `--algo bdqn` runs there, not tuned (`-optimize` tunes them).
-# One hidden layer as in the thesis; C sized so that a full run merges a few dozen members (the target's cost grows
-# with every member); CartPole and Acrobot in the thesis' style (one update per step, exponential decay), Mountain Car
-# and Lunar Lander after RL Zoo's DQN values (its dqn.yml). Greedy score (10 episodes) at the end of one run, seed 0,
-# sb3-bdqn 0.1.0: CartPole-v1 about 180 (best 270), Acrobot-v1 about -200, MountainCar-v0 about -165
-# (LunarLander-v3: its own block below).
+# RL Zoo's classic suite: RL Zoo's DQN block (its dqn.yml, rl_zoo3 2.9.2) with the same environment steps, and three
+# changes that docs/benchmark.md explains: residuals of one hidden layer of 256 (RL Zoo's DQN: two), one merge per
+# training rollout (the merges bound how far values propagate: K merges are a K-step lookahead), and the gradient
+# steps a residual needs to fit before its merge. Chosen on seed 100; docs/benchmark.md reports seeds 0-4.
 CartPole-v1:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[64])"
-  learning_rate: !!float 1e-3
-  batch_size: 128
+  policy_kwargs: "dict(net_arch=[256])"
+  learning_rate: !!float 2.3e-3
+  batch_size: 64
   buffer_size: 100000
-  learning_starts: 128
+  learning_starts: 1000
   gamma: 0.99
-  train_freq: 1
-  gradient_steps: 1
-  target_update_interval: 500
-  exploration_schedule: 'exponential'
-  exploration_final_eps: 0.01
-  exploration_decay: !!float 1e-4
+  train_freq: 256
+  gradient_steps: 512                # 2 per environment step (RL Zoo's DQN: 128, i.e. 0.5); 128 per residual gave 154 on seed 100
+  target_update_interval: 256        # C: one merge per rollout, 195 members in 5e4 steps (C = 1024, 48 members: 132 on seed 100)
+  exploration_fraction: 0.16
+  exploration_final_eps: 0.04
 
 Acrobot-v1:
   n_timesteps: !!float 1e5
