@@ -10,7 +10,8 @@ Protocol of every run (one process, one torch thread):
 - learning curve: the greedy policy every ``n_timesteps / 10`` steps over 10 episodes of a separate environment
   (seed ``seed + 10000``), written as RL Zoo's ``evaluations.npz`` (``timesteps``, ``results``, ``ep_lengths``);
 - score: the final model's greedy return over 100 episodes (seed ``seed + 20000``);
-- compute: gradient steps (``model._n_updates``) and the wall time of ``learn`` without the evaluations;
+- compute: gradient steps (``model._n_updates``), the wall time and the process's CPU time of ``learn`` without
+  the evaluations (on a shared machine the CPU time is the steadier measure);
 - value accuracy: ``max_a Q(s_0, a)`` against the discounted return, on the first state of each final episode;
 - the final model, ``model.zip`` (not committed).
 
@@ -157,22 +158,24 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
 
     every = n_timesteps // N_CURVE_POINTS
     curve: dict[str, list[Any]] = dict(timesteps=[], results=[], ep_lengths=[])
-    eval_time = [0.0]
+    eval_time = [0.0, 0.0]  # wall, CPU
 
     class Curve(BaseCallback):
         def _on_step(self) -> bool:
             if self.num_timesteps % every < self.training_env.num_envs and self.num_timesteps >= every:
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 returns, lengths, _, _ = _greedy(self.model, env_id, CURVE_EPISODES, seed + CURVE_SEED_OFFSET)
                 curve["timesteps"].append(self.num_timesteps)
                 curve["results"].append(returns)
                 curve["ep_lengths"].append(lengths)
                 eval_time[0] += time.perf_counter() - start
+                eval_time[1] += time.process_time() - start_cpu
             return True
 
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     model.learn(n_timesteps, callback=Curve())
     wall = time.perf_counter() - start - eval_time[0]
+    cpu = time.process_time() - start_cpu - eval_time[1]
     returns, lengths, discounted, predicted = _greedy(model, env_id, FINAL_EPISODES, seed + FINAL_SEED_OFFSET)
     model.save(folder / "model.zip")
     np.savez(folder / "evaluations.npz", **{key: np.asarray(value) for key, value in curve.items()})
@@ -188,6 +191,7 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
         env_steps=int(model.num_timesteps),
         gradient_steps=int(model._n_updates),
         train_wall_s=round(wall, 2),
+        train_cpu_s=round(cpu, 2),
         n_members=int(getattr(model, "n_members", 0)),
         final_mean=float(np.mean(returns)),
         final_std=float(np.std(returns)),
