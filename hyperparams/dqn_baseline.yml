@@ -107,3 +107,70 @@ sb3_bdqn/MinAtar-Breakout-v1:
   target_update_interval: 1000
   exploration_fraction: 0.25
   exploration_final_eps: 0.05
+
+# RL Zoo's usual environments: the settings of hyperparams/bdqn.yml's blocks (starting points, not tuned), with DQN's
+# target update interval C equal to BDQN's boosting interval, so that `--algo dqn_baseline` compares like with like
+CartPole-v1:
+  n_timesteps: !!float 5e4
+  policy: 'MlpPolicy'
+  policy_kwargs: "dict(net_arch=[64])"
+  learning_rate: !!float 1e-3
+  batch_size: 128
+  buffer_size: 100000
+  learning_starts: 128
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  target_update_interval: 500
+  exploration_schedule: 'exponential'
+  exploration_final_eps: 0.01
+  exploration_decay: !!float 1e-4
+
+Acrobot-v1:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  policy_kwargs: "dict(net_arch=[64])"
+  learning_rate: !!float 1e-3
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 128
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  target_update_interval: 1000
+  exploration_schedule: 'exponential'
+  exploration_final_eps: 0.01
+  exploration_decay: !!float 1e-4
+
+MountainCar-v0:
+  n_timesteps: !!float 1.2e5
+  policy: 'MlpPolicy'
+  policy_kwargs: "dict(net_arch=[64])"
+  learning_rate: !!float 4e-3
+  batch_size: 128
+  buffer_size: 10000
+  learning_starts: 1000
+  gamma: 0.98
+  train_freq: 16
+  gradient_steps: 8
+  target_update_interval: 2000
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.07
+
+# Atari Pong: SB3's Atari wrappers and 4 stacked frames, NatureCNN, RL Zoo's DQN `atari` values except the target
+# update interval, which is BDQN's C (10000; RL Zoo's DQN copies every 1000 steps)
+PongNoFrameskip-v4:
+  env_wrapper:
+    - stable_baselines3.common.atari_wrappers.AtariWrapper
+  frame_stack: 4
+  n_timesteps: !!float 1e6
+  policy: 'CnnPolicy'
+  buffer_size: 100000
+  learning_rate: !!float 1e-4
+  batch_size: 32
+  learning_starts: 100000
+  target_update_interval: 10000
+  train_freq: 4
+  gradient_steps: 1
+  exploration_fraction: 0.1
+  exploration_final_eps: 0.01

@@ -1,7 +1,7 @@
 """Boosted Deep Q-Network (BDQN) for Stable-Baselines3."""
 
-import importlib.util
-
+# Importing the package registers the thesis environments with gymnasium
+from sb3_bdqn import envs  # noqa: F401
 from sb3_bdqn.bdqn import (
     BDQN,
     BoostedQPolicy,
@@ -18,10 +18,6 @@ from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedRepl
 from sb3_bdqn.common.torch_layers import MinAtarCNN
 from sb3_bdqn.dqn import BaselineDQN
 from sb3_bdqn.version import __version__
-
-# Importing the package registers the thesis environments with gymnasium
-if importlib.util.find_spec("sb3_bdqn.envs") is not None:
-    import sb3_bdqn.envs  # noqa: F401
 
 __all__ = [
     "BDQN",

@@ -18,7 +18,10 @@ the flag is not given:
 With ``--save-freq N --save-replay-buffer`` every checkpoint saves the replay buffer too, and
 ``-i .../rl_model_{n}_steps.zip`` resumes with that checkpoint's buffer (see :func:`sb3_bdqn.zoo.resumable_checkpoints`).
 
-``enjoy`` loads this package's off-policy algorithms without a full-size replay buffer, as RL Zoo does for its own.
+``enjoy`` and ``record-video`` (RL Zoo's ``record_video`` script, also spelled ``record_video``) load this package's
+off-policy algorithms without a full-size replay buffer, as RL Zoo does for its own. ``record-video`` writes an MP4
+with moviepy and the ffmpeg binary of imageio-ffmpeg (both come with RL Zoo) and says so where one is missing. The plot
+commands need the ``plots`` extra (:mod:`sb3_bdqn.extras`).
 
 ``sb3-bdqn experiment NAME`` is this package's own: it reproduces a figure of the thesis
 (:mod:`sb3_bdqn.experiments.cli`).
@@ -27,6 +30,7 @@ With ``--save-freq N --save-replay-buffer`` every checkpoint saves the replay bu
 import argparse
 import importlib
 import importlib.util
+import runpy
 import sys
 from collections.abc import Callable, Sequence
 from contextlib import nullcontext
@@ -41,9 +45,11 @@ RL Zoo's command line with Boosted DQN registered (--algo bdqn).
 commands (RL Zoo's; '{PROG} COMMAND --help' lists the flags):
   train           train an agent, or search hyperparameters with -optimize
   enjoy           run a trained agent
+  record-video    record a video of a trained agent (also record_video)
   plot_train      plot training curves
   plot_from_file  plot results saved by all_plots
   all_plots       compare the evaluations of several runs
+                  (the plot commands need the plots extra: pip install 'sb3-bdqn[plots]')
 
 this package's:
   experiment      reproduce a thesis figure: '{PROG} experiment NAME [--profile smoke|full] [--seeds N]
@@ -91,8 +97,32 @@ def _has_module(name: str) -> bool:
 def _check_train(args: Sequence[str]) -> None:
     """Fail before training what RL Zoo would only fail at the end of a search."""
     known = _peek(args)
-    if known is not None and known.optimize_hyperparameters and not _has_module("pandas"):
-        raise SystemExit(f"{PROG} train -optimize: RL Zoo writes the study's report with pandas: pip install pandas")
+    if known is not None and known.optimize_hyperparameters:
+        # RL Zoo writes the study's report with pandas
+        _require_extra("experiments", f"{PROG} train -optimize", ("pandas",))
+
+
+def _require_extra(extra: str, feature: str, modules: tuple[str, ...] | None = None) -> None:
+    from sb3_bdqn.extras import MissingExtraError, require_extra
+
+    try:
+        require_extra(extra, feature, modules)
+    except MissingExtraError as error:
+        raise SystemExit(str(error)) from None
+
+
+def _check_video() -> None:
+    """``record-video`` writes the video with moviepy and imageio-ffmpeg's ffmpeg binary: fail before loading."""
+    if not (_has_module("moviepy") and _has_module("imageio_ffmpeg")):
+        raise SystemExit(
+            f"{PROG} record-video writes MP4 files with moviepy and imageio-ffmpeg: pip install moviepy imageio-ffmpeg"
+        )
+    import imageio_ffmpeg
+
+    try:
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except RuntimeError as error:
+        raise SystemExit(f"{PROG} record-video needs an ffmpeg binary ({error}): pip install imageio-ffmpeg") from None
 
 
 def _as_store_dict(kwargs: dict[str, Any]) -> list[str]:
@@ -125,28 +155,39 @@ def train_arguments(args: Sequence[str]) -> list[str]:
     return args + added
 
 
-#: RL Zoo's sub-commands (those of ``rl_zoo3.cli``) as ``"module:function"``, imported when used: the plot
-#: commands need RL Zoo's ``plots`` extra (seaborn, ...), training and enjoying do not.
+#: RL Zoo's sub-commands (those of ``rl_zoo3.cli``) as ``"module:function"``, imported when used, and its
+#: ``record_video`` script as ``"module"`` (run as ``__main__``): the plot commands need the ``plots`` extra
+#: (seaborn, ...), the others come with the plain install.
 COMMANDS: dict[str, str] = {
     "train": "rl_zoo3.train:train",
     "enjoy": "rl_zoo3.enjoy:enjoy",
+    "record-video": "rl_zoo3.record_video",
     "plot_train": "rl_zoo3.plots:plot_train",
     "plot_from_file": "rl_zoo3.plots:plot_from_file",
     "all_plots": "rl_zoo3.plots:all_plots",
 }
+#: Other spellings of the commands (RL Zoo's module name)
+ALIASES: dict[str, str] = {"record_video": "record-video"}
+_PLOT_COMMANDS = ("plot_train", "plot_from_file", "all_plots")
+
+
+def _script(module_name: str) -> Callable[[], None]:
+    def run() -> None:
+        # As `python -m module` runs it (with the sys.argv that main sets), once ALGOS holds this package's keys
+        runpy.run_module(module_name, run_name="__main__")
+
+    return run
 
 
 def _zoo_command(command: str) -> Callable[[], None]:
     if command not in COMMANDS:
         raise SystemExit(f"{PROG}: unknown command {command!r}, use one of {', '.join(COMMANDS)} (or --help)")
+    if command in _PLOT_COMMANDS:
+        _require_extra("plots", f"{PROG} {command}")
     module_name, _, function_name = COMMANDS[command].partition(":")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as error:
-        raise SystemExit(
-            f"{PROG} {command}: {error}. The plot commands need RL Zoo's plots extra: pip install 'rl_zoo3[plots]'"
-        ) from error
-    return getattr(module, function_name)
+    if not function_name:
+        return _script(module_name)
+    return getattr(importlib.import_module(module_name), function_name)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -169,8 +210,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sb3-bdqn {__version__} (rl_zoo3 {version('rl_zoo3')})")
         return 0
 
-    command, args = argv[0], argv[1:]
+    command, args = ALIASES.get(argv[0], argv[0]), argv[1:]
     if command == "experiment":
+        _require_extra("experiments", f"{PROG} experiment")
         from sb3_bdqn.experiments.cli import main as experiment_main
 
         return experiment_main(args)
@@ -182,11 +224,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if command == "train":
         _check_train(args)
         args = train_arguments(args)
+    if command == "record-video":
+        _check_video()
     saved_argv = sys.argv
     # RL Zoo's scripts parse sys.argv; "sb3-bdqn train" is the program name in their help and errors
     sys.argv = [f"{PROG} {command}", *args]
     try:
-        context = {"enjoy": replay_free_loading, "train": resumable_checkpoints}.get(command, nullcontext)
+        context = {"enjoy": replay_free_loading, "record-video": replay_free_loading, "train": resumable_checkpoints}.get(
+            command, nullcontext
+        )
         with context():
             run()
     finally:

@@ -85,6 +85,15 @@ def test_import_sb3_bdqn_does_not_import_rl_zoo3() -> None:
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
 
 
+def test_namespace_holds_the_api_and_subpackages_only() -> None:
+    import pkgutil
+
+    subpackages = {module.name for module in pkgutil.iter_modules(sb3_bdqn.__path__)}
+    public = {name for name in vars(sb3_bdqn) if not name.startswith("_")}
+    assert public - set(sb3_bdqn.__all__) <= subpackages, public - set(sb3_bdqn.__all__) - subpackages
+    assert not hasattr(sb3_bdqn, "importlib")
+
+
 def test_register_zoo() -> None:
     import rl_zoo3
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
@@ -188,6 +197,18 @@ def test_thesis_values_are_commented(algo: str) -> None:
             block = line.rstrip(":")
         elif block in THESIS_IDS and re.match(r"^ {2}\w+: \S", line):
             assert "#" in line, f"{algo}.yml, {block}: {line.strip()}"
+
+
+def test_dqn_baseline_has_every_bdqn_block() -> None:
+    bdqn, baseline = load_blocks("bdqn"), load_blocks("dqn_baseline")
+    assert set(bdqn) <= set(baseline)
+    # RL Zoo's usual environments: the same settings where the algorithms share them (BDQN's C is DQN's target
+    # update interval; BDQN's own policy options, e.g. residual_init, are not DQN's)
+    for env_id in ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "PongNoFrameskip-v4"):
+        shared = {key: value for key, value in bdqn[env_id].items() if key != "policy_kwargs"}
+        assert {key: baseline[env_id].get(key) for key in shared} == shared, env_id
+    net_arch = [model_kwargs(baseline[env_id]).get("policy_kwargs", {}).get("net_arch") for env_id in ZOO_IDS[:3]]
+    assert net_arch == [model_kwargs(bdqn[env_id])["policy_kwargs"]["net_arch"] for env_id in ZOO_IDS[:3]]
 
 
 @pytest.mark.parametrize("algo", ["bdqn", "dqn", "dqn_baseline"])
@@ -347,6 +368,37 @@ def test_enjoy_without_full_replay_buffer(tmp_path: Path, monkeypatch: pytest.Mo
     assert rl_zoo3.ALGOS["bdqn"] is BDQN  # restored after enjoy
 
 
+def test_tau_other_than_one_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"tau must be 1.0: a merge is a hard update"):
+        train(tmp_path, "CartPole-v1", params=(*TINY, "tau:0.5"))
+    run = train(tmp_path, "CartPole-v1", params=(*TINY, "tau:1.0"))
+    assert BDQN.load(model_path(run, "CartPole-v1")).tau == 1.0
+
+
+def test_record_video(tmp_path: Path) -> None:
+    import rl_zoo3
+
+    train(tmp_path, "CartPole-v1")
+    videos = tmp_path / "videos"
+    argv = ["--algo", "bdqn", "--env", "CartPole-v1", "-f", str(tmp_path / "logs"), "-n", "20", "-o", str(videos)]
+    assert main(["record-video", *argv]) == 0
+    (video,) = videos.glob("*.mp4")
+    assert video.stat().st_size > 1000 and "bdqn" in video.name
+    assert main(["record_video", *argv]) == 0  # RL Zoo's spelling
+    assert rl_zoo3.ALGOS["bdqn"] is BDQN
+
+
+def test_record_video_without_ffmpeg(monkeypatch: pytest.MonkeyPatch) -> None:
+    import imageio_ffmpeg
+
+    def no_ffmpeg() -> str:
+        raise RuntimeError("No ffmpeg exe could be found")
+
+    monkeypatch.setattr(imageio_ffmpeg, "get_ffmpeg_exe", no_ffmpeg)
+    with pytest.raises(SystemExit, match=r"record-video needs an ffmpeg binary \(No ffmpeg exe"):
+        main(["record-video", "--algo", "bdqn"])
+
+
 def test_replay_free_loader(tmp_path: Path) -> None:
     BDQN("MlpPolicy", "CartPole-v1", buffer_size=5000).save(tmp_path / "model")
     with replay_free_loading():
@@ -402,11 +454,48 @@ def test_tensorboard_scalars(tmp_path: Path) -> None:
 
 
 def test_optimize_needs_pandas(monkeypatch: pytest.MonkeyPatch) -> None:
-    import sb3_bdqn.cli
+    import sb3_bdqn.extras
 
-    monkeypatch.setattr(sb3_bdqn.cli, "_has_module", lambda name: name != "pandas")
-    with pytest.raises(SystemExit, match="pip install pandas"):
+    monkeypatch.setattr(sb3_bdqn.extras, "is_installed", lambda name: name != "pandas")
+    with pytest.raises(
+        SystemExit, match=re.escape("needs the 'experiments' extra (no module 'pandas'): pip install 'sb3-bdqn[experiments]'")
+    ):
         main(["train", "--algo", "bdqn", "-optimize"])
+
+
+@pytest.mark.parametrize(
+    "argv, extra, module",
+    [
+        (["experiment", "--list"], "experiments", "scipy"),
+        (["plot_train", "-a", "bdqn", "-e", "CartPole-v1", "-f", "logs"], "plots", "seaborn"),
+        (["all_plots", "-a", "bdqn", "-e", "CartPole-v1", "-f", "logs"], "plots", "seaborn"),
+    ],
+)
+def test_a_missing_extra_is_one_line(monkeypatch: pytest.MonkeyPatch, argv: list[str], extra: str, module: str) -> None:
+    import sb3_bdqn.extras
+
+    monkeypatch.setattr(sb3_bdqn.extras, "is_installed", lambda name: name != module)
+    with pytest.raises(SystemExit) as error:
+        main(argv)
+    message = str(error.value)
+    assert "\n" not in message and message.endswith(f"pip install 'sb3-bdqn[{extra}]'") and repr(module) in message
+
+
+def test_require_extra() -> None:
+    from sb3_bdqn.extras import EXTRAS, MissingExtraError, missing_modules, require_extra
+
+    require_extra("experiments", "the experiments")  # the tests' install has it
+    assert missing_modules("box2d") == []
+    with pytest.raises(MissingExtraError, match=r"^The feature needs the 'atari' extra \(no module 'no_such_module'\)"):
+        require_extra("atari", "The feature", ("no_such_module",))
+    assert issubclass(MissingExtraError, ImportError)
+    with pytest.raises(ValueError, match="extra must be one of"):
+        missing_modules("gpu")
+    # Every extra named here is one of pyproject.toml's
+    import tomllib
+
+    extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert set(EXTRAS) <= set(extras)
 
 
 def test_optimize_with_shared_sqlite_storage(tmp_path: Path) -> None:

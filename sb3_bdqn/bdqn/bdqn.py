@@ -215,6 +215,8 @@ class BDQN(OffPolicyAlgorithm):
     :param buffer_size: size of the replay buffer
     :param learning_starts: how many steps of the model to collect transitions for before learning starts
     :param batch_size: Minibatch size for each gradient update
+    :param tau: Only ``1.0`` (SB3's DQN's parameter, accepted for RL Zoo and SB3 parity): a merge is a hard update
+        ``Q^T <- Q^T + Q^R``, there is no soft target update
     :param gamma: the discount factor
     :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
         like ``(5, "step")`` or ``(2, "episode")``.
@@ -316,6 +318,7 @@ class BDQN(OffPolicyAlgorithm):
         buffer_size: int = 1_000_000,  # 1e6
         learning_starts: int = 100,
         batch_size: int = 32,
+        tau: float = 1.0,
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 4,
         gradient_steps: int = 1,
@@ -354,7 +357,7 @@ class BDQN(OffPolicyAlgorithm):
             buffer_size,
             learning_starts,
             batch_size,
-            1.0,  # tau: a merge is not a soft update
+            tau,  # only 1.0 (checked in _validate_hyperparameters): a merge is not a soft update
             gamma,
             train_freq,
             gradient_steps,
@@ -443,6 +446,7 @@ class BDQN(OffPolicyAlgorithm):
             "a positive integer, or -1 (as many gradient steps as environment steps)",
         )
         check(is_number(self.gamma) and 0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
+        check(is_number(self.tau) and self.tau == 1.0, "tau", "1.0: a merge is a hard update Q^T <- Q^T + Q^R, not a soft one")
         if not callable(self.learning_rate):
             # 0 is allowed: a frozen model (RL Zoo's enjoy loads models with learning_rate=0)
             check(is_number(self.learning_rate) and self.learning_rate >= 0, "learning_rate", "a number >= 0 or a schedule")

@@ -3,8 +3,13 @@
 Importing this module imports Box2D; :mod:`sb3_bdqn.envs` therefore only imports it on first use.
 """
 
-from gymnasium.envs.box2d.lunar_lander import LunarLander
 from gymnasium.utils import EzPickle
+
+from sb3_bdqn.extras import require_extra
+
+require_extra("box2d", "The Lunar Lander")
+
+from gymnasium.envs.box2d.lunar_lander import LunarLander  # noqa: E402
 
 __all__ = ["LunarLanderThesisEnv"]
 

@@ -26,7 +26,6 @@ the ``Q^T`` after the merge ("score after iteration ``k``"); DQN is scored with 
 """
 
 import hashlib
-import inspect
 import json
 import math
 import multiprocessing
@@ -89,9 +88,6 @@ BACKENDS = ("local", "ray")
 
 #: Angle and angular velocity ranges of the value-function grid (Pendulum, thesis Fig. 4.9)
 VALUE_GRID_RANGES = ((-math.pi, math.pi), (-8.0, 8.0))
-
-# Keys of a Zoo block that are not constructor arguments but stay meaningful for a derived block
-_ZOO_EXPERIMENT_KEYS = ("n_timesteps", "n_envs", "env_wrapper", "env_kwargs", "policy")
 
 
 @dataclass(frozen=True)
@@ -200,38 +196,17 @@ def _algo_class(algo: str) -> type[BaseAlgorithm]:
     return classes[algo]
 
 
-def _derived_dqn_block(env_id: str) -> dict[str, Any]:
-    """A BaselineDQN block made of the BDQN block's settings that BaselineDQN shares (thesis Table 4.1)."""
-    from sb3_bdqn import BaselineDQN
-    from stable_baselines3.dqn.policies import DQNPolicy
-
-    block = load_hyperparams("bdqn", env_id)
-    accepted = set(inspect.signature(BaselineDQN.__init__).parameters) | set(_ZOO_EXPERIMENT_KEYS)
-    derived = {key: value for key, value in block.items() if key in accepted}
-    policy_kwargs = model_kwargs(block).get("policy_kwargs")
-    if policy_kwargs:
-        policy_accepted = set(inspect.signature(DQNPolicy.__init__).parameters)
-        derived["policy_kwargs"] = {key: value for key, value in policy_kwargs.items() if key in policy_accepted}
-    return derived
-
-
 def load_block(algo: str, env_id: str) -> tuple[dict[str, Any], str]:
     """
-    The Zoo block of an algorithm and environment.
-
-    For ``"dqn_baseline"`` without a block for ``env_id`` in ``hyperparams/dqn_baseline.yml`` (or without that file),
-    the block is derived from ``hyperparams/bdqn.yml``: the settings BaselineDQN shares with BDQN (thesis Table 4.1).
+    The Zoo block of an algorithm and environment, as ``sb3-bdqn train --algo ALGO`` reads it:
+    ``hyperparams/{algo}.yml`` has a block for every env id the experiments use.
 
     :param algo: Zoo key, one of :data:`ALGOS`
     :param env_id: Environment id
-    :return: The block (as written, strings not evaluated) and where it came from
+    :return: The block (as written, strings not evaluated) and the file it came from
+    :raises KeyError: If the file has no block for ``env_id``
     """
-    try:
-        return load_hyperparams(algo, env_id), f"{algo}.yml"
-    except (FileNotFoundError, KeyError):
-        if algo != "dqn_baseline":
-            raise
-    return _derived_dqn_block(env_id), "bdqn.yml (settings shared with BaselineDQN)"
+    return load_hyperparams(algo, env_id), f"{algo}.yml"
 
 
 def _import_object(path: str) -> Any:
