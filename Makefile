@@ -39,7 +39,7 @@ type: $(STAMP)
 	$(PY) -m mypy sb3_bdqn
 
 docs: $(STAMP)
-	$(PY) -m sphinx -W --keep-going -b html docs docs/_build/html
+	$(PY) -m sphinx -n -W --keep-going -b html docs docs/_build/html
 
 clean:
 	rm -rf docs/_build .pytest_cache .ruff_cache .mypy_cache

@@ -5,6 +5,7 @@ dependencies of the experiments and of Box2D are not installed, and what needs t
 """
 
 import json
+import os
 import subprocess
 import sys
 import zipfile
@@ -20,7 +21,9 @@ pytestmark = pytest.mark.slow
 
 
 def _run(*args: str | Path, cwd: Path, check: bool = True, timeout: float = 600) -> subprocess.CompletedProcess:
-    result = subprocess.run([str(arg) for arg in args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    # Only the new environment: nothing from this checkout on the path
+    env = {key: value for key, value in os.environ.items() if key not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    result = subprocess.run([str(arg) for arg in args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     if check and result.returncode != 0:
         raise AssertionError(f"{args} exited with {result.returncode}:\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
     return result
@@ -48,6 +51,8 @@ def test_plain_install_is_light(venv: Path, tmp_path: Path) -> None:
     assert not {"scipy", "pandas", "ray", "box2d", "seaborn", "rliable"} & installed
     license_text = _run(venv / "bin" / "python", "-c", _LICENSE, cwd=tmp_path).stdout
     assert license_text.startswith("MIT License")
+    location = _run(venv / "bin" / "python", "-c", "import sb3_bdqn; print(sb3_bdqn.__file__)", cwd=tmp_path).stdout
+    assert location.startswith(str(venv))
 
 
 _LICENSE = "from importlib.metadata import distribution; d = distribution('sb3-bdqn'); print(d.read_text('licenses/LICENSE'))"

@@ -1074,8 +1074,8 @@ class BDQN(OffPolicyAlgorithm):
     def save_replay_buffer(self, path: Any) -> None:
         """
         Save the replay buffer (with its cached target values, complete, and a prioritized buffer's sum tree) as a
-        pickle file. A path is written atomically (a temporary file renamed over it, see :func:`atomic_write`):
-        a crash during the save leaves the previous file intact.
+        pickle file. A path is written atomically (a temporary file renamed over it, see
+        :func:`~sb3_bdqn.bdqn.bdqn.atomic_write`): a crash during the save leaves the previous file intact.
 
         :param path: Path to the file where the replay buffer should be saved, or a writable file object
         """
@@ -1341,8 +1341,8 @@ class BDQN(OffPolicyAlgorithm):
     ) -> None:
         """
         Save all the attributes of the object and the model parameters in a zip-file. A path is written atomically
-        (a temporary file renamed over it, see :func:`atomic_write`): a crash during the save leaves the previous
-        file intact. A file object is written as SB3 does.
+        (a temporary file renamed over it, see :func:`~sb3_bdqn.bdqn.bdqn.atomic_write`): a crash during the save
+        leaves the previous file intact. A file object is written as SB3 does.
 
         Saved by a callback during an environment step (e.g. ``CheckpointCallback``), the model is saved as it was
         after the previous step, whose transition is the last one stored: ``num_timesteps``, the member count, the

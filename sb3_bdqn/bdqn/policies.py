@@ -80,8 +80,9 @@ class FusedEnsemble(nn.Module):
     Memory is linear in the number of members. With no hidden layer (``net_arch=[]``) the members are linear maps
     and only ``output_weight`` ``[M * D, A]`` is stored.
 
-    The parameters are views of storages with spare capacity (grown by :data:`CAPACITY_GROWTH` when full), so a
-    merge copies one member, not the whole ensemble (amortised); ``state_dict`` holds only the members' values.
+    The parameters are views of storages with spare capacity (grown by
+    :data:`~sb3_bdqn.bdqn.policies.CAPACITY_GROWTH` when full), so a merge copies one member, not the whole ensemble
+    (amortised); ``state_dict`` holds only the members' values.
     A member with a non-finite parameter (NaN or inf) is refused.
 
     Members of other hidden sizes (same depth, e.g. from ``BDQN(residual_schedule=...)``) live in ``groups``: one
@@ -811,9 +812,10 @@ class BoostedQPolicy(BasePolicy):
 
     def set_residual_arch(self, net_arch: list[int]) -> bool:
         """
-        Replace the residual by a new one of these hidden sizes (see :meth:`BoostedQNetwork.set_residual_arch`), with a
-        new optimizer over its parameters (same class, keyword arguments and current learning rate; a fresh state
-        whatever ``reset_optimizer``: moments of other shapes cannot carry over).
+        Replace the residual by a new one of these hidden sizes
+        (see :meth:`~sb3_bdqn.bdqn.policies.BoostedQNetwork.set_residual_arch`), with a new optimizer over its
+        parameters (same class, keyword arguments and current learning rate; a fresh state whatever
+        ``reset_optimizer``: moments of other shapes cannot carry over).
 
         :param net_arch: Hidden layer sizes of the new residual
         :return: Whether the residual was replaced

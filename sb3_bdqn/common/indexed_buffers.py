@@ -8,8 +8,8 @@ field, including per-transition extras, at those indices:
 
 - ``indices``: flat storage index ``position * n_envs + env`` of each sampled transition;
 - ``next_indices``: flat index of the transition whose ``next_observation`` is used (differs for n-step returns);
-- ``target_q`` / ``next_target_q``: cached ``Q^T(s, .)`` and ``Q^T(s', .)`` (see :class:`TargetCache`),
-  when the buffer holds one;
+- ``target_q`` / ``next_target_q``: cached ``Q^T(s, .)`` and ``Q^T(s', .)``
+  (see :class:`~sb3_bdqn.common.indexed_buffers.TargetCache`), when the buffer holds one;
 - ``weights``: importance-sampling weights (prioritized replay; ``None`` here).
 """
 
@@ -258,7 +258,8 @@ class IndexedSamplingMixin:
 class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):  # type: ignore[misc]
     """
     SB3's ``ReplayBuffer`` whose samples carry their storage indices (and cached target values when the buffer
-    holds a :class:`TargetCache`), with optional n-step returns (SB3's ``NStepReplayBuffer`` semantics).
+    holds a :class:`~sb3_bdqn.common.indexed_buffers.TargetCache`), with optional n-step returns
+    (SB3's ``NStepReplayBuffer`` semantics).
     BDQN's default buffer.
 
     :param buffer_size: Max number of element in the buffer

@@ -71,7 +71,7 @@ class BaselineDQN(DQN):
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
-    :param policy_kwargs: additional arguments to be passed to the policy on creation. See :ref:`dqn_policies`
+    :param policy_kwargs: additional arguments to be passed to the policy on creation. (SB3's ``DQNPolicy`` arguments)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
         debug messages
     :param seed: Seed for the pseudo random generators
