@@ -30,6 +30,7 @@ commands need the ``plots`` extra (:mod:`sb3_bdqn.extras`).
 import argparse
 import importlib
 import importlib.util
+import os
 import runpy
 import sys
 from collections.abc import Callable, Sequence
@@ -215,7 +216,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         _require_extra("experiments", f"{PROG} experiment")
         from sb3_bdqn.experiments.cli import main as experiment_main
 
-        return experiment_main(args)
+        try:
+            status = experiment_main(args)
+            sys.stdout.flush()  # a closed pipe fails here, not at exit
+        except BrokenPipeError:
+            # The reader stopped early (``sb3-bdqn experiment --list | head``): Python's recipe, no traceback
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
+        return status
 
     from sb3_bdqn.zoo import register_zoo, replay_free_loading, resumable_checkpoints
 

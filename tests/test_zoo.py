@@ -1,6 +1,7 @@
 """Tests for the RL Zoo integration: the ``sb3-bdqn`` command, registration, hyperparameter files, samplers."""
 
 import csv
+import os
 import re
 import subprocess
 import sys
@@ -279,6 +280,19 @@ def test_train_each_env(tmp_path: Path, env_id: str) -> None:
     assert model.num_timesteps == 300 and model.n_members == 3  # merges at 100, 200, 300
     config = yaml.load((run / env_id.replace("/", "-") / "args.yml").read_text(), Loader=yaml.UnsafeLoader)
     assert config["conf_file"] == str(hyperparams_dir() / "bdqn.yml")
+
+
+def test_experiment_list_into_a_closed_pipe(tmp_path: Path) -> None:
+    # `sb3-bdqn experiment --list | head -1`: the reader is gone before the listing is written
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        result = subprocess.run(
+            [sys.executable, "-m", "sb3_bdqn", "experiment", "--list"], stdout=write_end, stderr=subprocess.PIPE, timeout=120
+        )
+    finally:
+        os.close(write_end)
+    assert result.returncode == 0 and b"BrokenPipeError" not in result.stderr, result.stderr.decode()
 
 
 def test_train_exit_status_as_a_command(tmp_path: Path) -> None:

@@ -1,0 +1,35 @@
+"""The README's first example learns: the score it prints is the greedy score of the policy it trains."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+README = (REPO / "README.md").read_text()
+
+
+def _first_example() -> str:
+    match = re.search(r"```python\n(.*?)```", README, re.DOTALL)
+    assert match is not None
+    return match.group(1)
+
+
+def test_readme_names_the_command_zoo_and_results() -> None:
+    assert "sb3-bdqn train" in README and "RL Zoo" in README and "docs/results.md" in README
+    # The Quickstart's two commands
+    assert "make pendulum   # main job" in README and "make test       # the test suite" in README
+
+
+@pytest.mark.slow
+def test_first_example_learns_cartpole(tmp_path: Path) -> None:
+    code = _first_example()
+    expected = float(re.search(r"# greedy score ([\d.]+)", code).group(1))  # type: ignore[union-attr]
+    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stderr[-3000:]
+    score = float(re.search(r"greedy score ([\d.]+)", result.stdout).group(1))  # type: ignore[union-attr]
+    # CartPole-v1's greedy policy holds the pole for at least 200 of 500 steps; the README prints its own run's score
+    assert score >= 200 and expected >= 200, result.stdout
+    assert (tmp_path / "runs" / "tb").is_dir()
