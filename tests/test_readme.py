@@ -1,5 +1,6 @@
 """The README's first example learns: the score it prints is the greedy score of the policy it trains."""
 
+import os
 import re
 import subprocess
 import sys
@@ -27,7 +28,9 @@ def test_readme_names_the_command_zoo_and_results() -> None:
 def test_first_example_learns_cartpole(tmp_path: Path) -> None:
     code = _first_example()
     expected = float(re.search(r"# greedy score ([\d.]+)", code).group(1))  # type: ignore[union-attr]
-    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    # One thread, as the README's own run (with two test workers on two cores, more threads only contend)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-3000:]
     score = float(re.search(r"greedy score ([\d.]+)", result.stdout).group(1))  # type: ignore[union-attr]
     # CartPole-v1's greedy policy holds the pole for at least 200 of 500 steps; the README prints its own run's score
