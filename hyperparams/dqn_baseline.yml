@@ -108,23 +108,23 @@ sb3_bdqn/MinAtar-Breakout-v1:
   exploration_fraction: 0.25
   exploration_final_eps: 0.05
 
-# RL Zoo's usual environments: the settings of hyperparams/bdqn.yml's blocks (starting points, not tuned), with DQN's
+# RL Zoo's usual environments: the settings of hyperparams/bdqn.yml's blocks (CartPole-v1: the classic-suite block of
+# docs/benchmark.md; the others starting points, not tuned), with DQN's
 # target update interval C equal to BDQN's boosting interval, so that `--algo dqn_baseline` compares like with like
 CartPole-v1:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[64])"
-  learning_rate: !!float 1e-3
-  batch_size: 128
+  policy_kwargs: "dict(net_arch=[256])"
+  learning_rate: !!float 2.3e-3
+  batch_size: 64
   buffer_size: 100000
-  learning_starts: 128
+  learning_starts: 1000
   gamma: 0.99
-  train_freq: 1
-  gradient_steps: 1
-  target_update_interval: 500
-  exploration_schedule: 'exponential'
-  exploration_final_eps: 0.01
-  exploration_decay: !!float 1e-4
+  train_freq: 256
+  gradient_steps: 512
+  target_update_interval: 256
+  exploration_fraction: 0.16
+  exploration_final_eps: 0.04
 
 Acrobot-v1:
   n_timesteps: !!float 1e5
