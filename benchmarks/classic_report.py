@@ -116,9 +116,9 @@ def verdicts(runs: pd.DataFrame, table: pd.DataFrame) -> str:
             lines.append(f"- **{env_id}: not run.**")
             continue
         row = bdqn.iloc[0]
-        reached = row.mean >= GOAL[env_id]
+        reached = row["mean"] >= GOAL[env_id]
         text = (
-            f"- **{env_id}: goal {'reached' if reached else 'not reached'}** — BDQN {row.mean:.1f} "
+            f"- **{env_id}: goal {'reached' if reached else 'not reached'}** — BDQN {row['mean']:.1f} "
             f"[{row.ci_low:.1f}, {row.ci_high:.1f}] over {row.n_seeds} seeds against the goal {GOAL[env_id]:g}"
         )
         if not dqn.empty:
@@ -127,7 +127,7 @@ def verdicts(runs: pd.DataFrame, table: pd.DataFrame) -> str:
             low, high = bootstrap_difference_ci(a, b, rng)
             side = "ahead of" if low > 0 else "behind" if high < 0 else "not distinguishable from"
             text += (
-                f"; DQN {dqn.iloc[0].mean:.1f} [{dqn.iloc[0].ci_low:.1f}, {dqn.iloc[0].ci_high:.1f}] on the same seeds; "
+                f"; DQN {dqn.iloc[0]['mean']:.1f} [{dqn.iloc[0].ci_low:.1f}, {dqn.iloc[0].ci_high:.1f}] on the same seeds; "
                 f"difference {a.mean() - b.mean():+.1f} [{low:+.1f}, {high:+.1f}]: BDQN is {side} DQN"
             )
             ratio = row.wall_s / dqn.iloc[0].wall_s
