@@ -30,7 +30,6 @@ import inspect
 import json
 import math
 import multiprocessing
-import os
 import platform
 import time
 import traceback
@@ -50,6 +49,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.envs import PENDULUM_SWING_UP_ID
 from sb3_bdqn.zoo_config import env_wrapper, hyperparams_dir, load_hyperparams, model_kwargs, schedules
 
@@ -538,12 +538,6 @@ def _init_worker() -> None:
     th.set_num_threads(1)
 
 
-def _write_atomic(path: Path, write: Callable[[Path], Any]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
 def _run_worker(spec: RunSpec) -> tuple[pd.DataFrame, dict[str, Any], np.ndarray | None]:
     """Worker (a local process or a Ray task): execute a run; the caller writes its files."""
     _init_worker()
@@ -564,18 +558,13 @@ def _run_worker(spec: RunSpec) -> tuple[pd.DataFrame, dict[str, Any], np.ndarray
     return rows, meta, values
 
 
-def _save_npz(path: Path, values: np.ndarray) -> None:
-    with path.open("wb") as file:
-        np.savez_compressed(file, values=values)
-
-
 def _save_run(spec: RunSpec, runs_dir: Path, result: tuple[pd.DataFrame, dict[str, Any], np.ndarray | None]) -> None:
     """Write a run's value grids and metadata, then (last, marking it finished) its CSV."""
     rows, meta, values = result
     if values is not None:
-        _write_atomic(runs_dir / f"{spec.run_id}.npz", lambda p: _save_npz(p, values))
-    _write_atomic(runs_dir / f"{spec.run_id}.json", lambda p: p.write_text(json.dumps(meta, indent=2)))
-    _write_atomic(runs_dir / f"{spec.run_id}.csv", lambda p: rows.to_csv(p, index=False))
+        atomic_write(runs_dir / f"{spec.run_id}.npz", "npz", lambda file: np.savez_compressed(file, values=values))
+    atomic_write(runs_dir / f"{spec.run_id}.json", "json", lambda file: file.write(json.dumps(meta, indent=2).encode()))
+    atomic_write(runs_dir / f"{spec.run_id}.csv", "csv", lambda file: file.write(rows.to_csv(index=False).encode()))
 
 
 _Outcome = tuple[RunSpec, tuple[pd.DataFrame, dict[str, Any], np.ndarray | None] | None, BaseException | None]
@@ -695,7 +684,7 @@ def run_specs(
     rows = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=list(ROW_COLUMNS))
     rows = rows.drop_duplicates(subset=["run_id", "variant", "iteration", "episode"], ignore_index=True)
     if combined_csv is not None:
-        _write_atomic(out / combined_csv, lambda p: rows.to_csv(p, index=False))
+        atomic_write(out / combined_csv, "csv", lambda file: file.write(rows.to_csv(index=False).encode()))
     return rows
 
 

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID, MOUNTAIN_CAR_ID
 from sb3_bdqn.experiments.runner import (
     RunSpec,
@@ -884,7 +885,7 @@ def run_experiment(
     rows = run_specs(specs, directory, jobs=jobs, progress=progress, backend=backend, address=address, runs_dir=root / "runs")
     context = Context(out=directory, profile=profile, specs=specs, settings=settings)
     table, headline = experiment.report(rows, context)
-    table.to_csv(directory / "summary.csv", index=False)
+    atomic_write(directory / "summary.csv", "csv", lambda file: file.write(table.to_csv(index=False).encode()))
     compute = 0.0
     for spec in {spec.run_id: spec for spec in specs}.values():
         meta = json.loads((root / "runs" / f"{spec.run_id}.json").read_text())
@@ -907,7 +908,8 @@ def run_experiment(
         command=" ".join(["sb3-bdqn", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("sb3-bdqn", "__main__.py") else None,
         figures=sorted(path.name for path in directory.glob("*.png")),
     )
-    (directory / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    text = json.dumps(summary, indent=2, default=_json_default)
+    atomic_write(directory / "summary.json", "json", lambda file: file.write(text.encode()))
     return summary
 
 
