@@ -26,6 +26,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
+from sb3_bdqn.common.exploration import EXPLORATION_SCHEDULES, exploration_rate
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin, TargetCache
 
@@ -44,7 +45,6 @@ from sb3_bdqn.bdqn.policies import (
 
 SelfBDQN = TypeVar("SelfBDQN", bound="BDQN")
 
-EXPLORATION_SCHEDULES = ("linear", "exponential")
 #: Bytes of preprocessed (float32) observations per pass over stored observations (cached targets): bounds the memory
 #: of those passes for image observations
 OBSERVATION_CHUNK_BYTES = 64 * 2**20
@@ -441,12 +441,12 @@ class BDQN(OffPolicyAlgorithm):
         self._setup_boosting_options()
         if self.cache_targets:
             self._setup_target_cache()
-        if self.exploration_schedule == "linear":
-            self.exploration_schedule_fn = LinearSchedule(
-                self.exploration_initial_eps,
-                self.exploration_final_eps,
-                self.exploration_fraction,
-            )
+        # SB3's linear schedule (used by exploration_schedule="linear")
+        self.exploration_schedule_fn = LinearSchedule(
+            self.exploration_initial_eps,
+            self.exploration_final_eps,
+            self.exploration_fraction,
+        )
         if self.n_envs > 1 and self.n_envs > self.target_update_interval:
             warnings.warn(
                 "The number of environments used is greater than the boosting interval "
@@ -697,10 +697,15 @@ class BDQN(OffPolicyAlgorithm):
         return self.policy.n_members
 
     def _current_exploration_rate(self) -> float:
-        if self.exploration_schedule == "exponential":
-            decay = math.exp(-self.exploration_decay * self.num_timesteps)
-            return self.exploration_final_eps + (self.exploration_initial_eps - self.exploration_final_eps) * decay
-        return self.exploration_schedule_fn(self._current_progress_remaining)
+        return exploration_rate(
+            self.exploration_schedule,
+            self.exploration_schedule_fn,
+            self.exploration_initial_eps,
+            self.exploration_final_eps,
+            self.exploration_decay,
+            self.num_timesteps,
+            self._current_progress_remaining,
+        )
 
     def _on_step(self) -> None:
         """

@@ -12,10 +12,9 @@ from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, Mult
 from torch.nn import functional as F
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
+from sb3_bdqn.common.exploration import EXPLORATION_SCHEDULES, exploration_rate
 
 SelfBaselineDQN = TypeVar("SelfBaselineDQN", bound="BaselineDQN")
-
-EXPLORATION_SCHEDULES = ("linear", "exponential")
 
 
 class BaselineDQN(DQN):
@@ -184,10 +183,15 @@ class BaselineDQN(DQN):
 
     def _exploration_rate(self) -> float:
         """:return: The exploration rate for the current step, following ``exploration_schedule``"""
-        if self.exploration_schedule_type == "exponential":
-            decay = math.exp(-self.exploration_decay * self.num_timesteps)
-            return self.exploration_final_eps + (self.exploration_initial_eps - self.exploration_final_eps) * decay
-        return self.exploration_schedule(self._current_progress_remaining)
+        return exploration_rate(
+            self.exploration_schedule_type,
+            self.exploration_schedule,
+            self.exploration_initial_eps,
+            self.exploration_final_eps,
+            self.exploration_decay,
+            self.num_timesteps,
+            self._current_progress_remaining,
+        )
 
     def _on_step(self) -> None:
         """
