@@ -27,6 +27,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from throughput import SETTINGS
 
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
+from sb3_bdqn.bdqn.guards import check_residual_parameters, check_stored_transition, check_training_values
 
 MIB = 2**20
 
@@ -173,14 +174,14 @@ def check_costs() -> tuple[float, float, float]:
     model = BDQN("MlpPolicy", "CartPole-v1", seed=0, **dict(OVERHEAD_SETTINGS, learning_starts=100))
     model.learn(600)
     buffer = model.replay_buffer
-    store = bench(lambda: model._check_stored_transition(buffer, 5))  # type: ignore[arg-type]
+    store = bench(lambda: check_stored_transition(buffer, 5, model.action_space, 600, model.n_members))  # type: ignore[arg-type]
     stats = [(0.5, 0.3, 1.2)]
     residual_values = th.randn(128, 2)
     # the per-gradient-step part: one sum of the residual's outputs; and the per-call check of the values
     per_step = bench(lambda: residual_values.detach().sum()) + bench(
-        lambda: model._check_training_values(stats, [residual_values.sum()], 2.0)
+        lambda: check_training_values(stats, [residual_values.sum()], 2.0, 0, 600, model.n_members)
     )
-    merge = bench(model._check_residual_parameters)
+    merge = bench(lambda: check_residual_parameters(model.policy.residual, 600, model.n_members))
     return store, per_step, merge
 
 

@@ -31,7 +31,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
 from sb3_bdqn import BDQN, FusedEnsemble, PrioritizedReplayBuffer
-from sb3_bdqn.bdqn.bdqn import EnsembleMemoryWarning, NonFiniteError
+from sb3_bdqn.bdqn.guards import EnsembleMemoryWarning, NonFiniteError
 
 REPO = Path(__file__).resolve().parent.parent
 # Merges every 100 steps from step 100 on (learning starts after step 50)

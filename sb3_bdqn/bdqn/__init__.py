@@ -1,4 +1,5 @@
-from sb3_bdqn.bdqn.bdqn import BDQN, EnsembleMemoryWarning, NonFiniteError, ObservationGuard
+from sb3_bdqn.bdqn.bdqn import BDQN
+from sb3_bdqn.bdqn.guards import EnsembleMemoryWarning, NonFiniteError, ObservationGuard
 from sb3_bdqn.bdqn.cnn import CnnBoostedQPolicy, CnnPolicy, FusedMemberEnsemble, MemberBoostedQNetwork
 from sb3_bdqn.bdqn.policies import (
     BoostedQNetwork,

@@ -1,11 +1,8 @@
 import io
 import math
-import os
 import pathlib
-import pickle
 import time
 import warnings
-import zipfile
 from collections.abc import Iterable, Mapping
 from typing import Any, ClassVar, TypeVar
 
@@ -32,6 +29,21 @@ from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedRepl
 
 from sb3_bdqn.bdqn.boosting import BoostingStop, check_boosting_stop, check_residual_schedule, scheduled_arch
 from sb3_bdqn.bdqn.cnn import CnnPolicy
+from sb3_bdqn.bdqn.guards import (
+    CORRUPT_CHECKPOINT_ERRORS,
+    ObservationGuard,
+    check_loaded_parameters,
+    check_replay_buffer,
+    check_residual_parameters,
+    check_stored_transition,
+    check_training_values,
+    default_memory_budget,
+    non_finite_training_error,
+    observation_misfit,
+    unreadable_checkpoint,
+    unreadable_replay_buffer,
+    warn_memory_budget,
+)
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
 from sb3_bdqn.bdqn.policies import (
     BoostedQNetwork,
@@ -76,71 +88,6 @@ def clip_grad_norm(parameters: Any, max_norm: float) -> th.Tensor:
         for grad in grads:
             grad.mul_(scale_tensor)
     return total_norm
-
-
-class NonFiniteError(ValueError):
-    """A NaN or inf in an observation, a reward, the loss or the residual's outputs or parameters (``check_finite``)."""
-
-
-class EnsembleMemoryWarning(UserWarning):
-    """``learn`` will grow the ensemble beyond ``ensemble_memory_budget``."""
-
-
-def _observation_layout(obs: Any) -> Any:
-    """Shape and dtype of an array observation (of each entry of a dict observation); ``None`` for other values."""
-    if isinstance(obs, dict):
-        return {key: _observation_layout(value) for key, value in obs.items()}
-    return (obs.shape, obs.dtype) if isinstance(obs, np.ndarray) else None
-
-
-def _layout_changed(reference: Any, layout: Any) -> bool:
-    """Whether two layouts of :func:`_observation_layout` differ (``None`` matches anything)."""
-    if reference is None or layout is None:
-        return False
-    if isinstance(reference, dict) or isinstance(layout, dict):
-        if not (isinstance(reference, dict) and isinstance(layout, dict)) or reference.keys() != layout.keys():
-            return True
-        return any(_layout_changed(reference[key], layout[key]) for key in reference)
-    return bool(reference != layout)
-
-
-class ObservationGuard(gym.Wrapper):
-    """
-    Raise a clear error when the environment changes the shape or dtype of its (array) observations during a run: the
-    layout of the first observation is the reference for every later one (resets included). Without it, SB3's
-    ``DummyVecEnv`` casts a different dtype silently into its buffer. BDQN puts it below the ``DummyVecEnv`` it makes
-    for a ``gym.Env`` or an env id; a shape and a dtype comparison per step. Observations that are not NumPy arrays
-    (e.g. Python ints of a ``Discrete`` space) are not checked.
-
-    :param env: The environment to check
-    """
-
-    def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
-        self._layout: Any = None
-        self._steps = 0
-
-    def _check(self, obs: Any, when: str) -> None:
-        layout = _observation_layout(obs)
-        if self._layout is None:
-            self._layout = layout
-        elif _layout_changed(self._layout, layout):
-            raise ValueError(
-                f"BDQN: the environment changed its observations {when}: shape and dtype {layout}, "
-                f"where its first observation had {self._layout} (observation space {self.observation_space}); "
-                "an environment must keep the layout of its observations"
-            )
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(**kwargs)
-        self._check(obs, "at reset")
-        return obs, info
-
-    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self._steps += 1
-        self._check(obs, f"at its step {self._steps}")
-        return obs, reward, terminated, truncated, info
 
 
 class BDQN(OffPolicyAlgorithm):
@@ -594,64 +541,12 @@ class BDQN(OffPolicyAlgorithm):
     def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any, **kwargs: Any) -> None:
         super()._store_transition(replay_buffer, *args, **kwargs)
         if self.check_finite:
-            self._check_stored_transition(replay_buffer, (replay_buffer.pos - 1) % replay_buffer.buffer_size)
+            position = (replay_buffer.pos - 1) % replay_buffer.buffer_size
+            check_stored_transition(replay_buffer, position, self.action_space, self.num_timesteps, self.n_members)  # type: ignore[arg-type]
         cache = self.target_cache
         if cache is not None:
             # The new position's values are computed in a batch with the others before they are used
             cache.n_stale += 1
-
-    def _check_stored_transition(self, replay_buffer: ReplayBuffer, position: int) -> None:
-        """
-        Check the transition just stored (``n_envs`` rows): finite observations, next observations and rewards, and
-        actions in ``[0, n_actions)``. The fast path is one sum per array.
-
-        :param replay_buffer: The buffer
-        :param position: Its position that was written
-        """
-        stored: Any = replay_buffer.observations
-        next_stored: Any = replay_buffer.next_observations
-        next_position = position
-        if replay_buffer.optimize_memory_usage:
-            next_stored, next_position = stored, (position + 1) % replay_buffer.buffer_size
-        arrays = [("reward", replay_buffer.rewards[position])]
-        if isinstance(stored, dict):
-            arrays += [(f"observation[{key!r}]", stored[key][position]) for key in stored]
-            arrays += [(f"next observation[{key!r}]", next_stored[key][next_position]) for key in next_stored]
-        else:
-            arrays += [("observation", stored[position]), ("next observation", next_stored[next_position])]
-        total = 0.0
-        for _, array in arrays:
-            if array.dtype.kind == "f":
-                total += float(np.add.reduce(array, axis=None))
-        if not math.isfinite(total):
-            # Rare path (or an overflow of the sum): find the culprit
-            for name, array in arrays:
-                finite = np.isfinite(array) if array.dtype.kind == "f" else True
-                if not np.all(finite):
-                    envs = np.flatnonzero(~np.reshape(finite, (replay_buffer.n_envs, -1)).all(axis=1)).tolist()
-                    raise NonFiniteError(
-                        f"BDQN: non-finite {name} (NaN or inf) from the environment at step {self.num_timesteps} "
-                        f"(env index {envs}), with {self.n_members} members merged: training stopped before it reached "
-                        "a gradient step. Check the environment (check_finite=False turns this check off)"
-                    )
-        actions = replay_buffer.actions[position]
-        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
-        if np.minimum.reduce(actions, axis=None) < 0 or np.maximum.reduce(actions, axis=None) >= n_actions:
-            raise ValueError(
-                f"BDQN: action {actions.reshape(-1).tolist()} stored at step {self.num_timesteps} is outside the action "
-                f"space {self.action_space} (valid: 0 to {n_actions - 1}); did a wrapper or a custom predict change it?"
-            )
-
-    def _check_residual_parameters(self) -> None:
-        """:raises NonFiniteError: If a parameter of the residual is NaN or inf (one pass over the residual)."""
-        parameters = list(self.policy.residual.parameters())
-        if not bool(th.isfinite(th.cat([param.detach().reshape(-1) for param in parameters])).all()):
-            names = [name for name, param in self.policy.residual.named_parameters() if not th.isfinite(param).all()]
-            raise NonFiniteError(
-                f"BDQN: the residual has non-finite parameters ({', '.join(names)}) at step {self.num_timesteps}, with "
-                f"{self.n_members} members merged: it is not merged (a merged member would corrupt Q^T for good). "
-                "Resume from the last checkpoint, e.g. with a lower learning_rate or max_grad_norm"
-            )
 
     def _update_priorities(self, indices: np.ndarray, td_errors: th.Tensor | np.ndarray, gradient_step: int) -> None:
         """``update_priorities`` of the prioritized buffer; a non-finite TD error raises :class:`NonFiniteError`."""
@@ -660,32 +555,9 @@ class BDQN(OffPolicyAlgorithm):
         except ValueError as error:
             if not self.check_finite:
                 raise
-            raise self._non_finite_training_error("TD error", self._n_updates + gradient_step) from error
-
-    def _non_finite_training_error(self, what: str, update: int) -> NonFiniteError:
-        """:param update: Number of gradient steps before the one that failed (counted over the whole run)"""
-        return NonFiniteError(
-            f"BDQN: non-finite {what} (NaN or inf) at step {self.num_timesteps}, gradient step {update + 1}, with "
-            f"{self.n_members} members merged: training stopped before the residual was merged. Resume from the last "
-            "checkpoint, e.g. with a lower learning_rate or max_grad_norm (check_finite=False turns the training checks off)"
-        )
-
-    def _check_training_values(self, stats: list[Any], residual_sums: list[th.Tensor | float], stats_sum: float) -> None:
-        """
-        :param stats: ``(loss, mean |Bellman residual|, mean Q~(s, a))`` of each gradient step of this ``train`` call
-        :param residual_sums: Sum of the residual's outputs on each batch
-        :param stats_sum: Sum of the means of ``stats`` (already computed for the logs)
-        :raises NonFiniteError: Naming the first gradient step with a non-finite value
-        """
-        sums = [float(value) for value in residual_sums]
-        if math.isfinite(stats_sum) and math.isfinite(math.fsum(sums)):
-            return
-        first_update = self._n_updates - len(stats)
-        names = ("loss", "Bellman residual (reward or target values)", "Q-value", "residual output")
-        for step, (values, residual_sum) in enumerate(zip(stats, sums, strict=True)):
-            for name, value in zip(names, [*(float(v) for v in values), residual_sum], strict=True):
-                if not math.isfinite(value):
-                    raise self._non_finite_training_error(name, first_update + step)
+            raise non_finite_training_error(
+                "TD error", self._n_updates + gradient_step, self.num_timesteps, self.n_members
+            ) from error
 
     def _create_aliases(self) -> None:
         self.q_net = self.policy.q_net
@@ -755,7 +627,7 @@ class BDQN(OffPolicyAlgorithm):
             )
             self.logger.record("train/boosting_stopped", 1)
             return False
-        self._check_residual_parameters()
+        check_residual_parameters(self.policy.residual, self.num_timesteps, self.n_members)
         start = time.perf_counter()
         cache = self.target_cache
         if cache is not None:
@@ -823,7 +695,9 @@ class BDQN(OffPolicyAlgorithm):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         loss_mean, bellman_residual_mean, q_value_mean = stats[0] if len(stats) == 1 else np.mean(stats, axis=0).tolist()
         if self.check_finite:
-            self._check_training_values(stats, residual_sums, loss_mean + bellman_residual_mean + q_value_mean)
+            stats_sum = loss_mean + bellman_residual_mean + q_value_mean
+            first_update = self._n_updates - len(stats)
+            check_training_values(stats, residual_sums, stats_sum, first_update, self.num_timesteps, self.n_members)
         self.logger.record("train/loss", loss_mean)
         self.logger.record("train/bellman_residual", bellman_residual_mean)
         self.logger.record("train/q_value", q_value_mean)
@@ -1026,8 +900,8 @@ class BDQN(OffPolicyAlgorithm):
     def save_replay_buffer(self, path: Any) -> None:
         """
         Save the replay buffer (with its cached target values, complete, and a prioritized buffer's sum tree) as a
-        pickle file. A path is written atomically (a temporary file renamed over it, see :func:`atomic_write`):
-        a crash during the save leaves the previous file intact.
+        pickle file. A path is written atomically (a temporary file renamed over it, see
+        :func:`~sb3_bdqn.common.io.atomic_write`): a crash during the save leaves the previous file intact.
 
         :param path: Path to the file where the replay buffer should be saved, or a writable file object
         """
@@ -1090,59 +964,21 @@ class BDQN(OffPolicyAlgorithm):
             raise
         except Exception as error:
             self.replay_buffer = previous
-            raise ValueError(
-                f"BDQN: cannot read the replay buffer {path!r}: the file is truncated or corrupted, or holds no replay "
-                f"buffer ({type(error).__name__}: {error})"
-            ) from error
+            raise unreadable_replay_buffer(path, error) from error
         try:
-            self._check_replay_buffer(path)
+            check_replay_buffer(
+                self.replay_buffer,
+                path,
+                self.observation_space,
+                self.action_space,  # type: ignore[arg-type]
+                self.n_envs,
+                self.check_finite,
+            )
             if self.cache_targets:
                 self._setup_target_cache()
         except BaseException:
             self.replay_buffer = previous
             raise
-
-    def _check_replay_buffer(self, path: Any) -> None:
-        """
-        Check a loaded replay buffer against the model: spaces, number of environments, stored actions in range,
-        the layout of the sum tree and of the cached targets, and (``check_finite``) finite observations and rewards.
-
-        :param path: Where it came from (for the messages)
-        :raises ValueError: If the buffer does not belong to this model (its previous buffer is kept)
-        """
-        buffer: Any = self.replay_buffer
-        for name in ("observation_space", "action_space"):
-            if getattr(buffer, name) != getattr(self, name):
-                raise ValueError(
-                    f"BDQN: the replay buffer {path!r} was filled with {name} {getattr(buffer, name)}, but the model has "
-                    f"{getattr(self, name)}: it belongs to another environment"
-                )
-        if buffer.n_envs != self.n_envs:
-            raise ValueError(
-                f"BDQN: the replay buffer {path!r} was filled by {buffer.n_envs} environments, the model steps {self.n_envs}"
-            )
-        size = buffer.size()
-        actions = buffer.actions[:size]
-        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
-        if size and (actions.min() < 0 or actions.max() >= n_actions):
-            raise ValueError(f"BDQN: the replay buffer {path!r} holds actions outside the action space {self.action_space}")
-        if isinstance(buffer, PrioritizedReplayBuffer):
-            tree = buffer.sum_tree
-            if tree.capacity != buffer.buffer_size * buffer.n_envs or not np.isfinite(tree.leaves).all():
-                raise ValueError(f"BDQN: the sum tree of the prioritized replay buffer {path!r} is inconsistent with it")
-        cache = getattr(buffer, "target_cache", None)
-        if cache is not None and cache.values.shape != (buffer.buffer_size, buffer.n_envs, n_actions):
-            buffer.target_cache = None  # recomputed by _setup_target_cache
-        if self.check_finite and size:
-            stored = [("reward", buffer.rewards[:size])]
-            for name, values in (("observation", buffer.observations), ("next observation", buffer.next_observations)):
-                if isinstance(values, dict):
-                    stored += [(f"{name}[{key!r}]", value[:size]) for key, value in values.items()]
-                elif values is not None:
-                    stored.append((name, values[:size]))
-            for name, values in stored:
-                if values.dtype.kind == "f" and not np.isfinite(values).all():
-                    raise NonFiniteError(f"BDQN: the replay buffer {path!r} holds a non-finite {name} (NaN or inf)")
 
     def predict(
         self,
@@ -1183,7 +1019,15 @@ class BDQN(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfBDQN:
-        self._warn_memory_budget(total_timesteps)
+        budget = self.ensemble_memory_budget
+        warn_memory_budget(
+            total_timesteps,
+            self.n_members,
+            self.q_net_target.ensemble.member_nbytes,
+            self.target_update_interval,
+            self.max_members,
+            budget if budget is not None else default_memory_budget(self.device),
+        )
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -1192,34 +1036,6 @@ class BDQN(OffPolicyAlgorithm):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
-
-    def _warn_memory_budget(self, total_timesteps: int) -> None:
-        """Warn when the ensemble that ``learn(total_timesteps)`` grows would exceed ``ensemble_memory_budget``."""
-        ensemble = self.q_net_target.ensemble
-        projected = self.n_members + max(int(total_timesteps), 0) // self.target_update_interval
-        if self.max_members is not None:
-            projected = min(projected, max(self.max_members, self.n_members))
-        member_bytes = ensemble.member_nbytes
-        budget = self.ensemble_memory_budget if self.ensemble_memory_budget is not None else self._default_memory_budget()
-        if budget is not None and projected * member_bytes > budget:
-            mib = 2**20
-            warnings.warn(
-                f"BDQN: learn({total_timesteps}) will grow the ensemble to about {projected} members "
-                f"({projected * member_bytes / mib:.0f} MiB of parameters, {member_bytes} bytes each), more than "
-                f"ensemble_memory_budget ({budget / mib:.0f} MiB); acting and merging cost grow with it. "
-                "Set max_members, a larger target_update_interval or a smaller net_arch (or raise ensemble_memory_budget)",
-                EnsembleMemoryWarning,
-                stacklevel=3,
-            )
-
-    def _default_memory_budget(self) -> int | None:
-        """Half of the device's memory: the GPU's for CUDA, the physical memory otherwise (``None`` if unknown)."""
-        if self.device.type == "cuda":
-            return th.cuda.get_device_properties(self.device).total_memory // 2
-        try:
-            return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
-        except (AttributeError, ValueError, OSError):
-            return None
 
     def _setup_learn(
         self,
@@ -1275,15 +1091,11 @@ class BDQN(OffPolicyAlgorithm):
                 env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
             )
         except ValueError as error:
-            if "could not broadcast" not in str(error):
-                raise
             # NumPy's message from a VecEnv's or the buffer's storage: say what it means
-            raise ValueError(
-                f"BDQN: at step {self._completed_timesteps + self.n_envs} ({self.n_members} members) the environment "
-                "returned an observation "
-                f"that does not fit its observation space {self.observation_space} ({error}): an environment must keep "
-                "the shape of its observations"
-            ) from error
+            clear = observation_misfit(error, self._completed_timesteps + self.n_envs, self.n_members, self.observation_space)
+            if clear is error:
+                raise
+            raise clear from error
 
     def save(
         self,
@@ -1293,8 +1105,8 @@ class BDQN(OffPolicyAlgorithm):
     ) -> None:
         """
         Save all the attributes of the object and the model parameters in a zip-file. A path is written atomically
-        (a temporary file renamed over it, see :func:`atomic_write`): a crash during the save leaves the previous
-        file intact. A file object is written as SB3 does.
+        (a temporary file renamed over it, see :func:`~sb3_bdqn.common.io.atomic_write`): a crash during the save
+        leaves the previous file intact. A file object is written as SB3 does.
 
         Saved by a callback during an environment step (e.g. ``CheckpointCallback``), the model is saved as it was
         after the previous step, whose transition is the last one stored: ``num_timesteps``, the member count, the
@@ -1344,16 +1156,11 @@ class BDQN(OffPolicyAlgorithm):
             return super().load(  # type: ignore[return-value]
                 path, env, device, custom_objects, print_system_info, force_reset, **kwargs
             )
-        except ValueError as error:
-            if isinstance(error.__cause__, zipfile.BadZipFile):
-                raise ValueError(
-                    f"BDQN: cannot load {path!r}: not a complete zip file (truncated or corrupted: {error.__cause__})"
-                ) from error
-            raise
-        except (zipfile.BadZipFile, EOFError, pickle.UnpicklingError, RuntimeError) as error:
-            raise ValueError(
-                f"BDQN: cannot load {path!r}: the checkpoint is truncated or corrupted ({type(error).__name__}: {error})"
-            ) from error
+        except (ValueError, *CORRUPT_CHECKPOINT_ERRORS) as error:
+            clear = unreadable_checkpoint(path, error)
+            if clear is error:
+                raise
+            raise clear from error
 
     def set_parameters(
         self,
@@ -1372,12 +1179,7 @@ class BDQN(OffPolicyAlgorithm):
         """
         super().set_parameters(load_path_or_dict, exact_match, device)
         if self.check_finite:
-            bad = [name for name, param in self.policy.named_parameters() if not bool(th.isfinite(param).all())]
-            if bad:
-                raise NonFiniteError(
-                    f"BDQN: the loaded parameters {', '.join(bad)} hold non-finite values (NaN or inf): the checkpoint is "
-                    "corrupted (check_finite=False loads it anyway)"
-                )
+            check_loaded_parameters(self.policy)
 
     def _excluded_save_params(self) -> list[str]:
         return [

@@ -1,0 +1,333 @@
+"""
+BDQN's guards: the non-finite checks (``check_finite``), the observation guard, the ensemble's memory budget and the
+clear errors that replace NumPy's, PyTorch's and zipfile's messages for bad environments, buffers and checkpoints.
+"""
+
+import math
+import os
+import pickle
+import warnings
+import zipfile
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+
+from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
+
+
+class NonFiniteError(ValueError):
+    """A NaN or inf in an observation, a reward, the loss or the residual's outputs or parameters (``check_finite``)."""
+
+
+class EnsembleMemoryWarning(UserWarning):
+    """``learn`` will grow the ensemble beyond ``ensemble_memory_budget``."""
+
+
+def _observation_layout(obs: Any) -> Any:
+    """Shape and dtype of an array observation (of each entry of a dict observation); ``None`` for other values."""
+    if isinstance(obs, dict):
+        return {key: _observation_layout(value) for key, value in obs.items()}
+    return (obs.shape, obs.dtype) if isinstance(obs, np.ndarray) else None
+
+
+def _layout_changed(reference: Any, layout: Any) -> bool:
+    """Whether two layouts of :func:`_observation_layout` differ (``None`` matches anything)."""
+    if reference is None or layout is None:
+        return False
+    if isinstance(reference, dict) or isinstance(layout, dict):
+        if not (isinstance(reference, dict) and isinstance(layout, dict)) or reference.keys() != layout.keys():
+            return True
+        return any(_layout_changed(reference[key], layout[key]) for key in reference)
+    return bool(reference != layout)
+
+
+class ObservationGuard(gym.Wrapper):
+    """
+    Raise a clear error when the environment changes the shape or dtype of its (array) observations during a run: the
+    layout of the first observation is the reference for every later one (resets included). Without it, SB3's
+    ``DummyVecEnv`` casts a different dtype silently into its buffer. BDQN puts it below the ``DummyVecEnv`` it makes
+    for a ``gym.Env`` or an env id; a shape and a dtype comparison per step. Observations that are not NumPy arrays
+    (e.g. Python ints of a ``Discrete`` space) are not checked.
+
+    :param env: The environment to check
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._layout: Any = None
+        self._steps = 0
+
+    def _check(self, obs: Any, when: str) -> None:
+        layout = _observation_layout(obs)
+        if self._layout is None:
+            self._layout = layout
+        elif _layout_changed(self._layout, layout):
+            raise ValueError(
+                f"BDQN: the environment changed its observations {when}: shape and dtype {layout}, "
+                f"where its first observation had {self._layout} (observation space {self.observation_space}); "
+                "an environment must keep the layout of its observations"
+            )
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self._check(obs, "at reset")
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._steps += 1
+        self._check(obs, f"at its step {self._steps}")
+        return obs, reward, terminated, truncated, info
+
+
+def check_stored_transition(
+    replay_buffer: ReplayBuffer, position: int, action_space: spaces.Discrete, step: int, n_members: int
+) -> None:
+    """
+    Check the transition just stored (``n_envs`` rows): finite observations, next observations and rewards, and
+    actions in ``[0, n_actions)``. The fast path is one sum per array.
+
+    :param replay_buffer: The buffer
+    :param position: Its position that was written
+    :param action_space: The model's action space
+    :param step: The environment step (for the messages)
+    :param n_members: The number of merged members (for the messages)
+    """
+    stored: Any = replay_buffer.observations
+    next_stored: Any = replay_buffer.next_observations
+    next_position = position
+    if replay_buffer.optimize_memory_usage:
+        next_stored, next_position = stored, (position + 1) % replay_buffer.buffer_size
+    arrays = [("reward", replay_buffer.rewards[position])]
+    if isinstance(stored, dict):
+        arrays += [(f"observation[{key!r}]", stored[key][position]) for key in stored]
+        arrays += [(f"next observation[{key!r}]", next_stored[key][next_position]) for key in next_stored]
+    else:
+        arrays += [("observation", stored[position]), ("next observation", next_stored[next_position])]
+    total = 0.0
+    for _, array in arrays:
+        if array.dtype.kind == "f":
+            total += float(np.add.reduce(array, axis=None))
+    if not math.isfinite(total):
+        # Rare path (or an overflow of the sum): find the culprit
+        for name, array in arrays:
+            finite = np.isfinite(array) if array.dtype.kind == "f" else True
+            if not np.all(finite):
+                envs = np.flatnonzero(~np.reshape(finite, (replay_buffer.n_envs, -1)).all(axis=1)).tolist()
+                raise NonFiniteError(
+                    f"BDQN: non-finite {name} (NaN or inf) from the environment at step {step} "
+                    f"(env index {envs}), with {n_members} members merged: training stopped before it reached "
+                    "a gradient step. Check the environment (check_finite=False turns this check off)"
+                )
+    actions = replay_buffer.actions[position]
+    n_actions = int(action_space.n)
+    if np.minimum.reduce(actions, axis=None) < 0 or np.maximum.reduce(actions, axis=None) >= n_actions:
+        raise ValueError(
+            f"BDQN: action {actions.reshape(-1).tolist()} stored at step {step} is outside the action "
+            f"space {action_space} (valid: 0 to {n_actions - 1}); did a wrapper or a custom predict change it?"
+        )
+
+
+def check_residual_parameters(residual: th.nn.Module, step: int, n_members: int) -> None:
+    """:raises NonFiniteError: If a parameter of the residual is NaN or inf (one pass over the residual)."""
+    parameters = list(residual.parameters())
+    if not bool(th.isfinite(th.cat([param.detach().reshape(-1) for param in parameters])).all()):
+        names = [name for name, param in residual.named_parameters() if not th.isfinite(param).all()]
+        raise NonFiniteError(
+            f"BDQN: the residual has non-finite parameters ({', '.join(names)}) at step {step}, with "
+            f"{n_members} members merged: it is not merged (a merged member would corrupt Q^T for good). "
+            "Resume from the last checkpoint, e.g. with a lower learning_rate or max_grad_norm"
+        )
+
+
+def non_finite_training_error(what: str, update: int, step: int, n_members: int) -> NonFiniteError:
+    """
+    :param what: The value that is not finite
+    :param update: Number of gradient steps before the one that failed (counted over the whole run)
+    :param step: The environment step
+    :param n_members: The number of merged members
+    """
+    return NonFiniteError(
+        f"BDQN: non-finite {what} (NaN or inf) at step {step}, gradient step {update + 1}, with "
+        f"{n_members} members merged: training stopped before the residual was merged. Resume from the last "
+        "checkpoint, e.g. with a lower learning_rate or max_grad_norm (check_finite=False turns the training checks off)"
+    )
+
+
+def check_training_values(
+    stats: list[Any], residual_sums: list[th.Tensor | float], stats_sum: float, first_update: int, step: int, n_members: int
+) -> None:
+    """
+    :param stats: ``(loss, mean |Bellman residual|, mean Q~(s, a))`` of each gradient step of this ``train`` call
+    :param residual_sums: Sum of the residual's outputs on each batch
+    :param stats_sum: Sum of the means of ``stats`` (already computed for the logs)
+    :param first_update: Number of gradient steps before the first of ``stats`` (counted over the whole run)
+    :param step: The environment step
+    :param n_members: The number of merged members
+    :raises NonFiniteError: Naming the first gradient step with a non-finite value
+    """
+    sums = [float(value) for value in residual_sums]
+    if math.isfinite(stats_sum) and math.isfinite(math.fsum(sums)):
+        return
+    names = ("loss", "Bellman residual (reward or target values)", "Q-value", "residual output")
+    for index, (values, residual_sum) in enumerate(zip(stats, sums, strict=True)):
+        for name, value in zip(names, [*(float(v) for v in values), residual_sum], strict=True):
+            if not math.isfinite(value):
+                raise non_finite_training_error(name, first_update + index, step, n_members)
+
+
+def check_loaded_parameters(policy: th.nn.Module) -> None:
+    """:raises NonFiniteError: If a loaded parameter of the policy is NaN or inf."""
+    bad = [name for name, param in policy.named_parameters() if not bool(th.isfinite(param).all())]
+    if bad:
+        raise NonFiniteError(
+            f"BDQN: the loaded parameters {', '.join(bad)} hold non-finite values (NaN or inf): the checkpoint is "
+            "corrupted (check_finite=False loads it anyway)"
+        )
+
+
+def check_replay_buffer(
+    buffer: Any,
+    path: Any,
+    observation_space: spaces.Space,
+    action_space: spaces.Discrete,
+    n_envs: int,
+    check_finite: bool,
+) -> None:
+    """
+    Check a loaded replay buffer against the model: spaces, number of environments, stored actions in range,
+    the layout of the sum tree and of the cached targets (a cache of another layout is dropped, to be recomputed),
+    and (``check_finite``) finite observations and rewards.
+
+    :param buffer: The loaded buffer
+    :param path: Where it came from (for the messages)
+    :param observation_space: The model's observation space
+    :param action_space: The model's action space
+    :param n_envs: The model's number of environments
+    :param check_finite: Whether to check that the stored values are finite
+    :raises ValueError: If the buffer does not belong to this model
+    """
+    for name, expected in (("observation_space", observation_space), ("action_space", action_space)):
+        if getattr(buffer, name) != expected:
+            raise ValueError(
+                f"BDQN: the replay buffer {path!r} was filled with {name} {getattr(buffer, name)}, but the model has "
+                f"{expected}: it belongs to another environment"
+            )
+    if buffer.n_envs != n_envs:
+        raise ValueError(
+            f"BDQN: the replay buffer {path!r} was filled by {buffer.n_envs} environments, the model steps {n_envs}"
+        )
+    size = buffer.size()
+    actions = buffer.actions[:size]
+    n_actions = int(action_space.n)
+    if size and (actions.min() < 0 or actions.max() >= n_actions):
+        raise ValueError(f"BDQN: the replay buffer {path!r} holds actions outside the action space {action_space}")
+    if isinstance(buffer, PrioritizedReplayBuffer):
+        tree = buffer.sum_tree
+        if tree.capacity != buffer.buffer_size * buffer.n_envs or not np.isfinite(tree.leaves).all():
+            raise ValueError(f"BDQN: the sum tree of the prioritized replay buffer {path!r} is inconsistent with it")
+    cache = getattr(buffer, "target_cache", None)
+    if cache is not None and cache.values.shape != (buffer.buffer_size, buffer.n_envs, n_actions):
+        buffer.target_cache = None  # recomputed with the model's target cache
+    if check_finite and size:
+        stored = [("reward", buffer.rewards[:size])]
+        for name, values in (("observation", buffer.observations), ("next observation", buffer.next_observations)):
+            if isinstance(values, dict):
+                stored += [(f"{name}[{key!r}]", value[:size]) for key, value in values.items()]
+            elif values is not None:
+                stored.append((name, values[:size]))
+        for name, values in stored:
+            if values.dtype.kind == "f" and not np.isfinite(values).all():
+                raise NonFiniteError(f"BDQN: the replay buffer {path!r} holds a non-finite {name} (NaN or inf)")
+
+
+def unreadable_replay_buffer(path: Any, error: Exception) -> ValueError:
+    """The error for a replay buffer file that cannot be unpickled."""
+    return ValueError(
+        f"BDQN: cannot read the replay buffer {path!r}: the file is truncated or corrupted, or holds no replay "
+        f"buffer ({type(error).__name__}: {error})"
+    )
+
+
+#: What loading a truncated or corrupted checkpoint raises (besides a ``ValueError`` caused by ``BadZipFile``)
+CORRUPT_CHECKPOINT_ERRORS = (zipfile.BadZipFile, EOFError, pickle.UnpicklingError, RuntimeError)
+
+
+def unreadable_checkpoint(path: Any, error: Exception) -> Exception:
+    """
+    The clear error for a checkpoint that SB3's ``load`` cannot read (the error itself if it is another one).
+
+    :param path: The checkpoint
+    :param error: What ``load`` raised: a ``ValueError`` or one of :data:`CORRUPT_CHECKPOINT_ERRORS`
+    """
+    if isinstance(error, ValueError) and not isinstance(error, CORRUPT_CHECKPOINT_ERRORS):
+        if isinstance(error.__cause__, zipfile.BadZipFile):
+            return ValueError(
+                f"BDQN: cannot load {path!r}: not a complete zip file (truncated or corrupted: {error.__cause__})"
+            )
+        return error
+    return ValueError(
+        f"BDQN: cannot load {path!r}: the checkpoint is truncated or corrupted ({type(error).__name__}: {error})"
+    )
+
+
+def observation_misfit(error: ValueError, step: int, n_members: int, observation_space: spaces.Space) -> ValueError:
+    """
+    The clear error for NumPy's "could not broadcast" from a VecEnv's or the buffer's storage (the error itself for any
+    other message).
+    """
+    if "could not broadcast" not in str(error):
+        return error
+    return ValueError(
+        f"BDQN: at step {step} ({n_members} members) the environment returned an observation "
+        f"that does not fit its observation space {observation_space} ({error}): an environment must keep "
+        "the shape of its observations"
+    )
+
+
+def default_memory_budget(device: th.device) -> int | None:
+    """Half of the device's memory: the GPU's for CUDA, the physical memory otherwise (``None`` if unknown)."""
+    if device.type == "cuda":
+        return th.cuda.get_device_properties(device).total_memory // 2
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def warn_memory_budget(
+    total_timesteps: int,
+    n_members: int,
+    member_bytes: int,
+    target_update_interval: int,
+    max_members: int | None,
+    budget: int | float | None,
+) -> None:
+    """
+    Warn (:class:`EnsembleMemoryWarning`, at the caller of ``learn``) when the ensemble that ``learn(total_timesteps)``
+    grows would exceed ``budget`` bytes.
+
+    :param total_timesteps: ``learn``'s steps
+    :param n_members: Members merged so far
+    :param member_bytes: Bytes of one member's parameters
+    :param target_update_interval: The boosting interval
+    :param max_members: Largest number of members (``None``: no limit)
+    :param budget: ``ensemble_memory_budget``, or the default one (``None``: unknown, no warning)
+    """
+    projected = n_members + max(int(total_timesteps), 0) // target_update_interval
+    if max_members is not None:
+        projected = min(projected, max(max_members, n_members))
+    if budget is not None and projected * member_bytes > budget:
+        mib = 2**20
+        warnings.warn(
+            f"BDQN: learn({total_timesteps}) will grow the ensemble to about {projected} members "
+            f"({projected * member_bytes / mib:.0f} MiB of parameters, {member_bytes} bytes each), more than "
+            f"ensemble_memory_budget ({budget / mib:.0f} MiB); acting and merging cost grow with it. "
+            "Set max_members, a larger target_update_interval or a smaller net_arch (or raise ensemble_memory_budget)",
+            EnsembleMemoryWarning,
+            stacklevel=3,
+        )
