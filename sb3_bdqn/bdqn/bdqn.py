@@ -1,5 +1,4 @@
 import io
-import math
 import pathlib
 import time
 import warnings
@@ -23,11 +22,11 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
-from sb3_bdqn.common.exploration import EXPLORATION_SCHEDULES, exploration_rate
+from sb3_bdqn.common.exploration import exploration_rate
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin, TargetCache
 
-from sb3_bdqn.bdqn.boosting import BoostingStop, check_boosting_stop, check_residual_schedule, scheduled_arch
+from sb3_bdqn.bdqn.boosting import BoostingStop, scheduled_arch
 from sb3_bdqn.bdqn.cnn import CnnPolicy
 from sb3_bdqn.bdqn.guards import (
     CORRUPT_CHECKPOINT_ERRORS,
@@ -44,6 +43,7 @@ from sb3_bdqn.bdqn.guards import (
     unreadable_replay_buffer,
     warn_memory_budget,
 )
+from sb3_bdqn.bdqn.options import check_bdqn_options, check_spaces, takes_images
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
 from sb3_bdqn.bdqn.policies import (
     BoostedQNetwork,
@@ -51,8 +51,6 @@ from sb3_bdqn.bdqn.policies import (
     BoostedTargetNetwork,
     MlpPolicy,
     MultiInputPolicy,
-    _check_spaces,
-    _takes_images,
 )
 
 SelfBDQN = TypeVar("SelfBDQN", bound="BDQN")
@@ -312,68 +310,13 @@ class BDQN(OffPolicyAlgorithm):
     def _validate_hyperparameters(self) -> None:
         """Clear errors for values SB3 would accept silently. Called by ``_setup_model``, so also after ``load``."""
 
-        def check(ok: bool, name: str, allowed: str) -> None:
-            if not ok:
-                raise ValueError(f"BDQN: {name} must be {allowed}, got {getattr(self, name)!r}")
-
-        def is_number(value: Any) -> bool:
-            return isinstance(value, (int, float, np.number)) and not isinstance(value, bool) and math.isfinite(value)
-
-        def is_int(value: Any) -> bool:
-            return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
         if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, BoostedQPolicy)):
             raise ValueError(
                 f"BDQN needs a BoostedQPolicy (MlpPolicy, CnnPolicy, MultiInputPolicy), got {self.policy_class!r}. Loading a "
                 "checkpoint of another algorithm (e.g. DQN) with BDQN.load? Load it with the class that saved it."
             )
-        check(is_int(self.buffer_size) and self.buffer_size > 0, "buffer_size", "a positive integer")
-        check(is_int(self.batch_size) and self.batch_size > 0, "batch_size", "a positive integer")
-        check(is_int(self.learning_starts) and self.learning_starts >= 0, "learning_starts", "an integer >= 0")
-        check(
-            is_int(self.target_update_interval) and self.target_update_interval > 0,
-            "target_update_interval",
-            "a positive integer (the boosting interval C, in environment steps)",
-        )
-        check(
-            is_int(self.gradient_steps) and (self.gradient_steps >= 1 or self.gradient_steps == -1),
-            "gradient_steps",
-            "a positive integer, or -1 (as many gradient steps as environment steps)",
-        )
-        check(is_number(self.gamma) and 0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
-        if not callable(self.learning_rate):
-            # 0 is allowed: a frozen model (RL Zoo's enjoy loads models with learning_rate=0)
-            check(is_number(self.learning_rate) and self.learning_rate >= 0, "learning_rate", "a number >= 0 or a schedule")
-        check(self.exploration_schedule in EXPLORATION_SCHEDULES, "exploration_schedule", f"one of {EXPLORATION_SCHEDULES}")
-        for name in ("exploration_initial_eps", "exploration_final_eps", "exploration_fraction"):
-            check(is_number(getattr(self, name)) and 0.0 <= getattr(self, name) <= 1.0, name, "in [0, 1]")
-        check(is_number(self.exploration_decay) and self.exploration_decay >= 0, "exploration_decay", "a number >= 0")
-        if self.exploration_schedule == "exponential" and self.exploration_decay == 0 and self.exploration_initial_eps:
-            warnings.warn("BDQN: exploration_schedule='exponential' with exploration_decay=0 keeps exploration_initial_eps")
-        check(
-            self.max_grad_norm is None or (is_number(self.max_grad_norm) and self.max_grad_norm > 0),
-            "max_grad_norm",
-            "a positive number, or None for no clipping",
-        )
-        check(isinstance(self.double_q, (bool, np.bool_)), "double_q", "a bool")
-        check(isinstance(self.cache_targets, (bool, np.bool_)), "cache_targets", "a bool")
-        check(self.loss in LOSSES, "loss", f"one of {tuple(LOSSES)}")
-        check(isinstance(self.check_finite, (bool, np.bool_)), "check_finite", "a bool")
-        check(isinstance(self.numpy_update, (bool, np.bool_)), "numpy_update", "a bool")
-        check_residual_schedule(getattr(self, "residual_schedule", None))
-        check_boosting_stop(getattr(self, "boosting_stop", None))
-        check(
-            self.max_members is None or (is_int(self.max_members) and self.max_members >= 0),
-            "max_members",
-            "an integer >= 0, or None for no limit",
-        )
-        check(
-            self.ensemble_memory_budget is None
-            or (is_number(self.ensemble_memory_budget) and self.ensemble_memory_budget > 0),
-            "ensemble_memory_budget",
-            "a positive number of bytes, or None for half of the device's memory",
-        )
-        _check_spaces(self.observation_space, self.action_space, images=_takes_images(self.policy_class, self.policy_kwargs))
+        check_bdqn_options(self)
+        check_spaces(self.observation_space, self.action_space, images=takes_images(self.policy_class, self.policy_kwargs))
 
     def _setup_model(self) -> None:
         self._validate_hyperparameters()

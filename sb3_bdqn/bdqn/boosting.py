@@ -9,47 +9,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-#: Kinds of ``residual_schedule``
-RESIDUAL_SCHEDULES = ("geometric", "bellman")
-#: Criteria of ``boosting_stop``
-BOOSTING_STOP_CRITERIA = ("bellman",)
-
-_SCHEDULE_KEYS = {"geometric": {"type", "factor", "min"}, "bellman": {"type", "power", "min"}}
-_STOP_KEYS = {"criterion", "patience", "tol", "min_members"}
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def check_residual_schedule(schedule: Mapping[str, Any] | None) -> None:
-    """
-    :param schedule: ``None``, ``{"type": "geometric", "factor": f, "min": m}`` or ``{"type": "bellman", "min": m}``
-        (optional ``"power"``); see :func:`scheduled_arch`
-    :raises ValueError: Naming ``residual_schedule`` and the allowed values
-    """
-    if schedule is None:
-        return
-    if not isinstance(schedule, Mapping) or schedule.get("type") not in RESIDUAL_SCHEDULES:
-        raise ValueError(
-            f"BDQN: residual_schedule must be None or a dict with 'type' one of {RESIDUAL_SCHEDULES}, got {schedule!r}"
-        )
-    kind = schedule["type"]
-    unknown = set(schedule) - _SCHEDULE_KEYS[kind]
-    if unknown:
-        raise ValueError(
-            f"BDQN: residual_schedule of type {kind!r} takes the keys {sorted(_SCHEDULE_KEYS[kind])}, got {sorted(unknown)}"
-        )
-    if kind == "geometric" and not (_is_number(schedule.get("factor")) and 0.0 < schedule["factor"] <= 1.0):
-        raise ValueError(f"BDQN: residual_schedule['factor'] must be a number in (0, 1], got {schedule.get('factor')!r}")
-    if kind == "bellman" and not (_is_number(schedule.get("power", 1.0)) and schedule.get("power", 1.0) > 0):
-        raise ValueError(f"BDQN: residual_schedule['power'] must be a positive number, got {schedule.get('power')!r}")
-    if not (_is_int(schedule.get("min", 1)) and schedule.get("min", 1) >= 1):
-        raise ValueError(f"BDQN: residual_schedule['min'] must be an integer >= 1, got {schedule.get('min')!r}")
+from sb3_bdqn.bdqn.options import check_boosting_stop
 
 
 def scheduled_arch(
@@ -68,7 +28,7 @@ def scheduled_arch(
       mean absolute Bellman residual that the last merged residual was fitted to, relative to the first residual's:
       the residual shrinks as the Bellman residual does (thesis section 5.1); never larger than ``net_arch``.
 
-    :param schedule: The schedule (see :func:`check_residual_schedule`)
+    :param schedule: The schedule (see :func:`~sb3_bdqn.bdqn.options.check_residual_schedule`)
     :param net_arch: Hidden sizes of the first residual
     :param n_members: Number of merges so far
     :param bellman_ratio: The ratio of the ``"bellman"`` schedule (``None``: 1, no measurement yet)
@@ -83,29 +43,6 @@ def scheduled_arch(
         ratio = 1.0 if bellman_ratio is None or not math.isfinite(bellman_ratio) else max(bellman_ratio, 0.0)
         factor = min(1.0, ratio) ** float(schedule.get("power", 1.0))
     return [max(min(floor, size), round(size * factor)) for size in net_arch]
-
-
-def check_boosting_stop(stop: Mapping[str, Any] | None) -> None:
-    """
-    :param stop: ``None`` or ``{"criterion": "bellman", "patience": p, "tol": t, "min_members": n}`` (see
-        :class:`BoostingStop`)
-    :raises ValueError: Naming ``boosting_stop`` and the allowed values
-    """
-    if stop is None:
-        return
-    if not isinstance(stop, Mapping) or stop.get("criterion") not in BOOSTING_STOP_CRITERIA:
-        raise ValueError(
-            f"BDQN: boosting_stop must be None or a dict with 'criterion' one of {BOOSTING_STOP_CRITERIA}, got {stop!r}"
-        )
-    unknown = set(stop) - _STOP_KEYS
-    if unknown:
-        raise ValueError(f"BDQN: boosting_stop takes the keys {sorted(_STOP_KEYS)}, got {sorted(unknown)}")
-    if not (_is_int(stop.get("patience", 3)) and stop.get("patience", 3) >= 1):
-        raise ValueError(f"BDQN: boosting_stop['patience'] must be an integer >= 1, got {stop.get('patience')!r}")
-    if not (_is_number(stop.get("tol", 0.0)) and 0.0 <= stop.get("tol", 0.0) < 1.0):
-        raise ValueError(f"BDQN: boosting_stop['tol'] must be a number in [0, 1), got {stop.get('tol')!r}")
-    if not (_is_int(stop.get("min_members", 1)) and stop.get("min_members", 1) >= 0):
-        raise ValueError(f"BDQN: boosting_stop['min_members'] must be an integer >= 0, got {stop.get('min_members')!r}")
 
 
 class BoostingStop:

@@ -38,13 +38,13 @@ from torch import nn
 from torch.func import functional_call, vmap
 from torch.nn import functional as F
 
+from sb3_bdqn.bdqn.options import check_residual_options
 from sb3_bdqn.bdqn.policies import (
     CAPACITY_GROWTH,
     BoostedQNetwork,
     BoostedQPolicy,
     BoostedTargetNetwork,
     FusedEnsemble,
-    _check_residual_options,
     _compact_state_dict_hook,
     _frozen,
     _recompute_fingerprint_hook,
@@ -491,7 +491,7 @@ class MemberBoostedQNetwork(BoostedQNetwork):
         BasePolicy.__init__(
             self, observation_space, action_space, features_extractor=packing, normalize_images=normalize_images
         )
-        _check_residual_options(residual_init, shrinkage)
+        check_residual_options(residual_init, shrinkage)
         self.shrinkage = float(shrinkage)
         self.net_arch = net_arch
         self.activation_fn = activation_fn

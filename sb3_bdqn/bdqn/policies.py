@@ -13,7 +13,6 @@ The boosted Q-function is the additive model ``Q~ = Q^T + Q^R``:
 """
 
 import hashlib
-import inspect
 import itertools
 import math
 from collections.abc import Sequence
@@ -22,7 +21,6 @@ from typing import Any, ClassVar, cast
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
@@ -32,7 +30,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-RESIDUAL_INITS = ("default", "zero_output", "warm_start")
+from sb3_bdqn.bdqn.options import check_residual_options, check_spaces
 
 
 def _frozen(tensor: th.Tensor) -> nn.Parameter:
@@ -549,7 +547,7 @@ class BoostedQNetwork(BasePolicy):
         super().__init__(
             observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
         )
-        _check_residual_options(residual_init, shrinkage)
+        check_residual_options(residual_init, shrinkage)
         self.shrinkage = float(shrinkage)
         self.net_arch = net_arch
         self.activation_fn = activation_fn
@@ -735,7 +733,7 @@ class BoostedQPolicy(BasePolicy):
         shrinkage: float = 1.0,
         reset_optimizer: bool = True,
     ) -> None:
-        _check_spaces(observation_space, action_space, images=features_extractor_class is not FlattenExtractor)
+        check_spaces(observation_space, action_space, images=features_extractor_class is not FlattenExtractor)
         super().__init__(
             observation_space,
             action_space,
@@ -749,7 +747,7 @@ class BoostedQPolicy(BasePolicy):
             net_arch = [64, 64]
         if any(not isinstance(size, int) or size <= 0 for size in net_arch):
             raise ValueError(f"net_arch must be a list of positive layer sizes, got {net_arch!r}")
-        _check_residual_options(residual_init, shrinkage)
+        check_residual_options(residual_init, shrinkage)
         self.net_arch = list(net_arch)
         self.activation_fn = activation_fn
         self.residual_init = residual_init
@@ -877,45 +875,6 @@ class BoostedQPolicy(BasePolicy):
             )
         )
         return data
-
-
-def _check_residual_options(residual_init: str, shrinkage: float) -> None:
-    if residual_init not in RESIDUAL_INITS:
-        raise ValueError(f"residual_init must be one of {RESIDUAL_INITS}, got {residual_init!r}")
-    if isinstance(shrinkage, bool) or not isinstance(shrinkage, (int, float)) or not 0.0 < shrinkage <= 1.0:
-        raise ValueError(f"shrinkage must be a number in (0, 1], got {shrinkage!r}")
-
-
-def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space, images: bool = False) -> None:
-    """
-    Clear errors for spaces BDQN cannot handle (SB3 would fail later or silently).
-
-    :param observation_space: Observation space
-    :param action_space: Action space
-    :param images: Whether the policy takes image observations (``CnnPolicy``, ``MultiInputPolicy``); an ``MlpPolicy``
-        (``FlattenExtractor``) does not
-    """
-    if not isinstance(action_space, spaces.Discrete):
-        raise ValueError(f"BDQN supports only Discrete action spaces, got {action_space}")
-    if int(action_space.start) != 0:
-        raise ValueError(
-            f"BDQN supports only Discrete action spaces starting at 0, got {action_space} (start={int(action_space.start)}); "
-            "wrap the environment to shift its actions"
-        )
-    obs_spaces = observation_space.spaces.values() if isinstance(observation_space, spaces.Dict) else [observation_space]
-    for space in obs_spaces:
-        if not images and is_image_space(space, check_channels=False):
-            raise ValueError(
-                f"BDQN's MlpPolicy does not take image observations (got {space}): use policy='CnnPolicy' "
-                "(a fused ensemble of per-member CNNs), or flatten the observation with a wrapper."
-            )
-
-
-def _takes_images(policy_class: type[BoostedQPolicy], policy_kwargs: dict[str, Any]) -> bool:
-    """Whether a policy class with these keyword arguments takes image observations (its extractor is not a flatten)."""
-    parameter = inspect.signature(policy_class).parameters.get("features_extractor_class")
-    default = FlattenExtractor if parameter is None else parameter.default
-    return policy_kwargs.get("features_extractor_class", default) is not FlattenExtractor
 
 
 class MultiInputBoostedQPolicy(BoostedQPolicy):

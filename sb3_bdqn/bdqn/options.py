@@ -1,0 +1,193 @@
+"""
+Every check of BDQN's options and spaces: a clear error naming the parameter and the allowed values for anything SB3
+would accept silently or fail on later (nothing is clamped). One :func:`is_number` and one :func:`is_int` for all.
+"""
+
+import inspect
+import math
+import warnings
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.torch_layers import FlattenExtractor
+
+from sb3_bdqn.common.exploration import EXPLORATION_SCHEDULES
+
+#: How a new residual starts (``residual_init``)
+RESIDUAL_INITS = ("default", "zero_output", "warm_start")
+#: Regression losses of the residual (``loss``)
+LOSS_NAMES = ("huber", "mse")
+
+#: Kinds of ``residual_schedule``
+RESIDUAL_SCHEDULES = ("geometric", "bellman")
+#: Criteria of ``boosting_stop``
+BOOSTING_STOP_CRITERIA = ("bellman",)
+
+_SCHEDULE_KEYS = {"geometric": {"type", "factor", "min"}, "bellman": {"type", "power", "min"}}
+_STOP_KEYS = {"criterion", "patience", "tol", "min_members"}
+
+
+def is_number(value: Any) -> bool:
+    """A finite real number (NumPy scalars included, bools not)."""
+    return isinstance(value, (int, float, np.number)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def is_int(value: Any) -> bool:
+    """An integer (NumPy integers included, bools not)."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def check_residual_schedule(schedule: Mapping[str, Any] | None) -> None:
+    """
+    :param schedule: ``None``, ``{"type": "geometric", "factor": f, "min": m}`` or ``{"type": "bellman", "min": m}``
+        (optional ``"power"``); see :func:`~sb3_bdqn.bdqn.boosting.scheduled_arch`
+    :raises ValueError: Naming ``residual_schedule`` and the allowed values
+    """
+    if schedule is None:
+        return
+    if not isinstance(schedule, Mapping) or schedule.get("type") not in RESIDUAL_SCHEDULES:
+        raise ValueError(
+            f"BDQN: residual_schedule must be None or a dict with 'type' one of {RESIDUAL_SCHEDULES}, got {schedule!r}"
+        )
+    kind = schedule["type"]
+    unknown = set(schedule) - _SCHEDULE_KEYS[kind]
+    if unknown:
+        raise ValueError(
+            f"BDQN: residual_schedule of type {kind!r} takes the keys {sorted(_SCHEDULE_KEYS[kind])}, got {sorted(unknown)}"
+        )
+    if kind == "geometric" and not (is_number(schedule.get("factor")) and 0.0 < schedule["factor"] <= 1.0):
+        raise ValueError(f"BDQN: residual_schedule['factor'] must be a number in (0, 1], got {schedule.get('factor')!r}")
+    if kind == "bellman" and not (is_number(schedule.get("power", 1.0)) and schedule.get("power", 1.0) > 0):
+        raise ValueError(f"BDQN: residual_schedule['power'] must be a positive number, got {schedule.get('power')!r}")
+    if not (is_int(schedule.get("min", 1)) and schedule.get("min", 1) >= 1):
+        raise ValueError(f"BDQN: residual_schedule['min'] must be an integer >= 1, got {schedule.get('min')!r}")
+
+
+def check_boosting_stop(stop: Mapping[str, Any] | None) -> None:
+    """
+    :param stop: ``None`` or ``{"criterion": "bellman", "patience": p, "tol": t, "min_members": n}`` (see
+        :class:`~sb3_bdqn.bdqn.boosting.BoostingStop`)
+    :raises ValueError: Naming ``boosting_stop`` and the allowed values
+    """
+    if stop is None:
+        return
+    if not isinstance(stop, Mapping) or stop.get("criterion") not in BOOSTING_STOP_CRITERIA:
+        raise ValueError(
+            f"BDQN: boosting_stop must be None or a dict with 'criterion' one of {BOOSTING_STOP_CRITERIA}, got {stop!r}"
+        )
+    unknown = set(stop) - _STOP_KEYS
+    if unknown:
+        raise ValueError(f"BDQN: boosting_stop takes the keys {sorted(_STOP_KEYS)}, got {sorted(unknown)}")
+    if not (is_int(stop.get("patience", 3)) and stop.get("patience", 3) >= 1):
+        raise ValueError(f"BDQN: boosting_stop['patience'] must be an integer >= 1, got {stop.get('patience')!r}")
+    if not (is_number(stop.get("tol", 0.0)) and 0.0 <= stop.get("tol", 0.0) < 1.0):
+        raise ValueError(f"BDQN: boosting_stop['tol'] must be a number in [0, 1), got {stop.get('tol')!r}")
+    if not (is_int(stop.get("min_members", 1)) and stop.get("min_members", 1) >= 0):
+        raise ValueError(f"BDQN: boosting_stop['min_members'] must be an integer >= 0, got {stop.get('min_members')!r}")
+
+
+def check_bdqn_options(model: Any) -> None:
+    """
+    Check the options of a BDQN model (its attributes, also after ``load``); the policy class and the spaces are
+    checked by the model and :func:`check_spaces`.
+
+    :param model: The model
+    :raises ValueError: Naming the first bad option and its allowed values
+    """
+
+    def check(ok: bool, name: str, allowed: str) -> None:
+        if not ok:
+            raise ValueError(f"BDQN: {name} must be {allowed}, got {getattr(model, name)!r}")
+
+    check(is_int(model.buffer_size) and model.buffer_size > 0, "buffer_size", "a positive integer")
+    check(is_int(model.batch_size) and model.batch_size > 0, "batch_size", "a positive integer")
+    check(is_int(model.learning_starts) and model.learning_starts >= 0, "learning_starts", "an integer >= 0")
+    check(
+        is_int(model.target_update_interval) and model.target_update_interval > 0,
+        "target_update_interval",
+        "a positive integer (the boosting interval C, in environment steps)",
+    )
+    check(
+        is_int(model.gradient_steps) and (model.gradient_steps >= 1 or model.gradient_steps == -1),
+        "gradient_steps",
+        "a positive integer, or -1 (as many gradient steps as environment steps)",
+    )
+    check(is_number(model.gamma) and 0.0 <= model.gamma <= 1.0, "gamma", "in [0, 1]")
+    if not callable(model.learning_rate):
+        # 0 is allowed: a frozen model (RL Zoo's enjoy loads models with learning_rate=0)
+        check(is_number(model.learning_rate) and model.learning_rate >= 0, "learning_rate", "a number >= 0 or a schedule")
+    check(model.exploration_schedule in EXPLORATION_SCHEDULES, "exploration_schedule", f"one of {EXPLORATION_SCHEDULES}")
+    for name in ("exploration_initial_eps", "exploration_final_eps", "exploration_fraction"):
+        check(is_number(getattr(model, name)) and 0.0 <= getattr(model, name) <= 1.0, name, "in [0, 1]")
+    check(is_number(model.exploration_decay) and model.exploration_decay >= 0, "exploration_decay", "a number >= 0")
+    if model.exploration_schedule == "exponential" and model.exploration_decay == 0 and model.exploration_initial_eps:
+        warnings.warn("BDQN: exploration_schedule='exponential' with exploration_decay=0 keeps exploration_initial_eps")
+    check(
+        model.max_grad_norm is None or (is_number(model.max_grad_norm) and model.max_grad_norm > 0),
+        "max_grad_norm",
+        "a positive number, or None for no clipping",
+    )
+    check(isinstance(model.double_q, (bool, np.bool_)), "double_q", "a bool")
+    check(isinstance(model.cache_targets, (bool, np.bool_)), "cache_targets", "a bool")
+    check(model.loss in LOSS_NAMES, "loss", f"one of {LOSS_NAMES}")
+    check(isinstance(model.check_finite, (bool, np.bool_)), "check_finite", "a bool")
+    check(isinstance(model.numpy_update, (bool, np.bool_)), "numpy_update", "a bool")
+    check_residual_schedule(model.residual_schedule)
+    check_boosting_stop(model.boosting_stop)
+    check(
+        model.max_members is None or (is_int(model.max_members) and model.max_members >= 0),
+        "max_members",
+        "an integer >= 0, or None for no limit",
+    )
+    check(
+        model.ensemble_memory_budget is None or (is_number(model.ensemble_memory_budget) and model.ensemble_memory_budget > 0),
+        "ensemble_memory_budget",
+        "a positive number of bytes, or None for half of the device's memory",
+    )
+
+
+def check_residual_options(residual_init: str, shrinkage: float) -> None:
+    """
+    :param residual_init: How a new residual starts, one of :data:`RESIDUAL_INITS`
+    :param shrinkage: The step size of a merge, in ``(0, 1]``
+    :raises ValueError: Naming the option and the allowed values
+    """
+    if residual_init not in RESIDUAL_INITS:
+        raise ValueError(f"residual_init must be one of {RESIDUAL_INITS}, got {residual_init!r}")
+    if not (is_number(shrinkage) and 0.0 < shrinkage <= 1.0):
+        raise ValueError(f"shrinkage must be a number in (0, 1], got {shrinkage!r}")
+
+
+def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, images: bool = False) -> None:
+    """
+    Clear errors for spaces BDQN cannot handle (SB3 would fail later or silently).
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param images: Whether the policy takes image observations (``CnnPolicy``, ``MultiInputPolicy``); an ``MlpPolicy``
+        (``FlattenExtractor``) does not
+    """
+    if not isinstance(action_space, spaces.Discrete):
+        raise ValueError(f"BDQN supports only Discrete action spaces, got {action_space}")
+    if int(action_space.start) != 0:
+        raise ValueError(
+            f"BDQN supports only Discrete action spaces starting at 0, got {action_space} (start={int(action_space.start)}); "
+            "wrap the environment to shift its actions"
+        )
+    obs_spaces = observation_space.spaces.values() if isinstance(observation_space, spaces.Dict) else [observation_space]
+    for space in obs_spaces:
+        if not images and is_image_space(space, check_channels=False):
+            raise ValueError(
+                f"BDQN's MlpPolicy does not take image observations (got {space}): use policy='CnnPolicy' "
+                "(a fused ensemble of per-member CNNs), or flatten the observation with a wrapper."
+            )
+
+
+def takes_images(policy_class: type, policy_kwargs: dict[str, Any]) -> bool:
+    """Whether a policy class with these keyword arguments takes image observations (its extractor is not a flatten)."""
+    parameter = inspect.signature(policy_class).parameters.get("features_extractor_class")
+    default = FlattenExtractor if parameter is None else parameter.default
+    return policy_kwargs.get("features_extractor_class", default) is not FlattenExtractor
