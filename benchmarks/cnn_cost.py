@@ -113,7 +113,9 @@ def measure(name: str, net: dict[str, Any], member_counts: list[int], rounds: in
             loop = [float("nan")] if shared else [1e6 * bench(lambda: _loop_sum(model, obs)) for _ in range(rounds)]
         cached = [update(True) for _ in range(rounds)]
         uncached = [update(False) for _ in range(rounds)]
-        merge_pass = 1e3 * bench(lambda: model._apply_to_cache(model.q_net.residual_forward, replace=False), repeats=3)
+        merge_pass = 1e3 * bench(
+            lambda: cache.apply(model.replay_buffer, model.q_net.residual_forward, model.device, replace=False), repeats=3
+        )
         rows.append(
             dict(
                 net=name,

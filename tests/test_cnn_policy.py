@@ -15,7 +15,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Combine
 from stable_baselines3.common.vec_env import VecFrameStack, VecTransposeImage
 from torch import nn
 
-import sb3_bdqn.bdqn.bdqn as bdqn_module
+import sb3_bdqn.bdqn.target_cache as target_cache_module
 import sb3_bdqn.bdqn.cnn as cnn_module
 from sb3_bdqn import BDQN, MinAtarCNN
 from sb3_bdqn.bdqn.cnn import CnnPolicy, FusedMemberEnsemble, MemberBoostedQNetwork
@@ -294,8 +294,8 @@ def test_model_save_load(grown_model, tmp_path):
 
 def test_target_cache_is_exact_with_images(grown_model, monkeypatch):
     # small chunks: the passes over stored observations are split
-    monkeypatch.setattr(bdqn_module, "OBSERVATION_CHUNK_BYTES", 50 * 4 * 2 * 36 * 36)
-    assert grown_model._observation_chunk_rows() == 50
+    monkeypatch.setattr(target_cache_module, "OBSERVATION_CHUNK_BYTES", 50 * 4 * 2 * 36 * 36)
+    assert target_cache_module.observation_chunk_rows(grown_model.observation_space) == 50
     grown_model.refresh_target_cache()
     cache = grown_model.target_cache
     assert np.abs(cache.values).max() > 0  # the members learned something non-zero
@@ -308,7 +308,7 @@ def test_target_cache_is_exact_with_images(grown_model, monkeypatch):
     # a full recomputation in chunks gives the same values
     values = cache.values.copy()
     cache.version = None
-    grown_model._sync_target_cache()
+    cache.sync(grown_model.replay_buffer, grown_model.q_net_target, grown_model.device)
     np.testing.assert_allclose(cache.values, values, rtol=1e-5, atol=1e-5)
 
 

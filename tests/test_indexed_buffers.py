@@ -4,7 +4,8 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer, NStepReplayBuffer, ReplayBuffer
 
-from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, TargetCache
+from sb3_bdqn.bdqn.target_cache import TargetCache
+from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer
 
 OBS_SPACE = spaces.Box(-10, 10, (3,), np.float32)
 ACTION_SPACE = spaces.Discrete(4)

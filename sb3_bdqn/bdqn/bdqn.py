@@ -15,16 +15,15 @@ from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TensorDict, TrainFreq
-from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.exploration import exploration_rate
 from sb3_bdqn.common.io import atomic_write
-from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin, TargetCache
+from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin
 
 from sb3_bdqn.bdqn.boosting import BoostingStop, scheduled_arch
 from sb3_bdqn.bdqn.cnn import CnnPolicy
@@ -43,6 +42,7 @@ from sb3_bdqn.bdqn.guards import (
     unreadable_replay_buffer,
     warn_memory_budget,
 )
+from sb3_bdqn.bdqn.target_cache import TargetCache
 from sb3_bdqn.bdqn.options import check_bdqn_options, check_spaces, takes_images
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
 from sb3_bdqn.bdqn.policies import (
@@ -55,9 +55,6 @@ from sb3_bdqn.bdqn.policies import (
 
 SelfBDQN = TypeVar("SelfBDQN", bound="BDQN")
 
-#: Bytes of preprocessed (float32) observations per pass over stored observations (cached targets): bounds the memory
-#: of those passes for image observations
-OBSERVATION_CHUNK_BYTES = 64 * 2**20
 LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
 
 
@@ -397,89 +394,22 @@ class BDQN(OffPolicyAlgorithm):
                 "BDQN: cache_targets=True cannot be used with VecNormalize(norm_obs=True): the normalization of stored "
                 "observations changes over time; pass cache_targets=False"
             )
-        if self.replay_buffer.target_cache is None:
-            buffer = self.replay_buffer
-            buffer.target_cache = TargetCache(buffer.buffer_size, buffer.n_envs, int(self.action_space.n))  # type: ignore[attr-defined]
-        self._sync_target_cache()
+        cache = TargetCache.attach(self.replay_buffer, int(self.action_space.n))  # type: ignore[attr-defined]
+        cache.sync(self.replay_buffer, self.q_net_target, self.device)
 
     @property
     def target_cache(self) -> TargetCache | None:
         """The cached target values of the replay buffer (``None`` without ``cache_targets``)."""
         return getattr(self.replay_buffer, "target_cache", None) if self.cache_targets else None
 
-    def _observation_chunk_rows(self) -> int:
-        """Observations per pass over stored observations: at most 8192, and :data:`OBSERVATION_CHUNK_BYTES` of them."""
-        space = self.observation_space
-        obs_spaces = space.spaces.values() if isinstance(space, spaces.Dict) else [space]
-        row_bytes = 4 * sum(get_flattened_obs_dim(subspace) for subspace in obs_spaces)
-        return max(1, min(8192, OBSERVATION_CHUNK_BYTES // max(row_bytes, 1)))
-
-    def _stored_observation_chunks(self, next_obs: bool, chunk_size: int | None = None) -> Any:
-        """Yield ``(rows, tensor)`` over all stored (next) observations, flattened over ``[position, env]``."""
-        chunk_size = chunk_size or self._observation_chunk_rows()
-        stored = self.replay_buffer.stored_observations(next_obs)  # type: ignore[union-attr]
-        flat: Any
-        if isinstance(stored, dict):
-            n_rows = next(iter(stored.values())).shape[0] * self.n_envs
-            flat = {key: value.reshape(n_rows, *value.shape[2:]) for key, value in stored.items()}
-        else:
-            n_rows = stored.shape[0] * self.n_envs
-            flat = stored.reshape(n_rows, *stored.shape[2:])
-        for start in range(0, n_rows, chunk_size):
-            rows = slice(start, min(start + chunk_size, n_rows))
-            chunk = {key: value[rows] for key, value in flat.items()} if isinstance(flat, dict) else flat[rows]
-            yield rows, obs_as_tensor(chunk, self.device)  # type: ignore[arg-type]
-
-    @th.no_grad()
-    def _apply_to_cache(self, network: Any, replace: bool) -> None:
-        """Set (``replace``) or add ``network``'s outputs for all stored transitions to the cache."""
-        cache = self.target_cache
-        assert cache is not None
-        for target, next_obs in ((cache.values, False), (cache.next_values, True)):
-            flat = target.reshape(-1, cache.n_actions)
-            for rows, obs in self._stored_observation_chunks(next_obs):
-                values = network(obs).cpu().numpy()
-                if replace:
-                    flat[rows] = values
-                else:
-                    flat[rows] += values
-
-    def _sync_target_cache(self) -> None:
-        """Recompute all cached values if they do not belong to the current ensemble (e.g. after loading)."""
-        cache = self.target_cache
-        if cache is not None and cache.version != self.q_net_target.ensemble.fingerprint:
-            self._apply_to_cache(self.q_net_target, replace=True)
-            cache.version = self.q_net_target.ensemble.fingerprint
-            cache.stale_start, cache.n_stale = self.replay_buffer.pos, 0  # type: ignore[union-attr]
-
-    @th.no_grad()
     def refresh_target_cache(self) -> None:
         """
         Compute the cached target values of the transitions stored since the last refresh, in one batched pass.
         Training does this by itself before a batch uses any of them; call it before reading the cache directly.
         """
         cache = self.target_cache
-        if cache is None or cache.n_stale == 0:
-            return
-        self._sync_target_cache()
-        buffer: Any = self.replay_buffer
-        positions = cache.stale_positions()
-        if len(positions) > 0 and self.n_members > 0:
-            chunk_size = max(1, self._observation_chunk_rows() // self.n_envs)
-            for target, next_obs in ((cache.values, False), (cache.next_values, True)):
-                for chunk in np.split(positions, range(chunk_size, len(positions), chunk_size)):
-                    stored = buffer.stored_observations(next_obs, chunk)
-                    if isinstance(stored, dict):
-                        obs = {key: value.reshape(-1, *value.shape[2:]) for key, value in stored.items()}
-                    else:
-                        obs = stored.reshape(-1, *stored.shape[2:])
-                    values = self.q_net_target(obs_as_tensor(obs, self.device)).cpu().numpy()  # type: ignore[arg-type]
-                    target[chunk] = values.reshape(len(chunk), self.n_envs, -1)
-        elif len(positions) > 0:
-            # The empty ensemble: Q^T = 0
-            cache.values[positions] = 0.0
-            cache.next_values[positions] = 0.0
-        cache.stale_start, cache.n_stale = buffer.pos, 0
+        if cache is not None:
+            cache.refresh(self.replay_buffer, self.q_net_target, self.device)
 
     def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any, **kwargs: Any) -> None:
         super()._store_transition(replay_buffer, *args, **kwargs)
@@ -489,7 +419,7 @@ class BDQN(OffPolicyAlgorithm):
         cache = self.target_cache
         if cache is not None:
             # The new position's values are computed in a batch with the others before they are used
-            cache.n_stale += 1
+            cache.stored()
 
     def _update_priorities(self, indices: np.ndarray, td_errors: th.Tensor | np.ndarray, gradient_step: int) -> None:
         """``update_priorities`` of the prioritized buffer; a non-finite TD error raises :class:`NonFiniteError`."""
@@ -574,14 +504,12 @@ class BDQN(OffPolicyAlgorithm):
         start = time.perf_counter()
         cache = self.target_cache
         if cache is not None:
-            self._sync_target_cache()
-            self.refresh_target_cache()
             # Q^T + nu * Q^R for every stored transition: only the new member's outputs are computed
             shrinkage = self.policy.shrinkage
-            self._apply_to_cache(
-                self.q_net.residual_forward if shrinkage == 1.0 else lambda obs: shrinkage * self.q_net.residual_forward(obs),
-                replace=False,
+            member = (
+                self.q_net.residual_forward if shrinkage == 1.0 else lambda obs: shrinkage * self.q_net.residual_forward(obs)
             )
+            cache.add_member(self.replay_buffer, self.q_net_target, member, self.device)
         self.policy.merge()
         if self._first_bellman is None:
             self._first_bellman = bellman_residual
@@ -591,7 +519,7 @@ class BDQN(OffPolicyAlgorithm):
             self.policy.set_residual_arch(arch)
             self.logger.record("train/residual_width", sum(arch))
         if cache is not None:
-            cache.version = self.q_net_target.ensemble.fingerprint
+            cache.merged(self.q_net_target)
         self._residual_updates = 0
         self._residual_bellman_sum = 0.0
         self.logger.record("train/merge_time_ms", 1000 * (time.perf_counter() - start))
@@ -606,7 +534,7 @@ class BDQN(OffPolicyAlgorithm):
 
         cache = self.target_cache
         if cache is not None:
-            self._sync_target_cache()
+            cache.sync(self.replay_buffer, self.q_net_target, self.device)
         prioritized = isinstance(self.replay_buffer, PrioritizedReplayBuffer)
         if prioritized:
             self.replay_buffer.update_beta(self._current_progress_remaining)  # type: ignore[union-attr]
@@ -620,7 +548,7 @@ class BDQN(OffPolicyAlgorithm):
             # Sample replay buffer
             replay_data: Any = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             if cache is not None and cache.n_stale > 0:
-                replay_data = self._with_fresh_targets(replay_data)
+                replay_data = cache.fresh_batch(replay_data, self.replay_buffer, self.q_net_target, self.device)
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
@@ -793,20 +721,6 @@ class BDQN(OffPolicyAlgorithm):
             self._update_priorities(replay_data.indices, td_errors, gradient_step)
         residual_q += target_q
         return loss, float(np.abs(bellman_residual).mean()), float(residual_q.mean())
-
-    def _with_fresh_targets(self, replay_data: Any) -> Any:
-        """The batch, with its cached target values recomputed if any of them waited for a refresh."""
-        cache = self.target_cache
-        assert cache is not None
-        if not (cache.is_stale(replay_data.indices).any() or cache.is_stale(replay_data.next_indices).any()):
-            return replay_data
-        self.refresh_target_cache()
-        flat_values = cache.values.reshape(-1, cache.n_actions)
-        flat_next_values = cache.next_values.reshape(-1, cache.n_actions)
-        return replay_data._replace(
-            target_q=th.as_tensor(flat_values[replay_data.indices], device=self.device),
-            next_target_q=th.as_tensor(flat_next_values[replay_data.next_indices], device=self.device),
-        )
 
     def _bellman_residual(
         self,

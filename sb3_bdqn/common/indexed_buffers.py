@@ -8,8 +8,8 @@ field, including per-transition extras, at those indices:
 
 - ``indices``: flat storage index ``position * n_envs + env`` of each sampled transition;
 - ``next_indices``: flat index of the transition whose ``next_observation`` is used (differs for n-step returns);
-- ``target_q`` / ``next_target_q``: cached ``Q^T(s, .)`` and ``Q^T(s', .)`` (see :class:`TargetCache`),
-  when the buffer holds one;
+- ``target_q`` / ``next_target_q``: cached ``Q^T(s, .)`` and ``Q^T(s', .)``, when the buffer holds a
+  :class:`~sb3_bdqn.bdqn.target_cache.TargetCache`;
 - ``weights``: importance-sampling weights (prioritized replay; ``None`` here).
 """
 
@@ -38,49 +38,6 @@ class IndexedReplayBufferSamples(NamedTuple):
     weights: th.Tensor | None = None
 
 
-class TargetCache:
-    """
-    Per-transition cache of the frozen target's outputs, ``Q^T(s, .)`` and ``Q^T(s', .)``, aligned with a replay
-    buffer's storage ``[position, env]``. Pickled with the buffer, so ``save_replay_buffer`` keeps it.
-
-    The algorithm keeps it exact: at every merge the new member's outputs are added to all stored transitions, and
-    positions written since the last refresh (``n_stale`` positions from ``stale_start``, all environments) get the
-    whole target's outputs in one batched pass before any of them is used. ``version`` names the state of the
-    ensemble the values belong to, so a cache that no longer matches (e.g. after loading other parameters) is
-    detected.
-
-    :param buffer_size: Number of positions of the buffer (per environment)
-    :param n_envs: Number of parallel environments
-    :param n_actions: Number of actions
-    """
-
-    def __init__(self, buffer_size: int, n_envs: int, n_actions: int) -> None:
-        self.values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
-        self.next_values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
-        self.version: Any = None
-        self.stale_start = 0
-        self.n_stale = 0
-
-    def stale_positions(self) -> np.ndarray:
-        """Buffer positions written since the last refresh, oldest first ``[n_stale]`` (all of them when it wrapped)."""
-        n_positions = self.values.shape[0]
-        return (self.stale_start + np.arange(min(self.n_stale, n_positions))) % n_positions
-
-    def is_stale(self, indices: np.ndarray) -> np.ndarray:
-        """
-        :param indices: Flat storage indices ``position * n_envs + env`` ``[batch]``
-        :return: Whether each one's values still wait for a refresh ``[batch]``
-        """
-        n_positions, n_envs = self.values.shape[:2]
-        if self.n_stale >= n_positions:
-            return np.ones(len(indices), dtype=bool)
-        return (indices // n_envs - self.stale_start) % n_positions < self.n_stale
-
-    @property
-    def n_actions(self) -> int:
-        return self.values.shape[-1]
-
-
 class IndexedSamplingMixin:
     """
     Sampling by flat storage indices ``position * n_envs + env``, with optional n-step returns, for SB3 replay
@@ -102,7 +59,8 @@ class IndexedSamplingMixin:
 
     n_steps: int
     gamma: float
-    target_cache: TargetCache | None
+    #: Cached target values (:class:`~sb3_bdqn.bdqn.target_cache.TargetCache`: ``values``, ``next_values``), or ``None``
+    target_cache: Any
     _row_views: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]]
 
     def _init_indexing(self, n_steps: int, gamma: float) -> None:
@@ -258,7 +216,8 @@ class IndexedSamplingMixin:
 class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):  # type: ignore[misc]
     """
     SB3's ``ReplayBuffer`` whose samples carry their storage indices (and cached target values when the buffer
-    holds a :class:`TargetCache`), with optional n-step returns (SB3's ``NStepReplayBuffer`` semantics).
+    holds a :class:`~sb3_bdqn.bdqn.target_cache.TargetCache`), with optional n-step returns (SB3's
+    ``NStepReplayBuffer`` semantics).
     BDQN's default buffer.
 
     :param buffer_size: Max number of element in the buffer

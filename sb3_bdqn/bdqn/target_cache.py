@@ -1,0 +1,167 @@
+"""
+Cached targets (thesis section 5.1): the frozen target's outputs ``Q^T(s, .)`` and ``Q^T(s', .)`` of every stored
+transition, kept exact, so that a gradient step evaluates only the residual.
+"""
+
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim
+from stable_baselines3.common.utils import obs_as_tensor
+
+#: Bytes of preprocessed (float32) observations per pass over stored observations: bounds the memory of those passes
+#: for image observations
+OBSERVATION_CHUNK_BYTES = 64 * 2**20
+
+
+def observation_chunk_rows(observation_space: spaces.Space) -> int:
+    """Observations per pass over stored observations: at most 8192, and :data:`OBSERVATION_CHUNK_BYTES` of them."""
+    obs_spaces = observation_space.spaces.values() if isinstance(observation_space, spaces.Dict) else [observation_space]
+    row_bytes = 4 * sum(get_flattened_obs_dim(subspace) for subspace in obs_spaces)
+    return max(1, min(8192, OBSERVATION_CHUNK_BYTES // max(row_bytes, 1)))
+
+
+def _stored_observation_chunks(buffer: Any, next_obs: bool, device: th.device) -> Iterator[tuple[slice, Any]]:
+    """Yield ``(rows, tensor)`` over all stored (next) observations, flattened over ``[position, env]``."""
+    chunk_size = observation_chunk_rows(buffer.observation_space)
+    stored = buffer.stored_observations(next_obs)
+    flat: Any
+    if isinstance(stored, dict):
+        n_rows = next(iter(stored.values())).shape[0] * buffer.n_envs
+        flat = {key: value.reshape(n_rows, *value.shape[2:]) for key, value in stored.items()}
+    else:
+        n_rows = stored.shape[0] * buffer.n_envs
+        flat = stored.reshape(n_rows, *stored.shape[2:])
+    for start in range(0, n_rows, chunk_size):
+        rows = slice(start, min(start + chunk_size, n_rows))
+        chunk = {key: value[rows] for key, value in flat.items()} if isinstance(flat, dict) else flat[rows]
+        yield rows, obs_as_tensor(chunk, device)  # type: ignore[arg-type]
+
+
+class TargetCache:
+    """
+    Per-transition cache of the frozen target's outputs, ``Q^T(s, .)`` and ``Q^T(s', .)``, aligned with a replay
+    buffer's storage ``[position, env]``. The buffer holds it (``buffer.target_cache``, read by its ``sample``) and
+    pickles it, so ``save_replay_buffer`` keeps it.
+
+    It is kept exact: at every merge the new member's outputs are added to all stored transitions
+    (:meth:`add_member`), and positions written since the last refresh (``n_stale`` positions from ``stale_start``,
+    all environments) get the whole target's outputs in one batched pass before any of them is used (:meth:`refresh`,
+    :meth:`fresh_batch`). ``version`` names the state of the ensemble the values belong to, so a cache that no longer
+    matches (e.g. after loading other parameters) is recomputed (:meth:`sync`).
+
+    The methods take the replay buffer (one of the package's indexed buffers), the target network ``Q^T`` (whose
+    ``ensemble.fingerprint`` names its state) and the device the networks run on.
+
+    :param buffer_size: Number of positions of the buffer (per environment)
+    :param n_envs: Number of parallel environments
+    :param n_actions: Number of actions
+    """
+
+    def __init__(self, buffer_size: int, n_envs: int, n_actions: int) -> None:
+        self.values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
+        self.next_values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
+        self.version: Any = None
+        self.stale_start = 0
+        self.n_stale = 0
+
+    @classmethod
+    def attach(cls, buffer: Any, n_actions: int) -> "TargetCache":
+        """The buffer's cache; a new (empty) one if it has none."""
+        if buffer.target_cache is None:
+            buffer.target_cache = cls(buffer.buffer_size, buffer.n_envs, n_actions)
+        return buffer.target_cache
+
+    def stale_positions(self) -> np.ndarray:
+        """Buffer positions written since the last refresh, oldest first ``[n_stale]`` (all of them when it wrapped)."""
+        n_positions = self.values.shape[0]
+        return (self.stale_start + np.arange(min(self.n_stale, n_positions))) % n_positions
+
+    def is_stale(self, indices: np.ndarray) -> np.ndarray:
+        """
+        :param indices: Flat storage indices ``position * n_envs + env`` ``[batch]``
+        :return: Whether each one's values still wait for a refresh ``[batch]``
+        """
+        n_positions, n_envs = self.values.shape[:2]
+        if self.n_stale >= n_positions:
+            return np.ones(len(indices), dtype=bool)
+        return (indices // n_envs - self.stale_start) % n_positions < self.n_stale
+
+    @property
+    def n_actions(self) -> int:
+        return self.values.shape[-1]
+
+    def stored(self) -> None:
+        """A transition was stored at the buffer's next position: its values are computed before they are used."""
+        self.n_stale += 1
+
+    @th.no_grad()
+    def apply(self, buffer: Any, network: Callable[[Any], th.Tensor], device: th.device, replace: bool) -> None:
+        """Set (``replace``) or add ``network``'s outputs for all stored transitions."""
+        for target, next_obs in ((self.values, False), (self.next_values, True)):
+            flat = target.reshape(-1, self.n_actions)
+            for rows, obs in _stored_observation_chunks(buffer, next_obs, device):
+                values = network(obs).cpu().numpy()
+                if replace:
+                    flat[rows] = values
+                else:
+                    flat[rows] += values
+
+    def sync(self, buffer: Any, target: Any, device: th.device) -> None:
+        """Recompute all values if they do not belong to ``target``'s current ensemble (e.g. after loading)."""
+        if self.version != target.ensemble.fingerprint:
+            self.apply(buffer, target, device, replace=True)
+            self.version = target.ensemble.fingerprint
+            self.stale_start, self.n_stale = buffer.pos, 0
+
+    @th.no_grad()
+    def refresh(self, buffer: Any, target: Any, device: th.device) -> None:
+        """Compute the values of the transitions stored since the last refresh, in one batched pass."""
+        if self.n_stale == 0:
+            return
+        self.sync(buffer, target, device)
+        positions = self.stale_positions()
+        if len(positions) > 0 and target.n_members > 0:
+            chunk_size = max(1, observation_chunk_rows(buffer.observation_space) // buffer.n_envs)
+            for values_of, next_obs in ((self.values, False), (self.next_values, True)):
+                for chunk in np.split(positions, range(chunk_size, len(positions), chunk_size)):
+                    stored = buffer.stored_observations(next_obs, chunk)
+                    if isinstance(stored, dict):
+                        obs = {key: value.reshape(-1, *value.shape[2:]) for key, value in stored.items()}
+                    else:
+                        obs = stored.reshape(-1, *stored.shape[2:])
+                    values = target(obs_as_tensor(obs, device)).cpu().numpy()  # type: ignore[arg-type]
+                    values_of[chunk] = values.reshape(len(chunk), buffer.n_envs, -1)
+        elif len(positions) > 0:
+            # The empty ensemble: Q^T = 0
+            self.values[positions] = 0.0
+            self.next_values[positions] = 0.0
+        self.stale_start, self.n_stale = buffer.pos, 0
+
+    def add_member(self, buffer: Any, target: Any, member: Callable[[Any], th.Tensor], device: th.device) -> None:
+        """
+        Before a merge: bring the values up to date and add the new member's outputs (``nu * Q^R``) to every stored
+        transition, so that they are ``Q^T + nu * Q^R``; :meth:`merged` then marks them as the merged ensemble's.
+        """
+        self.sync(buffer, target, device)
+        self.refresh(buffer, target, device)
+        self.apply(buffer, member, device, replace=False)
+
+    def merged(self, target: Any) -> None:
+        """After a merge: the values belong to ``target``'s new ensemble."""
+        self.version = target.ensemble.fingerprint
+
+    def fresh_batch(self, replay_data: Any, buffer: Any, target: Any, device: th.device) -> Any:
+        """A batch, with its cached values recomputed if any of them waited for a refresh."""
+        if not (self.is_stale(replay_data.indices).any() or self.is_stale(replay_data.next_indices).any()):
+            return replay_data
+        self.refresh(buffer, target, device)
+        flat_values = self.values.reshape(-1, self.n_actions)
+        flat_next_values = self.next_values.reshape(-1, self.n_actions)
+        return replay_data._replace(
+            target_q=th.as_tensor(flat_values[replay_data.indices], device=device),
+            next_target_q=th.as_tensor(flat_next_values[replay_data.next_indices], device=device),
+        )
