@@ -11,6 +11,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from sb3_bdqn import BDQN
+from sb3_bdqn.bdqn.residual_step import bellman_residual, bellman_residual_numpy
 
 SMALL = dict(
     learning_starts=50,
@@ -177,12 +178,13 @@ def test_bellman_residual_target(double_q):
     model.learn(300)
     data = _batch(model, dones=th.tensor([[0.0], [1.0]] * 4))
     with th.no_grad():
-        target_q, y = model._bellman_residual(
+        target_q, y = bellman_residual(
             data,
             model.q_net_target(data.observations),
             model.q_net_target(data.next_observations),
             model.policy.residual(data.next_observations),
             model.gamma,
+            model.double_q,
         )
         q_t = model.q_net_target(data.observations).gather(1, data.actions)
         next_q_t = model.q_net_target(data.next_observations)
@@ -213,8 +215,9 @@ def test_numpy_bellman_residual_equals_torch(double_q, n_step_discounts):
             model.policy.residual(data.next_observations),
             discounts,
         )
-        for expected, got in zip(model._bellman_residual(*args), model._bellman_residual_cpu(*args), strict=True):
-            th.testing.assert_close(got, expected)
+        numpy_args = (data, *(values.numpy() for values in args[1:4]), discounts, double_q)
+        for expected, got in zip(bellman_residual(*args, double_q), bellman_residual_numpy(*numpy_args), strict=True):
+            th.testing.assert_close(th.from_numpy(got), expected)
 
 
 def test_first_residual_fits_the_reward():
@@ -222,7 +225,7 @@ def test_first_residual_fits_the_reward():
     model = make_model()
     data = _batch(model)
     zeros = model.q_net_target(data.observations)
-    _, y = model._bellman_residual(data, zeros, zeros, None, model.gamma)
+    _, y = bellman_residual(data, zeros, zeros, None, model.gamma, model.double_q)
     assert model.n_members == 0
     th.testing.assert_close(y, data.rewards)
 
@@ -368,9 +371,9 @@ def test_loss_option(loss, monkeypatch):
 
     called = []
     original = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}[loss]
-    from sb3_bdqn.bdqn import bdqn as bdqn_module
+    from sb3_bdqn.bdqn import residual_step
 
-    monkeypatch.setitem(bdqn_module.LOSSES, loss, lambda *a, **k: called.append(loss) or original(*a, **k))
+    monkeypatch.setitem(residual_step.LOSSES, loss, lambda *a, **k: called.append(loss) or original(*a, **k))
     # autograd's step (the NumPy step's losses are compared with these in test_numpy_update.py)
     model = make_model(loss=loss, numpy_update=False)
     model.learn(100)

@@ -6,6 +6,7 @@ from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_bdqn import BDQN
+from sb3_bdqn.bdqn.residual_step import bellman_residual
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 
 KWARGS = dict(
@@ -55,7 +56,7 @@ def test_priorities_are_the_new_errors_of_the_batch():
     np.random.seed(0)
     data = buffer.sample(16)
     with th.no_grad():
-        _, y = model._bellman_residual(data, data.target_q, data.next_target_q, None, model.gamma)
+        _, y = bellman_residual(data, data.target_q, data.next_target_q, None, model.gamma, model.double_q)
         residual_q = model.policy.residual(data.observations).gather(1, data.actions.long())
     expected = (np.abs((residual_q - y).numpy().ravel()) + buffer.eps) ** buffer.alpha
     # train() draws the same batch again with the same NumPy state

@@ -8,6 +8,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_bdqn import BDQN
+from sb3_bdqn.bdqn import residual_step
 
 KWARGS = dict(
     learning_starts=50,
@@ -145,7 +146,7 @@ def test_training_never_uses_stale_values(monkeypatch):
     model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
     model.learn(250)
     checked = []
-    bellman = model._bellman_residual_numpy  # the path train() takes on the CPU (NumPy step or autograd)
+    bellman = residual_step.bellman_residual_numpy  # the path train() takes on the CPU (NumPy step or autograd)
 
     def check(replay_data, target_values, next_target_values, *args):
         with th.no_grad():
@@ -158,6 +159,6 @@ def test_training_never_uses_stale_values(monkeypatch):
         checked.append(True)
         return bellman(replay_data, target_values, next_target_values, *args)
 
-    monkeypatch.setattr(model, "_bellman_residual_numpy", check)
+    monkeypatch.setattr(residual_step, "bellman_residual_numpy", check)
     model.learn(300, reset_num_timesteps=False)
     assert len(checked) == 300

@@ -18,7 +18,6 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TensorDict, TrainFreq
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
-from torch.nn import functional as F
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.exploration import exploration_rate
@@ -44,7 +43,8 @@ from sb3_bdqn.bdqn.guards import (
 )
 from sb3_bdqn.bdqn.target_cache import TargetCache
 from sb3_bdqn.bdqn.options import check_bdqn_options, check_spaces, takes_images
-from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
+from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
+from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings
 from sb3_bdqn.bdqn.policies import (
     BoostedQNetwork,
     BoostedQPolicy,
@@ -54,35 +54,6 @@ from sb3_bdqn.bdqn.policies import (
 )
 
 SelfBDQN = TypeVar("SelfBDQN", bound="BDQN")
-
-LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
-
-
-def clip_grad_norm(parameters: Any, max_norm: float) -> th.Tensor:
-    """
-    Scale gradients so that their joint norm is at most ``max_norm``: the result of ``th.nn.utils.clip_grad_norm_``,
-    at a fraction of its cost for small networks (one concatenated norm; on the CPU, no multiplication when the
-    norm is within bounds).
-
-    :param parameters: Parameters whose ``.grad`` to clip
-    :param max_norm: Maximum norm
-    :return: The total norm before clipping
-    """
-    grads = [param.grad for param in parameters if param.grad is not None]
-    if not grads:
-        return th.tensor(0.0)
-    total_norm = th.linalg.vector_norm(th.cat([grad.reshape(-1) for grad in grads]))
-    if total_norm.device.type == "cpu":
-        if total_norm > max_norm:
-            scale = max_norm / (float(total_norm) + 1e-6)
-            for grad in grads:
-                grad.mul_(scale)
-    else:
-        # no host synchronisation on accelerators
-        scale_tensor = th.clamp(max_norm / (total_norm + 1e-6), max=1.0)
-        for grad in grads:
-            grad.mul_(scale_tensor)
-    return total_norm
 
 
 class BDQN(OffPolicyAlgorithm):
@@ -300,6 +271,8 @@ class BDQN(OffPolicyAlgorithm):
         self._residual_updates = 0
         # "epsilon" for the epsilon-greedy exploration
         self.exploration_rate = 0.0
+        # The gradient step of the residual (autograd or NumPy)
+        self._residual_step = ResidualStep()
 
         if _init_setup_model:
             self._setup_model()
@@ -538,8 +511,9 @@ class BDQN(OffPolicyAlgorithm):
         prioritized = isinstance(self.replay_buffer, PrioritizedReplayBuffer)
         if prioritized:
             self.replay_buffer.update_beta(self._current_progress_remaining)  # type: ignore[union-attr]
-        numpy_step = self._numpy_step()
-        residual_params = list(self.policy.residual.parameters()) if numpy_step is None else []
+        step = self._residual_step
+        settings = StepSettings(self.loss, self.double_q, self.max_grad_norm, self.check_finite, cache is not None)
+        step.prepare(self.policy, settings, self.device, self.numpy_update)
         # [loss, mean |bellman residual|, mean Q~(s, a)] of each gradient step
         stats = []
         # sum of the residual's outputs on each batch (check_finite)
@@ -552,12 +526,12 @@ class BDQN(OffPolicyAlgorithm):
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
-            if numpy_step is not None:
-                stats.append(self._numpy_gradient_step(numpy_step, replay_data, discounts, residual_sums, gradient_step))
-            else:
-                stats.append(
-                    self._autograd_gradient_step(replay_data, discounts, residual_params, residual_sums, gradient_step)
-                )
+            result = step(replay_data, discounts)
+            if result.td_errors is not None:
+                self._update_priorities(replay_data.indices, result.td_errors, gradient_step)
+            if result.residual_sum is not None:
+                residual_sums.append(result.residual_sum)
+            stats.append(result[:3])
 
         self._n_updates += gradient_steps
         self._residual_updates += gradient_steps
@@ -576,183 +550,9 @@ class BDQN(OffPolicyAlgorithm):
             self.logger.record("train/per_beta", self.replay_buffer.beta)  # type: ignore[union-attr]
         self.logger.record("train/n_members", self.n_members)
 
-    def _autograd_gradient_step(
-        self,
-        replay_data: Any,
-        discounts: th.Tensor | float,
-        residual_params: list[th.nn.Parameter],
-        residual_sums: list[th.Tensor | float],
-        gradient_step: int,
-    ) -> tuple[float, float, float]:
-        """
-        One gradient step of the residual with autograd and the policy's optimizer.
-
-        :return: The loss, the mean absolute Bellman residual and the mean ``Q~(s, a)`` of the batch
-        """
-        residual = self.policy.residual
-        cache = self.target_cache
-        batch_size = len(replay_data.actions)
-        prioritized = getattr(replay_data, "weights", None) is not None
-        loss_fn = LOSSES[self.loss]
-
-        features = self.q_net.features(replay_data.observations)
-        if self.double_q:
-            # Q^R(s, .) and Q^R(s', .) in one pass; only the first half gets gradients
-            next_features = self.q_net.features(replay_data.next_observations)
-            residual_values, next_residual_values = residual(th.cat([features, next_features])).split(batch_size)
-            next_residual_values = next_residual_values.detach()
-        else:
-            residual_values, next_residual_values = residual(features), None
-        with th.no_grad():
-            if cache is not None:
-                target_values, next_target_values = replay_data.target_q, replay_data.next_target_q
-            else:
-                # Q^T(s, .) and Q^T(s', .) in one fused pass
-                next_features = self.q_net.features(replay_data.next_observations)
-                target_values, next_target_values = self.q_net_target.ensemble(th.cat([features, next_features])).split(
-                    batch_size
-                )
-            if target_values.device.type == "cpu":
-                # The same arithmetic in NumPy, on the same memory: a fraction of PyTorch's per-operation cost
-                target_q, bellman_residual = self._bellman_residual_cpu(
-                    replay_data, target_values, next_target_values, next_residual_values, discounts
-                )
-            else:
-                target_q, bellman_residual = self._bellman_residual(
-                    replay_data, target_values, next_target_values, next_residual_values, discounts
-                )
-
-        residual_q = residual_values.gather(1, replay_data.actions.long())
-        if prioritized:
-            # loss of each sample weighted by its importance-sampling weight
-            loss = (replay_data.weights * loss_fn(residual_q, bellman_residual, reduction="none")).mean()
-        else:
-            loss = loss_fn(residual_q, bellman_residual)
-
-        for param in residual_params:  # zero_grad(set_to_none=True) without the optimizer's hooks
-            param.grad = None
-        loss.backward()
-        if self.max_grad_norm is not None:
-            clip_grad_norm(residual_params, self.max_grad_norm)
-        self.policy.optimizer.step()
-
-        with th.no_grad():
-            if self.check_finite:
-                residual_sums.append(residual_values.detach().sum())
-            if prioritized:
-                # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7)
-                td_errors = residual_q - bellman_residual
-                # NumPy on the CPU: the buffer's cheapest input (no tensor conversion)
-                self._update_priorities(
-                    replay_data.indices, td_errors.numpy() if td_errors.device.type == "cpu" else td_errors, gradient_step
-                )
-            return loss.item(), bellman_residual.abs().mean().item(), (target_q + residual_q).mean().item()
-
     def _numpy_step(self) -> NumpyResidualUpdate | None:
         """The NumPy gradient step for the current residual and optimizer, or ``None`` if autograd trains it."""
-        if not getattr(self, "numpy_update", False):
-            return None
-        residual, optimizer = self.policy.residual, self.policy.optimizer
-        numpy_step = getattr(self, "_numpy_step_cache", None)
-        if numpy_step is not None and numpy_step.matches(residual, optimizer) and numpy_step.loss == self.loss:
-            return numpy_step
-        self._numpy_step_cache = None
-        if not self.q_net._features_are_obs:
-            return None
-        # Decided once per residual and optimizer (a loaded policy brings new ones)
-        key = (id(residual), id(optimizer), self.loss)
-        if getattr(self, "_numpy_step_refused", None) == key:
-            return None
-        if numpy_update_unsupported(residual, optimizer, self.device) is not None:
-            self._numpy_step_refused = key
-            return None
-        self._numpy_step_cache = NumpyResidualUpdate(residual, optimizer, self.loss)
-        return self._numpy_step_cache
-
-    def _numpy_gradient_step(
-        self,
-        numpy_step: NumpyResidualUpdate,
-        replay_data: Any,
-        discounts: th.Tensor | float,
-        residual_sums: list[th.Tensor | float],
-        gradient_step: int,
-    ) -> tuple[float, float, float]:
-        """
-        One gradient step by :class:`~sb3_bdqn.bdqn.numpy_update.NumpyResidualUpdate`: the step of :meth:`train`
-        (same targets, loss, clipping, priorities and checks) without autograd.
-
-        :return: The loss, the mean absolute Bellman residual and the mean ``Q~(s, a)`` of the batch
-        """
-        batch_size = len(replay_data.actions)
-        observations = replay_data.observations.float().numpy()
-        if self.double_q:
-            # Q^R(s, .) and Q^R(s', .) in one pass
-            activations = numpy_step.forward(np.concatenate([observations, replay_data.next_observations.float().numpy()]))
-            next_residual_values = activations[-1][batch_size:]
-        else:
-            activations, next_residual_values = numpy_step.forward(observations), None
-        if getattr(replay_data, "target_q", None) is not None:
-            target_values, next_target_values = replay_data.target_q.numpy(), replay_data.next_target_q.numpy()
-        else:
-            with th.no_grad():
-                # Q^T(s, .) and Q^T(s', .) in one fused pass
-                all_values = self.q_net_target.ensemble(
-                    th.cat([replay_data.observations.float(), replay_data.next_observations.float()])
-                ).numpy()
-            target_values, next_target_values = all_values[:batch_size], all_values[batch_size:]
-        target_q, bellman_residual = self._bellman_residual_numpy(
-            replay_data, target_values, next_target_values, next_residual_values, discounts
-        )
-        residual_values = activations[-1][:batch_size]
-        actions = replay_data.actions.numpy().astype(np.int64, copy=False)
-        residual_q = np.take_along_axis(residual_values, actions, axis=1)
-        if self.check_finite:
-            residual_sums.append(float(np.add.reduce(residual_values, axis=None)))
-        prioritized = getattr(replay_data, "weights", None) is not None
-        loss, td_errors = numpy_step.step(
-            activations,
-            actions,
-            bellman_residual,
-            replay_data.weights.numpy() if prioritized else None,
-            self.max_grad_norm,
-        )
-        if prioritized:
-            # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7), before the step
-            self._update_priorities(replay_data.indices, td_errors, gradient_step)
-        residual_q += target_q
-        return loss, float(np.abs(bellman_residual).mean()), float(residual_q.mean())
-
-    def _bellman_residual(
-        self,
-        replay_data: Any,
-        target_values: th.Tensor,
-        next_target_values: th.Tensor,
-        next_residual_values: th.Tensor | None,
-        discounts: th.Tensor | float,
-    ) -> tuple[th.Tensor, th.Tensor]:
-        """
-        The regression target of the residual (Algorithm 2, line 9), with SB3's done / timeout semantics
-        (``dones`` is 0 for a time-limit truncation, which therefore bootstraps).
-
-        :param replay_data: A batch from the replay buffer (``actions``, ``rewards``, ``dones`` are used)
-        :param target_values: ``Q^T(s, .)`` ``[batch, n_actions]``
-        :param next_target_values: ``Q^T(s', .)`` ``[batch, n_actions]``
-        :param next_residual_values: ``Q^R(s', .)`` ``[batch, n_actions]``, needed with ``double_q``
-        :param discounts: ``gamma`` or, for n-step returns, the per-sample discount ``[batch, 1]``
-        :return: ``Q^T(s, a)`` and the Bellman residual ``y = r + discount * (1 - done) * V^T(s') - Q^T(s, a)``,
-            both ``[batch, 1]``, where ``V^T(s') = max_a' Q^T(s', a')``, or ``Q^T(s', argmax_a' Q~(s', a'))``
-            with ``double_q``
-        """
-        if self.double_q:
-            assert next_residual_values is not None, "double_q needs Q^R(s', .)"
-            # Choose with Q~ = Q^T + Q^R, evaluate with Q^T
-            next_actions = (next_target_values + next_residual_values).argmax(dim=1, keepdim=True)
-            next_q = next_target_values.gather(1, next_actions)
-        else:
-            next_q = next_target_values.max(dim=1, keepdim=True)[0]
-        target_q = target_values.gather(1, replay_data.actions.long())
-        bellman_residual = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q - target_q
-        return target_q, bellman_residual
+        return self._residual_step.numpy_step(self.policy, self.loss, self.device, self.numpy_update)
 
     def save_replay_buffer(self, path: Any) -> None:
         """
@@ -766,44 +566,6 @@ class BDQN(OffPolicyAlgorithm):
         self.refresh_target_cache()
         save = super().save_replay_buffer
         atomic_write(path, "pkl", save)
-
-    def _bellman_residual_cpu(
-        self,
-        replay_data: Any,
-        target_values: th.Tensor,
-        next_target_values: th.Tensor,
-        next_residual_values: th.Tensor | None,
-        discounts: th.Tensor | float,
-    ) -> tuple[th.Tensor, th.Tensor]:
-        """:meth:`_bellman_residual` computed with NumPy on CPU tensors (same formula, same float32 results)."""
-        target_q, bellman_residual = self._bellman_residual_numpy(
-            replay_data,
-            target_values.numpy(),
-            next_target_values.numpy(),
-            None if next_residual_values is None else next_residual_values.numpy(),
-            discounts,
-        )
-        return th.from_numpy(target_q), th.from_numpy(bellman_residual)
-
-    def _bellman_residual_numpy(
-        self,
-        replay_data: Any,
-        target_values: np.ndarray,
-        next_target_values: np.ndarray,
-        next_residual_values: np.ndarray | None,
-        discounts: th.Tensor | float,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_bellman_residual` on NumPy arrays (``replay_data`` holds CPU tensors)."""
-        if self.double_q:
-            assert next_residual_values is not None, "double_q needs Q^R(s', .)"
-            next_actions = (next_target_values + next_residual_values).argmax(axis=1)[:, None]
-            next_q = np.take_along_axis(next_target_values, next_actions, axis=1)
-        else:
-            next_q = next_target_values.max(axis=1, keepdims=True)
-        target_q = np.take_along_axis(target_values, replay_data.actions.numpy().astype(np.int64, copy=False), axis=1)
-        discount = discounts.numpy() if isinstance(discounts, th.Tensor) else np.float32(discounts)
-        bellman_residual = replay_data.rewards.numpy() + (1 - replay_data.dones.numpy()) * discount * next_q - target_q
-        return target_q, bellman_residual
 
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
         """
@@ -1046,6 +808,7 @@ class BDQN(OffPolicyAlgorithm):
             "exploration_schedule_fn",
             "_completed_timesteps",
             "_max_members_warned",
+            "_residual_step",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

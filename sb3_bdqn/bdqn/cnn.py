@@ -501,7 +501,7 @@ class MemberBoostedQNetwork(BoostedQNetwork):
         self.residual = MemberNetwork(packing, features_extractor, head)
         self.target = MemberTargetNetwork(observation_space, action_space, packing, self.residual, normalize_images)
         self.reset_residual(initial=True)
-        self._features_are_obs = False
+        self.features_are_obs = False
 
     @th.no_grad()
     def reset_residual(self, initial: bool = False) -> None:

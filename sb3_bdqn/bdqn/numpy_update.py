@@ -9,7 +9,7 @@ same step with NumPy on the same memory:
 - forward through ``Linear`` / ``ReLU`` / ``Tanh`` layers, keeping the activations;
 - the gradient of the (importance-weighted) Huber or squared-error loss of ``Q^R(s, a)`` against the Bellman
   residual, back-propagated by hand (``dW = delta^T h``, ``db = sum delta``, ``delta_in = delta W * act'``);
-- optional clipping of the joint gradient norm (as :func:`sb3_bdqn.bdqn.bdqn.clip_grad_norm`);
+- optional clipping of the joint gradient norm (as :func:`sb3_bdqn.bdqn.residual_step.clip_grad_norm`);
 - PyTorch's Adam update (``amsgrad``, ``weight_decay`` and ``maximize`` off), on the optimizer's own state
   tensors: ``exp_avg``, ``exp_avg_sq`` and ``step`` in ``optimizer.state`` are views of this module's flat
   buffers, so saving, loading and resetting the optimizer (``state.clear()`` at a merge) work as with PyTorch's

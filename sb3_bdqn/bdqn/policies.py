@@ -564,8 +564,8 @@ class BoostedQNetwork(BasePolicy):
         )
         self.residual = nn.Sequential(*create_mlp(features_dim, int(action_space.n), net_arch, activation_fn))
         self.reset_residual(initial=True)
-        # Vector observations through a FlattenExtractor: the features are the observations as float
-        self._features_are_obs = (
+        #: Vector observations through a FlattenExtractor: the features are the observations as float
+        self.features_are_obs = (
             type(features_extractor) is FlattenExtractor
             and isinstance(observation_space, spaces.Box)
             and len(observation_space.shape) == 1
@@ -579,7 +579,7 @@ class BoostedQNetwork(BasePolicy):
         :param obs: Observation
         :return: ``[batch, features_dim]``
         """
-        if self._features_are_obs:
+        if self.features_are_obs:
             return obs.float()  # type: ignore[union-attr]
         return self.extract_features(obs, self.features_extractor)
 

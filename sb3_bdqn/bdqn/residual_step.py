@@ -1,0 +1,315 @@
+"""
+One gradient step of the residual ``Q^R`` behind one call (:class:`ResidualStep`): autograd with the policy's
+optimizer, or the hand-written NumPy step (:mod:`sb3_bdqn.bdqn.numpy_update`) for small MLP residuals on the CPU.
+Both fit ``Q^R(s, a)`` to the Bellman residual ``y = r + discount * (1 - done) * V^T(s') - Q^T(s, a)`` and return the
+same :class:`StepResult`.
+"""
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from torch.nn import functional as F
+
+from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
+
+#: The regression losses of the residual (``loss``)
+LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
+
+
+class StepResult(NamedTuple):
+    """What one gradient step of the residual reports."""
+
+    #: The loss of the batch
+    loss: float
+    #: The mean absolute Bellman residual of the batch
+    bellman_residual: float
+    #: The mean ``Q~(s, a)`` of the batch
+    q_value: float
+    #: The sum of the residual's outputs on the batch (``check_finite``; ``None`` otherwise)
+    residual_sum: th.Tensor | float | None
+    #: ``|Q~(s, a) - t(s, a)| = Q^R(s, a) - y`` of each sample, before the step (a prioritized batch; ``None`` otherwise)
+    td_errors: th.Tensor | np.ndarray | None
+
+
+class StepSettings(NamedTuple):
+    """The model's options that a gradient step uses."""
+
+    loss: str
+    double_q: bool
+    max_grad_norm: float | None
+    check_finite: bool
+    #: Whether the batches carry cached target values (``target_q``, ``next_target_q``)
+    cached: bool
+
+
+def clip_grad_norm(parameters: Any, max_norm: float) -> th.Tensor:
+    """
+    Scale gradients so that their joint norm is at most ``max_norm``: the result of ``th.nn.utils.clip_grad_norm_``,
+    at a fraction of its cost for small networks (one concatenated norm; on the CPU, no multiplication when the
+    norm is within bounds).
+
+    :param parameters: Parameters whose ``.grad`` to clip
+    :param max_norm: Maximum norm
+    :return: The total norm before clipping
+    """
+    grads = [param.grad for param in parameters if param.grad is not None]
+    if not grads:
+        return th.tensor(0.0)
+    total_norm = th.linalg.vector_norm(th.cat([grad.reshape(-1) for grad in grads]))
+    if total_norm.device.type == "cpu":
+        if total_norm > max_norm:
+            scale = max_norm / (float(total_norm) + 1e-6)
+            for grad in grads:
+                grad.mul_(scale)
+    else:
+        # no host synchronisation on accelerators
+        scale_tensor = th.clamp(max_norm / (total_norm + 1e-6), max=1.0)
+        for grad in grads:
+            grad.mul_(scale_tensor)
+    return total_norm
+
+
+def bellman_residual(
+    replay_data: Any,
+    target_values: th.Tensor,
+    next_target_values: th.Tensor,
+    next_residual_values: th.Tensor | None,
+    discounts: th.Tensor | float,
+    double_q: bool,
+) -> tuple[th.Tensor, th.Tensor]:
+    """
+    The regression target of the residual (Algorithm 2, line 9), with SB3's done / timeout semantics
+    (``dones`` is 0 for a time-limit truncation, which therefore bootstraps).
+
+    :param replay_data: A batch from the replay buffer (``actions``, ``rewards``, ``dones`` are used)
+    :param target_values: ``Q^T(s, .)`` ``[batch, n_actions]``
+    :param next_target_values: ``Q^T(s', .)`` ``[batch, n_actions]``
+    :param next_residual_values: ``Q^R(s', .)`` ``[batch, n_actions]``, needed with ``double_q``
+    :param discounts: ``gamma`` or, for n-step returns, the per-sample discount ``[batch, 1]``
+    :param double_q: Double BDQN: the next action is chosen by ``Q~`` and evaluated by ``Q^T``
+    :return: ``Q^T(s, a)`` and the Bellman residual ``y = r + discount * (1 - done) * V^T(s') - Q^T(s, a)``,
+        both ``[batch, 1]``, where ``V^T(s') = max_a' Q^T(s', a')``, or ``Q^T(s', argmax_a' Q~(s', a'))``
+        with ``double_q``
+    """
+    if double_q:
+        assert next_residual_values is not None, "double_q needs Q^R(s', .)"
+        # Choose with Q~ = Q^T + Q^R, evaluate with Q^T
+        next_actions = (next_target_values + next_residual_values).argmax(dim=1, keepdim=True)
+        next_q = next_target_values.gather(1, next_actions)
+    else:
+        next_q = next_target_values.max(dim=1, keepdim=True)[0]
+    target_q = target_values.gather(1, replay_data.actions.long())
+    residual = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q - target_q
+    return target_q, residual
+
+
+def bellman_residual_numpy(
+    replay_data: Any,
+    target_values: np.ndarray,
+    next_target_values: np.ndarray,
+    next_residual_values: np.ndarray | None,
+    discounts: th.Tensor | float,
+    double_q: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`bellman_residual` on NumPy arrays (``replay_data`` holds CPU tensors): the same formula, the same float32
+    results, at a fraction of PyTorch's per-operation cost."""
+    if double_q:
+        assert next_residual_values is not None, "double_q needs Q^R(s', .)"
+        next_actions = (next_target_values + next_residual_values).argmax(axis=1)[:, None]
+        next_q = np.take_along_axis(next_target_values, next_actions, axis=1)
+    else:
+        next_q = next_target_values.max(axis=1, keepdims=True)
+    target_q = np.take_along_axis(target_values, replay_data.actions.numpy().astype(np.int64, copy=False), axis=1)
+    discount = discounts.numpy() if isinstance(discounts, th.Tensor) else np.float32(discounts)
+    residual = replay_data.rewards.numpy() + (1 - replay_data.dones.numpy()) * discount * next_q - target_q
+    return target_q, residual
+
+
+class ResidualStep:
+    """
+    The gradient step of the residual: :meth:`prepare` (once per ``train`` call) chooses the NumPy step when it can
+    train the policy's residual and optimizer (decided once per residual and optimizer), autograd otherwise; a call
+    then takes one step on a batch.
+    """
+
+    def __init__(self) -> None:
+        self._numpy_step: NumpyResidualUpdate | None = None
+        self._refused: tuple[int, int, str] | None = None
+        self._policy: Any = None
+        self._settings: StepSettings | None = None
+        self._chosen: NumpyResidualUpdate | None = None
+        self._residual_params: list[th.nn.Parameter] = []
+
+    def numpy_step(self, policy: Any, loss: str, device: th.device, enabled: bool) -> NumpyResidualUpdate | None:
+        """
+        The NumPy gradient step for the policy's current residual and optimizer, or ``None`` if autograd trains it.
+
+        :param policy: The :class:`~sb3_bdqn.bdqn.policies.BoostedQPolicy`
+        :param loss: The loss (``"huber"`` or ``"mse"``)
+        :param device: The model's device
+        :param enabled: ``numpy_update``
+        """
+        if not enabled:
+            return None
+        residual, optimizer = policy.residual, policy.optimizer
+        numpy_step = self._numpy_step
+        if numpy_step is not None and numpy_step.matches(residual, optimizer) and numpy_step.loss == loss:
+            return numpy_step
+        self._numpy_step = None
+        if not policy.q_net.features_are_obs:
+            return None
+        # Decided once per residual and optimizer (a loaded policy brings new ones)
+        key = (id(residual), id(optimizer), loss)
+        if self._refused == key:
+            return None
+        if numpy_update_unsupported(residual, optimizer, device) is not None:
+            self._refused = key
+            return None
+        self._numpy_step = NumpyResidualUpdate(residual, optimizer, loss)
+        return self._numpy_step
+
+    def prepare(self, policy: Any, settings: StepSettings, device: th.device, numpy_update: bool) -> None:
+        """
+        Choose the step for the coming batches.
+
+        :param policy: The :class:`~sb3_bdqn.bdqn.policies.BoostedQPolicy`
+        :param settings: The model's options
+        :param device: The model's device
+        :param numpy_update: Whether the NumPy step may be used
+        """
+        self._policy, self._settings = policy, settings
+        self._chosen = self.numpy_step(policy, settings.loss, device, numpy_update)
+        self._residual_params = list(policy.residual.parameters()) if self._chosen is None else []
+
+    def __call__(self, replay_data: Any, discounts: th.Tensor | float) -> StepResult:
+        """
+        One gradient step of the residual on a batch.
+
+        :param replay_data: The batch
+        :param discounts: ``gamma`` or, for n-step returns, the per-sample discount ``[batch, 1]``
+        """
+        assert self._settings is not None, "prepare() first"
+        if self._chosen is not None:
+            return _numpy_gradient_step(self._chosen, self._policy, replay_data, discounts, self._settings)
+        return _autograd_gradient_step(self._policy, replay_data, discounts, self._residual_params, self._settings)
+
+
+def _autograd_gradient_step(
+    policy: Any,
+    replay_data: Any,
+    discounts: th.Tensor | float,
+    residual_params: list[th.nn.Parameter],
+    settings: StepSettings,
+) -> StepResult:
+    """One gradient step of the residual with autograd and the policy's optimizer."""
+    q_net, residual = policy.q_net, policy.residual
+    batch_size = len(replay_data.actions)
+    prioritized = getattr(replay_data, "weights", None) is not None
+    loss_fn = LOSSES[settings.loss]
+
+    features = q_net.features(replay_data.observations)
+    if settings.double_q:
+        # Q^R(s, .) and Q^R(s', .) in one pass; only the first half gets gradients
+        next_features = q_net.features(replay_data.next_observations)
+        residual_values, next_residual_values = residual(th.cat([features, next_features])).split(batch_size)
+        next_residual_values = next_residual_values.detach()
+    else:
+        residual_values, next_residual_values = residual(features), None
+    with th.no_grad():
+        if settings.cached:
+            target_values, next_target_values = replay_data.target_q, replay_data.next_target_q
+        else:
+            # Q^T(s, .) and Q^T(s', .) in one fused pass
+            next_features = q_net.features(replay_data.next_observations)
+            target_values, next_target_values = policy.q_net_target.ensemble(th.cat([features, next_features])).split(
+                batch_size
+            )
+        if target_values.device.type == "cpu":
+            # The same arithmetic in NumPy, on the same memory: a fraction of PyTorch's per-operation cost
+            target_q_array, residual_array = bellman_residual_numpy(
+                replay_data,
+                target_values.numpy(),
+                next_target_values.numpy(),
+                None if next_residual_values is None else next_residual_values.numpy(),
+                discounts,
+                settings.double_q,
+            )
+            target_q, y = th.from_numpy(target_q_array), th.from_numpy(residual_array)
+        else:
+            target_q, y = bellman_residual(
+                replay_data, target_values, next_target_values, next_residual_values, discounts, settings.double_q
+            )
+
+    residual_q = residual_values.gather(1, replay_data.actions.long())
+    if prioritized:
+        # loss of each sample weighted by its importance-sampling weight
+        loss = (replay_data.weights * loss_fn(residual_q, y, reduction="none")).mean()
+    else:
+        loss = loss_fn(residual_q, y)
+
+    for param in residual_params:  # zero_grad(set_to_none=True) without the optimizer's hooks
+        param.grad = None
+    loss.backward()
+    if settings.max_grad_norm is not None:
+        clip_grad_norm(residual_params, settings.max_grad_norm)
+    policy.optimizer.step()
+
+    with th.no_grad():
+        residual_sum = residual_values.detach().sum() if settings.check_finite else None
+        td_errors: th.Tensor | np.ndarray | None = None
+        if prioritized:
+            # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7)
+            errors = residual_q - y
+            # NumPy on the CPU: the buffer's cheapest input (no tensor conversion)
+            td_errors = errors.numpy() if errors.device.type == "cpu" else errors
+        return StepResult(loss.item(), y.abs().mean().item(), (target_q + residual_q).mean().item(), residual_sum, td_errors)
+
+
+def _numpy_gradient_step(
+    numpy_step: NumpyResidualUpdate,
+    policy: Any,
+    replay_data: Any,
+    discounts: th.Tensor | float,
+    settings: StepSettings,
+) -> StepResult:
+    """
+    One gradient step by :class:`~sb3_bdqn.bdqn.numpy_update.NumpyResidualUpdate`: the autograd step (same targets,
+    loss, clipping and result) without autograd.
+    """
+    batch_size = len(replay_data.actions)
+    observations = replay_data.observations.float().numpy()
+    if settings.double_q:
+        # Q^R(s, .) and Q^R(s', .) in one pass
+        activations = numpy_step.forward(np.concatenate([observations, replay_data.next_observations.float().numpy()]))
+        next_residual_values = activations[-1][batch_size:]
+    else:
+        activations, next_residual_values = numpy_step.forward(observations), None
+    if settings.cached:
+        target_values, next_target_values = replay_data.target_q.numpy(), replay_data.next_target_q.numpy()
+    else:
+        with th.no_grad():
+            # Q^T(s, .) and Q^T(s', .) in one fused pass
+            all_values = policy.q_net_target.ensemble(
+                th.cat([replay_data.observations.float(), replay_data.next_observations.float()])
+            ).numpy()
+        target_values, next_target_values = all_values[:batch_size], all_values[batch_size:]
+    target_q, y = bellman_residual_numpy(
+        replay_data, target_values, next_target_values, next_residual_values, discounts, settings.double_q
+    )
+    residual_values = activations[-1][:batch_size]
+    actions = replay_data.actions.numpy().astype(np.int64, copy=False)
+    residual_q = np.take_along_axis(residual_values, actions, axis=1)
+    residual_sum = float(np.add.reduce(residual_values, axis=None)) if settings.check_finite else None
+    prioritized = getattr(replay_data, "weights", None) is not None
+    loss, td_errors = numpy_step.step(
+        activations,
+        actions,
+        y,
+        replay_data.weights.numpy() if prioritized else None,
+        settings.max_grad_norm,
+    )
+    residual_q += target_q
+    return StepResult(
+        loss, float(np.abs(y).mean()), float(residual_q.mean()), residual_sum, td_errors if prioritized else None
+    )
