@@ -54,7 +54,7 @@ def main() -> None:
                 # one merge at a time up to `members`, median of the last ten
                 durations = []
                 while model.n_members < args.members:
-                    model._residual_updates = 1
+                    model._boosting.updates = 1
                     start = time.perf_counter()
                     model.merge()
                     durations.append(time.perf_counter() - start)

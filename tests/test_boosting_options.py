@@ -219,11 +219,11 @@ def test_bdqn_bellman_schedule_shrinks_with_the_bellman_residual(monkeypatch):
     model = make_model(residual_schedule={"type": "bellman", "min": 2}, policy_kwargs=dict(net_arch=[40]))
     model.learn(100)  # learning, one merge
     assert model.n_members >= 1
-    first = model._first_bellman
+    first = model._boosting.first_bellman
     assert first is not None and first > 0
     # a residual that saw a quarter of the first Bellman residual is followed by one of a quarter of the width
-    model._residual_bellman_sum = 0.25 * first * max(model._residual_updates, 1)
-    model._residual_updates = max(model._residual_updates, 1)
+    model._boosting.bellman_sum = 0.25 * first * max(model._boosting.updates, 1)
+    model._boosting.updates = max(model._boosting.updates, 1)
     assert model.merge()
     assert model.q_net.residual_arch == [10]
 
@@ -259,7 +259,7 @@ def test_bdqn_stops_boosting_and_keeps_training(tmp_path):
     model.save(path)
     loaded = BDQN.load(path, env=gym.make("CartPole-v1"))
     assert loaded.boosting_stopped_at == stopped_at
-    assert loaded._boosting_stopper.stopped
+    assert loaded._boosting.stopper.stopped
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no second warning
         loaded.learn(100, reset_num_timesteps=False)
@@ -271,7 +271,7 @@ def test_bdqn_stops_boosting_and_keeps_training(tmp_path):
 def test_no_early_stop_by_default():
     model = make_model()
     model.learn(300)
-    assert model.boosting_stopped_at is None and model._boosting_stopper is None
+    assert model.boosting_stopped_at is None and model._boosting.stopper is None
     assert model.n_members == 300 // 40
 
 

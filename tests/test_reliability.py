@@ -434,7 +434,7 @@ def test_max_members_stops_merging_and_training_goes_on(tmp_path):
         model.learn(700)
     assert sum("max_members" in str(warning.message) for warning in record) == 1  # once
     # No merge after the one at step 200; the residual trained after every step since
-    assert model.n_members == 2 and model._residual_updates == 700 - 200 + 1
+    assert model.n_members == 2 and model._boosting.updates == 700 - 200 + 1
     model.save(tmp_path / "model.zip")
     loaded = BDQN.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"))
     with pytest.warns(UserWarning, match="max_members=2 reached"):

@@ -24,7 +24,7 @@ from sb3_bdqn.common.exploration import exploration_rate
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin
 
-from sb3_bdqn.bdqn.boosting import BoostingStop, scheduled_arch
+from sb3_bdqn.bdqn.boosting import Boosting
 from sb3_bdqn.bdqn.cnn import CnnPolicy
 from sb3_bdqn.bdqn.guards import (
     CORRUPT_CHECKPOINT_ERRORS,
@@ -256,19 +256,12 @@ class BDQN(OffPolicyAlgorithm):
         # copies (plain data, saved with the model); anything else is refused by _validate_hyperparameters
         self.residual_schedule = dict(residual_schedule) if isinstance(residual_schedule, Mapping) else residual_schedule
         self.boosting_stop = dict(boosting_stop) if isinstance(boosting_stop, Mapping) else boosting_stop
-        # Early stopping's state (built by _setup_model, kept by save and load)
-        self._boosting_stopper: BoostingStop | None = None
-        #: Step at which early stopping stopped boosting (``None`` while it goes on)
-        self.boosting_stopped_at: int | None = None
-        # Sum over the current residual's gradient steps of the batch's mean |Bellman residual|; the first member's mean
-        self._residual_bellman_sum = 0.0
-        self._first_bellman: float | None = None
+        # When to merge: the current residual's counters, early stopping (built by _setup_model, kept by save and load)
+        self._boosting = Boosting()
         # num_timesteps at the end of the last completed environment step (see save)
         self._completed_timesteps = 0
         # For merging with multiple envs:
         self._n_calls = 0
-        # Gradient steps of the current residual (a merge needs at least one)
-        self._residual_updates = 0
         # "epsilon" for the epsilon-greedy exploration
         self.exploration_rate = 0.0
         # The gradient step of the residual (autograd or NumPy)
@@ -291,7 +284,7 @@ class BDQN(OffPolicyAlgorithm):
     def _setup_model(self) -> None:
         self._validate_hyperparameters()
         self._completed_timesteps = self.num_timesteps
-        self._max_members_warned = False
+        self._boosting.max_members_warned = False
         with warnings.catch_warnings():
             if self._select_default_buffer():
                 # n_steps goes to our default buffer: SB3's note about custom buffers ignoring n_steps does not apply
@@ -317,14 +310,8 @@ class BDQN(OffPolicyAlgorithm):
 
     def _setup_boosting_options(self) -> None:
         """Check ``residual_schedule`` against the policy and build the early stopping state (kept when loaded)."""
-        for name, default in (("residual_schedule", None), ("boosting_stop", None), ("_boosting_stopper", None)):
-            # models saved before these options existed
-            self.__dict__.setdefault(name, default)
-        self.__dict__.setdefault("boosting_stopped_at", None)
-        self.__dict__.setdefault("_residual_bellman_sum", 0.0)
-        self.__dict__.setdefault("_first_bellman", None)
         if self.residual_schedule is not None:
-            if type(self.q_net) is not BoostedQNetwork or type(self.policy.residual) is not th.nn.Sequential:
+            if not self.policy.residual_is_mlp:
                 raise ValueError(
                     "BDQN: residual_schedule needs MlpPolicy or MultiInputPolicy over vector observations (a residual that "
                     f"is an MLP), got {type(self.policy).__name__} with {type(self.q_net).__name__}"
@@ -334,10 +321,7 @@ class BDQN(OffPolicyAlgorithm):
                     "BDQN: residual_schedule cannot be combined with residual_init='warm_start' (a residual of another "
                     "size cannot start from the merged one): use 'zero_output' or 'default'"
                 )
-        if self.boosting_stop is None:
-            self._boosting_stopper = None
-        elif self._boosting_stopper is None:
-            self._boosting_stopper = BoostingStop.from_spec(self.boosting_stop)
+        self._boosting.set_boosting_stop(self.boosting_stop)
 
     def _select_default_buffer(self) -> bool:
         """
@@ -410,6 +394,11 @@ class BDQN(OffPolicyAlgorithm):
         self.q_net_target = self.policy.q_net_target
 
     @property
+    def boosting_stopped_at(self) -> int | None:
+        """Step at which ``boosting_stop`` stopped boosting (``None`` while it goes on)."""
+        return self._boosting.stopped_at
+
+    @property
     def n_members(self) -> int:
         """Number of merged members in the target ``Q^T``."""
         return self.policy.n_members
@@ -448,30 +437,10 @@ class BDQN(OffPolicyAlgorithm):
         :return: Whether a member was added
         :raises NonFiniteError: If a parameter of the residual is NaN or inf (always checked: a merged member stays)
         """
-        if self._residual_updates == 0:
-            return False
-        if self.boosting_stopped_at is not None:
-            self.logger.record("train/boosting_stopped", 1)
-            return False
-        if self.max_members is not None and self.n_members >= self.max_members:
-            if not self._max_members_warned:
-                warnings.warn(
-                    f"BDQN: max_members={self.max_members} reached at step {self.num_timesteps}: no more merges; the "
-                    "residual keeps training against the final target"
-                )
-                self._max_members_warned = True
-            self.logger.record("train/max_members_reached", 1)
-            return False
-        bellman_residual = self._residual_bellman_sum / self._residual_updates
-        stopper = self._boosting_stopper
-        if stopper is not None and not stopper.update(bellman_residual, self.n_members):
-            self.boosting_stopped_at = self.num_timesteps
-            warnings.warn(
-                f"BDQN: boosting stopped at step {self.num_timesteps} with {self.n_members} members (boosting_stop="
-                f"{self.boosting_stop}: mean |Bellman residual| {bellman_residual:.4g}, lowest {stopper.best:.4g}); the "
-                "residual keeps training against the final target"
-            )
-            self.logger.record("train/boosting_stopped", 1)
+        refusal = self._boosting.refusal(self.n_members, self.max_members, self.num_timesteps, self.boosting_stop)
+        if refusal is not None:
+            if refusal != "untrained":
+                self.logger.record(f"train/{refusal}", 1)
             return False
         check_residual_parameters(self.policy.residual, self.num_timesteps, self.n_members)
         start = time.perf_counter()
@@ -484,17 +453,12 @@ class BDQN(OffPolicyAlgorithm):
             )
             cache.add_member(self.replay_buffer, self.q_net_target, member, self.device)
         self.policy.merge()
-        if self._first_bellman is None:
-            self._first_bellman = bellman_residual
-        if self.residual_schedule is not None:
-            ratio = bellman_residual / self._first_bellman if self._first_bellman > 0 else 1.0
-            arch = scheduled_arch(self.residual_schedule, self.policy.net_arch, self.n_members, ratio)
+        arch = self._boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_members)
+        if arch is not None:
             self.policy.set_residual_arch(arch)
             self.logger.record("train/residual_width", sum(arch))
         if cache is not None:
             cache.merged(self.q_net_target)
-        self._residual_updates = 0
-        self._residual_bellman_sum = 0.0
         self.logger.record("train/merge_time_ms", 1000 * (time.perf_counter() - start))
         self.logger.record("train/n_members", self.n_members)
         return True
@@ -534,8 +498,7 @@ class BDQN(OffPolicyAlgorithm):
             stats.append(result[:3])
 
         self._n_updates += gradient_steps
-        self._residual_updates += gradient_steps
-        self._residual_bellman_sum += float(sum(step[1] for step in stats))
+        self._boosting.trained(gradient_steps, float(sum(step[1] for step in stats)))
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         loss_mean, bellman_residual_mean, q_value_mean = stats[0] if len(stats) == 1 else np.mean(stats, axis=0).tolist()
@@ -807,7 +770,6 @@ class BDQN(OffPolicyAlgorithm):
             "q_net_target",
             "exploration_schedule_fn",
             "_completed_timesteps",
-            "_max_members_warned",
             "_residual_step",
         ]
 

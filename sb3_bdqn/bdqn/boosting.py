@@ -1,11 +1,14 @@
 """
-Options of the boosting itself, beyond the thesis' Algorithm 2 (thesis section 5.1, issue 9): residuals whose size
-shrinks over the iterations (:func:`scheduled_arch`) and early stopping of boosting (:class:`BoostingStop`).
+The boosting itself: when to merge (:class:`Boosting`, with the counters of the current residual) and, beyond the
+thesis' Algorithm 2 (thesis section 5.1), residuals whose size shrinks over the iterations (:func:`scheduled_arch`)
+and early stopping of boosting (:class:`BoostingStop`).
 
-Both are plain data (dicts of numbers and strings), so that a model saves and loads them with its other settings.
+The options are plain data (dicts of numbers and strings), so that a model saves and loads them with its other
+settings; their checks are in :mod:`sb3_bdqn.bdqn.options`.
 """
 
 import math
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -96,3 +99,102 @@ class BoostingStop:
                     return False
         self.best = min(self.best, float(bellman_residual))
         return True
+
+
+class Boosting:
+    """
+    When to merge and the size of the next residual: the counters of the current residual (gradient steps, the sum of
+    its batches' mean absolute Bellman residuals), the first merged residual's mean, ``max_members``, early stopping
+    (:class:`BoostingStop`) and ``residual_schedule`` (:func:`scheduled_arch`). Saved with the model.
+
+    :param boosting_stop: ``boosting_stop`` (``None``: no early stopping)
+    """
+
+    def __init__(self, boosting_stop: Mapping[str, Any] | None = None) -> None:
+        #: Gradient steps of the current residual (a merge needs at least one)
+        self.updates = 0
+        #: Sum over the current residual's gradient steps of the batch's mean absolute Bellman residual
+        self.bellman_sum = 0.0
+        #: The first merged residual's mean absolute Bellman residual
+        self.first_bellman: float | None = None
+        #: Early stopping's state
+        self.stopper = None if boosting_stop is None else BoostingStop.from_spec(boosting_stop)
+        #: Step at which early stopping stopped boosting (``None`` while it goes on)
+        self.stopped_at: int | None = None
+        #: Whether the warning about ``max_members`` was given (again after loading: the model resets it)
+        self.max_members_warned = False
+
+    def set_boosting_stop(self, boosting_stop: Mapping[str, Any] | None) -> None:
+        """Follow ``boosting_stop``: none without it, a new early stopping if it had none (a loaded one is kept)."""
+        if boosting_stop is None:
+            self.stopper = None
+        elif self.stopper is None:
+            self.stopper = BoostingStop.from_spec(boosting_stop)
+
+    def trained(self, gradient_steps: int, bellman_sum: float) -> None:
+        """
+        :param gradient_steps: Gradient steps the residual took
+        :param bellman_sum: The sum of their batches' mean absolute Bellman residuals
+        """
+        self.updates += gradient_steps
+        self.bellman_sum += bellman_sum
+
+    def refusal(self, n_members: int, max_members: int | None, step: int, boosting_stop: Any) -> str | None:
+        """
+        Whether a merge is made now (``None``), or why not: ``"untrained"`` (no gradient step since the residual
+        started), ``"boosting_stopped"`` (early stopping stopped boosting, now or before; warns when it stops) or
+        ``"max_members_reached"`` (warns once).
+
+        :param n_members: Members merged so far
+        :param max_members: ``max_members``
+        :param step: The environment step (for the warnings)
+        :param boosting_stop: ``boosting_stop`` (for the warning)
+        """
+        if self.updates == 0:
+            return "untrained"
+        if self.stopped_at is not None:
+            return "boosting_stopped"
+        if max_members is not None and n_members >= max_members:
+            if not self.max_members_warned:
+                warnings.warn(
+                    f"BDQN: max_members={max_members} reached at step {step}: no more merges; the "
+                    "residual keeps training against the final target"
+                )
+                self.max_members_warned = True
+            return "max_members_reached"
+        bellman_residual = self.bellman_residual
+        stopper = self.stopper
+        if stopper is not None and not stopper.update(bellman_residual, n_members):
+            self.stopped_at = step
+            warnings.warn(
+                f"BDQN: boosting stopped at step {step} with {n_members} members (boosting_stop="
+                f"{boosting_stop}: mean |Bellman residual| {bellman_residual:.4g}, lowest {stopper.best:.4g}); the "
+                "residual keeps training against the final target"
+            )
+            return "boosting_stopped"
+        return None
+
+    @property
+    def bellman_residual(self) -> float:
+        """The current residual's mean absolute Bellman residual over its gradient steps."""
+        return self.bellman_sum / self.updates
+
+    def merged(self, schedule: Mapping[str, Any] | None, net_arch: list[int], n_members: int) -> list[int] | None:
+        """
+        A merge was made: start the counters of the next residual.
+
+        :param schedule: ``residual_schedule``
+        :param net_arch: Hidden sizes of the first residual
+        :param n_members: Members merged, the new one included
+        :return: The hidden sizes of the next residual (``None`` without ``residual_schedule``)
+        """
+        bellman_residual = self.bellman_residual
+        if self.first_bellman is None:
+            self.first_bellman = bellman_residual
+        arch = None
+        if schedule is not None:
+            ratio = bellman_residual / self.first_bellman if self.first_bellman > 0 else 1.0
+            arch = scheduled_arch(schedule, net_arch, n_members, ratio)
+        self.updates = 0
+        self.bellman_sum = 0.0
+        return arch

@@ -797,6 +797,11 @@ class BoostedQPolicy(BasePolicy):
         """Number of merged members."""
         return self.q_net.n_members
 
+    @property
+    def residual_is_mlp(self) -> bool:
+        """Whether the residual is a plain MLP on vector features (``BoostedQNetwork``): what ``set_residual_arch`` resizes."""
+        return type(self.q_net) is BoostedQNetwork and type(self.residual) is nn.Sequential
+
     def merge(self) -> None:
         """
         ``Q^T <- Q^T + nu * Q^R``; start a fresh residual and, if ``reset_optimizer``, a fresh optimizer state.
