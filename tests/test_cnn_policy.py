@@ -16,7 +16,7 @@ from stable_baselines3.common.vec_env import VecFrameStack, VecTransposeImage
 from torch import nn
 
 import sb3_bdqn.bdqn.target_cache as target_cache_module
-import sb3_bdqn.bdqn.cnn as cnn_module
+import sb3_bdqn.bdqn.member_ensemble as member_ensemble_module
 from sb3_bdqn import BDQN, MinAtarCNN
 from sb3_bdqn.bdqn.cnn import CnnPolicy, FusedMemberEnsemble, MemberBoostedQNetwork
 from sb3_bdqn.bdqn.policies import MultiInputPolicy
@@ -193,7 +193,7 @@ def test_chunked_pass_is_the_same(monkeypatch):
     obs = _obs(IMAGE, n=13)
     with th.no_grad():
         whole = policy.q_net_target(obs)
-        monkeypatch.setattr(cnn_module, "MAX_MEMBER_ROWS", 10)  # 2 rows per chunk at 5 members
+        monkeypatch.setattr(member_ensemble_module, "MAX_MEMBER_ROWS", 10)  # 2 rows per chunk at 5 members
         th.testing.assert_close(policy.q_net_target(obs), whole, rtol=1e-6, atol=1e-6)
 
 

@@ -1,11 +1,12 @@
 from sb3_bdqn.bdqn.bdqn import BDQN
 from sb3_bdqn.bdqn.guards import EnsembleMemoryWarning, NonFiniteError, ObservationGuard
-from sb3_bdqn.bdqn.cnn import CnnBoostedQPolicy, CnnPolicy, FusedMemberEnsemble, MemberBoostedQNetwork
+from sb3_bdqn.bdqn.ensemble import FusedEnsemble
+from sb3_bdqn.bdqn.member_ensemble import FusedMemberEnsemble
+from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork, MemberBoostedQNetwork
 from sb3_bdqn.bdqn.policies import (
-    BoostedQNetwork,
     BoostedQPolicy,
-    BoostedTargetNetwork,
-    FusedEnsemble,
+    CnnBoostedQPolicy,
+    CnnPolicy,
     MlpPolicy,
     MultiInputBoostedQPolicy,
     MultiInputPolicy,

@@ -25,7 +25,6 @@ from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin
 
 from sb3_bdqn.bdqn.boosting import Boosting
-from sb3_bdqn.bdqn.cnn import CnnPolicy
 from sb3_bdqn.bdqn.guards import (
     CORRUPT_CHECKPOINT_ERRORS,
     ObservationGuard,
@@ -45,13 +44,8 @@ from sb3_bdqn.bdqn.target_cache import TargetCache
 from sb3_bdqn.bdqn.options import check_bdqn_options, check_spaces, takes_images
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
 from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings
-from sb3_bdqn.bdqn.policies import (
-    BoostedQNetwork,
-    BoostedQPolicy,
-    BoostedTargetNetwork,
-    MlpPolicy,
-    MultiInputPolicy,
-)
+from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork
+from sb3_bdqn.bdqn.policies import BoostedQPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 
 SelfBDQN = TypeVar("SelfBDQN", bound="BDQN")
 

@@ -1,0 +1,471 @@
+"""
+The networks of Boosted DQN: the frozen target ``Q^T`` (:class:`BoostedTargetNetwork`, SB3 DQN's ``q_net_target``)
+and the acting network ``Q~ = Q^T + Q^R`` (:class:`BoostedQNetwork`, SB3 DQN's ``q_net``), with a shared
+parameter-free features extractor or (``Member...``) one extractor per member; :func:`make_q_net` picks one.
+"""
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
+from stable_baselines3.common.type_aliases import PyTorchObs
+from torch import nn
+
+from sb3_bdqn.bdqn.ensemble import FusedEnsemble, linear_layers
+from sb3_bdqn.bdqn.member_ensemble import (
+    FusedMemberEnsemble,
+    MemberNetwork,
+    PackedObservations,
+    SharedExtractorEnsemble,
+    last_linear_name,
+)
+from sb3_bdqn.bdqn.options import check_residual_options
+
+
+class BoostedTargetNetwork(BasePolicy):
+    """
+    The frozen target ``Q^T``: the sum of all merged residuals, with the features extractor in front.
+
+    It plays the role of SB3 DQN's ``q_net_target``: ``q_net_target(obs)`` gives ``Q^T(obs, .)``.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param features_extractor: Features extractor (shared with the residual; it has no trainable parameters)
+    :param features_dim: Number of features
+    :param net_arch: Hidden layer sizes of each member
+    :param activation_fn: Activation function
+    :param normalize_images: Whether to normalize images or not
+    :param ensemble: The ensemble of the members (``None``: a :class:`~sb3_bdqn.bdqn.ensemble.FusedEnsemble` of MLPs
+        with these ``net_arch`` and ``activation_fn``)
+    """
+
+    action_space: spaces.Discrete
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        ensemble: nn.Module | None = None,
+    ) -> None:
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
+        )
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.features_dim = features_dim
+        self.ensemble: Any = (
+            FusedEnsemble(features_dim, int(action_space.n), net_arch, activation_fn) if ensemble is None else ensemble
+        )
+        self.set_training_mode(False)
+
+    @property
+    def n_members(self) -> int:
+        """Number of merged members."""
+        return self.ensemble.n_members
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: Observation
+        :return: ``Q^T(obs, .)``, ``[batch, n_actions]``
+        """
+        return self.ensemble(self.extract_features(obs, self.features_extractor))
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self(observation).argmax(dim=1).reshape(-1)
+
+    def set_training_mode(self, mode: bool) -> None:
+        # Merged members never train: always in evaluation mode
+        super().set_training_mode(False)
+
+
+class BoostedQNetwork(BasePolicy):
+    """
+    The acting Q-network ``Q~ = Q^T + Q^R`` (SB3 DQN's ``q_net``).
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param features_extractor: Features extractor (no trainable parameters)
+    :param features_dim: Number of features
+    :param net_arch: Hidden layer sizes of the residual (and of every member)
+    :param activation_fn: Activation function
+    :param normalize_images: Whether to normalize images or not
+    :param residual_init: How each new residual starts: ``"zero_output"`` (the default: PyTorch's initialisation of
+        the hidden layers, output layer zero, so ``Q~`` is unchanged by a merge and by the start of a new residual),
+        ``"default"`` (PyTorch's initialisation of every layer, the thesis' Algorithm 2) or ``"warm_start"`` (the
+        hidden layers of the residual just merged, output layer zero)
+    :param shrinkage: Step size ``nu`` in ``(0, 1]`` of each merge, ``Q^T <- Q^T + nu * Q^R``, as in gradient boosting
+    """
+
+    action_space: spaces.Discrete
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        residual_init: str = "zero_output",
+        shrinkage: float = 1.0,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor=self._input_extractor(observation_space, features_extractor),
+            normalize_images=normalize_images,
+        )
+        check_residual_options(residual_init, shrinkage)
+        self.shrinkage = float(shrinkage)
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.features_dim = features_dim
+        self.residual_init = residual_init
+        self._build_networks(features_extractor, normalize_images)
+        self.reset_residual(initial=True)
+        #: Vector observations through a FlattenExtractor: the features are the observations as float
+        self.features_are_obs = (
+            type(features_extractor) is FlattenExtractor
+            and isinstance(observation_space, spaces.Box)
+            and len(observation_space.shape) == 1
+        )
+
+    @staticmethod
+    def _input_extractor(observation_space: spaces.Space, features_extractor: BaseFeaturesExtractor) -> BaseFeaturesExtractor:
+        """The extractor in front of the networks (``features_extractor`` itself: it has no trainable parameters)."""
+        return features_extractor
+
+    def _build_networks(self, features_extractor: BaseFeaturesExtractor, normalize_images: bool) -> None:
+        """Build the target ``Q^T`` and the residual ``Q^R``."""
+        observation_space, action_space = self.observation_space, self.action_space
+        features_dim, net_arch, activation_fn = self.features_dim, self.net_arch, self.activation_fn
+        self.target = BoostedTargetNetwork(
+            observation_space,
+            action_space,
+            features_extractor,
+            features_dim,
+            net_arch,
+            activation_fn,
+            normalize_images,
+        )
+        self.residual = nn.Sequential(*create_mlp(features_dim, int(action_space.n), net_arch, activation_fn))
+
+    def features(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        The features of a (preprocessed) observation batch, as ``extract_features`` computes them, without the
+        extractor's module calls for vector observations.
+
+        :param obs: Observation
+        :return: ``[batch, features_dim]``
+        """
+        if self.features_are_obs:
+            return obs.float()  # type: ignore[union-attr]
+        return self.extract_features(obs, self.features_extractor)
+
+    @th.no_grad()
+    def reset_residual(self, initial: bool = False) -> None:
+        """
+        Re-initialise the residual network in place according to ``residual_init``.
+
+        :param initial: The first residual (``"warm_start"`` has no previous residual to start from)
+        """
+        linears = linear_layers(self.residual)
+        for linear in linears if initial or self.residual_init != "warm_start" else linears[-1:]:
+            linear.reset_parameters()
+        if self.residual_init in ("zero_output", "warm_start"):
+            linears[-1].weight.zero_()
+            linears[-1].bias.zero_()
+
+    @property
+    def n_members(self) -> int:
+        """Number of merged members."""
+        return self.target.n_members
+
+    @property
+    def residual_arch(self) -> list[int]:
+        """Hidden layer sizes of the current residual (``net_arch`` unless a residual schedule changed them)."""
+        return [linear.out_features for linear in linear_layers(self.residual)[:-1]]
+
+    def set_residual_arch(self, net_arch: list[int]) -> bool:
+        """
+        Replace the residual by a new one with these hidden sizes (same depth as ``net_arch``), initialised by
+        ``residual_init`` (``"warm_start"`` cannot copy hidden layers of another size: it is refused with a schedule).
+
+        :param net_arch: Hidden layer sizes of the new residual
+        :return: Whether the residual was replaced (``False`` when it already has these sizes)
+        """
+        net_arch = [int(size) for size in net_arch]
+        if net_arch == self.residual_arch:
+            return False
+        if len(net_arch) != len(self.net_arch) or any(size <= 0 for size in net_arch):
+            raise ValueError(f"a residual needs {len(self.net_arch)} positive hidden sizes (as net_arch), got {net_arch}")
+        reference = next(self.residual.parameters())
+        residual = nn.Sequential(*create_mlp(self.features_dim, int(self.action_space.n), net_arch, self.activation_fn))
+        self.residual = residual.to(device=reference.device, dtype=reference.dtype)
+        self.reset_residual(initial=True)
+        # the modules switched by set_training_mode changed
+        self.__dict__.pop("_mode_modules", None)
+        self.set_training_mode(self.training)
+        return True
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: Observation
+        :return: ``Q~(obs, .) = Q^T(obs, .) + Q^R(obs, .)``, ``[batch, n_actions]``
+        """
+        features = self.features(obs)
+        return self.target.ensemble(features) + self.residual(features)
+
+    def residual_forward(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: Observation
+        :return: ``Q^R(obs, .)``, ``[batch, n_actions]``
+        """
+        return self.residual(self.features(obs))
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self(observation).argmax(dim=1).reshape(-1)
+
+    def merge(self) -> None:
+        """
+        ``Q^T <- Q^T + nu * Q^R``, then a new residual according to ``residual_init``.
+        With ``shrinkage`` 1, ``Q~`` before equals ``Q^T`` after.
+        """
+        ensemble = self.target.ensemble
+        if isinstance(ensemble, FusedEnsemble):
+            # the residual may have other hidden sizes than net_arch (BDQN's residual_schedule)
+            ensemble.append(self.residual, scale=self.shrinkage, other_widths=True)
+        else:
+            ensemble.append(self.residual, scale=self.shrinkage)
+        self.reset_residual()
+
+    def set_training_mode(self, mode: bool) -> None:
+        # Only the residual (and the features extractor) switch; the merged members stay in evaluation mode.
+        # Called twice per environment step by SB3 (acting, training): set the flags without Module.train's recursion.
+        if not hasattr(self, "_mode_modules"):
+            self._mode_modules = [self, *self.residual.modules(), *self.features_extractor.modules()]
+        for module in self._mode_modules:
+            object.__setattr__(module, "training", mode)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                features_dim=self.features_dim,
+                activation_fn=self.activation_fn,
+                features_extractor=self.features_extractor,
+                residual_init=self.residual_init,
+                shrinkage=self.shrinkage,
+            )
+        )
+        return data
+
+
+def _reset_member(member: MemberNetwork, residual_init: str, initial: bool) -> None:
+    """Re-initialise a residual member in place (see ``BoostedQNetwork.reset_residual``)."""
+    last: nn.Linear = member.get_submodule(last_linear_name(member))  # type: ignore[assignment]
+    if initial or residual_init != "warm_start":
+        for module in member.modules():
+            if module is not member and hasattr(module, "reset_parameters"):
+                module.reset_parameters()  # type: ignore[operator]
+    else:
+        last.reset_parameters()
+    if residual_init in ("zero_output", "warm_start"):
+        last.weight.zero_()
+        last.bias.zero_()
+
+
+class MemberTargetNetwork(BoostedTargetNetwork):
+    """
+    The frozen target ``Q^T`` when every member has its own features extractor: :class:`FusedMemberEnsemble` on
+    packed observations.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param packing: The observation packing (parameter-free features extractor)
+    :param template: A network with the members' architecture
+    :param normalize_images: Whether to normalize images or not
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        packing: PackedObservations,
+        template: MemberNetwork,
+        normalize_images: bool = True,
+    ) -> None:
+        ensemble = FusedMemberEnsemble(template, int(action_space.n))
+        super().__init__(
+            observation_space, action_space, packing, packing.features_dim, [], nn.ReLU, normalize_images, ensemble
+        )
+
+
+class MemberBoostedQNetwork(BoostedQNetwork):
+    """
+    ``Q~ = Q^T + Q^R`` where the residual ``Q^R`` is a whole :class:`MemberNetwork` (its own trainable features
+    extractor and Q head) and ``Q^T`` the fused sum of the merged ones.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param features_extractor: The residual's features extractor (trainable; each new residual re-initialises it
+        according to ``residual_init``)
+    :param features_dim: Number of features of the extractor
+    :param net_arch: Hidden layer sizes of the Q head
+    :param activation_fn: Activation function of the Q head
+    :param normalize_images: Whether to normalize images or not
+    :param residual_init: How each new residual starts, see :class:`BoostedQNetwork`
+        (``"warm_start"`` keeps the merged residual's extractor and hidden layers)
+    :param shrinkage: Step size ``nu`` in ``(0, 1]`` of each merge
+    """
+
+    residual: MemberNetwork  # type: ignore[assignment]
+    target: MemberTargetNetwork
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        residual_init: str = "zero_output",
+        shrinkage: float = 1.0,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor,
+            features_dim,
+            net_arch,
+            activation_fn,
+            normalize_images,
+            residual_init,
+            shrinkage,
+        )
+
+    @staticmethod
+    def _input_extractor(observation_space: spaces.Space, features_extractor: BaseFeaturesExtractor) -> BaseFeaturesExtractor:
+        """Packed observations: every member (and the residual) has its own extractor behind them."""
+        return PackedObservations(observation_space)
+
+    def _build_networks(self, features_extractor: BaseFeaturesExtractor, normalize_images: bool) -> None:
+        """The residual, a whole network (extractor and Q head), and the fused target of the merged ones."""
+        packing = self.features_extractor
+        assert isinstance(packing, PackedObservations)
+        head = nn.Sequential(*create_mlp(self.features_dim, int(self.action_space.n), self.net_arch, self.activation_fn))
+        self.residual = MemberNetwork(packing, features_extractor, head)
+        self.target = MemberTargetNetwork(self.observation_space, self.action_space, packing, self.residual, normalize_images)
+
+    @th.no_grad()
+    def reset_residual(self, initial: bool = False) -> None:
+        """
+        Re-initialise the residual (extractor and head) in place according to ``residual_init``.
+
+        :param initial: The first residual (``"warm_start"`` has no previous residual to start from)
+        """
+        _reset_member(self.residual, self.residual_init, initial)
+
+
+class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
+    """
+    ``Q~ = Q^T + Q^R`` with one features extractor for all members (``share_features_extractor=True``): the first
+    residual trains its extractor and Q head; at the first merge the extractor is frozen and shared, and every later
+    residual is a Q head on its features. See :class:`MemberBoostedQNetwork` for the parameters.
+    """
+
+    target: MemberTargetNetwork
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.target.ensemble = SharedExtractorEnsemble(  # type: ignore[assignment]
+            self.residual.packing,
+            self.residual.extractor,
+            self.features_dim,
+            int(self.action_space.n),  # type: ignore[attr-defined]
+            self.net_arch,
+            self.activation_fn,
+        )
+        self.register_load_state_dict_post_hook(_freeze_shared_extractor_hook)
+
+    @property
+    def shared(self) -> bool:
+        """Whether the extractor is frozen and shared (after the first merge)."""
+        return self.n_members > 0
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        features = self.features(obs)
+        if not self.shared:
+            return self.residual(features)
+        # one extractor pass for Q^T and Q^R
+        shared = self.target.ensemble.shared_features(features)  # type: ignore[operator]
+        return self.target.ensemble.heads(shared) + self.residual.head(shared)  # type: ignore[operator]
+
+    def merge(self) -> None:
+        """``Q^T <- Q^T + nu * Q^R``; at the first merge the residual's extractor is frozen and shared."""
+        self.target.ensemble.append(self.residual, scale=self.shrinkage)  # type: ignore[operator]
+        self._freeze_extractor()
+        self.reset_residual()
+
+    def _freeze_extractor(self) -> None:
+        if self.shared and self.residual.extractor is not self.target.ensemble.extractor:
+            # the residual uses the frozen shared module itself (in evaluation mode, see set_training_mode)
+            self.residual.extractor = self.target.ensemble.extractor  # type: ignore[assignment]
+            self.__dict__.pop("_mode_modules", None)
+
+    def set_training_mode(self, mode: bool) -> None:
+        super().set_training_mode(mode)
+        if mode and self.shared:
+            for module in self.residual.extractor.modules():
+                object.__setattr__(module, "training", False)
+
+    @th.no_grad()
+    def reset_residual(self, initial: bool = False) -> None:
+        """
+        Re-initialise the residual according to ``residual_init``: extractor and Q head before the first merge, the
+        Q head only afterwards.
+
+        :param initial: The first residual
+        """
+        if getattr(self, "target", None) is None or not self.shared:
+            super().reset_residual(initial)
+            return
+        linears = [module for module in self.residual.head.modules() if isinstance(module, nn.Linear)]
+        for linear in linears if self.residual_init != "warm_start" else linears[-1:]:
+            linear.reset_parameters()
+        if self.residual_init in ("zero_output", "warm_start"):
+            linears[-1].weight.zero_()
+            linears[-1].bias.zero_()
+
+
+def _freeze_shared_extractor_hook(module: SharedExtractorBoostedQNetwork, incompatible_keys: Any) -> None:
+    # a loaded grown ensemble: the residual's extractor is the frozen shared one
+    module._freeze_extractor()
+
+
+def make_q_net(net_args: dict[str, Any], share_features_extractor: bool = False) -> BoostedQNetwork:
+    """
+    The acting network of a policy: one shared parameter-free extractor (:class:`BoostedQNetwork`), or, for a
+    trainable extractor (``NatureCNN``, ``CombinedExtractor`` with image keys, ...), one per member
+    (:class:`MemberBoostedQNetwork`; :class:`SharedExtractorBoostedQNetwork` with ``share_features_extractor``).
+
+    :param net_args: The keyword arguments of the network (``features_extractor`` included)
+    :param share_features_extractor: Share the first residual's extractor among all members (trainable extractors)
+    :return: The network
+    """
+    if not any(param.requires_grad for param in net_args["features_extractor"].parameters()):
+        return BoostedQNetwork(**net_args)
+    if share_features_extractor:
+        return SharedExtractorBoostedQNetwork(**net_args)
+    return MemberBoostedQNetwork(**net_args)
