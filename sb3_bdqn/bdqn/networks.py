@@ -438,7 +438,7 @@ class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
 
         :param initial: The first residual
         """
-        if getattr(self, "target", None) is None or not self.shared:
+        if not self.shared:
             super().reset_residual(initial)
             return
         linears = [module for module in self.residual.head.modules() if isinstance(module, nn.Linear)]
