@@ -1,8 +1,64 @@
+"""Fixtures shared by the tests: small models of both algorithms and the settings they start from."""
+
+from collections.abc import Callable
+from typing import Any
+
 import pytest
 import torch as th
+from stable_baselines3.common.envs import IdentityEnv
+
+from sb3_bdqn import BDQN, BaselineDQN
+
+#: Small settings of the tests' models: learning from step 50, a merge (BDQN) or target update every 100 steps
+SMALL_SETTINGS: dict[str, Any] = dict(
+    learning_starts=50,
+    batch_size=16,
+    buffer_size=2000,
+    train_freq=1,
+    target_update_interval=100,
+    seed=0,
+)
 
 
 @pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread() -> None:
     # Tiny networks: one thread is faster and keeps parallel test workers from competing
     th.set_num_threads(1)
+
+
+@pytest.fixture
+def small_settings() -> dict[str, Any]:
+    """A copy of :data:`SMALL_SETTINGS`."""
+    return dict(SMALL_SETTINGS)
+
+
+@pytest.fixture
+def make_bdqn() -> Callable[..., BDQN]:
+    """``make_bdqn(env="CartPole-v1", policy="MlpPolicy", **kwargs)``: a BDQN with the small settings and ``kwargs``."""
+
+    def make(env: Any = "CartPole-v1", policy: str = "MlpPolicy", **kwargs: Any) -> BDQN:
+        return BDQN(policy, env, **{**SMALL_SETTINGS, **kwargs})
+
+    return make
+
+
+@pytest.fixture
+def make_baseline_dqn() -> Callable[..., BaselineDQN]:
+    """``make_baseline_dqn(env="CartPole-v1", policy="MlpPolicy", **kwargs)``: a BaselineDQN with the small settings."""
+
+    def make(env: Any = "CartPole-v1", policy: str = "MlpPolicy", **kwargs: Any) -> BaselineDQN:
+        return BaselineDQN(policy, env, **{**SMALL_SETTINGS, **kwargs})
+
+    return make
+
+
+@pytest.fixture(params=["BDQN", "BaselineDQN"])
+def make_algorithm(request: pytest.FixtureRequest, make_bdqn: Callable, make_baseline_dqn: Callable) -> Callable:
+    """Each algorithm's factory in turn: for behaviour that BDQN and BaselineDQN share."""
+    return make_bdqn if request.param == "BDQN" else make_baseline_dqn
+
+
+@pytest.fixture
+def identity_env() -> IdentityEnv:
+    """SB3's ``IdentityEnv`` with 4 actions: the reward is 1 for the action equal to the observation."""
+    return IdentityEnv(4)

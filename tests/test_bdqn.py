@@ -1,3 +1,5 @@
+import functools
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -13,25 +15,17 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from sb3_bdqn import BDQN
 from sb3_bdqn.bdqn.residual_step import bellman_residual, bellman_residual_numpy
 
-SMALL = dict(
-    learning_starts=50,
-    batch_size=16,
-    buffer_size=2000,
-    train_freq=1,
-    target_update_interval=100,
-    policy_kwargs=dict(net_arch=[16]),
-)
 
-
-def make_model(env="CartPole-v1", **kwargs) -> BDQN:
-    params = {**SMALL, "seed": 0, **kwargs}
-    return BDQN("MlpPolicy", env, **params)
+@pytest.fixture
+def make_model(make_bdqn):
+    """This file's models: the small settings with one hidden layer of 16."""
+    return functools.partial(make_bdqn, policy_kwargs=dict(net_arch=[16]))
 
 
 @pytest.mark.parametrize("n_envs", [1, 2])
 @pytest.mark.parametrize("double_q", [False, True])
 @pytest.mark.parametrize("net_arch", [[], [8], [8, 6]])
-def test_run_and_merge_count(n_envs, double_q, net_arch):
+def test_run_and_merge_count(make_model, n_envs, double_q, net_arch):
     # CartPole-v1 has a TimeLimit: truncations are handled as SB3 does
     env = make_vec_env("CartPole-v1", n_envs=n_envs, seed=0)
     model = make_model(env, learning_starts=0, double_q=double_q, policy_kwargs=dict(net_arch=net_arch))
@@ -42,14 +36,14 @@ def test_run_and_merge_count(n_envs, double_q, net_arch):
     assert model.q_net_target.n_members == 10
 
 
-def test_no_merge_of_untrained_residual():
+def test_no_merge_of_untrained_residual(make_model):
     model = make_model(learning_starts=250, train_freq=1, target_update_interval=100)
     model.learn(1000)
     # boundaries at 100 and 200 come before the first gradient step (step 251): skipped
     assert model.n_members == 8
 
 
-def test_aliases_like_dqn():
+def test_aliases_like_dqn(make_model):
     model = make_model()
     assert model.q_net is model.policy.q_net
     assert model.q_net_target is model.policy.q_net_target
@@ -61,7 +55,7 @@ def test_aliases_like_dqn():
     assert optimised == {id(p) for p in model.policy.residual.parameters()}
 
 
-def test_predict_shapes():
+def test_predict_shapes(make_model):
     model = make_model()
     env = model.get_env()
     obs = env.reset()
@@ -78,7 +72,7 @@ def test_predict_shapes():
 
 
 @pytest.mark.parametrize("double_q", [False, True])
-def test_deterministic_with_seed(double_q):
+def test_deterministic_with_seed(make_model, double_q):
     params = []
     for _ in range(2):
         model = make_model(double_q=double_q)
@@ -112,7 +106,7 @@ def test_identity_env_learns():
 
 @pytest.mark.parametrize("residual_init", ["default", "zero_output"])
 @pytest.mark.parametrize("net_arch", [[8], [8, 8]])
-def test_merge_is_exact(residual_init, net_arch):
+def test_merge_is_exact(make_model, residual_init, net_arch):
     model = make_model(policy_kwargs=dict(net_arch=net_arch, residual_init=residual_init))
     obs = th.randn(64, 4)
     for _ in range(20):
@@ -128,7 +122,7 @@ def test_merge_is_exact(residual_init, net_arch):
                 assert th.count_nonzero(model.policy.residual(obs)) == 0
 
 
-def test_default_init_restarts_the_residual():
+def test_default_init_restarts_the_residual(make_model):
     model = make_model()
     model.learn(300)
     residual_before = [p.detach().clone() for p in model.policy.residual.parameters()]
@@ -137,7 +131,7 @@ def test_default_init_restarts_the_residual():
     assert all(not th.equal(a, b) for a, b in zip(residual_before, residual_after, strict=True))
 
 
-def test_merged_members_unchanged_by_train():
+def test_merged_members_unchanged_by_train(make_model):
     model = make_model()
     model.learn(350)
     assert model.n_members == 3
@@ -152,7 +146,7 @@ def test_merged_members_unchanged_by_train():
 
 
 @pytest.mark.parametrize("reset_optimizer", [True, False])
-def test_optimizer_state_at_merge(reset_optimizer):
+def test_optimizer_state_at_merge(make_model, reset_optimizer):
     model = make_model(policy_kwargs=dict(net_arch=[8], reset_optimizer=reset_optimizer))
     model.learn(150)
     assert len(model.policy.optimizer.state) > 0
@@ -173,7 +167,7 @@ def _batch(model: BDQN, batch_size: int = 8, dones=None) -> ReplayBufferSamples:
 
 
 @pytest.mark.parametrize("double_q", [False, True])
-def test_bellman_residual_target(double_q):
+def test_bellman_residual_target(make_model, double_q):
     model = make_model(double_q=double_q, gamma=0.9)
     model.learn(300)
     data = _batch(model, dones=th.tensor([[0.0], [1.0]] * 4))
@@ -202,7 +196,7 @@ def test_bellman_residual_target(double_q):
 
 @pytest.mark.parametrize("double_q", [False, True])
 @pytest.mark.parametrize("n_step_discounts", [False, True])
-def test_numpy_bellman_residual_equals_torch(double_q, n_step_discounts):
+def test_numpy_bellman_residual_equals_torch(make_model, double_q, n_step_discounts):
     model = make_model(double_q=double_q, gamma=0.9)
     model.learn(300)
     data = _batch(model, dones=th.tensor([[0.0], [1.0]] * 4))
@@ -220,7 +214,7 @@ def test_numpy_bellman_residual_equals_torch(double_q, n_step_discounts):
             th.testing.assert_close(th.from_numpy(got), expected)
 
 
-def test_first_residual_fits_the_reward():
+def test_first_residual_fits_the_reward(make_model):
     # Before the first merge Q^T is the empty sum: y = r
     model = make_model()
     data = _batch(model)
@@ -230,18 +224,7 @@ def test_first_residual_fits_the_reward():
     th.testing.assert_close(y, data.rewards)
 
 
-def test_exponential_exploration_schedule():
-    model = make_model(
-        exploration_schedule="exponential",
-        exploration_initial_eps=1.0,
-        exploration_final_eps=0.01,
-        exploration_decay=0.0005,
-    )
-    model.learn(400)
-    assert model.exploration_rate == pytest.approx(0.01 + 0.99 * np.exp(-0.0005 * 400))
-
-
-def test_logged_values(tmp_path):
+def test_logged_values(make_model, tmp_path):
     model = make_model()
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(600, log_interval=1)
@@ -264,7 +247,7 @@ def test_logged_values(tmp_path):
     assert n_members == sorted(n_members) and n_members[-1] == model.n_members
 
 
-def test_callbacks_and_progress_bar(tmp_path):
+def test_callbacks_and_progress_bar(make_model, tmp_path):
     model = make_model()
     eval_callback = EvalCallback(
         make_vec_env("CartPole-v1", n_envs=1), eval_freq=100, n_eval_episodes=2, log_path=str(tmp_path)
@@ -278,7 +261,7 @@ def test_callbacks_and_progress_bar(tmp_path):
     assert loaded.n_members == 3
 
 
-def test_dict_observations():
+def test_dict_observations(make_model):
     env = gym.make("CartPole-v1")
     env = gym.wrappers.TransformObservation(
         env,
@@ -290,20 +273,20 @@ def test_dict_observations():
             }
         ),
     )
-    model = BDQN("MultiInputPolicy", env, **{**SMALL, "seed": 0})
+    model = make_model(env, "MultiInputPolicy")
     model.learn(300)
     assert model.n_members == 3
     action, _ = model.predict(env.observation_space.sample(), deterministic=True)
     assert action.shape == ()
 
 
-def test_learn_tb_log_name(tmp_path):
+def test_learn_tb_log_name(make_model, tmp_path):
     model = make_model(tensorboard_log=str(tmp_path))
     model.learn(200)
     assert (tmp_path / "BDQN_1").is_dir()
 
 
-def test_n_step_returns_use_the_n_step_buffer():
+def test_n_step_returns_use_the_n_step_buffer(make_model):
     from sb3_bdqn.common.indexed_buffers import IndexedReplayBuffer
 
     model = make_model(n_steps=3, gamma=0.9)
@@ -316,7 +299,7 @@ def test_n_step_returns_use_the_n_step_buffer():
     assert model.n_members == 3
 
 
-def test_tensorboard_shows_members_merging(tmp_path):
+def test_tensorboard_shows_members_merging(make_model, tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     model = make_model(tensorboard_log=str(tmp_path), target_update_interval=100)
@@ -330,7 +313,7 @@ def test_tensorboard_shows_members_merging(tmp_path):
 
 
 @pytest.mark.parametrize("shrinkage", [0.5, 0.1])
-def test_shrinkage_scales_each_merged_member(shrinkage):
+def test_shrinkage_scales_each_merged_member(make_model, shrinkage):
     model = make_model(policy_kwargs=dict(net_arch=[8, 8], shrinkage=shrinkage))
     model.learn(250)
     obs = th.randn(32, 4)
@@ -348,7 +331,7 @@ def test_shrinkage_scales_each_merged_member(shrinkage):
         th.testing.assert_close(data.target_q, model.q_net_target(data.observations), rtol=1e-5, atol=1e-5)
 
 
-def test_warm_start_keeps_hidden_layers_and_zeroes_the_output():
+def test_warm_start_keeps_hidden_layers_and_zeroes_the_output(make_model):
     model = make_model(policy_kwargs=dict(net_arch=[8, 8], residual_init="warm_start"))
     linears = [m for m in model.policy.residual if isinstance(m, th.nn.Linear)]
     assert th.count_nonzero(linears[-1].weight) == 0
@@ -366,7 +349,7 @@ def test_warm_start_keeps_hidden_layers_and_zeroes_the_output():
 
 
 @pytest.mark.parametrize("loss", ["huber", "mse"])
-def test_loss_option(loss, monkeypatch):
+def test_loss_option(make_model, loss, monkeypatch):
     from torch.nn import functional as F
 
     called = []

@@ -1,5 +1,4 @@
 import math
-import warnings
 
 import numpy as np
 import pytest
@@ -11,7 +10,6 @@ from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer, PrioritizedReplayBufferSamples
@@ -368,23 +366,6 @@ def test_exponential_exploration_and_save_load(tmp_path) -> None:
     double = make_model(double_q=True)
     double.save(tmp_path / "double.zip")
     assert BaselineDQN.load(tmp_path / "double.zip", device="cpu").double_q is True
-
-
-def test_linear_exploration_is_sb3s() -> None:
-    model = make_model(exploration_fraction=0.5, exploration_final_eps=0.1)
-    model.learn(200)
-    assert model.exploration_rate == pytest.approx(model.exploration_schedule(model._current_progress_remaining))
-    assert isinstance(model.exploration_schedule, LinearSchedule) and model.exploration_rate == pytest.approx(0.1)
-
-
-def test_n_steps_passed_to_prioritized_buffer() -> None:
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # SB3's "n_steps is ignored" warning must not fire
-        model = make_model(n_steps=3, gamma=0.9)
-    buffer = model.replay_buffer
-    assert isinstance(buffer, PrioritizedReplayBuffer) and buffer.n_steps == 3 and buffer.gamma == 0.9
-    model.learn(200)
-    assert buffer.sample(8).discounts is not None
 
 
 def test_n_envs_2_model() -> None:

@@ -6,19 +6,10 @@ import torch as th
 
 from sb3_bdqn import BDQN, BoostedQPolicy
 
-KWARGS = dict(
-    learning_starts=50,
-    batch_size=16,
-    buffer_size=2000,
-    train_freq=1,
-    target_update_interval=100,
-    seed=0,
-)
-
 
 @pytest.fixture(params=[[8], [8, 6]], ids=["one_hidden", "two_hidden"])
-def grown_model(request) -> BDQN:
-    model = BDQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=request.param), **KWARGS)
+def grown_model(make_bdqn, request) -> BDQN:
+    model = make_bdqn(policy_kwargs=dict(net_arch=request.param))
     model.learn(750)
     assert model.n_members == 7
     return model
@@ -64,8 +55,8 @@ def test_policy_save_load(grown_model, tmp_path):
     assert action == expected
 
 
-def test_get_set_parameters_resize(grown_model):
-    fresh = BDQN("MlpPolicy", "CartPole-v1", policy_kwargs=grown_model.policy_kwargs, **KWARGS)
+def test_get_set_parameters_resize(make_bdqn, grown_model):
+    fresh = make_bdqn(policy_kwargs=grown_model.policy_kwargs)
     assert fresh.n_members == 0
     fresh.set_parameters(grown_model.get_parameters(), exact_match=True)
     assert fresh.n_members == grown_model.n_members
@@ -73,8 +64,8 @@ def test_get_set_parameters_resize(grown_model):
         assert th.equal(a, b)
 
 
-def test_other_architecture_does_not_load_silently(grown_model):
-    other = BDQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[5]), **KWARGS)
+def test_other_architecture_does_not_load_silently(make_bdqn, grown_model):
+    other = make_bdqn(policy_kwargs=dict(net_arch=[5]))
     with pytest.raises(RuntimeError, match="size mismatch"):
         other.set_parameters(grown_model.get_parameters())
 
@@ -93,7 +84,7 @@ def test_continue_training_keeps_merging_on_schedule(grown_model, tmp_path):
     assert loaded.n_members == 7 + 5
 
 
-def test_load_keeps_hyperparameters(tmp_path):
+def test_load_keeps_hyperparameters(small_settings, tmp_path):
     model = BDQN(
         "MlpPolicy",
         "CartPole-v1",
@@ -102,7 +93,7 @@ def test_load_keeps_hyperparameters(tmp_path):
         exploration_decay=0.001,
         max_grad_norm=None,
         policy_kwargs=dict(net_arch=[4], residual_init="zero_output", reset_optimizer=False),
-        **KWARGS,
+        **small_settings,
     )
     model.learn(200)
     model.save(tmp_path / "model.zip")

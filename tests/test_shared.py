@@ -1,0 +1,69 @@
+"""Behaviour that BDQN and BaselineDQN share, tested on both (``make_algorithm`` is parametrised over them)."""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.utils import LinearSchedule
+
+from sb3_bdqn import PrioritizedReplayBuffer
+
+
+class ExplorationRates(BaseCallback):
+    """Records ``(num_timesteps, exploration_rate)`` at every step (the rate set by the previous step)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rates: list[tuple[int, float]] = []
+
+    def _on_step(self) -> bool:
+        self.rates.append((self.model.num_timesteps, self.model.exploration_rate))
+        return True
+
+
+def test_linear_exploration_is_sb3s(make_algorithm):
+    model = make_algorithm(exploration_fraction=0.5, exploration_final_eps=0.1)
+    callback = ExplorationRates()
+    model.learn(200, callback=callback)
+    schedule = LinearSchedule(1.0, 0.1, 0.5)
+    for step, rate in callback.rates[1:]:
+        assert rate == pytest.approx(schedule(1.0 - (step - 1) / 200))
+    assert model.exploration_rate == pytest.approx(0.1)
+
+
+def test_exponential_exploration_follows_the_thesis_formula(make_algorithm, tmp_path):
+    settings = dict(exploration_schedule="exponential", exploration_decay=1e-2, exploration_final_eps=0.05)
+    model = make_algorithm(**settings)
+    callback = ExplorationRates()
+    model.learn(300, callback=callback)
+    for step, rate in callback.rates[1:]:
+        assert rate == pytest.approx(0.05 + (1.0 - 0.05) * math.exp(-1e-2 * (step - 1)))
+    assert model.exploration_rate == pytest.approx(0.05 + 0.95 * math.exp(-1e-2 * 300))
+    # a loaded model goes on with the same schedule
+    model.save(tmp_path / "model.zip")
+    loaded = type(model).load(tmp_path / "model.zip", env=model.get_env())
+    loaded.learn(100, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 400
+    assert loaded.exploration_rate == pytest.approx(0.05 + 0.95 * math.exp(-1e-2 * 400))
+
+
+@pytest.mark.parametrize("schedule", ["cosine", None])
+def test_unknown_exploration_schedule_is_refused(make_algorithm, schedule):
+    with pytest.raises(ValueError, match=r"exploration_schedule must be one of \('linear', 'exponential'\)"):
+        make_algorithm(exploration_schedule=schedule)
+
+
+def test_n_steps_passed_to_prioritized_buffer(make_algorithm):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # SB3's "n_steps is ignored" warning must not fire
+        model = make_algorithm(n_steps=3, gamma=0.9, replay_buffer_class=PrioritizedReplayBuffer)
+    buffer = model.replay_buffer
+    assert isinstance(buffer, PrioritizedReplayBuffer) and buffer.n_steps == 3 and buffer.gamma == 0.9
+    model.learn(200)
+    discounts = buffer.sample(64).discounts
+    assert discounts is not None
+    # gamma ** k for a return of k steps (k < 3 where the episode ended)
+    assert np.allclose(discounts.numpy(), 0.9 ** np.round(np.log(discounts.numpy()) / np.log(0.9)))
+    assert np.isclose(discounts.numpy(), 0.9**3).any()
