@@ -22,7 +22,13 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.exploration import exploration_rate
 from sb3_bdqn.common.io import atomic_write
-from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin
+from sb3_bdqn.common.indexed_buffers import (
+    N_STEPS_IGNORED_WARNING,
+    IndexedDictReplayBuffer,
+    IndexedReplayBuffer,
+    IndexedSamplingMixin,
+    with_n_step_returns,
+)
 
 from sb3_bdqn.bdqn.boosting import Boosting
 from sb3_bdqn.bdqn.guards import (
@@ -282,7 +288,7 @@ class BDQN(OffPolicyAlgorithm):
         with warnings.catch_warnings():
             if self._select_default_buffer():
                 # n_steps goes to our default buffer: SB3's note about custom buffers ignoring n_steps does not apply
-                warnings.filterwarnings("ignore", message=r"`n_steps=.*` is ignored because a custom `replay_buffer_class`")
+                warnings.filterwarnings("ignore", message=N_STEPS_IGNORED_WARNING)
             super()._setup_model()
         self._create_aliases()
         self._setup_boosting_options()
@@ -329,7 +335,7 @@ class BDQN(OffPolicyAlgorithm):
             is_dict = isinstance(self.observation_space, spaces.Dict)
             self.replay_buffer_class = IndexedDictReplayBuffer if is_dict else IndexedReplayBuffer
         if issubclass(self.replay_buffer_class, IndexedSamplingMixin):
-            self.replay_buffer_kwargs = {"n_steps": self.n_steps, "gamma": self.gamma, **self.replay_buffer_kwargs}
+            self.replay_buffer_kwargs = with_n_step_returns(self.replay_buffer_kwargs, self.n_steps, self.gamma)
             return True
         return False
 

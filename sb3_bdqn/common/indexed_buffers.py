@@ -22,6 +22,24 @@ from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
 
+#: SB3's warning that a custom ``replay_buffer_class`` ignores ``n_steps``: not so for buffers that get
+#: :func:`with_n_step_returns`
+N_STEPS_IGNORED_WARNING = r"`n_steps=.*` is ignored because a custom `replay_buffer_class`"
+
+
+def with_n_step_returns(replay_buffer_kwargs: dict[str, Any], n_steps: int, gamma: float) -> dict[str, Any]:
+    """
+    The keyword arguments of one of this package's buffers with the algorithm's ``n_steps`` and ``gamma`` unless they
+    set them (SB3 sets up n-step returns for its own buffer only).
+
+    :param replay_buffer_kwargs: The algorithm's ``replay_buffer_kwargs``
+    :param n_steps: The algorithm's ``n_steps``
+    :param gamma: The algorithm's ``gamma``
+    :return: A new dict
+    """
+    return {"n_steps": n_steps, "gamma": gamma, **replay_buffer_kwargs}
+
+
 class IndexedReplayBufferSamples(NamedTuple):
     """A batch of transitions with the storage indices and per-transition extras it was gathered from."""
 

@@ -12,6 +12,7 @@ from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, Mult
 from torch.nn import functional as F
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
+from sb3_bdqn.common.indexed_buffers import N_STEPS_IGNORED_WARNING, with_n_step_returns
 from sb3_bdqn.common.exploration import EXPLORATION_SCHEDULES, exploration_rate
 
 SelfBaselineDQN = TypeVar("SelfBaselineDQN", bound="BaselineDQN")
@@ -173,10 +174,9 @@ class BaselineDQN(DQN):
         uses_per = self.replay_buffer_class is not None and issubclass(self.replay_buffer_class, PrioritizedReplayBuffer)
         if uses_per and self.n_steps > 1:
             # SB3 only sets up n-step returns for its own buffer: hand the settings to the prioritized one
-            self.replay_buffer_kwargs.setdefault("n_steps", self.n_steps)
-            self.replay_buffer_kwargs.setdefault("gamma", self.gamma)
+            self.replay_buffer_kwargs = with_n_step_returns(self.replay_buffer_kwargs, self.n_steps, self.gamma)
             with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=r"`n_steps=\d+` is ignored because a custom")
+                warnings.filterwarnings("ignore", message=N_STEPS_IGNORED_WARNING)
                 super()._setup_model()
         else:
             super()._setup_model()
