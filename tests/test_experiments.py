@@ -10,7 +10,9 @@ import torch as th
 
 from sb3_bdqn import BDQN
 from sb3_bdqn.experiments import RunSpec, aggregate, bootstrap_ci, resolve_hyperparams, run_metrics, run_specs
-from sb3_bdqn.experiments.runner import ROW_COLUMNS, _is_finished, make_envs
+from sb3_bdqn.experiments.backends import is_finished
+from sb3_bdqn.experiments.execution import make_envs
+from sb3_bdqn.experiments.runner import ROW_COLUMNS
 
 # Tiny runs: C = 50 steps, learning after one batch of 32
 TINY = dict(target_update_interval=50, learning_starts=32, batch_size=32)
@@ -89,13 +91,13 @@ def test_resumption_skips_finished_runs(smoke_run):
 def test_changed_settings_rerun(smoke_run):
     out, _ = smoke_run
     spec = tiny_specs()[0]
-    assert _is_finished(spec, out / "runs")
+    assert is_finished(spec, out / "runs")
     meta_path = out / "runs" / f"{spec.run_id}.json"
     meta = json.loads(meta_path.read_text())
     meta["settings_digest"] = "stale"
     meta_path.write_text(json.dumps(meta))
     with pytest.warns(UserWarning, match="settings changed"):
-        assert not _is_finished(spec, out / "runs")
+        assert not is_finished(spec, out / "runs")
 
 
 def test_run_id():

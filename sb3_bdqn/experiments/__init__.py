@@ -1,25 +1,16 @@
 """
 Reproducible experiments: run many training runs with the thesis' evaluation protocol, in parallel (local processes
-or Ray tasks) and resumable, aggregate their scores over seeds (:mod:`sb3_bdqn.experiments.runner`), and the
-thesis' figures of chapter 4 (:mod:`sb3_bdqn.experiments.thesis`, ``sb3-bdqn experiment NAME``).
+or Ray tasks) and resumable, and aggregate their scores over seeds: the run specs (:mod:`sb3_bdqn.experiments.runner`),
+one run (:mod:`~sb3_bdqn.experiments.execution`), many runs and their files (:mod:`~sb3_bdqn.experiments.backends`),
+statistics (:mod:`~sb3_bdqn.experiments.statistics`) and figures (:mod:`~sb3_bdqn.experiments.plots`); the thesis'
+figures of chapter 4 (:mod:`sb3_bdqn.experiments.thesis`, ``sb3-bdqn experiment NAME``).
 """
 
-from sb3_bdqn.experiments.runner import (
-    ALGOS,
-    BACKENDS,
-    RunSpec,
-    aggregate,
-    bootstrap_ci,
-    bootstrap_difference_ci,
-    execute_run,
-    load_values,
-    plot_heatmaps,
-    plot_learning_curves,
-    resolve_hyperparams,
-    run_metrics,
-    run_specs,
-    value_grid_states,
-)
+from sb3_bdqn.experiments.backends import BACKENDS, run_specs
+from sb3_bdqn.experiments.execution import execute_run, load_values, value_grid_states
+from sb3_bdqn.experiments.plots import plot_heatmaps, plot_learning_curves
+from sb3_bdqn.experiments.runner import ALGOS, RunSpec, resolve_hyperparams
+from sb3_bdqn.experiments.statistics import aggregate, bootstrap_ci, bootstrap_difference_ci, run_metrics
 
 __all__ = [
     "ALGOS",

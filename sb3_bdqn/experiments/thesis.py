@@ -42,18 +42,11 @@ import pandas as pd
 
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID, MOUNTAIN_CAR_ID
-from sb3_bdqn.experiments.runner import (
-    RunSpec,
-    _pyplot,
-    aggregate,
-    bootstrap_ci,
-    bootstrap_difference_ci,
-    load_values,
-    plot_heatmaps,
-    run_metrics,
-    run_specs,
-    value_grid_states,
-)
+from sb3_bdqn.experiments.backends import run_specs
+from sb3_bdqn.experiments.execution import load_values, value_grid_states
+from sb3_bdqn.experiments.plots import plot_heatmaps, pyplot
+from sb3_bdqn.experiments.runner import RunSpec
+from sb3_bdqn.experiments.statistics import aggregate, bootstrap_ci, bootstrap_difference_ci, run_metrics
 
 PROFILES = ("smoke", "full")
 
@@ -217,7 +210,7 @@ def plot_panels(
     :param ncols: Panels per row (default: all in one row)
     :return: The curves of all panels (a ``panel`` column added)
     """
-    plt = _pyplot()
+    plt = pyplot()
     ncols = ncols or len(panels)
     nrows = math.ceil(len(panels) / ncols)
     # at least 8 inches wide, so that the title fits over a single panel
@@ -518,7 +511,7 @@ def _report_value_function(rows: pd.DataFrame, context: Context) -> tuple[pd.Dat
     from matplotlib.colors import TwoSlopeNorm
 
     settings = context.settings
-    plt = _pyplot()
+    plt = pyplot()
     shown = [k for k in settings["shown_iterations"] if k <= rows["iteration"].max()]
     by_variant = {spec.variant: spec for spec in context.specs if spec.seed == min(s.seed for s in context.specs)}
     order = [v for v in (_DQN, _BDQN, _DOUBLE) if v in by_variant]

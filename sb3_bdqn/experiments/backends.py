@@ -1,0 +1,194 @@
+"""
+Many runs: :func:`run_specs` executes specs in local worker processes (one torch thread each) or as Ray tasks
+(``backend="ray"``) with a progress bar, writes one CSV per finished run under ``<out>/runs/`` (with its metadata
+and value grids, atomically) plus a combined CSV, and skips runs already finished there with the same settings.
+"""
+
+import json
+import multiprocessing
+import platform
+import time
+import traceback
+import warnings
+from collections.abc import Iterable, Iterator, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sb3_bdqn.common.io import atomic_write
+from sb3_bdqn.zoo_config import hyperparams_dir
+from sb3_bdqn.experiments.execution import execute
+from sb3_bdqn.experiments.runner import ROW_COLUMNS, RunSpec, resolve_hyperparams, settings_digest
+
+BACKENDS = ("local", "ray")
+
+
+def is_finished(spec: RunSpec, runs_dir: Path) -> bool:
+    """Whether ``runs_dir`` holds this run, finished with the current settings."""
+    csv_path, json_path = runs_dir / f"{spec.run_id}.csv", runs_dir / f"{spec.run_id}.json"
+    if not (csv_path.exists() and json_path.exists()):
+        return False
+    stored = json.loads(json_path.read_text()).get("settings_digest")
+    if stored != settings_digest(spec):
+        warnings.warn(f"run {spec.run_id}: its settings changed since it ran (Zoo file edited?), running it again")
+        return False
+    return True
+
+
+def _init_worker() -> None:
+    import torch as th
+
+    th.set_num_threads(1)
+
+
+def _run_worker(spec: RunSpec) -> tuple[pd.DataFrame, dict[str, Any], np.ndarray | None]:
+    """Worker (a local process or a Ray task): execute a run; the caller writes its files."""
+    _init_worker()
+    start = time.perf_counter()
+    rows, values = execute(spec)
+    _, kwargs, source = resolve_hyperparams(spec)
+    meta = dict(
+        spec=spec.identity(),
+        variant=spec.variant,
+        run_id=spec.run_id,
+        hyperparams_source=source,
+        settings_digest=settings_digest(spec),
+        hyperparams_dir=str(hyperparams_dir()),
+        constructor_kwargs={key: repr(value) for key, value in kwargs.items()},
+        total_wall_time_s=time.perf_counter() - start,
+        host=platform.node(),
+    )
+    return rows, meta, values
+
+
+def _save_run(spec: RunSpec, runs_dir: Path, result: tuple[pd.DataFrame, dict[str, Any], np.ndarray | None]) -> None:
+    """Write a run's value grids and metadata, then (last, marking it finished) its CSV."""
+    rows, meta, values = result
+    if values is not None:
+        atomic_write(runs_dir / f"{spec.run_id}.npz", "npz", lambda file: np.savez_compressed(file, values=values))
+    atomic_write(runs_dir / f"{spec.run_id}.json", "json", lambda file: file.write(json.dumps(meta, indent=2).encode()))
+    atomic_write(runs_dir / f"{spec.run_id}.csv", "csv", lambda file: file.write(rows.to_csv(index=False).encode()))
+
+
+_Outcome = tuple[RunSpec, tuple[pd.DataFrame, dict[str, Any], np.ndarray | None] | None, BaseException | None]
+
+
+def _local_results(todo: Sequence[RunSpec], jobs: int) -> Iterator[_Outcome]:
+    """
+    Execute runs in ``jobs`` spawned local processes, yielding each as it finishes; with ``jobs=1``, one after the
+    other in this process (no start-up cost; this process's torch then uses one thread).
+    """
+    if jobs <= 1:
+        for spec in todo:
+            try:
+                yield spec, _run_worker(spec), None
+            except Exception as error:
+                yield spec, None, error
+        return
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=context, initializer=_init_worker) as executor:
+        futures: dict[Future, RunSpec] = {executor.submit(_run_worker, spec): spec for spec in todo}
+        for future in as_completed(futures):
+            failure = future.exception()
+            yield futures[future], None if failure is not None else future.result(), failure
+
+
+def _ray_results(todo: Sequence[RunSpec], address: str | None) -> Iterator[_Outcome]:
+    """
+    Execute runs as Ray tasks (one CPU each), yielding each as it finishes. Connects to ``address`` unless Ray is
+    initialised already; without an address, a local Ray instance is started (``ray.init()``).
+    """
+    try:
+        import ray
+    except ImportError as error:
+        raise ImportError("backend='ray' needs Ray: pip install 'sb3-bdqn[ray]'") from error
+    if not ray.is_initialized():
+        if address is None:
+            ray.init(include_dashboard=False)
+        else:
+            ray.init(address=address)
+    task = ray.remote(num_cpus=1, max_retries=0)(_run_worker)
+    pending = {task.remote(spec): spec for spec in todo}
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        for ref in done:
+            spec = pending.pop(ref)
+            try:
+                yield spec, ray.get(ref), None
+            except Exception as error:
+                yield spec, None, error
+
+
+def run_specs(
+    specs: Iterable[RunSpec],
+    out: str | Path,
+    jobs: int = 2,
+    progress: bool = True,
+    combined_csv: str | None = "results.csv",
+    backend: str = "local",
+    address: str | None = None,
+    runs_dir: str | Path | None = None,
+) -> pd.DataFrame:
+    """
+    Execute runs in parallel (local processes or Ray tasks); runs already finished in ``runs_dir`` are read, not
+    rerun.
+
+    :param specs: The runs; specs with equal :attr:`RunSpec.run_id` run once (each keeps its own ``variant`` label
+        in the returned rows)
+    :param out: Output directory of the combined CSV (and, by default, of ``runs/``)
+    :param jobs: Number of local worker processes (each uses one torch thread; 1: runs one after the other in this
+        process); Ray schedules by its own resources
+    :param progress: Show a tqdm progress bar over the runs
+    :param combined_csv: File name under ``out`` for the rows of all ``specs``, ``None`` for none
+    :param backend: ``"local"`` (a process pool) or ``"ray"`` (Ray tasks, :func:`ray.remote`; needs the ``ray``
+        extra). Either way the caller's process writes the files, so Ray workers need no shared file system
+    :param address: Ray cluster address for ``backend="ray"`` (``None``: an initialised Ray, else a local one)
+    :param runs_dir: Where the per-run files live (default ``<out>/runs``): ``<run_id>.csv`` (rows),
+        ``<run_id>.json`` (settings, wall time), ``<run_id>.npz`` (value grids, if any) per finished run,
+        ``<run_id>.error`` for a failed one. A run found there is reused while its settings are those the spec
+        resolves to now (:func:`settings_digest`), else it runs again
+    :return: The rows of all ``specs`` (columns :data:`ROW_COLUMNS`)
+    :raises RuntimeError: If a run failed (after all others finished; its traceback is in its ``.error`` file)
+    """
+    from tqdm.auto import tqdm
+
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    specs = list(specs)
+    out = Path(out)
+    runs_dir = Path(runs_dir) if runs_dir is not None else out / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    unique: dict[str, RunSpec] = {}
+    for spec in specs:
+        unique.setdefault(spec.run_id, spec)
+    todo = [spec for spec in unique.values() if not is_finished(spec, runs_dir)]
+    failures: dict[str, str] = {}
+    if todo:
+        results = _local_results(todo, jobs) if backend == "local" else _ray_results(todo, address)
+        done_before = len(unique) - len(todo)
+        with tqdm(total=len(todo), desc=f"runs ({done_before} done before)", disable=not progress, unit="run") as bar:
+            for spec, result, error in results:
+                if error is not None or result is None:
+                    message = "".join(traceback.format_exception(error)) if error is not None else "no result"
+                    (runs_dir / f"{spec.run_id}.error").write_text(message)
+                    failures[spec.run_id] = repr(error)
+                else:
+                    _save_run(spec, runs_dir, result)
+                bar.update()
+    if failures:
+        raise RuntimeError(f"{len(failures)} run(s) failed (tracebacks in {runs_dir}/<run_id>.error): {failures}")
+
+    cache: dict[str, pd.DataFrame] = {}
+    frames = []
+    for spec in specs:
+        if spec.run_id not in cache:
+            cache[spec.run_id] = pd.read_csv(runs_dir / f"{spec.run_id}.csv").reindex(columns=list(ROW_COLUMNS))
+        frames.append(cache[spec.run_id].assign(variant=spec.variant))
+    rows = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=list(ROW_COLUMNS))
+    rows = rows.drop_duplicates(subset=["run_id", "variant", "iteration", "episode"], ignore_index=True)
+    if combined_csv is not None:
+        atomic_write(out / combined_csv, "csv", lambda file: file.write(rows.to_csv(index=False).encode()))
+    return rows
