@@ -331,30 +331,6 @@ class MemberBoostedQNetwork(BoostedQNetwork):
     residual: MemberNetwork  # type: ignore[assignment]
     target: MemberTargetNetwork
 
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Discrete,
-        features_extractor: BaseFeaturesExtractor,
-        features_dim: int,
-        net_arch: list[int],
-        activation_fn: type[nn.Module] = nn.ReLU,
-        normalize_images: bool = True,
-        residual_init: str = "zero_output",
-        shrinkage: float = 1.0,
-    ) -> None:
-        super().__init__(
-            observation_space,
-            action_space,
-            features_extractor,
-            features_dim,
-            net_arch,
-            activation_fn,
-            normalize_images,
-            residual_init,
-            shrinkage,
-        )
-
     @staticmethod
     def _input_extractor(observation_space: spaces.Space, features_extractor: BaseFeaturesExtractor) -> BaseFeaturesExtractor:
         """Packed observations: every member (and the residual) has its own extractor behind them."""
