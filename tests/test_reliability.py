@@ -31,7 +31,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
 from sb3_bdqn import BDQN, FusedEnsemble, PrioritizedReplayBuffer
-from sb3_bdqn.bdqn.bdqn import EnsembleMemoryWarning, NonFiniteError
+from sb3_bdqn.bdqn.guards import EnsembleMemoryWarning, NonFiniteError
 
 REPO = Path(__file__).resolve().parent.parent
 # Merges every 100 steps from step 100 on (learning starts after step 50)
@@ -434,7 +434,7 @@ def test_max_members_stops_merging_and_training_goes_on(tmp_path):
         model.learn(700)
     assert sum("max_members" in str(warning.message) for warning in record) == 1  # once
     # No merge after the one at step 200; the residual trained after every step since
-    assert model.n_members == 2 and model._residual_updates == 700 - 200 + 1
+    assert model.n_members == 2 and model._boosting.updates == 700 - 200 + 1
     model.save(tmp_path / "model.zip")
     loaded = BDQN.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"))
     with pytest.warns(UserWarning, match="max_members=2 reached"):

@@ -1,13 +1,8 @@
 import io
-import math
-import os
 import pathlib
-import pickle
-import secrets
 import time
 import warnings
-import zipfile
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -20,176 +15,45 @@ from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TensorDict, TrainFreq
-from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
-from torch.nn import functional as F
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
-from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin, TargetCache
-
-from sb3_bdqn.bdqn.boosting import BoostingStop, check_boosting_stop, check_residual_schedule, scheduled_arch
-from sb3_bdqn.bdqn.cnn import CnnPolicy
-from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
-from sb3_bdqn.bdqn.policies import (
-    BoostedQNetwork,
-    BoostedQPolicy,
-    BoostedTargetNetwork,
-    MlpPolicy,
-    MultiInputPolicy,
-    _check_spaces,
-    _takes_images,
+from sb3_bdqn.common.exploration import exploration_rate
+from sb3_bdqn.common.io import atomic_write
+from sb3_bdqn.common.indexed_buffers import (
+    N_STEPS_IGNORED_WARNING,
+    IndexedDictReplayBuffer,
+    IndexedReplayBuffer,
+    IndexedSamplingMixin,
+    with_n_step_returns,
 )
 
+from sb3_bdqn.bdqn.boosting import Boosting
+from sb3_bdqn.bdqn.guards import (
+    CORRUPT_CHECKPOINT_ERRORS,
+    ObservationGuard,
+    check_loaded_parameters,
+    check_replay_buffer,
+    check_residual_parameters,
+    check_stored_transition,
+    check_training_values,
+    default_memory_budget,
+    non_finite_training_error,
+    observation_misfit,
+    unreadable_checkpoint,
+    unreadable_replay_buffer,
+    warn_memory_budget,
+)
+from sb3_bdqn.bdqn.target_cache import TargetCache
+from sb3_bdqn.bdqn.options import check_bdqn_options, check_spaces, takes_images
+from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
+from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings
+from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork
+from sb3_bdqn.bdqn.policies import BoostedQPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
+
 SelfBDQN = TypeVar("SelfBDQN", bound="BDQN")
-
-EXPLORATION_SCHEDULES = ("linear", "exponential")
-#: Bytes of preprocessed (float32) observations per pass over stored observations (cached targets): bounds the memory
-#: of those passes for image observations
-OBSERVATION_CHUNK_BYTES = 64 * 2**20
-LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
-
-
-def clip_grad_norm(parameters: Any, max_norm: float) -> th.Tensor:
-    """
-    Scale gradients so that their joint norm is at most ``max_norm``: the result of ``th.nn.utils.clip_grad_norm_``,
-    at a fraction of its cost for small networks (one concatenated norm; on the CPU, no multiplication when the
-    norm is within bounds).
-
-    :param parameters: Parameters whose ``.grad`` to clip
-    :param max_norm: Maximum norm
-    :return: The total norm before clipping
-    """
-    grads = [param.grad for param in parameters if param.grad is not None]
-    if not grads:
-        return th.tensor(0.0)
-    total_norm = th.linalg.vector_norm(th.cat([grad.reshape(-1) for grad in grads]))
-    if total_norm.device.type == "cpu":
-        if total_norm > max_norm:
-            scale = max_norm / (float(total_norm) + 1e-6)
-            for grad in grads:
-                grad.mul_(scale)
-    else:
-        # no host synchronisation on accelerators
-        scale_tensor = th.clamp(max_norm / (total_norm + 1e-6), max=1.0)
-        for grad in grads:
-            grad.mul_(scale_tensor)
-    return total_norm
-
-
-class NonFiniteError(ValueError):
-    """A NaN or inf in an observation, a reward, the loss or the residual's outputs or parameters (``check_finite``)."""
-
-
-class EnsembleMemoryWarning(UserWarning):
-    """``learn`` will grow the ensemble beyond ``ensemble_memory_budget``."""
-
-
-def atomic_write(
-    path: str | os.PathLike | io.BufferedIOBase, suffix: str, write: Callable[[Any], None]
-) -> pathlib.Path | None:
-    """
-    Write a file so that a crash at any moment leaves either the previous file or the complete new one: ``write`` fills
-    a temporary file next to the target, which is flushed to disk and renamed over the target (``os.replace``).
-    Paths follow SB3's ``open_path`` rules: ``suffix`` is added to a path without one, and missing folders are created.
-    A file object is handed to ``write`` as it is.
-
-    :param path: Where to write (a path), or a writable file object
-    :param suffix: Suffix for a path without one (``"zip"``, ``"pkl"``)
-    :param write: Writes the content into the file object it gets
-    :return: The path written, ``None`` for a file object
-    """
-    if not isinstance(path, (str, os.PathLike)):
-        write(path)
-        return None
-    target = pathlib.Path(path)
-    if target.suffix == "" and suffix:
-        target = pathlib.Path(f"{target}.{suffix}")
-    if target.is_dir():
-        warnings.warn(f"Path '{target}' is a folder. Will save instead to {target}_2")
-        target = pathlib.Path(f"{target}_2")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    temporary = target.with_name(f".{target.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    # O_EXCL: a fresh file; mode 0o666 minus the umask, as open() would give the target
-    descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(descriptor, "wb") as file:
-            write(file)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, target)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
-    try:  # make the rename itself durable (not possible on every platform)
-        directory = os.open(target.parent, os.O_RDONLY)
-    except OSError:
-        return target
-    try:
-        os.fsync(directory)
-    except OSError:
-        pass
-    finally:
-        os.close(directory)
-    return target
-
-
-def _observation_layout(obs: Any) -> Any:
-    """Shape and dtype of an array observation (of each entry of a dict observation); ``None`` for other values."""
-    if isinstance(obs, dict):
-        return {key: _observation_layout(value) for key, value in obs.items()}
-    return (obs.shape, obs.dtype) if isinstance(obs, np.ndarray) else None
-
-
-def _layout_changed(reference: Any, layout: Any) -> bool:
-    """Whether two layouts of :func:`_observation_layout` differ (``None`` matches anything)."""
-    if reference is None or layout is None:
-        return False
-    if isinstance(reference, dict) or isinstance(layout, dict):
-        if not (isinstance(reference, dict) and isinstance(layout, dict)) or reference.keys() != layout.keys():
-            return True
-        return any(_layout_changed(reference[key], layout[key]) for key in reference)
-    return bool(reference != layout)
-
-
-class ObservationGuard(gym.Wrapper):
-    """
-    Raise a clear error when the environment changes the shape or dtype of its (array) observations during a run: the
-    layout of the first observation is the reference for every later one (resets included). Without it, SB3's
-    ``DummyVecEnv`` casts a different dtype silently into its buffer. BDQN puts it below the ``DummyVecEnv`` it makes
-    for a ``gym.Env`` or an env id; a shape and a dtype comparison per step. Observations that are not NumPy arrays
-    (e.g. Python ints of a ``Discrete`` space) are not checked.
-
-    :param env: The environment to check
-    """
-
-    def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
-        self._layout: Any = None
-        self._steps = 0
-
-    def _check(self, obs: Any, when: str) -> None:
-        layout = _observation_layout(obs)
-        if self._layout is None:
-            self._layout = layout
-        elif _layout_changed(self._layout, layout):
-            raise ValueError(
-                f"BDQN: the environment changed its observations {when}: shape and dtype {layout}, "
-                f"where its first observation had {self._layout} (observation space {self.observation_space}); "
-                "an environment must keep the layout of its observations"
-            )
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(**kwargs)
-        self._check(obs, "at reset")
-        return obs, info
-
-    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self._steps += 1
-        self._check(obs, f"at its step {self._steps}")
-        return obs, reward, terminated, truncated, info
 
 
 class BDQN(OffPolicyAlgorithm):
@@ -395,21 +259,16 @@ class BDQN(OffPolicyAlgorithm):
         # copies (plain data, saved with the model); anything else is refused by _validate_hyperparameters
         self.residual_schedule = dict(residual_schedule) if isinstance(residual_schedule, Mapping) else residual_schedule
         self.boosting_stop = dict(boosting_stop) if isinstance(boosting_stop, Mapping) else boosting_stop
-        # Early stopping's state (built by _setup_model, kept by save and load)
-        self._boosting_stopper: BoostingStop | None = None
-        #: Step at which early stopping stopped boosting (``None`` while it goes on)
-        self.boosting_stopped_at: int | None = None
-        # Sum over the current residual's gradient steps of the batch's mean |Bellman residual|; the first member's mean
-        self._residual_bellman_sum = 0.0
-        self._first_bellman: float | None = None
+        # When to merge: the current residual's counters, early stopping (built by _setup_model, kept by save and load)
+        self._boosting = Boosting()
         # num_timesteps at the end of the last completed environment step (see save)
         self._completed_timesteps = 0
         # For merging with multiple envs:
         self._n_calls = 0
-        # Gradient steps of the current residual (a merge needs at least one)
-        self._residual_updates = 0
         # "epsilon" for the epsilon-greedy exploration
         self.exploration_rate = 0.0
+        # The gradient step of the residual (autograd or NumPy)
+        self._residual_step = ResidualStep()
 
         if _init_setup_model:
             self._setup_model()
@@ -417,89 +276,33 @@ class BDQN(OffPolicyAlgorithm):
     def _validate_hyperparameters(self) -> None:
         """Clear errors for values SB3 would accept silently. Called by ``_setup_model``, so also after ``load``."""
 
-        def check(ok: bool, name: str, allowed: str) -> None:
-            if not ok:
-                raise ValueError(f"BDQN: {name} must be {allowed}, got {getattr(self, name)!r}")
-
-        def is_number(value: Any) -> bool:
-            return isinstance(value, (int, float, np.number)) and not isinstance(value, bool) and math.isfinite(value)
-
-        def is_int(value: Any) -> bool:
-            return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
         if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, BoostedQPolicy)):
             raise ValueError(
                 f"BDQN needs a BoostedQPolicy (MlpPolicy, CnnPolicy, MultiInputPolicy), got {self.policy_class!r}. Loading a "
                 "checkpoint of another algorithm (e.g. DQN) with BDQN.load? Load it with the class that saved it."
             )
-        check(is_int(self.buffer_size) and self.buffer_size > 0, "buffer_size", "a positive integer")
-        check(is_int(self.batch_size) and self.batch_size > 0, "batch_size", "a positive integer")
-        check(is_int(self.learning_starts) and self.learning_starts >= 0, "learning_starts", "an integer >= 0")
-        check(
-            is_int(self.target_update_interval) and self.target_update_interval > 0,
-            "target_update_interval",
-            "a positive integer (the boosting interval C, in environment steps)",
-        )
-        check(
-            is_int(self.gradient_steps) and (self.gradient_steps >= 1 or self.gradient_steps == -1),
-            "gradient_steps",
-            "a positive integer, or -1 (as many gradient steps as environment steps)",
-        )
-        check(is_number(self.gamma) and 0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
-        check(is_number(self.tau) and self.tau == 1.0, "tau", "1.0: a merge is a hard update Q^T <- Q^T + Q^R, not a soft one")
-        if not callable(self.learning_rate):
-            # 0 is allowed: a frozen model (RL Zoo's enjoy loads models with learning_rate=0)
-            check(is_number(self.learning_rate) and self.learning_rate >= 0, "learning_rate", "a number >= 0 or a schedule")
-        check(self.exploration_schedule in EXPLORATION_SCHEDULES, "exploration_schedule", f"one of {EXPLORATION_SCHEDULES}")
-        for name in ("exploration_initial_eps", "exploration_final_eps", "exploration_fraction"):
-            check(is_number(getattr(self, name)) and 0.0 <= getattr(self, name) <= 1.0, name, "in [0, 1]")
-        check(is_number(self.exploration_decay) and self.exploration_decay >= 0, "exploration_decay", "a number >= 0")
-        if self.exploration_schedule == "exponential" and self.exploration_decay == 0 and self.exploration_initial_eps:
-            warnings.warn("BDQN: exploration_schedule='exponential' with exploration_decay=0 keeps exploration_initial_eps")
-        check(
-            self.max_grad_norm is None or (is_number(self.max_grad_norm) and self.max_grad_norm > 0),
-            "max_grad_norm",
-            "a positive number, or None for no clipping",
-        )
-        check(isinstance(self.double_q, (bool, np.bool_)), "double_q", "a bool")
-        check(isinstance(self.cache_targets, (bool, np.bool_)), "cache_targets", "a bool")
-        check(self.loss in LOSSES, "loss", f"one of {tuple(LOSSES)}")
-        check(isinstance(self.check_finite, (bool, np.bool_)), "check_finite", "a bool")
-        check(isinstance(self.numpy_update, (bool, np.bool_)), "numpy_update", "a bool")
-        check_residual_schedule(getattr(self, "residual_schedule", None))
-        check_boosting_stop(getattr(self, "boosting_stop", None))
-        check(
-            self.max_members is None or (is_int(self.max_members) and self.max_members >= 0),
-            "max_members",
-            "an integer >= 0, or None for no limit",
-        )
-        check(
-            self.ensemble_memory_budget is None
-            or (is_number(self.ensemble_memory_budget) and self.ensemble_memory_budget > 0),
-            "ensemble_memory_budget",
-            "a positive number of bytes, or None for half of the device's memory",
-        )
-        _check_spaces(self.observation_space, self.action_space, images=_takes_images(self.policy_class, self.policy_kwargs))
+        check_bdqn_options(self)
+        check_spaces(self.observation_space, self.action_space, images=takes_images(self.policy_class, self.policy_kwargs))
 
     def _setup_model(self) -> None:
         self._validate_hyperparameters()
         self._completed_timesteps = self.num_timesteps
-        self._max_members_warned = False
+        self._boosting.max_members_warned = False
         with warnings.catch_warnings():
             if self._select_default_buffer():
                 # n_steps goes to our default buffer: SB3's note about custom buffers ignoring n_steps does not apply
-                warnings.filterwarnings("ignore", message=r"`n_steps=.*` is ignored because a custom `replay_buffer_class`")
+                warnings.filterwarnings("ignore", message=N_STEPS_IGNORED_WARNING)
             super()._setup_model()
         self._create_aliases()
         self._setup_boosting_options()
         if self.cache_targets:
             self._setup_target_cache()
-        if self.exploration_schedule == "linear":
-            self.exploration_schedule_fn = LinearSchedule(
-                self.exploration_initial_eps,
-                self.exploration_final_eps,
-                self.exploration_fraction,
-            )
+        # SB3's linear schedule (used by exploration_schedule="linear")
+        self.exploration_schedule_fn = LinearSchedule(
+            self.exploration_initial_eps,
+            self.exploration_final_eps,
+            self.exploration_fraction,
+        )
         if self.n_envs > 1 and self.n_envs > self.target_update_interval:
             warnings.warn(
                 "The number of environments used is greater than the boosting interval "
@@ -510,14 +313,8 @@ class BDQN(OffPolicyAlgorithm):
 
     def _setup_boosting_options(self) -> None:
         """Check ``residual_schedule`` against the policy and build the early stopping state (kept when loaded)."""
-        for name, default in (("residual_schedule", None), ("boosting_stop", None), ("_boosting_stopper", None)):
-            # models saved before these options existed
-            self.__dict__.setdefault(name, default)
-        self.__dict__.setdefault("boosting_stopped_at", None)
-        self.__dict__.setdefault("_residual_bellman_sum", 0.0)
-        self.__dict__.setdefault("_first_bellman", None)
         if self.residual_schedule is not None:
-            if type(self.q_net) is not BoostedQNetwork or type(self.policy.residual) is not th.nn.Sequential:
+            if not self.policy.residual_is_mlp:
                 raise ValueError(
                     "BDQN: residual_schedule needs MlpPolicy or MultiInputPolicy over vector observations (a residual that "
                     f"is an MLP), got {type(self.policy).__name__} with {type(self.q_net).__name__}"
@@ -527,10 +324,7 @@ class BDQN(OffPolicyAlgorithm):
                     "BDQN: residual_schedule cannot be combined with residual_init='warm_start' (a residual of another "
                     "size cannot start from the merged one): use 'zero_output' or 'default'"
                 )
-        if self.boosting_stop is None:
-            self._boosting_stopper = None
-        elif self._boosting_stopper is None:
-            self._boosting_stopper = BoostingStop.from_spec(self.boosting_stop)
+        self._boosting.set_boosting_stop(self.boosting_stop)
 
     def _select_default_buffer(self) -> bool:
         """
@@ -544,7 +338,7 @@ class BDQN(OffPolicyAlgorithm):
             is_dict = isinstance(self.observation_space, spaces.Dict)
             self.replay_buffer_class = IndexedDictReplayBuffer if is_dict else IndexedReplayBuffer
         if issubclass(self.replay_buffer_class, IndexedSamplingMixin):
-            self.replay_buffer_kwargs = {"n_steps": self.n_steps, "gamma": self.gamma, **self.replay_buffer_kwargs}
+            self.replay_buffer_kwargs = with_n_step_returns(self.replay_buffer_kwargs, self.n_steps, self.gamma)
             return True
         return False
 
@@ -560,151 +354,32 @@ class BDQN(OffPolicyAlgorithm):
                 "BDQN: cache_targets=True cannot be used with VecNormalize(norm_obs=True): the normalization of stored "
                 "observations changes over time; pass cache_targets=False"
             )
-        if self.replay_buffer.target_cache is None:
-            buffer = self.replay_buffer
-            buffer.target_cache = TargetCache(buffer.buffer_size, buffer.n_envs, int(self.action_space.n))  # type: ignore[attr-defined]
-        self._sync_target_cache()
+        cache = TargetCache.attach(self.replay_buffer, int(self.action_space.n))  # type: ignore[attr-defined]
+        cache.sync(self.replay_buffer, self.q_net_target, self.device)
 
     @property
     def target_cache(self) -> TargetCache | None:
         """The cached target values of the replay buffer (``None`` without ``cache_targets``)."""
         return getattr(self.replay_buffer, "target_cache", None) if self.cache_targets else None
 
-    def _observation_chunk_rows(self) -> int:
-        """Observations per pass over stored observations: at most 8192, and :data:`OBSERVATION_CHUNK_BYTES` of them."""
-        space = self.observation_space
-        obs_spaces = space.spaces.values() if isinstance(space, spaces.Dict) else [space]
-        row_bytes = 4 * sum(get_flattened_obs_dim(subspace) for subspace in obs_spaces)
-        return max(1, min(8192, OBSERVATION_CHUNK_BYTES // max(row_bytes, 1)))
-
-    def _stored_observation_chunks(self, next_obs: bool, chunk_size: int | None = None) -> Any:
-        """Yield ``(rows, tensor)`` over all stored (next) observations, flattened over ``[position, env]``."""
-        chunk_size = chunk_size or self._observation_chunk_rows()
-        stored = self.replay_buffer.stored_observations(next_obs)  # type: ignore[union-attr]
-        flat: Any
-        if isinstance(stored, dict):
-            n_rows = next(iter(stored.values())).shape[0] * self.n_envs
-            flat = {key: value.reshape(n_rows, *value.shape[2:]) for key, value in stored.items()}
-        else:
-            n_rows = stored.shape[0] * self.n_envs
-            flat = stored.reshape(n_rows, *stored.shape[2:])
-        for start in range(0, n_rows, chunk_size):
-            rows = slice(start, min(start + chunk_size, n_rows))
-            chunk = {key: value[rows] for key, value in flat.items()} if isinstance(flat, dict) else flat[rows]
-            yield rows, obs_as_tensor(chunk, self.device)  # type: ignore[arg-type]
-
-    @th.no_grad()
-    def _apply_to_cache(self, network: Any, replace: bool) -> None:
-        """Set (``replace``) or add ``network``'s outputs for all stored transitions to the cache."""
-        cache = self.target_cache
-        assert cache is not None
-        for target, next_obs in ((cache.values, False), (cache.next_values, True)):
-            flat = target.reshape(-1, cache.n_actions)
-            for rows, obs in self._stored_observation_chunks(next_obs):
-                values = network(obs).cpu().numpy()
-                if replace:
-                    flat[rows] = values
-                else:
-                    flat[rows] += values
-
-    def _sync_target_cache(self) -> None:
-        """Recompute all cached values if they do not belong to the current ensemble (e.g. after loading)."""
-        cache = self.target_cache
-        if cache is not None and cache.version != self.q_net_target.ensemble.fingerprint:
-            self._apply_to_cache(self.q_net_target, replace=True)
-            cache.version = self.q_net_target.ensemble.fingerprint
-            cache.stale_start, cache.n_stale = self.replay_buffer.pos, 0  # type: ignore[union-attr]
-
-    @th.no_grad()
     def refresh_target_cache(self) -> None:
         """
         Compute the cached target values of the transitions stored since the last refresh, in one batched pass.
         Training does this by itself before a batch uses any of them; call it before reading the cache directly.
         """
         cache = self.target_cache
-        if cache is None or cache.n_stale == 0:
-            return
-        self._sync_target_cache()
-        buffer: Any = self.replay_buffer
-        positions = cache.stale_positions()
-        if len(positions) > 0 and self.n_members > 0:
-            chunk_size = max(1, self._observation_chunk_rows() // self.n_envs)
-            for target, next_obs in ((cache.values, False), (cache.next_values, True)):
-                for chunk in np.split(positions, range(chunk_size, len(positions), chunk_size)):
-                    stored = buffer.stored_observations(next_obs, chunk)
-                    if isinstance(stored, dict):
-                        obs = {key: value.reshape(-1, *value.shape[2:]) for key, value in stored.items()}
-                    else:
-                        obs = stored.reshape(-1, *stored.shape[2:])
-                    values = self.q_net_target(obs_as_tensor(obs, self.device)).cpu().numpy()  # type: ignore[arg-type]
-                    target[chunk] = values.reshape(len(chunk), self.n_envs, -1)
-        elif len(positions) > 0:
-            # The empty ensemble: Q^T = 0
-            cache.values[positions] = 0.0
-            cache.next_values[positions] = 0.0
-        cache.stale_start, cache.n_stale = buffer.pos, 0
+        if cache is not None:
+            cache.refresh(self.replay_buffer, self.q_net_target, self.device)
 
     def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any, **kwargs: Any) -> None:
         super()._store_transition(replay_buffer, *args, **kwargs)
         if self.check_finite:
-            self._check_stored_transition(replay_buffer, (replay_buffer.pos - 1) % replay_buffer.buffer_size)
+            position = (replay_buffer.pos - 1) % replay_buffer.buffer_size
+            check_stored_transition(replay_buffer, position, self.action_space, self.num_timesteps, self.n_members)  # type: ignore[arg-type]
         cache = self.target_cache
         if cache is not None:
             # The new position's values are computed in a batch with the others before they are used
-            cache.n_stale += 1
-
-    def _check_stored_transition(self, replay_buffer: ReplayBuffer, position: int) -> None:
-        """
-        Check the transition just stored (``n_envs`` rows): finite observations, next observations and rewards, and
-        actions in ``[0, n_actions)``. The fast path is one sum per array.
-
-        :param replay_buffer: The buffer
-        :param position: Its position that was written
-        """
-        stored: Any = replay_buffer.observations
-        next_stored: Any = replay_buffer.next_observations
-        next_position = position
-        if replay_buffer.optimize_memory_usage:
-            next_stored, next_position = stored, (position + 1) % replay_buffer.buffer_size
-        arrays = [("reward", replay_buffer.rewards[position])]
-        if isinstance(stored, dict):
-            arrays += [(f"observation[{key!r}]", stored[key][position]) for key in stored]
-            arrays += [(f"next observation[{key!r}]", next_stored[key][next_position]) for key in next_stored]
-        else:
-            arrays += [("observation", stored[position]), ("next observation", next_stored[next_position])]
-        total = 0.0
-        for _, array in arrays:
-            if array.dtype.kind == "f":
-                total += float(np.add.reduce(array, axis=None))
-        if not math.isfinite(total):
-            # Rare path (or an overflow of the sum): find the culprit
-            for name, array in arrays:
-                finite = np.isfinite(array) if array.dtype.kind == "f" else True
-                if not np.all(finite):
-                    envs = np.flatnonzero(~np.reshape(finite, (replay_buffer.n_envs, -1)).all(axis=1)).tolist()
-                    raise NonFiniteError(
-                        f"BDQN: non-finite {name} (NaN or inf) from the environment at step {self.num_timesteps} "
-                        f"(env index {envs}), with {self.n_members} members merged: training stopped before it reached "
-                        "a gradient step. Check the environment (check_finite=False turns this check off)"
-                    )
-        actions = replay_buffer.actions[position]
-        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
-        if np.minimum.reduce(actions, axis=None) < 0 or np.maximum.reduce(actions, axis=None) >= n_actions:
-            raise ValueError(
-                f"BDQN: action {actions.reshape(-1).tolist()} stored at step {self.num_timesteps} is outside the action "
-                f"space {self.action_space} (valid: 0 to {n_actions - 1}); did a wrapper or a custom predict change it?"
-            )
-
-    def _check_residual_parameters(self) -> None:
-        """:raises NonFiniteError: If a parameter of the residual is NaN or inf (one pass over the residual)."""
-        parameters = list(self.policy.residual.parameters())
-        if not bool(th.isfinite(th.cat([param.detach().reshape(-1) for param in parameters])).all()):
-            names = [name for name, param in self.policy.residual.named_parameters() if not th.isfinite(param).all()]
-            raise NonFiniteError(
-                f"BDQN: the residual has non-finite parameters ({', '.join(names)}) at step {self.num_timesteps}, with "
-                f"{self.n_members} members merged: it is not merged (a merged member would corrupt Q^T for good). "
-                "Resume from the last checkpoint, e.g. with a lower learning_rate or max_grad_norm"
-            )
+            cache.stored()
 
     def _update_priorities(self, indices: np.ndarray, td_errors: th.Tensor | np.ndarray, gradient_step: int) -> None:
         """``update_priorities`` of the prioritized buffer; a non-finite TD error raises :class:`NonFiniteError`."""
@@ -713,36 +388,18 @@ class BDQN(OffPolicyAlgorithm):
         except ValueError as error:
             if not self.check_finite:
                 raise
-            raise self._non_finite_training_error("TD error", self._n_updates + gradient_step) from error
-
-    def _non_finite_training_error(self, what: str, update: int) -> NonFiniteError:
-        """:param update: Number of gradient steps before the one that failed (counted over the whole run)"""
-        return NonFiniteError(
-            f"BDQN: non-finite {what} (NaN or inf) at step {self.num_timesteps}, gradient step {update + 1}, with "
-            f"{self.n_members} members merged: training stopped before the residual was merged. Resume from the last "
-            "checkpoint, e.g. with a lower learning_rate or max_grad_norm (check_finite=False turns the training checks off)"
-        )
-
-    def _check_training_values(self, stats: list[Any], residual_sums: list[th.Tensor | float], stats_sum: float) -> None:
-        """
-        :param stats: ``(loss, mean |Bellman residual|, mean Q~(s, a))`` of each gradient step of this ``train`` call
-        :param residual_sums: Sum of the residual's outputs on each batch
-        :param stats_sum: Sum of the means of ``stats`` (already computed for the logs)
-        :raises NonFiniteError: Naming the first gradient step with a non-finite value
-        """
-        sums = [float(value) for value in residual_sums]
-        if math.isfinite(stats_sum) and math.isfinite(math.fsum(sums)):
-            return
-        first_update = self._n_updates - len(stats)
-        names = ("loss", "Bellman residual (reward or target values)", "Q-value", "residual output")
-        for step, (values, residual_sum) in enumerate(zip(stats, sums, strict=True)):
-            for name, value in zip(names, [*(float(v) for v in values), residual_sum], strict=True):
-                if not math.isfinite(value):
-                    raise self._non_finite_training_error(name, first_update + step)
+            raise non_finite_training_error(
+                "TD error", self._n_updates + gradient_step, self.num_timesteps, self.n_members
+            ) from error
 
     def _create_aliases(self) -> None:
         self.q_net = self.policy.q_net
         self.q_net_target = self.policy.q_net_target
+
+    @property
+    def boosting_stopped_at(self) -> int | None:
+        """Step at which ``boosting_stop`` stopped boosting (``None`` while it goes on)."""
+        return self._boosting.stopped_at
 
     @property
     def n_members(self) -> int:
@@ -750,10 +407,15 @@ class BDQN(OffPolicyAlgorithm):
         return self.policy.n_members
 
     def _current_exploration_rate(self) -> float:
-        if self.exploration_schedule == "exponential":
-            decay = math.exp(-self.exploration_decay * self.num_timesteps)
-            return self.exploration_final_eps + (self.exploration_initial_eps - self.exploration_final_eps) * decay
-        return self.exploration_schedule_fn(self._current_progress_remaining)
+        return exploration_rate(
+            self.exploration_schedule,
+            self.exploration_schedule_fn,
+            self.exploration_initial_eps,
+            self.exploration_final_eps,
+            self.exploration_decay,
+            self.num_timesteps,
+            self._current_progress_remaining,
+        )
 
     def _on_step(self) -> None:
         """
@@ -778,55 +440,28 @@ class BDQN(OffPolicyAlgorithm):
         :return: Whether a member was added
         :raises NonFiniteError: If a parameter of the residual is NaN or inf (always checked: a merged member stays)
         """
-        if self._residual_updates == 0:
+        refusal = self._boosting.refusal(self.n_members, self.max_members, self.num_timesteps, self.boosting_stop)
+        if refusal is not None:
+            if refusal != "untrained":
+                self.logger.record(f"train/{refusal}", 1)
             return False
-        if self.boosting_stopped_at is not None:
-            self.logger.record("train/boosting_stopped", 1)
-            return False
-        if self.max_members is not None and self.n_members >= self.max_members:
-            if not self._max_members_warned:
-                warnings.warn(
-                    f"BDQN: max_members={self.max_members} reached at step {self.num_timesteps}: no more merges; the "
-                    "residual keeps training against the final target"
-                )
-                self._max_members_warned = True
-            self.logger.record("train/max_members_reached", 1)
-            return False
-        bellman_residual = self._residual_bellman_sum / self._residual_updates
-        stopper = self._boosting_stopper
-        if stopper is not None and not stopper.update(bellman_residual, self.n_members):
-            self.boosting_stopped_at = self.num_timesteps
-            warnings.warn(
-                f"BDQN: boosting stopped at step {self.num_timesteps} with {self.n_members} members (boosting_stop="
-                f"{self.boosting_stop}: mean |Bellman residual| {bellman_residual:.4g}, lowest {stopper.best:.4g}); the "
-                "residual keeps training against the final target"
-            )
-            self.logger.record("train/boosting_stopped", 1)
-            return False
-        self._check_residual_parameters()
+        check_residual_parameters(self.policy.residual, self.num_timesteps, self.n_members)
         start = time.perf_counter()
         cache = self.target_cache
         if cache is not None:
-            self._sync_target_cache()
-            self.refresh_target_cache()
             # Q^T + nu * Q^R for every stored transition: only the new member's outputs are computed
             shrinkage = self.policy.shrinkage
-            self._apply_to_cache(
-                self.q_net.residual_forward if shrinkage == 1.0 else lambda obs: shrinkage * self.q_net.residual_forward(obs),
-                replace=False,
+            member = (
+                self.q_net.residual_forward if shrinkage == 1.0 else lambda obs: shrinkage * self.q_net.residual_forward(obs)
             )
+            cache.add_member(self.replay_buffer, self.q_net_target, member, self.device)
         self.policy.merge()
-        if self._first_bellman is None:
-            self._first_bellman = bellman_residual
-        if self.residual_schedule is not None:
-            ratio = bellman_residual / self._first_bellman if self._first_bellman > 0 else 1.0
-            arch = scheduled_arch(self.residual_schedule, self.policy.net_arch, self.n_members, ratio)
+        arch = self._boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_members)
+        if arch is not None:
             self.policy.set_residual_arch(arch)
             self.logger.record("train/residual_width", sum(arch))
         if cache is not None:
-            cache.version = self.q_net_target.ensemble.fingerprint
-        self._residual_updates = 0
-        self._residual_bellman_sum = 0.0
+            cache.merged(self.q_net_target)
         self.logger.record("train/merge_time_ms", 1000 * (time.perf_counter() - start))
         self.logger.record("train/n_members", self.n_members)
         return True
@@ -839,12 +474,13 @@ class BDQN(OffPolicyAlgorithm):
 
         cache = self.target_cache
         if cache is not None:
-            self._sync_target_cache()
+            cache.sync(self.replay_buffer, self.q_net_target, self.device)
         prioritized = isinstance(self.replay_buffer, PrioritizedReplayBuffer)
         if prioritized:
             self.replay_buffer.update_beta(self._current_progress_remaining)  # type: ignore[union-attr]
-        numpy_step = self._numpy_step()
-        residual_params = list(self.policy.residual.parameters()) if numpy_step is None else []
+        step = self._residual_step
+        settings = StepSettings(self.loss, self.double_q, self.max_grad_norm, self.check_finite, cache is not None)
+        step.prepare(self.policy, settings, self.device, self.numpy_update)
         # [loss, mean |bellman residual|, mean Q~(s, a)] of each gradient step
         stats = []
         # sum of the residual's outputs on each batch (check_finite)
@@ -853,25 +489,26 @@ class BDQN(OffPolicyAlgorithm):
             # Sample replay buffer
             replay_data: Any = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             if cache is not None and cache.n_stale > 0:
-                replay_data = self._with_fresh_targets(replay_data)
+                replay_data = cache.fresh_batch(replay_data, self.replay_buffer, self.q_net_target, self.device)
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
-            if numpy_step is not None:
-                stats.append(self._numpy_gradient_step(numpy_step, replay_data, discounts, residual_sums, gradient_step))
-            else:
-                stats.append(
-                    self._autograd_gradient_step(replay_data, discounts, residual_params, residual_sums, gradient_step)
-                )
+            result = step(replay_data, discounts)
+            if result.td_errors is not None:
+                self._update_priorities(replay_data.indices, result.td_errors, gradient_step)
+            if result.residual_sum is not None:
+                residual_sums.append(result.residual_sum)
+            stats.append(result[:3])
 
         self._n_updates += gradient_steps
-        self._residual_updates += gradient_steps
-        self._residual_bellman_sum += float(sum(step[1] for step in stats))
+        self._boosting.trained(gradient_steps, float(sum(step[1] for step in stats)))
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         loss_mean, bellman_residual_mean, q_value_mean = stats[0] if len(stats) == 1 else np.mean(stats, axis=0).tolist()
         if self.check_finite:
-            self._check_training_values(stats, residual_sums, loss_mean + bellman_residual_mean + q_value_mean)
+            stats_sum = loss_mean + bellman_residual_mean + q_value_mean
+            first_update = self._n_updates - len(stats)
+            check_training_values(stats, residual_sums, stats_sum, first_update, self.num_timesteps, self.n_members)
         self.logger.record("train/loss", loss_mean)
         self.logger.record("train/bellman_residual", bellman_residual_mean)
         self.logger.record("train/q_value", q_value_mean)
@@ -879,203 +516,15 @@ class BDQN(OffPolicyAlgorithm):
             self.logger.record("train/per_beta", self.replay_buffer.beta)  # type: ignore[union-attr]
         self.logger.record("train/n_members", self.n_members)
 
-    def _autograd_gradient_step(
-        self,
-        replay_data: Any,
-        discounts: th.Tensor | float,
-        residual_params: list[th.nn.Parameter],
-        residual_sums: list[th.Tensor | float],
-        gradient_step: int,
-    ) -> tuple[float, float, float]:
-        """
-        One gradient step of the residual with autograd and the policy's optimizer.
-
-        :return: The loss, the mean absolute Bellman residual and the mean ``Q~(s, a)`` of the batch
-        """
-        residual = self.policy.residual
-        cache = self.target_cache
-        batch_size = len(replay_data.actions)
-        prioritized = getattr(replay_data, "weights", None) is not None
-        loss_fn = LOSSES[self.loss]
-
-        features = self.q_net.features(replay_data.observations)
-        if self.double_q:
-            # Q^R(s, .) and Q^R(s', .) in one pass; only the first half gets gradients
-            next_features = self.q_net.features(replay_data.next_observations)
-            residual_values, next_residual_values = residual(th.cat([features, next_features])).split(batch_size)
-            next_residual_values = next_residual_values.detach()
-        else:
-            residual_values, next_residual_values = residual(features), None
-        with th.no_grad():
-            if cache is not None:
-                target_values, next_target_values = replay_data.target_q, replay_data.next_target_q
-            else:
-                # Q^T(s, .) and Q^T(s', .) in one fused pass
-                next_features = self.q_net.features(replay_data.next_observations)
-                target_values, next_target_values = self.q_net_target.ensemble(th.cat([features, next_features])).split(
-                    batch_size
-                )
-            if target_values.device.type == "cpu":
-                # The same arithmetic in NumPy, on the same memory: a fraction of PyTorch's per-operation cost
-                target_q, bellman_residual = self._bellman_residual_cpu(
-                    replay_data, target_values, next_target_values, next_residual_values, discounts
-                )
-            else:
-                target_q, bellman_residual = self._bellman_residual(
-                    replay_data, target_values, next_target_values, next_residual_values, discounts
-                )
-
-        residual_q = residual_values.gather(1, replay_data.actions.long())
-        if prioritized:
-            # loss of each sample weighted by its importance-sampling weight
-            loss = (replay_data.weights * loss_fn(residual_q, bellman_residual, reduction="none")).mean()
-        else:
-            loss = loss_fn(residual_q, bellman_residual)
-
-        for param in residual_params:  # zero_grad(set_to_none=True) without the optimizer's hooks
-            param.grad = None
-        loss.backward()
-        if self.max_grad_norm is not None:
-            clip_grad_norm(residual_params, self.max_grad_norm)
-        self.policy.optimizer.step()
-
-        with th.no_grad():
-            if self.check_finite:
-                residual_sums.append(residual_values.detach().sum())
-            if prioritized:
-                # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7)
-                td_errors = residual_q - bellman_residual
-                # NumPy on the CPU: the buffer's cheapest input (no tensor conversion)
-                self._update_priorities(
-                    replay_data.indices, td_errors.numpy() if td_errors.device.type == "cpu" else td_errors, gradient_step
-                )
-            return loss.item(), bellman_residual.abs().mean().item(), (target_q + residual_q).mean().item()
-
     def _numpy_step(self) -> NumpyResidualUpdate | None:
         """The NumPy gradient step for the current residual and optimizer, or ``None`` if autograd trains it."""
-        if not getattr(self, "numpy_update", False):
-            return None
-        residual, optimizer = self.policy.residual, self.policy.optimizer
-        numpy_step = getattr(self, "_numpy_step_cache", None)
-        if numpy_step is not None and numpy_step.matches(residual, optimizer) and numpy_step.loss == self.loss:
-            return numpy_step
-        self._numpy_step_cache = None
-        if not self.q_net._features_are_obs:
-            return None
-        # Decided once per residual and optimizer (a loaded policy brings new ones)
-        key = (id(residual), id(optimizer), self.loss)
-        if getattr(self, "_numpy_step_refused", None) == key:
-            return None
-        if numpy_update_unsupported(residual, optimizer, self.device) is not None:
-            self._numpy_step_refused = key
-            return None
-        self._numpy_step_cache = NumpyResidualUpdate(residual, optimizer, self.loss)
-        return self._numpy_step_cache
-
-    def _numpy_gradient_step(
-        self,
-        numpy_step: NumpyResidualUpdate,
-        replay_data: Any,
-        discounts: th.Tensor | float,
-        residual_sums: list[th.Tensor | float],
-        gradient_step: int,
-    ) -> tuple[float, float, float]:
-        """
-        One gradient step by :class:`~sb3_bdqn.bdqn.numpy_update.NumpyResidualUpdate`: the step of :meth:`train`
-        (same targets, loss, clipping, priorities and checks) without autograd.
-
-        :return: The loss, the mean absolute Bellman residual and the mean ``Q~(s, a)`` of the batch
-        """
-        batch_size = len(replay_data.actions)
-        observations = replay_data.observations.float().numpy()
-        if self.double_q:
-            # Q^R(s, .) and Q^R(s', .) in one pass
-            activations = numpy_step.forward(np.concatenate([observations, replay_data.next_observations.float().numpy()]))
-            next_residual_values = activations[-1][batch_size:]
-        else:
-            activations, next_residual_values = numpy_step.forward(observations), None
-        if getattr(replay_data, "target_q", None) is not None:
-            target_values, next_target_values = replay_data.target_q.numpy(), replay_data.next_target_q.numpy()
-        else:
-            with th.no_grad():
-                # Q^T(s, .) and Q^T(s', .) in one fused pass
-                all_values = self.q_net_target.ensemble(
-                    th.cat([replay_data.observations.float(), replay_data.next_observations.float()])
-                ).numpy()
-            target_values, next_target_values = all_values[:batch_size], all_values[batch_size:]
-        target_q, bellman_residual = self._bellman_residual_numpy(
-            replay_data, target_values, next_target_values, next_residual_values, discounts
-        )
-        residual_values = activations[-1][:batch_size]
-        actions = replay_data.actions.numpy().astype(np.int64, copy=False)
-        residual_q = np.take_along_axis(residual_values, actions, axis=1)
-        if self.check_finite:
-            residual_sums.append(float(np.add.reduce(residual_values, axis=None)))
-        prioritized = getattr(replay_data, "weights", None) is not None
-        loss, td_errors = numpy_step.step(
-            activations,
-            actions,
-            bellman_residual,
-            replay_data.weights.numpy() if prioritized else None,
-            self.max_grad_norm,
-        )
-        if prioritized:
-            # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7), before the step
-            self._update_priorities(replay_data.indices, td_errors, gradient_step)
-        residual_q += target_q
-        return loss, float(np.abs(bellman_residual).mean()), float(residual_q.mean())
-
-    def _with_fresh_targets(self, replay_data: Any) -> Any:
-        """The batch, with its cached target values recomputed if any of them waited for a refresh."""
-        cache = self.target_cache
-        assert cache is not None
-        if not (cache.is_stale(replay_data.indices).any() or cache.is_stale(replay_data.next_indices).any()):
-            return replay_data
-        self.refresh_target_cache()
-        flat_values = cache.values.reshape(-1, cache.n_actions)
-        flat_next_values = cache.next_values.reshape(-1, cache.n_actions)
-        return replay_data._replace(
-            target_q=th.as_tensor(flat_values[replay_data.indices], device=self.device),
-            next_target_q=th.as_tensor(flat_next_values[replay_data.next_indices], device=self.device),
-        )
-
-    def _bellman_residual(
-        self,
-        replay_data: Any,
-        target_values: th.Tensor,
-        next_target_values: th.Tensor,
-        next_residual_values: th.Tensor | None,
-        discounts: th.Tensor | float,
-    ) -> tuple[th.Tensor, th.Tensor]:
-        """
-        The regression target of the residual (Algorithm 2, line 9), with SB3's done / timeout semantics
-        (``dones`` is 0 for a time-limit truncation, which therefore bootstraps).
-
-        :param replay_data: A batch from the replay buffer (``actions``, ``rewards``, ``dones`` are used)
-        :param target_values: ``Q^T(s, .)`` ``[batch, n_actions]``
-        :param next_target_values: ``Q^T(s', .)`` ``[batch, n_actions]``
-        :param next_residual_values: ``Q^R(s', .)`` ``[batch, n_actions]``, needed with ``double_q``
-        :param discounts: ``gamma`` or, for n-step returns, the per-sample discount ``[batch, 1]``
-        :return: ``Q^T(s, a)`` and the Bellman residual ``y = r + discount * (1 - done) * V^T(s') - Q^T(s, a)``,
-            both ``[batch, 1]``, where ``V^T(s') = max_a' Q^T(s', a')``, or ``Q^T(s', argmax_a' Q~(s', a'))``
-            with ``double_q``
-        """
-        if self.double_q:
-            assert next_residual_values is not None, "double_q needs Q^R(s', .)"
-            # Choose with Q~ = Q^T + Q^R, evaluate with Q^T
-            next_actions = (next_target_values + next_residual_values).argmax(dim=1, keepdim=True)
-            next_q = next_target_values.gather(1, next_actions)
-        else:
-            next_q = next_target_values.max(dim=1, keepdim=True)[0]
-        target_q = target_values.gather(1, replay_data.actions.long())
-        bellman_residual = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q - target_q
-        return target_q, bellman_residual
+        return self._residual_step.numpy_step(self.policy, self.loss, self.device, self.numpy_update)
 
     def save_replay_buffer(self, path: Any) -> None:
         """
         Save the replay buffer (with its cached target values, complete, and a prioritized buffer's sum tree) as a
         pickle file. A path is written atomically (a temporary file renamed over it, see
-        :func:`~sb3_bdqn.bdqn.bdqn.atomic_write`): a crash during the save leaves the previous file intact.
+        :func:`~sb3_bdqn.common.io.atomic_write`): a crash during the save leaves the previous file intact.
 
         :param path: Path to the file where the replay buffer should be saved, or a writable file object
         """
@@ -1083,44 +532,6 @@ class BDQN(OffPolicyAlgorithm):
         self.refresh_target_cache()
         save = super().save_replay_buffer
         atomic_write(path, "pkl", save)
-
-    def _bellman_residual_cpu(
-        self,
-        replay_data: Any,
-        target_values: th.Tensor,
-        next_target_values: th.Tensor,
-        next_residual_values: th.Tensor | None,
-        discounts: th.Tensor | float,
-    ) -> tuple[th.Tensor, th.Tensor]:
-        """:meth:`_bellman_residual` computed with NumPy on CPU tensors (same formula, same float32 results)."""
-        target_q, bellman_residual = self._bellman_residual_numpy(
-            replay_data,
-            target_values.numpy(),
-            next_target_values.numpy(),
-            None if next_residual_values is None else next_residual_values.numpy(),
-            discounts,
-        )
-        return th.from_numpy(target_q), th.from_numpy(bellman_residual)
-
-    def _bellman_residual_numpy(
-        self,
-        replay_data: Any,
-        target_values: np.ndarray,
-        next_target_values: np.ndarray,
-        next_residual_values: np.ndarray | None,
-        discounts: th.Tensor | float,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_bellman_residual` on NumPy arrays (``replay_data`` holds CPU tensors)."""
-        if self.double_q:
-            assert next_residual_values is not None, "double_q needs Q^R(s', .)"
-            next_actions = (next_target_values + next_residual_values).argmax(axis=1)[:, None]
-            next_q = np.take_along_axis(next_target_values, next_actions, axis=1)
-        else:
-            next_q = next_target_values.max(axis=1, keepdims=True)
-        target_q = np.take_along_axis(target_values, replay_data.actions.numpy().astype(np.int64, copy=False), axis=1)
-        discount = discounts.numpy() if isinstance(discounts, th.Tensor) else np.float32(discounts)
-        bellman_residual = replay_data.rewards.numpy() + (1 - replay_data.dones.numpy()) * discount * next_q - target_q
-        return target_q, bellman_residual
 
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
         """
@@ -1138,59 +549,21 @@ class BDQN(OffPolicyAlgorithm):
             raise
         except Exception as error:
             self.replay_buffer = previous
-            raise ValueError(
-                f"BDQN: cannot read the replay buffer {path!r}: the file is truncated or corrupted, or holds no replay "
-                f"buffer ({type(error).__name__}: {error})"
-            ) from error
+            raise unreadable_replay_buffer(path, error) from error
         try:
-            self._check_replay_buffer(path)
+            check_replay_buffer(
+                self.replay_buffer,
+                path,
+                self.observation_space,
+                self.action_space,  # type: ignore[arg-type]
+                self.n_envs,
+                self.check_finite,
+            )
             if self.cache_targets:
                 self._setup_target_cache()
         except BaseException:
             self.replay_buffer = previous
             raise
-
-    def _check_replay_buffer(self, path: Any) -> None:
-        """
-        Check a loaded replay buffer against the model: spaces, number of environments, stored actions in range,
-        the layout of the sum tree and of the cached targets, and (``check_finite``) finite observations and rewards.
-
-        :param path: Where it came from (for the messages)
-        :raises ValueError: If the buffer does not belong to this model (its previous buffer is kept)
-        """
-        buffer: Any = self.replay_buffer
-        for name in ("observation_space", "action_space"):
-            if getattr(buffer, name) != getattr(self, name):
-                raise ValueError(
-                    f"BDQN: the replay buffer {path!r} was filled with {name} {getattr(buffer, name)}, but the model has "
-                    f"{getattr(self, name)}: it belongs to another environment"
-                )
-        if buffer.n_envs != self.n_envs:
-            raise ValueError(
-                f"BDQN: the replay buffer {path!r} was filled by {buffer.n_envs} environments, the model steps {self.n_envs}"
-            )
-        size = buffer.size()
-        actions = buffer.actions[:size]
-        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
-        if size and (actions.min() < 0 or actions.max() >= n_actions):
-            raise ValueError(f"BDQN: the replay buffer {path!r} holds actions outside the action space {self.action_space}")
-        if isinstance(buffer, PrioritizedReplayBuffer):
-            tree = buffer.sum_tree
-            if tree.capacity != buffer.buffer_size * buffer.n_envs or not np.isfinite(tree.leaves).all():
-                raise ValueError(f"BDQN: the sum tree of the prioritized replay buffer {path!r} is inconsistent with it")
-        cache = getattr(buffer, "target_cache", None)
-        if cache is not None and cache.values.shape != (buffer.buffer_size, buffer.n_envs, n_actions):
-            buffer.target_cache = None  # recomputed by _setup_target_cache
-        if self.check_finite and size:
-            stored = [("reward", buffer.rewards[:size])]
-            for name, values in (("observation", buffer.observations), ("next observation", buffer.next_observations)):
-                if isinstance(values, dict):
-                    stored += [(f"{name}[{key!r}]", value[:size]) for key, value in values.items()]
-                elif values is not None:
-                    stored.append((name, values[:size]))
-            for name, values in stored:
-                if values.dtype.kind == "f" and not np.isfinite(values).all():
-                    raise NonFiniteError(f"BDQN: the replay buffer {path!r} holds a non-finite {name} (NaN or inf)")
 
     def predict(
         self,
@@ -1231,7 +604,15 @@ class BDQN(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfBDQN:
-        self._warn_memory_budget(total_timesteps)
+        budget = self.ensemble_memory_budget
+        warn_memory_budget(
+            total_timesteps,
+            self.n_members,
+            self.q_net_target.ensemble.member_nbytes,
+            self.target_update_interval,
+            self.max_members,
+            budget if budget is not None else default_memory_budget(self.device),
+        )
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -1240,34 +621,6 @@ class BDQN(OffPolicyAlgorithm):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
-
-    def _warn_memory_budget(self, total_timesteps: int) -> None:
-        """Warn when the ensemble that ``learn(total_timesteps)`` grows would exceed ``ensemble_memory_budget``."""
-        ensemble = self.q_net_target.ensemble
-        projected = self.n_members + max(int(total_timesteps), 0) // self.target_update_interval
-        if self.max_members is not None:
-            projected = min(projected, max(self.max_members, self.n_members))
-        member_bytes = ensemble.member_nbytes
-        budget = self.ensemble_memory_budget if self.ensemble_memory_budget is not None else self._default_memory_budget()
-        if budget is not None and projected * member_bytes > budget:
-            mib = 2**20
-            warnings.warn(
-                f"BDQN: learn({total_timesteps}) will grow the ensemble to about {projected} members "
-                f"({projected * member_bytes / mib:.0f} MiB of parameters, {member_bytes} bytes each), more than "
-                f"ensemble_memory_budget ({budget / mib:.0f} MiB); acting and merging cost grow with it. "
-                "Set max_members, a larger target_update_interval or a smaller net_arch (or raise ensemble_memory_budget)",
-                EnsembleMemoryWarning,
-                stacklevel=3,
-            )
-
-    def _default_memory_budget(self) -> int | None:
-        """Half of the device's memory: the GPU's for CUDA, the physical memory otherwise (``None`` if unknown)."""
-        if self.device.type == "cuda":
-            return th.cuda.get_device_properties(self.device).total_memory // 2
-        try:
-            return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
-        except (AttributeError, ValueError, OSError):
-            return None
 
     def _setup_learn(
         self,
@@ -1323,15 +676,11 @@ class BDQN(OffPolicyAlgorithm):
                 env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
             )
         except ValueError as error:
-            if "could not broadcast" not in str(error):
-                raise
             # NumPy's message from a VecEnv's or the buffer's storage: say what it means
-            raise ValueError(
-                f"BDQN: at step {self._completed_timesteps + self.n_envs} ({self.n_members} members) the environment "
-                "returned an observation "
-                f"that does not fit its observation space {self.observation_space} ({error}): an environment must keep "
-                "the shape of its observations"
-            ) from error
+            clear = observation_misfit(error, self._completed_timesteps + self.n_envs, self.n_members, self.observation_space)
+            if clear is error:
+                raise
+            raise clear from error
 
     def save(
         self,
@@ -1341,7 +690,7 @@ class BDQN(OffPolicyAlgorithm):
     ) -> None:
         """
         Save all the attributes of the object and the model parameters in a zip-file. A path is written atomically
-        (a temporary file renamed over it, see :func:`~sb3_bdqn.bdqn.bdqn.atomic_write`): a crash during the save
+        (a temporary file renamed over it, see :func:`~sb3_bdqn.common.io.atomic_write`): a crash during the save
         leaves the previous file intact. A file object is written as SB3 does.
 
         Saved by a callback during an environment step (e.g. ``CheckpointCallback``), the model is saved as it was
@@ -1392,16 +741,11 @@ class BDQN(OffPolicyAlgorithm):
             return super().load(  # type: ignore[return-value]
                 path, env, device, custom_objects, print_system_info, force_reset, **kwargs
             )
-        except ValueError as error:
-            if isinstance(error.__cause__, zipfile.BadZipFile):
-                raise ValueError(
-                    f"BDQN: cannot load {path!r}: not a complete zip file (truncated or corrupted: {error.__cause__})"
-                ) from error
-            raise
-        except (zipfile.BadZipFile, EOFError, pickle.UnpicklingError, RuntimeError) as error:
-            raise ValueError(
-                f"BDQN: cannot load {path!r}: the checkpoint is truncated or corrupted ({type(error).__name__}: {error})"
-            ) from error
+        except (ValueError, *CORRUPT_CHECKPOINT_ERRORS) as error:
+            clear = unreadable_checkpoint(path, error)
+            if clear is error:
+                raise
+            raise clear from error
 
     def set_parameters(
         self,
@@ -1420,12 +764,7 @@ class BDQN(OffPolicyAlgorithm):
         """
         super().set_parameters(load_path_or_dict, exact_match, device)
         if self.check_finite:
-            bad = [name for name, param in self.policy.named_parameters() if not bool(th.isfinite(param).all())]
-            if bad:
-                raise NonFiniteError(
-                    f"BDQN: the loaded parameters {', '.join(bad)} hold non-finite values (NaN or inf): the checkpoint is "
-                    "corrupted (check_finite=False loads it anyway)"
-                )
+            check_loaded_parameters(self.policy)
 
     def _excluded_save_params(self) -> list[str]:
         return [
@@ -1434,7 +773,7 @@ class BDQN(OffPolicyAlgorithm):
             "q_net_target",
             "exploration_schedule_fn",
             "_completed_timesteps",
-            "_max_members_warned",
+            "_residual_step",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -1,55 +1,18 @@
 """
-Options of the boosting itself, beyond the thesis' Algorithm 2 (thesis section 5.1, issue 9): residuals whose size
-shrinks over the iterations (:func:`scheduled_arch`) and early stopping of boosting (:class:`BoostingStop`).
+The boosting itself: when to merge (:class:`Boosting`, with the counters of the current residual) and, beyond the
+thesis' Algorithm 2 (thesis section 5.1), residuals whose size shrinks over the iterations (:func:`scheduled_arch`)
+and early stopping of boosting (:class:`BoostingStop`).
 
-Both are plain data (dicts of numbers and strings), so that a model saves and loads them with its other settings.
+The options are plain data (dicts of numbers and strings), so that a model saves and loads them with its other
+settings; their checks are in :mod:`sb3_bdqn.bdqn.options`.
 """
 
 import math
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
-#: Kinds of ``residual_schedule``
-RESIDUAL_SCHEDULES = ("geometric", "bellman")
-#: Criteria of ``boosting_stop``
-BOOSTING_STOP_CRITERIA = ("bellman",)
-
-_SCHEDULE_KEYS = {"geometric": {"type", "factor", "min"}, "bellman": {"type", "power", "min"}}
-_STOP_KEYS = {"criterion", "patience", "tol", "min_members"}
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def check_residual_schedule(schedule: Mapping[str, Any] | None) -> None:
-    """
-    :param schedule: ``None``, ``{"type": "geometric", "factor": f, "min": m}`` or ``{"type": "bellman", "min": m}``
-        (optional ``"power"``); see :func:`scheduled_arch`
-    :raises ValueError: Naming ``residual_schedule`` and the allowed values
-    """
-    if schedule is None:
-        return
-    if not isinstance(schedule, Mapping) or schedule.get("type") not in RESIDUAL_SCHEDULES:
-        raise ValueError(
-            f"BDQN: residual_schedule must be None or a dict with 'type' one of {RESIDUAL_SCHEDULES}, got {schedule!r}"
-        )
-    kind = schedule["type"]
-    unknown = set(schedule) - _SCHEDULE_KEYS[kind]
-    if unknown:
-        raise ValueError(
-            f"BDQN: residual_schedule of type {kind!r} takes the keys {sorted(_SCHEDULE_KEYS[kind])}, got {sorted(unknown)}"
-        )
-    if kind == "geometric" and not (_is_number(schedule.get("factor")) and 0.0 < schedule["factor"] <= 1.0):
-        raise ValueError(f"BDQN: residual_schedule['factor'] must be a number in (0, 1], got {schedule.get('factor')!r}")
-    if kind == "bellman" and not (_is_number(schedule.get("power", 1.0)) and schedule.get("power", 1.0) > 0):
-        raise ValueError(f"BDQN: residual_schedule['power'] must be a positive number, got {schedule.get('power')!r}")
-    if not (_is_int(schedule.get("min", 1)) and schedule.get("min", 1) >= 1):
-        raise ValueError(f"BDQN: residual_schedule['min'] must be an integer >= 1, got {schedule.get('min')!r}")
+from sb3_bdqn.bdqn.options import check_boosting_stop
 
 
 def scheduled_arch(
@@ -68,7 +31,7 @@ def scheduled_arch(
       mean absolute Bellman residual that the last merged residual was fitted to, relative to the first residual's:
       the residual shrinks as the Bellman residual does (thesis section 5.1); never larger than ``net_arch``.
 
-    :param schedule: The schedule (see :func:`check_residual_schedule`)
+    :param schedule: The schedule (see :func:`~sb3_bdqn.bdqn.options.check_residual_schedule`)
     :param net_arch: Hidden sizes of the first residual
     :param n_members: Number of merges so far
     :param bellman_ratio: The ratio of the ``"bellman"`` schedule (``None``: 1, no measurement yet)
@@ -83,29 +46,6 @@ def scheduled_arch(
         ratio = 1.0 if bellman_ratio is None or not math.isfinite(bellman_ratio) else max(bellman_ratio, 0.0)
         factor = min(1.0, ratio) ** float(schedule.get("power", 1.0))
     return [max(min(floor, size), round(size * factor)) for size in net_arch]
-
-
-def check_boosting_stop(stop: Mapping[str, Any] | None) -> None:
-    """
-    :param stop: ``None`` or ``{"criterion": "bellman", "patience": p, "tol": t, "min_members": n}`` (see
-        :class:`BoostingStop`)
-    :raises ValueError: Naming ``boosting_stop`` and the allowed values
-    """
-    if stop is None:
-        return
-    if not isinstance(stop, Mapping) or stop.get("criterion") not in BOOSTING_STOP_CRITERIA:
-        raise ValueError(
-            f"BDQN: boosting_stop must be None or a dict with 'criterion' one of {BOOSTING_STOP_CRITERIA}, got {stop!r}"
-        )
-    unknown = set(stop) - _STOP_KEYS
-    if unknown:
-        raise ValueError(f"BDQN: boosting_stop takes the keys {sorted(_STOP_KEYS)}, got {sorted(unknown)}")
-    if not (_is_int(stop.get("patience", 3)) and stop.get("patience", 3) >= 1):
-        raise ValueError(f"BDQN: boosting_stop['patience'] must be an integer >= 1, got {stop.get('patience')!r}")
-    if not (_is_number(stop.get("tol", 0.0)) and 0.0 <= stop.get("tol", 0.0) < 1.0):
-        raise ValueError(f"BDQN: boosting_stop['tol'] must be a number in [0, 1), got {stop.get('tol')!r}")
-    if not (_is_int(stop.get("min_members", 1)) and stop.get("min_members", 1) >= 0):
-        raise ValueError(f"BDQN: boosting_stop['min_members'] must be an integer >= 0, got {stop.get('min_members')!r}")
 
 
 class BoostingStop:
@@ -159,3 +99,102 @@ class BoostingStop:
                     return False
         self.best = min(self.best, float(bellman_residual))
         return True
+
+
+class Boosting:
+    """
+    When to merge and the size of the next residual: the counters of the current residual (gradient steps, the sum of
+    its batches' mean absolute Bellman residuals), the first merged residual's mean, ``max_members``, early stopping
+    (:class:`BoostingStop`) and ``residual_schedule`` (:func:`scheduled_arch`). Saved with the model.
+
+    :param boosting_stop: ``boosting_stop`` (``None``: no early stopping)
+    """
+
+    def __init__(self, boosting_stop: Mapping[str, Any] | None = None) -> None:
+        #: Gradient steps of the current residual (a merge needs at least one)
+        self.updates = 0
+        #: Sum over the current residual's gradient steps of the batch's mean absolute Bellman residual
+        self.bellman_sum = 0.0
+        #: The first merged residual's mean absolute Bellman residual
+        self.first_bellman: float | None = None
+        #: Early stopping's state
+        self.stopper = None if boosting_stop is None else BoostingStop.from_spec(boosting_stop)
+        #: Step at which early stopping stopped boosting (``None`` while it goes on)
+        self.stopped_at: int | None = None
+        #: Whether the warning about ``max_members`` was given (again after loading: the model resets it)
+        self.max_members_warned = False
+
+    def set_boosting_stop(self, boosting_stop: Mapping[str, Any] | None) -> None:
+        """Follow ``boosting_stop``: none without it, a new early stopping if it had none (a loaded one is kept)."""
+        if boosting_stop is None:
+            self.stopper = None
+        elif self.stopper is None:
+            self.stopper = BoostingStop.from_spec(boosting_stop)
+
+    def trained(self, gradient_steps: int, bellman_sum: float) -> None:
+        """
+        :param gradient_steps: Gradient steps the residual took
+        :param bellman_sum: The sum of their batches' mean absolute Bellman residuals
+        """
+        self.updates += gradient_steps
+        self.bellman_sum += bellman_sum
+
+    def refusal(self, n_members: int, max_members: int | None, step: int, boosting_stop: Any) -> str | None:
+        """
+        Whether a merge is made now (``None``), or why not: ``"untrained"`` (no gradient step since the residual
+        started), ``"boosting_stopped"`` (early stopping stopped boosting, now or before; warns when it stops) or
+        ``"max_members_reached"`` (warns once).
+
+        :param n_members: Members merged so far
+        :param max_members: ``max_members``
+        :param step: The environment step (for the warnings)
+        :param boosting_stop: ``boosting_stop`` (for the warning)
+        """
+        if self.updates == 0:
+            return "untrained"
+        if self.stopped_at is not None:
+            return "boosting_stopped"
+        if max_members is not None and n_members >= max_members:
+            if not self.max_members_warned:
+                warnings.warn(
+                    f"BDQN: max_members={max_members} reached at step {step}: no more merges; the "
+                    "residual keeps training against the final target"
+                )
+                self.max_members_warned = True
+            return "max_members_reached"
+        bellman_residual = self.bellman_residual
+        stopper = self.stopper
+        if stopper is not None and not stopper.update(bellman_residual, n_members):
+            self.stopped_at = step
+            warnings.warn(
+                f"BDQN: boosting stopped at step {step} with {n_members} members (boosting_stop="
+                f"{boosting_stop}: mean |Bellman residual| {bellman_residual:.4g}, lowest {stopper.best:.4g}); the "
+                "residual keeps training against the final target"
+            )
+            return "boosting_stopped"
+        return None
+
+    @property
+    def bellman_residual(self) -> float:
+        """The current residual's mean absolute Bellman residual over its gradient steps."""
+        return self.bellman_sum / self.updates
+
+    def merged(self, schedule: Mapping[str, Any] | None, net_arch: list[int], n_members: int) -> list[int] | None:
+        """
+        A merge was made: start the counters of the next residual.
+
+        :param schedule: ``residual_schedule``
+        :param net_arch: Hidden sizes of the first residual
+        :param n_members: Members merged, the new one included
+        :return: The hidden sizes of the next residual (``None`` without ``residual_schedule``)
+        """
+        bellman_residual = self.bellman_residual
+        if self.first_bellman is None:
+            self.first_bellman = bellman_residual
+        arch = None
+        if schedule is not None:
+            ratio = bellman_residual / self.first_bellman if self.first_bellman > 0 else 1.0
+            arch = scheduled_arch(schedule, net_arch, n_members, ratio)
+        self.updates = 0
+        self.bellman_sum = 0.0
+        return arch
