@@ -40,9 +40,11 @@ pytestmark = pytest.mark.filterwarnings("ignore:builtin type .* has no __module_
 REPO = Path(__file__).resolve().parent.parent
 THESIS_IDS = (PENDULUM_SWING_UP_ID, MOUNTAIN_CAR_ID, LUNAR_LANDER_ID)
 ZOO_IDS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "LunarLander-v3")
-# A tiny, quickly learning BDQN: a merge every 100 steps from step 32 on
+# A tiny, quickly learning BDQN: one gradient step per environment step, a merge every 100 steps from step 32 on
 TINY = (
     "policy_kwargs:dict(net_arch=[8])",
+    "train_freq:1",
+    "gradient_steps:1",
     "target_update_interval:100",
     "learning_starts:32",
     "batch_size:32",
