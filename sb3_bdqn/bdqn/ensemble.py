@@ -33,6 +33,11 @@ def _recompute_fingerprint_hook(module: "GrowableEnsemble", incompatible_keys: A
 
 
 def _compact_state_dict_hook(module: "GrowableEnsemble", state_dict: dict[str, Any], prefix: str, local_metadata: Any) -> None:
+    if module.n_members == 0:
+        # The empty sum has no values: no entries (zero-size tensors would look unchanged to any comparison of values)
+        for key in [key for key in state_dict if key.startswith(prefix)]:
+            del state_dict[key]
+        return
     # The parameters are views of storages with spare capacity: save only the members' values, not the spare rows
     for key, value in state_dict.items():
         if key.startswith(prefix) and not isinstance(value, nn.Parameter) and _has_spare_capacity(value):
@@ -50,7 +55,10 @@ class GrowableEnsemble(nn.Module):
     What every ensemble of merged members shares: frozen parameters that are prefix views of storages with spare
     capacity (grown by :data:`CAPACITY_GROWTH` when full), so that a merge copies one member, not the whole ensemble
     (amortised), and ``state_dict`` holds only the members' values; and a :attr:`fingerprint` of the members' values,
-    chained member by member. Subclasses give :attr:`n_members` and :meth:`member_tensors`.
+    chained member by member. Subclasses give :attr:`n_members`, :meth:`member_tensors` and :meth:`_make_empty`.
+
+    The empty ensemble (before the first merge) has zero-size parameters but no ``state_dict`` entries: the empty sum
+    has no values to store. A ``state_dict`` without entries of the ensemble loads as the empty ensemble.
     """
 
     def __init__(self) -> None:
@@ -126,6 +134,22 @@ class GrowableEnsemble(nn.Module):
 
     def _add_state(self, state_dict: dict[str, Any], prefix: str) -> None:
         """Add entries to the ensemble's ``state_dict`` (none here)."""
+
+    def _make_empty(self) -> None:
+        """Remove every member (zero-size parameters)."""
+        raise NotImplementedError
+
+    def _load_empty(self, state_dict: dict[str, Any], prefix: str) -> None:
+        """
+        A ``state_dict`` with no entry of this ensemble is the empty ensemble's (see ``state_dict``): empty this one
+        and hand its (zero-size) tensors to the loading of its children, which look for their own keys.
+        """
+        if any(key.startswith(prefix) for key in state_dict):
+            return
+        if self.n_members:
+            self._make_empty()
+        for name, value in itertools.chain(self.named_parameters(), self.named_buffers()):
+            state_dict[prefix + name] = value.detach()
 
 
 class FusedEnsemble(GrowableEnsemble):
@@ -414,6 +438,7 @@ class FusedEnsemble(GrowableEnsemble):
     def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
         # Resize to the stored member count before loading, so a checkpoint of a grown ensemble loads into a fresh one.
         # Shapes other than the member dimension are left alone: a different architecture still fails loudly.
+        self._load_empty(state_dict, prefix)
         widths = state_dict.pop(prefix + "member_widths", None)
         if widths is not None or self.groups or self._member_groups:
             self._rebuild_groups([] if widths is None else [list(map(int, row)) for row in widths.tolist()])
@@ -442,6 +467,10 @@ class FusedEnsemble(GrowableEnsemble):
             groups.append(group.to(device=self.output_bias.device, dtype=self.output_bias.dtype))
         self.groups = nn.ModuleList(groups)
         self._member_groups = member_groups if archs else []
+
+    def _make_empty(self) -> None:
+        self._rebuild_groups([])
+        self._resize(0)
 
     def _resize(self, n_members: int) -> None:
         self._storages.clear()

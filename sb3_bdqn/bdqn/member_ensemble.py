@@ -348,14 +348,20 @@ class FusedMemberEnsemble(GrowableEnsemble):
 
     def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
         # Resize to the stored member count before loading (a checkpoint of a grown ensemble loads into a fresh one)
+        self._load_empty(state_dict, prefix)
         key = prefix + "member_params.0"
         if key in state_dict and state_dict[key].shape[0] != self.n_members:
-            n_members = state_dict[key].shape[0]
-            self._storages.clear()
-            for stacked_list in (self.member_params, self.member_buffers):
-                for i, stacked in enumerate(stacked_list):
-                    stacked_list[i] = frozen(stacked.new_zeros(n_members, *stacked.shape[1:]))
+            self._resize(state_dict[key].shape[0])
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def _make_empty(self) -> None:
+        self._resize(0)
+
+    def _resize(self, n_members: int) -> None:
+        self._storages.clear()
+        for stacked_list in (self.member_params, self.member_buffers):
+            for i, stacked in enumerate(stacked_list):
+                stacked_list[i] = frozen(stacked.new_zeros(n_members, *stacked.shape[1:]))
 
     def extra_repr(self) -> str:
         return f"n_members={self.n_members}, member_numel={self.member_numel}, n_outputs={self.n_outputs}"

@@ -1,0 +1,142 @@
+"""BDQN as a drop-in for SB3's DQN: what DQN code and SB3's conventions expect of an algorithm works as in DQN."""
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+
+from sb3_bdqn import BDQN
+
+KWARGS: dict[str, Any] = dict(
+    buffer_size=500, learning_starts=10, batch_size=16, train_freq=1, target_update_interval=20, seed=0
+)
+
+
+class ImageEnv(gym.Env):
+    """Small random uint8 images (or a Dict of an image and a vector); reward for action 1 on bright images."""
+
+    def __init__(self, dict_obs: bool = False) -> None:
+        image = spaces.Box(0, 255, (1, 36, 36), np.uint8)
+        vector = spaces.Box(-1, 1, (3,), np.float32)
+        self.dict_obs = dict_obs
+        self.observation_space = spaces.Dict({"image": image, "vector": vector}) if dict_obs else image
+        self.action_space = spaces.Discrete(2)
+        self._steps = 0
+
+    def _obs(self) -> Any:
+        image = self.np_random.integers(0, 256, (1, 36, 36), np.uint8)
+        self._bright = image.mean() > 127.5
+        if self.dict_obs:
+            return {"image": image, "vector": self.np_random.uniform(-1, 1, 3).astype(np.float32)}
+        return image
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
+        super().reset(seed=seed)
+        self._steps = 0
+        return self._obs(), {}
+
+    def step(self, action: int) -> tuple[Any, float, bool, bool, dict]:
+        self._steps += 1
+        return self._obs(), float(int(action) == int(self._bright)), False, self._steps >= 15, {}
+
+
+SMALL_CNN = dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=8))
+#: (policy, env factory, policy_kwargs) of each ensemble kind
+ENSEMBLES = {
+    "mlp_one_hidden": ("MlpPolicy", lambda: "CartPole-v1", dict(net_arch=[16])),
+    "mlp_two_hidden": ("MlpPolicy", lambda: "CartPole-v1", dict(net_arch=[16, 16])),
+    "cnn": ("CnnPolicy", ImageEnv, SMALL_CNN),
+    "multi_input_image": (
+        "MultiInputPolicy",
+        lambda: ImageEnv(dict_obs=True),
+        dict(net_arch=[8], features_extractor_kwargs=dict(cnn_output_dim=8)),
+    ),
+}
+
+
+def _model(kind: str, **kwargs: Any) -> BDQN:
+    policy, env, policy_kwargs = ENSEMBLES[kind]
+    return BDQN(policy, env(), policy_kwargs=policy_kwargs, **{**KWARGS, **kwargs})
+
+
+def _batch(model: BDQN, n: int = 5) -> Any:
+    space = model.observation_space
+    if isinstance(space, spaces.Dict):
+        obs: Any = {key: np.stack([sub.sample() for _ in range(n)]) for key, sub in space.spaces.items()}
+    else:
+        obs = np.stack([space.sample() for _ in range(n)])
+    return model.policy.obs_to_tensor(obs)[0]
+
+
+@th.no_grad()
+def _q(model: BDQN, obs: Any) -> tuple[th.Tensor, th.Tensor]:
+    return model.q_net(obs), model.q_net_target(obs)
+
+
+# --- the empty ensemble has no state_dict entries --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", list(ENSEMBLES))
+def test_empty_ensemble_has_no_state_dict_entries(kind, tmp_path):
+    model = _model(kind)
+    assert model.n_members == 0
+    state = model.policy.state_dict()
+    assert not [key for key in state if ".ensemble." in key]
+    # every remaining entry holds values (SB3's generic save/load tests compare them)
+    assert all(value.numel() > 0 for value in state.values())
+    obs = _batch(model)
+
+    # policy state_dict into a fresh policy (strict)
+    fresh = _model(kind, seed=1)
+    fresh.policy.load_state_dict(state)
+    assert fresh.n_members == 0
+    for a, b in zip(_q(fresh, obs), _q(model, obs), strict=True):
+        assert th.equal(a, b)
+    # get_parameters / set_parameters(exact_match=True)
+    fresh = _model(kind, seed=2)
+    fresh.set_parameters(model.get_parameters(), exact_match=True)
+    for a, b in zip(_q(fresh, obs), _q(model, obs), strict=True):
+        assert th.equal(a, b)
+    # save / load
+    model.save(tmp_path / "model.zip")
+    loaded = BDQN.load(tmp_path / "model.zip")
+    assert loaded.n_members == 0
+    for a, b in zip(_q(loaded, obs), _q(model, obs), strict=True):
+        assert th.equal(a, b)
+    # the entries appear with the first member
+    model.learn(45)
+    assert model.n_members == 2
+    assert [key for key in model.policy.state_dict() if ".ensemble." in key]
+
+
+@pytest.mark.parametrize("kind", list(ENSEMBLES))
+def test_empty_state_dict_empties_a_grown_ensemble(kind):
+    empty_state = _model(kind).policy.state_dict()
+    model = _model(kind)
+    model.learn(45)
+    assert model.n_members == 2
+    model.policy.load_state_dict(empty_state)
+    assert model.n_members == 0
+    obs = _batch(model)
+    assert th.equal(model.q_net_target(obs), th.zeros(5, 2))
+    # and it grows again from there
+    model.learn(45, reset_num_timesteps=False)
+    assert model.n_members == 2
+
+
+@pytest.mark.parametrize("kind", ["mlp_two_hidden", "cnn"])
+def test_state_dict_with_zero_size_entries_still_loads(kind):
+    model = _model(kind)
+    model.learn(45)
+    # the earlier format: zero-size entries for the empty ensemble
+    ensemble = model.q_net_target.ensemble
+    old_state = {key: value for key, value in model.policy.state_dict().items() if ".ensemble." not in key}
+    old_state.update({f"q_net.target.ensemble.{name}": value.detach()[:0] for name, value in ensemble.named_parameters()})
+    fresh = _model(kind)
+    fresh.learn(45)
+    fresh.policy.load_state_dict(old_state)
+    assert fresh.n_members == 0
+    assert th.equal(fresh.q_net_target(_batch(fresh)), th.zeros(5, 2))
