@@ -7,8 +7,12 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from stable_baselines3 import HerReplayBuffer
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.envs import BitFlippingEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from sb3_bdqn import BDQN
+from sb3_bdqn import BDQN, PrioritizedReplayBuffer
 
 KWARGS: dict[str, Any] = dict(
     buffer_size=500, learning_starts=10, batch_size=16, train_freq=1, target_update_interval=20, seed=0
@@ -140,3 +144,116 @@ def test_state_dict_with_zero_size_entries_still_loads(kind):
     fresh.policy.load_state_dict(old_state)
     assert fresh.n_members == 0
     assert th.equal(fresh.q_net_target(_batch(fresh)), th.zeros(5, 2))
+
+
+# --- cache_targets="auto": cached where exact, evaluated on every batch elsewhere ------------------------------------
+
+
+def _her_model(**kwargs: Any) -> BDQN:
+    return BDQN(
+        "MultiInputPolicy",
+        BitFlippingEnv(n_bits=4, continuous=False, max_steps=4),
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs=dict(n_sampled_goal=2, goal_selection_strategy="future"),
+        **{**KWARGS, **kwargs},
+    )
+
+
+def test_cache_auto_is_off_for_her_with_one_info_line(capsys):
+    model = _her_model(verbose=1)
+    assert model.cache_targets == "auto" and model.target_cache is None
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("BDQN: cached targets off")]
+    assert len(lines) == 1 and "HerReplayBuffer" in lines[0]
+    model.verbose = 0
+    model.learn(60)
+    assert model.n_members == 3 and model._n_updates > 40
+    _her_model().learn(20)
+    assert "cached targets off" not in capsys.readouterr().out  # verbose=0: no line
+    with pytest.raises(ValueError, match=r"cache_targets=True .*HerReplayBuffer gives samples without their indices"):
+        _her_model(cache_targets=True)
+
+
+@pytest.mark.parametrize("bad", ["yes", 1, None, "True"])
+def test_cache_targets_values(bad):
+    with pytest.raises(ValueError, match=r"cache_targets must be True, False or 'auto'"):
+        BDQN("MlpPolicy", "CartPole-v1", cache_targets=bad)
+
+
+@pytest.mark.parametrize("replay_buffer_class", [None, PrioritizedReplayBuffer], ids=["indexed", "prioritized"])
+def test_cache_auto_trains_as_cache_true(replay_buffer_class):
+    models = {}
+    for cache_targets in ("auto", True):
+        model = BDQN(
+            "MlpPolicy", "CartPole-v1", cache_targets=cache_targets, replay_buffer_class=replay_buffer_class, **KWARGS
+        )
+        model.learn(120)
+        assert model.target_cache is not None and model.n_members == 6
+        model.refresh_target_cache()
+        models[cache_targets] = model
+    auto, true = models["auto"], models[True]
+    for a, b in zip(auto.policy.state_dict().values(), true.policy.state_dict().values(), strict=True):
+        assert th.equal(a, b)
+    assert np.array_equal(auto.target_cache.values, true.target_cache.values)
+    assert np.array_equal(auto.target_cache.next_values, true.target_cache.next_values)
+
+
+def test_vec_normalize_end_to_end(tmp_path):
+    def env() -> VecNormalize:
+        return VecNormalize(DummyVecEnv([lambda: gym.make("CartPole-v1")]))
+
+    model = BDQN("MlpPolicy", env(), **KWARGS)
+    assert model.target_cache is None
+    model.learn(50)
+    assert model.n_members == 2
+    # off is the uncached computation: the same as cache_targets=False, bit for bit
+    uncached = BDQN("MlpPolicy", env(), cache_targets=False, **KWARGS).learn(50)
+    for a, b in zip(model.policy.state_dict().values(), uncached.policy.state_dict().values(), strict=True):
+        assert th.equal(a, b)
+
+    model.save(tmp_path / "model.zip")
+    model.get_vec_normalize_env().save(tmp_path / "vec_normalize.pkl")
+    venv = VecNormalize.load(tmp_path / "vec_normalize.pkl", DummyVecEnv([lambda: gym.make("CartPole-v1")]))
+    loaded = BDQN.load(tmp_path / "model.zip", env=venv)
+    assert loaded.target_cache is None and loaded.cache_targets == "auto"
+    raw = np.random.default_rng(0).normal(size=(8, 4)).astype(np.float32)
+    expected, _ = model.predict(model.get_vec_normalize_env().normalize_obs(raw), deterministic=True)
+    actions, _ = loaded.predict(venv.normalize_obs(raw), deterministic=True)
+    assert np.array_equal(actions, expected)
+    loaded.learn(40, reset_num_timesteps=False)
+    assert loaded.n_members == 4
+
+    # set_env decides again: observations not normalized -> cached
+    loaded.set_env(VecNormalize(DummyVecEnv([lambda: gym.make("CartPole-v1")]), norm_obs=False))
+    assert loaded.target_cache is not None
+    loaded.learn(20, reset_num_timesteps=False)
+    loaded.refresh_target_cache()
+    data = loaded.replay_buffer.sample(8)
+    with th.no_grad():
+        th.testing.assert_close(data.target_q, loaded.q_net_target(data.observations))
+    assert BDQN("MlpPolicy", VecNormalize(DummyVecEnv([lambda: gym.make("CartPole-v1")]), norm_obs=False)).target_cache
+
+
+@pytest.mark.slow
+def test_her_learns_bit_flipping():
+    """As SB3's test_performance_her, with BDQN's settings: 6 bits in 1500 steps (a random policy almost never succeeds)."""
+    env = make_vec_env(lambda: BitFlippingEnv(n_bits=6, continuous=False), n_envs=2)
+    model = BDQN(
+        "MultiInputPolicy",
+        env,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs=dict(n_sampled_goal=5, goal_selection_strategy="future"),
+        learning_rate=2e-3,
+        train_freq=1,
+        gradient_steps=2,
+        learning_starts=20,
+        exploration_final_eps=0.02,
+        target_update_interval=100,
+        batch_size=32,
+        buffer_size=int(1e5),
+        stats_window_size=50,
+        seed=0,
+    )
+    assert model.target_cache is None
+    model.learn(1500)
+    assert model.n_members > 0
+    assert np.mean(model.ep_success_buffer) > 0.9

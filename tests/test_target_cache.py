@@ -116,16 +116,16 @@ def test_dict_observations_are_cached():
 
 
 def test_cache_refuses_buffers_without_indices():
-    with pytest.raises(ValueError, match="cache_targets"):
-        BDQN("MlpPolicy", "CartPole-v1", replay_buffer_class=ReplayBuffer, buffer_size=100)
+    with pytest.raises(ValueError, match=r"cache_targets=True .* ReplayBuffer gives samples without their indices"):
+        BDQN("MlpPolicy", "CartPole-v1", replay_buffer_class=ReplayBuffer, buffer_size=100, cache_targets=True)
     model = BDQN("MlpPolicy", "CartPole-v1", replay_buffer_class=ReplayBuffer, buffer_size=100, cache_targets=False)
     model.learn(200)
 
 
 def test_cache_refuses_observation_normalization():
     env = VecNormalize(make_vec_env("CartPole-v1"), norm_obs=True, norm_reward=False)
-    with pytest.raises(ValueError, match="cache_targets"):
-        BDQN("MlpPolicy", env, buffer_size=100)
+    with pytest.raises(ValueError, match=r"cache_targets=True .* VecNormalize\(norm_obs=True\)"):
+        BDQN("MlpPolicy", env, buffer_size=100, cache_targets=True)
     env = VecNormalize(make_vec_env("CartPole-v1"), norm_obs=False, norm_reward=True)
     BDQN("MlpPolicy", env, buffer_size=100).learn(100)
 

@@ -93,9 +93,13 @@ class BDQN(OffPolicyAlgorithm):
     :param cache_targets: Keep ``Q^T(s, .)`` and ``Q^T(s', .)`` of every stored transition (thesis section 5.1):
         a gradient step then evaluates only the residual, so its cost does not grow with the number of members.
         The cached values are kept exact: computed when a transition is stored, and the new member's outputs are
-        added to all stored transitions at each merge. Needs a buffer whose samples carry their indices (the default
-        buffers, :class:`~sb3_bdqn.common.indexed_buffers.IndexedReplayBuffer` and its subclasses) and no observation
-        normalization by ``VecNormalize``. ``False`` evaluates ``Q^T`` on every batch, as the thesis does.
+        added to all stored transitions at each merge. Exact only with a buffer whose samples carry their indices (the
+        default buffers, :class:`~sb3_bdqn.common.indexed_buffers.IndexedReplayBuffer` and its subclasses; not
+        ``HerReplayBuffer`` or SB3's ``ReplayBuffer``) and without observation normalization by ``VecNormalize``.
+        ``"auto"`` (the default): cached wherever that is exact, otherwise ``Q^T`` is evaluated on every batch (said
+        in one line at ``verbose >= 1``); ``True``: cached, a ``ValueError`` where it cannot be exact; ``False``:
+        ``Q^T`` evaluated on every batch, as the thesis does. ``"auto"`` and ``True`` train identically wherever
+        caching is exact. Decided again when the model is loaded, its environment set or a replay buffer loaded
     :param double_q: Double BDQN (thesis section 4.2.5): the next action is chosen by ``Q~`` and evaluated by ``Q^T``,
         ``y = r + gamma * Q^T(s', argmax_a' Q~(s', a')) - Q^T(s, a)``
     :param exploration_schedule: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
@@ -182,7 +186,7 @@ class BDQN(OffPolicyAlgorithm):
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
         target_update_interval: int = 10000,
-        cache_targets: bool = True,
+        cache_targets: bool | str = "auto",
         double_q: bool = False,
         exploration_schedule: str = "linear",
         exploration_fraction: float = 0.1,
@@ -235,6 +239,8 @@ class BDQN(OffPolicyAlgorithm):
 
         self.target_update_interval = target_update_interval
         self.cache_targets = cache_targets
+        # Whether targets are cached: cache_targets, decided for the buffer and the environment (_setup_target_cache)
+        self._use_target_cache = False
         self.double_q = double_q
         self.exploration_schedule = exploration_schedule
         self.exploration_initial_eps = exploration_initial_eps
@@ -286,8 +292,7 @@ class BDQN(OffPolicyAlgorithm):
             super()._setup_model()
         self._create_aliases()
         self._setup_boosting_options()
-        if self.cache_targets:
-            self._setup_target_cache()
+        self._setup_target_cache()
         # SB3's linear schedule (used by exploration_schedule="linear")
         self.exploration_schedule_fn = LinearSchedule(
             self.exploration_initial_eps,
@@ -333,25 +338,43 @@ class BDQN(OffPolicyAlgorithm):
             return True
         return False
 
-    def _setup_target_cache(self) -> None:
+    def _target_cache_inexact(self) -> str | None:
+        """Why cached targets could not be exact with this replay buffer and environment (``None``: they can)."""
         if not isinstance(self.replay_buffer, IndexedSamplingMixin):
-            raise ValueError(
-                "BDQN: cache_targets=True needs a replay buffer whose samples carry their indices "
-                "(sb3_bdqn's IndexedReplayBuffer, IndexedDictReplayBuffer or PrioritizedReplayBuffer), "
-                f"got {type(self.replay_buffer).__name__}; pass cache_targets=False to use it"
+            return (
+                f"the replay buffer {type(self.replay_buffer).__name__} gives samples without their indices "
+                "(cached targets need sb3_bdqn's IndexedReplayBuffer, IndexedDictReplayBuffer or PrioritizedReplayBuffer)"
             )
         if self._vec_normalize_env is not None and self._vec_normalize_env.norm_obs:
+            return "VecNormalize(norm_obs=True) changes the normalization of the stored observations over time"
+        return None
+
+    def _setup_target_cache(self) -> None:
+        """Decide whether targets are cached (see ``cache_targets``) and attach the cache to the replay buffer."""
+        self._use_target_cache = False
+        reason = self._target_cache_inexact() if self.cache_targets else None
+        if reason is not None and not isinstance(self.cache_targets, str):
             raise ValueError(
-                "BDQN: cache_targets=True cannot be used with VecNormalize(norm_obs=True): the normalization of stored "
-                "observations changes over time; pass cache_targets=False"
+                f"BDQN: cache_targets=True needs cached targets that are exact, but {reason}; pass cache_targets='auto' "
+                "(cached where exact) or False"
             )
+        if not self.cache_targets or reason is not None:
+            if reason is not None and self.verbose >= 1:
+                print(f"BDQN: cached targets off (cache_targets='auto'): {reason}; Q^T is evaluated on every batch")
+            if isinstance(self.replay_buffer, IndexedSamplingMixin):
+                # values kept while off would miss the transitions stored meanwhile
+                self.replay_buffer.target_cache = None
+            return
         cache = TargetCache.attach(self.replay_buffer, int(self.action_space.n))  # type: ignore[attr-defined]
         cache.sync(self.replay_buffer, self.q_net_target, self.device)
+        self._use_target_cache = True
 
     @property
     def target_cache(self) -> TargetCache | None:
-        """The cached target values of the replay buffer (``None`` without ``cache_targets``)."""
-        return getattr(self.replay_buffer, "target_cache", None) if self.cache_targets else None
+        """The cached target values of the replay buffer (``None`` where targets are not cached, see ``cache_targets``)."""
+        if not (self.cache_targets and self._use_target_cache):
+            return None
+        return getattr(self.replay_buffer, "target_cache", None)
 
     def refresh_target_cache(self) -> None:
         """
@@ -532,7 +555,7 @@ class BDQN(OffPolicyAlgorithm):
         :param path: Path to the pickled replay buffer.
         :param truncate_last_traj: See SB3's ``OffPolicyAlgorithm.load_replay_buffer``
         """
-        previous = self.replay_buffer
+        previous, previous_cached = self.replay_buffer, self._use_target_cache
         try:
             super().load_replay_buffer(path, truncate_last_traj)
         except OSError:
@@ -550,10 +573,9 @@ class BDQN(OffPolicyAlgorithm):
                 self.n_envs,
                 self.check_finite,
             )
-            if self.cache_targets:
-                self._setup_target_cache()
+            self._setup_target_cache()
         except BaseException:
-            self.replay_buffer = previous
+            self.replay_buffer, self._use_target_cache = previous, previous_cached
             raise
 
     def predict(
@@ -651,6 +673,18 @@ class BDQN(OffPolicyAlgorithm):
         if isinstance(env, gym.Env) and not is_wrapped(env, ObservationGuard):
             env = ObservationGuard(env)
         return OffPolicyAlgorithm._wrap_env(env, verbose, monitor_wrapper)
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """
+        Set the environment (see SB3's ``BaseAlgorithm.set_env``); whether targets are cached is decided again for it
+        (``cache_targets``: e.g. a ``VecNormalize`` that normalizes observations).
+
+        :param env: The environment for learning a policy
+        :param force_reset: Force call to ``reset()`` before training to avoid unexpected behavior
+        """
+        super().set_env(env, force_reset)
+        if self.replay_buffer is not None:
+            self._setup_target_cache()
 
     def collect_rollouts(
         self,
@@ -765,6 +799,7 @@ class BDQN(OffPolicyAlgorithm):
             "exploration_schedule_fn",
             "_completed_timesteps",
             "_residual_step",
+            "_use_target_cache",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

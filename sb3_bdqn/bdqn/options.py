@@ -131,7 +131,12 @@ def check_bdqn_options(model: Any) -> None:
         "a positive number, or None for no clipping",
     )
     check(isinstance(model.double_q, (bool, np.bool_)), "double_q", "a bool")
-    check(isinstance(model.cache_targets, (bool, np.bool_)), "cache_targets", "a bool")
+    check(
+        isinstance(model.cache_targets, (bool, np.bool_))
+        or (isinstance(model.cache_targets, str) and model.cache_targets == "auto"),
+        "cache_targets",
+        "True, False or 'auto'",
+    )
     check(model.loss in LOSS_NAMES, "loss", f"one of {LOSS_NAMES}")
     check(isinstance(model.check_finite, (bool, np.bool_)), "check_finite", "a bool")
     check(isinstance(model.numpy_update, (bool, np.bool_)), "numpy_update", "a bool")
