@@ -10,6 +10,7 @@ from gymnasium import spaces
 from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import BitFlippingEnv
+from stable_baselines3.common.torch_layers import NatureCNN
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
@@ -257,3 +258,30 @@ def test_her_learns_bit_flipping():
     model.learn(1500)
     assert model.n_members > 0
     assert np.mean(model.ep_success_buffer) > 0.9
+
+
+# --- CnnPolicy(normalize_images=False): images already normalized --------------------------------------------------
+
+
+def _float_image_env() -> gym.Env:
+    space = spaces.Box(0.0, 1.0, (1, 36, 36), np.float32)
+    return gym.wrappers.TransformObservation(ImageEnv(), lambda obs: (obs / 255.0).astype(np.float32), space)
+
+
+def test_cnn_policy_takes_normalized_float_images():
+    # (fresh dicts: SB3 adds normalized_image=True to the features_extractor_kwargs it is given)
+    policy_kwargs = dict(normalize_images=False, net_arch=[8], features_extractor_kwargs=dict(features_dim=8))
+    model = BDQN("CnnPolicy", _float_image_env(), policy_kwargs=policy_kwargs, **KWARGS)
+    assert isinstance(model.q_net.residual.extractor, NatureCNN)
+    assert not model.policy.normalize_images
+    model.learn(64)
+    assert model.n_members == 3
+    obs = th.rand(6, 1, 36, 36)
+    with th.no_grad():
+        q_values = model.q_net(obs)
+        # no division by 255: the values are the network's on the observations as given
+        residual = model.q_net.residual(obs.flatten(1))
+    assert q_values.shape == (6, 2) and th.isfinite(q_values).all()
+    th.testing.assert_close(q_values, model.q_net_target(obs) + residual)
+    with pytest.raises(ValueError, match=r"needs image observations .*normalize_images=False"):
+        BDQN("CnnPolicy", _float_image_env(), policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=8)), **KWARGS)

@@ -326,14 +326,15 @@ class CnnBoostedQPolicy(BoostedQPolicy):
             raise ValueError(f"share_features_extractor must be a bool, got {share_features_extractor!r}")
         # read by _make_q_net, which the base class' __init__ calls
         self.share_features_extractor = bool(share_features_extractor)
+        # As SB3's policies: normalize_images=False means the images are already normalized (any dtype and bounds)
+        normalized_image = bool((features_extractor_kwargs or {}).get("normalized_image")) or not normalize_images
         if issubclass(features_extractor_class, NatureCNN) and not is_image_space(
-            observation_space,
-            check_channels=False,
-            normalized_image=bool((features_extractor_kwargs or {}).get("normalized_image")),
+            observation_space, check_channels=False, normalized_image=normalized_image
         ):
             raise ValueError(
                 f"BDQN's CnnPolicy with features_extractor_class={features_extractor_class.__name__} needs image observations "
                 f"(uint8 in [0, 255], shape [channels, height, width] or [height, width, channels]), got {observation_space}; "
+                "for images that are already normalized (e.g. float) pass policy_kwargs=dict(normalize_images=False); "
                 "use MlpPolicy for vectors or MultiInputPolicy for Dict observations"
             )
         super().__init__(
