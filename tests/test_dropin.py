@@ -13,7 +13,7 @@ from stable_baselines3.common.envs import BitFlippingEnv
 from stable_baselines3.common.torch_layers import NatureCNN
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from sb3_bdqn import BDQN, PrioritizedReplayBuffer
+from sb3_bdqn import BDQN, NonFiniteError, PrioritizedReplayBuffer
 
 KWARGS: dict[str, Any] = dict(
     buffer_size=500, learning_starts=10, batch_size=16, train_freq=1, target_update_interval=20, seed=0
@@ -285,3 +285,55 @@ def test_cnn_policy_takes_normalized_float_images():
     th.testing.assert_close(q_values, model.q_net_target(obs) + residual)
     with pytest.raises(ValueError, match=r"needs image observations .*normalize_images=False"):
         BDQN("CnnPolicy", _float_image_env(), policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=8)), **KWARGS)
+
+
+# --- optimize_memory_usage=True ------------------------------------------------------------------------------------
+
+
+class NaNAtStep(gym.Wrapper):
+    """Returns a NaN observation at its step ``step``."""
+
+    def __init__(self, env: gym.Env, step: int) -> None:
+        super().__init__(env)
+        self.nan_step, self.steps = step, 0
+
+    def step(self, action: Any) -> Any:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        if self.steps == self.nan_step:
+            obs = np.full_like(obs, np.nan)
+        return obs, reward, terminated, truncated, info
+
+
+OMU = dict(KWARGS, optimize_memory_usage=True, replay_buffer_kwargs=dict(handle_timeout_termination=False), buffer_size=64)
+
+
+def test_optimize_memory_usage(tmp_path):
+    model = BDQN("MlpPolicy", "CartPole-v1", **OMU)
+    model.learn(100)
+    buffer = model.replay_buffer
+    assert buffer.optimize_memory_usage and not hasattr(buffer, "next_observations")
+    assert buffer.full and model.n_members == 5 and model._n_updates == 90
+    # the cached targets are exact where they count: the next observations are read from the next positions (at the
+    # end of an episode the next position holds the reset observation, and the target of that transition is masked)
+    model.refresh_target_cache()
+    data = buffer.sample(64)
+    going_on = data.dones.flatten() == 0
+    assert going_on.sum() > 32
+    with th.no_grad():
+        th.testing.assert_close(data.next_target_q[going_on], model.q_net_target(data.next_observations)[going_on])
+        th.testing.assert_close(data.target_q, model.q_net_target(data.observations))
+    # the replay buffer round-trips (its check reads no next_observations)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    other = BDQN("MlpPolicy", "CartPole-v1", **OMU)
+    other.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert np.array_equal(other.replay_buffer.observations, buffer.observations)
+    with pytest.warns(UserWarning, match="last trajectory in the replay buffer will be truncated"):  # SB3's, as for DQN
+        other.learn(20)
+    assert other.n_members == 1
+
+
+def test_optimize_memory_usage_finds_a_nan_next_observation():
+    model = BDQN("MlpPolicy", NaNAtStep(gym.make("CartPole-v1"), step=7), **OMU)
+    with pytest.raises(NonFiniteError, match=r"non-finite next observation .* at step 7"):
+        model.learn(30)

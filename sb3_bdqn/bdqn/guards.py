@@ -98,10 +98,11 @@ def check_stored_transition(
     :param n_members: The number of merged members (for the messages)
     """
     stored: Any = replay_buffer.observations
-    next_stored: Any = replay_buffer.next_observations
-    next_position = position
     if replay_buffer.optimize_memory_usage:
+        # no next_observations: the next observation is stored at the next position
         next_stored, next_position = stored, (position + 1) % replay_buffer.buffer_size
+    else:
+        next_stored, next_position = replay_buffer.next_observations, position
     arrays = [("reward", replay_buffer.rewards[position])]
     if isinstance(stored, dict):
         arrays += [(f"observation[{key!r}]", stored[key][position]) for key in stored]
@@ -235,7 +236,9 @@ def check_replay_buffer(
         buffer.target_cache = None  # recomputed with the model's target cache
     if check_finite and size:
         stored = [("reward", buffer.rewards[:size])]
-        for name, values in (("observation", buffer.observations), ("next observation", buffer.next_observations)):
+        # (optimize_memory_usage: no next_observations, the observations hold them)
+        next_observations = getattr(buffer, "next_observations", None)
+        for name, values in (("observation", buffer.observations), ("next observation", next_observations)):
             if isinstance(values, dict):
                 stored += [(f"{name}[{key!r}]", value[:size]) for key, value in values.items()]
             elif values is not None:
