@@ -10,7 +10,8 @@ from gymnasium import spaces
 from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import BitFlippingEnv
-from stable_baselines3.common.torch_layers import NatureCNN
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, NatureCNN
+from torch import nn
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_bdqn import BDQN, NonFiniteError, PrioritizedReplayBuffer
@@ -337,3 +338,56 @@ def test_optimize_memory_usage_finds_a_nan_next_observation():
     model = BDQN("MlpPolicy", NaNAtStep(gym.make("CartPole-v1"), step=7), **OMU)
     with pytest.raises(NonFiniteError, match=r"non-finite next observation .* at step 7"):
         model.learn(30)
+
+
+# --- q_net.save / type(q_net).load with members that have their own extractor ---------------------------------------
+
+
+class LinearExtractor(BaseFeaturesExtractor):
+    """A trainable features extractor for vector observations (so every member has its own)."""
+
+    def __init__(self, observation_space: spaces.Box, features_dim: int = 8) -> None:
+        super().__init__(observation_space, features_dim)
+        self.linear = nn.Sequential(nn.Linear(int(np.prod(observation_space.shape)), features_dim), nn.ReLU())
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.linear(observations.flatten(1))
+
+
+Q_NETS = {
+    "mlp": ("MlpPolicy", lambda: "CartPole-v1", dict(net_arch=[16])),
+    "mlp_trainable_extractor": (
+        "MlpPolicy",
+        lambda: "CartPole-v1",
+        dict(net_arch=[8], features_extractor_class=LinearExtractor),
+    ),
+    "cnn": ("CnnPolicy", ImageEnv, dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=8))),
+    "cnn_shared_extractor": (
+        "CnnPolicy",
+        ImageEnv,
+        dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=8), share_features_extractor=True),
+    ),
+}
+
+
+@pytest.mark.parametrize("kind", list(Q_NETS))
+def test_q_net_save_load(kind, tmp_path):
+    policy, env, policy_kwargs = Q_NETS[kind]
+    model = BDQN(policy, env(), policy_kwargs=policy_kwargs, **KWARGS)
+    model.learn(45)
+    q_net = model.q_net
+    assert model.n_members == 2
+    q_net.save(tmp_path / "q_net.pt")
+    loaded = type(q_net).load(tmp_path / "q_net.pt")
+    assert loaded.n_members == q_net.n_members == 2
+    state, loaded_state = q_net.state_dict(), loaded.state_dict()
+    assert list(loaded_state) == list(state)
+    for key, value in state.items():
+        assert th.equal(loaded_state[key], value), key
+    obs = _batch(model)
+    with th.no_grad():
+        assert th.equal(loaded(obs), q_net(obs))
+        assert th.equal(loaded.target(obs), q_net.target(obs))
+    # the loaded residual's extractor is its own copy, not the saving network's
+    if hasattr(q_net.residual, "extractor"):
+        assert loaded.residual.extractor is not q_net.residual.extractor

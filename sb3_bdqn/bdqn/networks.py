@@ -4,6 +4,7 @@ and the acting network ``Q~ = Q^T + Q^R`` (:class:`BoostedQNetwork`, SB3 DQN's `
 parameter-free features extractor or (``Member...``) one extractor per member; :func:`make_q_net` picks one.
 """
 
+import copy
 from typing import Any
 
 import torch as th
@@ -367,6 +368,13 @@ class MemberBoostedQNetwork(BoostedQNetwork):
         head = nn.Sequential(*create_mlp(self.features_dim, int(self.action_space.n), self.net_arch, self.activation_fn))
         self.residual = MemberNetwork(packing, features_extractor, head)
         self.target = MemberTargetNetwork(self.observation_space, self.action_space, packing, self.residual, normalize_images)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        # The residual's extractor (``features_extractor`` is the packing), as a trainable copy: saved beside the
+        # state_dict by ``save``, a shared storage would be re-initialised by the loaded network's first reset
+        data["features_extractor"] = copy.deepcopy(self.residual.extractor).requires_grad_(True)
+        return data
 
     @th.no_grad()
     def reset_residual(self, initial: bool = False) -> None:
