@@ -22,7 +22,7 @@ from sb3_bdqn import BDQN
         ("exploration_fraction", 2.0),
         ("exploration_decay", -1e-4),
         ("learning_starts", -1),
-        ("gradient_steps", 0),
+        ("gradient_steps", 0.5),
         ("gradient_steps", -2),
         ("learning_rate", -1e-3),
         ("max_grad_norm", 0.0),

@@ -391,3 +391,21 @@ def test_q_net_save_load(kind, tmp_path):
     # the loaded residual's extractor is its own copy, not the saving network's
     if hasattr(q_net.residual, "extractor"):
         assert loaded.residual.extractor is not q_net.residual.extractor
+
+
+# --- gradient_steps=0: collect only -----------------------------------------------------------------------------------
+
+
+def test_gradient_steps_zero_collects_only():
+    model = BDQN("MlpPolicy", "CartPole-v1", **{**KWARGS, "gradient_steps": 0})
+    residual = [param.detach().clone() for param in model.policy.residual.parameters()]
+    model.learn(100)
+    assert model.replay_buffer.size() == 100
+    assert model._n_updates == 0 and model.n_members == 0
+    for before, after in zip(residual, model.policy.residual.parameters(), strict=True):
+        assert th.equal(before, after)
+    model.train(0, batch_size=16)  # as SB3 allows
+    assert model._n_updates == 0
+    for bad in (-2, 0.5, True):
+        with pytest.raises(ValueError, match=r"gradient_steps must be an integer >= 0 \(0: collect transitions only"):
+            BDQN("MlpPolicy", "CartPole-v1", gradient_steps=bad)

@@ -78,7 +78,7 @@ class BDQN(OffPolicyAlgorithm):
         like ``(5, "step")`` or ``(2, "episode")``.
     :param gradient_steps: How many gradient steps to do after each rollout (see ``train_freq``)
         Set to ``-1`` means to do as many gradient steps as steps done in the environment
-        during the rollout.
+        during the rollout; ``0`` collects transitions only (no gradient step, so no merge).
     :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
         If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
@@ -481,6 +481,9 @@ class BDQN(OffPolicyAlgorithm):
         return True
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        if gradient_steps == 0:
+            # collect only (SB3's learn does not call train then)
+            return
         # Switch to train mode (this affects batch norm / dropout of the residual only)
         self.policy.set_training_mode(True)
         # Update learning rate according to schedule

@@ -111,9 +111,9 @@ def check_bdqn_options(model: Any) -> None:
         "a positive integer (the boosting interval C, in environment steps)",
     )
     check(
-        is_int(model.gradient_steps) and (model.gradient_steps >= 1 or model.gradient_steps == -1),
+        is_int(model.gradient_steps) and model.gradient_steps >= -1,
         "gradient_steps",
-        "a positive integer, or -1 (as many gradient steps as environment steps)",
+        "an integer >= 0 (0: collect transitions only, as in SB3), or -1 (as many gradient steps as environment steps)",
     )
     check(is_number(model.gamma) and 0.0 <= model.gamma <= 1.0, "gamma", "in [0, 1]")
     if not callable(model.learning_rate):
