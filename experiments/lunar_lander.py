@@ -74,7 +74,7 @@ _BASE: dict[str, Any] = dict(
     gamma=0.99,
     train_freq=1,
     gradient_steps=2,
-    exploration_schedule="linear",
+    exploration_schedule_type="linear",
     exploration_fraction=0.12,
     exploration_final_eps=0.1,
     policy_kwargs=dict(net_arch=[256]),

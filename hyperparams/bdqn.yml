@@ -25,7 +25,7 @@ sb3_bdqn/PendulumSwingUp-v0:
                                      # (twice Algorithm 2's compute; DQN at equal compute: -params gradient_steps:2)
   max_grad_norm: null                # no clipping (the thesis names none; at 10 it never fired here)
   target_update_interval: 200        # C (section 4.2.1)
-  exploration_schedule: 'exponential'  # Table 4.1: eps = eps_fin + (1 - eps_fin) exp(-decay * steps)
+  exploration_schedule_type: 'exponential'  # Table 4.1: eps = eps_fin + (1 - eps_fin) exp(-decay * steps)
   exploration_initial_eps: 1.0       # Table 4.1
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.0005          # Table 4.1
@@ -47,7 +47,7 @@ sb3_bdqn/MountainCarThesis-v0:
   train_freq: 1                      # one update per environment step (Algorithm 2, line 8)
   gradient_steps: 1                  # one gradient step per update
   target_update_interval: 500        # C: Fig. 4.6 compares several C that the text does not list; our choice
-  exploration_schedule: 'exponential'  # Table 4.1
+  exploration_schedule_type: 'exponential'  # Table 4.1
   exploration_initial_eps: 1.0       # Table 4.1
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.00002         # Table 4.1
@@ -65,7 +65,7 @@ sb3_bdqn/LunarLanderThesis-v0:
   train_freq: 1                      # one update per environment step (Algorithm 2, line 8)
   gradient_steps: 1                  # one gradient step per update
   target_update_interval: 10000      # C (section 4.2.4: "set much slower to C = 10.000 for BDQN")
-  exploration_schedule: 'exponential'  # Table 4.1
+  exploration_schedule_type: 'exponential'  # Table 4.1
   exploration_initial_eps: 1.0       # Table 4.1
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.00006         # Table 4.1
@@ -88,7 +88,7 @@ CartPole-v1:
   train_freq: 1
   gradient_steps: 1
   target_update_interval: 500
-  exploration_schedule: 'exponential'
+  exploration_schedule_type: 'exponential'
   exploration_final_eps: 0.01
   exploration_decay: !!float 1e-4
 
@@ -104,7 +104,7 @@ Acrobot-v1:
   train_freq: 1
   gradient_steps: 1
   target_update_interval: 1000
-  exploration_schedule: 'exponential'
+  exploration_schedule_type: 'exponential'
   exploration_final_eps: 0.01
   exploration_decay: !!float 1e-4
 

@@ -25,7 +25,7 @@ sb3_bdqn/PendulumSwingUp-v0:
   gradient_steps: 1                  # one gradient step per update
   target_update_interval: 200        # C (section 4.2.1)
   double_q: False                    # Algorithm 1; Double DQN (section 4.2.5): -params double_q:True
-  exploration_schedule: 'exponential'  # Table 4.1: eps = eps_fin + (1 - eps_fin) exp(-decay * steps)
+  exploration_schedule_type: 'exponential'  # Table 4.1: eps = eps_fin + (1 - eps_fin) exp(-decay * steps)
   exploration_initial_eps: 1.0       # Table 4.1
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.0005          # Table 4.1
@@ -48,7 +48,7 @@ sb3_bdqn/MountainCarThesis-v0:
   gradient_steps: 1                  # one gradient step per update
   target_update_interval: 500        # C: Fig. 4.6 compares several C that the text does not list; our choice
   double_q: False                    # Algorithm 1; Double DQN (section 4.2.5): -params double_q:True
-  exploration_schedule: 'exponential'  # Table 4.1: eps = eps_fin + (1 - eps_fin) exp(-decay * steps)
+  exploration_schedule_type: 'exponential'  # Table 4.1: eps = eps_fin + (1 - eps_fin) exp(-decay * steps)
   exploration_initial_eps: 1.0       # Table 4.1
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.00002         # Table 4.1
@@ -67,7 +67,7 @@ sb3_bdqn/LunarLanderThesis-v0:
   gradient_steps: 1                  # one gradient step per update
   target_update_interval: 600        # C (section 4.2.4: "DQN performed convincingly with ... C = 600")
   double_q: False                    # Algorithm 1; Double DQN (section 4.2.5): -params double_q:True
-  exploration_schedule: 'exponential'  # Table 4.1: eps = eps_fin + (1 - eps_fin) exp(-decay * steps)
+  exploration_schedule_type: 'exponential'  # Table 4.1: eps = eps_fin + (1 - eps_fin) exp(-decay * steps)
   exploration_initial_eps: 1.0       # Table 4.1
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.00006         # Table 4.1

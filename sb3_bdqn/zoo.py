@@ -92,7 +92,7 @@ def convert_bdqn_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     if "n_hidden" in hyperparams:
         hyperparams["policy_kwargs"] = dict(net_arch=[int(hyperparams.pop("n_hidden"))])
     if "exploration_decay" in hyperparams:
-        hyperparams["exploration_schedule"] = "exponential"
+        hyperparams["exploration_schedule_type"] = "exponential"
     return hyperparams
 
 

@@ -26,7 +26,7 @@ from sb3_bdqn import BDQN
         ("gradient_steps", -2),
         ("learning_rate", -1e-3),
         ("max_grad_norm", 0.0),
-        ("exploration_schedule", "cosine"),
+        ("exploration_schedule_type", "cosine"),
     ],
 )
 def test_bad_hyperparameter(name, value):

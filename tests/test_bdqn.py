@@ -232,7 +232,7 @@ def test_first_residual_fits_the_reward():
 
 def test_exponential_exploration_schedule():
     model = make_model(
-        exploration_schedule="exponential",
+        exploration_schedule_type="exponential",
         exploration_initial_eps=1.0,
         exploration_final_eps=0.01,
         exploration_decay=0.0005,

@@ -1,5 +1,6 @@
 """BDQN as a drop-in for SB3's DQN: what DQN code and SB3's conventions expect of an algorithm works as in DQN."""
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -11,10 +12,12 @@ from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import BitFlippingEnv
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, NatureCNN
+from stable_baselines3.common.utils import LinearSchedule
 from torch import nn
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from sb3_bdqn import BDQN, NonFiniteError, PrioritizedReplayBuffer
+from sb3_bdqn import BDQN, BaselineDQN, NonFiniteError, PrioritizedReplayBuffer
+from sb3_bdqn.common.exploration import ExponentialSchedule
 
 KWARGS: dict[str, Any] = dict(
     buffer_size=500, learning_starts=10, batch_size=16, train_freq=1, target_update_interval=20, seed=0
@@ -409,3 +412,40 @@ def test_gradient_steps_zero_collects_only():
     for bad in (-2, 0.5, True):
         with pytest.raises(ValueError, match=r"gradient_steps must be an integer >= 0 \(0: collect transitions only"):
             BDQN("MlpPolicy", "CartPole-v1", gradient_steps=bad)
+
+
+# --- exploration_schedule is SB3's callable; the kind is exploration_schedule_type ---------------------------------
+
+
+@pytest.mark.parametrize("algorithm", [BDQN, BaselineDQN])
+def test_exploration_schedule_is_sb3s_callable(algorithm, tmp_path):
+    base = dict(buffer_size=500, learning_starts=10, batch_size=16, seed=0)
+    model = algorithm("MlpPolicy", "CartPole-v1", exploration_fraction=0.5, exploration_final_eps=0.1, **base)
+    assert model.exploration_schedule_type == "linear" and isinstance(model.exploration_schedule, LinearSchedule)
+    assert model.exploration_schedule(1.0) == 1.0
+    assert model.exploration_schedule(0.75) == pytest.approx(0.55)  # the midpoint of the linear part
+    model.learn(100)
+    assert model.exploration_rate == model.exploration_schedule(model._current_progress_remaining)
+
+    model = algorithm("MlpPolicy", "CartPole-v1", exploration_schedule_type="exponential", exploration_decay=1e-2, **base)
+    assert isinstance(model.exploration_schedule, ExponentialSchedule) and model.exploration_schedule(1.0) == 1.0
+    model.learn(150)
+    assert model.num_timesteps == 152  # train_freq=4: SB3 completes the last rollout
+    expected = 0.05 + 0.95 * math.exp(-1e-2 * 152)  # the thesis' closed form, bit for bit
+    assert model.exploration_rate == expected == model.exploration_schedule(model._current_progress_remaining)
+    model.save(tmp_path / "model.zip")
+    loaded = algorithm.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"))
+    assert loaded.exploration_schedule_type == "exponential"
+    assert loaded.exploration_schedule(loaded._current_progress_remaining) == expected
+    loaded.learn(48, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 200 and loaded.exploration_rate == 0.05 + 0.95 * math.exp(-1e-2 * 200)
+
+    name = algorithm.__name__
+    with pytest.raises(
+        ValueError, match=rf"{name}: exploration_schedule is the schedule callable .* exploration_schedule_type"
+    ):
+        algorithm("MlpPolicy", "CartPole-v1", exploration_schedule="exponential")
+    with pytest.raises(ValueError, match="exploration_schedule_type"):
+        algorithm.load(tmp_path / "model.zip", exploration_schedule="exponential")
+    with pytest.raises(ValueError, match="exploration_schedule_type must be one of"):
+        algorithm("MlpPolicy", "CartPole-v1", exploration_schedule_type="cosine")

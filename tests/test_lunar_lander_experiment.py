@@ -48,12 +48,12 @@ def test_reported_configurations_are_the_zoo_blocks():
     script = _script()
     assert script.REPORTED == ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4")
     bdqn = script._kwargs("bdqn_zoo")[3]
-    # the same settings; the Zoo block leaves exploration_schedule at its default, "linear"
-    assert {**bdqn, "exploration_schedule": "linear"} == script._kwargs(script.REPORTED[0])[3]
+    # the same settings; the Zoo block leaves exploration_schedule_type at its default, "linear"
+    assert {**bdqn, "exploration_schedule_type": "linear"} == script._kwargs(script.REPORTED[0])[3]
     assert bdqn["gradient_steps"] == 16 and bdqn["target_update_interval"] == 2500
     _, dqn_block, _ = resolve_hyperparams(RunSpec("dqn_baseline", env_id="LunarLander-v3"))
     dqn = script._kwargs("dqn_g4")[3]
-    assert {**dqn_block, "exploration_schedule": "linear"} == dqn
+    assert {**dqn_block, "exploration_schedule_type": "linear"} == dqn
     shared = ("learning_rate", "batch_size", "buffer_size", "gamma", "exploration_fraction", "policy_kwargs")
     assert {key: bdqn[key] for key in shared} == {key: dqn[key] for key in shared}
 

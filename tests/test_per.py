@@ -350,7 +350,7 @@ def test_train_loss_and_targets(double_q: bool, prioritized: bool) -> None:
 
 
 def test_exponential_exploration_and_save_load(tmp_path) -> None:
-    model = make_model(exploration_schedule="exponential", exploration_decay=1e-2, exploration_final_eps=0.05)
+    model = make_model(exploration_schedule_type="exponential", exploration_decay=1e-2, exploration_final_eps=0.05)
     model.learn(300)
     expected = 0.05 + (1.0 - 0.05) * math.exp(-1e-2 * model.num_timesteps)
     assert model.exploration_rate == pytest.approx(expected)
@@ -401,10 +401,10 @@ def test_n_envs_2_model() -> None:
 @pytest.mark.parametrize(
     "kwargs, name",
     [
-        (dict(exploration_schedule="cosine"), "exploration_schedule"),
+        (dict(exploration_schedule_type="cosine"), "exploration_schedule_type"),
         (dict(exploration_decay=-1.0), "exploration_decay"),
         (dict(exploration_decay=float("nan")), "exploration_decay"),
-        (dict(exploration_schedule="exponential"), "exploration_decay"),
+        (dict(exploration_schedule_type="exponential"), "exploration_decay"),
         (dict(double_q="yes"), "double_q"),
     ],
 )

@@ -44,7 +44,7 @@ KWARGS: dict[str, Any] = dict(
     seed=0,
     policy_kwargs=dict(net_arch=[8]),
 )
-EXPONENTIAL = dict(exploration_schedule="exponential", exploration_decay=1e-3, exploration_final_eps=0.05)
+EXPONENTIAL = dict(exploration_schedule_type="exponential", exploration_decay=1e-3, exploration_final_eps=0.05)
 
 
 def expected_members(num_timesteps: int, interval: int, learning_starts: int) -> int:

@@ -98,7 +98,7 @@ def test_load_keeps_hyperparameters(tmp_path):
         "MlpPolicy",
         "CartPole-v1",
         double_q=True,
-        exploration_schedule="exponential",
+        exploration_schedule_type="exponential",
         exploration_decay=0.001,
         max_grad_norm=None,
         policy_kwargs=dict(net_arch=[4], residual_init="zero_output", reset_optimizer=False),
@@ -107,7 +107,7 @@ def test_load_keeps_hyperparameters(tmp_path):
     model.learn(200)
     model.save(tmp_path / "model.zip")
     loaded = BDQN.load(tmp_path / "model.zip")
-    assert loaded.double_q and loaded.exploration_schedule == "exponential" and loaded.exploration_decay == 0.001
+    assert loaded.double_q and loaded.exploration_schedule_type == "exponential" and loaded.exploration_decay == 0.001
     assert loaded.max_grad_norm is None
     assert loaded.policy.residual_init == "zero_output" and not loaded.policy.reset_optimizer
     assert loaded.target_update_interval == 100

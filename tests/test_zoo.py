@@ -168,7 +168,7 @@ def test_thesis_blocks(algo: str, env_id: str) -> None:
     if bdqn_pendulum:
         assert block["max_grad_norm"] is None
     if algo != "dqn":
-        assert block["exploration_schedule"] == "exponential" and block["exploration_decay"] == table["decay"]
+        assert block["exploration_schedule_type"] == "exponential" and block["exploration_decay"] == table["decay"]
     else:
         # The linear ramp with the exponential's area: 2 / decay steps
         ramp = block["exploration_fraction"] * block["n_timesteps"]
@@ -228,7 +228,7 @@ def test_sampler_and_converter() -> None:
         assert hyperparams == convert_bdqn_params(trial.params)
         assert hyperparams["policy_kwargs"] == {"net_arch": [trial.params["n_hidden"]]}
         assert hyperparams["learning_starts"] == hyperparams["batch_size"] == 2 ** trial.params["batch_size_pow"]
-        assert 0.9 <= hyperparams["gamma"] < 1 and hyperparams["exploration_schedule"] == "exponential"
+        assert 0.9 <= hyperparams["gamma"] < 1 and hyperparams["exploration_schedule_type"] == "exponential"
         BDQN("MlpPolicy", "CartPole-v1", buffer_size=10, **hyperparams)
         BaselineDQN("MlpPolicy", "CartPole-v1", buffer_size=10, **hyperparams)
         study.tell(trial, 0.0)

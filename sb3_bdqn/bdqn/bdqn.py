@@ -16,11 +16,10 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TensorDict, TrainFreq
-from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
-from sb3_bdqn.common.exploration import exploration_rate
+from sb3_bdqn.common.exploration import make_exploration_schedule, refuse_schedule_keyword, set_schedule_total_timesteps
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer, IndexedSamplingMixin
 
@@ -102,8 +101,9 @@ class BDQN(OffPolicyAlgorithm):
         caching is exact. Decided again when the model is loaded, its environment set or a replay buffer loaded
     :param double_q: Double BDQN (thesis section 4.2.5): the next action is chosen by ``Q~`` and evaluated by ``Q^T``,
         ``y = r + gamma * Q^T(s', argmax_a' Q~(s', a')) - Q^T(s, a)``
-    :param exploration_schedule: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
-        ``"exponential"`` (the thesis' schedule, ``eps = final + (initial - final) * exp(-exploration_decay * steps)``)
+    :param exploration_schedule_type: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
+        ``"exponential"`` (the thesis' schedule, ``eps = final + (initial - final) * exp(-exploration_decay * steps)``);
+        the model's ``exploration_schedule`` is that schedule as SB3's DQN has it, a function of the remaining progress
     :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
         (``"linear"`` schedule only)
     :param exploration_initial_eps: initial value of random action probability
@@ -158,6 +158,8 @@ class BDQN(OffPolicyAlgorithm):
         given, ``boosting_stopped_at`` holds the step) and the residual keeps training against the final target, as
         after ``max_members`` (:class:`~sb3_bdqn.bdqn.boosting.BoostingStop`)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    :param exploration_schedule: Not an option (refused with an error naming ``exploration_schedule_type``): SB3's name
+        of the schedule callable that the model builds
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -165,7 +167,7 @@ class BDQN(OffPolicyAlgorithm):
         "CnnPolicy": CnnPolicy,
         "MultiInputPolicy": MultiInputPolicy,
     }
-    exploration_schedule_fn: Schedule
+    exploration_schedule: Schedule
     q_net: BoostedQNetwork
     q_net_target: BoostedTargetNetwork
     policy: BoostedQPolicy
@@ -188,7 +190,7 @@ class BDQN(OffPolicyAlgorithm):
         target_update_interval: int = 10000,
         cache_targets: bool | str = "auto",
         double_q: bool = False,
-        exploration_schedule: str = "linear",
+        exploration_schedule_type: str = "linear",
         exploration_fraction: float = 0.1,
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.05,
@@ -208,7 +210,10 @@ class BDQN(OffPolicyAlgorithm):
         residual_schedule: dict[str, Any] | None = None,
         boosting_stop: dict[str, Any] | None = None,
         _init_setup_model: bool = True,
+        *,
+        exploration_schedule: None = None,
     ) -> None:
+        refuse_schedule_keyword("BDQN", exploration_schedule)
         super().__init__(
             policy,
             env,
@@ -242,7 +247,7 @@ class BDQN(OffPolicyAlgorithm):
         # Whether targets are cached: cache_targets, decided for the buffer and the environment (_setup_target_cache)
         self._use_target_cache = False
         self.double_q = double_q
-        self.exploration_schedule = exploration_schedule
+        self.exploration_schedule_type = exploration_schedule_type
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.exploration_fraction = exploration_fraction
@@ -278,6 +283,8 @@ class BDQN(OffPolicyAlgorithm):
                 f"BDQN needs a BoostedQPolicy (MlpPolicy, CnnPolicy, MultiInputPolicy), got {self.policy_class!r}. Loading a "
                 "checkpoint of another algorithm (e.g. DQN) with BDQN.load? Load it with the class that saved it."
             )
+        schedule = self.__dict__.get("exploration_schedule")
+        refuse_schedule_keyword("BDQN", None if callable(schedule) else schedule)  # e.g. load(..., exploration_schedule=...)
         check_bdqn_options(self)
         check_spaces(self.observation_space, self.action_space, images=takes_images(self.policy_class, self.policy_kwargs))
 
@@ -293,11 +300,14 @@ class BDQN(OffPolicyAlgorithm):
         self._create_aliases()
         self._setup_boosting_options()
         self._setup_target_cache()
-        # SB3's linear schedule (used by exploration_schedule="linear")
-        self.exploration_schedule_fn = LinearSchedule(
+        # SB3's DQN's exploration_schedule: a function of the remaining progress
+        self.exploration_schedule = make_exploration_schedule(
+            self.exploration_schedule_type,
             self.exploration_initial_eps,
             self.exploration_final_eps,
             self.exploration_fraction,
+            self.exploration_decay,
+            self._total_timesteps,
         )
         if self.n_envs > 1 and self.n_envs > self.target_update_interval:
             warnings.warn(
@@ -421,15 +431,7 @@ class BDQN(OffPolicyAlgorithm):
         return self.policy.n_members
 
     def _current_exploration_rate(self) -> float:
-        return exploration_rate(
-            self.exploration_schedule,
-            self.exploration_schedule_fn,
-            self.exploration_initial_eps,
-            self.exploration_final_eps,
-            self.exploration_decay,
-            self.num_timesteps,
-            self._current_progress_remaining,
-        )
+        return self.exploration_schedule(self._current_progress_remaining)
 
     def _on_step(self) -> None:
         """
@@ -651,6 +653,7 @@ class BDQN(OffPolicyAlgorithm):
             self._truncate_last_transitions()
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         self._completed_timesteps = self.num_timesteps
+        set_schedule_total_timesteps(self.exploration_schedule, self._total_timesteps)
         return result
 
     def _truncate_last_transitions(self) -> None:
@@ -799,7 +802,7 @@ class BDQN(OffPolicyAlgorithm):
             *super()._excluded_save_params(),
             "q_net",
             "q_net_target",
-            "exploration_schedule_fn",
+            "exploration_schedule",
             "_completed_timesteps",
             "_residual_step",
             "_use_target_cache",

@@ -119,12 +119,16 @@ def check_bdqn_options(model: Any) -> None:
     if not callable(model.learning_rate):
         # 0 is allowed: a frozen model (RL Zoo's enjoy loads models with learning_rate=0)
         check(is_number(model.learning_rate) and model.learning_rate >= 0, "learning_rate", "a number >= 0 or a schedule")
-    check(model.exploration_schedule in EXPLORATION_SCHEDULES, "exploration_schedule", f"one of {EXPLORATION_SCHEDULES}")
+    check(
+        model.exploration_schedule_type in EXPLORATION_SCHEDULES,
+        "exploration_schedule_type",
+        f"one of {EXPLORATION_SCHEDULES}",
+    )
     for name in ("exploration_initial_eps", "exploration_final_eps", "exploration_fraction"):
         check(is_number(getattr(model, name)) and 0.0 <= getattr(model, name) <= 1.0, name, "in [0, 1]")
     check(is_number(model.exploration_decay) and model.exploration_decay >= 0, "exploration_decay", "a number >= 0")
-    if model.exploration_schedule == "exponential" and model.exploration_decay == 0 and model.exploration_initial_eps:
-        warnings.warn("BDQN: exploration_schedule='exponential' with exploration_decay=0 keeps exploration_initial_eps")
+    if model.exploration_schedule_type == "exponential" and model.exploration_decay == 0 and model.exploration_initial_eps:
+        warnings.warn("BDQN: exploration_schedule_type='exponential' with exploration_decay=0 keeps exploration_initial_eps")
     check(
         model.max_grad_norm is None or (is_number(model.max_grad_norm) and model.max_grad_norm > 0),
         "max_grad_norm",

@@ -7,12 +7,18 @@ import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, MultiInputPolicy
 from torch.nn import functional as F
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
-from sb3_bdqn.common.exploration import EXPLORATION_SCHEDULES, exploration_rate
+from sb3_bdqn.common.exploration import (
+    EXPLORATION_SCHEDULES,
+    make_exploration_schedule,
+    refuse_schedule_keyword,
+    set_schedule_total_timesteps,
+)
 
 SelfBaselineDQN = TypeVar("SelfBaselineDQN", bound="BaselineDQN")
 
@@ -61,9 +67,10 @@ class BaselineDQN(DQN):
         (``"linear"`` schedule only)
     :param exploration_initial_eps: initial value of random action probability
     :param exploration_final_eps: final value of random action probability
-    :param exploration_schedule: ``"linear"`` (SB3's: from initial to final over ``exploration_fraction`` of
+    :param exploration_schedule_type: ``"linear"`` (SB3's: from initial to final over ``exploration_fraction`` of
         training) or ``"exponential"`` (the thesis':
-        ``eps = final + (initial - final) * exp(-exploration_decay * num_timesteps)``)
+        ``eps = final + (initial - final) * exp(-exploration_decay * num_timesteps)``); ``exploration_schedule`` is
+        that schedule, as in SB3's DQN a function of the remaining progress
     :param exploration_decay: decay rate per environment step of the ``"exponential"`` schedule (> 0 there)
     :param double_q: Use the Double DQN target ``r + gamma * Q_target(s', argmax_a' Q(s', a'))``
     :param max_grad_norm: The maximum value for the gradient clipping
@@ -77,6 +84,8 @@ class BaselineDQN(DQN):
     :param device: Device (cpu, cuda, ...) on which the code should be run.
         Setting it to auto, the code will be run on the GPU if possible.
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    :param exploration_schedule: Not an option (refused with an error naming ``exploration_schedule_type``): SB3's name
+        of the schedule callable that the model builds
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -105,7 +114,7 @@ class BaselineDQN(DQN):
         exploration_fraction: float = 0.1,
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.05,
-        exploration_schedule: str = "linear",
+        exploration_schedule_type: str = "linear",
         exploration_decay: float = 0.0,
         double_q: bool = False,
         max_grad_norm: float = 10,
@@ -116,18 +125,23 @@ class BaselineDQN(DQN):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        *,
+        exploration_schedule: None = None,
     ) -> None:
-        if exploration_schedule not in EXPLORATION_SCHEDULES:
-            raise ValueError(f"exploration_schedule must be one of {EXPLORATION_SCHEDULES}, got {exploration_schedule!r}")
+        refuse_schedule_keyword("BaselineDQN", exploration_schedule)
+        if exploration_schedule_type not in EXPLORATION_SCHEDULES:
+            raise ValueError(
+                f"exploration_schedule_type must be one of {EXPLORATION_SCHEDULES}, got {exploration_schedule_type!r}"
+            )
         if (
             isinstance(exploration_decay, bool)
             or not isinstance(exploration_decay, (int, float, np.integer, np.floating))
             or not 0.0 <= exploration_decay < math.inf
         ):
             raise ValueError(f"exploration_decay must be a finite number >= 0, got {exploration_decay!r}")
-        if exploration_schedule == "exponential" and exploration_decay <= 0.0:
+        if exploration_schedule_type == "exponential" and exploration_decay <= 0.0:
             raise ValueError(
-                "exploration_decay must be > 0 with exploration_schedule='exponential' "
+                "exploration_decay must be > 0 with exploration_schedule_type='exponential' "
                 f"(got {exploration_decay!r}: the exploration rate would never decay)"
             )
         if not isinstance(double_q, (bool, np.bool_)):
@@ -162,7 +176,7 @@ class BaselineDQN(DQN):
             _init_setup_model=False,
         )
         # DQN's ``exploration_schedule`` attribute holds the schedule callable: the name of the kind lives here
-        self.exploration_schedule_type = exploration_schedule
+        self.exploration_schedule_type = exploration_schedule_type
         self.exploration_decay = float(exploration_decay)
         self.double_q = bool(double_q)
 
@@ -170,6 +184,10 @@ class BaselineDQN(DQN):
             self._setup_model()
 
     def _setup_model(self) -> None:
+        schedule = self.__dict__.get("exploration_schedule")
+        refuse_schedule_keyword(
+            "BaselineDQN", None if callable(schedule) else schedule
+        )  # e.g. load(..., exploration_schedule=...)
         uses_per = self.replay_buffer_class is not None and issubclass(self.replay_buffer_class, PrioritizedReplayBuffer)
         if uses_per and self.n_steps > 1:
             # SB3 only sets up n-step returns for its own buffer: hand the settings to the prioritized one
@@ -180,28 +198,28 @@ class BaselineDQN(DQN):
                 super()._setup_model()
         else:
             super()._setup_model()
-
-    def _exploration_rate(self) -> float:
-        """:return: The exploration rate for the current step, following ``exploration_schedule``"""
-        return exploration_rate(
-            self.exploration_schedule_type,
-            self.exploration_schedule,
-            self.exploration_initial_eps,
-            self.exploration_final_eps,
-            self.exploration_decay,
-            self.num_timesteps,
-            self._current_progress_remaining,
-        )
-
-    def _on_step(self) -> None:
-        """
-        Update the exploration rate and target network if needed.
-        This method is called in ``collect_rollouts()`` after each step in the environment.
-        """
-        super()._on_step()  # target network update, linear exploration rate
         if self.exploration_schedule_type != "linear":
-            self.exploration_rate = self._exploration_rate()
-            self.logger.record("rollout/exploration_rate", self.exploration_rate)
+            # SB3's DQN built its linear schedule: the exponential one, with the same callable interface, replaces it
+            self.exploration_schedule = make_exploration_schedule(
+                self.exploration_schedule_type,
+                self.exploration_initial_eps,
+                self.exploration_final_eps,
+                self.exploration_fraction,
+                self.exploration_decay,
+                self._total_timesteps,
+            )
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        set_schedule_total_timesteps(self.exploration_schedule, self._total_timesteps)
+        return result
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         # Switch to train mode (this affects batch norm / dropout)
