@@ -449,3 +449,33 @@ def test_exploration_schedule_is_sb3s_callable(algorithm, tmp_path):
         algorithm.load(tmp_path / "model.zip", exploration_schedule="exponential")
     with pytest.raises(ValueError, match="exploration_schedule_type must be one of"):
         algorithm("MlpPolicy", "CartPole-v1", exploration_schedule_type="cosine")
+
+
+# --- predict on a non-finite observation -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_predict_refuses_non_finite_observations(bad, deterministic):
+    model = BDQN("MlpPolicy", "CartPole-v1", buffer_size=100, seed=0)
+    obs = np.array([0.1, bad, 0.0, 0.0], np.float32)
+    with pytest.raises(NonFiniteError, match=r"predict got a non-finite observation \(NaN or inf, at index \[\[1\]\]\)"):
+        model.predict(obs, deterministic=deterministic)
+    batch = np.zeros((3, 4), np.float32)
+    batch[2, 3] = bad
+    with pytest.raises(NonFiniteError, match=r"at index \[\[2, 3\]\]"):
+        model.predict(batch, deterministic=deterministic)
+    assert model.predict(np.zeros((3, 4), np.float32), deterministic=deterministic)[0].shape == (3,)
+    # huge finite values are not refused (only their sum overflows)
+    assert model.predict(np.full(4, 3e38, np.float32), deterministic=deterministic)[0] in (0, 1)
+
+    image = ImageEnv(dict_obs=True)
+    dict_model = BDQN("MultiInputPolicy", image, buffer_size=100, policy_kwargs=dict(net_arch=[8]), seed=0)
+    obs = image.observation_space.sample()
+    obs["vector"][0] = bad
+    with pytest.raises(NonFiniteError, match=r"non-finite observation\['vector'\]"):
+        dict_model.predict(obs, deterministic=deterministic)
+
+    unchecked = BDQN("MlpPolicy", "CartPole-v1", buffer_size=100, seed=0, check_finite=False)
+    action, _ = unchecked.predict(np.array([0.1, bad, 0.0, 0.0], np.float32), deterministic=deterministic)
+    assert unchecked.action_space.contains(int(action))

@@ -27,6 +27,7 @@ from sb3_bdqn.bdqn.boosting import Boosting
 from sb3_bdqn.bdqn.guards import (
     CORRUPT_CHECKPOINT_ERRORS,
     ObservationGuard,
+    check_finite_observation,
     check_loaded_parameters,
     check_replay_buffer,
     check_residual_parameters,
@@ -599,7 +600,10 @@ class BDQN(OffPolicyAlgorithm):
         :param deterministic: Whether or not to return deterministic actions.
         :return: the model's action and the next state
             (used in recurrent policies)
+        :raises NonFiniteError: With ``check_finite``, for an observation holding a NaN or inf
         """
+        if self.check_finite:
+            check_finite_observation(observation)
         if not deterministic and np.random.rand() < self.exploration_rate:
             if self.policy.is_vectorized_observation(observation):
                 if isinstance(observation, dict):

@@ -133,6 +133,30 @@ def check_stored_transition(
         )
 
 
+def check_finite_observation(observation: Any) -> None:
+    """
+    :param observation: An observation given to ``predict`` (an array, or a dict of arrays)
+    :raises NonFiniteError: If a float entry is NaN or inf (the fast path is one sum per array)
+    """
+    items = observation.items() if isinstance(observation, dict) else [(None, observation)]
+    for key, value in items:
+        array = np.asarray(value)
+        if array.dtype.kind != "f":
+            continue
+        with np.errstate(over="ignore", invalid="ignore"):  # a sum of huge finite values may overflow: then look closer
+            if math.isfinite(float(np.add.reduce(array, axis=None))):
+                continue
+        finite = np.isfinite(array)
+        if not finite.all():
+            name = "observation" if key is None else f"observation[{key!r}]"
+            positions = np.argwhere(~finite)[:5].tolist()
+            raise NonFiniteError(
+                f"BDQN: predict got a non-finite {name} (NaN or inf, at index {positions}): its Q-values are not "
+                "numbers and the greedy action would be arbitrary. Check the observation (check_finite=False turns "
+                "this check off)"
+            )
+
+
 def check_residual_parameters(residual: th.nn.Module, step: int, n_members: int) -> None:
     """:raises NonFiniteError: If a parameter of the residual is NaN or inf (one pass over the residual)."""
     parameters = list(residual.parameters())
