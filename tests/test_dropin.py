@@ -479,3 +479,39 @@ def test_predict_refuses_non_finite_observations(bad, deterministic):
     unchecked = BDQN("MlpPolicy", "CartPole-v1", buffer_size=100, seed=0, check_finite=False)
     action, _ = unchecked.predict(np.array([0.1, bad, 0.0, 0.0], np.float32), deterministic=deterministic)
     assert unchecked.action_space.contains(int(action))
+
+
+# --- load_replay_buffer: a buffer built with other settings is refused ----------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "saved, model, setting",
+    [
+        (dict(n_steps=3), dict(), "n_steps=3"),
+        (dict(), dict(n_steps=3), "n_steps=1"),
+        (dict(n_steps=3, gamma=0.9), dict(n_steps=3), "gamma=0.9"),
+        (dict(replay_buffer_class=PrioritizedReplayBuffer), dict(), "is a PrioritizedReplayBuffer"),
+        (dict(), dict(replay_buffer_class=PrioritizedReplayBuffer), "is a IndexedReplayBuffer"),
+        (
+            dict(replay_buffer_class=PrioritizedReplayBuffer, replay_buffer_kwargs=dict(alpha=0.8)),
+            dict(replay_buffer_class=PrioritizedReplayBuffer),
+            "alpha=0.8",
+        ),
+        (dict(buffer_size=300), dict(), "buffer_size"),
+    ],
+    ids=["n_steps_3_to_1", "n_steps_1_to_3", "gamma", "per_to_uniform", "uniform_to_per", "alpha", "buffer_size"],
+)
+def test_load_replay_buffer_of_other_settings(saved, model, setting, tmp_path):
+    source = BDQN("MlpPolicy", "CartPole-v1", **{**KWARGS, **saved})
+    source.learn(30)
+    source.save_replay_buffer(tmp_path / "buffer.pkl")
+    target = BDQN("MlpPolicy", "CartPole-v1", **{**KWARGS, **model})
+    target.learn(30)
+    previous = target.replay_buffer
+    with pytest.raises(ValueError, match=rf"replay buffer .*buffer.pkl.* {setting}.*start a new buffer"):
+        target.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert target.replay_buffer is previous
+    # the same settings load
+    same = BDQN("MlpPolicy", "CartPole-v1", **{**KWARGS, **saved})
+    same.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert same.replay_buffer.size() == 30

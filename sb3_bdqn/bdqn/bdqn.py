@@ -30,6 +30,7 @@ from sb3_bdqn.bdqn.guards import (
     check_finite_observation,
     check_loaded_parameters,
     check_replay_buffer,
+    check_replay_buffer_settings,
     check_residual_parameters,
     check_stored_transition,
     check_training_values,
@@ -556,7 +557,9 @@ class BDQN(OffPolicyAlgorithm):
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
         """
         Load a replay buffer from a pickle file; its cached target values are recomputed if they do not belong
-        to the current ensemble.
+        to the current ensemble. A buffer of another environment, or built with other settings than the model's
+        (``replay_buffer_class``, ``buffer_size``, ``n_steps``, ``gamma`` of n-step returns, a prioritized buffer's
+        ``alpha``), is refused with a ``ValueError`` naming the setting; the model keeps its buffer.
 
         :param path: Path to the pickled replay buffer.
         :param truncate_last_traj: See SB3's ``OffPolicyAlgorithm.load_replay_buffer``
@@ -578,6 +581,14 @@ class BDQN(OffPolicyAlgorithm):
                 self.action_space,  # type: ignore[arg-type]
                 self.n_envs,
                 self.check_finite,
+            )
+            check_replay_buffer_settings(
+                self.replay_buffer,
+                path,
+                self.replay_buffer_class,  # type: ignore[arg-type]
+                self.replay_buffer_kwargs,
+                self.buffer_size,
+                self.n_envs,
             )
             self._setup_target_cache()
         except BaseException:

@@ -3,6 +3,7 @@ BDQN's guards: the non-finite checks (``check_finite``), the observation guard, 
 clear errors that replace NumPy's, PyTorch's and zipfile's messages for bad environments, buffers and checkpoints.
 """
 
+import inspect
 import math
 import os
 import pickle
@@ -270,6 +271,58 @@ def check_replay_buffer(
         for name, values in stored:
             if values.dtype.kind == "f" and not np.isfinite(values).all():
                 raise NonFiniteError(f"BDQN: the replay buffer {path!r} holds a non-finite {name} (NaN or inf)")
+
+
+#: Settings of a replay buffer that change what its samples are (compared by :func:`check_replay_buffer_settings`)
+BUFFER_SETTINGS = ("n_steps", "gamma", "alpha")
+
+
+def check_replay_buffer_settings(
+    buffer: Any, path: Any, buffer_class: type, buffer_kwargs: dict[str, Any], buffer_size: int, n_envs: int
+) -> None:
+    """
+    Check that a loaded replay buffer was built with the model's settings: the class (prioritized or not, ...), the
+    capacity and the settings that change its samples (n-step returns and their discount, the priorities' exponent).
+    Training on a buffer of other settings would silently follow the buffer's, not the model's.
+
+    :param buffer: The loaded buffer
+    :param path: Where it came from (for the messages)
+    :param buffer_class: The model's ``replay_buffer_class``
+    :param buffer_kwargs: The model's ``replay_buffer_kwargs``
+    :param buffer_size: The model's ``buffer_size`` (over all environments)
+    :param n_envs: The model's number of environments
+    :raises ValueError: Naming the first setting that differs, and both values
+    """
+    start = f"BDQN: the replay buffer {path!r} "
+    if type(buffer) is not buffer_class:
+        raise ValueError(
+            f"{start}is a {type(buffer).__name__}, the model uses {buffer_class.__name__} (replay_buffer_class): "
+            f"training would follow the buffer's class; load it into a model built with "
+            f"replay_buffer_class={type(buffer).__name__}, or start a new buffer"
+        )
+    if buffer.buffer_size != max(buffer_size // n_envs, 1):
+        raise ValueError(
+            f"{start}holds {buffer.buffer_size * n_envs} transitions (buffer_size), the model has buffer_size={buffer_size}: "
+            "the buffer would keep its own capacity; load it into a model with that buffer_size, or start a new buffer"
+        )
+    parameters = inspect.signature(buffer_class).parameters
+    for name in BUFFER_SETTINGS:
+        if not hasattr(buffer, name):
+            continue
+        if name in buffer_kwargs:
+            expected = buffer_kwargs[name]
+        elif name in parameters and parameters[name].default is not inspect.Parameter.empty:
+            expected = parameters[name].default
+        else:
+            continue
+        if name == "gamma" and getattr(buffer, "n_steps", 1) == 1:
+            continue  # one-step samples do not depend on it
+        if getattr(buffer, name) != expected:
+            raise ValueError(
+                f"{start}was built with {name}={getattr(buffer, name)!r}, the model has {name}={expected!r}: training "
+                f"would follow the buffer's setting; load it into a model with {name}={getattr(buffer, name)!r}, or "
+                "start a new buffer"
+            )
 
 
 def unreadable_replay_buffer(path: Any, error: Exception) -> ValueError:
