@@ -1,6 +1,8 @@
 """BDQN as a drop-in for SB3's DQN: what DQN code and SB3's conventions expect of an algorithm works as in DQN."""
 
 import math
+import os
+import stat
 from typing import Any
 
 import gymnasium as gym
@@ -515,3 +517,41 @@ def test_load_replay_buffer_of_other_settings(saved, model, setting, tmp_path):
     same = BDQN("MlpPolicy", "CartPole-v1", **{**KWARGS, **saved})
     same.load_replay_buffer(tmp_path / "buffer.pkl")
     assert same.replay_buffer.size() == 30
+
+
+# --- save through a symbolic link, keeping the file's permissions ---------------------------------------------------
+
+
+def test_save_writes_through_links_and_keeps_permissions(tmp_path):
+    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+    (tmp_path / "real").mkdir()
+    (tmp_path / "links").mkdir()
+    real, link = tmp_path / "real" / "model.zip", tmp_path / "links" / "link.zip"
+    model.save(real)
+    link.symlink_to(real)
+    model.learn(45)
+    model.save(link)
+    assert link.is_symlink() and link.resolve() == real.resolve()
+    assert BDQN.load(real).n_members == 2  # the target holds the new model
+    buffer_real, buffer_link = tmp_path / "real" / "buffer.pkl", tmp_path / "links" / "buffer.pkl"
+    buffer_link.symlink_to(buffer_real)  # dangling: the save creates its target
+    model.save_replay_buffer(buffer_link)
+    assert buffer_link.is_symlink() and buffer_real.is_file()
+    assert sorted(path.name for path in tmp_path.rglob("*")) == [
+        "buffer.pkl",
+        "buffer.pkl",
+        "link.zip",
+        "links",
+        "model.zip",
+        "real",
+    ]
+
+    real.chmod(0o600)
+    buffer_real.chmod(0o640)
+    model.save(real)
+    model.save_replay_buffer(buffer_link)
+    assert stat.S_IMODE(real.stat().st_mode) == 0o600 and stat.S_IMODE(buffer_real.stat().st_mode) == 0o640
+    umask = os.umask(0)
+    os.umask(umask)
+    model.save(tmp_path / "new.zip")
+    assert stat.S_IMODE((tmp_path / "new.zip").stat().st_mode) == 0o666 & ~umask
