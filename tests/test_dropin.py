@@ -1,8 +1,12 @@
 """BDQN as a drop-in for SB3's DQN: what DQN code and SB3's conventions expect of an algorithm works as in DQN."""
 
+import io
 import math
 import os
+import pathlib
 import stat
+import subprocess
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -555,3 +559,48 @@ def test_save_writes_through_links_and_keeps_permissions(tmp_path):
     os.umask(umask)
     model.save(tmp_path / "new.zip")
     assert stat.S_IMODE((tmp_path / "new.zip").stat().st_mode) == 0o666 & ~umask
+
+
+# --- a truncated checkpoint: the documented error, wherever it is cut ------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> bytes:
+    path = tmp_path_factory.mktemp("checkpoint") / "model.zip"
+    model = BDQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[256, 256]), **KWARGS)
+    model.learn(25)  # an optimizer state of about 0.5 MB: the last members of the zip file are large
+    model.save(path)
+    return path.read_bytes()
+
+
+def _cuts(size: int) -> list[int]:
+    return [1, 100, 1000, 10_000, 45_000, *(size * tenth // 10 for tenth in range(1, 10))]
+
+
+@pytest.mark.parametrize("cut", range(14))
+def test_truncated_checkpoint(checkpoint, cut, tmp_path):
+    cut = _cuts(len(checkpoint))[cut]
+    (tmp_path / "cut.zip").write_bytes(checkpoint[:-cut])
+    with pytest.raises(ValueError, match=r"BDQN: cannot load .*cut\.zip.*truncated or corrupted"):
+        BDQN.load(tmp_path / "cut.zip")
+    with open(tmp_path / "cut.zip", "rb") as file, pytest.raises(ValueError, match="truncated or corrupted"):
+        BDQN.load(file)
+
+
+def test_flipped_byte_and_optimized_python(checkpoint, tmp_path):
+    flipped = bytearray(checkpoint)
+    flipped[len(flipped) // 2] ^= 0xFF
+    (tmp_path / "flipped.zip").write_bytes(bytes(flipped))
+    with pytest.raises(ValueError, match="truncated or corrupted"):
+        BDQN.load(tmp_path / "flipped.zip")
+    (tmp_path / "cut.zip").write_bytes(checkpoint[:-1000])
+    # under python -O (no assertions) the same error
+    script = "import sys\nfrom sb3_bdqn import BDQN\ntry:\n    BDQN.load(sys.argv[1])\nexcept ValueError as e:\n    print(e)"
+    root = str(pathlib.Path(__file__).resolve().parents[1])  # this checkout's package
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])}
+    command = [sys.executable, "-O", "-c", script, str(tmp_path / "cut.zip")]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=120, env=env)
+    assert "truncated or corrupted" in result.stdout, result.stderr[-2000:]
+    # a complete file object is read from where it was, and loads
+    buffer = io.BytesIO(checkpoint)
+    assert BDQN.load(buffer).n_members == 1

@@ -27,6 +27,7 @@ from sb3_bdqn.bdqn.boosting import Boosting
 from sb3_bdqn.bdqn.guards import (
     CORRUPT_CHECKPOINT_ERRORS,
     ObservationGuard,
+    check_checkpoint_archive,
     check_finite_observation,
     check_loaded_parameters,
     check_replay_buffer,
@@ -783,6 +784,7 @@ class BDQN(OffPolicyAlgorithm):
         :param kwargs: extra arguments to change the model when loading
         :return: new model instance with loaded parameters
         """
+        check_checkpoint_archive(path)
         try:
             return super().load(  # type: ignore[return-value]
                 path, env, device, custom_objects, print_system_info, force_reset, **kwargs

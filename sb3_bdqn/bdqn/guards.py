@@ -9,6 +9,7 @@ import os
 import pickle
 import warnings
 import zipfile
+import zlib
 from typing import Any
 
 import gymnasium as gym
@@ -335,6 +336,44 @@ def unreadable_replay_buffer(path: Any, error: Exception) -> ValueError:
 
 #: What loading a truncated or corrupted checkpoint raises (besides a ``ValueError`` caused by ``BadZipFile``)
 CORRUPT_CHECKPOINT_ERRORS = (zipfile.BadZipFile, EOFError, pickle.UnpicklingError, RuntimeError)
+
+
+def check_checkpoint_archive(path: Any) -> None:
+    """
+    Check that a checkpoint is a complete zip archive holding SB3's ``data`` (every member's CRC is read), before SB3's
+    ``load`` opens it: a file cut inside its last members or its central directory can otherwise look like the archive
+    of an inner member and fail with an assertion (or, under ``python -O``, a ``TypeError``).
+
+    :param path: The checkpoint: a path (``.zip`` added as SB3 does when the path itself does not exist) or a seekable
+        file object (read, then put back where it was); anything else is left to SB3
+    :raises ValueError: Saying that the checkpoint is truncated or corrupted
+    """
+    if isinstance(path, (str, os.PathLike)):
+        file_path = os.fspath(path)
+        if not os.path.exists(file_path) and os.path.exists(f"{file_path}.zip"):
+            file_path = f"{file_path}.zip"
+        if not os.path.isfile(file_path):
+            return  # SB3's error for a missing file
+        source: Any = open(file_path, "rb")  # closed below
+        position = None
+    elif hasattr(path, "seekable") and path.seekable():
+        source, position = path, path.tell()
+    else:
+        return
+    try:
+        with zipfile.ZipFile(source) as archive:
+            names = archive.namelist()
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as error:
+        raise ValueError(f"BDQN: cannot load {path!r}: not a complete zip file (truncated or corrupted: {error})") from error
+    finally:
+        if position is None:
+            source.close()
+        else:
+            source.seek(position)
+    if "data" not in names or bad is not None:
+        problem = f"bad CRC in {bad}" if bad is not None else f"no 'data' among {sorted(names)[:5]}"
+        raise ValueError(f"BDQN: cannot load {path!r}: the checkpoint is truncated or corrupted ({problem})")
 
 
 def unreadable_checkpoint(path: Any, error: Exception) -> Exception:
