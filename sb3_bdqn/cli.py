@@ -16,7 +16,9 @@ the flag is not given:
   (1000, so a greedy evaluation ends), see :data:`sb3_bdqn.zoo.EVAL_ENV_KWARGS`.
 
 With ``--save-freq N --save-replay-buffer`` every checkpoint saves the replay buffer too, and
-``-i .../rl_model_{n}_steps.zip`` resumes with that checkpoint's buffer (see :func:`sb3_bdqn.zoo.resumable_checkpoints`).
+``-i .../rl_model_{n}_steps.zip`` resumes with that checkpoint's buffer (see :func:`sb3_bdqn.zoo.resumable_checkpoints`);
+``-i`` may also name the run folder (its newest checkpoint saved with its buffer), and a checkpoint whose buffer file is
+missing resumes, with a warning naming it, from the newest one that has both (:func:`sb3_bdqn.zoo.resolve_trained_agent`).
 
 ``enjoy`` loads this package's off-policy algorithms without a full-size replay buffer, as RL Zoo does for its own.
 
@@ -73,6 +75,7 @@ def _peek_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env-kwargs", nargs="+", default=None)
     parser.add_argument("--eval-env-kwargs", nargs="+", default=None)
     parser.add_argument("-optimize", "--optimize-hyperparameters", action="store_true")
+    parser.add_argument("-i", "--trained-agent", default="")
     return parser
 
 
@@ -100,6 +103,19 @@ def _as_store_dict(kwargs: dict[str, Any]) -> list[str]:
     return [f"{key}:{value!r}" for key, value in kwargs.items()]
 
 
+def _replace_value(args: list[str], flags: tuple[str, ...], value: str) -> list[str]:
+    """``args`` with the value of the (last) given flag replaced (``-i VALUE`` or ``--trained-agent=VALUE``)."""
+    args = list(args)
+    for index in range(len(args) - 1, -1, -1):
+        if args[index] in flags and index + 1 < len(args):
+            args[index + 1] = value
+            break
+        if any(args[index].startswith(f"{flag}=") for flag in flags if flag.startswith("--")):
+            args[index] = f"{args[index].split('=', 1)[0]}={value}"
+            break
+    return args
+
+
 def train_arguments(args: Sequence[str]) -> list[str]:
     """
     The arguments ``sb3-bdqn train`` hands to RL Zoo's ``train``: ``args`` followed by the defaults described in
@@ -108,12 +124,15 @@ def train_arguments(args: Sequence[str]) -> list[str]:
     :param args: Command line arguments after ``train``
     :return: The arguments for RL Zoo
     """
-    from sb3_bdqn.zoo import EVAL_ENV_KWARGS, default_config
+    from sb3_bdqn.zoo import EVAL_ENV_KWARGS, default_config, resolve_trained_agent
 
     args = list(args)
     known = _peek(args)
     if known is None:
         return args
+    if known.trained_agent:
+        # a run folder, or a checkpoint whose replay buffer is missing: the newest complete checkpoint
+        args = _replace_value(args, ("-i", "--trained-agent"), str(resolve_trained_agent(known.trained_agent)))
     added: list[str] = []
     if known.conf_file is None:
         config = default_config(known.algo, known.env)

@@ -16,6 +16,7 @@ not.
 
 import importlib
 import re
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -48,6 +49,7 @@ __all__ = [
     "last_checkpoint",
     "register_zoo",
     "replay_free_loading",
+    "resolve_trained_agent",
     "resumable_checkpoints",
     "sample_bdqn_params",
 ]
@@ -304,6 +306,51 @@ def last_checkpoint(folder: str | Path, prefix: str = "rl_model", with_replay_bu
     return max(candidates)[1] if candidates else None
 
 
+def _missing_replay_buffer(model_path: Path) -> Path | None:
+    """The replay buffer file that a checkpoint ``{prefix}_{n}_steps.zip`` lacks (``None``: not a checkpoint, or complete)."""
+    match = _CHECKPOINT.match(model_path.name)
+    if match is None or checkpoint_replay_buffer(model_path) is not None:
+        return None
+    return model_path.with_name(f"{match['prefix']}_replay_buffer_{match['steps']}_steps.pkl")
+
+
+def resolve_trained_agent(path: str | Path) -> Path:
+    """
+    The model that ``sb3-bdqn train -i PATH`` resumes from. A run folder gives its newest checkpoint saved with its
+    replay buffer (:func:`last_checkpoint`). A checkpoint ``{prefix}_{n}_steps.zip`` whose replay buffer file is
+    missing (a run killed between the two writes) gives, with a warning naming the missing file, the newest checkpoint
+    of its folder that has both, or itself with a warning that training resumes with an EMPTY replay buffer. Any other
+    path is returned as it is.
+
+    :param path: What the user passed to ``-i``
+    :return: The model file to resume from
+    :raises SystemExit: For a folder without any complete checkpoint
+    """
+    path = Path(path)
+    if path.is_dir():
+        found = last_checkpoint(path)
+        if found is None:
+            raise SystemExit(
+                f"{path}: no rl_model_N_steps.zip saved with its replay buffer (rl_model_replay_buffer_N_steps.pkl)"
+            )
+        return found
+    missing = _missing_replay_buffer(path)
+    if missing is None:
+        return path
+    match = _CHECKPOINT.match(path.name)
+    assert match is not None
+    complete = last_checkpoint(path.parent, match["prefix"])
+    if complete is not None:
+        warnings.warn(
+            f"{missing} is missing (the run stopped between the model and its replay buffer?): resuming from "
+            f"{complete}, the newest checkpoint saved with its replay buffer",
+            stacklevel=2,
+        )
+        return complete
+    warnings.warn(f"{missing} is missing: resuming from {path} with an EMPTY replay buffer", stacklevel=2)
+    return path
+
+
 @contextmanager
 def resumable_checkpoints() -> Iterator[None]:
     """
@@ -326,6 +373,9 @@ def resumable_checkpoints() -> Iterator[None]:
     def load_pretrained_agent_with_its_buffer(self: ExperimentManager, hyperparams: dict[str, Any], env: VecEnv) -> Any:
         model = load_pretrained_agent(self, hyperparams, env)
         buffer_path = checkpoint_replay_buffer(self.trained_agent)
+        missing = _missing_replay_buffer(Path(self.trained_agent))
+        if missing is not None:
+            warnings.warn(f"{missing} is missing: resuming from {self.trained_agent} with an EMPTY replay buffer")
         if buffer_path is not None and hasattr(model, "load_replay_buffer"):
             print(f"Loading replay buffer of the checkpoint: {buffer_path}")
             model.load_replay_buffer(buffer_path, truncate_last_traj=self.truncate_last_trajectory)

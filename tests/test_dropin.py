@@ -604,3 +604,30 @@ def test_flipped_byte_and_optimized_python(checkpoint, tmp_path):
     # a complete file object is read from where it was, and loads
     buffer = io.BytesIO(checkpoint)
     assert BDQN.load(buffer).n_members == 1
+
+
+# --- sb3-bdqn train -i: a checkpoint without its replay buffer -------------------------------------------------------
+
+
+def test_resume_prefers_a_checkpoint_with_its_buffer(tmp_path):
+    from sb3_bdqn.cli import train_arguments
+    from sb3_bdqn.zoo import resolve_trained_agent
+
+    for name in ["rl_model_100_steps.zip", "rl_model_replay_buffer_100_steps.pkl", "rl_model_200_steps.zip"]:
+        (tmp_path / name).write_bytes(b"")
+    complete, incomplete = tmp_path / "rl_model_100_steps.zip", tmp_path / "rl_model_200_steps.zip"
+    assert resolve_trained_agent(tmp_path) == complete
+    with pytest.warns(UserWarning, match=r"rl_model_replay_buffer_200_steps\.pkl is missing .* resuming from .*100_steps"):
+        assert resolve_trained_agent(incomplete) == complete
+    assert resolve_trained_agent(complete) == complete
+    with pytest.warns(UserWarning, match=r"rl_model_replay_buffer_200_steps\.pkl is missing"):
+        arguments = train_arguments(["--algo", "bdqn", "--env", "CartPole-v1", "-i", str(incomplete)])
+    assert arguments[arguments.index("-i") + 1] == str(complete)
+    arguments = train_arguments(["--algo", "bdqn", f"--trained-agent={tmp_path}"])
+    assert f"--trained-agent={complete}" in arguments
+
+    (tmp_path / "rl_model_replay_buffer_100_steps.pkl").unlink()
+    with pytest.warns(UserWarning, match=r"rl_model_replay_buffer_200_steps\.pkl is missing: .* EMPTY replay buffer"):
+        assert resolve_trained_agent(incomplete) == incomplete
+    with pytest.raises(SystemExit, match=r"no rl_model_N_steps\.zip saved with its replay buffer"):
+        resolve_trained_agent(tmp_path)
