@@ -4,6 +4,7 @@ import io
 import math
 import os
 import pathlib
+import re
 import stat
 import subprocess
 import sys
@@ -631,3 +632,61 @@ def test_resume_prefers_a_checkpoint_with_its_buffer(tmp_path):
         assert resolve_trained_agent(incomplete) == incomplete
     with pytest.raises(SystemExit, match=r"no rl_model_N_steps\.zip saved with its replay buffer"):
         resolve_trained_agent(tmp_path)
+
+
+# --- errors from the environment, with the step: a reward array, a Discrete observation out of range, a missing key ---
+
+
+class BadEnv(gym.Env):
+    """Good at reset; from its first step on: a reward array, an observation outside Discrete(4), or a missing key."""
+
+    def __init__(self, kind: str, bad: bool = True) -> None:
+        self.kind, self.bad = kind, bad
+        vector = spaces.Box(-1, 1, (2,), np.float32)
+        self.observation_space = {
+            "reward": vector,
+            "discrete": spaces.Discrete(4),
+            "dict": spaces.Dict({"a": vector, "b": vector}),
+        }[kind]
+        self.action_space = spaces.Discrete(2)
+
+    def _obs(self, step: bool) -> Any:
+        if self.kind == "discrete":
+            return 99 if step and self.bad else 1
+        if self.kind == "dict":
+            obs = {"a": np.zeros(2, np.float32), "b": np.zeros(2, np.float32)}
+            if step and self.bad:
+                del obs["b"]
+            return obs
+        return np.zeros(2, np.float32)
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
+        super().reset(seed=seed)
+        return self._obs(False), {}
+
+    def step(self, action: int) -> tuple[Any, Any, bool, bool, dict]:
+        reward = np.array([1.0, 2.0]) if self.kind == "reward" and self.bad else 1.0
+        return self._obs(True), reward, False, False, {}
+
+
+@pytest.mark.parametrize("vec_env", [False, True], ids=["gym_env", "dummy_vec_env"])
+@pytest.mark.parametrize(
+    "kind, message",
+    [
+        ("reward", r"reward .*(must be a scalar|a reward must be a scalar)"),
+        ("discrete", r"observation.* \[?99\]? .*outside its space Discrete\(4\)"),
+        ("dict", r"(lacks the key\(s\) \['b'\]|without the key 'b')"),
+    ],
+)
+def test_environment_errors_name_the_step(kind, message, vec_env):
+    policy = "MultiInputPolicy" if kind == "dict" else "MlpPolicy"
+    env: Any = DummyVecEnv([lambda: BadEnv(kind)]) if vec_env else BadEnv(kind)
+    model = BDQN(policy, env, **KWARGS)
+    with pytest.raises(ValueError, match=r"^BDQN: .*step 1\b") as error:
+        model.learn(20)
+    assert re.search(message, str(error.value)), str(error.value)
+    # the same setup with a valid environment learns
+    good: Any = DummyVecEnv([lambda: BadEnv(kind, bad=False)]) if vec_env else BadEnv(kind, bad=False)
+    model = BDQN(policy, good, **KWARGS)
+    model.learn(50)
+    assert model.n_members == 2

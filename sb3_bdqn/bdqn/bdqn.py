@@ -722,8 +722,8 @@ class BDQN(OffPolicyAlgorithm):
             return super().collect_rollouts(
                 env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
             )
-        except ValueError as error:
-            # NumPy's message from a VecEnv's or the buffer's storage: say what it means
+        except (ValueError, KeyError) as error:
+            # NumPy's message (or a Dict's KeyError) from a VecEnv's or the buffer's storage: say what it means
             clear = observation_misfit(error, self._completed_timesteps + self.n_envs, self.n_members, self.observation_space)
             if clear is error:
                 raise

@@ -47,13 +47,36 @@ def _layout_changed(reference: Any, layout: Any) -> bool:
     return bool(reference != layout)
 
 
+def _discrete_bounds(space: spaces.Space) -> tuple[Any, Any] | None:
+    """The smallest and largest valid values of a ``Discrete``, ``MultiDiscrete`` or ``MultiBinary`` space (else ``None``)."""
+    if isinstance(space, spaces.Discrete):
+        return int(space.start), int(space.start + space.n - 1)
+    if isinstance(space, spaces.MultiDiscrete):
+        return space.start, space.start + space.nvec - 1
+    if isinstance(space, spaces.MultiBinary):
+        return 0, 1
+    return None
+
+
+def _outside(space: spaces.Space, value: Any) -> bool:
+    """Whether an observation of a discrete space (see :func:`_discrete_bounds`) is outside it."""
+    bounds = _discrete_bounds(space)
+    if bounds is None:
+        return False
+    array = np.asarray(value)
+    return bool(np.any(array < bounds[0]) or np.any(array > bounds[1]))
+
+
 class ObservationGuard(gym.Wrapper):
     """
     Raise a clear error when the environment changes the shape or dtype of its (array) observations during a run: the
     layout of the first observation is the reference for every later one (resets included). Without it, SB3's
     ``DummyVecEnv`` casts a different dtype silently into its buffer. BDQN puts it below the ``DummyVecEnv`` it makes
     for a ``gym.Env`` or an env id; a shape and a dtype comparison per step. Observations that are not NumPy arrays
-    (e.g. Python ints of a ``Discrete`` space) are not checked.
+    (e.g. Python ints of a ``Discrete`` space) are not checked for their layout. It also names, with the step, a
+    ``Dict`` observation that lacks keys of its space, a value of a ``Discrete``, ``MultiDiscrete`` or ``MultiBinary``
+    observation outside its space, and a reward that is not a scalar (which SB3 and PyTorch would report later, or
+    without context).
 
     :param env: The environment to check
     """
@@ -64,6 +87,19 @@ class ObservationGuard(gym.Wrapper):
         self._steps = 0
 
     def _check(self, obs: Any, when: str) -> None:
+        space = self.observation_space
+        if isinstance(space, spaces.Dict) and isinstance(obs, dict) and set(obs) != set(space.spaces):
+            missing, extra = sorted(set(space.spaces) - set(obs)), sorted(set(obs) - set(space.spaces))
+            raise ValueError(
+                f"BDQN: the environment's observation {when} lacks the key(s) {missing} (extra: {extra}) of its "
+                f"observation space {space}"
+            )
+        subspaces = space.spaces.items() if isinstance(space, spaces.Dict) else [(None, space)]
+        for key, subspace in subspaces:
+            value = obs[key] if key is not None and isinstance(obs, dict) else obs
+            if _outside(subspace, value):
+                name = "observation" if key is None else f"observation[{key!r}]"
+                raise ValueError(f"BDQN: the environment's {name} {value!r} {when} is outside its space {subspace}")
         layout = _observation_layout(obs)
         if self._layout is None:
             self._layout = layout
@@ -82,6 +118,11 @@ class ObservationGuard(gym.Wrapper):
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._steps += 1
+        if np.ndim(reward) != 0:
+            raise ValueError(
+                f"BDQN: the environment returned the reward {reward!r} (shape {np.shape(reward)}) at its step "
+                f"{self._steps}: a reward must be a scalar"
+            )
         self._check(obs, f"at its step {self._steps}")
         return obs, reward, terminated, truncated, info
 
@@ -91,7 +132,8 @@ def check_stored_transition(
 ) -> None:
     """
     Check the transition just stored (``n_envs`` rows): finite observations, next observations and rewards, and
-    actions in ``[0, n_actions)``. The fast path is one sum per array.
+    actions in ``[0, n_actions)``; observations of a ``Discrete``, ``MultiDiscrete`` or ``MultiBinary`` space inside
+    it. The fast path is one sum per array.
 
     :param replay_buffer: The buffer
     :param position: Its position that was written
@@ -125,6 +167,19 @@ def check_stored_transition(
                     f"BDQN: non-finite {name} (NaN or inf) from the environment at step {step} "
                     f"(env index {envs}), with {n_members} members merged: training stopped before it reached "
                     "a gradient step. Check the environment (check_finite=False turns this check off)"
+                )
+    space = replay_buffer.observation_space
+    subspaces = space.spaces.items() if isinstance(space, spaces.Dict) else [(None, space)]
+    for key, subspace in subspaces:
+        if _discrete_bounds(subspace) is None:
+            continue
+        for name, values, row in (("observation", stored, position), ("next observation", next_stored, next_position)):
+            value = values[row] if key is None else values[key][row]
+            if _outside(subspace, value):
+                label = name if key is None else f"{name}[{key!r}]"
+                raise ValueError(
+                    f"BDQN: the environment's {label} {value.reshape(-1).tolist()} at step {step} is outside its "
+                    f"space {subspace}"
                 )
     actions = replay_buffer.actions[position]
     n_actions = int(action_space.n)
@@ -394,11 +449,25 @@ def unreadable_checkpoint(path: Any, error: Exception) -> Exception:
     )
 
 
-def observation_misfit(error: ValueError, step: int, n_members: int, observation_space: spaces.Space) -> ValueError:
+def observation_misfit(error: Exception, step: int, n_members: int, observation_space: spaces.Space) -> Exception:
     """
-    The clear error for NumPy's "could not broadcast" from a VecEnv's or the buffer's storage (the error itself for any
-    other message).
+    The clear error for NumPy's "could not broadcast" or "setting an array element with a sequence" from a VecEnv's or
+    the buffer's storage, and for the ``KeyError`` of a ``Dict`` observation without a key of its space (the error
+    itself for any other one).
     """
+    if isinstance(error, KeyError):
+        key = error.args[0] if error.args else None
+        if not (isinstance(observation_space, spaces.Dict) and key in observation_space.spaces):
+            return error
+        return ValueError(
+            f"BDQN: at step {step} ({n_members} members) the environment returned an observation without the key "
+            f"{key!r} of its observation space {observation_space}"
+        )
+    if "setting an array element with a sequence" in str(error):
+        return ValueError(
+            f"BDQN: at step {step} ({n_members} members) the environment returned a reward or an observation of the "
+            f"wrong shape ({error}): a reward must be a scalar, an observation must fit its space {observation_space}"
+        )
     if "could not broadcast" not in str(error):
         return error
     return ValueError(
