@@ -690,3 +690,29 @@ def test_environment_errors_name_the_step(kind, message, vec_env):
     model = BDQN(policy, good, **KWARGS)
     model.learn(50)
     assert model.n_members == 2
+
+
+# --- a huge finite reward: the non-finite loss it causes names it --------------------------------------------------
+
+
+class HugeRewardAt(gym.Wrapper):
+    """Returns the reward 1e30 at its step ``step``."""
+
+    def __init__(self, env: gym.Env, step: int) -> None:
+        super().__init__(env)
+        self.huge_step, self.steps = step, 0
+
+    def step(self, action: Any) -> Any:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        return obs, 1e30 if self.steps == self.huge_step else reward, terminated, truncated, info
+
+
+def test_huge_reward_is_named_in_the_non_finite_error():
+    model = BDQN("MlpPolicy", HugeRewardAt(gym.make("CartPole-v1"), step=30), loss="mse", **{**KWARGS, "batch_size": 64})
+    error = r"non-finite loss .* reward of 1e\+30 \(env index 0, stored at about step 30\)"
+    with np.errstate(over="ignore", invalid="ignore"), pytest.raises(NonFiniteError, match=error):  # the loss overflows
+        model.learn(200)
+    assert 30 <= model.num_timesteps < 60
+    # without a huge reward the error says nothing of rewards
+    assert BDQN("MlpPolicy", "CartPole-v1", **KWARGS).learn(40)._huge_reward_hint() == ""

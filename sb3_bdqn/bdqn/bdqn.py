@@ -36,6 +36,7 @@ from sb3_bdqn.bdqn.guards import (
     check_stored_transition,
     check_training_values,
     default_memory_budget,
+    huge_reward_hint,
     non_finite_training_error,
     observation_misfit,
     unreadable_checkpoint,
@@ -416,8 +417,12 @@ class BDQN(OffPolicyAlgorithm):
             if not self.check_finite:
                 raise
             raise non_finite_training_error(
-                "TD error", self._n_updates + gradient_step, self.num_timesteps, self.n_members
+                "TD error", self._n_updates + gradient_step, self.num_timesteps, self.n_members, self._huge_reward_hint()
             ) from error
+
+    def _huge_reward_hint(self) -> str:
+        """A huge reward in the replay buffer, the likely cause of a non-finite training value (``""`` if none)."""
+        return huge_reward_hint(self.replay_buffer, self.num_timesteps, self.n_envs)
 
     def _create_aliases(self) -> None:
         self.q_net = self.policy.q_net
@@ -530,7 +535,9 @@ class BDQN(OffPolicyAlgorithm):
         if self.check_finite:
             stats_sum = loss_mean + bellman_residual_mean + q_value_mean
             first_update = self._n_updates - len(stats)
-            check_training_values(stats, residual_sums, stats_sum, first_update, self.num_timesteps, self.n_members)
+            check_training_values(
+                stats, residual_sums, stats_sum, first_update, self.num_timesteps, self.n_members, self._huge_reward_hint
+            )
         self.logger.record("train/loss", loss_mean)
         self.logger.record("train/bellman_residual", bellman_residual_mean)
         self.logger.record("train/q_value", q_value_mean)

@@ -226,22 +226,57 @@ def check_residual_parameters(residual: th.nn.Module, step: int, n_members: int)
         )
 
 
-def non_finite_training_error(what: str, update: int, step: int, n_members: int) -> NonFiniteError:
+def non_finite_training_error(what: str, update: int, step: int, n_members: int, hint: str = "") -> NonFiniteError:
     """
     :param what: The value that is not finite
     :param update: Number of gradient steps before the one that failed (counted over the whole run)
     :param step: The environment step
     :param n_members: The number of merged members
+    :param hint: What else is known of the cause (see :func:`huge_reward_hint`)
     """
     return NonFiniteError(
         f"BDQN: non-finite {what} (NaN or inf) at step {step}, gradient step {update + 1}, with "
-        f"{n_members} members merged: training stopped before the residual was merged. Resume from the last "
+        f"{n_members} members merged{hint}: training stopped before the residual was merged. Resume from the last "
         "checkpoint, e.g. with a lower learning_rate or max_grad_norm (check_finite=False turns the training checks off)"
     )
 
 
+#: |reward| from which the loss' float32 arithmetic can overflow (a square above float32's largest value, about 3.4e38)
+HUGE_REWARD = 1e15
+
+
+def huge_reward_hint(replay_buffer: Any, step: int, n_envs: int) -> str:
+    """
+    The part of a non-finite training error that names a huge (finite) reward in the replay buffer, its likely cause.
+
+    :param replay_buffer: The model's buffer
+    :param step: The environment step (the last stored transition's)
+    :param n_envs: The number of environments
+    :return: ``""`` if the buffer holds no reward of magnitude above :data:`HUGE_REWARD`
+    """
+    size = replay_buffer.size() if replay_buffer is not None else 0
+    if not size:
+        return ""
+    rewards = replay_buffer.rewards[:size]
+    position, env = np.unravel_index(int(np.argmax(np.abs(rewards))), rewards.shape)
+    value = float(rewards[position, env])
+    if not abs(value) > HUGE_REWARD:
+        return ""
+    stored_at = step - ((replay_buffer.pos - 1 - int(position)) % replay_buffer.buffer_size) * n_envs
+    return (
+        f"; the replay buffer holds a reward of {value:.3g} (env index {int(env)}, stored at about step {stored_at}): "
+        "rewards of this magnitude overflow float32 arithmetic in the loss, scale them (e.g. gymnasium's TransformReward)"
+    )
+
+
 def check_training_values(
-    stats: list[Any], residual_sums: list[th.Tensor | float], stats_sum: float, first_update: int, step: int, n_members: int
+    stats: list[Any],
+    residual_sums: list[th.Tensor | float],
+    stats_sum: float,
+    first_update: int,
+    step: int,
+    n_members: int,
+    hint: Any = None,
 ) -> None:
     """
     :param stats: ``(loss, mean |Bellman residual|, mean Q~(s, a))`` of each gradient step of this ``train`` call
@@ -250,6 +285,7 @@ def check_training_values(
     :param first_update: Number of gradient steps before the first of ``stats`` (counted over the whole run)
     :param step: The environment step
     :param n_members: The number of merged members
+    :param hint: ``() -> str``, what else is known of the cause (called only for the error)
     :raises NonFiniteError: Naming the first gradient step with a non-finite value
     """
     sums = [float(value) for value in residual_sums]
@@ -259,7 +295,7 @@ def check_training_values(
     for index, (values, residual_sum) in enumerate(zip(stats, sums, strict=True)):
         for name, value in zip(names, [*(float(v) for v in values), residual_sum], strict=True):
             if not math.isfinite(value):
-                raise non_finite_training_error(name, first_update + index, step, n_members)
+                raise non_finite_training_error(name, first_update + index, step, n_members, hint() if hint else "")
 
 
 def check_loaded_parameters(policy: th.nn.Module) -> None:
