@@ -34,7 +34,7 @@ def test_linear_exploration_is_sb3s(make_algorithm):
 
 
 def test_exponential_exploration_follows_the_thesis_formula(make_algorithm, tmp_path):
-    settings = dict(exploration_schedule="exponential", exploration_decay=1e-2, exploration_final_eps=0.05)
+    settings = dict(exploration_schedule_type="exponential", exploration_decay=1e-2, exploration_final_eps=0.05)
     model = make_algorithm(**settings)
     callback = ExplorationRates()
     model.learn(300, callback=callback)
@@ -51,8 +51,8 @@ def test_exponential_exploration_follows_the_thesis_formula(make_algorithm, tmp_
 
 @pytest.mark.parametrize("schedule", ["cosine", None])
 def test_unknown_exploration_schedule_is_refused(make_algorithm, schedule):
-    with pytest.raises(ValueError, match=r"exploration_schedule must be one of \('linear', 'exponential'\)"):
-        make_algorithm(exploration_schedule=schedule)
+    with pytest.raises(ValueError, match=r"exploration_schedule_type must be one of \('linear', 'exponential'\)"):
+        make_algorithm(exploration_schedule_type=schedule)
 
 
 def test_n_steps_passed_to_prioritized_buffer(make_algorithm):

@@ -16,11 +16,10 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TensorDict, TrainFreq
-from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
-from sb3_bdqn.common.exploration import exploration_rate
+from sb3_bdqn.common.exploration import make_exploration_schedule, refuse_schedule_keyword, set_schedule_total_timesteps
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.common.indexed_buffers import (
     N_STEPS_IGNORED_WARNING,
@@ -34,12 +33,16 @@ from sb3_bdqn.bdqn.boosting import Boosting
 from sb3_bdqn.bdqn.guards import (
     CORRUPT_CHECKPOINT_ERRORS,
     ObservationGuard,
+    check_checkpoint_archive,
+    check_finite_observation,
     check_loaded_parameters,
     check_replay_buffer,
+    check_replay_buffer_settings,
     check_residual_parameters,
     check_stored_transition,
     check_training_values,
     default_memory_budget,
+    huge_reward_hint,
     non_finite_training_error,
     observation_misfit,
     unreadable_checkpoint,
@@ -86,7 +89,7 @@ class BDQN(OffPolicyAlgorithm):
         like ``(5, "step")`` or ``(2, "episode")``.
     :param gradient_steps: How many gradient steps to do after each rollout (see ``train_freq``)
         Set to ``-1`` means to do as many gradient steps as steps done in the environment
-        during the rollout.
+        during the rollout; ``0`` collects transitions only (no gradient step, so no merge).
     :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
         If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
@@ -101,13 +104,18 @@ class BDQN(OffPolicyAlgorithm):
     :param cache_targets: Keep ``Q^T(s, .)`` and ``Q^T(s', .)`` of every stored transition (thesis section 5.1):
         a gradient step then evaluates only the residual, so its cost does not grow with the number of members.
         The cached values are kept exact: computed when a transition is stored, and the new member's outputs are
-        added to all stored transitions at each merge. Needs a buffer whose samples carry their indices (the default
-        buffers, :class:`~sb3_bdqn.common.indexed_buffers.IndexedReplayBuffer` and its subclasses) and no observation
-        normalization by ``VecNormalize``. ``False`` evaluates ``Q^T`` on every batch, as the thesis does.
+        added to all stored transitions at each merge. Exact only with a buffer whose samples carry their indices (the
+        default buffers, :class:`~sb3_bdqn.common.indexed_buffers.IndexedReplayBuffer` and its subclasses; not
+        ``HerReplayBuffer`` or SB3's ``ReplayBuffer``) and without observation normalization by ``VecNormalize``.
+        ``"auto"`` (the default): cached wherever that is exact, otherwise ``Q^T`` is evaluated on every batch (said
+        in one line at ``verbose >= 1``); ``True``: cached, a ``ValueError`` where it cannot be exact; ``False``:
+        ``Q^T`` evaluated on every batch, as the thesis does. ``"auto"`` and ``True`` train identically wherever
+        caching is exact. Decided again when the model is loaded, its environment set or a replay buffer loaded
     :param double_q: Double BDQN (thesis section 4.2.5): the next action is chosen by ``Q~`` and evaluated by ``Q^T``,
         ``y = r + gamma * Q^T(s', argmax_a' Q~(s', a')) - Q^T(s, a)``
-    :param exploration_schedule: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
-        ``"exponential"`` (the thesis' schedule, ``eps = final + (initial - final) * exp(-exploration_decay * steps)``)
+    :param exploration_schedule_type: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
+        ``"exponential"`` (the thesis' schedule, ``eps = final + (initial - final) * exp(-exploration_decay * steps)``);
+        the model's ``exploration_schedule`` is that schedule as SB3's DQN has it, a function of the remaining progress
     :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
         (``"linear"`` schedule only)
     :param exploration_initial_eps: initial value of random action probability
@@ -162,6 +170,8 @@ class BDQN(OffPolicyAlgorithm):
         given, ``boosting_stopped_at`` holds the step) and the residual keeps training against the final target, as
         after ``max_members`` (:class:`~sb3_bdqn.bdqn.boosting.BoostingStop`)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    :param exploration_schedule: Not an option (refused with an error naming ``exploration_schedule_type``): SB3's name
+        of the schedule callable that the model builds
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -169,7 +179,7 @@ class BDQN(OffPolicyAlgorithm):
         "CnnPolicy": CnnPolicy,
         "MultiInputPolicy": MultiInputPolicy,
     }
-    exploration_schedule_fn: Schedule
+    exploration_schedule: Schedule
     q_net: BoostedQNetwork
     q_net_target: BoostedTargetNetwork
     policy: BoostedQPolicy
@@ -191,9 +201,9 @@ class BDQN(OffPolicyAlgorithm):
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
         target_update_interval: int = 10000,
-        cache_targets: bool = True,
+        cache_targets: bool | str = "auto",
         double_q: bool = False,
-        exploration_schedule: str = "linear",
+        exploration_schedule_type: str = "linear",
         exploration_fraction: float = 0.1,
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.05,
@@ -213,7 +223,10 @@ class BDQN(OffPolicyAlgorithm):
         residual_schedule: dict[str, Any] | None = None,
         boosting_stop: dict[str, Any] | None = None,
         _init_setup_model: bool = True,
+        *,
+        exploration_schedule: None = None,
     ) -> None:
+        refuse_schedule_keyword("BDQN", exploration_schedule)
         super().__init__(
             policy,
             env,
@@ -244,8 +257,10 @@ class BDQN(OffPolicyAlgorithm):
 
         self.target_update_interval = target_update_interval
         self.cache_targets = cache_targets
+        # Whether targets are cached: cache_targets, decided for the buffer and the environment (_setup_target_cache)
+        self._use_target_cache = False
         self.double_q = double_q
-        self.exploration_schedule = exploration_schedule
+        self.exploration_schedule_type = exploration_schedule_type
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.exploration_fraction = exploration_fraction
@@ -281,6 +296,8 @@ class BDQN(OffPolicyAlgorithm):
                 f"BDQN needs a BoostedQPolicy (MlpPolicy, CnnPolicy, MultiInputPolicy), got {self.policy_class!r}. Loading a "
                 "checkpoint of another algorithm (e.g. DQN) with BDQN.load? Load it with the class that saved it."
             )
+        schedule = self.__dict__.get("exploration_schedule")
+        refuse_schedule_keyword("BDQN", None if callable(schedule) else schedule)  # e.g. load(..., exploration_schedule=...)
         check_bdqn_options(self)
         check_spaces(self.observation_space, self.action_space, images=takes_images(self.policy_class, self.policy_kwargs))
 
@@ -295,13 +312,15 @@ class BDQN(OffPolicyAlgorithm):
             super()._setup_model()
         self._create_aliases()
         self._setup_boosting_options()
-        if self.cache_targets:
-            self._setup_target_cache()
-        # SB3's linear schedule (used by exploration_schedule="linear")
-        self.exploration_schedule_fn = LinearSchedule(
+        self._setup_target_cache()
+        # SB3's DQN's exploration_schedule: a function of the remaining progress
+        self.exploration_schedule = make_exploration_schedule(
+            self.exploration_schedule_type,
             self.exploration_initial_eps,
             self.exploration_final_eps,
             self.exploration_fraction,
+            self.exploration_decay,
+            self._total_timesteps,
         )
         if self.n_envs > 1 and self.n_envs > self.target_update_interval:
             warnings.warn(
@@ -342,25 +361,43 @@ class BDQN(OffPolicyAlgorithm):
             return True
         return False
 
-    def _setup_target_cache(self) -> None:
+    def _target_cache_inexact(self) -> str | None:
+        """Why cached targets could not be exact with this replay buffer and environment (``None``: they can)."""
         if not isinstance(self.replay_buffer, IndexedSamplingMixin):
-            raise ValueError(
-                "BDQN: cache_targets=True needs a replay buffer whose samples carry their indices "
-                "(sb3_bdqn's IndexedReplayBuffer, IndexedDictReplayBuffer or PrioritizedReplayBuffer), "
-                f"got {type(self.replay_buffer).__name__}; pass cache_targets=False to use it"
+            return (
+                f"the replay buffer {type(self.replay_buffer).__name__} gives samples without their indices "
+                "(cached targets need sb3_bdqn's IndexedReplayBuffer, IndexedDictReplayBuffer or PrioritizedReplayBuffer)"
             )
         if self._vec_normalize_env is not None and self._vec_normalize_env.norm_obs:
+            return "VecNormalize(norm_obs=True) changes the normalization of the stored observations over time"
+        return None
+
+    def _setup_target_cache(self) -> None:
+        """Decide whether targets are cached (see ``cache_targets``) and attach the cache to the replay buffer."""
+        self._use_target_cache = False
+        reason = self._target_cache_inexact() if self.cache_targets else None
+        if reason is not None and not isinstance(self.cache_targets, str):
             raise ValueError(
-                "BDQN: cache_targets=True cannot be used with VecNormalize(norm_obs=True): the normalization of stored "
-                "observations changes over time; pass cache_targets=False"
+                f"BDQN: cache_targets=True needs cached targets that are exact, but {reason}; pass cache_targets='auto' "
+                "(cached where exact) or False"
             )
+        if not self.cache_targets or reason is not None:
+            if reason is not None and self.verbose >= 1:
+                print(f"BDQN: cached targets off (cache_targets='auto'): {reason}; Q^T is evaluated on every batch")
+            if isinstance(self.replay_buffer, IndexedSamplingMixin):
+                # values kept while off would miss the transitions stored meanwhile
+                self.replay_buffer.target_cache = None
+            return
         cache = TargetCache.attach(self.replay_buffer, int(self.action_space.n))  # type: ignore[attr-defined]
         cache.sync(self.replay_buffer, self.q_net_target, self.device)
+        self._use_target_cache = True
 
     @property
     def target_cache(self) -> TargetCache | None:
-        """The cached target values of the replay buffer (``None`` without ``cache_targets``)."""
-        return getattr(self.replay_buffer, "target_cache", None) if self.cache_targets else None
+        """The cached target values of the replay buffer (``None`` where targets are not cached, see ``cache_targets``)."""
+        if not (self.cache_targets and self._use_target_cache):
+            return None
+        return getattr(self.replay_buffer, "target_cache", None)
 
     def refresh_target_cache(self) -> None:
         """
@@ -389,8 +426,12 @@ class BDQN(OffPolicyAlgorithm):
             if not self.check_finite:
                 raise
             raise non_finite_training_error(
-                "TD error", self._n_updates + gradient_step, self.num_timesteps, self.n_members
+                "TD error", self._n_updates + gradient_step, self.num_timesteps, self.n_members, self._huge_reward_hint()
             ) from error
+
+    def _huge_reward_hint(self) -> str:
+        """A huge reward in the replay buffer, the likely cause of a non-finite training value (``""`` if none)."""
+        return huge_reward_hint(self.replay_buffer, self.num_timesteps, self.n_envs)
 
     def _create_aliases(self) -> None:
         self.q_net = self.policy.q_net
@@ -407,15 +448,7 @@ class BDQN(OffPolicyAlgorithm):
         return self.policy.n_members
 
     def _current_exploration_rate(self) -> float:
-        return exploration_rate(
-            self.exploration_schedule,
-            self.exploration_schedule_fn,
-            self.exploration_initial_eps,
-            self.exploration_final_eps,
-            self.exploration_decay,
-            self.num_timesteps,
-            self._current_progress_remaining,
-        )
+        return self.exploration_schedule(self._current_progress_remaining)
 
     def _on_step(self) -> None:
         """
@@ -467,6 +500,9 @@ class BDQN(OffPolicyAlgorithm):
         return True
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        if gradient_steps == 0:
+            # collect only (SB3's learn does not call train then)
+            return
         # Switch to train mode (this affects batch norm / dropout of the residual only)
         self.policy.set_training_mode(True)
         # Update learning rate according to schedule
@@ -508,7 +544,9 @@ class BDQN(OffPolicyAlgorithm):
         if self.check_finite:
             stats_sum = loss_mean + bellman_residual_mean + q_value_mean
             first_update = self._n_updates - len(stats)
-            check_training_values(stats, residual_sums, stats_sum, first_update, self.num_timesteps, self.n_members)
+            check_training_values(
+                stats, residual_sums, stats_sum, first_update, self.num_timesteps, self.n_members, self._huge_reward_hint
+            )
         self.logger.record("train/loss", loss_mean)
         self.logger.record("train/bellman_residual", bellman_residual_mean)
         self.logger.record("train/q_value", q_value_mean)
@@ -536,12 +574,14 @@ class BDQN(OffPolicyAlgorithm):
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
         """
         Load a replay buffer from a pickle file; its cached target values are recomputed if they do not belong
-        to the current ensemble.
+        to the current ensemble. A buffer of another environment, or built with other settings than the model's
+        (``replay_buffer_class``, ``buffer_size``, ``n_steps``, ``gamma`` of n-step returns, a prioritized buffer's
+        ``alpha``), is refused with a ``ValueError`` naming the setting; the model keeps its buffer.
 
         :param path: Path to the pickled replay buffer.
         :param truncate_last_traj: See SB3's ``OffPolicyAlgorithm.load_replay_buffer``
         """
-        previous = self.replay_buffer
+        previous, previous_cached = self.replay_buffer, self._use_target_cache
         try:
             super().load_replay_buffer(path, truncate_last_traj)
         except OSError:
@@ -559,10 +599,17 @@ class BDQN(OffPolicyAlgorithm):
                 self.n_envs,
                 self.check_finite,
             )
-            if self.cache_targets:
-                self._setup_target_cache()
+            check_replay_buffer_settings(
+                self.replay_buffer,
+                path,
+                self.replay_buffer_class,  # type: ignore[arg-type]
+                self.replay_buffer_kwargs,
+                self.buffer_size,
+                self.n_envs,
+            )
+            self._setup_target_cache()
         except BaseException:
-            self.replay_buffer = previous
+            self.replay_buffer, self._use_target_cache = previous, previous_cached
             raise
 
     def predict(
@@ -581,7 +628,10 @@ class BDQN(OffPolicyAlgorithm):
         :param deterministic: Whether or not to return deterministic actions.
         :return: the model's action and the next state
             (used in recurrent policies)
+        :raises NonFiniteError: With ``check_finite``, for an observation holding a NaN or inf
         """
+        if self.check_finite:
+            check_finite_observation(observation)
         if not deterministic and np.random.rand() < self.exploration_rate:
             if self.policy.is_vectorized_observation(observation):
                 if isinstance(observation, dict):
@@ -635,6 +685,7 @@ class BDQN(OffPolicyAlgorithm):
             self._truncate_last_transitions()
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         self._completed_timesteps = self.num_timesteps
+        set_schedule_total_timesteps(self.exploration_schedule, self._total_timesteps)
         return result
 
     def _truncate_last_transitions(self) -> None:
@@ -661,6 +712,18 @@ class BDQN(OffPolicyAlgorithm):
             env = ObservationGuard(env)
         return OffPolicyAlgorithm._wrap_env(env, verbose, monitor_wrapper)
 
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """
+        Set the environment (see SB3's ``BaseAlgorithm.set_env``); whether targets are cached is decided again for it
+        (``cache_targets``: e.g. a ``VecNormalize`` that normalizes observations).
+
+        :param env: The environment for learning a policy
+        :param force_reset: Force call to ``reset()`` before training to avoid unexpected behavior
+        """
+        super().set_env(env, force_reset)
+        if self.replay_buffer is not None:
+            self._setup_target_cache()
+
     def collect_rollouts(
         self,
         env: VecEnv,
@@ -675,8 +738,8 @@ class BDQN(OffPolicyAlgorithm):
             return super().collect_rollouts(
                 env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
             )
-        except ValueError as error:
-            # NumPy's message from a VecEnv's or the buffer's storage: say what it means
+        except (ValueError, KeyError) as error:
+            # NumPy's message (or a Dict's KeyError) from a VecEnv's or the buffer's storage: say what it means
             clear = observation_misfit(error, self._completed_timesteps + self.n_envs, self.n_members, self.observation_space)
             if clear is error:
                 raise
@@ -737,6 +800,7 @@ class BDQN(OffPolicyAlgorithm):
         :param kwargs: extra arguments to change the model when loading
         :return: new model instance with loaded parameters
         """
+        check_checkpoint_archive(path)
         try:
             return super().load(  # type: ignore[return-value]
                 path, env, device, custom_objects, print_system_info, force_reset, **kwargs
@@ -771,9 +835,10 @@ class BDQN(OffPolicyAlgorithm):
             *super()._excluded_save_params(),
             "q_net",
             "q_net_target",
-            "exploration_schedule_fn",
+            "exploration_schedule",
             "_completed_timesteps",
             "_residual_step",
+            "_use_target_cache",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -3,11 +3,13 @@ BDQN's guards: the non-finite checks (``check_finite``), the observation guard, 
 clear errors that replace NumPy's, PyTorch's and zipfile's messages for bad environments, buffers and checkpoints.
 """
 
+import inspect
 import math
 import os
 import pickle
 import warnings
 import zipfile
+import zlib
 from typing import Any
 
 import gymnasium as gym
@@ -45,13 +47,36 @@ def _layout_changed(reference: Any, layout: Any) -> bool:
     return bool(reference != layout)
 
 
+def _discrete_bounds(space: spaces.Space) -> tuple[Any, Any] | None:
+    """The smallest and largest valid values of a ``Discrete``, ``MultiDiscrete`` or ``MultiBinary`` space (else ``None``)."""
+    if isinstance(space, spaces.Discrete):
+        return int(space.start), int(space.start + space.n - 1)
+    if isinstance(space, spaces.MultiDiscrete):
+        return space.start, space.start + space.nvec - 1
+    if isinstance(space, spaces.MultiBinary):
+        return 0, 1
+    return None
+
+
+def _outside(space: spaces.Space, value: Any) -> bool:
+    """Whether an observation of a discrete space (see :func:`_discrete_bounds`) is outside it."""
+    bounds = _discrete_bounds(space)
+    if bounds is None:
+        return False
+    array = np.asarray(value)
+    return bool(np.any(array < bounds[0]) or np.any(array > bounds[1]))
+
+
 class ObservationGuard(gym.Wrapper):
     """
     Raise a clear error when the environment changes the shape or dtype of its (array) observations during a run: the
     layout of the first observation is the reference for every later one (resets included). Without it, SB3's
     ``DummyVecEnv`` casts a different dtype silently into its buffer. BDQN puts it below the ``DummyVecEnv`` it makes
     for a ``gym.Env`` or an env id; a shape and a dtype comparison per step. Observations that are not NumPy arrays
-    (e.g. Python ints of a ``Discrete`` space) are not checked.
+    (e.g. Python ints of a ``Discrete`` space) are not checked for their layout. It also names, with the step, a
+    ``Dict`` observation that lacks keys of its space, a value of a ``Discrete``, ``MultiDiscrete`` or ``MultiBinary``
+    observation outside its space, and a reward that is not a scalar (which SB3 and PyTorch would report later, or
+    without context).
 
     :param env: The environment to check
     """
@@ -62,6 +87,19 @@ class ObservationGuard(gym.Wrapper):
         self._steps = 0
 
     def _check(self, obs: Any, when: str) -> None:
+        space = self.observation_space
+        if isinstance(space, spaces.Dict) and isinstance(obs, dict) and set(obs) != set(space.spaces):
+            missing, extra = sorted(set(space.spaces) - set(obs)), sorted(set(obs) - set(space.spaces))
+            raise ValueError(
+                f"BDQN: the environment's observation {when} lacks the key(s) {missing} (extra: {extra}) of its "
+                f"observation space {space}"
+            )
+        subspaces = space.spaces.items() if isinstance(space, spaces.Dict) else [(None, space)]
+        for key, subspace in subspaces:
+            value = obs[key] if key is not None and isinstance(obs, dict) else obs
+            if _outside(subspace, value):
+                name = "observation" if key is None else f"observation[{key!r}]"
+                raise ValueError(f"BDQN: the environment's {name} {value!r} {when} is outside its space {subspace}")
         layout = _observation_layout(obs)
         if self._layout is None:
             self._layout = layout
@@ -80,6 +118,11 @@ class ObservationGuard(gym.Wrapper):
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._steps += 1
+        if np.ndim(reward) != 0:
+            raise ValueError(
+                f"BDQN: the environment returned the reward {reward!r} (shape {np.shape(reward)}) at its step "
+                f"{self._steps}: a reward must be a scalar"
+            )
         self._check(obs, f"at its step {self._steps}")
         return obs, reward, terminated, truncated, info
 
@@ -89,7 +132,8 @@ def check_stored_transition(
 ) -> None:
     """
     Check the transition just stored (``n_envs`` rows): finite observations, next observations and rewards, and
-    actions in ``[0, n_actions)``. The fast path is one sum per array.
+    actions in ``[0, n_actions)``; observations of a ``Discrete``, ``MultiDiscrete`` or ``MultiBinary`` space inside
+    it. The fast path is one sum per array.
 
     :param replay_buffer: The buffer
     :param position: Its position that was written
@@ -98,10 +142,11 @@ def check_stored_transition(
     :param n_members: The number of merged members (for the messages)
     """
     stored: Any = replay_buffer.observations
-    next_stored: Any = replay_buffer.next_observations
-    next_position = position
     if replay_buffer.optimize_memory_usage:
+        # no next_observations: the next observation is stored at the next position
         next_stored, next_position = stored, (position + 1) % replay_buffer.buffer_size
+    else:
+        next_stored, next_position = replay_buffer.next_observations, position
     arrays = [("reward", replay_buffer.rewards[position])]
     if isinstance(stored, dict):
         arrays += [(f"observation[{key!r}]", stored[key][position]) for key in stored]
@@ -123,6 +168,19 @@ def check_stored_transition(
                     f"(env index {envs}), with {n_members} members merged: training stopped before it reached "
                     "a gradient step. Check the environment (check_finite=False turns this check off)"
                 )
+    space = replay_buffer.observation_space
+    subspaces = space.spaces.items() if isinstance(space, spaces.Dict) else [(None, space)]
+    for key, subspace in subspaces:
+        if _discrete_bounds(subspace) is None:
+            continue
+        for name, values, row in (("observation", stored, position), ("next observation", next_stored, next_position)):
+            value = values[row] if key is None else values[key][row]
+            if _outside(subspace, value):
+                label = name if key is None else f"{name}[{key!r}]"
+                raise ValueError(
+                    f"BDQN: the environment's {label} {value.reshape(-1).tolist()} at step {step} is outside its "
+                    f"space {subspace}"
+                )
     actions = replay_buffer.actions[position]
     n_actions = int(action_space.n)
     if np.minimum.reduce(actions, axis=None) < 0 or np.maximum.reduce(actions, axis=None) >= n_actions:
@@ -130,6 +188,30 @@ def check_stored_transition(
             f"BDQN: action {actions.reshape(-1).tolist()} stored at step {step} is outside the action "
             f"space {action_space} (valid: 0 to {n_actions - 1}); did a wrapper or a custom predict change it?"
         )
+
+
+def check_finite_observation(observation: Any) -> None:
+    """
+    :param observation: An observation given to ``predict`` (an array, or a dict of arrays)
+    :raises NonFiniteError: If a float entry is NaN or inf (the fast path is one sum per array)
+    """
+    items = observation.items() if isinstance(observation, dict) else [(None, observation)]
+    for key, value in items:
+        array = np.asarray(value)
+        if array.dtype.kind != "f":
+            continue
+        with np.errstate(over="ignore", invalid="ignore"):  # a sum of huge finite values may overflow: then look closer
+            if math.isfinite(float(np.add.reduce(array, axis=None))):
+                continue
+        finite = np.isfinite(array)
+        if not finite.all():
+            name = "observation" if key is None else f"observation[{key!r}]"
+            positions = np.argwhere(~finite)[:5].tolist()
+            raise NonFiniteError(
+                f"BDQN: predict got a non-finite {name} (NaN or inf, at index {positions}): its Q-values are not "
+                "numbers and the greedy action would be arbitrary. Check the observation (check_finite=False turns "
+                "this check off)"
+            )
 
 
 def check_residual_parameters(residual: th.nn.Module, step: int, n_members: int) -> None:
@@ -144,22 +226,57 @@ def check_residual_parameters(residual: th.nn.Module, step: int, n_members: int)
         )
 
 
-def non_finite_training_error(what: str, update: int, step: int, n_members: int) -> NonFiniteError:
+def non_finite_training_error(what: str, update: int, step: int, n_members: int, hint: str = "") -> NonFiniteError:
     """
     :param what: The value that is not finite
     :param update: Number of gradient steps before the one that failed (counted over the whole run)
     :param step: The environment step
     :param n_members: The number of merged members
+    :param hint: What else is known of the cause (see :func:`huge_reward_hint`)
     """
     return NonFiniteError(
         f"BDQN: non-finite {what} (NaN or inf) at step {step}, gradient step {update + 1}, with "
-        f"{n_members} members merged: training stopped before the residual was merged. Resume from the last "
+        f"{n_members} members merged{hint}: training stopped before the residual was merged. Resume from the last "
         "checkpoint, e.g. with a lower learning_rate or max_grad_norm (check_finite=False turns the training checks off)"
     )
 
 
+#: |reward| from which the loss' float32 arithmetic can overflow (a square above float32's largest value, about 3.4e38)
+HUGE_REWARD = 1e15
+
+
+def huge_reward_hint(replay_buffer: Any, step: int, n_envs: int) -> str:
+    """
+    The part of a non-finite training error that names a huge (finite) reward in the replay buffer, its likely cause.
+
+    :param replay_buffer: The model's buffer
+    :param step: The environment step (the last stored transition's)
+    :param n_envs: The number of environments
+    :return: ``""`` if the buffer holds no reward of magnitude above :data:`HUGE_REWARD`
+    """
+    size = replay_buffer.size() if replay_buffer is not None else 0
+    if not size:
+        return ""
+    rewards = replay_buffer.rewards[:size]
+    position, env = np.unravel_index(int(np.argmax(np.abs(rewards))), rewards.shape)
+    value = float(rewards[position, env])
+    if not abs(value) > HUGE_REWARD:
+        return ""
+    stored_at = step - ((replay_buffer.pos - 1 - int(position)) % replay_buffer.buffer_size) * n_envs
+    return (
+        f"; the replay buffer holds a reward of {value:.3g} (env index {int(env)}, stored at about step {stored_at}): "
+        "rewards of this magnitude overflow float32 arithmetic in the loss, scale them (e.g. gymnasium's TransformReward)"
+    )
+
+
 def check_training_values(
-    stats: list[Any], residual_sums: list[th.Tensor | float], stats_sum: float, first_update: int, step: int, n_members: int
+    stats: list[Any],
+    residual_sums: list[th.Tensor | float],
+    stats_sum: float,
+    first_update: int,
+    step: int,
+    n_members: int,
+    hint: Any = None,
 ) -> None:
     """
     :param stats: ``(loss, mean |Bellman residual|, mean Q~(s, a))`` of each gradient step of this ``train`` call
@@ -168,6 +285,7 @@ def check_training_values(
     :param first_update: Number of gradient steps before the first of ``stats`` (counted over the whole run)
     :param step: The environment step
     :param n_members: The number of merged members
+    :param hint: ``() -> str``, what else is known of the cause (called only for the error)
     :raises NonFiniteError: Naming the first gradient step with a non-finite value
     """
     sums = [float(value) for value in residual_sums]
@@ -177,7 +295,7 @@ def check_training_values(
     for index, (values, residual_sum) in enumerate(zip(stats, sums, strict=True)):
         for name, value in zip(names, [*(float(v) for v in values), residual_sum], strict=True):
             if not math.isfinite(value):
-                raise non_finite_training_error(name, first_update + index, step, n_members)
+                raise non_finite_training_error(name, first_update + index, step, n_members, hint() if hint else "")
 
 
 def check_loaded_parameters(policy: th.nn.Module) -> None:
@@ -235,7 +353,9 @@ def check_replay_buffer(
         buffer.target_cache = None  # recomputed with the model's target cache
     if check_finite and size:
         stored = [("reward", buffer.rewards[:size])]
-        for name, values in (("observation", buffer.observations), ("next observation", buffer.next_observations)):
+        # (optimize_memory_usage: no next_observations, the observations hold them)
+        next_observations = getattr(buffer, "next_observations", None)
+        for name, values in (("observation", buffer.observations), ("next observation", next_observations)):
             if isinstance(values, dict):
                 stored += [(f"{name}[{key!r}]", value[:size]) for key, value in values.items()]
             elif values is not None:
@@ -243,6 +363,58 @@ def check_replay_buffer(
         for name, values in stored:
             if values.dtype.kind == "f" and not np.isfinite(values).all():
                 raise NonFiniteError(f"BDQN: the replay buffer {path!r} holds a non-finite {name} (NaN or inf)")
+
+
+#: Settings of a replay buffer that change what its samples are (compared by :func:`check_replay_buffer_settings`)
+BUFFER_SETTINGS = ("n_steps", "gamma", "alpha")
+
+
+def check_replay_buffer_settings(
+    buffer: Any, path: Any, buffer_class: type, buffer_kwargs: dict[str, Any], buffer_size: int, n_envs: int
+) -> None:
+    """
+    Check that a loaded replay buffer was built with the model's settings: the class (prioritized or not, ...), the
+    capacity and the settings that change its samples (n-step returns and their discount, the priorities' exponent).
+    Training on a buffer of other settings would silently follow the buffer's, not the model's.
+
+    :param buffer: The loaded buffer
+    :param path: Where it came from (for the messages)
+    :param buffer_class: The model's ``replay_buffer_class``
+    :param buffer_kwargs: The model's ``replay_buffer_kwargs``
+    :param buffer_size: The model's ``buffer_size`` (over all environments)
+    :param n_envs: The model's number of environments
+    :raises ValueError: Naming the first setting that differs, and both values
+    """
+    start = f"BDQN: the replay buffer {path!r} "
+    if type(buffer) is not buffer_class:
+        raise ValueError(
+            f"{start}is a {type(buffer).__name__}, the model uses {buffer_class.__name__} (replay_buffer_class): "
+            f"training would follow the buffer's class; load it into a model built with "
+            f"replay_buffer_class={type(buffer).__name__}, or start a new buffer"
+        )
+    if buffer.buffer_size != max(buffer_size // n_envs, 1):
+        raise ValueError(
+            f"{start}holds {buffer.buffer_size * n_envs} transitions (buffer_size), the model has buffer_size={buffer_size}: "
+            "the buffer would keep its own capacity; load it into a model with that buffer_size, or start a new buffer"
+        )
+    parameters = inspect.signature(buffer_class).parameters
+    for name in BUFFER_SETTINGS:
+        if not hasattr(buffer, name):
+            continue
+        if name in buffer_kwargs:
+            expected = buffer_kwargs[name]
+        elif name in parameters and parameters[name].default is not inspect.Parameter.empty:
+            expected = parameters[name].default
+        else:
+            continue
+        if name == "gamma" and getattr(buffer, "n_steps", 1) == 1:
+            continue  # one-step samples do not depend on it
+        if getattr(buffer, name) != expected:
+            raise ValueError(
+                f"{start}was built with {name}={getattr(buffer, name)!r}, the model has {name}={expected!r}: training "
+                f"would follow the buffer's setting; load it into a model with {name}={getattr(buffer, name)!r}, or "
+                "start a new buffer"
+            )
 
 
 def unreadable_replay_buffer(path: Any, error: Exception) -> ValueError:
@@ -255,6 +427,44 @@ def unreadable_replay_buffer(path: Any, error: Exception) -> ValueError:
 
 #: What loading a truncated or corrupted checkpoint raises (besides a ``ValueError`` caused by ``BadZipFile``)
 CORRUPT_CHECKPOINT_ERRORS = (zipfile.BadZipFile, EOFError, pickle.UnpicklingError, RuntimeError)
+
+
+def check_checkpoint_archive(path: Any) -> None:
+    """
+    Check that a checkpoint is a complete zip archive holding SB3's ``data`` (every member's CRC is read), before SB3's
+    ``load`` opens it: a file cut inside its last members or its central directory can otherwise look like the archive
+    of an inner member and fail with an assertion (or, under ``python -O``, a ``TypeError``).
+
+    :param path: The checkpoint: a path (``.zip`` added as SB3 does when the path itself does not exist) or a seekable
+        file object (read, then put back where it was); anything else is left to SB3
+    :raises ValueError: Saying that the checkpoint is truncated or corrupted
+    """
+    if isinstance(path, (str, os.PathLike)):
+        file_path = os.fspath(path)
+        if not os.path.exists(file_path) and os.path.exists(f"{file_path}.zip"):
+            file_path = f"{file_path}.zip"
+        if not os.path.isfile(file_path):
+            return  # SB3's error for a missing file
+        source: Any = open(file_path, "rb")  # closed below
+        position = None
+    elif hasattr(path, "seekable") and path.seekable():
+        source, position = path, path.tell()
+    else:
+        return
+    try:
+        with zipfile.ZipFile(source) as archive:
+            names = archive.namelist()
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as error:
+        raise ValueError(f"BDQN: cannot load {path!r}: not a complete zip file (truncated or corrupted: {error})") from error
+    finally:
+        if position is None:
+            source.close()
+        else:
+            source.seek(position)
+    if "data" not in names or bad is not None:
+        problem = f"bad CRC in {bad}" if bad is not None else f"no 'data' among {sorted(names)[:5]}"
+        raise ValueError(f"BDQN: cannot load {path!r}: the checkpoint is truncated or corrupted ({problem})")
 
 
 def unreadable_checkpoint(path: Any, error: Exception) -> Exception:
@@ -275,11 +485,25 @@ def unreadable_checkpoint(path: Any, error: Exception) -> Exception:
     )
 
 
-def observation_misfit(error: ValueError, step: int, n_members: int, observation_space: spaces.Space) -> ValueError:
+def observation_misfit(error: Exception, step: int, n_members: int, observation_space: spaces.Space) -> Exception:
     """
-    The clear error for NumPy's "could not broadcast" from a VecEnv's or the buffer's storage (the error itself for any
-    other message).
+    The clear error for NumPy's "could not broadcast" or "setting an array element with a sequence" from a VecEnv's or
+    the buffer's storage, and for the ``KeyError`` of a ``Dict`` observation without a key of its space (the error
+    itself for any other one).
     """
+    if isinstance(error, KeyError):
+        key = error.args[0] if error.args else None
+        if not (isinstance(observation_space, spaces.Dict) and key in observation_space.spaces):
+            return error
+        return ValueError(
+            f"BDQN: at step {step} ({n_members} members) the environment returned an observation without the key "
+            f"{key!r} of its observation space {observation_space}"
+        )
+    if "setting an array element with a sequence" in str(error):
+        return ValueError(
+            f"BDQN: at step {step} ({n_members} members) the environment returned a reward or an observation of the "
+            f"wrong shape ({error}): a reward must be a scalar, an observation must fit its space {observation_space}"
+        )
     if "could not broadcast" not in str(error):
         return error
     return ValueError(

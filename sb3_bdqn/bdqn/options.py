@@ -111,28 +111,37 @@ def check_bdqn_options(model: Any) -> None:
         "a positive integer (the boosting interval C, in environment steps)",
     )
     check(
-        is_int(model.gradient_steps) and (model.gradient_steps >= 1 or model.gradient_steps == -1),
+        is_int(model.gradient_steps) and model.gradient_steps >= -1,
         "gradient_steps",
-        "a positive integer, or -1 (as many gradient steps as environment steps)",
+        "an integer >= 0 (0: collect transitions only, as in SB3), or -1 (as many gradient steps as environment steps)",
     )
     check(is_number(model.gamma) and 0.0 <= model.gamma <= 1.0, "gamma", "in [0, 1]")
     check(is_number(model.tau) and model.tau == 1.0, "tau", "1.0: a merge is a hard update Q^T <- Q^T + Q^R, not a soft one")
     if not callable(model.learning_rate):
         # 0 is allowed: a frozen model (RL Zoo's enjoy loads models with learning_rate=0)
         check(is_number(model.learning_rate) and model.learning_rate >= 0, "learning_rate", "a number >= 0 or a schedule")
-    check(model.exploration_schedule in EXPLORATION_SCHEDULES, "exploration_schedule", f"one of {EXPLORATION_SCHEDULES}")
+    check(
+        model.exploration_schedule_type in EXPLORATION_SCHEDULES,
+        "exploration_schedule_type",
+        f"one of {EXPLORATION_SCHEDULES}",
+    )
     for name in ("exploration_initial_eps", "exploration_final_eps", "exploration_fraction"):
         check(is_number(getattr(model, name)) and 0.0 <= getattr(model, name) <= 1.0, name, "in [0, 1]")
     check(is_number(model.exploration_decay) and model.exploration_decay >= 0, "exploration_decay", "a number >= 0")
-    if model.exploration_schedule == "exponential" and model.exploration_decay == 0 and model.exploration_initial_eps:
-        warnings.warn("BDQN: exploration_schedule='exponential' with exploration_decay=0 keeps exploration_initial_eps")
+    if model.exploration_schedule_type == "exponential" and model.exploration_decay == 0 and model.exploration_initial_eps:
+        warnings.warn("BDQN: exploration_schedule_type='exponential' with exploration_decay=0 keeps exploration_initial_eps")
     check(
         model.max_grad_norm is None or (is_number(model.max_grad_norm) and model.max_grad_norm > 0),
         "max_grad_norm",
         "a positive number, or None for no clipping",
     )
     check(isinstance(model.double_q, (bool, np.bool_)), "double_q", "a bool")
-    check(isinstance(model.cache_targets, (bool, np.bool_)), "cache_targets", "a bool")
+    check(
+        isinstance(model.cache_targets, (bool, np.bool_))
+        or (isinstance(model.cache_targets, str) and model.cache_targets == "auto"),
+        "cache_targets",
+        "True, False or 'auto'",
+    )
     check(model.loss in LOSS_NAMES, "loss", f"one of {LOSS_NAMES}")
     check(isinstance(model.check_finite, (bool, np.bool_)), "check_finite", "a bool")
     check(isinstance(model.numpy_update, (bool, np.bool_)), "numpy_update", "a bool")
