@@ -65,6 +65,10 @@ class _SpaceEnv(gym.Env):
 def test_non_discrete_action_space(action_space):
     with pytest.raises(ValueError, match="BDQN supports only Discrete action spaces"):
         BDQN("MlpPolicy", _SpaceEnv(action_space))
+    # also what SB3's algorithms raise for an unsupported space, so code written for SB3's DQN catches it
+    with pytest.raises(AssertionError, match="BDQN supports only Discrete action spaces") as caught:
+        BDQN("MlpPolicy", _SpaceEnv(action_space))
+    assert type(caught.value).__name__ == "UnsupportedSpaceError" and isinstance(caught.value, ValueError)
 
 
 def test_discrete_with_offset():

@@ -171,6 +171,14 @@ def check_residual_options(residual_init: str, shrinkage: float) -> None:
         raise ValueError(f"shrinkage must be a number in (0, 1], got {shrinkage!r}")
 
 
+class UnsupportedSpaceError(ValueError, AssertionError):
+    """
+    An observation or action space BDQN cannot handle. A ``ValueError`` with a message that says why, and also an
+    ``AssertionError``, which is what SB3's algorithms raise for an unsupported space: code written for SB3's DQN that
+    catches ``AssertionError`` catches it too.
+    """
+
+
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, images: bool = False) -> None:
     """
     Clear errors for spaces BDQN cannot handle (SB3 would fail later or silently).
@@ -179,18 +187,20 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, im
     :param action_space: Action space
     :param images: Whether the policy takes image observations (``CnnPolicy``, ``MultiInputPolicy``); an ``MlpPolicy``
         (``FlattenExtractor``) does not
+
+    Each refusal is an ``UnsupportedSpaceError`` (a ``ValueError`` that is also an ``AssertionError``).
     """
     if not isinstance(action_space, spaces.Discrete):
-        raise ValueError(f"BDQN supports only Discrete action spaces, got {action_space}")
+        raise UnsupportedSpaceError(f"BDQN supports only Discrete action spaces, got {action_space}")
     if int(action_space.start) != 0:
-        raise ValueError(
+        raise UnsupportedSpaceError(
             f"BDQN supports only Discrete action spaces starting at 0, got {action_space} (start={int(action_space.start)}); "
             "wrap the environment to shift its actions"
         )
     obs_spaces = observation_space.spaces.values() if isinstance(observation_space, spaces.Dict) else [observation_space]
     for space in obs_spaces:
         if not images and is_image_space(space, check_channels=False):
-            raise ValueError(
+            raise UnsupportedSpaceError(
                 f"BDQN's MlpPolicy does not take image observations (got {space}): use policy='CnnPolicy' "
                 "(a fused ensemble of per-member CNNs), or flatten the observation with a wrapper."
             )

@@ -27,7 +27,7 @@ from torch import nn
 
 from sb3_bdqn.bdqn.ensemble import CAPACITY_GROWTH, FusedEnsemble
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork, make_q_net
-from sb3_bdqn.bdqn.options import check_residual_options, check_spaces
+from sb3_bdqn.bdqn.options import UnsupportedSpaceError, check_residual_options, check_spaces
 
 __all__ = [
     "CAPACITY_GROWTH",
@@ -331,7 +331,7 @@ class CnnBoostedQPolicy(BoostedQPolicy):
         if issubclass(features_extractor_class, NatureCNN) and not is_image_space(
             observation_space, check_channels=False, normalized_image=normalized_image
         ):
-            raise ValueError(
+            raise UnsupportedSpaceError(
                 f"BDQN's CnnPolicy with features_extractor_class={features_extractor_class.__name__} needs image observations "
                 f"(uint8 in [0, 255], shape [channels, height, width] or [height, width, channels]), got {observation_space}; "
                 "for images that are already normalized (e.g. float) pass policy_kwargs=dict(normalize_images=False); "
