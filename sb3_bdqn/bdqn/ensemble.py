@@ -144,15 +144,15 @@ class FusedEnsemble(GrowableEnsemble):
     Memory is linear in the number of members. With no hidden layer (``net_arch=[]``) the members are linear maps
     and only ``output_weight`` ``[M * D, A]`` is stored.
 
-    The parameters are views of storages with spare capacity (grown by :data:`CAPACITY_GROWTH` when full), so a
-    merge copies one member, not the whole ensemble (amortised); ``state_dict`` holds only the members' values.
-    A member with a non-finite parameter (NaN or inf) is refused.
+    The parameters are views of storages with spare capacity (grown by
+    :data:`~sb3_bdqn.bdqn.ensemble.CAPACITY_GROWTH` when full), so a merge copies one member, not the whole ensemble
+    (amortised); ``state_dict`` holds only the members' values. A member with a non-finite parameter (NaN or inf) is refused.
 
     Members of other hidden sizes (same depth, e.g. from ``BDQN(residual_schedule=...)``) live in ``groups``: one
     ensemble of this class per architecture, in order of first appearance, each evaluated in its own fused pass, so
     ``forward`` loops over architectures, never over members. Their order of merge is kept (:meth:`member_state`,
-    :attr:`fingerprint`); ``state_dict`` then carries ``member_widths`` ``[M, L]`` (hidden sizes of every member, in
-    merge order) so that loading rebuilds the groups.
+    :attr:`~sb3_bdqn.bdqn.ensemble.GrowableEnsemble.fingerprint`); ``state_dict`` then carries ``member_widths``
+    ``[M, L]`` (hidden sizes of every member, in merge order) so that loading rebuilds the groups.
 
     :param input_dim: Dimension of the (flattened) features
     :param n_outputs: Number of outputs (actions)

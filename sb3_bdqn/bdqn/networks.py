@@ -286,8 +286,8 @@ def _reset_member(member: MemberNetwork, residual_init: str, initial: bool) -> N
 
 class MemberTargetNetwork(BoostedTargetNetwork):
     """
-    The frozen target ``Q^T`` when every member has its own features extractor: :class:`FusedMemberEnsemble` on
-    packed observations.
+    The frozen target ``Q^T`` when every member has its own features extractor:
+    :class:`~sb3_bdqn.bdqn.member_ensemble.FusedMemberEnsemble` on packed observations.
 
     :param observation_space: Observation space
     :param action_space: Action space
@@ -312,8 +312,8 @@ class MemberTargetNetwork(BoostedTargetNetwork):
 
 class MemberBoostedQNetwork(BoostedQNetwork):
     """
-    ``Q~ = Q^T + Q^R`` where the residual ``Q^R`` is a whole :class:`MemberNetwork` (its own trainable features
-    extractor and Q head) and ``Q^T`` the fused sum of the merged ones.
+    ``Q~ = Q^T + Q^R`` where the residual ``Q^R`` is a whole :class:`~sb3_bdqn.bdqn.member_ensemble.MemberNetwork` (its
+    own trainable features extractor and Q head) and ``Q^T`` the fused sum of the merged ones.
 
     :param observation_space: Observation space
     :param action_space: Action space

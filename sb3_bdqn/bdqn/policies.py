@@ -11,7 +11,7 @@ The boosted Q-function is the additive model ``Q~ = Q^T + Q^R`` (the networks ar
   storing its zeros), and the output layers are again one concatenated product whose result is the sum over members.
 - ``Q^R`` is a fresh trainable MLP (the *residual*), the only part handed to the optimizer.
 
-:meth:`BoostedQPolicy.merge` adds the residual to the ensemble and starts a new one.
+:meth:`~sb3_bdqn.BoostedQPolicy.merge` adds the residual to the ensemble and starts a new one.
 """
 
 from typing import Any, ClassVar
@@ -169,9 +169,10 @@ class BoostedQPolicy(BasePolicy):
 
     def set_residual_arch(self, net_arch: list[int]) -> bool:
         """
-        Replace the residual by a new one of these hidden sizes (see :meth:`BoostedQNetwork.set_residual_arch`), with a
-        new optimizer over its parameters (same class, keyword arguments and current learning rate; a fresh state
-        whatever ``reset_optimizer``: moments of other shapes cannot carry over).
+        Replace the residual by a new one of these hidden sizes (see
+        :meth:`~sb3_bdqn.bdqn.networks.BoostedQNetwork.set_residual_arch`), with a new optimizer over its parameters
+        (same class, keyword arguments and current learning rate; a fresh state whatever ``reset_optimizer``: moments
+        of other shapes cannot carry over).
 
         :param net_arch: Hidden layer sizes of the new residual
         :return: Whether the residual was replaced
@@ -241,7 +242,7 @@ class MultiInputBoostedQPolicy(BoostedQPolicy):
     """
     Boosted Q policy for ``Dict`` observations: vector entries are flattened and concatenated; with image entries,
     every member has its own ``CombinedExtractor`` (a ``NatureCNN`` per image key, see :mod:`sb3_bdqn.bdqn.cnn`).
-    See :class:`BoostedQPolicy` for the parameters.
+    See :class:`~sb3_bdqn.BoostedQPolicy` for the parameters.
     """
 
     def __init__(
@@ -281,9 +282,9 @@ class CnnBoostedQPolicy(BoostedQPolicy):
     """
     Boosted Q policy for image observations: every member has its own features extractor (SB3's ``NatureCNN`` by
     default) and Q head, and the frozen members are evaluated in one fused pass
-    (:class:`~sb3_bdqn.bdqn.member_ensemble.FusedMemberEnsemble`). See :class:`BoostedQPolicy` for the parameters; here
-    ``net_arch`` is the Q head on top of the extractor's features and ``features_extractor_class`` any extractor with
-    trainable parameters.
+    (:class:`~sb3_bdqn.bdqn.member_ensemble.FusedMemberEnsemble`). See :class:`~sb3_bdqn.BoostedQPolicy` for the
+    parameters; here ``net_arch`` is the Q head on top of the extractor's features and ``features_extractor_class`` any
+    extractor with trainable parameters.
 
     :param observation_space: Observation space
     :param action_space: Action space

@@ -136,8 +136,8 @@ def run_specs(
     Execute runs in parallel (local processes or Ray tasks); runs already finished in ``runs_dir`` are read, not
     rerun.
 
-    :param specs: The runs; specs with equal :attr:`RunSpec.run_id` run once (each keeps its own ``variant`` label
-        in the returned rows)
+    :param specs: The runs; specs with equal :attr:`~sb3_bdqn.experiments.runner.RunSpec.run_id` run once (each keeps
+        its own ``variant`` label in the returned rows)
     :param out: Output directory of the combined CSV (and, by default, of ``runs/``)
     :param jobs: Number of local worker processes (each uses one torch thread; 1: runs one after the other in this
         process); Ray schedules by its own resources
@@ -149,8 +149,8 @@ def run_specs(
     :param runs_dir: Where the per-run files live (default ``<out>/runs``): ``<run_id>.csv`` (rows),
         ``<run_id>.json`` (settings, wall time), ``<run_id>.npz`` (value grids, if any) per finished run,
         ``<run_id>.error`` for a failed one. A run found there is reused while its settings are those the spec
-        resolves to now (:func:`settings_digest`), else it runs again
-    :return: The rows of all ``specs`` (columns :data:`ROW_COLUMNS`)
+        resolves to now (:func:`~sb3_bdqn.experiments.runner.settings_digest`), else it runs again
+    :return: The rows of all ``specs`` (columns :data:`~sb3_bdqn.experiments.runner.ROW_COLUMNS`)
     :raises RuntimeError: If a run failed (after all others finished; its traceback is in its ``.error`` file)
     """
     from tqdm.auto import tqdm

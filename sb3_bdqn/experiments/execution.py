@@ -224,7 +224,7 @@ _META_COLUMNS = ("run_id", "algo", "variant", "env_id", "hidden", "C", "gradient
 def execute_run(spec: RunSpec) -> pd.DataFrame:
     """
     Train one run and score the greedy policy after every iteration (thesis section 4.2), or after every finished
-    training episode with :attr:`RunSpec.n_episodes`.
+    training episode with :attr:`~sb3_bdqn.experiments.runner.RunSpec.n_episodes`.
 
     The training environment is the Zoo block's (``env_wrapper`` applied outside ``Monitor``, so the training-only
     reward scale never reaches the scores or ``episode_return``), the evaluation environments are the plain
@@ -232,22 +232,24 @@ def execute_run(spec: RunSpec) -> pd.DataFrame:
     the Pendulum).
 
     :param spec: The run
-    :return: One row per iteration, or per finished training episode (columns :data:`ROW_COLUMNS`); ``iteration``
-        is the number of finished iterations; ``n_members`` is the number of members of BDQN's ``Q^T`` before the
-        merge at that step (NaN for DQN); ``wall_time_s`` the time since training started, ``train_time_s`` the
-        same without the evaluations, ``iteration_time_s`` the training time since the previous row (the time
-        between target updates, thesis Fig. 4.11); ``episode`` the number of finished training episodes,
-        ``episode_length`` and ``episode_return`` that episode's (NaN per iteration); ``q_max`` and ``q_min`` the
-        extremes of ``max_a Q`` on the value grid (NaN without one)
+    :return: One row per iteration, or per finished training episode (columns
+        :data:`~sb3_bdqn.experiments.runner.ROW_COLUMNS`); ``iteration`` is the number of finished iterations;
+        ``n_members`` is the number of members of BDQN's ``Q^T`` before the merge at that step (NaN for DQN);
+        ``wall_time_s`` the time since training started, ``train_time_s`` the same without the evaluations,
+        ``iteration_time_s`` the training time since the previous row (the time between target updates, thesis
+        Fig. 4.11); ``episode`` the number of finished training episodes, ``episode_length`` and ``episode_return`` that
+        episode's (NaN per iteration); ``q_max`` and ``q_min`` the extremes of ``max_a Q`` on the value grid (NaN
+        without one)
     """
     return execute(spec)[0]
 
 
 def load_values(out: str | Path, spec: RunSpec) -> np.ndarray:
     """
-    The value grids of a finished run with :attr:`RunSpec.value_grid` (:func:`value_grid_states` gives the axes).
+    The value grids of a finished run with :attr:`~sb3_bdqn.experiments.runner.RunSpec.value_grid`
+    (:func:`value_grid_states` gives the axes).
 
-    :param out: The ``out`` directory of :func:`run_specs`
+    :param out: The ``out`` directory of :func:`~sb3_bdqn.experiments.backends.run_specs`
     :param spec: The run
     :return: ``[n_rows, G, G]``: ``max_a Q`` after each recorded row (iteration), velocity along axis 1, angle
         along axis 2

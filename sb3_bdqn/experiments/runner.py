@@ -77,8 +77,9 @@ class RunSpec:
         block's ``env_kwargs`` (e.g. ``max_episode_steps`` for a short smoke run)
     :param eval_env_id: Environment of the evaluation (e.g. Lunar Lander's 500-step variant); ``None``: ``env_id``
     :param value_grid: With ``G > 0`` (Pendulum only), ``max_a Q(s, a)`` of the network that acts greedily (BDQN's
-        ``Q~``, DQN's online network) on a ``G x G`` grid of angle and angular velocity (:data:`VALUE_GRID_RANGES`)
-        at every evaluation point, saved in ``runs/<run_id>.npz`` (:func:`load_values`)
+        ``Q~``, DQN's online network) on a ``G x G`` grid of angle and angular velocity
+        (:data:`~sb3_bdqn.experiments.execution.VALUE_GRID_RANGES`) at every evaluation point, saved in
+        ``runs/<run_id>.npz`` (:func:`~sb3_bdqn.experiments.execution.load_values`)
     """
 
     algo: str
