@@ -46,7 +46,9 @@ _EXTERNAL = {
         "torch.Tensor",
         "torch.device",
         "torch.nn.modules.container.Sequential",
+        "torch.nn.modules.linear.Linear",
         "torch.nn.modules.module.Module",
+        "torch.nn.parameter.Parameter",
         "torch.optim.optimizer.Optimizer",
         # Gymnasium
         "gymnasium.core.Env",
