@@ -10,7 +10,7 @@ import torch as th
 
 from sb3_bdqn import BDQN
 from sb3_bdqn.experiments import RunSpec, aggregate, bootstrap_ci, resolve_hyperparams, run_metrics, run_specs
-from sb3_bdqn.experiments.backends import is_finished
+from sb3_bdqn.experiments.backends import is_finished, write_zoo_logs, zoo_folder
 from sb3_bdqn.experiments.execution import make_envs
 from sb3_bdqn.experiments.runner import ROW_COLUMNS
 
@@ -53,6 +53,71 @@ def test_smoke_rows(smoke_run):
     assert rows[rows["algo"] == "dqn_baseline"]["n_members"].isna().all()
     combined = pd.read_csv(out / "results.csv")
     pd.testing.assert_frame_equal(combined, rows)
+
+
+def test_zoo_layout_matches_rows(smoke_run):
+    out, rows = smoke_run
+    index = pd.read_csv(out / "logs" / "index.csv")
+    assert index["run_id"].tolist() == [spec.run_id for spec in tiny_specs()]
+    assert index["variant"].tolist() == ["bdqn tiny", "dqn tiny"]
+    for spec in tiny_specs():
+        folder = zoo_folder(spec)
+        assert folder == index.set_index("run_id").loc[spec.run_id, "folder"]
+        assert folder.startswith(f"{spec.algo}/sb3_bdqn-PendulumSwingUp-v0_")
+        # the keys and shapes that RL Zoo's all_plots reads
+        with np.load(out / "logs" / folder / "evaluations.npz") as log:
+            assert sorted(log.files) == ["ep_lengths", "results", "timesteps"]
+            timesteps, results, lengths = log["timesteps"], log["results"], log["ep_lengths"]
+        run = rows[rows["run_id"] == spec.run_id].sort_values("iteration")
+        assert results.shape == lengths.shape == (2, spec.n_eval_episodes)
+        assert timesteps.tolist() == run["steps"].tolist()
+        np.testing.assert_allclose(results.mean(axis=1), run["score"], rtol=1e-12)
+        np.testing.assert_allclose(results.std(axis=1), run["score_std"], rtol=1e-12)
+        np.testing.assert_allclose(results.min(axis=1), run["score_min"], rtol=1e-12)
+        np.testing.assert_allclose(results.max(axis=1), run["score_max"], rtol=1e-12)
+        assert (lengths == 200).all()  # the Pendulum's time limit
+
+
+def test_zoo_layout_reads_with_all_plots(smoke_run, tmp_path):
+    import pickle
+
+    import matplotlib
+
+    from sb3_bdqn.cli import main
+
+    out, rows = smoke_run
+    env = "sb3_bdqn-PendulumSwingUp-v0"
+    argv = ["all_plots", "-a", "bdqn", "dqn_baseline", "-e", env, "-f", str(out / "logs"), "-l", "tiny"]
+    with matplotlib.rc_context():  # all_plots sets seaborn's style
+        assert main([*argv, "--no-display", "--no-million", "-o", str(tmp_path / "zoo")]) == 0
+    matplotlib.pyplot.close("all")
+    with open(tmp_path / "zoo.pkl", "rb") as file:
+        results = pickle.load(file)[env]
+    for spec in tiny_specs():
+        curve = results[f"{spec.algo.upper()}-tiny"]
+        run = rows[rows["run_id"] == spec.run_id].sort_values("iteration")
+        assert curve["timesteps"].tolist() == run["steps"].tolist()
+        np.testing.assert_allclose(curve["mean"], run["score"], rtol=1e-12)
+        np.testing.assert_allclose(curve["last_evals"], run["score"].iloc[-1], rtol=1e-12)
+
+
+def test_zoo_layout_follows_the_specs(smoke_run, tmp_path):
+    out, rows = smoke_run
+    first, second = tiny_specs()
+    index = write_zoo_logs([first, second], rows, out / "runs", tmp_path)
+    assert index["folder"].tolist() == [zoo_folder(first), zoo_folder(second)]
+    # a later call for fewer runs removes the folders it no longer names
+    index = write_zoo_logs([first], rows, out / "runs", tmp_path)
+    assert index["folder"].tolist() == [zoo_folder(first)]
+    assert (tmp_path / zoo_folder(first) / "evaluations.npz").exists()
+    assert not (tmp_path / zoo_folder(second)).exists()
+
+
+def test_zoo_layout_skips_runs_without_evaluations(tmp_path):
+    spec = RunSpec("bdqn", seed=0, hidden=4, overrides=TINY, n_iterations=1, n_eval_episodes=0)
+    run_specs([spec], tmp_path, jobs=1, progress=False)
+    assert not (tmp_path / "runs" / f"{spec.run_id}.evaluations.npz").exists()
+    assert not (tmp_path / "logs").exists()
 
 
 def test_scores_are_unscaled(smoke_run):

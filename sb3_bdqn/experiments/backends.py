@@ -1,7 +1,8 @@
 """
 Many runs: :func:`run_specs` executes specs in local worker processes (one torch thread each) or as Ray tasks
-(``backend="ray"``) with a progress bar, writes one CSV per finished run under ``<out>/runs/`` (with its metadata
-and value grids, atomically) plus a combined CSV, and skips runs already finished there with the same settings.
+(``backend="ray"``) with a progress bar, writes one CSV per finished run under ``<out>/runs/`` (with its metadata,
+value grids and evaluations, atomically) plus a combined CSV and RL Zoo's ``logs/<algo>/<env>_<n>/evaluations.npz``
+layout (:func:`write_zoo_logs`), and skips runs already finished there with the same settings.
 """
 
 import json
@@ -44,11 +45,14 @@ def _init_worker() -> None:
     th.set_num_threads(1)
 
 
-def _run_worker(spec: RunSpec) -> tuple[pd.DataFrame, dict[str, Any], np.ndarray | None]:
+_Result = tuple[pd.DataFrame, dict[str, Any], np.ndarray | None, dict[str, np.ndarray] | None]
+
+
+def _run_worker(spec: RunSpec) -> _Result:
     """Worker (a local process or a Ray task): execute a run; the caller writes its files."""
     _init_worker()
     start = time.perf_counter()
-    rows, values = execute(spec)
+    rows, values, evaluations = execute(spec)
     _, kwargs, source = resolve_hyperparams(spec)
     meta = dict(
         spec=spec.identity(),
@@ -61,19 +65,92 @@ def _run_worker(spec: RunSpec) -> tuple[pd.DataFrame, dict[str, Any], np.ndarray
         total_wall_time_s=time.perf_counter() - start,
         host=platform.node(),
     )
-    return rows, meta, values
+    return rows, meta, values, evaluations
 
 
-def _save_run(spec: RunSpec, runs_dir: Path, result: tuple[pd.DataFrame, dict[str, Any], np.ndarray | None]) -> None:
-    """Write a run's value grids and metadata, then (last, marking it finished) its CSV."""
-    rows, meta, values = result
+def _save_run(spec: RunSpec, runs_dir: Path, result: _Result) -> None:
+    """Write a run's value grids, evaluations and metadata, then (last, marking it finished) its CSV."""
+    rows, meta, values, evaluations = result
     if values is not None:
         atomic_write(runs_dir / f"{spec.run_id}.npz", "npz", lambda file: np.savez_compressed(file, values=values))
+    if evaluations is not None:
+        atomic_write(runs_dir / f"{spec.run_id}.evaluations.npz", "npz", lambda file: np.savez(file, **evaluations))
     atomic_write(runs_dir / f"{spec.run_id}.json", "json", lambda file: file.write(json.dumps(meta, indent=2).encode()))
     atomic_write(runs_dir / f"{spec.run_id}.csv", "csv", lambda file: file.write(rows.to_csv(index=False).encode()))
 
 
-_Outcome = tuple[RunSpec, tuple[pd.DataFrame, dict[str, Any], np.ndarray | None] | None, BaseException | None]
+_Outcome = tuple[RunSpec, _Result | None, BaseException | None]
+
+
+def zoo_folder(spec: RunSpec) -> str:
+    """
+    A run's folder in RL Zoo's layout, ``<algo>/<env>_<n>``: ``<env>`` is the env id with ``/`` written ``-`` (as
+    RL Zoo names its run folders), ``<n>`` the digest at the end of :attr:`~sb3_bdqn.experiments.runner.RunSpec.run_id`
+    read as a hexadecimal number, so the folder is the same wherever and whenever the run is written, and distinct
+    for distinct runs.
+    """
+    return f"{spec.algo}/{spec.env_id.replace('/', '-')}_{int(spec.run_id.rsplit('-', 1)[1], 16)}"
+
+
+def write_zoo_logs(specs: Sequence[RunSpec], rows: pd.DataFrame, runs_dir: Path, logs_dir: Path) -> pd.DataFrame:
+    """
+    Write the evaluations of finished runs in RL Zoo's layout, so that RL Zoo's ``all_plots`` (and rliable through
+    it) reads them: ``<logs_dir>/<algo>/<env>_<n>/evaluations.npz`` (:func:`zoo_folder`) with the keys and shapes
+    of SB3's ``EvalCallback``, and ``<logs_dir>/index.csv``, one row per spec, naming each folder's run. Runs without
+    evaluations (e.g. ``n_eval_episodes=0``) get no folder; folders of an earlier index that ``specs`` no longer name are
+    removed.
+
+    :param specs: The runs
+    :param rows: Their rows (:func:`run_specs`), for the columns of the index
+    :param runs_dir: Where the runs' files are (``<run_id>.evaluations.npz``)
+    :param logs_dir: The layout's root (RL Zoo's ``-f`` folder)
+    :return: The index: ``folder``, ``run_id``, ``variant``, ``algo``, ``env_id``, ``seed``, ``hidden``, ``C``,
+        ``gradient_steps``
+    """
+    meta = rows.drop_duplicates("run_id").set_index("run_id")
+    evaluated = set(rows.loc[rows["score"].notna(), "run_id"])
+    entries, missing = [], []
+    for spec in specs:
+        source = runs_dir / f"{spec.run_id}.evaluations.npz"
+        if not source.exists():
+            if spec.run_id in evaluated:
+                missing.append(spec.run_id)
+            continue
+        folder = zoo_folder(spec)
+        data = source.read_bytes()
+        atomic_write(logs_dir / folder / "evaluations.npz", "npz", lambda file, data=data: file.write(data))
+        run = meta.loc[spec.run_id]
+        entries.append(
+            dict(
+                folder=folder,
+                run_id=spec.run_id,
+                variant=spec.variant,
+                algo=spec.algo,
+                env_id=spec.env_id,
+                seed=spec.seed,
+                hidden=run["hidden"],
+                C=run["C"],
+                gradient_steps=run["gradient_steps"],
+            )
+        )
+    if missing:
+        warnings.warn(
+            f"{len(missing)} run(s) finished before their evaluations were kept have no evaluations.npz in "
+            f"{logs_dir} (delete {runs_dir}/<run_id>.csv to run one again): {sorted(set(missing))}"
+        )
+    index = pd.DataFrame(entries, columns=list(_INDEX_COLUMNS)).drop_duplicates(ignore_index=True)
+    index_path = logs_dir / "index.csv"
+    if index_path.exists():
+        for folder in set(pd.read_csv(index_path)["folder"]) - set(index["folder"]):
+            (logs_dir / folder / "evaluations.npz").unlink(missing_ok=True)
+            if (logs_dir / folder).is_dir() and not any((logs_dir / folder).iterdir()):
+                (logs_dir / folder).rmdir()
+    if entries or index_path.exists():
+        atomic_write(index_path, "csv", lambda file: file.write(index.to_csv(index=False).encode()))
+    return index
+
+
+_INDEX_COLUMNS = ("folder", "run_id", "variant", "algo", "env_id", "seed", "hidden", "C", "gradient_steps")
 
 
 def _local_results(todo: Sequence[RunSpec], jobs: int) -> Iterator[_Outcome]:
@@ -131,6 +208,7 @@ def run_specs(
     backend: str = "local",
     address: str | None = None,
     runs_dir: str | Path | None = None,
+    zoo_logs: str | None = "logs",
 ) -> pd.DataFrame:
     """
     Execute runs in parallel (local processes or Ray tasks); runs already finished in ``runs_dir`` are read, not
@@ -147,9 +225,12 @@ def run_specs(
         extra). Either way the caller's process writes the files, so Ray workers need no shared file system
     :param address: Ray cluster address for ``backend="ray"`` (``None``: an initialised Ray, else a local one)
     :param runs_dir: Where the per-run files live (default ``<out>/runs``): ``<run_id>.csv`` (rows),
-        ``<run_id>.json`` (settings, wall time), ``<run_id>.npz`` (value grids, if any) per finished run,
+        ``<run_id>.json`` (settings, wall time), ``<run_id>.npz`` (value grids, if any),
+        ``<run_id>.evaluations.npz`` (the greedy episodes of each evaluation, if any) per finished run,
         ``<run_id>.error`` for a failed one. A run found there is reused while its settings are those the spec
         resolves to now (:func:`~sb3_bdqn.experiments.runner.settings_digest`), else it runs again
+    :param zoo_logs: Folder under ``out`` for the evaluations of ``specs`` in RL Zoo's layout
+        (:func:`write_zoo_logs`), ``None`` for none
     :return: The rows of all ``specs`` (columns :data:`~sb3_bdqn.experiments.runner.ROW_COLUMNS`)
     :raises RuntimeError: If a run failed (after all others finished; its traceback is in its ``.error`` file)
     """
@@ -191,4 +272,6 @@ def run_specs(
     rows = rows.drop_duplicates(subset=["run_id", "variant", "iteration", "episode"], ignore_index=True)
     if combined_csv is not None:
         atomic_write(out / combined_csv, "csv", lambda file: file.write(rows.to_csv(index=False).encode()))
+    if zoo_logs is not None:
+        write_zoo_logs(specs, rows, runs_dir, out / zoo_logs)
     return rows

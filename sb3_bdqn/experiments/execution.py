@@ -75,6 +75,8 @@ class _Recorder(BaseCallback):
         self.value_states = value_grid_states(value_grid)[2] if value_grid else None
         self.records: list[dict[str, Any]] = []
         self.values: list[np.ndarray] = []
+        # Per evaluation: the step, the greedy episodes' returns and lengths (RL Zoo's evaluations.npz)
+        self.evaluations: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._start = 0.0
         self._eval_time = 0.0
         self._last_train_time = 0.0
@@ -100,7 +102,7 @@ class _Recorder(BaseCallback):
     def _evaluate(self) -> dict[str, float]:
         if self.eval_env is None or self.n_eval_episodes == 0:
             return dict(score=math.nan, score_std=math.nan, score_min=math.nan, score_max=math.nan)
-        episode_rewards, _ = evaluate_policy(
+        episode_rewards, episode_lengths = evaluate_policy(
             self.model,  # type: ignore[arg-type]
             self.eval_env,
             n_eval_episodes=self.n_eval_episodes,
@@ -109,6 +111,7 @@ class _Recorder(BaseCallback):
             warn=False,
         )
         rewards = np.asarray(episode_rewards, dtype=float)
+        self.evaluations.append((int(self.num_timesteps), rewards, np.asarray(episode_lengths, dtype=int)))
         return dict(score=rewards.mean(), score_std=rewards.std(), score_min=rewards.min(), score_max=rewards.max())
 
     def _greedy_values(self) -> tuple[float, float]:
@@ -181,7 +184,12 @@ def make_envs(spec: RunSpec, block: Mapping[str, Any] | None = None) -> tuple[Ve
     return train_env, eval_env
 
 
-def execute(spec: RunSpec) -> tuple[pd.DataFrame, np.ndarray | None]:
+def execute(spec: RunSpec) -> tuple[pd.DataFrame, np.ndarray | None, dict[str, np.ndarray] | None]:
+    """
+    :func:`execute_run`, with the value grids (:func:`load_values`) and the evaluations in the keys and shapes of
+    RL Zoo's ``evaluations.npz``: ``timesteps [n_evals]``, ``results`` and ``ep_lengths [n_evals, n_eval_episodes]``
+    (the greedy episodes' unscaled returns and lengths; ``None`` with ``n_eval_episodes=0``).
+    """
     block, kwargs, _ = resolve_hyperparams(spec)
     interval = int(kwargs["target_update_interval"])
     train_env, eval_env = make_envs(spec, block)
@@ -215,7 +223,11 @@ def execute(spec: RunSpec) -> tuple[pd.DataFrame, np.ndarray | None]:
     for position, (key, value) in enumerate(meta.items()):
         rows.insert(position, key, value)
     values = np.stack(callback.values).astype(np.float32) if callback.values else None
-    return rows[list(ROW_COLUMNS)], values
+    evaluations = None
+    if callback.evaluations:
+        timesteps, results, lengths = zip(*callback.evaluations, strict=True)
+        evaluations = dict(timesteps=np.array(timesteps), results=np.stack(results), ep_lengths=np.stack(lengths))
+    return rows[list(ROW_COLUMNS)], values, evaluations
 
 
 _META_COLUMNS = ("run_id", "algo", "variant", "env_id", "hidden", "C", "gradient_steps", "seed")
