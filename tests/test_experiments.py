@@ -249,3 +249,31 @@ def test_run_metrics_and_aggregate():
     assert summary["final_mean"].iloc[0] == pytest.approx(-40.0)
     assert summary["late_mean_mean"].iloc[0] == pytest.approx(-35.0)
     assert summary["final_low"].iloc[0] <= -40.0 <= summary["final_high"].iloc[0]
+
+
+def test_heatmap_colour_range_and_ticks():
+    from sb3_bdqn.experiments.plots import heatmap_figure, pyplot
+
+    # smoke-scale scores: all far below 0 and close together
+    matrix_a = np.array([[-1500.0, -1450.0, -1400.0], [-1480.0, math.nan, -1380.0]])
+    matrix_b = np.array([[-1530.0, -1500.0, -1490.0], [-1520.0, -1510.0, -1490.0]])
+    fig = heatmap_figure(matrix_a, matrix_b, ("a", "b"), [2, 4])
+    fig.canvas.draw()
+    images = [ax.get_images()[0] for ax in fig.axes[:3]]
+    # the two score panels share the range of their scores; the difference panel is symmetric around 0
+    assert images[0].get_clim() == images[1].get_clim() == (-1530.0, -1380.0)
+    assert images[2].get_clim() == (-110.0, 110.0)
+    for ax in fig.axes[:3]:
+        low, high = ax.get_xlim()
+        assert [t for t in ax.get_xticks() if low <= t <= high] == [1.0, 2.0, 3.0]
+        assert [label.get_text() for label in ax.get_yticklabels()] == ["2", "4"]
+    pyplot().close(fig)
+    # one score everywhere: a unit range around it, not an empty one; no difference: (-1, 1)
+    same = np.full((1, 40), -1200.0)
+    fig = heatmap_figure(same, same, ("a", "b"), [8])
+    fig.canvas.draw()
+    images = [ax.get_images()[0] for ax in fig.axes[:3]]
+    assert images[0].get_clim() == (-1200.5, -1199.5) and images[2].get_clim() == (-1.0, 1.0)
+    ticks = [t for t in fig.axes[0].get_xticks() if 0.5 <= t <= 40.5]
+    assert len(ticks) >= 3 and all(t == int(t) for t in ticks)
+    pyplot().close(fig)

@@ -85,6 +85,60 @@ def heatmap_matrix(rows: pd.DataFrame, hidden_sizes: Sequence[int], n_iterations
     return matrix
 
 
+def heatmap_figure(
+    matrix_a: np.ndarray,
+    matrix_b: np.ndarray,
+    names: tuple[str, str],
+    hidden_sizes: Sequence[int],
+    title: str = "",
+    row_label: str = "hidden neurons",
+) -> Any:
+    """
+    The figure of :func:`plot_heatmaps` from its matrices: the colour range of the two score panels spans their
+    scores, that of the difference panel is symmetric around 0 and spans the largest difference; the ticks are
+    whole iterations and the row values.
+
+    :param matrix_a: Scores of ``a``, ``[len(hidden_sizes), n_iterations]`` (:func:`heatmap_matrix`)
+    :param matrix_b: Scores of ``b``, the same shape
+    :param names: Display names of ``a`` and ``b``
+    :param hidden_sizes: Row values
+    :param title: Figure title
+    :param row_label: Label of the vertical axis
+    :return: The matplotlib figure (three image panels with colour bars)
+    """
+    from matplotlib.ticker import MaxNLocator
+
+    plt = pyplot()
+    difference = matrix_a - matrix_b
+    scores = np.concatenate([matrix_a.ravel(), matrix_b.ravel()])
+    scores = scores[np.isfinite(scores)]
+    low, high = (float(scores.min()), float(scores.max())) if scores.size else (0.0, 1.0)
+    if low == high:  # one score everywhere: a unit range around it
+        low, high = low - 0.5, high + 0.5
+    limit = float(np.nanmax(np.abs(difference))) if np.isfinite(difference).any() else 0.0
+    limit = limit if limit > 0 else 1.0
+    panels = (
+        (matrix_a, names[0], dict(cmap="viridis", vmin=low, vmax=high)),
+        (matrix_b, names[1], dict(cmap="viridis", vmin=low, vmax=high)),
+        (difference, f"{names[0]} - {names[1]}", dict(cmap="RdBu", vmin=-limit, vmax=limit)),
+    )
+    n_iterations = matrix_a.shape[1]
+    fig, axes = plt.subplots(1, 3, figsize=(17, 4.4), dpi=110)
+    extent = (0.5, n_iterations + 0.5, -0.5, len(hidden_sizes) - 0.5)
+    for ax, (matrix, name, style) in zip(axes, panels, strict=True):
+        image = ax.imshow(matrix, aspect="auto", origin="lower", extent=extent, interpolation="nearest", **style)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_yticks(range(len(hidden_sizes)), [str(h) for h in hidden_sizes])
+        ax.set_xlabel("iteration")
+        ax.set_ylabel(row_label)
+        ax.set_title(name)
+        fig.colorbar(image, ax=ax, label="score" if ax is not axes[2] else "score difference")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
 def plot_heatmaps(
     rows_a: pd.DataFrame,
     rows_b: pd.DataFrame,
@@ -98,7 +152,7 @@ def plot_heatmaps(
 ) -> np.ndarray:
     """
     The thesis' Fig. 4.3 layout: mean score over seeds per hidden size and iteration for ``a``, for ``b`` and their
-    difference ``a - b`` (Fig. 4.4 with ``row="C"``).
+    difference ``a - b`` (Fig. 4.4 with ``row="C"``), drawn by :func:`heatmap_figure`.
 
     :param rows_a: Tidy rows of the first algorithm
     :param rows_b: Tidy rows of the second algorithm
@@ -114,26 +168,7 @@ def plot_heatmaps(
     plt = pyplot()
     matrix_a = heatmap_matrix(rows_a, hidden_sizes, n_iterations, row)
     matrix_b = heatmap_matrix(rows_b, hidden_sizes, n_iterations, row)
-    difference = matrix_a - matrix_b
-    fig, axes = plt.subplots(1, 3, figsize=(17, 4.4), dpi=110)
-    low = float(np.nanmin([np.nanmin(matrix_a), np.nanmin(matrix_b)]))
-    limit = float(np.nanmax(np.abs(difference))) if np.isfinite(difference).any() else 1.0
-    panels = (
-        (matrix_a, names[0], dict(cmap="viridis", vmin=low, vmax=0.0)),
-        (matrix_b, names[1], dict(cmap="viridis", vmin=low, vmax=0.0)),
-        (difference, f"{names[0]} - {names[1]}", dict(cmap="RdBu", vmin=-limit, vmax=limit)),
-    )
-    extent = (0.5, n_iterations + 0.5, -0.5, len(hidden_sizes) - 0.5)
-    for ax, (matrix, name, style) in zip(axes, panels, strict=True):
-        image = ax.imshow(matrix, aspect="auto", origin="lower", extent=extent, interpolation="nearest", **style)
-        ax.set_yticks(range(len(hidden_sizes)), [str(h) for h in hidden_sizes])
-        ax.set_xlabel("iteration")
-        ax.set_ylabel(row_label)
-        ax.set_title(name)
-        fig.colorbar(image, ax=ax, label="score" if ax is not axes[2] else "score difference")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
+    fig = heatmap_figure(matrix_a, matrix_b, names, hidden_sizes, title, row_label)
     fig.savefig(path)
     plt.close(fig)
-    return difference
+    return matrix_a - matrix_b
