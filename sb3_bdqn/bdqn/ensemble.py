@@ -55,7 +55,7 @@ class GrowableEnsemble(nn.Module):
     What every ensemble of merged members shares: frozen parameters that are prefix views of storages with spare
     capacity (grown by :data:`CAPACITY_GROWTH` when full), so that a merge copies one member, not the whole ensemble
     (amortised), and ``state_dict`` holds only the members' values; and a :attr:`fingerprint` of the members' values,
-    chained member by member. Subclasses give :attr:`n_members`, :meth:`member_tensors` and :meth:`_make_empty`.
+    chained member by member. Subclasses give :attr:`n_members`, :meth:`member_tensors` and ``_make_empty``.
 
     The empty ensemble (before the first merge) has zero-size parameters but no ``state_dict`` entries: the empty sum
     has no values to store. A ``state_dict`` without entries of the ensemble loads as the empty ensemble.

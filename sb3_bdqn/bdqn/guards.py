@@ -241,7 +241,7 @@ def non_finite_training_error(what: str, update: int, step: int, n_members: int,
     )
 
 
-#: |reward| from which the loss' float32 arithmetic can overflow (a square above float32's largest value, about 3.4e38)
+#: Reward magnitude from which the loss' float32 arithmetic can overflow (a square above float32's largest value, about 3.4e38)
 HUGE_REWARD = 1e15
 
 
