@@ -314,6 +314,8 @@ ZOO_TRAIN = ["--algo", "bdqn", "--env", "CartPole-v1", "--seed", "0", "--eval-fr
 ZOO_PARAMS = [
     "-params",
     "policy_kwargs:dict(net_arch=[8])",
+    "train_freq:1",
+    "gradient_steps:1",
     "target_update_interval:100",
     "learning_starts:32",
     "batch_size:32",
