@@ -1,4 +1,4 @@
-"""Shared helpers of the benchmark scripts (timing as in the project's anchor ``benchutil.bench``)."""
+"""Shared helpers of the benchmark scripts (timing: the median of repeats of batched calls, single-threaded torch)."""
 
 import os
 import platform

@@ -5,10 +5,10 @@ priorities), ours side by side with tianshou's ``PrioritizedReplayBuffer`` in on
 tianshou is not a dependency of sb3-bdqn; install it in a separate benchmark virtualenv (CPU torch first, so that
 tianshou does not pull a CUDA build)::
 
-    python3 -m venv /work/bench-venv
-    /work/bench-venv/bin/pip install torch==2.13.0
-    /work/bench-venv/bin/pip install tianshou stable-baselines3 gymnasium
-    PYTHONPATH=. /work/bench-venv/bin/python benchmarks/per_benchmark.py
+    python3 -m venv ~/bench-venv
+    ~/bench-venv/bin/pip install torch==2.13.0
+    ~/bench-venv/bin/pip install tianshou stable-baselines3 gymnasium
+    PYTHONPATH=. ~/bench-venv/bin/python benchmarks/per_benchmark.py
 
 Without tianshou the script times our buffer only. Both buffers hold LunarLander-like transitions
 (8 float32 observations, 4 discrete actions). Each round times every contender with the ``bench`` helper below
@@ -29,7 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-# Torch and NumPy single-threaded, as in the anchor measurements (set before importing torch)
+# Torch and NumPy single-threaded, as in the other benchmark scripts (set before importing torch)
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
@@ -44,16 +44,16 @@ CLOCK = time.thread_time
 
 TIANSHOU_HINT = (
     "tianshou is not installed in this interpreter; to compare, create a separate venv:\n"
-    "  python3 -m venv /work/bench-venv && /work/bench-venv/bin/pip install torch==2.13.0 && "
-    "/work/bench-venv/bin/pip install tianshou stable-baselines3 gymnasium\n"
-    "  PYTHONPATH=. /work/bench-venv/bin/python benchmarks/per_benchmark.py"
+    "  python3 -m venv ~/bench-venv && ~/bench-venv/bin/pip install torch==2.13.0 && "
+    "~/bench-venv/bin/pip install tianshou stable-baselines3 gymnasium\n"
+    "  PYTHONPATH=. ~/bench-venv/bin/python benchmarks/per_benchmark.py"
 )
 
 
 def bench(fn: Callable[[], object], target_s: float = 0.02, repeats: int = 5, warmup_s: float = 0.05) -> float:
     """
     Median seconds per call of ``fn``: it is called ``n`` times per repeat, ``n`` chosen so that one repeat takes
-    about ``target_s``, after ``warmup_s`` of warm-up (the approach of the project's anchor ``benchutil.bench``).
+    about ``target_s``, after ``warmup_s`` of warm-up (the approach of ``benchmarks/_common.py``'s ``bench``).
     """
     t_end = CLOCK() + warmup_s
     while True:

@@ -1,5 +1,6 @@
 """
-BDQN on Lunar Lander beyond the thesis (issue 9): why the thesis' BDQN failed, and a configuration that lands.
+BDQN on Lunar Lander beyond the thesis (docs/beyond_the_thesis.md): why the thesis' BDQN failed, and a configuration
+that lands.
 
 Protocol: greedy evaluation every ``--eval-every`` environment steps over 5 episodes of at most 500 steps (thesis
 section 4.2.4), each evaluation episode from its own seeded environment (``seed + 10000 + i``), unscaled return.
@@ -60,7 +61,7 @@ def _goal(algo: str, **overrides: Any) -> tuple[str, str, str, dict[str, Any]]:
 
 
 #: Training environments of the goal runs, stepped together (one ``predict`` per 4 environment steps: the budget of
-#: this 2-core machine shared by four developers); C and the step budget count environment steps of all of them
+#: this 2-core machine shared with other processes); C and the step budget count environment steps of all of them
 N_ENVS = 4
 
 # Shared by the goal runs (LunarLander-v3, 1000-step training episodes): RL Zoo's DQN values for Lunar Lander
@@ -90,8 +91,8 @@ CONFIGS.update(
         # this package's DQN (SB3's DQN with the thesis' options) with RL Zoo's target update interval for Lunar Lander
         "dqn": _goal("dqn_baseline", **_with(_BASE, target_update_interval=250)),
         "bdqn_c2500": _goal("bdqn", **_with(_BASE, target_update_interval=2500)),
-        # hyperparams/bdqn.yml's LunarLander-v3 block as it is (bdqn_c2500_g16 since session 4; bdqn_c2500_g8 in
-        # session 3, bdqn_c2500 before)
+        # hyperparams/bdqn.yml's LunarLander-v3 block as it is (bdqn_c2500_g16 since commit 9991e2a; bdqn_c2500_g8
+        # from commit 21fbc85, bdqn_c2500 before)
         "bdqn_zoo": _goal("bdqn"),
         # 3-step Bellman residuals: each merge backs values up 3 steps instead of 1
         "bdqn_c2500_n3": _goal("bdqn", **_with(_BASE, target_update_interval=2500, n_steps=3)),
@@ -115,7 +116,7 @@ CONFIGS.update(
         ),
         # four times the gradient steps per residual of bdqn_c2500 (5000: 8 per 4 environment steps)
         "bdqn_c2500_g8": _goal("bdqn", **_with(_BASE, target_update_interval=2500, gradient_steps=8)),
-        # the underfitting finding pushed one step further (session 4): 16 gradient steps per 4 environment steps
+        # the underfitting finding pushed one step further (commit 9991e2a): 16 gradient steps per 4 environment steps
         # (10,000 per residual), run on the search seed and, chosen beforehand, on the reporting seeds
         "bdqn_c2500_g16": _goal("bdqn", **_with(_BASE, target_update_interval=2500, gradient_steps=16)),
         # the DQN baseline of the reporting seeds: RL Zoo's gradient steps for DQN on Lunar Lander (1 per environment
@@ -136,8 +137,8 @@ CONFIGS.update(
 
 
 #: The seed the configurations were chosen on, the seeds they are reported on (never used to choose anything), and the
-#: configurations reported on them: the chosen BDQN (the Zoo block, first), session 3's choice and this package's DQN
-#: with the same values
+#: configurations reported on them: the chosen BDQN (the Zoo block, first), the earlier choice bdqn_c2500_g8 and this
+#: package's DQN with the same values
 SEARCH_SEED = 100
 REPORTING_SEEDS = (0, 1, 2, 3, 4)
 REPORTED = ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4")

@@ -1,5 +1,5 @@
 """
-BDQN vs DQN on MinAtar Breakout (issue 10): image observations, a features extractor per member.
+BDQN vs DQN on MinAtar Breakout (docs/results_images.md): image observations, a features extractor per member.
 
 Protocol: ``sb3_bdqn/MinAtar-Breakout-v1``, the Zoo blocks of ``hyperparams/bdqn.yml`` (BDQN, ``CnnPolicy`` with
 MinAtar's network per member) and ``hyperparams/dqn_baseline.yml`` (SB3's DQN with the same network). Every

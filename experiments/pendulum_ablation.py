@@ -1,6 +1,6 @@
 """
-Learning-quality study on the thesis' Swing-Up Pendulum (thesis section 4.2.1, issue 7): which design of BDQN's
-residual makes it at least as good as DQN with fewer hidden neurons.
+Learning-quality study on the thesis' Swing-Up Pendulum (thesis section 4.2.1, docs/learning_quality.md): which design
+of BDQN's residual makes it at least as good as DQN with fewer hidden neurons.
 
 Protocol (thesis sections 4.1-4.2.1): ``sb3_bdqn/PendulumSwingUp-v0``, Table 4.1 settings from the Zoo files
 (``hyperparams/bdqn.yml``, ``hyperparams/dqn_baseline.yml``), C = 200, 30 iterations; after every iteration the
@@ -229,9 +229,9 @@ def plot_final_vs_hidden(summary: pd.DataFrame, labels: list[str], path: Path, l
 
 def target_checks(per_run: pd.DataFrame, best: str, late: tuple[int, int]) -> dict[str, Any]:
     """
-    Issue 7's targets for the best variant: its mean late-window score at 8 and 10 hidden neurons at least DQN's
-    (DQN with 1 gradient step, and with the best variant's gradient steps), and a mean score of -200 or better
-    after the last iteration at 20 neurons. Differences come with bootstrap 95% intervals over the seeds.
+    The study's targets for the best variant (docs/learning_quality.md): its mean late-window score at 8 and 10 hidden
+    neurons at least DQN's (DQN with 1 gradient step, and with the best variant's gradient steps), and a mean score of
+    -200 or better after the last iteration at 20 neurons. Differences come with bootstrap 95% intervals over the seeds.
     """
     gradient_steps = BDQN_VARIANTS[best]["gradient_steps"]
     checks: dict[str, Any] = {}

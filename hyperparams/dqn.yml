@@ -10,7 +10,7 @@
 # steps. Table 4.1's eps = eps_fin + (1 - eps_fin) exp(-decay * steps) is approximated by the linear schedule with
 # the same number of exploratory steps in expectation (the same area above eps_fin): a ramp of T = 2 / decay steps,
 # i.e. exploration_fraction = 2 / (decay * n_timesteps). At T the exponential is still at eps_fin + 0.99 e^-2
-# (about 0.14). (A DQN with the exponential schedule itself is BDQN's sibling of the PER issue.)
+# (about 0.14). (A DQN with the exponential schedule itself is the dqn_baseline key, hyperparams/dqn_baseline.yml.)
 
 # Thesis Swing-Up Pendulum (section 4.1.2): 30 iterations of C = 200 (section 4.2.1, Fig. 4.3)
 sb3_bdqn/PendulumSwingUp-v0:

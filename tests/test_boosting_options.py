@@ -1,4 +1,7 @@
-"""Residual schedules, early stopping of boosting and shrinkage (issue 9): mechanics, exactness, save/load, smoke runs."""
+"""
+Residual schedules, early stopping of boosting and shrinkage (docs/beyond_the_thesis.md): mechanics, exactness,
+save/load, smoke runs.
+"""
 
 import math
 import warnings

@@ -1,4 +1,7 @@
-"""Smoke run of experiments/lunar_lander.py (issue 9): train, contributions and report on a few thousand steps."""
+"""
+Smoke run of experiments/lunar_lander.py (docs/beyond_the_thesis.md): train, contributions and report on a few
+thousand steps.
+"""
 
 import importlib.util
 import json
