@@ -197,6 +197,10 @@ def plot_curves(curves: pd.DataFrame, path: Path) -> None:
 
     figure, axes = plt.subplots(1, len(ENVS), figsize=(4 * len(ENVS), 3.4))
     for axis, env_id in zip(axes, ENVS, strict=True):
+        if curves[curves.env_id == env_id].empty:
+            axis.text(0.5, 0.5, "no reporting runs yet", ha="center", va="center", transform=axis.transAxes)
+            axis.set_xticks([])
+            axis.set_yticks([])
         for arm, label in ARM_LABELS.items():
             group = curves[(curves.env_id == env_id) & (curves.arm == arm)]
             if group.empty:

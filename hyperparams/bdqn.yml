@@ -92,18 +92,17 @@ CartPole-v1:
 Acrobot-v1:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[64])"
-  learning_rate: !!float 1e-3
+  policy_kwargs: "dict(net_arch=[256], residual_init='warm_start')"  # zero_output: -352.8, default: -497.0 on seed 100
+  learning_rate: !!float 6.3e-4
   batch_size: 128
   buffer_size: 50000
-  learning_starts: 128
+  learning_starts: 0
   gamma: 0.99
-  train_freq: 1
-  gradient_steps: 1
-  target_update_interval: 1000
-  exploration_schedule_type: 'exponential'
-  exploration_final_eps: 0.01
-  exploration_decay: !!float 1e-4
+  train_freq: 4
+  gradient_steps: 16                 # 4 per environment step (RL Zoo's DQN: -1, i.e. 1)
+  target_update_interval: 250        # C: RL Zoo's DQN target update interval, 400 members in 1e5 steps
+  exploration_fraction: 0.12
+  exploration_final_eps: 0.1
 
 MountainCar-v0:
   n_timesteps: !!float 1.2e5

@@ -108,7 +108,7 @@ sb3_bdqn/MinAtar-Breakout-v1:
   exploration_fraction: 0.25
   exploration_final_eps: 0.05
 
-# RL Zoo's usual environments: the settings of hyperparams/bdqn.yml's blocks (CartPole-v1: the classic-suite block of
+# RL Zoo's usual environments: the settings of hyperparams/bdqn.yml's blocks (CartPole-v1 and Acrobot-v1: the classic-suite blocks of
 # docs/benchmark.md; the others starting points, not tuned), with DQN's
 # target update interval C equal to BDQN's boosting interval, so that `--algo dqn_baseline` compares like with like
 CartPole-v1:
@@ -129,18 +129,17 @@ CartPole-v1:
 Acrobot-v1:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[64])"
-  learning_rate: !!float 1e-3
+  policy_kwargs: "dict(net_arch=[256])"
+  learning_rate: !!float 6.3e-4
   batch_size: 128
   buffer_size: 50000
-  learning_starts: 128
+  learning_starts: 0
   gamma: 0.99
-  train_freq: 1
-  gradient_steps: 1
-  target_update_interval: 1000
-  exploration_schedule_type: 'exponential'
-  exploration_final_eps: 0.01
-  exploration_decay: !!float 1e-4
+  train_freq: 4
+  gradient_steps: 16
+  target_update_interval: 250
+  exploration_fraction: 0.12
+  exploration_final_eps: 0.1
 
 MountainCar-v0:
   n_timesteps: !!float 1.2e5
