@@ -108,8 +108,8 @@ sb3_bdqn/MinAtar-Breakout-v1:
   exploration_fraction: 0.25
   exploration_final_eps: 0.05
 
-# RL Zoo's usual environments: the settings of hyperparams/bdqn.yml's blocks (CartPole-v1 and Acrobot-v1: the classic-suite blocks of
-# docs/benchmark.md; the others starting points, not tuned), with DQN's
+# RL Zoo's usual environments: the settings of hyperparams/bdqn.yml's blocks (CartPole-v1 and Acrobot-v1: the classic-suite
+# blocks of docs/benchmark.md; the others starting points, not tuned), with DQN's
 # target update interval C equal to BDQN's boosting interval, so that `--algo dqn_baseline` compares like with like
 CartPole-v1:
   n_timesteps: !!float 5e4
