@@ -79,7 +79,10 @@ def test_report_recomputes_the_page_from_the_data(tmp_path: Path, monkeypatch: p
     runs.to_csv(tmp_path / "classic_suite_runs.csv", index=False)
     curves.to_csv(tmp_path / "classic_suite_curves.csv", index=False)
     page = tmp_path / "benchmark.md"
-    page.write_text(f"# head\n\n{classic_report.BEGIN}\nold\n{classic_report.END}\n\n## Why\n")
+    page.write_text(
+        f"# head\n\n{classic_report.STATUS_BEGIN}\nold\n{classic_report.STATUS_END}\n\n"
+        f"{classic_report.BEGIN}\nold\n{classic_report.END}\n\n## Why\n"
+    )
     monkeypatch.setattr(classic_report, "REPO", tmp_path)
     (tmp_path / "docs" / "images").mkdir(parents=True)
     classic_report.main(["--data", str(tmp_path), "--page", str(page)])
@@ -89,6 +92,7 @@ def test_report_recomputes_the_page_from_the_data(tmp_path: Path, monkeypatch: p
     assert "| dqn | CartPole-v1 |" in text and "| 5 |" in text
     # DQN at RL Zoo's score everywhere, BDQN halfway: goal not reached, behind DQN
     assert text.count("goal not reached") == 4 and text.count("BDQN is behind DQN") == 4
+    assert "**Goal not reached: BDQN reaches RL Zoo's DQN bar on 0 of 4 environments.**" in text
     table = classic_report.score_table(runs[runs.seed < 100])
     bdqn = table[(table.algo == "bdqn") & (table.env_id == "CartPole-v1")].iloc[0]
     assert bdqn.gradient_steps_per_env_step == 2.0 and bdqn.value_error == pytest.approx(-0.5)
