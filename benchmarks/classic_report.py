@@ -123,12 +123,15 @@ def verdicts(runs: pd.DataFrame, table: pd.DataFrame) -> str:
             f"[{row.ci_low:.1f}, {row.ci_high:.1f}] over {row.n_seeds} seeds against the goal {GOAL[env_id]:g}"
         )
         if not dqn.empty:
-            a = runs[(runs.env_id == env_id) & (runs.arm == "bdqn")].final_mean.to_numpy()
-            b = runs[(runs.env_id == env_id) & (runs.arm == "dqn")].final_mean.to_numpy()
+            bdqn_runs = runs[(runs.env_id == env_id) & (runs.arm == "bdqn")].set_index("seed").final_mean
+            dqn_runs = runs[(runs.env_id == env_id) & (runs.arm == "dqn")].set_index("seed").final_mean
+            seeds = sorted(set(bdqn_runs.index) & set(dqn_runs.index))
+            a, b = bdqn_runs.loc[seeds].to_numpy(), dqn_runs.loc[seeds].to_numpy()
+            b_low, b_high = bootstrap_mean_ci(b, rng)
             low, high = bootstrap_difference_ci(a, b, rng)
             side = "ahead of" if low > 0 else "behind" if high < 0 else "not distinguishable from"
             text += (
-                f"; DQN {dqn.iloc[0]['mean']:.1f} [{dqn.iloc[0].ci_low:.1f}, {dqn.iloc[0].ci_high:.1f}] on the same seeds; "
+                f"; DQN {b.mean():.1f} [{b_low:.1f}, {b_high:.1f}] on the same {len(seeds)} seeds; "
                 f"difference {a.mean() - b.mean():+.1f} [{low:+.1f}, {high:+.1f}]: BDQN is {side} DQN"
             )
             ratio = row.wall_s / dqn.iloc[0].wall_s
@@ -216,6 +219,7 @@ def plot_curves(curves: pd.DataFrame, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     figure, axes = plt.subplots(1, len(ENVS), figsize=(4 * len(ENVS), 3.4))
     for axis, env_id in zip(axes, ENVS, strict=True):
@@ -223,6 +227,8 @@ def plot_curves(curves: pd.DataFrame, path: Path) -> None:
             axis.text(0.5, 0.5, "no reporting runs yet", ha="center", va="center", transform=axis.transAxes)
             axis.set_xticks([])
             axis.set_yticks([])
+            axis.set_title(env_id)
+            continue
         for arm, label in ARM_LABELS.items():
             group = curves[(curves.env_id == env_id) & (curves.arm == arm)]
             if group.empty:
@@ -234,6 +240,7 @@ def plot_curves(curves: pd.DataFrame, path: Path) -> None:
         axis.axhline(GOAL[env_id], color="grey", linestyle="--", linewidth=0.8)
         axis.set_title(env_id)
         axis.set_xlabel("environment steps")
+        axis.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda value, _: f"{value / 1000:g}k"))
     axes[0].set_ylabel("greedy return (10 episodes)")
     axes[0].legend(fontsize=7, loc="lower right")
     figure.suptitle("Learning curves: mean over reporting seeds, band = min to max; dashed: goal", fontsize=10)
