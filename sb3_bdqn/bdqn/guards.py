@@ -118,9 +118,9 @@ class ObservationGuard(gym.Wrapper):
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._steps += 1
-        if np.ndim(reward) != 0:
+        if np.ndim(np.asarray(reward)) != 0:
             raise ValueError(
-                f"BDQN: the environment returned the reward {reward!r} (shape {np.shape(reward)}) at its step "
+                f"BDQN: the environment returned the reward {reward!r} (shape {np.shape(np.asarray(reward))}) at its step "
                 f"{self._steps}: a reward must be a scalar"
             )
         self._check(obs, f"at its step {self._steps}")
@@ -370,7 +370,7 @@ BUFFER_SETTINGS = ("n_steps", "gamma", "alpha")
 
 
 def check_replay_buffer_settings(
-    buffer: Any, path: Any, buffer_class: type, buffer_kwargs: dict[str, Any], buffer_size: int, n_envs: int
+    buffer: Any, path: Any, buffer_class: type[Any], buffer_kwargs: dict[str, Any], buffer_size: int, n_envs: int
 ) -> None:
     """
     Check that a loaded replay buffer was built with the model's settings: the class (prioritized or not, ...), the

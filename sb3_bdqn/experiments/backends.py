@@ -5,6 +5,7 @@ value grids and evaluations, atomically) plus a combined CSV and RL Zoo's ``logs
 layout (:func:`write_zoo_logs`), and skips runs already finished there with the same settings.
 """
 
+import functools
 import json
 import multiprocessing
 import platform
@@ -68,13 +69,17 @@ def _run_worker(spec: RunSpec) -> _Result:
     return rows, meta, values, evaluations
 
 
+def _write_bytes(data: bytes, file: Any) -> None:
+    file.write(data)
+
+
 def _save_run(spec: RunSpec, runs_dir: Path, result: _Result) -> None:
     """Write a run's value grids, evaluations and metadata, then (last, marking it finished) its CSV."""
     rows, meta, values, evaluations = result
     if values is not None:
         atomic_write(runs_dir / f"{spec.run_id}.npz", "npz", lambda file: np.savez_compressed(file, values=values))
     if evaluations is not None:
-        atomic_write(runs_dir / f"{spec.run_id}.evaluations.npz", "npz", lambda file: np.savez(file, **evaluations))
+        atomic_write(runs_dir / f"{spec.run_id}.evaluations.npz", "npz", lambda file: np.savez(file, **evaluations))  # type: ignore[arg-type]
     atomic_write(runs_dir / f"{spec.run_id}.json", "json", lambda file: file.write(json.dumps(meta, indent=2).encode()))
     atomic_write(runs_dir / f"{spec.run_id}.csv", "csv", lambda file: file.write(rows.to_csv(index=False).encode()))
 
@@ -118,7 +123,7 @@ def write_zoo_logs(specs: Sequence[RunSpec], rows: pd.DataFrame, runs_dir: Path,
             continue
         folder = zoo_folder(spec)
         data = source.read_bytes()
-        atomic_write(logs_dir / folder / "evaluations.npz", "npz", lambda file, data=data: file.write(data))
+        atomic_write(logs_dir / folder / "evaluations.npz", "npz", functools.partial(_write_bytes, data))
         run = meta.loc[spec.run_id]
         entries.append(
             dict(
