@@ -4,9 +4,9 @@ The tables, intervals, verdicts and figures of ``docs/benchmark.md``, recomputed
 
     python benchmarks/classic_report.py            # rewrites the generated part of docs/benchmark.md and its PNGs
 
-Intervals: percentile bootstrap over seeds (10,000 resamples, generator seed 0) of the mean of the per-seed scores
-(each the mean greedy return of the final model over 100 episodes); the aggregate is rliable's interquartile mean
-(IQM) of the normalised scores with rliable's stratified bootstrap, and its performance profile.
+Intervals: percentile bootstrap over seeds (10,000 resamples, a generator of seed 0 for each interval) of the mean of
+the per-seed scores (each the mean greedy return of the final model over 100 episodes); the aggregate is rliable's
+interquartile mean (IQM) of the normalised scores with rliable's stratified bootstrap, and its performance profile.
 """
 
 import argparse
@@ -59,7 +59,6 @@ def normalised(env_id: str, score: np.ndarray) -> np.ndarray:
 
 def score_table(runs: pd.DataFrame) -> pd.DataFrame:
     """One row per arm and environment, in RL Zoo's benchmark format plus compute."""
-    rng = np.random.default_rng(0)
     rows = []
     for env_id in ENVS:
         for arm in ARM_LABELS:
@@ -67,7 +66,7 @@ def score_table(runs: pd.DataFrame) -> pd.DataFrame:
             if group.empty:
                 continue
             scores = group.final_mean.to_numpy()
-            low, high = bootstrap_mean_ci(scores, rng)
+            low, high = bootstrap_mean_ci(scores, np.random.default_rng(0))
             rows.append(
                 dict(
                     algo=arm,
@@ -127,7 +126,7 @@ def verdicts(runs: pd.DataFrame, table: pd.DataFrame) -> str:
             dqn_runs = runs[(runs.env_id == env_id) & (runs.arm == "dqn")].set_index("seed").final_mean
             seeds = sorted(set(bdqn_runs.index) & set(dqn_runs.index))
             a, b = bdqn_runs.loc[seeds].to_numpy(), dqn_runs.loc[seeds].to_numpy()
-            b_low, b_high = bootstrap_mean_ci(b, rng)
+            b_low, b_high = bootstrap_mean_ci(b, np.random.default_rng(0))
             low, high = bootstrap_difference_ci(a, b, rng)
             side = "ahead of" if low > 0 else "behind" if high < 0 else "not distinguishable from"
             text += (
