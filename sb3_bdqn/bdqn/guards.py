@@ -193,16 +193,13 @@ def check_stored_transition(
 def check_finite_observation(observation: Any) -> None:
     """
     :param observation: An observation given to ``predict`` (an array, or a dict of arrays)
-    :raises NonFiniteError: If a float entry is NaN or inf (the fast path is one sum per array)
+    :raises NonFiniteError: If a float entry is NaN or inf (one ``np.isfinite`` pass per array)
     """
     items = observation.items() if isinstance(observation, dict) else [(None, observation)]
     for key, value in items:
         array = np.asarray(value)
         if array.dtype.kind != "f":
             continue
-        with np.errstate(over="ignore", invalid="ignore"):  # a sum of huge finite values may overflow: then look closer
-            if math.isfinite(float(np.add.reduce(array, axis=None))):
-                continue
         finite = np.isfinite(array)
         if not finite.all():
             name = "observation" if key is None else f"observation[{key!r}]"
