@@ -38,6 +38,7 @@ from sb3_bdqn.zoo_config import hyperparams_dir
 
 __all__ = [
     "BDQN_SEARCH_SPACE",
+    "BOOSTING_CHOICES",
     "EVAL_ENV_KWARGS",
     "MOUNTAIN_CAR_EVAL_MAX_EPISODE_STEPS",
     "ZOO_ALGORITHMS",
@@ -52,6 +53,7 @@ __all__ = [
     "resolve_trained_agent",
     "resumable_checkpoints",
     "sample_bdqn_params",
+    "sample_dqn_baseline_params",
 ]
 
 #: ``(trial, n_actions, n_envs, additional_args) -> hyperparameters``, the signature of RL Zoo's samplers.
@@ -59,9 +61,9 @@ Sampler = Callable[[optuna.Trial, int, int, dict[str, Any]], dict[str, Any]]
 #: ``trial.params -> hyperparameters``, the signature of RL Zoo's converters (used by ``--trial-id``).
 Converter = Callable[[dict[str, Any]], dict[str, Any]]
 
-#: Search space of :func:`sample_bdqn_params`: ``name: (low, high)``, sampled log-uniformly (``batch_size_pow`` uniformly).
-#: Thesis values for reference: hidden 2-200, C 50-10,000, learning rate 0.001-0.003, batch 16-400,
-#: 1 - gamma 0.001-0.05, decay 0.00002-0.0005 (Table 4.1, section 4.2).
+#: Search space shared by :func:`sample_dqn_baseline_params` and :func:`sample_bdqn_params`: ``name: (low, high)``,
+#: sampled log-uniformly (``batch_size_pow`` uniformly). Thesis values for reference: hidden 2-200, C 50-10,000,
+#: learning rate 0.001-0.003, batch 16-400, 1 - gamma 0.001-0.05, decay 0.00002-0.0005 (Table 4.1, section 4.2).
 BDQN_SEARCH_SPACE: dict[str, tuple[float, float]] = {
     "n_hidden": (2, 256),
     "target_update_interval": (50, 20_000),
@@ -71,16 +73,36 @@ BDQN_SEARCH_SPACE: dict[str, tuple[float, float]] = {
     "exploration_decay": (1e-6, 1e-2),
 }
 
+#: The choices of :func:`sample_bdqn_params`'s boosting dimensions (categorical): how each residual is made, fitted
+#: and merged. ``gradient_ratio`` is the number of gradient steps per environment step (``gradient_steps =
+#: max(1, round(train_freq * gradient_ratio))``); ``max_members`` ``None`` is no limit.
+BOOSTING_CHOICES: dict[str, list[Any]] = {
+    "n_layers": [1, 2],
+    "train_freq": [1, 4, 16, 64, 256],
+    "gradient_ratio": [0.25, 0.5, 1.0, 2.0, 4.0],
+    "residual_init": ["zero_output", "default", "warm_start"],
+    "reset_optimizer": [True, False],
+    "shrinkage": [0.25, 0.5, 1.0],
+    "max_members": [None, 50, 100, 200, 400],
+}
+
+#: Sampled parameters that become keyword arguments of the policy (``policy_kwargs``)
+_POLICY_PARAMS = ("residual_init", "reset_optimizer", "shrinkage")
+
 
 def convert_bdqn_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
-    Turn the parameters of a trial of :func:`sample_bdqn_params` into constructor keyword arguments
-    (RL Zoo's ``HYPERPARAMS_CONVERTER``, also used to train with ``--storage ... --study-name ... --trial-id N``).
+    Turn the parameters of a trial of :func:`sample_bdqn_params` or :func:`sample_dqn_baseline_params` into
+    constructor keyword arguments (RL Zoo's ``HYPERPARAMS_CONVERTER``, also used to train with
+    ``--storage ... --study-name ... --trial-id N``).
 
-    ``n_hidden`` becomes ``policy_kwargs=dict(net_arch=[n_hidden])`` (one hidden layer, thesis section 4.1.1),
-    replacing the file's ``policy_kwargs``; ``batch_size_pow`` becomes ``batch_size`` and ``learning_starts``
-    (learning starts once one batch is collected, section 4.2); ``one_minus_gamma`` becomes ``gamma``; a sampled
-    ``exploration_decay`` selects the exponential schedule.
+    ``n_hidden`` (and ``n_layers``, default 1) becomes ``policy_kwargs=dict(net_arch=[n_hidden] * n_layers)``
+    (one hidden layer is the thesis' model, section 4.1.1), and ``residual_init``, ``reset_optimizer`` and
+    ``shrinkage`` join it: the sampled ``policy_kwargs`` replace the file's. ``batch_size_pow`` becomes
+    ``batch_size`` and ``learning_starts`` (learning starts once one batch is collected, section 4.2);
+    ``one_minus_gamma`` becomes ``gamma``; a sampled ``exploration_decay`` selects the exponential schedule;
+    ``gradient_ratio`` becomes ``gradient_steps = max(1, round(train_freq * gradient_ratio))`` (``train_freq``
+    sampled too).
 
     :param sampled_params: ``trial.params``
     :return: Keyword arguments for the algorithm's constructor
@@ -91,29 +113,29 @@ def convert_bdqn_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     if "batch_size_pow" in hyperparams:
         hyperparams["batch_size"] = 2 ** int(hyperparams.pop("batch_size_pow"))
         hyperparams["learning_starts"] = hyperparams["batch_size"]
+    policy_kwargs: dict[str, Any] = {}
+    n_layers = int(hyperparams.pop("n_layers", 1))
     if "n_hidden" in hyperparams:
-        hyperparams["policy_kwargs"] = dict(net_arch=[int(hyperparams.pop("n_hidden"))])
+        policy_kwargs["net_arch"] = [int(hyperparams.pop("n_hidden"))] * n_layers
+    for name in _POLICY_PARAMS:
+        if name in hyperparams:
+            policy_kwargs[name] = hyperparams.pop(name)
+    if policy_kwargs:
+        hyperparams["policy_kwargs"] = policy_kwargs
     if "exploration_decay" in hyperparams:
         hyperparams["exploration_schedule_type"] = "exponential"
+    if "gradient_ratio" in hyperparams:
+        ratio = float(hyperparams.pop("gradient_ratio"))
+        if "train_freq" not in hyperparams:
+            raise ValueError("convert_bdqn_params: gradient_ratio needs train_freq among the sampled parameters")
+        hyperparams["gradient_steps"] = max(1, round(int(hyperparams["train_freq"]) * ratio))
     return hyperparams
 
 
-def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
-    """
-    Optuna sampler for BDQN (RL Zoo's ``HYPERPARAMS_SAMPLER`` for ``--algo bdqn -optimize``; ``dqn_baseline``,
-    whose constructor has the same vocabulary, uses it too): the hidden size of the one hidden layer, the boosting
-    interval C (``target_update_interval``, the target update interval for DQN), the learning rate, the batch size,
-    gamma, the decay of the thesis' exponential exploration schedule and ``double_q``; see
-    :data:`BDQN_SEARCH_SPACE` for the ranges. The other hyperparameters come from the file's block.
-
-    :param trial: The Optuna trial
-    :param n_actions: Size of a continuous action space (unused: BDQN's actions are discrete)
-    :param n_envs: Number of training environments (unused)
-    :param additional_args: RL Zoo's extra arguments (unused)
-    :return: Keyword arguments for the constructor (see :func:`convert_bdqn_params`)
-    """
+def _sample_shared(trial: optuna.Trial) -> dict[str, Any]:
+    """The parameters of :data:`BDQN_SEARCH_SPACE` and ``double_q``, as ``trial.params`` holds them."""
     space = BDQN_SEARCH_SPACE
-    sampled = {
+    return {
         "n_hidden": trial.suggest_int("n_hidden", *map(int, space["n_hidden"]), log=True),
         "target_update_interval": trial.suggest_int(
             "target_update_interval", *map(int, space["target_update_interval"]), log=True
@@ -124,11 +146,56 @@ def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         "exploration_decay": trial.suggest_float("exploration_decay", *space["exploration_decay"], log=True),
         "double_q": trial.suggest_categorical("double_q", [False, True]),
     }
+
+
+def _converted(trial: optuna.Trial, sampled: dict[str, Any]) -> dict[str, Any]:
     hyperparams = convert_bdqn_params(sampled)
     # Shown in the study's report, as RL Zoo does for its own samplers
     trial.set_user_attr("gamma", hyperparams["gamma"])
     trial.set_user_attr("batch_size", hyperparams["batch_size"])
+    if "gradient_steps" in hyperparams:
+        trial.set_user_attr("gradient_steps", hyperparams["gradient_steps"])
     return hyperparams
+
+
+def sample_dqn_baseline_params(
+    trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
+) -> dict[str, Any]:
+    """
+    Optuna sampler for ``dqn_baseline`` (RL Zoo's ``HYPERPARAMS_SAMPLER`` for ``--algo dqn_baseline -optimize``): the
+    hidden size of the one hidden layer, the target update interval, the learning rate, the batch size, gamma, the
+    decay of the thesis' exponential exploration schedule and ``double_q``; see :data:`BDQN_SEARCH_SPACE` for the
+    ranges. The other hyperparameters come from the file's block.
+
+    :param trial: The Optuna trial
+    :param n_actions: Size of a continuous action space (unused: the actions are discrete)
+    :param n_envs: Number of training environments (unused)
+    :param additional_args: RL Zoo's extra arguments (unused)
+    :return: Keyword arguments for the constructor (see :func:`convert_bdqn_params`)
+    """
+    return _converted(trial, _sample_shared(trial))
+
+
+def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
+    """
+    Optuna sampler for BDQN (RL Zoo's ``HYPERPARAMS_SAMPLER`` for ``--algo bdqn -optimize``): what
+    :func:`sample_dqn_baseline_params` samples (with ``target_update_interval`` the boosting interval C), plus the
+    dimensions of boosting in :data:`BOOSTING_CHOICES`: the residual's depth (``n_layers`` hidden layers of
+    ``n_hidden``), how often it trains and how many gradient steps it takes per environment step (``train_freq``,
+    ``gradient_ratio``), how each residual starts (``residual_init``, including ``warm_start``), whether the optimizer
+    state starts afresh with each residual (``reset_optimizer``), the merge's step size (``shrinkage``) and a cap on
+    the number of members (``max_members``). The other hyperparameters come from the file's block.
+
+    :param trial: The Optuna trial
+    :param n_actions: Size of a continuous action space (unused: BDQN's actions are discrete)
+    :param n_envs: Number of training environments (unused)
+    :param additional_args: RL Zoo's extra arguments (unused)
+    :return: Keyword arguments for the constructor (see :func:`convert_bdqn_params`)
+    """
+    sampled = _sample_shared(trial)
+    for name, choices in BOOSTING_CHOICES.items():
+        sampled[name] = trial.suggest_categorical(name, choices)
+    return _converted(trial, sampled)
 
 
 class ZooAlgorithm(NamedTuple):
@@ -154,11 +221,12 @@ class ZooAlgorithm(NamedTuple):
 
 #: This package's algorithms under their RL Zoo keys (``--algo KEY``), each with ``hyperparams/KEY.yml`` as its
 #: default configuration. SB3's and sb3-contrib's keys keep their meaning (``dqn`` is SB3's DQN). Both algorithms
-#: speak DQN's vocabulary plus ``double_q`` and the exponential schedule, so they share the sampler. Registering
-#: another algorithm is one line here (plus its ``hyperparams/KEY.yml``).
+#: speak DQN's vocabulary plus ``double_q`` and the exponential schedule, so they share that part of the search; BDQN's
+#: sampler adds the dimensions of boosting. Registering another algorithm is one line here (plus its
+#: ``hyperparams/KEY.yml``).
 ZOO_ALGORITHMS: dict[str, ZooAlgorithm] = {
     "bdqn": ZooAlgorithm("sb3_bdqn.bdqn:BDQN"),
-    "dqn_baseline": ZooAlgorithm("sb3_bdqn.dqn:BaselineDQN"),
+    "dqn_baseline": ZooAlgorithm("sb3_bdqn.dqn:BaselineDQN", sampler=sample_dqn_baseline_params),
 }
 
 #: Greedy evaluation episodes on Mountain Car (no time limit while training) are cut after this many steps,

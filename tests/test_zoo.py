@@ -23,6 +23,7 @@ from sb3_bdqn import BDQN, BaselineDQN
 from sb3_bdqn.cli import main, train_arguments
 from sb3_bdqn.envs import LUNAR_LANDER_ID, MOUNTAIN_CAR_ID, PENDULUM_SWING_UP_ID
 from sb3_bdqn.zoo import (
+    BOOSTING_CHOICES,
     EVAL_ENV_KWARGS,
     ZOO_ALGORITHMS,
     ReplayFreeLoader,
@@ -31,6 +32,7 @@ from sb3_bdqn.zoo import (
     register_zoo,
     replay_free_loading,
     sample_bdqn_params,
+    sample_dqn_baseline_params,
 )
 from sb3_bdqn.zoo_config import hyperparams_dir, model_kwargs
 
@@ -105,7 +107,7 @@ def test_register_zoo() -> None:
     register_zoo()  # idempotent
     assert rl_zoo3.ALGOS["bdqn"] is BDQN
     assert rl_zoo3.ALGOS["dqn_baseline"] is BaselineDQN
-    assert HYPERPARAMS_SAMPLER["dqn_baseline"] is sample_bdqn_params
+    assert HYPERPARAMS_SAMPLER["dqn_baseline"] is sample_dqn_baseline_params
     assert rl_zoo3.ALGOS["dqn"] is DQN  # SB3's key keeps its meaning
     assert HYPERPARAMS_SAMPLER["bdqn"] is sample_bdqn_params
     assert HYPERPARAMS_CONVERTER["bdqn"] is convert_bdqn_params
@@ -235,20 +237,23 @@ def test_blocks_build_models(algo: str) -> None:
 # --- Samplers ---
 
 
-def test_sampler_and_converter() -> None:
+SHARED_PARAMS = {
+    "n_hidden",
+    "target_update_interval",
+    "learning_rate",
+    "batch_size_pow",
+    "one_minus_gamma",
+    "exploration_decay",
+    "double_q",
+}
+
+
+def test_baseline_sampler_and_converter() -> None:
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     for _ in range(5):
         trial = study.ask()
-        hyperparams = sample_bdqn_params(trial, 0, 1, {})
-        assert set(trial.params) == {
-            "n_hidden",
-            "target_update_interval",
-            "learning_rate",
-            "batch_size_pow",
-            "one_minus_gamma",
-            "exploration_decay",
-            "double_q",
-        }
+        hyperparams = sample_dqn_baseline_params(trial, 0, 1, {})
+        assert set(trial.params) == SHARED_PARAMS
         assert hyperparams == convert_bdqn_params(trial.params)
         assert hyperparams["policy_kwargs"] == {"net_arch": [trial.params["n_hidden"]]}
         assert hyperparams["learning_starts"] == hyperparams["batch_size"] == 2 ** trial.params["batch_size_pow"]
@@ -256,6 +261,45 @@ def test_sampler_and_converter() -> None:
         BDQN("MlpPolicy", "CartPole-v1", buffer_size=10, **hyperparams)
         BaselineDQN("MlpPolicy", "CartPole-v1", buffer_size=10, **hyperparams)
         study.tell(trial, 0.0)
+
+
+def test_bdqn_sampler_covers_boosting() -> None:
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    seen: dict[str, set] = {name: set() for name in BOOSTING_CHOICES}
+    for _ in range(40):
+        trial = study.ask()
+        hyperparams = sample_bdqn_params(trial, 0, 1, {})
+        params = trial.params
+        assert set(params) == SHARED_PARAMS | set(BOOSTING_CHOICES)
+        assert hyperparams == convert_bdqn_params(params)
+        assert hyperparams["policy_kwargs"] == {
+            "net_arch": [params["n_hidden"]] * params["n_layers"],
+            "residual_init": params["residual_init"],
+            "reset_optimizer": params["reset_optimizer"],
+            "shrinkage": params["shrinkage"],
+        }
+        assert hyperparams["train_freq"] == params["train_freq"]
+        assert hyperparams["gradient_steps"] == max(1, round(params["train_freq"] * params["gradient_ratio"]))
+        assert trial.user_attrs["gradient_steps"] == hyperparams["gradient_steps"]
+        assert hyperparams["max_members"] == params["max_members"]
+        for name in BOOSTING_CHOICES:
+            seen[name].add(params[name])
+        model = BDQN("MlpPolicy", "CartPole-v1", buffer_size=10, **hyperparams)
+        assert model.policy.residual_init == params["residual_init"]
+        assert model.policy.shrinkage == params["shrinkage"]
+        assert model.gradient_steps == hyperparams["gradient_steps"]
+        study.tell(trial, 0.0)
+    # every choice of every boosting dimension is reached
+    assert {name: len(values) for name, values in seen.items()} == {
+        name: len(choices) for name, choices in BOOSTING_CHOICES.items()
+    }
+
+
+def test_converter_refuses_ratio_without_train_freq() -> None:
+    assert convert_bdqn_params({"train_freq": 4, "gradient_ratio": 0.25})["gradient_steps"] == 1
+    assert convert_bdqn_params({"train_freq": 256, "gradient_ratio": 2.0})["gradient_steps"] == 512
+    with pytest.raises(ValueError, match="gradient_ratio needs train_freq"):
+        convert_bdqn_params({"gradient_ratio": 2.0})
 
 
 # --- The command ---
@@ -535,7 +579,9 @@ def test_optimize_with_shared_sqlite_storage(tmp_path: Path) -> None:
     model = BDQN.load(model_path(latest_run(tmp_path, "bdqn", "CartPole-v1"), "CartPole-v1"))
     params = study.trials[1].params
     assert model.target_update_interval == params["target_update_interval"]
-    assert model.double_q == params["double_q"] and model.policy.net_arch == [params["n_hidden"]]
+    assert model.double_q == params["double_q"] and model.policy.net_arch == [params["n_hidden"]] * params["n_layers"]
+    assert model.policy.residual_init == params["residual_init"] and model.max_members == params["max_members"]
+    assert model.gradient_steps == max(1, round(params["train_freq"] * params["gradient_ratio"]))
 
 
 @pytest.mark.slow
