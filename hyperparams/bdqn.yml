@@ -107,15 +107,15 @@ Acrobot-v1:
 MountainCar-v0:
   n_timesteps: !!float 1.2e5
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[64])"
+  policy_kwargs: "dict(net_arch=[256])"  # zero output layer (the default); 'default' init: -200.0 on seed 100
   learning_rate: !!float 4e-3
   batch_size: 128
   buffer_size: 10000
   learning_starts: 1000
   gamma: 0.98
   train_freq: 16
-  gradient_steps: 8
-  target_update_interval: 2000
+  gradient_steps: 32                 # 2 per env step: -130.2 on seed 100 (RL Zoo's DQN: 0.5, -180.9; 4: -200.0)
+  target_update_interval: 600        # C: RL Zoo's DQN target update interval, 200 members in 1.2e5 steps
   exploration_fraction: 0.2
   exploration_final_eps: 0.07
 

@@ -108,8 +108,8 @@ sb3_bdqn/MinAtar-Breakout-v1:
   exploration_fraction: 0.25
   exploration_final_eps: 0.05
 
-# RL Zoo's usual environments: the settings of hyperparams/bdqn.yml's blocks (CartPole-v1 and Acrobot-v1: the classic-suite
-# blocks of docs/benchmark.md; the others starting points, not tuned), with DQN's
+# RL Zoo's usual environments: the settings of hyperparams/bdqn.yml's blocks (CartPole-v1, Acrobot-v1 and
+# MountainCar-v0: the classic-suite blocks of docs/benchmark.md; the others starting points, not tuned), with DQN's
 # target update interval C equal to BDQN's boosting interval, so that `--algo dqn_baseline` compares like with like
 CartPole-v1:
   n_timesteps: !!float 5e4
@@ -144,15 +144,15 @@ Acrobot-v1:
 MountainCar-v0:
   n_timesteps: !!float 1.2e5
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[64])"
+  policy_kwargs: "dict(net_arch=[256])"
   learning_rate: !!float 4e-3
   batch_size: 128
   buffer_size: 10000
   learning_starts: 1000
   gamma: 0.98
   train_freq: 16
-  gradient_steps: 8
-  target_update_interval: 2000
+  gradient_steps: 32
+  target_update_interval: 600
   exploration_fraction: 0.2
   exploration_final_eps: 0.07
 
