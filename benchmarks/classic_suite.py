@@ -70,7 +70,15 @@ ARMS: dict[str, tuple[str, str, dict[str, dict[str, Any]]]] = {
     # BDQN with this package's block for the env id
     "bdqn": ("bdqn", "bdqn", {}),
     # SB3's DQN with RL Zoo's block at the gradient steps per environment step of the bdqn arm, where they differ
-    "dqn_gs": ("dqn", "zoo_dqn", {"CartPole-v1": {"gradient_steps": 512}, "Acrobot-v1": {"gradient_steps": 16}}),
+    "dqn_gs": (
+        "dqn",
+        "zoo_dqn",
+        {
+            "CartPole-v1": {"gradient_steps": 512},
+            "Acrobot-v1": {"gradient_steps": 16},
+            "MountainCar-v0": {"gradient_steps": 32},
+        },
+    ),
 }
 
 
