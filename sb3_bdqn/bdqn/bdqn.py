@@ -361,36 +361,13 @@ class BDQN(OffPolicyAlgorithm):
             return True
         return False
 
-    def _target_cache_inexact(self) -> str | None:
-        """Why cached targets could not be exact with this replay buffer and environment (``None``: they can)."""
-        if not isinstance(self.replay_buffer, IndexedSamplingMixin):
-            return (
-                f"the replay buffer {type(self.replay_buffer).__name__} gives samples without their indices "
-                "(cached targets need sb3_bdqn's IndexedReplayBuffer, IndexedDictReplayBuffer or PrioritizedReplayBuffer)"
-            )
-        if self._vec_normalize_env is not None and self._vec_normalize_env.norm_obs:
-            return "VecNormalize(norm_obs=True) changes the normalization of the stored observations over time"
-        return None
-
     def _setup_target_cache(self) -> None:
         """Decide whether targets are cached (see ``cache_targets``) and attach the cache to the replay buffer."""
         self._use_target_cache = False
-        reason = self._target_cache_inexact() if self.cache_targets else None
-        if reason is not None and not isinstance(self.cache_targets, str):
-            raise ValueError(
-                f"BDQN: cache_targets=True needs cached targets that are exact, but {reason}; pass cache_targets='auto' "
-                "(cached where exact) or False"
-            )
-        if not self.cache_targets or reason is not None:
-            if reason is not None and self.verbose >= 1:
-                print(f"BDQN: cached targets off (cache_targets='auto'): {reason}; Q^T is evaluated on every batch")
-            if isinstance(self.replay_buffer, IndexedSamplingMixin):
-                # values kept while off would miss the transitions stored meanwhile
-                self.replay_buffer.target_cache = None
-            return
-        cache = TargetCache.attach(self.replay_buffer, int(self.action_space.n))  # type: ignore[attr-defined]
-        cache.sync(self.replay_buffer, self.q_net_target, self.device)
-        self._use_target_cache = True
+        cache = TargetCache.setup(
+            self.cache_targets, self.replay_buffer, self._vec_normalize_env, self.q_net_target, self.device, self.verbose
+        )
+        self._use_target_cache = cache is not None
 
     @property
     def target_cache(self) -> TargetCache | None:

@@ -11,6 +11,9 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.utils import obs_as_tensor
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_bdqn.common.indexed_buffers import IndexedSamplingMixin
 
 #: Bytes of preprocessed (float32) observations per pass over stored observations: bounds the memory of those passes
 #: for image observations
@@ -39,6 +42,24 @@ def _stored_observation_chunks(buffer: Any, next_obs: bool, device: th.device) -
         rows = slice(start, min(start + chunk_size, n_rows))
         chunk = {key: value[rows] for key, value in flat.items()} if isinstance(flat, dict) else flat[rows]
         yield rows, obs_as_tensor(chunk, device)  # type: ignore[arg-type]
+
+
+def target_cache_inexact(buffer: Any, vec_normalize_env: VecNormalize | None) -> str | None:
+    """
+    Why cached targets could not be exact with this replay buffer and environment.
+
+    :param buffer: The model's replay buffer
+    :param vec_normalize_env: The model's ``VecNormalize`` wrapper, if any
+    :return: The reason, ``None`` if they can be exact
+    """
+    if not isinstance(buffer, IndexedSamplingMixin):
+        return (
+            f"the replay buffer {type(buffer).__name__} gives samples without their indices "
+            "(cached targets need sb3_bdqn's IndexedReplayBuffer, IndexedDictReplayBuffer or PrioritizedReplayBuffer)"
+        )
+    if vec_normalize_env is not None and vec_normalize_env.norm_obs:
+        return "VecNormalize(norm_obs=True) changes the normalization of the stored observations over time"
+    return None
 
 
 class TargetCache:
@@ -74,6 +95,46 @@ class TargetCache:
         if buffer.target_cache is None:
             buffer.target_cache = cls(buffer.buffer_size, buffer.n_envs, n_actions)
         return buffer.target_cache
+
+    @classmethod
+    def setup(
+        cls,
+        cache_targets: bool | str,
+        buffer: Any,
+        vec_normalize_env: VecNormalize | None,
+        target: Any,
+        device: th.device,
+        verbose: int = 0,
+    ) -> "TargetCache | None":
+        """
+        Decide whether targets are cached (BDQN's ``cache_targets``) with this buffer and environment; if so, attach
+        the buffer's cache and bring it up to date with ``target``, otherwise detach any cache from an indexed buffer
+        (values kept while off would miss the transitions stored meanwhile).
+
+        :param cache_targets: ``"auto"`` (cached where exact, see :func:`target_cache_inexact`), ``True`` or ``False``
+        :param buffer: The model's replay buffer (of the model's action space)
+        :param vec_normalize_env: The model's ``VecNormalize`` wrapper, if any
+        :param target: The target network ``Q^T``
+        :param device: The device the networks run on
+        :param verbose: The model's verbosity (``>= 1``: say in one line why ``"auto"`` does not cache)
+        :return: The buffer's cache, ``None`` where targets are not cached
+        :raises ValueError: For ``cache_targets=True`` where cached targets cannot be exact
+        """
+        reason = target_cache_inexact(buffer, vec_normalize_env) if cache_targets else None
+        if reason is not None and not isinstance(cache_targets, str):
+            raise ValueError(
+                f"BDQN: cache_targets=True needs cached targets that are exact, but {reason}; pass cache_targets='auto' "
+                "(cached where exact) or False"
+            )
+        if not cache_targets or reason is not None:
+            if reason is not None and verbose >= 1:
+                print(f"BDQN: cached targets off (cache_targets='auto'): {reason}; Q^T is evaluated on every batch")
+            if isinstance(buffer, IndexedSamplingMixin):
+                buffer.target_cache = None
+            return None
+        cache = cls.attach(buffer, int(buffer.action_space.n))
+        cache.sync(buffer, target, device)
+        return cache
 
     def stale_positions(self) -> np.ndarray:
         """Buffer positions written since the last refresh, oldest first ``[n_stale]`` (all of them when it wrapped)."""
