@@ -460,11 +460,8 @@ class BDQN(OffPolicyAlgorithm):
         cache = self.target_cache
         if cache is not None:
             # Q^T + nu * Q^R for every stored transition: only the new member's outputs are computed
-            shrinkage = self.policy.shrinkage
-            member = (
-                self.q_net.residual_forward if shrinkage == 1.0 else lambda obs: shrinkage * self.q_net.residual_forward(obs)
-            )
-            cache.add_member(self.replay_buffer, self.q_net_target, member, self.device)
+            member, shrinkage = self.q_net.residual_forward, self.policy.shrinkage
+            cache.add_member(self.replay_buffer, self.q_net_target, member, self.device, shrinkage)
         self.policy.merge()
         arch = self._boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_members)
         if arch is not None:
@@ -501,7 +498,7 @@ class BDQN(OffPolicyAlgorithm):
         for gradient_step in range(gradient_steps):
             # Sample replay buffer
             replay_data: Any = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            if cache is not None and cache.n_stale > 0:
+            if cache is not None:
                 replay_data = cache.fresh_batch(replay_data, self.replay_buffer, self.q_net_target, self.device)
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma

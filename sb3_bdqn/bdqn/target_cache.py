@@ -202,14 +202,20 @@ class TargetCache:
             self.next_values[positions] = 0.0
         self.stale_start, self.n_stale = buffer.pos, 0
 
-    def add_member(self, buffer: Any, target: Any, member: Callable[[Any], th.Tensor], device: th.device) -> None:
+    def add_member(
+        self, buffer: Any, target: Any, member: Callable[[Any], th.Tensor], device: th.device, shrinkage: float = 1.0
+    ) -> None:
         """
         Before a merge: bring the values up to date and add the new member's outputs (``nu * Q^R``) to every stored
         transition, so that they are ``Q^T + nu * Q^R``; :meth:`merged` then marks them as the merged ensemble's.
+
+        :param member: The residual ``Q^R`` (observations to ``[batch, n_actions]``)
+        :param shrinkage: ``nu``, the factor of the member's outputs
         """
         self.sync(buffer, target, device)
         self.refresh(buffer, target, device)
-        self.apply(buffer, member, device, replace=False)
+        scaled = member if shrinkage == 1.0 else lambda obs: shrinkage * member(obs)
+        self.apply(buffer, scaled, device, replace=False)
 
     def merged(self, target: Any) -> None:
         """After a merge: the values belong to ``target``'s new ensemble."""
@@ -217,7 +223,9 @@ class TargetCache:
 
     def fresh_batch(self, replay_data: Any, buffer: Any, target: Any, device: th.device) -> Any:
         """A batch, with its cached values recomputed if any of them waited for a refresh."""
-        if not (self.is_stale(replay_data.indices).any() or self.is_stale(replay_data.next_indices).any()):
+        if self.n_stale == 0 or not (
+            self.is_stale(replay_data.indices).any() or self.is_stale(replay_data.next_indices).any()
+        ):
             return replay_data
         self.refresh(buffer, target, device)
         flat_values = self.values.reshape(-1, self.n_actions)
