@@ -8,7 +8,6 @@ from typing import Any, ClassVar, TypeVar
 import gymnasium as gym
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import is_wrapped
@@ -21,13 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.exploration import make_exploration_schedule, refuse_schedule_keyword, set_schedule_total_timesteps
 from sb3_bdqn.common.io import atomic_write
-from sb3_bdqn.common.indexed_buffers import (
-    N_STEPS_IGNORED_WARNING,
-    IndexedDictReplayBuffer,
-    IndexedReplayBuffer,
-    IndexedSamplingMixin,
-    with_n_step_returns,
-)
+from sb3_bdqn.common.indexed_buffers import N_STEPS_IGNORED_WARNING, IndexedSamplingMixin, select_replay_buffer
 
 from sb3_bdqn.bdqn.boosting import Boosting
 from sb3_bdqn.bdqn.guards import (
@@ -305,8 +298,11 @@ class BDQN(OffPolicyAlgorithm):
         self._validate_hyperparameters()
         self._completed_timesteps = self.num_timesteps
         self._boosting.max_members_warned = False
+        self.replay_buffer_class, self.replay_buffer_kwargs, buffer_takes_n_steps = select_replay_buffer(
+            self.replay_buffer_class, self.replay_buffer_kwargs, self.observation_space, self.n_steps, self.gamma
+        )
         with warnings.catch_warnings():
-            if self._select_default_buffer():
+            if buffer_takes_n_steps:
                 # n_steps goes to our default buffer: SB3's note about custom buffers ignoring n_steps does not apply
                 warnings.filterwarnings("ignore", message=N_STEPS_IGNORED_WARNING)
             super()._setup_model()
@@ -344,22 +340,6 @@ class BDQN(OffPolicyAlgorithm):
                     "size cannot start from the merged one): use 'zero_output' or 'default'"
                 )
         self._boosting.set_boosting_stop(self.boosting_stop)
-
-    def _select_default_buffer(self) -> bool:
-        """
-        Use the indexed buffers by default (their samples carry indices, needed for cached targets, and they compute
-        n-step returns also for Dict observations), and hand ``n_steps`` and ``gamma`` to any indexed buffer class
-        (e.g. ``PrioritizedReplayBuffer``) unless its kwargs set them.
-
-        :return: Whether ``n_steps`` is handled by the buffer (SB3's warning about custom buffers does not apply)
-        """
-        if self.replay_buffer_class is None:
-            is_dict = isinstance(self.observation_space, spaces.Dict)
-            self.replay_buffer_class = IndexedDictReplayBuffer if is_dict else IndexedReplayBuffer
-        if issubclass(self.replay_buffer_class, IndexedSamplingMixin):
-            self.replay_buffer_kwargs = with_n_step_returns(self.replay_buffer_kwargs, self.n_steps, self.gamma)
-            return True
-        return False
 
     def _setup_target_cache(self) -> None:
         """Decide whether targets are cached (see ``cache_targets``) and attach the cache to the replay buffer."""

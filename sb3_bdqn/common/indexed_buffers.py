@@ -360,3 +360,31 @@ class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):  # type: 
             size = self.buffer_size if self.full else self.pos
             return {key: value[:size] for key, value in store.items()}
         return {key: value[positions] for key, value in store.items()}
+
+
+def select_replay_buffer(
+    replay_buffer_class: type[ReplayBuffer] | None,
+    replay_buffer_kwargs: dict[str, Any],
+    observation_space: spaces.Space,
+    n_steps: int,
+    gamma: float,
+) -> tuple[type[ReplayBuffer], dict[str, Any], bool]:
+    """
+    BDQN's replay buffer: the indexed buffers by default (their samples carry indices, needed for cached targets, and
+    they compute n-step returns also for Dict observations), and ``n_steps`` and ``gamma`` handed to any indexed buffer
+    class (e.g. ``PrioritizedReplayBuffer``) unless its kwargs set them.
+
+    :param replay_buffer_class: The algorithm's ``replay_buffer_class`` (``None``: the default)
+    :param replay_buffer_kwargs: The algorithm's ``replay_buffer_kwargs``
+    :param observation_space: The algorithm's observation space
+    :param n_steps: The algorithm's ``n_steps``
+    :param gamma: The algorithm's ``gamma``
+    :return: The buffer class, its keyword arguments, and whether the buffer handles ``n_steps`` (SB3's warning
+        about custom buffers, ``N_STEPS_IGNORED_WARNING``, does not apply then)
+    """
+    if replay_buffer_class is None:
+        is_dict = isinstance(observation_space, spaces.Dict)
+        replay_buffer_class = IndexedDictReplayBuffer if is_dict else IndexedReplayBuffer
+    if issubclass(replay_buffer_class, IndexedSamplingMixin):
+        return replay_buffer_class, with_n_step_returns(replay_buffer_kwargs, n_steps, gamma), True
+    return replay_buffer_class, replay_buffer_kwargs, False
