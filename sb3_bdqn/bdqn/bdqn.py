@@ -634,30 +634,13 @@ class BDQN(OffPolicyAlgorithm):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
-        if reset_num_timesteps or self._last_obs is None:
+        if (reset_num_timesteps or self._last_obs is None) and isinstance(self.replay_buffer, IndexedSamplingMixin):
             # The environment is reset: the stored episodes do not go on
-            self._truncate_last_transitions()
+            self.replay_buffer.truncate_last_transitions()
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         self._completed_timesteps = self.num_timesteps
         set_schedule_total_timesteps(self.exploration_schedule, self._total_timesteps)
         return result
-
-    def _truncate_last_transitions(self) -> None:
-        """
-        Mark the last stored transition of each environment whose episode was still running as a truncation, so that
-        n-step returns do not run on into the first transitions after the reset (a truncation bootstraps from its own
-        next observation). One-step targets are unchanged.
-        """
-        buffer = self.replay_buffer
-        if (
-            isinstance(buffer, IndexedSamplingMixin)
-            and buffer.n_steps > 1
-            and not buffer.optimize_memory_usage  # SB3 marks that case itself
-            and (buffer.full or buffer.pos > 0)
-        ):
-            last = (buffer.pos - 1) % buffer.buffer_size
-            running = buffer.dones[last] == 0
-            buffer.timeouts[last][running] = 1.0
 
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:

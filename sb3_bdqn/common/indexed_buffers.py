@@ -100,6 +100,18 @@ class IndexedSamplingMixin:
         state["_row_views"] = {}
         return state
 
+    def truncate_last_transitions(self) -> None:
+        """
+        Mark the last stored transition of each environment whose episode was still running as a truncation, so that
+        n-step returns do not run on into the first transitions after a reset of the environments (a truncation
+        bootstraps from its own next observation). One-step buffers are unchanged, and so are buffers with
+        ``optimize_memory_usage`` (SB3 marks that case itself).
+        """
+        if self.n_steps > 1 and not self.optimize_memory_usage and (self.full or self.pos > 0):
+            last = (self.pos - 1) % self.buffer_size
+            running = self.dones[last] == 0
+            self.timeouts[last][running] = 1.0
+
     def _observations_at(self, indices: np.ndarray, next_obs: bool, env: VecNormalize | None) -> Any:  # pragma: no cover
         raise NotImplementedError
 
