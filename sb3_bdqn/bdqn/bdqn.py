@@ -29,8 +29,7 @@ from sb3_bdqn.bdqn.guards import (
     check_checkpoint_archive,
     check_finite_observation,
     check_loaded_parameters,
-    check_replay_buffer,
-    check_replay_buffer_settings,
+    check_loaded_replay_buffer,
     check_residual_parameters,
     check_stored_transition,
     check_training_values,
@@ -38,8 +37,8 @@ from sb3_bdqn.bdqn.guards import (
     huge_reward_hint,
     non_finite_training_error,
     observation_misfit,
+    readable_replay_buffer,
     unreadable_checkpoint,
-    unreadable_replay_buffer,
     warn_memory_budget,
 )
 from sb3_bdqn.bdqn.target_cache import TargetCache
@@ -537,30 +536,9 @@ class BDQN(OffPolicyAlgorithm):
         """
         previous, previous_cached = self.replay_buffer, self._use_target_cache
         try:
-            super().load_replay_buffer(path, truncate_last_traj)
-        except OSError:
-            self.replay_buffer = previous
-            raise
-        except Exception as error:
-            self.replay_buffer = previous
-            raise unreadable_replay_buffer(path, error) from error
-        try:
-            check_replay_buffer(
-                self.replay_buffer,
-                path,
-                self.observation_space,
-                self.action_space,  # type: ignore[arg-type]
-                self.n_envs,
-                self.check_finite,
-            )
-            check_replay_buffer_settings(
-                self.replay_buffer,
-                path,
-                self.replay_buffer_class,  # type: ignore[arg-type]
-                self.replay_buffer_kwargs,
-                self.buffer_size,
-                self.n_envs,
-            )
+            with readable_replay_buffer(path):
+                super().load_replay_buffer(path, truncate_last_traj)
+            check_loaded_replay_buffer(self.replay_buffer, path, self)
             self._setup_target_cache()
         except BaseException:
             self.replay_buffer, self._use_target_cache = previous, previous_cached

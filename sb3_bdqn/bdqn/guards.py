@@ -3,6 +3,7 @@ BDQN's guards: the non-finite checks (``check_finite``), the observation guard, 
 clear errors that replace NumPy's, PyTorch's and zipfile's messages for bad environments, buffers and checkpoints.
 """
 
+import contextlib
 import inspect
 import math
 import os
@@ -10,6 +11,7 @@ import pickle
 import warnings
 import zipfile
 import zlib
+from collections.abc import Iterator
 from typing import Any
 
 import gymnasium as gym
@@ -419,6 +421,39 @@ def unreadable_replay_buffer(path: Any, error: Exception) -> ValueError:
     return ValueError(
         f"BDQN: cannot read the replay buffer {path!r}: the file is truncated or corrupted, or holds no replay "
         f"buffer ({type(error).__name__}: {error})"
+    )
+
+
+@contextlib.contextmanager
+def readable_replay_buffer(path: Any) -> Iterator[None]:
+    """
+    Around the unpickling of a replay buffer: what a file that holds no complete replay buffer raises becomes the
+    clear error of :func:`unreadable_replay_buffer` (an ``OSError``, e.g. a missing file, is raised as it is).
+
+    :param path: The file being read (for the message)
+    """
+    try:
+        yield
+    except OSError:
+        raise
+    except Exception as error:
+        raise unreadable_replay_buffer(path, error) from error
+
+
+def check_loaded_replay_buffer(buffer: Any, path: Any, model: Any) -> None:
+    """
+    Check a loaded replay buffer against the model that loads it: :func:`check_replay_buffer` (its environment and
+    contents) and :func:`check_replay_buffer_settings` (the settings it was built with).
+
+    :param buffer: The loaded buffer
+    :param path: Where it came from (for the messages)
+    :param model: The BDQN model (its spaces, ``n_envs``, ``check_finite``, ``replay_buffer_class``,
+        ``replay_buffer_kwargs`` and ``buffer_size``)
+    :raises ValueError: If the buffer does not belong to this model
+    """
+    check_replay_buffer(buffer, path, model.observation_space, model.action_space, model.n_envs, model.check_finite)
+    check_replay_buffer_settings(
+        buffer, path, model.replay_buffer_class, model.replay_buffer_kwargs, model.buffer_size, model.n_envs
     )
 
 
