@@ -32,7 +32,6 @@ from sb3_bdqn.bdqn.guards import (
     check_loaded_replay_buffer,
     check_residual_parameters,
     check_stored_transition,
-    check_training_values,
     default_memory_budget,
     huge_reward_hint,
     non_finite_training_error,
@@ -44,7 +43,7 @@ from sb3_bdqn.bdqn.guards import (
 from sb3_bdqn.bdqn.target_cache import TargetCache
 from sb3_bdqn.bdqn.options import check_bdqn_options, check_spaces, takes_images
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
-from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings
+from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings, TrainSummary
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork
 from sb3_bdqn.bdqn.policies import BoostedQPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 
@@ -470,10 +469,7 @@ class BDQN(OffPolicyAlgorithm):
         step = self._residual_step
         settings = StepSettings(self.loss, self.double_q, self.max_grad_norm, self.check_finite, cache is not None)
         step.prepare(self.policy, settings, self.device, self.numpy_update)
-        # [loss, mean |bellman residual|, mean Q~(s, a)] of each gradient step
-        stats = []
-        # sum of the residual's outputs on each batch (check_finite)
-        residual_sums: list[th.Tensor | float] = []
+        summary = TrainSummary()
         for gradient_step in range(gradient_steps):
             # Sample replay buffer
             replay_data: Any = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -485,24 +481,18 @@ class BDQN(OffPolicyAlgorithm):
             result = step(replay_data, discounts)
             if result.td_errors is not None:
                 self._update_priorities(replay_data.indices, result.td_errors, gradient_step)
-            if result.residual_sum is not None:
-                residual_sums.append(result.residual_sum)
-            stats.append(result[:3])
+            summary.add(result)
 
         self._n_updates += gradient_steps
-        self._boosting.trained(gradient_steps, float(sum(step[1] for step in stats)))
+        self._boosting.trained(gradient_steps, summary.bellman_residual_sum)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        loss_mean, bellman_residual_mean, q_value_mean = stats[0] if len(stats) == 1 else np.mean(stats, axis=0).tolist()
         if self.check_finite:
-            stats_sum = loss_mean + bellman_residual_mean + q_value_mean
-            first_update = self._n_updates - len(stats)
-            check_training_values(
-                stats, residual_sums, stats_sum, first_update, self.num_timesteps, self.n_members, self._huge_reward_hint
-            )
-        self.logger.record("train/loss", loss_mean)
-        self.logger.record("train/bellman_residual", bellman_residual_mean)
-        self.logger.record("train/q_value", q_value_mean)
+            summary.check_finite(self._n_updates - gradient_steps, self.num_timesteps, self.n_members, self._huge_reward_hint)
+        loss, bellman_residual, q_value = summary.means
+        self.logger.record("train/loss", loss)
+        self.logger.record("train/bellman_residual", bellman_residual)
+        self.logger.record("train/q_value", q_value)
         if prioritized:
             self.logger.record("train/per_beta", self.replay_buffer.beta)  # type: ignore[union-attr]
         self.logger.record("train/n_members", self.n_members)

@@ -5,12 +5,15 @@ Both fit ``Q^R(s, a)`` to the Bellman residual ``y = r + discount * (1 - done) *
 same :class:`StepResult`.
 """
 
+import functools
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
 from torch.nn import functional as F
 
+from sb3_bdqn.bdqn.guards import check_training_values
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
 
 #: The regression losses of the residual (``loss``)
@@ -30,6 +33,52 @@ class StepResult(NamedTuple):
     residual_sum: th.Tensor | float | None
     #: ``|Q~(s, a) - t(s, a)| = Q^R(s, a) - y`` of each sample, before the step (a prioritized batch; ``None`` otherwise)
     td_errors: th.Tensor | np.ndarray | None
+
+
+class TrainSummary:
+    """
+    The results of the gradient steps of one ``train`` call: their means for the logs, the sum of their Bellman
+    residuals for the boosting counters, and the check that they are finite (``check_finite``).
+    """
+
+    def __init__(self) -> None:
+        #: ``(loss, mean |Bellman residual|, mean Q~(s, a))`` of each gradient step
+        self.stats: list[tuple[float, float, float]] = []
+        #: The sum of the residual's outputs on each batch (``check_finite``)
+        self.residual_sums: list[th.Tensor | float] = []
+
+    def add(self, result: StepResult) -> None:
+        """Count one gradient step."""
+        if result.residual_sum is not None:
+            self.residual_sums.append(result.residual_sum)
+        self.stats.append(result[:3])
+
+    @property
+    def bellman_residual_sum(self) -> float:
+        """The mean absolute Bellman residual of each gradient step, summed over the steps."""
+        return float(sum(step[1] for step in self.stats))
+
+    @functools.cached_property
+    def means(self) -> tuple[float, float, float]:
+        """The mean loss, mean absolute Bellman residual and mean ``Q~(s, a)`` over the gradient steps (after the last)."""
+        if len(self.stats) == 1:
+            return self.stats[0]
+        loss, bellman_residual, q_value = np.mean(self.stats, axis=0).tolist()
+        return loss, bellman_residual, q_value
+
+    def check_finite(self, first_update: int, step: int, n_members: int, hint: Callable[[], str] | None = None) -> None:
+        """
+        :param first_update: Number of gradient steps before the first of this call (counted over the whole run)
+        :param step: The environment step
+        :param n_members: The number of merged members
+        :param hint: What else is known of the cause (called only for the error)
+        :raises NonFiniteError: Naming the first gradient step with a non-finite value
+            (:func:`~sb3_bdqn.bdqn.guards.check_training_values`)
+        """
+        loss, bellman_residual, q_value = self.means
+        check_training_values(
+            self.stats, self.residual_sums, loss + bellman_residual + q_value, first_update, step, n_members, hint
+        )
 
 
 class StepSettings(NamedTuple):
