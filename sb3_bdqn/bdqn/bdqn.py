@@ -41,7 +41,7 @@ from sb3_bdqn.bdqn.guards import (
     warn_memory_budget,
 )
 from sb3_bdqn.bdqn.target_cache import TargetCache
-from sb3_bdqn.bdqn.options import check_bdqn_options, check_spaces, takes_images
+from sb3_bdqn.bdqn.options import check_bdqn_options, check_residual_schedule_policy, check_spaces, takes_images
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
 from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings, TrainSummary
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork
@@ -305,7 +305,9 @@ class BDQN(OffPolicyAlgorithm):
                 warnings.filterwarnings("ignore", message=N_STEPS_IGNORED_WARNING)
             super()._setup_model()
         self._create_aliases()
-        self._setup_boosting_options()
+        check_residual_schedule_policy(self.residual_schedule, self.policy)
+        # Early stopping of boosting (a loaded model keeps its state)
+        self._boosting.set_boosting_stop(self.boosting_stop)
         self._setup_target_cache()
         # SB3's DQN's exploration_schedule: a function of the remaining progress
         self.exploration_schedule = make_exploration_schedule(
@@ -323,21 +325,6 @@ class BDQN(OffPolicyAlgorithm):
                 "therefore the residual will be merged after each call to env.step() "
                 f"which corresponds to {self.n_envs} steps."
             )
-
-    def _setup_boosting_options(self) -> None:
-        """Check ``residual_schedule`` against the policy and build the early stopping state (kept when loaded)."""
-        if self.residual_schedule is not None:
-            if not self.policy.residual_is_mlp:
-                raise ValueError(
-                    "BDQN: residual_schedule needs MlpPolicy or MultiInputPolicy over vector observations (a residual that "
-                    f"is an MLP), got {type(self.policy).__name__} with {type(self.q_net).__name__}"
-                )
-            if self.policy.residual_init == "warm_start":
-                raise ValueError(
-                    "BDQN: residual_schedule cannot be combined with residual_init='warm_start' (a residual of another "
-                    "size cannot start from the merged one): use 'zero_output' or 'default'"
-                )
-        self._boosting.set_boosting_stop(self.boosting_stop)
 
     def _setup_target_cache(self) -> None:
         """Decide whether targets are cached (see ``cache_targets``) and attach the cache to the replay buffer."""

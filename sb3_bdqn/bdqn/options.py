@@ -66,6 +66,28 @@ def check_residual_schedule(schedule: Mapping[str, Any] | None) -> None:
         raise ValueError(f"BDQN: residual_schedule['min'] must be an integer >= 1, got {schedule.get('min')!r}")
 
 
+def check_residual_schedule_policy(schedule: Mapping[str, Any] | None, policy: Any) -> None:
+    """
+    Check that the policy's residual can take the sizes of a ``residual_schedule``.
+
+    :param schedule: The model's ``residual_schedule`` (see :func:`check_residual_schedule`)
+    :param policy: The model's policy (a :class:`~sb3_bdqn.BoostedQPolicy`)
+    :raises ValueError: For a residual that is not an MLP, or one that starts from the merged one (``warm_start``)
+    """
+    if schedule is None:
+        return
+    if not policy.residual_is_mlp:
+        raise ValueError(
+            "BDQN: residual_schedule needs MlpPolicy or MultiInputPolicy over vector observations (a residual that "
+            f"is an MLP), got {type(policy).__name__} with {type(policy.q_net).__name__}"
+        )
+    if policy.residual_init == "warm_start":
+        raise ValueError(
+            "BDQN: residual_schedule cannot be combined with residual_init='warm_start' (a residual of another "
+            "size cannot start from the merged one): use 'zero_output' or 'default'"
+        )
+
+
 def check_boosting_stop(stop: Mapping[str, Any] | None) -> None:
     """
     :param stop: ``None`` or ``{"criterion": "bellman", "patience": p, "tol": t, "min_members": n}`` (see
