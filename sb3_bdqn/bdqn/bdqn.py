@@ -55,26 +55,18 @@ class BDQN(OffPolicyAlgorithm):
     Boosted Deep Q-Network (BDQN)
 
     Thesis: J. E. Tschirner, "Boosted Deep Q-Network", Bachelor thesis, TU Darmstadt, Algorithm 2.
-    The Q-function is the additive model ``Q~ = Q^T + Q^R``: ``Q^T`` is the frozen sum of all earlier residual
-    networks (one fused forward pass), ``Q^R`` a trainable residual fitted to the Bellman residual
-    ``r + gamma * max_a' Q^T(s', a') - Q^T(s, a)``. Every ``target_update_interval`` environment steps the residual
-    is merged (``Q^T <- Q^T + Q^R``) and a new one starts.
+    The Q-function is ``Q~ = Q^T + Q^R``: ``Q^T`` the frozen sum of the merged residual networks, ``Q^R`` a residual
+    fitted to the Bellman residual ``r + gamma * max_a' Q^T(s', a') - Q^T(s, a)`` and merged into ``Q^T`` every
+    ``target_update_interval`` environment steps (:doc:`/modules/bdqn` has the details and the notes on each option).
 
-    Before the first merge ``Q^T`` is the empty sum (zero), so the first residual fits the immediate reward.
-    A merge is skipped when the residual has had no gradient step since it started (e.g. before ``learning_starts``):
-    an untrained network is not added to the ensemble.
-
-    Not to be confused with Bayesian DQN or Branching Dueling Q-Networks, also abbreviated BDQN.
-
-    :param policy: The policy model to use (MlpPolicy, MultiInputPolicy, ...)
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param learning_rate: The learning rate, it can be a function
         of the current progress remaining (from 1 to 0)
     :param buffer_size: size of the replay buffer
     :param learning_starts: how many steps of the model to collect transitions for before learning starts
     :param batch_size: Minibatch size for each gradient update
-    :param tau: Only ``1.0`` (SB3's DQN's parameter, accepted for RL Zoo and SB3 parity): a merge is a hard update
-        ``Q^T <- Q^T + Q^R``, there is no soft target update
+    :param tau: Only ``1.0`` (SB3's DQN's parameter): a merge is a hard update ``Q^T <- Q^T + Q^R``
     :param gamma: the discount factor
     :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
         like ``(5, "step")`` or ``(2, "episode")``.
@@ -82,31 +74,21 @@ class BDQN(OffPolicyAlgorithm):
         Set to ``-1`` means to do as many gradient steps as steps done in the environment
         during the rollout; ``0`` collects transitions only (no gradient step, so no merge).
     :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
-        If ``None``, it will be automatically selected.
+        If ``None``, it will be automatically selected (:class:`~sb3_bdqn.IndexedReplayBuffer` or its Dict variant).
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
         at a cost of more complexity.
         See https://github.com/DLR-RM/stable-baselines3/issues/37#issuecomment-637501195
-    :param n_steps: When n_step > 1, uses n-step return (with the NStepReplayBuffer) in the Bellman residual.
-        Note: it is only used when ``replay_buffer_class`` is ``None``, and is not supported for Dict
-        observation spaces yet.
+    :param n_steps: When n_step > 1, uses n-step return in the Bellman residual (SB3's semantics, computed by the
+        package's indexed buffers, also for Dict observations and prioritized replay)
     :param target_update_interval: the boosting interval ``C``: merge the residual into the target
         every ``target_update_interval`` environment steps (counted over all environments, as SB3's DQN does).
-    :param cache_targets: Keep ``Q^T(s, .)`` and ``Q^T(s', .)`` of every stored transition (thesis section 5.1):
-        a gradient step then evaluates only the residual, so its cost does not grow with the number of members.
-        The cached values are kept exact: computed when a transition is stored, and the new member's outputs are
-        added to all stored transitions at each merge. Exact only with a buffer whose samples carry their indices (the
-        default buffers, :class:`~sb3_bdqn.common.indexed_buffers.IndexedReplayBuffer` and its subclasses; not
-        ``HerReplayBuffer`` or SB3's ``ReplayBuffer``) and without observation normalization by ``VecNormalize``.
-        ``"auto"`` (the default): cached wherever that is exact, otherwise ``Q^T`` is evaluated on every batch (said
-        in one line at ``verbose >= 1``); ``True``: cached, a ``ValueError`` where it cannot be exact; ``False``:
-        ``Q^T`` evaluated on every batch, as the thesis does. ``"auto"`` and ``True`` train identically wherever
-        caching is exact. Decided again when the model is loaded, its environment set or a replay buffer loaded
-    :param double_q: Double BDQN (thesis section 4.2.5): the next action is chosen by ``Q~`` and evaluated by ``Q^T``,
-        ``y = r + gamma * Q^T(s', argmax_a' Q~(s', a')) - Q^T(s, a)``
+    :param cache_targets: Keep ``Q^T(s, .)`` and ``Q^T(s', .)`` of every stored transition, exact, so that a gradient
+        step evaluates only the residual (thesis section 5.1): ``"auto"`` wherever that is exact, ``True`` (a
+        ``ValueError`` where it is not) or ``False`` (``Q^T`` evaluated on every batch, as the thesis does)
+    :param double_q: Double BDQN (thesis section 4.2.5): the next action is chosen by ``Q~`` and evaluated by ``Q^T``
     :param exploration_schedule_type: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
-        ``"exponential"`` (the thesis' schedule, ``eps = final + (initial - final) * exp(-exploration_decay * steps)``);
-        the model's ``exploration_schedule`` is that schedule as SB3's DQN has it, a function of the remaining progress
+        ``"exponential"`` (the thesis' schedule, decaying by ``exploration_decay`` per environment step)
     :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
         (``"linear"`` schedule only)
     :param exploration_initial_eps: initial value of random action probability
@@ -115,9 +97,8 @@ class BDQN(OffPolicyAlgorithm):
         (thesis Table 4.1: 0.0005 Pendulum, 0.00002 Mountain Car, 0.00006 Lunar Lander)
     :param loss: Regression loss of the residual on the Bellman residual: ``"huber"`` (smooth L1, the thesis' choice,
         section 4.1.1) or ``"mse"`` (squared error, Algorithm 2's formula)
-    :param max_grad_norm: The maximum value for the gradient clipping, ``None`` (the default) for no clipping: the
-        thesis clips nothing, and on its Pendulum clipping at SB3's 10 never fired with the Huber loss
-        (docs/learning_quality.md); SB3's DQN default is 10
+    :param max_grad_norm: The maximum value for the gradient clipping, ``None`` (the default, as the thesis) for no
+        clipping; SB3's DQN default is 10
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -128,38 +109,19 @@ class BDQN(OffPolicyAlgorithm):
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run.
         Setting it to auto, the code will be run on the GPU if possible.
-    :param check_finite: Stop training with a :class:`NonFiniteError` (naming the step and the member count) when a NaN
-        or inf appears in a stored observation or reward, the loss, the Bellman residual or the residual's outputs on a
-        batch, or in the residual's parameters before a merge, so that it never reaches the ensemble; also checks
-        the parameters of a loaded model and the transitions of a loaded replay buffer. About 1 % of the step time
-        (see the benchmarks page); ``False`` turns the checks off (a merge still refuses a non-finite member)
-    :param max_members: Largest number of members of ``Q^T`` (``None``: no limit). Once reached, merges stop (a warning
-        is given once, ``train/max_members_reached`` is logged) and the residual keeps training against the final
-        target, so memory and acting cost stop growing
+    :param check_finite: Stop training with a :class:`NonFiniteError` when a NaN or inf appears in the stored
+        transitions, the training values or a loaded model or buffer, before it reaches the ensemble
+        (:doc:`/reliability`); ``False`` turns the checks off (a merge still refuses a non-finite member)
+    :param max_members: Largest number of members of ``Q^T`` (``None``: no limit); once reached, merges stop and the
+        residual keeps training against the final target
     :param ensemble_memory_budget: Bytes that the members' parameters may take: ``learn`` warns when the ensemble it
-        will grow to (``n_members + total_timesteps // target_update_interval``, at most ``max_members``) exceeds
-        it. ``None``: half of the device's memory (the physical memory on the CPU)
-    :param numpy_update: On the CPU, train a residual that is a plain MLP (``Linear`` layers with ``ReLU`` or
-        ``Tanh``) on vector observations with ``th.optim.Adam`` by a hand-written NumPy step
-        (:mod:`sb3_bdqn.bdqn.numpy_update`): the same forward, backward, clipping and Adam update as autograd and
-        PyTorch's Adam, up to float32 rounding, at a fraction of PyTorch's per-operation cost on small networks.
-        Any other case (an accelerator, another optimizer, activation or module, image or Dict observations) is
-        trained by autograd, as with ``False``
-    :param residual_schedule: Hidden sizes of each new residual (thesis section 5.1; ``None``, the default: every
-        residual has the policy's ``net_arch``, as in the thesis). ``{"type": "geometric", "factor": f, "min": m}``:
-        the residual that starts after ``k`` merges has the sizes ``max(m, round(h * f ** k))`` of each size ``h`` of
-        ``net_arch``; ``{"type": "bellman", "min": m, "power": p}``: ``max(m, round(h * min(1, b / b_1) ** p))``,
-        where ``b`` is the mean absolute Bellman residual the last merged residual was fitted to and ``b_1`` the
-        first's (:func:`~sb3_bdqn.bdqn.boosting.scheduled_arch`). Members of different sizes live in the same fused
-        target (one pass per size); a new size starts a new optimizer (fresh state). ``MlpPolicy`` and
-        ``MultiInputPolicy`` over vector observations only, not with ``residual_init="warm_start"``
-    :param boosting_stop: Early stopping of boosting (``None``, the default: boost until the end or ``max_members``).
-        ``{"criterion": "bellman", "patience": p, "tol": t, "min_members": n}``: at each scheduled merge after the
-        first ``n`` (default 1), the mean absolute Bellman residual over the residual's gradient steps must fall
-        below ``(1 - t)`` times (default ``t = 0``) the lowest of the earlier merges; after ``p`` (default 3) failures
-        in a row boosting stops for good (that merge is not made, ``train/boosting_stopped`` is logged, a warning is
-        given, ``boosting_stopped_at`` holds the step) and the residual keeps training against the final target, as
-        after ``max_members`` (:class:`~sb3_bdqn.bdqn.boosting.BoostingStop`)
+        will grow to exceeds it. ``None``: half of the device's memory (the physical memory on the CPU)
+    :param numpy_update: On the CPU, train a residual that is a plain MLP with ``th.optim.Adam`` by a hand-written
+        NumPy step (:mod:`sb3_bdqn.bdqn.numpy_update`, the same update up to float32 rounding); autograd otherwise
+    :param residual_schedule: Hidden sizes of each new residual (thesis section 5.1; ``None``, the default: the
+        policy's ``net_arch``, as in the thesis), see :func:`~sb3_bdqn.bdqn.boosting.scheduled_arch`
+    :param boosting_stop: Early stopping of boosting (``None``, the default: boost until the end or ``max_members``),
+        see :class:`~sb3_bdqn.bdqn.boosting.BoostingStop`; ``boosting_stopped_at`` holds the step
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     :param exploration_schedule: Not an option (refused with an error naming ``exploration_schedule_type``): SB3's name
         of the schedule callable that the model builds
