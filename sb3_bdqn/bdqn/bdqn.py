@@ -24,9 +24,7 @@ from sb3_bdqn.common.indexed_buffers import N_STEPS_IGNORED_WARNING, IndexedSamp
 
 from sb3_bdqn.bdqn.boosting import Boosting
 from sb3_bdqn.bdqn.guards import (
-    CORRUPT_CHECKPOINT_ERRORS,
     ObservationGuard,
-    check_checkpoint_archive,
     check_finite_observation,
     check_loaded_parameters,
     check_loaded_replay_buffer,
@@ -36,8 +34,8 @@ from sb3_bdqn.bdqn.guards import (
     huge_reward_hint,
     non_finite_training_error,
     observation_misfit,
+    readable_checkpoint,
     readable_replay_buffer,
-    unreadable_checkpoint,
     warn_memory_budget,
 )
 from sb3_bdqn.bdqn.target_cache import TargetCache
@@ -654,16 +652,10 @@ class BDQN(OffPolicyAlgorithm):
         :param kwargs: extra arguments to change the model when loading
         :return: new model instance with loaded parameters
         """
-        check_checkpoint_archive(path)
-        try:
+        with readable_checkpoint(path):
             return super().load(  # type: ignore[return-value]
                 path, env, device, custom_objects, print_system_info, force_reset, **kwargs
             )
-        except (ValueError, *CORRUPT_CHECKPOINT_ERRORS) as error:
-            clear = unreadable_checkpoint(path, error)
-            if clear is error:
-                raise
-            raise clear from error
 
     def set_parameters(
         self,

@@ -517,6 +517,24 @@ def unreadable_checkpoint(path: Any, error: Exception) -> Exception:
     )
 
 
+@contextlib.contextmanager
+def readable_checkpoint(path: Any) -> Iterator[None]:
+    """
+    Around SB3's ``load`` of a checkpoint: :func:`check_checkpoint_archive` first, then what loading a file that is
+    not a complete checkpoint raises becomes the clear error of :func:`unreadable_checkpoint`.
+
+    :param path: The checkpoint
+    """
+    check_checkpoint_archive(path)
+    try:
+        yield
+    except (ValueError, *CORRUPT_CHECKPOINT_ERRORS) as error:
+        clear = unreadable_checkpoint(path, error)
+        if clear is error:
+            raise
+        raise clear from error
+
+
 def observation_misfit(error: Exception, step: int, n_members: int, observation_space: spaces.Space) -> Exception:
     """
     The clear error for NumPy's "could not broadcast" or "setting an array element with a sequence" from a VecEnv's or
