@@ -451,8 +451,7 @@ class BDQN(OffPolicyAlgorithm):
     def save_replay_buffer(self, path: Any) -> None:
         """
         Save the replay buffer (with its cached target values, complete, and a prioritized buffer's sum tree) as a
-        pickle file. A path is written atomically (a temporary file renamed over it, see
-        :func:`~sb3_bdqn.common.io.atomic_write`): a crash during the save leaves the previous file intact.
+        pickle file; a path is written atomically (:doc:`/reliability`).
 
         :param path: Path to the file where the replay buffer should be saved, or a writable file object
         """
@@ -463,10 +462,9 @@ class BDQN(OffPolicyAlgorithm):
 
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
         """
-        Load a replay buffer from a pickle file; its cached target values are recomputed if they do not belong
-        to the current ensemble. A buffer of another environment, or built with other settings than the model's
-        (``replay_buffer_class``, ``buffer_size``, ``n_steps``, ``gamma`` of n-step returns, a prioritized buffer's
-        ``alpha``), is refused with a ``ValueError`` naming the setting; the model keeps its buffer.
+        Load a replay buffer from a pickle file; its cached target values are recomputed if they do not belong to the
+        current ensemble. A buffer of another environment or other settings is refused with a ``ValueError`` naming
+        the setting, and the model keeps its buffer (:doc:`/reliability`).
 
         :param path: Path to the pickled replay buffer.
         :param truncate_last_traj: See SB3's ``OffPolicyAlgorithm.load_replay_buffer``
@@ -604,13 +602,9 @@ class BDQN(OffPolicyAlgorithm):
         include: Iterable[str] | None = None,
     ) -> None:
         """
-        Save all the attributes of the object and the model parameters in a zip-file. A path is written atomically
-        (a temporary file renamed over it, see :func:`~sb3_bdqn.common.io.atomic_write`): a crash during the save
-        leaves the previous file intact. A file object is written as SB3 does.
-
+        Save all the attributes of the object and the model parameters in a zip-file; a path is written atomically.
         Saved by a callback during an environment step (e.g. ``CheckpointCallback``), the model is saved as it was
-        after the previous step, whose transition is the last one stored: ``num_timesteps``, the member count, the
-        merge schedule and the exploration rate belong to that step, and resuming redoes the current one.
+        after the previous step (:doc:`/reliability`).
 
         :param path: path to the file where the rl agent should be saved, or a writable file object
         :param exclude: name of parameters that should be excluded in addition to the default ones
