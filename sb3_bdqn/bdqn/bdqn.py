@@ -8,7 +8,6 @@ from typing import Any, ClassVar, TypeVar
 import gymnasium as gym
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import is_wrapped
@@ -21,38 +20,28 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.exploration import make_exploration_schedule, refuse_schedule_keyword, set_schedule_total_timesteps
 from sb3_bdqn.common.io import atomic_write
-from sb3_bdqn.common.indexed_buffers import (
-    N_STEPS_IGNORED_WARNING,
-    IndexedDictReplayBuffer,
-    IndexedReplayBuffer,
-    IndexedSamplingMixin,
-    with_n_step_returns,
-)
+from sb3_bdqn.common.indexed_buffers import N_STEPS_IGNORED_WARNING, IndexedSamplingMixin, select_replay_buffer
 
 from sb3_bdqn.bdqn.boosting import Boosting
 from sb3_bdqn.bdqn.guards import (
-    CORRUPT_CHECKPOINT_ERRORS,
     ObservationGuard,
-    check_checkpoint_archive,
     check_finite_observation,
     check_loaded_parameters,
-    check_replay_buffer,
-    check_replay_buffer_settings,
+    check_loaded_replay_buffer,
     check_residual_parameters,
     check_stored_transition,
-    check_training_values,
     default_memory_budget,
     huge_reward_hint,
     non_finite_training_error,
     observation_misfit,
-    unreadable_checkpoint,
-    unreadable_replay_buffer,
+    readable_checkpoint,
+    readable_replay_buffer,
     warn_memory_budget,
 )
 from sb3_bdqn.bdqn.target_cache import TargetCache
-from sb3_bdqn.bdqn.options import check_bdqn_options, check_spaces, takes_images
+from sb3_bdqn.bdqn.options import check_bdqn_options, check_residual_schedule_policy, check_spaces, takes_images
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
-from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings
+from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings, TrainSummary
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork
 from sb3_bdqn.bdqn.policies import BoostedQPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 
@@ -64,26 +53,18 @@ class BDQN(OffPolicyAlgorithm):
     Boosted Deep Q-Network (BDQN)
 
     Thesis: J. E. Tschirner, "Boosted Deep Q-Network", Bachelor thesis, TU Darmstadt, Algorithm 2.
-    The Q-function is the additive model ``Q~ = Q^T + Q^R``: ``Q^T`` is the frozen sum of all earlier residual
-    networks (one fused forward pass), ``Q^R`` a trainable residual fitted to the Bellman residual
-    ``r + gamma * max_a' Q^T(s', a') - Q^T(s, a)``. Every ``target_update_interval`` environment steps the residual
-    is merged (``Q^T <- Q^T + Q^R``) and a new one starts.
+    The Q-function is ``Q~ = Q^T + Q^R``: ``Q^T`` the frozen sum of the merged residual networks, ``Q^R`` a residual
+    fitted to the Bellman residual ``r + gamma * max_a' Q^T(s', a') - Q^T(s, a)`` and merged into ``Q^T`` every
+    ``target_update_interval`` environment steps (:doc:`/modules/bdqn` has the details and the notes on each option).
 
-    Before the first merge ``Q^T`` is the empty sum (zero), so the first residual fits the immediate reward.
-    A merge is skipped when the residual has had no gradient step since it started (e.g. before ``learning_starts``):
-    an untrained network is not added to the ensemble.
-
-    Not to be confused with Bayesian DQN or Branching Dueling Q-Networks, also abbreviated BDQN.
-
-    :param policy: The policy model to use (MlpPolicy, MultiInputPolicy, ...)
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param learning_rate: The learning rate, it can be a function
         of the current progress remaining (from 1 to 0)
     :param buffer_size: size of the replay buffer
     :param learning_starts: how many steps of the model to collect transitions for before learning starts
     :param batch_size: Minibatch size for each gradient update
-    :param tau: Only ``1.0`` (SB3's DQN's parameter, accepted for RL Zoo and SB3 parity): a merge is a hard update
-        ``Q^T <- Q^T + Q^R``, there is no soft target update
+    :param tau: Only ``1.0`` (SB3's DQN's parameter): a merge is a hard update ``Q^T <- Q^T + Q^R``
     :param gamma: the discount factor
     :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
         like ``(5, "step")`` or ``(2, "episode")``.
@@ -91,31 +72,21 @@ class BDQN(OffPolicyAlgorithm):
         Set to ``-1`` means to do as many gradient steps as steps done in the environment
         during the rollout; ``0`` collects transitions only (no gradient step, so no merge).
     :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
-        If ``None``, it will be automatically selected.
+        If ``None``, it will be automatically selected (:class:`~sb3_bdqn.IndexedReplayBuffer` or its Dict variant).
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
         at a cost of more complexity.
         See https://github.com/DLR-RM/stable-baselines3/issues/37#issuecomment-637501195
-    :param n_steps: When n_step > 1, uses n-step return (with the NStepReplayBuffer) in the Bellman residual.
-        Note: it is only used when ``replay_buffer_class`` is ``None``, and is not supported for Dict
-        observation spaces yet.
+    :param n_steps: When n_step > 1, uses n-step return in the Bellman residual (SB3's semantics, computed by the
+        package's indexed buffers, also for Dict observations and prioritized replay)
     :param target_update_interval: the boosting interval ``C``: merge the residual into the target
         every ``target_update_interval`` environment steps (counted over all environments, as SB3's DQN does).
-    :param cache_targets: Keep ``Q^T(s, .)`` and ``Q^T(s', .)`` of every stored transition (thesis section 5.1):
-        a gradient step then evaluates only the residual, so its cost does not grow with the number of members.
-        The cached values are kept exact: computed when a transition is stored, and the new member's outputs are
-        added to all stored transitions at each merge. Exact only with a buffer whose samples carry their indices (the
-        default buffers, :class:`~sb3_bdqn.common.indexed_buffers.IndexedReplayBuffer` and its subclasses; not
-        ``HerReplayBuffer`` or SB3's ``ReplayBuffer``) and without observation normalization by ``VecNormalize``.
-        ``"auto"`` (the default): cached wherever that is exact, otherwise ``Q^T`` is evaluated on every batch (said
-        in one line at ``verbose >= 1``); ``True``: cached, a ``ValueError`` where it cannot be exact; ``False``:
-        ``Q^T`` evaluated on every batch, as the thesis does. ``"auto"`` and ``True`` train identically wherever
-        caching is exact. Decided again when the model is loaded, its environment set or a replay buffer loaded
-    :param double_q: Double BDQN (thesis section 4.2.5): the next action is chosen by ``Q~`` and evaluated by ``Q^T``,
-        ``y = r + gamma * Q^T(s', argmax_a' Q~(s', a')) - Q^T(s, a)``
+    :param cache_targets: Keep ``Q^T(s, .)`` and ``Q^T(s', .)`` of every stored transition, exact, so that a gradient
+        step evaluates only the residual (thesis section 5.1): ``"auto"`` wherever that is exact, ``True`` (a
+        ``ValueError`` where it is not) or ``False`` (``Q^T`` evaluated on every batch, as the thesis does)
+    :param double_q: Double BDQN (thesis section 4.2.5): the next action is chosen by ``Q~`` and evaluated by ``Q^T``
     :param exploration_schedule_type: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
-        ``"exponential"`` (the thesis' schedule, ``eps = final + (initial - final) * exp(-exploration_decay * steps)``);
-        the model's ``exploration_schedule`` is that schedule as SB3's DQN has it, a function of the remaining progress
+        ``"exponential"`` (the thesis' schedule, decaying by ``exploration_decay`` per environment step)
     :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
         (``"linear"`` schedule only)
     :param exploration_initial_eps: initial value of random action probability
@@ -124,9 +95,8 @@ class BDQN(OffPolicyAlgorithm):
         (thesis Table 4.1: 0.0005 Pendulum, 0.00002 Mountain Car, 0.00006 Lunar Lander)
     :param loss: Regression loss of the residual on the Bellman residual: ``"huber"`` (smooth L1, the thesis' choice,
         section 4.1.1) or ``"mse"`` (squared error, Algorithm 2's formula)
-    :param max_grad_norm: The maximum value for the gradient clipping, ``None`` (the default) for no clipping: the
-        thesis clips nothing, and on its Pendulum clipping at SB3's 10 never fired with the Huber loss
-        (docs/learning_quality.md); SB3's DQN default is 10
+    :param max_grad_norm: The maximum value for the gradient clipping, ``None`` (the default, as the thesis) for no
+        clipping; SB3's DQN default is 10
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -137,38 +107,19 @@ class BDQN(OffPolicyAlgorithm):
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run.
         Setting it to auto, the code will be run on the GPU if possible.
-    :param check_finite: Stop training with a :class:`NonFiniteError` (naming the step and the member count) when a NaN
-        or inf appears in a stored observation or reward, the loss, the Bellman residual or the residual's outputs on a
-        batch, or in the residual's parameters before a merge, so that it never reaches the ensemble; also checks
-        the parameters of a loaded model and the transitions of a loaded replay buffer. About 1 % of the step time
-        (see the benchmarks page); ``False`` turns the checks off (a merge still refuses a non-finite member)
-    :param max_members: Largest number of members of ``Q^T`` (``None``: no limit). Once reached, merges stop (a warning
-        is given once, ``train/max_members_reached`` is logged) and the residual keeps training against the final
-        target, so memory and acting cost stop growing
+    :param check_finite: Stop training with a :class:`NonFiniteError` when a NaN or inf appears in the stored
+        transitions, the training values or a loaded model or buffer, before it reaches the ensemble
+        (:doc:`/reliability`); ``False`` turns the checks off (a merge still refuses a non-finite member)
+    :param max_members: Largest number of members of ``Q^T`` (``None``: no limit); once reached, merges stop and the
+        residual keeps training against the final target
     :param ensemble_memory_budget: Bytes that the members' parameters may take: ``learn`` warns when the ensemble it
-        will grow to (``n_members + total_timesteps // target_update_interval``, at most ``max_members``) exceeds
-        it. ``None``: half of the device's memory (the physical memory on the CPU)
-    :param numpy_update: On the CPU, train a residual that is a plain MLP (``Linear`` layers with ``ReLU`` or
-        ``Tanh``) on vector observations with ``th.optim.Adam`` by a hand-written NumPy step
-        (:mod:`sb3_bdqn.bdqn.numpy_update`): the same forward, backward, clipping and Adam update as autograd and
-        PyTorch's Adam, up to float32 rounding, at a fraction of PyTorch's per-operation cost on small networks.
-        Any other case (an accelerator, another optimizer, activation or module, image or Dict observations) is
-        trained by autograd, as with ``False``
-    :param residual_schedule: Hidden sizes of each new residual (thesis section 5.1; ``None``, the default: every
-        residual has the policy's ``net_arch``, as in the thesis). ``{"type": "geometric", "factor": f, "min": m}``:
-        the residual that starts after ``k`` merges has the sizes ``max(m, round(h * f ** k))`` of each size ``h`` of
-        ``net_arch``; ``{"type": "bellman", "min": m, "power": p}``: ``max(m, round(h * min(1, b / b_1) ** p))``,
-        where ``b`` is the mean absolute Bellman residual the last merged residual was fitted to and ``b_1`` the
-        first's (:func:`~sb3_bdqn.bdqn.boosting.scheduled_arch`). Members of different sizes live in the same fused
-        target (one pass per size); a new size starts a new optimizer (fresh state). ``MlpPolicy`` and
-        ``MultiInputPolicy`` over vector observations only, not with ``residual_init="warm_start"``
-    :param boosting_stop: Early stopping of boosting (``None``, the default: boost until the end or ``max_members``).
-        ``{"criterion": "bellman", "patience": p, "tol": t, "min_members": n}``: at each scheduled merge after the
-        first ``n`` (default 1), the mean absolute Bellman residual over the residual's gradient steps must fall
-        below ``(1 - t)`` times (default ``t = 0``) the lowest of the earlier merges; after ``p`` (default 3) failures
-        in a row boosting stops for good (that merge is not made, ``train/boosting_stopped`` is logged, a warning is
-        given, ``boosting_stopped_at`` holds the step) and the residual keeps training against the final target, as
-        after ``max_members`` (:class:`~sb3_bdqn.bdqn.boosting.BoostingStop`)
+        will grow to exceeds it. ``None``: half of the device's memory (the physical memory on the CPU)
+    :param numpy_update: On the CPU, train a residual that is a plain MLP with ``th.optim.Adam`` by a hand-written
+        NumPy step (:mod:`sb3_bdqn.bdqn.numpy_update`, the same update up to float32 rounding); autograd otherwise
+    :param residual_schedule: Hidden sizes of each new residual (thesis section 5.1; ``None``, the default: the
+        policy's ``net_arch``, as in the thesis), see :func:`~sb3_bdqn.bdqn.boosting.scheduled_arch`
+    :param boosting_stop: Early stopping of boosting (``None``, the default: boost until the end or ``max_members``),
+        see :class:`~sb3_bdqn.bdqn.boosting.BoostingStop`; ``boosting_stopped_at`` holds the step
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     :param exploration_schedule: Not an option (refused with an error naming ``exploration_schedule_type``): SB3's name
         of the schedule callable that the model builds
@@ -305,13 +256,18 @@ class BDQN(OffPolicyAlgorithm):
         self._validate_hyperparameters()
         self._completed_timesteps = self.num_timesteps
         self._boosting.max_members_warned = False
+        self.replay_buffer_class, self.replay_buffer_kwargs, buffer_takes_n_steps = select_replay_buffer(
+            self.replay_buffer_class, self.replay_buffer_kwargs, self.observation_space, self.n_steps, self.gamma
+        )
         with warnings.catch_warnings():
-            if self._select_default_buffer():
+            if buffer_takes_n_steps:
                 # n_steps goes to our default buffer: SB3's note about custom buffers ignoring n_steps does not apply
                 warnings.filterwarnings("ignore", message=N_STEPS_IGNORED_WARNING)
             super()._setup_model()
         self._create_aliases()
-        self._setup_boosting_options()
+        check_residual_schedule_policy(self.residual_schedule, self.policy)
+        # Early stopping of boosting (a loaded model keeps its state)
+        self._boosting.set_boosting_stop(self.boosting_stop)
         self._setup_target_cache()
         # SB3's DQN's exploration_schedule: a function of the remaining progress
         self.exploration_schedule = make_exploration_schedule(
@@ -330,67 +286,13 @@ class BDQN(OffPolicyAlgorithm):
                 f"which corresponds to {self.n_envs} steps."
             )
 
-    def _setup_boosting_options(self) -> None:
-        """Check ``residual_schedule`` against the policy and build the early stopping state (kept when loaded)."""
-        if self.residual_schedule is not None:
-            if not self.policy.residual_is_mlp:
-                raise ValueError(
-                    "BDQN: residual_schedule needs MlpPolicy or MultiInputPolicy over vector observations (a residual that "
-                    f"is an MLP), got {type(self.policy).__name__} with {type(self.q_net).__name__}"
-                )
-            if self.policy.residual_init == "warm_start":
-                raise ValueError(
-                    "BDQN: residual_schedule cannot be combined with residual_init='warm_start' (a residual of another "
-                    "size cannot start from the merged one): use 'zero_output' or 'default'"
-                )
-        self._boosting.set_boosting_stop(self.boosting_stop)
-
-    def _select_default_buffer(self) -> bool:
-        """
-        Use the indexed buffers by default (their samples carry indices, needed for cached targets, and they compute
-        n-step returns also for Dict observations), and hand ``n_steps`` and ``gamma`` to any indexed buffer class
-        (e.g. ``PrioritizedReplayBuffer``) unless its kwargs set them.
-
-        :return: Whether ``n_steps`` is handled by the buffer (SB3's warning about custom buffers does not apply)
-        """
-        if self.replay_buffer_class is None:
-            is_dict = isinstance(self.observation_space, spaces.Dict)
-            self.replay_buffer_class = IndexedDictReplayBuffer if is_dict else IndexedReplayBuffer
-        if issubclass(self.replay_buffer_class, IndexedSamplingMixin):
-            self.replay_buffer_kwargs = with_n_step_returns(self.replay_buffer_kwargs, self.n_steps, self.gamma)
-            return True
-        return False
-
-    def _target_cache_inexact(self) -> str | None:
-        """Why cached targets could not be exact with this replay buffer and environment (``None``: they can)."""
-        if not isinstance(self.replay_buffer, IndexedSamplingMixin):
-            return (
-                f"the replay buffer {type(self.replay_buffer).__name__} gives samples without their indices "
-                "(cached targets need sb3_bdqn's IndexedReplayBuffer, IndexedDictReplayBuffer or PrioritizedReplayBuffer)"
-            )
-        if self._vec_normalize_env is not None and self._vec_normalize_env.norm_obs:
-            return "VecNormalize(norm_obs=True) changes the normalization of the stored observations over time"
-        return None
-
     def _setup_target_cache(self) -> None:
         """Decide whether targets are cached (see ``cache_targets``) and attach the cache to the replay buffer."""
         self._use_target_cache = False
-        reason = self._target_cache_inexact() if self.cache_targets else None
-        if reason is not None and not isinstance(self.cache_targets, str):
-            raise ValueError(
-                f"BDQN: cache_targets=True needs cached targets that are exact, but {reason}; pass cache_targets='auto' "
-                "(cached where exact) or False"
-            )
-        if not self.cache_targets or reason is not None:
-            if reason is not None and self.verbose >= 1:
-                print(f"BDQN: cached targets off (cache_targets='auto'): {reason}; Q^T is evaluated on every batch")
-            if isinstance(self.replay_buffer, IndexedSamplingMixin):
-                # values kept while off would miss the transitions stored meanwhile
-                self.replay_buffer.target_cache = None
-            return
-        cache = TargetCache.attach(self.replay_buffer, int(self.action_space.n))  # type: ignore[attr-defined]
-        cache.sync(self.replay_buffer, self.q_net_target, self.device)
-        self._use_target_cache = True
+        cache = TargetCache.setup(
+            self.cache_targets, self.replay_buffer, self._vec_normalize_env, self.q_net_target, self.device, self.verbose
+        )
+        self._use_target_cache = cache is not None
 
     @property
     def target_cache(self) -> TargetCache | None:
@@ -483,11 +385,8 @@ class BDQN(OffPolicyAlgorithm):
         cache = self.target_cache
         if cache is not None:
             # Q^T + nu * Q^R for every stored transition: only the new member's outputs are computed
-            shrinkage = self.policy.shrinkage
-            member = (
-                self.q_net.residual_forward if shrinkage == 1.0 else lambda obs: shrinkage * self.q_net.residual_forward(obs)
-            )
-            cache.add_member(self.replay_buffer, self.q_net_target, member, self.device)
+            member, shrinkage = self.q_net.residual_forward, self.policy.shrinkage
+            cache.add_member(self.replay_buffer, self.q_net_target, member, self.device, shrinkage)
         self.policy.merge()
         arch = self._boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_members)
         if arch is not None:
@@ -517,14 +416,11 @@ class BDQN(OffPolicyAlgorithm):
         step = self._residual_step
         settings = StepSettings(self.loss, self.double_q, self.max_grad_norm, self.check_finite, cache is not None)
         step.prepare(self.policy, settings, self.device, self.numpy_update)
-        # [loss, mean |bellman residual|, mean Q~(s, a)] of each gradient step
-        stats = []
-        # sum of the residual's outputs on each batch (check_finite)
-        residual_sums: list[th.Tensor | float] = []
+        summary = TrainSummary()
         for gradient_step in range(gradient_steps):
             # Sample replay buffer
             replay_data: Any = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            if cache is not None and cache.n_stale > 0:
+            if cache is not None:
                 replay_data = cache.fresh_batch(replay_data, self.replay_buffer, self.q_net_target, self.device)
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
@@ -532,24 +428,18 @@ class BDQN(OffPolicyAlgorithm):
             result = step(replay_data, discounts)
             if result.td_errors is not None:
                 self._update_priorities(replay_data.indices, result.td_errors, gradient_step)
-            if result.residual_sum is not None:
-                residual_sums.append(result.residual_sum)
-            stats.append(result[:3])
+            summary.add(result)
 
         self._n_updates += gradient_steps
-        self._boosting.trained(gradient_steps, float(sum(step[1] for step in stats)))
+        self._boosting.trained(gradient_steps, summary.bellman_residual_sum)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        loss_mean, bellman_residual_mean, q_value_mean = stats[0] if len(stats) == 1 else np.mean(stats, axis=0).tolist()
         if self.check_finite:
-            stats_sum = loss_mean + bellman_residual_mean + q_value_mean
-            first_update = self._n_updates - len(stats)
-            check_training_values(
-                stats, residual_sums, stats_sum, first_update, self.num_timesteps, self.n_members, self._huge_reward_hint
-            )
-        self.logger.record("train/loss", loss_mean)
-        self.logger.record("train/bellman_residual", bellman_residual_mean)
-        self.logger.record("train/q_value", q_value_mean)
+            summary.check_finite(self._n_updates - gradient_steps, self.num_timesteps, self.n_members, self._huge_reward_hint)
+        loss, bellman_residual, q_value = summary.means
+        self.logger.record("train/loss", loss)
+        self.logger.record("train/bellman_residual", bellman_residual)
+        self.logger.record("train/q_value", q_value)
         if prioritized:
             self.logger.record("train/per_beta", self.replay_buffer.beta)  # type: ignore[union-attr]
         self.logger.record("train/n_members", self.n_members)
@@ -561,8 +451,7 @@ class BDQN(OffPolicyAlgorithm):
     def save_replay_buffer(self, path: Any) -> None:
         """
         Save the replay buffer (with its cached target values, complete, and a prioritized buffer's sum tree) as a
-        pickle file. A path is written atomically (a temporary file renamed over it, see
-        :func:`~sb3_bdqn.common.io.atomic_write`): a crash during the save leaves the previous file intact.
+        pickle file; a path is written atomically (:doc:`/reliability`).
 
         :param path: Path to the file where the replay buffer should be saved, or a writable file object
         """
@@ -573,40 +462,18 @@ class BDQN(OffPolicyAlgorithm):
 
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
         """
-        Load a replay buffer from a pickle file; its cached target values are recomputed if they do not belong
-        to the current ensemble. A buffer of another environment, or built with other settings than the model's
-        (``replay_buffer_class``, ``buffer_size``, ``n_steps``, ``gamma`` of n-step returns, a prioritized buffer's
-        ``alpha``), is refused with a ``ValueError`` naming the setting; the model keeps its buffer.
+        Load a replay buffer from a pickle file; its cached target values are recomputed if they do not belong to the
+        current ensemble. A buffer of another environment or other settings is refused with a ``ValueError`` naming
+        the setting, and the model keeps its buffer (:doc:`/reliability`).
 
         :param path: Path to the pickled replay buffer.
         :param truncate_last_traj: See SB3's ``OffPolicyAlgorithm.load_replay_buffer``
         """
         previous, previous_cached = self.replay_buffer, self._use_target_cache
         try:
-            super().load_replay_buffer(path, truncate_last_traj)
-        except OSError:
-            self.replay_buffer = previous
-            raise
-        except Exception as error:
-            self.replay_buffer = previous
-            raise unreadable_replay_buffer(path, error) from error
-        try:
-            check_replay_buffer(
-                self.replay_buffer,
-                path,
-                self.observation_space,
-                self.action_space,  # type: ignore[arg-type]
-                self.n_envs,
-                self.check_finite,
-            )
-            check_replay_buffer_settings(
-                self.replay_buffer,
-                path,
-                self.replay_buffer_class,  # type: ignore[arg-type]
-                self.replay_buffer_kwargs,
-                self.buffer_size,
-                self.n_envs,
-            )
+            with readable_replay_buffer(path):
+                super().load_replay_buffer(path, truncate_last_traj)
+            check_loaded_replay_buffer(self.replay_buffer, path, self)
             self._setup_target_cache()
         except BaseException:
             self.replay_buffer, self._use_target_cache = previous, previous_cached
@@ -680,30 +547,13 @@ class BDQN(OffPolicyAlgorithm):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
-        if reset_num_timesteps or self._last_obs is None:
+        if (reset_num_timesteps or self._last_obs is None) and isinstance(self.replay_buffer, IndexedSamplingMixin):
             # The environment is reset: the stored episodes do not go on
-            self._truncate_last_transitions()
+            self.replay_buffer.truncate_last_transitions()
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         self._completed_timesteps = self.num_timesteps
         set_schedule_total_timesteps(self.exploration_schedule, self._total_timesteps)
         return result
-
-    def _truncate_last_transitions(self) -> None:
-        """
-        Mark the last stored transition of each environment whose episode was still running as a truncation, so that
-        n-step returns do not run on into the first transitions after the reset (a truncation bootstraps from its own
-        next observation). One-step targets are unchanged.
-        """
-        buffer = self.replay_buffer
-        if (
-            isinstance(buffer, IndexedSamplingMixin)
-            and buffer.n_steps > 1
-            and not buffer.optimize_memory_usage  # SB3 marks that case itself
-            and (buffer.full or buffer.pos > 0)
-        ):
-            last = (buffer.pos - 1) % buffer.buffer_size
-            running = buffer.dones[last] == 0
-            buffer.timeouts[last][running] = 1.0
 
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
@@ -752,13 +602,9 @@ class BDQN(OffPolicyAlgorithm):
         include: Iterable[str] | None = None,
     ) -> None:
         """
-        Save all the attributes of the object and the model parameters in a zip-file. A path is written atomically
-        (a temporary file renamed over it, see :func:`~sb3_bdqn.common.io.atomic_write`): a crash during the save
-        leaves the previous file intact. A file object is written as SB3 does.
-
+        Save all the attributes of the object and the model parameters in a zip-file; a path is written atomically.
         Saved by a callback during an environment step (e.g. ``CheckpointCallback``), the model is saved as it was
-        after the previous step, whose transition is the last one stored: ``num_timesteps``, the member count, the
-        merge schedule and the exploration rate belong to that step, and resuming redoes the current one.
+        after the previous step (:doc:`/reliability`).
 
         :param path: path to the file where the rl agent should be saved, or a writable file object
         :param exclude: name of parameters that should be excluded in addition to the default ones
@@ -800,16 +646,10 @@ class BDQN(OffPolicyAlgorithm):
         :param kwargs: extra arguments to change the model when loading
         :return: new model instance with loaded parameters
         """
-        check_checkpoint_archive(path)
-        try:
+        with readable_checkpoint(path):
             return super().load(  # type: ignore[return-value]
                 path, env, device, custom_objects, print_system_info, force_reset, **kwargs
             )
-        except (ValueError, *CORRUPT_CHECKPOINT_ERRORS) as error:
-            clear = unreadable_checkpoint(path, error)
-            if clear is error:
-                raise
-            raise clear from error
 
     def set_parameters(
         self,

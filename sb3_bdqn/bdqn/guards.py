@@ -3,6 +3,7 @@ BDQN's guards: the non-finite checks (``check_finite``), the observation guard, 
 clear errors that replace NumPy's, PyTorch's and zipfile's messages for bad environments, buffers and checkpoints.
 """
 
+import contextlib
 import inspect
 import math
 import os
@@ -10,6 +11,7 @@ import pickle
 import warnings
 import zipfile
 import zlib
+from collections.abc import Iterator
 from typing import Any
 
 import gymnasium as gym
@@ -422,6 +424,39 @@ def unreadable_replay_buffer(path: Any, error: Exception) -> ValueError:
     )
 
 
+@contextlib.contextmanager
+def readable_replay_buffer(path: Any) -> Iterator[None]:
+    """
+    Around the unpickling of a replay buffer: what a file that holds no complete replay buffer raises becomes the
+    clear error of :func:`unreadable_replay_buffer` (an ``OSError``, e.g. a missing file, is raised as it is).
+
+    :param path: The file being read (for the message)
+    """
+    try:
+        yield
+    except OSError:
+        raise
+    except Exception as error:
+        raise unreadable_replay_buffer(path, error) from error
+
+
+def check_loaded_replay_buffer(buffer: Any, path: Any, model: Any) -> None:
+    """
+    Check a loaded replay buffer against the model that loads it: :func:`check_replay_buffer` (its environment and
+    contents) and :func:`check_replay_buffer_settings` (the settings it was built with).
+
+    :param buffer: The loaded buffer
+    :param path: Where it came from (for the messages)
+    :param model: The BDQN model (its spaces, ``n_envs``, ``check_finite``, ``replay_buffer_class``,
+        ``replay_buffer_kwargs`` and ``buffer_size``)
+    :raises ValueError: If the buffer does not belong to this model
+    """
+    check_replay_buffer(buffer, path, model.observation_space, model.action_space, model.n_envs, model.check_finite)
+    check_replay_buffer_settings(
+        buffer, path, model.replay_buffer_class, model.replay_buffer_kwargs, model.buffer_size, model.n_envs
+    )
+
+
 #: What loading a truncated or corrupted checkpoint raises (besides a ``ValueError`` caused by ``BadZipFile``)
 CORRUPT_CHECKPOINT_ERRORS = (zipfile.BadZipFile, EOFError, pickle.UnpicklingError, RuntimeError)
 
@@ -480,6 +515,24 @@ def unreadable_checkpoint(path: Any, error: Exception) -> Exception:
     return ValueError(
         f"BDQN: cannot load {path!r}: the checkpoint is truncated or corrupted ({type(error).__name__}: {error})"
     )
+
+
+@contextlib.contextmanager
+def readable_checkpoint(path: Any) -> Iterator[None]:
+    """
+    Around SB3's ``load`` of a checkpoint: :func:`check_checkpoint_archive` first, then what loading a file that is
+    not a complete checkpoint raises becomes the clear error of :func:`unreadable_checkpoint`.
+
+    :param path: The checkpoint
+    """
+    check_checkpoint_archive(path)
+    try:
+        yield
+    except (ValueError, *CORRUPT_CHECKPOINT_ERRORS) as error:
+        clear = unreadable_checkpoint(path, error)
+        if clear is error:
+            raise
+        raise clear from error
 
 
 def observation_misfit(error: Exception, step: int, n_members: int, observation_space: spaces.Space) -> Exception:
