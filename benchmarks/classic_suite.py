@@ -77,6 +77,7 @@ ARMS: dict[str, tuple[str, str, dict[str, dict[str, Any]]]] = {
             "CartPole-v1": {"gradient_steps": 512},
             "Acrobot-v1": {"gradient_steps": 16},
             "MountainCar-v0": {"gradient_steps": 32},
+            "LunarLander-v3": {"gradient_steps": 16},
         },
     ),
 }

@@ -71,9 +71,9 @@ sb3_bdqn/LunarLanderThesis-v0:
   exploration_decay: 0.00006         # Table 4.1
 
 # RL Zoo's classic suite: RL Zoo's DQN block (its dqn.yml, rl_zoo3 2.9.2) with the same environment steps, and three
-# changes that docs/benchmark.md explains: residuals of one hidden layer of 256 (RL Zoo's DQN: two), one merge per
-# training rollout (the merges bound how far values propagate: K merges are a K-step lookahead), and the gradient
-# steps a residual needs to fit before its merge. Chosen on seed 100; docs/benchmark.md reports seeds 0-4.
+# changes that docs/benchmark.md explains: residuals of one hidden layer of 256 (RL Zoo's DQN: two), enough merges
+# (K merges are a K-step lookahead: about 100 to 400 here) and the gradient steps a residual needs to fit before its
+# merge (2 to 4 per environment step). Chosen on seed 100; docs/benchmark.md reports seeds 0-4.
 CartPole-v1:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
@@ -119,26 +119,18 @@ MountainCar-v0:
   exploration_fraction: 0.2
   exploration_final_eps: 0.07
 
-# LunarLander-v3: the configuration of docs/beyond_the_thesis.md, experiments/lunar_lander.py's
-# `bdqn_c2500_g16` (`bdqn_zoo` runs this block as it is). The thesis' BDQN failed here because 15 merges are a 15-step
-# lookahead (C = 10000, gamma 0.999): this block makes 200 merges in 5e5 steps with gamma 0.99, members of one hidden
-# layer of 256 (zero output layer at the start, the default), RL Zoo's DQN values otherwise; 4 environments stepped
-# together. Each residual is fitted with 10000 gradient steps (16 per 4 environment steps): with fewer a residual
-# makes less than one Bellman backup per merge and the values stay too low to land (the searches of
-# docs/beyond_the_thesis.md: 1250, 2500, 5000 and 10000 steps per residual).
 LunarLander-v3:
-  n_timesteps: !!float 5e5
-  n_envs: 4
+  n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[256])"
+  policy_kwargs: "dict(net_arch=[256])"  # zero output layer (the default); warm_start: 64.5 (C = 250) on seed 100
   learning_rate: !!float 6.3e-4
   batch_size: 128
   buffer_size: 50000
-  learning_starts: 1000
+  learning_starts: 0
   gamma: 0.99
-  train_freq: 1
-  gradient_steps: 16                 # per 4 environment steps (train_freq 1 counts steps of all 4 environments)
-  target_update_interval: 2500       # C in environment steps (all 4 environments): 200 members in 5e5 steps
+  train_freq: 4
+  gradient_steps: 16                 # 4 per env step (RL Zoo's DQN: -1, i.e. 1; at C = 250 and 1: 55.3 on seed 100)
+  target_update_interval: 1000       # C: 100 members in 1e5 steps, each fitted with 4000 gradient steps (193.3 on seed 100)
   exploration_fraction: 0.12
   exploration_final_eps: 0.1
 

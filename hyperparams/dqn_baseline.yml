@@ -72,25 +72,6 @@ sb3_bdqn/LunarLanderThesis-v0:
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.00006         # Table 4.1
 
-# LunarLander-v3: the DQN that docs/beyond_the_thesis.md compares BDQN's LunarLander-v3 block with
-# (experiments/lunar_lander.py's `dqn_g4`): the same values, RL Zoo's target update interval (250) and gradient
-# steps (one per environment step: 4 per 4 environment steps stepped together)
-LunarLander-v3:
-  n_timesteps: !!float 5e5
-  n_envs: 4
-  policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[256])"
-  learning_rate: !!float 6.3e-4
-  batch_size: 128
-  buffer_size: 50000
-  learning_starts: 1000
-  gamma: 0.99
-  train_freq: 1
-  gradient_steps: 4
-  target_update_interval: 250
-  exploration_fraction: 0.12
-  exploration_final_eps: 0.1
-
 # MinAtar Breakout: the DQN that docs/results_images.md compares BDQN's block (hyperparams/bdqn.yml) with; MinAtar's
 # network and values (Young and Tian 2019; target network copied every 1000 steps), scaled to a 1e5-step run
 sb3_bdqn/MinAtar-Breakout-v1:
@@ -108,8 +89,8 @@ sb3_bdqn/MinAtar-Breakout-v1:
   exploration_fraction: 0.25
   exploration_final_eps: 0.05
 
-# RL Zoo's usual environments: the settings of hyperparams/bdqn.yml's blocks (CartPole-v1, Acrobot-v1 and
-# MountainCar-v0: the classic-suite blocks of docs/benchmark.md; the others starting points, not tuned), with DQN's
+# RL Zoo's usual environments: the settings of hyperparams/bdqn.yml's blocks (CartPole-v1, Acrobot-v1,
+# MountainCar-v0 and LunarLander-v3: the classic-suite blocks of docs/benchmark.md; the others starting points, not tuned), with DQN's
 # target update interval C equal to BDQN's boosting interval, so that `--algo dqn_baseline` compares like with like
 CartPole-v1:
   n_timesteps: !!float 5e4
@@ -155,6 +136,21 @@ MountainCar-v0:
   target_update_interval: 600
   exploration_fraction: 0.2
   exploration_final_eps: 0.07
+
+LunarLander-v3:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  policy_kwargs: "dict(net_arch=[256])"
+  learning_rate: !!float 6.3e-4
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 0
+  gamma: 0.99
+  train_freq: 4
+  gradient_steps: 16
+  target_update_interval: 1000
+  exploration_fraction: 0.12
+  exploration_final_eps: 0.1
 
 # Atari Pong: SB3's Atari wrappers and 4 stacked frames, NatureCNN, RL Zoo's DQN `atari` values except the target
 # update interval, which is BDQN's C (10000; RL Zoo's DQN copies every 1000 steps)
