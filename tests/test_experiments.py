@@ -11,7 +11,7 @@ import torch as th
 from sb3_bdqn import BDQN
 from sb3_bdqn.experiments import RunSpec, aggregate, bootstrap_ci, resolve_hyperparams, run_metrics, run_specs
 from sb3_bdqn.experiments.backends import is_finished, write_zoo_logs, zoo_folder
-from sb3_bdqn.experiments.execution import make_envs
+from sb3_bdqn.experiments.execution import EPISODE_COLUMNS, load_episodes, load_final_evaluations, load_model, make_envs
 from sb3_bdqn.experiments.runner import ROW_COLUMNS
 
 # Tiny runs: C = 50 steps, learning after one batch of 32
@@ -175,6 +175,69 @@ def test_run_id():
         RunSpec("ppo")
     with pytest.raises(ValueError, match="JSON"):
         RunSpec("bdqn", overrides=dict(loss=object()))
+
+
+def lander_spec(**kwargs) -> RunSpec:
+    """LunarLander-v3's Zoo block (4 environments stepped together), tiny: 30-step training episodes."""
+    settings = dict(learning_starts=32, batch_size=32, buffer_size=1000, gradient_steps=1, target_update_interval=40)
+    return RunSpec(
+        "bdqn",
+        hidden=4,
+        env_id="LunarLander-v3",
+        overrides=settings,
+        env_kwargs=dict(max_episode_steps=30),
+        **{"eval_every": 100, "max_steps": 200, "n_eval_episodes": 2, **kwargs},
+    )
+
+
+def test_eval_every_several_envs_final_evaluations_and_model(tmp_path):
+    pytest.importorskip("Box2D")
+    spec = lander_spec(eval_env_kwargs=dict(max_episode_steps=20), final_eval_episodes=(2, 6), save_model=True)
+    rows = run_specs([spec], tmp_path, jobs=1, progress=False)
+    # an evaluation at every 100 environment steps of the 4 environments together, before the merge at that step
+    assert rows["steps"].tolist() == [100, 200] and rows["iteration"].tolist() == [2, 5]
+    assert rows["n_members"].tolist() == [2, 4]  # merges at 40, 80 (before 100), 120, 160 (before 200)
+    with np.load(tmp_path / "runs" / f"{spec.run_id}.evaluations.npz") as log:
+        # eval_env_kwargs reach the evaluation episodes only
+        assert log["ep_lengths"].shape == (2, 2) and (log["ep_lengths"] <= 20).all()
+    episodes = load_episodes(tmp_path, spec)
+    assert tuple(episodes.columns) == EPISODE_COLUMNS
+    # 50 steps per training environment: each finishes one 30-step episode at least (or crashes sooner)
+    assert len(episodes) >= 4 and (episodes["episode_length"] <= 30).all() and (episodes["steps"] % 4 == 0).all()
+    assert (episodes["steps"] <= 200).all() and np.isfinite(episodes["last_reward"]).all()
+    assert rows["episode"].iloc[-1] == (episodes["steps"] <= 200).sum()
+    final = load_final_evaluations(tmp_path, spec)
+    assert sorted(final) == [2, 6]
+    assert final[2]["returns"].shape == (2,) and final[6]["returns"].shape == (6,) and (final[6]["lengths"] <= 20).all()
+    # the longer evaluation extends the first: the same 2 environments, 3 episodes each
+    assert np.isin(final[2]["returns"], final[6]["returns"]).all()
+    model = load_model(tmp_path, spec)
+    assert isinstance(model, BDQN) and model.n_members == 5  # the merge at step 200 too
+    assert model.num_timesteps == 200
+
+
+def test_protocol_options_refused():
+    with pytest.raises(ValueError, match="exclude each other"):
+        RunSpec("bdqn", n_episodes=3, eval_every=100)
+    with pytest.raises(ValueError, match="max_steps"):
+        RunSpec("bdqn", max_steps=100)
+    with pytest.raises(ValueError, match="eval_every"):
+        RunSpec("bdqn", eval_every=0)
+    with pytest.raises(ValueError, match="multiples of the first"):
+        RunSpec("bdqn", final_eval_episodes=(20, 30))
+    with pytest.raises(ValueError, match="final_eval_episodes"):
+        RunSpec("bdqn", final_eval_episodes=(0,))
+    with pytest.raises(ValueError, match="save_model"):
+        RunSpec("bdqn", save_model="yes")
+    with pytest.raises(ValueError, match="JSON"):
+        RunSpec("bdqn", eval_env_kwargs=dict(render=object()))
+    # a list is kept as a tuple: hashable, and the same run as the tuple
+    assert RunSpec("bdqn", final_eval_episodes=[2, 4]).run_id == RunSpec("bdqn", final_eval_episodes=(2, 4)).run_id
+    pytest.importorskip("Box2D")
+    with pytest.raises(ValueError, match="n_envs=4"):
+        make_envs(RunSpec("bdqn", env_id="LunarLander-v3"))
+    with pytest.raises(ValueError, match="multiple of the block's n_envs=4"):
+        make_envs(lander_spec(eval_every=10))
 
 
 def test_resolve_hyperparams():

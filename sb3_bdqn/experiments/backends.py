@@ -1,13 +1,15 @@
 """
 Many runs: :func:`run_specs` executes specs in local worker processes (one torch thread each) or as Ray tasks
 (``backend="ray"``) with a progress bar, writes one CSV per finished run under ``<out>/runs/`` (with its metadata,
-value grids and evaluations, atomically) plus a combined CSV and RL Zoo's ``logs/<algo>/<env>_<n>/evaluations.npz``
+value grids, evaluations, training episodes, final evaluations and model, atomically) plus a combined CSV and RL Zoo's
+``logs/<algo>/<env>_<n>/evaluations.npz``
 layout (:func:`write_zoo_logs`), and skips runs already finished there with the same settings.
 """
 
 import functools
 import json
 import multiprocessing
+import os
 import platform
 import time
 import traceback
@@ -22,7 +24,7 @@ import pandas as pd
 
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.zoo_config import hyperparams_dir
-from sb3_bdqn.experiments.execution import execute
+from sb3_bdqn.experiments.execution import RunResult, execute
 from sb3_bdqn.experiments.runner import ROW_COLUMNS, RunSpec, resolve_hyperparams, settings_digest
 
 BACKENDS = ("local", "ray")
@@ -46,14 +48,27 @@ def _init_worker() -> None:
     th.set_num_threads(1)
 
 
-_Result = tuple[pd.DataFrame, dict[str, Any], np.ndarray | None, dict[str, np.ndarray] | None]
+def machine() -> str:
+    """One line: processor, cores, GPU (if any), library versions."""
+    import stable_baselines3
+    import torch as th
+
+    gpu = th.cuda.get_device_name(0) if th.cuda.is_available() else "no GPU"
+    return (
+        f"{platform.machine()} {platform.processor() or ''}".strip()
+        + f", {os.cpu_count()} cores, {gpu}, python {platform.python_version()}, torch {th.__version__}, "
+        f"SB3 {stable_baselines3.__version__}"
+    )
+
+
+_Result = tuple[RunResult, dict[str, Any]]
 
 
 def _run_worker(spec: RunSpec) -> _Result:
     """Worker (a local process or a Ray task): execute a run; the caller writes its files."""
     _init_worker()
     start = time.perf_counter()
-    rows, values, evaluations = execute(spec)
+    result = execute(spec)
     _, kwargs, source = resolve_hyperparams(spec)
     meta = dict(
         spec=spec.identity(),
@@ -66,22 +81,36 @@ def _run_worker(spec: RunSpec) -> _Result:
         total_wall_time_s=time.perf_counter() - start,
         host=platform.node(),
     )
-    return rows, meta, values, evaluations
+    return result, meta
 
 
 def _write_bytes(data: bytes, file: Any) -> None:
     file.write(data)
 
 
-def _save_run(spec: RunSpec, runs_dir: Path, result: _Result) -> None:
-    """Write a run's value grids, evaluations and metadata, then (last, marking it finished) its CSV."""
-    rows, meta, values, evaluations = result
+def _save_run(spec: RunSpec, runs_dir: Path, outcome: _Result) -> None:
+    """
+    Write a run's value grids, evaluations, training episodes, final evaluations, model and metadata, then (last,
+    marking it finished) its CSV.
+    """
+    result, meta = outcome
+    values, evaluations, final, model = result.values, result.evaluations, result.final_evaluations, result.model
+
+    def write(name: str, data: bytes) -> None:
+        atomic_write(runs_dir / f"{spec.run_id}.{name}", name.rsplit(".", 1)[-1], functools.partial(_write_bytes, data))
+
     if values is not None:
         atomic_write(runs_dir / f"{spec.run_id}.npz", "npz", lambda file: np.savez_compressed(file, values=values))
     if evaluations is not None:
         atomic_write(runs_dir / f"{spec.run_id}.evaluations.npz", "npz", lambda file: np.savez(file, **evaluations))  # type: ignore[arg-type]
-    atomic_write(runs_dir / f"{spec.run_id}.json", "json", lambda file: file.write(json.dumps(meta, indent=2).encode()))
-    atomic_write(runs_dir / f"{spec.run_id}.csv", "csv", lambda file: file.write(rows.to_csv(index=False).encode()))
+    episodes = {column: result.episodes[column].to_numpy() for column in result.episodes.columns}
+    atomic_write(runs_dir / f"{spec.run_id}.episodes.npz", "npz", lambda file: np.savez_compressed(file, **episodes))
+    if final is not None:
+        write("final.json", json.dumps({str(episodes): value for episodes, value in final.items()}).encode())
+    if model is not None:
+        write("zip", model)
+    write("json", json.dumps(meta, indent=2).encode())
+    write("csv", result.rows.to_csv(index=False).encode())
 
 
 _Outcome = tuple[RunSpec, _Result | None, BaseException | None]
@@ -231,9 +260,11 @@ def run_specs(
     :param address: Ray cluster address for ``backend="ray"`` (``None``: an initialised Ray, else a local one)
     :param runs_dir: Where the per-run files live (default ``<out>/runs``): ``<run_id>.csv`` (rows),
         ``<run_id>.json`` (settings, wall time), ``<run_id>.npz`` (value grids, if any),
-        ``<run_id>.evaluations.npz`` (the greedy episodes of each evaluation, if any) per finished run,
-        ``<run_id>.error`` for a failed one. A run found there is reused while its settings are those the spec
-        resolves to now (:func:`~sb3_bdqn.experiments.runner.settings_digest`), else it runs again
+        ``<run_id>.evaluations.npz`` (the greedy episodes of each evaluation, if any), ``<run_id>.episodes.npz``
+        (the training episodes), ``<run_id>.final.json`` (final evaluations, if any) and ``<run_id>.zip`` (the
+        final model, if asked for) per finished run, ``<run_id>.error`` for a failed one. A run found there is reused
+        while its settings are those the spec resolves to now (:func:`~sb3_bdqn.experiments.runner.settings_digest`),
+        else it runs again
     :param zoo_logs: Folder under ``out`` for the evaluations of ``specs`` in RL Zoo's layout
         (:func:`write_zoo_logs`), ``None`` for none
     :return: The rows of all ``specs`` (columns :data:`~sb3_bdqn.experiments.runner.ROW_COLUMNS`)

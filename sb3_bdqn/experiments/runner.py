@@ -80,6 +80,20 @@ class RunSpec:
         ``Q~``, DQN's online network) on a ``G x G`` grid of angle and angular velocity
         (:data:`~sb3_bdqn.experiments.execution.VALUE_GRID_RANGES`) at every evaluation point, saved in
         ``runs/<run_id>.npz`` (:func:`~sb3_bdqn.experiments.execution.load_values`)
+    :param eval_every: Evaluate every this many environment steps (of all training environments together) for
+        ``max_steps`` steps (``None``: the block's ``n_timesteps``), one row per evaluation, instead of once per
+        iteration; the only mode in which the block may step several training environments (``n_envs``), and then
+        a multiple of ``n_envs``
+    :param eval_env_kwargs: Keyword arguments of ``gym.make`` for the evaluation environments only, on top of
+        ``env_kwargs`` (e.g. ``max_episode_steps=500`` for Lunar Lander's evaluation episodes)
+    :param final_eval_episodes: Greedy evaluations of the final model, one per entry, over that many episodes
+        (unscaled returns, :func:`~sb3_bdqn.experiments.execution.load_final_evaluations`): on as many evaluation
+        environments as the first entry, environment ``i`` seeded ``seed + final_eval_seed_offset + i``; every entry
+        is a multiple of the first, so a longer evaluation extends the first one (the same environments, more
+        episodes each)
+    :param final_eval_seed_offset: Offset of the seeds of the final evaluations' environments
+    :param save_model: Save the final model as ``runs/<run_id>.zip`` (SB3's ``save``, no replay buffer;
+        :func:`~sb3_bdqn.experiments.execution.load_model`)
     """
 
     algo: str
@@ -96,6 +110,11 @@ class RunSpec:
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
     eval_env_id: str | None = None
     value_grid: int = 0
+    eval_every: int | None = None
+    eval_env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    final_eval_episodes: tuple[int, ...] = ()
+    final_eval_seed_offset: int = 20_000
+    save_model: bool = False
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -106,23 +125,42 @@ class RunSpec:
             raise ValueError(f"n_iterations must be a positive integer, got {self.n_iterations!r}")
         if not isinstance(self.n_eval_episodes, int) or self.n_eval_episodes < 0:
             raise ValueError(f"n_eval_episodes must be a non-negative integer, got {self.n_eval_episodes!r}")
-        for name in ("n_episodes", "max_steps"):
+        for name in ("n_episodes", "max_steps", "eval_every"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or value <= 0):
                 raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
-        if self.max_steps is not None and self.n_episodes is None:
-            raise ValueError("max_steps bounds a run of n_episodes episodes; set n_episodes too")
+        if self.n_episodes is not None and self.eval_every is not None:
+            raise ValueError("n_episodes (a row per training episode) and eval_every (one per evaluation) exclude each other")
+        if self.max_steps is not None and self.n_episodes is None and self.eval_every is None:
+            raise ValueError("max_steps bounds a run of n_episodes episodes or one with eval_every; set one of them too")
         if not isinstance(self.value_grid, int) or self.value_grid < 0:
             raise ValueError(f"value_grid must be a non-negative integer, got {self.value_grid!r}")
         if self.value_grid and self.env_id != PENDULUM_SWING_UP_ID:
             raise ValueError(f"value_grid is defined for {PENDULUM_SWING_UP_ID} only, not {self.env_id!r}")
+        self._check_final_evaluation()
         try:
-            json.dumps(dict(self.overrides), sort_keys=True)
-            json.dumps(dict(self.env_kwargs), sort_keys=True)
+            for name in ("overrides", "env_kwargs", "eval_env_kwargs"):
+                json.dumps(dict(getattr(self, name)), sort_keys=True)
         except TypeError as error:
             raise ValueError(
-                f"overrides and env_kwargs must hold JSON values only (numbers, strings, None, lists, dicts): {error}"
+                "overrides, env_kwargs and eval_env_kwargs must hold JSON values only (numbers, strings, None, lists, "
+                f"dicts): {error}"
             ) from None
+
+    def _check_final_evaluation(self) -> None:
+        episodes = self.final_eval_episodes
+        if not isinstance(episodes, (tuple, list)) or not all(isinstance(n, int) and n > 0 for n in episodes):
+            raise ValueError(f"final_eval_episodes must be a tuple of positive integers, got {episodes!r}")
+        if any(n % episodes[0] for n in episodes):
+            raise ValueError(
+                f"final_eval_episodes must be multiples of the first entry (the number of environments), got {episodes!r}"
+            )
+        # a tuple, whatever sequence was given: the spec stays hashable and its identity the same
+        object.__setattr__(self, "final_eval_episodes", tuple(episodes))
+        if not isinstance(self.final_eval_seed_offset, int):
+            raise ValueError(f"final_eval_seed_offset must be an integer, got {self.final_eval_seed_offset!r}")
+        if not isinstance(self.save_model, bool):
+            raise ValueError(f"save_model must be True or False, got {self.save_model!r}")
 
     def identity(self) -> dict[str, Any]:
         """
@@ -133,6 +171,8 @@ class RunSpec:
         data.pop("variant")
         data["overrides"] = dict(self.overrides)
         data["env_kwargs"] = dict(self.env_kwargs)
+        data["eval_env_kwargs"] = dict(self.eval_env_kwargs)
+        data["final_eval_episodes"] = list(self.final_eval_episodes)
         for name, default in _LATER_FIELDS.items():
             if data[name] == default:
                 data.pop(name)
@@ -150,7 +190,18 @@ class RunSpec:
 
 
 # Fields of RunSpec left out of its identity at these values (run ids from before they existed stay the same)
-_LATER_FIELDS: dict[str, Any] = dict(n_episodes=None, max_steps=None, env_kwargs={}, eval_env_id=None, value_grid=0)
+_LATER_FIELDS: dict[str, Any] = dict(
+    n_episodes=None,
+    max_steps=None,
+    env_kwargs={},
+    eval_env_id=None,
+    value_grid=0,
+    eval_every=None,
+    eval_env_kwargs={},
+    final_eval_episodes=[],
+    final_eval_seed_offset=20_000,
+    save_model=False,
+)
 
 
 def algo_class(algo: str) -> type[BaseAlgorithm]:
