@@ -10,7 +10,8 @@ import pytest
 from sb3_bdqn.cli import main as sb3_bdqn_main
 from sb3_bdqn.experiments import RunSpec, bootstrap_ci, bootstrap_difference_ci, load_values, value_grid_states
 from sb3_bdqn.experiments.runner import ROW_COLUMNS
-from sb3_bdqn.experiments.thesis import EXPERIMENTS, TIMING_VARIANTS, VALUE_GRID, run_experiment
+from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
+from sb3_bdqn.experiments.thesis import TIMING_VARIANTS, VALUE_GRID
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -2,8 +2,9 @@
 Reproducible experiments: run many training runs with the thesis' evaluation protocol, in parallel (local processes
 or Ray tasks) and resumable, and aggregate their scores over seeds: the run specs (:mod:`sb3_bdqn.experiments.runner`),
 one run (:mod:`~sb3_bdqn.experiments.execution`), many runs and their files (:mod:`~sb3_bdqn.experiments.backends`),
-statistics (:mod:`~sb3_bdqn.experiments.statistics`) and figures (:mod:`~sb3_bdqn.experiments.plots`); the thesis'
-figures of chapter 4 (:mod:`sb3_bdqn.experiments.thesis`, ``sb3-bdqn experiment NAME``).
+statistics (:mod:`~sb3_bdqn.experiments.statistics`) and figures (:mod:`~sb3_bdqn.experiments.plots`); the
+experiments of ``sb3-bdqn experiment NAME`` (:mod:`sb3_bdqn.experiments.registry`): the thesis' figures of chapter 4
+(:mod:`sb3_bdqn.experiments.thesis`) and the studies beyond it.
 Needs the ``experiments`` extra (``pip install 'sb3-bdqn[experiments]'``: pandas, scipy, Ray).
 """
 

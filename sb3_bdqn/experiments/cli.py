@@ -1,5 +1,6 @@
 """
-``sb3-bdqn experiment``: reproduce a figure of the thesis' chapter 4 (:mod:`sb3_bdqn.experiments.thesis`).
+``sb3-bdqn experiment``: reproduce a figure of the thesis' chapter 4 (:mod:`sb3_bdqn.experiments.thesis`) or a study
+that the documentation reports (:mod:`sb3_bdqn.experiments.registry`).
 
 ::
 
@@ -17,29 +18,40 @@ import json
 import os
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sb3_bdqn.experiments.runner import Experiment
 
 PROG = "sb3-bdqn experiment"
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser of ``sb3-bdqn experiment``."""
-    from sb3_bdqn.experiments.thesis import EXPERIMENTS, PROFILES
+    from sb3_bdqn.experiments.registry import EXPERIMENTS
+    from sb3_bdqn.experiments.runner import PROFILES
 
-    listing = "\n".join(f"  {name:18s} Fig. {e.figure:9s} {e.title}" for name, e in EXPERIMENTS.items())
+    listing = "\n".join(f"  {name:20s} {_source(e):20s} {e.title}" for name, e in EXPERIMENTS.items())
     parser = argparse.ArgumentParser(
         prog=PROG,
-        description="Reproduce a figure of the thesis' chapter 4: runs (resumable), tidy CSV results, PNG figures.",
-        epilog=f"experiments:\n{listing}\n  {'all':18s} every experiment above, in this order",
+        description=(
+            "Reproduce a figure of the thesis' chapter 4 or a study of the documentation: runs (resumable), tidy CSV "
+            "results, PNG figures."
+        ),
+        epilog=f"experiments:\n{listing}\n  {'all':20s} every thesis figure above, in this order",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("name", nargs="?", choices=[*EXPERIMENTS, "all"], metavar="NAME", help="experiment (see below)")
     parser.add_argument("--list", action="store_true", help="list the experiments and their runs per profile, then exit")
-    parser.add_argument("--profile", choices=PROFILES, default="full", help="full: thesis protocol; smoke: seconds")
+    parser.add_argument(
+        "--profile", choices=PROFILES, default="full", help="full: the protocol of the reported results; smoke: seconds"
+    )
     parser.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the profile's)")
     parser.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, help="local worker processes (default: one per CPU core)"
     )
-    parser.add_argument("--out", default=None, help="output directory (default: runs/thesis-PROFILE)")
+    others = "".join(f", runs/{e.out}-PROFILE for {name}" for name, e in EXPERIMENTS.items() if e.out != "thesis")
+    parser.add_argument("--out", default=None, help=f"output directory (default: runs/thesis-PROFILE{others})")
     parser.add_argument("--backend", choices=("local", "ray"), default="local", help="local processes or Ray tasks")
     parser.add_argument("--address", default=None, help="Ray cluster address (--backend ray; default: a local Ray)")
     parser.add_argument(
@@ -50,7 +62,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="a subset of the runs, e.g. --only hidden=50 C=500 (keys: hidden, C, seed, algo, variant, an override)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--publish",
+        default=None,
+        metavar="DOCS",
+        help="then copy the figures and tables that the documentation shows into DOCS (e.g. docs)",
+    )
     return parser
+
+
+def _source(experiment: "Experiment") -> str:
+    """Where an experiment comes from: its thesis figure, or the documentation page that reports it."""
+    return f"Fig. {experiment.figure}" if experiment.figure else experiment.page
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -60,16 +83,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     :param argv: Arguments after ``experiment`` (``sys.argv[2:]`` when ``None``)
     :return: Exit status
     """
-    from sb3_bdqn.experiments.thesis import EXPERIMENTS, run_experiment
+    from sb3_bdqn.experiments.registry import EXPERIMENTS, default_out, publish, run_experiment
+    from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
     parser = build_parser()
     args = parser.parse_args(sys.argv[2:] if argv is None else list(argv))
     if args.list:
         for name, experiment in EXPERIMENTS.items():
             runs = {profile: len({s.run_id for s in experiment.specs(profile, args.seeds)}) for profile in ("smoke", "full")}
-            print(
-                f"{name:18s} Fig. {experiment.figure:9s} runs: smoke {runs['smoke']}, full {runs['full']}  {experiment.title}"
-            )
+            more = " + a follow-up chosen from them" if experiment.follow_up is not None else ""
+            counts = f"runs: smoke {runs['smoke']}, full {runs['full']}{more}"
+            print(f"{name:20s} {_source(experiment):20s} {counts}  {experiment.title}")
         return 0
     if args.name is None:
         parser.error("NAME is required (or --list)")
@@ -80,7 +104,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if any("=" not in item for item in args.only):
             parser.error("--only takes KEY=VALUE pairs")
         only = dict(item.split("=", 1) for item in args.only)
-    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    names = list(THESIS_EXPERIMENTS) if args.name == "all" else [args.name]
+    if args.publish is not None and not any(EXPERIMENTS[name].publish for name in names):
+        parser.error(f"--publish: {args.name} has no files that the documentation shows")
     for name in names:
         summary = run_experiment(
             name,
@@ -93,12 +119,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress=not args.no_progress,
             only=only,
         )
-        where = os.path.join(args.out or os.path.join("runs", f"thesis-{args.profile}"), name)
+        where = os.path.join(args.out or default_out(name, args.profile), name)
         print(
             f"{name}: {summary['n_runs']} runs, {summary['wall_time_s']:.0f} s wall, {summary['compute_time_s']:.0f} s "
             f"compute; figures {', '.join(summary['figures'])} and summary.csv / summary.json in {where}"
         )
         print(json.dumps(summary["headline"], default=str)[:2000])
+        if args.publish is not None and EXPERIMENTS[name].publish:
+            written = publish(name, where, args.publish)
+            print(f"{name}: copied {', '.join(str(path) for path in written)}")
     return 0
 
 

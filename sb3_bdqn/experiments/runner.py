@@ -4,6 +4,8 @@ Run specs for the thesis' evaluation protocol: :class:`RunSpec` names one traini
 boosting iterations and the evaluation settings); its :attr:`RunSpec.run_id` is derived from all of these (not from
 the ``variant`` label), so the same run requested by two parts of a study runs once. :func:`resolve_hyperparams`
 gives the Zoo block and the constructor arguments a run resolves to, :func:`settings_digest` a digest of them.
+:class:`Experiment` names the runs of one experiment of ``sb3-bdqn experiment`` per profile and its report
+(the experiments: :mod:`~sb3_bdqn.experiments.registry`).
 
 The other rooms of the runner: :mod:`~sb3_bdqn.experiments.execution` (one run: training and the scores after every
 iteration), :mod:`~sb3_bdqn.experiments.backends` (many runs in local processes or Ray tasks, their files),
@@ -13,10 +15,12 @@ iteration), :mod:`~sb3_bdqn.experiments.backends` (many runs in local processes 
 
 import hashlib
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
+import pandas as pd
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_bdqn.envs import PENDULUM_SWING_UP_ID
@@ -288,3 +292,108 @@ def settings_digest(spec: RunSpec) -> str:
     block, kwargs, _ = resolve_hyperparams(spec)
     settings = dict(kwargs=kwargs, env_wrapper=block.get("env_wrapper"), env_kwargs=block.get("env_kwargs"))
     return hashlib.blake2b(json.dumps(_canonical(settings), sort_keys=True).encode(), digest_size=8).hexdigest()
+
+
+# ------------------------------------------------------------------------------------------------------ experiments
+
+#: The profiles of an experiment: ``full`` (the protocol its results are reported with), ``smoke`` (seconds)
+PROFILES = ("smoke", "full")
+
+
+@dataclass(frozen=True)
+class Context:
+    """What a report needs besides the rows."""
+
+    #: The experiment's folder (its figures and tables go there; the runs' files are in ``out.parent / "runs"``)
+    out: Path
+    #: ``"full"`` or ``"smoke"``
+    profile: str
+    #: The runs reported on (those of a follow-up included)
+    specs: Sequence[RunSpec]
+    #: The profile's settings
+    settings: dict[str, Any]
+
+
+#: ``settings, seeds, smoke -> runs``
+Build = Callable[[dict[str, Any], Sequence[int], bool], list[RunSpec]]
+#: ``rows of the first runs, settings, seeds, smoke -> further runs``
+FollowUp = Callable[[pd.DataFrame, dict[str, Any], Sequence[int], bool], list[RunSpec]]
+#: ``rows, context -> (summary table, headline numbers)`` (writes the figures)
+Report = Callable[[pd.DataFrame, Context], tuple[pd.DataFrame, dict[str, Any]]]
+
+
+class Experiment:
+    """
+    One experiment of ``sb3-bdqn experiment`` (a thesis figure, or a study beyond the thesis): its runs per profile,
+    the runs chosen from their results, if any, and its report.
+
+    :param name: Command-line name
+    :param figure: Thesis figure(s) it reproduces (``""`` for a study beyond the thesis)
+    :param title: One line
+    :param full: Settings of the full profile (the protocol its results are reported with); ``seeds`` is the number
+        of seeds
+    :param smoke: Settings of the smoke profile (seconds)
+    :param build: ``settings, seeds, smoke -> runs``
+    :param report: ``rows, context -> (summary table, headline numbers)`` (writes the figures)
+    :param follow_up: ``rows, settings, seeds, smoke -> runs``: further runs chosen from the rows of the runs of
+        ``build`` (e.g. a grid for the best variant), run after them; ``None`` for none
+    :param page: The documentation page that reports its results
+    :param out: The default output folder is ``runs/<out>-<profile>``
+    :param publish: The files of its folder that the documentation shows: a glob pattern -> where it goes under
+        the documentation folder (ending in ``/``: a folder, the names kept; else the new name of the one matching
+        file)
+    """
+
+    def __init__(
+        self,
+        name: str,
+        figure: str,
+        title: str,
+        full: dict[str, Any],
+        smoke: dict[str, Any],
+        build: Build,
+        report: Report,
+        follow_up: FollowUp | None = None,
+        page: str = "results.md",
+        out: str = "thesis",
+        publish: Mapping[str, str] | None = None,
+    ) -> None:
+        self.name = name
+        self.figure = figure
+        self.title = title
+        self.profiles = dict(full=full, smoke=smoke)
+        self.build = build
+        self.report = report
+        self.follow_up = follow_up
+        self.page = page
+        self.out = out
+        self.publish = dict(publish or {})
+
+    def settings(self, profile: str) -> dict[str, Any]:
+        """The settings of a profile (``seeds`` is the number of seeds)."""
+        if profile not in self.profiles:
+            raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
+        return dict(self.profiles[profile])
+
+    def seeds(self, profile: str = "full", seeds: int | None = None) -> range:
+        """
+        The seeds of a profile.
+
+        :param profile: ``"full"`` or ``"smoke"``
+        :param seeds: Number of seeds (``0..seeds-1``); ``None``: the profile's
+        :return: The seeds
+        """
+        n_seeds = self.settings(profile)["seeds"] if seeds is None else seeds
+        if n_seeds <= 0:
+            raise ValueError(f"seeds must be positive, got {n_seeds}")
+        return range(n_seeds)
+
+    def specs(self, profile: str = "full", seeds: int | None = None) -> list[RunSpec]:
+        """
+        The runs of a profile (without those of a follow-up, which depend on their results).
+
+        :param profile: ``"full"`` or ``"smoke"``
+        :param seeds: Number of seeds (``0..seeds-1``); ``None``: the profile's
+        :return: The runs
+        """
+        return self.build(self.settings(profile), self.seeds(profile, seeds), profile == "smoke")

@@ -23,32 +23,24 @@ the experiment's explicit overrides (hidden neurons, C, batch size, ``double_q``
 two experiments share (e.g. BDQN with 15 neurons and C = 400 in ``double`` and ``value-function``) run once when the
 experiments share an output directory.
 
-Run with ``sb3-bdqn experiment NAME`` (:mod:`sb3_bdqn.experiments.cli`) or :func:`run_experiment`.
+Run with ``sb3-bdqn experiment NAME`` (:mod:`sb3_bdqn.experiments.cli`) or
+:func:`~sb3_bdqn.experiments.registry.run_experiment`.
 """
 
-import json
 import math
-import os
-import platform
-import sys
-import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID, MOUNTAIN_CAR_ID
-from sb3_bdqn.experiments.backends import run_specs
+from sb3_bdqn.experiments.backends import machine
 from sb3_bdqn.experiments.execution import load_values, value_grid_states
 from sb3_bdqn.experiments.plots import plot_heatmaps, pyplot
-from sb3_bdqn.experiments.runner import RunSpec
-from sb3_bdqn.experiments.statistics import aggregate, bootstrap_ci, bootstrap_difference_ci, run_metrics
-
-PROFILES = ("smoke", "full")
+from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
+from sb3_bdqn.experiments.statistics import aggregate, bootstrap_difference_ci, run_metrics
 
 #: Points per axis of the value grid that every Pendulum run records
 VALUE_GRID = 41
@@ -84,67 +76,6 @@ def pendulum_spec(
     return RunSpec(
         algo, seed=seed, hidden=hidden, overrides=settings, variant=variant, n_iterations=n_iterations, value_grid=VALUE_GRID
     )
-
-
-@dataclass(frozen=True)
-class Context:
-    """What a report needs besides the rows."""
-
-    out: Path
-    profile: str
-    specs: Sequence[RunSpec]
-    settings: dict[str, Any]
-
-
-class Experiment:
-    """
-    One thesis figure: its runs per profile and its report.
-
-    :param name: Command-line name
-    :param figure: Thesis figure(s)
-    :param title: One line
-    :param full: Settings of the full profile (thesis section 4.2)
-    :param smoke: Settings of the smoke profile
-    :param build: ``settings, seeds, smoke -> runs``
-    :param report: ``rows, context -> (summary table, headline numbers)`` (writes the figures)
-    """
-
-    def __init__(
-        self,
-        name: str,
-        figure: str,
-        title: str,
-        full: dict[str, Any],
-        smoke: dict[str, Any],
-        build: Callable[[dict[str, Any], Sequence[int], bool], list[RunSpec]],
-        report: Callable[[pd.DataFrame, Context], tuple[pd.DataFrame, dict[str, Any]]],
-    ) -> None:
-        self.name = name
-        self.figure = figure
-        self.title = title
-        self.profiles = dict(full=full, smoke=smoke)
-        self.build = build
-        self.report = report
-
-    def settings(self, profile: str) -> dict[str, Any]:
-        """The settings of a profile (``seeds`` is the number of seeds)."""
-        if profile not in self.profiles:
-            raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
-        return dict(self.profiles[profile])
-
-    def specs(self, profile: str = "full", seeds: int | None = None) -> list[RunSpec]:
-        """
-        The runs of a profile.
-
-        :param profile: ``"full"`` or ``"smoke"``
-        :param seeds: Number of seeds (``0..seeds-1``); ``None``: the profile's
-        :return: The runs
-        """
-        settings = self.settings(profile)
-        n_seeds = settings["seeds"] if seeds is None else seeds
-        if n_seeds <= 0:
-            raise ValueError(f"seeds must be positive, got {n_seeds}")
-        return self.build(settings, range(n_seeds), profile == "smoke")
 
 
 # ----------------------------------------------------------------------------------------------------------- plots
@@ -683,7 +614,8 @@ def _report_timing(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, 
 _PENDULUM_FULL = dict(seeds=10, iterations=30)
 _PENDULUM_SMOKE = dict(seeds=2, iterations=3)
 
-EXPERIMENTS: dict[str, Experiment] = {
+# The thesis' figures by name, in the order of the thesis (``sb3-bdqn experiment all`` runs them in this order)
+THESIS_EXPERIMENTS: dict[str, Experiment] = {
     experiment.name: experiment
     for experiment in (
         Experiment(
@@ -782,149 +714,19 @@ EXPERIMENTS: dict[str, Experiment] = {
 }
 
 
-# --------------------------------------------------------------------------------------------------------- running
-
-
-def machine() -> str:
-    """One line: processor, cores, GPU (if any), library versions."""
-    import stable_baselines3
-    import torch as th
-
-    gpu = th.cuda.get_device_name(0) if th.cuda.is_available() else "no GPU"
-    return (
-        f"{platform.machine()} {platform.processor() or ''}".strip()
-        + f", {os.cpu_count()} cores, {gpu}, python {platform.python_version()}, torch {th.__version__}, "
-        f"SB3 {stable_baselines3.__version__}"
-    )
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, (np.integer, np.floating)):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, tuple):
-        return list(value)
-    return str(value)
-
-
-def _spec_value(spec: RunSpec, key: str) -> Any:
-    """A field of a run for :func:`select_specs`: ``C`` is ``target_update_interval``, other names are RunSpec fields or
-    overrides."""
-    if key == "C":
-        return spec.overrides.get("target_update_interval")
-    if key in ("hidden", "seed", "algo", "variant"):
-        return getattr(spec, key)
-    return spec.overrides.get(key)
-
-
-def select_specs(specs: Sequence[RunSpec], only: dict[str, str]) -> list[RunSpec]:
-    """
-    The runs whose fields match ``only`` (values compared as text), e.g. ``{"hidden": "50", "C": "500"}``.
-
-    :param specs: Runs of an experiment
-    :param only: ``hidden``, ``C``, ``seed``, ``algo``, ``variant`` or the name of an override, and its value
-    :return: The matching runs
-    """
-    return [spec for spec in specs if all(str(_spec_value(spec, key)) == value for key, value in only.items())]
-
-
-def run_experiment(
-    name: str,
-    profile: str = "full",
-    seeds: int | None = None,
-    jobs: int = 1,
-    out: str | Path | None = None,
-    backend: str = "local",
-    address: str | None = None,
-    progress: bool = True,
-    only: dict[str, str] | None = None,
-) -> dict[str, Any]:
-    """
-    Run an experiment's runs (finished runs are reused) and write its results and figures.
-
-    Under ``out``: ``runs/`` (one CSV per run, shared by all experiments written there), and ``<name>/`` with
-    ``results.csv`` (tidy rows, one per run and evaluation point), ``summary.csv`` (the figure's numbers),
-    ``summary.json`` (headline numbers, settings, wall time, compute time, machine) and the PNG figures.
-
-    :param name: One of :data:`EXPERIMENTS`
-    :param profile: ``"full"`` (thesis protocol) or ``"smoke"`` (seconds)
-    :param seeds: Number of seeds; ``None``: the profile's (10; 2 for Lunar Lander; 5 for timing)
-    :param jobs: Local worker processes
-    :param out: Output directory; ``None``: ``runs/thesis-<profile>``
-    :param backend: ``"local"`` or ``"ray"``
-    :param address: Ray cluster address
-    :param progress: Progress bar over runs
-    :param only: Run and report a subset of the runs (:func:`select_specs`), e.g. ``{"hidden": "50"}``; the
-        figure's panels over ``hidden`` or ``C`` shrink to the selected value
-    :return: The contents of ``summary.json``
-    """
-    if name not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment {name!r}; one of {', '.join(EXPERIMENTS)}")
-    experiment = EXPERIMENTS[name]
-    start = time.perf_counter()
-    root = Path(out) if out is not None else Path("runs") / f"thesis-{profile}"
-    directory = root / name
-    directory.mkdir(parents=True, exist_ok=True)
-    specs = experiment.specs(profile, seeds)
-    settings = experiment.settings(profile)
-    if only:
-        specs = select_specs(specs, only)
-        if not specs:
-            raise ValueError(f"no run of {name!r} matches {only}")
-        for key, value in only.items():
-            if isinstance(settings.get(key), tuple):
-                settings[key] = tuple(v for v in settings[key] if str(v) == value)
-    rows = run_specs(specs, directory, jobs=jobs, progress=progress, backend=backend, address=address, runs_dir=root / "runs")
-    context = Context(out=directory, profile=profile, specs=specs, settings=settings)
-    table, headline = experiment.report(rows, context)
-    atomic_write(directory / "summary.csv", "csv", lambda file: file.write(table.to_csv(index=False).encode()))
-    compute = 0.0
-    for spec in {spec.run_id: spec for spec in specs}.values():
-        meta = json.loads((root / "runs" / f"{spec.run_id}.json").read_text())
-        compute += float(meta.get("total_wall_time_s", math.nan))
-    summary = dict(
-        experiment=name,
-        figure=experiment.figure,
-        title=experiment.title,
-        profile=profile,
-        only=only or None,
-        seeds=len({spec.seed for spec in specs}),
-        n_runs=len({spec.run_id for spec in specs}),
-        settings=settings,
-        headline=headline,
-        wall_time_s=time.perf_counter() - start,
-        compute_time_s=compute,
-        jobs=jobs,
-        backend=backend,
-        machine=machine(),
-        command=" ".join(["sb3-bdqn", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("sb3-bdqn", "__main__.py") else None,
-        figures=sorted(path.name for path in directory.glob("*.png")),
-    )
-    text = json.dumps(summary, indent=2, default=_json_default)
-    atomic_write(directory / "summary.json", "json", lambda file: file.write(text.encode()))
-    return summary
-
-
 def ci_text(mean: float, low: float, high: float, digits: int = 0) -> str:
     """``"-150 [-170, -130]"``: a mean and its interval for tables."""
     return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
 __all__ = [
-    "EXPERIMENTS",
     "PER_OVERRIDES",
-    "PROFILES",
+    "THESIS_EXPERIMENTS",
     "TIMING_VARIANTS",
     "VALUE_GRID",
-    "Experiment",
-    "bootstrap_ci",
     "ci_text",
     "curves",
-    "machine",
     "pendulum_spec",
     "plot_panels",
-    "run_experiment",
-    "select_specs",
     "timing_devices",
 ]

@@ -1,0 +1,173 @@
+"""
+The experiments of ``sb3-bdqn experiment NAME`` (:data:`EXPERIMENTS`) and how one runs (:func:`run_experiment`): the
+thesis' figures of chapter 4 (:mod:`~sb3_bdqn.experiments.thesis`). Every experiment runs through the one runner
+(:func:`~sb3_bdqn.experiments.backends.run_specs`): resumable, runs shared between experiments run once when they
+share an output directory, tidy results.
+"""
+
+import json
+import math
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_bdqn.common.io import atomic_write
+from sb3_bdqn.experiments.backends import machine, run_specs
+from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
+from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
+
+# Every experiment by name: the thesis' figures in the thesis' order
+EXPERIMENTS: dict[str, Experiment] = {**THESIS_EXPERIMENTS}
+
+
+def default_out(name: str, profile: str) -> Path:
+    """The default output directory of an experiment: ``runs/<its out>-<profile>`` (e.g. ``runs/thesis-full``)."""
+    return Path("runs") / f"{EXPERIMENTS[name].out}-{profile}"
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, (np.integer, np.floating)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, tuple):
+        return list(value)
+    return str(value)
+
+
+def _spec_value(spec: RunSpec, key: str) -> Any:
+    """A field of a run for :func:`select_specs`: ``C`` is ``target_update_interval``, other names are RunSpec fields or
+    overrides."""
+    if key == "C":
+        return spec.overrides.get("target_update_interval")
+    if key in ("hidden", "seed", "algo", "variant"):
+        return getattr(spec, key)
+    return spec.overrides.get(key)
+
+
+def select_specs(specs: Sequence[RunSpec], only: dict[str, str]) -> list[RunSpec]:
+    """
+    The runs whose fields match ``only`` (values compared as text), e.g. ``{"hidden": "50", "C": "500"}``.
+
+    :param specs: Runs of an experiment
+    :param only: ``hidden``, ``C``, ``seed``, ``algo``, ``variant`` or the name of an override, and its value
+    :return: The matching runs
+    """
+    return [spec for spec in specs if all(str(_spec_value(spec, key)) == value for key, value in only.items())]
+
+
+def publish(name: str, directory: str | Path, docs: str | Path) -> list[Path]:
+    """
+    Copy the files of an experiment's folder that the documentation shows (:attr:`Experiment.publish
+    <sb3_bdqn.experiments.runner.Experiment>`) into the documentation folder.
+
+    :param name: One of :data:`EXPERIMENTS`
+    :param directory: The experiment's folder (``<out>/<name>``)
+    :param docs: The documentation folder (``docs`` of a source checkout)
+    :return: The files written
+    :raises FileNotFoundError: If a pattern matches no file, or a renamed one several
+    """
+    directory, docs = Path(directory), Path(docs)
+    written = []
+    for pattern, target in EXPERIMENTS[name].publish.items():
+        matches = sorted(directory.glob(pattern))
+        if not matches or (len(matches) > 1 and not target.endswith("/")):
+            raise FileNotFoundError(f"{name}: {len(matches)} files match {pattern!r} in {directory}, expected one or more")
+        for source in matches:
+            destination = docs / target / source.name if target.endswith("/") else docs / target
+            destination.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(source, destination)
+            written.append(destination)
+    return written
+
+
+def run_experiment(
+    name: str,
+    profile: str = "full",
+    seeds: int | None = None,
+    jobs: int = 1,
+    out: str | Path | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+    only: dict[str, str] | None = None,
+) -> dict[str, Any]:
+    """
+    Run an experiment's runs (finished runs are reused), then those its follow-up chooses from their results, and
+    write its results and figures.
+
+    Under ``out``: ``runs/`` (one CSV per run, shared by all experiments written there), and ``<name>/`` with
+    ``results.csv`` (tidy rows, one per run and evaluation point), ``summary.csv`` (the figure's numbers),
+    ``summary.json`` (headline numbers, settings, wall time, compute time, machine) and the PNG figures.
+
+    :param name: One of :data:`EXPERIMENTS`
+    :param profile: ``"full"`` (the protocol its results are reported with) or ``"smoke"`` (seconds)
+    :param seeds: Number of seeds; ``None``: the profile's (10; 2 for Lunar Lander; 5 for timing and the reporting
+        seeds of the Lunar Lander search)
+    :param jobs: Local worker processes
+    :param out: Output directory; ``None``: :func:`default_out` (``runs/thesis-<profile>`` for the thesis' figures)
+    :param backend: ``"local"`` or ``"ray"``
+    :param address: Ray cluster address
+    :param progress: Progress bar over runs
+    :param only: Run and report a subset of the runs (:func:`select_specs`), e.g. ``{"hidden": "50"}``; the
+        figure's panels over ``hidden`` or ``C`` shrink to the selected value
+    :return: The contents of ``summary.json``
+    """
+    if name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; one of {', '.join(EXPERIMENTS)}")
+    experiment = EXPERIMENTS[name]
+    start = time.perf_counter()
+    root = Path(out) if out is not None else default_out(name, profile)
+    directory = root / name
+    directory.mkdir(parents=True, exist_ok=True)
+    specs = experiment.specs(profile, seeds)
+    settings = experiment.settings(profile)
+    if only:
+        specs = select_specs(specs, only)
+        if not specs:
+            raise ValueError(f"no run of {name!r} matches {only}")
+        for key, value in only.items():
+            if isinstance(settings.get(key), tuple):
+                settings[key] = tuple(v for v in settings[key] if str(v) == value)
+    options: dict[str, Any] = dict(jobs=jobs, progress=progress, backend=backend, address=address, runs_dir=root / "runs")
+    if experiment.follow_up is not None:
+        first = run_specs(specs, directory, combined_csv=None, zoo_logs=None, **options)
+        more = experiment.follow_up(first, settings, experiment.seeds(profile, seeds), profile == "smoke")
+        specs = specs + (select_specs(more, only) if only else more)
+    rows = run_specs(specs, directory, **options)
+    context = Context(out=directory, profile=profile, specs=specs, settings=settings)
+    table, headline = experiment.report(rows, context)
+    atomic_write(directory / "summary.csv", "csv", lambda file: file.write(table.to_csv(index=False).encode()))
+    compute = 0.0
+    for spec in {spec.run_id: spec for spec in specs}.values():
+        meta = json.loads((root / "runs" / f"{spec.run_id}.json").read_text())
+        compute += float(meta.get("total_wall_time_s", math.nan))
+    summary = dict(
+        experiment=name,
+        figure=experiment.figure,
+        title=experiment.title,
+        profile=profile,
+        only=only or None,
+        seeds=len({spec.seed for spec in specs}),
+        n_runs=len({spec.run_id for spec in specs}),
+        settings=settings,
+        headline=headline,
+        wall_time_s=time.perf_counter() - start,
+        compute_time_s=compute,
+        jobs=jobs,
+        backend=backend,
+        machine=machine(),
+        command=" ".join(["sb3-bdqn", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("sb3-bdqn", "__main__.py") else None,
+        figures=sorted(path.name for path in directory.glob("*.png")),
+    )
+    text = json.dumps(summary, indent=2, default=_json_default)
+    atomic_write(directory / "summary.json", "json", lambda file: file.write(text.encode()))
+    return summary
+
+
+__all__ = ["EXPERIMENTS", "default_out", "publish", "run_experiment", "select_specs"]
