@@ -5,7 +5,7 @@ import sys
 
 sys.path.insert(0, os.path.abspath(".."))
 
-from sb3_bdqn import __version__  # noqa: E402
+from sb3_bdqn import __version__
 
 project = "sb3-bdqn"
 author = "sb3-bdqn developers"
@@ -43,6 +43,7 @@ _EXTERNAL = {
         # NumPy, pandas, PyTorch
         "numpy.ndarray",
         "pandas.core.frame.DataFrame",
+        "pandas.core.series.Series",
         "torch.Tensor",
         "torch.device",
         "torch.nn.modules.container.Sequential",

@@ -1,8 +1,9 @@
 """
 The experiments of ``sb3-bdqn experiment NAME`` (:data:`EXPERIMENTS`) and how one runs (:func:`run_experiment`): the
-thesis' figures of chapter 4 (:mod:`~sb3_bdqn.experiments.thesis`). Every experiment runs through the one runner
-(:func:`~sb3_bdqn.experiments.backends.run_specs`): resumable, runs shared between experiments run once when they
-share an output directory, tidy results.
+thesis' figures of chapter 4 (:mod:`~sb3_bdqn.experiments.thesis`) and the studies beyond the thesis that the
+documentation reports: the learning-quality study on the Pendulum (:mod:`~sb3_bdqn.experiments.learning_quality`).
+Every experiment runs through the one runner (:func:`~sb3_bdqn.experiments.backends.run_specs`): resumable, runs
+shared between experiments run once when they share an output directory, tidy results.
 """
 
 import json
@@ -18,11 +19,12 @@ import numpy as np
 
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.experiments.backends import machine, run_specs
+from sb3_bdqn.experiments.learning_quality import LEARNING_QUALITY
 from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
 from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
-# Every experiment by name: the thesis' figures in the thesis' order
-EXPERIMENTS: dict[str, Experiment] = {**THESIS_EXPERIMENTS}
+# Every experiment by name: the thesis' figures in the thesis' order, then the studies beyond the thesis
+EXPERIMENTS: dict[str, Experiment] = {**THESIS_EXPERIMENTS, LEARNING_QUALITY.name: LEARNING_QUALITY}
 
 
 def default_out(name: str, profile: str) -> Path:

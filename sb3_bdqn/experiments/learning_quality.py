@@ -1,0 +1,356 @@
+"""
+The learning-quality study on the thesis' Swing-Up Pendulum (``sb3-bdqn experiment learning-quality``, reported on
+the documentation's learning-quality page): which design of BDQN's residual makes it at least as good as DQN with
+fewer hidden neurons (thesis section 4.2.1).
+
+Protocol (thesis sections 4.1-4.2.1): ``sb3_bdqn/PendulumSwingUp-v0``, Table 4.1 settings from the Zoo files
+(``hyperparams/bdqn.yml``, ``hyperparams/dqn_baseline.yml``), C = 200, 30 iterations; after every iteration the
+greedy policy is scored over 5 episodes of 200 steps from random states (unscaled rewards summed, averaged over the
+episodes: the runner's protocol). 10 seeds; means over seeds with bootstrap 95% confidence intervals.
+
+Parts:
+
+1. ablation: BDQN variants (:data:`BDQN_VARIANTS`: how a new residual starts, Adam state across merges, gradient
+   clipping, loss, gradient steps per environment step, shrinkage) at 10 and 20 hidden neurons, with the DQN baseline
+   at 5, 10 and 20 neurons and DQN with 2 gradient steps per environment step (the compute of the 2-step BDQN
+   variants);
+2. grid (the follow-up, thesis Fig. 4.3): hidden 2-20 x iterations 1-30 for the best BDQN variant (the criterion
+   fixed beforehand, :func:`choose_best`), DQN, and DQN with the best variant's gradient steps if they differ.
+
+Runs that two parts share run once; finished runs under ``--out`` are not rerun. The experiment's folder gets
+``results.csv``, ``per_run.csv``, ``summary.csv`` (per variant and hidden size), ``curves.csv`` (seed means per
+iteration), ``learning_quality_grid.csv`` (the grid's curves), the two Markdown tables, the figures and
+``summary.json`` (the best variant, the criterion, the targets: :func:`target_checks`).
+"""
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sb3_bdqn.experiments.plots import plot_heatmaps, plot_learning_curves, pyplot
+from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
+from sb3_bdqn.experiments.statistics import aggregate, bootstrap_ci, bootstrap_difference_ci, run_metrics
+
+#: Algorithm 2 as written: a default-initialised residual, a fresh Adam, SB3's clipping at norm 10, Huber, 1 step
+LITERAL: dict[str, Any] = dict(
+    policy_kwargs=dict(residual_init="default", reset_optimizer=True, shrinkage=1.0),
+    max_grad_norm=10,
+    loss="huber",
+    gradient_steps=1,
+)
+
+
+def _variant(policy_kwargs: dict[str, Any] | None = None, **kwargs: Any) -> dict[str, Any]:
+    """LITERAL with some options changed: every variant states all studied options, whatever the defaults."""
+    return {**LITERAL, **kwargs, "policy_kwargs": {**LITERAL["policy_kwargs"], **(policy_kwargs or {})}}
+
+
+# BDQN variants (label -> constructor overrides)
+BDQN_VARIANTS: dict[str, dict[str, Any]] = {
+    "literal": _variant(),
+    "literal_gs2": _variant(gradient_steps=2),
+    "zero_output": _variant(dict(residual_init="zero_output")),
+    "zero_output_noclip": _variant(dict(residual_init="zero_output"), max_grad_norm=None),
+    "zero_output_keep_adam": _variant(dict(residual_init="zero_output", reset_optimizer=False)),
+    "warm_start": _variant(dict(residual_init="warm_start")),
+    "zero_output_shrink0.5": _variant(dict(residual_init="zero_output", shrinkage=0.5)),
+    "zero_output_mse": _variant(dict(residual_init="zero_output"), loss="mse"),
+    "zero_output_noclip_gs2": _variant(dict(residual_init="zero_output"), max_grad_norm=None, gradient_steps=2),
+    "zero_output_keep_adam_noclip_gs2": _variant(
+        dict(residual_init="zero_output", reset_optimizer=False), max_grad_norm=None, gradient_steps=2
+    ),
+    # Round 2, added after round 1 (the variants above) showed the squared loss helping at 20 neurons:
+    # is clipping active with the squared loss, and does it add to 2 gradient steps?
+    "zero_output_mse_noclip": _variant(dict(residual_init="zero_output"), loss="mse", max_grad_norm=None),
+    "zero_output_mse_noclip_gs2": _variant(
+        dict(residual_init="zero_output"), loss="mse", max_grad_norm=None, gradient_steps=2
+    ),
+}
+
+#: DQN baselines (label -> overrides of hyperparams/dqn_baseline.yml)
+DQN_VARIANTS: dict[str, dict[str, Any]] = {"dqn": dict(gradient_steps=1), "dqn_gs2": dict(gradient_steps=2)}
+
+
+def _spec(variant: str, hidden: int, seed: int, settings: dict[str, Any]) -> RunSpec:
+    algo, overrides = ("bdqn", BDQN_VARIANTS[variant]) if variant in BDQN_VARIANTS else ("dqn_baseline", DQN_VARIANTS[variant])
+    return RunSpec(algo, seed=seed, hidden=hidden, overrides=overrides, variant=variant, n_iterations=settings["iterations"])
+
+
+def dqn_label(gradient_steps: int) -> str:
+    """The DQN baseline with as many gradient steps per environment step."""
+    return "dqn" if gradient_steps == 1 else f"dqn_gs{gradient_steps}"
+
+
+def _grid_dqn_labels(best: str) -> list[str]:
+    return sorted({"dqn", dqn_label(BDQN_VARIANTS[best]["gradient_steps"])})
+
+
+def ablation_specs(settings: dict[str, Any], seeds: Sequence[int], smoke: bool = False) -> list[RunSpec]:
+    """
+    Part 1: the BDQN variants at the ablation's hidden sizes, DQN at its sizes and 2-step DQN at the ablation's.
+
+    :param settings: The profile's settings
+    :param seeds: Seeds
+    :param smoke: Smoke profile (the same settings, fewer of them)
+    :return: The runs
+    """
+    hidden_sizes = settings["ablation_hidden"]
+    specs = [_spec(v, h, s, settings) for v in settings["variants"] for h in hidden_sizes for s in seeds]
+    specs += [_spec("dqn", h, s, settings) for h in settings["dqn_hidden"] for s in seeds]
+    specs += [_spec("dqn_gs2", h, s, settings) for h in hidden_sizes for s in seeds]
+    return specs
+
+
+def grid_specs(settings: dict[str, Any], seeds: Sequence[int], best: str) -> list[RunSpec]:
+    """
+    Part 2: the grid of hidden sizes for the best variant, DQN and DQN with the best variant's gradient steps.
+
+    :param settings: The profile's settings
+    :param seeds: Seeds
+    :param best: The best variant (:func:`choose_best`)
+    :return: The runs
+    """
+    specs = [_spec(best, h, s, settings) for h in settings["grid_hidden"] for s in seeds]
+    specs += [_spec(label, h, s, settings) for label in _grid_dqn_labels(best) for h in settings["grid_hidden"] for s in seeds]
+    return specs
+
+
+def choose_best(summary: pd.DataFrame, variants: Sequence[str], hidden_sizes: Sequence[int]) -> tuple[str | None, pd.Series]:
+    """
+    The criterion fixed before the study: the highest mean, over the ablation's hidden sizes, of the mean score over
+    the late window (the seed mean of each run's mean over iterations 20-30).
+
+    :param summary: :func:`~sb3_bdqn.experiments.statistics.aggregate` of the per-run metrics by variant and hidden
+        size (``late_mean_mean``)
+    :param variants: The BDQN variants to choose from
+    :param hidden_sizes: The ablation's hidden sizes
+    :return: The best variant (``None`` if none ran) and the criterion of every variant, best first
+    """
+    bdqn = summary[summary["variant"].isin(variants) & summary["hidden"].isin(hidden_sizes)]
+    criterion = bdqn.groupby("variant")["late_mean_mean"].mean().sort_values(ascending=False)
+    return (str(criterion.index[0]) if len(criterion) else None), criterion
+
+
+def _grid_after_ablation(rows: pd.DataFrame, settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
+    """The follow-up: the grid of the variant that the ablation's rows choose."""
+    summary = aggregate(run_metrics(rows, late=tuple(settings["late"])), ["variant", "hidden"], ["late_mean"])
+    best, _ = choose_best(summary, settings["variants"], settings["ablation_hidden"])
+    return grid_specs(settings, seeds, best) if best is not None else []
+
+
+def _fmt(mean: float, low: float, high: float) -> str:
+    if np.isnan(mean):
+        return "n/a"
+    if np.isnan(low):
+        return f"{mean:.0f}"
+    return f"{mean:.0f} [{low:.0f}, {high:.0f}]"
+
+
+def markdown_table(summary: pd.DataFrame, labels: list[str], hidden_sizes: Sequence[int], late: Sequence[int]) -> str:
+    """Variants as rows; per hidden size the score after the last iteration and the mean over the late window."""
+    header = ["variant"]
+    for hidden in hidden_sizes:
+        header += [f"h={hidden} final", f"h={hidden} it {late[0]}-{late[1]}"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for label in labels:
+        cells = [label]
+        for hidden in hidden_sizes:
+            row = summary[(summary["variant"] == label) & (summary["hidden"] == hidden)]
+            if row.empty:
+                cells += ["", ""]
+                continue
+            r = row.iloc[0]
+            cells += [
+                _fmt(r["final_mean"], r["final_low"], r["final_high"]),
+                _fmt(r["late_mean_mean"], r["late_mean_low"], r["late_mean_high"]),
+            ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def grid_markdown(summary: pd.DataFrame, curves: pd.DataFrame, labels: list[str], hidden_sizes: Sequence[int]) -> str:
+    """Hidden sizes as rows; per label the mean late-window score, the final score and the seed-mean curve's peak."""
+    header = ["hidden"]
+    for label in labels:
+        header += [f"{label} it 20-30", f"{label} final", f"{label} peak (k)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for hidden in hidden_sizes:
+        cells = [str(hidden)]
+        for label in labels:
+            row = summary[(summary["variant"] == label) & (summary["hidden"] == hidden)]
+            curve = curves[(curves["variant"] == label) & (curves["hidden"] == hidden)]
+            if row.empty or curve.empty:
+                cells += ["", "", ""]
+                continue
+            r = row.iloc[0]
+            peak = curve.loc[curve["score_mean"].idxmax()]
+            cells += [
+                _fmt(r["late_mean_mean"], r["late_mean_low"], r["late_mean_high"]),
+                _fmt(r["final_mean"], r["final_low"], r["final_high"]),
+                f"{peak['score_mean']:.0f} ({int(peak['iteration'])})",
+            ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_final_vs_hidden(summary: pd.DataFrame, labels: list[str], path: Path, late: Sequence[int]) -> None:
+    """Thesis Fig. 4.5 style: score after the last iteration and mean over the late window vs hidden size, 95% CI."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), dpi=110)
+    for ax, metric, name in (
+        (axes[0], "final", "score after the last iteration"),
+        (axes[1], "late_mean", f"mean over {late[0]}-{late[1]}"),
+    ):
+        for index, label in enumerate(labels):
+            rows = summary[summary["variant"] == label].sort_values("hidden")
+            if rows.empty:
+                continue
+            offset = (index - (len(labels) - 1) / 2) * 0.15
+            yerr = np.vstack([rows[f"{metric}_mean"] - rows[f"{metric}_low"], rows[f"{metric}_high"] - rows[f"{metric}_mean"]])
+            ax.errorbar(rows["hidden"] + offset, rows[f"{metric}_mean"], yerr=yerr, marker="o", capsize=3, label=label)
+        ax.axhline(-200, color="grey", linestyle=":", linewidth=1)
+        ax.set_xlabel("hidden neurons")
+        ax.set_ylabel("greedy score (mean over seeds, 95% CI)")
+        ax.set_title(name)
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def target_checks(per_run: pd.DataFrame, best: str, late: Sequence[int]) -> dict[str, Any]:
+    """
+    The study's targets for the best variant: its mean late-window score at 8 and 10 hidden neurons at least DQN's (DQN
+    with 1 gradient step, and with the best variant's gradient steps), and a mean score of -200 or better after the
+    last iteration at 20 neurons. Differences come with bootstrap 95% intervals over the seeds.
+
+    :param per_run: :func:`~sb3_bdqn.experiments.statistics.run_metrics` of the study's runs
+    :param best: The best variant
+    :param late: The late window
+    :return: One entry per target, with ``met``
+    """
+    checks: dict[str, Any] = {}
+
+    def sample(label: str, hidden: int, metric: str) -> np.ndarray:
+        return per_run[(per_run["variant"] == label) & (per_run["hidden"] == hidden)][metric].to_numpy()
+
+    for hidden in (8, 10):
+        for dqn in _grid_dqn_labels(best):
+            bdqn_values, dqn_values = sample(best, hidden, "late_mean"), sample(dqn, hidden, "late_mean")
+            difference, low, high = bootstrap_difference_ci(bdqn_values, dqn_values)
+            checks[f"h{hidden}_late_{best}_minus_{dqn}"] = dict(
+                window=list(late),
+                bdqn=float(np.mean(bdqn_values)) if len(bdqn_values) else None,
+                dqn=float(np.mean(dqn_values)) if len(dqn_values) else None,
+                difference=difference,
+                difference_ci95=[low, high],
+                met=bool(difference >= 0),
+            )
+    mean, low, high = bootstrap_ci(sample(best, 20, "final"))
+    checks[f"h20_final_{best}"] = dict(mean=mean, ci95=[low, high], threshold=-200.0, met=bool(mean >= -200))
+    finals = {
+        label: float(np.mean(sample(label, 20, "final")))
+        for label in per_run["variant"].unique()
+        if label in BDQN_VARIANTS and len(sample(label, 20, "final"))
+    }
+    if finals:
+        best_final = max(finals, key=finals.__getitem__)
+        checks["h20_final_best_of_all_variants"] = dict(
+            variant=best_final, mean=finals[best_final], threshold=-200.0, met=bool(finals[best_final] >= -200)
+        )
+    return checks
+
+
+def _report(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
+    settings, out = context.settings, context.out
+    late = tuple(settings["late"])
+    variants = [v for v in settings["variants"] if v in set(rows["variant"])]
+    per_run = run_metrics(rows, late=late)
+    per_run.to_csv(out / "per_run.csv", index=False)
+    summary = aggregate(per_run, ["variant", "hidden"], ["final", "late_mean", "best", "wall_time_s"])
+    curves = aggregate(rows, ["variant", "hidden", "iteration"], ["score"], n_resamples=2000)
+    curves.to_csv(out / "curves.csv", index=False)
+    best, criterion = choose_best(summary, variants, settings["ablation_hidden"])
+    hidden_sizes = tuple(sorted({*settings["dqn_hidden"], *settings["ablation_hidden"]}))
+    (out / "ablation_table.md").write_text(markdown_table(summary, [*variants, "dqn", "dqn_gs2"], hidden_sizes, late))
+
+    # the no-clip twins of 1-step variants are left out of the plot: clipping hardly ever acts (see the table)
+    single = [v for v in variants if BDQN_VARIANTS[v]["gradient_steps"] == 1 and "noclip" not in v] + ["dqn"]
+    double = [v for v in variants if BDQN_VARIANTS[v]["gradient_steps"] == 2] + ["dqn_gs2", "dqn"]
+    title = f"Pendulum, C = 200, {rows['seed'].nunique()} seeds"
+    hidden = settings["ablation_hidden"]
+    plot_learning_curves(rows, out / "learning_quality_curves_gs1.png", single, hidden, f"{title}, 1 gradient step")
+    plot_learning_curves(rows, out / "learning_quality_curves_gs2.png", double, hidden, f"{title}, 2 gradient steps")
+    headline: dict[str, Any] = dict(best_variant=best, criterion={key: float(value) for key, value in criterion.items()})
+    if best is not None:
+        dqn_labels = _grid_dqn_labels(best)
+        (out / "grid_table.md").write_text(grid_markdown(summary, curves, [best, *dqn_labels], settings["grid_hidden"]))
+        curves[curves["variant"].isin([best, *dqn_labels])].to_csv(out / "learning_quality_grid.csv", index=False)
+        plot_final_vs_hidden(summary, [best, *dqn_labels], out / "learning_quality_vs_hidden.png", late)
+        for label in dqn_labels:
+            plot_heatmaps(
+                rows[rows["variant"] == best],
+                rows[rows["variant"] == label],
+                out / f"learning_quality_heatmaps_{label}.png",
+                (f"BDQN {best}", label.replace("_", " ")),
+                list(settings["grid_hidden"]),
+                settings["iterations"],
+                f"{title}: mean greedy score per hidden size and iteration (thesis Fig. 4.3)",
+            )
+        headline["targets"] = target_checks(per_run, best, late) if context.profile == "full" else {}
+    runs = per_run.drop_duplicates("run_id")["wall_time_s"]
+    # what the runs took together, whether this invocation ran them or found them finished
+    headline.update(mean_run_wall_time_s=float(runs.mean()), total_run_wall_time_s=float(runs.sum()))
+    return summary, headline
+
+
+LEARNING_QUALITY = Experiment(
+    "learning-quality",
+    "",
+    "Pendulum: BDQN's residual designs against DQN at 10 and 20 hidden, then the best one's Fig. 4.3 grid against DQN",
+    full=dict(
+        seeds=10,
+        iterations=30,
+        late=(20, 30),
+        ablation_hidden=(10, 20),
+        dqn_hidden=(5, 10, 20),
+        grid_hidden=(2, 4, 6, 8, 10, 12, 15, 20),
+        variants=tuple(BDQN_VARIANTS),
+    ),
+    smoke=dict(
+        seeds=1,
+        iterations=3,
+        late=(2, 3),
+        ablation_hidden=(10,),
+        dqn_hidden=(10,),
+        grid_hidden=(4, 10),
+        variants=("literal", "zero_output", "zero_output_noclip_gs2"),
+    ),
+    build=ablation_specs,
+    report=_report,
+    follow_up=_grid_after_ablation,
+    page="learning_quality.md",
+    out="ablation",
+    publish={
+        "learning_quality_*.png": "images/",
+        "summary.csv": "data/learning_quality_summary.csv",
+        "learning_quality_grid.csv": "data/",
+        "summary.json": "data/learning_quality_study.json",
+    },
+)
+
+__all__ = [
+    "BDQN_VARIANTS",
+    "DQN_VARIANTS",
+    "LEARNING_QUALITY",
+    "LITERAL",
+    "ablation_specs",
+    "choose_best",
+    "dqn_label",
+    "grid_specs",
+    "target_checks",
+]

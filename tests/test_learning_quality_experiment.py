@@ -1,0 +1,149 @@
+"""``sb3-bdqn experiment learning-quality`` (docs/learning_quality.md): the ablation, the grid it chooses, the report."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sb3_bdqn.cli import main as sb3_bdqn_main
+from sb3_bdqn.experiments.learning_quality import (
+    BDQN_VARIANTS,
+    LEARNING_QUALITY,
+    LITERAL,
+    choose_best,
+    grid_specs,
+    target_checks,
+)
+from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("learning-quality")
+    summary = run_experiment("learning-quality", profile="smoke", jobs=1, out=out, progress=False)
+    return out, summary, pd.read_csv(out / "learning-quality" / "results.csv")
+
+
+def test_full_profile_is_the_published_study():
+    # the runs of docs/learning_quality.md: 290 in the ablation, 470 with the grid of zero_output_noclip_gs2
+    assert EXPERIMENTS["learning-quality"] is LEARNING_QUALITY
+    settings = LEARNING_QUALITY.settings("full")
+    ablation = LEARNING_QUALITY.specs("full")
+    assert len({spec.run_id for spec in ablation}) == 290
+    grid = grid_specs(settings, LEARNING_QUALITY.seeds("full"), "zero_output_noclip_gs2")
+    assert len({spec.run_id for spec in ablation + grid}) == 470
+    assert {spec.variant for spec in grid} == {"zero_output_noclip_gs2", "dqn", "dqn_gs2"}
+    # the ids of the published runs: a rerun into their folder reuses them
+    by_key = {(spec.variant, spec.hidden, spec.seed): spec for spec in ablation}
+    assert by_key["zero_output_noclip_gs2", 10, 0].run_id == "bdqn-h10-s0-9b51c067cf"
+    assert by_key["dqn_gs2", 20, 9].run_id == "dqn_baseline-h20-s9-2329741366"
+    # every variant states every studied option, C and the evaluation come from the Zoo block and the runner
+    for spec in ablation:
+        assert spec.n_iterations == 30 and spec.n_eval_episodes == 5 and "target_update_interval" not in spec.overrides
+        if spec.algo == "bdqn":
+            assert set(spec.overrides) == set(LITERAL)
+            assert set(spec.overrides["policy_kwargs"]) == {"residual_init", "reset_optimizer", "shrinkage"}
+    assert BDQN_VARIANTS["zero_output_noclip_gs2"] == dict(
+        policy_kwargs=dict(residual_init="zero_output", reset_optimizer=True, shrinkage=1.0),
+        max_grad_norm=None,
+        loss="huber",
+        gradient_steps=2,
+    )
+
+
+def test_smoke_chooses_the_best_variant_and_runs_its_grid(smoke):
+    _, summary, rows = smoke
+    settings = LEARNING_QUALITY.settings("smoke")
+    late = settings["late"]
+    # the criterion, recomputed from the rows: per run the mean over the late window, then over seeds and the
+    # ablation's hidden sizes (not the grid's)
+    ablation = rows["variant"].isin(settings["variants"]) & rows["hidden"].isin(settings["ablation_hidden"])
+    window = rows[rows["iteration"].between(*late) & ablation]
+    criterion = window.groupby(["variant", "hidden", "run_id"])["score"].mean().groupby(["variant", "hidden"]).mean()
+    criterion = criterion.groupby("variant").mean()
+    best = summary["headline"]["best_variant"]
+    assert best == criterion.idxmax()
+    assert summary["headline"]["criterion"] == pytest.approx(criterion.to_dict())
+    assert list(summary["headline"]["criterion"]) == list(criterion.sort_values(ascending=False).index)
+    assert summary["headline"]["targets"] == {}  # the targets need the full profile's hidden sizes
+    # the follow-up: the grid for the best variant and DQN with 1 and with its gradient steps; shared runs once
+    ablation = LEARNING_QUALITY.specs("smoke")
+    grid = grid_specs(settings, LEARNING_QUALITY.seeds("smoke"), best)
+    assert set(rows["run_id"]) == {spec.run_id for spec in ablation + grid}
+    assert summary["n_runs"] == len({spec.run_id for spec in ablation + grid}) < len(ablation) + len(grid)
+    steps = BDQN_VARIANTS[best]["gradient_steps"]
+    labels = {best, "dqn"} | ({f"dqn_gs{steps}"} if steps > 1 else set())
+    for label in labels:
+        assert set(rows[rows["variant"] == label]["hidden"]) >= set(settings["grid_hidden"])
+    assert (rows.groupby(["run_id", "variant"]).size() == settings["iterations"]).all()
+
+
+def test_smoke_report_files(smoke):
+    out, summary, rows = smoke
+    directory = out / "learning-quality"
+    settings = LEARNING_QUALITY.settings("smoke")
+    table = pd.read_csv(directory / "summary.csv")
+    # one row per variant and hidden size, n seeds each; the seed mean of the scores after the last iteration
+    assert len(table) == rows.groupby(["variant", "hidden"]).ngroups and (table["n"] == settings["seeds"]).all()
+    last = rows[rows["iteration"] == settings["iterations"]].groupby(["variant", "hidden"])["score"].mean()
+    np.testing.assert_allclose(table.set_index(["variant", "hidden"])["final_mean"].sort_index(), last.sort_index())
+    ablation_table = (directory / "ablation_table.md").read_text().splitlines()
+    assert len(ablation_table) == 2 + len(settings["variants"]) + 2  # header, rule, the variants, dqn, dqn_gs2
+    assert (directory / "grid_table.md").read_text().count("\n") == 2 + len(settings["grid_hidden"])
+    grid = pd.read_csv(directory / "learning_quality_grid.csv")
+    assert summary["headline"]["best_variant"] in set(grid["variant"]) and "dqn" in set(grid["variant"])
+    assert set(grid["iteration"]) == set(range(1, settings["iterations"] + 1))
+    assert "learning_quality_heatmaps_dqn.png" in summary["figures"]
+    for figure in summary["figures"]:
+        assert (directory / figure).read_bytes().startswith(PNG_MAGIC)
+    stored = json.loads((directory / "summary.json").read_text())
+    assert stored["headline"]["best_variant"] == summary["headline"]["best_variant"]
+
+
+def test_publish_copies_what_the_docs_show(smoke, tmp_path, capsys):
+    out, summary, _ = smoke
+    args = ["experiment", "learning-quality", "--profile", "smoke", "--jobs", "1", "--out", str(out), "--no-progress"]
+    # finished: read back, not run again; the figures and tables go where the docs page takes them from
+    assert sb3_bdqn_main([*args, "--publish", str(tmp_path)]) == 0
+    assert f"learning-quality: {summary['n_runs']} runs" in capsys.readouterr().out
+    assert sorted(path.name for path in (tmp_path / "images").iterdir()) == sorted(summary["figures"])
+    names = sorted(path.name for path in (tmp_path / "data").iterdir())
+    assert names == ["learning_quality_grid.csv", "learning_quality_study.json", "learning_quality_summary.csv"]
+    published = pd.read_csv(tmp_path / "data" / "learning_quality_summary.csv")
+    pd.testing.assert_frame_equal(published, pd.read_csv(out / "learning-quality" / "summary.csv"))
+
+
+def test_choose_best_and_targets():
+    summary = pd.DataFrame(
+        dict(
+            variant=["a", "a", "b", "b", "dqn"],
+            hidden=[10, 20, 10, 20, 10],
+            late_mean_mean=[-500.0, -300.0, -450.0, -400.0, -100.0],
+        )
+    )
+    best, criterion = choose_best(summary, ["a", "b"], [10, 20])
+    assert best == "a" and criterion.to_dict() == {"a": -400.0, "b": -425.0}  # DQN is not a candidate
+    assert choose_best(summary, ["c"], [10])[0] is None
+    best = "zero_output_noclip_gs2"
+    per_run = pd.DataFrame(
+        [
+            dict(variant=label, hidden=hidden, seed=seed, late_mean=late + seed, final=final + seed)
+            for label, late, final in ((best, -300.0, -190.0), ("dqn", -400.0, -150.0), ("dqn_gs2", -250.0, -150.0))
+            for hidden in (8, 10, 20)
+            for seed in range(3)
+        ]
+    )
+    checks = target_checks(per_run, best, (20, 30))
+    assert checks[f"h8_late_{best}_minus_dqn"]["difference"] == pytest.approx(100.0)
+    assert checks[f"h8_late_{best}_minus_dqn"]["met"] and not checks[f"h10_late_{best}_minus_dqn_gs2"]["met"]
+    assert checks[f"h20_final_{best}"]["mean"] == pytest.approx(-189.0) and checks[f"h20_final_{best}"]["met"]
+    assert checks["h20_final_best_of_all_variants"]["variant"] == best
+
+
+def test_listed_with_its_follow_up(capsys):
+    assert sb3_bdqn_main(["experiment", "--list"]) == 0
+    line = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("learning-quality"))
+    assert "learning_quality.md" in line and "smoke 5, full 290 + a follow-up" in line
