@@ -119,8 +119,8 @@ MountainCar-v0:
   exploration_fraction: 0.2
   exploration_final_eps: 0.07
 
-# LunarLander-v3: the configuration of docs/beyond_the_thesis.md, experiments/lunar_lander.py's
-# `bdqn_c2500_g16` (`bdqn_zoo` runs this block as it is). The thesis' BDQN failed here because 15 merges are a 15-step
+# LunarLander-v3: the configuration of docs/beyond_the_thesis.md, `bdqn_c2500_g16` of `sb3-bdqn experiment
+# lunar-lander-search` (the same settings, written out). The thesis' BDQN failed here because 15 merges are a 15-step
 # lookahead (C = 10000, gamma 0.999): this block makes 200 merges in 5e5 steps with gamma 0.99, members of one hidden
 # layer of 256 (zero output layer at the start, the default), RL Zoo's DQN values otherwise; 4 environments stepped
 # together. Each residual is fitted with 10000 gradient steps (16 per 4 environment steps): with fewer a residual

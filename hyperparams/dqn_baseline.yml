@@ -72,8 +72,8 @@ sb3_bdqn/LunarLanderThesis-v0:
   exploration_final_eps: 0.01        # Table 4.1
   exploration_decay: 0.00006         # Table 4.1
 
-# LunarLander-v3: the DQN that docs/beyond_the_thesis.md compares BDQN's LunarLander-v3 block with
-# (experiments/lunar_lander.py's `dqn_g4`): the same values, RL Zoo's target update interval (250) and gradient
+# LunarLander-v3: the DQN that docs/beyond_the_thesis.md compares BDQN's LunarLander-v3 block with (`dqn_g4` of
+# `sb3-bdqn experiment lunar-lander-search`): the same values, RL Zoo's target update interval (250) and gradient
 # steps (one per environment step: 4 per 4 environment steps stepped together)
 LunarLander-v3:
   n_timesteps: !!float 5e5

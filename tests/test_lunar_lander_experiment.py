@@ -1,93 +1,178 @@
 """
-Smoke run of experiments/lunar_lander.py (docs/beyond_the_thesis.md): train, contributions and report on a few
-thousand steps.
+``sb3-bdqn experiment lunar-lander-search`` (docs/beyond_the_thesis.md): the smoke profile's runs, final evaluations,
+member contributions and report; the full profile's protocol and configurations.
 """
 
-import importlib.util
-import json
-from pathlib import Path
-
+import numpy as np
 import pandas as pd
 import pytest
 
+from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID
+from sb3_bdqn.experiments import RunSpec, resolve_hyperparams
+from sb3_bdqn.experiments.execution import load_final_evaluations, load_model
+from sb3_bdqn.experiments.lunar_lander_search import (
+    CONFIGS,
+    LUNAR_LANDER_SEARCH,
+    REPORTED,
+    SEARCH_SEED,
+    config_spec,
+    part_of,
+    summarize,
+    summary_table,
+)
+from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
+
 pytest.importorskip("Box2D")
 
-SCRIPT = Path(__file__).resolve().parent.parent / "experiments" / "lunar_lander.py"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("lunar_lander_experiment", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lunar")
+    summary = run_experiment("lunar-lander-search", profile="smoke", jobs=1, out=out, progress=False)
+    return out, summary, pd.read_csv(out / "lunar-lander-search" / "results.csv")
 
 
-def test_lunar_lander_smoke(tmp_path):
-    script = _script()
-    # the residual schedule's configuration: C = 1000 and learning from step 1000, so merges at 2000 and 3000
-    script.train("bdqn_c1000_geo", seed=0, steps=3200, eval_every=3200, out=tmp_path)
-    rows = pd.read_csv(tmp_path / "bdqn_c1000_geo-s0.csv")
-    assert rows["steps"].tolist() == [3200]
-    assert rows["n_members"].iloc[-1] == 2
-    script.train("bdqn_c1000_geo", seed=0, steps=3200, eval_every=3200, out=tmp_path)  # finished: not rerun
-    # a longer final evaluation extends the 20-episode one (the same 20 environments, more episodes each)
-    longer = script.final_evaluation("bdqn_c1000_geo", 0, tmp_path, episodes=40)
-    assert len(longer["returns"]) == 40 and (tmp_path / "bdqn_c1000_geo-s0-final40.json").exists()
-    first = json.loads((tmp_path / "bdqn_c1000_geo-s0-final.json").read_text())["returns"]
-    assert set(first) <= set(longer["returns"])
-    with pytest.raises(ValueError, match="multiple of 20"):
-        script.final_evaluation("bdqn_c1000_geo", 0, tmp_path, episodes=30)
-    script.contributions("bdqn_c1000_geo", 0, tmp_path)
-    contributions = pd.read_csv(tmp_path / "bdqn_c1000_geo-s0-contributions.csv")
-    assert contributions[contributions["kind"] == "member"]["member"].tolist() == [1, 2, 3]  # 2 members, the residual
-    script.report(tmp_path, publish=False)
-    assert (tmp_path / "summary.md").exists() and (tmp_path / "beyond_contributions_bdqn_c1000_geo_s0.png").exists()
+def _spec(variant: str, seed: int) -> RunSpec:
+    return next(spec for spec in LUNAR_LANDER_SEARCH.specs("smoke") if (spec.variant, spec.seed) == (variant, seed))
+
+
+def test_smoke_runs(smoke):
+    out, summary, rows = smoke
+    settings = LUNAR_LANDER_SEARCH.settings("smoke")
+    specs = LUNAR_LANDER_SEARCH.specs("smoke")
+    assert summary["n_runs"] == len(specs) == rows["run_id"].nunique() == 1 + 1 + 2 * settings["seeds"]
+    for spec in specs:
+        run = rows[rows["run_id"] == spec.run_id].sort_values("steps")
+        # an evaluation every eval_every environment steps, up to the run's steps
+        assert run["steps"].tolist() == list(range(settings["eval_every"], spec.max_steps + 1, settings["eval_every"]))
+        with np.load(out / "runs" / f"{spec.run_id}.evaluations.npz") as log:
+            assert log["ep_lengths"].shape == (len(run), 5) and (log["ep_lengths"] <= 50).all()  # the smoke's episodes
+    # the residual schedule's configuration: C = 1000, so merges at 1000 and 2000; evaluated before the merge
+    search = rows[rows["variant"] == "bdqn_c1000_geo"].sort_values("steps")
+    assert search["n_members"].tolist() == [0, 0, 1, 1, 1] and set(search["seed"]) == {SEARCH_SEED}
+    model = load_model(out, _spec("bdqn_c1000_geo", SEARCH_SEED))
+    assert model.n_members == 2 and model.num_timesteps == 2000
+    # a longer final evaluation extends the shorter one (the same environments, more episodes each)
+    final = load_final_evaluations(out, _spec("dqn_g4", 1))
+    assert sorted(final) == [2, 4] and final[4]["returns"].shape == (4,) and (final[4]["lengths"] <= 50).all()
+    assert np.isin(final[2]["returns"], final[4]["returns"]).all()
+
+
+def test_smoke_report(smoke):
+    out, summary, rows = smoke
+    directory = out / "lunar-lander-search"
+    text = (directory / "summary.md").read_text()
+    # one table per part: the search seed's runs never averaged with the reporting seeds'
+    search = text.split("## Search seed (100)")[1].split("## Reporting seeds")[0]
+    assert "| bdqn_c1000_geo | 100 | 2000 |" in search
+    reporting = text.split("## Reporting seeds")[1].split("## thesis_bdqn")[0]
+    assert "| bdqn_c2500_g16 | 0 1 | 800 |" in reporting and "| dqn_g4 | 0 1 | 800 |" in reporting
+    # the thesis run's evaluations with the training landings so far
+    assert "| 400 |" in text.split("## thesis_bdqn, seed 0: evaluations")[1]
+    table = pd.read_csv(directory / "summary.csv")
+    assert set(table["part"]) == {"thesis", "search", "reporting"}
+    dqn = table.set_index("config").loc["dqn_g4"]
+    last = rows[(rows["variant"] == "dqn_g4") & (rows["steps"] == 800)]["score"]
+    assert dqn["final_mean"] == pytest.approx(last.mean()) and dqn["final_min"] == pytest.approx(last.min())
+    means = [load_final_evaluations(out, _spec("dqn_g4", seed))[2]["returns"].mean() for seed in (0, 1)]
+    assert dqn["final20_mean"] == pytest.approx(np.mean(means)) and dqn["final20_min"] == pytest.approx(min(means))
+    assert summary["headline"]["search"][0]["config"] == "bdqn_c1000_geo"
+    # each member's contribution on the heuristic controller's landings: 2 members, then the residual
+    contributions = pd.read_csv(directory / "contributions" / f"{_spec('bdqn_c1000_geo', SEARCH_SEED).run_id}.csv")
+    assert contributions[contributions["kind"] == "member"]["member"].tolist() == [1, 2, 3]
+    profile = contributions[contributions["kind"] == "profile"]
+    assert set(profile["member"]) == {1, 2, 3} and (profile["return_to_go"] > 0).all()
+    # no contributions for the reporting seeds
+    assert len(list((directory / "contributions").iterdir())) == 2
+    expected = {
+        "beyond_thesis_failure.png",
+        "beyond_lunar_search.png",
+        "beyond_lunar_lander.png",
+        "beyond_contributions_thesis_bdqn_s0.png",
+        "beyond_contributions_bdqn_c1000_geo_s100.png",
+    }
+    assert set(summary["figures"]) == expected
+    for figure in expected:
+        assert (directory / figure).read_bytes().startswith(PNG_MAGIC)
+
+
+def test_smoke_rerun_reads_back(smoke):
+    out, summary, _ = smoke
+    stamps = {path: path.stat().st_mtime_ns for path in (out / "runs").glob("*.csv")}
+    cached = {path: path.stat().st_mtime_ns for path in (out / "lunar-lander-search" / "contributions").iterdir()}
+    table = pd.read_csv(out / "lunar-lander-search" / "summary.csv")
+    again = run_experiment("lunar-lander-search", profile="smoke", jobs=1, out=out, progress=False)
+    assert again["n_runs"] == summary["n_runs"]
+    pd.testing.assert_frame_equal(pd.read_csv(out / "lunar-lander-search" / "summary.csv"), table)
+    assert {path: path.stat().st_mtime_ns for path in stamps} == stamps
+    assert {path: path.stat().st_mtime_ns for path in cached} == cached
+
+
+def test_full_profile_is_the_published_protocol():
+    assert EXPERIMENTS["lunar-lander-search"] is LUNAR_LANDER_SEARCH
+    settings = LUNAR_LANDER_SEARCH.settings("full")
+    specs = LUNAR_LANDER_SEARCH.specs("full")
+    # the thesis' failure, 6 runs of the first search, 8 of the second on seed 100, 3 configurations on seeds 0-4
+    assert len({spec.run_id for spec in specs}) == 1 + 6 + 8 + 3 * 5
+    parts = [part_of(spec, settings) for spec in specs]
+    assert parts.count("thesis") == 1 and parts.count("first search") == 6 and parts.count("search") == 8
+    assert {(s.variant, s.seed) for s, part in zip(specs, parts, strict=True) if part == "reporting"} == {
+        (config, seed) for config in REPORTED for seed in range(5)
+    }
+    for spec in specs:
+        assert spec.eval_every == 10_000 and spec.n_eval_episodes == 5 and spec.eval_seed_offset == 10_000
+        assert spec.final_eval_episodes == (20, 100) and spec.final_eval_seed_offset == 20_000 and spec.save_model
+        assert spec.hidden is None and spec.overrides == CONFIGS[spec.variant][2] and not spec.env_kwargs
+        if spec.variant == "thesis_bdqn":
+            assert spec.env_id == LUNAR_LANDER_ID and spec.eval_env_id == LUNAR_LANDER_EVAL_ID
+            assert spec.max_steps == 150_000 and not spec.eval_env_kwargs and spec.seed == 0
+        else:
+            assert spec.env_id == "LunarLander-v3" and spec.eval_env_id is None
+            assert spec.max_steps == 500_000 and spec.eval_env_kwargs == dict(max_episode_steps=500)
+    # fewer reporting seeds; the search seed stays the search's even among them
+    fewer = LUNAR_LANDER_SEARCH.specs("full", seeds=3)
+    assert {s.seed for s in fewer if part_of(s, settings) == "reporting"} == {0, 1, 2}
+    many = config_spec("bdqn_c2500_g16", SEARCH_SEED, 500_000, settings)
+    assert part_of(many, settings) == "search"
+    with pytest.raises(ValueError, match="multiples of the first"):
+        config_spec("dqn_g4", 0, 500_000, {**settings, "final_eval_episodes": (20, 30)})
 
 
 def test_reported_configurations_are_the_zoo_blocks():
     # what docs/beyond_the_thesis.md reports on seeds 0-4 is what `sb3-bdqn train --env LunarLander-v3` runs
-    from sb3_bdqn.experiments import RunSpec, resolve_hyperparams
-
-    script = _script()
-    assert script.REPORTED == ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4")
-    bdqn = script._kwargs("bdqn_zoo")[3]
+    assert REPORTED == ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4")
+    settings = LUNAR_LANDER_SEARCH.settings("full")
+    _, bdqn, _ = resolve_hyperparams(RunSpec("bdqn", env_id="LunarLander-v3"))
     # the same settings; the Zoo block leaves exploration_schedule_type at its default, "linear"
-    assert {**bdqn, "exploration_schedule_type": "linear"} == script._kwargs(script.REPORTED[0])[3]
+    assert {**bdqn, "exploration_schedule_type": "linear"} == resolve_hyperparams(config_spec(REPORTED[0], 0, 1, settings))[1]
     assert bdqn["gradient_steps"] == 16 and bdqn["target_update_interval"] == 2500
-    _, dqn_block, _ = resolve_hyperparams(RunSpec("dqn_baseline", env_id="LunarLander-v3"))
-    dqn = script._kwargs("dqn_g4")[3]
+    block, dqn_block, _ = resolve_hyperparams(RunSpec("dqn_baseline", env_id="LunarLander-v3"))
+    dqn = resolve_hyperparams(config_spec("dqn_g4", 0, 1, settings))[1]
     assert {**dqn_block, "exploration_schedule_type": "linear"} == dqn
+    assert block["n_envs"] == 4  # the goal runs step 4 environments, as the Zoo blocks
     shared = ("learning_rate", "batch_size", "buffer_size", "gamma", "exploration_fraction", "policy_kwargs")
     assert {key: bdqn[key] for key in shared} == {key: dqn[key] for key in shared}
 
 
-def test_report_goal_plot(tmp_path):
-    script = _script()
-    rows = [
-        dict(
-            config=config,
-            seed=seed,
-            steps=steps,
-            score=score + seed,
-            score_min=0.0,
-            score_max=0.0,
-            n_members=1,
-            landings=0,
-            wall_time_s=1.0,
-            train_time_s=1.0,
-        )
-        for config, score in (("bdqn_c2500_g16", 100.0), ("dqn_g4", 150.0))
-        for seed in (0, 1, 100)
-        for steps in (10_000, 20_000)
-    ]
-    out = tmp_path / "runs"
-    out.mkdir()
-    pd.DataFrame(rows).to_csv(out / "all-s0.csv", index=False)
-    script.report(out, publish=False)
-    summary = (out / "summary.md").read_text()
-    # the search seed in a table of its own, never averaged with the reporting seeds
-    search, others = summary.split("## Other seeds")
-    assert "## Search seed (100)" in search and "| bdqn_c2500_g16 | 100 | 20000 |" in search
-    assert "| bdqn_c2500_g16 | 0 1 | 20000 |" in others
-    # the search seed's curves and the reporting seeds' (0 and 1 of 0-4 here)
-    assert (out / "beyond_lunar_search.png").exists() and (out / "beyond_lunar_lander.png").exists()
+def test_summary_table_of_evaluations():
+    runs = pd.DataFrame(
+        [
+            dict(config=config, seed=seed, steps=steps, score=score + seed + steps / 1000, n_members=3, wall_time_s=2.0)
+            for config, score in (("bdqn_c2500_g16", 100.0), ("dqn_g4", 150.0))
+            for seed in (0, 1)
+            for steps in (10_000, 20_000)
+        ]
+    )
+    finals = {
+        (config, seed): {20: 10.0 * seed, 100: 20.0 * seed} for config in ("bdqn_c2500_g16", "dqn_g4") for seed in (0, 1)
+    }
+    summary = summarize(runs, finals, final_window=2)
+    bdqn = summary.set_index("config").loc["bdqn_c2500_g16"]
+    assert bdqn["seeds"] == "0 1" and bdqn["steps"] == 20_000
+    assert bdqn["final_mean"] == pytest.approx(120.5) and bdqn["late_mean"] == pytest.approx(115.5)
+    assert bdqn["curve_peak"] == pytest.approx(120.5) and bdqn["curve_peak_steps"] == 20_000
+    assert bdqn["final20_mean"] == 5.0 and bdqn["final20_min"] == 0.0 and bdqn["final_long_mean"] == 10.0
+    lines = summary_table(summary)
+    assert "final model, 100 episodes" in lines[0] and lines[2].startswith("| bdqn_c2500_g16 | 0 1 | 20000 | 120 [120, 121] |")

@@ -1,7 +1,8 @@
 """
 The experiments of ``sb3-bdqn experiment NAME`` (:data:`EXPERIMENTS`) and how one runs (:func:`run_experiment`): the
 thesis' figures of chapter 4 (:mod:`~sb3_bdqn.experiments.thesis`) and the studies beyond the thesis that the
-documentation reports: the learning-quality study on the Pendulum (:mod:`~sb3_bdqn.experiments.learning_quality`).
+documentation reports: the learning-quality study on the Pendulum (:mod:`~sb3_bdqn.experiments.learning_quality`) and
+the Lunar Lander search (:mod:`~sb3_bdqn.experiments.lunar_lander_search`).
 Every experiment runs through the one runner (:func:`~sb3_bdqn.experiments.backends.run_specs`): resumable, runs
 shared between experiments run once when they share an output directory, tidy results.
 """
@@ -20,11 +21,16 @@ import numpy as np
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.experiments.backends import machine, run_specs
 from sb3_bdqn.experiments.learning_quality import LEARNING_QUALITY
+from sb3_bdqn.experiments.lunar_lander_search import LUNAR_LANDER_SEARCH
 from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
 from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
 # Every experiment by name: the thesis' figures in the thesis' order, then the studies beyond the thesis
-EXPERIMENTS: dict[str, Experiment] = {**THESIS_EXPERIMENTS, LEARNING_QUALITY.name: LEARNING_QUALITY}
+EXPERIMENTS: dict[str, Experiment] = {
+    **THESIS_EXPERIMENTS,
+    LEARNING_QUALITY.name: LEARNING_QUALITY,
+    LUNAR_LANDER_SEARCH.name: LUNAR_LANDER_SEARCH,
+}
 
 
 def default_out(name: str, profile: str) -> Path:

@@ -1,0 +1,700 @@
+"""
+BDQN on Lunar Lander beyond the thesis (``sb3-bdqn experiment lunar-lander-search``, reported on the documentation's
+"Beyond the thesis" page): why the thesis' BDQN failed, and a configuration that lands.
+
+Protocol: greedy evaluation every 10,000 environment steps over 5 episodes of at most 500 steps (thesis section
+4.2.4), each evaluation episode from its own seeded environment (``seed + 10000 + i``), unscaled return; the final
+model scored over 20 and over 100 new episodes of at most 500 steps (20 environments seeded ``seed + 20000 + i``, so
+the 100 episodes extend the 20). One torch thread per run. The configurations (:data:`CONFIGS`) run in four parts
+(:data:`RUNS`): the thesis' settings on seed 0 (150,000 steps), the first search and the second search on the search
+seed (:data:`SEARCH_SEED`), and the reported configurations (:data:`REPORTED`) on the reporting seeds 0-4, never used
+to choose anything (500,000 steps each).
+
+The report: ``summary.md`` (one table per part, so that a configuration run on the search seed and on the reporting
+seeds is never averaged over both; the thesis run's evaluations and training landings; the depth of the values along
+landing trajectories), ``summary.csv``, the figures (learning curves per part, each member's contribution to ``Q`` on
+the states of landings for the runs of the thesis and of the searches: :func:`contributions`) and the contributions'
+tables (``contributions/<run_id>.csv``).
+"""
+
+import itertools
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID
+from sb3_bdqn.experiments.execution import load_episodes, load_final_evaluations, load_model
+from sb3_bdqn.experiments.plots import pyplot
+from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
+
+#: The environment of the runs beyond the thesis' settings (1000-step training episodes, 4 stepped together)
+GOAL_ENV_ID = "LunarLander-v3"
+#: Steps of an evaluation episode (thesis section 4.2.4)
+EVAL_MAX_STEPS = 500
+
+# Algorithm 2 as the thesis ran it on Lunar Lander (section 4.2.4, Table 4.1, hyperparams/bdqn.yml's thesis block):
+# a default-initialised residual of 50 neurons, a fresh Adam every merge, no clipping, C = 10000
+THESIS = dict(policy_kwargs=dict(residual_init="default", reset_optimizer=True, shrinkage=1.0), max_grad_norm=None)
+
+# Shared by the goal runs (LunarLander-v3, 1000-step training episodes, the Zoo block's 4 environments stepped together:
+# C and the step budget count environment steps of all of them): RL Zoo's DQN values for Lunar Lander (lr 6.3e-4,
+# batch 128, 50k buffer, gamma 0.99, linear exploration to 0.1 over 12%), one hidden layer of 256, 2 gradient steps
+# per 4 environment steps (RL Zoo: 4)
+_BASE: dict[str, Any] = dict(
+    learning_rate=6.3e-4,
+    batch_size=128,
+    buffer_size=50_000,
+    learning_starts=1000,
+    gamma=0.99,
+    train_freq=1,
+    gradient_steps=2,
+    exploration_schedule_type="linear",
+    exploration_fraction=0.12,
+    exploration_final_eps=0.1,
+    policy_kwargs=dict(net_arch=[256]),
+)
+
+
+def _with(policy_kwargs: dict[str, Any] | None = None, **kwargs: Any) -> dict[str, Any]:
+    return {**_BASE, **kwargs, "policy_kwargs": {**_BASE["policy_kwargs"], **(policy_kwargs or {})}}
+
+
+# label -> (algorithm, environment of the Zoo block and of training, constructor overrides)
+CONFIGS: dict[str, tuple[str, str, dict[str, Any]]] = {
+    # The thesis' failure, on the thesis' environment (2000-step training episodes)
+    "thesis_bdqn": ("bdqn", LUNAR_LANDER_ID, THESIS),
+    # this package's DQN (SB3's DQN with the thesis' options) with RL Zoo's target update interval for Lunar Lander
+    "dqn": ("dqn_baseline", GOAL_ENV_ID, _with(target_update_interval=250)),
+    "bdqn_c2500": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500)),
+    # 3-step Bellman residuals: each merge backs values up 3 steps instead of 1
+    "bdqn_c2500_n3": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500, n_steps=3)),
+    # as many merges as DQN's target updates (C = 250: 2000 merges), residuals shrinking from 256 to 16 neurons
+    "bdqn_c250_geo": (
+        "bdqn",
+        GOAL_ENV_ID,
+        _with(target_update_interval=250, residual_schedule={"type": "geometric", "factor": 0.99, "min": 16}),
+    ),
+    # twice the merges of bdqn_c2500 (C = 1250: 400 members of 256): the horizon limit of the thesis' failure
+    "bdqn_c1250": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=1250)),
+    # bdqn_c2500 with the learning rate decayed linearly to 0 over training: later residuals, fitting ever smaller
+    # corrections, take ever smaller Adam steps (Adam's step does not shrink with the loss)
+    "bdqn_c2500_lin": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500, learning_rate="lin_6.3e-4")),
+    # twice the gradient steps per residual (2500 instead of 1250: 4 per 4 environment steps, RL Zoo's value)
+    "bdqn_c2500_g4": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500, gradient_steps=4)),
+    # each residual starts from the hidden layers of the one just merged (its features), output layer zero
+    "bdqn_c2500_g4_warm": (
+        "bdqn",
+        GOAL_ENV_ID,
+        _with(policy_kwargs=dict(residual_init="warm_start"), target_update_interval=2500, gradient_steps=4),
+    ),
+    # four times the gradient steps per residual of bdqn_c2500 (5000: 8 per 4 environment steps)
+    "bdqn_c2500_g8": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500, gradient_steps=8)),
+    # the underfitting finding pushed one step further: 16 gradient steps per 4 environment steps (10,000 per
+    # residual), run on the search seed and, chosen beforehand, on the reporting seeds; the LunarLander-v3 block of
+    # hyperparams/bdqn.yml
+    "bdqn_c2500_g16": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500, gradient_steps=16)),
+    # the DQN baseline of the reporting seeds: RL Zoo's gradient steps for DQN on Lunar Lander (1 per environment
+    # step), the other values as every run here; the LunarLander-v3 block of hyperparams/dqn_baseline.yml
+    "dqn_g4": ("dqn_baseline", GOAL_ENV_ID, _with(target_update_interval=250, gradient_steps=4)),
+    # tanh members: a ReLU member extrapolates linearly away from the states it was fitted on, and 200 of them add up
+    # their extrapolations where the policy goes next; a tanh member's output stays bounded there
+    "bdqn_c2500_tanh": (
+        "bdqn",
+        GOAL_ENV_ID,
+        _with(policy_kwargs=dict(activation_fn="torch.nn.Tanh"), target_update_interval=2500),
+    ),
+    # more, smaller members: C = 1000 with residuals shrinking from 256 to 32 neurons (factor 0.99 per merge)
+    "bdqn_c1000_geo": (
+        "bdqn",
+        GOAL_ENV_ID,
+        _with(target_update_interval=1000, residual_schedule={"type": "geometric", "factor": 0.99, "min": 32}),
+    ),
+}
+
+#: The seed the configurations were chosen on
+SEARCH_SEED = 100
+#: The configurations reported on the reporting seeds (never used to choose anything): the chosen BDQN (the Zoo
+#: block, first), the earlier choice bdqn_c2500_g8 and this package's DQN with the same values
+REPORTED = ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4")
+#: The second search on the search seed, one change at a time against ``bdqn_c2500``
+SEARCH = (
+    "bdqn_c2500",
+    "bdqn_c1250",
+    "bdqn_c2500_lin",
+    "bdqn_c2500_tanh",
+    "bdqn_c2500_g4",
+    "bdqn_c2500_g4_warm",
+    "bdqn_c2500_g8",
+    "bdqn_c2500_g16",
+)
+# The parts of the full profile: (part, config, seeds, steps); seeds None: the reporting seeds
+RUNS: tuple[tuple[str, str, tuple[int, ...] | None, int], ...] = (
+    ("thesis", "thesis_bdqn", (0,), 150_000),
+    ("first search", "bdqn_c2500", (0, 1), 500_000),
+    ("first search", "bdqn_c2500_n3", (SEARCH_SEED,), 500_000),
+    ("first search", "bdqn_c1000_geo", (0,), 500_000),
+    ("first search", "bdqn_c250_geo", (SEARCH_SEED,), 500_000),
+    ("first search", "dqn", (0,), 500_000),
+    *(("search", config, (SEARCH_SEED,), 500_000) for config in SEARCH),
+    *(("reporting", config, None, 500_000) for config in REPORTED),
+)
+#: The parts whose runs get the contribution analysis (:func:`contributions`)
+CONTRIBUTION_PARTS = ("thesis", "first search", "search")
+
+
+def config_spec(config: str, seed: int, steps: int, settings: dict[str, Any]) -> RunSpec:
+    """
+    A run of a configuration: evaluations every ``settings["eval_every"]`` steps on the evaluation environment
+    (the thesis' 500-step variant, or ``LunarLander-v3`` with 500-step episodes), the final evaluations, the model
+    saved.
+
+    :param config: A key of :data:`CONFIGS`
+    :param seed: Seed
+    :param steps: Environment steps (of all training environments together)
+    :param settings: The profile's settings (``eval_every``, ``final_eval_episodes``; a smoke profile's
+        ``overrides``, ``env_kwargs`` and ``eval_env_kwargs`` on top of the configuration's)
+    :return: The run
+    """
+    algo, env_id, overrides = CONFIGS[config]
+    thesis = env_id == LUNAR_LANDER_ID
+    return RunSpec(
+        algo,
+        seed=seed,
+        overrides={**overrides, **settings.get("overrides", {})},
+        variant=config,
+        env_id=env_id,
+        eval_env_id=LUNAR_LANDER_EVAL_ID if thesis else None,
+        eval_env_kwargs={**({} if thesis else dict(max_episode_steps=EVAL_MAX_STEPS)), **settings.get("eval_env_kwargs", {})},
+        env_kwargs=settings.get("env_kwargs", {}),
+        n_eval_episodes=5,
+        eval_every=settings["eval_every"],
+        max_steps=steps,
+        final_eval_episodes=tuple(settings["final_eval_episodes"]),
+        save_model=True,
+    )
+
+
+def _parts(settings: dict[str, Any], seeds: Sequence[int]) -> list[tuple[str, RunSpec]]:
+    return [
+        (part, config_spec(config, seed, steps, settings))
+        for part, config, part_seeds, steps in settings["runs"]
+        for seed in (seeds if part_seeds is None else part_seeds)
+    ]
+
+
+def _build(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
+    return [spec for _, spec in _parts(settings, seeds)]
+
+
+def part_of(spec: RunSpec, settings: dict[str, Any]) -> str:
+    """
+    The part of a run: the first part that names its configuration, steps and seed, else one that runs its
+    configuration on the reporting seeds (a reporting seed equal to the search seed is the search's run).
+    """
+    candidates = [
+        (part, seeds) for part, config, seeds, steps in settings["runs"] if (config, steps) == (spec.variant, spec.max_steps)
+    ]
+    for part, seeds in candidates:
+        if seeds is not None and spec.seed in seeds:
+            return part
+    for part, seeds in candidates:
+        if seeds is None:
+            return part
+    raise ValueError(f"{spec.variant!r} with seed {spec.seed} is not a run of the Lunar Lander search")
+
+
+# ------------------------------------------------------------------------------------------------- contributions
+
+#: Bins of "steps before the landing" of the contribution analysis
+STEP_BINS = (1, 6, 11, 21, 41, 81, 161, 321, 2001)
+
+
+def landed(last_reward: float) -> bool:
+    """Whether an episode ended by coming to rest: LunarLander's +100 (the shaping terms of a step are far smaller)."""
+    return last_reward > 50
+
+
+def heuristic_trajectories(path: Path, n_episodes: int = 30, seed: int = 0) -> dict[str, np.ndarray]:
+    """
+    States of landings by Gymnasium's hand-written Lunar Lander controller (``heuristic``), from the thesis'
+    environment: every state of the ``n_episodes`` episodes that end by coming to rest (+100), with its number of
+    steps before the landing and its rewards (cached in ``path``).
+
+    :param path: The cache (``.npz``)
+    :param n_episodes: Episodes of the controller, seeded ``seed + i``
+    :param seed: Seed of the first
+    :return: ``states [N, 8]``, ``steps_before [N]``, ``rewards [N]``, ``episode [N]``
+    """
+    if path.exists():
+        with np.load(path) as data:
+            return dict(data)
+    import gymnasium as gym
+    from gymnasium.envs.box2d.lunar_lander import heuristic
+
+    env = gym.make(LUNAR_LANDER_ID)
+    states, steps_before, rewards, episode = [], [], [], []
+    for index in range(n_episodes):
+        obs, _ = env.reset(seed=seed + index)
+        trajectory, trajectory_rewards = [], []
+        while True:
+            trajectory.append(obs)
+            obs, reward, terminated, truncated, _ = env.step(heuristic(env.unwrapped, obs))
+            trajectory_rewards.append(float(reward))
+            if terminated or truncated:
+                break
+        if terminated and landed(trajectory_rewards[-1]):
+            length = len(trajectory)
+            states.append(np.asarray(trajectory, dtype=np.float32))
+            steps_before.append(length - np.arange(length))
+            rewards.append(np.asarray(trajectory_rewards, dtype=np.float32))
+            episode.append(np.full(length, index))
+    env.close()
+    data = dict(
+        states=np.concatenate(states),
+        steps_before=np.concatenate(steps_before),
+        rewards=np.concatenate(rewards),
+        episode=np.concatenate(episode),
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **data)
+    return data
+
+
+def returns_to_go(data: dict[str, np.ndarray], gamma: float, horizon: int | None = None) -> np.ndarray:
+    """
+    The heuristic's discounted return from every state to the end of its episode (a lower bound of V*), or over its
+    next ``horizon`` rewards only (what ``horizon`` exact Bellman backups from zero would see along its path).
+
+    :param data: :func:`heuristic_trajectories`
+    :param gamma: Discount factor
+    :param horizon: Rewards summed (``None``: all to the end of the episode)
+    :return: ``[N]``
+    """
+    values = np.zeros(len(data["rewards"]), dtype=np.float64)
+    for index in np.unique(data["episode"]):
+        rows = np.flatnonzero(data["episode"] == index)
+        rewards = data["rewards"][rows].astype(np.float64)
+        if horizon is None:
+            running = 0.0
+            for position in range(len(rows) - 1, -1, -1):
+                running = rewards[position] + gamma * running
+                values[rows[position]] = running
+        else:
+            discounts = gamma ** np.arange(horizon)
+            for position in range(len(rows)):
+                window = rewards[position : position + horizon]
+                values[rows[position]] = float(window @ discounts[: len(window)])
+    return values
+
+
+def member_outputs(model: Any, observations: np.ndarray) -> np.ndarray:
+    """``[members + 1, batch, actions]``: each merged member's (scaled) output, then the residual's; DQN: its network."""
+    import torch as th
+
+    from sb3_bdqn import BDQN
+
+    with th.no_grad():
+        features = th.as_tensor(observations, dtype=th.float32)
+        if not isinstance(model, BDQN):
+            return model.q_net(features).numpy()[None]
+        members = model.q_net_target.ensemble.member_outputs(features).numpy()
+        residual = model.policy.residual(features).numpy()[None]
+    return np.concatenate([members, residual])
+
+
+def contributions(model: Any, landings: np.ndarray, data: dict[str, np.ndarray]) -> pd.DataFrame:
+    """
+    Test of the thesis' hypothesis (section 5): how much each member contributes to ``Q`` on the states of landings
+    (the heuristic's), and how the value of states ``t`` steps before a landing builds up as members are added.
+
+    :param model: A trained model (:func:`~sb3_bdqn.experiments.execution.load_model`)
+    :param landings: The training steps at which its training episodes landed
+    :param data: :func:`heuristic_trajectories`
+    :return: ``kind="member"`` rows (per member: mean ``|Q_m|`` over actions on states at most 10 and at least 100
+        steps before landing, the landings seen before it was merged), ``kind="profile"`` rows (per number ``m`` of
+        members summed and bin of steps before landing: the mean ``max_a`` of the sum of the first ``m``, the
+        heuristic's discounted return there and its return over its next ``m`` rewards)
+    """
+    steps_before = data["steps_before"]
+    go = returns_to_go(data, model.gamma)
+    outputs = member_outputs(model, data["states"])  # [M + 1, N, A]
+    near, far = steps_before <= 10, steps_before >= 100
+    interval = getattr(model, "target_update_interval", 0)
+    rows: list[dict[str, Any]] = []
+    for member in range(outputs.shape[0]):
+        rows.append(
+            dict(
+                kind="member",
+                member=member + 1,
+                landings_seen=int((landings <= (member + 1) * interval).sum()) if interval else len(landings),
+                near_abs=float(np.abs(outputs[member][near]).mean()),
+                far_abs=float(np.abs(outputs[member][far]).mean()),
+                near_max=float(outputs[member][near].max(axis=1).mean()),
+                far_max=float(outputs[member][far].max(axis=1).mean()),
+            )
+        )
+    cumulative = np.cumsum(outputs, axis=0)
+    n_total = outputs.shape[0]
+    counts = sorted({c for c in (1, 2, 4, 8, 16, 32, 64, 128, 256, n_total - 1, n_total) if 1 <= c <= n_total})
+    for count in counts:
+        values = cumulative[count - 1].max(axis=1)
+        horizon_go = returns_to_go(data, model.gamma, horizon=count)
+        for low, high in itertools.pairwise(STEP_BINS):
+            rows_in = (steps_before >= low) & (steps_before < high)
+            if rows_in.any():
+                rows.append(
+                    dict(
+                        kind="profile",
+                        member=count,
+                        bin_low=low,
+                        bin_high=high - 1,
+                        value=float(values[rows_in].mean()),
+                        return_to_go=float(go[rows_in].mean()),
+                        return_over_m_steps=float(horizon_go[rows_in].mean()),
+                        n_states=int(rows_in.sum()),
+                    )
+                )
+    return pd.DataFrame(rows)
+
+
+# ------------------------------------------------------------------------------------------------------- report
+
+
+def summarize(runs: pd.DataFrame, finals: dict[tuple[str, int], dict[int, float]], final_window: int = 5) -> pd.DataFrame:
+    """
+    Per configuration: seeds, final score (mean over seeds of the last evaluation), each run's mean over its last
+    ``final_window`` evaluations, the peak of the mean curve, the final models' scores, members, wall time.
+
+    :param runs: One row per evaluation (``config``, ``seed``, ``steps``, ``score``, ``n_members``, ``wall_time_s``)
+    :param finals: ``(config, seed) -> {episodes: mean return}`` of the final evaluations
+    :param final_window: Evaluations of the late mean
+    :return: One row per configuration
+    """
+    rows = []
+    for config, frame in runs.groupby("config", sort=False):
+        per_seed = []
+        for seed, run in frame.groupby("seed"):
+            run = run.sort_values("steps")
+            final = finals.get((str(config), int(seed)), {})
+            episodes = sorted(final)
+            per_seed.append(
+                dict(
+                    seed=int(seed),
+                    steps=int(run["steps"].iloc[-1]),
+                    final=run["score"].iloc[-1],
+                    late=run["score"].iloc[-final_window:].mean(),
+                    members=run["n_members"].iloc[-1],
+                    wall=run["wall_time_s"].iloc[-1],
+                    final_short=final[episodes[0]] if episodes else math.nan,
+                    final_long=final[episodes[-1]] if len(episodes) > 1 else math.nan,
+                )
+            )
+        table = pd.DataFrame(per_seed)
+        curve = frame.groupby("steps")["score"].mean()
+        rows.append(
+            dict(
+                config=config,
+                seeds=" ".join(str(seed) for seed in table["seed"]),
+                steps=int(table["steps"].max()),
+                final_mean=table["final"].mean(),
+                final_min=table["final"].min(),
+                final_max=table["final"].max(),
+                late_mean=table["late"].mean(),
+                late_min=table["late"].min(),
+                final20_mean=table["final_short"].mean(),
+                final20_min=table["final_short"].min(),
+                final_long_mean=table["final_long"].mean(),
+                final_long_min=table["final_long"].min(),
+                curve_peak=curve.max(),
+                curve_peak_steps=int(curve.idxmax()),
+                members=table["members"].mean(),
+                wall_s=table["wall"].mean(),
+            )
+        )
+    return pd.DataFrame(rows)
+
+
+def summary_table(summary: pd.DataFrame, episodes: Sequence[int] = (20, 100)) -> list[str]:
+    """
+    :param summary: :func:`summarize`
+    :param episodes: The final evaluations' episodes (the short one and the long one)
+    :return: The Markdown lines of a :func:`summarize` table
+    """
+    header = (
+        "| config | seeds | steps | last evaluation: mean [min, max] | last 5 evaluations: mean (lowest seed) | "
+        f"peak of the seed mean (steps) | final model, {episodes[0]} episodes: mean (lowest seed) | "
+        f"final model, {episodes[-1]} episodes: mean (lowest seed) | members | wall s |"
+    )
+    lines = [header, "|" + "---|" * 10]
+
+    def number(value: float) -> str:
+        return "n/a" if np.isnan(value) else f"{value:.0f}"
+
+    for r in summary.itertuples():
+        lines.append(
+            f"| {r.config} | {r.seeds} | {r.steps} | {r.final_mean:.0f} [{r.final_min:.0f}, {r.final_max:.0f}] | "
+            f"{r.late_mean:.0f} ({r.late_min:.0f}) | {r.curve_peak:.0f} ({r.curve_peak_steps}) | "
+            f"{number(r.final20_mean)} ({number(r.final20_min)}) | {number(r.final_long_mean)} ({number(r.final_long_min)}) | "
+            f"{number(r.members)} | {r.wall_s:.0f} |"
+        )
+    return lines
+
+
+def plot_curves(runs: pd.DataFrame, configs: list[str], path: Path, title: str) -> None:
+    """Every run's learning curve (few seeds per configuration)."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    styles = ("-", "--", ":", "-.")
+    for index, config in enumerate(configs):
+        frame = runs[runs["config"] == config]
+        for position, (seed, run) in enumerate(frame.groupby("seed")):
+            run = run.sort_values("steps")
+            style = styles[position % len(styles)]
+            ax.plot(run["steps"], run["score"], style, color=f"C{index}", lw=1.2, label=f"{config}, seed {seed}")
+    ax.axhline(200, color="black", lw=0.8, ls="--")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("greedy score (5 episodes, 500 steps)")
+    ax.set_title(title)
+    ax.legend(fontsize=7, ncol=2)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_goal(runs: pd.DataFrame, configs: Sequence[str], path: Path) -> None:
+    """Learning curves on the reporting seeds: per configuration the mean over the seeds, the band between the lowest
+    and the highest seed, and each seed thinly."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    for index, config in enumerate(configs):
+        frame = runs[runs["config"] == config]
+        if frame.empty:
+            continue
+        curves = frame.pivot_table(index="steps", columns="seed", values="score")
+        color = f"C{index}"
+        for seed in curves.columns:
+            ax.plot(curves.index, curves[seed], color=color, lw=0.5, alpha=0.35)
+        ax.fill_between(curves.index, curves.min(axis=1), curves.max(axis=1), color=color, alpha=0.12, lw=0)
+        label = f"{config}: mean of seeds {' '.join(str(seed) for seed in curves.columns)}"
+        ax.plot(curves.index, curves.mean(axis=1), color=color, lw=2.0, label=label)
+    ax.axhline(200, color="black", lw=0.8, ls="--")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("greedy score (5 episodes, 500 steps)")
+    ax.set_title("LunarLander-v3, reporting seeds (band: lowest to highest seed)")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_contributions(frame: pd.DataFrame, title: str, path: Path) -> None:
+    """The value along landing trajectories per number of members summed, and the size of each member's output."""
+    plt = pyplot()
+    members, profile = frame[frame["kind"] == "member"], frame[frame["kind"] == "profile"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    ax = axes[0]
+    for count, part in profile.groupby("member"):
+        centers = np.sqrt(part["bin_low"] * part["bin_high"])
+        label = "residual included" if count == members["member"].max() and len(members) > 1 else f"first {count}"
+        line = ax.plot(centers, part["value"], marker=".", label=label)[0]
+        if len(members) > 1 and count < members["member"].max():
+            ax.plot(centers, part["return_over_m_steps"], ls=":", color=line.get_color())
+    reference = profile[profile["member"] == profile["member"].max()]
+    ax.plot(
+        np.sqrt(reference["bin_low"] * reference["bin_high"]),
+        reference["return_to_go"],
+        "k--",
+        label="heuristic's discounted return (dotted: over its next m rewards)",
+    )
+    ax.set_xscale("log")
+    ax.set_xlabel("steps before the landing (heuristic controller's episodes)")
+    ax.set_ylabel("max_a of the sum of the first m members")
+    ax.set_title("value along landing trajectories")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    if len(members) > 1:
+        ax.plot(members["member"], members["near_abs"], marker=".", label="<= 10 steps before landing")
+        ax.plot(members["member"], members["far_abs"], marker=".", label=">= 100 steps before landing")
+        first = members[members["landings_seen"] > 0]["member"].min()
+        if not np.isnan(first):
+            ax.axvline(first - 0.5, color="grey", lw=0.8, ls=":", label="first member trained after a landing")
+        ax.set_yscale("log")
+        ax.set_xlabel("member in merge order (the last: the residual)")
+        ax.set_ylabel("mean |Q_m(s, a)|")
+        ax.set_title("size of each member's output")
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _evaluations(rows: pd.DataFrame, context: Context, parts: dict[str, str]) -> pd.DataFrame:
+    """The rows as the report reads them: one per evaluation, with its part and the training landings so far."""
+    runs_root = context.out.parent
+    frames = []
+    for spec in {spec.run_id: spec for spec in context.specs}.values():
+        run = rows[rows["run_id"] == spec.run_id].sort_values("steps")
+        episodes = load_episodes(runs_root, spec)
+        landing_steps = np.sort(episodes["steps"][[landed(r) for r in episodes["last_reward"]]].to_numpy())
+        frames.append(
+            pd.DataFrame(
+                dict(
+                    part=parts[spec.run_id],
+                    config=spec.variant,
+                    seed=spec.seed,
+                    steps=run["steps"].to_numpy(),
+                    score=run["score"].to_numpy(),
+                    score_min=run["score_min"].to_numpy(),
+                    score_max=run["score_max"].to_numpy(),
+                    n_members=run["n_members"].to_numpy(),
+                    landings=np.searchsorted(landing_steps, run["steps"].to_numpy(), side="right"),
+                    wall_time_s=run["wall_time_s"].to_numpy(),
+                    train_time_s=run["train_time_s"].to_numpy(),
+                )
+            )
+        )
+    return pd.concat(frames, ignore_index=True)
+
+
+def _contribution_tables(context: Context, parts: dict[str, str]) -> dict[tuple[str, int], pd.DataFrame]:
+    """The contributions of the runs of :data:`CONTRIBUTION_PARTS`, cached per run in ``contributions/``."""
+    runs_root, n_episodes = context.out.parent, context.settings["heuristic_episodes"]
+    data = heuristic_trajectories(context.out / f"heuristic{n_episodes}.npz", n_episodes=n_episodes)
+    tables = {}
+    for spec in {spec.run_id: spec for spec in context.specs}.values():
+        if parts[spec.run_id] not in CONTRIBUTION_PARTS:
+            continue
+        path = context.out / "contributions" / f"{spec.run_id}.csv"
+        model_path = runs_root / "runs" / f"{spec.run_id}.zip"
+        if not path.exists() or path.stat().st_mtime < model_path.stat().st_mtime:
+            episodes = load_episodes(runs_root, spec)
+            landings = episodes["steps"][[landed(r) for r in episodes["last_reward"]]].to_numpy()
+            path.parent.mkdir(parents=True, exist_ok=True)
+            contributions(load_model(runs_root, spec), landings, data).to_csv(path, index=False)
+        tables[spec.variant, spec.seed] = pd.read_csv(path)
+    return tables
+
+
+def _depth_table(tables: dict[tuple[str, int], pd.DataFrame]) -> list[str]:
+    """The value of the heuristic's states 81-160 and 161-320 steps before a landing, all members summed."""
+    lines = ["| model | members (and the residual) | value 81-160 steps before | 161-320 steps before |", "|---|---|---|---|"]
+    for (config, seed), frame in tables.items():
+        profile = frame[(frame["kind"] == "profile") & (frame["member"] == frame["member"].max())].set_index("bin_low")
+        values = [f"{profile.loc[low, 'value']:.0f}" if low in profile.index else "n/a" for low in (81, 161)]
+        lines.append(f"| `{config}`, seed {seed} | {int(frame['member'].max()) - 1} | {values[0]} | {values[1]} |")
+    return lines
+
+
+def _report(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
+    settings, out = context.settings, context.out
+    parts = {spec.run_id: part_of(spec, settings) for spec in context.specs}
+    runs = _evaluations(rows, context, parts)
+    finals = {}
+    for spec in context.specs:
+        evaluations = load_final_evaluations(out.parent, spec)
+        finals[spec.variant, spec.seed] = {n: float(result["returns"].mean()) for n, result in evaluations.items()}
+    titles = {
+        "thesis": "Thesis settings",
+        "first search": "First search",
+        "search": f"Search seed ({SEARCH_SEED})",
+        "reporting": "Reporting seeds",
+    }
+    lines, tables = [], []
+    for part, title in titles.items():
+        part_runs = runs[runs["part"] == part]
+        if part_runs.empty:
+            continue
+        table = summarize(part_runs, finals)
+        tables.append(table.assign(part=part))
+        lines += [f"## {title}", "", *summary_table(table, settings["final_eval_episodes"]), ""]
+    thesis = runs[runs["part"] == "thesis"]
+    for (config, seed), run in thesis.groupby(["config", "seed"]):
+        lines += [
+            f"## {config}, seed {seed}: evaluations",
+            "",
+            "| steps | score | training landings so far |",
+            "|---|---|---|",
+        ]
+        lines += [f"| {r.steps} | {r.score:.0f} | {r.landings} |" for r in run.itertuples()] + [""]
+    contribution_tables = _contribution_tables(context, parts)
+    if contribution_tables:
+        lines += ["## Values along the heuristic's landings", "", *_depth_table(contribution_tables), ""]
+    (out / "summary.md").write_text("\n".join(lines))
+
+    def configs(part: str) -> list[str]:
+        # in the order of the profile's runs, each once
+        ran = set(runs[runs["part"] == part]["config"])
+        return list(dict.fromkeys(config for name, config, *_ in settings["runs"] if name == part and config in ran))
+
+    if configs("thesis"):
+        plot_curves(thesis, configs("thesis"), out / "beyond_thesis_failure.png", "thesis settings (section 4.2.4)")
+    if configs("search"):
+        search = runs[runs["part"] == "search"]
+        plot_curves(search, configs("search"), out / "beyond_lunar_search.png", f"LunarLander-v3, search seed {SEARCH_SEED}")
+    if configs("reporting"):
+        plot_goal(runs[runs["part"] == "reporting"], configs("reporting"), out / "beyond_lunar_lander.png")
+    for (config, seed), frame in contribution_tables.items():
+        plot_contributions(frame, f"{config}, seed {seed}", out / f"beyond_contributions_{config}_s{seed}.png")
+    headline = {str(table["part"].iloc[0]): table.drop(columns="part").to_dict("records") for table in tables}
+    return pd.concat(tables, ignore_index=True), headline
+
+
+LUNAR_LANDER_SEARCH = Experiment(
+    "lunar-lander-search",
+    "",
+    "Lunar Lander beyond the thesis: its BDQN's failure, two searches on seed 100, the chosen BDQN and DQN on seeds 0-4",
+    full=dict(
+        seeds=5,
+        runs=RUNS,
+        eval_every=10_000,
+        final_eval_episodes=(20, 100),
+        heuristic_episodes=30,
+    ),
+    smoke=dict(
+        seeds=2,
+        runs=(
+            ("thesis", "thesis_bdqn", (0,), 800),
+            ("search", "bdqn_c1000_geo", (SEARCH_SEED,), 2000),
+            *(("reporting", config, None, 800) for config in ("bdqn_c2500_g16", "dqn_g4")),
+        ),
+        eval_every=400,
+        final_eval_episodes=(2, 4),
+        heuristic_episodes=3,
+        overrides=dict(learning_starts=200, batch_size=32, gradient_steps=1),
+        env_kwargs=dict(max_episode_steps=100),
+        eval_env_kwargs=dict(max_episode_steps=50),
+    ),
+    build=_build,
+    report=_report,
+    page="beyond_the_thesis.md",
+    out="lunar",
+    publish={
+        "beyond_thesis_failure.png": "images/",
+        "beyond_lunar_search.png": "images/",
+        "beyond_lunar_lander.png": "images/",
+        "beyond_contributions_thesis_bdqn_s0.png": "images/",
+        "beyond_contributions_bdqn_c2500_s100.png": "images/",
+        "beyond_contributions_bdqn_c2500_g16_s100.png": "images/",
+    },
+)
+
+__all__ = [
+    "CONFIGS",
+    "CONTRIBUTION_PARTS",
+    "LUNAR_LANDER_SEARCH",
+    "REPORTED",
+    "RUNS",
+    "SEARCH",
+    "SEARCH_SEED",
+    "config_spec",
+    "contributions",
+    "heuristic_trajectories",
+    "landed",
+    "member_outputs",
+    "part_of",
+    "returns_to_go",
+    "summarize",
+    "summary_table",
+]
