@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-LINT_PATHS := sb3_bdqn tests benchmarks experiments
+LINT_PATHS := sb3_bdqn tests benchmarks examples
 PYTEST_ARGS ?=
 
 .PHONY: setup pendulum test lint format type docs clean

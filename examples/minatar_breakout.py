@@ -1,14 +1,14 @@
 """
-BDQN vs DQN on MinAtar Breakout (docs/results_images.md): image observations, a features extractor per member.
+BDQN against DQN on MinAtar Breakout with the package's Zoo blocks (docs/results_images.md).
 
-Protocol: ``sb3_bdqn/MinAtar-Breakout-v1``, the Zoo blocks of ``hyperparams/bdqn.yml`` (BDQN, ``CnnPolicy`` with
-MinAtar's network per member) and ``hyperparams/dqn_baseline.yml`` (SB3's DQN with the same network). Every
-``--eval-every`` environment steps the greedy policy plays ``--eval-episodes`` episodes on a separately seeded
-environment (MinAtar's sticky actions stay on); the score is the mean undiscounted return. Runs go one after another in
-this process (one core), seed by seed, and each finished run is written to ``--out`` at once (a rerun skips it).
+Each run trains ``BDQN`` or ``BaselineDQN`` with its ``sb3_bdqn/MinAtar-Breakout-v1`` block (``hyperparams/bdqn.yml``,
+``hyperparams/dqn_baseline.yml``); at step 0 and every ``--eval-every`` steps the greedy policy plays
+``--eval-episodes`` episodes, one after the other, on an environment seeded ``10000 + seed`` (MinAtar's sticky
+actions stay on), and the score is their mean return. Runs go one after another in this process, each written to
+``--out`` as soon as it finishes (a finished run is skipped).
 
-Run: ``python experiments/minatar_comparison.py --steps 100000 --seeds 0 1 2 --out runs/minatar`` (then ``--plot`` to
-write ``docs/images/minatar_breakout.png`` and ``docs/data/minatar_breakout.json`` from the finished runs).
+    python examples/minatar_breakout.py --steps 100000 --seeds 0 1 2 --out runs/minatar
+    python examples/minatar_breakout.py --plot --out runs/minatar   # minatar_breakout.png and .json in --out
 """
 
 import argparse
@@ -25,27 +25,19 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_bdqn import BDQN, BaselineDQN, __version__
-from sb3_bdqn.envs import minatar_id
 from sb3_bdqn.zoo_config import load_hyperparams, model_kwargs
 
-REPO = Path(__file__).resolve().parent.parent
-ENV_ID = minatar_id("breakout")
+ENV_ID = "sb3_bdqn/MinAtar-Breakout-v1"
+#: label -> (Zoo key, algorithm)
 ALGOS: dict[str, tuple[str, Any]] = {"bdqn": ("bdqn", BDQN), "dqn": ("dqn_baseline", BaselineDQN)}
 
 
 class GreedyEvaluation(BaseCallback):
-    """
-    Score the greedy policy every ``every`` steps (and at step 0).
-
-    :param every: Environment steps between evaluations
-    :param n_episodes: Episodes per evaluation
-    :param seed: Seed of the evaluation environment
-    """
+    """Score the greedy policy at step 0 and every ``every`` steps over ``n_episodes`` episodes."""
 
     def __init__(self, every: int, n_episodes: int, seed: int) -> None:
         super().__init__()
-        self.every = every
-        self.n_episodes = n_episodes
+        self.every, self.n_episodes = every, n_episodes
         self.eval_env = Monitor(gym.make(ENV_ID))
         self.eval_env.reset(seed=seed)
         self.steps: list[int] = []
@@ -70,8 +62,7 @@ class GreedyEvaluation(BaseCallback):
 def run(algo: str, seed: int, steps: int, eval_every: int, eval_episodes: int, out: Path) -> dict[str, Any]:
     """Train one run and write its scores to ``out/{algo}_{seed}.json``."""
     zoo_key, algo_class = ALGOS[algo]
-    kwargs = model_kwargs(load_hyperparams(zoo_key, ENV_ID))
-    model = algo_class(env=ENV_ID, seed=seed, **kwargs)
+    model = algo_class(env=ENV_ID, seed=seed, **model_kwargs(load_hyperparams(zoo_key, ENV_ID)))
     evaluation = GreedyEvaluation(eval_every, eval_episodes, seed=10_000 + seed)
     start = time.perf_counter()
     model.learn(steps, callback=evaluation)
@@ -90,20 +81,19 @@ def run(algo: str, seed: int, steps: int, eval_every: int, eval_episodes: int, o
 
 
 def plot(out: Path) -> None:
-    """Plot the finished runs (mean over seeds, each seed thin) and copy their data to ``docs/``."""
+    """The finished runs' curves (mean over seeds, each seed thin) and their data, in ``out/minatar_breakout.*``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = [json.loads(path.read_text()) for path in sorted(out.glob("*.json"))]
+    runs = [json.loads(path.read_text()) for algo in ALGOS for path in sorted(out.glob(f"{algo}_*.json"))]
     fig, ax = plt.subplots(figsize=(6, 3.6))
     for algo, color in (("bdqn", "C0"), ("dqn", "C1")):
         mine = [result for result in runs if result["algo"] == algo]
         if not mine:
             continue
-        steps = np.array(mine[0]["steps"])
-        scores = np.array([result["scores"] for result in mine])
+        steps, scores = np.array(mine[0]["steps"]), np.array([result["scores"] for result in mine])
         for row in scores:
             ax.plot(steps, row, color=color, alpha=0.25, linewidth=0.8)
         ax.plot(steps, scores.mean(axis=0), color=color, label=f"{algo.upper()} (mean of {len(mine)} seeds)")
@@ -112,11 +102,12 @@ def plot(out: Path) -> None:
     ax.set_title("MinAtar Breakout")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(REPO / "docs" / "images" / "minatar_breakout.png", dpi=120)
-    (REPO / "docs" / "data" / "minatar_breakout.json").write_text(json.dumps(runs, indent=1))
+    fig.savefig(out / "minatar_breakout.png", dpi=120)
+    plt.close(fig)
+    (out / "minatar_breakout.json").write_text(json.dumps(runs, indent=1))
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -126,7 +117,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: one core)")
     parser.add_argument("--out", type=Path, default=Path("runs/minatar"))
     parser.add_argument("--plot", action="store_true", help="plot the finished runs in --out and stop")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.plot:
         plot(args.out)
@@ -134,10 +125,9 @@ def main() -> None:
     th.set_num_threads(args.threads)
     for seed in args.seeds:
         for algo in args.algos:
-            if (args.out / f"{algo}_{seed}.json").exists():
-                continue
-            result = run(algo, seed, args.steps, args.eval_every, args.eval_episodes, args.out)
-            print(f"{algo} seed {seed}: final {result['scores'][-1]:.2f}, {result['wall_s']:.0f} s", flush=True)
+            if not (args.out / f"{algo}_{seed}.json").exists():
+                result = run(algo, seed, args.steps, args.eval_every, args.eval_episodes, args.out)
+                print(f"{algo} seed {seed}: final {result['scores'][-1]:.2f}, {result['wall_s']:.0f} s", flush=True)
 
 
 if __name__ == "__main__":
