@@ -4,6 +4,8 @@ Run specs for the thesis' evaluation protocol: :class:`RunSpec` names one traini
 boosting iterations and the evaluation settings); its :attr:`RunSpec.run_id` is derived from all of these (not from
 the ``variant`` label), so the same run requested by two parts of a study runs once. :func:`resolve_hyperparams`
 gives the Zoo block and the constructor arguments a run resolves to, :func:`settings_digest` a digest of them.
+:class:`Experiment` names the runs of one experiment of ``sb3-bdqn experiment`` per profile and its report
+(the experiments: :mod:`~sb3_bdqn.experiments.registry`).
 
 The other rooms of the runner: :mod:`~sb3_bdqn.experiments.execution` (one run: training and the scores after every
 iteration), :mod:`~sb3_bdqn.experiments.backends` (many runs in local processes or Ray tasks, their files),
@@ -13,10 +15,12 @@ iteration), :mod:`~sb3_bdqn.experiments.backends` (many runs in local processes 
 
 import hashlib
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
+import pandas as pd
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_bdqn.envs import PENDULUM_SWING_UP_ID
@@ -80,6 +84,22 @@ class RunSpec:
         ``Q~``, DQN's online network) on a ``G x G`` grid of angle and angular velocity
         (:data:`~sb3_bdqn.experiments.execution.VALUE_GRID_RANGES`) at every evaluation point, saved in
         ``runs/<run_id>.npz`` (:func:`~sb3_bdqn.experiments.execution.load_values`)
+    :param eval_every: Evaluate every this many environment steps (of all training environments together) for
+        ``max_steps`` steps (``None``: the block's ``n_timesteps``), one row per evaluation, instead of once per
+        iteration; the only mode in which the block may step several training environments (``n_envs``), and then
+        a multiple of ``n_envs``
+    :param eval_env_kwargs: Keyword arguments of ``gym.make`` for the evaluation environments only, on top of
+        ``env_kwargs`` (e.g. ``max_episode_steps=500`` for Lunar Lander's evaluation episodes)
+    :param final_eval_episodes: Greedy evaluations of the final model, one per entry, over that many episodes
+        (unscaled returns, :func:`~sb3_bdqn.experiments.execution.load_final_evaluations`): on as many evaluation
+        environments as the first entry, environment ``i`` seeded ``seed + final_eval_seed_offset + i``; every entry
+        is a multiple of the first, so a longer evaluation extends the first one (the same environments, more
+        episodes each)
+    :param final_eval_seed_offset: Offset of the seeds of the final evaluations' environments
+    :param save_model: Save the final model as ``runs/<run_id>.zip`` (SB3's ``save``, no replay buffer;
+        :func:`~sb3_bdqn.experiments.execution.load_model`)
+    :param n_envs: Number of training environments stepped together (``None``: the block's ``n_envs``, default 1);
+        more than one needs ``eval_every``
     """
 
     algo: str
@@ -96,6 +116,12 @@ class RunSpec:
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
     eval_env_id: str | None = None
     value_grid: int = 0
+    eval_every: int | None = None
+    eval_env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    final_eval_episodes: tuple[int, ...] = ()
+    final_eval_seed_offset: int = 20_000
+    save_model: bool = False
+    n_envs: int | None = None
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -106,23 +132,42 @@ class RunSpec:
             raise ValueError(f"n_iterations must be a positive integer, got {self.n_iterations!r}")
         if not isinstance(self.n_eval_episodes, int) or self.n_eval_episodes < 0:
             raise ValueError(f"n_eval_episodes must be a non-negative integer, got {self.n_eval_episodes!r}")
-        for name in ("n_episodes", "max_steps"):
+        for name in ("n_episodes", "max_steps", "eval_every", "n_envs"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or value <= 0):
                 raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
-        if self.max_steps is not None and self.n_episodes is None:
-            raise ValueError("max_steps bounds a run of n_episodes episodes; set n_episodes too")
+        if self.n_episodes is not None and self.eval_every is not None:
+            raise ValueError("n_episodes (a row per training episode) and eval_every (one per evaluation) exclude each other")
+        if self.max_steps is not None and self.n_episodes is None and self.eval_every is None:
+            raise ValueError("max_steps bounds a run of n_episodes episodes or one with eval_every; set one of them too")
         if not isinstance(self.value_grid, int) or self.value_grid < 0:
             raise ValueError(f"value_grid must be a non-negative integer, got {self.value_grid!r}")
         if self.value_grid and self.env_id != PENDULUM_SWING_UP_ID:
             raise ValueError(f"value_grid is defined for {PENDULUM_SWING_UP_ID} only, not {self.env_id!r}")
+        self._check_final_evaluation()
         try:
-            json.dumps(dict(self.overrides), sort_keys=True)
-            json.dumps(dict(self.env_kwargs), sort_keys=True)
+            for name in ("overrides", "env_kwargs", "eval_env_kwargs"):
+                json.dumps(dict(getattr(self, name)), sort_keys=True)
         except TypeError as error:
             raise ValueError(
-                f"overrides and env_kwargs must hold JSON values only (numbers, strings, None, lists, dicts): {error}"
+                "overrides, env_kwargs and eval_env_kwargs must hold JSON values only (numbers, strings, None, lists, "
+                f"dicts): {error}"
             ) from None
+
+    def _check_final_evaluation(self) -> None:
+        episodes = self.final_eval_episodes
+        if not isinstance(episodes, (tuple, list)) or not all(isinstance(n, int) and n > 0 for n in episodes):
+            raise ValueError(f"final_eval_episodes must be a tuple of positive integers, got {episodes!r}")
+        if any(n % episodes[0] for n in episodes):
+            raise ValueError(
+                f"final_eval_episodes must be multiples of the first entry (the number of environments), got {episodes!r}"
+            )
+        # a tuple, whatever sequence was given: the spec stays hashable and its identity the same
+        object.__setattr__(self, "final_eval_episodes", tuple(episodes))
+        if not isinstance(self.final_eval_seed_offset, int):
+            raise ValueError(f"final_eval_seed_offset must be an integer, got {self.final_eval_seed_offset!r}")
+        if not isinstance(self.save_model, bool):
+            raise ValueError(f"save_model must be True or False, got {self.save_model!r}")
 
     def identity(self) -> dict[str, Any]:
         """
@@ -133,6 +178,8 @@ class RunSpec:
         data.pop("variant")
         data["overrides"] = dict(self.overrides)
         data["env_kwargs"] = dict(self.env_kwargs)
+        data["eval_env_kwargs"] = dict(self.eval_env_kwargs)
+        data["final_eval_episodes"] = list(self.final_eval_episodes)
         for name, default in _LATER_FIELDS.items():
             if data[name] == default:
                 data.pop(name)
@@ -150,7 +197,19 @@ class RunSpec:
 
 
 # Fields of RunSpec left out of its identity at these values (run ids from before they existed stay the same)
-_LATER_FIELDS: dict[str, Any] = dict(n_episodes=None, max_steps=None, env_kwargs={}, eval_env_id=None, value_grid=0)
+_LATER_FIELDS: dict[str, Any] = dict(
+    n_episodes=None,
+    max_steps=None,
+    env_kwargs={},
+    eval_env_id=None,
+    value_grid=0,
+    eval_every=None,
+    eval_env_kwargs={},
+    final_eval_episodes=[],
+    final_eval_seed_offset=20_000,
+    save_model=False,
+    n_envs=None,
+)
 
 
 def algo_class(algo: str) -> type[BaseAlgorithm]:
@@ -237,3 +296,108 @@ def settings_digest(spec: RunSpec) -> str:
     block, kwargs, _ = resolve_hyperparams(spec)
     settings = dict(kwargs=kwargs, env_wrapper=block.get("env_wrapper"), env_kwargs=block.get("env_kwargs"))
     return hashlib.blake2b(json.dumps(_canonical(settings), sort_keys=True).encode(), digest_size=8).hexdigest()
+
+
+# ------------------------------------------------------------------------------------------------------ experiments
+
+#: The profiles of an experiment: ``full`` (the protocol its results are reported with), ``smoke`` (seconds)
+PROFILES = ("smoke", "full")
+
+
+@dataclass(frozen=True)
+class Context:
+    """What a report needs besides the rows."""
+
+    #: The experiment's folder (its figures and tables go there; the runs' files are in ``out.parent / "runs"``)
+    out: Path
+    #: ``"full"`` or ``"smoke"``
+    profile: str
+    #: The runs reported on (those of a follow-up included)
+    specs: Sequence[RunSpec]
+    #: The profile's settings
+    settings: dict[str, Any]
+
+
+#: ``settings, seeds, smoke -> runs``
+Build = Callable[[dict[str, Any], Sequence[int], bool], list[RunSpec]]
+#: ``rows of the first runs, settings, seeds, smoke -> further runs``
+FollowUp = Callable[[pd.DataFrame, dict[str, Any], Sequence[int], bool], list[RunSpec]]
+#: ``rows, context -> (summary table, headline numbers)`` (writes the figures)
+Report = Callable[[pd.DataFrame, Context], tuple[pd.DataFrame, dict[str, Any]]]
+
+
+class Experiment:
+    """
+    One experiment of ``sb3-bdqn experiment`` (a thesis figure, or a study beyond the thesis): its runs per profile,
+    the runs chosen from their results, if any, and its report.
+
+    :param name: Command-line name
+    :param figure: Thesis figure(s) it reproduces (``""`` for a study beyond the thesis)
+    :param title: One line
+    :param full: Settings of the full profile (the protocol its results are reported with); ``seeds`` is the number
+        of seeds
+    :param smoke: Settings of the smoke profile (seconds)
+    :param build: ``settings, seeds, smoke -> runs``
+    :param report: ``rows, context -> (summary table, headline numbers)`` (writes the figures)
+    :param follow_up: ``rows, settings, seeds, smoke -> runs``: further runs chosen from the rows of the runs of
+        ``build`` (e.g. a grid for the best variant), run after them; ``None`` for none
+    :param page: The documentation page that reports its results
+    :param out: The default output folder is ``runs/<out>-<profile>``
+    :param publish: The files of its folder that the documentation shows: a glob pattern -> where it goes under
+        the documentation folder (ending in ``/``: a folder, the names kept; else the new name of the one matching
+        file)
+    """
+
+    def __init__(
+        self,
+        name: str,
+        figure: str,
+        title: str,
+        full: dict[str, Any],
+        smoke: dict[str, Any],
+        build: Build,
+        report: Report,
+        follow_up: FollowUp | None = None,
+        page: str = "results.md",
+        out: str = "thesis",
+        publish: Mapping[str, str] | None = None,
+    ) -> None:
+        self.name = name
+        self.figure = figure
+        self.title = title
+        self.profiles = dict(full=full, smoke=smoke)
+        self.build = build
+        self.report = report
+        self.follow_up = follow_up
+        self.page = page
+        self.out = out
+        self.publish = dict(publish or {})
+
+    def settings(self, profile: str) -> dict[str, Any]:
+        """The settings of a profile (``seeds`` is the number of seeds)."""
+        if profile not in self.profiles:
+            raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
+        return dict(self.profiles[profile])
+
+    def seeds(self, profile: str = "full", seeds: int | None = None) -> range:
+        """
+        The seeds of a profile.
+
+        :param profile: ``"full"`` or ``"smoke"``
+        :param seeds: Number of seeds (``0..seeds-1``); ``None``: the profile's
+        :return: The seeds
+        """
+        n_seeds = self.settings(profile)["seeds"] if seeds is None else seeds
+        if n_seeds <= 0:
+            raise ValueError(f"seeds must be positive, got {n_seeds}")
+        return range(n_seeds)
+
+    def specs(self, profile: str = "full", seeds: int | None = None) -> list[RunSpec]:
+        """
+        The runs of a profile (without those of a follow-up, which depend on their results).
+
+        :param profile: ``"full"`` or ``"smoke"``
+        :param seeds: Number of seeds (``0..seeds-1``); ``None``: the profile's
+        :return: The runs
+        """
+        return self.build(self.settings(profile), self.seeds(profile, seeds), profile == "smoke")
