@@ -32,9 +32,12 @@ def small_settings() -> dict[str, Any]:
     return dict(SMALL_SETTINGS)
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def make_bdqn() -> Callable[..., BDQN]:
-    """``make_bdqn(env="CartPole-v1", policy="MlpPolicy", **kwargs)``: a BDQN with the small settings and ``kwargs``."""
+    """
+    ``make_bdqn(env="CartPole-v1", policy="MlpPolicy", **kwargs)``: a BDQN with the small settings and ``kwargs``
+    (session-scoped: the factory holds no state, so module-scoped fixtures build their models with it too).
+    """
 
     def make(env: Any = "CartPole-v1", policy: str = "MlpPolicy", **kwargs: Any) -> BDQN:
         return BDQN(policy, env, **{**SMALL_SETTINGS, **kwargs})
@@ -42,7 +45,7 @@ def make_bdqn() -> Callable[..., BDQN]:
     return make
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def make_baseline_dqn() -> Callable[..., BaselineDQN]:
     """``make_baseline_dqn(env="CartPole-v1", policy="MlpPolicy", **kwargs)``: a BaselineDQN with the small settings."""
 
@@ -52,10 +55,16 @@ def make_baseline_dqn() -> Callable[..., BaselineDQN]:
     return make
 
 
-@pytest.fixture(params=["BDQN", "BaselineDQN"])
-def make_algorithm(request: pytest.FixtureRequest, make_bdqn: Callable, make_baseline_dqn: Callable) -> Callable:
+@pytest.fixture(params=[BDQN, BaselineDQN], ids=["BDQN", "BaselineDQN"])
+def algorithm(request: pytest.FixtureRequest) -> type[BDQN | BaselineDQN]:
+    """Each algorithm class in turn (the class of ``make_algorithm``'s models in the same test)."""
+    return request.param
+
+
+@pytest.fixture
+def make_algorithm(algorithm: type, make_bdqn: Callable, make_baseline_dqn: Callable) -> Callable:
     """Each algorithm's factory in turn: for behaviour that BDQN and BaselineDQN share."""
-    return make_bdqn if request.param == "BDQN" else make_baseline_dqn
+    return make_bdqn if algorithm is BDQN else make_baseline_dqn
 
 
 @pytest.fixture
