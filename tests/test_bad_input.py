@@ -1,8 +1,9 @@
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from stable_baselines3.common.envs import IdentityEnv
 
 from sb3_bdqn import BDQN
 
@@ -20,23 +21,37 @@ from sb3_bdqn import BDQN
         ("exploration_initial_eps", 1.2),
         ("exploration_final_eps", -0.01),
         ("exploration_fraction", 2.0),
-        ("exploration_decay", -1e-4),
         ("learning_starts", -1),
         ("gradient_steps", 0.5),
         ("gradient_steps", -2),
         ("learning_rate", -1e-3),
         ("max_grad_norm", 0.0),
-        ("exploration_schedule_type", "cosine"),
     ],
 )
-def test_bad_hyperparameter(name, value):
+def test_bad_hyperparameter(make_bdqn, name, value):
     with pytest.raises(ValueError, match=name):
-        BDQN("MlpPolicy", "CartPole-v1", **{name: value})
+        make_bdqn(**{name: value})
+
+
+@pytest.mark.parametrize(
+    "name, value",
+    [
+        ("exploration_decay", -1e-4),
+        ("exploration_decay", -1.0),
+        ("exploration_decay", float("nan")),
+        ("double_q", "yes"),
+    ],
+)
+def test_bad_option_of_both_algorithms(algorithm, make_algorithm, name, value):
+    # (exploration_schedule_type: tests/test_shared.py)
+    prefix = "BDQN: " if algorithm is BDQN else ""
+    with pytest.raises(ValueError, match=rf"^{prefix}{name} must"):
+        make_algorithm(**{name: value})
 
 
 @pytest.mark.parametrize("name, value", [("gamma", 2.0), ("batch_size", 0), ("target_update_interval", 0)])
-def test_bad_hyperparameter_on_load(tmp_path, name, value):
-    BDQN("MlpPolicy", "CartPole-v1", buffer_size=100).save(tmp_path / "model.zip")
+def test_bad_hyperparameter_on_load(make_bdqn, tmp_path, name, value):
+    make_bdqn().save(tmp_path / "model.zip")
     with pytest.raises(ValueError, match=name):
         BDQN.load(tmp_path / "model.zip", **{name: value})
 
@@ -54,48 +69,51 @@ class _SpaceEnv(gym.Env):
         return self.observation_space.sample(), 0.0, False, False, {}
 
 
-@pytest.mark.parametrize(
-    "action_space",
-    [
-        spaces.Box(-1, 1, (2,), np.float32),
-        spaces.MultiDiscrete([2, 3]),
-        spaces.MultiBinary(3),
-    ],
-)
-def test_non_discrete_action_space(action_space):
+NON_DISCRETE = [spaces.Box(-1, 1, (2,), np.float32), spaces.MultiDiscrete([2, 3]), spaces.MultiBinary(3)]
+
+
+@pytest.mark.parametrize("action_space", NON_DISCRETE)
+def test_non_discrete_action_space(make_bdqn, action_space):
     with pytest.raises(ValueError, match="BDQN supports only Discrete action spaces"):
-        BDQN("MlpPolicy", _SpaceEnv(action_space))
+        make_bdqn(_SpaceEnv(action_space))
     # also what SB3's algorithms raise for an unsupported space, so code written for SB3's DQN catches it
     with pytest.raises(AssertionError, match="BDQN supports only Discrete action spaces") as caught:
-        BDQN("MlpPolicy", _SpaceEnv(action_space))
+        make_bdqn(_SpaceEnv(action_space))
     assert type(caught.value).__name__ == "UnsupportedSpaceError" and isinstance(caught.value, ValueError)
 
 
-def test_discrete_with_offset():
+@pytest.mark.parametrize("action_space", NON_DISCRETE)
+def test_non_discrete_action_space_is_sb3s_assertion(make_algorithm, action_space):
+    # SB3's error type, naming the supported space and the one given
+    with pytest.raises(AssertionError, match=rf"Discrete.* action spaces.*{re.escape(str(action_space))}"):
+        make_algorithm(_SpaceEnv(action_space))
+
+
+def test_discrete_with_offset(make_bdqn):
     with pytest.raises(ValueError, match=r"starting at 0.*start=1"):
-        BDQN("MlpPolicy", _SpaceEnv(spaces.Discrete(3, start=1)))
+        make_bdqn(_SpaceEnv(spaces.Discrete(3, start=1)))
 
 
-def test_image_observations_rejected():
+def test_image_observations_rejected(make_bdqn):
     env = _SpaceEnv(spaces.Discrete(2), spaces.Box(0, 255, (36, 36, 1), np.uint8))
     with pytest.raises(ValueError, match="image observations"):
-        BDQN("MlpPolicy", env, buffer_size=100)
+        make_bdqn(env)
 
 
 @pytest.mark.parametrize(
     "policy_kwargs, match", [(dict(residual_init="xavier"), "residual_init"), (dict(net_arch=[0]), "net_arch")]
 )
-def test_bad_policy_kwargs(policy_kwargs, match):
+def test_bad_policy_kwargs(make_bdqn, identity_env, policy_kwargs, match):
     with pytest.raises(ValueError, match=match):
-        BDQN("MlpPolicy", IdentityEnv(3), buffer_size=100, policy_kwargs=policy_kwargs)
+        make_bdqn(identity_env, policy_kwargs=policy_kwargs)
 
 
 @pytest.mark.parametrize("shrinkage", [0.0, -0.5, 1.5])
-def test_bad_shrinkage(shrinkage):
+def test_bad_shrinkage(make_bdqn, identity_env, shrinkage):
     with pytest.raises(ValueError, match="shrinkage"):
-        BDQN("MlpPolicy", IdentityEnv(3), buffer_size=100, policy_kwargs=dict(shrinkage=shrinkage))
+        make_bdqn(identity_env, policy_kwargs=dict(shrinkage=shrinkage))
 
 
-def test_bad_loss():
+def test_bad_loss(make_bdqn, identity_env):
     with pytest.raises(ValueError, match="loss"):
-        BDQN("MlpPolicy", IdentityEnv(3), buffer_size=100, loss="l1")
+        make_bdqn(identity_env, loss="l1")

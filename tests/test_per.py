@@ -379,16 +379,7 @@ def test_n_envs_2_model() -> None:
     assert np.all(buffer.priorities[: buffer.size()] > 0)
 
 
-@pytest.mark.parametrize(
-    "kwargs, name",
-    [
-        (dict(exploration_schedule_type="cosine"), "exploration_schedule_type"),
-        (dict(exploration_decay=-1.0), "exploration_decay"),
-        (dict(exploration_decay=float("nan")), "exploration_decay"),
-        (dict(exploration_schedule_type="exponential"), "exploration_decay"),
-        (dict(double_q="yes"), "double_q"),
-    ],
-)
-def test_baseline_dqn_bad_inputs(kwargs: dict, name: str) -> None:
-    with pytest.raises(ValueError, match=rf"^{name} must"):
-        make_model(**kwargs)
+def test_baseline_dqn_exponential_schedule_needs_a_decay() -> None:
+    # (the other refused options, refused by BDQN too: tests/test_bad_input.py and tests/test_shared.py)
+    with pytest.raises(ValueError, match=r"^exploration_decay must"):
+        make_model(exploration_schedule_type="exponential")

@@ -8,7 +8,7 @@ import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import LinearSchedule
 
-from sb3_bdqn import PrioritizedReplayBuffer
+from sb3_bdqn import BDQN, PrioritizedReplayBuffer
 
 
 class ExplorationRates(BaseCallback):
@@ -50,8 +50,9 @@ def test_exponential_exploration_follows_the_thesis_formula(make_algorithm, tmp_
 
 
 @pytest.mark.parametrize("schedule", ["cosine", None])
-def test_unknown_exploration_schedule_is_refused(make_algorithm, schedule):
-    with pytest.raises(ValueError, match=r"exploration_schedule_type must be one of \('linear', 'exponential'\)"):
+def test_unknown_exploration_schedule_is_refused(algorithm, make_algorithm, schedule):
+    prefix = "BDQN: " if algorithm is BDQN else ""
+    with pytest.raises(ValueError, match=rf"^{prefix}exploration_schedule_type must be one of \('linear', 'exponential'\)"):
         make_algorithm(exploration_schedule_type=schedule)
 
 
