@@ -1,4 +1,6 @@
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -258,27 +260,29 @@ def test_reset_clears_priorities() -> None:
         buffer.sample(2)
 
 
-def make_model(**kwargs) -> BaselineDQN:
-    defaults = dict(
+@pytest.fixture
+def make_model(make_baseline_dqn: Callable[..., BaselineDQN]) -> Callable[..., BaselineDQN]:
+    """This file's models: BaselineDQN with prioritized replay on ``IdentityEnv(4)``, learning from step 100."""
+    settings = dict(
         learning_rate=1e-3,
         buffer_size=5000,
         learning_starts=100,
         batch_size=32,
         gamma=0.1,
-        train_freq=1,
-        target_update_interval=100,
         exploration_fraction=0.3,
         exploration_final_eps=0.02,
         replay_buffer_class=PrioritizedReplayBuffer,
         policy_kwargs=dict(net_arch=[32]),
-        seed=0,
         device="cpu",
     )
-    defaults.update(kwargs)
-    return BaselineDQN("MlpPolicy", IdentityEnv(4), **defaults)
+
+    def make(**kwargs: Any) -> BaselineDQN:
+        return make_baseline_dqn(IdentityEnv(4), **{**settings, **kwargs})
+
+    return make
 
 
-def test_replay_buffer_persistence(tmp_path) -> None:
+def test_replay_buffer_persistence(make_model: Callable[..., BaselineDQN], tmp_path) -> None:
     model = make_model()
     model.learn(400)
     buffer = model.replay_buffer
@@ -300,10 +304,11 @@ def test_replay_buffer_persistence(tmp_path) -> None:
     assert np.array_equal(got.indices, expected.indices) and th.equal(got.weights, expected.weights)
     # and it keeps training
     other.learn(200, reset_num_timesteps=False)
+    assert other.num_timesteps == 200 and other.replay_buffer.size() == 600
 
 
 @pytest.mark.parametrize("double_q", [False, True])
-def test_baseline_dqn_per_learns_identity(double_q: bool) -> None:
+def test_baseline_dqn_per_learns_identity(make_model: Callable[..., BaselineDQN], double_q: bool) -> None:
     model = make_model(double_q=double_q)
     model.learn(1500)
     mean_reward, _ = evaluate_policy(model, Monitor(IdentityEnv(4)), n_eval_episodes=10)
@@ -313,7 +318,7 @@ def test_baseline_dqn_per_learns_identity(double_q: bool) -> None:
 
 @pytest.mark.parametrize("double_q", [False, True])
 @pytest.mark.parametrize("prioritized", [False, True])
-def test_train_loss_and_targets(double_q: bool, prioritized: bool) -> None:
+def test_train_loss_and_targets(make_model: Callable[..., BaselineDQN], double_q: bool, prioritized: bool) -> None:
     """One gradient step with learning rate 0: the logged loss is the (weighted) Huber loss of the right target."""
     kwargs = {} if prioritized else dict(replay_buffer_class=None)
     model = make_model(double_q=double_q, learning_rate=0.0, gamma=0.9, **kwargs)
@@ -347,39 +352,16 @@ def test_train_loss_and_targets(double_q: bool, prioritized: bool) -> None:
         np.testing.assert_allclose(priorities[list(last)], list(last.values()), rtol=1e-5)
 
 
-def test_exponential_exploration_and_save_load(tmp_path) -> None:
-    model = make_model(exploration_schedule_type="exponential", exploration_decay=1e-2, exploration_final_eps=0.05)
-    model.learn(300)
-    expected = 0.05 + (1.0 - 0.05) * math.exp(-1e-2 * model.num_timesteps)
-    assert model.exploration_rate == pytest.approx(expected)
-    model.save(tmp_path / "model.zip")
-    loaded = BaselineDQN.load(tmp_path / "model.zip", env=IdentityEnv(4), device="cpu")
-    assert loaded.exploration_schedule_type == "exponential" and loaded.exploration_decay == 1e-2
-    assert loaded.double_q is False and loaded.replay_buffer_class is PrioritizedReplayBuffer
-    observations = np.arange(4)
-    actions, _ = model.predict(observations, deterministic=True)
-    assert np.array_equal(actions, loaded.predict(observations, deterministic=True)[0])
-    loaded.learn(100, reset_num_timesteps=False)
-    expected = 0.05 + (1.0 - 0.05) * math.exp(-1e-2 * loaded.num_timesteps)
-    assert loaded.num_timesteps == 400 and loaded.exploration_rate == pytest.approx(expected)
-
-    double = make_model(double_q=True)
-    double.save(tmp_path / "double.zip")
-    assert BaselineDQN.load(tmp_path / "double.zip", device="cpu").double_q is True
-
-
-def test_n_envs_2_model() -> None:
+def test_n_envs_2_model(make_baseline_dqn: Callable[..., BaselineDQN]) -> None:
     env = DummyVecEnv([lambda: IdentityEnv(4)] * 2)
-    model = BaselineDQN(
-        "MlpPolicy", env, buffer_size=1000, learning_starts=50, replay_buffer_class=PrioritizedReplayBuffer, seed=0
-    )
+    model = make_baseline_dqn(env, buffer_size=1000, train_freq=4, replay_buffer_class=PrioritizedReplayBuffer)
     model.learn(300)
     buffer = model.replay_buffer
     assert isinstance(buffer, PrioritizedReplayBuffer) and buffer.n_envs == 2
     assert np.all(buffer.priorities[: buffer.size()] > 0)
 
 
-def test_baseline_dqn_exponential_schedule_needs_a_decay() -> None:
+def test_baseline_dqn_exponential_schedule_needs_a_decay(make_model: Callable[..., BaselineDQN]) -> None:
     # (the other refused options, refused by BDQN too: tests/test_bad_input.py and tests/test_shared.py)
     with pytest.raises(ValueError, match=r"^exploration_decay must"):
         make_model(exploration_schedule_type="exponential")

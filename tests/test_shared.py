@@ -6,6 +6,7 @@ import warnings
 import numpy as np
 import pytest
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
@@ -54,6 +55,28 @@ def test_unknown_exploration_schedule_is_refused(algorithm, make_algorithm, sche
     prefix = "BDQN: " if algorithm is BDQN else ""
     with pytest.raises(ValueError, match=rf"^{prefix}exploration_schedule_type must be one of \('linear', 'exponential'\)"):
         make_algorithm(exploration_schedule_type=schedule)
+
+
+def test_save_load_keeps_the_settings_and_the_greedy_actions(algorithm, make_algorithm, tmp_path):
+    settings = dict(exploration_schedule_type="exponential", exploration_decay=1e-2, exploration_final_eps=0.05)
+    model = make_algorithm(IdentityEnv(4), replay_buffer_class=PrioritizedReplayBuffer, **settings)
+    model.learn(300)
+    expected = 0.05 + (1.0 - 0.05) * math.exp(-1e-2 * model.num_timesteps)
+    assert model.exploration_rate == pytest.approx(expected)
+    model.save(tmp_path / "model.zip")
+    loaded = algorithm.load(tmp_path / "model.zip", env=IdentityEnv(4), device="cpu")
+    assert loaded.exploration_schedule_type == "exponential" and loaded.exploration_decay == 1e-2
+    assert loaded.double_q is False and loaded.replay_buffer_class is PrioritizedReplayBuffer
+    observations = np.arange(4)
+    actions, _ = model.predict(observations, deterministic=True)
+    assert np.array_equal(actions, loaded.predict(observations, deterministic=True)[0])
+    loaded.learn(100, reset_num_timesteps=False)
+    expected = 0.05 + (1.0 - 0.05) * math.exp(-1e-2 * loaded.num_timesteps)
+    assert loaded.num_timesteps == 400 and loaded.exploration_rate == pytest.approx(expected)
+
+    double = make_algorithm(IdentityEnv(4), double_q=True)
+    double.save(tmp_path / "double.zip")
+    assert algorithm.load(tmp_path / "double.zip", device="cpu").double_q is True
 
 
 def test_n_steps_passed_to_prioritized_buffer(make_algorithm):
