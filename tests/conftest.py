@@ -19,6 +19,21 @@ SMALL_SETTINGS: dict[str, Any] = dict(
     seed=0,
 )
 
+#: Settings that learn ``IdentityEnv(4)`` in 3,000 steps: no discount, a merge (BDQN) or target update every 250 steps
+IDENTITY_SETTINGS: dict[str, Any] = dict(
+    learning_rate=1e-3,
+    buffer_size=1_000_000,  # the default of BDQN and SB3: every transition stays
+    learning_starts=100,
+    batch_size=64,
+    train_freq=1,
+    target_update_interval=250,
+    exploration_fraction=0.3,
+    exploration_final_eps=0.02,
+    gamma=0.0,
+    policy_kwargs=dict(net_arch=[32]),
+    seed=0,
+)
+
 
 @pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread() -> None:
@@ -30,6 +45,12 @@ def _one_torch_thread() -> None:
 def small_settings() -> dict[str, Any]:
     """A copy of :data:`SMALL_SETTINGS`."""
     return dict(SMALL_SETTINGS)
+
+
+@pytest.fixture
+def identity_settings() -> dict[str, Any]:
+    """A copy of :data:`IDENTITY_SETTINGS` (with its own ``policy_kwargs``)."""
+    return dict(IDENTITY_SETTINGS, policy_kwargs=dict(IDENTITY_SETTINGS["policy_kwargs"]))
 
 
 @pytest.fixture(scope="session")

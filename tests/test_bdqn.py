@@ -55,49 +55,8 @@ def test_aliases_like_dqn(make_model):
     assert optimised == {id(p) for p in model.policy.residual.parameters()}
 
 
-def test_predict_shapes(make_model):
-    model = make_model()
-    env = model.get_env()
-    obs = env.reset()
-    action, _ = model.predict(obs, deterministic=True)
-    assert action.shape == (1,)
-    single, _ = model.predict(obs[0], deterministic=True)
-    assert single.shape == ()
-    batch, _ = model.predict(np.repeat(obs, 5, axis=0))
-    assert batch.shape == (5,)
-    model.exploration_rate = 1.0
-    batch, _ = model.predict(np.repeat(obs, 5, axis=0))
-    assert batch.shape == (5,)
-    assert all(0 <= int(a) < 2 for a in batch)
-
-
-@pytest.mark.parametrize("double_q", [False, True])
-def test_deterministic_with_seed(make_model, double_q):
-    params = []
-    for _ in range(2):
-        model = make_model(double_q=double_q)
-        model.learn(500)
-        params.append(th.nn.utils.parameters_to_vector(model.policy.parameters()).detach())
-    assert params[0].shape == params[1].shape
-    assert th.equal(params[0], params[1])
-
-
-def test_identity_env_learns():
-    env = IdentityEnv(4)
-    model = BDQN(
-        "MlpPolicy",
-        env,
-        learning_rate=1e-3,
-        learning_starts=100,
-        batch_size=64,
-        train_freq=1,
-        target_update_interval=250,
-        exploration_fraction=0.3,
-        exploration_final_eps=0.02,
-        gamma=0.0,
-        policy_kwargs=dict(net_arch=[32]),
-        seed=0,
-    )
+def test_identity_env_learns(make_bdqn, identity_env, identity_settings):
+    model = make_bdqn(identity_env, **identity_settings)
     model.learn(3000)
     mean_reward, _ = evaluate_policy(model, IdentityEnv(4), n_eval_episodes=10, deterministic=True)
     assert mean_reward >= 90
@@ -278,12 +237,6 @@ def test_dict_observations(make_model):
     assert model.n_members == 3
     action, _ = model.predict(env.observation_space.sample(), deterministic=True)
     assert action.shape == ()
-
-
-def test_learn_tb_log_name(make_model, tmp_path):
-    model = make_model(tensorboard_log=str(tmp_path))
-    model.learn(200)
-    assert (tmp_path / "BDQN_1").is_dir()
 
 
 def test_n_step_returns_use_the_n_step_buffer(make_model):

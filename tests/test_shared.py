@@ -5,6 +5,7 @@ import warnings
 
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.utils import LinearSchedule
@@ -91,3 +92,36 @@ def test_n_steps_passed_to_prioritized_buffer(make_algorithm):
     # gamma ** k for a return of k steps (k < 3 where the episode ended)
     assert np.allclose(discounts.numpy(), 0.9 ** np.round(np.log(discounts.numpy()) / np.log(0.9)))
     assert np.isclose(discounts.numpy(), 0.9**3).any()
+
+
+def test_predict_shapes(make_algorithm):
+    model = make_algorithm(policy_kwargs=dict(net_arch=[16]))
+    env = model.get_env()
+    obs = env.reset()
+    action, _ = model.predict(obs, deterministic=True)
+    assert action.shape == (1,)
+    single, _ = model.predict(obs[0], deterministic=True)
+    assert single.shape == ()
+    batch, _ = model.predict(np.repeat(obs, 5, axis=0))
+    assert batch.shape == (5,)
+    model.exploration_rate = 1.0
+    batch, _ = model.predict(np.repeat(obs, 5, axis=0))
+    assert batch.shape == (5,)
+    assert all(0 <= int(a) < 2 for a in batch)
+
+
+@pytest.mark.parametrize("double_q", [False, True])
+def test_deterministic_with_seed(make_algorithm, double_q):
+    params = []
+    for _ in range(2):
+        model = make_algorithm(double_q=double_q, policy_kwargs=dict(net_arch=[16]))
+        model.learn(500)
+        params.append(th.nn.utils.parameters_to_vector(model.policy.parameters()).detach())
+    assert params[0].shape == params[1].shape
+    assert th.equal(params[0], params[1])
+
+
+def test_learn_tb_log_name(algorithm, make_algorithm, tmp_path):
+    model = make_algorithm(tensorboard_log=str(tmp_path), policy_kwargs=dict(net_arch=[16]))
+    model.learn(200)
+    assert (tmp_path / f"{algorithm.__name__}_1").is_dir()
