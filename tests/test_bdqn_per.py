@@ -1,3 +1,5 @@
+import functools
+
 import numpy as np
 import pytest
 import torch as th
@@ -9,38 +11,25 @@ from sb3_bdqn import BDQN
 from sb3_bdqn.bdqn.residual_step import bellman_residual
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 
-KWARGS = dict(
-    learning_starts=50,
-    batch_size=16,
-    buffer_size=1000,
-    train_freq=1,
-    target_update_interval=100,
-    seed=0,
-    replay_buffer_class=PrioritizedReplayBuffer,
-    policy_kwargs=dict(net_arch=[16]),
-)
+
+@pytest.fixture
+def make_model(make_bdqn):
+    """This file's models: the small settings with prioritized replay, a buffer of 1,000 and one hidden layer of 16."""
+    return functools.partial(
+        make_bdqn, buffer_size=1000, replay_buffer_class=PrioritizedReplayBuffer, policy_kwargs=dict(net_arch=[16])
+    )
 
 
 @pytest.mark.parametrize("cache_targets", [True, False])
 @pytest.mark.parametrize("double_q", [False, True])
-def test_bdqn_per_learns_identity(cache_targets, double_q):
-    model = BDQN(
-        "MlpPolicy",
-        IdentityEnv(4),
-        learning_rate=1e-3,
-        learning_starts=100,
-        batch_size=64,
-        train_freq=1,
-        target_update_interval=250,
-        exploration_fraction=0.3,
-        exploration_final_eps=0.02,
-        gamma=0.0,
+def test_bdqn_per_learns_identity(make_bdqn, identity_env, identity_settings, cache_targets, double_q):
+    model = make_bdqn(
+        identity_env,
         cache_targets=cache_targets,
         double_q=double_q,
         replay_buffer_class=PrioritizedReplayBuffer,
         replay_buffer_kwargs=dict(alpha=0.6, beta=0.4),
-        policy_kwargs=dict(net_arch=[32]),
-        seed=0,
+        **identity_settings,
     )
     model.learn(3000)
     mean_reward, _ = evaluate_policy(model, IdentityEnv(4), n_eval_episodes=10, deterministic=True)
@@ -49,8 +38,8 @@ def test_bdqn_per_learns_identity(cache_targets, double_q):
     assert model.replay_buffer.beta == pytest.approx(0.4 + 0.6 * (1 - model._current_progress_remaining))
 
 
-def test_priorities_are_the_new_errors_of_the_batch():
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_priorities_are_the_new_errors_of_the_batch(make_model):
+    model = make_model()
     model.learn(300)
     buffer = model.replay_buffer
     np.random.seed(0)
@@ -67,8 +56,8 @@ def test_priorities_are_the_new_errors_of_the_batch():
     np.testing.assert_allclose(got, expected, rtol=1e-5)
 
 
-def test_importance_weights_scale_the_loss(monkeypatch):
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_importance_weights_scale_the_loss(make_model, monkeypatch):
+    model = make_model()
     model.learn(200)
     buffer = model.replay_buffer
     sample = buffer.sample
@@ -87,9 +76,9 @@ def test_importance_weights_scale_the_loss(monkeypatch):
 
 
 @pytest.mark.parametrize("n_envs", [1, 2])
-def test_bdqn_per_multi_env_n_step_and_cache(n_envs):
+def test_bdqn_per_multi_env_n_step_and_cache(make_model, n_envs):
     env = make_vec_env("CartPole-v1", n_envs=n_envs, seed=0)
-    model = BDQN("MlpPolicy", env, n_steps=3, **KWARGS)
+    model = make_model(env, n_steps=3)
     assert model.replay_buffer.n_steps == 3
     model.learn(600)
     assert model.n_members == 6
@@ -102,8 +91,8 @@ def test_bdqn_per_multi_env_n_step_and_cache(n_envs):
     assert np.all(model.replay_buffer.priorities[: model.replay_buffer.size()] > 0)
 
 
-def test_bdqn_per_save_load_replay_buffer(tmp_path):
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_bdqn_per_save_load_replay_buffer(make_model, tmp_path):
+    model = make_model()
     model.learn(300)
     model.save(tmp_path / "model.zip")
     model.save_replay_buffer(tmp_path / "buffer.pkl")
