@@ -1,3 +1,5 @@
+import functools
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -10,15 +12,11 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_bdqn import BDQN
 from sb3_bdqn.bdqn import residual_step
 
-KWARGS = dict(
-    learning_starts=50,
-    batch_size=16,
-    buffer_size=600,
-    train_freq=1,
-    target_update_interval=100,
-    seed=0,
-    policy_kwargs=dict(net_arch=[16, 8]),
-)
+
+@pytest.fixture
+def make_model(make_bdqn):
+    """This file's models: the small settings with a buffer of 600 (it wraps around) and hidden layers of 16 and 8."""
+    return functools.partial(make_bdqn, buffer_size=600, policy_kwargs=dict(net_arch=[16, 8]))
 
 
 def _expected_cache(model: BDQN) -> tuple[np.ndarray, np.ndarray]:
@@ -40,10 +38,10 @@ def _cached(model: BDQN) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.parametrize("n_envs", [1, 2])
 @pytest.mark.parametrize("n_steps", [1, 3])
-def test_cache_matches_target_after_many_merges(n_envs, n_steps):
+def test_cache_matches_target_after_many_merges(make_model, n_envs, n_steps):
     # buffer of 600 wraps around during 2,000 steps: transitions from before and after merges are overwritten
     env = make_vec_env("CartPole-v1", n_envs=n_envs, seed=0)
-    model = BDQN("MlpPolicy", env, n_steps=n_steps, **KWARGS)
+    model = make_model(env, n_steps=n_steps)
     model.learn(2000)
     assert model.n_members == 20
     assert model.replay_buffer.full
@@ -52,8 +50,8 @@ def test_cache_matches_target_after_many_merges(n_envs, n_steps):
     assert model.target_cache.version == model.q_net_target.ensemble.fingerprint
 
 
-def test_samples_carry_cached_targets():
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_samples_carry_cached_targets(make_model):
+    model = make_model()
     model.learn(500)
     model.refresh_target_cache()  # the newest transitions' values are computed lazily
     data = model.replay_buffer.sample(32)
@@ -63,18 +61,18 @@ def test_samples_carry_cached_targets():
 
 
 @pytest.mark.parametrize("double_q", [False, True])
-def test_same_trajectory_with_and_without_cache(double_q):
+def test_same_trajectory_with_and_without_cache(make_model, double_q):
     params = []
     for cache_targets in (True, False):
-        model = BDQN("MlpPolicy", "CartPole-v1", cache_targets=cache_targets, double_q=double_q, **KWARGS)
+        model = make_model(cache_targets=cache_targets, double_q=double_q)
         model.learn(600)
         params.append(th.nn.utils.parameters_to_vector(model.policy.parameters()).detach())
         assert model.n_members == 6
     th.testing.assert_close(params[0], params[1], rtol=1e-4, atol=1e-5)
 
 
-def test_cache_survives_save_and_load_of_the_buffer(tmp_path):
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_cache_survives_save_and_load_of_the_buffer(make_model, tmp_path):
+    model = make_model()
     model.learn(450)
     model.save(tmp_path / "model.zip")
     model.save_replay_buffer(tmp_path / "buffer.pkl")
@@ -89,8 +87,8 @@ def test_cache_survives_save_and_load_of_the_buffer(tmp_path):
         np.testing.assert_allclose(cached, expected, rtol=1e-5, atol=1e-5)
 
 
-def test_stale_cache_is_recomputed(tmp_path):
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_stale_cache_is_recomputed(make_model, tmp_path):
+    model = make_model()
     model.learn(350)
     model.save_replay_buffer(tmp_path / "buffer.pkl")
     model.learn(300, reset_num_timesteps=False)
@@ -101,13 +99,13 @@ def test_stale_cache_is_recomputed(tmp_path):
         np.testing.assert_allclose(cached, expected, rtol=1e-5, atol=1e-5)
 
 
-def test_dict_observations_are_cached():
+def test_dict_observations_are_cached(make_model):
     env = gym.make("CartPole-v1")
     space = spaces.Dict(
         {"a": spaces.Box(-np.inf, np.inf, (2,), np.float32), "b": spaces.Box(-np.inf, np.inf, (2,), np.float32)}
     )
     env = gym.wrappers.TransformObservation(env, lambda obs: {"a": obs[:2], "b": obs[2:]}, space)
-    model = BDQN("MultiInputPolicy", env, **KWARGS)
+    model = make_model(env, "MultiInputPolicy")
     model.learn(400)
     model.refresh_target_cache()  # the newest transitions' values are computed lazily
     data = model.replay_buffer.sample(16)
@@ -115,23 +113,28 @@ def test_dict_observations_are_cached():
         th.testing.assert_close(data.target_q, model.q_net_target(data.observations), rtol=1e-5, atol=1e-5)
 
 
-def test_cache_refuses_buffers_without_indices():
+def test_cache_refuses_buffers_without_indices(make_model):
     with pytest.raises(ValueError, match=r"cache_targets=True .* ReplayBuffer gives samples without their indices"):
-        BDQN("MlpPolicy", "CartPole-v1", replay_buffer_class=ReplayBuffer, buffer_size=100, cache_targets=True)
-    model = BDQN("MlpPolicy", "CartPole-v1", replay_buffer_class=ReplayBuffer, buffer_size=100, cache_targets=False)
+        make_model(replay_buffer_class=ReplayBuffer, cache_targets=True)
+    model = make_model(replay_buffer_class=ReplayBuffer, cache_targets=False)
     model.learn(200)
+    # SB3's buffer, uncached targets: trains and merges on schedule
+    assert model.target_cache is None and model.n_members == 2
 
 
-def test_cache_refuses_observation_normalization():
+def test_cache_refuses_observation_normalization(make_model):
     env = VecNormalize(make_vec_env("CartPole-v1"), norm_obs=True, norm_reward=False)
     with pytest.raises(ValueError, match=r"cache_targets=True .* VecNormalize\(norm_obs=True\)"):
-        BDQN("MlpPolicy", env, buffer_size=100, cache_targets=True)
+        make_model(env, cache_targets=True)
     env = VecNormalize(make_vec_env("CartPole-v1"), norm_obs=False, norm_reward=True)
-    BDQN("MlpPolicy", env, buffer_size=100).learn(100)
+    model = make_model(env)
+    model.learn(100)
+    # normalized rewards only: the observations are stored as given, so the targets are cached
+    assert model.target_cache is not None and model.n_members == 1
 
 
-def test_new_transitions_are_filled_in_batches():
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_new_transitions_are_filled_in_batches(make_model):
+    model = make_model()
     model.learn(350)
     cache = model.target_cache
     # positions written since the last merge wait for a refresh unless a batch needed them
@@ -142,8 +145,8 @@ def test_new_transitions_are_filled_in_batches():
         np.testing.assert_allclose(cached, expected, rtol=1e-5, atol=1e-5)
 
 
-def test_training_never_uses_stale_values(monkeypatch):
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_training_never_uses_stale_values(make_model, monkeypatch):
+    model = make_model()
     model.learn(250)
     checked = []
     bellman = residual_step.bellman_residual_numpy  # the path train() takes on the CPU (NumPy step or autograd)
