@@ -1,6 +1,8 @@
 """The NumPy gradient step of the residual (``numpy_update``) against autograd + PyTorch's Adam."""
 
+import functools
 import io
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -13,26 +15,25 @@ from torch import nn
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
 
-KWARGS = dict(
-    learning_starts=60,
-    batch_size=16,
-    buffer_size=1000,
-    train_freq=1,
-    target_update_interval=120,
-    learning_rate=3e-3,
-    seed=3,
-)
+
+@pytest.fixture
+def make_model(make_bdqn: Callable[..., BDQN]) -> Callable[..., BDQN]:
+    """This file's models: learning from step 60 at a rate of 3e-3, a merge every 120 steps, a buffer of 1,000, seed 3."""
+    return functools.partial(
+        make_bdqn, learning_starts=60, buffer_size=1000, target_update_interval=120, learning_rate=3e-3, seed=3
+    )
 
 
 def _parameters(model: BDQN) -> th.Tensor:
     return th.cat([param.detach().reshape(-1) for param in model.policy.parameters()])
 
 
-def _pair(steps: int = 500, env: str | gym.Env = "CartPole-v1", **kwargs: object) -> tuple[BDQN, BDQN]:
-    settings = {**KWARGS, **kwargs}
+def _pair(
+    make_model: Callable[..., BDQN], steps: int = 500, env: str | gym.Env = "CartPole-v1", **kwargs: object
+) -> tuple[BDQN, BDQN]:
     models = []
     for numpy_update in (True, False):
-        model = BDQN("MlpPolicy", env, numpy_update=numpy_update, **settings)  # type: ignore[arg-type]
+        model = make_model(env, numpy_update=numpy_update, **kwargs)
         model.learn(steps)
         models.append(model)
     return models[0], models[1]
@@ -53,12 +54,12 @@ def _pair(steps: int = 500, env: str | gym.Env = "CartPole-v1", **kwargs: object
         {"n_steps": 3},
     ],
 )
-def test_same_training_as_autograd(kwargs: dict) -> None:
+def test_same_training_as_autograd(make_model: Callable[..., BDQN], kwargs: dict) -> None:
     prioritized = "replay_buffer_class" in kwargs
     # Prioritized sampling is chaotic: a rounding difference in one priority can move a stratified draw to a
     # neighbouring transition, after which the runs differ (here between steps 130 and 160); compare it over a
     # shorter run, to one merge
-    fast, reference = _pair(steps=125 if prioritized else 500, **kwargs)
+    fast, reference = _pair(make_model, steps=125 if prioritized else 500, **kwargs)
     assert fast._numpy_step() is not None and reference._numpy_step() is None
     assert fast.n_members == reference.n_members >= (1 if prioritized else 3)
     assert fast._n_updates == reference._n_updates
@@ -69,8 +70,8 @@ def test_same_training_as_autograd(kwargs: dict) -> None:
         )
 
 
-def test_same_training_with_several_envs() -> None:
-    fast, reference = _pair(env=make_vec_env("CartPole-v1", n_envs=2, seed=0))  # type: ignore[arg-type]
+def test_same_training_with_several_envs(make_model: Callable[..., BDQN]) -> None:
+    fast, reference = _pair(make_model, env=make_vec_env("CartPole-v1", n_envs=2, seed=0))  # type: ignore[arg-type]
     np.testing.assert_allclose(_parameters(fast).numpy(), _parameters(reference).numpy(), atol=1e-5)
 
 
@@ -115,9 +116,9 @@ def F_huber(q: th.Tensor, y: th.Tensor) -> th.Tensor:
     return th.nn.functional.smooth_l1_loss(q, y, reduction="none")
 
 
-def test_switching_to_autograd_continues_the_same_optimizer_state() -> None:
+def test_switching_to_autograd_continues_the_same_optimizer_state(make_model: Callable[..., BDQN]) -> None:
     """NumPy steps, then PyTorch's Adam on the state they left: the same as PyTorch's Adam throughout."""
-    fast, reference = _pair(steps=300)
+    fast, reference = _pair(make_model, steps=300)
     fast.numpy_update = False
     for model in (fast, reference):
         set_random_seed(7)  # the global generators the two continuations draw from
@@ -126,8 +127,8 @@ def test_switching_to_autograd_continues_the_same_optimizer_state() -> None:
     np.testing.assert_allclose(_parameters(fast).numpy(), _parameters(reference).numpy(), atol=1e-5)
 
 
-def test_save_load_continues_identically(tmp_path) -> None:
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_save_load_continues_identically(make_model: Callable[..., BDQN], tmp_path) -> None:
+    model = make_model()
     model.learn(200)  # 140 NumPy steps into the second residual: Adam's state matters
     assert model._numpy_step() is not None
     model.save(tmp_path / "model.zip")
@@ -150,15 +151,15 @@ def test_save_load_continues_identically(tmp_path) -> None:
     assert th.load(buffer)["state"][0]["exp_avg"].shape == loaded.policy.residual[0].weight.shape
 
 
-def test_merge_with_reset_optimizer_restarts_the_moments() -> None:
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_merge_with_reset_optimizer_restarts_the_moments(make_model: Callable[..., BDQN]) -> None:
+    model = make_model()
     model.learn(130)  # one merge at step 120 (before that step's training), then 11 gradient steps (120-130)
     assert model.n_members == 1
     steps = {float(entry["step"]) for entry in model.policy.optimizer.state.values()}
     assert steps == {11.0}
 
 
-def test_refused_cases_train_with_autograd() -> None:
+def test_refused_cases_train_with_autograd(make_model: Callable[..., BDQN]) -> None:
     residual = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))
     adam = th.optim.Adam(residual.parameters())
     assert numpy_update_unsupported(residual, adam, th.device("cpu")) is None
@@ -170,16 +171,16 @@ def test_refused_cases_train_with_autograd() -> None:
     leaky = nn.Sequential(nn.Linear(4, 8), nn.LeakyReLU(), nn.Linear(8, 2))
     assert "LeakyReLU" in numpy_update_unsupported(leaky, th.optim.Adam(leaky.parameters()), th.device("cpu"))
     # In BDQN: another optimizer, and Dict observations, go through autograd (and still learn)
-    model = BDQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(optimizer_class=th.optim.RMSprop), **KWARGS)
+    model = make_model(policy_kwargs=dict(optimizer_class=th.optim.RMSprop))
     model.learn(100)
     assert model._numpy_step() is None and model._n_updates == 40
-    model = BDQN("MlpPolicy", "CartPole-v1", numpy_update=False, **KWARGS)
+    model = make_model(numpy_update=False)
     assert model._numpy_step() is None
 
 
-def test_bad_numpy_update() -> None:
+def test_bad_numpy_update(make_bdqn: Callable[..., BDQN]) -> None:
     with pytest.raises(ValueError, match="numpy_update must be a bool"):
-        BDQN("MlpPolicy", "CartPole-v1", numpy_update="yes")  # type: ignore[arg-type]
+        make_bdqn(numpy_update="yes")
 
 
 def test_loss_is_huber_or_mse() -> None:
