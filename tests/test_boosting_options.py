@@ -18,18 +18,15 @@ from sb3_bdqn.bdqn.boosting import BoostingStop, scheduled_arch
 from sb3_bdqn.bdqn.policies import FusedEnsemble
 
 
-def make_model(**kwargs):
-    settings = dict(
-        learning_starts=32,
-        batch_size=32,
-        target_update_interval=40,
-        train_freq=1,
-        buffer_size=2000,
-        seed=0,
-        policy_kwargs=dict(net_arch=[32, 16]),
-    )
-    settings.update(kwargs)
-    return BDQN("MlpPolicy", gym.make("CartPole-v1"), **settings)
+@pytest.fixture
+def make_model(make_bdqn):
+    """This file's models: learning from step 32 on batches of 32, a merge every 40 steps, hidden layers of 32 and 16."""
+
+    def make(**kwargs):
+        settings = dict(learning_starts=32, batch_size=32, target_update_interval=40, policy_kwargs=dict(net_arch=[32, 16]))
+        return make_bdqn(gym.make("CartPole-v1"), **{**settings, **kwargs})
+
+    return make
 
 
 def stored_observations(model):
@@ -71,7 +68,7 @@ def test_bellman_schedule_sizes():
         {"type": "bellman", "power": -1},
     ],
 )
-def test_bad_residual_schedule(schedule):
+def test_bad_residual_schedule(make_model, schedule):
     with pytest.raises(ValueError, match="residual_schedule"):
         make_model(residual_schedule=schedule)
 
@@ -88,12 +85,12 @@ def test_bad_residual_schedule(schedule):
         {"criterion": "bellman", "wait": 3},
     ],
 )
-def test_bad_boosting_stop(stop):
+def test_bad_boosting_stop(make_model, stop):
     with pytest.raises(ValueError, match="boosting_stop"):
         make_model(boosting_stop=stop)
 
 
-def test_schedule_refuses_warm_start():
+def test_schedule_refuses_warm_start(make_model):
     with pytest.raises(ValueError, match="warm_start"):
         make_model(
             residual_schedule={"type": "geometric", "factor": 0.5},
@@ -175,7 +172,7 @@ def test_other_depth_is_refused():
 # ------------------------------------------------------------------ BDQN with a schedule
 
 
-def test_bdqn_geometric_schedule_members_and_cache_exact():
+def test_bdqn_geometric_schedule_members_and_cache_exact(make_model):
     schedule = {"type": "geometric", "factor": 0.7, "min": 4}
     model = make_model(residual_schedule=schedule, policy_kwargs=dict(net_arch=[32, 16], shrinkage=0.5))
     model.learn(500)
@@ -197,7 +194,7 @@ def test_bdqn_geometric_schedule_members_and_cache_exact():
     np.testing.assert_allclose(model.target_cache.values[:size, 0], expected, rtol=1e-5, atol=1e-5)
 
 
-def test_bdqn_schedule_save_load(tmp_path):
+def test_bdqn_schedule_save_load(make_model, tmp_path):
     schedule = {"type": "geometric", "factor": 0.6, "min": 3}
     model = make_model(residual_schedule=schedule)
     model.learn(300)
@@ -218,7 +215,7 @@ def test_bdqn_schedule_save_load(tmp_path):
     assert widths == [scheduled_arch(schedule, [32, 16], k) for k in range(loaded.n_members)]
 
 
-def test_bdqn_bellman_schedule_shrinks_with_the_bellman_residual(monkeypatch):
+def test_bdqn_bellman_schedule_shrinks_with_the_bellman_residual(make_model, monkeypatch):
     model = make_model(residual_schedule={"type": "bellman", "min": 2}, policy_kwargs=dict(net_arch=[40]))
     model.learn(100)  # learning, one merge
     assert model.n_members >= 1
@@ -248,7 +245,7 @@ def test_boosting_stop_criterion():
     assert stop.history == [10.0, 20.0, 8.9, 8.5, 7.0, 6.5, 6.4]
 
 
-def test_bdqn_stops_boosting_and_keeps_training(tmp_path):
+def test_bdqn_stops_boosting_and_keeps_training(make_model, tmp_path):
     # tol 0.99: a merge must cut the Bellman residual a hundredfold, so the second scheduled merge stops boosting
     model = make_model(boosting_stop={"criterion": "bellman", "patience": 1, "tol": 0.99, "min_members": 1})
     with pytest.warns(UserWarning, match="boosting stopped"):
@@ -271,7 +268,7 @@ def test_bdqn_stops_boosting_and_keeps_training(tmp_path):
     assert any(changed)
 
 
-def test_no_early_stop_by_default():
+def test_no_early_stop_by_default(make_model):
     model = make_model()
     model.learn(300)
     assert model.boosting_stopped_at is None and model._boosting.stopper is None
@@ -282,7 +279,7 @@ def test_no_early_stop_by_default():
 
 
 @pytest.mark.parametrize("shrinkage", [0.3, 1.0])
-def test_shrinkage_exact_in_the_cache_and_saved(tmp_path, shrinkage):
+def test_shrinkage_exact_in_the_cache_and_saved(make_model, tmp_path, shrinkage):
     model = make_model(policy_kwargs=dict(net_arch=[16], shrinkage=shrinkage))
     model.learn(120)
     obs = stored_observations(model)
