@@ -1,6 +1,7 @@
 """Image observations: CnnPolicy and MultiInputPolicy with image keys (a features extractor per member)."""
 
 import copy
+import functools
 import importlib.util
 from pathlib import Path
 from typing import Any
@@ -60,8 +61,21 @@ class BrightnessEnv(gym.Env):
         return self._obs(), reward, False, self._steps >= 20, {}
 
 
-KWARGS = dict(buffer_size=600, learning_starts=40, batch_size=16, train_freq=2, target_update_interval=60, seed=0)
 SMALL_CNN = dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=16))
+
+
+@pytest.fixture(scope="module")
+def make_model(make_bdqn):
+    """This file's models: CnnPolicy with ``SMALL_CNN``, learning from step 40 every 2 steps, a merge every 60 steps."""
+    return functools.partial(
+        make_bdqn,
+        policy="CnnPolicy",
+        policy_kwargs=SMALL_CNN,
+        buffer_size=600,
+        learning_starts=40,
+        train_freq=2,
+        target_update_interval=60,
+    )
 
 
 def _policy(policy_class: type = CnnPolicy, space: spaces.Space = IMAGE, **kwargs: Any) -> Any:
@@ -272,8 +286,8 @@ def test_policy_state_dict_round_trip():
 
 
 @pytest.fixture(scope="module")
-def grown_model() -> BDQN:
-    model = BDQN("CnnPolicy", BrightnessEnv(), policy_kwargs=SMALL_CNN, **KWARGS)
+def grown_model(make_model) -> BDQN:
+    model = make_model(BrightnessEnv())
     model.learn(200)
     assert model.n_members == 3  # merges at 60, 120, 180
     return model
@@ -315,19 +329,19 @@ def test_target_cache_is_exact_with_images(grown_model, monkeypatch):
 # --- Runs on image environments ---
 
 
-def test_smoke_channels_last_frame_stack():
+def test_smoke_channels_last_frame_stack(make_model):
     # SB3's image wrappers: frames stacked channels last, then transposed to channels first
     env = VecTransposeImage(VecFrameStack(make_vec_env(lambda: BrightnessEnv(channels_last=True), n_envs=2), n_stack=2))
     assert env.observation_space.shape == (4, 36, 36)
-    model = BDQN("CnnPolicy", env, policy_kwargs=SMALL_CNN, **KWARGS)
+    model = make_model(env)
     model.learn(200)
     assert model.n_members == 3
     actions, _ = model.predict(env.reset(), deterministic=True)
     assert actions.shape == (2,)
 
 
-def test_deterministic_with_seed_and_single_observation():
-    models = [BDQN("CnnPolicy", BrightnessEnv(), policy_kwargs=SMALL_CNN, **KWARGS).learn(130) for _ in range(2)]
+def test_deterministic_with_seed_and_single_observation(make_model):
+    models = [make_model(BrightnessEnv()).learn(130) for _ in range(2)]
     obs = _obs(IMAGE)
     with th.no_grad():
         assert th.equal(models[0].q_net(obs), models[1].q_net(obs))
@@ -335,14 +349,13 @@ def test_deterministic_with_seed_and_single_observation():
     assert action.shape == () and 0 <= int(action) < 2
 
 
-def test_smoke_dict_with_image_and_cache_off():
-    model = BDQN(
-        "MultiInputPolicy",
+def test_smoke_dict_with_image_and_cache_off(make_model):
+    model = make_model(
         BrightnessEnv(dict_obs=True),
+        policy="MultiInputPolicy",
         policy_kwargs=dict(net_arch=[8], features_extractor_kwargs=dict(cnn_output_dim=16)),
         cache_targets=False,
         double_q=True,
-        **KWARGS,
     )
     assert isinstance(model.policy.residual.extractor, CombinedExtractor)
     model.learn(130)
@@ -396,14 +409,14 @@ def test_smoke_atari_wrappers():
 # --- Bad input ---
 
 
-def test_mlp_policy_refuses_images():
+def test_mlp_policy_refuses_images(make_bdqn):
     with pytest.raises(ValueError, match="CnnPolicy"):
-        BDQN("MlpPolicy", BrightnessEnv(), buffer_size=100)
+        make_bdqn(BrightnessEnv())
 
 
-def test_cnn_policy_refuses_vectors():
+def test_cnn_policy_refuses_vectors(make_bdqn):
     with pytest.raises(ValueError, match=r"CnnPolicy .* needs image observations"):
-        BDQN("CnnPolicy", "CartPole-v1", buffer_size=100)
+        make_bdqn(policy="CnnPolicy")
 
 
 def test_minatar_cnn_refuses_vectors():
@@ -464,8 +477,8 @@ def test_shared_extractor_pass_equals_reference_and_merges_exactly():
     assert policy.n_members == 3 and ensemble.member_numel == sum(p.numel() for p in first.head.parameters())
 
 
-def test_shared_extractor_training_and_save_load(tmp_path):
-    model = BDQN("CnnPolicy", BrightnessEnv(), policy_kwargs=SHARED, **KWARGS)
+def test_shared_extractor_training_and_save_load(make_model, tmp_path):
+    model = make_model(BrightnessEnv(), policy_kwargs=SHARED)
     model.learn(70)  # one merge at 60
     extractor = copy.deepcopy(model.policy.residual.extractor)
     model.learn(130, reset_num_timesteps=False)
