@@ -1,5 +1,6 @@
 """BDQN as a drop-in for SB3's DQN: what DQN code and SB3's conventions expect of an algorithm works as in DQN."""
 
+import functools
 import io
 import math
 import os
@@ -8,6 +9,7 @@ import re
 import stat
 import subprocess
 import sys
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -23,12 +25,14 @@ from stable_baselines3.common.utils import LinearSchedule
 from torch import nn
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from sb3_bdqn import BDQN, BaselineDQN, NonFiniteError, PrioritizedReplayBuffer
+from sb3_bdqn import BDQN, NonFiniteError, PrioritizedReplayBuffer
 from sb3_bdqn.common.exploration import ExponentialSchedule
 
-KWARGS: dict[str, Any] = dict(
-    buffer_size=500, learning_starts=10, batch_size=16, train_freq=1, target_update_interval=20, seed=0
-)
+
+@pytest.fixture(scope="module")
+def make_model(make_bdqn: Callable[..., BDQN]) -> Callable[..., BDQN]:
+    """This file's models: learning from step 10, a merge every 20 steps, a buffer of 500."""
+    return functools.partial(make_bdqn, buffer_size=500, learning_starts=10, target_update_interval=20)
 
 
 class ImageEnv(gym.Env):
@@ -73,9 +77,9 @@ ENSEMBLES = {
 }
 
 
-def _model(kind: str, **kwargs: Any) -> BDQN:
+def _model(make_model: Callable[..., BDQN], kind: str, **kwargs: Any) -> BDQN:
     policy, env, policy_kwargs = ENSEMBLES[kind]
-    return BDQN(policy, env(), policy_kwargs=policy_kwargs, **{**KWARGS, **kwargs})
+    return make_model(env(), policy, policy_kwargs=policy_kwargs, **kwargs)
 
 
 def _batch(model: BDQN, n: int = 5) -> Any:
@@ -96,8 +100,8 @@ def _q(model: BDQN, obs: Any) -> tuple[th.Tensor, th.Tensor]:
 
 
 @pytest.mark.parametrize("kind", list(ENSEMBLES))
-def test_empty_ensemble_has_no_state_dict_entries(kind, tmp_path):
-    model = _model(kind)
+def test_empty_ensemble_has_no_state_dict_entries(make_model, kind, tmp_path):
+    model = _model(make_model, kind)
     assert model.n_members == 0
     state = model.policy.state_dict()
     assert not [key for key in state if ".ensemble." in key]
@@ -106,13 +110,13 @@ def test_empty_ensemble_has_no_state_dict_entries(kind, tmp_path):
     obs = _batch(model)
 
     # policy state_dict into a fresh policy (strict)
-    fresh = _model(kind, seed=1)
+    fresh = _model(make_model, kind, seed=1)
     fresh.policy.load_state_dict(state)
     assert fresh.n_members == 0
     for a, b in zip(_q(fresh, obs), _q(model, obs), strict=True):
         assert th.equal(a, b)
     # get_parameters / set_parameters(exact_match=True)
-    fresh = _model(kind, seed=2)
+    fresh = _model(make_model, kind, seed=2)
     fresh.set_parameters(model.get_parameters(), exact_match=True)
     for a, b in zip(_q(fresh, obs), _q(model, obs), strict=True):
         assert th.equal(a, b)
@@ -129,9 +133,9 @@ def test_empty_ensemble_has_no_state_dict_entries(kind, tmp_path):
 
 
 @pytest.mark.parametrize("kind", list(ENSEMBLES))
-def test_empty_state_dict_empties_a_grown_ensemble(kind):
-    empty_state = _model(kind).policy.state_dict()
-    model = _model(kind)
+def test_empty_state_dict_empties_a_grown_ensemble(make_model, kind):
+    empty_state = _model(make_model, kind).policy.state_dict()
+    model = _model(make_model, kind)
     model.learn(45)
     assert model.n_members == 2
     model.policy.load_state_dict(empty_state)
@@ -144,14 +148,14 @@ def test_empty_state_dict_empties_a_grown_ensemble(kind):
 
 
 @pytest.mark.parametrize("kind", ["mlp_two_hidden", "cnn"])
-def test_state_dict_with_zero_size_entries_still_loads(kind):
-    model = _model(kind)
+def test_state_dict_with_zero_size_entries_still_loads(make_model, kind):
+    model = _model(make_model, kind)
     model.learn(45)
     # the earlier format: zero-size entries for the empty ensemble
     ensemble = model.q_net_target.ensemble
     old_state = {key: value for key, value in model.policy.state_dict().items() if ".ensemble." not in key}
     old_state.update({f"q_net.target.ensemble.{name}": value.detach()[:0] for name, value in ensemble.named_parameters()})
-    fresh = _model(kind)
+    fresh = _model(make_model, kind)
     fresh.learn(45)
     fresh.policy.load_state_dict(old_state)
     assert fresh.n_members == 0
@@ -161,43 +165,41 @@ def test_state_dict_with_zero_size_entries_still_loads(kind):
 # --- cache_targets="auto": cached where exact, evaluated on every batch elsewhere ------------------------------------
 
 
-def _her_model(**kwargs: Any) -> BDQN:
-    return BDQN(
-        "MultiInputPolicy",
+def _her_model(make_model: Callable[..., BDQN], **kwargs: Any) -> BDQN:
+    return make_model(
         BitFlippingEnv(n_bits=4, continuous=False, max_steps=4),
+        "MultiInputPolicy",
         replay_buffer_class=HerReplayBuffer,
         replay_buffer_kwargs=dict(n_sampled_goal=2, goal_selection_strategy="future"),
-        **{**KWARGS, **kwargs},
+        **kwargs,
     )
 
 
-def test_cache_auto_is_off_for_her_with_one_info_line(capsys):
-    model = _her_model(verbose=1)
+def test_cache_auto_is_off_for_her_with_one_info_line(make_model, capsys):
+    model = _her_model(make_model, verbose=1)
     assert model.cache_targets == "auto" and model.target_cache is None
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("BDQN: cached targets off")]
     assert len(lines) == 1 and "HerReplayBuffer" in lines[0]
     model.verbose = 0
     model.learn(60)
     assert model.n_members == 3 and model._n_updates > 40
-    _her_model().learn(20)
+    _her_model(make_model).learn(20)
     assert "cached targets off" not in capsys.readouterr().out  # verbose=0: no line
     with pytest.raises(ValueError, match=r"cache_targets=True .*HerReplayBuffer gives samples without their indices"):
-        _her_model(cache_targets=True)
+        _her_model(make_model, cache_targets=True)
 
 
 @pytest.mark.parametrize("bad", ["yes", 1, None, "True"])
-def test_cache_targets_values(bad):
+def test_cache_targets_values(make_bdqn, bad):
     with pytest.raises(ValueError, match=r"cache_targets must be True, False or 'auto'"):
-        BDQN("MlpPolicy", "CartPole-v1", cache_targets=bad)
+        make_bdqn(cache_targets=bad)
 
 
 @pytest.mark.parametrize("replay_buffer_class", [None, PrioritizedReplayBuffer], ids=["indexed", "prioritized"])
-def test_cache_auto_trains_as_cache_true(replay_buffer_class):
+def test_cache_auto_trains_as_cache_true(make_model, replay_buffer_class):
     models = {}
     for cache_targets in ("auto", True):
-        model = BDQN(
-            "MlpPolicy", "CartPole-v1", cache_targets=cache_targets, replay_buffer_class=replay_buffer_class, **KWARGS
-        )
+        model = make_model(cache_targets=cache_targets, replay_buffer_class=replay_buffer_class)
         model.learn(120)
         assert model.target_cache is not None and model.n_members == 6
         model.refresh_target_cache()
@@ -209,16 +211,16 @@ def test_cache_auto_trains_as_cache_true(replay_buffer_class):
     assert np.array_equal(auto.target_cache.next_values, true.target_cache.next_values)
 
 
-def test_vec_normalize_end_to_end(tmp_path):
+def test_vec_normalize_end_to_end(make_model, make_bdqn, tmp_path):
     def env() -> VecNormalize:
         return VecNormalize(DummyVecEnv([lambda: gym.make("CartPole-v1")]))
 
-    model = BDQN("MlpPolicy", env(), **KWARGS)
+    model = make_model(env())
     assert model.target_cache is None
     model.learn(50)
     assert model.n_members == 2
     # off is the uncached computation: the same as cache_targets=False, bit for bit
-    uncached = BDQN("MlpPolicy", env(), cache_targets=False, **KWARGS).learn(50)
+    uncached = make_model(env(), cache_targets=False).learn(50)
     for a, b in zip(model.policy.state_dict().values(), uncached.policy.state_dict().values(), strict=True):
         assert th.equal(a, b)
 
@@ -242,7 +244,7 @@ def test_vec_normalize_end_to_end(tmp_path):
     data = loaded.replay_buffer.sample(8)
     with th.no_grad():
         th.testing.assert_close(data.target_q, loaded.q_net_target(data.observations))
-    assert BDQN("MlpPolicy", VecNormalize(DummyVecEnv([lambda: gym.make("CartPole-v1")]), norm_obs=False)).target_cache
+    assert make_bdqn(VecNormalize(DummyVecEnv([lambda: gym.make("CartPole-v1")]), norm_obs=False)).target_cache
 
 
 @pytest.mark.slow
@@ -279,10 +281,10 @@ def _float_image_env() -> gym.Env:
     return gym.wrappers.TransformObservation(ImageEnv(), lambda obs: (obs / 255.0).astype(np.float32), space)
 
 
-def test_cnn_policy_takes_normalized_float_images():
+def test_cnn_policy_takes_normalized_float_images(make_model):
     # (fresh dicts: SB3 adds normalized_image=True to the features_extractor_kwargs it is given)
     policy_kwargs = dict(normalize_images=False, net_arch=[8], features_extractor_kwargs=dict(features_dim=8))
-    model = BDQN("CnnPolicy", _float_image_env(), policy_kwargs=policy_kwargs, **KWARGS)
+    model = make_model(_float_image_env(), "CnnPolicy", policy_kwargs=policy_kwargs)
     assert isinstance(model.q_net.residual.extractor, NatureCNN)
     assert not model.policy.normalize_images
     model.learn(64)
@@ -295,7 +297,7 @@ def test_cnn_policy_takes_normalized_float_images():
     assert q_values.shape == (6, 2) and th.isfinite(q_values).all()
     th.testing.assert_close(q_values, model.q_net_target(obs) + residual)
     with pytest.raises(ValueError, match=r"needs image observations .*normalize_images=False"):
-        BDQN("CnnPolicy", _float_image_env(), policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=8)), **KWARGS)
+        make_model(_float_image_env(), "CnnPolicy", policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=8)))
 
 
 # --- optimize_memory_usage=True ------------------------------------------------------------------------------------
@@ -316,11 +318,11 @@ class NaNAtStep(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-OMU = dict(KWARGS, optimize_memory_usage=True, replay_buffer_kwargs=dict(handle_timeout_termination=False), buffer_size=64)
+OMU = dict(optimize_memory_usage=True, replay_buffer_kwargs=dict(handle_timeout_termination=False), buffer_size=64)
 
 
-def test_optimize_memory_usage(tmp_path):
-    model = BDQN("MlpPolicy", "CartPole-v1", **OMU)
+def test_optimize_memory_usage(make_model, tmp_path):
+    model = make_model(**OMU)
     model.learn(100)
     buffer = model.replay_buffer
     assert buffer.optimize_memory_usage and not hasattr(buffer, "next_observations")
@@ -336,7 +338,7 @@ def test_optimize_memory_usage(tmp_path):
         th.testing.assert_close(data.target_q, model.q_net_target(data.observations))
     # the replay buffer round-trips (its check reads no next_observations)
     model.save_replay_buffer(tmp_path / "buffer.pkl")
-    other = BDQN("MlpPolicy", "CartPole-v1", **OMU)
+    other = make_model(**OMU)
     other.load_replay_buffer(tmp_path / "buffer.pkl")
     assert np.array_equal(other.replay_buffer.observations, buffer.observations)
     with pytest.warns(UserWarning, match="last trajectory in the replay buffer will be truncated"):  # SB3's, as for DQN
@@ -344,8 +346,8 @@ def test_optimize_memory_usage(tmp_path):
     assert other.n_members == 1
 
 
-def test_optimize_memory_usage_finds_a_nan_next_observation():
-    model = BDQN("MlpPolicy", NaNAtStep(gym.make("CartPole-v1"), step=7), **OMU)
+def test_optimize_memory_usage_finds_a_nan_next_observation(make_model):
+    model = make_model(NaNAtStep(gym.make("CartPole-v1"), step=7), **OMU)
     with pytest.raises(NonFiniteError, match=r"non-finite next observation .* at step 7"):
         model.learn(30)
 
@@ -381,9 +383,9 @@ Q_NETS = {
 
 
 @pytest.mark.parametrize("kind", list(Q_NETS))
-def test_q_net_save_load(kind, tmp_path):
+def test_q_net_save_load(make_model, kind, tmp_path):
     policy, env, policy_kwargs = Q_NETS[kind]
-    model = BDQN(policy, env(), policy_kwargs=policy_kwargs, **KWARGS)
+    model = make_model(env(), policy, policy_kwargs=policy_kwargs)
     model.learn(45)
     q_net = model.q_net
     assert model.n_members == 2
@@ -406,8 +408,8 @@ def test_q_net_save_load(kind, tmp_path):
 # --- gradient_steps=0: collect only -----------------------------------------------------------------------------------
 
 
-def test_gradient_steps_zero_collects_only():
-    model = BDQN("MlpPolicy", "CartPole-v1", **{**KWARGS, "gradient_steps": 0})
+def test_gradient_steps_zero_collects_only(make_model, make_bdqn):
+    model = make_model(gradient_steps=0)
     residual = [param.detach().clone() for param in model.policy.residual.parameters()]
     model.learn(100)
     assert model.replay_buffer.size() == 100
@@ -418,23 +420,22 @@ def test_gradient_steps_zero_collects_only():
     assert model._n_updates == 0
     for bad in (-2, 0.5, True):
         with pytest.raises(ValueError, match=r"gradient_steps must be an integer >= 0 \(0: collect transitions only"):
-            BDQN("MlpPolicy", "CartPole-v1", gradient_steps=bad)
+            make_bdqn(gradient_steps=bad)
 
 
 # --- exploration_schedule is SB3's callable; the kind is exploration_schedule_type ---------------------------------
 
 
-@pytest.mark.parametrize("algorithm", [BDQN, BaselineDQN])
-def test_exploration_schedule_is_sb3s_callable(algorithm, tmp_path):
-    base = dict(buffer_size=500, learning_starts=10, batch_size=16, seed=0)
-    model = algorithm("MlpPolicy", "CartPole-v1", exploration_fraction=0.5, exploration_final_eps=0.1, **base)
+def test_exploration_schedule_is_sb3s_callable(algorithm, make_algorithm, tmp_path):
+    base = dict(buffer_size=500, learning_starts=10, train_freq=4)
+    model = make_algorithm(exploration_fraction=0.5, exploration_final_eps=0.1, **base)
     assert model.exploration_schedule_type == "linear" and isinstance(model.exploration_schedule, LinearSchedule)
     assert model.exploration_schedule(1.0) == 1.0
     assert model.exploration_schedule(0.75) == pytest.approx(0.55)  # the midpoint of the linear part
     model.learn(100)
     assert model.exploration_rate == model.exploration_schedule(model._current_progress_remaining)
 
-    model = algorithm("MlpPolicy", "CartPole-v1", exploration_schedule_type="exponential", exploration_decay=1e-2, **base)
+    model = make_algorithm(exploration_schedule_type="exponential", exploration_decay=1e-2, **base)
     assert isinstance(model.exploration_schedule, ExponentialSchedule) and model.exploration_schedule(1.0) == 1.0
     model.learn(150)
     assert model.num_timesteps == 152  # train_freq=4: SB3 completes the last rollout
@@ -451,11 +452,11 @@ def test_exploration_schedule_is_sb3s_callable(algorithm, tmp_path):
     with pytest.raises(
         ValueError, match=rf"{name}: exploration_schedule is the schedule callable .* exploration_schedule_type"
     ):
-        algorithm("MlpPolicy", "CartPole-v1", exploration_schedule="exponential")
+        make_algorithm(exploration_schedule="exponential")
     with pytest.raises(ValueError, match="exploration_schedule_type"):
         algorithm.load(tmp_path / "model.zip", exploration_schedule="exponential")
     with pytest.raises(ValueError, match="exploration_schedule_type must be one of"):
-        algorithm("MlpPolicy", "CartPole-v1", exploration_schedule_type="cosine")
+        make_algorithm(exploration_schedule_type="cosine")
 
 
 # --- predict on a non-finite observation -------------------------------------------------------------------------
@@ -463,8 +464,8 @@ def test_exploration_schedule_is_sb3s_callable(algorithm, tmp_path):
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 @pytest.mark.parametrize("deterministic", [True, False])
-def test_predict_refuses_non_finite_observations(bad, deterministic):
-    model = BDQN("MlpPolicy", "CartPole-v1", buffer_size=100, seed=0)
+def test_predict_refuses_non_finite_observations(make_bdqn, bad, deterministic):
+    model = make_bdqn(buffer_size=100)
     obs = np.array([0.1, bad, 0.0, 0.0], np.float32)
     with pytest.raises(NonFiniteError, match=r"predict got a non-finite observation \(NaN or inf, at index \[\[1\]\]\)"):
         model.predict(obs, deterministic=deterministic)
@@ -477,13 +478,13 @@ def test_predict_refuses_non_finite_observations(bad, deterministic):
     assert model.predict(np.full(4, 3e38, np.float32), deterministic=deterministic)[0] in (0, 1)
 
     image = ImageEnv(dict_obs=True)
-    dict_model = BDQN("MultiInputPolicy", image, buffer_size=100, policy_kwargs=dict(net_arch=[8]), seed=0)
+    dict_model = make_bdqn(image, "MultiInputPolicy", buffer_size=100, policy_kwargs=dict(net_arch=[8]))
     obs = image.observation_space.sample()
     obs["vector"][0] = bad
     with pytest.raises(NonFiniteError, match=r"non-finite observation\['vector'\]"):
         dict_model.predict(obs, deterministic=deterministic)
 
-    unchecked = BDQN("MlpPolicy", "CartPole-v1", buffer_size=100, seed=0, check_finite=False)
+    unchecked = make_bdqn(buffer_size=100, check_finite=False)
     action, _ = unchecked.predict(np.array([0.1, bad, 0.0, 0.0], np.float32), deterministic=deterministic)
     assert unchecked.action_space.contains(int(action))
 
@@ -508,18 +509,18 @@ def test_predict_refuses_non_finite_observations(bad, deterministic):
     ],
     ids=["n_steps_3_to_1", "n_steps_1_to_3", "gamma", "per_to_uniform", "uniform_to_per", "alpha", "buffer_size"],
 )
-def test_load_replay_buffer_of_other_settings(saved, model, setting, tmp_path):
-    source = BDQN("MlpPolicy", "CartPole-v1", **{**KWARGS, **saved})
+def test_load_replay_buffer_of_other_settings(make_model, saved, model, setting, tmp_path):
+    source = make_model(**saved)
     source.learn(30)
     source.save_replay_buffer(tmp_path / "buffer.pkl")
-    target = BDQN("MlpPolicy", "CartPole-v1", **{**KWARGS, **model})
+    target = make_model(**model)
     target.learn(30)
     previous = target.replay_buffer
     with pytest.raises(ValueError, match=rf"replay buffer .*buffer.pkl.* {setting}.*start a new buffer"):
         target.load_replay_buffer(tmp_path / "buffer.pkl")
     assert target.replay_buffer is previous
     # the same settings load
-    same = BDQN("MlpPolicy", "CartPole-v1", **{**KWARGS, **saved})
+    same = make_model(**saved)
     same.load_replay_buffer(tmp_path / "buffer.pkl")
     assert same.replay_buffer.size() == 30
 
@@ -527,8 +528,8 @@ def test_load_replay_buffer_of_other_settings(saved, model, setting, tmp_path):
 # --- save through a symbolic link, keeping the file's permissions ---------------------------------------------------
 
 
-def test_save_writes_through_links_and_keeps_permissions(tmp_path):
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_save_writes_through_links_and_keeps_permissions(make_model, tmp_path):
+    model = make_model()
     (tmp_path / "real").mkdir()
     (tmp_path / "links").mkdir()
     real, link = tmp_path / "real" / "model.zip", tmp_path / "links" / "link.zip"
@@ -566,9 +567,9 @@ def test_save_writes_through_links_and_keeps_permissions(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> bytes:
+def checkpoint(make_model, tmp_path_factory) -> bytes:
     path = tmp_path_factory.mktemp("checkpoint") / "model.zip"
-    model = BDQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[256, 256]), **KWARGS)
+    model = make_model(policy_kwargs=dict(net_arch=[256, 256]))
     model.learn(25)  # an optimizer state of about 0.5 MB: the last members of the zip file are large
     model.save(path)
     return path.read_bytes()
@@ -678,16 +679,16 @@ class BadEnv(gym.Env):
         ("dict", r"(lacks the key\(s\) \['b'\]|without the key 'b')"),
     ],
 )
-def test_environment_errors_name_the_step(kind, message, vec_env):
+def test_environment_errors_name_the_step(make_model, kind, message, vec_env):
     policy = "MultiInputPolicy" if kind == "dict" else "MlpPolicy"
     env: Any = DummyVecEnv([lambda: BadEnv(kind)]) if vec_env else BadEnv(kind)
-    model = BDQN(policy, env, **KWARGS)
+    model = make_model(env, policy)
     with pytest.raises(ValueError, match=r"^BDQN: .*step 1\b") as error:
         model.learn(20)
     assert re.search(message, str(error.value)), str(error.value)
     # the same setup with a valid environment learns
     good: Any = DummyVecEnv([lambda: BadEnv(kind, bad=False)]) if vec_env else BadEnv(kind, bad=False)
-    model = BDQN(policy, good, **KWARGS)
+    model = make_model(good, policy)
     model.learn(50)
     assert model.n_members == 2
 
@@ -708,11 +709,11 @@ class HugeRewardAt(gym.Wrapper):
         return obs, 1e30 if self.steps == self.huge_step else reward, terminated, truncated, info
 
 
-def test_huge_reward_is_named_in_the_non_finite_error():
-    model = BDQN("MlpPolicy", HugeRewardAt(gym.make("CartPole-v1"), step=30), loss="mse", **{**KWARGS, "batch_size": 64})
+def test_huge_reward_is_named_in_the_non_finite_error(make_model):
+    model = make_model(HugeRewardAt(gym.make("CartPole-v1"), step=30), loss="mse", batch_size=64)
     error = r"non-finite loss .* reward of 1e\+30 \(env index 0, stored at about step 30\)"
     with np.errstate(over="ignore", invalid="ignore"), pytest.raises(NonFiniteError, match=error):  # the loss overflows
         model.learn(200)
     assert 30 <= model.num_timesteps < 60
     # without a huge reward the error says nothing of rewards
-    assert BDQN("MlpPolicy", "CartPole-v1", **KWARGS).learn(40)._huge_reward_hint() == ""
+    assert make_model().learn(40)._huge_reward_hint() == ""
