@@ -4,6 +4,7 @@ member cap and the memory warning, hostile inputs (other algorithms, corrupted f
 environments, out-of-range actions) and determinism. docs/reliability.md lists what each test shows.
 """
 
+import functools
 import io
 import json
 import math
@@ -17,6 +18,7 @@ import textwrap
 import time
 import warnings
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -34,17 +36,15 @@ from sb3_bdqn import BDQN, FusedEnsemble, PrioritizedReplayBuffer
 from sb3_bdqn.bdqn.guards import EnsembleMemoryWarning, NonFiniteError
 
 REPO = Path(__file__).resolve().parent.parent
-# Merges every 100 steps from step 100 on (learning starts after step 50)
-KWARGS: dict[str, Any] = dict(
-    learning_starts=50,
-    batch_size=16,
-    buffer_size=2000,
-    train_freq=1,
-    target_update_interval=100,
-    seed=0,
-    policy_kwargs=dict(net_arch=[8]),
-)
+#: This file's networks: one hidden layer of 8
+POLICY_KWARGS: dict[str, Any] = dict(net_arch=[8])
 EXPONENTIAL = dict(exploration_schedule_type="exponential", exploration_decay=1e-3, exploration_final_eps=0.05)
+
+
+@pytest.fixture(scope="module")
+def make_model(make_bdqn: Callable[..., BDQN]) -> Callable[..., BDQN]:
+    """This file's models: the small settings (merges every 100 steps from step 100 on) with ``POLICY_KWARGS``."""
+    return functools.partial(make_bdqn, policy_kwargs=POLICY_KWARGS)
 
 
 def expected_members(num_timesteps: int, interval: int, learning_starts: int) -> int:
@@ -177,8 +177,8 @@ print(json.dumps(report))
 """
 
 
-def test_sigkill_at_a_random_moment_then_resume(tmp_path):
-    kwargs = dict(KWARGS, buffer_size=20_000, **EXPONENTIAL)
+def test_sigkill_at_a_random_moment_then_resume(small_settings, tmp_path):
+    kwargs = dict(small_settings, policy_kwargs=POLICY_KWARGS, buffer_size=20_000, **EXPONENTIAL)
     process = start_python(TRAIN_UNTIL_KILLED.replace("{kwargs}", repr(kwargs)), str(tmp_path))
     wait_for(lambda: len(complete_checkpoints(tmp_path)) >= 2, process)
     time.sleep(random.Random(6).uniform(0.0, 1.0))  # a seeded random moment: during a step, a train or a save
@@ -249,8 +249,8 @@ def test_sigkill_during_a_save_keeps_the_last_good_file(tmp_path):
     assert len((tmp_path / "model.zip").read_bytes()) == len(good_model)
 
 
-def test_a_failing_writer_leaves_the_previous_file(tmp_path, monkeypatch):
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_a_failing_writer_leaves_the_previous_file(make_model, tmp_path, monkeypatch):
+    model = make_model()
     model.learn(150)
     model.save(tmp_path / "model.zip")
     model.save_replay_buffer(tmp_path / "buffer.pkl")
@@ -279,8 +279,8 @@ def test_a_failing_writer_leaves_the_previous_file(tmp_path, monkeypatch):
     assert BDQN.load(tmp_path / "model.zip").num_timesteps == 150
 
 
-def test_saves_to_file_objects_and_paths_without_suffix(tmp_path):
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+def test_saves_to_file_objects_and_paths_without_suffix(make_model, tmp_path):
+    model = make_model()
     model.learn(150)
     model_file, buffer_file = io.BytesIO(), io.BytesIO()
     model.save(model_file)
@@ -293,8 +293,8 @@ def test_saves_to_file_objects_and_paths_without_suffix(tmp_path):
     assert {path.name for path in (tmp_path / "folder").iterdir()} == {"model.zip", "buffer.pkl"}
 
 
-def test_checkpoint_taken_during_a_step_is_the_previous_step(tmp_path):
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS, **EXPONENTIAL)
+def test_checkpoint_taken_during_a_step_is_the_previous_step(make_model, tmp_path):
+    model = make_model(**EXPONENTIAL)
     model.learn(300, callback=CheckpointCallback(150, str(tmp_path), save_replay_buffer=True))
     checkpoint = BDQN.load(tmp_path / "rl_model_300_steps.zip", env=gym.make("CartPole-v1"))
     checkpoint.load_replay_buffer(tmp_path / "rl_model_replay_buffer_300_steps.pkl")
@@ -379,15 +379,15 @@ class _Corrupting(gym.Wrapper):
 
 
 @pytest.mark.parametrize("what, name", [("nan_obs", "next observation"), ("inf_reward", "reward")])
-def test_non_finite_environment_values_stop_training(what, name):
-    model = BDQN("MlpPolicy", _Corrupting(gym.make("CartPole-v1"), 250, what), **KWARGS)
+def test_non_finite_environment_values_stop_training(make_model, what, name):
+    model = make_model(_Corrupting(gym.make("CartPole-v1"), 250, what))
     with pytest.raises(NonFiniteError, match=rf"non-finite {name} .* at step 250 .* with 2 members"):
         model.learn(500)
     assert model.n_members == 2 and np.isfinite(model.q_net_target.ensemble.output_weight.numpy()).all()
 
 
-def test_check_finite_off_skips_the_step_checks():
-    model = BDQN("MlpPolicy", _Corrupting(gym.make("CartPole-v1"), 250, "inf_reward"), check_finite=False, **KWARGS)
+def test_check_finite_off_skips_the_step_checks(make_model):
+    model = make_model(_Corrupting(gym.make("CartPole-v1"), 250, "inf_reward"), check_finite=False)
     model.learn(280)  # no check at the step nor in the updates
     assert model.n_members == 2
 
@@ -405,16 +405,16 @@ class _CorruptResidual(BaseCallback):
 
 
 @pytest.mark.parametrize("prioritized", [False, True], ids=["uniform", "per"])
-def test_non_finite_loss_stops_training_before_a_merge(prioritized):
+def test_non_finite_loss_stops_training_before_a_merge(make_model, prioritized):
     kwargs = dict(replay_buffer_class=PrioritizedReplayBuffer) if prioritized else {}
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS, **kwargs)
+    model = make_model(**kwargs)
     with pytest.raises(NonFiniteError, match=r"at step 250, gradient step 200, with 2 members"):
         model.learn(500, callback=_CorruptResidual(250))
     assert model.n_members == 2
 
 
-def test_merge_refuses_a_non_finite_residual_even_without_checks():
-    model = BDQN("MlpPolicy", "CartPole-v1", check_finite=False, **KWARGS)
+def test_merge_refuses_a_non_finite_residual_even_without_checks(make_model):
+    model = make_model(check_finite=False)
     model.learn(150)
     with th.no_grad():
         model.policy.residual[-1].bias[0] = math.inf
@@ -430,8 +430,8 @@ def test_merge_refuses_a_non_finite_residual_even_without_checks():
 # --- Long runs: member cap and memory budget
 
 
-def test_max_members_stops_merging_and_training_goes_on(tmp_path):
-    model = BDQN("MlpPolicy", "CartPole-v1", max_members=2, **KWARGS)
+def test_max_members_stops_merging_and_training_goes_on(make_model, tmp_path):
+    model = make_model(max_members=2)
     with pytest.warns(UserWarning, match="max_members=2 reached at step 300") as record:
         model.learn(700)
     assert sum("max_members" in str(warning.message) for warning in record) == 1  # once
@@ -444,8 +444,8 @@ def test_max_members_stops_merging_and_training_goes_on(tmp_path):
     assert loaded.max_members == 2 and loaded.n_members == 2
 
 
-def test_memory_budget_warning():
-    model = BDQN("MlpPolicy", "CartPole-v1", ensemble_memory_budget=10_000, **KWARGS)
+def test_memory_budget_warning(make_model):
+    model = make_model(ensemble_memory_budget=10_000)
     member_bytes = model.q_net_target.ensemble.member_numel * 4  # [8] hidden: 58 parameters
     with pytest.warns(EnsembleMemoryWarning, match=rf"about 50 members .* {member_bytes} bytes each"):
         model.learn(5000, callback=lambda *_: False)  # stops at once: only the warning matters
@@ -462,13 +462,13 @@ def test_memory_budget_warning():
 @pytest.mark.parametrize(
     "name, value", [("check_finite", "yes"), ("max_members", -1), ("max_members", 2.5), ("ensemble_memory_budget", 0)]
 )
-def test_bad_reliability_options(name, value):
+def test_bad_reliability_options(make_bdqn, name, value):
     with pytest.raises(ValueError, match=name):
-        BDQN("MlpPolicy", "CartPole-v1", buffer_size=100, **{name: value})
+        make_bdqn(**{name: value})
 
 
-def test_options_are_saved_and_old_models_get_defaults(tmp_path):
-    model = BDQN("MlpPolicy", "CartPole-v1", check_finite=False, max_members=7, ensemble_memory_budget=2**20, **KWARGS)
+def test_options_are_saved_and_old_models_get_defaults(make_model, tmp_path):
+    model = make_model(check_finite=False, max_members=7, ensemble_memory_budget=2**20)
     model.learn(150)
     model.save(tmp_path / "model.zip")
     loaded = BDQN.load(tmp_path / "model.zip")
@@ -500,9 +500,9 @@ def test_checkpoint_of_another_algorithm(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def saved(tmp_path_factory) -> Path:
+def saved(make_model, tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("saved")
-    model = BDQN("MlpPolicy", "CartPole-v1", **KWARGS)
+    model = make_model()
     model.learn(250)
     model.save(folder / "model.zip")
     model.save_replay_buffer(folder / "buffer.pkl")
@@ -558,16 +558,16 @@ def test_edited_zip_with_non_finite_or_inconsistent_parameters(saved, tmp_path):
         BDQN.load(tmp_path / "members.zip")
 
 
-def test_replay_buffer_of_another_environment(saved, tmp_path):
+def test_replay_buffer_of_another_environment(make_model, saved, tmp_path):
     model = BDQN.load(saved / "model.zip", env=gym.make("CartPole-v1"))
     model.load_replay_buffer(saved / "buffer.pkl")
-    other = BDQN("MlpPolicy", "Acrobot-v1", **KWARGS)
+    other = make_model("Acrobot-v1")
     other.learn(60)
     other.save_replay_buffer(tmp_path / "acrobot.pkl")
     with pytest.raises(ValueError, match=r"observation_space .* another environment"):
         model.load_replay_buffer(tmp_path / "acrobot.pkl")
     assert model.replay_buffer.size() == 250  # the buffer it had is kept
-    two_envs = BDQN("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2), **KWARGS)
+    two_envs = make_model(make_vec_env("CartPole-v1", n_envs=2))
     two_envs.learn(60)
     two_envs.save_replay_buffer(tmp_path / "two_envs.pkl")
     with pytest.raises(ValueError, match="2 environments, the model steps 1"):
@@ -590,15 +590,15 @@ def test_replay_buffer_of_another_environment(saved, tmp_path):
 
 
 @pytest.mark.parametrize("what", ["shape", "dtype"])
-def test_environment_changing_its_observations(what):
-    model = BDQN("MlpPolicy", _Corrupting(gym.make("CartPole-v1"), 120, what), **KWARGS)
+def test_environment_changing_its_observations(make_model, what):
+    model = make_model(_Corrupting(gym.make("CartPole-v1"), 120, what))
     with pytest.raises(ValueError, match="changed its observations at its step 120"):
         model.learn(300)
 
 
-def test_vec_env_changing_its_observation_shape():
+def test_vec_env_changing_its_observation_shape(make_model):
     env = make_vec_env(lambda: _Corrupting(gym.make("CartPole-v1"), 120, "shape"), n_envs=1)
-    model = BDQN("MlpPolicy", env, **KWARGS)
+    model = make_model(env)
     with pytest.raises(ValueError, match=r"at step 120 .* does not fit its observation space"):
         model.learn(300)
 
@@ -615,8 +615,8 @@ class _AnyActionEnv(gym.Env):
         return np.zeros(3, np.float32), 0.0, False, False, {}
 
 
-def test_out_of_range_action_from_a_wrapped_predict():
-    model = BDQN("MlpPolicy", _AnyActionEnv(), **dict(KWARGS, learning_starts=0))
+def test_out_of_range_action_from_a_wrapped_predict(make_model):
+    model = make_model(_AnyActionEnv(), learning_starts=0)
     predict = model.predict
     model.predict = lambda *args, **kwargs: (predict(*args, **kwargs)[0] + 3, None)  # type: ignore[method-assign]
     with pytest.raises(ValueError, match=r"action \[[345]\] stored at step 1 is outside the action space"):
@@ -632,15 +632,15 @@ def _parameters(model: BDQN) -> dict[str, th.Tensor]:
 
 @pytest.mark.parametrize("cache_targets", [True, False], ids=["cached", "uncached"])
 @pytest.mark.parametrize("variant", ["bdqn", "double", "per"])
-def test_same_seed_same_parameters(variant, cache_targets):
-    kwargs: dict[str, Any] = dict(KWARGS, target_update_interval=50, cache_targets=cache_targets)
+def test_same_seed_same_parameters(make_model, variant, cache_targets):
+    kwargs: dict[str, Any] = dict(target_update_interval=50, cache_targets=cache_targets)
     if variant == "double":
         kwargs["double_q"] = True
     if variant == "per":
         kwargs["replay_buffer_class"] = PrioritizedReplayBuffer
     runs = []
     for _ in range(2):
-        model = BDQN("MlpPolicy", "CartPole-v1", **kwargs)
+        model = make_model(**kwargs)
         model.learn(300)
         runs.append(_parameters(model))
     assert runs[0].keys() == runs[1].keys()
@@ -660,8 +660,8 @@ def test_resume_is_deterministic_given_the_seed(saved):
         assert th.equal(resumed[0][name], resumed[1][name]), name
 
 
-def test_n_step_returns_do_not_run_across_a_reset():
-    model = BDQN("MlpPolicy", "CartPole-v1", n_steps=3, **KWARGS)
+def test_n_step_returns_do_not_run_across_a_reset(make_model):
+    model = make_model(n_steps=3)
     model.learn(125)
     buffer = model.replay_buffer
     last = buffer.pos - 1
