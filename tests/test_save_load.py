@@ -84,16 +84,13 @@ def test_continue_training_keeps_merging_on_schedule(grown_model, tmp_path):
     assert loaded.n_members == 7 + 5
 
 
-def test_load_keeps_hyperparameters(small_settings, tmp_path):
-    model = BDQN(
-        "MlpPolicy",
-        "CartPole-v1",
+def test_load_keeps_hyperparameters(make_bdqn, tmp_path):
+    model = make_bdqn(
         double_q=True,
         exploration_schedule_type="exponential",
         exploration_decay=0.001,
         max_grad_norm=None,
         policy_kwargs=dict(net_arch=[4], residual_init="zero_output", reset_optimizer=False),
-        **small_settings,
     )
     model.learn(200)
     model.save(tmp_path / "model.zip")
