@@ -19,6 +19,21 @@ SMALL_SETTINGS: dict[str, Any] = dict(
     seed=0,
 )
 
+#: Settings that learn ``IdentityEnv(4)`` in 3,000 steps: no discount, a merge (BDQN) or target update every 250 steps
+IDENTITY_SETTINGS: dict[str, Any] = dict(
+    learning_rate=1e-3,
+    buffer_size=1_000_000,  # the default of BDQN and SB3: every transition stays
+    learning_starts=100,
+    batch_size=64,
+    train_freq=1,
+    target_update_interval=250,
+    exploration_fraction=0.3,
+    exploration_final_eps=0.02,
+    gamma=0.0,
+    policy_kwargs=dict(net_arch=[32]),
+    seed=0,
+)
+
 
 @pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread() -> None:
@@ -33,8 +48,17 @@ def small_settings() -> dict[str, Any]:
 
 
 @pytest.fixture
+def identity_settings() -> dict[str, Any]:
+    """A copy of :data:`IDENTITY_SETTINGS` (with its own ``policy_kwargs``)."""
+    return dict(IDENTITY_SETTINGS, policy_kwargs=dict(IDENTITY_SETTINGS["policy_kwargs"]))
+
+
+@pytest.fixture(scope="session")
 def make_bdqn() -> Callable[..., BDQN]:
-    """``make_bdqn(env="CartPole-v1", policy="MlpPolicy", **kwargs)``: a BDQN with the small settings and ``kwargs``."""
+    """
+    ``make_bdqn(env="CartPole-v1", policy="MlpPolicy", **kwargs)``: a BDQN with the small settings and ``kwargs``
+    (session-scoped: the factory holds no state, so module-scoped fixtures build their models with it too).
+    """
 
     def make(env: Any = "CartPole-v1", policy: str = "MlpPolicy", **kwargs: Any) -> BDQN:
         return BDQN(policy, env, **{**SMALL_SETTINGS, **kwargs})
@@ -42,7 +66,7 @@ def make_bdqn() -> Callable[..., BDQN]:
     return make
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def make_baseline_dqn() -> Callable[..., BaselineDQN]:
     """``make_baseline_dqn(env="CartPole-v1", policy="MlpPolicy", **kwargs)``: a BaselineDQN with the small settings."""
 
@@ -52,10 +76,16 @@ def make_baseline_dqn() -> Callable[..., BaselineDQN]:
     return make
 
 
-@pytest.fixture(params=["BDQN", "BaselineDQN"])
-def make_algorithm(request: pytest.FixtureRequest, make_bdqn: Callable, make_baseline_dqn: Callable) -> Callable:
+@pytest.fixture(params=[BDQN, BaselineDQN], ids=["BDQN", "BaselineDQN"])
+def algorithm(request: pytest.FixtureRequest) -> type[BDQN | BaselineDQN]:
+    """Each algorithm class in turn (the class of ``make_algorithm``'s models in the same test)."""
+    return request.param
+
+
+@pytest.fixture
+def make_algorithm(algorithm: type, make_bdqn: Callable, make_baseline_dqn: Callable) -> Callable:
     """Each algorithm's factory in turn: for behaviour that BDQN and BaselineDQN share."""
-    return make_bdqn if request.param == "BDQN" else make_baseline_dqn
+    return make_bdqn if algorithm is BDQN else make_baseline_dqn
 
 
 @pytest.fixture

@@ -5,10 +5,12 @@ import warnings
 
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.utils import LinearSchedule
 
-from sb3_bdqn import PrioritizedReplayBuffer
+from sb3_bdqn import BDQN, PrioritizedReplayBuffer
 
 
 class ExplorationRates(BaseCallback):
@@ -50,9 +52,32 @@ def test_exponential_exploration_follows_the_thesis_formula(make_algorithm, tmp_
 
 
 @pytest.mark.parametrize("schedule", ["cosine", None])
-def test_unknown_exploration_schedule_is_refused(make_algorithm, schedule):
-    with pytest.raises(ValueError, match=r"exploration_schedule_type must be one of \('linear', 'exponential'\)"):
+def test_unknown_exploration_schedule_is_refused(algorithm, make_algorithm, schedule):
+    prefix = "BDQN: " if algorithm is BDQN else ""
+    with pytest.raises(ValueError, match=rf"^{prefix}exploration_schedule_type must be one of \('linear', 'exponential'\)"):
         make_algorithm(exploration_schedule_type=schedule)
+
+
+def test_save_load_keeps_the_settings_and_the_greedy_actions(algorithm, make_algorithm, tmp_path):
+    settings = dict(exploration_schedule_type="exponential", exploration_decay=1e-2, exploration_final_eps=0.05)
+    model = make_algorithm(IdentityEnv(4), replay_buffer_class=PrioritizedReplayBuffer, **settings)
+    model.learn(300)
+    expected = 0.05 + (1.0 - 0.05) * math.exp(-1e-2 * model.num_timesteps)
+    assert model.exploration_rate == pytest.approx(expected)
+    model.save(tmp_path / "model.zip")
+    loaded = algorithm.load(tmp_path / "model.zip", env=IdentityEnv(4), device="cpu")
+    assert loaded.exploration_schedule_type == "exponential" and loaded.exploration_decay == 1e-2
+    assert loaded.double_q is False and loaded.replay_buffer_class is PrioritizedReplayBuffer
+    observations = np.arange(4)
+    actions, _ = model.predict(observations, deterministic=True)
+    assert np.array_equal(actions, loaded.predict(observations, deterministic=True)[0])
+    loaded.learn(100, reset_num_timesteps=False)
+    expected = 0.05 + (1.0 - 0.05) * math.exp(-1e-2 * loaded.num_timesteps)
+    assert loaded.num_timesteps == 400 and loaded.exploration_rate == pytest.approx(expected)
+
+    double = make_algorithm(IdentityEnv(4), double_q=True)
+    double.save(tmp_path / "double.zip")
+    assert algorithm.load(tmp_path / "double.zip", device="cpu").double_q is True
 
 
 def test_n_steps_passed_to_prioritized_buffer(make_algorithm):
@@ -67,3 +92,36 @@ def test_n_steps_passed_to_prioritized_buffer(make_algorithm):
     # gamma ** k for a return of k steps (k < 3 where the episode ended)
     assert np.allclose(discounts.numpy(), 0.9 ** np.round(np.log(discounts.numpy()) / np.log(0.9)))
     assert np.isclose(discounts.numpy(), 0.9**3).any()
+
+
+def test_predict_shapes(make_algorithm):
+    model = make_algorithm(policy_kwargs=dict(net_arch=[16]))
+    env = model.get_env()
+    obs = env.reset()
+    action, _ = model.predict(obs, deterministic=True)
+    assert action.shape == (1,)
+    single, _ = model.predict(obs[0], deterministic=True)
+    assert single.shape == ()
+    batch, _ = model.predict(np.repeat(obs, 5, axis=0))
+    assert batch.shape == (5,)
+    model.exploration_rate = 1.0
+    batch, _ = model.predict(np.repeat(obs, 5, axis=0))
+    assert batch.shape == (5,)
+    assert all(0 <= int(a) < 2 for a in batch)
+
+
+@pytest.mark.parametrize("double_q", [False, True])
+def test_deterministic_with_seed(make_algorithm, double_q):
+    params = []
+    for _ in range(2):
+        model = make_algorithm(double_q=double_q, policy_kwargs=dict(net_arch=[16]))
+        model.learn(500)
+        params.append(th.nn.utils.parameters_to_vector(model.policy.parameters()).detach())
+    assert params[0].shape == params[1].shape
+    assert th.equal(params[0], params[1])
+
+
+def test_learn_tb_log_name(algorithm, make_algorithm, tmp_path):
+    model = make_algorithm(tensorboard_log=str(tmp_path), policy_kwargs=dict(net_arch=[16]))
+    model.learn(200)
+    assert (tmp_path / f"{algorithm.__name__}_1").is_dir()
