@@ -165,6 +165,7 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
     if (folder / "run.json").exists():
         return folder
     folder.mkdir(parents=True, exist_ok=True)
+    commit = _commit()  # of the code imported now, before the tree can change under a long run
     algo, block = arm_settings(arm, env_id, extra)
     n_timesteps = int(float(block["n_timesteps"]))
     kwargs = model_kwargs(block)
@@ -217,7 +218,7 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
         # value accuracy on the first state of each final episode: max_a Q(s_0, a) and the discounted return
         start_value_predicted=float(np.mean(predicted)),
         start_value_returned=float(np.mean(discounted)),
-        commit=_commit(),
+        commit=commit,
         date=time.strftime("%Y-%m-%d"),
     )
     (folder / "run.json").write_text(json.dumps(record, indent=1))
