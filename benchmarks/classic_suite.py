@@ -285,9 +285,11 @@ def table(out: Path) -> None:
 
 def collect(out: Path, data: Path) -> None:
     """
-    The per-run data of ``out`` as three tidy CSV files in ``data``: ``classic_suite_runs.csv`` (a row per reporting
-    run), ``classic_suite_search.csv`` (a row per search run, labels ``search/...``) and ``classic_suite_curves.csv``
-    (a row per run and evaluation point, the mean greedy return of its 10 episodes).
+    The per-run data of ``out`` as four tidy CSV files in ``data``: ``classic_suite_runs.csv`` (a row per reporting
+    run), ``classic_suite_search.csv`` (a row per search run, labels ``search/...``), ``classic_suite_timing.csv`` (a
+    row per run of the timing sitting, labels ``timing/ARM``: both arms on one seed, two runs at a time on an otherwise
+    idle machine) and ``classic_suite_curves.csv`` (a row per reporting run and evaluation point, the mean greedy
+    return of its 10 episodes).
     """
     import pandas as pd
 
@@ -309,14 +311,15 @@ def collect(out: Path, data: Path) -> None:
                 )
             )
     frame = pd.DataFrame(runs)
-    search = frame.arm.str.startswith("search/")
+    labelled = {prefix: frame.arm.str.startswith(f"{prefix}/") for prefix in ("search", "timing")}
     data.mkdir(parents=True, exist_ok=True)
-    frame[~search].to_csv(data / "classic_suite_runs.csv", index=False)
-    frame[search].assign(arm=frame[search].arm.str.removeprefix("search/")).to_csv(
-        data / "classic_suite_search.csv", index=False
-    )
+    frame[~(labelled["search"] | labelled["timing"])].to_csv(data / "classic_suite_runs.csv", index=False)
+    for prefix, rows in labelled.items():
+        part = frame[rows]
+        part.assign(arm=part.arm.str.removeprefix(f"{prefix}/")).to_csv(data / f"classic_suite_{prefix}.csv", index=False)
     curve_frame = pd.DataFrame(curves)
-    curve_frame[~curve_frame.arm.str.startswith("search/")].to_csv(data / "classic_suite_curves.csv", index=False)
+    curve_frame = curve_frame[~curve_frame.arm.str.contains("/", regex=False)]
+    curve_frame.to_csv(data / "classic_suite_curves.csv", index=False)
     print(f"{len(frame)} runs -> {data}")
 
 

@@ -105,6 +105,39 @@ def test_report_recomputes_the_page_from_the_data(tmp_path: Path, monkeypatch: p
     assert iqm["dqn"] == pytest.approx(1.0, abs=0.02) and iqm["bdqn"] == pytest.approx(0.5, abs=0.02)
     for image in ("benchmark_curves.png", "benchmark_profile.png"):
         assert (tmp_path / "docs" / "images" / image).stat().st_size > 10_000
+    # without a timing sitting the verdicts give the reporting runs' wall times, said to be from a shared machine
+    assert text.count("wall time 1.00x DQN's on the shared machine") == 4 and "Timing sitting" not in text
+
+
+def test_report_takes_wall_times_from_the_timing_sitting(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    runs, curves = _synthetic_runs(np.random.default_rng(0))
+    runs.to_csv(tmp_path / "classic_suite_runs.csv", index=False)
+    curves.to_csv(tmp_path / "classic_suite_curves.csv", index=False)
+    seed0 = runs[runs.seed == 0]
+    # CartPole: BDQN at 1.2x DQN's wall time and the reporting runs' scores; Acrobot: 2x and another BDQN score
+    timing = pd.concat(
+        [
+            seed0[seed0.env_id == "CartPole-v1"].assign(train_wall_s=[10.0, 12.0]),
+            seed0[seed0.env_id == "Acrobot-v1"].assign(train_wall_s=[10.0, 20.0], final_mean=[-76.0, -90.0]),
+        ]
+    )
+    timing.to_csv(tmp_path / "classic_suite_timing.csv", index=False)
+    table, ratios = classic_report.timing_table(timing, runs)
+    assert ratios == {"CartPole-v1": pytest.approx(1.2), "Acrobot-v1": pytest.approx(2.0)}
+    bdqn_acrobot = next(line for line in table.splitlines() if line.startswith("| Acrobot-v1 | 0 | bdqn |"))
+    reported = runs[(runs.arm == "bdqn") & (runs.env_id == "Acrobot-v1") & (runs.seed == 0)].final_mean.iloc[0]
+    assert bdqn_acrobot.split("|")[7:10] == [" -90.0 ", f" {reported:.1f} ", " 2.00x "]
+    page = tmp_path / "benchmark.md"
+    page.write_text(
+        f"{classic_report.STATUS_BEGIN}\n{classic_report.STATUS_END}\n{classic_report.BEGIN}\n{classic_report.END}\n"
+    )
+    monkeypatch.setattr(classic_report, "REPO", tmp_path)
+    (tmp_path / "docs" / "images").mkdir(parents=True)
+    classic_report.main(["--data", str(tmp_path), "--page", str(page)])
+    text = page.read_text()
+    assert "wall time of learn 1.20x DQN's in the timing sitting" in text and "within the allowance of 1.5x" in text
+    assert "wall time of learn 2.00x DQN's in the timing sitting" in text and "over the allowance of 1.5x" in text
+    assert text.count("on the shared machine") == 2  # MountainCar-v0 and LunarLander-v3
 
 
 def test_bootstrap_interval_covers_the_mean() -> None:
@@ -113,3 +146,21 @@ def test_bootstrap_interval_covers_the_mean() -> None:
     low, high = classic_report.bootstrap_mean_ci(values, rng)
     assert low < 3.0 < high and 1.0 <= low and high <= 5.0
     assert np.isnan(classic_report.bootstrap_mean_ci(values[:1], rng)[0])
+
+
+def test_collect_separates_reporting_search_and_timing_runs(tmp_path: Path) -> None:
+    out, data = tmp_path / "runs", tmp_path / "data"
+    for label, seed in (("dqn", 0), ("bdqn", 0), ("search/bdqn_c250", 100), ("timing/bdqn", 0), ("timing/dqn", 0)):
+        folder = out / label / f"CartPole-v1_{seed}"
+        folder.mkdir(parents=True)
+        record = dict(arm=label, env_id="CartPole-v1", seed=seed, hyperparams={"gamma": 0.99}, final_returns=[1.0])
+        record.update(final_lengths=[1], final_mean=1.0, train_wall_s=2.0)
+        (folder / "run.json").write_text(json.dumps(record))
+        np.savez(folder / "evaluations.npz", timesteps=np.array([10, 20]), results=np.ones((2, 3)))
+    classic_suite.collect(out, data)
+    frames = {name: pd.read_csv(data / f"classic_suite_{name}.csv") for name in ("runs", "search", "timing", "curves")}
+    assert sorted(frames["runs"].arm) == ["bdqn", "dqn"] and frames["search"].arm.tolist() == ["bdqn_c250"]
+    assert sorted(frames["timing"].arm) == ["bdqn", "dqn"]
+    # the learning curves of the reporting runs only, a row per evaluation point
+    assert sorted(frames["curves"].arm) == ["bdqn", "bdqn", "dqn", "dqn"] and set(frames["curves"].timestep) == {10, 20}
+    assert "final_returns" not in frames["runs"] and json.loads(frames["runs"].hyperparams[0]) == {"gamma": 0.99}
