@@ -47,7 +47,9 @@ def bootstrap_mean_ci(values: np.ndarray, rng: np.random.Generator) -> tuple[flo
 
 
 def bootstrap_difference_ci(a: np.ndarray, b: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
-    """95% percentile-bootstrap interval of ``mean(a) - mean(b)``, independent resamples of each."""
+    """95% percentile-bootstrap interval of ``mean(a) - mean(b)``, independent resamples of each (NaN below 2 seeds)."""
+    if min(len(a), len(b)) < 2:
+        return float("nan"), float("nan")
     means_a = rng.choice(a, size=(RESAMPLES, len(a)), replace=True).mean(axis=1)
     means_b = rng.choice(b, size=(RESAMPLES, len(b)), replace=True).mean(axis=1)
     low, high = np.percentile(means_a - means_b, [2.5, 97.5])
@@ -127,7 +129,7 @@ def verdicts(runs: pd.DataFrame, table: pd.DataFrame, wall_ratios: dict[str, flo
         reached = row["mean"] >= GOAL[env_id]
         text = (
             f"- **{env_id}: goal {'reached' if reached else 'not reached'}** — BDQN {row['mean']:.1f} "
-            f"[{row.ci_low:.1f}, {row.ci_high:.1f}] over {row.n_seeds} seeds against the goal {GOAL[env_id]:g}"
+            f"[{_fmt(row.ci_low)}, {_fmt(row.ci_high)}] over {row.n_seeds} seeds against the goal {GOAL[env_id]:g}"
         )
         if not dqn.empty:
             bdqn_runs = runs[(runs.env_id == env_id) & (runs.arm == "bdqn")].set_index("seed").final_mean
@@ -137,15 +139,16 @@ def verdicts(runs: pd.DataFrame, table: pd.DataFrame, wall_ratios: dict[str, flo
             b_low, b_high = bootstrap_mean_ci(b, np.random.default_rng(0))
             low, high = bootstrap_difference_ci(a, b, rng)
             side = "ahead of" if low > 0 else "behind" if high < 0 else "not distinguishable from"
-            text += (
-                f"; DQN {b.mean():.1f} [{b_low:.1f}, {b_high:.1f}] on the same {len(seeds)} seeds; "
-                f"difference {a.mean() - b.mean():+.1f} [{low:+.1f}, {high:+.1f}]: BDQN is {side} DQN"
-            )
+            text += f"; DQN {b.mean():.1f} [{_fmt(b_low)}, {_fmt(b_high)}] on the same {len(seeds)} seeds; "
+            if np.isnan(low):
+                text += f"difference {a.mean() - b.mean():+.1f}, too few seeds for an interval"
+            else:
+                text += f"difference {a.mean() - b.mean():+.1f} [{low:+.1f}, {high:+.1f}]: BDQN is {side} DQN"
             gs = table[(table.env_id == env_id) & (table.algo == "dqn_gs")]
             if not gs.empty:
                 gs_row = gs.iloc[0]
                 text += (
-                    f"; DQN at BDQN's gradient steps {gs_row['mean']:.1f} [{gs_row.ci_low:.1f}, {gs_row.ci_high:.1f}] "
+                    f"; DQN at BDQN's gradient steps {gs_row['mean']:.1f} [{_fmt(gs_row.ci_low)}, {_fmt(gs_row.ci_high)}] "
                     f"over {gs_row.n_seeds} seeds"
                 )
             per_step = f"at {row.gradient_steps_per_env_step:.2f} gradient steps per env step"
@@ -319,7 +322,8 @@ def generated(data: Path) -> tuple[str, str]:
     curves = curves[curves.seed.isin(REPORT_SEEDS)]
     table = score_table(runs)
     timing_path = data / "classic_suite_timing.csv"
-    timing, ratios = timing_table(pd.read_csv(timing_path), runs) if timing_path.exists() else ("", {})
+    timing_runs = pd.read_csv(timing_path) if timing_path.exists() else pd.DataFrame()
+    timing, ratios = timing_table(timing_runs, runs) if not timing_runs.empty else ("", {})
     iqm, matrices = aggregate(runs, [arm for arm in ARM_LABELS if arm in set(runs.arm)])
     images = REPO / "docs" / "images"
     plot_curves(curves, images / "benchmark_curves.png")
