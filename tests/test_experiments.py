@@ -179,7 +179,9 @@ def test_run_id():
 
 def lander_spec(**kwargs) -> RunSpec:
     """LunarLander-v3 with 4 environments stepped together, tiny: 30-step training episodes."""
-    settings = dict(learning_starts=32, batch_size=32, buffer_size=1000, train_freq=1, gradient_steps=1, target_update_interval=40)
+    settings = dict(
+        learning_starts=32, batch_size=32, buffer_size=1000, train_freq=1, gradient_steps=1, target_update_interval=40
+    )
     return RunSpec(
         "bdqn",
         hidden=4,

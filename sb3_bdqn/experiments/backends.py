@@ -61,6 +61,28 @@ def machine() -> str:
     )
 
 
+def code_commit() -> str:
+    """
+    The commit of the imported ``sb3_bdqn`` (the code that runs), with ``-dirty`` where its tracked files have changes;
+    ``"unknown"`` outside a git checkout.
+    """
+    import subprocess
+
+    import sb3_bdqn
+
+    where = Path(sb3_bdqn.__file__).resolve().parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=where, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        changes = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=where, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return f"{commit}-dirty" if changes else commit
+
+
 _Result = tuple[RunResult, dict[str, Any]]
 
 

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from sb3_bdqn.common.io import atomic_write
-from sb3_bdqn.experiments.backends import machine, run_specs
+from sb3_bdqn.experiments.backends import code_commit, machine, run_specs
+from sb3_bdqn.experiments.data import tidy_rows, write_data
 from sb3_bdqn.experiments.learning_quality import LEARNING_QUALITY
 from sb3_bdqn.experiments.lunar_lander_search import LUNAR_LANDER_SEARCH
 from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
@@ -94,6 +95,24 @@ def publish(name: str, directory: str | Path, docs: str | Path) -> list[Path]:
     return written
 
 
+def retire(name: str, docs: str | Path) -> list[Path]:
+    """
+    Remove the files under the documentation folder that an experiment's published data replace
+    (:attr:`Experiment.replaces <sb3_bdqn.experiments.runner.Experiment>`, e.g. a table of seed means).
+
+    :param name: One of :data:`EXPERIMENTS`
+    :param docs: The documentation folder
+    :return: The files removed
+    """
+    removed = []
+    for relative in EXPERIMENTS[name].replaces:
+        path = Path(docs) / relative
+        if path.exists():
+            path.unlink()
+            removed.append(path)
+    return removed
+
+
 def run_experiment(
     name: str,
     profile: str = "full",
@@ -104,19 +123,24 @@ def run_experiment(
     address: str | None = None,
     progress: bool = True,
     only: dict[str, str] | None = None,
+    first_seed: int | None = None,
 ) -> dict[str, Any]:
     """
     Run an experiment's runs (finished runs are reused), then those its follow-up chooses from their results, and
     write its results and figures.
 
     Under ``out``: ``runs/`` (one CSV per run, shared by all experiments written there), and ``<name>/`` with
-    ``results.csv`` (tidy rows, one per run and evaluation point), ``summary.csv`` (the figure's numbers),
-    ``summary.json`` (headline numbers, settings, wall time, compute time, machine) and the PNG figures.
+    ``results.csv`` (tidy rows, one per run and evaluation point), ``data.csv`` (the experiment's per-run data file,
+    :attr:`Experiment.data_columns <sb3_bdqn.experiments.runner.Experiment>`), ``summary.csv`` (the figure's numbers),
+    ``summary.json`` (headline numbers, settings, the seeds that chose its settings and those that report them, wall
+    time, compute time, machine, commit) and the PNG figures.
 
     :param name: One of :data:`EXPERIMENTS`
     :param profile: ``"full"`` (the protocol its results are reported with) or ``"smoke"`` (seconds)
     :param seeds: Number of seeds; ``None``: the profile's (10; 2 for Lunar Lander; 5 for timing and the reporting
         seeds of the Lunar Lander search)
+    :param first_seed: The first seed; ``None``: the profile's (10 for the Pendulum figures, whose settings a study
+        chose on seeds 0-9; else 0)
     :param jobs: Local worker processes
     :param out: Output directory; ``None``: :func:`default_out` (``runs/thesis-<profile>`` for the thesis' figures)
     :param backend: ``"local"`` or ``"ray"``
@@ -133,7 +157,7 @@ def run_experiment(
     root = Path(out) if out is not None else default_out(name, profile)
     directory = root / name
     directory.mkdir(parents=True, exist_ok=True)
-    specs = experiment.specs(profile, seeds)
+    specs = experiment.specs(profile, seeds, first_seed)
     settings = experiment.settings(profile)
     if only:
         specs = select_specs(specs, only)
@@ -145,11 +169,13 @@ def run_experiment(
     options: dict[str, Any] = dict(jobs=jobs, progress=progress, backend=backend, address=address, runs_dir=root / "runs")
     if experiment.follow_up is not None:
         first = run_specs(specs, directory, combined_csv=None, zoo_logs=None, **options)
-        more = experiment.follow_up(first, settings, experiment.seeds(profile, seeds), profile == "smoke")
+        more = experiment.follow_up(first, settings, experiment.seeds(profile, seeds, first_seed), profile == "smoke")
         specs = specs + (select_specs(more, only) if only else more)
     rows = run_specs(specs, directory, **options)
     context = Context(out=directory, profile=profile, specs=specs, settings=settings)
     table, headline = experiment.report(rows, context)
+    if experiment.data_columns:
+        write_data(tidy_rows(rows, specs, experiment.data_columns), directory / "data.csv")
     atomic_write(directory / "summary.csv", "csv", lambda file: file.write(table.to_csv(index=False).encode()))
     compute = 0.0
     for spec in {spec.run_id: spec for spec in specs}.values():
@@ -162,6 +188,7 @@ def run_experiment(
         profile=profile,
         only=only or None,
         seeds=len({spec.seed for spec in specs}),
+        **experiment.seed_plan(specs),
         n_runs=len({spec.run_id for spec in specs}),
         settings=settings,
         headline=headline,
@@ -170,6 +197,8 @@ def run_experiment(
         jobs=jobs,
         backend=backend,
         machine=machine(),
+        commit=code_commit(),
+        date=time.strftime("%Y-%m-%d", time.gmtime()),
         command=" ".join(["sb3-bdqn", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("sb3-bdqn", "__main__.py") else None,
         figures=sorted(path.name for path in directory.glob("*.png")),
     )
@@ -178,4 +207,4 @@ def run_experiment(
     return summary
 
 
-__all__ = ["EXPERIMENTS", "default_out", "publish", "run_experiment", "select_specs"]
+__all__ = ["EXPERIMENTS", "default_out", "publish", "retire", "run_experiment", "select_specs"]

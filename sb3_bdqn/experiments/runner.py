@@ -305,6 +305,42 @@ PROFILES = ("smoke", "full")
 
 
 @dataclass(frozen=True)
+class Choice:
+    """
+    A setting that a study chose, and the seeds it was chosen on: an experiment that reports the setting reports it
+    on other seeds (or on another environment), and says which seeds chose and which report.
+
+    :param what: The setting, in words (e.g. the defaults of ``hyperparams/bdqn.yml``'s Pendulum block)
+    :param study: The experiment (or the documentation page) that chose it
+    :param env_id: The environment it was chosen on
+    :param seeds: The seeds it was chosen on
+    """
+
+    what: str
+    study: str
+    env_id: str
+    seeds: tuple[int, ...]
+
+    def held_out(self, specs: Sequence[RunSpec]) -> bool:
+        """Whether no run of ``specs`` is on this choice's environment with one of its seeds."""
+        return not any(spec.env_id == self.env_id and spec.seed in self.seeds for spec in specs)
+
+    def describe(self) -> dict[str, Any]:
+        """The choice as JSON values (for ``summary.json``)."""
+        return dict(what=self.what, study=self.study, env_id=self.env_id, seeds=list(self.seeds))
+
+
+def seed_text(seeds: Sequence[int]) -> str:
+    """``"0-9"`` for a run of consecutive seeds, else the seeds separated by commas (``"0, 1, 100"``)."""
+    ordered = sorted(set(int(seed) for seed in seeds))
+    if not ordered:
+        return "none"
+    if len(ordered) > 2 and ordered == list(range(ordered[0], ordered[-1] + 1)):
+        return f"{ordered[0]}-{ordered[-1]}"
+    return ", ".join(str(seed) for seed in ordered)
+
+
+@dataclass(frozen=True)
 class Context:
     """What a report needs besides the rows."""
 
@@ -346,6 +382,12 @@ class Experiment:
     :param publish: The files of its folder that the documentation shows: a glob pattern -> where it goes under
         the documentation folder (ending in ``/``: a folder, the names kept; else the new name of the one matching
         file)
+    :param chosen: What studies chose among the settings it reports, on which seeds (:class:`Choice`); its profiles'
+        ``first_seed`` (default 0) is the first of its reporting seeds
+    :param data_columns: The columns of its per-run data file ``data.csv`` (one row per run and iteration, episode or
+        evaluation; :func:`~sb3_bdqn.experiments.data.tidy_rows`), empty for none
+    :param replaces: Files under the documentation folder that its published data replace (removed by
+        :func:`~sb3_bdqn.experiments.registry.retire`)
     """
 
     def __init__(
@@ -361,6 +403,9 @@ class Experiment:
         page: str = "results.md",
         out: str = "thesis",
         publish: Mapping[str, str] | None = None,
+        chosen: Sequence[Choice] = (),
+        data_columns: Sequence[str] = (),
+        replaces: Sequence[str] = (),
     ) -> None:
         self.name = name
         self.figure = figure
@@ -372,6 +417,9 @@ class Experiment:
         self.page = page
         self.out = out
         self.publish = dict(publish or {})
+        self.chosen = tuple(chosen)
+        self.data_columns = tuple(data_columns)
+        self.replaces = tuple(replaces)
 
     def settings(self, profile: str) -> dict[str, Any]:
         """The settings of a profile (``seeds`` is the number of seeds)."""
@@ -379,25 +427,47 @@ class Experiment:
             raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
         return dict(self.profiles[profile])
 
-    def seeds(self, profile: str = "full", seeds: int | None = None) -> range:
+    def seeds(self, profile: str = "full", seeds: int | None = None, first_seed: int | None = None) -> range:
         """
-        The seeds of a profile.
+        The reporting seeds of a profile.
 
         :param profile: ``"full"`` or ``"smoke"``
-        :param seeds: Number of seeds (``0..seeds-1``); ``None``: the profile's
-        :return: The seeds
+        :param seeds: Number of seeds; ``None``: the profile's
+        :param first_seed: The first seed; ``None``: the profile's ``first_seed`` (0 unless the profile sets one:
+            seeds that a study chose settings on are left out that way)
+        :return: The seeds ``first_seed .. first_seed + seeds - 1``
         """
-        n_seeds = self.settings(profile)["seeds"] if seeds is None else seeds
-        if n_seeds <= 0:
-            raise ValueError(f"seeds must be positive, got {n_seeds}")
-        return range(n_seeds)
+        settings = self.settings(profile)
+        n_seeds = settings["seeds"] if seeds is None else seeds
+        if not isinstance(n_seeds, int) or n_seeds <= 0:
+            raise ValueError(f"seeds must be a positive integer, got {n_seeds!r}")
+        first = settings.get("first_seed", 0) if first_seed is None else first_seed
+        if not isinstance(first, int) or first < 0:
+            raise ValueError(f"first_seed must be a non-negative integer, got {first!r}")
+        return range(first, first + n_seeds)
 
-    def specs(self, profile: str = "full", seeds: int | None = None) -> list[RunSpec]:
+    def specs(self, profile: str = "full", seeds: int | None = None, first_seed: int | None = None) -> list[RunSpec]:
         """
         The runs of a profile (without those of a follow-up, which depend on their results).
 
         :param profile: ``"full"`` or ``"smoke"``
-        :param seeds: Number of seeds (``0..seeds-1``); ``None``: the profile's
+        :param seeds: Number of seeds; ``None``: the profile's
+        :param first_seed: The first seed; ``None``: the profile's (see :meth:`seeds`)
         :return: The runs
         """
-        return self.build(self.settings(profile), self.seeds(profile, seeds), profile == "smoke")
+        return self.build(self.settings(profile), self.seeds(profile, seeds, first_seed), profile == "smoke")
+
+    def seed_plan(self, specs: Sequence[RunSpec]) -> dict[str, Any]:
+        """
+        Which seeds chose the settings that ``specs`` report and which report them.
+
+        :param specs: The runs reported on
+        :return: ``reporting_seeds`` (those of ``specs``), ``chosen`` (each :class:`Choice` with ``held_out``: no run on
+            its environment and seeds) and ``held_out`` (every choice held out)
+        """
+        chosen = [dict(choice.describe(), held_out=choice.held_out(specs)) for choice in self.chosen]
+        return dict(
+            reporting_seeds=sorted({spec.seed for spec in specs}),
+            chosen=chosen,
+            held_out=all(item["held_out"] for item in chosen),
+        )
