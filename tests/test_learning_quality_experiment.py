@@ -111,7 +111,17 @@ def test_publish_copies_what_the_docs_show(smoke, tmp_path, capsys):
     assert f"learning-quality: {summary['n_runs']} runs" in capsys.readouterr().out
     assert sorted(path.name for path in (tmp_path / "images").iterdir()) == sorted(summary["figures"])
     names = sorted(path.name for path in (tmp_path / "data").iterdir())
-    assert names == ["learning_quality_grid.csv", "learning_quality_study.json", "learning_quality_summary.csv"]
+    assert names == [
+        "learning-quality.csv",
+        "learning_quality_grid.csv",
+        "learning_quality_study.json",
+        "learning_quality_summary.csv",
+    ]
+    # the per-run data: one row per run and iteration; the study reports its grid on the seeds that chose it
+    data = pd.read_csv(tmp_path / "data" / "learning-quality.csv")
+    assert len(data) == summary["n_runs"] * LEARNING_QUALITY.settings("smoke")["iterations"]
+    assert list(data.columns) == ["arm", "hidden", "C", "gradient_steps", "seed", "iteration", "score"]
+    assert not summary["held_out"] and summary["chosen"][0]["study"] == "learning-quality"
     published = pd.read_csv(tmp_path / "data" / "learning_quality_summary.csv")
     pd.testing.assert_frame_equal(published, pd.read_csv(out / "learning-quality" / "summary.csv"))
 

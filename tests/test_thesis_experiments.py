@@ -9,9 +9,13 @@ import pytest
 
 from sb3_bdqn.cli import main as sb3_bdqn_main
 from sb3_bdqn.experiments import RunSpec, bootstrap_ci, bootstrap_difference_ci, load_values, value_grid_states
+from sb3_bdqn.experiments.data import read_data
 from sb3_bdqn.experiments.runner import ROW_COLUMNS
 from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
 from sb3_bdqn.experiments.thesis import TIMING_VARIANTS, VALUE_GRID
+
+#: The arms of the BDQN-against-DQN figures on the Pendulum (the BDQN block takes 2 gradient steps, DQN's 1)
+PENDULUM_ARMS = {"bdqn_alg2", "bdqn", "dqn_gs2", "dqn"}
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -48,26 +52,44 @@ def check_common(name, summary, rows, directory):
         meta = json.loads((directory.parent / "runs" / f"{spec.run_id}.json").read_text())
         assert meta["hyperparams_source"] in ("bdqn.yml", "dqn_baseline.yml")
         assert meta["spec"] == spec.identity()
+    # the per-run data file: the experiment's columns after the arm, one row per row of the runner
+    data = read_data(directory / "data.csv")
+    assert tuple(data.columns) == ("arm", *experiment.data_columns)
+    assert len(data) == len(rows) and sorted(data["arm"].unique()) == sorted(rows["variant"].unique())
+    assert sorted(data["seed"].unique()) == sorted({spec.seed for spec in specs}) == stored["reporting_seeds"]
 
 
 def test_model_complexity(smoke_root):
     summary, rows, directory = run_smoke("model-complexity", smoke_root)
     check_common("model-complexity", summary, rows, directory)
     settings = EXPERIMENTS["model-complexity"].settings("smoke")
-    # one row per run and iteration, C steps apart
-    assert len(rows) == 2 * len(settings["hidden"]) * settings["seeds"] * settings["iterations"]
-    assert set(rows["variant"]) == {"DQN", "BDQN"} and set(rows["hidden"]) == set(settings["hidden"])
+    # one row per run and iteration, C steps apart; four arms on the held-out seeds 10, 11
+    assert len(rows) == 4 * len(settings["hidden"]) * settings["seeds"] * settings["iterations"]
+    assert set(rows["variant"]) == PENDULUM_ARMS and set(rows["hidden"]) == set(settings["hidden"])
+    assert sorted(rows["seed"].unique()) == [10, 11] and summary["held_out"]
     assert (rows["steps"] == rows["iteration"] * settings["C"]).all()
-    # the difference over the thesis' window is BDQN - DQN of the per-run window means
+    assert rows.groupby("variant")["gradient_steps"].unique().map(list).to_dict() == {
+        "bdqn_alg2": [1],
+        "bdqn": [2],
+        "dqn_gs2": [2],
+        "dqn": [1],
+    }
+    # the differences over the thesis' window are BDQN - DQN of the per-run window means, for each comparison
     window = rows[rows["iteration"].between(*settings["window_iterations"])]
     means = window.groupby(["variant", "run_id"])["score"].mean()
-    difference = summary["headline"]["thesis_window"]
-    assert difference["difference"] == pytest.approx(means["BDQN"].mean() - means["DQN"].mean())
-    low, high = difference["difference_ci95"]
-    assert low <= difference["difference"] <= high
-    # the peak of each heat-map is the highest mean over seeds
+    differences = {(d["bdqn_arm"], d["dqn_arm"]): d for d in summary["headline"]["thesis_window"]}
+    assert set(differences) == {("bdqn_alg2", "dqn"), ("bdqn", "dqn_gs2"), ("bdqn", "dqn")}
+    for (bdqn, dqn), difference in differences.items():
+        assert difference["difference"] == pytest.approx(means[bdqn].mean() - means[dqn].mean())
+        low, high = difference["difference_ci95"]
+        assert low <= difference["difference"] <= high
+    # the peak of each heat-map is the highest mean over seeds; one heat-map figure per compute-matched comparison
     cell_means = rows.groupby(["variant", "hidden", "iteration"])["score"].mean()
-    assert summary["headline"]["peaks"]["BDQN"]["score"] == pytest.approx(cell_means["BDQN"].max())
+    assert summary["headline"]["peaks"]["bdqn"]["score"] == pytest.approx(cell_means["bdqn"].max())
+    assert set(summary["headline"]["heatmaps"]) == {"bdqn_alg2-dqn", "bdqn-dqn_gs2"}
+    assert {"results_model_complexity_bdqn_alg2_dqn.png", "results_model_complexity_bdqn_dqn_gs2.png"} <= set(
+        summary["figures"]
+    )
     table = pd.read_csv(directory / "summary.csv")
     assert set(table.columns) >= {"variant", "hidden", "n", "final_mean", "final_low", "final_high"}
     assert (table["n"] == settings["seeds"]).all()
@@ -78,7 +100,8 @@ def test_update_rate(smoke_root):
     check_common("update-rate", summary, rows, directory)
     settings = EXPERIMENTS["update-rate"].settings("smoke")
     assert set(rows["C"]) == set(settings["C"])
-    assert set(summary["headline"]["peaks"]["BDQN"]) == {"score", "C", "iteration"}
+    assert set(summary["headline"]["peaks"]["bdqn"]) == {"score", "C", "iteration"}
+    assert set(rows["variant"]) == PENDULUM_ARMS
     table = pd.read_csv(directory / "summary.csv")  # Fig. 4.5: final score vs hidden per C
     assert set(table["panel"]) == {f"C = {C}" for C in settings["C"]}
 
@@ -95,6 +118,10 @@ def test_sparse_rewards(smoke_root):
         assert run["steps"].tolist() == run["episode_length"].cumsum().astype(int).tolist()
         assert (run["episode_return"] == -run["episode_length"]).all()  # -1 per step until the goal
         assert run["score"].isna().all()
+    # Mountain Car's blocks take one gradient step each: DQN at BDQN's steps is DQN as the thesis ran it
+    assert set(rows["variant"]) == {"bdqn_alg2", "bdqn", "dqn"} and (rows["gradient_steps"] == 1).all()
+    data = read_data(directory / "data.csv")
+    assert data.groupby(["arm", "hidden", "C", "seed"]).size().eq(settings["episodes"]).all()
 
 
 def test_lunar_lander(smoke_root):
@@ -105,7 +132,7 @@ def test_lunar_lander(smoke_root):
         assert run["episode"].tolist() == list(range(1, settings["episodes"] + 1))
         assert run["score"].notna().all()  # greedy evaluation after every episode
         assert (run["episode_length"] <= settings["env_kwargs"]["max_episode_steps"]).all()
-    assert {item["variant"] for item in summary["headline"]["last_moving_average"]} == {"DQN", "BDQN"}
+    assert {item["variant"] for item in summary["headline"]["last_moving_average"]} == {"bdqn_alg2", "bdqn", "dqn"}
 
 
 def test_double_then_value_function_share_runs(tmp_path):
@@ -234,6 +261,26 @@ def test_run_ids_of_earlier_specs_unchanged():
         RunSpec("bdqn", max_steps=100)
 
 
+def test_run_ids_of_the_earlier_figures_unchanged():
+    # the project's BDQN and the thesis' DQN arms are the runs of the earlier two-arm figures: on the seeds those ran
+    # on (--first-seed 0) their ids are the same, so a rerun into their folder reuses them
+    ids = {
+        name: {(s.variant, s.hidden, s.seed, s.overrides.get("target_update_interval")): s.run_id for s in specs}
+        for name, specs in ((name, EXPERIMENTS[name].specs("full", first_seed=0)) for name in EXPERIMENTS)
+        if name in ("model-complexity", "update-rate", "sparse-rewards", "lunar-lander", "double", "timing")
+    }
+    assert ids["model-complexity"]["bdqn", 2, 0, 200] == "bdqn-h2-s0-e962b2ae5a"
+    assert ids["model-complexity"]["dqn", 2, 0, 200] == "dqn_baseline-h2-s0-3d83b9c0c9"
+    assert ids["update-rate"]["bdqn", 2, 0, 50] == "bdqn-h2-s0-bd3537b811"
+    assert ids["sparse-rewards"]["bdqn", 10, 0, 500] == "bdqn-h10-s0-e72b8521b1"
+    assert ids["sparse-rewards"]["dqn", 10, 0, 500] == "dqn_baseline-h10-s0-4d0cc95463"
+    assert ids["lunar-lander"]["bdqn", 25, 0, None] == "bdqn-h25-s0-8ccaa0b10f"
+    assert ids["double"]["BDQN", 10, 0, 200] == "bdqn-h10-s0-cb628c3966"
+    assert ids["timing"]["DQN", 200, 0, 1000] == "dqn_baseline-h200-s0-e28c8f2507"
+    # model-complexity's BDQN at 10 neurons is double's BDQN at C = 200: one run for both
+    assert ids["model-complexity"]["bdqn", 10, 0, 200] == ids["double"]["BDQN", 10, 0, 200]
+
+
 def test_cli(capsys, tmp_path):
     assert sb3_bdqn_main(["experiment", "--list"]) == 0
     listing = capsys.readouterr().out
@@ -244,19 +291,32 @@ def test_cli(capsys, tmp_path):
     args = ["experiment", "value-function", "--profile", "smoke", "--seeds", "1", "--jobs", "1", "--out", str(out)]
     assert sb3_bdqn_main([*args, "--no-progress"]) == 0
     assert "value-function: 3 runs" in capsys.readouterr().out
-    assert (out / "value-function" / "value_function.png").exists()
+    assert (out / "value-function" / "results_value_function.png").exists()
+    # the Pendulum figures report on seeds from 10 on (the defaults were chosen on 0-9); --first-seed moves them
+    assert pd.read_csv(out / "value-function" / "results.csv")["seed"].unique().tolist() == [10]
+    assert sb3_bdqn_main([*args, "--first-seed", "0", "--no-progress"]) == 0
     assert pd.read_csv(out / "value-function" / "results.csv")["seed"].unique().tolist() == [0]
+    summary = json.loads((out / "value-function" / "summary.json").read_text())
+    assert summary["reporting_seeds"] == [0] and not summary["held_out"]
+    assert summary["chosen"][0]["seeds"] == list(range(10)) and not summary["chosen"][0]["held_out"]
+    with pytest.raises(SystemExit):
+        sb3_bdqn_main([*args, "--first-seed", "-1"])
 
 
 def test_only_selects_a_subset(tmp_path, capsys):
     out = tmp_path / "only"
     args = ["experiment", "sparse-rewards", "--profile", "smoke", "--jobs", "1", "--out", str(out), "--no-progress"]
+    # the two BDQN arms (Algorithm 2 and the project's defaults) at C = 25
     assert sb3_bdqn_main([*args, "--only", "C=25", "algo=bdqn"]) == 0
-    assert "sparse-rewards: 2 runs" in capsys.readouterr().out
+    assert "sparse-rewards: 4 runs" in capsys.readouterr().out
     rows = pd.read_csv(out / "sparse-rewards" / "results.csv")
     assert set(rows["C"]) == {25} and set(rows["algo"]) == {"bdqn"} and rows["seed"].nunique() == 2
+    assert set(rows["variant"]) == {"bdqn_alg2", "bdqn"}
     summary = json.loads((out / "sparse-rewards" / "summary.json").read_text())
     assert summary["only"] == {"C": "25", "algo": "bdqn"} and summary["settings"]["C"] == [25]
+    # one arm
+    assert sb3_bdqn_main([*args, "--only", "C=25", "variant=bdqn_alg2"]) == 0
+    assert "sparse-rewards: 2 runs" in capsys.readouterr().out
     with pytest.raises(ValueError, match="no run"):
         run_experiment("sparse-rewards", profile="smoke", out=out, only={"hidden": "999"})
     with pytest.raises(SystemExit):

@@ -9,6 +9,7 @@ that the documentation reports (:mod:`sb3_bdqn.experiments.registry`).
     sb3-bdqn experiment model-complexity --profile full --jobs 2 --out runs/thesis-full
     sb3-bdqn experiment all --profile full --backend ray --address auto
     sb3-bdqn experiment sparse-rewards --seeds 2 --only hidden=50 C=500
+    sb3-bdqn experiment model-complexity --publish docs       # + its figures and per-run data into docs/
 
 Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once.
 """
@@ -48,6 +49,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the profile's)")
     parser.add_argument(
+        "--first-seed",
+        type=int,
+        default=None,
+        help="the first seed (default: the profile's: 10 for the Pendulum figures, whose settings were chosen on 0-9)",
+    )
+    parser.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, help="local worker processes (default: one per CPU core)"
     )
     others = "".join(f", runs/{e.out}-PROFILE for {name}" for name, e in EXPERIMENTS.items() if e.out != "thesis")
@@ -83,14 +90,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     :param argv: Arguments after ``experiment`` (``sys.argv[2:]`` when ``None``)
     :return: Exit status
     """
-    from sb3_bdqn.experiments.registry import EXPERIMENTS, default_out, publish, run_experiment
+    from sb3_bdqn.experiments.registry import EXPERIMENTS, default_out, publish, retire, run_experiment
     from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
     parser = build_parser()
     args = parser.parse_args(sys.argv[2:] if argv is None else list(argv))
     if args.list:
         for name, experiment in EXPERIMENTS.items():
-            runs = {profile: len({s.run_id for s in experiment.specs(profile, args.seeds)}) for profile in ("smoke", "full")}
+            runs = {
+                profile: len({s.run_id for s in experiment.specs(profile, args.seeds, args.first_seed)})
+                for profile in ("smoke", "full")
+            }
             more = " + a follow-up chosen from them" if experiment.follow_up is not None else ""
             counts = f"runs: smoke {runs['smoke']}, full {runs['full']}{more}"
             print(f"{name:20s} {_source(experiment):20s} {counts}  {experiment.title}")
@@ -99,6 +109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("NAME is required (or --list)")
     if args.seeds is not None and args.seeds <= 0:
         parser.error("--seeds must be positive")
+    if args.first_seed is not None and args.first_seed < 0:
+        parser.error("--first-seed must be 0 or more")
     only = None
     if args.only:
         if any("=" not in item for item in args.only):
@@ -118,6 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             address=args.address,
             progress=not args.no_progress,
             only=only,
+            first_seed=args.first_seed,
         )
         where = os.path.join(args.out or default_out(name, args.profile), name)
         print(
@@ -128,6 +141,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.publish is not None and EXPERIMENTS[name].publish:
             written = publish(name, where, args.publish)
             print(f"{name}: copied {', '.join(str(path) for path in written)}")
+            removed = retire(name, args.publish)
+            if removed:
+                print(f"{name}: removed {', '.join(str(path) for path in removed)} (replaced by its data file)")
     return 0
 
 

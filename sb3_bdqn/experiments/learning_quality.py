@@ -14,8 +14,11 @@ Parts:
    clipping, loss, gradient steps per environment step, shrinkage) at 10 and 20 hidden neurons, with the DQN baseline
    at 5, 10 and 20 neurons and DQN with 2 gradient steps per environment step (the compute of the 2-step BDQN
    variants);
-2. grid (the follow-up, thesis Fig. 4.3): hidden 2-20 x iterations 1-30 for the best BDQN variant (the criterion
-   fixed beforehand, :func:`choose_best`), DQN, and DQN with the best variant's gradient steps if they differ.
+2. grid (the follow-up, thesis Fig. 4.3): hidden 2-20 x iterations 1-30 for the best BDQN variant (by the criterion
+   of :func:`choose_best`), DQN, and DQN with the best variant's gradient steps if they differ.
+
+The grid reports the best variant on the seeds that chose it (0-9, :data:`PENDULUM_DEFAULTS`); the thesis' figures
+(:mod:`~sb3_bdqn.experiments.thesis`) report the chosen defaults on seeds 10-19.
 
 Runs that two parts share run once; finished runs under ``--out`` are not rerun. The experiment's folder gets
 ``results.csv``, ``per_run.csv``, ``summary.csv`` (per variant and hidden size), ``curves.csv`` (seed means per
@@ -30,8 +33,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from sb3_bdqn.envs import PENDULUM_SWING_UP_ID
 from sb3_bdqn.experiments.plots import plot_heatmaps, plot_learning_curves, pyplot
-from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
+from sb3_bdqn.experiments.runner import Choice, Context, Experiment, RunSpec
 from sb3_bdqn.experiments.statistics import aggregate, bootstrap_ci, bootstrap_difference_ci, run_metrics
 
 #: Algorithm 2 as written: a default-initialised residual, a fresh Adam, SB3's clipping at norm 10, Huber, 1 step
@@ -69,6 +73,17 @@ BDQN_VARIANTS: dict[str, dict[str, Any]] = {
         dict(residual_init="zero_output"), loss="mse", max_grad_norm=None, gradient_steps=2
     ),
 }
+
+#: What the study chose, on which seeds: the defaults of BDQN and of the Pendulum block of ``hyperparams/bdqn.yml``
+#: (the best variant of the ablation, ``zero_output_noclip_gs2``); every figure that reports them reports them on
+#: other seeds
+PENDULUM_DEFAULTS = Choice(
+    "BDQN's defaults residual_init='zero_output' and max_grad_norm=None, and the 2 gradient steps per environment step "
+    "of the Pendulum block of hyperparams/bdqn.yml",
+    "learning-quality",
+    PENDULUM_SWING_UP_ID,
+    tuple(range(10)),
+)
 
 #: DQN baselines (label -> overrides of hyperparams/dqn_baseline.yml)
 DQN_VARIANTS: dict[str, dict[str, Any]] = {"dqn": dict(gradient_steps=1), "dqn_gs2": dict(gradient_steps=2)}
@@ -120,8 +135,9 @@ def grid_specs(settings: dict[str, Any], seeds: Sequence[int], best: str) -> lis
 
 def choose_best(summary: pd.DataFrame, variants: Sequence[str], hidden_sizes: Sequence[int]) -> tuple[str | None, pd.Series]:
     """
-    The criterion fixed before the study: the highest mean, over the ablation's hidden sizes, of the mean score over
-    the late window (the seed mean of each run's mean over iterations 20-30).
+    The study's criterion: the highest mean, over the ablation's hidden sizes, of the mean score over the late window
+    (the seed mean of each run's mean over iterations 20-30). It was committed together with the study's results, so
+    the history does not show whether it was fixed before them.
 
     :param summary: :func:`~sb3_bdqn.experiments.statistics.aggregate` of the per-run metrics by variant and hidden
         size (``late_mean_mean``)
@@ -340,7 +356,11 @@ LEARNING_QUALITY = Experiment(
         "summary.csv": "data/learning_quality_summary.csv",
         "learning_quality_grid.csv": "data/",
         "summary.json": "data/learning_quality_study.json",
+        "data.csv": "data/learning-quality.csv",
     },
+    # the study reports the grid of its choice on the seeds it chose on; the figures of the thesis report it on others
+    chosen=(PENDULUM_DEFAULTS,),
+    data_columns=("hidden", "C", "gradient_steps", "seed", "iteration", "score"),
 )
 
 __all__ = [
@@ -348,6 +368,7 @@ __all__ = [
     "DQN_VARIANTS",
     "LEARNING_QUALITY",
     "LITERAL",
+    "PENDULUM_DEFAULTS",
     "ablation_specs",
     "choose_best",
     "dqn_label",

@@ -5,7 +5,7 @@ from their tidy rows.
 ======================  ==============  ==========================================================================
 name                    thesis figure   what
 ======================  ==============  ==========================================================================
-``model-complexity``    4.3             Pendulum, score over hidden neurons x iterations, DQN, BDQN, difference
+``model-complexity``    4.3             Pendulum, score over hidden neurons x iterations per arm, differences
 ``update-rate``         4.4, 4.5        Pendulum, score over C x iterations (10 neurons); score after 30
                                         iterations vs hidden neurons per C
 ``sparse-rewards``      4.6             Mountain Car, steps per training episode over 50 episodes
@@ -18,7 +18,16 @@ name                    thesis figure   what
 
 Every run takes its settings from the Zoo files (``hyperparams/bdqn.yml``, ``hyperparams/dqn_baseline.yml``) and
 the experiment's explicit overrides (hidden neurons, C, batch size, ``double_q``, prioritized replay), through
-:class:`~sb3_bdqn.experiments.runner.RunSpec`. Each experiment has a ``full`` profile (the thesis' protocol) and a
+:class:`~sb3_bdqn.experiments.runner.RunSpec`. The figures that compare BDQN with DQN (4.3-4.7) run the arms of
+:func:`~sb3_bdqn.experiments.arms.comparison_arms`: Algorithm 2 as written (``bdqn_alg2``), BDQN with the project's
+defaults (``bdqn``), DQN at BDQN's gradient steps per environment step where they differ from DQN's (``dqn_gs2`` on
+the Pendulum) and DQN as the thesis ran it (``dqn``); the arm is the runs' variant. The Pendulum figures report on
+seeds 10-19: the project's defaults were chosen on seeds 0-9
+(:data:`~sb3_bdqn.experiments.learning_quality.PENDULUM_DEFAULTS`); ``--first-seed 0`` runs the seeds of the
+earlier figures, with their run ids. Each experiment
+writes its per-run data file (``data.csv``, :mod:`~sb3_bdqn.experiments.data`), and ``--publish docs`` copies it,
+its ``summary.json`` and its figures where the results page takes them from
+(:mod:`~sb3_bdqn.experiments.results_page`). Each experiment has a ``full`` profile (the thesis' protocol) and a
 ``smoke`` profile (seconds, for the tests). Pendulum runs record the value grid (``value_grid``), so that runs that
 two experiments share (e.g. BDQN with 15 neurons and C = 400 in ``double`` and ``value-function``) run once when the
 experiments share an output directory.
@@ -28,16 +37,18 @@ Run with ``sb3-bdqn experiment NAME`` (:mod:`sb3_bdqn.experiments.cli`) or
 """
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID, MOUNTAIN_CAR_ID
+from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID, MOUNTAIN_CAR_ID, PENDULUM_SWING_UP_ID
+from sb3_bdqn.experiments.arms import Arm, arm_label, comparison_arms, comparisons
 from sb3_bdqn.experiments.backends import machine
 from sb3_bdqn.experiments.execution import load_values, value_grid_states
+from sb3_bdqn.experiments.learning_quality import PENDULUM_DEFAULTS
 from sb3_bdqn.experiments.plots import plot_heatmaps, pyplot
 from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
 from sb3_bdqn.experiments.statistics import aggregate, bootstrap_difference_ci, run_metrics
@@ -121,6 +132,7 @@ def plot_panels(
     log_y: bool = False,
     reference: float | None = None,
     ncols: int | None = None,
+    labels: Mapping[str, str] | None = None,
 ) -> pd.DataFrame:
     """
     Curves of ``y`` over ``x``, mean over seeds with a bootstrap 95% band, one panel per filter.
@@ -139,6 +151,7 @@ def plot_panels(
     :param log_y: Logarithmic vertical axis
     :param reference: A value to mark with a dotted line
     :param ncols: Panels per row (default: all in one row)
+    :param labels: Legend names of the ``hue`` values (default: the values)
     :return: The curves of all panels (a ``panel`` column added)
     """
     plt = pyplot()
@@ -159,7 +172,8 @@ def plot_panels(
                 continue
             table = curves(data, x, y, hue, window)
             tables.append(table.assign(panel=panel))
-            ax.plot(table[x], table[f"{y}_mean"], color=colors(color % 10), label=name, linewidth=1.4)
+            label = (labels or {}).get(name, name)
+            ax.plot(table[x], table[f"{y}_mean"], color=colors(color % 10), label=label, linewidth=1.4)
             ax.fill_between(table[x], table[f"{y}_low"], table[f"{y}_high"], color=colors(color % 10), alpha=0.15)
         if reference is not None:
             ax.axhline(reference, color="grey", linestyle=":", linewidth=1)
@@ -188,23 +202,33 @@ def _final_table(rows: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
 # ------------------------------------------------------------------------------------------------ model-complexity
 
 
+def _arm_order(rows: pd.DataFrame, arms: Sequence[Arm]) -> list[str]:
+    """The arm keys of ``arms`` that have rows, in the arms' order."""
+    present = set(rows["variant"])
+    return [arm.key for arm in arms if arm.key in present]
+
+
 def _build_model_complexity(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
     return [
-        pendulum_spec(algo, hidden, settings["C"], seed, settings["iterations"], label, smoke)
-        for algo, label in (("dqn_baseline", _DQN), ("bdqn", _BDQN))
+        pendulum_spec(arm.algo, hidden, settings["C"], seed, settings["iterations"], arm.key, smoke, **arm.overrides)
+        for arm in comparison_arms(PENDULUM_SWING_UP_ID)
         for hidden in settings["hidden"]
         for seed in seeds
     ]
 
 
-def _window_difference(rows: pd.DataFrame, column: str, values: Sequence[int], iterations: tuple[int, int]) -> dict:
+def _window_difference(
+    rows: pd.DataFrame, column: str, values: Sequence[int], iterations: tuple[int, int], pair: tuple[str, str]
+) -> dict:
     """BDQN - DQN of the mean score over a window of the heat-map (per seed), with a bootstrap 95% interval."""
     window = rows[rows[column].isin(values) & rows["iteration"].between(*iterations)]
     per_run = window.groupby(["variant", "run_id"])["score"].mean()
-    bdqn = per_run.get(_BDQN, pd.Series(dtype=float)).to_numpy()
-    dqn = per_run.get(_DQN, pd.Series(dtype=float)).to_numpy()
+    bdqn = per_run.get(pair[0], pd.Series(dtype=float)).to_numpy()
+    dqn = per_run.get(pair[1], pd.Series(dtype=float)).to_numpy()
     difference, low, high = bootstrap_difference_ci(bdqn, dqn)
     return dict(
+        bdqn_arm=pair[0],
+        dqn_arm=pair[1],
         window={column: list(values), "iterations": list(iterations)},
         bdqn=float(np.mean(bdqn)) if bdqn.size else math.nan,
         dqn=float(np.mean(dqn)) if dqn.size else math.nan,
@@ -213,42 +237,59 @@ def _window_difference(rows: pd.DataFrame, column: str, values: Sequence[int], i
     )
 
 
-def _heatmap_report(rows: pd.DataFrame, context: Context, row: str, row_values: Sequence[int], name: str) -> dict:
+def _heatmap_report(
+    rows: pd.DataFrame, context: Context, row: str, row_values: Sequence[int], name: str, arms: Sequence[Arm]
+) -> dict:
+    """
+    The heat-maps of each compute-matched comparison (BDQN arm, DQN arm of the same gradient steps), one figure each
+    (``{name}_{bdqn}_{dqn}.png``), the peak of each arm and, per comparison, the largest difference and the share of
+    cells where BDQN is ahead.
+    """
     settings = context.settings
     iterations = int(rows["iteration"].max())
     label = "hidden neurons" if row == "hidden" else "C"
-    difference = plot_heatmaps(
-        rows[rows["variant"] == _BDQN],
-        rows[rows["variant"] == _DQN],
-        context.out / f"{name}.png",
-        (_BDQN, _DQN),
-        list(row_values),
-        iterations,
-        title=f"Pendulum, greedy score (mean over {rows['seed'].nunique()} seeds); {settings['caption']}",
-        row=row,
-        row_label=label,
-    )
     means = rows.groupby(["variant", row, "iteration"])["score"].mean()
     peaks = {}
-    for variant in (_BDQN, _DQN):
-        if variant in means.index.get_level_values(0):
-            cell = means.loc[variant].idxmax()
-            peaks[variant] = dict(score=float(means.loc[variant].max()), **{row: int(cell[0]), "iteration": int(cell[1])})
-    best = np.unravel_index(np.nanargmax(difference), difference.shape) if np.isfinite(difference).any() else None
-    return dict(
-        peaks=peaks,
-        largest_difference=None
-        if best is None
-        else dict(difference=float(difference[best]), **{row: int(row_values[int(best[0])]), "iteration": int(best[1]) + 1}),
-        share_of_cells_bdqn_better=float(np.nanmean(difference > 0)) if np.isfinite(difference).any() else math.nan,
-    )
+    for variant in _arm_order(rows, arms):
+        cell = means.loc[variant].idxmax()
+        peaks[variant] = dict(score=float(means.loc[variant].max()), **{row: int(cell[0]), "iteration": int(cell[1])})
+    matched: dict[str, Any] = {}
+    for bdqn, dqn, same_steps in comparisons(list(arms)):
+        if not same_steps or not {bdqn, dqn} <= set(rows["variant"]):
+            continue
+        difference = plot_heatmaps(
+            rows[rows["variant"] == bdqn],
+            rows[rows["variant"] == dqn],
+            context.out / f"{name}_{bdqn}_{dqn}.png",
+            (arm_label(bdqn), arm_label(dqn)),
+            list(row_values),
+            iterations,
+            title=f"Pendulum, greedy score (mean over {rows['seed'].nunique()} seeds); {settings['caption']}",
+            row=row,
+            row_label=label,
+        )
+        finite = np.isfinite(difference).any()
+        best = np.unravel_index(np.nanargmax(difference), difference.shape) if finite else None
+        matched[f"{bdqn}-{dqn}"] = dict(
+            largest_difference=None
+            if best is None
+            else dict(
+                difference=float(difference[best]), **{row: int(row_values[int(best[0])]), "iteration": int(best[1]) + 1}
+            ),
+            share_of_cells_bdqn_better=float(np.nanmean(difference > 0)) if finite else math.nan,
+        )
+    return dict(peaks=peaks, heatmaps=matched)
 
 
 def _report_model_complexity(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
     settings = context.settings
-    headline = _heatmap_report(rows, context, "hidden", settings["hidden"], "model_complexity_heatmaps")
+    arms = comparison_arms(PENDULUM_SWING_UP_ID)
+    headline = _heatmap_report(rows, context, "hidden", settings["hidden"], "results_model_complexity", arms)
     window_hidden = [h for h in settings["hidden"] if settings["window"][0] <= h <= settings["window"][1]]
-    headline["thesis_window"] = _window_difference(rows, "hidden", window_hidden, settings["window_iterations"])
+    headline["thesis_window"] = [
+        _window_difference(rows, "hidden", window_hidden, settings["window_iterations"], (bdqn, dqn))
+        for bdqn, dqn, _ in comparisons(list(arms))
+    ]
     return _final_table(rows, ["variant", "hidden"]), headline
 
 
@@ -257,29 +298,34 @@ def _report_model_complexity(rows: pd.DataFrame, context: Context) -> tuple[pd.D
 
 def _build_update_rate(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
     specs = []
-    for algo, label in (("dqn_baseline", _DQN), ("bdqn", _BDQN)):
+    for arm in comparison_arms(PENDULUM_SWING_UP_ID):
         for C in settings["C"]:
             for hidden in sorted({settings["heatmap_hidden"], *settings["hidden"]}):
-                specs += [pendulum_spec(algo, hidden, C, seed, settings["iterations"], label, smoke) for seed in seeds]
+                specs += [
+                    pendulum_spec(arm.algo, hidden, C, seed, settings["iterations"], arm.key, smoke, **arm.overrides)
+                    for seed in seeds
+                ]
     return specs
 
 
 def _report_update_rate(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
     settings = context.settings
+    arms = comparison_arms(PENDULUM_SWING_UP_ID)
     at_hidden = rows[rows["hidden"] == settings["heatmap_hidden"]]
-    headline = _heatmap_report(at_hidden, context, "C", settings["C"], "update_rate_heatmaps")
+    headline = _heatmap_report(at_hidden, context, "C", settings["C"], "results_update_rate_heatmaps", arms)
     metrics = run_metrics(rows)
     table = plot_panels(
         metrics,
-        context.out / "update_rate_final_vs_hidden.png",
+        context.out / "results_update_rate_final.png",
         [(f"C = {C}", {"C": C}) for C in settings["C"]],
         x="hidden",
         y="final",
-        hues=(_DQN, _BDQN),
+        hues=_arm_order(rows, arms),
         xlabel="hidden neurons",
         ylabel=f"score after {settings['iterations']} iterations (95% CI)",
         title="Pendulum, score after the last iteration (thesis Fig. 4.5)",
         ncols=min(3, len(settings["C"])),
+        labels={arm.key: arm.label for arm in arms},
     )
     return table, headline
 
@@ -291,18 +337,18 @@ def _build_sparse_rewards(settings: dict[str, Any], seeds: Sequence[int], smoke:
     overrides = dict(learning_starts=16, batch_size=16) if smoke else {}
     return [
         RunSpec(
-            algo,
+            arm.algo,
             seed=seed,
             hidden=hidden,
             env_id=MOUNTAIN_CAR_ID,
-            overrides={**overrides, "target_update_interval": C},
-            variant=label,
+            overrides={**overrides, "target_update_interval": C, **arm.overrides},
+            variant=arm.key,
             n_episodes=settings["episodes"],
             max_steps=settings.get("max_steps"),
             env_kwargs=settings.get("env_kwargs", {}),
             n_eval_episodes=0,  # thesis: "without any evaluation policy"
         )
-        for algo, label in (("dqn_baseline", _DQN), ("bdqn", _BDQN))
+        for arm in comparison_arms(MOUNTAIN_CAR_ID)
         for hidden in settings["hidden"]
         for C in settings["C"]
         for seed in seeds
@@ -311,19 +357,21 @@ def _build_sparse_rewards(settings: dict[str, Any], seeds: Sequence[int], smoke:
 
 def _report_sparse_rewards(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
     settings = context.settings
+    arms = comparison_arms(MOUNTAIN_CAR_ID)
     panels = [(f"{h} hidden, C = {C}", {"hidden": h, "C": C}) for h in settings["hidden"] for C in settings["C"]]
     table = plot_panels(
         rows,
-        context.out / "sparse_rewards_steps_per_episode.png",
+        context.out / "results_sparse_rewards.png",
         panels,
         x="episode",
         y="episode_length",
-        hues=(_DQN, _BDQN),
+        hues=_arm_order(rows, arms),
         xlabel="finished training episode",
         ylabel="steps in the episode (95% CI)",
         title="Mountain Car, steps per training episode (thesis Fig. 4.6)",
         log_y=True,
         ncols=len(settings["C"]),
+        labels={arm.key: arm.label for arm in arms},
     )
     late = rows[rows["episode"] > settings["late_after"]]
     per_run = late.groupby(["variant", "hidden", "C", "run_id"])["episode_length"].median().reset_index()
@@ -343,19 +391,19 @@ def _build_lunar_lander(settings: dict[str, Any], seeds: Sequence[int], smoke: b
     overrides = settings.get("overrides", {})
     return [
         RunSpec(
-            algo,
+            arm.algo,
             seed=seed,
             hidden=hidden,
             env_id=LUNAR_LANDER_ID,
             eval_env_id=LUNAR_LANDER_EVAL_ID,
-            overrides=overrides,
-            variant=label,
+            overrides={**overrides, **arm.overrides},
+            variant=arm.key,
             n_episodes=settings["episodes"],
             max_steps=settings.get("max_steps"),
             env_kwargs=settings.get("env_kwargs", {}),
             n_eval_episodes=settings["eval_episodes"],
         )
-        for algo, label in (("dqn_baseline", _DQN), ("bdqn", _BDQN))
+        for arm in comparison_arms(LUNAR_LANDER_ID)
         for hidden in settings["hidden"]
         for seed in seeds
     ]
@@ -363,18 +411,20 @@ def _build_lunar_lander(settings: dict[str, Any], seeds: Sequence[int], smoke: b
 
 def _report_lunar_lander(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
     settings = context.settings
+    arms = comparison_arms(LUNAR_LANDER_ID)
     table = plot_panels(
         rows,
-        context.out / "lunar_lander_scores.png",
+        context.out / "results_lunar_lander.png",
         [(f"{h} hidden", {"hidden": h}) for h in settings["hidden"]],
         x="episode",
         y="score",
-        hues=(_DQN, _BDQN),
+        hues=_arm_order(rows, arms),
         xlabel="training episode",
         ylabel="greedy score, 5-episode moving average",
         title="Lunar Lander (thesis Fig. 4.7): DQN C = 600, BDQN C = 10,000",
         window=5,
         reference=200.0,
+        labels={arm.key: arm.label for arm in arms},
     )
     smooth = _smoothed(rows, "episode", "score", 5)
     best = smooth.groupby(["variant", "hidden", "run_id"])["score"].max().reset_index()
@@ -404,7 +454,7 @@ def _report_double(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, 
     panels = [(f"{h} hidden, C = {C}", {"hidden": h, "C": C}) for h in settings["hidden"] for C in settings["C"]]
     plot_panels(
         rows,
-        context.out / "double_bdqn.png",
+        context.out / "results_double.png",
         panels,
         x="iteration",
         y="score",
@@ -467,7 +517,7 @@ def _report_value_function(rows: pd.DataFrame, context: Context) -> tuple[pd.Dat
     fig.colorbar(image, ax=axes, label="max_a Q(s, a) (training reward scale; true values ≤ 0)", shrink=0.8)
     seed = by_variant[order[0]].seed
     fig.suptitle(f"Pendulum value function, {settings['hidden']} hidden, C = {settings['C']}, seed {seed} (thesis Fig. 4.9)")
-    fig.savefig(context.out / "value_function.png")
+    fig.savefig(context.out / "results_value_function.png")
     plt.close(fig)
 
     last = rows[rows["iteration"] == rows["iteration"].max()]
@@ -516,7 +566,7 @@ def _report_per(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dic
     panels = [(f"batch {b}, C = {C}", {"batch": b, "C": C}) for b in settings["batch"] for C in settings["C"]]
     plot_panels(
         rows,
-        context.out / "per.png",
+        context.out / "results_per.png",
         panels,
         x="iteration",
         y="score",
@@ -592,7 +642,7 @@ def _report_timing(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, 
     devices = [d for d in ("cpu", "cuda") if d in set(rows["device"])]
     plot_panels(
         rows,
-        context.out / "timing.png",
+        context.out / "results_timing.png",
         [(device.upper(), {"device": device}) for device in devices],
         x="iteration",
         y="iteration_time_s",
@@ -611,8 +661,27 @@ def _report_timing(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, 
 
 # ------------------------------------------------------------------------------------------------------- registry
 
-_PENDULUM_FULL = dict(seeds=10, iterations=30)
-_PENDULUM_SMOKE = dict(seeds=2, iterations=3)
+# The Pendulum figures report the defaults that the learning-quality study chose on seeds 0-9 (PENDULUM_DEFAULTS):
+# their reporting seeds start at 10
+_PENDULUM_FULL = dict(seeds=10, first_seed=10, iterations=30)
+_PENDULUM_SMOKE = dict(seeds=2, first_seed=10, iterations=3)
+
+_PENDULUM_COLUMNS = ("hidden", "C", "gradient_steps", "seed", "iteration", "score")
+_EPISODE_COLUMNS = ("hidden", "C", "gradient_steps", "seed", "episode", "steps", "episode_length")
+
+
+def _published(name: str, figures: str, summaries: Sequence[str] = ()) -> dict[str, Any]:
+    """
+    What ``--publish docs`` copies for a thesis experiment and what its data replace: its figures (``figures``, a glob
+    of its folder) into ``images/``, its data file to ``data/<name>.csv`` and its ``summary.json`` to
+    ``data/<name>.json``; the seed-mean tables it replaces (``summaries``, under ``data/``) are removed.
+    """
+    return dict(
+        page="results.md",
+        publish={figures: "images/", "data.csv": f"data/{name}.csv", "summary.json": f"data/{name}.json"},
+        replaces=tuple(f"data/{summary}" for summary in summaries),
+    )
+
 
 # The thesis' figures by name, in the order of the thesis (``sb3-bdqn experiment all`` runs them in this order)
 THESIS_EXPERIMENTS: dict[str, Experiment] = {
@@ -621,7 +690,7 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             "model-complexity",
             "4.3",
-            "Pendulum: score over hidden neurons x iterations for DQN, BDQN and their difference",
+            "Pendulum: score over hidden neurons x iterations for Algorithm 2, BDQN and DQN at its gradient steps",
             full=dict(
                 _PENDULUM_FULL,
                 hidden=(2, 4, 6, 8, 10, 12, 15, 20),
@@ -633,6 +702,9 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             smoke=dict(_PENDULUM_SMOKE, hidden=(2, 4), C=50, window=(2, 4), window_iterations=(2, 3), caption="C = 50"),
             build=_build_model_complexity,
             report=_report_model_complexity,
+            chosen=(PENDULUM_DEFAULTS,),
+            data_columns=_PENDULUM_COLUMNS,
+            **_published("model-complexity", "results_model_complexity_*.png", ["results_model_complexity.csv"]),
         ),
         Experiment(
             "update-rate",
@@ -648,6 +720,9 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             smoke=dict(_PENDULUM_SMOKE, C=(25, 50), heatmap_hidden=4, hidden=(2,), caption="4 hidden"),
             build=_build_update_rate,
             report=_report_update_rate,
+            chosen=(PENDULUM_DEFAULTS,),
+            data_columns=_PENDULUM_COLUMNS,
+            **_published("update-rate", "results_update_rate_*.png"),
         ),
         Experiment(
             "sparse-rewards",
@@ -657,6 +732,9 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             smoke=dict(seeds=2, episodes=3, hidden=(4,), C=(25, 50), late_after=1, env_kwargs=dict(max_episode_steps=40)),
             build=_build_sparse_rewards,
             report=_report_sparse_rewards,
+            chosen=(PENDULUM_DEFAULTS,),
+            data_columns=_EPISODE_COLUMNS,
+            **_published("sparse-rewards", "results_sparse_rewards.png", ["results_sparse_rewards.csv"]),
         ),
         Experiment(
             "lunar-lander",
@@ -673,6 +751,9 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             ),
             build=_build_lunar_lander,
             report=_report_lunar_lander,
+            chosen=(PENDULUM_DEFAULTS,),
+            data_columns=(*_EPISODE_COLUMNS, "episode_return", "score"),
+            **_published("lunar-lander", "results_lunar_lander.png"),
         ),
         Experiment(
             "double",
@@ -682,6 +763,9 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             smoke=dict(_PENDULUM_SMOKE, hidden=(4,), C=(25, 50), late=(2, 3)),
             build=_build_double,
             report=_report_double,
+            chosen=(PENDULUM_DEFAULTS,),
+            data_columns=_PENDULUM_COLUMNS,
+            **_published("double", "results_double.png", ["results_double.csv"]),
         ),
         Experiment(
             "value-function",
@@ -691,6 +775,9 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             smoke=dict(_PENDULUM_SMOKE, hidden=4, C=50, shown_iterations=(1, 3)),
             build=_build_value_function,
             report=_report_value_function,
+            chosen=(PENDULUM_DEFAULTS,),
+            data_columns=(*_PENDULUM_COLUMNS, "q_max", "q_min"),
+            **_published("value-function", "results_value_function.png", ["results_value_function.csv"]),
         ),
         Experiment(
             "per",
@@ -700,15 +787,21 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             smoke=dict(_PENDULUM_SMOKE, hidden=4, batch=(8, 16), C=(25, 50), late=(2, 3)),
             build=_build_per,
             report=_report_per,
+            chosen=(PENDULUM_DEFAULTS,),
+            data_columns=("hidden", "batch", "C", "seed", "iteration", "score"),
+            **_published("per", "results_per.png", ["results_per.csv"]),
         ),
         Experiment(
             "timing",
             "4.11",
             "Pendulum: time between target updates over 50 iterations, 200 hidden, C = 1000, CPU (and GPU)",
+            # what it measures (time) depends on no setting that a study chose on seeds: seeds 0-4
             full=dict(seeds=5, iterations=50, hidden=200, C=1000),
             smoke=dict(seeds=1, iterations=3, hidden=8, C=50),
             build=_build_timing,
             report=_report_timing,
+            data_columns=("device", "hidden", "C", "seed", "iteration", "iteration_time_s"),
+            **_published("timing", "results_timing.png", ["results_timing.csv"]),
         ),
     )
 }
