@@ -11,8 +11,11 @@ from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID
 from sb3_bdqn.experiments import RunSpec, resolve_hyperparams
 from sb3_bdqn.experiments.execution import load_final_evaluations, load_model
 from sb3_bdqn.experiments.lunar_lander_search import (
+    CHOSEN,
     CONFIGS,
     GOAL_N_ENVS,
+    HELD_OUT,
+    HELD_OUT_SEEDS,
     LUNAR_LANDER_SEARCH,
     REPORTED,
     SEARCH_SEED,
@@ -43,7 +46,7 @@ def test_smoke_runs(smoke):
     out, summary, rows = smoke
     settings = LUNAR_LANDER_SEARCH.settings("smoke")
     specs = LUNAR_LANDER_SEARCH.specs("smoke")
-    assert summary["n_runs"] == len(specs) == rows["run_id"].nunique() == 1 + 1 + 2 * settings["seeds"]
+    assert summary["n_runs"] == len(specs) == rows["run_id"].nunique() == 1 + 1 + 2 * settings["seeds"] + 1
     for spec in specs:
         run = rows[rows["run_id"] == spec.run_id].sort_values("steps")
         # an evaluation every eval_every environment steps, up to the run's steps
@@ -68,12 +71,14 @@ def test_smoke_report(smoke):
     # one table per part: the search seed's runs never averaged with the reporting seeds'
     search = text.split("## Search seed (100)")[1].split("## Reporting seeds")[0]
     assert "| bdqn_c1000_geo | 100 | 2000 |" in search
-    reporting = text.split("## Reporting seeds")[1].split("## thesis_bdqn")[0]
+    reporting = text.split("## Reporting seeds")[1].split("## Held-out seeds")[0]
     assert "| bdqn_c2500_g16 | 0 1 | 800 |" in reporting and "| dqn_g4 | 0 1 | 800 |" in reporting
     # the thesis run's evaluations with the training landings so far
     assert "| 400 |" in text.split("## thesis_bdqn, seed 0: evaluations")[1]
+    held_out = text.split("## Held-out seeds")[1].split("## thesis_bdqn")[0]
+    assert "| bdqn_c2500_g16 | 5 | 800 |" in held_out
     table = pd.read_csv(directory / "summary.csv")
-    assert set(table["part"]) == {"thesis", "search", "reporting"}
+    assert set(table["part"]) == {"thesis", "search", "reporting", "held-out"}
     dqn = table.set_index("config").loc["dqn_g4"]
     last = rows[(rows["variant"] == "dqn_g4") & (rows["steps"] == 800)]["score"]
     assert dqn["final_mean"] == pytest.approx(last.mean()) and dqn["final_min"] == pytest.approx(last.min())
@@ -87,10 +92,18 @@ def test_smoke_report(smoke):
     assert set(profile["member"]) == {1, 2, 3} and (profile["return_to_go"] > 0).all()
     # no contributions for the reporting seeds
     assert len(list((directory / "contributions").iterdir())) == 2
+    # the per-run data: a row per run and evaluation, a row per run, final evaluation and episode
+    data = pd.read_csv(directory / "data.csv")
+    assert len(data) == len(rows) and data.groupby(["part", "arm", "seed"]).ngroups == summary["n_runs"]
+    assert list(data.columns[:4]) == ["part", "arm", "seed", "steps"]
+    final = pd.read_csv(directory / "final.csv")
+    assert final.groupby(["arm", "seed", "episodes"]).size().to_dict()[("dqn_g4", 1, 4)] == 4
+    assert set(final["episodes"]) == {2, 4}
     expected = {
         "beyond_thesis_failure.png",
         "beyond_lunar_search.png",
         "beyond_lunar_lander.png",
+        "beyond_lunar_lander_held_out.png",
         "beyond_contributions_thesis_bdqn_s0.png",
         "beyond_contributions_bdqn_c1000_geo_s100.png",
     }
@@ -115,13 +128,21 @@ def test_full_profile_is_the_published_protocol():
     assert EXPERIMENTS["lunar-lander-search"] is LUNAR_LANDER_SEARCH
     settings = LUNAR_LANDER_SEARCH.settings("full")
     specs = LUNAR_LANDER_SEARCH.specs("full")
-    # the thesis' failure, 6 runs of the first search, 8 of the second on seed 100, 3 configurations on seeds 0-4
-    assert len({spec.run_id for spec in specs}) == 1 + 6 + 8 + 3 * 5
+    # the thesis' failure, 6 runs of the first search, 8 of the second on seed 100, 4 configurations on seeds 0-4,
+    # the chosen BDQN and both DQNs on the held-out seeds 5-9
+    assert len({spec.run_id for spec in specs}) == 1 + 6 + 8 + 4 * 5 + 3 * 5
     parts = [part_of(spec, settings) for spec in specs]
     assert parts.count("thesis") == 1 and parts.count("first search") == 6 and parts.count("search") == 8
     assert {(s.variant, s.seed) for s, part in zip(specs, parts, strict=True) if part == "reporting"} == {
         (config, seed) for config in REPORTED for seed in range(5)
     }
+    assert {(s.variant, s.seed) for s, part in zip(specs, parts, strict=True) if part == "held-out"} == {
+        (config, seed) for config in HELD_OUT for seed in HELD_OUT_SEEDS
+    }
+    # the chosen BDQN was chosen on the search seed and the reporting seeds; the held-out seeds chose nothing
+    assert set(CHOSEN.seeds) == {SEARCH_SEED, 0, 1, 2, 3, 4} and not set(CHOSEN.seeds) & set(HELD_OUT_SEEDS)
+    held_out_specs = [s for s, part in zip(specs, parts, strict=True) if part == "held-out"]
+    assert CHOSEN.held_out(held_out_specs) and not CHOSEN.held_out(specs)
     for spec in specs:
         assert spec.eval_every == 10_000 and spec.n_eval_episodes == 5 and spec.eval_seed_offset == 10_000
         assert spec.final_eval_episodes == (20, 100) and spec.final_eval_seed_offset == 20_000 and spec.save_model
@@ -144,7 +165,8 @@ def test_full_profile_is_the_published_protocol():
 def test_reported_configurations():
     # what docs/beyond_the_thesis.md reports on seeds 0-4: 4 environments stepped together, 5e5 steps, BDQN with
     # 16 gradient steps per 4 environment steps and C = 2500, DQN with RL Zoo's 4 and 250, the other values shared
-    assert REPORTED == ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4")
+    assert REPORTED == ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4", "dqn_g16")
+    assert HELD_OUT == ("bdqn_c2500_g16", "dqn_g4", "dqn_g16")
     settings = LUNAR_LANDER_SEARCH.settings("full")
     spec = config_spec(REPORTED[0], 0, 500_000, settings)
     assert spec.n_envs == GOAL_N_ENVS == 4 and spec.max_steps == 500_000
@@ -153,6 +175,9 @@ def test_reported_configurations():
     dqn = resolve_hyperparams(config_spec("dqn_g4", 0, 500_000, settings))[1]
     assert (bdqn["gradient_steps"], bdqn["target_update_interval"]) == (16, 2500)
     assert (dqn["gradient_steps"], dqn["target_update_interval"]) == (4, 250)
+    # the compute-matched DQN: the chosen BDQN's 16 gradient steps per 4 environment steps, DQN's other values
+    matched = resolve_hyperparams(config_spec("dqn_g16", 0, 500_000, settings))[1]
+    assert {**matched, "gradient_steps": 4} == dqn and matched["gradient_steps"] == bdqn["gradient_steps"] == 16
     shared = ("learning_rate", "batch_size", "buffer_size", "learning_starts", "gamma", "train_freq", "policy_kwargs")
     shared += ("exploration_schedule_type", "exploration_fraction", "exploration_final_eps")
     assert {key: bdqn[key] for key in shared} == {key: dqn[key] for key in shared}

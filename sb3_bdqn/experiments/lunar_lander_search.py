@@ -5,16 +5,20 @@ BDQN on Lunar Lander beyond the thesis (``sb3-bdqn experiment lunar-lander-searc
 Protocol: greedy evaluation every 10,000 environment steps over 5 episodes of at most 500 steps (thesis section
 4.2.4), each evaluation episode from its own seeded environment (``seed + 10000 + i``), unscaled return; the final
 model scored over 20 and over 100 new episodes of at most 500 steps (20 environments seeded ``seed + 20000 + i``, so
-the 100 episodes extend the 20). One torch thread per run. The configurations (:data:`CONFIGS`) run in four parts
+the 100 episodes extend the 20). One torch thread per run. The configurations (:data:`CONFIGS`) run in five parts
 (:data:`RUNS`): the thesis' settings on seed 0 (150,000 steps), the first search and the second search on the search
-seed (:data:`SEARCH_SEED`), and the reported configurations (:data:`REPORTED`) on the reporting seeds 0-4, never used
-to choose anything (500,000 steps each).
+seed (:data:`SEARCH_SEED`), the reported configurations (:data:`REPORTED`) on the reporting seeds 0-4 (500,000 steps
+each), and the chosen BDQN with both DQNs on the held-out seeds 5-9 (:data:`HELD_OUT_SEEDS`). ``bdqn_c2500_g16`` was
+run on the reporting seeds after ``bdqn_c2500_g8`` had fallen short there (:data:`CHOSEN`), so only the held-out
+seeds chose nothing.
 
 The report: ``summary.md`` (one table per part, so that a configuration run on the search seed and on the reporting
 seeds is never averaged over both; the thesis run's evaluations and training landings; the depth of the values along
 landing trajectories), ``summary.csv``, the figures (learning curves per part, each member's contribution to ``Q`` on
 the states of landings for the runs of the thesis and of the searches: :func:`contributions`) and the contributions'
-tables (``contributions/<run_id>.csv``).
+tables (``contributions/<run_id>.csv``); the per-run data files ``data.csv`` (one row per run and evaluation:
+part, ``arm`` (the configuration), seed, steps, score, members, training landings so far, wall time) and ``final.csv``
+(one row per run, final evaluation and episode).
 """
 
 import itertools
@@ -27,9 +31,10 @@ import numpy as np
 import pandas as pd
 
 from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID
+from sb3_bdqn.experiments.data import write_data
 from sb3_bdqn.experiments.execution import load_episodes, load_final_evaluations, load_model
 from sb3_bdqn.experiments.plots import pyplot
-from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
+from sb3_bdqn.experiments.runner import Choice, Context, Experiment, RunSpec, seed_text
 
 #: The environment of the runs beyond the thesis' settings (1000-step training episodes, 4 stepped together)
 GOAL_ENV_ID = "LunarLander-v3"
@@ -103,6 +108,8 @@ CONFIGS: dict[str, tuple[str, str, dict[str, Any]]] = {
     # the DQN baseline of the reporting seeds: RL Zoo's gradient steps for DQN on Lunar Lander (1 per environment
     # step), the other values as every run here
     "dqn_g4": ("dqn_baseline", GOAL_ENV_ID, _with(target_update_interval=250, gradient_steps=4)),
+    # DQN at bdqn_c2500_g16's gradient steps (16 per 4 environment steps): the compute-matched baseline
+    "dqn_g16": ("dqn_baseline", GOAL_ENV_ID, _with(target_update_interval=250, gradient_steps=16)),
     # tanh members: a ReLU member extrapolates linearly away from the states it was fitted on, and 200 of them add up
     # their extrapolations where the policy goes next; a tanh member's output stays bounded there
     "bdqn_c2500_tanh": (
@@ -120,9 +127,21 @@ CONFIGS: dict[str, tuple[str, str, dict[str, Any]]] = {
 
 #: The seed the configurations were chosen on
 SEARCH_SEED = 100
-#: The configurations reported on the reporting seeds (never used to choose anything): the chosen BDQN (the Zoo
-#: block, first), the earlier choice bdqn_c2500_g8 and this package's DQN with the same values
-REPORTED = ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4")
+#: The configurations reported on the reporting seeds: the chosen BDQN (first), the earlier choice bdqn_c2500_g8,
+#: this package's DQN with the same values and RL Zoo's gradient steps, and the same DQN at the chosen BDQN's gradient
+#: steps. bdqn_c2500_g16 was run on them after bdqn_c2500_g8 fell short there, so they served its choice too
+REPORTED = ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4", "dqn_g16")
+#: Seeds that chose nothing: the chosen BDQN and both DQNs are reported on them as well
+HELD_OUT_SEEDS = (5, 6, 7, 8, 9)
+#: The configurations run on :data:`HELD_OUT_SEEDS`
+HELD_OUT = ("bdqn_c2500_g16", "dqn_g4", "dqn_g16")
+#: The choice of bdqn_c2500_g16 and the seeds it was made on
+CHOSEN = Choice(
+    "bdqn_c2500_g16, chosen on the search seed and, after bdqn_c2500_g8 fell short on the reporting seeds 0-4, on those",
+    "lunar-lander-search",
+    GOAL_ENV_ID,
+    (SEARCH_SEED, 0, 1, 2, 3, 4),
+)
 #: The second search on the search seed, one change at a time against ``bdqn_c2500``
 SEARCH = (
     "bdqn_c2500",
@@ -144,6 +163,7 @@ RUNS: tuple[tuple[str, str, tuple[int, ...] | None, int], ...] = (
     ("first search", "dqn", (0,), 500_000),
     *(("search", config, (SEARCH_SEED,), 500_000) for config in SEARCH),
     *(("reporting", config, None, 500_000) for config in REPORTED),
+    *(("held-out", config, HELD_OUT_SEEDS, 500_000) for config in HELD_OUT),
 )
 #: The parts whose runs get the contribution analysis (:func:`contributions`)
 CONTRIBUTION_PARTS = ("thesis", "first search", "search")
@@ -468,7 +488,12 @@ def plot_curves(runs: pd.DataFrame, configs: list[str], path: Path, title: str) 
     plt.close(fig)
 
 
-def plot_goal(runs: pd.DataFrame, configs: Sequence[str], path: Path) -> None:
+def plot_goal(
+    runs: pd.DataFrame,
+    configs: Sequence[str],
+    path: Path,
+    title: str = "LunarLander-v3, reporting seeds (band: lowest to highest seed)",
+) -> None:
     """Learning curves on the reporting seeds: per configuration the mean over the seeds, the band between the lowest
     and the highest seed, and each seed thinly."""
     plt = pyplot()
@@ -487,7 +512,7 @@ def plot_goal(runs: pd.DataFrame, configs: Sequence[str], path: Path) -> None:
     ax.axhline(200, color="black", lw=0.8, ls="--")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("greedy score (5 episodes, 500 steps)")
-    ax.set_title("LunarLander-v3, reporting seeds (band: lowest to highest seed)")
+    ax.set_title(title)
     ax.legend(fontsize=8, loc="lower right")
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -595,15 +620,32 @@ def _report(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[st
     settings, out = context.settings, context.out
     parts = {spec.run_id: part_of(spec, settings) for spec in context.specs}
     runs = _evaluations(rows, context, parts)
-    finals = {}
-    for spec in context.specs:
+    finals, episodes = {}, []
+    for spec in {spec.run_id: spec for spec in context.specs}.values():
         evaluations = load_final_evaluations(out.parent, spec)
         finals[spec.variant, spec.seed] = {n: float(result["returns"].mean()) for n, result in evaluations.items()}
+        for n, result in evaluations.items():
+            episodes.append(
+                pd.DataFrame(
+                    dict(
+                        part=parts[spec.run_id],
+                        arm=spec.variant,
+                        seed=spec.seed,
+                        episodes=n,
+                        episode=np.arange(1, len(result["returns"]) + 1),
+                        episode_return=result["returns"],
+                        episode_length=result["lengths"],
+                    )
+                )
+            )
+    write_data(runs.drop(columns="train_time_s").rename(columns={"config": "arm"}), out / "data.csv")
+    write_data(pd.concat(episodes, ignore_index=True), out / "final.csv")
     titles = {
         "thesis": "Thesis settings",
         "first search": "First search",
         "search": f"Search seed ({SEARCH_SEED})",
         "reporting": "Reporting seeds",
+        "held-out": "Held-out seeds",
     }
     lines, tables = [], []
     for part, title in titles.items():
@@ -639,6 +681,10 @@ def _report(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[st
         plot_curves(search, configs("search"), out / "beyond_lunar_search.png", f"LunarLander-v3, search seed {SEARCH_SEED}")
     if configs("reporting"):
         plot_goal(runs[runs["part"] == "reporting"], configs("reporting"), out / "beyond_lunar_lander.png")
+    if configs("held-out"):
+        held_out = runs[runs["part"] == "held-out"]
+        title = f"LunarLander-v3, held-out seeds {seed_text(held_out['seed'].unique())} (band: lowest to highest seed)"
+        plot_goal(held_out, configs("held-out"), out / "beyond_lunar_lander_held_out.png", title)
     for (config, seed), frame in contribution_tables.items():
         plot_contributions(frame, f"{config}, seed {seed}", out / f"beyond_contributions_{config}_s{seed}.png")
     headline = {str(table["part"].iloc[0]): table.drop(columns="part").to_dict("records") for table in tables}
@@ -648,7 +694,7 @@ def _report(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[st
 LUNAR_LANDER_SEARCH = Experiment(
     "lunar-lander-search",
     "",
-    "Lunar Lander beyond the thesis: its BDQN's failure, two searches on seed 100, the chosen BDQN and DQN on seeds 0-4",
+    "Lunar Lander beyond the thesis: its BDQN's failure, two searches on seed 100, the chosen BDQN and DQN on seeds 0-9",
     full=dict(
         seeds=5,
         runs=RUNS,
@@ -662,6 +708,7 @@ LUNAR_LANDER_SEARCH = Experiment(
             ("thesis", "thesis_bdqn", (0,), 800),
             ("search", "bdqn_c1000_geo", (SEARCH_SEED,), 2000),
             *(("reporting", config, None, 800) for config in ("bdqn_c2500_g16", "dqn_g4")),
+            ("held-out", "bdqn_c2500_g16", (5,), 800),
         ),
         eval_every=400,
         final_eval_episodes=(2, 4),
@@ -674,7 +721,11 @@ LUNAR_LANDER_SEARCH = Experiment(
     report=_report,
     page="beyond_the_thesis.md",
     out="lunar",
+    chosen=(CHOSEN,),
     publish={
+        "beyond_lunar_lander_held_out.png": "images/",
+        "data.csv": "data/lunar-lander-search.csv",
+        "final.csv": "data/lunar-lander-search-final.csv",
         "beyond_thesis_failure.png": "images/",
         "beyond_lunar_search.png": "images/",
         "beyond_lunar_lander.png": "images/",
@@ -685,8 +736,11 @@ LUNAR_LANDER_SEARCH = Experiment(
 )
 
 __all__ = [
+    "CHOSEN",
     "CONFIGS",
     "CONTRIBUTION_PARTS",
+    "HELD_OUT",
+    "HELD_OUT_SEEDS",
     "LUNAR_LANDER_SEARCH",
     "REPORTED",
     "RUNS",
