@@ -10,8 +10,11 @@ that the documentation reports (:mod:`sb3_bdqn.experiments.registry`).
     sb3-bdqn experiment all --profile full --backend ray --address auto
     sb3-bdqn experiment sparse-rewards --seeds 2 --only hidden=50 C=500
     sb3-bdqn experiment model-complexity --publish docs       # + its figures and per-run data into docs/
+    sb3-bdqn experiment report --data docs/data --page docs/results.md
 
-Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once.
+Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once. ``report`` rewrites
+the generated sections of the results page from the per-run data files alone
+(:mod:`~sb3_bdqn.experiments.results_page`).
 """
 
 import argparse
@@ -39,7 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
             "Reproduce a figure of the thesis' chapter 4 or a study of the documentation: runs (resumable), tidy CSV "
             "results, PNG figures."
         ),
-        epilog=f"experiments:\n{listing}\n  {'all':20s} every thesis figure above, in this order",
+        epilog=(
+            f"experiments:\n{listing}\n  {'all':20s} every thesis figure above, in this order\n\n"
+            f"{PROG} report [--data DIR] [--page PAGE]: rewrite the results page from the per-run data files"
+        ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("name", nargs="?", choices=[*EXPERIMENTS, "all"], metavar="NAME", help="experiment (see below)")
@@ -78,6 +84,40 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def build_report_parser() -> argparse.ArgumentParser:
+    """The parser of ``sb3-bdqn experiment report``."""
+    parser = argparse.ArgumentParser(
+        prog=f"{PROG} report",
+        description=(
+            "Rewrite the generated sections of the results page (tables, intervals, verdicts) from the per-run data "
+            "files alone."
+        ),
+    )
+    parser.add_argument("--data", default="docs/data", help="the folder of the data files (default: docs/data)")
+    parser.add_argument("--page", default="docs/results.md", help="the page to rewrite (default: docs/results.md)")
+    parser.add_argument("--print", action="store_true", help="print the sections instead of rewriting the page")
+    return parser
+
+
+def report_main(argv: Sequence[str]) -> int:
+    """
+    Run ``sb3-bdqn experiment report``.
+
+    :param argv: Arguments after ``report``
+    :return: Exit status
+    """
+    from sb3_bdqn.experiments.results_page import render, update_page
+
+    args = build_report_parser().parse_args(list(argv))
+    if args.print:
+        for name, content in render(args.data).items():
+            print(f"## {name}\n\n{content}\n")
+        return 0
+    names = update_page(args.page, args.data)
+    print(f"{args.page}: rewrote the sections {', '.join(names)} from {args.data}")
+    return 0
+
+
 def _source(experiment: "Experiment") -> str:
     """Where an experiment comes from: its thesis figure, or the documentation page that reports it."""
     return f"Fig. {experiment.figure}" if experiment.figure else experiment.page
@@ -93,8 +133,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sb3_bdqn.experiments.registry import EXPERIMENTS, default_out, publish, retire, run_experiment
     from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
+    argv = sys.argv[2:] if argv is None else list(argv)
+    if argv[:1] == ["report"]:
+        return report_main(argv[1:])
     parser = build_parser()
-    args = parser.parse_args(sys.argv[2:] if argv is None else list(argv))
+    args = parser.parse_args(argv)
     if args.list:
         for name, experiment in EXPERIMENTS.items():
             runs = {

@@ -670,16 +670,17 @@ _PENDULUM_COLUMNS = ("hidden", "C", "gradient_steps", "seed", "iteration", "scor
 _EPISODE_COLUMNS = ("hidden", "C", "gradient_steps", "seed", "episode", "steps", "episode_length")
 
 
-def _published(name: str, figures: str, summaries: Sequence[str] = ()) -> dict[str, Any]:
+def _published(name: str, figures: str, replaces: Sequence[str] = ()) -> dict[str, Any]:
     """
     What ``--publish docs`` copies for a thesis experiment and what its data replace: its figures (``figures``, a glob
     of its folder) into ``images/``, its data file to ``data/<name>.csv`` and its ``summary.json`` to
-    ``data/<name>.json``; the seed-mean tables it replaces (``summaries``, under ``data/``) are removed.
+    ``data/<name>.json``; the files it replaces (``replaces``, under the documentation folder: seed-mean tables and
+    figures of earlier names) are removed.
     """
     return dict(
         page="results.md",
         publish={figures: "images/", "data.csv": f"data/{name}.csv", "summary.json": f"data/{name}.json"},
-        replaces=tuple(f"data/{summary}" for summary in summaries),
+        replaces=tuple(replaces),
     )
 
 
@@ -704,7 +705,11 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             report=_report_model_complexity,
             chosen=(PENDULUM_DEFAULTS,),
             data_columns=_PENDULUM_COLUMNS,
-            **_published("model-complexity", "results_model_complexity_*.png", ["results_model_complexity.csv"]),
+            **_published(
+                "model-complexity",
+                "results_model_complexity_*.png",
+                ["data/results_model_complexity.csv", "images/results_model_complexity.png"],
+            ),
         ),
         Experiment(
             "update-rate",
@@ -722,7 +727,7 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             report=_report_update_rate,
             chosen=(PENDULUM_DEFAULTS,),
             data_columns=_PENDULUM_COLUMNS,
-            **_published("update-rate", "results_update_rate_*.png"),
+            **_published("update-rate", "results_update_rate_*.png", ["images/results_update_rate_heatmaps.png"]),
         ),
         Experiment(
             "sparse-rewards",
@@ -734,7 +739,7 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             report=_report_sparse_rewards,
             chosen=(PENDULUM_DEFAULTS,),
             data_columns=_EPISODE_COLUMNS,
-            **_published("sparse-rewards", "results_sparse_rewards.png", ["results_sparse_rewards.csv"]),
+            **_published("sparse-rewards", "results_sparse_rewards.png", ["data/results_sparse_rewards.csv"]),
         ),
         Experiment(
             "lunar-lander",
@@ -765,7 +770,7 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             report=_report_double,
             chosen=(PENDULUM_DEFAULTS,),
             data_columns=_PENDULUM_COLUMNS,
-            **_published("double", "results_double.png", ["results_double.csv"]),
+            **_published("double", "results_double.png", ["data/results_double.csv"]),
         ),
         Experiment(
             "value-function",
@@ -777,7 +782,7 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             report=_report_value_function,
             chosen=(PENDULUM_DEFAULTS,),
             data_columns=(*_PENDULUM_COLUMNS, "q_max", "q_min"),
-            **_published("value-function", "results_value_function.png", ["results_value_function.csv"]),
+            **_published("value-function", "results_value_function.png", ["data/results_value_function.csv"]),
         ),
         Experiment(
             "per",
@@ -789,7 +794,7 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             report=_report_per,
             chosen=(PENDULUM_DEFAULTS,),
             data_columns=("hidden", "batch", "C", "seed", "iteration", "score"),
-            **_published("per", "results_per.png", ["results_per.csv"]),
+            **_published("per", "results_per.png", ["data/results_per.csv"]),
         ),
         Experiment(
             "timing",
@@ -801,7 +806,7 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             build=_build_timing,
             report=_report_timing,
             data_columns=("device", "hidden", "C", "seed", "iteration", "iteration_time_s"),
-            **_published("timing", "results_timing.png", ["results_timing.csv"]),
+            **_published("timing", "results_timing.png", ["data/results_timing.csv"]),
         ),
     )
 }

@@ -1,0 +1,264 @@
+"""
+The results page's arms, seeds and data: what each arm's constructor gets, the held-out reporting seeds, the per-run
+data files, and ``sb3-bdqn experiment report`` recomputing the page's sections from them.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sb3_bdqn import BDQN, BaselineDQN
+from sb3_bdqn.cli import main as sb3_bdqn_main
+from sb3_bdqn.envs import LUNAR_LANDER_ID, MOUNTAIN_CAR_ID, PENDULUM_SWING_UP_ID
+from sb3_bdqn.experiments import arms as arms_module
+from sb3_bdqn.experiments import resolve_hyperparams
+from sb3_bdqn.experiments.arms import ALGORITHM_2, comparison_arms, comparisons
+from sb3_bdqn.experiments.data import read_data, tidy_rows, write_data
+from sb3_bdqn.experiments.learning_quality import PENDULUM_DEFAULTS
+from sb3_bdqn.experiments.registry import EXPERIMENTS
+from sb3_bdqn.experiments.results_page import (
+    BEGIN,
+    END,
+    render,
+    replace_sections,
+    section_names,
+    update_page,
+)
+from sb3_bdqn.experiments.runner import ROW_COLUMNS, RunSpec, seed_text
+from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
+
+PENDULUM_FIGURES = ("model-complexity", "update-rate", "double", "value-function", "per")
+
+
+def _kwargs(arm, hidden=10, env_id=PENDULUM_SWING_UP_ID):
+    return resolve_hyperparams(RunSpec(arm.algo, hidden=hidden, overrides=arm.overrides, env_id=env_id))[1]
+
+
+# ----------------------------------------------------------------------------------------------------------- arms
+
+
+def test_pendulum_arms_and_what_their_constructors_get():
+    arms = {arm.key: arm for arm in comparison_arms(PENDULUM_SWING_UP_ID)}
+    assert list(arms) == ["bdqn_alg2", "bdqn", "dqn_gs2", "dqn"]
+    kwargs = {key: _kwargs(arm) for key, arm in arms.items()}
+    # Algorithm 2 as written: a default-initialised residual, a fresh Adam every merge, merge step 1, no clipping,
+    # the Huber loss, one gradient step per environment step; Table 4.1 from the block
+    alg2 = kwargs["bdqn_alg2"]
+    assert alg2["policy_kwargs"] == dict(net_arch=[10], residual_init="default", reset_optimizer=True, shrinkage=1.0)
+    assert (alg2["max_grad_norm"], alg2["loss"], alg2["gradient_steps"], alg2["train_freq"]) == (None, "huber", 1, 1)
+    # the project's defaults: the block as it is (zero output layer, 2 gradient steps, no clipping)
+    bdqn = kwargs["bdqn"]
+    assert bdqn["policy_kwargs"] == dict(net_arch=[10], residual_init="zero_output")
+    assert (bdqn["gradient_steps"], bdqn["max_grad_norm"]) == (2, None)
+    shared = ("learning_rate", "batch_size", "buffer_size", "gamma", "target_update_interval", "exploration_decay")
+    assert {key: alg2[key] for key in shared} == {key: bdqn[key] for key in shared}
+    # DQN at BDQN's 2 gradient steps is the thesis' DQN with that one change
+    assert kwargs["dqn_gs2"] == {**kwargs["dqn"], "gradient_steps": 2} and kwargs["dqn"]["gradient_steps"] == 1
+    assert [arm.gradient_steps for arm in arms.values()] == [1, 2, 2, 1]
+    # the constructors: what the models are built with
+    env = "sb3_bdqn/PendulumSwingUp-v0"
+    model = BDQN(env=env, **{**alg2, "buffer_size": 1000})
+    assert model.policy.residual_init == "default" and model.policy.reset_optimizer and model.policy.shrinkage == 1.0
+    assert model.max_grad_norm is None and model.gradient_steps == 1 and model.loss == "huber"
+    dqn = BaselineDQN(env=env, **{**kwargs["dqn_gs2"], "buffer_size": 1000})
+    assert dqn.gradient_steps == 2 and dqn.target_update_interval == 200
+
+
+def test_comparisons_pair_equal_gradient_steps():
+    pendulum = comparison_arms(PENDULUM_SWING_UP_ID)
+    assert comparisons(pendulum) == [("bdqn_alg2", "dqn", True), ("bdqn", "dqn_gs2", True), ("bdqn", "dqn", False)]
+    # Mountain Car and Lunar Lander: both blocks take one gradient step, so DQN at BDQN's steps is the thesis' DQN
+    for env_id in (MOUNTAIN_CAR_ID, LUNAR_LANDER_ID):
+        arms = comparison_arms(env_id)
+        assert [arm.key for arm in arms] == ["bdqn_alg2", "bdqn", "dqn"]
+        assert comparisons(arms) == [("bdqn_alg2", "dqn", True), ("bdqn", "dqn", True)]
+        assert _kwargs(arms[0], 50, env_id)["policy_kwargs"]["residual_init"] == "default"
+    assert ALGORITHM_2["gradient_steps"] == 1
+
+
+def test_arms_refuse_blocks_without_integer_steps(monkeypatch):
+    monkeypatch.setattr(arms_module, "load_hyperparams", lambda algo, env_id: dict(train_freq=(1, "episode")))
+    with pytest.raises(ValueError, match="train_freq"):
+        comparison_arms(PENDULUM_SWING_UP_ID)
+
+
+# ---------------------------------------------------------------------------------------------------------- seeds
+
+
+def test_pendulum_figures_report_on_held_out_seeds():
+    assert PENDULUM_DEFAULTS.seeds == tuple(range(10)) and PENDULUM_DEFAULTS.study == "learning-quality"
+    for name in PENDULUM_FIGURES:
+        experiment = EXPERIMENTS[name]
+        assert experiment.chosen == (PENDULUM_DEFAULTS,)
+        assert list(experiment.seeds("full")) == list(range(10, 20))
+        specs = experiment.specs("full")
+        assert {spec.seed for spec in specs} == set(range(10, 20))
+        plan = experiment.seed_plan(specs)
+        assert plan["held_out"] and plan["reporting_seeds"] == list(range(10, 20)) and plan["chosen"][0]["held_out"]
+        # the seeds that chose the defaults: allowed, but not held out
+        assert not experiment.seed_plan(experiment.specs("full", seeds=2, first_seed=9))["held_out"]
+    # another environment: its seeds 0-9 chose nothing
+    sparse = EXPERIMENTS["sparse-rewards"]
+    assert list(sparse.seeds("full")) == list(range(10)) and sparse.seed_plan(sparse.specs("full"))["held_out"]
+    # the study itself reports its grid on the seeds that chose it
+    study = EXPERIMENTS["learning-quality"]
+    assert not study.seed_plan(study.specs("full"))["held_out"]
+    with pytest.raises(ValueError, match="first_seed"):
+        EXPERIMENTS["per"].seeds("full", first_seed=-1)
+    with pytest.raises(ValueError, match="seeds must be"):
+        EXPERIMENTS["per"].seeds("full", seeds=0)
+    assert seed_text(range(10, 20)) == "10-19" and seed_text([100, 0, 1]) == "0, 1, 100" and seed_text([]) == "none"
+
+
+# ----------------------------------------------------------------------------------------------------------- data
+
+
+def _runner_rows(specs, iterations=3):
+    records = []
+    for index, spec in enumerate(specs):
+        for iteration in range(1, iterations + 1):
+            record = {column: np.nan for column in ROW_COLUMNS}
+            record.update(
+                run_id=spec.run_id,
+                algo=spec.algo,
+                variant=spec.variant,
+                env_id=spec.env_id,
+                hidden=spec.hidden,
+                C=50,
+                gradient_steps=1,
+                seed=spec.seed,
+                iteration=iteration,
+                steps=50 * iteration,
+                score=-1000.0 + 10 * index + iteration + 0.04321,
+            )
+            records.append(record)
+    return pd.DataFrame(records)[list(ROW_COLUMNS)].sample(frac=1.0, random_state=0)
+
+
+def test_tidy_rows_one_row_per_run_and_iteration(tmp_path):
+    specs = [
+        RunSpec("bdqn", seed=seed, hidden=4, overrides=dict(batch_size=batch), variant=variant)
+        for seed in (10, 11)
+        for batch, variant in ((16, "uniform"), (32, "prioritized"))
+    ]
+    rows = _runner_rows(specs)
+    table = tidy_rows(rows, specs, ("batch", "C", "seed", "iteration", "score"))
+    assert list(table.columns) == ["arm", "batch", "C", "seed", "iteration", "score"]
+    assert len(table) == len(specs) * 3 and table.groupby(["arm", "batch", "seed"]).size().eq(3).all()
+    # sorted by the run's columns, then the iteration
+    assert table["iteration"].tolist()[:3] == [1, 2, 3] and table["arm"].iloc[0] == "prioritized"
+    path = write_data(table, tmp_path / "data.csv")
+    lines = path.read_text().splitlines()
+    assert lines[0] == "arm,batch,C,seed,iteration,score" and lines[1] == "prioritized,32,50,10,1,-989.0"
+    back = read_data(path)
+    np.testing.assert_allclose(back["score"], table["score"].round(1))
+    with pytest.raises(ValueError, match="row columns"):
+        tidy_rows(rows, specs, ("no_such_column",))
+    with pytest.raises(ValueError, match="no override 'device'"):
+        tidy_rows(rows, specs, ("device",))
+    (tmp_path / "bad.csv").write_text("seed,score\n0,1.0\n")
+    with pytest.raises(ValueError, match="arm and seed"):
+        read_data(tmp_path / "bad.csv")
+
+
+# --------------------------------------------------------------------------------------------------------- report
+
+#: Scores of the synthetic model-complexity data: base per arm, plus 10 per seed above 12, plus the iteration
+BASE = {"bdqn_alg2": -500.0, "bdqn": -600.0, "dqn_gs2": -600.0, "dqn": -700.0}
+STEPS = {"bdqn_alg2": 1, "bdqn": 2, "dqn_gs2": 2, "dqn": 1}
+SEEDS = (10, 11, 12, 13, 14)
+
+
+def _model_complexity_data(path: Path) -> pd.DataFrame:
+    table = pd.DataFrame(
+        [
+            dict(
+                arm=arm,
+                hidden=hidden,
+                C=200,
+                gradient_steps=STEPS[arm],
+                seed=seed,
+                iteration=k,
+                score=base + 10 * (seed - 12) + k,
+            )
+            for arm, base in BASE.items()
+            for hidden in (8, 10, 20)
+            for seed in SEEDS
+            for k in range(1, 16)
+        ]
+    )
+    write_data(table, path)
+    return table
+
+
+def _page(names):
+    sections = "\n\n".join(
+        f"## {name}\n\nhand-written\n\n{BEGIN.format(name=name)}\nold\n{END.format(name=name)}" for name in names
+    )
+    return f"# Results\n\n{BEGIN.format(name='status')}\nold\n{END.format(name='status')}\n\n{sections}\n\nthe end\n"
+
+
+def test_report_recomputes_model_complexity_from_a_data_file(tmp_path):
+    _model_complexity_data(tmp_path / "model-complexity.csv")
+    text = render(tmp_path, ["model-complexity"])["model-complexity"]
+    # the window (8-10 neurons, iterations 9-15): per run the mean over the window, Algorithm 2 - DQN = +200 exactly
+    window = {arm: np.array([base + 10 * (seed - 12) + 12.0 for seed in SEEDS for _ in (8, 10)]) for arm, base in BASE.items()}
+    difference, low, high = bootstrap_difference_ci(window["bdqn_alg2"], window["dqn"])
+    assert difference == pytest.approx(200.0)
+    row = f"| +200 [+{low:.0f}, +{high:.0f}] | ahead |"
+    assert (
+        f"| BDQN, Algorithm 2 as written \u2212 DQN as the thesis ran it (same gradient steps, 1 per env step) {row}" in text
+    )
+    assert (
+        "| BDQN, project defaults \u2212 DQN, 2 gradient steps per env step (same gradient steps, 2 per env step) | +0 ["
+        in text
+    )
+    # the score after the last iteration per arm and size: mean over the seeds with its bootstrap interval
+    mean, low, high = bootstrap_ci(np.array([-500.0 + 10 * (seed - 12) + 15 for seed in SEEDS]))
+    final = f"\u2212{-mean:.0f} [\u2212{-low:.0f}, \u2212{-high:.0f}]"
+    assert f"| BDQN, Algorithm 2 as written | {final} | {final} | {final} |" in text
+    # verdicts: contradicted claims first (the peak is -485, not about -150; DQN's peak is lower), then reproduced
+    verdicts = [line for line in text.splitlines() if line.startswith("- **")]
+    assert [line.split("**")[1] for line in verdicts] == ["Contradicted", "Contradicted", "Reproduced"]
+    assert "strongly outperformed" in verdicts[2] and "about -150" in verdicts[0]
+    assert "Seeds: reporting seeds 10-14" in text and "held out" in text
+
+
+def test_replace_sections():
+    page = _page(["a", "b"])
+    replaced = replace_sections(page, {"a": "new a"})
+    assert f"{BEGIN.format(name='a')}\nnew a\n{END.format(name='a')}" in replaced
+    assert f"{BEGIN.format(name='b')}\nold\n{END.format(name='b')}" in replaced
+    assert replaced.replace("new a", "old") == page  # nothing else changed
+    assert section_names(page) == ["status", "a", "b"]
+    with pytest.raises(ValueError, match="expected one"):
+        replace_sections(page, {"c": "x"})
+    with pytest.raises(ValueError, match="expected one"):
+        replace_sections(page + BEGIN.format(name="a"), {"a": "x"})
+    swapped = f"{END.format(name='a')}\n{BEGIN.format(name='a')}\n"
+    with pytest.raises(ValueError, match="before its begin"):
+        replace_sections(swapped, {"a": "x"})
+
+
+def test_report_command_rewrites_the_page(tmp_path, capsys):
+    data = tmp_path / "data"
+    data.mkdir()
+    _model_complexity_data(data / "model-complexity.csv")
+    page = tmp_path / "results.md"
+    page.write_text(_page(["model-complexity", "update-rate"]))
+    assert sb3_bdqn_main(["experiment", "report", "--data", str(data), "--page", str(page)]) == 0
+    assert "status, model-complexity, update-rate" in capsys.readouterr().out
+    text = page.read_text()
+    assert text.startswith("# Results\n") and text.endswith("the end\n") and text.count("hand-written") == 2
+    status = text.split(BEGIN.format(name="status"))[1].split(END.format(name="status"))[0]
+    rows = {line.split(" | ")[0]: line for line in status.splitlines() if line.startswith("| `")}
+    assert "`data/model-complexity.csv` (60 runs)" in rows["| `model-complexity`"]
+    assert "| 10-14 |" in rows["| `model-complexity`"] and "`learning-quality`, seeds 0-9 (held out)" in status
+    assert "**none yet**" in rows["| `update-rate`"] and "10-19 (to run)" in rows["| `update-rate`"]
+    update_rate = text.split(BEGIN.format(name="update-rate"))[1].split(END.format(name="update-rate"))[0]
+    assert "No per-run data on disk yet" in update_rate and "[" not in update_rate
+    page.write_text(_page(["no-such-figure"]))
+    with pytest.raises(ValueError, match="generated sections must be"):
+        update_page(page, data)
