@@ -56,7 +56,8 @@ commands (RL Zoo's; '{PROG} COMMAND --help' lists the flags):
 
 this package's:
   experiment      reproduce a thesis figure: '{PROG} experiment NAME [--profile smoke|full] [--seeds N]
-                  [--jobs N] [--out DIR] [--backend local|ray [--address ADDR]]' ('--list' names them)
+                  [--first-seed N] [--jobs N] [--out DIR] [--backend local|ray [--address ADDR]] [--publish DOCS]'
+                  ('--list' names them); '{PROG} experiment report' rewrites the results pages from the data files
 
 options:
   -h, --help      show this message and exit

@@ -262,3 +262,45 @@ def test_report_command_rewrites_the_page(tmp_path, capsys):
     page.write_text(_page(["no-such-figure"]))
     with pytest.raises(ValueError, match="generated sections must be"):
         update_page(page, data)
+
+
+def _lunar_search_files(data: Path, chosen: float) -> None:
+    """Data files of the Lunar Lander search: on each part's seeds, a flat curve and final returns around a level."""
+    levels = {"bdqn_c2500_g16": chosen, "dqn_g4": 150.0, "dqn_g16": 170.0}
+    evaluations, episodes = [], []
+    for part, seeds in (("reporting", range(5)), ("held-out", range(5, 10))):
+        for arm, level in levels.items():
+            for seed in seeds:
+                for steps in (10_000, 20_000):
+                    evaluations.append(dict(part=part, arm=arm, seed=seed, steps=steps, score=level + seed, n_members=3))
+                for n in (20, 100):
+                    episodes += [
+                        dict(
+                            part=part,
+                            arm=arm,
+                            seed=seed,
+                            episodes=n,
+                            episode=k,
+                            episode_return=level + seed - 5 + k % 11,
+                            episode_length=300,
+                        )
+                        for k in range(1, n + 1)
+                    ]
+    write_data(pd.DataFrame(evaluations), data / "lunar-lander-search.csv")
+    write_data(pd.DataFrame(episodes), data / "lunar-lander-search-final.csv")
+
+
+def test_report_of_the_lunar_lander_search(tmp_path):
+    _lunar_search_files(tmp_path, chosen=190.0)
+    text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
+    # the final score of a run: the mean over its longest final evaluation (100 episodes), then over the seeds
+    per_seed = np.array([190.0 + seed - 5 + np.mean([k % 11 for k in range(1, 101)]) for seed in range(5, 10)])
+    mean, low, high = bootstrap_ci(per_seed)
+    held_out = text.split("Held-out seeds 5-9 (they chose nothing):")[1]
+    assert f"by the chosen BDQN (`bdqn_c2500_g16`): its final models score {mean:.0f} [{low:.0f}, {high:.0f}]" in held_out
+    assert held_out.startswith("\n\n**Goal of 200 not reached**") and "Against `dqn_g16`" in held_out
+    assert "| `bdqn_c2500_g16` | 5-9 |" in held_out and "| 0 of 2 | 0 of 2 |" in held_out
+    assert "Reporting seeds 0-4 (they also served the choice of `bdqn_c2500_g16`)" in text
+    _lunar_search_files(tmp_path, chosen=260.0)
+    text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
+    assert text.count("**Goal of 200 reached**") == 2 and "BDQN is ahead" in text

@@ -10,10 +10,10 @@ that the documentation reports (:mod:`sb3_bdqn.experiments.registry`).
     sb3-bdqn experiment all --profile full --backend ray --address auto
     sb3-bdqn experiment sparse-rewards --seeds 2 --only hidden=50 C=500
     sb3-bdqn experiment model-complexity --publish docs       # + its figures and per-run data into docs/
-    sb3-bdqn experiment report --data docs/data --page docs/results.md
+    sb3-bdqn experiment report --data docs/data --page docs/results.md docs/beyond_the_thesis.md
 
 Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once. ``report`` rewrites
-the generated sections of the results page from the per-run data files alone
+the generated sections of the results pages from the per-run data files alone
 (:mod:`~sb3_bdqn.experiments.results_page`).
 """
 
@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
         epilog=(
             f"experiments:\n{listing}\n  {'all':20s} every thesis figure above, in this order\n\n"
-            f"{PROG} report [--data DIR] [--page PAGE]: rewrite the results page from the per-run data files"
+            f"{PROG} report [--data DIR] [--page PAGE ...]: rewrite the results pages from the per-run data files"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -94,7 +94,12 @@ def build_report_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--data", default="docs/data", help="the folder of the data files (default: docs/data)")
-    parser.add_argument("--page", default="docs/results.md", help="the page to rewrite (default: docs/results.md)")
+    parser.add_argument(
+        "--page",
+        nargs="+",
+        default=["docs/results.md", "docs/beyond_the_thesis.md"],
+        help="the pages to rewrite (default: docs/results.md docs/beyond_the_thesis.md)",
+    )
     parser.add_argument("--print", action="store_true", help="print the sections instead of rewriting the page")
     return parser
 
@@ -113,8 +118,9 @@ def report_main(argv: Sequence[str]) -> int:
         for name, content in render(args.data).items():
             print(f"## {name}\n\n{content}\n")
         return 0
-    names = update_page(args.page, args.data)
-    print(f"{args.page}: rewrote the sections {', '.join(names)} from {args.data}")
+    for page in args.page:
+        names = update_page(page, args.data)
+        print(f"{page}: rewrote the sections {', '.join(names)} from {args.data}")
     return 0
 
 

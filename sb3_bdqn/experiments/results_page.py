@@ -32,6 +32,7 @@ import pandas as pd
 
 from sb3_bdqn.experiments.arms import Arm, arm_label, comparisons
 from sb3_bdqn.experiments.data import describe, read_data, run_keys
+from sb3_bdqn.experiments.lunar_lander_search import CHOSEN, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED
 from sb3_bdqn.experiments.registry import EXPERIMENTS
 from sb3_bdqn.experiments.runner import seed_text
 from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
@@ -999,7 +1000,7 @@ def _legacy_model_complexity(data: Path) -> str:
     ]
     for dqn, label in labels.items():
         lines.append(
-            f"- 8-10 neurons, iterations 9-15: `{best}` - {label} = {number(window[best] - window[dqn], sign=True)} "
+            f"- 8-10 neurons, iterations 9-15: `{best}` {MINUS} {label} = {number(window[best] - window[dqn], sign=True)} "
             f"({number(window[best])} against {number(window[dqn])})."
         )
     literal = summary[(summary["variant"] == "literal") & (summary["hidden"] == 10)]
@@ -1011,10 +1012,15 @@ def _legacy_model_complexity(data: Path) -> str:
             f"of iterations 20-30: {interval(a.late_mean_mean, a.late_mean_low, a.late_mean_high)} against `dqn` "
             f"{interval(b.late_mean_mean, b.late_mean_low, b.late_mean_high)}."
         )
-    return "\n".join(lines)
+    earlier = _legacy_summary(
+        data / "results_model_complexity.csv", {"final": ("after iteration 30", 0)}, ["variant", "hidden"], "And"
+    )
+    return "\n".join(lines) + ("\n\n" + earlier if earlier else "")
 
 
-def _legacy_summary(path: Path, columns: dict[str, tuple[str, int]], keys: Sequence[str]) -> str:
+def _legacy_summary(
+    path: Path, columns: dict[str, tuple[str, int]], keys: Sequence[str], lead: str = "What the files on disk hold instead:"
+) -> str:
     """A seed-mean table on disk: per row its keys and each metric's mean [95% CI] (metric -> header and digits)."""
     if not path.exists():
         return ""
@@ -1026,7 +1032,7 @@ def _legacy_summary(path: Path, columns: dict[str, tuple[str, int]], keys: Seque
             cells.append(interval(record[f"{metric}_mean"], record[f"{metric}_low"], record[f"{metric}_high"], digits))
         rows.append(cells)
     return (
-        f"What the files on disk hold instead: `docs/data/{path.name}`, seed means with 95% intervals of the earlier "
+        f"{lead} `docs/data/{path.name}`, seed means with 95% intervals of the earlier "
         "runs on seeds 0-9 (the seeds that chose the project's defaults), no per-run values, so no interval of a "
         "difference can be recomputed:\n\n" + table_markdown([*keys, *(name for name, _ in columns.values())], rows)
     )
@@ -1255,24 +1261,145 @@ def render_status(sections: dict[str, str], data: Path) -> str:
     return table_markdown(header_, rows)
 
 
+# ----------------------------------------------------------------------------------------- lunar-lander-search
+
+#: The goal of Lunar Lander (RL Zoo's and Gymnasium's "solved")
+LUNAR_GOAL = 200.0
+
+
+def _lunar_search_data(data: Path) -> tuple[pd.DataFrame, pd.DataFrame, str] | None:
+    """
+    The evaluations and final scores of the Lunar Lander search's reported runs: from its data files
+    (``lunar-lander-search.csv``, ``lunar-lander-search-final.csv``) where they exist, else from the per-run files
+    kept in ``lunar_lander_search/`` (the reporting seeds 0-4).
+
+    :return: Evaluations (part, arm, seed, steps, score), final scores (part, arm, seed, final: the mean return over the
+        longest final evaluation) and the files they come from; ``None`` without either
+    """
+    path = data / "lunar-lander-search.csv"
+    if path.exists():
+        evaluations, episodes = read_data(path), read_data(data / "lunar-lander-search-final.csv")
+        longest = episodes[episodes["episodes"] == episodes.groupby(["part", "arm", "seed"])["episodes"].transform("max")]
+        finals = longest.groupby(["part", "arm", "seed"], sort=False)["episode_return"].mean().rename("final").reset_index()
+        return evaluations, finals, f"`docs/data/{path.name}` and `lunar-lander-search-final.csv`"
+    folder = data / "lunar_lander_search"
+    frames, finals = [], []
+    for config in REPORTED:
+        for seed in range(5):
+            run, final = folder / f"{config}-s{seed}.csv", folder / f"{config}-s{seed}-final100.json"
+            if run.exists() and final.exists():
+                frames.append(pd.read_csv(run).rename(columns={"config": "arm"}).assign(part="reporting"))
+                returns = json.loads(final.read_text())["returns"]
+                finals.append(dict(part="reporting", arm=config, seed=seed, final=float(np.mean(returns))))
+    if not frames:
+        return None
+    return pd.concat(frames, ignore_index=True), pd.DataFrame(finals), "the per-run files in `docs/data/lunar_lander_search/`"
+
+
+def _lunar_search_rows(evaluations: pd.DataFrame, finals: pd.DataFrame, part: str) -> tuple[list[list[str]], dict]:
+    rows, values = [], {}
+    for arm in [config for config in dict.fromkeys(evaluations[evaluations["part"] == part]["arm"])]:
+        runs = evaluations[(evaluations["part"] == part) & (evaluations["arm"] == arm)]
+        curves = runs.pivot_table(index="steps", columns="seed", values="score")
+        mean = curves.mean(axis=1)
+        lows = np.array([bootstrap_ci(curves.loc[steps].to_numpy())[1] for steps in curves.index])
+        final = finals[(finals["part"] == part) & (finals["arm"] == arm)]["final"].to_numpy()
+        values[arm] = final
+        rows.append(
+            [
+                f"`{arm}`",
+                seed_text(curves.columns),
+                mean_text(final),
+                f"{int((mean >= LUNAR_GOAL).sum())} of {len(mean)}",
+                f"{int((lows >= LUNAR_GOAL).sum())} of {len(mean)}",
+                f"{number(mean.max())} ({int(mean.idxmax()):,})",
+            ]
+        )
+    return rows, values
+
+
+def render_lunar_lander_search(data: Path) -> str:
+    """The Lunar Lander search's reported configurations: the goal of 200, BDQN against DQN, per part."""
+    found = _lunar_search_data(data)
+    if found is None:
+        return "**No data of the Lunar Lander search on disk.**"
+    evaluations, finals, source = found
+    parts = [
+        f"Data: {source}. Final model: the mean return over 100 new episodes per run, then the mean over the seeds "
+        "[95% CI]; the learning curve is the seed mean of the 5-episode evaluations every 10,000 steps."
+    ]
+    for part, title in (("reporting", "Reporting seeds"), ("held-out", "Held-out seeds")):
+        if part not in set(evaluations["part"]):
+            if part == "held-out":
+                parts.append(
+                    f"**Held-out seeds {seed_text(HELD_OUT_SEEDS)}: not run yet** (`bdqn_c2500_g16`, `dqn_g4`, `dqn_g16`); "
+                    f"the reporting seeds {seed_text(sorted(set(CHOSEN.seeds) - {SEARCH_SEED}))} served the choice of "
+                    "`bdqn_c2500_g16` too, so until then no number here is on seeds that chose nothing."
+                )
+            continue
+        rows, values = _lunar_search_rows(evaluations, finals, part)
+        chosen = values.get("bdqn_c2500_g16", np.array([]))
+        lines = []
+        if chosen.size:
+            mean, low, high = bootstrap_ci(chosen)
+            reached = np.isfinite(mean) and mean >= LUNAR_GOAL
+            lines.append(
+                f"**Goal of {number(LUNAR_GOAL)} {'reached' if reached else 'not reached'}** by the chosen BDQN "
+                f"(`bdqn_c2500_g16`): its final models score {interval(mean, low, high)} over 100 new episodes."
+            )
+            for dqn in ("dqn_g16", "dqn_g4"):
+                if dqn in values:
+                    gap = difference(chosen, values[dqn])
+                    steps = "the same gradient steps" if dqn == "dqn_g16" else "a quarter of its gradient steps"
+                    verdict = gap.side if gap.side != "not distinguishable" else "not distinguishable from it"
+                    lines.append(
+                        f"Against `{dqn}` (DQN with {steps}; {mean_text(values[dqn])}): {gap.text()}, BDQN is {verdict}."
+                    )
+            if "dqn_g16" not in values:
+                lines.append("DQN at the chosen BDQN's gradient steps (`dqn_g16`) has not been run on these seeds yet.")
+        seeds = seed_text(evaluations[evaluations["part"] == part]["seed"].unique())
+        served = " (they also served the choice of `bdqn_c2500_g16`)" if part == "reporting" else " (they chose nothing)"
+        parts += [
+            f"{title} {seeds}{served}:",
+            " ".join(lines),
+            table_markdown(
+                [
+                    "config",
+                    "seeds",
+                    "final model, 100 episodes",
+                    "curve at 200 or more",
+                    "curve's lower bound at 200 or more",
+                    "peak of the curve (steps)",
+                ],
+                rows,
+            ),
+        ]
+    return "\n\n".join(part for part in parts if part)
+
+
+#: Generated sections beyond the thesis' figures (not in the status table): name -> renderer of the data folder
+EXTRA_SECTIONS: dict[str, Callable[[Path], str]] = {"lunar-lander-search": render_lunar_lander_search}
+
+
 def render(data: str | Path, names: Sequence[str] | None = None) -> dict[str, str]:
     """
-    Every generated section of the results page.
+    Generated sections of the pages.
 
     :param data: The data folder (``docs/data``)
-    :param names: The experiments (default: every thesis figure)
-    :return: Section name -> content: one per experiment and ``status``
+    :param names: The sections, of :data:`RENDERERS` and :data:`EXTRA_SECTIONS` (default: every thesis figure)
+    :return: Section name -> content: ``status`` (over the thesis figures among ``names``), then one per name
     """
     data = Path(data)
     names = list(RENDERERS) if names is None else list(names)
-    sections = {name: render_section(name, data) for name in names}
-    return {"status": render_status(sections, data), **sections}
+    sections = {name: EXTRA_SECTIONS[name](data) if name in EXTRA_SECTIONS else render_section(name, data) for name in names}
+    figures = {name: content for name, content in sections.items() if name in RENDERERS}
+    return {"status": render_status(figures, data), **sections}
 
 
 def update_page(page: str | Path, data: str | Path) -> list[str]:
     """
-    Rewrite the generated sections of a page from the data folder (the sections the page has, of :data:`RENDERERS`
-    and ``status``).
+    Rewrite the generated sections of a page from the data folder (the sections the page has: ``status``, those of
+    :data:`RENDERERS` and of :data:`EXTRA_SECTIONS`).
 
     :param page: The page (``docs/results.md``)
     :param data: The data folder
@@ -1282,9 +1409,10 @@ def update_page(page: str | Path, data: str | Path) -> list[str]:
     page = Path(page)
     text = page.read_text()
     names = section_names(text)
-    unknown = [name for name in names if name not in RENDERERS and name != "status"]
+    known = ["status", *RENDERERS, *EXTRA_SECTIONS]
+    unknown = [name for name in names if name not in known]
     if not names or unknown:
-        raise ValueError(f"{page}: generated sections must be among {['status', *RENDERERS]}, found {names}")
+        raise ValueError(f"{page}: generated sections must be among {known}, found {names}")
     sections = render(data, [name for name in names if name != "status"])
     sections = {name: content for name, content in sections.items() if name in names}
     page.write_text(replace_sections(text, sections))
@@ -1295,9 +1423,11 @@ __all__ = [
     "BEGIN",
     "COMMAND",
     "END",
+    "EXTRA_SECTIONS",
     "LEGACY",
     "RENDERERS",
     "Claim",
+    "Published",
     "claim_outcome",
     "interval",
     "number",
