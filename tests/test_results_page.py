@@ -3,6 +3,7 @@ The results page's arms, seeds and data: what each arm's constructor gets, the h
 data files, and ``sb3-bdqn experiment report`` recomputing the page's sections from them.
 """
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,8 @@ from sb3_bdqn.experiments.results_page import (
 from sb3_bdqn.experiments.runner import ROW_COLUMNS, RunSpec, seed_text
 from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
 
+DOCS = Path(__file__).resolve().parent.parent / "docs"
+DOCS = Path(__file__).resolve().parent.parent / "docs"
 PENDULUM_FIGURES = ("model-complexity", "update-rate", "double", "value-function", "per")
 
 
@@ -304,3 +307,12 @@ def test_report_of_the_lunar_lander_search(tmp_path):
     _lunar_search_files(tmp_path, chosen=260.0)
     text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
     assert text.count("**Goal of 200 reached**") == 2 and "BDQN is ahead" in text
+
+
+def test_pages_are_what_their_data_give(tmp_path):
+    # the pages in the repository are current: regenerating them from docs/data changes nothing
+    for name in ("results.md", "beyond_the_thesis.md"):
+        page = tmp_path / name
+        shutil.copyfile(DOCS / name, page)
+        update_page(page, DOCS / "data")
+        assert page.read_text() == (DOCS / name).read_text(), name
