@@ -983,6 +983,19 @@ def render_timing(published: Published) -> str:
 # ------------------------------------------------------------------------------------------------------ legacy
 
 
+def _legacy_window(data: Path) -> dict[str, float] | None:
+    """The learning-quality grid's BDQN minus each DQN over the thesis' window (8-10 neurons, iterations 9-15)."""
+    path = data / "learning_quality_grid.csv"
+    if not path.exists():
+        return None
+    grid = pd.read_csv(path)
+    window = grid[grid["hidden"].isin([8, 10]) & grid["iteration"].between(9, 15)].groupby("variant")["score_mean"].mean()
+    best = "zero_output_noclip_gs2"
+    if best not in window or not {"dqn", "dqn_gs2"} <= set(window.index):
+        return None
+    return {dqn: float(window[best] - window[dqn]) for dqn in ("dqn", "dqn_gs2")}
+
+
 def _legacy_model_complexity(data: Path) -> str:
     grid_path, summary_path = data / "learning_quality_grid.csv", data / "learning_quality_summary.csv"
     if not grid_path.exists() or not summary_path.exists():
@@ -1132,9 +1145,9 @@ def _one_line(claims_text: str) -> str:
 
 
 _TWO_ARMS = (
-    "two arms: BDQN with the project's defaults and DQN as the thesis ran it, so on the Pendulum BDQN took twice DQN's "
-    "gradient steps"
+    "two arms: BDQN with the project's defaults (2 gradient steps per environment step) and DQN as the thesis ran it (1)"
 )
+_TWO_ARMS_ONE_STEP = "two arms: BDQN with the project's defaults and DQN as the thesis ran it, 1 gradient step each"
 _CHOOSING = "seeds 0-9, the seeds that chose the defaults"
 
 #: The figures of the earlier runs that the page shows while an experiment has no data file: what they are, and
@@ -1152,11 +1165,11 @@ LEGACY_FIGURES: dict[str, tuple[str, list[tuple[str, str]]]] = {
         ],
     ),
     "sparse-rewards": (
-        f"seeds 0-9; {_TWO_ARMS}; no data file of them is on disk",
+        f"seeds 0-9; {_TWO_ARMS_ONE_STEP}; no data file of them is on disk",
         [("results_sparse_rewards.png", "Fig. 4.6, earlier runs")],
     ),
     "lunar-lander": (
-        f"seeds 0 and 1; {_TWO_ARMS}; no data file of them is on disk",
+        f"seeds 0 and 1; {_TWO_ARMS_ONE_STEP}; no data file of them is on disk",
         [("results_lunar_lander.png", "Fig. 4.7, earlier runs")],
     ),
     "double": (f"{_CHOOSING}; the table below is of the same runs", [("results_double.png", "Fig. 4.8, earlier runs")]),
@@ -1258,7 +1271,44 @@ def render_status(sections: dict[str, str], data: Path) -> str:
         "per-run data",
         "claims of the thesis",
     ]
-    return table_markdown(header_, rows)
+    return _data_stand(list(sections), data) + "\n\n" + table_markdown(header_, rows)
+
+
+def _data_stand(names: Sequence[str], data: Path) -> str:
+    """Which figures have their per-run data file, in words, and what the older files show while some have none."""
+    missing_ = [name for name in names if load(name, data) is None]
+    if not missing_:
+        return "**Where the data stand.** Every figure below has its per-run data file (`docs/data/NAME.csv`)."
+    listed = ", ".join(f"`{name}`" for name in missing_)
+    text = (
+        f"**Where the data stand.** {len(missing_)} of {len(names)} figures have no per-run data file "
+        f"(`docs/data/NAME.csv`) yet: {listed}. Their runs with the arms and seeds described below have not been made; "
+        "until they are, each of those sections says so, states no verdict, and shows only what older files on disk "
+        "hold (tables of seed means of earlier runs, which compared BDQN with the project's defaults against DQN as the "
+        "thesis ran it on the seeds that chose those defaults) and the earlier runs' figures. The verdicts an earlier "
+        "version of this page drew from those runs are withdrawn: their per-run data are not on disk, on the Pendulum "
+        "they gave BDQN twice DQN's gradient steps, and they reported the defaults on the seeds that had chosen them."
+    )
+    against = []
+    window = _legacy_window(data) if "model-complexity" in missing_ else None
+    if window is not None:
+        against.append(
+            f"over the thesis' window of Fig. 4.3, BDQN with the project's defaults is {number(window['dqn'], sign=True)} "
+            f"against DQN as the thesis ran it but {number(window['dqn_gs2'], sign=True)} against DQN with the same "
+            "two gradient steps (seed means, the `model-complexity` section)"
+        )
+    timing = data / "results_timing.csv"
+    if "timing" in missing_ and timing.exists():
+        totals = pd.read_csv(timing).query("point == 'total'").set_index("variant")["iteration_time_s_mean"]
+        if {"Double BDQN", "BDQN, cached targets"} <= set(totals.index):
+            slower = totals["Double BDQN"] > totals["BDQN, cached targets"]
+            against.append(
+                f"the timing run on disk shows Double BDQN {'slower' if slower else 'not slower'} than BDQN with cached "
+                f"targets{', as the thesis says' if slower else ''} (the `timing` section)"
+            )
+    if against:
+        text += " What the older files do show against that version: " + "; ".join(against) + "."
+    return text
 
 
 # ----------------------------------------------------------------------------------------- lunar-lander-search
