@@ -735,11 +735,16 @@ def render_lunar_lander(published: Published) -> str:
 # ------------------------------------------------------------------------------------------------------ double
 
 
-def render_double(published: Published) -> str:
-    table = published.table
+def _final_and_late(table: pd.DataFrame) -> tuple[int, pd.Series, pd.Series]:
+    """The last iteration, and per run the score after it and the mean score over iterations 20-30."""
     last = int(table["iteration"].max())
     final = per_run(table, "score", "last", table["iteration"] == last)
-    late = per_run(table, "score", "mean", table["iteration"].between(20, 30))
+    return last, final, per_run(table, "score", "mean", table["iteration"].between(20, 30))
+
+
+def render_double(published: Published) -> str:
+    table = published.table
+    last, final, late = _final_and_late(table)
     rows, outcomes = [], []
     for hidden in sorted(table["hidden"].unique()):
         for C in sorted(table["C"].unique()):
@@ -845,9 +850,7 @@ def render_value_function(published: Published) -> str:
 
 def render_per(published: Published) -> str:
     table = published.table
-    last = int(table["iteration"].max())
-    final = per_run(table, "score", "last", table["iteration"] == last)
-    late = per_run(table, "score", "mean", table["iteration"].between(20, 30))
+    last, final, late = _final_and_late(table)
     rows, found = [], {}
     for batch in sorted(table["batch"].unique()):
         for C in sorted(table["C"].unique()):
