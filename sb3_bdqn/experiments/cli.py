@@ -9,8 +9,12 @@ that the documentation reports (:mod:`sb3_bdqn.experiments.registry`).
     sb3-bdqn experiment model-complexity --profile full --jobs 2 --out runs/thesis-full
     sb3-bdqn experiment all --profile full --backend ray --address auto
     sb3-bdqn experiment sparse-rewards --seeds 2 --only hidden=50 C=500
+    sb3-bdqn experiment model-complexity --publish docs       # + its figures and per-run data into docs/
+    sb3-bdqn experiment report --data docs/data --page docs/results.md docs/beyond_the_thesis.md
 
-Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once.
+Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once. ``report`` rewrites
+the generated sections of the results pages from the per-run data files alone
+(:mod:`~sb3_bdqn.experiments.results_page`).
 """
 
 import argparse
@@ -38,7 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
             "Reproduce a figure of the thesis' chapter 4 or a study of the documentation: runs (resumable), tidy CSV "
             "results, PNG figures."
         ),
-        epilog=f"experiments:\n{listing}\n  {'all':20s} every thesis figure above, in this order",
+        epilog=(
+            f"experiments:\n{listing}\n  {'all':20s} every thesis figure above, in this order\n\n"
+            f"{PROG} report [--data DIR] [--page PAGE ...]: rewrite the results pages from the per-run data files"
+        ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("name", nargs="?", choices=[*EXPERIMENTS, "all"], metavar="NAME", help="experiment (see below)")
@@ -47,6 +54,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--profile", choices=PROFILES, default="full", help="full: the protocol of the reported results; smoke: seconds"
     )
     parser.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the profile's)")
+    parser.add_argument(
+        "--first-seed",
+        type=int,
+        default=None,
+        help="the first seed (default: the profile's: 10 for the Pendulum figures, whose settings were chosen on 0-9)",
+    )
     parser.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, help="local worker processes (default: one per CPU core)"
     )
@@ -71,6 +84,46 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def build_report_parser() -> argparse.ArgumentParser:
+    """The parser of ``sb3-bdqn experiment report``."""
+    parser = argparse.ArgumentParser(
+        prog=f"{PROG} report",
+        description=(
+            "Rewrite the generated sections of the results page (tables, intervals, verdicts) from the per-run data "
+            "files alone."
+        ),
+    )
+    parser.add_argument("--data", default="docs/data", help="the folder of the data files (default: docs/data)")
+    parser.add_argument(
+        "--page",
+        nargs="+",
+        default=["docs/results.md", "docs/beyond_the_thesis.md"],
+        help="the pages to rewrite (default: docs/results.md docs/beyond_the_thesis.md)",
+    )
+    parser.add_argument("--print", action="store_true", help="print the sections instead of rewriting the page")
+    return parser
+
+
+def report_main(argv: Sequence[str]) -> int:
+    """
+    Run ``sb3-bdqn experiment report``.
+
+    :param argv: Arguments after ``report``
+    :return: Exit status
+    """
+    from sb3_bdqn.experiments.results_page import render, update_page
+
+    args = build_report_parser().parse_args(list(argv))
+    if args.print:
+        for name, content in render(args.data).items():
+            print(f"## {name}\n\n{content}\n")
+        return 0
+    for page in args.page:
+        names = update_page(page, args.data)
+        print(f"{page}: rewrote the sections {', '.join(names)} from {args.data}")
+    return 0
+
+
 def _source(experiment: "Experiment") -> str:
     """Where an experiment comes from: its thesis figure, or the documentation page that reports it."""
     return f"Fig. {experiment.figure}" if experiment.figure else experiment.page
@@ -83,14 +136,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     :param argv: Arguments after ``experiment`` (``sys.argv[2:]`` when ``None``)
     :return: Exit status
     """
-    from sb3_bdqn.experiments.registry import EXPERIMENTS, default_out, publish, run_experiment
+    from sb3_bdqn.experiments.registry import EXPERIMENTS, default_out, publish, retire, run_experiment
     from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
+    argv = sys.argv[2:] if argv is None else list(argv)
+    if argv[:1] == ["report"]:
+        return report_main(argv[1:])
     parser = build_parser()
-    args = parser.parse_args(sys.argv[2:] if argv is None else list(argv))
+    args = parser.parse_args(argv)
     if args.list:
         for name, experiment in EXPERIMENTS.items():
-            runs = {profile: len({s.run_id for s in experiment.specs(profile, args.seeds)}) for profile in ("smoke", "full")}
+            runs = {
+                profile: len({s.run_id for s in experiment.specs(profile, args.seeds, args.first_seed)})
+                for profile in ("smoke", "full")
+            }
             more = " + a follow-up chosen from them" if experiment.follow_up is not None else ""
             counts = f"runs: smoke {runs['smoke']}, full {runs['full']}{more}"
             print(f"{name:20s} {_source(experiment):20s} {counts}  {experiment.title}")
@@ -99,6 +158,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("NAME is required (or --list)")
     if args.seeds is not None and args.seeds <= 0:
         parser.error("--seeds must be positive")
+    if args.first_seed is not None and args.first_seed < 0:
+        parser.error("--first-seed must be 0 or more")
     only = None
     if args.only:
         if any("=" not in item for item in args.only):
@@ -118,6 +179,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             address=args.address,
             progress=not args.no_progress,
             only=only,
+            first_seed=args.first_seed,
         )
         where = os.path.join(args.out or default_out(name, args.profile), name)
         print(
@@ -128,6 +190,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.publish is not None and EXPERIMENTS[name].publish:
             written = publish(name, where, args.publish)
             print(f"{name}: copied {', '.join(str(path) for path in written)}")
+            removed = retire(name, args.publish)
+            if removed:
+                print(f"{name}: removed {', '.join(str(path) for path in removed)} (replaced by its data file)")
     return 0
 
 
