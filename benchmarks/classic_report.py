@@ -222,16 +222,19 @@ def plot_profile(matrices: dict[str, np.ndarray], path: Path) -> None:
 
     thresholds = np.linspace(0.0, 1.2, 61)
     distributions, intervals = rly.create_performance_profile(matrices, thresholds, reps=2000)
-    figure, axis = plt.subplots(figsize=(6, 4))
+    figure, axis = plt.subplots(figsize=(7, 4.2))
+    colors = dict(zip(matrices, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
     plot_utils.plot_performance_profiles(
         distributions,
         thresholds,
         performance_profile_cis=intervals,
-        colors=dict(zip(matrices, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False)),
-        xlabel=r"normalised score $\tau$ (0: random policy, 1: RL Zoo's DQN score)",
+        colors=colors,
+        xlabel=r"normalised score $\tau$ (0: random, 1: RL Zoo's DQN)",
         ax=axis,
     )
-    axis.legend([ARM_LABELS.get(arm, arm) for arm in matrices], loc="lower left", fontsize=8)
+    # one line per arm in the legend (rliable draws each band as an artist of its own)
+    handles = [matplotlib.lines.Line2D([], [], color=colors[arm], label=ARM_LABELS.get(arm, arm)) for arm in matrices]
+    axis.legend(handles=handles, loc="lower left", fontsize=8)
     axis.set_title("Performance profile over the classic suite (reporting seeds)")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
