@@ -104,19 +104,9 @@ def arm_settings(arm: str, env_id: str, extra: dict[str, Any] | None = None) -> 
 
 def _commit() -> str:
     """The commit of the imported ``sb3_bdqn`` (the code that runs), with ``-dirty`` if its tree has changes."""
-    import sb3_bdqn
+    from sb3_bdqn.experiments.backends import code_commit
 
-    where = Path(sb3_bdqn.__file__).parent
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=where, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        changes = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=where, capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return f"{commit}-dirty" if changes else commit
+    return code_commit()
 
 
 def _greedy(model: Any, env_id: str, n_episodes: int, seed: int) -> tuple[list[float], list[int], list[float], list[float]]:
