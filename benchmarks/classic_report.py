@@ -35,6 +35,8 @@ ARM_LABELS = {
     "dqn_gs": "DQN at BDQN's gradient steps",
     "bdqn_zoo": "BDQN with RL Zoo's DQN block",
 }
+#: The same, short, for the legends of the learning curves (one per panel: each its own seed counts)
+SHORT_LABELS = {"dqn": "DQN", "bdqn": "BDQN", "dqn_gs": "DQN at BDQN's grad. steps", "bdqn_zoo": "BDQN, Zoo's DQN block"}
 
 
 def bootstrap_mean_ci(values: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
@@ -203,6 +205,7 @@ def aggregate(runs: pd.DataFrame, arms: list[str]) -> tuple[str, dict[str, np.nd
             matrices[arm] = np.stack(columns, axis=1)  # [seeds, envs]
     if not matrices:
         return "No arm has all reporting seeds on all four environments yet.", matrices
+    np.random.seed(0)  # rliable's bootstrap draws from NumPy's global generator: the same intervals on every rerun
     estimates, intervals = rly.get_interval_estimates(
         matrices, lambda scores: np.array([metrics.aggregate_iqm(scores)]), reps=RESAMPLES
     )
@@ -221,6 +224,7 @@ def plot_profile(matrices: dict[str, np.ndarray], path: Path) -> None:
     from rliable import plot_utils
 
     thresholds = np.linspace(0.0, 1.2, 61)
+    np.random.seed(0)  # as in aggregate
     distributions, intervals = rly.create_performance_profile(matrices, thresholds, reps=2000)
     figure, axis = plt.subplots(figsize=(7, 4.2))
     colors = dict(zip(matrices, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
@@ -256,20 +260,20 @@ def plot_curves(curves: pd.DataFrame, path: Path) -> None:
             axis.set_yticks([])
             axis.set_title(env_id)
             continue
-        for arm, label in ARM_LABELS.items():
+        for arm in ARM_LABELS:
             group = curves[(curves.env_id == env_id) & (curves.arm == arm)]
             if group.empty:
                 continue
             per_seed = group.pivot_table(index="timestep", columns="seed", values="mean_return")
             mean = per_seed.mean(axis=1)
-            axis.plot(mean.index, mean.to_numpy(), label=f"{label} ({per_seed.shape[1]} seeds)")
+            axis.plot(mean.index, mean.to_numpy(), label=f"{SHORT_LABELS.get(arm, arm)} ({per_seed.shape[1]} seeds)")
             axis.fill_between(mean.index, per_seed.min(axis=1), per_seed.max(axis=1), alpha=0.15)
         axis.axhline(GOAL[env_id], color="grey", linestyle="--", linewidth=0.8)
+        axis.legend(fontsize=6, loc="lower right")
         axis.set_title(env_id)
         axis.set_xlabel("environment steps")
         axis.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda value, _: f"{value / 1000:g}k"))
     axes[0].set_ylabel("greedy return (10 episodes)")
-    axes[0].legend(fontsize=7, loc="lower right")
     figure.suptitle("Learning curves: mean over reporting seeds, band = min to max; dashed: goal", fontsize=10)
     figure.tight_layout()
     figure.savefig(path, dpi=100)
