@@ -322,6 +322,99 @@ def timing_table(timing: pd.DataFrame, runs: pd.DataFrame) -> tuple[str, dict[st
     return "\n".join(lines), ratios
 
 
+#: Search runs shown beside the reporting runs in the member figure: Lunar Lander with 400 members (values that run away)
+MEMBER_SEARCH_RUNS = {"LunarLander-v3": ("search/ll1_zo_c250_g1", "search/ll1_ws_c250_g1", "search/ll1_ws_c250_g4")}
+
+
+def _tenths(group: pd.DataFrame, column: str) -> tuple[float, float]:
+    """Mean of ``column`` over the first and the last tenth of a model's members (its live residual left out)."""
+    merged = group[(group.member > 0) & (group.member <= group.n_members)]
+    tenth = max(1, round(int(merged.n_members.iloc[0]) / 10))
+    return float(merged[merged.member <= tenth][column].mean()), float(
+        merged[merged.member > merged.member.max() - tenth][column].mean()
+    )
+
+
+def members_table(members: pd.DataFrame) -> str:
+    """
+    The member diagnostics (``classic_suite_members.csv``, ``benchmarks/classic_members.py``) per environment and arm:
+    the Bellman error of the acting network and, for BDQN, the residual each member was fitted to, its fit and its size
+    over the first and the last tenth of the members; means over the models (the reporting seeds, or one search run).
+    """
+    lines = [
+        r"| env | arm | models | members | \|Q(s, a)\| | Bellman error of Q | \|y_k\| first / last tenth "
+        r"| \|m_k\| first / last tenth | relative fit error first / last tenth |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    shown = members[~members.arm.str.startswith("search/") & members.seed.isin(REPORT_SEEDS)]
+    extra = [members[members.arm.isin(runs) & (members.env_id == env)] for env, runs in MEMBER_SEARCH_RUNS.items()]
+    frame = pd.concat([shown, *extra])
+    for env_id in ENVS:
+        arms = [
+            arm for arm in [*ARM_LABELS, *MEMBER_SEARCH_RUNS.get(env_id, ())] if arm in set(frame[frame.env_id == env_id].arm)
+        ]
+        for arm in arms:
+            group = frame[(frame.env_id == env_id) & (frame.arm == arm)]
+            acting = group[group.member == 0]
+            cells = [
+                f"{len(acting)}",
+                f"{acting.n_members.mean():.0f}",
+                f"{acting.contribution.mean():.2f}",
+                f"{acting.residual.mean():.3f}",
+            ]
+            if acting.n_members.max() > 0:
+                per_model = [
+                    [*_tenths(model, "residual"), *_tenths(model, "contribution"), *_tenths(model, "relative_fit_error")]
+                    for _, model in group.groupby("seed")
+                ]
+                mean = np.mean(per_model, axis=0)
+                cells += [f"{mean[0]:.3f} / {mean[1]:.3f}", f"{mean[2]:.3f} / {mean[3]:.3f}", f"{mean[4]:.2f} / {mean[5]:.2f}"]
+            else:
+                cells += ["", "", ""]
+            lines.append(f"| {env_id} | {arm} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot_members(members: pd.DataFrame, path: Path) -> None:
+    """Per environment: the residual ``|y_k|`` each member was fitted to and its fit error ``|m_k - y_k|`` over ``k``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, len(ENVS), figsize=(4 * len(ENVS), 3.4))
+    for axis, env_id in zip(axes, ENVS, strict=True):
+        runs = [("bdqn", "BDQN block"), *((arm, arm.removeprefix("search/")) for arm in MEMBER_SEARCH_RUNS.get(env_id, ()))]
+        for index, (arm, label) in enumerate(runs):
+            group = members[(members.env_id == env_id) & (members.arm == arm) & (members.member > 0)]
+            if arm == "bdqn":
+                group = group[group.seed.isin(REPORT_SEEDS)]
+            group = group[group.member <= group.n_members]
+            if group.empty:
+                continue
+            mean = group.groupby("member")[["residual", "fit_error"]].mean()
+            n_models = group.seed.nunique()
+            color = f"C{index}"
+            axis.plot(mean.index, mean.residual, color=color, label=f"{label}: |y_k| ({n_models} model{'s' * (n_models > 1)})")
+            axis.plot(mean.index, mean.fit_error, color=color, linestyle=":", label=f"{label}: |m_k - y_k|")
+        axis.set_title(env_id)
+        if not axis.lines:
+            axis.text(0.5, 0.5, "no BDQN models measured yet", ha="center", va="center", transform=axis.transAxes)
+            continue
+        axis.set_yscale("log")
+        axis.set_xlabel("member k (merge order)")
+        axis.legend(fontsize=6)
+    axes[0].set_ylabel("mean over the final policy's transitions")
+    figure.suptitle(
+        "Bellman residual y_k each member was fitted to (solid) and its fit error (dotted), "
+        "on 3 greedy episodes of the final model",
+        fontsize=10,
+    )
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+
+
 def generated(data: Path) -> tuple[str, str]:
     runs = pd.read_csv(data / "classic_suite_runs.csv")
     runs = runs[runs.seed.isin(REPORT_SEEDS)]
@@ -343,6 +436,18 @@ def generated(data: Path) -> tuple[str, str]:
         plot_profile(matrices, images / "benchmark_profile.png")
         parts += ["![performance profile](images/benchmark_profile.png)", ""]
     parts += ["### Learning curves", "", "![learning curves](images/benchmark_curves.png)", ""]
+    members_path = data / "classic_suite_members.csv"
+    if members_path.exists():
+        members = pd.read_csv(members_path)
+        plot_members(members, images / "benchmark_members.png")
+        parts += [
+            "### Members: what each one fits and how well (final models, `benchmarks/classic_members.py`)",
+            "",
+            members_table(members),
+            "",
+            "![member diagnostics](images/benchmark_members.png)",
+            "",
+        ]
     search_path = data / "classic_suite_search.csv"
     if search_path.exists():
         parts += [

@@ -164,3 +164,50 @@ def test_collect_separates_reporting_search_and_timing_runs(tmp_path: Path) -> N
     # the learning curves of the reporting runs only, a row per evaluation point
     assert sorted(frames["curves"].arm) == ["bdqn", "bdqn", "dqn", "dqn"] and set(frames["curves"].timestep) == {10, 20}
     assert "final_returns" not in frames["runs"] and json.loads(frames["runs"].hyperparams[0]) == {"gamma": 0.99}
+
+
+def test_member_rows_measure_each_member_against_the_residual_it_fits() -> None:
+    import torch as th
+
+    import classic_members
+    from sb3_bdqn import BDQN
+
+    model = BDQN("MlpPolicy", "CartPole-v1", learning_starts=32, train_freq=4, target_update_interval=64, seed=0)
+    model.learn(300)
+    rows = pd.DataFrame(classic_members.member_rows(model, "CartPole-v1", 0))
+    n_members = model.n_members
+    assert n_members >= 3 and rows.member.tolist() == list(range(n_members + 2))  # acting Q, members, live residual
+    assert (rows.n_members == n_members).all() and rows.n_transitions.iloc[0] >= classic_members.N_EPISODES
+    # member 1 is fitted to the reward alone (Q^T_0 = 0): CartPole's reward is 1 on every transition
+    assert rows.residual.iloc[1] == pytest.approx(1.0)
+    # the acting network's row: |Q(s, a)| and its Bellman error, recomputed here on the same greedy transitions
+    data = classic_members.transitions(model, "CartPole-v1", 0)
+    with th.no_grad():
+        q = model.q_net(model.policy.obs_to_tensor(data["obs"])[0])
+        q_next = model.q_net(model.policy.obs_to_tensor(data["next_obs"])[0])
+    taken = q.gather(1, th.as_tensor(data["action"]).long()[:, None]).squeeze(1)
+    bellman = th.as_tensor(data["reward"]) + model.gamma * (1 - th.as_tensor(data["terminated"])) * q_next.max(1).values
+    assert rows.contribution.iloc[0] == pytest.approx(float(taken.abs().mean()), rel=1e-5)
+    assert rows.residual.iloc[0] == pytest.approx(float((bellman - taken).abs().mean()), rel=1e-4)
+    assert np.isnan(rows.relative_fit_error.iloc[0]) and (rows.relative_fit_error.iloc[1:] >= 0).all()
+
+
+def test_members_table_and_figure(tmp_path: Path) -> None:
+    rows = []
+    for seed in (0, 1):
+        rows.append(dict(arm="dqn", env_id="CartPole-v1", seed=seed, n_members=0, member=0, contribution=9.0, residual=0.5))
+        for member in range(21):  # 0: the acting network, 1-20: members (residuals 1 -> 0.05), 21: the live residual
+            residual = 1.0 if member == 0 else 1.0 / member
+            rows.append(
+                dict(arm="bdqn", env_id="CartPole-v1", seed=seed, n_members=20, member=member, contribution=residual,
+                     residual=residual, fit_error=0.1 * residual, relative_fit_error=0.1)
+            )  # fmt: skip
+        rows.append(dict(arm="bdqn", env_id="CartPole-v1", seed=seed, n_members=20, member=21, contribution=9.0, residual=9.0))
+    members = pd.DataFrame(rows)
+    text = classic_report.members_table(members)
+    assert "| CartPole-v1 | dqn | 2 | 0 | 9.00 | 0.500 |  |  |  |" in text
+    # first tenth: members 1 and 2 (mean residual 0.75), last tenth: 19 and 20 (the live residual left out)
+    last = (1 / 19 + 1 / 20) / 2
+    assert f"| CartPole-v1 | bdqn | 2 | 20 | 1.00 | 1.000 | 0.750 / {last:.3f} | 0.750 / {last:.3f} | 0.10 / 0.10 |" in text
+    classic_report.plot_members(members, tmp_path / "members.png")
+    assert (tmp_path / "members.png").stat().st_size > 10_000
