@@ -11,8 +11,9 @@ holds, averaged over those transitions:
 - ``residual``: ``|y_k|`` with ``y_k = r + gamma (1 - terminated) max_a' Q^T_{k-1}(s', a') - Q^T_{k-1}(s, a)``, the
   Bellman residual of the sum before it (what Algorithm 2 fits member ``k`` to, here on the final policy's states;
   the max target also for runs with ``double_q``);
-- ``fit_error``: ``|m_k(s, a) - y_k|``, and ``relative_fit_error`` = RMS of ``m_k - y_k`` over RMS of ``y_k``
-  (0: a perfect fit, 1: no better than a zero member).
+- ``fit_error``: ``|m_k(s, a) / nu - y_k|``, and ``relative_fit_error`` = RMS of ``m_k / nu - y_k`` over RMS of
+  ``y_k`` (0: a perfect fit, 1: no better than a zero member), where ``nu`` is the merge's ``shrinkage`` (a merged
+  member is ``nu`` times the residual network fitted to ``y_k``; 1 by default).
 
 Member ``K + 1`` is the live residual (fitted since the last merge). Every model, BDQN or DQN, also gets a row with
 ``member = 0`` holding the Bellman error of its acting network: ``|r + gamma (1 - terminated) max_a' Q(s', a') -
@@ -62,11 +63,13 @@ def transitions(model: Any, env_id: str, seed: int) -> dict[str, np.ndarray]:
 
 
 def _stats(values: Any, targets: Any) -> dict[str, float]:
-    error = values - targets
+    return dict(contribution=float(values.abs().mean()), residual=float(targets.abs().mean()))
+
+
+def _fit(fitted: Any, targets: Any) -> dict[str, float]:
+    error = fitted - targets
     rms_target = float(targets.pow(2).mean().sqrt())
     return dict(
-        contribution=float(values.abs().mean()),
-        residual=float(targets.abs().mean()),
         fit_error=float(error.abs().mean()),
         relative_fit_error=float(error.pow(2).mean().sqrt()) / rms_target if rms_target > 0 else float("nan"),
     )
@@ -99,6 +102,7 @@ def member_rows(model: Any, env_id: str, seed: int) -> list[dict[str, Any]]:
         )
         net = model.q_net
         if hasattr(net, "target") and hasattr(net.target, "ensemble"):
+            shrinkage = float(getattr(model.policy, "shrinkage", 1.0))
             features, next_features = net.features(obs), net.features(next_obs)
             members = net.target.ensemble.member_outputs(features)  # [K, N, A]
             next_members = net.target.ensemble.member_outputs(next_features)
@@ -111,7 +115,9 @@ def member_rows(model: Any, env_id: str, seed: int) -> list[dict[str, Any]]:
                     reward + model.gamma * not_done * next_total.max(1).values - total.gather(1, action[:, None]).squeeze(1)
                 )
                 member = members[index].gather(1, action[:, None]).squeeze(1)
-                rows.append(dict(member=index + 1, **_stats(member, target)))
+                # a merged member is nu times the residual network that was fitted to y_k (the live one is not scaled)
+                fitted = member / shrinkage if index < next_members.shape[0] else member
+                rows.append(dict(member=index + 1, **_stats(member, target), **_fit(fitted, target)))
                 total = total + members[index]
                 if index < next_members.shape[0]:
                     next_total = next_total + next_members[index]
@@ -158,7 +164,7 @@ def _write(rows: list[dict[str, Any]], target: Path) -> None:
     frame = pd.DataFrame(rows)
     frame = frame[columns + [column for column in frame.columns if column not in columns]]
     target.parent.mkdir(parents=True, exist_ok=True)
-    frame.round(5).to_csv(target, index=False)
+    frame.to_csv(target, index=False, float_format="%.4g")
 
 
 def main(argv: list[str] | None = None) -> None:

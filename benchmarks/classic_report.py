@@ -403,7 +403,7 @@ def plot_members(members: pd.DataFrame, path: Path) -> None:
             continue
         axis.set_yscale("log")
         axis.set_xlabel("member k (merge order)")
-        axis.legend(fontsize=6)
+        axis.legend(fontsize=5.5, loc="best", framealpha=0.6)
     axes[0].set_ylabel("mean over the final policy's transitions")
     figure.suptitle(
         "Bellman residual y_k each member was fitted to (solid) and its fit error (dotted), "

@@ -172,7 +172,15 @@ def test_member_rows_measure_each_member_against_the_residual_it_fits() -> None:
     import classic_members
     from sb3_bdqn import BDQN
 
-    model = BDQN("MlpPolicy", "CartPole-v1", learning_starts=32, train_freq=4, target_update_interval=64, seed=0)
+    model = BDQN(
+        "MlpPolicy",
+        "CartPole-v1",
+        learning_starts=32,
+        train_freq=4,
+        target_update_interval=64,
+        policy_kwargs=dict(shrinkage=0.5),
+        seed=0,
+    )
     model.learn(300)
     rows = pd.DataFrame(classic_members.member_rows(model, "CartPole-v1", 0))
     n_members = model.n_members
@@ -190,6 +198,13 @@ def test_member_rows_measure_each_member_against_the_residual_it_fits() -> None:
     assert rows.contribution.iloc[0] == pytest.approx(float(taken.abs().mean()), rel=1e-5)
     assert rows.residual.iloc[0] == pytest.approx(float((bellman - taken).abs().mean()), rel=1e-4)
     assert np.isnan(rows.relative_fit_error.iloc[0]) and (rows.relative_fit_error.iloc[1:] >= 0).all()
+    # the fit of member 1 is that of the network merged with shrinkage 0.5, i.e. of 2 m_1, to its target 1
+    with th.no_grad():
+        features = model.q_net.features(model.policy.obs_to_tensor(data["obs"])[0])
+        first = model.q_net.target.ensemble.member_outputs(features)[0]
+    first_taken = first.gather(1, th.as_tensor(data["action"]).long()[:, None]).squeeze(1)
+    assert rows.contribution.iloc[1] == pytest.approx(float(first_taken.abs().mean()), rel=1e-5)
+    assert rows.fit_error.iloc[1] == pytest.approx(float((2 * first_taken - 1).abs().mean()), rel=1e-5)
 
 
 def test_members_table_and_figure(tmp_path: Path) -> None:
