@@ -23,6 +23,7 @@ from sb3_bdqn.experiments.results_page import (
     BEGIN,
     END,
     render,
+    reproducing_command,
     replace_sections,
     section_names,
     update_page,
@@ -316,3 +317,9 @@ def test_pages_are_what_their_data_give(tmp_path):
         shutil.copyfile(DOCS / name, page)
         update_page(page, DOCS / "data")
         assert page.read_text() == (DOCS / name).read_text(), name
+
+
+def test_the_page_names_the_command_without_its_folders():
+    command = "sb3-bdqn experiment per --profile full --jobs 2 --out /tmp/x/runs --publish=/tmp/x/docs --no-progress"
+    assert reproducing_command(command) == "sb3-bdqn experiment per --profile full --jobs 2"
+    assert reproducing_command("sb3-bdqn experiment per --only hidden=15") == "sb3-bdqn experiment per --only hidden=15"

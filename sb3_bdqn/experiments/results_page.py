@@ -305,6 +305,32 @@ def seeds_line(name: str, seeds: Sequence[int]) -> str:
     return "Seeds: " + "; ".join(parts) + "."
 
 
+#: Options of ``sb3-bdqn experiment`` that say where files go or how progress shows, not which runs are made: the
+#: page's command leaves them out (with their values), so that it names no folder of the machine the runs ran on
+LOCATION_OPTIONS = {"--out": True, "--publish": True, "--address": True, "--no-progress": False}
+
+
+def reproducing_command(command: str) -> str:
+    """
+    The command of a run's summary without :data:`LOCATION_OPTIONS`.
+
+    :param command: ``sb3-bdqn experiment NAME ...`` as it was typed
+    :return: The command with the options that choose the runs only
+    """
+    words, kept = command.split(), []
+    skip = False
+    for word in words:
+        if skip:
+            skip = False
+            continue
+        name, _, _ = word.partition("=")
+        if name in LOCATION_OPTIONS:
+            skip = LOCATION_OPTIONS[name] and "=" not in word
+            continue
+        kept.append(word)
+    return " ".join(kept)
+
+
 def data_line(published: Published) -> str:
     """Where the section's numbers come from: the file, its runs, and the runs' commit, date, command and times."""
     info = describe(published.table)
@@ -318,7 +344,7 @@ def data_line(published: Published) -> str:
             text += f", {number(meta['wall_time_s'] / 60)} min wall time, {number(meta['compute_time_s'])} s of compute"
             text += f" with {plural(int(meta.get('jobs', 1)), 'worker')}"
         if meta.get("command"):
-            text += f", `{meta['command']}`"
+            text += f", `{reproducing_command(meta['command'])}`"
     return text + "."
 
 
