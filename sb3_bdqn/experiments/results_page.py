@@ -341,8 +341,9 @@ def data_line(published: Published) -> str:
         commit, date = meta.get("commit", "unknown"), meta.get("date", "no date")
         text += f"; runs of commit `{commit}` ({date}, profile {meta.get('profile')})"
         if meta.get("compute_time_s"):
-            text += f", {number(meta['wall_time_s'] / 60)} min wall time, {number(meta['compute_time_s'])} s of compute"
-            text += f" with {plural(int(meta.get('jobs', 1)), 'worker')}"
+            # the compute sums every run's own time; the wall time is the last call's (a resumed call finds runs made)
+            text += f", its runs took {number(meta['compute_time_s'])} s in all (each run's wall time; the last call of the "
+            text += f"command: {number(meta['wall_time_s'] / 60)} min with {plural(int(meta.get('jobs', 1)), 'worker')})"
         if meta.get("command"):
             text += f", `{reproducing_command(meta['command'])}`"
     return text + "."
