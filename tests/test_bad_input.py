@@ -5,8 +5,6 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from sb3_bdqn import BDQN
-
 
 @pytest.mark.parametrize(
     "name, value",
@@ -26,11 +24,34 @@ from sb3_bdqn import BDQN
         ("gradient_steps", -2),
         ("learning_rate", -1e-3),
         ("max_grad_norm", 0.0),
+        ("n_steps", 0),
     ],
 )
-def test_bad_hyperparameter(make_bdqn, name, value):
-    with pytest.raises(ValueError, match=name):
-        make_bdqn(**{name: value})
+def test_bad_hyperparameter(algorithm, make_algorithm, name, value):
+    # SB3's DQN takes each of these silently or fails later; both algorithms name the option and its allowed values
+    with pytest.raises(ValueError, match=rf"^{algorithm.__name__}: {name} must be"):
+        make_algorithm(**{name: value})
+
+
+@pytest.mark.parametrize(
+    "name, value, allowed",
+    [
+        ("tau", 0.0, r"in \(0, 1\]"),
+        ("tau", 1.5, r"in \(0, 1\]"),
+        ("max_grad_norm", None, "a positive number"),
+        ("max_grad_norm", float("nan"), "a positive number"),
+        ("max_grad_norm", -1.0, "a positive number"),
+    ],
+)
+def test_bad_baseline_option(make_baseline_dqn, name, value, allowed):
+    with pytest.raises(ValueError, match=rf"^BaselineDQN: {name} must be {allowed}"):
+        make_baseline_dqn(**{name: value})
+
+
+def test_baseline_takes_soft_updates_and_no_clipping(make_baseline_dqn):
+    # what SB3's DQN allows stays allowed: a soft target update and max_grad_norm=inf (no clipping)
+    model = make_baseline_dqn(tau=0.5, max_grad_norm=float("inf"))
+    assert model.tau == 0.5 and model.max_grad_norm == float("inf")
 
 
 @pytest.mark.parametrize(
@@ -44,16 +65,15 @@ def test_bad_hyperparameter(make_bdqn, name, value):
 )
 def test_bad_option_of_both_algorithms(algorithm, make_algorithm, name, value):
     # (exploration_schedule_type: tests/test_shared.py)
-    prefix = "BDQN: " if algorithm is BDQN else ""
-    with pytest.raises(ValueError, match=rf"^{prefix}{name} must"):
+    with pytest.raises(ValueError, match=rf"^{algorithm.__name__}: {name} must"):
         make_algorithm(**{name: value})
 
 
 @pytest.mark.parametrize("name, value", [("gamma", 2.0), ("batch_size", 0), ("target_update_interval", 0)])
-def test_bad_hyperparameter_on_load(make_bdqn, tmp_path, name, value):
-    make_bdqn().save(tmp_path / "model.zip")
-    with pytest.raises(ValueError, match=name):
-        BDQN.load(tmp_path / "model.zip", **{name: value})
+def test_bad_hyperparameter_on_load(algorithm, make_algorithm, tmp_path, name, value):
+    make_algorithm().save(tmp_path / "model.zip")
+    with pytest.raises(ValueError, match=rf"^{algorithm.__name__}: {name} must be"):
+        algorithm.load(tmp_path / "model.zip", **{name: value})
 
 
 class _SpaceEnv(gym.Env):
@@ -89,9 +109,10 @@ def test_non_discrete_action_space_is_sb3s_assertion(make_algorithm, action_spac
         make_algorithm(_SpaceEnv(action_space))
 
 
-def test_discrete_with_offset(make_bdqn):
-    with pytest.raises(ValueError, match=r"starting at 0.*start=1"):
-        make_bdqn(_SpaceEnv(spaces.Discrete(3, start=1)))
+def test_discrete_with_offset(algorithm, make_algorithm):
+    # SB3's DQN would act with the Q-values' indices 0..n-1, outside a space starting at 1
+    with pytest.raises(ValueError, match=rf"^{algorithm.__name__} supports only .* starting at 0.*start=1"):
+        make_algorithm(_SpaceEnv(spaces.Discrete(3, start=1)))
 
 
 def test_image_observations_rejected(make_bdqn):

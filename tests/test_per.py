@@ -363,5 +363,5 @@ def test_n_envs_2_model(make_baseline_dqn: Callable[..., BaselineDQN]) -> None:
 
 def test_baseline_dqn_exponential_schedule_needs_a_decay(make_model: Callable[..., BaselineDQN]) -> None:
     # (the other refused options, refused by BDQN too: tests/test_bad_input.py and tests/test_shared.py)
-    with pytest.raises(ValueError, match=r"^exploration_decay must"):
+    with pytest.raises(ValueError, match=r"^BaselineDQN: exploration_decay must be > 0 with"):
         make_model(exploration_schedule_type="exponential")

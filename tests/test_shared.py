@@ -10,7 +10,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.utils import LinearSchedule
 
-from sb3_bdqn import BDQN, PrioritizedReplayBuffer
+from sb3_bdqn import PrioritizedReplayBuffer
 
 
 class ExplorationRates(BaseCallback):
@@ -53,8 +53,8 @@ def test_exponential_exploration_follows_the_thesis_formula(make_algorithm, tmp_
 
 @pytest.mark.parametrize("schedule", ["cosine", None])
 def test_unknown_exploration_schedule_is_refused(algorithm, make_algorithm, schedule):
-    prefix = "BDQN: " if algorithm is BDQN else ""
-    with pytest.raises(ValueError, match=rf"^{prefix}exploration_schedule_type must be one of \('linear', 'exponential'\)"):
+    expected = rf"^{algorithm.__name__}: exploration_schedule_type must be one of \('linear', 'exponential'\)"
+    with pytest.raises(ValueError, match=expected):
         make_algorithm(exploration_schedule_type=schedule)
 
 

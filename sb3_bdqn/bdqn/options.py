@@ -1,10 +1,10 @@
 """
 Every check of BDQN's options and spaces: a clear error naming the parameter and the allowed values for anything SB3
-would accept silently or fail on later (nothing is clamped). One :func:`is_number` and one :func:`is_int` for all.
+would accept silently or fail on later (nothing is clamped). The options it shares with SB3's DQN are checked by
+:mod:`sb3_bdqn.common.checks`, which the DQN baseline uses too.
 """
 
 import inspect
-import math
 import warnings
 from collections.abc import Mapping
 from typing import Any
@@ -14,7 +14,7 @@ from gymnasium import spaces
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import FlattenExtractor
 
-from sb3_bdqn.common.exploration import EXPLORATION_SCHEDULES
+from sb3_bdqn.common.checks import UnsupportedSpaceError, check_discrete_actions, check_dqn_options, is_int, is_number
 
 #: How a new residual starts (``residual_init``)
 RESIDUAL_INITS = ("default", "zero_output", "warm_start")
@@ -28,16 +28,6 @@ BOOSTING_STOP_CRITERIA = ("bellman",)
 
 _SCHEDULE_KEYS = {"geometric": {"type", "factor", "min"}, "bellman": {"type", "power", "min"}}
 _STOP_KEYS = {"criterion", "patience", "tol", "min_members"}
-
-
-def is_number(value: Any) -> bool:
-    """A finite real number (NumPy scalars included, bools not)."""
-    return isinstance(value, (int, float, np.number)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def is_int(value: Any) -> bool:
-    """An integer (NumPy integers included, bools not)."""
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 
 def check_residual_schedule(schedule: Mapping[str, Any] | None) -> None:
@@ -124,32 +114,8 @@ def check_bdqn_options(model: Any) -> None:
         if not ok:
             raise ValueError(f"BDQN: {name} must be {allowed}, got {getattr(model, name)!r}")
 
-    check(is_int(model.buffer_size) and model.buffer_size > 0, "buffer_size", "a positive integer")
-    check(is_int(model.batch_size) and model.batch_size > 0, "batch_size", "a positive integer")
-    check(is_int(model.learning_starts) and model.learning_starts >= 0, "learning_starts", "an integer >= 0")
-    check(
-        is_int(model.target_update_interval) and model.target_update_interval > 0,
-        "target_update_interval",
-        "a positive integer (the boosting interval C, in environment steps)",
-    )
-    check(
-        is_int(model.gradient_steps) and model.gradient_steps >= -1,
-        "gradient_steps",
-        "an integer >= 0 (0: collect transitions only, as in SB3), or -1 (as many gradient steps as environment steps)",
-    )
-    check(is_number(model.gamma) and 0.0 <= model.gamma <= 1.0, "gamma", "in [0, 1]")
+    check_dqn_options(model, "BDQN", interval="the boosting interval C, in environment steps")
     check(is_number(model.tau) and model.tau == 1.0, "tau", "1.0: a merge is a hard update Q^T <- Q^T + Q^R, not a soft one")
-    if not callable(model.learning_rate):
-        # 0 is allowed: a frozen model (RL Zoo's enjoy loads models with learning_rate=0)
-        check(is_number(model.learning_rate) and model.learning_rate >= 0, "learning_rate", "a number >= 0 or a schedule")
-    check(
-        model.exploration_schedule_type in EXPLORATION_SCHEDULES,
-        "exploration_schedule_type",
-        f"one of {EXPLORATION_SCHEDULES}",
-    )
-    for name in ("exploration_initial_eps", "exploration_final_eps", "exploration_fraction"):
-        check(is_number(getattr(model, name)) and 0.0 <= getattr(model, name) <= 1.0, name, "in [0, 1]")
-    check(is_number(model.exploration_decay) and model.exploration_decay >= 0, "exploration_decay", "a number >= 0")
     if model.exploration_schedule_type == "exponential" and model.exploration_decay == 0 and model.exploration_initial_eps:
         warnings.warn("BDQN: exploration_schedule_type='exponential' with exploration_decay=0 keeps exploration_initial_eps")
     check(
@@ -157,7 +123,6 @@ def check_bdqn_options(model: Any) -> None:
         "max_grad_norm",
         "a positive number, or None for no clipping",
     )
-    check(isinstance(model.double_q, (bool, np.bool_)), "double_q", "a bool")
     check(
         isinstance(model.cache_targets, (bool, np.bool_))
         or (isinstance(model.cache_targets, str) and model.cache_targets == "auto"),
@@ -193,14 +158,6 @@ def check_residual_options(residual_init: str, shrinkage: float) -> None:
         raise ValueError(f"shrinkage must be a number in (0, 1], got {shrinkage!r}")
 
 
-class UnsupportedSpaceError(ValueError, AssertionError):
-    """
-    An observation or action space BDQN cannot handle. A ``ValueError`` with a message that says why, and also an
-    ``AssertionError``, which is what SB3's algorithms raise for an unsupported space: code written for SB3's DQN that
-    catches ``AssertionError`` catches it too.
-    """
-
-
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, images: bool = False) -> None:
     """
     Clear errors for spaces BDQN cannot handle (SB3 would fail later or silently).
@@ -212,13 +169,7 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, im
 
     Each refusal is an ``UnsupportedSpaceError`` (a ``ValueError`` that is also an ``AssertionError``).
     """
-    if not isinstance(action_space, spaces.Discrete):
-        raise UnsupportedSpaceError(f"BDQN supports only Discrete action spaces, got {action_space}")
-    if int(action_space.start) != 0:
-        raise UnsupportedSpaceError(
-            f"BDQN supports only Discrete action spaces starting at 0, got {action_space} (start={int(action_space.start)}); "
-            "wrap the environment to shift its actions"
-        )
+    check_discrete_actions(action_space, "BDQN")
     obs_spaces = observation_space.spaces.values() if isinstance(observation_space, spaces.Dict) else [observation_space]
     for space in obs_spaces:
         if not images and is_image_space(space, check_channels=False):

@@ -27,7 +27,8 @@ from torch import nn
 
 from sb3_bdqn.bdqn.ensemble import CAPACITY_GROWTH, FusedEnsemble
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork, make_q_net
-from sb3_bdqn.bdqn.options import UnsupportedSpaceError, check_residual_options, check_spaces
+from sb3_bdqn.bdqn.options import check_residual_options, check_spaces
+from sb3_bdqn.common.checks import UnsupportedSpaceError
 
 __all__ = [
     "CAPACITY_GROWTH",

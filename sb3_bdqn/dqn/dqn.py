@@ -1,4 +1,3 @@
-import math
 import warnings
 from typing import Any, ClassVar, TypeVar
 
@@ -13,15 +12,37 @@ from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, Mult
 from torch.nn import functional as F
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
+from sb3_bdqn.common.checks import check_discrete_actions, check_dqn_options, is_number
 from sb3_bdqn.common.indexed_buffers import N_STEPS_IGNORED_WARNING, with_n_step_returns
 from sb3_bdqn.common.exploration import (
-    EXPLORATION_SCHEDULES,
     make_exploration_schedule,
     refuse_schedule_keyword,
     set_schedule_total_timesteps,
 )
 
 SelfBaselineDQN = TypeVar("SelfBaselineDQN", bound="BaselineDQN")
+
+
+def check_baseline_options(model: "BaselineDQN") -> None:
+    """
+    Check a DQN baseline's options (its attributes, so also after ``load``) and its action space.
+
+    :param model: The model
+    :raises ValueError: Naming the first bad option and its allowed values (an ``UnsupportedSpaceError`` for the
+        action space)
+    """
+    check_dqn_options(model, "BaselineDQN")
+    if not (is_number(model.tau) and 0.0 < model.tau <= 1.0):
+        raise ValueError(f"BaselineDQN: tau must be in (0, 1] (1: hard target updates), got {model.tau!r}")
+    grad_norm = model.max_grad_norm
+    if not (isinstance(grad_norm, (int, float, np.number)) and not isinstance(grad_norm, bool) and grad_norm > 0):
+        raise ValueError(f"BaselineDQN: max_grad_norm must be a positive number (math.inf: no clipping), got {grad_norm!r}")
+    if model.exploration_schedule_type == "exponential" and model.exploration_decay <= 0.0:
+        raise ValueError(
+            "BaselineDQN: exploration_decay must be > 0 with exploration_schedule_type='exponential' "
+            f"(got {model.exploration_decay!r}: the exploration rate would never decay)"
+        )
+    check_discrete_actions(model.action_space, "BaselineDQN")
 
 
 class BaselineDQN(DQN):
@@ -74,7 +95,7 @@ class BaselineDQN(DQN):
         that schedule, as in SB3's DQN a function of the remaining progress
     :param exploration_decay: decay rate per environment step of the ``"exponential"`` schedule (> 0 there)
     :param double_q: Use the Double DQN target ``r + gamma * Q_target(s', argmax_a' Q(s', a'))``
-    :param max_grad_norm: The maximum value for the gradient clipping
+    :param max_grad_norm: The maximum value for the gradient clipping (``math.inf``: no clipping)
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -130,23 +151,6 @@ class BaselineDQN(DQN):
         exploration_schedule: None = None,
     ) -> None:
         refuse_schedule_keyword("BaselineDQN", exploration_schedule)
-        if exploration_schedule_type not in EXPLORATION_SCHEDULES:
-            raise ValueError(
-                f"exploration_schedule_type must be one of {EXPLORATION_SCHEDULES}, got {exploration_schedule_type!r}"
-            )
-        if (
-            isinstance(exploration_decay, bool)
-            or not isinstance(exploration_decay, (int, float, np.integer, np.floating))
-            or not 0.0 <= exploration_decay < math.inf
-        ):
-            raise ValueError(f"exploration_decay must be a finite number >= 0, got {exploration_decay!r}")
-        if exploration_schedule_type == "exponential" and exploration_decay <= 0.0:
-            raise ValueError(
-                "exploration_decay must be > 0 with exploration_schedule_type='exponential' "
-                f"(got {exploration_decay!r}: the exploration rate would never decay)"
-            )
-        if not isinstance(double_q, (bool, np.bool_)):
-            raise ValueError(f"double_q must be True or False, got {double_q!r}")
 
         super().__init__(
             policy,
@@ -178,8 +182,8 @@ class BaselineDQN(DQN):
         )
         # DQN's ``exploration_schedule`` attribute holds the schedule callable: the name of the kind lives here
         self.exploration_schedule_type = exploration_schedule_type
-        self.exploration_decay = float(exploration_decay)
-        self.double_q = bool(double_q)
+        self.exploration_decay = exploration_decay
+        self.double_q = double_q
 
         if _init_setup_model:
             self._setup_model()
@@ -189,6 +193,7 @@ class BaselineDQN(DQN):
         refuse_schedule_keyword(
             "BaselineDQN", None if callable(schedule) else schedule
         )  # e.g. load(..., exploration_schedule=...)
+        check_baseline_options(self)
         uses_per = self.replay_buffer_class is not None and issubclass(self.replay_buffer_class, PrioritizedReplayBuffer)
         if uses_per and self.n_steps > 1:
             # SB3 only sets up n-step returns for its own buffer: hand the settings to the prioritized one
