@@ -3,6 +3,8 @@
 member contributions and report; the full profile's protocol and configurations.
 """
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -18,13 +20,15 @@ from sb3_bdqn.experiments.lunar_lander_search import (
     HELD_OUT_SEEDS,
     LUNAR_LANDER_SEARCH,
     REPORTED,
+    RUN_FILES,
     SEARCH_SEED,
     config_spec,
     part_of,
     summarize,
     summary_table,
 )
-from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
+from sb3_bdqn.cli import main as sb3_bdqn_main
+from sb3_bdqn.experiments.registry import EXPERIMENTS, publish, run_experiment
 
 pytest.importorskip("Box2D")
 
@@ -110,6 +114,33 @@ def test_smoke_report(smoke):
     assert set(summary["figures"]) == expected
     for figure in expected:
         assert (directory / figure).read_bytes().startswith(PNG_MAGIC)
+
+
+def test_each_runs_own_files(smoke):
+    out, summary, rows = smoke
+    own = out / "lunar-lander-search" / RUN_FILES
+    # one evaluations file and one file per final evaluation (2 and 4 episodes in the smoke profile) for every run
+    assert len(list(own.glob("*.csv"))) == summary["n_runs"] == len(list(own.glob("*-final.json")))
+    run = pd.read_csv(own / "dqn_g4-s1.csv")
+    expected = rows[(rows["variant"] == "dqn_g4") & (rows["seed"] == 1)].sort_values("steps")
+    assert run["score"].tolist() == pytest.approx(expected["score"].tolist()) and set(run["config"]) == {"dqn_g4"}
+    evaluations = load_final_evaluations(out, _spec("dqn_g4", 1))
+    for name, n in (("dqn_g4-s1-final.json", 2), ("dqn_g4-s1-final4.json", 4)):
+        final = json.loads((own / name).read_text())
+        assert final["returns"] == pytest.approx(evaluations[n]["returns"].tolist())
+        assert final["mean"] == pytest.approx(evaluations[n]["returns"].mean()) and len(final["lengths"]) == n
+
+
+def test_a_subset_publishes_its_runs_files_only(smoke, tmp_path):
+    out, _, _ = smoke
+    written = publish("lunar-lander-search", out / "lunar-lander-search", tmp_path, subset=True)
+    assert written and {path.parent for path in written} == {tmp_path / "data" / "lunar_lander_search"}
+    assert not (tmp_path / "images").exists() and not (tmp_path / "data" / "lunar-lander-search.csv").exists()
+    # a thesis figure's data file and figures are of all its runs: a subset of them is not published
+    with pytest.raises(ValueError, match="a subset of its runs"):
+        publish("per", out / "per", tmp_path, subset=True)
+    with pytest.raises(SystemExit):
+        sb3_bdqn_main(["experiment", "per", "--profile", "smoke", "--only", "batch=8", "--publish", str(tmp_path)])
 
 
 def test_smoke_rerun_reads_back(smoke):

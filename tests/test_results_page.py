@@ -5,6 +5,7 @@ data files, and ``sb3-bdqn experiment report`` recomputing the page's sections f
 
 import shutil
 from pathlib import Path
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
@@ -18,6 +19,7 @@ from sb3_bdqn.experiments import resolve_hyperparams
 from sb3_bdqn.experiments.arms import ALGORITHM_2, comparison_arms, comparisons
 from sb3_bdqn.experiments.data import read_data, tidy_rows, write_data
 from sb3_bdqn.experiments.learning_quality import PENDULUM_DEFAULTS
+from sb3_bdqn.experiments.lunar_lander_search import write_run_files
 from sb3_bdqn.experiments.registry import EXPERIMENTS
 from sb3_bdqn.experiments.results_page import (
     BEGIN,
@@ -268,30 +270,20 @@ def test_report_command_rewrites_the_page(tmp_path, capsys):
         update_page(page, data)
 
 
-def _lunar_search_files(data: Path, chosen: float) -> None:
-    """Data files of the Lunar Lander search: on each part's seeds, a flat curve and final returns around a level."""
+def _lunar_search_files(data: Path, chosen: float, held_out_seeds: Sequence[int] = range(5, 10)) -> None:
+    """The runs' own files of the Lunar Lander search: on each part's seeds, a flat curve and final returns around a level."""
     levels = {"bdqn_c2500_g16": chosen, "dqn_g4": 150.0, "dqn_g16": 170.0}
-    evaluations, episodes = [], []
-    for part, seeds in (("reporting", range(5)), ("held-out", range(5, 10))):
+    folder = data / "lunar_lander_search"
+    for part, seeds in (("reporting", range(5)), ("held-out", held_out_seeds)):
         for arm, level in levels.items():
             for seed in seeds:
-                for steps in (10_000, 20_000):
-                    evaluations.append(dict(part=part, arm=arm, seed=seed, steps=steps, score=level + seed, n_members=3))
+                rows = [dict(part=part, config=arm, seed=seed, steps=steps, score=level + seed) for steps in (10_000, 20_000)]
+                run = pd.DataFrame(rows)
+                finals = {}
                 for n in (20, 100):
-                    episodes += [
-                        dict(
-                            part=part,
-                            arm=arm,
-                            seed=seed,
-                            episodes=n,
-                            episode=k,
-                            episode_return=level + seed - 5 + k % 11,
-                            episode_length=300,
-                        )
-                        for k in range(1, n + 1)
-                    ]
-    write_data(pd.DataFrame(evaluations), data / "lunar-lander-search.csv")
-    write_data(pd.DataFrame(episodes), data / "lunar-lander-search-final.csv")
+                    returns = np.array([level + seed - 5 + k % 11 for k in range(1, n + 1)], dtype=float)
+                    finals[n] = dict(returns=returns, lengths=np.full(n, 300))
+                write_run_files(run, finals, folder)
 
 
 def test_report_of_the_lunar_lander_search(tmp_path):
@@ -308,6 +300,16 @@ def test_report_of_the_lunar_lander_search(tmp_path):
     _lunar_search_files(tmp_path, chosen=260.0)
     text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
     assert text.count("**Goal of 200 reached**") == 2 and "BDQN is ahead" in text
+
+
+def test_lunar_lander_search_runs_add_up(tmp_path):
+    # runs made at different times add up in the folder: the page reads whichever of them are there
+    _lunar_search_files(tmp_path, chosen=190.0, held_out_seeds=())
+    text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
+    assert "**Held-out seeds 5-9: not run yet**" in text
+    _lunar_search_files(tmp_path, chosen=190.0, held_out_seeds=(5, 6))
+    text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
+    assert "not run yet" not in text and "| `bdqn_c2500_g16` | 5, 6 |" in text.split("Held-out seeds")[1]
 
 
 def test_pages_are_what_their_data_give(tmp_path):

@@ -168,6 +168,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     names = list(THESIS_EXPERIMENTS) if args.name == "all" else [args.name]
     if args.publish is not None and not any(EXPERIMENTS[name].publish for name in names):
         parser.error(f"--publish: {args.name} has no files that the documentation shows")
+    if args.publish is not None and only and not all(EXPERIMENTS[name].publish_runs for name in names):
+        parser.error(
+            f"--publish with --only: {args.name} publishes the data file and figures of all its runs, not of a subset "
+            "(run it whole to publish)"
+        )
     for name in names:
         summary = run_experiment(
             name,
@@ -188,9 +193,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         print(json.dumps(summary["headline"], default=str)[:2000])
         if args.publish is not None and EXPERIMENTS[name].publish:
-            written = publish(name, where, args.publish)
+            written = publish(name, where, args.publish, subset=only is not None)
             print(f"{name}: copied {', '.join(str(path) for path in written)}")
-            removed = retire(name, args.publish)
+            removed = [] if only else retire(name, args.publish)
             if removed:
                 print(f"{name}: removed {', '.join(str(path) for path in removed)} (replaced by its data file)")
     return 0

@@ -18,10 +18,13 @@ landing trajectories), ``summary.csv``, the figures (learning curves per part, e
 the states of landings for the runs of the thesis and of the searches: :func:`contributions`) and the contributions'
 tables (``contributions/<run_id>.csv``); the per-run data files ``data.csv`` (one row per run and evaluation:
 part, ``arm`` (the configuration), seed, steps, score, members, training landings so far, wall time) and ``final.csv``
-(one row per run, final evaluation and episode).
+(one row per run, final evaluation and episode); and each run's own files in ``per_run/`` (:func:`write_run_files`),
+which ``--publish`` copies into the documentation's ``data/lunar_lander_search/``, also for a subset of the runs
+(``--only``): the runs of the page add up there, whenever each was made.
 """
 
 import itertools
+import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -587,6 +590,59 @@ def _evaluations(rows: pd.DataFrame, context: Context, parts: dict[str, str]) ->
     return pd.concat(frames, ignore_index=True)
 
 
+#: The folder of the experiment's folder that holds each run's own files (:func:`write_run_files`)
+RUN_FILES = "per_run"
+
+
+def run_file_names(config: str, seed: int, final_eval_episodes: Sequence[int]) -> tuple[str, list[str]]:
+    """
+    The names of a run's own files: its evaluations, and one file per final evaluation (the first
+    ``{config}-s{seed}-final.json``, the others ``{config}-s{seed}-final{n}.json``).
+
+    :param config: The configuration
+    :param seed: The seed
+    :param final_eval_episodes: The episodes of its final evaluations
+    :return: The evaluations' file name and the final evaluations' file names, in the order of ``final_eval_episodes``
+    """
+    stem = f"{config}-s{seed}"
+    finals = [f"{stem}-final.json" if i == 0 else f"{stem}-final{n}.json" for i, n in enumerate(final_eval_episodes)]
+    return f"{stem}.csv", finals
+
+
+def write_run_files(run: pd.DataFrame, finals: dict[int, dict[str, np.ndarray]], folder: Path) -> list[Path]:
+    """
+    Write one run's own files: its evaluations (the report's columns but ``part``: configuration, seed,
+    steps, score, lowest and highest episode, members, training landings so far, wall and training time) and, per final
+    evaluation, the configuration, seed, mean, standard deviation, episodes of 200 or more, mean length, and the
+    episodes' returns and lengths.
+
+    :param run: The run's rows of the report (one per evaluation, with ``part``, ``config`` and ``seed``)
+    :param finals: Its final evaluations (:func:`~sb3_bdqn.experiments.execution.load_final_evaluations`)
+    :param folder: Where the files go
+    :return: The files written
+    """
+    config, seed = str(run["config"].iloc[0]), int(run["seed"].iloc[0])
+    csv_name, json_names = run_file_names(config, seed, sorted(finals))
+    folder.mkdir(parents=True, exist_ok=True)
+    written = [folder / csv_name]
+    run.drop(columns="part").to_csv(written[0], index=False)
+    for name, n in zip(json_names, sorted(finals), strict=True):
+        returns, lengths = np.asarray(finals[n]["returns"], dtype=float), np.asarray(finals[n]["lengths"], dtype=int)
+        record = dict(
+            config=config,
+            seed=seed,
+            mean=float(returns.mean()),
+            std=float(returns.std()),
+            solved_episodes=int((returns >= 200).sum()),
+            mean_length=float(lengths.mean()),
+            returns=[float(r) for r in returns],
+            lengths=[int(n) for n in lengths],
+        )
+        (folder / name).write_text(json.dumps(record, indent=1) + "\n")
+        written.append(folder / name)
+    return written
+
+
 def _contribution_tables(context: Context, parts: dict[str, str]) -> dict[tuple[str, int], pd.DataFrame]:
     """The contributions of the runs of :data:`CONTRIBUTION_PARTS`, cached per run in ``contributions/``."""
     runs_root, n_episodes = context.out.parent, context.settings["heuristic_episodes"]
@@ -624,6 +680,8 @@ def _report(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[st
     for spec in {spec.run_id: spec for spec in context.specs}.values():
         evaluations = load_final_evaluations(out.parent, spec)
         finals[spec.variant, spec.seed] = {n: float(result["returns"].mean()) for n, result in evaluations.items()}
+        own = runs[(runs["config"] == spec.variant) & (runs["seed"] == spec.seed)]
+        write_run_files(own, evaluations, out / RUN_FILES)
         for n, result in evaluations.items():
             episodes.append(
                 pd.DataFrame(
@@ -722,10 +780,11 @@ LUNAR_LANDER_SEARCH = Experiment(
     page="beyond_the_thesis.md",
     out="lunar",
     chosen=(CHOSEN,),
+    # each run's own files: the page's data, published also for a subset of the runs (runs made at different times
+    # add up in the documentation's folder)
+    publish_runs={f"{RUN_FILES}/*": "data/lunar_lander_search/"},
     publish={
         "beyond_lunar_lander_held_out.png": "images/",
-        "data.csv": "data/lunar-lander-search.csv",
-        "final.csv": "data/lunar-lander-search-final.csv",
         "beyond_thesis_failure.png": "images/",
         "beyond_lunar_search.png": "images/",
         "beyond_lunar_lander.png": "images/",
@@ -744,6 +803,7 @@ __all__ = [
     "LUNAR_LANDER_SEARCH",
     "REPORTED",
     "RUNS",
+    "RUN_FILES",
     "SEARCH",
     "SEARCH_SEED",
     "config_spec",
@@ -753,6 +813,8 @@ __all__ = [
     "member_outputs",
     "part_of",
     "returns_to_go",
+    "run_file_names",
     "summarize",
     "summary_table",
+    "write_run_files",
 ]

@@ -70,20 +70,30 @@ def select_specs(specs: Sequence[RunSpec], only: dict[str, str]) -> list[RunSpec
     return [spec for spec in specs if all(str(_spec_value(spec, key)) == value for key, value in only.items())]
 
 
-def publish(name: str, directory: str | Path, docs: str | Path) -> list[Path]:
+def publish(name: str, directory: str | Path, docs: str | Path, subset: bool = False) -> list[Path]:
     """
-    Copy the files of an experiment's folder that the documentation shows (:attr:`Experiment.publish
-    <sb3_bdqn.experiments.runner.Experiment>`) into the documentation folder.
+    Copy the files of an experiment's folder that the documentation shows (the ``publish`` and ``publish_runs`` of its
+    :class:`~sb3_bdqn.experiments.runner.Experiment`) into the documentation folder.
 
     :param name: One of :data:`EXPERIMENTS`
     :param directory: The experiment's folder (``<out>/<name>``)
     :param docs: The documentation folder (``docs`` of a source checkout)
+    :param subset: The folder holds a subset of the experiment's runs (``--only``): copy the files of single runs
+        (``publish_runs``) only, never the data file, tables or figures of the whole experiment
     :return: The files written
     :raises FileNotFoundError: If a pattern matches no file, or a renamed one several
+    :raises ValueError: For a subset of an experiment that keeps no files of single runs
     """
+    experiment = EXPERIMENTS[name]
+    if subset and not experiment.publish_runs:
+        raise ValueError(
+            f"{name}: a subset of its runs (--only) is not published: its data file and figures are of all its runs; "
+            "run it whole to publish"
+        )
+    patterns = experiment.publish_runs if subset else {**experiment.publish, **experiment.publish_runs}
     directory, docs = Path(directory), Path(docs)
     written = []
-    for pattern, target in EXPERIMENTS[name].publish.items():
+    for pattern, target in patterns.items():
         matches = sorted(directory.glob(pattern))
         if not matches or (len(matches) > 1 and not target.endswith("/")):
             raise FileNotFoundError(f"{name}: {len(matches)} files match {pattern!r} in {directory}, expected one or more")

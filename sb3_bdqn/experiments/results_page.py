@@ -32,7 +32,7 @@ import pandas as pd
 
 from sb3_bdqn.experiments.arms import Arm, arm_label, comparisons
 from sb3_bdqn.experiments.data import describe, read_data, run_keys
-from sb3_bdqn.experiments.lunar_lander_search import CHOSEN, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED
+from sb3_bdqn.experiments.lunar_lander_search import CHOSEN, HELD_OUT, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED
 from sb3_bdqn.experiments.registry import EXPERIMENTS
 from sb3_bdqn.experiments.runner import seed_text
 from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
@@ -1349,28 +1349,25 @@ LUNAR_GOAL = 200.0
 
 def _lunar_search_data(data: Path) -> tuple[pd.DataFrame, pd.DataFrame, str] | None:
     """
-    The evaluations and final scores of the Lunar Lander search's reported runs: from its data files
-    (``lunar-lander-search.csv``, ``lunar-lander-search-final.csv``) where they exist, else from the per-run files
-    kept in ``lunar_lander_search/`` (the reporting seeds 0-4).
+    The evaluations and final scores of the Lunar Lander search's reported runs, from the runs' own files in
+    ``lunar_lander_search/`` (:func:`~sb3_bdqn.experiments.lunar_lander_search.write_run_files`): the reported
+    configurations on the reporting seeds 0-4, the held-out ones on the held-out seeds, whichever of them are there.
 
     :return: Evaluations (part, arm, seed, steps, score), final scores (part, arm, seed, final: the mean return over the
-        longest final evaluation) and the files they come from; ``None`` without either
+        longest final evaluation) and the files they come from; ``None`` without any
     """
-    path = data / "lunar-lander-search.csv"
-    if path.exists():
-        evaluations, episodes = read_data(path), read_data(data / "lunar-lander-search-final.csv")
-        longest = episodes[episodes["episodes"] == episodes.groupby(["part", "arm", "seed"])["episodes"].transform("max")]
-        finals = longest.groupby(["part", "arm", "seed"], sort=False)["episode_return"].mean().rename("final").reset_index()
-        return evaluations, finals, f"`docs/data/{path.name}` and `lunar-lander-search-final.csv`"
     folder = data / "lunar_lander_search"
     frames, finals = [], []
-    for config in REPORTED:
-        for seed in range(5):
-            run, final = folder / f"{config}-s{seed}.csv", folder / f"{config}-s{seed}-final100.json"
-            if run.exists() and final.exists():
-                frames.append(pd.read_csv(run).rename(columns={"config": "arm"}).assign(part="reporting"))
-                returns = json.loads(final.read_text())["returns"]
-                finals.append(dict(part="reporting", arm=config, seed=seed, final=float(np.mean(returns))))
+    for part, configs, seeds in (("reporting", REPORTED, range(5)), ("held-out", HELD_OUT, HELD_OUT_SEEDS)):
+        for config in configs:
+            for seed in seeds:
+                run = folder / f"{config}-s{seed}.csv"
+                evaluations = [json.loads(path.read_text()) for path in sorted(folder.glob(f"{config}-s{seed}-final*.json"))]
+                if not (run.exists() and evaluations):
+                    continue
+                frames.append(pd.read_csv(run).rename(columns={"config": "arm"}).assign(part=part))
+                returns = max((evaluation["returns"] for evaluation in evaluations), key=len)
+                finals.append(dict(part=part, arm=config, seed=seed, final=float(np.mean(returns))))
     if not frames:
         return None
     return pd.concat(frames, ignore_index=True), pd.DataFrame(finals), "the per-run files in `docs/data/lunar_lander_search/`"

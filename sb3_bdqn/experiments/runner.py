@@ -388,6 +388,9 @@ class Experiment:
         evaluation; :func:`~sb3_bdqn.experiments.data.tidy_rows`), empty for none
     :param replaces: Files under the documentation folder that its published data replace (removed by
         :func:`~sb3_bdqn.experiments.registry.retire`)
+    :param publish_runs: Files of single runs that the documentation keeps (pattern -> folder, as in ``publish``):
+        published with the others, and alone for a subset of the runs (``--only``), whose data, tables and figures
+        would replace the whole experiment's
     """
 
     def __init__(
@@ -406,6 +409,7 @@ class Experiment:
         chosen: Sequence[Choice] = (),
         data_columns: Sequence[str] = (),
         replaces: Sequence[str] = (),
+        publish_runs: Mapping[str, str] | None = None,
     ) -> None:
         self.name = name
         self.figure = figure
@@ -420,6 +424,7 @@ class Experiment:
         self.chosen = tuple(chosen)
         self.data_columns = tuple(data_columns)
         self.replaces = tuple(replaces)
+        self.publish_runs = dict(publish_runs or {})
 
     def settings(self, profile: str) -> dict[str, Any]:
         """The settings of a profile (``seeds`` is the number of seeds)."""
