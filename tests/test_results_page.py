@@ -272,10 +272,12 @@ def test_report_command_rewrites_the_page(tmp_path, capsys):
 
 def _lunar_search_files(data: Path, chosen: float, held_out_seeds: Sequence[int] = range(5, 10)) -> None:
     """The runs' own files of the Lunar Lander search: on each part's seeds, a flat curve and final returns around a level."""
-    levels = {"bdqn_c2500_g16": chosen, "dqn_g4": 150.0, "dqn_g16": 170.0}
+    levels = {"bdqn_c2500_g16": chosen, "bdqn_c2500_g8": 150.0, "dqn_g4": 150.0, "dqn_g16": 170.0}
     folder = data / "lunar_lander_search"
     for part, seeds in (("reporting", range(5)), ("held-out", held_out_seeds)):
         for arm, level in levels.items():
+            if part == "held-out" and arm == "bdqn_c2500_g8":
+                continue  # reported on the reporting seeds only
             for seed in seeds:
                 rows = [dict(part=part, config=arm, seed=seed, steps=steps, score=level + seed) for steps in (10_000, 20_000)]
                 run = pd.DataFrame(rows)
@@ -307,9 +309,16 @@ def test_lunar_lander_search_runs_add_up(tmp_path):
     _lunar_search_files(tmp_path, chosen=190.0, held_out_seeds=())
     text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
     assert "**Held-out seeds 5-9: not run yet**" in text
-    _lunar_search_files(tmp_path, chosen=190.0, held_out_seeds=(5, 6))
+    _lunar_search_files(tmp_path, chosen=260.0, held_out_seeds=(5, 6))
     text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
-    assert "not run yet" not in text and "| `bdqn_c2500_g16` | 5, 6 |" in text.split("Held-out seeds")[1]
+    held_out = text.split("Held-out seeds 5, 6 (they chose nothing):")[1]
+    assert "| `bdqn_c2500_g16` | 5, 6 |" in held_out
+    # no verdict on the goal from 2 of the 5 seeds, and the runs still missing named
+    assert held_out.startswith("\n\n**Goal of 200 no verdict yet (2 of the part's 5 seeds run)**")
+    missing = "Not run yet: `bdqn_c2500_g16` (seeds 7-9), `dqn_g4` (seeds 7-9), `dqn_g16` (seeds 7-9)"
+    assert f"{missing}; the numbers here are of 6 of the part's 15 runs." in held_out
+    # the reporting part is complete: nothing missing there
+    assert "Not run yet" not in text.split("Held-out seeds")[0]
 
 
 def test_pages_are_what_their_data_give(tmp_path):

@@ -1395,6 +1395,24 @@ def _lunar_search_rows(evaluations: pd.DataFrame, finals: pd.DataFrame, part: st
     return rows, values
 
 
+#: The runs each reported part of the Lunar Lander search holds when complete: its configurations and seeds
+LUNAR_SEARCH_PARTS = {"reporting": (REPORTED, tuple(range(5))), "held-out": (HELD_OUT, HELD_OUT_SEEDS)}
+
+
+def _lunar_search_missing(evaluations: pd.DataFrame, part: str) -> list[str]:
+    """The sentence naming a part's runs that are not on disk yet (none when the part is complete)."""
+    configs, seeds = LUNAR_SEARCH_PARTS[part]
+    runs = evaluations[evaluations["part"] == part]
+    ran = set(zip(runs["arm"], runs["seed"], strict=True))
+    left_out = {config: [seed for seed in seeds if (config, seed) not in ran] for config in configs}
+    missing = {config: left for config, left in left_out.items() if left}
+    if not missing:
+        return []
+    names = ", ".join(f"`{config}` (seeds {seed_text(left)})" for config, left in missing.items())
+    total = len(configs) * len(seeds)
+    return [f"Not run yet: {names}; the numbers here are of {len(ran)} of the part's {total} runs."]
+
+
 def render_lunar_lander_search(data: Path) -> str:
     """The Lunar Lander search's reported configurations: the goal of 200, BDQN against DQN, per part."""
     found = _lunar_search_data(data)
@@ -1406,10 +1424,11 @@ def render_lunar_lander_search(data: Path) -> str:
         "[95% CI]; the learning curve is the seed mean of the 5-episode evaluations every 10,000 steps."
     ]
     for part, title in (("reporting", "Reporting seeds"), ("held-out", "Held-out seeds")):
+        configs, part_seeds = LUNAR_SEARCH_PARTS[part]
         if part not in set(evaluations["part"]):
             if part == "held-out":
                 parts.append(
-                    f"**Held-out seeds {seed_text(HELD_OUT_SEEDS)}: not run yet** (`bdqn_c2500_g16`, `dqn_g4`, `dqn_g16`); "
+                    f"**Held-out seeds {seed_text(part_seeds)}: not run yet** ({', '.join(f'`{c}`' for c in configs)}); "
                     f"the reporting seeds {seed_text(sorted(set(CHOSEN.seeds) - {SEARCH_SEED}))} served the choice of "
                     "`bdqn_c2500_g16` too, so until then no number here is on seeds that chose nothing."
                 )
@@ -1420,8 +1439,13 @@ def render_lunar_lander_search(data: Path) -> str:
         if chosen.size:
             mean, low, high = bootstrap_ci(chosen)
             reached = np.isfinite(mean) and mean >= LUNAR_GOAL
+            if chosen.size < len(part_seeds):
+                # a verdict on the goal waits for all of the part's seeds
+                outcome = f"no verdict yet ({chosen.size} of the part's {len(part_seeds)} seeds run)"
+            else:
+                outcome = "reached" if reached else "not reached"
             lines.append(
-                f"**Goal of {number(LUNAR_GOAL)} {'reached' if reached else 'not reached'}** by the chosen BDQN "
+                f"**Goal of {number(LUNAR_GOAL)} {outcome}** by the chosen BDQN "
                 f"(`bdqn_c2500_g16`): its final models score {interval(mean, low, high)} over 100 new episodes."
             )
             for dqn in ("dqn_g16", "dqn_g4"):
@@ -1432,8 +1456,7 @@ def render_lunar_lander_search(data: Path) -> str:
                     lines.append(
                         f"Against `{dqn}` (DQN with {steps}; {mean_text(values[dqn])}): {gap.text()}, BDQN is {verdict}."
                     )
-            if "dqn_g16" not in values:
-                lines.append("DQN at the chosen BDQN's gradient steps (`dqn_g16`) has not been run on these seeds yet.")
+        lines += _lunar_search_missing(evaluations, part)
         seeds = seed_text(evaluations[evaluations["part"] == part]["seed"].unique())
         served = " (they also served the choice of `bdqn_c2500_g16`)" if part == "reporting" else " (they chose nothing)"
         parts += [
