@@ -366,6 +366,8 @@ def missing(name: str) -> str:
 
 #: The thesis' protocol: Algorithm 2 against DQN, one gradient step each
 THESIS_PAIR = ("bdqn_alg2", "dqn")
+#: "Slightly higher" (Fig. 4.3): a peak higher by at most this many points, a third of the thesis' peak of -150
+SLIGHTLY = 50.0
 
 
 def _pairs(table: pd.DataFrame) -> list[tuple[Arm, Arm]]:
@@ -422,6 +424,7 @@ def render_model_complexity(published: Published) -> str:
                 )
             )
     by_key = {arm.key: row for arm, row in zip(arms, peak_rows, strict=True)}
+    others = [f"{arm_label(arm.key)}: {by_key[arm.key][2]}" for arm in arms if arm.algo == "bdqn" and arm.key != "bdqn_alg2"]
     if "bdqn_alg2" in by_key:
         mean, low, high, h, k = _peak(table, "bdqn_alg2", "hidden")
         outcome = within(-150, low, high)
@@ -429,17 +432,20 @@ def render_model_complexity(published: Published) -> str:
             Claim(
                 "BDQN peaks at about -150",
                 outcome,
-                f"Algorithm 2's best cell of seed means is {interval(mean, low, high)} ({h} neurons, iteration {k}).",
+                f"Algorithm 2's best cell of seed means is {interval(mean, low, high)} ({h} neurons, iteration {k})"
+                + (f"; {'; '.join(others)}." if others else "."),
             )
         )
     if {"bdqn_alg2", "dqn"} <= set(by_key):
         peak_alg2, peak_dqn = _peak(table, "bdqn_alg2", "hidden")[0], _peak(table, "dqn", "hidden")[0]
+        gap = peak_dqn - peak_alg2
         claims.append(
             Claim(
-                "DQN peaks slightly higher than BDQN",
-                "reproduced" if peak_dqn > peak_alg2 else "contradicted",
-                f"Best cells of seed means: DQN {number(peak_dqn)}, Algorithm 2 {number(peak_alg2)} (maxima of noisy means, "
-                "no interval).",
+                f'DQN peaks "slightly higher" than BDQN (slightly: higher by at most {number(SLIGHTLY)} points, a third '
+                "of the thesis' -150; the thesis gives no number)",
+                threshold(gap, 0 < gap <= SLIGHTLY),
+                f"Best cells of seed means: DQN {number(peak_dqn)}, Algorithm 2 {number(peak_alg2)}, DQN "
+                f"{'higher' if gap > 0 else 'lower'} by {number(abs(gap))} (maxima of noisy means, no interval).",
             )
         )
     final_rows = [[arm_label(arm.key), *[mean_text(select(final, arm=arm.key, hidden=h)) for h in hidden]] for arm in arms]
