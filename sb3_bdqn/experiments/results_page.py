@@ -334,7 +334,7 @@ def reproducing_command(command: str) -> str:
 def data_line(published: Published) -> str:
     """Where the section's numbers come from: the file, its runs, and the runs' commit, date, command and times."""
     info = describe(published.table)
-    arms = ", ".join(f"`{arm}`" for arm in info["arms"])
+    arms = ", ".join(f"`{arm.key}`" for arm in data_arms(published.table))
     text = f"Data: `docs/data/{published.name}.csv`, {info['runs']} runs ({arms}), {info['rows']:,} rows"
     meta = published.meta
     if meta:
@@ -1291,7 +1291,7 @@ def render_status(sections: dict[str, str], data: Path) -> str:
             [
                 f"`{name}`",
                 experiment.figure,
-                ", ".join(f"`{arm}`" for arm in info["arms"]),
+                ", ".join(f"`{arm.key}`" for arm in data_arms(published.table)),
                 _chosen_text(name, info["seeds"]),
                 seed_text(info["seeds"]),
                 f"`data/{name}.csv` ({info['runs']} runs)",
