@@ -314,11 +314,17 @@ def test_lunar_lander_search_runs_add_up(tmp_path):
     held_out = text.split("Held-out seeds 5, 6 (they chose nothing):")[1]
     assert "| `bdqn_c2500_g16` | 5, 6 |" in held_out
     # no verdict on the goal from 2 of the 5 seeds, and the runs still missing named
-    assert held_out.startswith("\n\n**Goal of 200 no verdict yet (2 of the part's 5 seeds run)**")
+    assert held_out.startswith("\n\n**Goal of 200: no verdict yet**: the chosen BDQN (`bdqn_c2500_g16`) has run on 2 of")
     missing = "Not run yet: `bdqn_c2500_g16` (seeds 7-9), `dqn_g4` (seeds 7-9), `dqn_g16` (seeds 7-9)"
     assert f"{missing}; the numbers here are of 6 of the part's 15 runs." in held_out
     # the reporting part is complete: nothing missing there
     assert "Not run yet" not in text.split("Held-out seeds")[0]
+    # one held-out seed: no interval, so no curve's lower bound
+    _lunar_search_files(tmp_path / "one", chosen=260.0, held_out_seeds=(5,))
+    text = render(tmp_path / "one", ["lunar-lander-search"])["lunar-lander-search"]
+    held_out = text.split("Held-out seed 5 (it chose nothing):")[1]
+    assert "has run on 1 of the part's 5 seeds; its final model scores 265 over 100 new episodes" in held_out
+    assert "| `bdqn_c2500_g16` | 5 | 265 | 2 of 2 | n/a (one seed) |" in held_out
 
 
 def test_pages_are_what_their_data_give(tmp_path):

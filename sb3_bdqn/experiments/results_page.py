@@ -1394,7 +1394,8 @@ def _lunar_search_rows(evaluations: pd.DataFrame, finals: pd.DataFrame, part: st
                 seed_text(curves.columns),
                 mean_text(final),
                 f"{int((mean >= LUNAR_GOAL).sum())} of {len(mean)}",
-                f"{int((lows >= LUNAR_GOAL).sum())} of {len(mean)}",
+                # one seed has no interval
+                f"{int((lows >= LUNAR_GOAL).sum())} of {len(mean)}" if curves.shape[1] > 1 else "n/a (one seed)",
                 f"{number(mean.max())} ({int(mean.idxmax()):,})",
             ]
         )
@@ -1447,13 +1448,17 @@ def render_lunar_lander_search(data: Path) -> str:
             reached = np.isfinite(mean) and mean >= LUNAR_GOAL
             if chosen.size < len(part_seeds):
                 # a verdict on the goal waits for all of the part's seeds
-                outcome = f"no verdict yet ({chosen.size} of the part's {len(part_seeds)} seeds run)"
+                lines.append(
+                    f"**Goal of {number(LUNAR_GOAL)}: no verdict yet**: the chosen BDQN (`bdqn_c2500_g16`) has run on "
+                    f"{chosen.size} of the part's {len(part_seeds)} seeds; its final "
+                    f"{'model scores' if chosen.size == 1 else 'models score'} {interval(mean, low, high)} over 100 new "
+                    "episodes."
+                )
             else:
-                outcome = "reached" if reached else "not reached"
-            lines.append(
-                f"**Goal of {number(LUNAR_GOAL)} {outcome}** by the chosen BDQN "
-                f"(`bdqn_c2500_g16`): its final models score {interval(mean, low, high)} over 100 new episodes."
-            )
+                lines.append(
+                    f"**Goal of {number(LUNAR_GOAL)} {'reached' if reached else 'not reached'}** by the chosen BDQN "
+                    f"(`bdqn_c2500_g16`): its final models score {interval(mean, low, high)} over 100 new episodes."
+                )
             for dqn in ("dqn_g16", "dqn_g4"):
                 if dqn in values:
                     gap = difference(chosen, values[dqn])
@@ -1463,10 +1468,13 @@ def render_lunar_lander_search(data: Path) -> str:
                         f"Against `{dqn}` (DQN with {steps}; {mean_text(values[dqn])}): {gap.text()}, BDQN is {verdict}."
                     )
         lines += _lunar_search_missing(evaluations, part)
-        seeds = seed_text(evaluations[evaluations["part"] == part]["seed"].unique())
-        served = " (they also served the choice of `bdqn_c2500_g16`)" if part == "reporting" else " (they chose nothing)"
+        ran = evaluations[evaluations["part"] == part]["seed"].unique()
+        if len(ran) == 1:
+            title, served = title.removesuffix("s"), " (it chose nothing)"
+        else:
+            served = " (they also served the choice of `bdqn_c2500_g16`)" if part == "reporting" else " (they chose nothing)"
         parts += [
-            f"{title} {seeds}{served}:",
+            f"{title} {seed_text(ran)}{served}:",
             " ".join(lines),
             table_markdown(
                 [
