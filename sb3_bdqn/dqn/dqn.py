@@ -1,3 +1,4 @@
+import math
 import warnings
 from typing import Any, ClassVar, TypeVar
 
@@ -35,7 +36,7 @@ def check_baseline_options(model: "BaselineDQN") -> None:
     if not (is_number(model.tau) and 0.0 < model.tau <= 1.0):
         raise ValueError(f"BaselineDQN: tau must be in (0, 1] (1: hard target updates), got {model.tau!r}")
     grad_norm = model.max_grad_norm
-    if not (isinstance(grad_norm, (int, float, np.number)) and not isinstance(grad_norm, bool) and grad_norm > 0):
+    if not ((is_number(grad_norm) or grad_norm == math.inf) and grad_norm > 0):
         raise ValueError(f"BaselineDQN: max_grad_norm must be a positive number (math.inf: no clipping), got {grad_norm!r}")
     if model.exploration_schedule_type == "exponential" and model.exploration_decay <= 0.0:
         raise ValueError(

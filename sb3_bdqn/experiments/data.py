@@ -129,10 +129,9 @@ def run_keys(table: pd.DataFrame) -> list[str]:
 
 
 def describe(table: pd.DataFrame) -> dict[str, Any]:
-    """The arms, seeds and number of runs and rows of a data file (for the results page)."""
+    """The seeds and number of runs and rows of a data file (for the results page, which orders its arms itself)."""
     runs = table.drop_duplicates(run_keys(table))
     return dict(
-        arms=list(dict.fromkeys(table["arm"])),
         seeds=sorted(int(seed) for seed in table["seed"].unique()),
         runs=len(runs),
         rows=len(table),

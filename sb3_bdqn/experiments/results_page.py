@@ -1353,6 +1353,10 @@ def _data_stand(names: Sequence[str], data: Path) -> str:
 LUNAR_GOAL = 200.0
 
 
+#: The runs each reported part of the Lunar Lander search holds when complete: its configurations and seeds
+LUNAR_SEARCH_PARTS = {"reporting": (REPORTED, tuple(range(5))), "held-out": (HELD_OUT, HELD_OUT_SEEDS)}
+
+
 def _lunar_search_data(data: Path) -> tuple[pd.DataFrame, pd.DataFrame, str] | None:
     """
     The evaluations and final scores of the Lunar Lander search's reported runs, from the runs' own files in
@@ -1364,7 +1368,7 @@ def _lunar_search_data(data: Path) -> tuple[pd.DataFrame, pd.DataFrame, str] | N
     """
     folder = data / "lunar_lander_search"
     frames, finals = [], []
-    for part, configs, seeds in (("reporting", REPORTED, range(5)), ("held-out", HELD_OUT, HELD_OUT_SEEDS)):
+    for part, (configs, seeds) in LUNAR_SEARCH_PARTS.items():
         for config in configs:
             for seed in seeds:
                 run = folder / f"{config}-s{seed}.csv"
@@ -1400,10 +1404,6 @@ def _lunar_search_rows(evaluations: pd.DataFrame, finals: pd.DataFrame, part: st
             ]
         )
     return rows, values
-
-
-#: The runs each reported part of the Lunar Lander search holds when complete: its configurations and seeds
-LUNAR_SEARCH_PARTS = {"reporting": (REPORTED, tuple(range(5))), "held-out": (HELD_OUT, HELD_OUT_SEEDS)}
 
 
 def _lunar_search_missing(evaluations: pd.DataFrame, part: str) -> list[str]:
@@ -1445,7 +1445,6 @@ def render_lunar_lander_search(data: Path) -> str:
         lines = []
         if chosen.size:
             mean, low, high = bootstrap_ci(chosen)
-            reached = np.isfinite(mean) and mean >= LUNAR_GOAL
             if chosen.size < len(part_seeds):
                 # a verdict on the goal waits for all of the part's seeds
                 lines.append(
@@ -1455,6 +1454,7 @@ def render_lunar_lander_search(data: Path) -> str:
                     "episodes."
                 )
             else:
+                reached = np.isfinite(mean) and mean >= LUNAR_GOAL
                 lines.append(
                     f"**Goal of {number(LUNAR_GOAL)} {'reached' if reached else 'not reached'}** by the chosen BDQN "
                     f"(`bdqn_c2500_g16`): its final models score {interval(mean, low, high)} over 100 new episodes."
