@@ -10,7 +10,7 @@ import pytest
 from sb3_bdqn.cli import main as sb3_bdqn_main
 from sb3_bdqn.experiments import RunSpec, bootstrap_ci, bootstrap_difference_ci, load_values, value_grid_states
 from sb3_bdqn.experiments.data import read_data
-from sb3_bdqn.experiments.runner import ROW_COLUMNS
+from sb3_bdqn.experiments.runner import ROW_COLUMNS, Context
 from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
 from sb3_bdqn.experiments.thesis import TIMING_VARIANTS, VALUE_GRID
 
@@ -133,6 +133,24 @@ def test_lunar_lander(smoke_root):
         assert run["score"].notna().all()  # greedy evaluation after every episode
         assert (run["episode_length"] <= settings["env_kwargs"]["max_episode_steps"]).all()
     assert {item["variant"] for item in summary["headline"]["last_moving_average"]} == {"bdqn_alg2", "bdqn", "dqn"}
+
+
+@pytest.mark.parametrize("name", [name for name, experiment in EXPERIMENTS.items() if experiment.in_parts])
+def test_in_parts_reports_need_only_the_data_columns(smoke_root, tmp_path, name):
+    """What lands in parts is reported from its data file's columns alone: the rows its parts give back."""
+    run_smoke(name, smoke_root)
+    experiment = EXPERIMENTS[name]
+    rows = pd.read_csv(smoke_root / name / "results.csv")
+    kept = {"run_id", "algo", "variant", "env_id", *experiment.data_columns}
+    reduced = rows.assign(**{column: np.nan for column in rows.columns if column not in kept})
+    settings = experiment.settings("smoke")
+    specs = experiment.specs("smoke")
+    tables = []
+    for label, table in (("all", rows), ("reduced", reduced)):
+        (tmp_path / label).mkdir()
+        tables.append(experiment.report(table, Context(out=tmp_path / label, profile="smoke", specs=specs, settings=settings)))
+    pd.testing.assert_frame_equal(tables[0][0], tables[1][0])
+    assert json.dumps(tables[0][1], default=str) == json.dumps(tables[1][1], default=str)
 
 
 def test_double_then_value_function_share_runs(tmp_path):

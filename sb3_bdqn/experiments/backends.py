@@ -102,6 +102,7 @@ def _run_worker(spec: RunSpec) -> _Result:
         constructor_kwargs={key: repr(value) for key, value in kwargs.items()},
         total_wall_time_s=time.perf_counter() - start,
         host=platform.node(),
+        commit=code_commit(),
     )
     return result, meta
 
@@ -281,7 +282,7 @@ def run_specs(
         extra). Either way the caller's process writes the files, so Ray workers need no shared file system
     :param address: Ray cluster address for ``backend="ray"`` (``None``: an initialised Ray, else a local one)
     :param runs_dir: Where the per-run files live (default ``<out>/runs``): ``<run_id>.csv`` (rows),
-        ``<run_id>.json`` (settings, wall time), ``<run_id>.npz`` (value grids, if any),
+        ``<run_id>.json`` (settings, wall time, the code's commit), ``<run_id>.npz`` (value grids, if any),
         ``<run_id>.evaluations.npz`` (the greedy episodes of each evaluation, if any), ``<run_id>.episodes.npz``
         (the training episodes), ``<run_id>.final.json`` (final evaluations, if any) and ``<run_id>.zip`` (the
         final model, if asked for) per finished run, ``<run_id>.error`` for a failed one. A run found there is reused

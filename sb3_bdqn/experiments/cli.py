@@ -10,9 +10,12 @@ that the documentation reports (:mod:`sb3_bdqn.experiments.registry`).
     sb3-bdqn experiment all --profile full --backend ray --address auto
     sb3-bdqn experiment sparse-rewards --seeds 2 --only hidden=50 C=500
     sb3-bdqn experiment model-complexity --publish docs       # + its figures and per-run data into docs/
+    sb3-bdqn experiment update-rate --only C=50 --publish docs  # one part of it (docs/data/parts/update-rate/)
     sb3-bdqn experiment report --data docs/data --page docs/results.md docs/beyond_the_thesis.md
 
-Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once. ``report`` rewrites
+Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once. An experiment that lands
+in parts (:mod:`~sb3_bdqn.experiments.parts`) publishes a subset with ``--only ... --publish``; the part that
+completes it writes the whole. ``report`` rewrites
 the generated sections of the results pages from the per-run data files alone
 (:mod:`~sb3_bdqn.experiments.results_page`).
 """
@@ -79,7 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--publish",
         default=None,
         metavar="DOCS",
-        help="then copy the figures and tables that the documentation shows into DOCS (e.g. docs)",
+        help="then copy the figures and tables that the documentation shows into DOCS (e.g. docs); the runs of the "
+        "experiment's parts published there are not run again; with --only: publish the subset as a part (for "
+        "update-rate, sparse-rewards and lunar-lander), or its runs' own files (lunar-lander-search)",
     )
     return parser
 
@@ -129,6 +134,20 @@ def _source(experiment: "Experiment") -> str:
     return f"Fig. {experiment.figure}" if experiment.figure else experiment.page
 
 
+def _print_list(args: argparse.Namespace) -> None:
+    """``--list``: each experiment, where it comes from, its runs per profile and its title."""
+    from sb3_bdqn.experiments.registry import EXPERIMENTS
+
+    for name, experiment in EXPERIMENTS.items():
+        runs = {
+            profile: len({s.run_id for s in experiment.specs(profile, args.seeds, args.first_seed)})
+            for profile in ("smoke", "full")
+        }
+        more = " + a follow-up chosen from them" if experiment.follow_up is not None else ""
+        counts = f"runs: smoke {runs['smoke']}, full {runs['full']}{more}"
+        print(f"{name:20s} {_source(experiment):20s} {counts}  {experiment.title}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """
     Run ``sb3-bdqn experiment``.
@@ -136,7 +155,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     :param argv: Arguments after ``experiment`` (``sys.argv[2:]`` when ``None``)
     :return: Exit status
     """
-    from sb3_bdqn.experiments.registry import EXPERIMENTS, default_out, publish, retire, run_experiment
+    from sb3_bdqn.experiments.parts import check_part
+    from sb3_bdqn.experiments.registry import EXPERIMENTS, select_specs
     from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
     argv = sys.argv[2:] if argv is None else list(argv)
@@ -145,14 +165,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.list:
-        for name, experiment in EXPERIMENTS.items():
-            runs = {
-                profile: len({s.run_id for s in experiment.specs(profile, args.seeds, args.first_seed)})
-                for profile in ("smoke", "full")
-            }
-            more = " + a follow-up chosen from them" if experiment.follow_up is not None else ""
-            counts = f"runs: smoke {runs['smoke']}, full {runs['full']}{more}"
-            print(f"{name:20s} {_source(experiment):20s} {counts}  {experiment.title}")
+        _print_list(args)
         return 0
     if args.name is None:
         parser.error("NAME is required (or --list)")
@@ -168,37 +181,82 @@ def main(argv: Sequence[str] | None = None) -> int:
     names = list(THESIS_EXPERIMENTS) if args.name == "all" else [args.name]
     if args.publish is not None and not any(EXPERIMENTS[name].publish for name in names):
         parser.error(f"--publish: {args.name} has no files that the documentation shows")
-    if args.publish is not None and only and not all(EXPERIMENTS[name].publish_runs for name in names):
-        parser.error(
-            f"--publish with --only: {args.name} publishes the data file and figures of all its runs, not of a subset "
-            "(run it whole to publish)"
-        )
+    if args.publish is not None and only:
+        whole = [name for name in names if not (EXPERIMENTS[name].publish_runs or EXPERIMENTS[name].in_parts)]
+        if whole:
+            parser.error(
+                f"--publish with --only: {', '.join(whole)} publishes the data file and figures of all its runs, not of "
+                "a subset (run it whole to publish)"
+            )
+        for name in names:
+            experiment = EXPERIMENTS[name]
+            if experiment.in_parts:
+                try:
+                    check_part(
+                        experiment,
+                        only,
+                        select_specs(experiment.specs(args.profile, args.seeds, args.first_seed), only),
+                        args.publish,
+                    )
+                except ValueError as error:
+                    parser.error(f"--publish with --only: {error}")
     for name in names:
-        summary = run_experiment(
-            name,
-            profile=args.profile,
-            seeds=args.seeds,
-            jobs=max(1, args.jobs),
-            out=args.out,
-            backend=args.backend,
-            address=args.address,
-            progress=not args.no_progress,
-            only=only,
-            first_seed=args.first_seed,
-        )
-        where = os.path.join(args.out or default_out(name, args.profile), name)
-        print(
-            f"{name}: {summary['n_runs']} runs, {summary['wall_time_s']:.0f} s wall, {summary['compute_time_s']:.0f} s "
-            f"compute; figures {', '.join(summary['figures'])} and summary.csv / summary.json in {where}"
-        )
-        print(json.dumps(summary["headline"], default=str)[:2000])
-        if args.publish is not None and EXPERIMENTS[name].publish:
-            written = publish(name, where, args.publish, subset=only is not None)
-            print(f"{name}: copied {', '.join(str(path) for path in written)}")
-            removed = [] if only else retire(name, args.publish)
-            if removed:
-                print(f"{name}: removed {', '.join(str(path) for path in removed)} (replaced by its data file)")
+        _run_one(name, args, only)
     return 0
+
+
+def _run_one(name: str, args: argparse.Namespace, only: dict[str, str] | None) -> None:
+    """Run one experiment of ``sb3-bdqn experiment`` (or a subset of it) and publish it as ``args`` say."""
+    from sb3_bdqn.experiments.parts import is_complete, load_parts, write_part
+    from sb3_bdqn.experiments.registry import EXPERIMENTS, default_out, run_experiment, select_specs
+
+    experiment = EXPERIMENTS[name]
+    options = dict(
+        profile=args.profile,
+        seeds=args.seeds,
+        jobs=max(1, args.jobs),
+        out=args.out,
+        backend=args.backend,
+        address=args.address,
+        progress=not args.no_progress,
+        first_seed=args.first_seed,
+    )
+    all_specs = experiment.specs(args.profile, args.seeds, args.first_seed)
+    subset = select_specs(all_specs, only) if only else all_specs
+    as_part = args.publish is not None and only is not None and experiment.in_parts
+    summary = run_experiment(name, only=only, parts_from=args.publish, **options)
+    root = args.out or default_out(name, args.profile)
+    where = os.path.join(root, name)
+    print(
+        f"{name}: {summary['n_runs']} runs, {summary['wall_time_s']:.0f} s wall, {summary['compute_time_s']:.0f} s "
+        f"compute; figures {', '.join(summary['figures'])} and summary.csv / summary.json in {where}"
+    )
+    print(json.dumps(summary["headline"], default=str)[:2000])
+    if args.publish is None or not experiment.publish:
+        return
+    if as_part:
+        assert only is not None
+        written = write_part(experiment, only, subset, where, os.path.join(root, "runs"), args.publish)
+        print(f"{name}: published the part {', '.join(str(path) for path in written)}")
+        if not is_complete(load_parts(name, args.publish), all_specs):
+            return
+        print(f"{name}: its parts hold all its runs; writing the whole experiment from them")
+        run_experiment(name, only=None, parts_from=args.publish, **options)
+    _publish_whole(name, where, args.publish, subset=only is not None and not as_part)
+
+
+def _publish_whole(name: str, where: str, docs: str, subset: bool) -> None:
+    """Copy an experiment's published files into ``docs``; for all its runs also retire what they replace."""
+    from sb3_bdqn.experiments.parts import remove_parts
+    from sb3_bdqn.experiments.registry import publish, retire
+
+    written = publish(name, where, docs, subset=subset)
+    print(f"{name}: copied {', '.join(str(path) for path in written)}")
+    if subset:
+        return
+    removed = retire(name, docs) + remove_parts(name, docs)
+    if removed:
+        print(f"{name}: removed {', '.join(str(path) for path in removed)} (replaced by its data file)")
 
 
 if __name__ == "__main__":

@@ -17,12 +17,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.experiments.backends import code_commit, machine, run_specs
 from sb3_bdqn.experiments.data import tidy_rows, write_data
 from sb3_bdqn.experiments.learning_quality import LEARNING_QUALITY
 from sb3_bdqn.experiments.lunar_lander_search import LUNAR_LANDER_SEARCH
+from sb3_bdqn.experiments.parts import PART_FILE, load_parts, part_table, parts_summary, reused_rows
 from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
 from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
@@ -49,7 +51,7 @@ def _json_default(value: Any) -> Any:
     return str(value)
 
 
-def _spec_value(spec: RunSpec, key: str) -> Any:
+def spec_value(spec: RunSpec, key: str) -> Any:
     """A field of a run for :func:`select_specs`: ``C`` is ``target_update_interval``, other names are RunSpec fields or
     overrides."""
     if key == "C":
@@ -67,7 +69,7 @@ def select_specs(specs: Sequence[RunSpec], only: dict[str, str]) -> list[RunSpec
     :param only: ``hidden``, ``C``, ``seed``, ``algo``, ``variant`` or the name of an override, and its value
     :return: The matching runs
     """
-    return [spec for spec in specs if all(str(_spec_value(spec, key)) == value for key, value in only.items())]
+    return [spec for spec in specs if all(str(spec_value(spec, key)) == value for key, value in only.items())]
 
 
 def publish(name: str, directory: str | Path, docs: str | Path, subset: bool = False) -> list[Path]:
@@ -134,6 +136,7 @@ def run_experiment(
     progress: bool = True,
     only: dict[str, str] | None = None,
     first_seed: int | None = None,
+    parts_from: str | Path | None = None,
 ) -> dict[str, Any]:
     """
     Run an experiment's runs (finished runs are reused), then those its follow-up chooses from their results, and
@@ -157,7 +160,10 @@ def run_experiment(
     :param address: Ray cluster address
     :param progress: Progress bar over runs
     :param only: Run and report a subset of the runs (:func:`select_specs`), e.g. ``{"hidden": "50"}``; the
-        figure's panels over ``hidden`` or ``C`` shrink to the selected value
+        figure's panels over ``hidden`` or ``C`` shrink to the selected value; for an experiment that lands in parts
+        (:attr:`Experiment.in_parts <sb3_bdqn.experiments.runner.Experiment>`) also its ``part.csv``
+    :param parts_from: A documentation folder whose parts of this experiment (:mod:`~sb3_bdqn.experiments.parts`)
+        hold runs it does not run again, taking their rows from the parts; ``None`` (and for a subset): none
     :return: The contents of ``summary.json``
     """
     if name not in EXPERIMENTS:
@@ -181,14 +187,24 @@ def run_experiment(
         first = run_specs(specs, directory, combined_csv=None, zoo_logs=None, **options)
         more = experiment.follow_up(first, settings, experiment.seeds(profile, seeds, first_seed), profile == "smoke")
         specs = specs + (select_specs(more, only) if only else more)
-    rows = run_specs(specs, directory, **options)
+    parts = load_parts(name, parts_from) if parts_from is not None and experiment.in_parts and not only else []
+    reused = reused_rows(parts, specs)
+    held = set(reused["run_id"])
+    ran = [spec for spec in specs if spec.run_id not in held]
+    rows = run_specs(ran, directory, **options)
+    if held:
+        rows = pd.concat([frame for frame in (rows, reused) if len(frame)], ignore_index=True)
+        atomic_write(directory / "results.csv", "csv", lambda file: file.write(rows.to_csv(index=False).encode()))
     context = Context(out=directory, profile=profile, specs=specs, settings=settings)
     table, headline = experiment.report(rows, context)
     if experiment.data_columns:
         write_data(tidy_rows(rows, specs, experiment.data_columns), directory / "data.csv")
+    if only and experiment.in_parts:
+        write_data(part_table(rows, specs, experiment), directory / PART_FILE)
     atomic_write(directory / "summary.csv", "csv", lambda file: file.write(table.to_csv(index=False).encode()))
-    compute = 0.0
-    for spec in {spec.run_id: spec for spec in specs}.values():
+    used_parts = parts_summary(parts, held)
+    compute = sum(part["compute_time_s"] for part in used_parts)
+    for spec in {spec.run_id: spec for spec in ran}.values():
         meta = json.loads((root / "runs" / f"{spec.run_id}.json").read_text())
         compute += float(meta.get("total_wall_time_s", math.nan))
     summary = dict(
@@ -212,9 +228,11 @@ def run_experiment(
         command=" ".join(["sb3-bdqn", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("sb3-bdqn", "__main__.py") else None,
         figures=sorted(path.name for path in directory.glob("*.png")),
     )
+    if used_parts:
+        summary["parts"] = used_parts
     text = json.dumps(summary, indent=2, default=_json_default)
     atomic_write(directory / "summary.json", "json", lambda file: file.write(text.encode()))
     return summary
 
 
-__all__ = ["EXPERIMENTS", "default_out", "publish", "retire", "run_experiment", "select_specs"]
+__all__ = ["EXPERIMENTS", "default_out", "publish", "retire", "run_experiment", "select_specs", "spec_value"]

@@ -33,7 +33,8 @@ import pandas as pd
 from sb3_bdqn.experiments.arms import Arm, arm_label, comparisons
 from sb3_bdqn.experiments.data import describe, read_data, run_keys
 from sb3_bdqn.experiments.lunar_lander_search import CHOSEN, HELD_OUT, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED
-from sb3_bdqn.experiments.registry import EXPERIMENTS
+from sb3_bdqn.experiments.parts import PARTS, Part, load_parts
+from sb3_bdqn.experiments.registry import EXPERIMENTS, spec_value
 from sb3_bdqn.experiments.runner import seed_text
 from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
 
@@ -346,11 +347,56 @@ def data_line(published: Published) -> str:
             text += f"command: {number(meta['wall_time_s'] / 60)} min with {plural(int(meta.get('jobs', 1)), 'worker')})"
         if meta.get("command"):
             text += f", `{reproducing_command(meta['command'])}`"
+        if meta.get("parts"):
+            taken = "; ".join(
+                f"`{part['label']}`: {part['n_runs']} runs of commit `{part['commit']}` ({part['date']})"
+                for part in meta["parts"]
+            )
+            text += f"; runs taken from the parts it landed in before: {taken}"
     return text + "."
 
 
 def header(published: Published) -> str:
     return data_line(published) + "\n\n" + seeds_line(published.name, describe(published.table)["seeds"])
+
+
+def _parts_profile(parts: Sequence[Part]) -> str:
+    return str(parts[0].meta.get("profile") or "full")
+
+
+def _parts_count(name: str, parts: Sequence[Part]) -> tuple[int, int]:
+    """How many of an experiment's runs (of the parts' profile) its parts hold, and how many it has."""
+    total = {spec.run_id for spec in EXPERIMENTS[name].specs(_parts_profile(parts))}
+    return len(set().union(*(part.run_ids for part in parts)) & total), len(total)
+
+
+def incomplete(name: str, parts: Sequence[Part]) -> str:
+    """The notice of a section whose experiment has published some of its parts, not all (no verdict)."""
+    profile = _parts_profile(parts)
+    specs = EXPERIMENTS[name].specs(profile)
+    held = set().union(*(part.run_ids for part in parts))
+    total = {spec.run_id for spec in specs}
+    landed = "; ".join(
+        f"`{part.label}` ({len(part.run_ids & total)} runs, commit `{part.meta.get('commit')}`, {part.meta.get('date')})"
+        for part in parts
+    )
+    todo = [spec for spec in specs if spec.run_id not in held]
+    keys = sorted({key for part in parts for key in part.meta.get("only", {})})
+    values = {tuple(spec_value(spec, key) for key in keys) for spec in todo}
+    ordered = sorted(values, key=lambda value: [(0, v, "") if isinstance(v, int) else (1, 0, str(v)) for v in value])
+    labels = [",".join(f"{key}={v}" for key, v in zip(keys, value, strict=True)) for value in ordered]
+    text = (
+        f"**Landing in parts: no verdict yet.** {len(held & total)} of its {len(total)} runs are on disk, in "
+        f"`docs/{PARTS.as_posix()}/{name}/`: {landed}. "
+    )
+    if todo:
+        example = f"sb3-bdqn experiment {name} --profile {profile} --only {labels[0].replace(',', ' ')} --publish docs"
+        text += (
+            f"Still to run: {len(todo)} runs, the parts {', '.join(f'`{label}`' for label in labels)} (e.g. `{example}`). "
+            f"The part that completes the set writes `docs/data/{name}.csv`, the figures and the verdicts; until then no "
+            "table, interval or verdict of this section is given."
+        )
+    return text
 
 
 def missing(name: str) -> str:
@@ -1237,7 +1283,8 @@ def render_section(name: str, data: Path) -> str:
     legacy = LEGACY.get(name, lambda _: "")(data)
     what, images = LEGACY_FIGURES.get(name, ("", []))
     earlier = [(image, caption) for image, caption in images if (data.parent / "images" / image).exists()]
-    parts = [missing(name)]
+    landed = load_parts(name, data.parent)
+    parts = [incomplete(name, landed) if landed else missing(name)]
     if earlier:
         parts.append(f"{'The figures below are' if len(earlier) > 1 else 'The figure below is'} of earlier runs ({what}).")
         parts += [f"![{caption}](images/{image})" for image, caption in earlier]
@@ -1274,6 +1321,8 @@ def render_status(sections: dict[str, str], data: Path) -> str:
             specs = experiment.specs("full")
             arms = list(dict.fromkeys(spec.variant for spec in specs))
             seeds = sorted({spec.seed for spec in specs})
+            landed = load_parts(name, data.parent)
+            held, total = _parts_count(name, landed) if landed else (0, 0)
             rows.append(
                 [
                     f"`{name}`",
@@ -1281,8 +1330,8 @@ def render_status(sections: dict[str, str], data: Path) -> str:
                     ", ".join(f"`{arm}`" for arm in arms),
                     _chosen_text(name, seeds),
                     f"{seed_text(seeds)} (to run)",
-                    "**none yet**",
-                    "no verdict (no per-run data)",
+                    f"`data/parts/{name}/` ({held} of {total} runs)" if landed else "**none yet**",
+                    f"no verdict ({held} of {total} runs)" if landed else "no verdict (no per-run data)",
                 ]
             )
             continue
@@ -1318,13 +1367,19 @@ def _data_stand(names: Sequence[str], data: Path) -> str:
     listed = ", ".join(f"`{name}`" for name in missing_)
     text = (
         f"**Where the data stand.** {len(missing_)} of {len(names)} figures have no per-run data file "
-        f"(`docs/data/NAME.csv`) yet: {listed}. Their runs with the arms and seeds described below have not been made; "
-        "until they are, each of those sections says so, states no verdict, and shows only what older files on disk "
+        f"(`docs/data/NAME.csv`) yet: {listed}. Their runs with the arms and seeds described below have not all been "
+        "made; until they are, each of those sections says so, states no verdict, and shows only what older files on disk "
         "hold (tables of seed means of earlier runs, which compared BDQN with the project's defaults against DQN as the "
         "thesis ran it on the seeds that chose those defaults) and the earlier runs' figures. The verdicts an earlier "
         "version of this page drew from those runs are withdrawn: their per-run data are not on disk, on the Pendulum "
         "they gave BDQN twice DQN's gradient steps, and they reported the defaults on the seeds that had chosen them."
     )
+    in_parts = [name for name in missing_ if load_parts(name, data.parent)]
+    if in_parts:
+        text += (
+            f" Landing in parts, some runs on disk (`docs/data/parts/`): {', '.join(f'`{name}`' for name in in_parts)}; "
+            "their sections name the runs still to make."
+        )
     against = []
     window = _legacy_window(data) if "model-complexity" in missing_ else None
     if window is not None:
@@ -1543,6 +1598,7 @@ __all__ = [
     "Claim",
     "Published",
     "claim_outcome",
+    "incomplete",
     "interval",
     "number",
     "render",

@@ -391,6 +391,8 @@ class Experiment:
     :param publish_runs: Files of single runs that the documentation keeps (pattern -> folder, as in ``publish``):
         published with the others, and alone for a subset of the runs (``--only``), whose data, tables and figures
         would replace the whole experiment's
+    :param in_parts: Its report needs nothing but the columns of its data file, so it can land a subset of its runs at a
+        time (:mod:`~sb3_bdqn.experiments.parts`)
     """
 
     def __init__(
@@ -410,6 +412,7 @@ class Experiment:
         data_columns: Sequence[str] = (),
         replaces: Sequence[str] = (),
         publish_runs: Mapping[str, str] | None = None,
+        in_parts: bool = False,
     ) -> None:
         self.name = name
         self.figure = figure
@@ -425,6 +428,9 @@ class Experiment:
         self.data_columns = tuple(data_columns)
         self.replaces = tuple(replaces)
         self.publish_runs = dict(publish_runs or {})
+        self.in_parts = in_parts
+        if in_parts and (not self.data_columns or self.publish_runs or follow_up is not None):
+            raise ValueError(f"{name}: in_parts needs data_columns, and neither publish_runs nor a follow_up")
 
     def settings(self, profile: str) -> dict[str, Any]:
         """The settings of a profile (``seeds`` is the number of seeds)."""

@@ -727,6 +727,7 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             report=_report_update_rate,
             chosen=(PENDULUM_DEFAULTS,),
             data_columns=_PENDULUM_COLUMNS,
+            in_parts=True,
             **_published("update-rate", "results_update_rate_*.png", ["images/results_update_rate_heatmaps.png"]),
         ),
         Experiment(
@@ -739,6 +740,7 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             report=_report_sparse_rewards,
             chosen=(PENDULUM_DEFAULTS,),
             data_columns=_EPISODE_COLUMNS,
+            in_parts=True,
             **_published("sparse-rewards", "results_sparse_rewards.png", ["data/results_sparse_rewards.csv"]),
         ),
         Experiment(
@@ -758,6 +760,7 @@ THESIS_EXPERIMENTS: dict[str, Experiment] = {
             report=_report_lunar_lander,
             chosen=(PENDULUM_DEFAULTS,),
             data_columns=(*_EPISODE_COLUMNS, "episode_return", "score"),
+            in_parts=True,
             **_published("lunar-lander", "results_lunar_lander.png"),
         ),
         Experiment(

@@ -1,0 +1,123 @@
+"""An experiment landed in parts: each subset published alone, the page without verdict, the whole from the parts."""
+
+import json
+
+import pandas as pd
+import pytest
+
+from sb3_bdqn.cli import main as sb3_bdqn_main
+from sb3_bdqn.experiments.parts import load_parts, part_label, parts_folder, reused_rows
+from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
+from sb3_bdqn.experiments.results_page import render, render_section
+from sb3_bdqn.experiments.runner import Experiment
+
+NAME = "lunar-lander"  # smoke: one run per arm
+
+
+def experiment(out, docs, *only):
+    argv = [
+        "experiment",
+        NAME,
+        "--profile",
+        "smoke",
+        "--jobs",
+        "1",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--publish",
+        str(docs),
+    ]
+    return sb3_bdqn_main([*argv, *(["--only", *only] if only else [])])
+
+
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory):
+    """The experiment run and published whole, and the folder of its runs (shared with the parts: no run twice)."""
+    out, docs = tmp_path_factory.mktemp("out"), tmp_path_factory.mktemp("docs-whole")
+    assert experiment(out, docs) == 0
+    return out, docs
+
+
+def test_parts_land_one_at_a_time_and_the_last_writes_the_whole(whole, tmp_path):
+    out, docs_whole = whole
+    specs = EXPERIMENTS[NAME].specs("smoke")
+    arms = [spec.variant for spec in specs]
+    assert len(arms) == len(set(arms)) == 3
+    docs = tmp_path / "docs"
+    assert experiment(out, docs, f"variant={arms[0]}") == 0
+    folder = parts_folder(NAME, docs)
+    assert sorted(path.name for path in folder.iterdir()) == [f"variant={arms[0]}.csv", f"variant={arms[0]}.json"]
+    assert not (docs / "data" / f"{NAME}.csv").exists() and not (docs / "images").exists()
+    (part,) = load_parts(NAME, docs)
+    assert part.label == f"variant={arms[0]}" and part.run_ids == {specs[0].run_id}
+    assert set(part.table["run_id"]) == {specs[0].run_id} and set(part.table["arm"]) == {arms[0]}
+    run = part.meta["runs"][specs[0].run_id]
+    assert part.meta["only"] == {"variant": arms[0]} and run["wall_time_s"] > 0 and isinstance(run["commit"], str)
+    # the page names what is on disk and what is still to run, and gives no verdict
+    text = render_section(NAME, docs / "data")
+    assert "Landing in parts: no verdict yet" in text and "1 of its 3 runs" in text
+    assert f"`variant={arms[1]}`" in text and f"`variant={arms[2]}`" in text and "Reproduced" not in text
+    status = render(docs / "data", [NAME])["status"]
+    assert f"`data/parts/{NAME}/` (1 of 3 runs)" in status and "no verdict (1 of 3 runs)" in status
+    # a subset with a run of another part is refused before it runs
+    with pytest.raises(SystemExit):
+        experiment(out, docs, "seed=0")
+    assert experiment(out, docs, f"variant={arms[1]}") == 0
+    assert len(load_parts(NAME, docs)) == 2 and not (docs / "data" / f"{NAME}.csv").exists()
+    # the part that completes the set writes the whole from the parts and removes them
+    assert experiment(out, docs, f"variant={arms[2]}") == 0
+    assert not folder.exists()
+    assembled = pd.read_csv(docs / "data" / f"{NAME}.csv")
+    pd.testing.assert_frame_equal(assembled, pd.read_csv(docs_whole / "data" / f"{NAME}.csv"))
+    meta = json.loads((docs / "data" / f"{NAME}.json").read_text())
+    assert [part["label"] for part in meta["parts"]] == [f"variant={arm}" for arm in sorted(arms)]
+    assert sum(part["n_runs"] for part in meta["parts"]) == meta["n_runs"] == 3 and meta["compute_time_s"] > 0
+    assert (docs / "images" / "results_lunar_lander.png").read_bytes().startswith(b"\x89PNG")
+    text = render_section(NAME, docs / "data")
+    assert "runs taken from the parts it landed in before" in text and "Landing in parts" not in text
+
+
+def test_a_part_of_other_settings_is_refused(whole, tmp_path):
+    out, _ = whole
+    docs = tmp_path / "docs"
+    arm = EXPERIMENTS[NAME].specs("smoke")[0].variant
+    assert experiment(out, docs, f"variant={arm}") == 0
+    path = parts_folder(NAME, docs) / f"variant={arm}.json"
+    meta = json.loads(path.read_text())
+    for run in meta["runs"].values():
+        run["settings_digest"] = "0" * 16
+    path.write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="ran with other settings"):
+        run_experiment(NAME, profile="smoke", out=out, progress=False, parts_from=docs)
+    assert reused_rows([], EXPERIMENTS[NAME].specs("smoke")).empty
+
+
+def test_the_whole_reuses_the_parts_runs(whole, tmp_path):
+    out, docs_whole = whole
+    docs = tmp_path / "docs"
+    arm = EXPERIMENTS[NAME].specs("smoke")[0].variant
+    assert experiment(out, docs, f"variant={arm}") == 0
+    # a new run folder: only the two runs outside the part run again
+    fresh = tmp_path / "fresh"
+    summary = run_experiment(NAME, profile="smoke", out=fresh, progress=False, parts_from=docs)
+    assert len(list((fresh / "runs").glob("*.csv"))) == 2
+    assert [part["label"] for part in summary["parts"]] == [f"variant={arm}"]
+    pd.testing.assert_frame_equal(
+        pd.read_csv(fresh / NAME / "data.csv"), pd.read_csv(docs_whole / "data" / f"{NAME}.csv"), check_exact=False
+    )
+
+
+def test_what_cannot_land_in_parts(tmp_path):
+    assert part_label({"seed": "3", "C": "50"}) == "C=50,seed=3"
+    with pytest.raises(ValueError, match="cannot name a part"):
+        part_label({"C": "5/0"})
+    with pytest.raises(ValueError, match="no KEY=VALUE"):
+        part_label({})
+    with pytest.raises(ValueError, match="in_parts needs data_columns"):
+        Experiment("x", "", "", {}, {}, build=lambda *_: [], report=lambda *_: None, in_parts=True)  # type: ignore[arg-type]
+    # a figure whose report reads more than its data file publishes no subset
+    assert not EXPERIMENTS["value-function"].in_parts
+    with pytest.raises(SystemExit):
+        sb3_bdqn_main(["experiment", "value-function", "--profile", "smoke", "--only", "seed=10", "--publish", str(tmp_path)])
+    assert {name for name, e in EXPERIMENTS.items() if e.in_parts} == {"update-rate", "sparse-rewards", "lunar-lander"}
