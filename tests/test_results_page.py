@@ -3,6 +3,7 @@ The results page's arms, seeds and data: what each arm's constructor gets, the h
 data files, and ``sb3-bdqn experiment report`` recomputing the page's sections from them.
 """
 
+import re
 import shutil
 from pathlib import Path
 from collections.abc import Sequence
@@ -20,7 +21,7 @@ from sb3_bdqn.experiments.arms import ALGORITHM_2, comparison_arms, comparisons
 from sb3_bdqn.experiments.data import read_data, tidy_rows, write_data
 from sb3_bdqn.experiments.learning_quality import PENDULUM_DEFAULTS
 from sb3_bdqn.experiments.lunar_lander_search import write_run_files
-from sb3_bdqn.experiments.registry import EXPERIMENTS
+from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
 from sb3_bdqn.experiments.results_page import (
     BEGIN,
     END,
@@ -340,3 +341,13 @@ def test_the_page_names_the_command_without_its_folders():
     command = "sb3-bdqn experiment per --profile full --jobs 2 --out /tmp/x/runs --publish=/tmp/x/docs --no-progress"
     assert reproducing_command(command) == "sb3-bdqn experiment per --profile full --jobs 2"
     assert reproducing_command("sb3-bdqn experiment per --only hidden=15") == "sb3-bdqn experiment per --only hidden=15"
+
+
+def test_published_files_name_no_folder_of_a_machine(tmp_path, monkeypatch):
+    # the summaries on disk name no absolute path (the commands keep their options without the folders)
+    for path in sorted((DOCS / "data").rglob("*.json")):
+        assert not re.search(r'[" =]/\w', path.read_text()), path
+    # and so does a new one
+    monkeypatch.setattr("sys.argv", ["sb3-bdqn", "experiment", "per", "--out", str(tmp_path), "--publish=/x/docs"])
+    summary = run_experiment("per", profile="smoke", out=tmp_path, progress=False, only={"batch_size": "8", "seed": "10"})
+    assert summary["command"] == "sb3-bdqn experiment per"

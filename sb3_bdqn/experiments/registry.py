@@ -125,6 +125,33 @@ def retire(name: str, docs: str | Path) -> list[Path]:
     return removed
 
 
+#: Options of ``sb3-bdqn experiment`` that say where files go or how progress shows, not which runs are made: the
+#: command kept in ``summary.json`` leaves them out (with their values), so that no published file names a folder of
+#: the machine the runs ran on
+LOCATION_OPTIONS = {"--out": True, "--publish": True, "--address": True, "--no-progress": False}
+
+
+def reproducing_command(command: str) -> str:
+    """
+    The command of a run's summary without :data:`LOCATION_OPTIONS`.
+
+    :param command: ``sb3-bdqn experiment NAME ...`` as it was typed
+    :return: The command with the options that choose the runs only
+    """
+    words, kept = command.split(), []
+    skip = False
+    for word in words:
+        if skip:
+            skip = False
+            continue
+        name, _, _ = word.partition("=")
+        if name in LOCATION_OPTIONS:
+            skip = LOCATION_OPTIONS[name] and "=" not in word
+            continue
+        kept.append(word)
+    return " ".join(kept)
+
+
 def run_experiment(
     name: str,
     profile: str = "full",
@@ -225,7 +252,9 @@ def run_experiment(
         machine=machine(),
         commit=code_commit(),
         date=time.strftime("%Y-%m-%d", time.gmtime()),
-        command=" ".join(["sb3-bdqn", *sys.argv[1:]]) if Path(sys.argv[0]).name in ("sb3-bdqn", "__main__.py") else None,
+        command=reproducing_command(" ".join(["sb3-bdqn", *sys.argv[1:]]))
+        if Path(sys.argv[0]).name in ("sb3-bdqn", "__main__.py")
+        else None,
         figures=sorted(path.name for path in directory.glob("*.png")),
     )
     if used_parts:
@@ -235,4 +264,14 @@ def run_experiment(
     return summary
 
 
-__all__ = ["EXPERIMENTS", "default_out", "publish", "retire", "run_experiment", "select_specs", "spec_value"]
+__all__ = [
+    "EXPERIMENTS",
+    "LOCATION_OPTIONS",
+    "default_out",
+    "publish",
+    "reproducing_command",
+    "retire",
+    "run_experiment",
+    "select_specs",
+    "spec_value",
+]

@@ -34,7 +34,7 @@ from sb3_bdqn.experiments.arms import Arm, arm_label, comparisons
 from sb3_bdqn.experiments.data import describe, read_data, run_keys
 from sb3_bdqn.experiments.lunar_lander_search import CHOSEN, HELD_OUT, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED
 from sb3_bdqn.experiments.parts import PARTS, Part, load_parts
-from sb3_bdqn.experiments.registry import EXPERIMENTS, spec_value
+from sb3_bdqn.experiments.registry import EXPERIMENTS, reproducing_command, spec_value
 from sb3_bdqn.experiments.runner import seed_text
 from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
 
@@ -304,32 +304,6 @@ def seeds_line(name: str, seeds: Sequence[int]) -> str:
     if not experiment.chosen:
         parts.append("no setting it reports was chosen on seeds")
     return "Seeds: " + "; ".join(parts) + "."
-
-
-#: Options of ``sb3-bdqn experiment`` that say where files go or how progress shows, not which runs are made: the
-#: page's command leaves them out (with their values), so that it names no folder of the machine the runs ran on
-LOCATION_OPTIONS = {"--out": True, "--publish": True, "--address": True, "--no-progress": False}
-
-
-def reproducing_command(command: str) -> str:
-    """
-    The command of a run's summary without :data:`LOCATION_OPTIONS`.
-
-    :param command: ``sb3-bdqn experiment NAME ...`` as it was typed
-    :return: The command with the options that choose the runs only
-    """
-    words, kept = command.split(), []
-    skip = False
-    for word in words:
-        if skip:
-            skip = False
-            continue
-        name, _, _ = word.partition("=")
-        if name in LOCATION_OPTIONS:
-            skip = LOCATION_OPTIONS[name] and "=" not in word
-            continue
-        kept.append(word)
-    return " ".join(kept)
 
 
 def data_line(published: Published) -> str:
