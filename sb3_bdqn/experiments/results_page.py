@@ -323,7 +323,7 @@ def data_line(published: Published) -> str:
             text += f", `{reproducing_command(meta['command'])}`"
         if meta.get("parts"):
             taken = "; ".join(
-                f"`{part['label']}`: {part['n_runs']} runs of commit `{part['commit']}` ({part['date']})"
+                f"`{part['label']}`: {part['n_runs']} runs published at commit `{part['commit']}` ({part['date']})"
                 for part in meta["parts"]
             )
             text += f"; runs taken from the parts it landed in before: {taken}"
@@ -344,6 +344,16 @@ def _parts_count(name: str, parts: Sequence[Part]) -> tuple[int, int]:
     return len(set().union(*(part.run_ids for part in parts)) & total), len(total)
 
 
+def _made_at(part: Part) -> str:
+    """The commits that made a part's runs, as their run files say."""
+    commits = sorted({str(run.get("commit")) for run in part.meta["runs"].values() if run.get("commit")})
+    unknown = sum(not run.get("commit") for run in part.meta["runs"].values())
+    said = [f"made at {', '.join(f'`{commit}`' for commit in commits)}"] if commits else []
+    if unknown:
+        said.append(f"{'all' if not commits else unknown} made before run files kept their commit")
+    return "; ".join(said)
+
+
 def incomplete(name: str, parts: Sequence[Part]) -> str:
     """The notice of a section whose experiment has published some of its parts, not all (no verdict)."""
     profile = _parts_profile(parts)
@@ -351,7 +361,8 @@ def incomplete(name: str, parts: Sequence[Part]) -> str:
     held = set().union(*(part.run_ids for part in parts))
     total = {spec.run_id for spec in specs}
     landed = "; ".join(
-        f"`{part.label}` ({len(part.run_ids & total)} runs, commit `{part.meta.get('commit')}`, {part.meta.get('date')})"
+        f"`{part.label}` ({len(part.run_ids & total)} runs, {_made_at(part)}, published at commit "
+        f"`{part.meta.get('commit')}` on {part.meta.get('date')})"
         for part in parts
     )
     todo = [spec for spec in specs if spec.run_id not in held]
@@ -360,13 +371,13 @@ def incomplete(name: str, parts: Sequence[Part]) -> str:
     ordered = sorted(values, key=lambda value: [(0, v, "") if isinstance(v, int) else (1, 0, str(v)) for v in value])
     labels = [",".join(f"{key}={v}" for key, v in zip(keys, value, strict=True)) for value in ordered]
     text = (
-        f"**Landing in parts: no verdict yet.** {len(held & total)} of its {len(total)} runs are on disk, in "
+        f"**Landing in parts: no verdict yet.** {len(held & total):,} of its {len(total):,} runs are on disk, in "
         f"`docs/{PARTS.as_posix()}/{name}/`: {landed}. "
     )
     if todo:
         example = f"sb3-bdqn experiment {name} --profile {profile} --only {labels[0].replace(',', ' ')} --publish docs"
         text += (
-            f"Still to run: {len(todo)} runs, the parts {', '.join(f'`{label}`' for label in labels)} (e.g. `{example}`). "
+            f"Still to run: {len(todo):,} runs, the parts {', '.join(f'`{label}`' for label in labels)} (e.g. `{example}`). "
             f"The part that completes the set writes `docs/data/{name}.csv`, the figures and the verdicts; until then no "
             "table, interval or verdict of this section is given."
         )
@@ -1304,8 +1315,8 @@ def render_status(sections: dict[str, str], data: Path) -> str:
                     ", ".join(f"`{arm}`" for arm in arms),
                     _chosen_text(name, seeds),
                     f"{seed_text(seeds)} (to run)",
-                    f"`data/parts/{name}/` ({held} of {total} runs)" if landed else "**none yet**",
-                    f"no verdict ({held} of {total} runs)" if landed else "no verdict (no per-run data)",
+                    f"`data/parts/{name}/` ({held:,} of {total:,} runs)" if landed else "**none yet**",
+                    f"no verdict ({held:,} of {total:,} runs)" if landed else "no verdict (no per-run data)",
                 ]
             )
             continue
