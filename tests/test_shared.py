@@ -51,6 +51,16 @@ def test_exponential_exploration_follows_the_thesis_formula(make_algorithm, tmp_
     assert loaded.exploration_rate == pytest.approx(0.05 + 0.95 * math.exp(-1e-2 * 400))
 
 
+def test_an_exponential_schedule_that_never_decays_warns(algorithm, make_algorithm):
+    # decay 0 is a constant rate (allowed, with a warning); a negative decay is refused
+    with pytest.warns(UserWarning, match=rf"^{algorithm.__name__}: .*exploration_decay=0 keeps exploration_initial_eps"):
+        model = make_algorithm(exploration_schedule_type="exponential", exploration_decay=0.0, exploration_initial_eps=0.3)
+    model.learn(50)
+    assert model.exploration_rate == pytest.approx(0.3)
+    with pytest.raises(ValueError, match=rf"^{algorithm.__name__}: exploration_decay must be a number >= 0"):
+        make_algorithm(exploration_schedule_type="exponential", exploration_decay=-1e-3)
+
+
 @pytest.mark.parametrize("schedule", ["cosine", None])
 def test_unknown_exploration_schedule_is_refused(algorithm, make_algorithm, schedule):
     expected = rf"^{algorithm.__name__}: exploration_schedule_type must be one of \('linear', 'exponential'\)"

@@ -91,8 +91,9 @@ class BDQN(OffPolicyAlgorithm):
         (``"linear"`` schedule only)
     :param exploration_initial_eps: initial value of random action probability
     :param exploration_final_eps: final value of random action probability
-    :param exploration_decay: decay rate per environment step of the ``"exponential"`` schedule
-        (thesis Table 4.1: 0.0005 Pendulum, 0.00002 Mountain Car, 0.00006 Lunar Lander)
+    :param exploration_decay: decay rate per environment step of the ``"exponential"`` schedule (>= 0; 0 keeps
+        ``exploration_initial_eps``, with a warning; thesis Table 4.1: 0.0005 Pendulum, 0.00002 Mountain Car, 0.00006
+        Lunar Lander)
     :param loss: Regression loss of the residual on the Bellman residual: ``"huber"`` (smooth L1, the thesis' choice,
         section 4.1.1) or ``"mse"`` (squared error, Algorithm 2's formula)
     :param max_grad_norm: The maximum value for the gradient clipping, ``None`` (the default, as the thesis) for no

@@ -5,7 +5,6 @@ would accept silently or fail on later (nothing is clamped). The options it shar
 """
 
 import inspect
-import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -116,8 +115,6 @@ def check_bdqn_options(model: Any) -> None:
 
     check_dqn_options(model, "BDQN", interval="the boosting interval C, in environment steps")
     check(is_number(model.tau) and model.tau == 1.0, "tau", "1.0: a merge is a hard update Q^T <- Q^T + Q^R, not a soft one")
-    if model.exploration_schedule_type == "exponential" and model.exploration_decay == 0 and model.exploration_initial_eps:
-        warnings.warn("BDQN: exploration_schedule_type='exponential' with exploration_decay=0 keeps exploration_initial_eps")
     check(
         model.max_grad_norm is None or (is_number(model.max_grad_norm) and model.max_grad_norm > 0),
         "max_grad_norm",

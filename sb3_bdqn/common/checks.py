@@ -4,6 +4,7 @@ parameter and the allowed values for anything SB3 would accept silently or fail 
 """
 
 import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -88,4 +89,8 @@ def check_dqn_options(model: Any, owner: str, interval: str = "environment steps
     for name in ("exploration_initial_eps", "exploration_final_eps", "exploration_fraction"):
         check(is_number(getattr(model, name)) and 0.0 <= getattr(model, name) <= 1.0, name, "in [0, 1]")
     check(is_number(model.exploration_decay) and model.exploration_decay >= 0, "exploration_decay", "a number >= 0")
+    if model.exploration_schedule_type == "exponential" and model.exploration_decay == 0 and model.exploration_initial_eps:
+        warnings.warn(
+            f"{owner}: exploration_schedule_type='exponential' with exploration_decay=0 keeps exploration_initial_eps"
+        )
     check(isinstance(model.double_q, (bool, np.bool_)), "double_q", "a bool")

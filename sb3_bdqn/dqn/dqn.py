@@ -38,11 +38,6 @@ def check_baseline_options(model: "BaselineDQN") -> None:
     grad_norm = model.max_grad_norm
     if not ((is_number(grad_norm) or grad_norm == math.inf) and grad_norm > 0):
         raise ValueError(f"BaselineDQN: max_grad_norm must be a positive number (math.inf: no clipping), got {grad_norm!r}")
-    if model.exploration_schedule_type == "exponential" and model.exploration_decay <= 0.0:
-        raise ValueError(
-            "BaselineDQN: exploration_decay must be > 0 with exploration_schedule_type='exponential' "
-            f"(got {model.exploration_decay!r}: the exploration rate would never decay)"
-        )
     check_discrete_actions(model.action_space, "BaselineDQN")
 
 
@@ -94,7 +89,8 @@ class BaselineDQN(DQN):
         training) or ``"exponential"`` (the thesis':
         ``eps = final + (initial - final) * exp(-exploration_decay * num_timesteps)``); ``exploration_schedule`` is
         that schedule, as in SB3's DQN a function of the remaining progress
-    :param exploration_decay: decay rate per environment step of the ``"exponential"`` schedule (> 0 there)
+    :param exploration_decay: decay rate per environment step of the ``"exponential"`` schedule (>= 0; 0 keeps
+        ``exploration_initial_eps``, with a warning)
     :param double_q: Use the Double DQN target ``r + gamma * Q_target(s', argmax_a' Q(s', a'))``
     :param max_grad_norm: The maximum value for the gradient clipping (``math.inf``: no clipping)
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
