@@ -1314,7 +1314,7 @@ def render_status(sections: dict[str, str], data: Path) -> str:
                     experiment.figure,
                     ", ".join(f"`{arm}`" for arm in arms),
                     _chosen_text(name, seeds),
-                    f"{seed_text(seeds)} (to run)",
+                    f"{seed_text(seeds)} ({'partly run' if landed else 'to run'})",
                     f"`data/parts/{name}/` ({held:,} of {total:,} runs)" if landed else "**none yet**",
                     f"no verdict ({held:,} of {total:,} runs)" if landed else "no verdict (no per-run data)",
                 ]
