@@ -1,11 +1,13 @@
 """An experiment landed in parts: each subset published alone, the page without verdict, the whole from the parts."""
 
 import json
+from pathlib import Path
 
 import pandas as pd
 import pytest
 
 from sb3_bdqn.cli import main as sb3_bdqn_main
+from sb3_bdqn.experiments.data import run_keys, tidy_rows
 from sb3_bdqn.experiments.parts import load_parts, part_label, parts_folder, reused_rows
 from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
 from sb3_bdqn.experiments.results_page import render, render_section
@@ -121,3 +123,21 @@ def test_what_cannot_land_in_parts(tmp_path):
     with pytest.raises(SystemExit):
         sb3_bdqn_main(["experiment", "value-function", "--profile", "smoke", "--only", "seed=10", "--publish", str(tmp_path)])
     assert {name for name, e in EXPERIMENTS.items() if e.in_parts} == {"update-rate", "sparse-rewards", "lunar-lander"}
+
+
+def test_the_committed_parts_give_back_their_rows():
+    # the parts on disk still resolve to their runs' settings, and the whole would take exactly their rows
+    docs = Path(__file__).resolve().parent.parent / "docs"
+    for name, experiment in EXPERIMENTS.items():
+        parts = load_parts(name, docs)
+        if not parts:
+            continue
+        specs = experiment.specs(parts[0].meta["profile"])
+        rows = reused_rows(parts, specs)
+        assert set(rows["run_id"]) == set().union(*(part.run_ids for part in parts)) <= {spec.run_id for spec in specs}
+        held = [spec for spec in specs if spec.run_id in set(rows["run_id"])]
+        again = tidy_rows(rows, held, experiment.data_columns).reset_index(drop=True)
+        expected = pd.concat([part.table for part in parts]).drop(columns="run_id")
+        point = [column for column in ("iteration", "episode", "steps") if column in expected][:1]
+        expected = expected.sort_values(run_keys(expected) + point, kind="stable", ignore_index=True)
+        pd.testing.assert_frame_equal(again, expected, check_dtype=False)

@@ -174,13 +174,15 @@ def reused_rows(parts: Sequence[Part], specs: Sequence[RunSpec]) -> pd.DataFrame
 
     :param parts: The experiment's parts (:func:`load_parts`)
     :param specs: The experiment's runs
-    :return: One row per run and point, each labelled with the variants of the specs that name its run
+    :return: One row per run and point, each labelled with the variants of the specs that name its run (a run in two
+        parts from the first)
     :raises ValueError: If a part's run ran with other settings than the ones it resolves to now
     """
     by_id: dict[str, list[RunSpec]] = {}
     for spec in specs:
         by_id.setdefault(spec.run_id, []).append(spec)
-    frames = []
+    frames: list[pd.DataFrame] = []
+    seen: set[str] = set()
     for part in parts:
         for run_id, run in part.meta["runs"].items():
             if run_id in by_id and run["settings_digest"] != settings_digest(by_id[run_id][0]):
@@ -188,7 +190,8 @@ def reused_rows(parts: Sequence[Part], specs: Sequence[RunSpec]) -> pd.DataFrame
                     f"part {part.label}: run {run_id} ran with other settings than it resolves to now (Zoo file "
                     "edited?); delete the part to run it again"
                 )
-        table = part.table[part.table["run_id"].isin(list(by_id))]
+        table = part.table[part.table["run_id"].isin(set(by_id) - seen)]
+        seen |= set(table["run_id"])
         for run_id, group in table.groupby("run_id", sort=False):
             first = group[group["arm"] == group["arm"].iloc[0]].drop(columns="arm")
             for spec in by_id[str(run_id)]:
