@@ -75,9 +75,14 @@ def parts_folder(name: str, docs: str | Path) -> Path:
     return Path(docs) / PARTS / name
 
 
+def _natural(path: Path) -> list[tuple[int, int, str]]:
+    """A sort key of a part's file: its label's runs of digits by value (``C=50`` before ``C=200``)."""
+    return [(1, int(text), "") if text.isdigit() else (0, 0, text) for text in re.split(r"(\d+)", path.stem)]
+
+
 def load_parts(name: str, docs: str | Path) -> list[Part]:
     """
-    The published parts of an experiment, in label order (none where the folder does not exist).
+    The published parts of an experiment, in label order, numbers by value (none where the folder does not exist).
 
     :param name: The experiment
     :param docs: The documentation folder
@@ -85,7 +90,8 @@ def load_parts(name: str, docs: str | Path) -> list[Part]:
     """
     folder = parts_folder(name, docs)
     parts = []
-    for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+    paths = sorted(folder.glob("*.json"), key=_natural) if folder.is_dir() else []
+    for path in paths:
         meta = json.loads(path.read_text())
         parts.append(Part(path.stem, read_data(path.with_suffix(".csv")), meta))
     return parts
