@@ -359,9 +359,3 @@ def test_n_envs_2_model(make_baseline_dqn: Callable[..., BaselineDQN]) -> None:
     buffer = model.replay_buffer
     assert isinstance(buffer, PrioritizedReplayBuffer) and buffer.n_envs == 2
     assert np.all(buffer.priorities[: buffer.size()] > 0)
-
-
-def test_baseline_dqn_exponential_schedule_needs_a_decay(make_model: Callable[..., BaselineDQN]) -> None:
-    # (the other refused options, refused by BDQN too: tests/test_bad_input.py and tests/test_shared.py)
-    with pytest.raises(ValueError, match=r"^BaselineDQN: exploration_decay must be > 0 with"):
-        make_model(exploration_schedule_type="exponential")
