@@ -8,7 +8,7 @@ import pytest
 
 from sb3_bdqn.cli import main as sb3_bdqn_main
 from sb3_bdqn.experiments.data import run_keys, tidy_rows
-from sb3_bdqn.experiments.parts import load_parts, part_label, parts_folder, reused_rows
+from sb3_bdqn.experiments.parts import held_runs, load_parts, part_label, parts_folder, reused_rows
 from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
 from sb3_bdqn.experiments.results_page import render, render_section
 from sb3_bdqn.experiments.runner import Experiment
@@ -134,7 +134,7 @@ def test_the_committed_parts_give_back_their_rows():
             continue
         specs = experiment.specs(parts[0].meta["profile"])
         rows = reused_rows(parts, specs)
-        assert set(rows["run_id"]) == set().union(*(part.run_ids for part in parts)) <= {spec.run_id for spec in specs}
+        assert set(rows["run_id"]) == held_runs(parts) <= {spec.run_id for spec in specs}
         held = [spec for spec in specs if spec.run_id in set(rows["run_id"])]
         again = tidy_rows(rows, held, experiment.data_columns).reset_index(drop=True)
         expected = pd.concat([part.table for part in parts]).drop(columns="run_id")

@@ -22,7 +22,7 @@ from typing import Any
 import pandas as pd
 
 from sb3_bdqn.common.io import atomic_write
-from sb3_bdqn.experiments.data import read_data, tidy_rows, write_data
+from sb3_bdqn.experiments.data import read_data, tidy_rows
 from sb3_bdqn.experiments.runner import ROW_COLUMNS, Experiment, RunSpec, settings_digest
 
 #: Where the parts of experiment ``NAME`` live under the documentation folder: ``<docs>/data/parts/NAME/``
@@ -167,7 +167,7 @@ def write_part(
     meta = dict(experiment=experiment.name, label=label, only=dict(only), **{k: summary.get(k) for k in keep}, runs=runs)
     folder = parts_folder(experiment.name, docs)
     folder.mkdir(parents=True, exist_ok=True)
-    table = write_data(read_data(directory / PART_FILE), folder / f"{label}.csv")
+    table = Path(shutil.copyfile(directory / PART_FILE, folder / f"{label}.csv"))  # written by write_data
     text = json.dumps(meta, indent=1, sort_keys=True)
     atomic_write(folder / f"{label}.json", "json", lambda file: file.write(text.encode()))
     return [table, folder / f"{label}.json"]
@@ -219,10 +219,14 @@ def parts_summary(parts: Sequence[Part], used: set[str]) -> list[dict[str, Any]]
     return summary
 
 
+def held_runs(parts: Sequence[Part]) -> set[str]:
+    """The ids of the runs that the parts hold."""
+    return set().union(*(part.run_ids for part in parts))
+
+
 def is_complete(parts: Sequence[Part], specs: Sequence[RunSpec]) -> bool:
     """Whether the parts hold every run of ``specs``."""
-    held = set().union(*(part.run_ids for part in parts)) if parts else set()
-    return {spec.run_id for spec in specs} <= held
+    return {spec.run_id for spec in specs} <= held_runs(parts)
 
 
 def remove_parts(name: str, docs: str | Path) -> list[Path]:
@@ -243,6 +247,7 @@ __all__ = [
     "PARTS",
     "Part",
     "check_part",
+    "held_runs",
     "is_complete",
     "load_parts",
     "part_label",

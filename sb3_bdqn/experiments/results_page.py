@@ -33,7 +33,7 @@ import pandas as pd
 from sb3_bdqn.experiments.arms import Arm, arm_label, comparisons
 from sb3_bdqn.experiments.data import describe, read_data, run_keys
 from sb3_bdqn.experiments.lunar_lander_search import CHOSEN, HELD_OUT, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED
-from sb3_bdqn.experiments.parts import PARTS, Part, load_parts
+from sb3_bdqn.experiments.parts import PARTS, Part, held_runs, load_parts
 from sb3_bdqn.experiments.registry import EXPERIMENTS, reproducing_command, spec_value
 from sb3_bdqn.experiments.runner import seed_text
 from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
@@ -341,7 +341,7 @@ def _parts_profile(parts: Sequence[Part]) -> str:
 def _parts_count(name: str, parts: Sequence[Part]) -> tuple[int, int]:
     """How many of an experiment's runs (of the parts' profile) its parts hold, and how many it has."""
     total = {spec.run_id for spec in EXPERIMENTS[name].specs(_parts_profile(parts))}
-    return len(set().union(*(part.run_ids for part in parts)) & total), len(total)
+    return len(held_runs(parts) & total), len(total)
 
 
 def _made_at(part: Part) -> str:
@@ -358,7 +358,7 @@ def incomplete(name: str, parts: Sequence[Part]) -> str:
     """The notice of a section whose experiment has published some of its parts, not all (no verdict)."""
     profile = _parts_profile(parts)
     specs = EXPERIMENTS[name].specs(profile)
-    held = set().union(*(part.run_ids for part in parts))
+    held = held_runs(parts)
     total = {spec.run_id for spec in specs}
     landed = "; ".join(
         f"`{part.label}` ({len(part.run_ids & total)} runs, {_made_at(part)}, published at commit "
