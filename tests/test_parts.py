@@ -77,7 +77,7 @@ def test_parts_land_one_at_a_time_and_the_last_writes_the_whole(whole, tmp_path)
     assert sum(part["n_runs"] for part in meta["parts"]) == meta["n_runs"] == 3 and meta["compute_time_s"] > 0
     assert (docs / "images" / "results_lunar_lander.png").read_bytes().startswith(b"\x89PNG")
     text = render_section(NAME, docs / "data")
-    assert "runs taken from the parts it landed in before" in text and "Landing in parts" not in text
+    assert "from the parts it landed in: `variant=" in text and "Landing in parts" not in text
 
 
 def test_a_part_of_other_settings_is_refused(whole, tmp_path):

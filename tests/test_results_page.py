@@ -233,6 +233,38 @@ def test_report_recomputes_model_complexity_from_a_data_file(tmp_path):
     assert "Seeds: reporting seeds 10-14" in text and "held out" in text
 
 
+def test_report_of_lunar_lander_names_the_cells_outside_the_claim(tmp_path):
+    # step-shaped score curves (seeds 0, 1; 250 episodes): -60 everywhere but Algorithm 2 at 100 hidden (-300), DQN at
+    # 100 hidden from episode 201 on (150) and BDQN with its defaults at 25 hidden from episode 51 on (10)
+    records = []
+    for arm in ("bdqn_alg2", "bdqn", "dqn"):
+        for hidden in (25, 100):
+            for seed in (0, 1):
+                for episode in range(1, 251):
+                    score = -300.0 if (arm, hidden) == ("bdqn_alg2", 100) else -60.0
+                    if (arm, hidden) == ("dqn", 100) and episode > 200:
+                        score = 150.0
+                    if (arm, hidden) == ("bdqn", 25) and episode > 50:
+                        score = 10.0
+                    C = 600 if arm == "dqn" else 10_000
+                    row = dict(arm=arm, hidden=hidden, C=C, gradient_steps=1, seed=seed, episode=episode, steps=100 * episode)
+                    records.append(dict(row, episode_length=100, episode_return=score, score=score))
+    write_data(pd.DataFrame(records), tmp_path / "lunar-lander.csv")
+    text = render(tmp_path, ["lunar-lander"])["lunar-lander"]
+    lines = [line.split("**") for line in text.splitlines() if line.startswith("- **")]
+    verdicts = {verdict + claim.split(".")[0] for _, verdict, claim in lines}
+    assert "Contradicted: DQN with the largest model (100 hidden) eventually collects about 200 points" in verdicts
+    # (the 5-episode moving average of the last 50 episodes: -18, 24, 66, 108, then 150)
+    assert "averages 142 over its last 50 episodes (about 200: 180 or more); its peak is 150" in text
+    assert "Contradicted: Both algorithms reach a score of about -60 (hovering) reasonably fast" in verdicts
+    outside = "BDQN, Algorithm 2 as written, 100 hidden (\u2212300); BDQN, project defaults, 25 hidden (10)"
+    assert f"for 4 of the 6 arms and sizes; outside: {outside}." in text
+    # BDQN's defaults at 25 hidden are positive from episode 55 on (196 of the 201 from 50 on): not "never consistently"
+    assert "Contradicted: BDQN never achieves positive scores consistently (BDQN, project defaults, 25 hidden)" in verdicts
+    assert "Reproduced: BDQN never achieves positive scores consistently (BDQN, project defaults, 100 hidden)" in verdicts
+    assert "| BDQN, project defaults | 25 | 10 | 10 (episode 55) | 10 | 98% | 0 |" in text
+
+
 def test_replace_sections():
     page = _page(["a", "b"])
     replaced = replace_sections(page, {"a": "new a"})
@@ -341,6 +373,11 @@ def test_the_page_names_the_command_without_its_folders():
     command = "sb3-bdqn experiment per --profile full --jobs 2 --out /tmp/x/runs --publish=/tmp/x/docs --no-progress"
     assert reproducing_command(command) == "sb3-bdqn experiment per --profile full --jobs 2"
     assert reproducing_command("sb3-bdqn experiment per --only hidden=15") == "sb3-bdqn experiment per --only hidden=15"
+    # the whole written when the last part landed: its command is that of all the runs
+    command = "sb3-bdqn experiment lunar-lander --profile full --only variant=dqn hidden=25 --publish docs --jobs 2"
+    assert reproducing_command(command, whole=True) == "sb3-bdqn experiment lunar-lander --profile full --jobs 2"
+    command = "sb3-bdqn experiment per --only=C=50 --seeds 2"
+    assert reproducing_command(command, whole=True) == "sb3-bdqn experiment per --seeds 2"
 
 
 def test_published_files_name_no_folder_of_a_machine(tmp_path, monkeypatch):

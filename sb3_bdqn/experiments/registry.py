@@ -131,22 +131,27 @@ def retire(name: str, docs: str | Path) -> list[Path]:
 LOCATION_OPTIONS = {"--out": True, "--publish": True, "--address": True, "--no-progress": False}
 
 
-def reproducing_command(command: str) -> str:
+def reproducing_command(command: str, whole: bool = False) -> str:
     """
     The command of a run's summary without :data:`LOCATION_OPTIONS`.
 
     :param command: ``sb3-bdqn experiment NAME ...`` as it was typed
+    :param whole: The summary is of all the experiment's runs (e.g. written when its last part landed, by a call
+        with ``--only``): leave ``--only`` and its values out too
     :return: The command with the options that choose the runs only
     """
     words, kept = command.split(), []
-    skip = False
+    skip = only = False
     for word in words:
         if skip:
             skip = False
             continue
+        if only and not word.startswith("-"):
+            continue
         name, _, _ = word.partition("=")
-        if name in LOCATION_OPTIONS:
-            skip = LOCATION_OPTIONS[name] and "=" not in word
+        only = whole and name == "--only"
+        if name in LOCATION_OPTIONS or only:
+            skip = name in LOCATION_OPTIONS and LOCATION_OPTIONS[name] and "=" not in word
             continue
         kept.append(word)
     return " ".join(kept)
@@ -252,7 +257,7 @@ def run_experiment(
         machine=machine(),
         commit=code_commit(),
         date=time.strftime("%Y-%m-%d", time.gmtime()),
-        command=reproducing_command(" ".join(["sb3-bdqn", *sys.argv[1:]]))
+        command=reproducing_command(" ".join(["sb3-bdqn", *sys.argv[1:]]), whole=not only)
         if Path(sys.argv[0]).name in ("sb3-bdqn", "__main__.py")
         else None,
         figures=sorted(path.name for path in directory.glob("*.png")),

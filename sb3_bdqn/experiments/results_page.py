@@ -312,6 +312,8 @@ def data_line(published: Published) -> str:
     arms = ", ".join(f"`{arm.key}`" for arm in data_arms(published.table))
     text = f"Data: `docs/data/{published.name}.csv`, {info['runs']} runs ({arms}), {info['rows']:,} rows"
     meta = published.meta
+    if meta.get("parts"):
+        return text + _assembled(meta, info["runs"]) + "."
     if meta:
         commit, date = meta.get("commit", "unknown"), meta.get("date", "no date")
         text += f"; runs of commit `{commit}` ({date}, profile {meta.get('profile')})"
@@ -321,13 +323,26 @@ def data_line(published: Published) -> str:
             text += f"command: {number(meta['wall_time_s'] / 60)} min with {plural(int(meta.get('jobs', 1)), 'worker')})"
         if meta.get("command"):
             text += f", `{reproducing_command(meta['command'])}`"
-        if meta.get("parts"):
-            taken = "; ".join(
-                f"`{part['label']}`: {part['n_runs']} runs published at commit `{part['commit']}` ({part['date']})"
-                for part in meta["parts"]
-            )
-            text += f"; runs taken from the parts it landed in before: {taken}"
     return text + "."
+
+
+def _assembled(meta: dict[str, Any], n_runs: int) -> str:
+    """The part of :func:`data_line` for a data file written from the parts it landed in: each part's commit and time."""
+    parts = meta["parts"]
+    text = f", profile {meta.get('profile')}; written at commit `{meta.get('commit')}` ({meta.get('date')}) from the parts "
+    text += "it landed in: " + "; ".join(
+        f"`{part['label']}` ({part['n_runs']} runs, published at commit `{part['commit']}` on {part['date']}, "
+        f"{number(part['compute_time_s'])} s)"
+        for part in parts
+    )
+    made = n_runs - sum(int(part["n_runs"]) for part in parts)
+    if made > 0:
+        text += f", and {plural(made, 'run')} made at that commit"
+    if meta.get("compute_time_s"):
+        text += f"; its runs took {number(meta['compute_time_s'])} s in all (each run's wall time)"
+    if meta.get("command"):
+        text += f"; all of it again: `{reproducing_command(meta['command'], whole=True)}`"
+    return text
 
 
 def header(published: Published) -> str:
@@ -745,14 +760,14 @@ def render_lunar_lander(published: Published) -> str:
             group = table[(table["arm"] == arm.key) & (table["hidden"] == hidden)]
             row, values = _lunar_row(arm.key, int(hidden), group.groupby("episode")["moving"].mean())
             rows.append(row)
-            plateaus.append(values["plateau"])
+            plateaus.append((f"{arm_label(arm.key)}, {hidden} hidden", values["plateau"]))
             if arm.key == "dqn" and hidden == largest:
                 claims.append(
                     Claim(
                         f"DQN with the largest model ({hidden} hidden) eventually collects about 200 points",
                         threshold(values["last"], values["last"] >= 180),
                         f"Its mean curve (5-episode moving average) averages {number(values['last'])} over its last 50 "
-                        f"episodes and peaks at {number(values['peak'])} (about 200: 180 or more).",
+                        f"episodes (about 200: 180 or more); its peak is {number(values['peak'])}.",
                     )
                 )
             if arm.algo == "bdqn":
@@ -764,13 +779,15 @@ def render_lunar_lander(published: Published) -> str:
                         "(consistently: half of them or more).",
                     )
                 )
-    finite = [value for value in plateaus if np.isfinite(value)]
+    finite = [value for value in plateaus if np.isfinite(value[1])]
+    outside = [f"{label} ({number(value)})" for label, value in finite if not -100 <= value <= -20]
     claims.append(
         Claim(
             "Both algorithms reach a score of about -60 (hovering) reasonably fast",
-            threshold(float(np.mean(finite)) if finite else math.nan, all(-100 <= value <= -20 for value in finite)),
-            "Median of the mean curve over episodes 20-200, per arm and size: "
-            f"{', '.join(number(value) for value in plateaus)} (about -60: between -100 and -20).",
+            threshold(float(np.mean([value for _, value in finite])) if finite else math.nan, bool(finite) and not outside),
+            "The median of the mean curve over episodes 20-200 is about -60 (between -100 and -20) for "
+            f"{len(finite) - len(outside)} of the {len(finite)} arms and sizes"
+            + (f"; outside: {'; '.join(outside)}." if outside else "."),
         )
     )
     return "\n\n".join(
