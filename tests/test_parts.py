@@ -141,3 +141,31 @@ def test_the_committed_parts_give_back_their_rows():
         point = [column for column in ("iteration", "episode", "steps") if column in expected][:1]
         expected = expected.sort_values(run_keys(expected) + point, kind="stable", ignore_index=True)
         pd.testing.assert_frame_equal(again, expected, check_dtype=False)
+
+
+def test_the_commit_of_the_runs_is_dirty_for_changes_to_the_package_only(tmp_path, monkeypatch):
+    # a part published into the checkout's docs/ does not make the next runs' commit "-dirty"; a change to the code does
+    import subprocess
+
+    import sb3_bdqn
+    from sb3_bdqn.experiments.backends import code_commit
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=tmp_path, capture_output=True, text=True, check=True).stdout.strip()
+
+    (tmp_path / "sb3_bdqn" / "hyperparams").mkdir(parents=True)
+    (tmp_path / "docs").mkdir()
+    for path in ("sb3_bdqn/__init__.py", "sb3_bdqn/hyperparams/bdqn.yml", "docs/results.md"):
+        (tmp_path / path).write_text("a\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "first")
+    monkeypatch.setattr(sb3_bdqn, "__file__", str(tmp_path / "sb3_bdqn" / "__init__.py"))
+    commit = git("rev-parse", "--short", "HEAD")
+    assert code_commit() == commit
+    (tmp_path / "docs" / "results.md").write_text("b\n")
+    assert code_commit() == commit
+    (tmp_path / "sb3_bdqn" / "hyperparams" / "bdqn.yml").write_text("b\n")
+    assert code_commit() == f"{commit}-dirty"
+    monkeypatch.setattr(sb3_bdqn, "__file__", str(tmp_path.parent / "elsewhere" / "sb3_bdqn" / "__init__.py"))
+    assert code_commit() == "unknown"

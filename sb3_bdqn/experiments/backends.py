@@ -63,8 +63,9 @@ def machine() -> str:
 
 def code_commit() -> str:
     """
-    The commit of the imported ``sb3_bdqn`` (the code that runs), with ``-dirty`` where its tracked files have changes;
-    ``"unknown"`` outside a git checkout.
+    The commit of the imported ``sb3_bdqn`` (the code that runs), with ``-dirty`` where the package's tracked files
+    (its modules and ``hyperparams/``) have changes; ``"unknown"`` outside a git checkout. Changes elsewhere in the
+    checkout (e.g. ``docs/`` after a part was published into it) do not change what runs.
     """
     import subprocess
 
@@ -76,7 +77,11 @@ def code_commit() -> str:
             ["git", "rev-parse", "--short", "HEAD"], cwd=where, capture_output=True, text=True, check=True
         ).stdout.strip()
         changes = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=where, capture_output=True, text=True, check=True
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "."],
+            cwd=where,
+            capture_output=True,
+            text=True,
+            check=True,
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
