@@ -103,7 +103,7 @@ def arm_settings(arm: str, env_id: str, extra: dict[str, Any] | None = None) -> 
 
 
 def _commit() -> str:
-    """The commit of the imported ``sb3_bdqn`` (the code that runs), with ``-dirty`` if its tree has changes."""
+    """The commit of the imported ``sb3_bdqn`` (the code that runs): :func:`~sb3_bdqn.experiments.backends.code_commit`."""
     from sb3_bdqn.experiments.backends import code_commit
 
     return code_commit()

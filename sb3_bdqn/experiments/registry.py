@@ -140,18 +140,20 @@ def reproducing_command(command: str, whole: bool = False) -> str:
         with ``--only``): leave ``--only`` and its values out too
     :return: The command with the options that choose the runs only
     """
-    words, kept = command.split(), []
-    skip = only = False
-    for word in words:
+    kept: list[str] = []
+    skip = in_only = False
+    for word in command.split():
         if skip:
             skip = False
             continue
-        if only and not word.startswith("-"):
+        if in_only and not word.startswith("-"):
+            continue  # a KEY=VALUE of --only
+        name = word.partition("=")[0]
+        in_only = whole and name == "--only"
+        if in_only:
             continue
-        name, _, _ = word.partition("=")
-        only = whole and name == "--only"
-        if name in LOCATION_OPTIONS or only:
-            skip = name in LOCATION_OPTIONS and LOCATION_OPTIONS[name] and "=" not in word
+        if name in LOCATION_OPTIONS:
+            skip = LOCATION_OPTIONS[name] and "=" not in word
             continue
         kept.append(word)
     return " ".join(kept)
