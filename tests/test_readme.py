@@ -1,5 +1,7 @@
 """The README's first example learns: the score it prints is the greedy score of the policy it trains."""
 
+import ast
+import inspect
 import os
 import re
 import subprocess
@@ -7,6 +9,9 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from sb3_bdqn import BDQN
+from sb3_bdqn.zoo_config import load_hyperparams, model_kwargs
 
 REPO = Path(__file__).resolve().parent.parent
 README = (REPO / "README.md").read_text()
@@ -22,6 +27,33 @@ def test_readme_names_the_command_zoo_and_results() -> None:
     assert "sb3-bdqn train" in README and "RL Zoo" in README and "docs/results.md" in README
     # The Quickstart's two commands
     assert "make pendulum   # main job" in README and "make test       # the test suite" in README
+
+
+def test_first_example_has_the_zoo_settings_of_cartpole() -> None:
+    # The README says that `sb3-bdqn train --algo bdqn --env CartPole-v1` trains with the example's settings
+    call = next(
+        node
+        for node in ast.walk(ast.parse(_first_example()))
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "BDQN"
+    )
+    policy, env_id = (ast.literal_eval(argument) for argument in call.args)
+    example = {keyword.arg: ast.literal_eval(keyword.value) for keyword in call.keywords if keyword.arg != "policy_kwargs"}
+    policy_kwargs = next(keyword.value for keyword in call.keywords if keyword.arg == "policy_kwargs")
+    example["policy_kwargs"] = eval(compile(ast.Expression(policy_kwargs), "README", "eval"), {"dict": dict})
+    learn = next(
+        node
+        for node in ast.walk(ast.parse(_first_example()))
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "learn"
+    )
+    zoo = load_hyperparams("bdqn", env_id)
+    assert ast.literal_eval(learn.args[0]) == zoo["n_timesteps"]
+    zoo = model_kwargs(zoo)
+    assert policy == zoo.pop("policy")
+    # the example's own choices: where it logs, its seed and how much it prints; it leaves gamma at BDQN's default
+    own = {key: example.pop(key) for key in ("tensorboard_log", "seed", "verbose")}
+    assert own == {"tensorboard_log": "runs/tb", "seed": 0, "verbose": 0}
+    assert zoo.pop("gamma") == inspect.signature(BDQN).parameters["gamma"].default
+    assert example == zoo
 
 
 @pytest.mark.slow

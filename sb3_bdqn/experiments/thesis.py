@@ -412,6 +412,9 @@ def _build_lunar_lander(settings: dict[str, Any], seeds: Sequence[int], smoke: b
 def _report_lunar_lander(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
     settings = context.settings
     arms = comparison_arms(LUNAR_LANDER_ID)
+    n_seeds = rows["seed"].nunique()
+    # a bootstrap band over two seeds is the range of the two
+    band = "the range of the 2" if n_seeds == 2 else "bootstrap 95% CI"
     table = plot_panels(
         rows,
         context.out / "results_lunar_lander.png",
@@ -420,7 +423,7 @@ def _report_lunar_lander(rows: pd.DataFrame, context: Context) -> tuple[pd.DataF
         y="score",
         hues=_arm_order(rows, arms),
         xlabel="training episode",
-        ylabel="greedy score, 5-episode moving average",
+        ylabel=f"greedy score, 5-episode moving average\n(mean of {n_seeds} seeds; band: {band})",
         title="Lunar Lander (thesis Fig. 4.7): DQN C = 600, BDQN C = 10,000",
         window=5,
         reference=200.0,
