@@ -263,6 +263,16 @@ def test_report_of_lunar_lander_names_the_cells_outside_the_claim(tmp_path):
     assert "Contradicted: BDQN never achieves positive scores consistently (BDQN, project defaults, 25 hidden)" in verdicts
     assert "Reproduced: BDQN never achieves positive scores consistently (BDQN, project defaults, 100 hidden)" in verdicts
     assert "| BDQN, project defaults | 25 | 10 | 10 (episode 55) | 10 | 98% | 0 |" in text
+    assert "has ended some of its runs" not in text
+    # the budget of steps ends DQN's seed-0 run at 100 hidden after episode 230: the claim says what its curve averages
+    frame = pd.DataFrame(records)
+    early = (frame["arm"] == "dqn") & (frame["hidden"] == 100) & (frame["seed"] == 0) & (frame["episode"] > 230)
+    write_data(frame[~early], tmp_path / "lunar-lander.csv")
+    text = render(tmp_path, ["lunar-lander"])["lunar-lander"]
+    assert (
+        "its peak is 150. From episode 231 on the budget of steps has ended some of its runs: it averages 1 of the 2 "
+        "seeds at its last episode." in text
+    )
 
 
 def test_replace_sections():

@@ -751,6 +751,18 @@ def _lunar_row(arm: str, hidden: int, curve: pd.Series) -> tuple[list[str], dict
     return row, values
 
 
+def _fewer_seeds(group: pd.DataFrame, seeds: int) -> str:
+    """Where the budget of steps ends some of a curve's runs early: from which episode on it averages fewer seeds."""
+    counts = group.groupby("episode")["seed"].nunique()
+    fewer = counts[counts < seeds]
+    if fewer.empty:
+        return ""
+    return (
+        f" From episode {int(fewer.index.min())} on the budget of steps has ended some of its runs: it averages "
+        f"{int(fewer.min())} of the {seeds} seeds at its last episode."
+    )
+
+
 def render_lunar_lander(published: Published) -> str:
     table = _moving(published.table)
     rows, claims, plateaus = [], [], []
@@ -767,7 +779,8 @@ def render_lunar_lander(published: Published) -> str:
                         f"DQN with the largest model ({hidden} hidden) eventually collects about 200 points",
                         threshold(values["last"], values["last"] >= 180),
                         f"Its mean curve (5-episode moving average) averages {number(values['last'])} over its last 50 "
-                        f"episodes (about 200: 180 or more); its peak is {number(values['peak'])}.",
+                        f"episodes (about 200: 180 or more); its peak is {number(values['peak'])}."
+                        + _fewer_seeds(group, seeds),
                     )
                 )
             if arm.algo == "bdqn":
