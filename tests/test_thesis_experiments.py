@@ -12,7 +12,7 @@ from sb3_bdqn.experiments import RunSpec, bootstrap_ci, bootstrap_difference_ci,
 from sb3_bdqn.experiments.data import read_data
 from sb3_bdqn.experiments.runner import ROW_COLUMNS, Context
 from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
-from sb3_bdqn.experiments.thesis import TIMING_VARIANTS, VALUE_GRID
+from sb3_bdqn.experiments.thesis import TIMING_VARIANTS, VALUE_GRID, plot_panels
 
 #: The arms of the BDQN-against-DQN figures on the Pendulum (the BDQN block takes 2 gradient steps, DQN's 1)
 PENDULUM_ARMS = {"bdqn_alg2", "bdqn", "dqn_gs2", "dqn"}
@@ -257,6 +257,17 @@ def test_bootstrap_known_cases():
     sd = math.sqrt(a.var() / a.size + b.var() / b.size)
     assert high - low == pytest.approx(2 * 1.96 * sd, rel=0.1)
     assert low < 2.0 < high
+
+
+def test_plot_panels_marks_a_panel_without_runs(tmp_path, recwarn):
+    rows = pd.DataFrame(dict(variant="bdqn", seed=[0, 0, 1, 1], hidden=10, iteration=[1, 2, 1, 2], score=[1.0, 2.0, 3.0, 4.0]))
+    panels = [("10 hidden", {"hidden": 10}), ("20 hidden", {"hidden": 20})]
+    table = plot_panels(rows, tmp_path / "panels.png", panels, "iteration", "score", ["bdqn"], "iteration", "score")
+    assert (tmp_path / "panels.png").read_bytes()[:8] == PNG_MAGIC
+    # one curve, the mean over the two seeds, in the panel that has runs; the other says it has none, without a warning
+    assert table["panel"].unique().tolist() == ["10 hidden"]
+    assert table["score_mean"].tolist() == [2.0, 3.0]
+    assert not [warning for warning in recwarn if "legend" in str(warning.message)]
 
 
 def test_value_grid_states():
