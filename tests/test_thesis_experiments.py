@@ -348,5 +348,11 @@ def test_only_selects_a_subset(tmp_path, capsys):
     assert "sparse-rewards: 2 runs" in capsys.readouterr().out
     with pytest.raises(ValueError, match="no run"):
         run_experiment("sparse-rewards", profile="smoke", out=out, only={"hidden": "999"})
+    # a subset of update-rate without the heat-maps' size (4 hidden in the smoke profile): Fig. 4.5's panels alone
+    summary = run_experiment("update-rate", profile="smoke", jobs=1, out=out, progress=False, only={"C": "25", "hidden": "2"})
+    assert summary["n_runs"] == 8 and summary["headline"] == dict(peaks={}, heatmaps={})
+    table = pd.read_csv(out / "update-rate" / "summary.csv")
+    assert set(table["panel"]) == {"C = 25"} and set(table["hidden"]) == {2} and set(table["variant"]) == PENDULUM_ARMS
+    assert not list((out / "update-rate").glob("results_update_rate_heatmaps*.png"))
     with pytest.raises(SystemExit):
         sb3_bdqn_main([*args, "--only", "C25"])

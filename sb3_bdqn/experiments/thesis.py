@@ -315,7 +315,12 @@ def _report_update_rate(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFr
     settings = context.settings
     arms = comparison_arms(PENDULUM_SWING_UP_ID)
     at_hidden = rows[rows["hidden"] == settings["heatmap_hidden"]]
-    headline = _heatmap_report(at_hidden, context, "C", settings["C"], "results_update_rate_heatmaps", arms)
+    # a subset (``--only hidden=...``) without the heat-maps' size has no heat-maps, only Fig. 4.5's panels
+    headline = (
+        _heatmap_report(at_hidden, context, "C", settings["C"], "results_update_rate_heatmaps", arms)
+        if len(at_hidden)
+        else dict(peaks={}, heatmaps={})
+    )
     metrics = run_metrics(rows)
     table = plot_panels(
         metrics,
