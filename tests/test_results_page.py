@@ -233,6 +233,51 @@ def test_report_recomputes_model_complexity_from_a_data_file(tmp_path):
     assert "Seeds: reporting seeds 10-14" in text and "held out" in text
 
 
+def test_report_of_update_rate_states_each_verdict_per_pair_of_equal_steps(tmp_path):
+    # Algorithm 2 level with the thesis' DQN at C = 400, 100 ahead at C = 800; the project's defaults level with DQN at
+    # 2 steps above C = 200 and 100 behind at C = 200
+    base = {
+        "bdqn_alg2": {200: -500.0, 400: -500.0, 800: -500.0},
+        "dqn": {200: -500.0, 400: -500.0, 800: -600.0},
+        "bdqn": {200: -300.0, 400: -300.0, 800: -300.0},
+        "dqn_gs2": {200: -200.0, 400: -300.0, 800: -300.0},
+    }
+    records = [
+        dict(
+            arm=arm, hidden=hidden, C=C, gradient_steps=STEPS[arm], seed=seed, iteration=k, score=at[C] + 10 * (seed - 12) + k
+        )
+        for arm, at in base.items()
+        for C in (200, 400, 800)
+        for hidden in (4, 10)
+        for seed in SEEDS
+        for k in range(1, 31)
+    ]
+    write_data(pd.DataFrame(records), tmp_path / "update-rate.csv")
+    text = render(tmp_path, ["update-rate"])["update-rate"]
+    verdicts = {
+        line.split("**")[1] + line.split("**: ")[1].split(". ")[0]: line
+        for line in text.splitlines()
+        if line.startswith("- **")
+    }
+    thesis = "(BDQN, Algorithm 2 as written against DQN as the thesis ran it)"
+    matched = "(BDQN, project defaults against DQN, 2 gradient steps per env step)"
+    similar = 'At 10 neurons the two are "rather similar" for C above 200 '
+    improved = "BDQN improved upon DQN at every C, especially with less complex models "
+    assert set(verdicts) == {
+        f"Contradicted{similar}{thesis}",
+        f"Not shown{improved}{thesis}",
+        f"Reproduced{similar}{matched}",
+        f"Contradicted{improved}{matched}",
+        "ContradictedWith slower updates both need fewer neurons to reach scores up to -100",
+    }
+    line = verdicts[f"Contradicted{similar}{thesis}"]
+    assert "C = 400: +0 [" in line and "], similar; C = 800: +100 [" in line and "], BDQN ahead (similar:" in line
+    assert "ahead in 2 of 6 cells, behind in 0; at every C ahead somewhere: no." in verdicts[f"Not shown{improved}{thesis}"]
+    assert "ahead in 0 of 6 cells, behind in 2;" in verdicts[f"Contradicted{improved}{matched}"]
+    # the best seed mean after iteration 30: DQN at 2 steps, C = 200 (-200 + 30)
+    assert "reach -100 in 0 of 24 cells of all arms; the best is \u2212170." in text
+
+
 def test_report_of_lunar_lander_names_the_cells_outside_the_claim(tmp_path):
     # step-shaped score curves (seeds 0, 1; 250 episodes): -60 everywhere but Algorithm 2 at 100 hidden (-300), DQN at
     # 100 hidden from episode 201 on (150) and BDQN with its defaults at 25 hidden from episode 51 on (10)

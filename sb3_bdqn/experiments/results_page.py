@@ -310,7 +310,7 @@ def data_line(published: Published) -> str:
     """Where the section's numbers come from: the file, its runs, and the runs' commit, date, command and times."""
     info = describe(published.table)
     arms = ", ".join(f"`{arm.key}`" for arm in data_arms(published.table))
-    text = f"Data: `docs/data/{published.name}.csv`, {info['runs']} runs ({arms}), {info['rows']:,} rows"
+    text = f"Data: `docs/data/{published.name}.csv`, {info['runs']:,} runs ({arms}), {info['rows']:,} rows"
     meta = published.meta
     if meta.get("parts"):
         return text + _assembled(meta, info["runs"]) + "."
@@ -537,34 +537,39 @@ def _difference_table(cells: dict, Cs: Sequence[int], hidden: Sequence[int]) -> 
 def _update_rate_claims(
     table: pd.DataFrame, final: pd.Series, late: pd.Series, Cs: list[int], hidden: list[int], size: int
 ) -> list[Claim]:
+    """The thesis' claims of §4.2.2, the two comparisons of BDQN with DQN stated for each pair of the same gradient
+    steps (Algorithm 2 against the thesis' DQN, the project's defaults against DQN at their steps)."""
     claims: list[Claim] = []
-    if not set(THESIS_PAIR) <= set(table["arm"]):
-        return claims
-    cells = _cell_differences(final, THESIS_PAIR, Cs, hidden)
     slow = [C for C in Cs if C > 200]
-    level = {C: difference(select(late, arm="bdqn_alg2", C=C), select(late, arm="dqn", C=C)) for C in Cs}
-    if slow:
-        outcomes = [claim_outcome(level[C].low, level[C].high, "level") for C in slow]
-        evidence = "; ".join(f"C = {C}: {level[C].text()}" for C in slow)
+    for bdqn, dqn in _pairs(table):
+        if bdqn.gradient_steps != dqn.gradient_steps:
+            continue
+        pair = f"{arm_label(bdqn.key)} against {arm_label(dqn.key)}"
+        cells = _cell_differences(final, (bdqn.key, dqn.key), Cs, hidden)
+        if slow:
+            level = {C: difference(select(late, arm=bdqn.key, C=C), select(late, arm=dqn.key, C=C)) for C in slow}
+            evidence = "; ".join(
+                f"C = {C}: {found.text()}, " + ("similar" if found.side == "not distinguishable" else f"BDQN {found.side}")
+                for C, found in level.items()
+            )
+            claims.append(
+                Claim(
+                    f'At {size} neurons the two are "rather similar" for C above 200 ({pair})',
+                    combine([claim_outcome(found.low, found.high, "level") for found in level.values()]),
+                    f"BDQN {MINUS} DQN, mean of iterations 20-30 at the heat-maps' size: {evidence} (similar: the "
+                    "interval contains 0).",
+                )
+            )
+        ahead_everywhere = all(any(cells[C, h].side == "ahead" for h in hidden) for C in Cs)
+        counts = {name: sum(found.side == name for found in cells.values()) for name in ("ahead", "behind")}
         claims.append(
             Claim(
-                f'At {size} neurons the two are "rather similar" for C above 200',
-                combine(outcomes),
-                f"Algorithm 2 - DQN, mean of iterations 20-30 at the heat-maps' size: {evidence} (similar: the "
-                "interval contains 0).",
+                f"BDQN improved upon DQN at every C, especially with less complex models ({pair})",
+                "contradicted" if counts["behind"] else ("reproduced" if ahead_everywhere else "not shown"),
+                f"BDQN {MINUS} DQN after the last iteration: ahead in {counts['ahead']} of {len(cells)} cells, behind in "
+                f"{counts['behind']}; at every C ahead somewhere: {'yes' if ahead_everywhere else 'no'}.",
             )
         )
-    ahead_everywhere = all(any(cells[C, h].side == "ahead" for h in hidden) for C in Cs)
-    behind = [(C, h) for (C, h), found in cells.items() if found.side == "behind"]
-    counts = {name: sum(found.side == name for found in cells.values()) for name in ("ahead", "behind")}
-    claims.append(
-        Claim(
-            "BDQN improved upon DQN at every C, especially with less complex models",
-            "contradicted" if behind else ("reproduced" if ahead_everywhere else "not shown"),
-            f"Algorithm 2 - DQN after the last iteration: ahead in {counts['ahead']} of {len(cells)} cells, behind in "
-            f"{counts['behind']}; at every C ahead somewhere: {'yes' if ahead_everywhere else 'no'}.",
-        )
-    )
     means = table[table["iteration"] == table["iteration"].max()].groupby(["arm", "C", "hidden"])["score"].mean()
     best = float(means.max())
     reached = means[means >= -100]
