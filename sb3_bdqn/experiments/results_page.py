@@ -1363,7 +1363,7 @@ def render_status(sections: dict[str, str], data: Path) -> str:
                 ", ".join(f"`{arm.key}`" for arm in data_arms(published.table)),
                 _chosen_text(name, info["seeds"]),
                 seed_text(info["seeds"]),
-                f"`data/{name}.csv` ({info['runs']} runs)",
+                f"`data/{name}.csv` ({info['runs']:,} runs)",
                 _one_line(content),
             ]
         )
@@ -1385,10 +1385,12 @@ def _data_stand(names: Sequence[str], data: Path) -> str:
     if not missing_:
         return "**Where the data stand.** Every figure below has its per-run data file (`docs/data/NAME.csv`)."
     listed = ", ".join(f"`{name}`" for name in missing_)
+    one = len(missing_) == 1
     text = (
-        f"**Where the data stand.** {len(missing_)} of {len(names)} figures have no per-run data file "
-        f"(`docs/data/NAME.csv`) yet: {listed}. Their runs with the arms and seeds described below have not all been "
-        "made; until they are, each of those sections says so, states no verdict, and shows only what older files on disk "
+        f"**Where the data stand.** {len(missing_)} of {len(names)} figures {'has' if one else 'have'} no per-run data "
+        f"file (`docs/data/NAME.csv`) yet: {listed}. {'Its' if one else 'Their'} runs with the arms and seeds described "
+        f"below have not all been made; until they are, {'its section' if one else 'each of those sections'} says so, "
+        "states no verdict, and shows only what older files on disk "
         "hold (tables of seed means of earlier runs, which compared BDQN with the project's defaults against DQN as the "
         "thesis ran it on the seeds that chose those defaults) and the earlier runs' figures. The verdicts an earlier "
         "version of this page drew from those runs are withdrawn: their per-run data are not on disk, on the Pendulum "
