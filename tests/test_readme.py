@@ -31,9 +31,10 @@ def test_readme_names_the_command_zoo_and_results() -> None:
 
 def test_first_example_has_the_zoo_settings_of_cartpole() -> None:
     # The README says that `sb3-bdqn train --algo bdqn --env CartPole-v1` trains with the example's settings
+    tree = ast.parse(_first_example())
     call = next(
         node
-        for node in ast.walk(ast.parse(_first_example()))
+        for node in ast.walk(tree)
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "BDQN"
     )
     policy, env_id = (ast.literal_eval(argument) for argument in call.args)
@@ -42,7 +43,7 @@ def test_first_example_has_the_zoo_settings_of_cartpole() -> None:
     example["policy_kwargs"] = eval(compile(ast.Expression(policy_kwargs), "README", "eval"), {"dict": dict})
     learn = next(
         node
-        for node in ast.walk(ast.parse(_first_example()))
+        for node in ast.walk(tree)
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "learn"
     )
     zoo = load_hyperparams("bdqn", env_id)

@@ -534,18 +534,28 @@ def _difference_table(cells: dict, Cs: Sequence[int], hidden: Sequence[int]) -> 
     return table_markdown(["C", *[str(h) for h in hidden]], rows)
 
 
+def _side_counts(cells: dict) -> dict[str, int]:
+    """In how many cells BDQN is ahead and in how many behind (the interval excludes 0)."""
+    return {name: sum(found.side == name for found in cells.values()) for name in ("ahead", "behind")}
+
+
 def _update_rate_claims(
-    table: pd.DataFrame, final: pd.Series, late: pd.Series, Cs: list[int], hidden: list[int], size: int
+    table: pd.DataFrame,
+    cells_by_pair: list[tuple[Arm, Arm, dict]],
+    late: pd.Series,
+    Cs: list[int],
+    hidden: list[int],
+    size: int,
 ) -> list[Claim]:
     """The thesis' claims of §4.2.2, the two comparisons of BDQN with DQN stated for each pair of the same gradient
-    steps (Algorithm 2 against the thesis' DQN, the project's defaults against DQN at their steps)."""
+    steps (Algorithm 2 against the thesis' DQN, the project's defaults against DQN at their steps); ``cells_by_pair``:
+    ``(bdqn arm, dqn arm, its cells)`` per pair, the cells of :func:`_cell_differences` after the last iteration."""
     claims: list[Claim] = []
     slow = [C for C in Cs if C > 200]
-    for bdqn, dqn in _pairs(table):
+    for bdqn, dqn, cells in cells_by_pair:
         if bdqn.gradient_steps != dqn.gradient_steps:
             continue
         pair = f"{arm_label(bdqn.key)} against {arm_label(dqn.key)}"
-        cells = _cell_differences(final, (bdqn.key, dqn.key), Cs, hidden)
         if slow:
             level = {C: difference(select(late, arm=bdqn.key, C=C), select(late, arm=dqn.key, C=C)) for C in slow}
             evidence = "; ".join(
@@ -561,7 +571,7 @@ def _update_rate_claims(
                 )
             )
         ahead_everywhere = all(any(cells[C, h].side == "ahead" for h in hidden) for C in Cs)
-        counts = {name: sum(found.side == name for found in cells.values()) for name in ("ahead", "behind")}
+        counts = _side_counts(cells)
         claims.append(
             Claim(
                 f"BDQN improved upon DQN at every C, especially with less complex models ({pair})",
@@ -592,10 +602,10 @@ def render_update_rate(published: Published) -> str:
     size = int(published.meta.get("settings", {}).get("heatmap_hidden", 10))
     late = per_run(table, "score", "mean", table["iteration"].between(20, 30) & (table["hidden"] == size))
     parts = [header(published), "Verdicts (thesis §4.2.2):"]
-    parts.append(claims_markdown(_update_rate_claims(table, final, late, Cs, hidden, size)))
-    for bdqn, dqn in _pairs(table):
-        cells = _cell_differences(final, (bdqn.key, dqn.key), Cs, hidden)
-        counts = {name: sum(found.side == name for found in cells.values()) for name in ("ahead", "behind")}
+    cells_by_pair = [(bdqn, dqn, _cell_differences(final, (bdqn.key, dqn.key), Cs, hidden)) for bdqn, dqn in _pairs(table)]
+    parts.append(claims_markdown(_update_rate_claims(table, cells_by_pair, late, Cs, hidden, size)))
+    for bdqn, dqn, cells in cells_by_pair:
+        counts = _side_counts(cells)
         parts.append(
             f"{comparison_label(bdqn, dqn)}, score after iteration {last} (difference of means [95% CI]; bold: "
             f"the interval excludes 0; BDQN ahead in {counts['ahead']} of {len(cells)} cells, behind in "
