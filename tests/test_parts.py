@@ -59,6 +59,7 @@ def test_parts_land_one_at_a_time_and_the_last_writes_the_whole(whole, tmp_path)
     # the page names what is on disk and what is still to run, and gives no verdict
     text = render_section(NAME, docs / "data")
     assert "Landing in parts: no verdict yet" in text and "1 of its 3 runs" in text
+    assert "Wall time per arm so far (" in text and f"`{arms[0]}` {run['wall_time_s']:,.0f} s over 1 run" in text
     assert f"`variant={arms[1]}`" in text and f"`variant={arms[2]}`" in text and "Reproduced" not in text
     status = render(docs / "data", [NAME])["status"]
     assert f"`data/parts/{NAME}/` (1 of 3 runs)" in status and "no verdict (1 of 3 runs)" in status
@@ -75,6 +76,14 @@ def test_parts_land_one_at_a_time_and_the_last_writes_the_whole(whole, tmp_path)
     meta = json.loads((docs / "data" / f"{NAME}.json").read_text())
     assert [part["label"] for part in meta["parts"]] == [f"variant={arm}" for arm in sorted(arms)]
     assert sum(part["n_runs"] for part in meta["parts"]) == meta["n_runs"] == 3 and meta["compute_time_s"] > 0
+    # each arm's wall time is its run's, as the run cache (and so the part) recorded it, here and in the whole run
+    runs = {spec.variant: json.loads((out / "runs" / f"{spec.run_id}.json").read_text()) for spec in specs}
+    walls = {arm: run["total_wall_time_s"] for arm, run in runs.items()}
+    for published in (meta, json.loads((docs_whole / "data" / f"{NAME}.json").read_text())):
+        assert published["arm_wall_time_s"] == {
+            arm: dict(runs=1, total_s=wall, median_s=wall, min_s=wall, max_s=wall) for arm, wall in sorted(walls.items())
+        }
+    assert sum(time["total_s"] for time in meta["arm_wall_time_s"].values()) == pytest.approx(meta["compute_time_s"])
     assert (docs / "images" / "results_lunar_lander.png").read_bytes().startswith(b"\x89PNG")
     text = render_section(NAME, docs / "data")
     assert "from the parts it landed in: `variant=" in text and "Landing in parts" not in text

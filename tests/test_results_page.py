@@ -3,6 +3,8 @@ The results page's arms, seeds and data: what each arm's constructor gets, the h
 data files, and ``sb3-bdqn experiment report`` recomputing the page's sections from them.
 """
 
+import json
+import math
 import re
 import shutil
 from pathlib import Path
@@ -32,7 +34,7 @@ from sb3_bdqn.experiments.results_page import (
     update_page,
 )
 from sb3_bdqn.experiments.runner import ROW_COLUMNS, RunSpec, seed_text
-from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
+from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci, wall_times_per_arm
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 DOCS = Path(__file__).resolve().parent.parent / "docs"
@@ -231,6 +233,36 @@ def test_report_recomputes_model_complexity_from_a_data_file(tmp_path):
     assert [line.split("**")[1] for line in verdicts] == ["Contradicted", "Contradicted", "Reproduced"]
     assert "strongly outperformed" in verdicts[2] and "about -150" in verdicts[0]
     assert "Seeds: reporting seeds 10-14" in text and "held out" in text
+
+
+def test_the_data_line_states_each_arms_wall_time(tmp_path):
+    _model_complexity_data(tmp_path / "model-complexity.csv")  # 15 runs per arm
+    text = render(tmp_path, ["model-complexity"])["model-complexity"]
+    assert "Wall time per arm: not recorded with these runs" in text
+    # two arms timed over all their runs, one over 14 of its 15, one not at all
+    times = wall_times_per_arm(
+        [("bdqn_alg2", 100.0 + run) for run in range(15)] + [("bdqn", 50.0)] * 14 + [("dqn", 10.0)] * 14 + [("dqn", 2000.0)]
+    )
+    meta = dict(commit="abc1234", date="2026-12-22", profile="full", machine="x86_64, 2 cores", arm_wall_time_s=times)
+    (tmp_path / "model-complexity.json").write_text(json.dumps(meta))
+    text = render(tmp_path, ["model-complexity"])["model-complexity"]
+    line = next(line for line in text.splitlines() if line.startswith("Wall time per arm"))
+    assert "each run on one thread of x86_64, 2 cores;" in line
+    assert "`bdqn_alg2` 1,605 s over 15 runs (median 107 s, 100-114)" in line
+    assert "`bdqn` 700 s over 14 of its 15 runs (median 50 s, 50-50)" in line
+    assert "`dqn` 2,140 s over 15 runs (median 10 s, 10-2,000)" in line and "`dqn_gs2` not recorded" in line
+    assert line.index("`bdqn_alg2`") < line.index("`bdqn` ") < line.index("`dqn_gs2`") < line.index("`dqn` ")
+
+
+def test_wall_times_per_arm():
+    times = wall_times_per_arm([("b", 3.0), ("a", 1.0), ("b", 1.0), ("b", 8.0)])
+    assert list(times) == ["a", "b"]
+    assert times["b"] == dict(runs=3, total_s=12.0, median_s=3.0, min_s=1.0, max_s=8.0)
+    assert times["a"] == dict(runs=1, total_s=1.0, median_s=1.0, min_s=1.0, max_s=1.0)
+    # a run without a time is not counted; an arm without any is left out
+    assert wall_times_per_arm([("a", 1.0), ("a", math.nan), ("b", math.nan)]) == {"a": times["a"]}
+    with pytest.raises(ValueError, match=r"wall times must be >= 0 seconds; arms \['b'\] have \[-1.0\]"):
+        wall_times_per_arm([("a", 1.0), ("b", -1.0)])
 
 
 def test_report_of_update_rate_states_each_verdict_per_pair_of_equal_steps(tmp_path):

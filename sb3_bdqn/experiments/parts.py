@@ -219,6 +219,20 @@ def parts_summary(parts: Sequence[Part], used: set[str]) -> list[dict[str, Any]]
     return summary
 
 
+def run_wall_times(parts: Sequence[Part], used: set[str]) -> dict[str, float]:
+    """
+    The wall time of each run of ``used`` that the parts hold, as the first part that holds it says.
+
+    :return: run id -> seconds (NaN where the part has none)
+    """
+    walls: dict[str, float] = {}
+    for part in parts:
+        for run_id in sorted((part.run_ids & used) - set(walls)):
+            wall = part.meta["runs"][run_id].get("wall_time_s")
+            walls[run_id] = float(wall) if wall is not None else float("nan")
+    return walls
+
+
 def held_runs(parts: Sequence[Part]) -> set[str]:
     """The ids of the runs that the parts hold."""
     return set().union(*(part.run_ids for part in parts))
@@ -256,5 +270,6 @@ __all__ = [
     "parts_summary",
     "remove_parts",
     "reused_rows",
+    "run_wall_times",
     "write_part",
 ]

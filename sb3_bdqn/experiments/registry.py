@@ -24,8 +24,9 @@ from sb3_bdqn.experiments.backends import code_commit, machine, run_specs
 from sb3_bdqn.experiments.data import tidy_rows, write_data
 from sb3_bdqn.experiments.learning_quality import LEARNING_QUALITY
 from sb3_bdqn.experiments.lunar_lander_search import LUNAR_LANDER_SEARCH
-from sb3_bdqn.experiments.parts import PART_FILE, load_parts, part_table, parts_summary, reused_rows
+from sb3_bdqn.experiments.parts import PART_FILE, load_parts, part_table, parts_summary, reused_rows, run_wall_times
 from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
+from sb3_bdqn.experiments.statistics import wall_times_per_arm
 from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
 # Every experiment by name: the thesis' figures in the thesis' order, then the studies beyond the thesis
@@ -180,7 +181,7 @@ def run_experiment(
     ``results.csv`` (tidy rows, one per run and evaluation point), ``data.csv`` (the experiment's per-run data file,
     :attr:`Experiment.data_columns <sb3_bdqn.experiments.runner.Experiment>`), ``summary.csv`` (the figure's numbers),
     ``summary.json`` (headline numbers, settings, the seeds that chose its settings and those that report them, wall
-    time, compute time, machine, commit) and the PNG figures.
+    time, compute time, each arm's wall time, machine, commit) and the PNG figures.
 
     :param name: One of :data:`EXPERIMENTS`
     :param profile: ``"full"`` (the protocol its results are reported with) or ``"smoke"`` (seconds)
@@ -238,9 +239,12 @@ def run_experiment(
     atomic_write(directory / "summary.csv", "csv", lambda file: file.write(table.to_csv(index=False).encode()))
     used_parts = parts_summary(parts, held)
     compute = sum(part["compute_time_s"] for part in used_parts)
+    walls = run_wall_times(parts, held)
     for spec in {spec.run_id: spec for spec in ran}.values():
         meta = json.loads((root / "runs" / f"{spec.run_id}.json").read_text())
-        compute += float(meta.get("total_wall_time_s", math.nan))
+        walls[spec.run_id] = float(meta.get("total_wall_time_s", math.nan))
+        compute += walls[spec.run_id]
+    arms = {(spec.variant, spec.run_id) for spec in specs}
     summary = dict(
         experiment=name,
         figure=experiment.figure,
@@ -254,6 +258,7 @@ def run_experiment(
         headline=headline,
         wall_time_s=time.perf_counter() - start,
         compute_time_s=compute,
+        arm_wall_time_s=wall_times_per_arm([(arm, walls[run_id]) for arm, run_id in sorted(arms)]),
         jobs=jobs,
         backend=backend,
         machine=machine(),

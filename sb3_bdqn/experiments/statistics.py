@@ -1,7 +1,7 @@
 """
 Statistics of finished runs: :func:`run_metrics` and :func:`aggregate` reduce the tidy rows to per-run metrics and to
 means over seeds, :func:`bootstrap_ci` and :func:`bootstrap_difference_ci` give percentile-bootstrap 95% confidence
-intervals (:func:`scipy.stats.bootstrap`).
+intervals (:func:`scipy.stats.bootstrap`), and :func:`wall_times_per_arm` sums the runs' wall times per arm.
 """
 
 import math
@@ -161,3 +161,32 @@ def aggregate(
             record.update({f"{metric}_mean": mean, f"{metric}_low": low, f"{metric}_high": high})
         records.append(record)
     return pd.DataFrame(records)
+
+
+def wall_times_per_arm(runs: Sequence[tuple[str, float]]) -> dict[str, dict[str, float]]:
+    """
+    The wall time of each arm's runs: so that a comparison states the time of both arms beside their gradient steps.
+
+    :param runs: One ``(arm, wall_time_s)`` per run and arm (a run that serves two arms counts for each); NaN where a
+        run's time was not recorded
+    :return: arm -> ``runs`` (how many have a time), ``total_s`` (the sum of their wall times), ``median_s``, ``min_s``
+        and ``max_s`` (of one run); sorted by arm; an arm none of whose runs has a time is left out
+    :raises ValueError: If a wall time is negative
+    """
+    negative = sorted({arm for arm, wall in runs if wall < 0.0})
+    if negative:
+        raise ValueError(f"wall times must be >= 0 seconds; arms {negative} have {[w for a, w in runs if a in negative]}")
+    times: dict[str, list[float]] = {}
+    for arm, wall in runs:
+        if not math.isnan(wall):
+            times.setdefault(arm, []).append(float(wall))
+    return {
+        arm: dict(
+            runs=len(walls),
+            total_s=float(np.sum(walls)),
+            median_s=float(np.median(walls)),
+            min_s=float(np.min(walls)),
+            max_s=float(np.max(walls)),
+        )
+        for arm, walls in sorted(times.items())
+    }
