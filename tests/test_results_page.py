@@ -303,7 +303,8 @@ def test_report_of_update_rate_states_each_verdict_per_pair_of_equal_steps(tmp_p
         "ContradictedWith slower updates both need fewer neurons to reach scores up to -100",
     }
     line = verdicts[f"Contradicted{similar}{thesis}"]
-    assert "C = 400: +0 [" in line and "], similar; C = 800: +100 [" in line and "], BDQN ahead (similar:" in line
+    assert "(similar where the interval contains 0, else ahead or behind): C = 400: +0 [" in line
+    assert "], similar; C = 800: +100 [" in line and line.endswith("], BDQN ahead.")
     assert "ahead in 2 of 6 cells, behind in 0; at every C ahead somewhere: no." in verdicts[f"Not shown{improved}{thesis}"]
     assert "ahead in 0 of 6 cells, behind in 2;" in verdicts[f"Contradicted{improved}{matched}"]
     # the best seed mean after iteration 30: DQN at 2 steps, C = 200 (-200 + 30)

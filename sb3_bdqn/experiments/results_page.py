@@ -608,8 +608,8 @@ def _update_rate_claims(
                 Claim(
                     f'At {size} neurons the two are "rather similar" for C above 200 ({pair})',
                     combine([claim_outcome(found.low, found.high, "level") for found in level.values()]),
-                    f"BDQN {MINUS} DQN, mean of iterations 20-30 at the heat-maps' size: {evidence} (similar: the "
-                    "interval contains 0).",
+                    f"BDQN {MINUS} DQN, mean of iterations 20-30 at the heat-maps' size (similar where the interval "
+                    f"contains 0, else ahead or behind): {evidence}.",
                 )
             )
         ahead_everywhere = all(any(cells[C, h].side == "ahead" for h in hidden) for C in Cs)
