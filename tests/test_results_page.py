@@ -19,7 +19,7 @@ from sb3_bdqn.cli import main as sb3_bdqn_main
 from sb3_bdqn.envs import LUNAR_LANDER_ID, MOUNTAIN_CAR_ID, PENDULUM_SWING_UP_ID
 from sb3_bdqn.experiments import arms as arms_module
 from sb3_bdqn.experiments import resolve_hyperparams
-from sb3_bdqn.experiments.arms import ALGORITHM_2, comparison_arms, comparisons
+from sb3_bdqn.experiments.arms import ALGORITHM_2, arm_label, comparison_arms, comparisons
 from sb3_bdqn.experiments.data import read_data, tidy_rows, write_data
 from sb3_bdqn.experiments.learning_quality import PENDULUM_DEFAULTS
 from sb3_bdqn.experiments.lunar_lander_search import write_run_files
@@ -27,6 +27,7 @@ from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
 from sb3_bdqn.experiments.results_page import (
     BEGIN,
     END,
+    interval,
     render,
     reproducing_command,
     replace_sections,
@@ -309,6 +310,88 @@ def test_report_of_update_rate_states_each_verdict_per_pair_of_equal_steps(tmp_p
     assert "ahead in 0 of 6 cells, behind in 2;" in verdicts[f"Contradicted{improved}{matched}"]
     # the best seed mean after iteration 30: DQN at 2 steps, C = 200 (-200 + 30)
     assert "reach -100 in 0 of 24 cells of all arms; the best is \u2212170." in text
+
+
+def _sparse_rewards_data(path: Path) -> None:
+    # episode lengths: the first 10,000 + 100 per seed from the middle, then 1,000 up to episode 20, then LATE (+ DRIFT
+    # from episode 36 on); every length after the first shifted per seed by SPREAD[C] per seed from the middle and by
+    # SHIFT at C = 1000
+    late = {"bdqn_alg2": {10: 200, 50: 450}, "bdqn": {10: 300, 50: 400}, "dqn": {10: 600, 50: 700}}
+    drift = {"bdqn_alg2": 0, "bdqn": 50, "dqn": -20}
+    shift = {"bdqn_alg2": 100, "bdqn": 0, "dqn": -100}
+    spread = {500: 10.0, 1000: 2.0}
+    rows = []
+    for arm in late:
+        for hidden in (10, 50):
+            for C in (500, 1000):
+                for seed in range(10):
+                    steps, noise = 0, (seed - 4.5) * (spread[C] if arm == "dqn" else 10.0)
+                    for episode in range(1, 51):
+                        length = 10_000 + 100 * (seed - 4.5) if episode == 1 else 1_000 if episode <= 20 else late[arm][hidden]
+                        if episode > 1:
+                            length += noise + (shift[arm] if C == 1000 else 0) + (drift[arm] if episode > 35 else 0)
+                        steps += int(length)
+                        rows.append(
+                            dict(
+                                arm=arm,
+                                hidden=hidden,
+                                C=C,
+                                gradient_steps=1,
+                                seed=seed,
+                                episode=episode,
+                                steps=steps,
+                                episode_length=int(length),
+                            )
+                        )
+    write_data(pd.DataFrame(rows), path)
+
+
+def test_report_of_sparse_rewards_states_each_claim_per_arm(tmp_path):
+    _sparse_rewards_data(tmp_path / "sparse-rewards.csv")
+    text = render(tmp_path, ["sparse-rewards"])["sparse-rewards"]
+    verdicts = {
+        line.split("**")[1] + line.split("**: ")[1].split(". ")[0] for line in text.splitlines() if line.startswith("- **")
+    }
+    labels = {arm: arm_label(arm) for arm in ("bdqn_alg2", "bdqn", "dqn")}
+    fewer = "With 10 hidden neurons BDQN required fewer steps overall than DQN ({})"
+    slower = "With the slower update rate both did better (fewer steps) with less variance ({})"
+    solve = "With 50 hidden neurons both solve the task in about 300-500 steps after episode 20 ({})"
+    overfit = 'In the last episodes BDQN "slightly overfits": more steps again ({})'
+    assert verdicts == {
+        "ReproducedEvery agent took around 10,000 steps to finish its first episode",
+        "Reproduced" + fewer.format(labels["bdqn_alg2"]),
+        "Reproduced" + fewer.format(labels["bdqn"]),
+        "Contradicted" + slower.format(labels["bdqn_alg2"]),
+        "Not shown" + slower.format(labels["bdqn"]),
+        "Reproduced" + slower.format(labels["dqn"]),
+        "Not shown" + solve.format(labels["bdqn_alg2"]),
+        "Reproduced" + solve.format(labels["bdqn"]),
+        "Contradicted" + solve.format(labels["dqn"]),
+        "Not shown" + overfit.format(labels["bdqn_alg2"]),
+        "Reproduced" + overfit.format(labels["bdqn"]),
+    }
+    # DQN at C = 1000: 49 episodes 100 steps shorter each, and less spread over the seeds
+    line = next(line for line in text.splitlines() if slower.format(labels["dqn"]) in line)
+    offsets = {1000: 100 + 2.0 * 49, 500: 100 + 10.0 * 49}  # per seed from the middle: the first episode and the rest
+    totals = {C: np.array([(seed - 4.5) * offset for seed in range(10)]) for C, offset in offsets.items()}
+    spread, low, high = bootstrap_difference_ci(totals[1000], totals[500], statistic="std")
+    assert spread == pytest.approx((offsets[1000] / offsets[500] - 1) * np.std(totals[500], ddof=1)) and high < 0
+    assert "C = 1000 \u2212 C = 500: 10 hidden: \u22124,900 [" in line
+    assert f"standard deviation {interval(spread, low, high, sign=True)}; 50 hidden:" in line
+    # the project's defaults at 50 hidden: each run's median after episode 20 is 400 + 25 + its seed's shift
+    line = next(line for line in text.splitlines() if solve.format(labels["bdqn"]) in line)
+    assert "both C: 425 [" in line
+    assert "| 50 / 1000 | BDQN, project defaults | 10 of 10 | 10,000 [" in text
+
+
+def test_bootstrap_difference_of_standard_deviations():
+    a, b = np.arange(10.0) * 3, np.arange(10.0)
+    spread, low, high = bootstrap_difference_ci(a, b, statistic="std")
+    assert spread == pytest.approx(2 * np.std(b, ddof=1)) and 0 < low < spread < high
+    # one value has no standard deviation
+    assert all(math.isnan(value) for value in bootstrap_difference_ci([1.0], b, statistic="std"))
+    with pytest.raises(ValueError, match=r"statistic must be one of \['mean', 'std'\], got 'median'"):
+        bootstrap_difference_ci(a, b, statistic="median")
 
 
 def test_report_of_lunar_lander_names_the_cells_outside_the_claim(tmp_path):

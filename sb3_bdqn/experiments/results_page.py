@@ -196,6 +196,18 @@ def within(value: float, low: float, high: float) -> str:
     return "reproduced" if low <= value <= high else "contradicted"
 
 
+def inside(low: float, high: float, bottom: float, top: float) -> str:
+    """
+    Whether an interval lies in a range: ``"reproduced"`` if ``bottom <= low`` and ``high <= top``, ``"contradicted"``
+    if the two do not meet, ``"not shown"`` if they overlap in part or a bound is NaN.
+    """
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return "not shown"
+    if bottom <= low and high <= top:
+        return "reproduced"
+    return "contradicted" if high < bottom or low > top else "not shown"
+
+
 def threshold(value: float, holds: bool) -> str:
     """``"reproduced"`` if ``holds``, else ``"contradicted"``; ``"not shown"`` where ``value`` is NaN."""
     if not np.isfinite(value):
@@ -722,18 +734,39 @@ def _sparse_claims(metrics: pd.DataFrame) -> list[Claim]:
                 f"With {int(small['hidden'].iloc[0])} hidden neurons BDQN required fewer steps overall than DQN "
                 f"({arm_label(bdqn)})",
                 combine(outcomes),
-                f"Steps for 50 episodes, BDQN - DQN: {evidence}.",
+                f"Steps for 50 episodes, BDQN {MINUS} DQN: {evidence}.",
             )
         )
+    Cs = sorted(metrics["C"].unique())
+    if len(Cs) > 1:
+        slow, fast = Cs[-1], Cs[0]
+        for arm in [arm.key for arm in data_arms(metrics)]:
+            outcomes, said = [], []
+            for hidden, runs in metrics[metrics["arm"] == arm].groupby("hidden"):
+                steps = [runs[runs["C"] == C]["total"].to_numpy() for C in (slow, fast)]
+                better = difference(steps[0], steps[1])
+                spread, low, high = bootstrap_difference_ci(steps[0], steps[1], statistic="std")
+                outcomes += [claim_outcome(better.low, better.high, "behind"), claim_outcome(low, high, "behind")]
+                said.append(f"{hidden} hidden: {better.text()}, standard deviation {interval(spread, low, high, sign=True)}")
+            claims.append(
+                Claim(
+                    f"With the slower update rate both did better (fewer steps) with less variance ({arm_label(arm)})",
+                    combine(outcomes),
+                    f"Steps for 50 episodes over the seeds, C = {slow} {MINUS} C = {fast}: {'; '.join(said)}.",
+                )
+            )
     large = metrics[metrics["hidden"] == metrics["hidden"].max()]
-    mean, low, high = bootstrap_ci(large["late"].to_numpy())
-    claims.append(
-        Claim(
-            f"With {int(large['hidden'].iloc[0])} hidden neurons both solve the task in about 300-500 steps after episode 20",
-            threshold(low + high, low <= 500 and high >= 300),
-            f"Median episode length after episode 20, all arms: {interval(mean, low, high)}.",
+    for arm in [arm.key for arm in data_arms(large)]:
+        mean, low, high = bootstrap_ci(large[large["arm"] == arm]["late"].to_numpy())
+        claims.append(
+            Claim(
+                f"With {int(large['hidden'].iloc[0])} hidden neurons both solve the task in about 300-500 steps after "
+                f"episode 20 ({arm_label(arm)})",
+                inside(low, high, 300, 500),
+                f"Median episode length after episode 20, both C: {interval(mean, low, high)} (reproduced where the "
+                "interval lies in 300-500, contradicted where it misses that range).",
+            )
         )
-    )
     for bdqn in [arm.key for arm in data_arms(metrics) if arm.algo == "bdqn"]:
         mean, low, high = bootstrap_ci(metrics[metrics["arm"] == bdqn]["drift"].to_numpy())
         claims.append(

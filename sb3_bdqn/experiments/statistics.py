@@ -1,7 +1,8 @@
 """
 Statistics of finished runs: :func:`run_metrics` and :func:`aggregate` reduce the tidy rows to per-run metrics and to
 means over seeds, :func:`bootstrap_ci` and :func:`bootstrap_difference_ci` give percentile-bootstrap 95% confidence
-intervals (:func:`scipy.stats.bootstrap`), and :func:`wall_times_per_arm` sums the runs' wall times per arm.
+intervals (:func:`scipy.stats.bootstrap`; of a mean, of a difference of means or of standard deviations), and
+:func:`wall_times_per_arm` sums the runs' wall times per arm.
 """
 
 import math
@@ -42,6 +43,17 @@ def _mean_difference(a: np.ndarray, b: np.ndarray, axis: int = -1) -> np.ndarray
     return np.mean(a, axis=axis) - np.mean(b, axis=axis)
 
 
+def _std_difference(a: np.ndarray, b: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.std(a, axis=axis, ddof=1) - np.std(b, axis=axis, ddof=1)
+
+
+#: The statistics :func:`bootstrap_difference_ci` compares: name -> (of one sample, of the difference of two)
+DIFFERENCES: dict[str, tuple[Callable[[np.ndarray], Any], Callable[..., Any]]] = {
+    "mean": (lambda sample: sample.mean(), _mean_difference),
+    "std": (lambda sample: sample.std(ddof=1), _std_difference),
+}
+
+
 def bootstrap_ci(
     values: Sequence[float] | np.ndarray,
     confidence_level: float = 0.95,
@@ -78,30 +90,37 @@ def bootstrap_difference_ci(
     confidence_level: float = 0.95,
     n_resamples: int = 10_000,
     seed: int = 0,
+    statistic: str = "mean",
 ) -> tuple[float, float, float]:
     """
-    ``mean(a) - mean(b)`` for independent samples (e.g. two algorithms' scores over their seeds) and a
-    percentile-bootstrap confidence interval for it (each sample resampled on its own, :func:`scipy.stats.bootstrap`
-    with ``paired=False``).
+    ``mean(a) - mean(b)`` (or ``std(a) - std(b)``) for independent samples (e.g. two algorithms' scores over their
+    seeds) and a percentile-bootstrap confidence interval for it (each sample resampled on its own,
+    :func:`scipy.stats.bootstrap` with ``paired=False``).
 
     :param values_a: First sample (NaNs are dropped)
     :param values_b: Second sample (NaNs are dropped)
     :param confidence_level: Coverage of the interval
     :param n_resamples: Number of bootstrap resamples
     :param seed: Seed of the resampling
-    :return: ``(difference, low, high)``; the bounds are NaN unless both samples have two values or more
+    :param statistic: ``"mean"`` or ``"std"`` (the sample standard deviation, ``ddof=1``), :data:`DIFFERENCES`
+    :return: ``(difference, low, high)``; the bounds are NaN unless both samples have two values or more (the
+        difference too for ``"std"``)
+    :raises ValueError: If ``statistic`` is not one of :data:`DIFFERENCES`
     """
+    if statistic not in DIFFERENCES:
+        raise ValueError(f"statistic must be one of {sorted(DIFFERENCES)}, got {statistic!r}")
+    one, two = DIFFERENCES[statistic]
     a = np.sort(np.asarray(values_a, dtype=float))
     b = np.sort(np.asarray(values_b, dtype=float))
     a, b = a[~np.isnan(a)], b[~np.isnan(b)]
-    if a.size == 0 or b.size == 0:
+    if a.size == 0 or b.size == 0 or (statistic == "std" and (a.size < 2 or b.size < 2)):
         return math.nan, math.nan, math.nan
-    difference = float(a.mean() - b.mean())
+    difference = float(one(a) - one(b))
     if a.size < 2 or b.size < 2:
         return difference, math.nan, math.nan
     if np.all(a == a[0]) and np.all(b == b[0]):
         return difference, difference, difference
-    low, high = _percentile_interval((a, b), _mean_difference, confidence_level, n_resamples, seed)
+    low, high = _percentile_interval((a, b), two, confidence_level, n_resamples, seed)
     return difference, low, high
 
 
