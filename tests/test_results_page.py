@@ -302,7 +302,12 @@ def test_report_of_update_rate_states_each_verdict_per_pair_of_equal_steps(tmp_p
         f"Reproduced{similar}{matched}",
         f"Contradicted{improved}{matched}",
         "ContradictedWith slower updates both need fewer neurons to reach scores up to -100",
+        "Not shownExcept for C = 50 both algorithms learned stable policies given enough hidden neurons",
     }
+    # no threshold for "stable": no verdict, each arm's best size per C (the seed means: base + 30 at both sizes)
+    stable = verdicts["Not shownExcept for C = 50 both algorithms learned stable policies given enough hidden neurons"]
+    assert "The thesis gives no threshold for a stable policy, so no verdict is drawn." in stable
+    assert "DQN, 2 gradient steps per env step: C = 200: \u2212170, C = 400: \u2212270, C = 800: \u2212270;" in stable
     line = verdicts[f"Contradicted{similar}{thesis}"]
     assert "(similar where the interval contains 0, else ahead or behind): C = 400: +0 [" in line
     assert "], similar; C = 800: +100 [" in line and line.endswith("], BDQN ahead.")

@@ -645,6 +645,19 @@ def _update_rate_claims(
             f"the best is {number(best)}.",
         )
     )
+    best_size = means.groupby(["arm", "C"]).max()
+    each = "; ".join(
+        f"{arm_label(arm.key)}: " + ", ".join(f"C = {C}: {number(best_size[arm.key, C])}" for C in Cs)
+        for arm in data_arms(table)
+    )
+    claims.append(
+        Claim(
+            "Except for C = 50 both algorithms learned stable policies given enough hidden neurons",
+            "not shown",
+            "The thesis gives no threshold for a stable policy, so no verdict is drawn. The best size's seed mean after "
+            f"the last iteration per C: {each}.",
+        )
+    )
     return claims
 
 
