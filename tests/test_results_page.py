@@ -399,6 +399,91 @@ def test_bootstrap_difference_of_standard_deviations():
         bootstrap_difference_ci(a, b, statistic="median")
 
 
+def _verdicts(text: str) -> dict[str, str]:
+    """The page's verdict lines by outcome and claim (e.g. ``"Reproduced" + claim``)."""
+    return {
+        line.split("**")[1] + line.split("**: ")[1].split(". ")[0]: line
+        for line in text.splitlines()
+        if line.startswith("- **")
+    }
+
+
+def test_report_of_per_states_the_variance_of_the_last_iterations(tmp_path):
+    # batch 32, C = 200: the same mean, prioritized with a quarter of uniform's spread over the seeds; batch 16,
+    # C = 100: prioritized 100 ahead
+    spread = {("prioritized", 32, 200): 10.0, ("uniform", 32, 200): 40.0}
+    ahead = {("prioritized", 16, 100): 100.0}
+    rows = [
+        dict(
+            arm=arm,
+            hidden=15,
+            batch=batch,
+            C=C,
+            seed=seed,
+            iteration=k,
+            score=-500.0 + ahead.get((arm, batch, C), 0.0) + spread.get((arm, batch, C), 5.0) * (seed - 14.5),
+        )
+        for arm in ("prioritized", "uniform")
+        for batch, C in ((16, 100), (32, 200))
+        for seed in range(10, 20)
+        for k in range(1, 31)
+    ]
+    write_data(pd.DataFrame(rows), tmp_path / "per.csv")
+    verdicts = _verdicts(render(tmp_path, ["per"])["per"])
+    less = "With C = 200 and batch 32 prioritized replay gave less variance in the last iterations"
+    assert set(verdicts) == {
+        "Reproduced" + less,
+        "ReproducedWith C = 200 and batch 32 prioritized replay did not improve the results",
+        "ReproducedWith batch 16 and the faster C = 100 it improved learning slightly",
+    }
+    scores = {
+        arm: np.array([spread[arm, 32, 200] * (seed - 14.5) for seed in range(10, 20)]) for arm in ("prioritized", "uniform")
+    }
+    found = bootstrap_difference_ci(scores["prioritized"], scores["uniform"], statistic="std")
+    assert found[0] == pytest.approx(-0.75 * np.std(scores["uniform"], ddof=1)) and found[2] < 0
+    assert f"prioritized \u2212 uniform: {interval(*found, sign=True)}." in verdicts["Reproduced" + less]
+
+
+def test_report_of_timing_states_the_start_and_growth_of_prioritized_replay(tmp_path):
+    # seconds at iteration 2 and growth up to the last (10): prioritized replay the slowest at the start, growing least
+    start = {"DQN": 1.0, "BDQN, cached targets": 0.6, "BDQN, uncached (thesis)": 0.7, "Double BDQN": 0.6, "BDQN + PER": 1.2}
+    growth = {"DQN": 0.0, "BDQN, cached targets": 0.2, "BDQN, uncached (thesis)": 5.0, "Double BDQN": 0.25, "BDQN + PER": 0.1}
+    rows = [
+        dict(
+            arm=arm,
+            device="cpu",
+            hidden=200,
+            C=1000,
+            seed=seed,
+            iteration=k,
+            iteration_time_s=start[arm] + growth[arm] * max(k - 2, 0) / 8 + 0.01 * seed,
+        )
+        for arm in start
+        for seed in range(5)
+        for k in range(1, 11)
+    ]
+    write_data(pd.DataFrame(rows), tmp_path / "timing.csv")
+    verdicts = _verdicts(render(tmp_path, ["timing"])["timing"])
+    assert set(verdicts) == {
+        'ReproducedBDQN takes much more time than DQN (CPU; DQN "almost twice as fast")',
+        "ReproducedBDQN's time per iteration keeps growing with every merge (CPU)",
+        "ReproducedDouble BDQN needs more time than BDQN (CPU)",
+        "ReproducedPrioritized replay is the slowest at the start (CPU)",
+        "ReproducedPrioritized replay's time per iteration grows more slowly than BDQN's (CPU)",
+        "Not shownThe GPU speeds BDQN up by almost 7 times",
+    }
+    line = verdicts["ReproducedPrioritized replay is the slowest at the start (CPU)"]
+    assert "iteration 2: DQN: +0.20 [" in line and "BDQN, cached targets: +0.60 [" in line
+    line = verdicts["ReproducedPrioritized replay's time per iteration grows more slowly than BDQN's (CPU)"]
+    assert "\u22120.10 [\u22120.10, \u22120.10] s (their growths: 0.10 and 0.20 s)." in line
+    # DQN the slowest at the start instead: contradicted
+    table = read_data(tmp_path / "timing.csv")
+    table.loc[table["arm"] == "DQN", "iteration_time_s"] += 1.0
+    write_data(table, tmp_path / "timing.csv")
+    verdicts = _verdicts(render(tmp_path, ["timing"])["timing"])
+    assert "DQN: \u22120.80 [" in verdicts["ContradictedPrioritized replay is the slowest at the start (CPU)"]
+
+
 def test_report_of_lunar_lander_names_the_cells_outside_the_claim(tmp_path):
     # step-shaped score curves (seeds 0, 1; 250 episodes): -60 everywhere but Algorithm 2 at 100 hidden (-300), DQN at
     # 100 hidden from episode 201 on (150) and BDQN with its defaults at 25 hidden from episode 51 on (10)

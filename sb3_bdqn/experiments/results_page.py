@@ -1071,15 +1071,26 @@ def render_per(published: Published) -> str:
         Claim(
             f"With C = {slow} and batch {big} prioritized replay did not improve the results",
             claim_outcome(cell.low, cell.high, "level"),
-            f"Prioritized - uniform over iterations 20-30: {cell.text()}.",
+            f"Prioritized {MINUS} uniform over iterations 20-30: {cell.text()}.",
         )
     )
     cell = found[small, fast]
+    spread, low, high = bootstrap_difference_ci(
+        select(final, arm="prioritized", batch=big, C=slow), select(final, arm="uniform", batch=big, C=slow), statistic="std"
+    )
+    claims.append(
+        Claim(
+            f"With C = {slow} and batch {big} prioritized replay gave less variance in the last iterations",
+            claim_outcome(low, high, "behind"),
+            f"Standard deviation over the seeds of the score after iteration {last}, prioritized {MINUS} uniform: "
+            f"{interval(spread, low, high, sign=True)}.",
+        )
+    )
     claims.append(
         Claim(
             f"With batch {small} and the faster C = {fast} it improved learning slightly",
             claim_outcome(cell.low, cell.high, "ahead"),
-            f"Prioritized - uniform over iterations 20-30: {cell.text()}.",
+            f"Prioritized {MINUS} uniform over iterations 20-30: {cell.text()}.",
         )
     )
     return "\n\n".join(
@@ -1104,7 +1115,8 @@ def render_per(published: Published) -> str:
 # ------------------------------------------------------------------------------------------------------ timing
 
 
-def _timing_claims(totals: pd.Series, growth: pd.Series, device: str) -> list[Claim]:
+def _timing_claims(totals: pd.Series, growth: pd.Series, device: str, second: pd.Series | None = None) -> list[Claim]:
+    """The thesis' claims of §4.2.8 on one device; ``second``: each run's time of iteration 2 (the start)."""
     claims = []
 
     def compare(a: str, b: str, series: pd.Series) -> Difference:
@@ -1118,7 +1130,7 @@ def _timing_claims(totals: pd.Series, growth: pd.Series, device: str) -> list[Cl
             Claim(
                 f'BDQN takes much more time than DQN ({device.upper()}; DQN "almost twice as fast")',
                 claim_outcome(found.low, found.high, "ahead"),
-                f"Uncached BDQN - DQN over all iterations: {found.text(1)} s (ratio {number(found.a / found.b, 2)}).",
+                f"Uncached BDQN {MINUS} DQN over all iterations: {found.text(1)} s (ratio {number(found.a / found.b, 2)}).",
             )
         )
         growing = select(growth, arm=uncached, device=device)
@@ -1136,7 +1148,30 @@ def _timing_claims(totals: pd.Series, growth: pd.Series, device: str) -> list[Cl
             Claim(
                 f"Double BDQN needs more time than BDQN ({device.upper()})",
                 claim_outcome(found.low, found.high, "ahead"),
-                f"Double BDQN - BDQN (both with cached targets) over all iterations: {found.text(1)} s.",
+                f"Double BDQN {MINUS} BDQN (both with cached targets) over all iterations: {found.text(1)} s.",
+            )
+        )
+    per, cached = "BDQN + PER", "BDQN, cached targets"
+    if second is not None and per in arms and len(arms) > 1:
+        others = [arm for arm in dict.fromkeys(totals.index.get_level_values("arm")) if arm != per]
+        start = {arm: compare(per, arm, second) for arm in others}
+        claims.append(
+            Claim(
+                f"Prioritized replay is the slowest at the start ({device.upper()})",
+                combine([claim_outcome(found.low, found.high, "ahead") for found in start.values()]),
+                f"BDQN + PER {MINUS} each other arm at iteration 2: "
+                + "; ".join(f"{arm}: {found.text(2)} s" for arm, found in start.items())
+                + ".",
+            )
+        )
+    if per in arms and cached in arms:
+        found = compare(per, cached, growth)
+        claims.append(
+            Claim(
+                f"Prioritized replay's time per iteration grows more slowly than BDQN's ({device.upper()})",
+                claim_outcome(found.low, found.high, "behind"),
+                f"Last iteration minus the second, BDQN + PER {MINUS} BDQN (both with cached targets, as the package "
+                f"runs them): {found.text(2)} s (their growths: {number(found.a, 2)} and {number(found.b, 2)} s).",
             )
         )
     return claims
@@ -1151,7 +1186,7 @@ def render_timing(published: Published) -> str:
     growth = final - second
     rows, claims = [], []
     for device in dict.fromkeys(table["device"]):
-        claims += _timing_claims(totals, growth, device)
+        claims += _timing_claims(totals, growth, device, second)
         for arm in dict.fromkeys(table["arm"]):
             rows.append(
                 [
