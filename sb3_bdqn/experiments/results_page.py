@@ -1075,15 +1075,15 @@ def render_per(published: Published) -> str:
         )
     )
     cell = found[small, fast]
-    spread, low, high = bootstrap_difference_ci(
+    variance = bootstrap_difference_ci(
         select(final, arm="prioritized", batch=big, C=slow), select(final, arm="uniform", batch=big, C=slow), statistic="std"
     )
     claims.append(
         Claim(
             f"With C = {slow} and batch {big} prioritized replay gave less variance in the last iterations",
-            claim_outcome(low, high, "behind"),
+            claim_outcome(variance[1], variance[2], "behind"),
             f"Standard deviation over the seeds of the score after iteration {last}, prioritized {MINUS} uniform: "
-            f"{interval(spread, low, high, sign=True)}.",
+            f"{interval(*variance, sign=True)}.",
         )
     )
     claims.append(
