@@ -424,7 +424,8 @@ def test_report_of_per_states_the_variance_of_the_last_iterations(tmp_path):
             score=-500.0 + ahead.get((arm, batch, C), 0.0) + spread.get((arm, batch, C), 5.0) * (seed - 14.5),
         )
         for arm in ("prioritized", "uniform")
-        for batch, C in ((16, 100), (32, 200))
+        for batch in (16, 32)
+        for C in (100, 200)
         for seed in range(10, 20)
         for k in range(1, 31)
     ]
