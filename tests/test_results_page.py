@@ -620,6 +620,9 @@ def test_lunar_lander_search_runs_add_up(tmp_path):
     held_out = text.split("Held-out seed 5 (it chose nothing):")[1]
     assert "has run on 1 of the part's 5 seeds; its final model scores 265 over 100 new episodes" in held_out
     assert "| `bdqn_c2500_g16` | 5 | 265 | 2 of 2 | n/a (one seed) |" in held_out
+    # one seed on each side: the difference, and no interval (not "not distinguishable")
+    assert "Against `dqn_g16` (DQN with the same gradient steps; " in held_out
+    assert "no interval yet (one seed on a side)." in held_out and "not distinguishable" not in held_out
 
 
 def test_pages_are_what_their_data_give(tmp_path):

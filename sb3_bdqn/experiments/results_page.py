@@ -1674,9 +1674,8 @@ def render_lunar_lander_search(data: Path) -> str:
                     gap = difference(chosen, values[dqn])
                     steps = "the same gradient steps" if dqn == "dqn_g16" else "a quarter of its gradient steps"
                     verdict = gap.side if gap.side != "not distinguishable" else "not distinguishable from it"
-                    lines.append(
-                        f"Against `{dqn}` (DQN with {steps}; {mean_text(values[dqn])}): {gap.text()}, BDQN is {verdict}."
-                    )
+                    said = f"BDQN is {verdict}" if np.isfinite(gap.low) else "no interval yet (one seed on a side)"
+                    lines.append(f"Against `{dqn}` (DQN with {steps}; {mean_text(values[dqn])}): {gap.text()}, {said}.")
         lines += _lunar_search_missing(evaluations, part)
         ran = evaluations[evaluations["part"] == part]["seed"].unique()
         if len(ran) == 1:
