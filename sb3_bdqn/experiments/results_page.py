@@ -33,7 +33,7 @@ import pandas as pd
 from sb3_bdqn.experiments.arms import Arm, arm_label, comparisons
 from sb3_bdqn.experiments.data import describe, read_data, run_keys
 from sb3_bdqn.experiments.lunar_lander_search import CHOSEN, HELD_OUT, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED
-from sb3_bdqn.experiments.parts import PARTS, Part, held_runs, load_parts
+from sb3_bdqn.experiments.parts import PARTS, Part, held_runs, load_parts, run_wall_times
 from sb3_bdqn.experiments.registry import EXPERIMENTS, reproducing_command, spec_value
 from sb3_bdqn.experiments.runner import seed_text
 from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci, wall_times_per_arm
@@ -439,8 +439,9 @@ def incomplete(name: str, parts: Sequence[Part]) -> str:
         f"**Landing in parts: no verdict yet.** {len(held & total):,} of its {len(total):,} runs are on disk, in "
         f"`docs/{PARTS.as_posix()}/{name}/`: {landed}. "
     )
-    on_disk = {run_id: run for part in parts for run_id, run in part.meta["runs"].items() if run_id in total}
-    times = wall_times_per_arm([(run["variant"], float(run.get("wall_time_s") or math.nan)) for run in on_disk.values()])
+    walls = run_wall_times(parts, held & total)
+    arms = sorted({(spec.variant, spec.run_id) for spec in specs if spec.run_id in walls})
+    times = wall_times_per_arm([(arm, walls[run_id]) for arm, run_id in arms])
     machines = sorted({str(part.meta.get("machine")) for part in parts if part.meta.get("machine")})
     text += arm_times_line(times, "; ".join(machines) or None, so_far=True) + " "
     if todo:
@@ -1115,7 +1116,7 @@ def render_per(published: Published) -> str:
 # ------------------------------------------------------------------------------------------------------ timing
 
 
-def _timing_claims(totals: pd.Series, growth: pd.Series, device: str, second: pd.Series | None = None) -> list[Claim]:
+def _timing_claims(totals: pd.Series, growth: pd.Series, second: pd.Series, device: str) -> list[Claim]:
     """The thesis' claims of §4.2.8 on one device; ``second``: each run's time of iteration 2 (the start)."""
     claims = []
 
@@ -1152,7 +1153,7 @@ def _timing_claims(totals: pd.Series, growth: pd.Series, device: str, second: pd
             )
         )
     per, cached = "BDQN + PER", "BDQN, cached targets"
-    if second is not None and per in arms and len(arms) > 1:
+    if per in arms and len(arms) > 1:
         others = [arm for arm in dict.fromkeys(totals.index.get_level_values("arm")) if arm != per]
         start = {arm: compare(per, arm, second) for arm in others}
         claims.append(
@@ -1186,7 +1187,7 @@ def render_timing(published: Published) -> str:
     growth = final - second
     rows, claims = [], []
     for device in dict.fromkeys(table["device"]):
-        claims += _timing_claims(totals, growth, device, second)
+        claims += _timing_claims(totals, growth, second, device)
         for arm in dict.fromkeys(table["arm"]):
             rows.append(
                 [
