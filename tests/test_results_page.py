@@ -612,6 +612,9 @@ def test_lunar_lander_search_runs_add_up(tmp_path):
     assert held_out.startswith("\n\n**Goal of 200: no verdict yet**: the chosen BDQN (`bdqn_c2500_g16`) has run on 2 of")
     missing = "Not run yet: `bdqn_c2500_g16` (seeds 7-9), `dqn_g4` (seeds 7-9), `dqn_g16` (seeds 7-9)"
     assert f"{missing}; the numbers here are of 6 of the part's 15 runs." in held_out
+    # two seeds are too few for an interval: no bound on the curve, and a difference without a side
+    assert "| n/a (2 seeds) |" in held_out and "no interval yet (2 seeds on a side)." in held_out
+    assert "BDQN is" not in held_out and "[" not in held_out.split("|")[0]
     # the reporting part is complete: nothing missing there
     assert "Not run yet" not in text.split("Held-out seeds")[0]
     # one held-out seed: no interval, so no curve's lower bound

@@ -1563,6 +1563,11 @@ def _data_stand(names: Sequence[str], data: Path) -> str:
 #: The goal of Lunar Lander (RL Zoo's and Gymnasium's "solved")
 LUNAR_GOAL = 200.0
 
+#: The fewest seeds of a configuration that get an interval in the search's tables and differences: with two, a
+#: percentile bootstrap of the mean only sees three resampled means and its "95%" interval is the two values' range
+#: (Fig. 4.7 calls its 2 seeds too few for intervals for the same reason)
+LUNAR_MIN_INTERVAL_SEEDS = 3
+
 
 #: The runs each reported part of the Lunar Lander search holds when complete: its configurations and seeds
 LUNAR_SEARCH_PARTS = {"reporting": (REPORTED, tuple(range(5))), "held-out": (HELD_OUT, HELD_OUT_SEEDS)}
@@ -1603,18 +1608,30 @@ def _lunar_search_rows(evaluations: pd.DataFrame, finals: pd.DataFrame, part: st
         lows = np.array([bootstrap_ci(curves.loc[steps].to_numpy())[1] for steps in curves.index])
         final = finals[(finals["part"] == part) & (finals["arm"] == arm)]["final"].to_numpy()
         values[arm] = final
+        few = curves.shape[1] < LUNAR_MIN_INTERVAL_SEEDS
         rows.append(
             [
                 f"`{arm}`",
                 seed_text(curves.columns),
-                mean_text(final),
+                _lunar_mean_text(final),
                 f"{int((mean >= LUNAR_GOAL).sum())} of {len(mean)}",
-                # one seed has no interval
-                f"{int((lows >= LUNAR_GOAL).sum())} of {len(mean)}" if curves.shape[1] > 1 else "n/a (one seed)",
+                f"n/a ({_lunar_seeds(curves.shape[1])})" if few else f"{int((lows >= LUNAR_GOAL).sum())} of {len(mean)}",
                 f"{number(mean.max())} ({int(mean.idxmax()):,})",
             ]
         )
     return rows, values
+
+
+def _lunar_seeds(n_seeds: int) -> str:
+    """``"one seed"``, ``"2 seeds"``: a configuration's seeds where they are too few for an interval."""
+    return "one seed" if n_seeds == 1 else f"{n_seeds} seeds"
+
+
+def _lunar_mean_text(values: np.ndarray) -> str:
+    """The seed mean of per-run values, with its interval from :data:`LUNAR_MIN_INTERVAL_SEEDS` seeds on."""
+    if np.isfinite(values).sum() < LUNAR_MIN_INTERVAL_SEEDS:
+        return number(float(np.nanmean(values)))
+    return mean_text(values)
 
 
 def _lunar_search_missing(evaluations: pd.DataFrame, part: str) -> list[str]:
@@ -1639,7 +1656,7 @@ def render_lunar_lander_search(data: Path) -> str:
     evaluations, finals, source = found
     parts = [
         f"Data: {source}. Final model: the mean return over 100 new episodes per run, then the mean over the seeds "
-        "[95% CI]; the learning curve is the seed mean of the 5-episode evaluations every 10,000 steps."
+        "[95% CI, from 3 seeds on]; the learning curve is the seed mean of the 5-episode evaluations every 10,000 steps."
     ]
     for part, title in (("reporting", "Reporting seeds"), ("held-out", "Held-out seeds")):
         configs, part_seeds = LUNAR_SEARCH_PARTS[part]
@@ -1655,28 +1672,34 @@ def render_lunar_lander_search(data: Path) -> str:
         chosen = values.get("bdqn_c2500_g16", np.array([]))
         lines = []
         if chosen.size:
-            mean, low, high = bootstrap_ci(chosen)
+            mean = float(np.mean(chosen))
             if chosen.size < len(part_seeds):
                 # a verdict on the goal waits for all of the part's seeds
                 lines.append(
                     f"**Goal of {number(LUNAR_GOAL)}: no verdict yet**: the chosen BDQN (`bdqn_c2500_g16`) has run on "
                     f"{chosen.size} of the part's {len(part_seeds)} seeds; its final "
-                    f"{'model scores' if chosen.size == 1 else 'models score'} {interval(mean, low, high)} over 100 new "
+                    f"{'model scores' if chosen.size == 1 else 'models score'} {_lunar_mean_text(chosen)} over 100 new "
                     "episodes."
                 )
             else:
                 reached = np.isfinite(mean) and mean >= LUNAR_GOAL
                 lines.append(
                     f"**Goal of {number(LUNAR_GOAL)} {'reached' if reached else 'not reached'}** by the chosen BDQN "
-                    f"(`bdqn_c2500_g16`): its final models score {interval(mean, low, high)} over 100 new episodes."
+                    f"(`bdqn_c2500_g16`): its final models score {_lunar_mean_text(chosen)} over 100 new episodes."
                 )
             for dqn in ("dqn_g16", "dqn_g4"):
                 if dqn in values:
                     gap = difference(chosen, values[dqn])
                     steps = "the same gradient steps" if dqn == "dqn_g16" else "a quarter of its gradient steps"
-                    verdict = gap.side if gap.side != "not distinguishable" else "not distinguishable from it"
-                    said = f"BDQN is {verdict}" if np.isfinite(gap.low) else "no interval yet (one seed on a side)"
-                    lines.append(f"Against `{dqn}` (DQN with {steps}; {mean_text(values[dqn])}): {gap.text()}, {said}.")
+                    fewest = min(gap.n_a, gap.n_b)
+                    if fewest < LUNAR_MIN_INTERVAL_SEEDS:
+                        # a difference with too few seeds on a side is given without an interval or a side
+                        said = f"no interval yet ({_lunar_seeds(fewest)} on a side)"
+                        gap_text = number(gap.difference, sign=True)
+                    else:
+                        verdict = gap.side if gap.side != "not distinguishable" else "not distinguishable from it"
+                        said, gap_text = f"BDQN is {verdict}", gap.text()
+                    lines.append(f"Against `{dqn}` (DQN with {steps}; {_lunar_mean_text(values[dqn])}): {gap_text}, {said}.")
         lines += _lunar_search_missing(evaluations, part)
         ran = evaluations[evaluations["part"] == part]["seed"].unique()
         if len(ran) == 1:
