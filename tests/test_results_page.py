@@ -617,6 +617,10 @@ def test_lunar_lander_search_runs_add_up(tmp_path):
     assert "BDQN is" not in held_out and "[" not in held_out.split("|")[0]
     # the reporting part is complete: nothing missing there
     assert "Not run yet" not in text.split("Held-out seeds")[0]
+    # one seed still to run is named in the singular
+    _lunar_search_files(tmp_path / "four", chosen=260.0, held_out_seeds=(5, 6, 7, 8))
+    text = render(tmp_path / "four", ["lunar-lander-search"])["lunar-lander-search"]
+    assert "Not run yet: `bdqn_c2500_g16` (seed 9), `dqn_g4` (seed 9), `dqn_g16` (seed 9);" in text
     # one held-out seed: no interval, so no curve's lower bound
     _lunar_search_files(tmp_path / "one", chosen=260.0, held_out_seeds=(5,))
     text = render(tmp_path / "one", ["lunar-lander-search"])["lunar-lander-search"]

@@ -1643,7 +1643,9 @@ def _lunar_search_missing(evaluations: pd.DataFrame, part: str) -> list[str]:
     missing = {config: left for config, left in left_out.items() if left}
     if not missing:
         return []
-    names = ", ".join(f"`{config}` (seeds {seed_text(left)})" for config, left in missing.items())
+    names = ", ".join(
+        f"`{config}` ({'seed' if len(left) == 1 else 'seeds'} {seed_text(left)})" for config, left in missing.items()
+    )
     total = len(configs) * len(seeds)
     return [f"Not run yet: {names}; the numbers here are of {len(ran)} of the part's {total} runs."]
 
