@@ -597,6 +597,14 @@ def test_report_of_the_lunar_lander_search(tmp_path):
     _lunar_search_files(tmp_path, chosen=260.0)
     text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
     assert text.count("**Goal of 200 reached**") == 2 and "BDQN is ahead" in text
+    assert text.count("over 100 new episodes, the whole interval at the goal or above.") == 2
+    # a mean above 200 whose interval reaches below it has not reached the goal
+    _lunar_search_files(tmp_path, chosen=193.5)
+    mean, low, high = bootstrap_ci(per_seed + 3.5)
+    assert low < 200 <= mean
+    held_out = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"].split("Held-out seeds 5-9")[1]
+    assert f"**Goal of 200 not reached** by the chosen BDQN (`bdqn_c2500_g16`): its final models score {mean:.0f} " in held_out
+    assert "over 100 new episodes: the mean is above the goal, but the interval reaches below it." in held_out
 
 
 def test_lunar_lander_search_runs_add_up(tmp_path):

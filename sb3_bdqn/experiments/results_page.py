@@ -1658,7 +1658,8 @@ def render_lunar_lander_search(data: Path) -> str:
     evaluations, finals, source = found
     parts = [
         f"Data: {source}. Final model: the mean return over 100 new episodes per run, then the mean over the seeds "
-        "[95% CI, from 3 seeds on]; the learning curve is the seed mean of the 5-episode evaluations every 10,000 steps."
+        f"[95% CI, from {LUNAR_MIN_INTERVAL_SEEDS} seeds on]; the goal counts as reached where that interval lies at "
+        f"{number(LUNAR_GOAL)} or above; the learning curve is the seed mean of the 5-episode evaluations every 10,000 steps."
     ]
     for part, title in (("reporting", "Reporting seeds"), ("held-out", "Held-out seeds")):
         configs, part_seeds = LUNAR_SEARCH_PARTS[part]
@@ -1684,10 +1685,16 @@ def render_lunar_lander_search(data: Path) -> str:
                     "episodes."
                 )
             else:
-                reached = np.isfinite(mean) and mean >= LUNAR_GOAL
+                # reached only where the interval supports it: its lower end at the goal or above
+                low = bootstrap_ci(chosen)[1]
+                reached = bool(np.isfinite(low) and low >= LUNAR_GOAL)
+                why = {
+                    (True, True): ", the whole interval at the goal or above",
+                    (False, True): ": the mean is above the goal, but the interval reaches below it",
+                }.get((reached, mean >= LUNAR_GOAL), "")
                 lines.append(
                     f"**Goal of {number(LUNAR_GOAL)} {'reached' if reached else 'not reached'}** by the chosen BDQN "
-                    f"(`bdqn_c2500_g16`): its final models score {_lunar_mean_text(chosen)} over 100 new episodes."
+                    f"(`bdqn_c2500_g16`): its final models score {_lunar_mean_text(chosen)} over 100 new episodes{why}."
                 )
             for dqn in ("dqn_g16", "dqn_g4"):
                 if dqn in values:
