@@ -27,6 +27,8 @@ from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
 from sb3_bdqn.experiments.results_page import (
     BEGIN,
     END,
+    LUNAR_SEARCH_FIGURES,
+    draw_lunar_lander_search,
     interval,
     render,
     reproducing_command,
@@ -638,6 +640,33 @@ def test_lunar_lander_search_runs_add_up(tmp_path):
     # one seed on each side: the difference, and no interval (not "not distinguishable")
     assert "Against `dqn_g16` (DQN with the same gradient steps; " in held_out
     assert "no interval yet (one seed on a side)." in held_out and "not distinguishable" not in held_out
+
+
+def test_lunar_lander_search_figures_come_from_the_run_files(tmp_path):
+    # no runs on disk: no figure
+    assert draw_lunar_lander_search(tmp_path, tmp_path) == []
+    _lunar_search_files(tmp_path, chosen=190.0, held_out_seeds=(5, 6))
+    images = tmp_path / "images"
+    images.mkdir()
+    drawn = draw_lunar_lander_search(tmp_path, images)
+    assert drawn == [images / name for name in LUNAR_SEARCH_FIGURES.values()]
+    for path in drawn:
+        header = path.read_bytes()[:24]
+        # a PNG of 8 x 4.5 inches at 120 dpi
+        assert header[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (int.from_bytes(header[16:20], "big"), int.from_bytes(header[20:24], "big")) == (960, 540)
+    # the report command draws them next to a page with the search's section
+    page = tmp_path / "docs" / "beyond.md"
+    (page.parent / "images").mkdir(parents=True)
+    page.write_text(_page(["lunar-lander-search"]))
+    assert sb3_bdqn_main(["experiment", "report", "--data", str(tmp_path), "--page", str(page)]) == 0
+    assert sorted(path.name for path in (page.parent / "images").iterdir()) == sorted(LUNAR_SEARCH_FIGURES.values())
+    # the held-out part alone: its figure only
+    shutil.rmtree(tmp_path / "lunar_lander_search")
+    _lunar_search_files(tmp_path, chosen=190.0, held_out_seeds=(5,))
+    for path in (tmp_path / "lunar_lander_search").glob("*-s[0-4]*"):
+        path.unlink()
+    assert draw_lunar_lander_search(tmp_path, images) == [images / LUNAR_SEARCH_FIGURES["held-out"]]
 
 
 def test_pages_are_what_their_data_give(tmp_path):

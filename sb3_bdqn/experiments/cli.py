@@ -24,6 +24,7 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -116,7 +117,7 @@ def report_main(argv: Sequence[str]) -> int:
     :param argv: Arguments after ``report``
     :return: Exit status
     """
-    from sb3_bdqn.experiments.results_page import render, update_page
+    from sb3_bdqn.experiments.results_page import draw_lunar_lander_search, render, update_page
 
     args = build_report_parser().parse_args(list(argv))
     if args.print:
@@ -126,6 +127,10 @@ def report_main(argv: Sequence[str]) -> int:
     for page in args.page:
         names = update_page(page, args.data)
         print(f"{page}: rewrote the sections {', '.join(names)} from {args.data}")
+        if "lunar-lander-search" in names:
+            # the section's figures come from the same per-run files, next to the page
+            figures = draw_lunar_lander_search(args.data, Path(page).parent / "images")
+            print(f"{page}: drew {', '.join(str(figure) for figure in figures) or 'no figure (no runs on disk)'}")
     return 0
 
 

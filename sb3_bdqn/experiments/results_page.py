@@ -32,7 +32,7 @@ import pandas as pd
 
 from sb3_bdqn.experiments.arms import Arm, arm_label, comparisons
 from sb3_bdqn.experiments.data import describe, read_data, run_keys
-from sb3_bdqn.experiments.lunar_lander_search import CHOSEN, HELD_OUT, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED
+from sb3_bdqn.experiments.lunar_lander_search import CHOSEN, HELD_OUT, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED, plot_goal
 from sb3_bdqn.experiments.parts import PARTS, Part, held_runs, load_parts, run_wall_times
 from sb3_bdqn.experiments.registry import EXPERIMENTS, reproducing_command, spec_value
 from sb3_bdqn.experiments.runner import seed_text
@@ -1733,6 +1733,37 @@ def render_lunar_lander_search(data: Path) -> str:
     return "\n\n".join(part for part in parts if part)
 
 
+#: The figures of the Lunar Lander search's reported parts: part -> file name in the images folder
+LUNAR_SEARCH_FIGURES = {"reporting": "beyond_lunar_lander.png", "held-out": "beyond_lunar_lander_held_out.png"}
+
+
+def draw_lunar_lander_search(data: str | Path, images: str | Path) -> list[Path]:
+    """
+    Draw the learning curves of the Lunar Lander search's reported parts from the runs' own files in the data folder
+    (the same runs as :func:`render_lunar_lander_search`): per configuration the mean over the seeds, the band between
+    the lowest and the highest seed, and each seed thinly.
+
+    :param data: The data folder (``docs/data``)
+    :param images: The folder of the figures (``docs/images``): :data:`LUNAR_SEARCH_FIGURES`
+    :return: The figures drawn (none without the search's files)
+    """
+    found = _lunar_search_data(Path(data))
+    if found is None:
+        return []
+    evaluations = found[0].rename(columns={"arm": "config"})
+    drawn = []
+    for part, name in LUNAR_SEARCH_FIGURES.items():
+        runs = evaluations[evaluations["part"] == part]
+        if runs.empty:
+            continue
+        configs = [config for config in LUNAR_SEARCH_PARTS[part][0] if config in set(runs["config"])]
+        seeds = seed_text(sorted(runs["seed"].unique()))
+        path = Path(images) / name
+        plot_goal(runs, configs, path, f"LunarLander-v3, {part} seeds {seeds} (band: lowest to highest seed)")
+        drawn.append(path)
+    return drawn
+
+
 #: Generated sections beyond the thesis' figures (not in the status table): name -> renderer of the data folder
 EXTRA_SECTIONS: dict[str, Callable[[Path], str]] = {"lunar-lander-search": render_lunar_lander_search}
 
@@ -1781,10 +1812,12 @@ __all__ = [
     "END",
     "EXTRA_SECTIONS",
     "LEGACY",
+    "LUNAR_SEARCH_FIGURES",
     "RENDERERS",
     "Claim",
     "Published",
     "claim_outcome",
+    "draw_lunar_lander_search",
     "incomplete",
     "interval",
     "number",
