@@ -1740,8 +1740,8 @@ LUNAR_SEARCH_FIGURES = {"reporting": "beyond_lunar_lander.png", "held-out": "bey
 def draw_lunar_lander_search(data: str | Path, images: str | Path) -> list[Path]:
     """
     Draw the learning curves of the Lunar Lander search's reported parts from the runs' own files in the data folder
-    (the same runs as :func:`render_lunar_lander_search`): per configuration the mean over the seeds, the band between
-    the lowest and the highest seed, and each seed thinly.
+    (the runs of the pages' section ``lunar-lander-search``): per configuration the mean over the seeds, the band
+    between the lowest and the highest seed, and each seed thinly.
 
     :param data: The data folder (``docs/data``)
     :param images: The folder of the figures (``docs/images``): :data:`LUNAR_SEARCH_FIGURES`
