@@ -30,6 +30,7 @@ from sb3_bdqn.experiments.results_page import (
     LUNAR_SEARCH_FIGURES,
     draw_lunar_lander_search,
     interval,
+    mean_text,
     render,
     reproducing_command,
     replace_sections,
@@ -640,6 +641,14 @@ def test_lunar_lander_search_runs_add_up(tmp_path):
     # one seed on each side: the difference, and no interval (not "not distinguishable")
     assert "Against `dqn_g16` (DQN with the same gradient steps; " in held_out
     assert "no interval yet (one seed on a side)." in held_out and "not distinguishable" not in held_out
+
+
+def test_mean_text_gives_an_interval_from_min_seeds_on():
+    mean, low, high = bootstrap_ci([190.0, 200.0, 230.0])
+    assert mean_text([190.0, 200.0, 230.0], min_seeds=3) == f"{mean:.0f} [{low:.0f}, {high:.0f}]"
+    # two values: an interval by default, the mean alone where 3 are asked for (NaNs do not count)
+    assert mean_text([190.0, 230.0]).startswith("210 [")
+    assert mean_text([190.0, 230.0, math.nan], min_seeds=3) == "210"
 
 
 def test_lunar_lander_search_figures_come_from_the_run_files(tmp_path):

@@ -124,12 +124,15 @@ def report_main(argv: Sequence[str]) -> int:
         for name, content in render(args.data).items():
             print(f"## {name}\n\n{content}\n")
         return 0
+    drawn_into = set()
     for page in args.page:
         names = update_page(page, args.data)
         print(f"{page}: rewrote the sections {', '.join(names)} from {args.data}")
-        if "lunar-lander-search" in names:
-            # the section's figures come from the same per-run files, next to the page
-            figures = draw_lunar_lander_search(args.data, Path(page).parent / "images")
+        images = Path(page).parent / "images"
+        if "lunar-lander-search" in names and images not in drawn_into:
+            # the section's figures come from the same per-run files, next to the page (once for pages side by side)
+            drawn_into.add(images)
+            figures = draw_lunar_lander_search(args.data, images)
             print(f"{page}: drew {', '.join(str(figure) for figure in figures) or 'no figure (no runs on disk)'}")
     return 0
 

@@ -153,9 +153,12 @@ def difference(a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray)
     )
 
 
-def mean_text(values: Sequence[float] | np.ndarray, digits: int = 0) -> str:
-    """The mean of per-run values with its bootstrap interval."""
-    return interval(*bootstrap_ci(np.asarray(values, dtype=float)), digits=digits)
+def mean_text(values: Sequence[float] | np.ndarray, digits: int = 0, min_seeds: int = 2) -> str:
+    """The mean of per-run values with its bootstrap interval, the mean alone with fewer than ``min_seeds`` values."""
+    values = np.asarray(values, dtype=float)
+    if np.isfinite(values).sum() < min_seeds:
+        return number(float(np.nanmean(values)), digits)
+    return interval(*bootstrap_ci(values), digits=digits)
 
 
 @dataclass(frozen=True)
@@ -1605,17 +1608,20 @@ def _lunar_search_rows(evaluations: pd.DataFrame, finals: pd.DataFrame, part: st
         runs = evaluations[(evaluations["part"] == part) & (evaluations["arm"] == arm)]
         curves = runs.pivot_table(index="steps", columns="seed", values="score")
         mean = curves.mean(axis=1)
-        lows = np.array([bootstrap_ci(curves.loc[steps].to_numpy())[1] for steps in curves.index])
         final = finals[(finals["part"] == part) & (finals["arm"] == arm)]["final"].to_numpy()
         values[arm] = final
-        few = curves.shape[1] < LUNAR_MIN_INTERVAL_SEEDS
+        if curves.shape[1] < LUNAR_MIN_INTERVAL_SEEDS:
+            bound = f"n/a ({_lunar_seeds(curves.shape[1])})"
+        else:
+            lows = np.array([bootstrap_ci(curves.loc[steps].to_numpy())[1] for steps in curves.index])
+            bound = f"{int((lows >= LUNAR_GOAL).sum())} of {len(mean)}"
         rows.append(
             [
                 f"`{arm}`",
                 seed_text(curves.columns),
-                _lunar_mean_text(final),
+                mean_text(final, min_seeds=LUNAR_MIN_INTERVAL_SEEDS),
                 f"{int((mean >= LUNAR_GOAL).sum())} of {len(mean)}",
-                f"n/a ({_lunar_seeds(curves.shape[1])})" if few else f"{int((lows >= LUNAR_GOAL).sum())} of {len(mean)}",
+                bound,
                 f"{number(mean.max())} ({int(mean.idxmax()):,})",
             ]
         )
@@ -1625,13 +1631,6 @@ def _lunar_search_rows(evaluations: pd.DataFrame, finals: pd.DataFrame, part: st
 def _lunar_seeds(n_seeds: int) -> str:
     """``"one seed"``, ``"2 seeds"``: a configuration's seeds where they are too few for an interval."""
     return "one seed" if n_seeds == 1 else f"{n_seeds} seeds"
-
-
-def _lunar_mean_text(values: np.ndarray) -> str:
-    """The seed mean of per-run values, with its interval from :data:`LUNAR_MIN_INTERVAL_SEEDS` seeds on."""
-    if np.isfinite(values).sum() < LUNAR_MIN_INTERVAL_SEEDS:
-        return number(float(np.nanmean(values)))
-    return mean_text(values)
 
 
 def _lunar_search_missing(evaluations: pd.DataFrame, part: str) -> list[str]:
@@ -1675,13 +1674,13 @@ def render_lunar_lander_search(data: Path) -> str:
         chosen = values.get("bdqn_c2500_g16", np.array([]))
         lines = []
         if chosen.size:
-            mean = float(np.mean(chosen))
+            mean, chosen_text = float(np.mean(chosen)), mean_text(chosen, min_seeds=LUNAR_MIN_INTERVAL_SEEDS)
             if chosen.size < len(part_seeds):
                 # a verdict on the goal waits for all of the part's seeds
                 lines.append(
                     f"**Goal of {number(LUNAR_GOAL)}: no verdict yet**: the chosen BDQN (`bdqn_c2500_g16`) has run on "
                     f"{chosen.size} of the part's {len(part_seeds)} seeds; its final "
-                    f"{'model scores' if chosen.size == 1 else 'models score'} {_lunar_mean_text(chosen)} over 100 new "
+                    f"{'model scores' if chosen.size == 1 else 'models score'} {chosen_text} over 100 new "
                     "episodes."
                 )
             else:
@@ -1694,13 +1693,13 @@ def render_lunar_lander_search(data: Path) -> str:
                 }.get((reached, mean >= LUNAR_GOAL), "")
                 lines.append(
                     f"**Goal of {number(LUNAR_GOAL)} {'reached' if reached else 'not reached'}** by the chosen BDQN "
-                    f"(`bdqn_c2500_g16`): its final models score {_lunar_mean_text(chosen)} over 100 new episodes{why}."
+                    f"(`bdqn_c2500_g16`): its final models score {chosen_text} over 100 new episodes{why}."
                 )
             for dqn in ("dqn_g16", "dqn_g4"):
                 if dqn in values:
                     gap = difference(chosen, values[dqn])
                     steps = "the same gradient steps" if dqn == "dqn_g16" else "a quarter of its gradient steps"
-                    fewest = min(gap.n_a, gap.n_b)
+                    fewest, dqn_text = min(gap.n_a, gap.n_b), mean_text(values[dqn], min_seeds=LUNAR_MIN_INTERVAL_SEEDS)
                     if fewest < LUNAR_MIN_INTERVAL_SEEDS:
                         # a difference with too few seeds on a side is given without an interval or a side
                         said = f"no interval yet ({_lunar_seeds(fewest)} on a side)"
@@ -1708,7 +1707,7 @@ def render_lunar_lander_search(data: Path) -> str:
                     else:
                         verdict = gap.side if gap.side != "not distinguishable" else "not distinguishable from it"
                         said, gap_text = f"BDQN is {verdict}", gap.text()
-                    lines.append(f"Against `{dqn}` (DQN with {steps}; {_lunar_mean_text(values[dqn])}): {gap_text}, {said}.")
+                    lines.append(f"Against `{dqn}` (DQN with {steps}; {dqn_text}): {gap_text}, {said}.")
         lines += _lunar_search_missing(evaluations, part)
         ran = evaluations[evaluations["part"] == part]["seed"].unique()
         if len(ran) == 1:
