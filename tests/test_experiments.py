@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 
 import numpy as np
 import pandas as pd
@@ -344,3 +345,28 @@ def test_heatmap_colour_range_and_ticks():
     ticks = [t for t in fig.axes[0].get_xticks() if 0.5 <= t <= 40.5]
     assert len(ticks) >= 3 and all(t == int(t) for t in ticks)
     pyplot().close(fig)
+
+
+def test_machine_names_the_processor_model_and_numpy(tmp_path, monkeypatch):
+    import builtins
+    import platform
+
+    from sb3_bdqn.experiments import backends
+
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nvendor_id\t: X\nmodel name\t: Test CPU 9000 @ 1.0GHz\nflags\t\t: sse\n")
+    real_open = builtins.open
+
+    def fake_open(path, *args, **kwargs):
+        return real_open(cpuinfo if path == "/proc/cpuinfo" else path, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", fake_open)
+    assert backends.cpu_model() == "Test CPU 9000 @ 1.0GHz"
+    line = backends.machine()
+    assert line.startswith(f"{platform.machine()} Test CPU 9000 @ 1.0GHz, {os.cpu_count()} cores, ")
+    assert f"numpy {np.__version__}, torch " in line
+    # without /proc/cpuinfo (not Linux) the model is platform.processor()'s, which may be empty
+    cpuinfo.unlink()
+    monkeypatch.setattr(platform, "processor", lambda: "")
+    assert backends.cpu_model() == ""
+    assert backends.machine().startswith(f"{platform.machine()}, {os.cpu_count()} cores, ")

@@ -48,16 +48,34 @@ def _init_worker() -> None:
     th.set_num_threads(1)
 
 
+def cpu_model() -> str:
+    """
+    The processor's model name (``model name`` of ``/proc/cpuinfo`` on Linux, ``platform.processor()`` elsewhere);
+    ``""`` where neither says. Two machines of one architecture can give different floating-point results (e.g. through
+    the SIMD paths NumPy and torch pick at run time), so the model is part of what a run records.
+    """
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
+            for line in cpuinfo:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name" and value.strip():
+                    return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or ""
+
+
 def machine() -> str:
-    """One line: processor, cores, GPU (if any), library versions."""
+    """One line: architecture, processor model, cores, GPU (if any), library versions (NumPy's among them)."""
+    import numpy as np
     import stable_baselines3
     import torch as th
 
     gpu = th.cuda.get_device_name(0) if th.cuda.is_available() else "no GPU"
     return (
-        f"{platform.machine()} {platform.processor() or ''}".strip()
-        + f", {os.cpu_count()} cores, {gpu}, python {platform.python_version()}, torch {th.__version__}, "
-        f"SB3 {stable_baselines3.__version__}"
+        f"{platform.machine()} {cpu_model()}".strip()
+        + f", {os.cpu_count()} cores, {gpu}, python {platform.python_version()}, numpy {np.__version__}, "
+        f"torch {th.__version__}, SB3 {stable_baselines3.__version__}"
     )
 
 
