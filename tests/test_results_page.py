@@ -9,6 +9,7 @@ import re
 import shutil
 from pathlib import Path
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -23,17 +24,20 @@ from sb3_bdqn.experiments.arms import ALGORITHM_2, arm_label, comparison_arms, c
 from sb3_bdqn.experiments.data import read_data, tidy_rows, write_data
 from sb3_bdqn.experiments.learning_quality import PENDULUM_DEFAULTS
 from sb3_bdqn.experiments.lunar_lander_search import write_run_files
-from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
+from sb3_bdqn.experiments.cli import main as experiment_main
+from sb3_bdqn.experiments.registry import EXPERIMENTS, publish_rerun, run_experiment
 from sb3_bdqn.experiments.results_page import (
     BEGIN,
     END,
     LUNAR_SEARCH_FIGURES,
+    Published,
     draw_lunar_lander_search,
     interval,
     mean_text,
     render,
     reproducing_command,
     replace_sections,
+    rerun_text,
     section_names,
     update_page,
 )
@@ -411,12 +415,12 @@ def _verdicts(text: str) -> dict[str, str]:
     }
 
 
-def test_report_of_per_states_the_variance_of_the_last_iterations(tmp_path):
+def _per_rows(ahead_by: float = 100.0) -> list[dict[str, Any]]:
     # batch 32, C = 200: the same mean, prioritized with a quarter of uniform's spread over the seeds; batch 16,
-    # C = 100: prioritized 100 ahead
+    # C = 100: prioritized ahead_by ahead
     spread = {("prioritized", 32, 200): 10.0, ("uniform", 32, 200): 40.0}
-    ahead = {("prioritized", 16, 100): 100.0}
-    rows = [
+    ahead = {("prioritized", 16, 100): ahead_by}
+    return [
         dict(
             arm=arm,
             hidden=15,
@@ -432,7 +436,11 @@ def test_report_of_per_states_the_variance_of_the_last_iterations(tmp_path):
         for seed in range(10, 20)
         for k in range(1, 31)
     ]
-    write_data(pd.DataFrame(rows), tmp_path / "per.csv")
+
+
+def test_report_of_per_states_the_variance_of_the_last_iterations(tmp_path):
+    spread = {("prioritized", 32, 200): 10.0, ("uniform", 32, 200): 40.0}
+    write_data(pd.DataFrame(_per_rows()), tmp_path / "per.csv")
     verdicts = _verdicts(render(tmp_path, ["per"])["per"])
     less = "With C = 200 and batch 32 prioritized replay gave less variance in the last iterations"
     assert set(verdicts) == {
@@ -706,3 +714,71 @@ def test_published_files_name_no_folder_of_a_machine(tmp_path, monkeypatch):
     monkeypatch.setattr("sys.argv", ["sb3-bdqn", "experiment", "per", "--out", str(tmp_path), "--publish=/x/docs"])
     summary = run_experiment("per", profile="smoke", out=tmp_path, progress=False, only={"batch_size": "8", "seed": "10"})
     assert summary["command"] == "sb3-bdqn experiment per"
+
+
+def _rerun(data: Path, commit: str, rows: list[dict[str, Any]], date: str) -> None:
+    (data / "reruns").mkdir(exist_ok=True)
+    write_data(pd.DataFrame(rows), data / "reruns" / f"per-{commit}.csv")
+    meta = dict(commit=commit, date=date, machine="x86_64 Test CPU, 2 cores", command="sb3-bdqn experiment per --jobs 1")
+    (data / "reruns" / f"per-{commit}.json").write_text(json.dumps(meta))
+
+
+def test_a_rerun_names_the_verdicts_it_changes(tmp_path):
+    write_data(pd.DataFrame(_per_rows()), tmp_path / "per.csv")
+    published = render(tmp_path, ["per"])["per"]
+    # a rerun of the same scores: every verdict the same; one where batch 16, C = 100 is level: that verdict moves
+    _rerun(tmp_path, "bbbbbbb", _per_rows(ahead_by=0.0), "2026-12-21")
+    _rerun(tmp_path, "aaaaaaa", _per_rows(), "2026-12-20")
+    (tmp_path / "reruns" / "per-notacommit.csv").write_text("not a rerun")  # not named by a commit: not read
+    sections = render(tmp_path, ["per"])
+    text = sections["per"]
+    assert text.startswith(published.split("\n\n![")[0])  # the published verdicts and tables stay as they were
+    same, moved = [paragraph for paragraph in text.split("\n\n") if paragraph.startswith("Rerun: ")]
+    assert same == (
+        "Rerun: `docs/data/reruns/per-aaaaaaa.csv`, the same 80 runs (seeds and settings) made at commit `aaaaaaa` "
+        "(2026-12-20) on x86_64 Test CPU, 2 cores, `sb3-bdqn experiment per --jobs 1`; 0 of the 80 runs score "
+        "otherwise than those above. So every verdict is the same."
+    )
+    assert "; 10 of the 80 runs score otherwise than those above. 2 verdicts of 3 hold on the rerun;" in moved
+    line = next(line for line in text.splitlines() if line.startswith("- **differs on the rerun**"))
+    assert line.startswith(
+        "- **differs on the rerun**: With batch 16 and the faster C = 100 it improved learning slightly: reproduced above "
+        "(prioritized \u2212 uniform over iterations 20-30: +100 ["
+    )
+    assert "), not shown on the rerun (prioritized \u2212 uniform over iterations 20-30: +0 [" in line
+    # the page's first table counts the claims of the published runs, and the one a rerun changes
+    row = next(row for row in sections["status"].splitlines() if row.startswith("| `per` "))
+    assert row.endswith("| 3 reproduced; 1 differs on the rerun |")
+
+
+def test_a_rerun_must_be_of_the_published_runs(tmp_path):
+    write_data(pd.DataFrame(_per_rows()), tmp_path / "per.csv")
+    _rerun(tmp_path, "abcdef1", [row for row in _per_rows() if row["seed"] != 19], "2026-12-20")
+    refused = r"per-abcdef1.csv: a rerun must hold the runs of data/per.csv .*: 72 runs against 80"
+    with pytest.raises(ValueError, match=refused):
+        render(tmp_path, ["per"])
+    published = Published("double", pd.DataFrame(_per_rows()), {})
+    with pytest.raises(ValueError, match=r"reruns of 'double' are not compared; reruns can be of \['per'\]"):
+        rerun_text(published, [published])
+
+
+def test_publish_rerun_names_the_files_by_the_commit(tmp_path, capsys):
+    folder = tmp_path / "runs" / "per"
+    folder.mkdir(parents=True)
+    write_data(pd.DataFrame(_per_rows()), folder / "data.csv")
+    (folder / "summary.json").write_text(json.dumps(dict(commit="abc1234", date="2026-12-20")))
+    written = publish_rerun("per", folder, tmp_path / "docs")
+    assert [path.name for path in written] == ["per-abc1234.csv", "per-abc1234.json"]
+    assert (tmp_path / "docs" / "data" / "reruns" / "per-abc1234.csv").read_bytes() == (folder / "data.csv").read_bytes()
+    assert not (tmp_path / "docs" / "data" / "per.csv").exists()  # the published runs are not touched
+    (folder / "summary.json").write_text(json.dumps(dict(commit="abc1234-dirty")))
+    with pytest.raises(ValueError, match="a rerun is named by the commit of its code, and 'abc1234-dirty' is not a clean"):
+        publish_rerun("per", folder, tmp_path / "docs")
+    (folder / "data.csv").unlink()
+    with pytest.raises(FileNotFoundError, match=r"per: data\.csv not in"):
+        publish_rerun("per", folder, tmp_path / "docs")
+    # the command refuses a rerun it cannot publish, before any run
+    for argv in (["per", "--only", "seed=10"], ["double"], ["per", "--publish", "docs"]):
+        with pytest.raises(SystemExit):
+            experiment_main([*argv, "--publish-rerun", str(tmp_path / "docs")])
+        assert "--publish-rerun: the experiment must be one of per" in capsys.readouterr().err

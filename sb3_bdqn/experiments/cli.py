@@ -37,6 +37,7 @@ PROG = "sb3-bdqn experiment"
 def build_parser() -> argparse.ArgumentParser:
     """The parser of ``sb3-bdqn experiment``."""
     from sb3_bdqn.experiments.registry import EXPERIMENTS
+    from sb3_bdqn.experiments.results_page import RERUN_CLAIMS as RERUNS
     from sb3_bdqn.experiments.runner import PROFILES
 
     listing = "\n".join(f"  {name:20s} {_source(e):20s} {e.title}" for name, e in EXPERIMENTS.items())
@@ -86,6 +87,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="then copy the figures and tables that the documentation shows into DOCS (e.g. docs); the runs of the "
         "experiment's parts published there are not run again; with --only: publish the subset as a part (for "
         "update-rate, sparse-rewards and lunar-lander), or its runs' own files (lunar-lander-search)",
+    )
+    parser.add_argument(
+        "--publish-rerun",
+        default=None,
+        metavar="DOCS",
+        help="then copy the per-run data file and summary into DOCS/data/reruns/NAME-COMMIT.csv and .json: a rerun of "
+        "the runs published in DOCS (the same seeds and settings, e.g. on another machine), which the results page "
+        f"compares with them; for {', '.join(RERUNS)}, all runs, not with --publish",
     )
     return parser
 
@@ -163,8 +172,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     :param argv: Arguments after ``experiment`` (``sys.argv[2:]`` when ``None``)
     :return: Exit status
     """
-    from sb3_bdqn.experiments.parts import check_part
-    from sb3_bdqn.experiments.registry import EXPERIMENTS, select_specs
     from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
     argv = sys.argv[2:] if argv is None else list(argv)
@@ -187,6 +194,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error("--only takes KEY=VALUE pairs")
         only = dict(item.split("=", 1) for item in args.only)
     names = list(THESIS_EXPERIMENTS) if args.name == "all" else [args.name]
+    _check_publishing(parser, args, names, only)
+    for name in names:
+        _run_one(name, args, only)
+    return 0
+
+
+def _check_publishing(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, names: Sequence[str], only: dict[str, str] | None
+) -> None:
+    """Refuse ``--publish`` and ``--publish-rerun`` where they cannot publish what the runs make."""
+    from sb3_bdqn.experiments.parts import check_part
+    from sb3_bdqn.experiments.registry import EXPERIMENTS, select_specs
+    from sb3_bdqn.experiments.results_page import RERUN_CLAIMS as RERUNS
+
+    if args.publish_rerun is not None and (args.publish is not None or only is not None or args.name not in RERUNS):
+        parser.error(
+            f"--publish-rerun: the experiment must be one of {', '.join(RERUNS)} (got {args.name}), run whole (no --only), "
+            "without --publish"
+        )
     if args.publish is not None and not any(EXPERIMENTS[name].publish for name in names):
         parser.error(f"--publish: {args.name} has no files that the documentation shows")
     if args.publish is not None and only:
@@ -208,9 +234,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                     )
                 except ValueError as error:
                     parser.error(f"--publish with --only: {error}")
-    for name in names:
-        _run_one(name, args, only)
-    return 0
 
 
 def _run_one(name: str, args: argparse.Namespace, only: dict[str, str] | None) -> None:
@@ -240,6 +263,12 @@ def _run_one(name: str, args: argparse.Namespace, only: dict[str, str] | None) -
         f"compute; figures {', '.join(summary['figures'])} and summary.csv / summary.json in {where}"
     )
     print(json.dumps(summary["headline"], default=str)[:2000])
+    if args.publish_rerun is not None:
+        from sb3_bdqn.experiments.registry import publish_rerun
+
+        written = publish_rerun(name, where, args.publish_rerun)
+        print(f"{name}: copied the rerun {', '.join(str(path) for path in written)}")
+        return
     if args.publish is None or not experiment.publish:
         return
     if as_part:

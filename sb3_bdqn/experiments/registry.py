@@ -108,6 +108,36 @@ def publish(name: str, directory: str | Path, docs: str | Path, subset: bool = F
     return written
 
 
+def publish_rerun(name: str, directory: str | Path, docs: str | Path) -> list[Path]:
+    """
+    Copy an experiment's per-run data file and summary into ``docs/data/reruns/<name>-<commit>.csv`` (and ``.json``):
+    a rerun of the runs published in ``docs/data/<name>.csv``, which the results page compares with them
+    (:func:`~sb3_bdqn.experiments.results_page.rerun_text`). The published files are left as they are.
+
+    :param name: One of :data:`EXPERIMENTS`
+    :param directory: The experiment's folder (``<out>/<name>``) after a run of all its runs
+    :param docs: The documentation folder
+    :return: The files written
+    :raises FileNotFoundError: Without ``data.csv`` or ``summary.json`` in ``directory``
+    :raises ValueError: Where the runs' code was not a clean commit (the rerun is named by it)
+    """
+    directory, docs = Path(directory), Path(docs)
+    missing = [file for file in ("data.csv", "summary.json") if not (directory / file).exists()]
+    if missing:
+        raise FileNotFoundError(f"{name}: {', '.join(missing)} not in {directory}: run the whole experiment first")
+    commit = str(json.loads((directory / "summary.json").read_text()).get("commit", "unknown"))
+    if not all(char in "0123456789abcdef" for char in commit) or len(commit) < 7:
+        raise ValueError(f"{name}: a rerun is named by the commit of its code, and {commit!r} is not a clean commit")
+    target = docs / "data" / "reruns"
+    target.mkdir(parents=True, exist_ok=True)
+    written = []
+    for source, suffix in (("data.csv", ".csv"), ("summary.json", ".json")):
+        destination = target / f"{name}-{commit}{suffix}"
+        shutil.copyfile(directory / source, destination)
+        written.append(destination)
+    return written
+
+
 def retire(name: str, docs: str | Path) -> list[Path]:
     """
     Remove the files under the documentation folder that an experiment's published data replace
@@ -129,7 +159,7 @@ def retire(name: str, docs: str | Path) -> list[Path]:
 #: Options of ``sb3-bdqn experiment`` that say where files go or how progress shows, not which runs are made: the
 #: command kept in ``summary.json`` leaves them out (with their values), so that no published file names a folder of
 #: the machine the runs ran on
-LOCATION_OPTIONS = {"--out": True, "--publish": True, "--address": True, "--no-progress": False}
+LOCATION_OPTIONS = {"--out": True, "--publish": True, "--publish-rerun": True, "--address": True, "--no-progress": False}
 
 
 def reproducing_command(command: str, whole: bool = False) -> str:
@@ -281,6 +311,7 @@ __all__ = [
     "LOCATION_OPTIONS",
     "default_out",
     "publish",
+    "publish_rerun",
     "reproducing_command",
     "retire",
     "run_experiment",

@@ -17,11 +17,16 @@ interval of the difference excludes 0, else "not distinguishable". A claim of th
 data support it under the thesis' protocol (Algorithm 2 against DQN, each with one gradient step per environment
 step), **not shown** where the interval leaves it open, and **contradicted** where the interval excludes it; the
 page lists contradicted claims first.
+
+A rerun of an experiment's published runs (``docs/data/reruns/<experiment>-<commit>.csv``, the same seeds and settings,
+e.g. on another machine; ``sb3-bdqn experiment NAME --publish-rerun docs``) is compared with them
+(:func:`rerun_text`): the section names each verdict the rerun changes, and keeps those of the published runs.
 """
 
 import fnmatch
 import json
 import math
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -1049,24 +1054,18 @@ def render_value_function(published: Published) -> str:
 # --------------------------------------------------------------------------------------------------------- per
 
 
-def render_per(published: Published) -> str:
-    table = published.table
-    last, final, late = _final_and_late(table)
-    rows, found = [], {}
-    for batch in sorted(table["batch"].unique()):
-        for C in sorted(table["C"].unique()):
-            cell = difference(select(late, arm="prioritized", batch=batch, C=C), select(late, arm="uniform", batch=batch, C=C))
-            found[batch, C] = cell
-            spread = [float(np.std(select(final, arm=arm, batch=batch, C=C), ddof=1)) for arm in ("uniform", "prioritized")]
-            rows.append(
-                [
-                    f"{batch}, {C}",
-                    mean_text(select(final, arm="uniform", batch=batch, C=C)),
-                    mean_text(select(final, arm="prioritized", batch=batch, C=C)),
-                    cell.text(),
-                    f"{number(spread[0])} / {number(spread[1])}",
-                ]
-            )
+def _per_late_differences(table: pd.DataFrame, late: pd.Series) -> dict[tuple[int, int], Difference]:
+    """Per ``(batch, C)``: prioritized minus uniform of the runs' mean scores over iterations 20-30."""
+    return {
+        (batch, C): difference(
+            select(late, arm="prioritized", batch=batch, C=C), select(late, arm="uniform", batch=batch, C=C)
+        )
+        for batch in sorted(table["batch"].unique())
+        for C in sorted(table["C"].unique())
+    }
+
+
+def _per_claims(table: pd.DataFrame, final: pd.Series, found: dict[tuple[int, int], Difference], last: int) -> list[Claim]:
     claims = []
     big, small = max(table["batch"]), min(table["batch"])
     slow, fast = max(table["C"]), min(table["C"])
@@ -1097,11 +1096,36 @@ def render_per(published: Published) -> str:
             f"Prioritized {MINUS} uniform over iterations 20-30: {cell.text()}.",
         )
     )
+    return claims
+
+
+def per_claims(published: Published) -> list[Claim]:
+    """The claims of §4.2.7 (Fig. 4.10) on the data of ``published``, in the order of :func:`render_per`."""
+    last, final, late = _final_and_late(published.table)
+    return _per_claims(published.table, final, _per_late_differences(published.table, late), last)
+
+
+def render_per(published: Published) -> str:
+    table = published.table
+    last, final, late = _final_and_late(table)
+    found = _per_late_differences(table, late)
+    rows = []
+    for (batch, C), cell in found.items():
+        spread = [float(np.std(select(final, arm=arm, batch=batch, C=C), ddof=1)) for arm in ("uniform", "prioritized")]
+        rows.append(
+            [
+                f"{batch}, {C}",
+                mean_text(select(final, arm="uniform", batch=batch, C=C)),
+                mean_text(select(final, arm="prioritized", batch=batch, C=C)),
+                cell.text(),
+                f"{number(spread[0])} / {number(spread[1])}",
+            ]
+        )
     return "\n\n".join(
         [
             header(published),
             "Verdicts (thesis §4.2.7):",
-            claims_markdown(claims),
+            claims_markdown(_per_claims(table, final, found, last)),
             table_markdown(
                 [
                     "batch, C",
@@ -1375,12 +1399,114 @@ RENDERERS: dict[str, Callable[[Published], str]] = {
 }
 
 
+# ------------------------------------------------------------------------------------------------------ reruns
+
+#: Per experiment, its claims (as its renderer states them) on a data file, for the experiments whose reruns
+#: (``docs/data/reruns/``) the page compares with the published runs
+RERUN_CLAIMS: dict[str, Callable[[Published], list[Claim]]] = {"per": per_claims}
+
+#: The words that mark a claim whose outcome a rerun changes (counted by the page's first table)
+DIFFERS = "differs on the rerun"
+
+
+def load_reruns(name: str, data: Path) -> list[Published]:
+    """
+    The reruns of an experiment: ``data/reruns/<name>-<commit>.csv`` (and its ``.json``), the same runs made again
+    (the same seeds and settings), e.g. at another commit or on another machine; oldest first by the date recorded.
+
+    :param name: The experiment
+    :param data: The data folder
+    :return: The reruns, each as a :class:`Published` named ``<name>``
+    """
+    folder = data / "reruns"
+    if not folder.is_dir():
+        return []
+    reruns = []
+    for path in sorted(folder.glob(f"{name}-*.csv")):
+        if not re.fullmatch(rf"{re.escape(name)}-[0-9a-f]{{7,40}}", path.stem):
+            continue
+        meta_path = path.with_suffix(".json")
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        reruns.append(Published(name, read_data(path), {**meta, "file": path.name}))
+    return sorted(reruns, key=lambda rerun: str(rerun.meta.get("date", "")))
+
+
+def _runs(table: pd.DataFrame) -> dict[tuple[Any, ...], pd.DataFrame]:
+    keys = run_keys(table)
+    return {key: rows.reset_index(drop=True) for key, rows in table.groupby(keys, sort=True)}
+
+
+def _clause(evidence: str) -> str:
+    """A claim's evidence inside a sentence: lower case first, no full stop."""
+    return evidence[:1].lower() + evidence[1:].rstrip(".")
+
+
+def rerun_text(published: Published, reruns: Sequence[Published]) -> str:
+    """
+    What the reruns of a published experiment say beside it: per rerun its runs, commit, date and machine, how many
+    runs score otherwise than the published ones, and each claim whose outcome it changes (a verdict that does not
+    survive a rerun of the same seeds is fragile, and the page says so; the published verdicts stay those above).
+
+    :param published: The published data file
+    :param reruns: Its reruns (:func:`load_reruns`)
+    :return: The paragraphs
+    :raises ValueError: For an experiment whose reruns the page does not compare (not in :data:`RERUN_CLAIMS`), or a
+        rerun of other runs than the published ones
+    """
+    name = published.name
+    if name not in RERUN_CLAIMS:
+        raise ValueError(f"data/reruns/: reruns of {name!r} are not compared; reruns can be of {sorted(RERUN_CLAIMS)}")
+    claims = RERUN_CLAIMS[name](published)
+    runs = _runs(published.table)
+    paragraphs = []
+    for rerun in reruns:
+        again = _runs(rerun.table)
+        if set(again) != set(runs) or any(len(again[key]) != len(rows) for key, rows in runs.items()):
+            raise ValueError(
+                f"data/reruns/{rerun.meta['file']}: a rerun must hold the runs of data/{name}.csv (the same arms, seeds, "
+                f"settings and points): {len(again)} runs against {len(runs)}"
+            )
+        changed = sum(not again[key].equals(rows) for key, rows in runs.items())
+        meta = rerun.meta
+        where = meta.get("machine") or "an unrecorded machine"
+        text = (
+            f"Rerun: `docs/data/reruns/{meta['file']}`, the same {len(runs):,} runs (seeds and settings) made at commit "
+            f"`{meta.get('commit', 'unknown')}` ({meta.get('date', 'no date')}) on {where}"
+        )
+        if meta.get("command"):
+            text += f", `{meta['command']}`"
+        text += f"; {changed:,} of the {len(runs):,} runs score otherwise than those above."
+        if changed == 0:
+            paragraphs.append(text + " So every verdict is the same.")
+            continue
+        outcomes = RERUN_CLAIMS[name](rerun)
+        moved = [(first, second) for first, second in zip(claims, outcomes, strict=True) if first.outcome != second.outcome]
+        if not moved:
+            paragraphs.append(text + " Every verdict above holds on the rerun.")
+            continue
+        each = [
+            f"- **{DIFFERS}**: {first.text}: {first.outcome} above ({_clause(first.evidence)}), {second.outcome} on the "
+            f"rerun ({_clause(second.evidence)})."
+            for first, second in moved
+        ]
+        held = len(claims) - len(moved)
+        paragraphs.append(
+            text
+            + f" {plural(held, 'verdict')} of {len(claims)} hold{'s' if held == 1 else ''} on the rerun; the verdicts above "
+            f"are those of the published runs, and one that the rerun changes is fragile: its interval depends on which "
+            f"realisation of the same seeds it is computed from.\n\n" + "\n".join(each)
+        )
+    return "\n\n".join(paragraphs)
+
+
 # ------------------------------------------------------------------------------------------------------ status
 
 
 def _one_line(claims_text: str) -> str:
     counts = {outcome: claims_text.count(f"**{outcome.capitalize()}**") for outcome in OUTCOMES}
-    return ", ".join(f"{count} {outcome}" for outcome, count in counts.items() if count) or "no claim tested"
+    text = ", ".join(f"{count} {outcome}" for outcome, count in counts.items() if count) or "no claim tested"
+    moved = claims_text.count(f"**{DIFFERS}**")
+    return text + (f"; {moved} {DIFFERS}" if moved else "")
 
 
 _TWO_ARMS = (
@@ -1436,7 +1562,9 @@ def render_section(name: str, data: Path) -> str:
     published = load(name, data)
     if published is not None:
         shown = figures(name, published)
-        return RENDERERS[name](published) + ("\n\n" + shown if shown else "")
+        reruns = load_reruns(name, data)
+        again = "\n\n" + rerun_text(published, reruns) if reruns else ""
+        return RENDERERS[name](published) + again + ("\n\n" + shown if shown else "")
     legacy = LEGACY.get(name, lambda _: "")(data)
     what, images = LEGACY_FIGURES.get(name, ("", []))
     earlier = [(image, caption) for image, caption in images if (data.parent / "images" / image).exists()]
@@ -1813,15 +1941,18 @@ __all__ = [
     "LEGACY",
     "LUNAR_SEARCH_FIGURES",
     "RENDERERS",
+    "RERUN_CLAIMS",
     "Claim",
     "Published",
     "claim_outcome",
     "draw_lunar_lander_search",
     "incomplete",
     "interval",
+    "load_reruns",
     "number",
     "render",
     "replace_sections",
+    "rerun_text",
     "section_names",
     "side",
     "update_page",
