@@ -716,10 +716,10 @@ def test_published_files_name_no_folder_of_a_machine(tmp_path, monkeypatch):
     assert summary["command"] == "sb3-bdqn experiment per"
 
 
-def _rerun(data: Path, commit: str, rows: list[dict[str, Any]], date: str) -> None:
+def _rerun(data: Path, commit: str, rows: list[dict[str, Any]], date: str, **meta: Any) -> None:
     (data / "reruns").mkdir(exist_ok=True)
     write_data(pd.DataFrame(rows), data / "reruns" / f"per-{commit}.csv")
-    meta = dict(commit=commit, date=date, machine="x86_64 Test CPU, 2 cores", command="sb3-bdqn experiment per --jobs 1")
+    meta.update(commit=commit, date=date, machine="x86_64 Test CPU, 2 cores", command="sb3-bdqn experiment per --jobs 1")
     (data / "reruns" / f"per-{commit}.json").write_text(json.dumps(meta))
 
 
@@ -727,7 +727,8 @@ def test_a_rerun_names_the_verdicts_it_changes(tmp_path):
     write_data(pd.DataFrame(_per_rows()), tmp_path / "per.csv")
     published = render(tmp_path, ["per"])["per"]
     # a rerun of the same scores: every verdict the same; one where batch 16, C = 100 is level: that verdict moves
-    _rerun(tmp_path, "bbbbbbb", _per_rows(ahead_by=0.0), "2026-12-21")
+    times = {arm: dict(runs=40, total_s=400.0, median_s=10.0, min_s=5.0, max_s=20.0) for arm in ("prioritized", "uniform")}
+    _rerun(tmp_path, "bbbbbbb", _per_rows(ahead_by=0.0), "2026-12-21", arm_wall_time_s=times)
     _rerun(tmp_path, "aaaaaaa", _per_rows(), "2026-12-20")
     (tmp_path / "reruns" / "per-notacommit.csv").write_text("not a rerun")  # not named by a commit: not read
     sections = render(tmp_path, ["per"])
@@ -739,7 +740,11 @@ def test_a_rerun_names_the_verdicts_it_changes(tmp_path):
         "(2026-12-20) on x86_64 Test CPU, 2 cores, `sb3-bdqn experiment per --jobs 1`; 0 of the 80 runs score "
         "otherwise than those above. So every verdict is the same."
     )
-    assert "; 10 of the 80 runs score otherwise than those above. 2 verdicts of 3 hold on the rerun;" in moved
+    assert (
+        "; 10 of the 80 runs score otherwise than those above. The rerun's wall time per arm (the sum of its runs' own "
+        "wall times, each run on one thread of that machine; the median run and the range): `prioritized` 400 s over 40 "
+        "runs (median 10 s, 5-20); `uniform` 400 s over 40 runs (median 10 s, 5-20). 2 verdicts of 3 hold on the rerun;"
+    ) in moved
     line = next(line for line in text.splitlines() if line.startswith("- **differs on the rerun**"))
     assert line.startswith(
         "- **differs on the rerun**: With batch 16 and the faster C = 100 it improved learning slightly: reproduced above "

@@ -331,6 +331,7 @@ def arm_times_line(
     machine: str | None,
     runs: dict[str, int] | None = None,
     so_far: bool = False,
+    label: str = "Wall time per arm",
 ) -> str:
     """
     The wall time of each arm's runs (``arm_wall_time_s`` of a data file's ``.json``,
@@ -340,9 +341,10 @@ def arm_times_line(
     :param machine: The machine that made the runs
     :param runs: arm -> its runs in the data file, to say where the times cover fewer; ``None``: the times' arms
     :param so_far: Of the runs on disk so far (an experiment landing in parts)
+    :param label: What the line begins with
     """
     if not times:
-        return "Wall time per arm: not recorded with these runs (the sum over all of them is above)."
+        return f"{label}: not recorded with these runs (the sum over all of them is above)."
     runs = runs if runs is not None else {arm: int(time["runs"]) for arm, time in times.items()}
 
     def one(arm: str) -> str:
@@ -357,7 +359,7 @@ def arm_times_line(
 
     each = "; ".join(one(arm) for arm in sorted(set(times) | set(runs), key=lambda arm: (_arm_rank(arm), arm)))
     return (
-        f"Wall time per arm{' so far' if so_far else ''} (the sum of its runs' own wall times, each run on one thread "
+        f"{label}{' so far' if so_far else ''} (the sum of its runs' own wall times, each run on one thread "
         f"of {machine or 'an unrecorded machine'}; the median run and the range): {each}."
     )
 
@@ -1476,6 +1478,8 @@ def rerun_text(published: Published, reruns: Sequence[Published]) -> str:
         if meta.get("command"):
             text += f", `{meta['command']}`"
         text += f"; {changed:,} of the {len(runs):,} runs score otherwise than those above."
+        if meta.get("arm_wall_time_s"):
+            text += " " + arm_times_line(meta["arm_wall_time_s"], "that machine", label="The rerun's wall time per arm")
         if changed == 0:
             paragraphs.append(text + " So every verdict is the same.")
             continue
