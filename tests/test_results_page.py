@@ -23,17 +23,14 @@ from sb3_bdqn.experiments import resolve_hyperparams
 from sb3_bdqn.experiments.arms import ALGORITHM_2, arm_label, comparison_arms, comparisons
 from sb3_bdqn.experiments.data import read_data, tidy_rows, write_data
 from sb3_bdqn.experiments.learning_quality import PENDULUM_DEFAULTS
+from sb3_bdqn.experiments.lunar_lander_report import LUNAR_SEARCH_FIGURES, draw_lunar_lander_search
 from sb3_bdqn.experiments.lunar_lander_search import write_run_files
 from sb3_bdqn.experiments.cli import main as experiment_main
 from sb3_bdqn.experiments.registry import EXPERIMENTS, publish_rerun, run_experiment
 from sb3_bdqn.experiments.results_page import (
     BEGIN,
     END,
-    LUNAR_SEARCH_FIGURES,
     Published,
-    draw_lunar_lander_search,
-    interval,
-    mean_text,
     render,
     reproducing_command,
     replace_sections,
@@ -43,6 +40,7 @@ from sb3_bdqn.experiments.results_page import (
 )
 from sb3_bdqn.experiments.runner import ROW_COLUMNS, RunSpec, seed_text
 from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci, wall_times_per_arm
+from sb3_bdqn.experiments.verdicts import interval, mean_text
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 DOCS = Path(__file__).resolve().parent.parent / "docs"

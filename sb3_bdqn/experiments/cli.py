@@ -126,7 +126,8 @@ def report_main(argv: Sequence[str]) -> int:
     :param argv: Arguments after ``report``
     :return: Exit status
     """
-    from sb3_bdqn.experiments.results_page import draw_lunar_lander_search, render, update_page
+    from sb3_bdqn.experiments.lunar_lander_report import draw_lunar_lander_search
+    from sb3_bdqn.experiments.results_page import render, update_page
 
     args = build_report_parser().parse_args(list(argv))
     if args.print:
