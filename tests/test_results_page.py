@@ -26,13 +26,12 @@ from sb3_bdqn.experiments.learning_quality import PENDULUM_DEFAULTS
 from sb3_bdqn.experiments.lunar_lander_report import LUNAR_SEARCH_FIGURES, draw_lunar_lander_search
 from sb3_bdqn.experiments.lunar_lander_search import write_run_files
 from sb3_bdqn.experiments.cli import main as experiment_main
-from sb3_bdqn.experiments.registry import EXPERIMENTS, publish_rerun, run_experiment
+from sb3_bdqn.experiments.published import Published
+from sb3_bdqn.experiments.registry import EXPERIMENTS, publish_rerun, reproducing_command, run_experiment
 from sb3_bdqn.experiments.results_page import (
     BEGIN,
     END,
-    Published,
     render,
-    reproducing_command,
     replace_sections,
     rerun_text,
     section_names,

@@ -5,7 +5,7 @@ subset of its runs at a time: ``sb3-bdqn experiment NAME --only C=50 --publish d
 ids and settings digests, their wall times, the commit, date and command). The whole experiment published into the same
 folder takes the runs of its parts from them instead of running them again, and publishing it removes the parts; the
 subset that completes the parts assembles the whole at once. Until then the results page names the part's runs and
-gives no verdict (:func:`~sb3_bdqn.experiments.results_page.incomplete`).
+gives no verdict (:func:`~sb3_bdqn.experiments.published.incomplete`).
 
 A part's runs are reused only while their settings are the ones they resolve to now
 (:func:`~sb3_bdqn.experiments.runner.settings_digest`), as the run cache reuses its runs.

@@ -1,0 +1,821 @@
+"""
+The sections of the thesis' figures on the results page (``docs/results.md``), one renderer per experiment
+(:data:`RENDERERS`): each recomputes its tables and the verdicts of the thesis' claims from the experiment's data file
+alone (:class:`~sb3_bdqn.experiments.published.Published`), per arm and per comparison of equal gradient steps.
+"""
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from sb3_bdqn.experiments.arms import Arm, arm_label, comparisons
+from sb3_bdqn.experiments.data import run_keys
+from sb3_bdqn.experiments.published import Published, comparison_label, data_arms, header, per_run, select
+from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
+from sb3_bdqn.experiments.verdicts import (
+    MINUS,
+    Claim,
+    Difference,
+    claim_outcome,
+    claims_markdown,
+    combine,
+    difference,
+    inside,
+    interval,
+    mean_text,
+    number,
+    plural,
+    table_markdown,
+    threshold,
+    within,
+)
+
+
+# -------------------------------------------------------------------------------------------- model-complexity
+
+#: The thesis' protocol: Algorithm 2 against DQN, one gradient step each
+THESIS_PAIR = ("bdqn_alg2", "dqn")
+#: "Slightly higher" (Fig. 4.3): a peak higher by at most this many points, a third of the thesis' peak of -150
+SLIGHTLY = 50.0
+
+
+def _pairs(table: pd.DataFrame) -> list[tuple[Arm, Arm]]:
+    """The comparisons of a data file's arms (:func:`~sb3_bdqn.experiments.arms.comparisons`), as arms."""
+    arms = {arm.key: arm for arm in data_arms(table)}
+    return [(arms[bdqn], arms[dqn]) for bdqn, dqn, _ in comparisons(list(arms.values()))]
+
+
+def _peak(table: pd.DataFrame, arm: str, row: str) -> tuple[float, float, float, int, int]:
+    """The best cell of an arm's heat-map of seed means: its mean, interval, row value and iteration."""
+    rows = table[table["arm"] == arm]
+    means = rows.groupby([row, "iteration"])["score"].mean()
+    cell = means.idxmax()
+    values = rows[(rows[row] == cell[0]) & (rows["iteration"] == cell[1])]["score"].to_numpy()
+    mean, low, high = bootstrap_ci(values)
+    return mean, low, high, int(cell[0]), int(cell[1])
+
+
+def render_model_complexity(published: Published) -> str:
+    table = published.table
+    hidden = sorted(table["hidden"].unique())
+    settings = published.meta.get("settings", {})
+    low, high = settings.get("window", (8, 10))
+    window_hidden = [h for h in hidden if low <= h <= high]
+    window_iterations = tuple(settings.get("window_iterations", (9, 15)))
+    in_window = table["hidden"].isin(window_hidden) & table["iteration"].between(*window_iterations)
+    window = per_run(table, "score", "mean", in_window)
+    last = int(table["iteration"].max())
+    final = per_run(table, "score", "last", table["iteration"] == last)
+    arms = data_arms(table)
+    peak_rows, claims = [], []
+    for arm in arms:
+        mean, low, high, h, k = _peak(table, arm.key, "hidden")
+        peak_rows.append(
+            [
+                arm_label(arm.key),
+                number(arm.gradient_steps, 1 if arm.gradient_steps % 1 else 0),
+                f"{interval(mean, low, high)} ({h} neurons, iteration {k})",
+                mean_text(select(window, arm=arm.key)),
+            ]
+        )
+    pair_rows = []
+    for bdqn, dqn in _pairs(table):
+        found = difference(select(window, arm=bdqn.key), select(window, arm=dqn.key))
+        pair_rows.append([comparison_label(bdqn, dqn), found.text(), found.side])
+        if (bdqn.key, dqn.key) == THESIS_PAIR:
+            claims.append(
+                Claim(
+                    f'BDQN "strongly outperformed" DQN at {window_hidden[0]}-{window_hidden[-1]} neurons and '
+                    f"iterations {window_iterations[0]}-{window_iterations[1]} (Algorithm 2 against DQN, one gradient "
+                    "step each)",
+                    claim_outcome(found.low, found.high, "ahead"),
+                    f"Difference of the window means {found.text()} ({number(found.a)} against {number(found.b)}).",
+                )
+            )
+    by_key = {arm.key: row for arm, row in zip(arms, peak_rows, strict=True)}
+    others = [f"{arm_label(arm.key)}: {by_key[arm.key][2]}" for arm in arms if arm.algo == "bdqn" and arm.key != "bdqn_alg2"]
+    if "bdqn_alg2" in by_key:
+        mean, low, high, h, k = _peak(table, "bdqn_alg2", "hidden")
+        outcome = within(-150, low, high)
+        claims.append(
+            Claim(
+                "BDQN peaks at about -150",
+                outcome,
+                f"Algorithm 2's best cell of seed means is {interval(mean, low, high)} ({h} neurons, iteration {k})"
+                + (f"; {'; '.join(others)}." if others else "."),
+            )
+        )
+    if {"bdqn_alg2", "dqn"} <= set(by_key):
+        peak_alg2, peak_dqn = _peak(table, "bdqn_alg2", "hidden")[0], _peak(table, "dqn", "hidden")[0]
+        gap = peak_dqn - peak_alg2
+        claims.append(
+            Claim(
+                f'DQN peaks "slightly higher" than BDQN (slightly: higher by at most {number(SLIGHTLY)} points, a third '
+                "of the thesis' -150; the thesis gives no number)",
+                threshold(gap, 0 < gap <= SLIGHTLY),
+                f"Best cells of seed means: DQN {number(peak_dqn)}, Algorithm 2 {number(peak_alg2)}, DQN "
+                f"{'higher' if gap > 0 else 'lower'} by {number(abs(gap))} (maxima of noisy means, no interval).",
+            )
+        )
+    final_rows = [[arm_label(arm.key), *[mean_text(select(final, arm=arm.key, hidden=h)) for h in hidden]] for arm in arms]
+    return "\n\n".join(
+        [
+            header(published),
+            "Verdicts (thesis §4.2.1):",
+            claims_markdown(claims),
+            f"Per arm: gradient steps per environment step, the best heat-map cell (seed mean [95% CI]), and the mean "
+            f"score over {window_hidden[0]}-{window_hidden[-1]} neurons and iterations "
+            f"{window_iterations[0]}-{window_iterations[1]} (the thesis' window; per run, then over seeds):",
+            table_markdown(["arm", "gradient steps", "best cell", "window mean"], peak_rows),
+            "Differences over the thesis' window (BDQN - DQN, 95% CI):",
+            table_markdown(["comparison", "difference", "BDQN is"], pair_rows),
+            f"Score after iteration {last} (mean [95% CI]):",
+            table_markdown(["arm", *[str(h) for h in hidden]], final_rows),
+        ]
+    )
+
+
+# ------------------------------------------------------------------------------------------------- update-rate
+
+
+def _cell_differences(final: pd.Series, pair: tuple[str, str], Cs: Sequence[int], hidden: Sequence[int]) -> dict:
+    return {
+        (C, h): difference(select(final, arm=pair[0], C=C, hidden=h), select(final, arm=pair[1], C=C, hidden=h))
+        for C in Cs
+        for h in hidden
+    }
+
+
+def _difference_table(cells: dict, Cs: Sequence[int], hidden: Sequence[int]) -> str:
+    rows = []
+    for C in Cs:
+        texts = []
+        for h in hidden:
+            found = cells[C, h]
+            texts.append(f"**{found.text()}**" if found.side != "not distinguishable" else found.text())
+        rows.append([str(C), *texts])
+    return table_markdown(["C", *[str(h) for h in hidden]], rows)
+
+
+def _side_counts(cells: dict) -> dict[str, int]:
+    """In how many cells BDQN is ahead and in how many behind (the interval excludes 0)."""
+    return {name: sum(found.side == name for found in cells.values()) for name in ("ahead", "behind")}
+
+
+def _update_rate_claims(
+    table: pd.DataFrame,
+    cells_by_pair: list[tuple[Arm, Arm, dict]],
+    late: pd.Series,
+    Cs: list[int],
+    hidden: list[int],
+    size: int,
+) -> list[Claim]:
+    """The thesis' claims of §4.2.2, the two comparisons of BDQN with DQN stated for each pair of the same gradient
+    steps (Algorithm 2 against the thesis' DQN, the project's defaults against DQN at their steps); ``cells_by_pair``:
+    ``(bdqn arm, dqn arm, its cells)`` per pair, the cells of :func:`_cell_differences` after the last iteration."""
+    claims: list[Claim] = []
+    slow = [C for C in Cs if C > 200]
+    for bdqn, dqn, cells in cells_by_pair:
+        if bdqn.gradient_steps != dqn.gradient_steps:
+            continue
+        pair = f"{arm_label(bdqn.key)} against {arm_label(dqn.key)}"
+        if slow:
+            level = {C: difference(select(late, arm=bdqn.key, C=C), select(late, arm=dqn.key, C=C)) for C in slow}
+            evidence = "; ".join(
+                f"C = {C}: {found.text()}, " + ("similar" if found.side == "not distinguishable" else f"BDQN {found.side}")
+                for C, found in level.items()
+            )
+            claims.append(
+                Claim(
+                    f'At {size} neurons the two are "rather similar" for C above 200 ({pair})',
+                    combine([claim_outcome(found.low, found.high, "level") for found in level.values()]),
+                    f"BDQN {MINUS} DQN, mean of iterations 20-30 at the heat-maps' size (similar where the interval "
+                    f"contains 0, else ahead or behind): {evidence}.",
+                )
+            )
+        ahead_everywhere = all(any(cells[C, h].side == "ahead" for h in hidden) for C in Cs)
+        counts = _side_counts(cells)
+        claims.append(
+            Claim(
+                f"BDQN improved upon DQN at every C, especially with less complex models ({pair})",
+                "contradicted" if counts["behind"] else ("reproduced" if ahead_everywhere else "not shown"),
+                f"BDQN {MINUS} DQN after the last iteration: ahead in {counts['ahead']} of {len(cells)} cells, behind in "
+                f"{counts['behind']}; at every C ahead somewhere: {'yes' if ahead_everywhere else 'no'}.",
+            )
+        )
+    means = table[table["iteration"] == table["iteration"].max()].groupby(["arm", "C", "hidden"])["score"].mean()
+    best = float(means.max())
+    reached = means[means >= -100]
+    claims.append(
+        Claim(
+            "With slower updates both need fewer neurons to reach scores up to -100",
+            "reproduced" if len(reached) else "contradicted",
+            f"Seed means after the last iteration reach -100 in {len(reached)} of {len(means)} cells of all arms; "
+            f"the best is {number(best)}.",
+        )
+    )
+    best_size = means.groupby(["arm", "C"]).max()
+    each = "; ".join(
+        f"{arm_label(arm.key)}: " + ", ".join(f"C = {C}: {number(best_size[arm.key, C])}" for C in Cs)
+        for arm in data_arms(table)
+    )
+    claims.append(
+        Claim(
+            "Except for C = 50 both algorithms learned stable policies given enough hidden neurons",
+            "not shown",
+            "The thesis gives no threshold for a stable policy, so no verdict is drawn. The best size's seed mean after "
+            f"the last iteration per C: {each}.",
+        )
+    )
+    return claims
+
+
+def render_update_rate(published: Published) -> str:
+    table = published.table
+    Cs, hidden = sorted(table["C"].unique()), sorted(table["hidden"].unique())
+    last = int(table["iteration"].max())
+    final = per_run(table, "score", "last", table["iteration"] == last)
+    size = int(published.meta.get("settings", {}).get("heatmap_hidden", 10))
+    late = per_run(table, "score", "mean", table["iteration"].between(20, 30) & (table["hidden"] == size))
+    parts = [header(published), "Verdicts (thesis §4.2.2):"]
+    cells_by_pair = [(bdqn, dqn, _cell_differences(final, (bdqn.key, dqn.key), Cs, hidden)) for bdqn, dqn in _pairs(table)]
+    parts.append(claims_markdown(_update_rate_claims(table, cells_by_pair, late, Cs, hidden, size)))
+    for bdqn, dqn, cells in cells_by_pair:
+        counts = _side_counts(cells)
+        parts.append(
+            f"{comparison_label(bdqn, dqn)}, score after iteration {last} (difference of means [95% CI]; bold: "
+            f"the interval excludes 0; BDQN ahead in {counts['ahead']} of {len(cells)} cells, behind in "
+            f"{counts['behind']}):"
+        )
+        parts.append(_difference_table(cells, Cs, hidden))
+    rows = []
+    for arm in data_arms(table):
+        for C in Cs:
+            rows.append(
+                [arm_label(arm.key), str(C), *[number(np.mean(select(final, arm=arm.key, C=C, hidden=h))) for h in hidden]]
+            )
+    parts += [
+        f"Score after iteration {last}, seed means per arm (hidden neurons across):",
+        table_markdown(["arm", "C", *[str(h) for h in hidden]], rows),
+    ]
+    return "\n\n".join(parts)
+
+
+# ---------------------------------------------------------------------------------------------- sparse-rewards
+
+#: The step budget of a Mountain Car run (the Zoo blocks' n_timesteps): a run that did not finish its episodes
+#: counts it as its steps
+MOUNTAIN_CAR_BUDGET = 300_000
+
+
+def _sparse_metrics(table: pd.DataFrame, episodes: int, late_after: int) -> pd.DataFrame:
+    keys = run_keys(table)
+    records = []
+    for key, run in table.groupby(keys, sort=False):
+        run = run.sort_values("episode")
+        late = run[run["episode"] > late_after]["episode_length"]
+        middle = run[run["episode"].between(late_after + 1, late_after + 15)]["episode_length"]
+        end = run[run["episode"] > late_after + 15]["episode_length"]
+        finished = int(run["episode"].max()) >= episodes
+        records.append(
+            dict(
+                zip(keys, key, strict=True),
+                finished=finished,
+                first=float(run["episode_length"].iloc[0]),
+                late=float(late.median()) if len(late) else math.nan,
+                drift=float(end.median() - middle.median()) if len(end) and len(middle) else math.nan,
+                total=float(run["steps"].iloc[-1]) if finished else float(MOUNTAIN_CAR_BUDGET),
+            )
+        )
+    return pd.DataFrame(records)
+
+
+def _sparse_claims(metrics: pd.DataFrame) -> list[Claim]:
+    claims = []
+    first = metrics["first"].to_numpy()
+    mean, low, high = bootstrap_ci(first)
+    claims.append(
+        Claim(
+            "Every agent took around 10,000 steps to finish its first episode",
+            within(10_000, low, high),
+            f"First episode over all arms and panels: {interval(mean, low, high)} steps.",
+        )
+    )
+    small = metrics[metrics["hidden"] == metrics["hidden"].min()]
+    for bdqn in [arm.key for arm in data_arms(metrics) if arm.algo == "bdqn"]:
+        found = {
+            C: difference(
+                small[(small.arm == bdqn) & (small.C == C)]["total"], small[(small.arm == "dqn") & (small.C == C)]["total"]
+            )
+            for C in sorted(small["C"].unique())
+        }
+        outcomes = [claim_outcome(f.low, f.high, "behind") for f in found.values()]
+        evidence = "; ".join(f"C = {C}: {f.text()}" for C, f in found.items())
+        claims.append(
+            Claim(
+                f"With {int(small['hidden'].iloc[0])} hidden neurons BDQN required fewer steps overall than DQN "
+                f"({arm_label(bdqn)})",
+                combine(outcomes),
+                f"Steps for 50 episodes, BDQN {MINUS} DQN: {evidence}.",
+            )
+        )
+    Cs = sorted(metrics["C"].unique())
+    if len(Cs) > 1:
+        slow, fast = Cs[-1], Cs[0]
+        for arm in [arm.key for arm in data_arms(metrics)]:
+            outcomes, said = [], []
+            for hidden, runs in metrics[metrics["arm"] == arm].groupby("hidden"):
+                steps = [runs[runs["C"] == C]["total"].to_numpy() for C in (slow, fast)]
+                better = difference(steps[0], steps[1])
+                spread, low, high = bootstrap_difference_ci(steps[0], steps[1], statistic="std")
+                outcomes += [claim_outcome(better.low, better.high, "behind"), claim_outcome(low, high, "behind")]
+                said.append(f"{hidden} hidden: {better.text()}, standard deviation {interval(spread, low, high, sign=True)}")
+            claims.append(
+                Claim(
+                    f"With the slower update rate both did better (fewer steps) with less variance ({arm_label(arm)})",
+                    combine(outcomes),
+                    f"Steps for 50 episodes over the seeds, C = {slow} {MINUS} C = {fast}: {'; '.join(said)}.",
+                )
+            )
+    large = metrics[metrics["hidden"] == metrics["hidden"].max()]
+    for arm in [arm.key for arm in data_arms(large)]:
+        mean, low, high = bootstrap_ci(large[large["arm"] == arm]["late"].to_numpy())
+        claims.append(
+            Claim(
+                f"With {int(large['hidden'].iloc[0])} hidden neurons both solve the task in about 300-500 steps after "
+                f"episode 20 ({arm_label(arm)})",
+                inside(low, high, 300, 500),
+                f"Median episode length after episode 20, both C: {interval(mean, low, high)} (reproduced where the "
+                "interval lies in 300-500, contradicted where it misses that range).",
+            )
+        )
+    for bdqn in [arm.key for arm in data_arms(metrics) if arm.algo == "bdqn"]:
+        mean, low, high = bootstrap_ci(metrics[metrics["arm"] == bdqn]["drift"].to_numpy())
+        claims.append(
+            Claim(
+                f'In the last episodes BDQN "slightly overfits": more steps again ({arm_label(bdqn)})',
+                claim_outcome(low, high, "ahead"),
+                f"Median of episodes 36-50 minus that of 21-35, per run: {interval(mean, low, high, sign=True)}.",
+            )
+        )
+    return claims
+
+
+def render_sparse_rewards(published: Published) -> str:
+    table = published.table
+    metrics = _sparse_metrics(table, 50, 20)
+    rows = []
+    for (hidden, C), panel in metrics.groupby(["hidden", "C"]):
+        for arm in [arm.key for arm in data_arms(metrics)]:
+            runs = panel[panel["arm"] == arm]
+            rows.append(
+                [
+                    f"{hidden} / {C}",
+                    arm_label(arm),
+                    f"{int(runs['finished'].sum())} of {len(runs)}",
+                    mean_text(runs["first"]),
+                    mean_text(runs["late"]),
+                    mean_text(runs["total"]),
+                ]
+            )
+    return "\n\n".join(
+        [
+            header(published),
+            "Verdicts (thesis §4.2.3):",
+            claims_markdown(_sparse_claims(metrics)),
+            f'Per panel (hidden / C) and arm, means over seeds [95% CI]; "after episode 20" is each run\'s median '
+            f"episode length over episodes 21-50; a run that did not finish 50 episodes counts "
+            f"{MOUNTAIN_CAR_BUDGET:,} steps:",
+            table_markdown(
+                ["hidden / C", "arm", "finished 50 episodes", "first episode", "after episode 20", "steps for 50 episodes"],
+                rows,
+            ),
+        ]
+    )
+
+
+# ------------------------------------------------------------------------------------------------ lunar-lander
+
+
+def _moving(table: pd.DataFrame, window: int = 5) -> pd.DataFrame:
+    table = table.sort_values([*run_keys(table), "episode"])
+    smooth = table.groupby(run_keys(table), sort=False)["score"].transform(lambda s: s.rolling(window, min_periods=1).mean())
+    return table.assign(moving=smooth)
+
+
+def _lunar_row(arm: str, hidden: int, curve: pd.Series) -> tuple[list[str], dict[str, float]]:
+    """A table row of one arm and model size, and its numbers, from its seed-mean curve."""
+    values = dict(
+        plateau=float(curve.loc[20:200].median()),
+        last=float(curve.iloc[-50:].mean()),
+        positive=float((curve.loc[50:] > 0).mean()) if len(curve.loc[50:]) else math.nan,
+        peak=float(curve.max()),
+    )
+    row = [
+        arm_label(arm),
+        str(hidden),
+        number(values["plateau"]),
+        f"{number(values['peak'])} (episode {int(curve.idxmax())})",
+        number(values["last"]),
+        f"{number(100 * values['positive'])}%",
+        str(int((curve >= 200).sum())),
+    ]
+    return row, values
+
+
+def _fewer_seeds(group: pd.DataFrame, seeds: int) -> str:
+    """Where the budget of steps ends some of a curve's runs early: from which episode on it averages fewer seeds."""
+    counts = group.groupby("episode")["seed"].nunique()
+    fewer = counts[counts < seeds]
+    if fewer.empty:
+        return ""
+    return (
+        f" From episode {int(fewer.index.min())} on the budget of steps has ended some of its runs: it averages "
+        f"{int(fewer.min())} of the {seeds} seeds at its last episode."
+    )
+
+
+def render_lunar_lander(published: Published) -> str:
+    table = _moving(published.table)
+    rows, claims, plateaus = [], [], []
+    seeds, largest = table["seed"].nunique(), int(table["hidden"].max())
+    for arm in data_arms(table):
+        for hidden in sorted(table[table["arm"] == arm.key]["hidden"].unique()):
+            group = table[(table["arm"] == arm.key) & (table["hidden"] == hidden)]
+            row, values = _lunar_row(arm.key, int(hidden), group.groupby("episode")["moving"].mean())
+            rows.append(row)
+            plateaus.append((f"{arm_label(arm.key)}, {hidden} hidden", values["plateau"]))
+            if arm.key == "dqn" and hidden == largest:
+                claims.append(
+                    Claim(
+                        f"DQN with the largest model ({hidden} hidden) eventually collects about 200 points",
+                        threshold(values["last"], values["last"] >= 180),
+                        f"Its mean curve (5-episode moving average) averages {number(values['last'])} over its last 50 "
+                        f"episodes (about 200: 180 or more); its peak is {number(values['peak'])}."
+                        + _fewer_seeds(group, seeds),
+                    )
+                )
+            if arm.algo == "bdqn":
+                claims.append(
+                    Claim(
+                        f"BDQN never achieves positive scores consistently ({arm_label(arm.key)}, {hidden} hidden)",
+                        threshold(values["positive"], values["positive"] < 0.5),
+                        f"Its mean curve is positive at {number(100 * values['positive'])}% of the episodes from 50 on "
+                        "(consistently: half of them or more).",
+                    )
+                )
+    finite = [value for value in plateaus if np.isfinite(value[1])]
+    outside = [f"{label} ({number(value)})" for label, value in finite if not -100 <= value <= -20]
+    claims.append(
+        Claim(
+            "Both algorithms reach a score of about -60 (hovering) reasonably fast",
+            threshold(float(np.mean([value for _, value in finite])) if finite else math.nan, bool(finite) and not outside),
+            "The median of the mean curve over episodes 20-200 is about -60 (between -100 and -20) for "
+            f"{len(finite) - len(outside)} of the {len(finite)} arms and sizes"
+            + (f"; outside: {'; '.join(outside)}." if outside else "."),
+        )
+    )
+    return "\n\n".join(
+        [
+            header(published),
+            f"Verdicts (thesis §4.2.4), on {plural(seeds, 'seed')} (the thesis: 2; too few for intervals):",
+            claims_markdown(claims),
+            f"Per arm and model size, the mean over {plural(seeds, 'seed')} of the 5-episode moving average of the greedy "
+            "score (the budget of steps ends some runs before episode 250, so the last episodes average fewer runs):",
+            table_markdown(
+                [
+                    "arm",
+                    "hidden",
+                    "median of episodes 20-200",
+                    "peak",
+                    "mean of the last 50 episodes",
+                    "episodes from 50 on with a positive mean",
+                    "episodes at 200 or more",
+                ],
+                rows,
+            ),
+        ]
+    )
+
+
+# ------------------------------------------------------------------------------------------------------ double
+
+
+def _final_and_late(table: pd.DataFrame) -> tuple[int, pd.Series, pd.Series]:
+    """The last iteration, and per run the score after it and the mean score over iterations 20-30."""
+    last = int(table["iteration"].max())
+    final = per_run(table, "score", "last", table["iteration"] == last)
+    return last, final, per_run(table, "score", "mean", table["iteration"].between(20, 30))
+
+
+def render_double(published: Published) -> str:
+    table = published.table
+    last, final, late = _final_and_late(table)
+    rows, outcomes = [], []
+    for hidden in sorted(table["hidden"].unique()):
+        for C in sorted(table["C"].unique()):
+            found = difference(
+                select(late, arm="Double BDQN", hidden=hidden, C=C), select(late, arm="BDQN", hidden=hidden, C=C)
+            )
+            outcomes.append(claim_outcome(found.low, found.high, "level"))
+            rows.append(
+                [
+                    f"{hidden}, {C}",
+                    mean_text(select(final, arm="BDQN", hidden=hidden, C=C)),
+                    mean_text(select(final, arm="Double BDQN", hidden=hidden, C=C)),
+                    found.text(),
+                ]
+            )
+    claim = Claim(
+        'BDQN and Double BDQN "performed rather similar" at every C and model size',
+        combine(outcomes),
+        f"The interval of Double BDQN - BDQN over iterations 20-30 contains 0 in "
+        f"{outcomes.count('reproduced')} of {len(outcomes)} panels (similar: no difference detected).",
+    )
+    return "\n\n".join(
+        [
+            header(published),
+            "Verdict (thesis §4.2.5):",
+            claims_markdown([claim]),
+            table_markdown(
+                [
+                    "hidden, C",
+                    f"BDQN, after iteration {last}",
+                    f"Double BDQN, after iteration {last}",
+                    "Double - BDQN, mean of iterations 20-30",
+                ],
+                rows,
+            ),
+        ]
+    )
+
+
+# ---------------------------------------------------------------------------------------------- value-function
+
+
+def render_value_function(published: Published) -> str:
+    table = published.table
+    last = int(table["iteration"].max())
+    at_last = table[table["iteration"] == last]
+    overall = per_run(table, "q_max", "max")
+    rows, claims = [], []
+    for arm in dict.fromkeys(table["arm"]):
+        q_last = at_last[at_last["arm"] == arm]["q_max"].to_numpy()
+        q_all = select(overall, arm=arm)
+        rows.append(
+            [
+                arm,
+                mean_text(q_last, 2),
+                f"{int((q_last > 0).sum())} of {len(q_last)}",
+                mean_text(q_all, 2),
+                f"{int((q_all > 0).sum())} of {len(q_all)}",
+                mean_text(at_last[at_last["arm"] == arm]["score"]),
+            ]
+        )
+        mean, low, high = bootstrap_ci(q_all)
+        if arm in ("DQN", "BDQN"):
+            claims.append(
+                Claim(
+                    f"{arm} overestimates (values up to 6 where every true value is at most 0)",
+                    claim_outcome(low, high, "ahead"),
+                    f"Its largest value on the grid over all iterations: {interval(mean, low, high, 2)} (overestimation: "
+                    "the interval above 0; the thesis' 6 is the size, not tested).",
+                )
+            )
+        if arm == "Double BDQN":
+            positive = int((q_all > 0).sum())
+            claims.append(
+                Claim(
+                    "Only Double BDQN stays below 0 with all its values",
+                    "reproduced" if positive == 0 else "contradicted",
+                    f"{positive} of {len(q_all)} Double BDQN runs have a positive value on the grid at some iteration.",
+                )
+            )
+    return "\n\n".join(
+        [
+            header(published),
+            "Verdicts (thesis §4.2.6; the shape of the value function is in the figure, not in the data file):",
+            claims_markdown(claims),
+            table_markdown(
+                [
+                    "arm",
+                    f"largest value, iteration {last}",
+                    "runs positive then",
+                    "largest value, all iterations",
+                    "runs positive at some iteration",
+                    f"score after iteration {last}",
+                ],
+                rows,
+            ),
+        ]
+    )
+
+
+# --------------------------------------------------------------------------------------------------------- per
+
+
+def _per_late_differences(table: pd.DataFrame, late: pd.Series) -> dict[tuple[int, int], Difference]:
+    """Per ``(batch, C)``: prioritized minus uniform of the runs' mean scores over iterations 20-30."""
+    return {
+        (batch, C): difference(
+            select(late, arm="prioritized", batch=batch, C=C), select(late, arm="uniform", batch=batch, C=C)
+        )
+        for batch in sorted(table["batch"].unique())
+        for C in sorted(table["C"].unique())
+    }
+
+
+def _per_claims(table: pd.DataFrame, final: pd.Series, found: dict[tuple[int, int], Difference], last: int) -> list[Claim]:
+    claims = []
+    big, small = max(table["batch"]), min(table["batch"])
+    slow, fast = max(table["C"]), min(table["C"])
+    cell = found[big, slow]
+    claims.append(
+        Claim(
+            f"With C = {slow} and batch {big} prioritized replay did not improve the results",
+            claim_outcome(cell.low, cell.high, "level"),
+            f"Prioritized {MINUS} uniform over iterations 20-30: {cell.text()}.",
+        )
+    )
+    cell = found[small, fast]
+    variance = bootstrap_difference_ci(
+        select(final, arm="prioritized", batch=big, C=slow), select(final, arm="uniform", batch=big, C=slow), statistic="std"
+    )
+    claims.append(
+        Claim(
+            f"With C = {slow} and batch {big} prioritized replay gave less variance in the last iterations",
+            claim_outcome(variance[1], variance[2], "behind"),
+            f"Standard deviation over the seeds of the score after iteration {last}, prioritized {MINUS} uniform: "
+            f"{interval(*variance, sign=True)}.",
+        )
+    )
+    claims.append(
+        Claim(
+            f"With batch {small} and the faster C = {fast} it improved learning slightly",
+            claim_outcome(cell.low, cell.high, "ahead"),
+            f"Prioritized {MINUS} uniform over iterations 20-30: {cell.text()}.",
+        )
+    )
+    return claims
+
+
+def per_claims(published: Published) -> list[Claim]:
+    """The claims of §4.2.7 (Fig. 4.10) on the data of ``published``, always in one order (two data files' claims pair up)."""
+    last, final, late = _final_and_late(published.table)
+    return _per_claims(published.table, final, _per_late_differences(published.table, late), last)
+
+
+def render_per(published: Published) -> str:
+    table = published.table
+    last, final, late = _final_and_late(table)
+    found = _per_late_differences(table, late)
+    rows = []
+    for (batch, C), cell in found.items():
+        spread = [float(np.std(select(final, arm=arm, batch=batch, C=C), ddof=1)) for arm in ("uniform", "prioritized")]
+        rows.append(
+            [
+                f"{batch}, {C}",
+                mean_text(select(final, arm="uniform", batch=batch, C=C)),
+                mean_text(select(final, arm="prioritized", batch=batch, C=C)),
+                cell.text(),
+                f"{number(spread[0])} / {number(spread[1])}",
+            ]
+        )
+    return "\n\n".join(
+        [
+            header(published),
+            "Verdicts (thesis §4.2.7):",
+            claims_markdown(_per_claims(table, final, found, last)),
+            table_markdown(
+                [
+                    "batch, C",
+                    f"uniform, after iteration {last}",
+                    f"prioritized, after iteration {last}",
+                    "prioritized - uniform, mean of iterations 20-30",
+                    "seed standard deviation after the last iteration, uniform / prioritized",
+                ],
+                rows,
+            ),
+        ]
+    )
+
+
+# ------------------------------------------------------------------------------------------------------ timing
+
+
+def _timing_claims(totals: pd.Series, growth: pd.Series, second: pd.Series, device: str) -> list[Claim]:
+    """The thesis' claims of §4.2.8 on one device; ``second``: each run's time of iteration 2 (the start)."""
+    claims = []
+
+    def compare(a: str, b: str, series: pd.Series) -> Difference:
+        return difference(select(series, arm=a, device=device), select(series, arm=b, device=device))
+
+    uncached, dqn = "BDQN, uncached (thesis)", "DQN"
+    arms = set(totals.index.get_level_values("arm"))
+    if {uncached, dqn} <= arms:
+        found = compare(uncached, dqn, totals)
+        claims.append(
+            Claim(
+                f'BDQN takes much more time than DQN ({device.upper()}; DQN "almost twice as fast")',
+                claim_outcome(found.low, found.high, "ahead"),
+                f"Uncached BDQN {MINUS} DQN over all iterations: {found.text(1)} s (ratio {number(found.a / found.b, 2)}).",
+            )
+        )
+        growing = select(growth, arm=uncached, device=device)
+        mean, low, high = bootstrap_ci(growing)
+        claims.append(
+            Claim(
+                f"BDQN's time per iteration keeps growing with every merge ({device.upper()})",
+                claim_outcome(low, high, "ahead"),
+                f"Uncached BDQN, last iteration minus the second: {interval(mean, low, high, 2, sign=True)} s.",
+            )
+        )
+    if {"Double BDQN", "BDQN, cached targets"} <= arms:
+        found = compare("Double BDQN", "BDQN, cached targets", totals)
+        claims.append(
+            Claim(
+                f"Double BDQN needs more time than BDQN ({device.upper()})",
+                claim_outcome(found.low, found.high, "ahead"),
+                f"Double BDQN {MINUS} BDQN (both with cached targets) over all iterations: {found.text(1)} s.",
+            )
+        )
+    per, cached = "BDQN + PER", "BDQN, cached targets"
+    if per in arms and len(arms) > 1:
+        others = [arm for arm in dict.fromkeys(totals.index.get_level_values("arm")) if arm != per]
+        start = {arm: compare(per, arm, second) for arm in others}
+        claims.append(
+            Claim(
+                f"Prioritized replay is the slowest at the start ({device.upper()})",
+                combine([claim_outcome(found.low, found.high, "ahead") for found in start.values()]),
+                f"BDQN + PER {MINUS} each other arm at iteration 2: "
+                + "; ".join(f"{arm}: {found.text(2)} s" for arm, found in start.items())
+                + ".",
+            )
+        )
+    if per in arms and cached in arms:
+        found = compare(per, cached, growth)
+        claims.append(
+            Claim(
+                f"Prioritized replay's time per iteration grows more slowly than BDQN's ({device.upper()})",
+                claim_outcome(found.low, found.high, "behind"),
+                f"Last iteration minus the second, BDQN + PER {MINUS} BDQN (both with cached targets, as the package "
+                f"runs them): {found.text(2)} s (their growths: {number(found.a, 2)} and {number(found.b, 2)} s).",
+            )
+        )
+    return claims
+
+
+def render_timing(published: Published) -> str:
+    table = published.table
+    last = int(table["iteration"].max())
+    totals = per_run(table, "iteration_time_s", "sum")
+    second = per_run(table, "iteration_time_s", "first", table["iteration"] == 2)
+    final = per_run(table, "iteration_time_s", "first", table["iteration"] == last)
+    growth = final - second
+    rows, claims = [], []
+    for device in dict.fromkeys(table["device"]):
+        claims += _timing_claims(totals, growth, second, device)
+        for arm in dict.fromkeys(table["arm"]):
+            rows.append(
+                [
+                    device,
+                    arm,
+                    mean_text(select(second, arm=arm, device=device), 2),
+                    mean_text(select(final, arm=arm, device=device), 2),
+                    mean_text(select(totals, arm=arm, device=device)),
+                ]
+            )
+    if "cuda" not in set(table["device"]):
+        claims.append(
+            Claim(
+                "The GPU speeds BDQN up by almost 7 times",
+                "not shown",
+                "The data file has no CUDA runs (`sb3-bdqn experiment timing` adds them where a GPU is available).",
+            )
+        )
+    return "\n\n".join(
+        [
+            header(published),
+            "Verdicts (thesis §4.2.8):",
+            claims_markdown(claims),
+            table_markdown(["device", "variant", "iteration 2 (s)", f"iteration {last} (s)", f"{last} iterations (s)"], rows),
+        ]
+    )
+
+
+#: The renderer of each thesis experiment's section from its data file
+RENDERERS: dict[str, Callable[[Published], str]] = {
+    "model-complexity": render_model_complexity,
+    "update-rate": render_update_rate,
+    "sparse-rewards": render_sparse_rewards,
+    "lunar-lander": render_lunar_lander,
+    "double": render_double,
+    "value-function": render_value_function,
+    "per": render_per,
+    "timing": render_timing,
+}
+
+
+__all__ = ["RENDERERS", "per_claims"]
