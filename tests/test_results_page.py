@@ -759,8 +759,8 @@ def test_a_rerun_must_be_of_the_published_runs(tmp_path):
     refused = r"per-abcdef1.csv: a rerun must hold the runs of data/per.csv .*: 72 runs against 80"
     with pytest.raises(ValueError, match=refused):
         render(tmp_path, ["per"])
-    published = Published("double", pd.DataFrame(_per_rows()), {})
-    with pytest.raises(ValueError, match=r"reruns of 'double' are not compared; reruns can be of \['per'\]"):
+    published = Published("learning-quality", pd.DataFrame(_per_rows()), {})
+    with pytest.raises(ValueError, match=r"reruns of 'learning-quality' are not compared; reruns can be of \['double', "):
         rerun_text(published, [published])
 
 
@@ -780,7 +780,16 @@ def test_publish_rerun_names_the_files_by_the_commit(tmp_path, capsys):
     with pytest.raises(FileNotFoundError, match=r"per: data\.csv not in"):
         publish_rerun("per", folder, tmp_path / "docs")
     # the command refuses a rerun it cannot publish, before any run
-    for argv in (["per", "--only", "seed=10"], ["double"], ["per", "--publish", "docs"]):
+    for argv in (["per", "--only", "seed=10"], ["learning-quality"], ["per", "--publish", "docs"]):
         with pytest.raises(SystemExit):
             experiment_main([*argv, "--publish-rerun", str(tmp_path / "docs")])
-        assert "--publish-rerun: the experiment must be one of per" in capsys.readouterr().err
+        assert "--publish-rerun: the experiment must be a thesis figure (model-complexity, " in capsys.readouterr().err
+
+
+def test_a_rerun_of_any_thesis_figure_is_compared(tmp_path):
+    table = _model_complexity_data(tmp_path / "model-complexity.csv")
+    (tmp_path / "reruns").mkdir()
+    write_data(table, tmp_path / "reruns" / "model-complexity-abcdef1.csv")
+    text = render(tmp_path, ["model-complexity"])["model-complexity"]
+    runs = len(table.drop_duplicates(["arm", "hidden", "seed"]))
+    assert f"; 0 of the {runs} runs score otherwise than those above. So every verdict is the same." in text

@@ -37,7 +37,6 @@ PROG = "sb3-bdqn experiment"
 def build_parser() -> argparse.ArgumentParser:
     """The parser of ``sb3-bdqn experiment``."""
     from sb3_bdqn.experiments.registry import EXPERIMENTS
-    from sb3_bdqn.experiments.results_page import RERUN_CLAIMS as RERUNS
     from sb3_bdqn.experiments.runner import PROFILES
 
     listing = "\n".join(f"  {name:20s} {_source(e):20s} {e.title}" for name, e in EXPERIMENTS.items())
@@ -94,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DOCS",
         help="then copy the per-run data file and summary into DOCS/data/reruns/NAME-COMMIT.csv and .json: a rerun of "
         "the runs published in DOCS (the same seeds and settings, e.g. on another machine), which the results page "
-        f"compares with them; for {', '.join(RERUNS)}, all runs, not with --publish",
+        "compares with them; for a thesis figure, all its runs, not with --publish",
     )
     return parser
 
@@ -207,12 +206,14 @@ def _check_publishing(
     """Refuse ``--publish`` and ``--publish-rerun`` where they cannot publish what the runs make."""
     from sb3_bdqn.experiments.parts import check_part
     from sb3_bdqn.experiments.registry import EXPERIMENTS, select_specs
-    from sb3_bdqn.experiments.results_page import RERUN_CLAIMS as RERUNS
+    from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
-    if args.publish_rerun is not None and (args.publish is not None or only is not None or args.name not in RERUNS):
+    if args.publish_rerun is not None and (
+        args.publish is not None or only is not None or args.name not in THESIS_EXPERIMENTS
+    ):
         parser.error(
-            f"--publish-rerun: the experiment must be one of {', '.join(RERUNS)} (got {args.name}), run whole (no --only), "
-            "without --publish"
+            f"--publish-rerun: the experiment must be a thesis figure ({', '.join(THESIS_EXPERIMENTS)}; got {args.name}), "
+            "run whole (no --only), without --publish"
         )
     if args.publish is not None and not any(EXPERIMENTS[name].publish for name in names):
         parser.error(f"--publish: {args.name} has no files that the documentation shows")

@@ -38,11 +38,10 @@ from sb3_bdqn.experiments.parts import load_parts
 from sb3_bdqn.experiments.published import Published, arm_times_line, data_arms, incomplete, load, missing, parts_count
 from sb3_bdqn.experiments.registry import EXPERIMENTS
 from sb3_bdqn.experiments.runner import seed_text
-from sb3_bdqn.experiments.thesis_sections import RENDERERS, per_claims
+from sb3_bdqn.experiments.thesis_sections import RENDERERS
 from sb3_bdqn.experiments.verdicts import (
     MINUS,
     OUTCOMES,
-    Claim,
     interval,
     number,
     plural,
@@ -239,10 +238,6 @@ LEGACY: dict[str, Callable[[Path], str]] = {
 
 # ------------------------------------------------------------------------------------------------------ reruns
 
-#: Per experiment, its claims (as its renderer states them) on a data file, for the experiments whose reruns
-#: (``docs/data/reruns/``) the page compares with the published runs
-RERUN_CLAIMS: dict[str, Callable[[Published], list[Claim]]] = {"per": per_claims}
-
 #: The words that mark a claim whose outcome a rerun changes (counted by the page's first table)
 DIFFERS = "differs on the rerun"
 
@@ -288,13 +283,13 @@ def rerun_text(published: Published, reruns: Sequence[Published]) -> str:
     :param published: The published data file
     :param reruns: Its reruns (:func:`load_reruns`)
     :return: The paragraphs
-    :raises ValueError: For an experiment whose reruns the page does not compare (not in :data:`RERUN_CLAIMS`), or a
+    :raises ValueError: For an experiment whose reruns the page does not compare (not a thesis figure), or a
         rerun of other runs than the published ones
     """
     name = published.name
-    if name not in RERUN_CLAIMS:
-        raise ValueError(f"data/reruns/: reruns of {name!r} are not compared; reruns can be of {sorted(RERUN_CLAIMS)}")
-    claims = RERUN_CLAIMS[name](published)
+    if name not in RENDERERS:
+        raise ValueError(f"data/reruns/: reruns of {name!r} are not compared; reruns can be of {sorted(RENDERERS)}")
+    claims = RENDERERS[name](published).claims
     runs = _runs(published.table)
     paragraphs = []
     for rerun in reruns:
@@ -319,7 +314,8 @@ def rerun_text(published: Published, reruns: Sequence[Published]) -> str:
         if changed == 0:
             paragraphs.append(text + " So every verdict is the same.")
             continue
-        outcomes = RERUN_CLAIMS[name](rerun)
+        outcomes = RENDERERS[name](rerun).claims
+        # the same runs give the same claims in the same order (the renderer's), only their outcomes may differ
         moved = [(first, second) for first, second in zip(claims, outcomes, strict=True) if first.outcome != second.outcome]
         if not moved:
             paragraphs.append(text + " Every verdict above holds on the rerun.")
@@ -404,7 +400,7 @@ def render_section(name: str, data: Path) -> str:
         shown = figures(name, published)
         reruns = load_reruns(name, data)
         again = "\n\n" + rerun_text(published, reruns) if reruns else ""
-        return RENDERERS[name](published) + again + ("\n\n" + shown if shown else "")
+        return RENDERERS[name](published).text + again + ("\n\n" + shown if shown else "")
     legacy = LEGACY.get(name, lambda _: "")(data)
     what, images = LEGACY_FIGURES.get(name, ("", []))
     earlier = [(image, caption) for image, caption in images if (data.parent / "images" / image).exists()]
@@ -578,7 +574,6 @@ __all__ = [
     "END",
     "EXTRA_SECTIONS",
     "LEGACY",
-    "RERUN_CLAIMS",
     "load_reruns",
     "render",
     "replace_sections",

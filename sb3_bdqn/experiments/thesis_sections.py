@@ -6,6 +6,7 @@ alone (:class:`~sb3_bdqn.experiments.published.Published`), per arm and per comp
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -33,6 +34,14 @@ from sb3_bdqn.experiments.verdicts import (
 )
 
 
+@dataclass(frozen=True)
+class Section:
+    """A thesis figure's section: its Markdown, and the claims its verdicts state (in the order the renderer made them)."""
+
+    text: str
+    claims: list[Claim]
+
+
 # -------------------------------------------------------------------------------------------- model-complexity
 
 #: The thesis' protocol: Algorithm 2 against DQN, one gradient step each
@@ -57,7 +66,7 @@ def _peak(table: pd.DataFrame, arm: str, row: str) -> tuple[float, float, float,
     return mean, low, high, int(cell[0]), int(cell[1])
 
 
-def render_model_complexity(published: Published) -> str:
+def render_model_complexity(published: Published) -> Section:
     table = published.table
     hidden = sorted(table["hidden"].unique())
     settings = published.meta.get("settings", {})
@@ -120,7 +129,7 @@ def render_model_complexity(published: Published) -> str:
             )
         )
     final_rows = [[arm_label(arm.key), *[mean_text(select(final, arm=arm.key, hidden=h)) for h in hidden]] for arm in arms]
-    return "\n\n".join(
+    text = "\n\n".join(
         [
             header(published),
             "Verdicts (thesis §4.2.1):",
@@ -135,6 +144,7 @@ def render_model_complexity(published: Published) -> str:
             table_markdown(["arm", *[str(h) for h in hidden]], final_rows),
         ]
     )
+    return Section(text, claims)
 
 
 # ------------------------------------------------------------------------------------------------- update-rate
@@ -232,7 +242,7 @@ def _update_rate_claims(
     return claims
 
 
-def render_update_rate(published: Published) -> str:
+def render_update_rate(published: Published) -> Section:
     table = published.table
     Cs, hidden = sorted(table["C"].unique()), sorted(table["hidden"].unique())
     last = int(table["iteration"].max())
@@ -241,7 +251,8 @@ def render_update_rate(published: Published) -> str:
     late = per_run(table, "score", "mean", table["iteration"].between(20, 30) & (table["hidden"] == size))
     parts = [header(published), "Verdicts (thesis §4.2.2):"]
     cells_by_pair = [(bdqn, dqn, _cell_differences(final, (bdqn.key, dqn.key), Cs, hidden)) for bdqn, dqn in _pairs(table)]
-    parts.append(claims_markdown(_update_rate_claims(table, cells_by_pair, late, Cs, hidden, size)))
+    claims = _update_rate_claims(table, cells_by_pair, late, Cs, hidden, size)
+    parts.append(claims_markdown(claims))
     for bdqn, dqn, cells in cells_by_pair:
         counts = _side_counts(cells)
         parts.append(
@@ -260,7 +271,7 @@ def render_update_rate(published: Published) -> str:
         f"Score after iteration {last}, seed means per arm (hidden neurons across):",
         table_markdown(["arm", "C", *[str(h) for h in hidden]], rows),
     ]
-    return "\n\n".join(parts)
+    return Section("\n\n".join(parts), claims)
 
 
 # ---------------------------------------------------------------------------------------------- sparse-rewards
@@ -363,7 +374,7 @@ def _sparse_claims(metrics: pd.DataFrame) -> list[Claim]:
     return claims
 
 
-def render_sparse_rewards(published: Published) -> str:
+def render_sparse_rewards(published: Published) -> Section:
     table = published.table
     metrics = _sparse_metrics(table, 50, 20)
     rows = []
@@ -380,11 +391,12 @@ def render_sparse_rewards(published: Published) -> str:
                     mean_text(runs["total"]),
                 ]
             )
-    return "\n\n".join(
+    claims = _sparse_claims(metrics)
+    text = "\n\n".join(
         [
             header(published),
             "Verdicts (thesis §4.2.3):",
-            claims_markdown(_sparse_claims(metrics)),
+            claims_markdown(claims),
             f'Per panel (hidden / C) and arm, means over seeds [95% CI]; "after episode 20" is each run\'s median '
             f"episode length over episodes 21-50; a run that did not finish 50 episodes counts "
             f"{MOUNTAIN_CAR_BUDGET:,} steps:",
@@ -394,6 +406,7 @@ def render_sparse_rewards(published: Published) -> str:
             ),
         ]
     )
+    return Section(text, claims)
 
 
 # ------------------------------------------------------------------------------------------------ lunar-lander
@@ -437,7 +450,7 @@ def _fewer_seeds(group: pd.DataFrame, seeds: int) -> str:
     )
 
 
-def render_lunar_lander(published: Published) -> str:
+def render_lunar_lander(published: Published) -> Section:
     table = _moving(published.table)
     rows, claims, plateaus = [], [], []
     seeds, largest = table["seed"].nunique(), int(table["hidden"].max())
@@ -477,7 +490,7 @@ def render_lunar_lander(published: Published) -> str:
             + (f"; outside: {'; '.join(outside)}." if outside else "."),
         )
     )
-    return "\n\n".join(
+    text = "\n\n".join(
         [
             header(published),
             f"Verdicts (thesis §4.2.4), on {plural(seeds, 'seed')} (the thesis: 2; too few for intervals):",
@@ -498,6 +511,7 @@ def render_lunar_lander(published: Published) -> str:
             ),
         ]
     )
+    return Section(text, claims)
 
 
 # ------------------------------------------------------------------------------------------------------ double
@@ -510,7 +524,7 @@ def _final_and_late(table: pd.DataFrame) -> tuple[int, pd.Series, pd.Series]:
     return last, final, per_run(table, "score", "mean", table["iteration"].between(20, 30))
 
 
-def render_double(published: Published) -> str:
+def render_double(published: Published) -> Section:
     table = published.table
     last, final, late = _final_and_late(table)
     rows, outcomes = [], []
@@ -528,17 +542,19 @@ def render_double(published: Published) -> str:
                     found.text(),
                 ]
             )
-    claim = Claim(
-        'BDQN and Double BDQN "performed rather similar" at every C and model size',
-        combine(outcomes),
-        f"The interval of Double BDQN - BDQN over iterations 20-30 contains 0 in "
-        f"{outcomes.count('reproduced')} of {len(outcomes)} panels (similar: no difference detected).",
-    )
-    return "\n\n".join(
+    claims = [
+        Claim(
+            'BDQN and Double BDQN "performed rather similar" at every C and model size',
+            combine(outcomes),
+            f"The interval of Double BDQN - BDQN over iterations 20-30 contains 0 in "
+            f"{outcomes.count('reproduced')} of {len(outcomes)} panels (similar: no difference detected).",
+        )
+    ]
+    text = "\n\n".join(
         [
             header(published),
             "Verdict (thesis §4.2.5):",
-            claims_markdown([claim]),
+            claims_markdown(claims),
             table_markdown(
                 [
                     "hidden, C",
@@ -550,12 +566,13 @@ def render_double(published: Published) -> str:
             ),
         ]
     )
+    return Section(text, claims)
 
 
 # ---------------------------------------------------------------------------------------------- value-function
 
 
-def render_value_function(published: Published) -> str:
+def render_value_function(published: Published) -> Section:
     table = published.table
     last = int(table["iteration"].max())
     at_last = table[table["iteration"] == last]
@@ -593,7 +610,7 @@ def render_value_function(published: Published) -> str:
                     f"{positive} of {len(q_all)} Double BDQN runs have a positive value on the grid at some iteration.",
                 )
             )
-    return "\n\n".join(
+    text = "\n\n".join(
         [
             header(published),
             "Verdicts (thesis §4.2.6; the shape of the value function is in the figure, not in the data file):",
@@ -611,6 +628,7 @@ def render_value_function(published: Published) -> str:
             ),
         ]
     )
+    return Section(text, claims)
 
 
 # --------------------------------------------------------------------------------------------------------- per
@@ -661,13 +679,7 @@ def _per_claims(table: pd.DataFrame, final: pd.Series, found: dict[tuple[int, in
     return claims
 
 
-def per_claims(published: Published) -> list[Claim]:
-    """The claims of §4.2.7 (Fig. 4.10) on the data of ``published``, always in one order (two data files' claims pair up)."""
-    last, final, late = _final_and_late(published.table)
-    return _per_claims(published.table, final, _per_late_differences(published.table, late), last)
-
-
-def render_per(published: Published) -> str:
+def render_per(published: Published) -> Section:
     table = published.table
     last, final, late = _final_and_late(table)
     found = _per_late_differences(table, late)
@@ -683,11 +695,12 @@ def render_per(published: Published) -> str:
                 f"{number(spread[0])} / {number(spread[1])}",
             ]
         )
-    return "\n\n".join(
+    claims = _per_claims(table, final, found, last)
+    text = "\n\n".join(
         [
             header(published),
             "Verdicts (thesis §4.2.7):",
-            claims_markdown(_per_claims(table, final, found, last)),
+            claims_markdown(claims),
             table_markdown(
                 [
                     "batch, C",
@@ -700,6 +713,7 @@ def render_per(published: Published) -> str:
             ),
         ]
     )
+    return Section(text, claims)
 
 
 # ------------------------------------------------------------------------------------------------------ timing
@@ -767,7 +781,7 @@ def _timing_claims(totals: pd.Series, growth: pd.Series, second: pd.Series, devi
     return claims
 
 
-def render_timing(published: Published) -> str:
+def render_timing(published: Published) -> Section:
     table = published.table
     last = int(table["iteration"].max())
     totals = per_run(table, "iteration_time_s", "sum")
@@ -795,7 +809,7 @@ def render_timing(published: Published) -> str:
                 "The data file has no CUDA runs (`sb3-bdqn experiment timing` adds them where a GPU is available).",
             )
         )
-    return "\n\n".join(
+    text = "\n\n".join(
         [
             header(published),
             "Verdicts (thesis §4.2.8):",
@@ -803,10 +817,11 @@ def render_timing(published: Published) -> str:
             table_markdown(["device", "variant", "iteration 2 (s)", f"iteration {last} (s)", f"{last} iterations (s)"], rows),
         ]
     )
+    return Section(text, claims)
 
 
 #: The renderer of each thesis experiment's section from its data file
-RENDERERS: dict[str, Callable[[Published], str]] = {
+RENDERERS: dict[str, Callable[[Published], Section]] = {
     "model-complexity": render_model_complexity,
     "update-rate": render_update_rate,
     "sparse-rewards": render_sparse_rewards,
@@ -818,4 +833,4 @@ RENDERERS: dict[str, Callable[[Published], str]] = {
 }
 
 
-__all__ = ["RENDERERS", "per_claims"]
+__all__ = ["RENDERERS", "Section"]
