@@ -793,3 +793,12 @@ def test_a_rerun_of_any_thesis_figure_is_compared(tmp_path):
     text = render(tmp_path, ["model-complexity"])["model-complexity"]
     runs = len(table.drop_duplicates(["arm", "hidden", "seed"]))
     assert f"; 0 of the {runs} runs score otherwise than those above. So every verdict is the same." in text
+
+
+def test_a_bound_that_is_not_zero_never_reads_zero():
+    # the side of a difference is read from its bounds: +0.0187 shows as +0.02, not +0
+    assert interval(71.5, 0.0187, 177.2, sign=True) == "+72 [+0.02, +177]"
+    assert interval(-5.0, -9.0, -0.0004, sign=True) == "\u22125 [\u22129, \u22120.0004]"
+    assert interval(3.0, 0.0, 6.0, sign=True) == "+3 [+0, +6]"  # a bound of exactly 0 stays 0
+    assert interval(3.0, 0.00001, 6.0) == "3 [1e-05, 6]"
+    assert interval(-191.2, -215.4, -169.0) == "\u2212191 [\u2212215, \u2212169]"

@@ -31,11 +31,23 @@ def number(value: float, digits: int = 0, sign: bool = False) -> str:
     return text.replace("-", MINUS)
 
 
+def _bound(value: float, digits: int, sign: bool) -> str:
+    """An interval's bound; one that would read 0 but is not (it decides a side) gets its first significant digit."""
+    text = number(value, digits, sign)
+    if not np.isfinite(value) or value == 0 or any(char in "123456789" for char in text):
+        return text
+    return (MINUS if value < 0 else "+" if sign else "") + f"{abs(value):.1g}"
+
+
 def interval(mean: float, low: float, high: float, digits: int = 0, sign: bool = False) -> str:
-    """``"-191 [-215, -169]"``; the mean alone where there is no interval."""
+    """
+    ``"-191 [-215, -169]"``; the mean alone where there is no interval. A bound that is not 0 never reads 0: it gets
+    its first significant digit (``"+72 [+0.02, +177]"``), as whether it is above or below 0 is what the page reads
+    from it.
+    """
     if not np.isfinite(low) or not np.isfinite(high):
         return number(mean, digits, sign)
-    return f"{number(mean, digits, sign)} [{number(low, digits, sign)}, {number(high, digits, sign)}]"
+    return f"{number(mean, digits, sign)} [{_bound(low, digits, sign)}, {_bound(high, digits, sign)}]"
 
 
 def side(low: float, high: float) -> str:
