@@ -42,6 +42,7 @@ from sb3_bdqn.experiments.thesis_sections import RENDERERS
 from sb3_bdqn.experiments.verdicts import (
     MINUS,
     OUTCOMES,
+    Claim,
     interval,
     number,
     plural,
@@ -274,7 +275,7 @@ def _clause(evidence: str) -> str:
     return evidence[:1].lower() + evidence[1:].rstrip(".")
 
 
-def rerun_text(published: Published, reruns: Sequence[Published]) -> str:
+def rerun_text(published: Published, reruns: Sequence[Published], claims: Sequence[Claim] | None = None) -> str:
     """
     What the reruns of a published experiment say beside it: per rerun its runs, commit, date and machine, how many
     runs score otherwise than the published ones, and each claim whose outcome it changes (a verdict that does not
@@ -282,6 +283,8 @@ def rerun_text(published: Published, reruns: Sequence[Published]) -> str:
 
     :param published: The published data file
     :param reruns: Its reruns (:func:`load_reruns`)
+    :param claims: The published runs' claims where the caller has rendered their section (else rendered here, if a
+        rerun scores otherwise)
     :return: The paragraphs
     :raises ValueError: For an experiment whose reruns the page does not compare (not a thesis figure), or a
         rerun of other runs than the published ones
@@ -289,7 +292,6 @@ def rerun_text(published: Published, reruns: Sequence[Published]) -> str:
     name = published.name
     if name not in RENDERERS:
         raise ValueError(f"data/reruns/: reruns of {name!r} are not compared; reruns can be of {sorted(RENDERERS)}")
-    claims = RENDERERS[name](published).claims
     runs = _runs(published.table)
     paragraphs = []
     for rerun in reruns:
@@ -314,6 +316,8 @@ def rerun_text(published: Published, reruns: Sequence[Published]) -> str:
         if changed == 0:
             paragraphs.append(text + " So every verdict is the same.")
             continue
+        if claims is None:
+            claims = RENDERERS[name](published).claims
         outcomes = RENDERERS[name](rerun).claims
         # the same runs give the same claims in the same order (the renderer's), only their outcomes may differ
         moved = [(first, second) for first, second in zip(claims, outcomes, strict=True) if first.outcome != second.outcome]
@@ -398,9 +402,9 @@ def render_section(name: str, data: Path) -> str:
     published = load(name, data)
     if published is not None:
         shown = figures(name, published)
-        reruns = load_reruns(name, data)
-        again = "\n\n" + rerun_text(published, reruns) if reruns else ""
-        return RENDERERS[name](published).text + again + ("\n\n" + shown if shown else "")
+        section, reruns = RENDERERS[name](published), load_reruns(name, data)
+        again = "\n\n" + rerun_text(published, reruns, section.claims) if reruns else ""
+        return section.text + again + ("\n\n" + shown if shown else "")
     legacy = LEGACY.get(name, lambda _: "")(data)
     what, images = LEGACY_FIGURES.get(name, ("", []))
     earlier = [(image, caption) for image, caption in images if (data.parent / "images" / image).exists()]
