@@ -293,6 +293,58 @@ def test_saves_to_file_objects_and_paths_without_suffix(make_model, tmp_path):
     assert {path.name for path in (tmp_path / "folder").iterdir()} == {"model.zip", "buffer.pkl"}
 
 
+def test_saving_refuses_a_read_only_file_or_folder(make_model, tmp_path):
+    model = make_model()
+    model.learn(150)
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    good = {name: (tmp_path / name).read_bytes() for name in ("model.zip", "buffer.pkl")}
+    model.learn(100, reset_num_timesteps=False)
+    # a read-only file (0444) in a writable folder: refused as open(path, "wb") refuses it (also for root), kept as it was
+    for name in good:
+        (tmp_path / name).chmod(0o444)
+    for save, name in ((model.save, "model.zip"), (model.save_replay_buffer, "buffer.pkl")):
+        with pytest.raises(PermissionError, match="read-only, mode 0o444") as error:
+            save(tmp_path / name)
+        assert error.value.filename == str(tmp_path / name)  # the target, not the temporary file
+    with pytest.raises(PermissionError) as error:
+        model.save(tmp_path / "model")  # SB3's suffix rule first: the target is model.zip
+    assert error.value.filename == str(tmp_path / "model.zip")
+    assert {name: (tmp_path / name).read_bytes() for name in good} == good
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["buffer.pkl", "model.zip"]  # no temporary file left
+    # a file with a write bit for someone is still replaced, and keeps its bits
+    (tmp_path / "model.zip").chmod(0o644)
+    model.save(tmp_path / "model.zip")
+    assert BDQN.load(tmp_path / "model.zip").num_timesteps == 250
+    # a folder without write permission: neither a new file nor a replaced one (the temporary file cannot be made)
+    folder = tmp_path / "read_only"
+    folder.mkdir()
+    model.save(folder / "old.zip")
+    folder.chmod(0o555)
+    try:
+        for path in (folder / "new.zip", folder / "old.zip", folder / "missing" / "model.zip"):
+            with pytest.raises(PermissionError, match="is not writable, mode 0o555") as error:
+                model.save(path)
+            assert error.value.filename == str(path)
+        with pytest.raises(PermissionError) as error:
+            model.save_replay_buffer(folder / "buffer.pkl")
+        assert error.value.filename == str(folder / "buffer.pkl")
+        assert sorted(path.name for path in folder.iterdir()) == ["old.zip"]
+    finally:
+        folder.chmod(0o755)
+
+
+def test_saving_through_a_link_checks_the_link_target(make_model, tmp_path):
+    model = make_model()
+    model.learn(120)
+    model.save(tmp_path / "real.zip")
+    (tmp_path / "real.zip").chmod(0o444)
+    (tmp_path / "link.zip").symlink_to(tmp_path / "real.zip")
+    with pytest.raises(PermissionError) as error:
+        model.save(tmp_path / "link.zip")
+    assert error.value.filename == str(tmp_path / "real.zip")
+
+
 def test_checkpoint_taken_during_a_step_is_the_previous_step(make_model, tmp_path):
     model = make_model(**EXPONENTIAL)
     model.learn(300, callback=CheckpointCallback(150, str(tmp_path), save_replay_buffer=True))

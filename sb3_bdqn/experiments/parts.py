@@ -21,7 +21,7 @@ from typing import Any
 
 import pandas as pd
 
-from sb3_bdqn.common.io import atomic_write
+from sb3_bdqn.common.io import atomic_copy, atomic_write
 from sb3_bdqn.experiments.data import read_data, tidy_rows
 from sb3_bdqn.experiments.runner import ROW_COLUMNS, Experiment, RunSpec, settings_digest
 
@@ -167,7 +167,7 @@ def write_part(
     meta = dict(experiment=experiment.name, label=label, only=dict(only), **{k: summary.get(k) for k in keep}, runs=runs)
     folder = parts_folder(experiment.name, docs)
     folder.mkdir(parents=True, exist_ok=True)
-    table = Path(shutil.copyfile(directory / PART_FILE, folder / f"{label}.csv"))  # written by write_data
+    table = atomic_copy(directory / PART_FILE, folder / f"{label}.csv")  # written by write_data
     text = json.dumps(meta, indent=1, sort_keys=True)
     atomic_write(folder / f"{label}.json", "json", lambda file: file.write(text.encode()))
     return [table, folder / f"{label}.json"]

@@ -9,7 +9,6 @@ shared between experiments run once when they share an output directory, tidy re
 
 import json
 import math
-import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -19,7 +18,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_bdqn.common.io import atomic_write
+from sb3_bdqn.common.io import atomic_copy, atomic_write
 from sb3_bdqn.experiments.backends import code_commit, machine, run_specs
 from sb3_bdqn.experiments.data import tidy_rows, write_data
 from sb3_bdqn.experiments.learning_quality import LEARNING_QUALITY
@@ -103,7 +102,7 @@ def publish(name: str, directory: str | Path, docs: str | Path, subset: bool = F
         for source in matches:
             destination = docs / target / source.name if target.endswith("/") else docs / target
             destination.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(source, destination)
+            atomic_copy(source, destination)
             written.append(destination)
     return written
 
@@ -133,7 +132,7 @@ def publish_rerun(name: str, directory: str | Path, docs: str | Path) -> list[Pa
     written = []
     for source, suffix in (("data.csv", ".csv"), ("summary.json", ".json")):
         destination = target / f"{name}-{commit}{suffix}"
-        shutil.copyfile(directory / source, destination)
+        atomic_copy(directory / source, destination)
         written.append(destination)
     return written
 
