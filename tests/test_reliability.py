@@ -11,6 +11,7 @@ import math
 import os
 import pickle
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -31,9 +32,10 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
+from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 
 from sb3_bdqn import BDQN, FusedEnsemble, PrioritizedReplayBuffer
-from sb3_bdqn.bdqn.guards import EnsembleMemoryWarning, NonFiniteError
+from sb3_bdqn.bdqn.guards import EnsembleMemoryWarning, NoMergeWarning, NonFiniteError
 
 REPO = Path(__file__).resolve().parent.parent
 #: This file's networks: one hidden layer of 8
@@ -512,6 +514,70 @@ def test_memory_budget_warning(make_model):
 
 
 @pytest.mark.parametrize(
+    "settings, steps, match",
+    [
+        (
+            dict(target_update_interval=10_000),
+            3000,
+            r"target_update_interval=10000 schedules the next merge at step 10000.*"
+            r"Set target_update_interval <= 3000",
+        ),
+        (
+            dict(learning_starts=5000),
+            3000,
+            r"learning_starts=5000 puts the first gradient step after step 5001.*at step "
+            r"3000.*Set learning_starts < 2999",
+        ),
+        (dict(gradient_steps=0), 3000, r"gradient_steps=0 collects transitions only.*Set gradient_steps >= 1"),
+        (
+            dict(target_update_interval=100, train_freq=200),
+            150,
+            r"train_freq=200 puts the first gradient step after step 200.*Set train_freq < 200",
+        ),
+    ],
+)
+def test_learn_warns_when_no_merge_can_happen(make_model, settings, steps, match):
+    model = make_model(**settings)
+    with pytest.warns(NoMergeWarning, match=r"BDQN: learn\(\d+\) cannot merge any residual, so no member is added: " + match):
+        model.learn(steps, callback=lambda *_: False)  # stops at once: only the warning matters
+
+
+def test_learn_does_not_warn_when_a_merge_can_happen(make_model):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", NoMergeWarning)
+        model = make_model()  # merges every 100 steps from step 100 on
+        model.learn(250)
+        assert model.n_members == 2
+        model.learn(60, reset_num_timesteps=False)  # the merge counter goes on: the next merge at step 300
+        assert model.n_members == 3
+        capped = make_model(target_update_interval=10_000, max_members=0)  # no merge by design: no warning
+        capped.learn(100, callback=lambda *_: False)
+        capped.learn(0)
+    with pytest.warns(NoMergeWarning, match="the next merge at step 400, beyond the 50 steps of this learn"):
+        model.learn(50, reset_num_timesteps=False)
+
+
+@pytest.mark.parametrize("case", range(16))
+def test_no_merge_warning_is_exact(make_model, case):
+    # the warning comes exactly when the run merges nothing (random small settings)
+    rng = random.Random(case)
+    settings = dict(
+        target_update_interval=rng.choice([10, 40, 100, 150]),
+        learning_starts=rng.choice([0, 30, 90, 150]),
+        train_freq=rng.choice([1, 3, 20]),
+        gradient_steps=rng.choice([1, 1, -1, 0]),
+    )
+    env = make_vec_env("CartPole-v1", n_envs=rng.choice([1, 2]), seed=case)
+    model = make_model(env=env, **settings)
+    steps = rng.choice([20, 60, 120])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", NoMergeWarning)
+        model.learn(steps)
+    warned = [warning for warning in caught if issubclass(warning.category, NoMergeWarning)]
+    assert bool(warned) == (model.n_members == 0), (settings, steps, env.num_envs, [str(w.message) for w in warned])
+
+
+@pytest.mark.parametrize(
     "name, value", [("check_finite", "yes"), ("max_members", -1), ("max_members", 2.5), ("ensemble_memory_budget", 0)]
 )
 def test_bad_reliability_options(make_bdqn, name, value):
@@ -608,6 +674,128 @@ def test_edited_zip_with_non_finite_or_inconsistent_parameters(saved, tmp_path):
     _rewrite_zip(saved / "model.zip", tmp_path / "members.zip", lambda files: _edit_policy(files, drop_a_member))
     with pytest.raises(ValueError, match="size mismatch"):
         BDQN.load(tmp_path / "members.zip")
+
+
+def _edit_data(files: dict[str, bytes], **values: Any) -> None:
+    """Set entries of the zip's ``data`` JSON (a value ``SERIALIZED(obj)`` is stored as SB3 stores objects)."""
+    data = json.loads(files["data"])
+    data.update(values)
+    files["data"] = json.dumps(data).encode()
+
+
+def _serialized(obj: Any) -> dict[str, str]:
+    import base64
+
+    import cloudpickle
+
+    return {":type:": str(type(obj)), ":serialized:": base64.b64encode(cloudpickle.dumps(obj)).decode()}
+
+
+@pytest.mark.parametrize(
+    "name, value, allowed",
+    [
+        ("exploration_rate", math.nan, r"a number in \[0, 1\]"),
+        ("exploration_rate", 1.5, r"a number in \[0, 1\]"),
+        ("num_timesteps", -5, "an integer >= 0"),
+        ("num_timesteps", 2.5, "an integer >= 0"),
+        ("_total_timesteps", None, "an integer >= 0"),
+        ("_n_calls", -1, r"an integer >= 0 \(the merge schedule's counter\)"),
+        ("_n_updates", math.inf, "an integer >= 0"),
+        ("_episode_num", "3", "an integer >= 0"),
+        ("_num_timesteps_at_start", -1, "an integer >= 0"),
+        ("_current_progress_remaining", math.nan, "a number <= 1"),
+        ("_stats_window_size", 0, "an integer >= 1"),
+        ("start_time", math.nan, r"a number >= 0 \(nanoseconds\)"),
+        ("_current_progress_remaining", 1.5, "a number <= 1"),
+    ],
+)
+def test_edited_zip_with_a_bad_counter_or_exploration_rate(saved, tmp_path, name, value, allowed):
+    _rewrite_zip(saved / "model.zip", tmp_path / "edited.zip", lambda files: _edit_data(files, **{name: value}))
+    with pytest.raises(ValueError, match=rf"edited.zip.*: {name} must be {allowed}, got {re.escape(repr(value))}"):
+        BDQN.load(tmp_path / "edited.zip")
+
+
+@pytest.mark.parametrize(
+    "name, value, match",
+    [
+        ("exploration_final_eps", math.nan, r"exploration_final_eps must be in \[0, 1\], got nan"),
+        ("gamma", math.nan, r"gamma must be in \[0, 1\], got nan"),  # an option: the parameters' own check
+        ("seed", -3, r"seed must be None or an integer in \[0, 2\*\*32\), got -3"),
+        ("n_envs", 0, "n_envs must be an integer >= 1, got 0"),
+        ("n_envs", 1.5, "n_envs must be an integer >= 1, got 1.5"),
+        (
+            "train_freq",
+            _serialized(TrainFreq(0, TrainFrequencyUnit.STEP)),
+            "train_freq must be a TrainFreq of an integer frequency >= 1",
+        ),
+        ("learning_rate", -1.0, "learning_rate must be a number >= 0 or a schedule, got -1.0"),
+        ("target_update_interval", 0, "target_update_interval must be a positive integer"),
+        (
+            "lr_schedule",
+            _serialized(lambda progress: math.nan),
+            "learning_rate must be a number >= 0 or a schedule of them, got a schedule whose value at "
+            "progress_remaining=0.0 is nan",
+        ),
+    ],
+)
+def test_edited_zip_with_a_bad_option_or_schedule(saved, tmp_path, name, value, match):
+    # an option restored from the zip is checked as the parameter is; the learning rate's schedule at the saved progress
+    edit: dict[str, Any] = {name: value}
+    if name == "lr_schedule":  # SB3 rebuilds lr_schedule from learning_rate: a schedule saved as the learning rate
+        edit = {"learning_rate": value}
+    _rewrite_zip(saved / "model.zip", tmp_path / "edited.zip", lambda files: _edit_data(files, **edit))
+    with pytest.raises(ValueError, match=match):
+        BDQN.load(tmp_path / "edited.zip")
+
+
+def test_edited_zip_with_bad_boosting_counters(make_model, saved, tmp_path):
+    from sb3_bdqn.bdqn.boosting import Boosting
+
+    model = BDQN.load(saved / "model.zip")
+    assert model._boosting.updates > 0 and model.exploration_rate == pytest.approx(0.05)
+    cases: list[tuple[dict[str, Any], str]] = [
+        (dict(updates=-2), r"_boosting.updates must be an integer >= 0 \(the residual's gradient steps\), got -2"),
+        (dict(bellman_sum=math.nan), "_boosting.bellman_sum must be a number >= 0"),
+        (dict(first_bellman=-1.0), "_boosting.first_bellman must be None or a number >= 0"),
+        (dict(stopped_at=1.5), "_boosting.stopped_at must be None or an integer >= 0"),
+    ]
+    for changes, match in cases:
+        boosting = Boosting()
+        boosting.__dict__.update(model._boosting.__dict__, **changes)
+        _rewrite_zip(
+            saved / "model.zip", tmp_path / "edited.zip", functools.partial(_edit_data, _boosting=_serialized(boosting))
+        )
+        with pytest.raises(ValueError, match=match):
+            BDQN.load(tmp_path / "edited.zip")
+    # early stopping's state
+    stopping = make_model(boosting_stop=dict(criterion="bellman"))
+    stopping.learn(250)
+    stopping.save(tmp_path / "stopping.zip")
+    for changes, match in [
+        (dict(failures=-1), "_boosting.stopper.failures must be an integer >= 0"),
+        (dict(history=[0.5, math.nan]), "_boosting.stopper.history must be a list of numbers >= 0"),
+        (dict(patience=0), r"early stopping's state: BDQN: boosting_stop\['patience'\] must be an integer >= 1"),
+    ]:
+        stopping._boosting.stopper.__dict__.update(changes)
+        boosting = stopping._boosting
+        _rewrite_zip(
+            tmp_path / "stopping.zip",
+            tmp_path / "edited.zip",
+            functools.partial(_edit_data, _boosting=_serialized(boosting)),
+        )
+        with pytest.raises(ValueError, match=match):
+            BDQN.load(tmp_path / "edited.zip")
+        stopping = BDQN.load(tmp_path / "stopping.zip")
+    # measured values that training with check_finite=False can make non-finite are then accepted
+    unchecked = BDQN.load(saved / "model.zip", check_finite=False)
+    unchecked._boosting.bellman_sum = math.nan
+    unchecked.save(tmp_path / "unchecked.zip")
+    assert math.isnan(BDQN.load(tmp_path / "unchecked.zip")._boosting.bellman_sum)
+
+
+def test_a_loaded_model_with_a_valid_state_is_unchanged(saved):
+    model = BDQN.load(saved / "model.zip")
+    assert model.num_timesteps == 250 and model._n_calls == 250 and 0.0 <= model.exploration_rate <= 1.0
 
 
 def test_replay_buffer_of_another_environment(make_model, saved, tmp_path):

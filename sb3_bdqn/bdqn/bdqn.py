@@ -28,6 +28,7 @@ from sb3_bdqn.bdqn.guards import (
     check_finite_observation,
     check_loaded_parameters,
     check_loaded_replay_buffer,
+    check_loaded_state,
     check_residual_parameters,
     check_stored_transition,
     default_memory_budget,
@@ -37,6 +38,7 @@ from sb3_bdqn.bdqn.guards import (
     readable_checkpoint,
     readable_replay_buffer,
     warn_memory_budget,
+    warn_no_merge,
 )
 from sb3_bdqn.bdqn.target_cache import TargetCache
 from sb3_bdqn.bdqn.options import check_bdqn_options, check_residual_schedule_policy, check_spaces, takes_images
@@ -531,6 +533,7 @@ class BDQN(OffPolicyAlgorithm):
             self.max_members,
             budget if budget is not None else default_memory_budget(self.device),
         )
+        warn_no_merge(self, total_timesteps, reset_num_timesteps)
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -634,8 +637,9 @@ class BDQN(OffPolicyAlgorithm):
     ) -> SelfBDQN:
         """
         Load the model from a zip-file (see SB3's ``BaseAlgorithm.load``), with clear errors for a file that is not a
-        complete BDQN checkpoint: truncated or corrupted, saved by another algorithm, or holding non-finite parameters
-        (``check_finite``).
+        complete BDQN checkpoint: truncated or corrupted, saved by another algorithm, holding non-finite parameters
+        (``check_finite``) or a counter, the exploration rate or another restored number out of its range
+        (:func:`~sb3_bdqn.bdqn.guards.check_loaded_state`).
 
         :param path: path to the file (or a file-like) where to load the agent from
         :param env: the new environment to run the loaded model on (can be None if you only need prediction from a
@@ -648,9 +652,9 @@ class BDQN(OffPolicyAlgorithm):
         :return: new model instance with loaded parameters
         """
         with readable_checkpoint(path):
-            return super().load(  # type: ignore[return-value]
-                path, env, device, custom_objects, print_system_info, force_reset, **kwargs
-            )
+            model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        check_loaded_state(model, path)
+        return model  # type: ignore[return-value]
 
     def set_parameters(
         self,

@@ -19,8 +19,12 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 
+from sb3_bdqn.bdqn.boosting import Boosting, BoostingStop
+from sb3_bdqn.bdqn.options import check_boosting_stop
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
+from sb3_bdqn.common.checks import is_int, is_number
 
 
 class NonFiniteError(ValueError):
@@ -29,6 +33,10 @@ class NonFiniteError(ValueError):
 
 class EnsembleMemoryWarning(UserWarning):
     """``learn`` will grow the ensemble beyond ``ensemble_memory_budget``."""
+
+
+class NoMergeWarning(UserWarning):
+    """``learn`` cannot merge any residual within its steps (:func:`warn_no_merge`)."""
 
 
 def _observation_layout(obs: Any) -> Any:
@@ -295,6 +303,112 @@ def check_training_values(
         for name, value in zip(names, [*(float(v) for v in values), residual_sum], strict=True):
             if not math.isfinite(value):
                 raise non_finite_training_error(name, first_update + index, step, n_members, hint() if hint else "")
+
+
+def _at_least(low: float, integer: bool = False) -> Any:
+    kind = is_int if integer else is_number
+    return lambda value: kind(value) and value >= low
+
+
+#: What loading restores besides the options (which :func:`~sb3_bdqn.bdqn.options.check_bdqn_options` checks): the
+#: model's name, what its value must be, and the allowed values in words
+LOADED_STATE: tuple[tuple[str, Any, str], ...] = (
+    ("num_timesteps", _at_least(0, integer=True), "an integer >= 0"),
+    ("_total_timesteps", _at_least(0, integer=True), "an integer >= 0"),
+    ("_num_timesteps_at_start", _at_least(0, integer=True), "an integer >= 0"),
+    ("_episode_num", _at_least(0, integer=True), "an integer >= 0"),
+    ("_n_updates", _at_least(0, integer=True), "an integer >= 0"),
+    ("_n_calls", _at_least(0, integer=True), "an integer >= 0 (the merge schedule's counter)"),
+    ("start_time", _at_least(0), "a number >= 0 (nanoseconds)"),
+    ("_stats_window_size", _at_least(1, integer=True), "an integer >= 1"),
+    ("_current_progress_remaining", lambda value: is_number(value) and value <= 1.0, "a number <= 1"),
+    ("exploration_rate", lambda value: is_number(value) and 0.0 <= value <= 1.0, "a number in [0, 1]"),
+    (
+        "train_freq",
+        lambda value: (
+            isinstance(value, TrainFreq)
+            and is_int(value.frequency)
+            and value.frequency >= 1
+            and isinstance(value.unit, TrainFrequencyUnit)
+        ),
+        "a TrainFreq of an integer frequency >= 1 and a unit 'step' or 'episode'",
+    ),
+)
+
+#: The counters of :class:`~sb3_bdqn.bdqn.boosting.Boosting` (``_boosting``) and :class:`BoostingStop`, as for
+#: :data:`LOADED_STATE`
+BOOSTING_STATE: tuple[tuple[str, Any, str], ...] = (
+    ("updates", _at_least(0, integer=True), "an integer >= 0 (the residual's gradient steps)"),
+    ("bellman_sum", _at_least(0.0), "a number >= 0 (a sum of mean absolute Bellman residuals)"),
+    ("first_bellman", lambda value: value is None or (is_number(value) and value >= 0), "None or a number >= 0"),
+    ("stopped_at", lambda value: value is None or (is_int(value) and value >= 0), "None or an integer >= 0"),
+)
+STOPPER_STATE: tuple[tuple[str, Any, str], ...] = (
+    ("best", lambda value: value == math.inf or (is_number(value) and value >= 0), "inf (no merge yet) or a number >= 0"),
+    ("failures", _at_least(0, integer=True), "an integer >= 0"),
+    (
+        "history",
+        lambda value: isinstance(value, list) and all(is_number(item) and item >= 0 for item in value),
+        "a list of numbers >= 0",
+    ),
+    ("stopped", lambda value: isinstance(value, (bool, np.bool_)), "a bool"),
+)
+
+
+#: The Bellman residuals that training measured: NaN or inf are accepted in a model with ``check_finite=False``
+MEASURED = frozenset({"bellman_sum", "first_bellman", "best", "history"})
+
+
+def _non_finite_floats(value: Any) -> bool:
+    """A float (or a list of floats) with a NaN or inf among them."""
+    values = value if isinstance(value, list) else [value]
+    return all(isinstance(item, float) for item in values) and not all(math.isfinite(item) for item in values)
+
+
+def check_loaded_state(model: Any, path: Any) -> None:
+    """
+    Check every number that loading restores besides the options, which ``_setup_model`` checks with the parameters
+    (:func:`~sb3_bdqn.bdqn.options.check_bdqn_options`: also ``seed``, ``n_envs`` and the learning rate's schedule at
+    the saved progress): :data:`LOADED_STATE` (the step and update counters, the merge schedule's counter, the
+    exploration rate, the progress, ``train_freq``), the boosting counters and early stopping's state
+    (:data:`BOOSTING_STATE`, :data:`STOPPER_STATE`). A corrupted or edited checkpoint (e.g. an ``exploration_rate`` of
+    NaN, with which ``predict`` would never explore) is refused instead of being trained or acted on. With
+    ``check_finite=False``, a NaN or inf among the Bellman residuals that training measured (:data:`MEASURED`) is
+    accepted.
+
+    :param model: The loaded model
+    :param path: Where it came from (for the messages)
+    :raises ValueError: Naming the first bad value and the allowed values
+    """
+
+    def check(owner: Any, prefix: str, table: tuple[tuple[str, Any, str], ...]) -> None:
+        for name, ok, allowed in table:
+            value = getattr(owner, name, None)
+            if not model.check_finite and name in MEASURED and _non_finite_floats(value):
+                continue  # measured in training, which check_finite=False lets go on with NaN or inf
+            if not ok(value):
+                raise ValueError(
+                    f"BDQN: cannot load {path!r}: {prefix}{name} must be {allowed}, got {value!r} (the checkpoint is "
+                    "corrupted or was edited)"
+                )
+
+    check(model, "", LOADED_STATE)
+    boosting = model._boosting
+    if not isinstance(boosting, Boosting):
+        raise ValueError(f"BDQN: cannot load {path!r}: _boosting must be a Boosting, got {type(boosting).__name__}")
+    check(boosting, "_boosting.", BOOSTING_STATE)
+    stopper = boosting.stopper
+    if stopper is None:
+        return
+    if not isinstance(stopper, BoostingStop):
+        raise ValueError(f"BDQN: cannot load {path!r}: _boosting.stopper must be a BoostingStop, got {type(stopper).__name__}")
+    try:
+        check_boosting_stop(
+            dict(criterion="bellman", patience=stopper.patience, tol=stopper.tol, min_members=stopper.min_members)
+        )
+    except ValueError as error:
+        raise ValueError(f"BDQN: cannot load {path!r}: its early stopping's state: {error}") from error
+    check(stopper, "_boosting.stopper.", STOPPER_STATE)
 
 
 def check_loaded_parameters(policy: th.nn.Module) -> None:
@@ -603,5 +717,78 @@ def warn_memory_budget(
             f"ensemble_memory_budget ({budget / mib:.0f} MiB); acting and merging cost grow with it. "
             "Set max_members, a larger target_update_interval or a smaller net_arch (or raise ensemble_memory_budget)",
             EnsembleMemoryWarning,
+            stacklevel=3,
+        )
+
+
+def _no_merge_reason(model: Any, steps: int, start: int) -> str | None:
+    """What keeps ``learn`` (``steps`` environment steps from step ``start``) from any merge; ``None`` if one can happen."""
+    n_envs, interval_steps = int(model.n_envs), int(model.target_update_interval)
+    boosting = model._boosting
+    if model.gradient_steps == 0 and boosting.updates == 0:
+        return (
+            "gradient_steps=0 collects transitions only: the residual gets no gradient step, and an untrained residual "
+            "is not merged. Set gradient_steps >= 1 (or -1: as many as environment steps)"
+        )
+    frequency, unit = model.train_freq.frequency, model.train_freq.unit.value
+    if unit != "step":
+        return None  # rollouts of whole episodes: their lengths are not known in advance
+    # env.step calls of this learn: whole rollouts of train_freq calls until the steps are done
+    step_calls = -(-steps // n_envs)
+    calls = -(-step_calls // frequency) * frequency
+    interval = max(interval_steps // n_envs, 1)
+    first = interval - model._n_calls % interval  # calls until the next scheduled merge
+    if first > calls:
+        return (
+            f"target_update_interval={interval_steps} schedules the next merge at step {start + first * n_envs}, beyond "
+            f"the {calls * n_envs} steps of this learn (to step {start + calls * n_envs}). Set target_update_interval <= "
+            f"{steps}, or learn for more steps"
+        )
+    if boosting.updates > 0:
+        return None  # the residual already trained merges at the next scheduled merge
+    last = first + (calls - first) // interval * interval  # the call of the last scheduled merge
+    # the first gradient step follows the first rollout that ends after step learning_starts (and after step 0)
+    rollouts = max(1, (int(model.learning_starts) - start) // (frequency * n_envs) + 1)
+    if rollouts * frequency < last:
+        return None
+    trained_by = (last - 1) // frequency * frequency  # the last rollout end before the last merge
+    fix = (
+        f"Set learning_starts < {start + trained_by * n_envs}"
+        if trained_by > 0
+        else f"Set train_freq < {last} (a gradient step before the merge)"
+    )
+    cause = f"learning_starts={model.learning_starts}" if rollouts > 1 else f"train_freq={frequency}"
+    return (
+        f"{cause} puts the first gradient step after step "
+        f"{start + rollouts * frequency * n_envs}, not before the last merge this learn schedules (at step "
+        f"{start + last * n_envs}), and an untrained residual is not merged. {fix}, a smaller target_update_interval, "
+        "or learn for more steps"
+    )
+
+
+def warn_no_merge(model: Any, total_timesteps: int, reset_num_timesteps: bool) -> None:
+    """
+    Warn (:class:`NoMergeWarning`, at the caller of ``learn``) when ``learn(total_timesteps)`` cannot merge any residual,
+    and say what to change: ``gradient_steps=0`` (nothing trains), a ``target_update_interval`` beyond the steps of
+    ``learn`` (no merge is scheduled, e.g. DQN's default of 10,000 on a 3,000-step run), or a ``learning_starts`` that
+    puts the first gradient step after the last scheduled merge (an untrained residual is not merged). No warning where
+    merging has ended by design (``max_members`` reached, ``boosting_stop``), nor for ``learn(0)``; with
+    ``train_freq`` in episodes only ``gradient_steps=0`` is known in advance.
+
+    :param model: The BDQN model (its options, ``num_timesteps``, the merge counter ``_n_calls``, ``_boosting``)
+    :param total_timesteps: ``learn``'s steps
+    :param reset_num_timesteps: ``learn``'s ``reset_num_timesteps`` (whether the steps start from 0)
+    """
+    steps = int(total_timesteps)
+    if steps <= 0 or model._boosting.stopped_at is not None:
+        return
+    if model.max_members is not None and model.n_members >= model.max_members:
+        return
+    start = 0 if reset_num_timesteps else int(model.num_timesteps)
+    reason = _no_merge_reason(model, steps, start)
+    if reason is not None:
+        warnings.warn(
+            f"BDQN: learn({total_timesteps}) cannot merge any residual, so no member is added: {reason}",
+            NoMergeWarning,
             stacklevel=3,
         )

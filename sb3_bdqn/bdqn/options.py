@@ -114,6 +114,13 @@ def check_bdqn_options(model: Any) -> None:
             raise ValueError(f"BDQN: {name} must be {allowed}, got {getattr(model, name)!r}")
 
     check_dqn_options(model, "BDQN", interval="the boosting interval C, in environment steps")
+    check(
+        model.seed is None or (is_int(model.seed) and 0 <= model.seed < 2**32),
+        "seed",
+        "None or an integer in [0, 2**32)",
+    )
+    if getattr(model, "n_envs", None) is not None:  # (set from the environment, or restored by load)
+        check(is_int(model.n_envs) and model.n_envs >= 1, "n_envs", "an integer >= 1")
     check(is_number(model.tau) and model.tau == 1.0, "tau", "1.0: a merge is a hard update Q^T <- Q^T + Q^R, not a soft one")
     check(
         model.max_grad_norm is None or (is_number(model.max_grad_norm) and model.max_grad_norm > 0),

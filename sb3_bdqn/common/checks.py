@@ -81,6 +81,15 @@ def check_dqn_options(model: Any, owner: str, interval: str = "environment steps
     if not callable(model.learning_rate):
         # 0 is allowed: a frozen model (RL Zoo's enjoy loads models with learning_rate=0)
         check(is_number(model.learning_rate) and model.learning_rate >= 0, "learning_rate", "a number >= 0 or a schedule")
+    else:
+        # the value the optimizer starts from (1 for a new model, the saved progress for a loaded one)
+        progress = getattr(model, "_current_progress_remaining", 1.0)
+        value = model.learning_rate(progress)
+        if not (is_number(value) and value >= 0):
+            raise ValueError(
+                f"{owner}: learning_rate must be a number >= 0 or a schedule of them, got a schedule whose value at "
+                f"progress_remaining={progress!r} is {value!r}"
+            )
     check(
         model.exploration_schedule_type in EXPLORATION_SCHEDULES,
         "exploration_schedule_type",
