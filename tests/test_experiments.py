@@ -370,3 +370,134 @@ def test_machine_names_the_processor_model_and_numpy(tmp_path, monkeypatch):
     monkeypatch.setattr(platform, "processor", lambda: "")
     assert backends.cpu_model() == ""
     assert backends.machine().startswith(f"{platform.machine()}, {os.cpu_count()} cores, ")
+
+
+# --- the command's defaults and what --publish may replace -----------------------------------------------------------
+
+
+@pytest.fixture
+def no_runs(monkeypatch):
+    """``sb3-bdqn experiment`` without its runs: each call's name and options, and the folders it would publish."""
+    from sb3_bdqn.experiments import registry
+
+    calls: dict[str, list] = {"runs": [], "published": []}
+
+    def run_experiment(name, only=None, parts_from=None, **options):
+        calls["runs"].append(dict(name=name, only=only, **options))
+        n_runs = calls.get("n_runs", len({spec.run_id for spec in registry.EXPERIMENTS[name].specs(options["profile"])}))
+        return dict(n_runs=n_runs, wall_time_s=1.0, compute_time_s=1.0, figures=[], headline={})
+
+    def publish(name, where, docs, subset=False):
+        calls["published"].append((name, str(docs)))
+        return []
+
+    monkeypatch.setattr(registry, "run_experiment", run_experiment)
+    monkeypatch.setattr(registry, "publish", publish)
+    return calls
+
+
+def _published(docs, file, **meta):
+    path = docs / "data" / file
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(dict(commit="abcdef1", date="2026-12-01", **meta)))
+    return path
+
+
+def test_experiment_needs_a_profile_and_runs_one_job_by_default(no_runs, capsys):
+    from sb3_bdqn.experiments.cli import build_parser, main
+    from sb3_bdqn.experiments.registry import EXPERIMENTS
+
+    full = len({spec.run_id for spec in EXPERIMENTS["model-complexity"].specs("full")})
+    smoke = len({spec.run_id for spec in EXPERIMENTS["model-complexity"].specs("smoke")})
+    assert full == 320
+    with pytest.raises(SystemExit):
+        main(["model-complexity"])  # a bare command would start the full protocol's 320 runs
+    error = capsys.readouterr().err
+    assert f"--profile is required: --profile smoke ({smoke} runs" in error and f"--profile full ({full} runs" in error
+    with pytest.raises(SystemExit):
+        main(["all", "--seeds", "1"])
+    assert "--profile is required" in capsys.readouterr().err
+    assert no_runs["runs"] == []
+    assert build_parser().parse_args(["per", "--profile", "full"]).jobs == 1
+    assert main(["per", "--profile", "smoke", "--no-progress"]) == 0
+    assert main(["per", "--profile", "smoke", "--jobs", "3", "--no-progress"]) == 0
+    assert [(run["profile"], run["jobs"]) for run in no_runs["runs"]] == [("smoke", 1), ("smoke", 3)]
+    with pytest.raises(SystemExit):
+        main(["per", "--profile", "smoke", "--jobs", "0"])
+    assert "--jobs must be 1 or more, got 0" in capsys.readouterr().err
+
+
+def test_smoke_never_publishes(no_runs, tmp_path, capsys):
+    from sb3_bdqn.experiments.cli import main
+
+    for option in ("--publish", "--publish-rerun"):
+        with pytest.raises(SystemExit):
+            main(["per", "--profile", "smoke", option, str(tmp_path)])
+        error = capsys.readouterr().err
+        assert f"{option}: the smoke profile never publishes" in error and "run with --profile full" in error
+    with pytest.raises(SystemExit):
+        main(["lunar-lander", "--profile", "smoke", "--only", "variant=dqn", "--publish", str(tmp_path)])
+    assert "the smoke profile never publishes" in capsys.readouterr().err
+    assert no_runs["runs"] == [] and not any(tmp_path.iterdir())
+
+
+def test_publish_never_replaces_other_or_larger_published_data(no_runs, tmp_path, capsys):
+    from sb3_bdqn.experiments.cli import main
+
+    docs = tmp_path / "docs"
+    meta = _published(docs, "per.json", profile="full", n_runs=80)
+    # fewer runs than the published ones (--seeds 1: 8 of 80): refused before any run
+    with pytest.raises(SystemExit):
+        main(["per", "--profile", "full", "--seeds", "1", "--publish", str(docs)])
+    error = capsys.readouterr().err
+    assert f"{meta} (commit abcdef1, 2026-12-01) holds published data of 80 runs, these are 8" in error
+    assert "pass --force to replace it" in error and no_runs["runs"] == []
+    # the published data of another profile: refused too (and so a part of an experiment landing in parts)
+    _published(docs, "per.json", profile="smoke", n_runs=8)
+    _published(docs, "lunar-lander.json", profile="smoke", n_runs=3)
+    for argv in (["per"], ["lunar-lander", "--only", "variant=dqn"]):
+        with pytest.raises(SystemExit):
+            main([*argv, "--profile", "full", "--publish", str(docs)])
+        assert "holds published data of profile 'smoke', these runs are of profile 'full'" in capsys.readouterr().err
+    assert no_runs["runs"] == [] and no_runs["published"] == []
+    # on request
+    assert main(["per", "--profile", "full", "--publish", str(docs), "--force", "--no-progress"]) == 0
+    assert no_runs["published"] == [("per", str(docs))]
+    # the same profile and as many runs or more: published
+    _published(docs, "per.json", profile="full", n_runs=80)
+    assert main(["per", "--profile", "full", "--publish", str(docs), "--no-progress"]) == 0
+    assert len(no_runs["published"]) == 2
+    with pytest.raises(SystemExit):
+        main(["per", "--profile", "full", "--force"])
+    assert "--force goes with --publish" in capsys.readouterr().err
+
+
+def test_publish_checks_the_runs_made_by_a_follow_up(no_runs, tmp_path, capsys):
+    # learning-quality's grid is chosen from its first runs: the runs are counted once made, before anything is copied
+    from sb3_bdqn.experiments.cli import main
+
+    docs = tmp_path / "docs"
+    _published(docs, "learning_quality_study.json", profile="full", n_runs=290)
+    no_runs["n_runs"] = 120
+    with pytest.raises(SystemExit, match=r"holds published data of 290 runs, these are 120.*the runs are kept in"):
+        main(["learning-quality", "--profile", "full", "--publish", str(docs), "--no-progress"])
+    assert len(no_runs["runs"]) == 1 and no_runs["published"] == []
+    no_runs["n_runs"] = 290
+    assert main(["learning-quality", "--profile", "full", "--publish", str(docs), "--no-progress"]) == 0
+    assert no_runs["published"] == [("learning-quality", str(docs))]
+
+
+def test_published_files_are_not_replaced_where_writing_in_place_would_be_refused(tmp_path):
+    from sb3_bdqn.experiments.registry import publish_rerun
+
+    folder, docs = tmp_path / "per", tmp_path / "docs"
+    folder.mkdir()
+    (folder / "data.csv").write_text("arm,seed\nbdqn,0\n")
+    (folder / "summary.json").write_text(json.dumps(dict(commit="abcdef1")))
+    written = publish_rerun("per", folder, docs)
+    assert [path.read_text() for path in written] == [(folder / "data.csv").read_text(), (folder / "summary.json").read_text()]
+    (folder / "data.csv").write_text("arm,seed\nbdqn,1\n")
+    written[0].chmod(0o444)
+    with pytest.raises(PermissionError, match="read-only") as error:
+        publish_rerun("per", folder, docs)
+    assert error.value.filename == str(written[0]) and written[0].read_text() == "arm,seed\nbdqn,0\n"

@@ -103,11 +103,12 @@ def test_smoke_report_files(smoke):
     assert stored["headline"]["best_variant"] == summary["headline"]["best_variant"]
 
 
-def test_publish_copies_what_the_docs_show(smoke, tmp_path, capsys):
+def test_publish_copies_what_the_docs_show(smoke, tmp_path, capsys, smoke_publishes):
     out, summary, _ = smoke
     args = ["experiment", "learning-quality", "--profile", "smoke", "--jobs", "1", "--out", str(out), "--no-progress"]
     # finished: read back, not run again; the figures and tables go where the docs page takes them from
-    assert sb3_bdqn_main([*args, "--publish", str(tmp_path)]) == 0
+    with smoke_publishes():
+        assert sb3_bdqn_main([*args, "--publish", str(tmp_path)]) == 0
     assert f"learning-quality: {summary['n_runs']} runs" in capsys.readouterr().out
     assert sorted(path.name for path in (tmp_path / "images").iterdir()) == sorted(summary["figures"])
     names = sorted(path.name for path in (tmp_path / "data").iterdir())

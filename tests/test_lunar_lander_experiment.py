@@ -131,7 +131,7 @@ def test_each_runs_own_files(smoke):
         assert final["mean"] == pytest.approx(evaluations[n]["returns"].mean()) and len(final["lengths"]) == n
 
 
-def test_a_subset_publishes_its_runs_files_only(smoke, tmp_path):
+def test_a_subset_publishes_its_runs_files_only(smoke, tmp_path, capsys, smoke_publishes):
     out, _, _ = smoke
     written = publish("lunar-lander-search", out / "lunar-lander-search", tmp_path, subset=True)
     assert written and {path.parent for path in written} == {tmp_path / "data" / "lunar_lander_search"}
@@ -139,8 +139,9 @@ def test_a_subset_publishes_its_runs_files_only(smoke, tmp_path):
     # a thesis figure's data file and figures are of all its runs: a subset of them is not published
     with pytest.raises(ValueError, match="a subset of its runs"):
         publish("per", out / "per", tmp_path, subset=True)
-    with pytest.raises(SystemExit):
+    with smoke_publishes(), pytest.raises(SystemExit):
         sb3_bdqn_main(["experiment", "per", "--profile", "smoke", "--only", "batch=8", "--publish", str(tmp_path)])
+    assert "publishes the data file and figures of all its runs, not of a subset" in capsys.readouterr().err
 
 
 def test_smoke_rerun_reads_back(smoke):

@@ -16,6 +16,13 @@ from sb3_bdqn.experiments.runner import Experiment
 NAME = "lunar-lander"  # smoke: one run per arm
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _smoke_publishes(smoke_publishes):
+    """This file publishes the smoke profile's runs into its own folders."""
+    with smoke_publishes():
+        yield
+
+
 def experiment(out, docs, *only):
     argv = [
         "experiment",

@@ -781,6 +781,7 @@ def test_publish_rerun_names_the_files_by_the_commit(tmp_path, capsys):
         publish_rerun("per", folder, tmp_path / "docs")
     # the command refuses a rerun it cannot publish, before any run
     for argv in (["per", "--only", "seed=10"], ["learning-quality"], ["per", "--publish", "docs"]):
+        argv = [*argv, "--profile", "full"]
         with pytest.raises(SystemExit):
             experiment_main([*argv, "--publish-rerun", str(tmp_path / "docs")])
         assert "--publish-rerun: the experiment must be a thesis figure (model-complexity, " in capsys.readouterr().err

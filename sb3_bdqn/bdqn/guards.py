@@ -335,14 +335,14 @@ LOADED_STATE: tuple[tuple[str, Any, str], ...] = (
     ),
 )
 
-#: The counters of :class:`~sb3_bdqn.bdqn.boosting.Boosting` (``_boosting``) and :class:`BoostingStop`, as for
-#: :data:`LOADED_STATE`
+#: The counters of :class:`~sb3_bdqn.bdqn.boosting.Boosting` (``_boosting``), as for :data:`LOADED_STATE`
 BOOSTING_STATE: tuple[tuple[str, Any, str], ...] = (
     ("updates", _at_least(0, integer=True), "an integer >= 0 (the residual's gradient steps)"),
     ("bellman_sum", _at_least(0.0), "a number >= 0 (a sum of mean absolute Bellman residuals)"),
     ("first_bellman", lambda value: value is None or (is_number(value) and value >= 0), "None or a number >= 0"),
     ("stopped_at", lambda value: value is None or (is_int(value) and value >= 0), "None or an integer >= 0"),
 )
+#: The state of early stopping (:class:`~sb3_bdqn.bdqn.boosting.BoostingStop`), as for :data:`LOADED_STATE`
 STOPPER_STATE: tuple[tuple[str, Any, str], ...] = (
     ("best", lambda value: value == math.inf or (is_number(value) and value >= 0), "inf (no merge yet) or a number >= 0"),
     ("failures", _at_least(0, integer=True), "an integer >= 0"),

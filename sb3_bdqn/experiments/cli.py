@@ -8,10 +8,14 @@ that the documentation reports (:mod:`sb3_bdqn.experiments.registry`).
     sb3-bdqn experiment model-complexity --profile smoke
     sb3-bdqn experiment model-complexity --profile full --jobs 2 --out runs/thesis-full
     sb3-bdqn experiment all --profile full --backend ray --address auto
-    sb3-bdqn experiment sparse-rewards --seeds 2 --only hidden=50 C=500
-    sb3-bdqn experiment model-complexity --publish docs       # + its figures and per-run data into docs/
-    sb3-bdqn experiment update-rate --only C=50 --publish docs  # one part of it (docs/data/parts/update-rate/)
+    sb3-bdqn experiment sparse-rewards --profile full --seeds 2 --only hidden=50 C=500
+    sb3-bdqn experiment model-complexity --profile full --publish docs       # + its figures and per-run data into docs/
+    sb3-bdqn experiment update-rate --profile full --only C=50 --publish docs  # one part of it (docs/data/parts/update-rate/)
     sb3-bdqn experiment report --data docs/data --page docs/results.md docs/beyond_the_thesis.md
+
+A run names its profile (``--profile smoke`` or ``--profile full``: a bare command would start every run of the full
+protocol) and runs one run at a time unless ``--jobs`` says more. ``--publish`` never replaces published data of another
+profile, or of more runs, without ``--force``, and a smoke profile never publishes.
 
 Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once. An experiment that lands
 in parts (:mod:`~sb3_bdqn.experiments.parts`) publishes a subset with ``--only ... --publish``; the part that
@@ -55,7 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("name", nargs="?", choices=[*EXPERIMENTS, "all"], metavar="NAME", help="experiment (see below)")
     parser.add_argument("--list", action="store_true", help="list the experiments and their runs per profile, then exit")
     parser.add_argument(
-        "--profile", choices=PROFILES, default="full", help="full: the protocol of the reported results; smoke: seconds"
+        "--profile",
+        choices=PROFILES,
+        default=None,
+        help="required to run: full, the protocol of the reported results (hours); smoke, seconds (checks the pipeline)",
     )
     parser.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the profile's)")
     parser.add_argument(
@@ -65,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the first seed (default: the profile's: 10 for the Pendulum figures, whose settings were chosen on 0-9)",
     )
     parser.add_argument(
-        "--jobs", type=int, default=os.cpu_count() or 1, help="local worker processes (default: one per CPU core)"
+        "--jobs", type=int, default=1, help=f"local worker processes (default: 1; this machine has {os.cpu_count()} cores)"
     )
     others = "".join(f", runs/{e.out}-PROFILE for {name}" for name, e in EXPERIMENTS.items() if e.out != "thesis")
     parser.add_argument("--out", default=None, help=f"output directory (default: runs/thesis-PROFILE{others})")
@@ -85,7 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DOCS",
         help="then copy the figures and tables that the documentation shows into DOCS (e.g. docs); the runs of the "
         "experiment's parts published there are not run again; with --only: publish the subset as a part (for "
-        "update-rate, sparse-rewards and lunar-lander), or its runs' own files (lunar-lander-search)",
+        "update-rate, sparse-rewards and lunar-lander), or its runs' own files (lunar-lander-search); never with the "
+        "smoke profile, and never over published data of another profile or of more runs (unless --force)",
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="with --publish: replace the published data even where they are of another profile or of more runs",
     )
     parser.add_argument(
         "--publish-rerun",
@@ -188,24 +201,48 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--seeds must be positive")
     if args.first_seed is not None and args.first_seed < 0:
         parser.error("--first-seed must be 0 or more")
+    if args.jobs < 1:
+        parser.error(f"--jobs must be 1 or more, got {args.jobs}")
+    names = list(THESIS_EXPERIMENTS) if args.name == "all" else [args.name]
+    if args.profile is None:
+        parser.error(_profile_required(names, args))
     only = None
     if args.only:
         if any("=" not in item for item in args.only):
             parser.error("--only takes KEY=VALUE pairs")
         only = dict(item.split("=", 1) for item in args.only)
-    names = list(THESIS_EXPERIMENTS) if args.name == "all" else [args.name]
     _check_publishing(parser, args, names, only)
     for name in names:
         _run_one(name, args, only)
     return 0
 
 
+def _profile_required(names: Sequence[str], args: argparse.Namespace) -> str:
+    """The error of a command without ``--profile``: what each profile would run."""
+    from sb3_bdqn.experiments.registry import EXPERIMENTS
+
+    counts = {
+        profile: len({spec.run_id for name in names for spec in EXPERIMENTS[name].specs(profile, args.seeds, args.first_seed)})
+        for profile in ("smoke", "full")
+    }
+    more = " (+ a follow-up chosen from them)" if any(EXPERIMENTS[name].follow_up is not None for name in names) else ""
+    return (
+        f"--profile is required: --profile smoke ({counts['smoke']} runs{more}, seconds each: checks the pipeline) or "
+        f"--profile full ({counts['full']} runs{more}, the protocol of the reported results: minutes to hours of CPU "
+        f"time each; --list shows the runs, --jobs N runs N at a time)"
+    )
+
+
 def _check_publishing(
     parser: argparse.ArgumentParser, args: argparse.Namespace, names: Sequence[str], only: dict[str, str] | None
 ) -> None:
-    """Refuse ``--publish`` and ``--publish-rerun`` where they cannot publish what the runs make."""
+    """
+    Refuse ``--publish`` and ``--publish-rerun`` where they cannot publish what the runs make, where the profile is
+    not published (smoke), and (before any run, without ``--force``) where the runs would replace published data of
+    another profile or of more runs.
+    """
     from sb3_bdqn.experiments.parts import check_part
-    from sb3_bdqn.experiments.registry import EXPERIMENTS, select_specs
+    from sb3_bdqn.experiments.registry import EXPERIMENTS, PUBLISHED_PROFILES, check_replacing, select_specs
     from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
 
     if args.publish_rerun is not None and (
@@ -217,6 +254,29 @@ def _check_publishing(
         )
     if args.publish is not None and not any(EXPERIMENTS[name].publish for name in names):
         parser.error(f"--publish: {args.name} has no files that the documentation shows")
+    if args.force and args.publish is None:
+        parser.error("--force goes with --publish")
+    if (args.publish is not None or args.publish_rerun is not None) and args.profile not in PUBLISHED_PROFILES:
+        option = "--publish" if args.publish is not None else "--publish-rerun"
+        parser.error(
+            f"{option}: the {args.profile} profile never publishes (its runs check the pipeline; the documentation "
+            f"reports the profile {', '.join(PUBLISHED_PROFILES)}): run with --profile full, or without {option}"
+        )
+    if args.publish is not None and not args.force:
+        for name in names:
+            experiment = EXPERIMENTS[name]
+            if only and not (experiment.in_parts and experiment.publish):
+                continue  # a subset publishes its runs' own files only (checked below)
+            # an experiment in parts writes the whole once they complete: all its runs
+            runs = (
+                None
+                if experiment.follow_up is not None
+                else len({spec.run_id for spec in experiment.specs(args.profile, args.seeds, args.first_seed)})
+            )
+            try:
+                check_replacing(name, args.publish, args.profile, runs)
+            except ValueError as error:
+                parser.error(f"--publish: {error}")
     if args.publish is not None and only:
         whole = [name for name in names if not (EXPERIMENTS[name].publish_runs or EXPERIMENTS[name].in_parts)]
         if whole:
@@ -241,13 +301,13 @@ def _check_publishing(
 def _run_one(name: str, args: argparse.Namespace, only: dict[str, str] | None) -> None:
     """Run one experiment of ``sb3-bdqn experiment`` (or a subset of it) and publish it as ``args`` say."""
     from sb3_bdqn.experiments.parts import is_complete, load_parts, write_part
-    from sb3_bdqn.experiments.registry import EXPERIMENTS, default_out, run_experiment, select_specs
+    from sb3_bdqn.experiments.registry import EXPERIMENTS, check_replacing, default_out, run_experiment, select_specs
 
     experiment = EXPERIMENTS[name]
     options = dict(
         profile=args.profile,
         seeds=args.seeds,
-        jobs=max(1, args.jobs),
+        jobs=args.jobs,
         out=args.out,
         backend=args.backend,
         address=args.address,
@@ -280,8 +340,14 @@ def _run_one(name: str, args: argparse.Namespace, only: dict[str, str] | None) -
         if not is_complete(load_parts(name, args.publish), all_specs):
             return
         print(f"{name}: its parts hold all its runs; writing the whole experiment from them")
-        run_experiment(name, only=None, parts_from=args.publish, **options)
-    _publish_whole(name, where, args.publish, subset=only is not None and not as_part)
+        summary = run_experiment(name, only=None, parts_from=args.publish, **options)
+    subset = only is not None and not as_part
+    if not subset and not args.force:
+        try:  # the runs made (a follow-up's included), before anything is copied
+            check_replacing(name, args.publish, args.profile, int(summary["n_runs"]))
+        except ValueError as error:
+            sys.exit(f"{PROG}: error: --publish: {error} (the runs are kept in {where})")
+    _publish_whole(name, where, args.publish, subset=subset)
 
 
 def _publish_whole(name: str, where: str, docs: str, subset: bool) -> None:

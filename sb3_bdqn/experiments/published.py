@@ -251,8 +251,8 @@ def missing(name: str) -> str:
     """The notice of a section without a per-run data file."""
     return (
         f"**No per-run data on disk yet.** `docs/data/{name}.csv` is written by "
-        f"`sb3-bdqn experiment {name} --publish docs`; until then no table, interval or verdict of this section can be "
-        "recomputed, and none is given."
+        f"`sb3-bdqn experiment {name} --profile full --publish docs`; until then no table, interval or verdict of this "
+        "section can be recomputed, and none is given."
     )
 
 

@@ -107,6 +107,48 @@ def publish(name: str, directory: str | Path, docs: str | Path, subset: bool = F
     return written
 
 
+#: The profiles whose runs are published (``--publish``, ``--publish-rerun``): the documentation reports the full
+#: protocol; a smoke run checks the pipeline in seconds and never replaces what the pages read
+PUBLISHED_PROFILES = ("full",)
+
+
+def published_meta(name: str, docs: str | Path) -> dict[str, Any] | None:
+    """The ``summary.json`` that an experiment published into ``docs`` (``None`` where none is there)."""
+    target = EXPERIMENTS[name].publish.get("summary.json")
+    path = Path(docs) / target if target is not None else None
+    if path is None or not path.exists():
+        return None
+    return json.loads(path.read_text())
+
+
+def check_replacing(name: str, docs: str | Path, profile: str, n_runs: int | None) -> None:
+    """
+    Refuse to publish over an experiment's published data of another profile, or of more runs (e.g. ``--seeds 1``
+    over the reported seeds): what the results pages read is replaced only on request (``--force``).
+
+    :param name: One of :data:`EXPERIMENTS`
+    :param docs: The documentation folder
+    :param profile: The profile of the runs to publish
+    :param n_runs: Their number of runs (``None``: not known yet, only the profile is compared)
+    :raises ValueError: Naming the published file, its profile and runs, and ``--force``
+    """
+    meta = published_meta(name, docs)
+    if meta is None:
+        return
+    where = Path(docs) / EXPERIMENTS[name].publish["summary.json"]
+    old_profile, old_runs = meta.get("profile"), meta.get("n_runs")
+    problem = None
+    if old_profile is not None and old_profile != profile:
+        problem = f"profile {old_profile!r}, these runs are of profile {profile!r}"
+    elif isinstance(old_runs, int) and n_runs is not None and n_runs < old_runs:
+        problem = f"{old_runs} runs, these are {n_runs}"
+    if problem is not None:
+        raise ValueError(
+            f"{name}: {where} (commit {meta.get('commit', 'unknown')}, {meta.get('date', 'no date')}) holds published "
+            f"data of {problem}: publishing would replace it. Publish into another folder, or pass --force to replace it"
+        )
+
+
 def publish_rerun(name: str, directory: str | Path, docs: str | Path) -> list[Path]:
     """
     Copy an experiment's per-run data file and summary into ``docs/data/reruns/<name>-<commit>.csv`` (and ``.json``):

@@ -806,7 +806,8 @@ def render_timing(published: Published) -> Section:
             Claim(
                 "The GPU speeds BDQN up by almost 7 times",
                 "not shown",
-                "The data file has no CUDA runs (`sb3-bdqn experiment timing` adds them where a GPU is available).",
+                "The data file has no CUDA runs (`sb3-bdqn experiment timing --profile full` adds them where a GPU is "
+                "available).",
             )
         )
     text = "\n\n".join(
