@@ -22,7 +22,7 @@ from sb3_bdqn.common.exploration import make_exploration_schedule, refuse_schedu
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.common.indexed_buffers import N_STEPS_IGNORED_WARNING, IndexedSamplingMixin, select_replay_buffer
 
-from sb3_bdqn.bdqn.boosting import Boosting
+from sb3_bdqn.bdqn.boosting import Boosting, FitTrigger
 from sb3_bdqn.bdqn.guards import (
     ObservationGuard,
     check_finite_observation,
@@ -39,9 +39,15 @@ from sb3_bdqn.bdqn.guards import (
     warn_memory_budget,
 )
 from sb3_bdqn.bdqn.target_cache import TargetCache
-from sb3_bdqn.bdqn.options import check_bdqn_options, check_residual_schedule_policy, check_spaces, takes_images
+from sb3_bdqn.bdqn.options import (
+    check_bdqn_options,
+    check_residual_schedule_policy,
+    check_residual_target_policy,
+    check_spaces,
+    takes_images,
+)
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
-from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings, TrainSummary
+from sb3_bdqn.bdqn.residual_step import MemberFit, ResidualStep, StepSettings, TrainSummary, draw_fit_batch, member_fit
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork
 from sb3_bdqn.bdqn.policies import BoostedQPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 
@@ -121,6 +127,15 @@ class BDQN(OffPolicyAlgorithm):
         policy's ``net_arch``, as in the thesis), see :func:`~sb3_bdqn.bdqn.boosting.scheduled_arch`
     :param boosting_stop: Early stopping of boosting (``None``, the default: boost until the end or ``max_members``),
         see :class:`~sb3_bdqn.bdqn.boosting.BoostingStop`; ``boosting_stopped_at`` holds the step
+    :param residual_target: What each residual fits: ``"bellman"`` (the thesis' Bellman residual
+        ``y_k - Q^T_k(s, a)``) or ``"target_difference"`` (Boosted FQI: ``y_k - y_{k-1}``, the difference of
+        consecutive Bellman targets ``y_k = r + gamma * (1 - done) * max_a' Q^T_k(s', a')``, see
+        :func:`~sb3_bdqn.bdqn.residual_step.target_difference`; MLP members only)
+    :param merge_trigger: When a residual is merged: ``"steps"`` (every ``target_update_interval`` environment steps)
+        or ``"fit"`` (considered every ``target_update_interval`` steps, made once the residual's relative fit error
+        on a fresh replay batch is below ``merge_fit_threshold``, at the latest after ``merge_max_periods`` intervals)
+    :param merge_fit_threshold: The relative fit error (>= 0) below which ``merge_trigger="fit"`` merges
+    :param merge_max_periods: The most boosting intervals (>= 1) a residual trains with ``merge_trigger="fit"``
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     :param exploration_schedule: Not an option (refused with an error naming ``exploration_schedule_type``): SB3's name
         of the schedule callable that the model builds
@@ -174,6 +189,10 @@ class BDQN(OffPolicyAlgorithm):
         numpy_update: bool = True,
         residual_schedule: dict[str, Any] | None = None,
         boosting_stop: dict[str, Any] | None = None,
+        residual_target: str = "bellman",
+        merge_trigger: str = "steps",
+        merge_fit_threshold: float = 0.5,
+        merge_max_periods: int = 4,
         _init_setup_model: bool = True,
         *,
         exploration_schedule: None = None,
@@ -226,6 +245,10 @@ class BDQN(OffPolicyAlgorithm):
         # copies (plain data, saved with the model); anything else is refused by _validate_hyperparameters
         self.residual_schedule = dict(residual_schedule) if isinstance(residual_schedule, Mapping) else residual_schedule
         self.boosting_stop = dict(boosting_stop) if isinstance(boosting_stop, Mapping) else boosting_stop
+        self.residual_target = residual_target
+        self.merge_trigger = merge_trigger
+        self.merge_fit_threshold = merge_fit_threshold
+        self.merge_max_periods = merge_max_periods
         # When to merge: the current residual's counters, early stopping (built by _setup_model, kept by save and load)
         self._boosting = Boosting()
         # num_timesteps at the end of the last completed environment step (see save)
@@ -267,6 +290,7 @@ class BDQN(OffPolicyAlgorithm):
             super()._setup_model()
         self._create_aliases()
         check_residual_schedule_policy(self.residual_schedule, self.policy)
+        check_residual_target_policy(self.residual_target, self.policy)
         # Early stopping of boosting (a loaded model keeps its state)
         self._boosting.set_boosting_stop(self.boosting_stop)
         self._setup_target_cache()
@@ -291,7 +315,13 @@ class BDQN(OffPolicyAlgorithm):
         """Decide whether targets are cached (see ``cache_targets``) and attach the cache to the replay buffer."""
         self._use_target_cache = False
         cache = TargetCache.setup(
-            self.cache_targets, self.replay_buffer, self._vec_normalize_env, self.q_net_target, self.device, self.verbose
+            self.cache_targets,
+            self.replay_buffer,
+            self._vec_normalize_env,
+            self.q_net_target,
+            self.device,
+            self.verbose,
+            previous=self.residual_target == "target_difference",
         )
         self._use_target_cache = cache is not None
 
@@ -350,6 +380,27 @@ class BDQN(OffPolicyAlgorithm):
         """Number of merged members in the target ``Q^T``."""
         return self.policy.n_members
 
+    @property
+    def last_fit(self) -> MemberFit | None:
+        """
+        The last measured fit of a residual to its regression target (``relative_fit_error``, ``residual_rms``; logged
+        as ``train/relative_fit_error`` and ``train/residual_rms`` at every merge); ``None`` before the first.
+        """
+        return self._boosting.fit
+
+    def _step_settings(self) -> StepSettings:
+        cached = self.target_cache is not None
+        return StepSettings(self.loss, self.double_q, self.max_grad_norm, self.check_finite, cached, self.residual_target)
+
+    def _member_fit(self) -> MemberFit:
+        """The residual's fit to its regression target on a fresh replay batch (:func:`member_fit`)."""
+        assert self.replay_buffer is not None
+        replay_data = draw_fit_batch(self.replay_buffer, self.batch_size, self.seed, self.num_timesteps, self._vec_normalize_env)
+        cache = self.target_cache
+        if cache is not None:
+            replay_data = cache.fresh_batch(replay_data, self.replay_buffer, self.q_net_target, self.device)
+        return member_fit(self.policy, replay_data, self.gamma, self._step_settings())
+
     def _current_exploration_rate(self) -> float:
         return self.exploration_schedule(self._current_progress_remaining)
 
@@ -371,17 +422,27 @@ class BDQN(OffPolicyAlgorithm):
         """
         ``Q^T <- Q^T + nu * Q^R`` and start a fresh residual (and optimizer state), of the sizes ``residual_schedule``
         gives. Called every ``target_update_interval`` environment steps; a residual without any gradient step is not
-        merged, and none is once ``max_members`` is reached or ``boosting_stop`` has stopped boosting.
+        merged, and none is once ``max_members`` is reached or ``boosting_stop`` has stopped boosting; with
+        ``merge_trigger="fit"``, none until the residual fits its target (or ``merge_max_periods`` calls).
 
         :return: Whether a member was added
         :raises NonFiniteError: If a parameter of the residual is NaN or inf (always checked: a merged member stays)
         """
-        refusal = self._boosting.refusal(self.n_members, self.max_members, self.num_timesteps, self.boosting_stop)
+        trigger = FitTrigger(self.merge_fit_threshold, self.merge_max_periods) if self.merge_trigger == "fit" else None
+        boosting = self._boosting
+        refusal = boosting.refusal(
+            self.n_members, self.max_members, self.num_timesteps, self.boosting_stop, trigger, self._member_fit
+        )
         if refusal is not None:
             if refusal != "untrained":
                 self.logger.record(f"train/{refusal}", 1)
+            if refusal == "merge_skipped" and boosting.fit is not None:
+                self.logger.record("train/relative_fit_error", boosting.fit.relative_fit_error)
             return False
         check_residual_parameters(self.policy.residual, self.num_timesteps, self.n_members)
+        fit = boosting.measure_fit(self._member_fit, self.num_timesteps)
+        self.logger.record("train/relative_fit_error", fit.relative_fit_error)
+        self.logger.record("train/residual_rms", fit.residual_rms)
         start = time.perf_counter()
         cache = self.target_cache
         if cache is not None:
@@ -415,7 +476,7 @@ class BDQN(OffPolicyAlgorithm):
         if prioritized:
             self.replay_buffer.update_beta(self._current_progress_remaining)  # type: ignore[union-attr]
         step = self._residual_step
-        settings = StepSettings(self.loss, self.double_q, self.max_grad_norm, self.check_finite, cache is not None)
+        settings = self._step_settings()
         step.prepare(self.policy, settings, self.device, self.numpy_update)
         summary = TrainSummary()
         for gradient_step in range(gradient_steps):

@@ -1,7 +1,8 @@
 """
 The boosting itself: when to merge (:class:`Boosting`, with the counters of the current residual) and, beyond the
-thesis' Algorithm 2 (thesis section 5.1), residuals whose size shrinks over the iterations (:func:`scheduled_arch`)
-and early stopping of boosting (:class:`BoostingStop`).
+thesis' Algorithm 2 (thesis section 5.1), residuals whose size shrinks over the iterations (:func:`scheduled_arch`),
+early stopping of boosting (:class:`BoostingStop`) and merges made once the residual fits its target
+(``merge_trigger="fit"``, :meth:`Boosting.refusal`).
 
 The options are plain data (dicts of numbers and strings), so that a model saves and loads them with its other
 settings; their checks are in :mod:`sb3_bdqn.bdqn.options`.
@@ -9,10 +10,19 @@ settings; their checks are in :mod:`sb3_bdqn.bdqn.options`.
 
 import math
 import warnings
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
 
 from sb3_bdqn.bdqn.options import check_boosting_stop
+from sb3_bdqn.bdqn.residual_step import MemberFit
+
+
+class FitTrigger(NamedTuple):
+    """``merge_trigger="fit"``: merge once the residual's relative fit error is below ``threshold``, or at the latest
+    after ``max_periods`` boosting intervals (BDQN's ``merge_fit_threshold``, ``merge_max_periods``)."""
+
+    threshold: float
+    max_periods: int
 
 
 def scheduled_arch(
@@ -110,6 +120,13 @@ class Boosting:
     :param boosting_stop: ``boosting_stop`` (``None``: no early stopping)
     """
 
+    #: Boosting intervals the current residual has trained through without being merged (``merge_trigger="fit"``)
+    periods = 0
+    #: The last measured fit of a residual (:class:`~sb3_bdqn.bdqn.residual_step.MemberFit`; ``None`` before any)
+    fit: MemberFit | None = None
+    #: The step at which ``fit`` was measured for the current residual (``None``: not yet)
+    fit_step: int | None = None
+
     def __init__(self, boosting_stop: Mapping[str, Any] | None = None) -> None:
         #: Gradient steps of the current residual (a merge needs at least one)
         self.updates = 0
@@ -139,16 +156,40 @@ class Boosting:
         self.updates += gradient_steps
         self.bellman_sum += bellman_sum
 
-    def refusal(self, n_members: int, max_members: int | None, step: int, boosting_stop: Any) -> str | None:
+    def measure_fit(self, measure: Callable[[], MemberFit], step: int) -> MemberFit:
+        """
+        The current residual's fit at this step, measured once (kept in :attr:`fit`).
+
+        :param measure: Measures it (on a fresh replay batch)
+        :param step: The environment step
+        """
+        if self.fit is None or self.fit_step != step:
+            self.fit = measure()
+            self.fit_step = step
+        return self.fit
+
+    def refusal(
+        self,
+        n_members: int,
+        max_members: int | None,
+        step: int,
+        boosting_stop: Any,
+        fit_trigger: FitTrigger | None = None,
+        measure: Callable[[], MemberFit] | None = None,
+    ) -> str | None:
         """
         Whether a merge is made now (``None``), or why not: ``"untrained"`` (no gradient step since the residual
-        started), ``"boosting_stopped"`` (early stopping stopped boosting, now or before; warns when it stops) or
-        ``"max_members_reached"`` (warns once).
+        started), ``"boosting_stopped"`` (early stopping stopped boosting, now or before; warns when it stops),
+        ``"max_members_reached"`` (warns once) or ``"merge_skipped"`` (``merge_trigger="fit"``: the residual's relative
+        fit error is not below the threshold yet, and fewer than ``max_periods`` intervals have passed since it
+        started). Called once per boosting interval.
 
         :param n_members: Members merged so far
         :param max_members: ``max_members``
         :param step: The environment step (for the warnings)
         :param boosting_stop: ``boosting_stop`` (for the warning)
+        :param fit_trigger: The fit trigger (``None``: ``merge_trigger="steps"``, every interval)
+        :param measure: Measures the residual's fit (needed with ``fit_trigger``)
         """
         if self.updates == 0:
             return "untrained"
@@ -162,6 +203,12 @@ class Boosting:
                 )
                 self.max_members_warned = True
             return "max_members_reached"
+        if fit_trigger is not None:
+            assert measure is not None, "the fit trigger needs a measure"
+            self.periods += 1
+            fit = self.measure_fit(measure, step)
+            if not fit.relative_fit_error < fit_trigger.threshold and self.periods < fit_trigger.max_periods:
+                return "merge_skipped"
         bellman_residual = self.bellman_residual
         stopper = self.stopper
         if stopper is not None and not stopper.update(bellman_residual, n_members):
@@ -197,4 +244,6 @@ class Boosting:
             arch = scheduled_arch(schedule, net_arch, n_members, ratio)
         self.updates = 0
         self.bellman_sum = 0.0
+        self.periods = 0
+        self.fit_step = None
         return arch

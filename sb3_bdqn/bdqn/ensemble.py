@@ -309,14 +309,22 @@ class FusedEnsemble(GrowableEnsemble):
         :param features: Input features ``[batch, input_dim]``
         :return: ``[n_members, batch, n_outputs]``, in merge order; they sum to ``forward(features)``
         """
-        outputs = []
-        for index in range(self.n_members):
-            hidden = features
-            layers = self.member_state(index)
-            for weight, bias in layers[:-1]:
-                hidden = self.activation(nn.functional.linear(hidden, weight, bias))
-            outputs.append(nn.functional.linear(hidden, *layers[-1]))
+        outputs = [self.member_output(features, index) for index in range(self.n_members)]
         return th.stack(outputs) if outputs else features.new_zeros(0, features.shape[0], self.n_outputs)
+
+    def member_output(self, features: th.Tensor, index: int) -> th.Tensor:
+        """
+        One member's output (as stored: times the shrinkage it was merged with).
+
+        :param features: Input features ``[batch, input_dim]``
+        :param index: Index of the member, in merge order (``-1``: the last merged)
+        :return: ``[batch, n_outputs]``
+        """
+        hidden = features
+        layers = self.member_state(index)
+        for weight, bias in layers[:-1]:
+            hidden = self.activation(nn.functional.linear(hidden, weight, bias))
+        return nn.functional.linear(hidden, *layers[-1])
 
     def _forward_own(self, features: th.Tensor) -> th.Tensor:
         """Sum of this ensemble's own members' outputs (not its groups')."""

@@ -78,6 +78,24 @@ class BoostedTargetNetwork(BasePolicy):
         """
         return self.ensemble(self.extract_features(obs, self.features_extractor))
 
+    def previous_values(self, features: th.Tensor, values: th.Tensor) -> th.Tensor:
+        """
+        ``Q^T_{k-1}``, the sum of the members merged before the last one, from ``values = Q^T_k`` on the same
+        features: ``values`` minus the last member's output (its shrinkage included); zeros with at most one member.
+        Needs MLP members (a :class:`~sb3_bdqn.bdqn.ensemble.FusedEnsemble`).
+
+        :param features: Features ``[batch, features_dim]`` (see :meth:`features_of`)
+        :param values: ``Q^T_k`` on them ``[batch, n_actions]``
+        :return: ``Q^T_{k-1}`` ``[batch, n_actions]``
+        """
+        if self.n_members <= 1:
+            return th.zeros_like(values)
+        return values - self.ensemble.member_output(features, -1)
+
+    def features_of(self, obs: PyTorchObs) -> th.Tensor:
+        """:return: The features the ensemble takes for these observations"""
+        return self.extract_features(obs, self.features_extractor)
+
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         return self(observation).argmax(dim=1).reshape(-1)
 

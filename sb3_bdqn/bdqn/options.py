@@ -20,6 +20,11 @@ RESIDUAL_INITS = ("default", "zero_output", "warm_start")
 #: Regression losses of the residual (``loss``)
 LOSS_NAMES = ("huber", "mse")
 
+#: What each residual fits (``residual_target``)
+RESIDUAL_TARGETS = ("bellman", "target_difference")
+#: When a merge is made (``merge_trigger``)
+MERGE_TRIGGERS = ("steps", "fit")
+
 #: Kinds of ``residual_schedule``
 RESIDUAL_SCHEDULES = ("geometric", "bellman")
 #: Criteria of ``boosting_stop``
@@ -77,6 +82,22 @@ def check_residual_schedule_policy(schedule: Mapping[str, Any] | None, policy: A
         )
 
 
+def check_residual_target_policy(residual_target: str, policy: Any) -> None:
+    """
+    Check that the policy's ensemble can give the previous target ``Q^T_{k-1}`` that target differences need.
+
+    :param residual_target: The model's ``residual_target``
+    :param policy: The model's policy (a :class:`~sb3_bdqn.BoostedQPolicy`)
+    :raises ValueError: For ``"target_difference"`` with members that are not MLPs (``CnnPolicy``, image observations)
+    """
+    if residual_target == "target_difference" and not policy.residual_is_mlp:
+        raise ValueError(
+            "BDQN: residual_target='target_difference' needs MlpPolicy or MultiInputPolicy over vector observations "
+            f"(members that are MLPs), got {type(policy).__name__} with {type(policy.q_net).__name__}: use "
+            "residual_target='bellman'"
+        )
+
+
 def check_boosting_stop(stop: Mapping[str, Any] | None) -> None:
     """
     :param stop: ``None`` or ``{"criterion": "bellman", "patience": p, "tol": t, "min_members": n}`` (see
@@ -129,6 +150,18 @@ def check_bdqn_options(model: Any) -> None:
     check(model.loss in LOSS_NAMES, "loss", f"one of {LOSS_NAMES}")
     check(isinstance(model.check_finite, (bool, np.bool_)), "check_finite", "a bool")
     check(isinstance(model.numpy_update, (bool, np.bool_)), "numpy_update", "a bool")
+    check(isinstance(model.residual_target, str) and model.residual_target in RESIDUAL_TARGETS, "residual_target", f"one of {RESIDUAL_TARGETS}")
+    check(isinstance(model.merge_trigger, str) and model.merge_trigger in MERGE_TRIGGERS, "merge_trigger", f"one of {MERGE_TRIGGERS}")
+    check(
+        is_number(model.merge_fit_threshold) and model.merge_fit_threshold >= 0,
+        "merge_fit_threshold",
+        "a number >= 0 (merge_trigger='fit' merges once the relative fit error is below it)",
+    )
+    check(
+        is_int(model.merge_max_periods) and model.merge_max_periods >= 1,
+        "merge_max_periods",
+        "an integer >= 1 (merge_trigger='fit' merges at the latest after this many boosting intervals)",
+    )
     check_residual_schedule(model.residual_schedule)
     check_boosting_stop(model.boosting_stop)
     check(

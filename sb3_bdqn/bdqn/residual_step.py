@@ -1,11 +1,14 @@
 """
 One gradient step of the residual ``Q^R`` behind one call (:class:`ResidualStep`): autograd with the policy's
 optimizer, or the hand-written NumPy step (:mod:`sb3_bdqn.bdqn.numpy_update`) for small MLP residuals on the CPU.
-Both fit ``Q^R(s, a)`` to the Bellman residual ``y = r + discount * (1 - done) * V^T(s') - Q^T(s, a)`` and return the
-same :class:`StepResult`.
+Both fit ``Q^R(s, a)`` to the Bellman residual ``y = r + discount * (1 - done) * V^T(s') - Q^T(s, a)`` (or, with
+``residual_target="target_difference"``, to the difference of consecutive Bellman targets, :func:`target_difference`)
+and return the same :class:`StepResult`. :func:`member_fit` measures how well the residual fits its target on a fresh
+replay batch (:func:`draw_fit_batch`): the relative fit error logged at every merge.
 """
 
 import functools
+import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -90,6 +93,8 @@ class StepSettings(NamedTuple):
     check_finite: bool
     #: Whether the batches carry cached target values (``target_q``, ``next_target_q``)
     cached: bool
+    #: What the residual fits: ``"bellman"`` or ``"target_difference"`` (BDQN's ``residual_target``)
+    residual_target: str = "bellman"
 
 
 def clip_grad_norm(parameters: Any, max_norm: float) -> th.Tensor:
@@ -173,6 +178,159 @@ def bellman_residual_numpy(
     discount = discounts.numpy() if isinstance(discounts, th.Tensor) else np.float32(discounts)
     residual = replay_data.rewards.numpy() + (1 - replay_data.dones.numpy()) * discount * next_q - target_q
     return target_q, residual
+
+
+def target_difference(
+    replay_data: Any,
+    next_target_values: th.Tensor,
+    previous_next_values: th.Tensor | None,
+    next_residual_values: th.Tensor | None,
+    discounts: th.Tensor | float,
+    double_q: bool,
+    first: bool,
+) -> th.Tensor:
+    """
+    The regression target of ``residual_target="target_difference"`` (Boosted FQI, Tosatto et al. 2017, as MushroomRL's
+    ``BoostedFQI`` computes it): member ``k`` fits ``y_k - y_{k-1}``, the difference of consecutive Bellman targets
+    ``y_k = r + discount * (1 - done) * V^T_k(s')``, where ``Q^T_k`` is the sum of the ``k`` members merged before it.
+    The first member fits ``y_0 = r`` (``Q^T_0 = 0``, ``y_{-1} = 0``); later ones
+    ``discount * (1 - done) * (V^T_k(s') - V^T_{k-1}(s'))``, the reward cancelling. With ``double_q``, ``V^T_k(s')`` is
+    ``Q^T_k(s', argmax Q~(s', .))`` and ``y_{k-1}`` is the previous member's double target at its merge:
+    ``Q^T_{k-1}(s', argmax Q^T_k(s', .))``, ``Q^T_k`` being what ``Q~`` was then.
+
+    :param replay_data: A batch from the replay buffer (``rewards``, ``dones`` are used)
+    :param next_target_values: ``Q^T_k(s', .)`` ``[batch, n_actions]``
+    :param previous_next_values: ``Q^T_{k-1}(s', .)`` ``[batch, n_actions]`` (unused for the first member)
+    :param next_residual_values: ``Q^R(s', .)`` ``[batch, n_actions]``, needed with ``double_q``
+    :param discounts: ``gamma`` or, for n-step returns, the per-sample discount ``[batch, 1]``
+    :param double_q: Double BDQN
+    :param first: Whether no member is merged yet (``k = 0``)
+    :return: The target ``[batch, 1]``
+    """
+    if first:
+        return replay_data.rewards
+    assert previous_next_values is not None, "target differences need Q^T_{k-1}(s', .)"
+    if double_q:
+        assert next_residual_values is not None, "double_q needs Q^R(s', .)"
+        next_q = next_target_values.gather(1, (next_target_values + next_residual_values).argmax(dim=1, keepdim=True))
+        previous_q = previous_next_values.gather(1, next_target_values.argmax(dim=1, keepdim=True))
+    else:
+        next_q = next_target_values.max(dim=1, keepdim=True)[0]
+        previous_q = previous_next_values.max(dim=1, keepdim=True)[0]
+    return (1 - replay_data.dones) * discounts * (next_q - previous_q)
+
+
+def target_difference_numpy(
+    replay_data: Any,
+    next_target_values: np.ndarray,
+    previous_next_values: np.ndarray | None,
+    next_residual_values: np.ndarray | None,
+    discounts: th.Tensor | float,
+    double_q: bool,
+    first: bool,
+) -> np.ndarray:
+    """:func:`target_difference` on NumPy arrays (``replay_data`` holds CPU tensors)."""
+    if first:
+        return replay_data.rewards.numpy()
+    assert previous_next_values is not None, "target differences need Q^T_{k-1}(s', .)"
+    if double_q:
+        assert next_residual_values is not None, "double_q needs Q^R(s', .)"
+        next_actions = (next_target_values + next_residual_values).argmax(axis=1)[:, None]
+        next_q = np.take_along_axis(next_target_values, next_actions, axis=1)
+        previous_q = np.take_along_axis(previous_next_values, next_target_values.argmax(axis=1)[:, None], axis=1)
+    else:
+        next_q = next_target_values.max(axis=1, keepdims=True)
+        previous_q = previous_next_values.max(axis=1, keepdims=True)
+    discount = discounts.numpy() if isinstance(discounts, th.Tensor) else np.float32(discounts)
+    return (1 - replay_data.dones.numpy()) * discount * (next_q - previous_q)
+
+
+class MemberFit(NamedTuple):
+    """How well a residual fits its regression target ``t`` on a batch (logged at every merge)."""
+
+    #: ``mean((t - Q^R(s, a))^2) / mean(t^2)``: 0 for a perfect fit, 1 for no better than a zero member (``0 / 0``
+    #: counts as 1)
+    relative_fit_error: float
+    #: ``sqrt(mean(t^2))``: the size of the target
+    residual_rms: float
+
+
+def fit_of(residual_q: np.ndarray, target: np.ndarray) -> MemberFit:
+    """
+    :param residual_q: ``Q^R(s, a)`` ``[batch, 1]``
+    :param target: The regression target ``[batch, 1]``
+    :return: The fit (computed in float64)
+    """
+    target64 = np.asarray(target, dtype=np.float64)
+    square_target = float(np.mean(np.square(target64)))
+    square_error = float(np.mean(np.square(target64 - np.asarray(residual_q, dtype=np.float64))))
+    if square_target > 0:
+        relative = square_error / square_target
+    else:
+        relative = 1.0 if square_error == 0 else math.inf
+    return MemberFit(relative, math.sqrt(square_target))
+
+
+def draw_fit_batch(buffer: Any, batch_size: int, seed: int | None, step: int, env: Any = None) -> Any:
+    """
+    A fresh replay batch for :func:`member_fit`, drawn by the buffer's own ``sample`` from NumPy's global generator
+    seeded by ``(seed, step)`` for the draw; the generator's state is restored afterwards, so training draws the same
+    batches as without the measurement.
+
+    :param buffer: The replay buffer
+    :param batch_size: The batch size
+    :param seed: The model's seed (``None``: 0)
+    :param step: The environment step
+    :param env: The model's ``VecNormalize`` wrapper, if any
+    :return: The batch
+    """
+    state = np.random.get_state()
+    try:
+        np.random.seed(int(np.random.SeedSequence([0 if seed is None else int(seed), int(step)]).generate_state(1)[0]))
+        return buffer.sample(batch_size, env=env)
+    finally:
+        np.random.set_state(state)
+
+
+def _previous_next_values(policy: Any, replay_data: Any, next_features: Any, next_target_values: th.Tensor) -> th.Tensor:
+    """``Q^T_{k-1}(s', .)``: cached, or computed from ``Q^T_k(s', .)`` and the last member."""
+    cached = getattr(replay_data, "previous_next_target_q", None)
+    if cached is not None:
+        return cached
+    assert next_features is not None, "cached targets without Q^T_{k-1}(s', .)"
+    return policy.q_net_target.previous_values(next_features, next_target_values)
+
+
+@th.no_grad()
+def member_fit(policy: Any, replay_data: Any, gamma: float, settings: StepSettings) -> MemberFit:
+    """
+    The residual's fit (:class:`MemberFit`) to its regression target (the Bellman residual or the target difference,
+    as the gradient steps compute it) on a batch.
+
+    :param policy: The :class:`~sb3_bdqn.bdqn.policies.BoostedQPolicy`
+    :param replay_data: The batch (e.g. :func:`draw_fit_batch`, with cached targets if ``settings.cached``)
+    :param gamma: The discount factor (for a batch without n-step discounts)
+    :param settings: The model's options
+    """
+    q_net = policy.q_net
+    batch_size = len(replay_data.actions)
+    discounts = replay_data.discounts if replay_data.discounts is not None else gamma
+    features = q_net.features(replay_data.observations)
+    next_features = q_net.features(replay_data.next_observations)
+    residual_values, next_residual_values = q_net.residual(th.cat([features, next_features])).split(batch_size)
+    if settings.cached:
+        target_values, next_target_values = replay_data.target_q, replay_data.next_target_q
+    else:
+        target_values, next_target_values = policy.q_net_target.ensemble(th.cat([features, next_features])).split(batch_size)
+    _, y = bellman_residual(replay_data, target_values, next_target_values, next_residual_values, discounts, settings.double_q)
+    if settings.residual_target == "target_difference":
+        first = policy.n_members == 0
+        previous = None if first else _previous_next_values(policy, replay_data, next_features, next_target_values)
+        y = target_difference(
+            replay_data, next_target_values, previous, next_residual_values, discounts, settings.double_q, first
+        )
+    residual_q = residual_values.gather(1, replay_data.actions.long())
+    return fit_of(residual_q.cpu().numpy(), y.cpu().numpy())
 
 
 class ResidualStep:
@@ -274,6 +432,11 @@ def _autograd_gradient_step(
             target_values, next_target_values = policy.q_net_target.ensemble(th.cat([features, next_features])).split(
                 batch_size
             )
+        differences = settings.residual_target == "target_difference"
+        first = policy.n_members == 0
+        previous = None
+        if differences and not first:
+            previous = _previous_next_values(policy, replay_data, None if settings.cached else next_features, next_target_values)
         if target_values.device.type == "cpu":
             # The same arithmetic in NumPy, on the same memory: a fraction of PyTorch's per-operation cost
             target_q_array, residual_array = bellman_residual_numpy(
@@ -285,10 +448,27 @@ def _autograd_gradient_step(
                 settings.double_q,
             )
             target_q, y = th.from_numpy(target_q_array), th.from_numpy(residual_array)
+            if differences:
+                difference = target_difference_numpy(
+                    replay_data,
+                    next_target_values.numpy(),
+                    None if previous is None else previous.numpy(),
+                    None if next_residual_values is None else next_residual_values.numpy(),
+                    discounts,
+                    settings.double_q,
+                    first,
+                )
+                bellman, y = y, th.from_numpy(difference)
         else:
             target_q, y = bellman_residual(
                 replay_data, target_values, next_target_values, next_residual_values, discounts, settings.double_q
             )
+            if differences:
+                bellman, y = y, target_difference(
+                    replay_data, next_target_values, previous, next_residual_values, discounts, settings.double_q, first
+                )
+        if not differences:
+            bellman = y
 
     residual_q = residual_values.gather(1, replay_data.actions.long())
     if prioritized:
@@ -312,7 +492,9 @@ def _autograd_gradient_step(
             errors = residual_q - y
             # NumPy on the CPU: the buffer's cheapest input (no tensor conversion)
             td_errors = errors.numpy() if errors.device.type == "cpu" else errors
-        return StepResult(loss.item(), y.abs().mean().item(), (target_q + residual_q).mean().item(), residual_sum, td_errors)
+        return StepResult(
+            loss.item(), bellman.abs().mean().item(), (target_q + residual_q).mean().item(), residual_sum, td_errors
+        )
 
 
 def _numpy_gradient_step(
@@ -346,6 +528,19 @@ def _numpy_gradient_step(
     target_q, y = bellman_residual_numpy(
         replay_data, target_values, next_target_values, next_residual_values, discounts, settings.double_q
     )
+    bellman = y
+    if settings.residual_target == "target_difference":
+        first = policy.n_members == 0
+        previous = None
+        if not first:
+            with th.no_grad():
+                next_features = None if settings.cached else replay_data.next_observations.float()
+                previous = _previous_next_values(
+                    policy, replay_data, next_features, th.from_numpy(next_target_values)
+                ).numpy()
+        y = target_difference_numpy(
+            replay_data, next_target_values, previous, next_residual_values, discounts, settings.double_q, first
+        )
     residual_values = activations[-1][:batch_size]
     actions = replay_data.actions.numpy().astype(np.int64, copy=False)
     residual_q = np.take_along_axis(residual_values, actions, axis=1)
@@ -360,5 +555,5 @@ def _numpy_gradient_step(
     )
     residual_q += target_q
     return StepResult(
-        loss, float(np.abs(y).mean()), float(residual_q.mean()), residual_sum, td_errors if prioritized else None
+        loss, float(np.abs(bellman).mean()), float(residual_q.mean()), residual_sum, td_errors if prioritized else None
     )

@@ -1,6 +1,7 @@
 """
 Cached targets (thesis section 5.1): the frozen target's outputs ``Q^T(s, .)`` and ``Q^T(s', .)`` of every stored
-transition, kept exact, so that a gradient step evaluates only the residual.
+transition, kept exact, so that a gradient step evaluates only the residual; with ``residual_target=
+"target_difference"`` also the previous target's ``Q^T_{k-1}(s', .)``.
 """
 
 from collections.abc import Callable, Iterator
@@ -74,6 +75,11 @@ class TargetCache:
     :meth:`fresh_batch`). ``version`` names the state of the ensemble the values belong to, so a cache that no longer
     matches (e.g. after loading other parameters) is recomputed (:meth:`sync`).
 
+    With :meth:`track_previous` it also keeps ``previous_next_values``, ``Q^T_{k-1}(s', .)`` of the ensemble before the
+    last merge (the target differences of ``residual_target="target_difference"``): at a merge it is a copy of
+    ``next_values``; new transitions get ``Q^T_k(s', .)`` minus the last member's output
+    (:meth:`~sb3_bdqn.bdqn.networks.BoostedTargetNetwork.previous_values`).
+
     The methods take the replay buffer (one of the package's indexed buffers), the target network ``Q^T`` (whose
     ``ensemble.fingerprint`` names its state) and the device the networks run on.
 
@@ -82,12 +88,27 @@ class TargetCache:
     :param n_actions: Number of actions
     """
 
+    #: ``Q^T_{k-1}(s', .)`` of every stored transition (:meth:`track_previous`; ``None``: not kept)
+    previous_next_values: np.ndarray | None = None
+
     def __init__(self, buffer_size: int, n_envs: int, n_actions: int) -> None:
         self.values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
         self.next_values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
+        self.previous_next_values = None
         self.version: Any = None
         self.stale_start = 0
         self.n_stale = 0
+
+    def track_previous(self, enabled: bool) -> None:
+        """
+        Keep ``previous_next_values`` (``Q^T_{k-1}(s', .)``) or drop them; newly kept ones are computed at the next
+        :meth:`sync`.
+        """
+        if not enabled:
+            self.previous_next_values = None
+        elif self.previous_next_values is None:
+            self.previous_next_values = np.zeros_like(self.next_values)
+            self.version = None
 
     @classmethod
     def attach(cls, buffer: Any, n_actions: int) -> "TargetCache":
@@ -105,6 +126,7 @@ class TargetCache:
         target: Any,
         device: th.device,
         verbose: int = 0,
+        previous: bool = False,
     ) -> "TargetCache | None":
         """
         Decide whether targets are cached (BDQN's ``cache_targets``) with this buffer and environment; if so, attach
@@ -117,6 +139,7 @@ class TargetCache:
         :param target: The target network ``Q^T``
         :param device: The device the networks run on
         :param verbose: The model's verbosity (``>= 1``: say in one line why ``"auto"`` does not cache)
+        :param previous: Whether to keep ``Q^T_{k-1}(s', .)`` too (:meth:`track_previous`)
         :return: The buffer's cache, ``None`` where targets are not cached
         :raises ValueError: For ``cache_targets=True`` where cached targets cannot be exact
         """
@@ -133,6 +156,7 @@ class TargetCache:
                 buffer.target_cache = None
             return None
         cache = cls.attach(buffer, int(buffer.action_space.n))
+        cache.track_previous(previous)
         cache.sync(buffer, target, device)
         return cache
 
@@ -171,10 +195,22 @@ class TargetCache:
                 else:
                     flat[rows] += values
 
+    @th.no_grad()
+    def _apply_previous(self, buffer: Any, target: Any, device: th.device) -> None:
+        """``previous_next_values`` of all stored transitions from their ``next_values``."""
+        previous = self.previous_next_values
+        assert previous is not None
+        flat_previous, flat_next = previous.reshape(-1, self.n_actions), self.next_values.reshape(-1, self.n_actions)
+        for rows, obs in _stored_observation_chunks(buffer, True, device):
+            values = th.as_tensor(flat_next[rows], device=device)
+            flat_previous[rows] = target.previous_values(target.features_of(obs), values).cpu().numpy()
+
     def sync(self, buffer: Any, target: Any, device: th.device) -> None:
         """Recompute all values if they do not belong to ``target``'s current ensemble (e.g. after loading)."""
         if self.version != target.ensemble.fingerprint:
             self.apply(buffer, target, device, replace=True)
+            if self.previous_next_values is not None:
+                self._apply_previous(buffer, target, device)
             self.version = target.ensemble.fingerprint
             self.stale_start, self.n_stale = buffer.pos, 0
 
@@ -194,12 +230,18 @@ class TargetCache:
                         obs = {key: value.reshape(-1, *value.shape[2:]) for key, value in stored.items()}
                     else:
                         obs = stored.reshape(-1, *stored.shape[2:])
-                    values = target(obs_as_tensor(obs, device)).cpu().numpy()  # type: ignore[arg-type]
-                    values_of[chunk] = values.reshape(len(chunk), buffer.n_envs, -1)
+                    features = target.features_of(obs_as_tensor(obs, device))  # type: ignore[arg-type]
+                    values = target.ensemble(features)
+                    values_of[chunk] = values.cpu().numpy().reshape(len(chunk), buffer.n_envs, -1)
+                    if next_obs and self.previous_next_values is not None:
+                        previous = target.previous_values(features, values).cpu().numpy()
+                        self.previous_next_values[chunk] = previous.reshape(len(chunk), buffer.n_envs, -1)
         elif len(positions) > 0:
             # The empty ensemble: Q^T = 0
             self.values[positions] = 0.0
             self.next_values[positions] = 0.0
+            if self.previous_next_values is not None:
+                self.previous_next_values[positions] = 0.0
         self.stale_start, self.n_stale = buffer.pos, 0
 
     def add_member(
@@ -208,12 +250,15 @@ class TargetCache:
         """
         Before a merge: bring the values up to date and add the new member's outputs (``nu * Q^R``) to every stored
         transition, so that they are ``Q^T + nu * Q^R``; :meth:`merged` then marks them as the merged ensemble's.
+        ``previous_next_values``, if kept, become the ``next_values`` before the merge.
 
         :param member: The residual ``Q^R`` (observations to ``[batch, n_actions]``)
         :param shrinkage: ``nu``, the factor of the member's outputs
         """
         self.sync(buffer, target, device)
         self.refresh(buffer, target, device)
+        if self.previous_next_values is not None:
+            np.copyto(self.previous_next_values, self.next_values)
         scaled = member if shrinkage == 1.0 else lambda obs: shrinkage * member(obs)
         self.apply(buffer, scaled, device, replace=False)
 
@@ -230,7 +275,12 @@ class TargetCache:
         self.refresh(buffer, target, device)
         flat_values = self.values.reshape(-1, self.n_actions)
         flat_next_values = self.next_values.reshape(-1, self.n_actions)
+        previous = None
+        if self.previous_next_values is not None:
+            flat_previous = self.previous_next_values.reshape(-1, self.n_actions)
+            previous = th.as_tensor(flat_previous[replay_data.next_indices], device=device)
         return replay_data._replace(
             target_q=th.as_tensor(flat_values[replay_data.indices], device=device),
             next_target_q=th.as_tensor(flat_next_values[replay_data.next_indices], device=device),
+            previous_next_target_q=previous,
         )

@@ -10,6 +10,7 @@ field, including per-transition extras, at those indices:
 - ``next_indices``: flat index of the transition whose ``next_observation`` is used (differs for n-step returns);
 - ``target_q`` / ``next_target_q``: cached ``Q^T(s, .)`` and ``Q^T(s', .)``, when the buffer holds a
   :class:`~sb3_bdqn.bdqn.target_cache.TargetCache`;
+- ``previous_next_target_q``: cached ``Q^T_{k-1}(s', .)``, when that cache keeps it (target differences);
 - ``weights``: importance-sampling weights (prioritized replay; ``None`` here).
 """
 
@@ -54,6 +55,7 @@ class IndexedReplayBufferSamples(NamedTuple):
     target_q: th.Tensor | None = None
     next_target_q: th.Tensor | None = None
     weights: th.Tensor | None = None
+    previous_next_target_q: th.Tensor | None = None
 
 
 class IndexedSamplingMixin:
@@ -190,10 +192,13 @@ class IndexedSamplingMixin:
         else:
             next_indices, rewards, dones, discounts = self._n_step_returns(indices, env)
 
-        target_q = next_target_q = None
+        target_q = next_target_q = previous_next_target_q = None
         if self.target_cache is not None:
             target_q = self._tensor(self._gather_rows(self.target_cache.values, indices))
             next_target_q = self._tensor(self._gather_rows(self.target_cache.next_values, next_indices))
+            previous = self.target_cache.previous_next_values
+            if previous is not None:
+                previous_next_target_q = self._tensor(self._gather_rows(previous, next_indices))
         return IndexedReplayBufferSamples(
             observations=self._observations_at(indices, False, env),
             actions=self._tensor(self._gather_rows(self.actions, indices)),
@@ -206,6 +211,7 @@ class IndexedSamplingMixin:
             target_q=target_q,
             next_target_q=next_target_q,
             weights=None if weights is None else self._tensor(weights.reshape(-1, 1)),
+            previous_next_target_q=previous_next_target_q,
         )
 
     def _n_step_returns(
