@@ -84,6 +84,10 @@ BOOSTING_CHOICES: dict[str, list[Any]] = {
     "reset_optimizer": [True, False],
     "shrinkage": [0.25, 0.5, 1.0],
     "max_members": [None, 50, 100, 200, 400],
+    "residual_target": ["bellman", "target_difference"],
+    "merge_trigger": ["steps", "fit"],
+    "merge_fit_threshold": [0.25, 0.5, 0.75],
+    "merge_max_periods": [2, 4, 8],
 }
 
 #: Sampled parameters that become keyword arguments of the policy (``policy_kwargs``)
@@ -183,8 +187,10 @@ def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     dimensions of boosting in :data:`BOOSTING_CHOICES`: the residual's depth (``n_layers`` hidden layers of
     ``n_hidden``), how often it trains and how many gradient steps it takes per environment step (``train_freq``,
     ``gradient_ratio``), how each residual starts (``residual_init``, including ``warm_start``), whether the optimizer
-    state starts afresh with each residual (``reset_optimizer``), the merge's step size (``shrinkage``) and a cap on
-    the number of members (``max_members``). The other hyperparameters come from the file's block.
+    state starts afresh with each residual (``reset_optimizer``), the merge's step size (``shrinkage``), a cap on
+    the number of members (``max_members``), what each residual fits (``residual_target``) and when it is merged
+    (``merge_trigger``, with ``merge_fit_threshold`` and ``merge_max_periods``). The other hyperparameters come from
+    the file's block.
 
     :param trial: The Optuna trial
     :param n_actions: Size of a continuous action space (unused: BDQN's actions are discrete)

@@ -282,12 +282,19 @@ def test_bdqn_sampler_covers_boosting() -> None:
         assert hyperparams["gradient_steps"] == max(1, round(params["train_freq"] * params["gradient_ratio"]))
         assert trial.user_attrs["gradient_steps"] == hyperparams["gradient_steps"]
         assert hyperparams["max_members"] == params["max_members"]
+        for name in ("residual_target", "merge_trigger", "merge_fit_threshold", "merge_max_periods"):
+            assert hyperparams[name] == params[name]
         for name in BOOSTING_CHOICES:
             seen[name].add(params[name])
         model = BDQN("MlpPolicy", "CartPole-v1", buffer_size=10, **hyperparams)
         assert model.policy.residual_init == params["residual_init"]
         assert model.policy.shrinkage == params["shrinkage"]
         assert model.gradient_steps == hyperparams["gradient_steps"]
+        assert (model.residual_target, model.merge_trigger) == (params["residual_target"], params["merge_trigger"])
+        assert (model.merge_fit_threshold, model.merge_max_periods) == (
+            params["merge_fit_threshold"],
+            params["merge_max_periods"],
+        )
         study.tell(trial, 0.0)
     # every choice of every boosting dimension is reached
     assert {name: len(values) for name, values in seen.items()} == {
