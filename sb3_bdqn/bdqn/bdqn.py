@@ -395,7 +395,9 @@ class BDQN(OffPolicyAlgorithm):
     def _member_fit(self) -> MemberFit:
         """The residual's fit to its regression target on a fresh replay batch (:func:`member_fit`)."""
         assert self.replay_buffer is not None
-        replay_data = draw_fit_batch(self.replay_buffer, self.batch_size, self.seed, self.num_timesteps, self._vec_normalize_env)
+        replay_data = draw_fit_batch(
+            self.replay_buffer, self.batch_size, self.seed, self.num_timesteps, self._vec_normalize_env
+        )
         cache = self.target_cache
         if cache is not None:
             replay_data = cache.fresh_batch(replay_data, self.replay_buffer, self.q_net_target, self.device)

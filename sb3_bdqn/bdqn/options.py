@@ -150,8 +150,16 @@ def check_bdqn_options(model: Any) -> None:
     check(model.loss in LOSS_NAMES, "loss", f"one of {LOSS_NAMES}")
     check(isinstance(model.check_finite, (bool, np.bool_)), "check_finite", "a bool")
     check(isinstance(model.numpy_update, (bool, np.bool_)), "numpy_update", "a bool")
-    check(isinstance(model.residual_target, str) and model.residual_target in RESIDUAL_TARGETS, "residual_target", f"one of {RESIDUAL_TARGETS}")
-    check(isinstance(model.merge_trigger, str) and model.merge_trigger in MERGE_TRIGGERS, "merge_trigger", f"one of {MERGE_TRIGGERS}")
+    check(
+        isinstance(model.residual_target, str) and model.residual_target in RESIDUAL_TARGETS,
+        "residual_target",
+        f"one of {RESIDUAL_TARGETS}",
+    )
+    check(
+        isinstance(model.merge_trigger, str) and model.merge_trigger in MERGE_TRIGGERS,
+        "merge_trigger",
+        f"one of {MERGE_TRIGGERS}",
+    )
     check(
         is_number(model.merge_fit_threshold) and model.merge_fit_threshold >= 0,
         "merge_fit_threshold",

@@ -436,7 +436,9 @@ def _autograd_gradient_step(
         first = policy.n_members == 0
         previous = None
         if differences and not first:
-            previous = _previous_next_values(policy, replay_data, None if settings.cached else next_features, next_target_values)
+            previous = _previous_next_values(
+                policy, replay_data, None if settings.cached else next_features, next_target_values
+            )
         if target_values.device.type == "cpu":
             # The same arithmetic in NumPy, on the same memory: a fraction of PyTorch's per-operation cost
             target_q_array, residual_array = bellman_residual_numpy(
@@ -464,8 +466,11 @@ def _autograd_gradient_step(
                 replay_data, target_values, next_target_values, next_residual_values, discounts, settings.double_q
             )
             if differences:
-                bellman, y = y, target_difference(
-                    replay_data, next_target_values, previous, next_residual_values, discounts, settings.double_q, first
+                bellman, y = (
+                    y,
+                    target_difference(
+                        replay_data, next_target_values, previous, next_residual_values, discounts, settings.double_q, first
+                    ),
                 )
         if not differences:
             bellman = y
@@ -535,9 +540,7 @@ def _numpy_gradient_step(
         if not first:
             with th.no_grad():
                 next_features = None if settings.cached else replay_data.next_observations.float()
-                previous = _previous_next_values(
-                    policy, replay_data, next_features, th.from_numpy(next_target_values)
-                ).numpy()
+                previous = _previous_next_values(policy, replay_data, next_features, th.from_numpy(next_target_values)).numpy()
         y = target_difference_numpy(
             replay_data, next_target_values, previous, next_residual_values, discounts, settings.double_q, first
         )
