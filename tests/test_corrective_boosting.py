@@ -11,6 +11,8 @@ from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
+from sb3_bdqn.bdqn import residual_step
+from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
 from sb3_bdqn.bdqn.residual_step import fit_of, target_difference, target_difference_numpy
 
 
@@ -179,13 +181,75 @@ def test_target_difference_with_prioritized_replay(make_model):
     assert np.isfinite(priorities).all() and len(np.unique(priorities)) > 10  # updated from the TD errors
 
 
-def test_sum_of_target_differences_is_the_last_target(make_model):
-    """With members that fit exactly, Q^T_{k+1} = y_k: a fixed-point of consecutive targets (Boosted FQI)."""
+def test_first_member_fits_the_reward(make_model):
     model = make_model(residual_target="target_difference", learning_rate=0.0)
     model.learn(120)
-    # the first member's target is the reward: its fit metric measures it
+    # the first member's target is y_0 = r: its fit metric measures it
     fit = model.last_fit
     assert fit is not None and fit.residual_rms == pytest.approx(1.0)  # CartPole's reward is 1
+
+
+@pytest.mark.parametrize("numpy_update", [True, False])
+@pytest.mark.parametrize("double_q", [False, True])
+def test_training_fits_the_target_difference(make_model, monkeypatch, numpy_update, double_q):
+    model = make_model(
+        residual_target="target_difference",
+        double_q=double_q,
+        numpy_update=numpy_update,
+        replay_buffer_class=PrioritizedReplayBuffer,
+    )
+    model.learn(250)
+    assert model.n_members == 2
+    batches, targets, td_errors = [], [], []
+    sample = model.replay_buffer.sample
+    monkeypatch.setattr(
+        model.replay_buffer, "sample", lambda *args, **kwargs: batches.append(sample(*args, **kwargs)) or batches[-1]
+    )
+    if numpy_update:
+        step = NumpyResidualUpdate.step
+
+        def recording_step(self, activations, actions, target, *args):
+            targets.append(target.copy())
+            return step(self, activations, actions, target, *args)
+
+        monkeypatch.setattr(NumpyResidualUpdate, "step", recording_step)
+    else:
+        huber = residual_step.LOSSES["huber"]
+        monkeypatch.setitem(
+            residual_step.LOSSES,
+            "huber",
+            lambda q, target, **kwargs: targets.append(target.numpy().copy()) or huber(q, target, **kwargs),
+        )
+    update = model._update_priorities
+    monkeypatch.setattr(
+        model,
+        "_update_priorities",
+        lambda indices, errors, step: td_errors.append(np.array(errors)) or update(indices, errors, step),
+    )
+    # the residual before the step: the step's target uses it (double_q) and its TD errors are its errors
+    residual_before = [param.detach().clone() for param in model.policy.residual.parameters()]
+    model.train(1, batch_size=32)
+    (data,), (target,), (errors,) = batches, targets, td_errors
+    with th.no_grad():
+        after = [param.detach().clone() for param in model.policy.residual.parameters()]
+        for param, value in zip(model.policy.residual.parameters(), residual_before, strict=True):
+            param.copy_(value)
+        members = model.q_net_target.ensemble.member_outputs(data.next_observations)
+        current, previous = members.sum(dim=0), members[:-1].sum(dim=0)
+        residual_next = model.policy.residual(data.next_observations)
+        residual_q = model.policy.residual(data.observations).gather(1, data.actions.long())
+        for param, value in zip(model.policy.residual.parameters(), after, strict=True):
+            param.copy_(value)
+    if double_q:
+        next_q = current.gather(1, (current + residual_next).argmax(dim=1, keepdim=True))
+        previous_q = previous.gather(1, current.argmax(dim=1, keepdim=True))
+    else:
+        next_q, previous_q = current.max(dim=1, keepdim=True)[0], previous.max(dim=1, keepdim=True)[0]
+    expected = (1 - data.dones) * model.gamma * (next_q - previous_q)
+    np.testing.assert_allclose(target, expected.numpy(), rtol=1e-4, atol=1e-5)
+    assert np.abs(target).max() > 1e-3
+    # prioritized replay: the TD error is the residual's error on that target
+    np.testing.assert_allclose(errors.reshape(-1, 1), (residual_q - expected).numpy(), rtol=1e-4, atol=1e-5)
 
 
 # ------------------------------------------------------------------ the fit metric
