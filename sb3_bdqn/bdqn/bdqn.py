@@ -28,7 +28,6 @@ from sb3_bdqn.bdqn.guards import (
     check_finite_observation,
     check_loaded_parameters,
     check_loaded_replay_buffer,
-    check_loaded_state,
     check_residual_parameters,
     check_stored_transition,
     default_memory_budget,
@@ -40,6 +39,7 @@ from sb3_bdqn.bdqn.guards import (
     warn_memory_budget,
     warn_no_merge,
 )
+from sb3_bdqn.bdqn.loaded_state import check_loaded_state
 from sb3_bdqn.bdqn.target_cache import TargetCache
 from sb3_bdqn.bdqn.options import (
     check_bdqn_options,
@@ -702,7 +702,7 @@ class BDQN(OffPolicyAlgorithm):
         Load the model from a zip-file (see SB3's ``BaseAlgorithm.load``), with clear errors for a file that is not a
         complete BDQN checkpoint: truncated or corrupted, saved by another algorithm, holding non-finite parameters
         (``check_finite``) or a counter, the exploration rate or another restored number out of its range
-        (:func:`~sb3_bdqn.bdqn.guards.check_loaded_state`).
+        (:func:`~sb3_bdqn.bdqn.loaded_state.check_loaded_state`).
 
         :param path: path to the file (or a file-like) where to load the agent from
         :param env: the new environment to run the loaded model on (can be None if you only need prediction from a
