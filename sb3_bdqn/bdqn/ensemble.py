@@ -11,7 +11,9 @@ from collections.abc import Sequence
 from typing import Any, cast
 
 import torch as th
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
+from torch.nn import functional as F
 
 
 def frozen(tensor: th.Tensor) -> nn.Parameter:
@@ -22,6 +24,30 @@ def frozen(tensor: th.Tensor) -> nn.Parameter:
 def linear_layers(mlp: nn.Module) -> list[nn.Linear]:
     """The ``nn.Linear`` layers of a network, first to last."""
     return [module for module in mlp.modules() if isinstance(module, nn.Linear)]
+
+
+def norm_layers(mlp: nn.Module) -> list[nn.LayerNorm]:
+    """The ``nn.LayerNorm`` layers of a network, first to last."""
+    return [module for module in mlp.modules() if isinstance(module, nn.LayerNorm)]
+
+
+def member_mlp(
+    input_dim: int, n_outputs: int, net_arch: list[int], activation_fn: type[nn.Module], layer_norm: bool = False
+) -> nn.Sequential:
+    """
+    One member's MLP, as SB3's ``create_mlp`` builds it: ``Linear``, (``LayerNorm``,) activation per hidden layer,
+    then the output ``Linear``.
+
+    :param input_dim: Dimension of the features
+    :param n_outputs: Number of outputs (actions)
+    :param net_arch: Hidden layer sizes
+    :param activation_fn: Activation function
+    :param layer_norm: A ``LayerNorm`` (PyTorch's defaults: affine, ``eps=1e-5``) after each hidden ``Linear``, before
+        its activation, as in PQN (Gallici et al., 2025)
+    :return: The network
+    """
+    post_linear_modules: list[type[nn.Module]] | None = [nn.LayerNorm] if layer_norm else None
+    return nn.Sequential(*create_mlp(input_dim, n_outputs, net_arch, activation_fn, post_linear_modules=post_linear_modules))
 
 
 def _has_spare_capacity(tensor: th.Tensor) -> bool:
@@ -168,6 +194,11 @@ class FusedEnsemble(GrowableEnsemble):
     Memory is linear in the number of members. With no hidden layer (``net_arch=[]``) the members are linear maps
     and only ``output_weight`` ``[M * D, A]`` is stored.
 
+    With ``layer_norm=True`` every hidden layer of a member is ``Linear``, ``LayerNorm``, activation (see
+    :func:`member_mlp`), and ``norm_weights[i]`` ``[M, h_{i+1}]`` and ``norm_biases[i]`` ``[M, h_{i+1}]`` store the
+    members' affine parameters of the ``LayerNorm`` of hidden layer ``i + 1``: the fused pass normalises each member
+    over its own hidden units and applies its own weight and bias.
+
     The parameters are views of storages with spare capacity (grown by
     :data:`~sb3_bdqn.bdqn.ensemble.CAPACITY_GROWTH` when full), so a merge copies one member, not the whole ensemble
     (amortised); ``state_dict`` holds only the members' values. A member with a non-finite parameter (NaN or inf) is refused.
@@ -182,7 +213,11 @@ class FusedEnsemble(GrowableEnsemble):
     :param n_outputs: Number of outputs (actions)
     :param net_arch: Hidden layer sizes of every member
     :param activation_fn: Element-wise activation function applied after each hidden layer
+    :param layer_norm: Whether the members have a ``LayerNorm`` after each hidden ``Linear`` (before the activation)
     """
+
+    #: ``eps`` of the members' ``LayerNorm`` (PyTorch's default)
+    norm_eps = 1e-5
 
     def __init__(
         self,
@@ -190,11 +225,13 @@ class FusedEnsemble(GrowableEnsemble):
         n_outputs: int,
         net_arch: list[int],
         activation_fn: type[nn.Module] = nn.ReLU,
+        layer_norm: bool = False,
     ) -> None:
         super().__init__()
         self.input_dim = input_dim
         self.n_outputs = n_outputs
         self.net_arch = list(net_arch)
+        self.layer_norm = bool(layer_norm)
         self.activation = activation_fn()
         self._init_empty()
         # Ensembles of the members of other hidden sizes, one per architecture (see the class docstring)
@@ -209,6 +246,9 @@ class FusedEnsemble(GrowableEnsemble):
             self.first_bias = frozen(th.empty(0))
         self.hidden_weights = nn.ParameterList([frozen(th.empty(0, out, inp)) for inp, out in itertools.pairwise(arch)])
         self.hidden_biases = nn.ParameterList([frozen(th.empty(0, out)) for out in arch[1:]])
+        norm_sizes = arch if self.layer_norm else []
+        self.norm_weights = nn.ParameterList([frozen(th.empty(0, size)) for size in norm_sizes])
+        self.norm_biases = nn.ParameterList([frozen(th.empty(0, size)) for size in norm_sizes])
         self.output_weight = frozen(th.empty(0, self.n_outputs))
         self.output_bias = frozen(th.empty(0, self.n_outputs))
 
@@ -248,7 +288,8 @@ class FusedEnsemble(GrowableEnsemble):
     def member_numel(self) -> int:
         """Number of parameters of one member."""
         dims = [self.input_dim, *self.net_arch, self.n_outputs]
-        return sum(n_in * n_out + n_out for n_in, n_out in itertools.pairwise(dims))
+        norms = 2 * sum(self.net_arch) if self.layer_norm else 0
+        return sum(n_in * n_out + n_out for n_in, n_out in itertools.pairwise(dims)) + norms
 
     @property
     def member_nbytes(self) -> int:
@@ -262,8 +303,23 @@ class FusedEnsemble(GrowableEnsemble):
         return own + sum(group.nbytes for group in self._group_list)
 
     def member_tensors(self, index: int) -> list[th.Tensor]:
-        """The weights and biases of one member, layer by layer (see :meth:`member_state`)."""
-        return [tensor for pair in self.member_state(index) for tensor in pair]
+        """
+        The weights and biases of one member, layer by layer (see :meth:`member_state`), then those of its
+        ``LayerNorm`` layers (:meth:`member_norms`).
+        """
+        pairs = [*self.member_state(index), *self.member_norms(index)]
+        return [tensor for pair in pairs for tensor in pair]
+
+    def _normalized(self, hidden: th.Tensor, index: int, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+        """
+        Every member's ``LayerNorm`` of hidden layer ``index + 1``: each member normalised over its own hidden units
+        (the last dimension of ``hidden``), then its own weight and bias.
+
+        :param hidden: ``[..., n_members, h]`` or (``weight`` and ``bias`` broadcast against it) ``[n_members, batch, h]``
+        :param weight: The members' weights, broadcastable to ``hidden``
+        :param bias: The members' biases, broadcastable to ``hidden``
+        """
+        return th.addcmul(bias, F.layer_norm(hidden, (self.net_arch[index],), eps=self.norm_eps), weight)
 
     def forward(self, features: th.Tensor) -> th.Tensor:
         """
@@ -272,7 +328,7 @@ class FusedEnsemble(GrowableEnsemble):
         :param features: Input features ``[batch, input_dim]``
         :return: ``[batch, n_outputs]``, zeros when the ensemble is empty
         """
-        if self.groups and len(self.net_arch) == 1 and self.n_members:
+        if self.groups and len(self.net_arch) == 1 and self.n_members and not self.layer_norm:
             # One hidden layer: members of any widths fuse into one concatenated pass
             first_weight, first_bias, output_weight, bias = self._one_layer_concatenation()
             hidden = self.activation(nn.functional.linear(features, first_weight, first_bias))
@@ -313,8 +369,12 @@ class FusedEnsemble(GrowableEnsemble):
         for index in range(self.n_members):
             hidden = features
             layers = self.member_state(index)
-            for weight, bias in layers[:-1]:
-                hidden = self.activation(nn.functional.linear(hidden, weight, bias))
+            norms = self.member_norms(index)
+            for layer, (weight, bias) in enumerate(layers[:-1]):
+                hidden = nn.functional.linear(hidden, weight, bias)
+                if norms:
+                    hidden = F.layer_norm(hidden, (hidden.shape[-1],), *norms[layer], eps=self.norm_eps)
+                hidden = self.activation(hidden)
             outputs.append(nn.functional.linear(hidden, *layers[-1]))
         return th.stack(outputs) if outputs else features.new_zeros(0, features.shape[0], self.n_outputs)
 
@@ -329,15 +389,24 @@ class FusedEnsemble(GrowableEnsemble):
             return th.addmm(bias, features, self.output_weight.view(n_members, self.input_dim, self.n_outputs).sum(dim=0))
         batch_size = features.shape[0]
         # [batch, n_members * h_1]
-        hidden = self.activation(nn.functional.linear(features, self.first_weight, self.first_bias))
+        hidden = nn.functional.linear(features, self.first_weight, self.first_bias)
+        if self.layer_norm:
+            # [batch, n_members, h_1]: each member's LayerNorm over its own units
+            members = hidden.view(batch_size, n_members, self.net_arch[0])
+            hidden = self._normalized(members, 0, self.norm_weights[0], self.norm_biases[0]).view(batch_size, -1)
+        hidden = self.activation(hidden)
         if len(self.net_arch) == 1:
             # [batch, n_members * h_1] @ [n_members * h_1, n_outputs]: sums the members' outputs
             return th.addmm(bias, hidden, self.output_weight)
         # [n_members, batch, h_1]
         hidden = hidden.view(batch_size, n_members, self.net_arch[0]).transpose(0, 1)
-        for weight, layer_bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
+        for layer, (weight, layer_bias) in enumerate(zip(self.hidden_weights, self.hidden_biases, strict=True)):
             # [n_members, batch, h_out] = bias + [n_members, batch, h_in] @ [n_members, h_in, h_out]
-            hidden = self.activation(th.baddbmm(layer_bias.unsqueeze(1), hidden, weight.transpose(1, 2)))
+            hidden = th.baddbmm(layer_bias.unsqueeze(1), hidden, weight.transpose(1, 2))
+            if self.layer_norm:
+                norm_weight, norm_bias = self.norm_weights[layer + 1], self.norm_biases[layer + 1]
+                hidden = self._normalized(hidden, layer + 1, norm_weight.unsqueeze(1), norm_bias.unsqueeze(1))
+            hidden = self.activation(hidden)
         out_weight = self.output_weight.view(n_members, self.net_arch[-1], self.n_outputs)
         # [n_members, batch, n_outputs] summed over members
         return th.bmm(hidden, out_weight).sum(dim=0) + bias
@@ -358,6 +427,7 @@ class FusedEnsemble(GrowableEnsemble):
         expected = list(itertools.pairwise(dims))
         shapes = [(linear.in_features, linear.out_features) for linear in linears]
         widths = [linear.out_features for linear in linears[:-1]]
+        self._check_norms(mlp, widths)
         same_depth = len(widths) == len(self.net_arch) and bool(self.net_arch)
         if other_widths and shapes != expected and same_depth and shapes[0][0] == self.input_dim:
             if shapes[-1][1] == self.n_outputs:
@@ -365,31 +435,41 @@ class FusedEnsemble(GrowableEnsemble):
                 return
         if shapes != expected:
             raise ValueError(f"Cannot merge a network with layers {shapes} into an ensemble with layers {expected}")
-        self._append_own(linears, scale)
+        self._append_own(linears, norm_layers(mlp), scale)
         if self.groups:
             self._member_groups.append(0)
         self._fingerprint = self._chain_fingerprint(self._fingerprint, self.n_members - 1)
 
+    def _check_norms(self, mlp: nn.Module, widths: list[int]) -> None:
+        """Refuse a network whose ``LayerNorm`` layers are not this ensemble's (one per hidden layer, or none)."""
+        norms = [(tuple(norm.normalized_shape), norm.eps, norm.elementwise_affine, norm.bias is not None) for norm in norm_layers(mlp)]
+        expected = [((width,), self.norm_eps, True, True) for width in widths] if self.layer_norm else []
+        if norms != expected:
+            raise ValueError(
+                f"Cannot merge a network with LayerNorm layers {norms} (shape, eps, affine, bias) into an ensemble of "
+                f"members with {expected} (layer_norm={self.layer_norm})"
+            )
+
     def _append_to_group(self, mlp: nn.Module, widths: list[int], scale: float) -> None:
         """Add a member of other hidden sizes (same depth) to the group of its architecture."""
-        linears = linear_layers(mlp)
-        self._check_finite(linears, scale)
+        linears, norms = linear_layers(mlp), norm_layers(mlp)
+        self._check_finite(linears, norms, scale)
         archs = [group.net_arch for group in self._group_list]
         if widths in archs:
             position = archs.index(widths)
         else:
-            group = FusedEnsemble(self.input_dim, self.n_outputs, widths, type(self.activation))
+            group = FusedEnsemble(self.input_dim, self.n_outputs, widths, type(self.activation), self.layer_norm)
             self.groups.append(group.to(device=self.output_bias.device, dtype=self.output_bias.dtype))
             position = len(self.groups) - 1
         member_groups = self._group_of_members()
         group = self._group_list[position]
-        group._append_own(linears, scale)
+        group._append_own(linears, norms, scale)
         self._member_groups = [*member_groups, position + 1]
         self._fingerprint = self._chain_fingerprint(self._fingerprint, self.n_members - 1)
 
-    def _append_own(self, linears: list[nn.Linear], scale: float) -> None:
+    def _append_own(self, linears: list[nn.Linear], norms: list[nn.LayerNorm], scale: float) -> None:
         """Append a member of this ensemble's architecture (shapes already checked) to its own storages."""
-        self._check_finite(linears, scale)
+        self._check_finite(linears, norms, scale)
         last = linears[-1]
         if self.net_arch:
             first = linears[0]
@@ -398,11 +478,15 @@ class FusedEnsemble(GrowableEnsemble):
         for i, linear in enumerate(linears[1:-1]):
             self.hidden_weights[i] = self._appended(f"hidden_weights.{i}", self.hidden_weights[i], linear.weight.unsqueeze(0))
             self.hidden_biases[i] = self._appended(f"hidden_biases.{i}", self.hidden_biases[i], linear.bias.unsqueeze(0))
+        for i, norm in enumerate(norms):
+            self.norm_weights[i] = self._appended(f"norm_weights.{i}", self.norm_weights[i], norm.weight.unsqueeze(0))
+            self.norm_biases[i] = self._appended(f"norm_biases.{i}", self.norm_biases[i], norm.bias.unsqueeze(0))
         self.output_weight = self._appended("output_weight", self.output_weight, scale * last.weight.t())
         self.output_bias = self._appended("output_bias", self.output_bias, scale * last.bias.unsqueeze(0))
 
-    def _check_finite(self, linears: list[nn.Linear], scale: float) -> None:
-        values = th.cat([tensor.reshape(-1) for linear in linears for tensor in (linear.weight, linear.bias)])
+    def _check_finite(self, linears: list[nn.Linear], norms: list[nn.LayerNorm], scale: float) -> None:
+        layers: list[nn.Linear | nn.LayerNorm] = [*linears, *norms]
+        values = th.cat([tensor.reshape(-1) for layer in layers for tensor in (layer.weight, layer.bias)])
         if not (math.isfinite(scale) and bool(th.isfinite(values).all())):
             raise ValueError(
                 f"Cannot merge a network with non-finite parameters (NaN or inf) into the ensemble of {self.n_members} "
@@ -421,6 +505,19 @@ class FusedEnsemble(GrowableEnsemble):
         index %= self.n_members
         ensemble, index = self._locate(index)
         return ensemble._own_member_state(index)
+
+    def member_norms(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
+        """
+        The ``(weight, bias)`` pairs of one member's ``LayerNorm`` layers (one per hidden layer; none without
+        ``layer_norm``).
+
+        :param index: Index of the member, in merge order
+        :return: One pair per hidden layer, first to last
+        """
+        if not -self.n_members <= index < self.n_members:
+            raise IndexError(f"member index {index} out of range for an ensemble of {self.n_members} members")
+        ensemble, index = self._locate(index % self.n_members)
+        return [(weight[index], bias[index]) for weight, bias in zip(ensemble.norm_weights, ensemble.norm_biases, strict=True)]
 
     def _own_member_state(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
         layers = []
@@ -462,7 +559,7 @@ class FusedEnsemble(GrowableEnsemble):
             member_groups.append(archs.index(row) + 1)
         groups: list[FusedEnsemble] = []
         for arch in archs:
-            group = FusedEnsemble(self.input_dim, self.n_outputs, arch, type(self.activation))
+            group = FusedEnsemble(self.input_dim, self.n_outputs, arch, type(self.activation), self.layer_norm)
             group._resize(sum(1 for g in member_groups if g == len(groups) + 1))
             groups.append(group.to(device=self.output_bias.device, dtype=self.output_bias.dtype))
         self.groups = nn.ModuleList(groups)
@@ -483,6 +580,9 @@ class FusedEnsemble(GrowableEnsemble):
         for i, (inp, out) in enumerate(itertools.pairwise(arch)):
             self.hidden_weights[i] = frozen(th.zeros(n_members, out, inp, device=device, dtype=dtype))
             self.hidden_biases[i] = frozen(th.zeros(n_members, out, device=device, dtype=dtype))
+        for i, size in enumerate(arch if self.layer_norm else []):
+            self.norm_weights[i] = frozen(th.zeros(n_members, size, device=device, dtype=dtype))
+            self.norm_biases[i] = frozen(th.zeros(n_members, size, device=device, dtype=dtype))
         last_dim = arch[-1] if arch else self.input_dim
         self.output_weight = frozen(th.zeros(n_members * last_dim, self.n_outputs, device=device, dtype=dtype))
         self.output_bias = frozen(th.zeros(n_members, self.n_outputs, device=device, dtype=dtype))
@@ -495,4 +595,8 @@ class FusedEnsemble(GrowableEnsemble):
             )
 
     def extra_repr(self) -> str:
-        return f"n_members={self.n_members}, input_dim={self.input_dim}, net_arch={self.net_arch}, n_outputs={self.n_outputs}"
+        layer_norm = ", layer_norm=True" if self.layer_norm else ""
+        return (
+            f"n_members={self.n_members}, input_dim={self.input_dim}, net_arch={self.net_arch}, "
+            f"n_outputs={self.n_outputs}{layer_norm}"
+        )

@@ -7,10 +7,11 @@ member of ``Q^T`` is a whole network, extractor and Q head, and so is the residu
 copies with the same architecture; :class:`FusedMemberEnsemble` stacks their parameters along a leading member
 dimension and evaluates them all in one pass, with no Python loop over members:
 
-- chains of convolutions, linear layers, flattening and element-wise activations (``NatureCNN``, ``MinAtarCNN``
-  and the Q head) follow a layer plan: the first convolution, whose input all members share, is one convolution with
-  the members' filters concatenated, later convolutions are grouped (``groups = members``) and linear layers are
-  batched matrix products;
+- chains of convolutions, linear layers, flattening, element-wise activations and ``LayerNorm`` after a linear layer
+  (``NatureCNN``, ``MinAtarCNN`` and the Q head) follow a layer plan: the first convolution, whose input all members
+  share, is one convolution with the members' filters concatenated, later convolutions are grouped
+  (``groups = members``), linear layers are batched matrix products and each member's ``LayerNorm`` normalises its
+  own units with its own weight and bias;
 - any other architecture goes through ``torch.func.vmap`` of a ``functional_call`` over the stacked parameters and
   buffers (the same computation by vmap's batching rules, with more per-call overhead).
 
@@ -129,8 +130,9 @@ def _layer_plan(template: MemberNetwork, param_names: list[str]) -> list[tuple[A
 
     :param template: A network with the members' architecture
     :param param_names: Names of its parameters, in the order of the stacked storages
-    :return: ``("conv", weight, bias, stride, padding, dilation)``, ``("linear", weight, bias)``, ``("flatten",)``
-        and ``("act", module)`` steps (``weight``, ``bias``: indices into ``param_names``, ``bias`` may be ``None``)
+    :return: ``("conv", weight, bias, stride, padding, dilation)``, ``("linear", weight, bias)``,
+        ``("norm", weight, bias, normalized_shape, eps)``, ``("flatten",)`` and ``("act", module)`` steps (``weight``,
+        ``bias``: indices into ``param_names``, ``bias`` may be ``None``)
     """
     extractor = template.extractor
     if template.packing.keys != [None] or template.buffer_names_of() or type(extractor) not in _sequential_extractors():
@@ -154,11 +156,19 @@ def _layer_plan(template: MemberNetwork, param_names: list[str]) -> list[tuple[A
             plan.append(("flatten",))
         elif type(module) in ELEMENTWISE_ACTIVATIONS:
             plan.append(("act", module))
+        elif type(module) is nn.LayerNorm and _normalizes_units(module) and plan and plan[-1][0] == "linear":
+            # after a linear layer: the members' rows [members, batch, units]
+            plan.append(("norm", index[f"{name}.weight"], bias, tuple(module.normalized_shape), module.eps))
         else:
             return None
     # every parameter is used once, in order
-    used = [step[i] for step in plan for i in (1, 2) if step[0] in ("conv", "linear") and step[i] is not None]
+    used = [step[i] for step in plan for i in (1, 2) if step[0] in ("conv", "linear", "norm") and step[i] is not None]
     return plan if used == list(range(len(param_names))) else None
+
+
+def _normalizes_units(norm: nn.LayerNorm) -> bool:
+    """Whether a ``LayerNorm`` normalises the last dimension only, with an affine weight."""
+    return norm.elementwise_affine and len(norm.normalized_shape) == 1
 
 
 def last_linear_name(member: MemberNetwork) -> str:
@@ -271,6 +281,12 @@ class FusedMemberEnsemble(GrowableEnsemble):
             kind = step[0]
             if kind == "act":
                 hidden = step[1](hidden)
+            elif kind == "norm":
+                # [members, batch, units]: each member normalised over its own units, then its own weight and bias
+                _, weight_index, bias_index, normalized_shape, eps = step
+                hidden = F.layer_norm(hidden, normalized_shape, eps=eps) * params[weight_index].unsqueeze(1)
+                if bias_index is not None:
+                    hidden = hidden + params[bias_index].unsqueeze(1)
             elif kind == "conv":
                 _, weight_index, bias_index, stride, padding, dilation = step
                 weight = params[weight_index]
@@ -380,6 +396,7 @@ class SharedExtractorEnsemble(nn.Module):
     :param n_outputs: Number of outputs (actions)
     :param net_arch: Hidden layer sizes of the Q heads
     :param activation_fn: Activation function of the Q heads
+    :param layer_norm: Whether the Q heads have a ``LayerNorm`` after each hidden ``Linear``
     """
 
     def __init__(
@@ -390,11 +407,12 @@ class SharedExtractorEnsemble(nn.Module):
         n_outputs: int,
         net_arch: list[int],
         activation_fn: type[nn.Module],
+        layer_norm: bool = False,
     ) -> None:
         super().__init__()
         self.packing = packing
         self.extractor = copy.deepcopy(extractor).requires_grad_(False).eval()
-        self.heads = FusedEnsemble(features_dim, n_outputs, net_arch, activation_fn)
+        self.heads = FusedEnsemble(features_dim, n_outputs, net_arch, activation_fn, layer_norm)
         self.n_outputs = n_outputs
         self._extractor_digest = ""
         self.register_load_state_dict_post_hook(_recompute_extractor_digest_hook)

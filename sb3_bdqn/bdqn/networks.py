@@ -10,11 +10,11 @@ from typing import Any
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
-from sb3_bdqn.bdqn.ensemble import FusedEnsemble, linear_layers
+from sb3_bdqn.bdqn.ensemble import FusedEnsemble, linear_layers, member_mlp, norm_layers
 from sb3_bdqn.bdqn.member_ensemble import (
     FusedMemberEnsemble,
     MemberNetwork,
@@ -39,7 +39,8 @@ class BoostedTargetNetwork(BasePolicy):
     :param activation_fn: Activation function
     :param normalize_images: Whether to normalize images or not
     :param ensemble: The ensemble of the members (``None``: a :class:`~sb3_bdqn.bdqn.ensemble.FusedEnsemble` of MLPs
-        with these ``net_arch`` and ``activation_fn``)
+        with these ``net_arch``, ``activation_fn`` and ``layer_norm``)
+    :param layer_norm: Whether the members have a ``LayerNorm`` after each hidden ``Linear`` (before the activation)
     """
 
     action_space: spaces.Discrete
@@ -54,6 +55,7 @@ class BoostedTargetNetwork(BasePolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
         ensemble: nn.Module | None = None,
+        layer_norm: bool = False,
     ) -> None:
         super().__init__(
             observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
@@ -62,7 +64,7 @@ class BoostedTargetNetwork(BasePolicy):
         self.activation_fn = activation_fn
         self.features_dim = features_dim
         self.ensemble: Any = (
-            FusedEnsemble(features_dim, int(action_space.n), net_arch, activation_fn) if ensemble is None else ensemble
+            FusedEnsemble(features_dim, int(action_space.n), net_arch, activation_fn, layer_norm) if ensemble is None else ensemble
         )
         self.set_training_mode(False)
 
@@ -102,6 +104,8 @@ class BoostedQNetwork(BasePolicy):
         ``"default"`` (PyTorch's initialisation of every layer, the thesis' Algorithm 2) or ``"warm_start"`` (the
         hidden layers of the residual just merged, output layer zero)
     :param shrinkage: Step size ``nu`` in ``(0, 1]`` of each merge, ``Q^T <- Q^T + nu * Q^R``, as in gradient boosting
+    :param layer_norm: A ``LayerNorm`` after each hidden ``Linear`` of the residual and of every member, before the
+        activation (:func:`~sb3_bdqn.bdqn.ensemble.member_mlp`)
     """
 
     action_space: spaces.Discrete
@@ -117,6 +121,7 @@ class BoostedQNetwork(BasePolicy):
         normalize_images: bool = True,
         residual_init: str = "zero_output",
         shrinkage: float = 1.0,
+        layer_norm: bool = False,
     ) -> None:
         super().__init__(
             observation_space,
@@ -130,6 +135,7 @@ class BoostedQNetwork(BasePolicy):
         self.activation_fn = activation_fn
         self.features_dim = features_dim
         self.residual_init = residual_init
+        self.layer_norm = bool(layer_norm)
         self._build_networks(features_extractor, normalize_images)
         self.reset_residual(initial=True)
         #: Vector observations through a FlattenExtractor: the features are the observations as float
@@ -156,8 +162,9 @@ class BoostedQNetwork(BasePolicy):
             net_arch,
             activation_fn,
             normalize_images,
+            layer_norm=self.layer_norm,
         )
-        self.residual = nn.Sequential(*create_mlp(features_dim, int(action_space.n), net_arch, activation_fn))
+        self.residual = member_mlp(features_dim, int(action_space.n), net_arch, activation_fn, self.layer_norm)
 
     def features(self, obs: PyTorchObs) -> th.Tensor:
         """
@@ -181,6 +188,10 @@ class BoostedQNetwork(BasePolicy):
         linears = linear_layers(self.residual)
         for linear in linears if initial or self.residual_init != "warm_start" else linears[-1:]:
             linear.reset_parameters()
+        if initial or self.residual_init != "warm_start":
+            # weight 1, bias 0 (no random draw)
+            for norm in norm_layers(self.residual):
+                norm.reset_parameters()
         if self.residual_init in ("zero_output", "warm_start"):
             linears[-1].weight.zero_()
             linears[-1].bias.zero_()
@@ -209,7 +220,7 @@ class BoostedQNetwork(BasePolicy):
         if len(net_arch) != len(self.net_arch) or any(size <= 0 for size in net_arch):
             raise ValueError(f"a residual needs {len(self.net_arch)} positive hidden sizes (as net_arch), got {net_arch}")
         reference = next(self.residual.parameters())
-        residual = nn.Sequential(*create_mlp(self.features_dim, int(self.action_space.n), net_arch, self.activation_fn))
+        residual = member_mlp(self.features_dim, int(self.action_space.n), net_arch, self.activation_fn, self.layer_norm)
         self.residual = residual.to(device=reference.device, dtype=reference.dtype)
         self.reset_residual(initial=True)
         # the modules switched by set_training_mode changed
@@ -266,6 +277,7 @@ class BoostedQNetwork(BasePolicy):
                 features_extractor=self.features_extractor,
                 residual_init=self.residual_init,
                 shrinkage=self.shrinkage,
+                layer_norm=self.layer_norm,
             )
         )
         return data
@@ -341,7 +353,7 @@ class MemberBoostedQNetwork(BoostedQNetwork):
         """The residual, a whole network (extractor and Q head), and the fused target of the merged ones."""
         packing = self.features_extractor
         assert isinstance(packing, PackedObservations)
-        head = nn.Sequential(*create_mlp(self.features_dim, int(self.action_space.n), self.net_arch, self.activation_fn))
+        head = member_mlp(self.features_dim, int(self.action_space.n), self.net_arch, self.activation_fn, self.layer_norm)
         self.residual = MemberNetwork(packing, features_extractor, head)
         self.target = MemberTargetNetwork(self.observation_space, self.action_space, packing, self.residual, normalize_images)
 
@@ -380,6 +392,7 @@ class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
             int(self.action_space.n),  # type: ignore[attr-defined]
             self.net_arch,
             self.activation_fn,
+            self.layer_norm,
         )
         self.register_load_state_dict_post_hook(_freeze_shared_extractor_hook)
 
@@ -428,6 +441,9 @@ class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
         linears = [module for module in self.residual.head.modules() if isinstance(module, nn.Linear)]
         for linear in linears if self.residual_init != "warm_start" else linears[-1:]:
             linear.reset_parameters()
+        if self.residual_init != "warm_start":
+            for norm in norm_layers(self.residual.head):
+                norm.reset_parameters()
         if self.residual_init in ("zero_output", "warm_start"):
             linears[-1].weight.zero_()
             linears[-1].bias.zero_()

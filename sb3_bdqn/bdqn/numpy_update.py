@@ -6,9 +6,12 @@ At that size PyTorch's per-operation overhead (autograd's graph, the backward en
 wrappers: several microseconds per operation) costs far more than the arithmetic, so this module computes the
 same step with NumPy on the same memory:
 
-- forward through ``Linear`` / ``ReLU`` / ``Tanh`` layers, keeping the activations;
+- forward through ``Linear`` / ``ReLU`` / ``Tanh`` layers, with an optional ``LayerNorm`` after each hidden
+  ``Linear`` (``policy_kwargs=dict(layer_norm=True)``), keeping the activations;
 - the gradient of the (importance-weighted) Huber or squared-error loss of ``Q^R(s, a)`` against the Bellman
-  residual, back-propagated by hand (``dW = delta^T h``, ``db = sum delta``, ``delta_in = delta W * act'``);
+  residual, back-propagated by hand (``dW = delta^T h``, ``db = sum delta``, ``delta_in = delta W * act'``; through
+  a ``LayerNorm`` ``y = g * xhat + b``, ``xhat = (z - mean) * rstd``: ``dg = sum delta * xhat``, ``db = sum delta``,
+  ``delta_z = rstd * (d - mean(d) - xhat * mean(d * xhat))`` with ``d = delta * g``, means over the units);
 - optional clipping of the joint gradient norm (as :func:`sb3_bdqn.bdqn.residual_step.clip_grad_norm`);
 - PyTorch's Adam update (``amsgrad``, ``weight_decay`` and ``maximize`` off), on the optimizer's own state
   tensors: ``exp_avg``, ``exp_avg_sq`` and ``step`` in ``optimizer.state`` are views of this module's flat
@@ -30,6 +33,46 @@ from torch import nn
 _ACTIVATIONS = (nn.ReLU, nn.Tanh)
 
 
+def _hidden_layers(residual: nn.Sequential) -> list[tuple[nn.Linear, nn.LayerNorm | None, nn.Module]] | str:
+    """
+    The hidden layers of a residual as ``(linear, layer_norm or None, activation)``, or why it is not a chain of
+    ``Linear``, optional ``LayerNorm`` (affine, over the layer's units) and ``ReLU`` / ``Tanh``, ending with an
+    ``nn.Linear``.
+    """
+    modules = list(residual)
+    if not modules or type(modules[-1]) is not nn.Linear:
+        return "the residual does not end with an nn.Linear"
+    layers: list[tuple[nn.Linear, nn.LayerNorm | None, nn.Module]] = []
+    position = 0
+    while position < len(modules) - 1:
+        linear = modules[position]
+        if type(linear) is not nn.Linear:
+            return f"layer {position} of the residual is a {type(linear).__name__}, not one of ['Linear']"
+        norm = modules[position + 1] if type(modules[position + 1]) is nn.LayerNorm else None
+        if norm is not None:
+            if not (norm.elementwise_affine and norm.bias is not None and tuple(norm.normalized_shape) == (linear.out_features,)):
+                return f"layer {position + 1} of the residual is a LayerNorm other than over its units with weight and bias"
+            position += 1
+        activation = modules[position + 1]
+        if type(activation) not in _ACTIVATIONS:
+            return (
+                f"layer {position + 1} of the residual is a {type(activation).__name__}, not one of "
+                f"{[t.__name__ for t in _ACTIVATIONS]}"
+            )
+        layers.append((linear, norm, activation))  # type: ignore[arg-type]
+        position += 2
+    return layers
+
+
+class Activations(list):
+    """
+    The input and the output of every layer of a forward pass (see :meth:`NumpyResidualUpdate.forward`), with, for
+    each hidden layer, its ``LayerNorm``'s normalised input ``xhat`` and ``1 / std`` (``None`` without one).
+    """
+
+    norms: list[tuple[np.ndarray, np.ndarray] | None]
+
+
 def numpy_update_unsupported(residual: nn.Module, optimizer: th.optim.Optimizer, device: th.device) -> str | None:
     """
     Why the NumPy step cannot train this residual with this optimizer (``None`` if it can).
@@ -43,13 +86,9 @@ def numpy_update_unsupported(residual: nn.Module, optimizer: th.optim.Optimizer,
         return f"the model is on {device}"
     if type(residual) is not nn.Sequential:
         return f"the residual is a {type(residual).__name__}, not an nn.Sequential"
-    modules = list(residual)
-    if not modules or type(modules[-1]) is not nn.Linear:
-        return "the residual does not end with an nn.Linear"
-    for index, module in enumerate(modules):
-        expected: tuple[type[nn.Module], ...] = (nn.Linear,) if index % 2 == 0 else _ACTIVATIONS
-        if type(module) not in expected:
-            return f"layer {index} of the residual is a {type(module).__name__}, not one of {[t.__name__ for t in expected]}"
+    layers = _hidden_layers(residual)
+    if isinstance(layers, str):
+        return layers
     if any(param.dtype != th.float32 or not param.is_contiguous() for param in residual.parameters()):
         return "the residual's parameters are not contiguous float32"
     if residual._forward_hooks or residual._forward_pre_hooks or residual._backward_hooks:
@@ -74,7 +113,8 @@ class NumpyResidualUpdate:
     :func:`numpy_update_unsupported` first; :meth:`matches` tells whether this instance still belongs to the residual
     and optimizer (e.g. after the policy was replaced by a load).
 
-    :param residual: The residual: ``nn.Sequential`` of ``Linear`` layers with ``ReLU`` / ``Tanh`` between them
+    :param residual: The residual: ``nn.Sequential`` of ``Linear`` layers with ``ReLU`` / ``Tanh`` between them, and
+        optionally a ``LayerNorm`` after each hidden ``Linear``
     :param optimizer: Its ``th.optim.Adam`` optimizer
     :param loss: ``"huber"`` (smooth L1 with beta 1, mean over the batch) or ``"mse"`` (mean squared error)
     """
@@ -85,12 +125,21 @@ class NumpyResidualUpdate:
         self.residual = residual
         self.optimizer = optimizer
         self.loss = loss
-        modules = list(residual)
-        self._linears: list[nn.Linear] = [module for module in modules if isinstance(module, nn.Linear)]
-        self._tanh = [type(module) is nn.Tanh for module in modules[1::2]]
+        layers = _hidden_layers(residual)
+        if isinstance(layers, str):
+            raise ValueError(f"the NumPy step cannot train this residual: {layers}")
+        self._linears: list[nn.Linear] = [linear for linear, _, _ in layers] + [list(residual)[-1]]
+        self._tanh = [type(activation) is nn.Tanh for _, _, activation in layers]
         self.params: list[nn.Parameter] = list(residual.parameters())
         # NumPy views of the parameters ([out, in] weights, [out] biases), in the order of residual.parameters()
         self._param_arrays = [param.detach().numpy() for param in self.params]
+        position = {id(param): index for index, param in enumerate(self.params)}
+        # Indices into the parameters of each Linear's (weight, bias) and each hidden layer's LayerNorm (or None)
+        self._linear_index = [(position[id(linear.weight)], position[id(linear.bias)]) for linear in self._linears]
+        self._norm_index = [
+            None if norm is None else (position[id(norm.weight)], position[id(norm.bias)]) for _, norm, _ in layers
+        ]
+        self._norm_eps = [0.0 if norm is None else float(norm.eps) for _, norm, _ in layers]
         sizes = [param.numel() for param in self.params]
         self._bounds = list(zip(np.cumsum([0, *sizes[:-1]]).tolist(), np.cumsum(sizes).tolist(), strict=True))
         n_total = sum(sizes)
@@ -157,20 +206,35 @@ class NumpyResidualUpdate:
 
     # ------------------------------------------------------------------ the step
 
-    def forward(self, x: np.ndarray) -> list[np.ndarray]:
+    def forward(self, x: np.ndarray) -> Activations:
         """
         :param x: Features ``[batch, in]``, float32
         :return: The input and the output of every layer (after its activation): ``[x, h_1, ..., Q^R(x, .)]``
         """
-        activations = [x]
+        activations = Activations([x])
+        activations.norms = []
         h = x
         last = len(self._linears) - 1
         arrays = self._param_arrays
         for index in range(last + 1):
-            weight, bias = arrays[2 * index], arrays[2 * index + 1]
-            h = h @ weight.T
-            h += bias
+            weight_index, bias_index = self._linear_index[index]
+            h = h @ arrays[weight_index].T
+            h += arrays[bias_index]
             if index < last:
+                norm_index = self._norm_index[index]
+                if norm_index is not None:
+                    # LayerNorm over the units of each row: xhat = (h - mean) / sqrt(var + eps), h = g * xhat + b
+                    h -= h.mean(axis=1, keepdims=True)
+                    rstd = np.mean(h * h, axis=1, keepdims=True)
+                    rstd += self._norm_eps[index]
+                    np.sqrt(rstd, out=rstd)
+                    np.reciprocal(rstd, out=rstd)
+                    h *= rstd
+                    activations.norms.append((h.copy(), rstd))
+                    h *= arrays[norm_index[0]]
+                    h += arrays[norm_index[1]]
+                else:
+                    activations.norms.append(None)
                 if self._tanh[index]:
                     np.tanh(h, out=h)
                 else:
@@ -180,7 +244,7 @@ class NumpyResidualUpdate:
 
     def step(
         self,
-        activations: list[np.ndarray],
+        activations: Activations,
         actions: np.ndarray,
         bellman_residual: np.ndarray,
         weights: np.ndarray | None,
@@ -222,14 +286,18 @@ class NumpyResidualUpdate:
         arrays = self._param_arrays
         for index in range(len(self._linears) - 1, -1, -1):
             inputs = activations[index][:batch_size]
-            np.matmul(delta.T, inputs, out=grads[2 * index])
-            np.add.reduce(delta, axis=0, out=grads[2 * index + 1])
+            weight_index, bias_index = self._linear_index[index]
+            np.matmul(delta.T, inputs, out=grads[weight_index])
+            np.add.reduce(delta, axis=0, out=grads[bias_index])
             if index > 0:
-                delta = delta @ arrays[2 * index]
+                delta = delta @ arrays[weight_index]
                 if self._tanh[index - 1]:
                     delta *= 1.0 - inputs * inputs
                 else:
                     delta *= inputs > 0.0
+                norm_index = self._norm_index[index - 1]
+                if norm_index is not None:
+                    delta = self._norm_backward(delta, activations.norms[index - 1], norm_index, batch_size)
 
         grad = self._grad
         if max_grad_norm is not None:
@@ -238,6 +306,31 @@ class NumpyResidualUpdate:
                 grad *= max_grad_norm / (total_norm + 1e-6)
         self._adam(grad)
         return loss, diff
+
+    def _norm_backward(
+        self, delta: np.ndarray, norm: tuple[np.ndarray, np.ndarray] | None, norm_index: tuple[int, int], batch_size: int
+    ) -> np.ndarray:
+        """
+        Back-propagate through a ``LayerNorm``: its weight's and bias's gradients, and the gradient at its input.
+
+        :param delta: The gradient at the ``LayerNorm``'s output ``[batch, units]``
+        :param norm: ``xhat`` and ``1 / std`` of the forward pass
+        :param norm_index: Indices of its weight and bias among the parameters
+        :param batch_size: The rows of the batch (the forward pass may hold more)
+        :return: The gradient at its input ``[batch, units]``
+        """
+        assert norm is not None
+        xhat, rstd = norm[0][:batch_size], norm[1][:batch_size]
+        weight_index, bias_index = norm_index
+        grads = self._grad_views
+        np.add.reduce(delta * xhat, axis=0, out=grads[weight_index])
+        np.add.reduce(delta, axis=0, out=grads[bias_index])
+        delta = delta * self._param_arrays[weight_index]
+        projection = np.mean(delta * xhat, axis=1, keepdims=True)
+        delta -= delta.mean(axis=1, keepdims=True)
+        delta -= xhat * projection
+        delta *= rstd
+        return delta
 
     def _adam(self, grad: np.ndarray) -> None:
         """PyTorch's Adam update (``_single_tensor_adam``'s formula) on the flat buffers."""

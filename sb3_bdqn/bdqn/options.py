@@ -155,6 +155,18 @@ def check_residual_options(residual_init: str, shrinkage: float) -> None:
         raise ValueError(f"shrinkage must be a number in (0, 1], got {shrinkage!r}")
 
 
+def check_layer_norm(layer_norm: Any, net_arch: list[int]) -> None:
+    """
+    :param layer_norm: Whether the members have a ``LayerNorm`` after each hidden layer, a bool
+    :param net_arch: The members' hidden layer sizes (``layer_norm=True`` needs at least one)
+    :raises ValueError: Naming ``layer_norm`` and the allowed values
+    """
+    if not isinstance(layer_norm, (bool, np.bool_)):
+        raise ValueError(f"layer_norm must be a bool (True: a LayerNorm after each hidden layer), got {layer_norm!r}")
+    if layer_norm and not net_arch:
+        raise ValueError("layer_norm=True needs at least one hidden layer (net_arch=[] has none to normalise)")
+
+
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, images: bool = False) -> None:
     """
     Clear errors for spaces BDQN cannot handle (SB3 would fail later or silently).

@@ -27,7 +27,7 @@ from torch import nn
 
 from sb3_bdqn.bdqn.ensemble import CAPACITY_GROWTH, FusedEnsemble
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork, make_q_net
-from sb3_bdqn.bdqn.options import check_residual_options, check_spaces
+from sb3_bdqn.bdqn.options import check_layer_norm, check_residual_options, check_spaces
 from sb3_bdqn.common.checks import UnsupportedSpaceError
 
 __all__ = [
@@ -73,6 +73,10 @@ class BoostedQPolicy(BasePolicy):
         shrinkage; 1 is the thesis' merge)
     :param reset_optimizer: Whether the optimizer state (e.g. Adam's moments) starts afresh with every new residual
         (the thesis' "initialize new residual network") or carries over
+    :param layer_norm: Whether every member (and the residual) has a ``LayerNorm`` after each hidden ``Linear``,
+        before the activation, as in PQN (Gallici et al., "Simplifying Deep Temporal Difference Learning", ICLR 2025),
+        to keep the values bounded when the targets move. ``False`` (the default) is the thesis' MLP. With
+        ``CnnPolicy`` it applies to the Q head of every member. It needs at least one hidden layer
     """
 
     q_net: BoostedQNetwork
@@ -93,6 +97,7 @@ class BoostedQPolicy(BasePolicy):
         residual_init: str = "zero_output",
         shrinkage: float = 1.0,
         reset_optimizer: bool = True,
+        layer_norm: bool = False,
     ) -> None:
         check_spaces(observation_space, action_space, images=features_extractor_class is not FlattenExtractor)
         super().__init__(
@@ -109,11 +114,13 @@ class BoostedQPolicy(BasePolicy):
         if any(not isinstance(size, int) or size <= 0 for size in net_arch):
             raise ValueError(f"net_arch must be a list of positive layer sizes, got {net_arch!r}")
         check_residual_options(residual_init, shrinkage)
+        check_layer_norm(layer_norm, net_arch)
         self.net_arch = list(net_arch)
         self.activation_fn = activation_fn
         self.residual_init = residual_init
         self.shrinkage = float(shrinkage)
         self.reset_optimizer = reset_optimizer
+        self.layer_norm = bool(layer_norm)
         self.net_args = {
             "observation_space": self.observation_space,
             "action_space": self.action_space,
@@ -122,6 +129,7 @@ class BoostedQPolicy(BasePolicy):
             "normalize_images": normalize_images,
             "residual_init": residual_init,
             "shrinkage": self.shrinkage,
+            "layer_norm": self.layer_norm,
         }
         self._build(lr_schedule)
 
@@ -202,7 +210,10 @@ class BoostedQPolicy(BasePolicy):
         weights = sorted(
             (int(key[len(prefix) :].split(".")[0]), value)
             for key, value in state_dict.items()
-            if key.startswith(prefix) and key.endswith(".weight") and key[len(prefix) :].split(".")[0].isdigit()
+            if key.startswith(prefix)
+            and key.endswith(".weight")
+            and key[len(prefix) :].split(".")[0].isdigit()
+            and value.dim() == 2  # Linear layers (not LayerNorm)
         )
         if weights and isinstance(self.q_net, BoostedQNetwork) and type(self.q_net.residual) is nn.Sequential:
             saved_arch = [int(value.shape[0]) for _, value in weights[:-1]]
@@ -234,6 +245,7 @@ class BoostedQPolicy(BasePolicy):
                 residual_init=self.residual_init,
                 shrinkage=self.shrinkage,
                 reset_optimizer=self.reset_optimizer,
+                layer_norm=self.layer_norm,
             )
         )
         return data
@@ -261,6 +273,7 @@ class MultiInputBoostedQPolicy(BoostedQPolicy):
         residual_init: str = "zero_output",
         shrinkage: float = 1.0,
         reset_optimizer: bool = True,
+        layer_norm: bool = False,
     ) -> None:
         super().__init__(
             observation_space,
@@ -276,6 +289,7 @@ class MultiInputBoostedQPolicy(BoostedQPolicy):
             residual_init,
             shrinkage,
             reset_optimizer,
+            layer_norm,
         )
 
 
@@ -305,6 +319,8 @@ class CnnBoostedQPolicy(BoostedQPolicy):
         whose later residuals are Q heads on its features: acting and merging then cost one extractor pass whatever
         the number of members, but the features are learned in the first boosting iteration only (on its target,
         the immediate reward) and never adapt afterwards
+    :param layer_norm: Whether the Q head of every member has a ``LayerNorm`` after each hidden ``Linear``, before the
+        activation (see :class:`~sb3_bdqn.BoostedQPolicy`)
     """
 
     def __init__(
@@ -323,6 +339,7 @@ class CnnBoostedQPolicy(BoostedQPolicy):
         shrinkage: float = 1.0,
         reset_optimizer: bool = True,
         share_features_extractor: bool = False,
+        layer_norm: bool = False,
     ) -> None:
         if not isinstance(share_features_extractor, (bool, np.bool_)):
             raise ValueError(f"share_features_extractor must be a bool, got {share_features_extractor!r}")
@@ -353,6 +370,7 @@ class CnnBoostedQPolicy(BoostedQPolicy):
             residual_init,
             shrinkage,
             reset_optimizer,
+            layer_norm,
         )
 
     def _make_q_net(self, net_args: dict[str, Any]) -> BoostedQNetwork:
