@@ -442,7 +442,10 @@ class FusedEnsemble(GrowableEnsemble):
 
     def _check_norms(self, mlp: nn.Module, widths: list[int]) -> None:
         """Refuse a network whose ``LayerNorm`` layers are not this ensemble's (one per hidden layer, or none)."""
-        norms = [(tuple(norm.normalized_shape), norm.eps, norm.elementwise_affine, norm.bias is not None) for norm in norm_layers(mlp)]
+        norms = [
+            (tuple(norm.normalized_shape), norm.eps, norm.elementwise_affine, norm.bias is not None)
+            for norm in norm_layers(mlp)
+        ]
         expected = [((width,), self.norm_eps, True, True) for width in widths] if self.layer_norm else []
         if norms != expected:
             raise ValueError(

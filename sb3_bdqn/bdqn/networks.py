@@ -64,7 +64,9 @@ class BoostedTargetNetwork(BasePolicy):
         self.activation_fn = activation_fn
         self.features_dim = features_dim
         self.ensemble: Any = (
-            FusedEnsemble(features_dim, int(action_space.n), net_arch, activation_fn, layer_norm) if ensemble is None else ensemble
+            FusedEnsemble(features_dim, int(action_space.n), net_arch, activation_fn, layer_norm)
+            if ensemble is None
+            else ensemble
         )
         self.set_training_mode(False)
 

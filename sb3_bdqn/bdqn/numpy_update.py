@@ -50,7 +50,9 @@ def _hidden_layers(residual: nn.Sequential) -> list[tuple[nn.Linear, nn.LayerNor
             return f"layer {position} of the residual is a {type(linear).__name__}, not one of ['Linear']"
         norm = modules[position + 1] if type(modules[position + 1]) is nn.LayerNorm else None
         if norm is not None:
-            if not (norm.elementwise_affine and norm.bias is not None and tuple(norm.normalized_shape) == (linear.out_features,)):
+            if not (
+                norm.elementwise_affine and norm.bias is not None and tuple(norm.normalized_shape) == (linear.out_features,)
+            ):
                 return f"layer {position + 1} of the residual is a LayerNorm other than over its units with weight and bias"
             position += 1
         activation = modules[position + 1]
