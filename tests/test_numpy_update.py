@@ -1,5 +1,6 @@
 """The NumPy gradient step of the residual (``numpy_update``) against autograd + PyTorch's Adam."""
 
+import copy
 import functools
 import io
 from collections.abc import Callable
@@ -13,6 +14,7 @@ from stable_baselines3.common.utils import set_random_seed
 from torch import nn
 
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
+from sb3_bdqn.bdqn.ensemble import member_mlp
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
 
 
@@ -52,6 +54,8 @@ def _pair(
         {"gradient_steps": 3, "policy_kwargs": {"residual_init": "default", "reset_optimizer": False}},
         {"replay_buffer_class": PrioritizedReplayBuffer, "replay_buffer_kwargs": {"alpha": 0.6}},
         {"n_steps": 3},
+        {"policy_kwargs": {"net_arch": [16, 8], "layer_norm": True}},
+        {"double_q": True, "policy_kwargs": {"net_arch": [16], "activation_fn": nn.Tanh, "layer_norm": True}},
     ],
 )
 def test_same_training_as_autograd(make_model: Callable[..., BDQN], kwargs: dict) -> None:
@@ -112,6 +116,45 @@ def test_one_step_equals_autograd_and_adam() -> None:
         np.testing.assert_allclose(ours["exp_avg_sq"].numpy(), theirs["exp_avg_sq"].numpy(), atol=1e-7)
 
 
+@pytest.mark.parametrize("loss", ["huber", "mse"])
+def test_one_step_with_layer_norm_equals_autograd_and_adam(loss: str) -> None:
+    """LayerNorm's forward and backward by hand: the same step as autograd, LayerNorm's weights and biases included."""
+    th.manual_seed(0)
+    rng = np.random.default_rng(1)
+    residual = member_mlp(5, 3, [7, 6], nn.ReLU, layer_norm=True)
+    with th.no_grad():
+        for param in residual.parameters():  # LayerNorm weights and biases away from 1 and 0
+            param.normal_(0.0, 0.5)
+    reference = copy.deepcopy(residual)
+    optimizer = th.optim.Adam(residual.parameters(), lr=0.01)
+    reference_optimizer = th.optim.Adam(reference.parameters(), lr=0.01)
+    step = NumpyResidualUpdate(residual, optimizer, loss)
+    for _ in range(5):
+        # 40 rows, as with double_q: the step uses the first 32
+        x = (2 * rng.standard_normal((40, 5))).astype(np.float32)
+        actions = rng.integers(0, 3, size=(32, 1))
+        y = (3 * rng.standard_normal((32, 1))).astype(np.float32)
+        activations = step.forward(x)
+        with th.no_grad():
+            np.testing.assert_allclose(activations[-1], reference(th.from_numpy(x)).numpy(), atol=1e-5)
+        loss_value, td_errors = step.step(activations, actions, y, None, max_grad_norm=None)
+
+        q = reference(th.from_numpy(x[:32])).gather(1, th.from_numpy(actions))
+        loss_fn = th.nn.functional.smooth_l1_loss if loss == "huber" else th.nn.functional.mse_loss
+        reference_loss = loss_fn(q, th.from_numpy(y))
+        reference_optimizer.zero_grad()
+        reference_loss.backward()
+        reference_optimizer.step()
+        assert loss_value == pytest.approx(reference_loss.item(), rel=1e-5)
+        np.testing.assert_allclose(td_errors, (q - th.from_numpy(y)).detach().numpy(), atol=1e-5)
+        for param, reference_param in zip(residual.parameters(), reference.parameters(), strict=True):
+            np.testing.assert_allclose(param.detach().numpy(), reference_param.detach().numpy(), atol=1e-6)
+    for param, reference_param in zip(residual.parameters(), reference.parameters(), strict=True):
+        np.testing.assert_allclose(
+            optimizer.state[param]["exp_avg"].numpy(), reference_optimizer.state[reference_param]["exp_avg"].numpy(), atol=1e-6
+        )
+
+
 def F_huber(q: th.Tensor, y: th.Tensor) -> th.Tensor:
     return th.nn.functional.smooth_l1_loss(q, y, reduction="none")
 
@@ -170,6 +213,10 @@ def test_refused_cases_train_with_autograd(make_model: Callable[..., BDQN]) -> N
     )
     leaky = nn.Sequential(nn.Linear(4, 8), nn.LeakyReLU(), nn.Linear(8, 2))
     assert "LeakyReLU" in numpy_update_unsupported(leaky, th.optim.Adam(leaky.parameters()), th.device("cpu"))
+    normed = member_mlp(4, 2, [8, 8], nn.ReLU, layer_norm=True)
+    assert numpy_update_unsupported(normed, th.optim.Adam(normed.parameters()), th.device("cpu")) is None
+    plain_norm = nn.Sequential(nn.Linear(4, 8), nn.LayerNorm(8, elementwise_affine=False), nn.ReLU(), nn.Linear(8, 2))
+    assert "LayerNorm" in numpy_update_unsupported(plain_norm, th.optim.Adam(plain_norm.parameters()), th.device("cpu"))
     # In BDQN: another optimizer, and Dict observations, go through autograd (and still learn)
     model = make_model(policy_kwargs=dict(optimizer_class=th.optim.RMSprop))
     model.learn(100)
