@@ -84,10 +84,11 @@ BOOSTING_CHOICES: dict[str, list[Any]] = {
     "reset_optimizer": [True, False],
     "shrinkage": [0.25, 0.5, 1.0],
     "max_members": [None, 50, 100, 200, 400],
+    "layer_norm": [False, True],
 }
 
 #: Sampled parameters that become keyword arguments of the policy (``policy_kwargs``)
-_POLICY_PARAMS = ("residual_init", "reset_optimizer", "shrinkage")
+_POLICY_PARAMS = ("residual_init", "reset_optimizer", "shrinkage", "layer_norm")
 
 
 def convert_bdqn_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
@@ -97,8 +98,8 @@ def convert_bdqn_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     ``--storage ... --study-name ... --trial-id N``).
 
     ``n_hidden`` (and ``n_layers``, default 1) becomes ``policy_kwargs=dict(net_arch=[n_hidden] * n_layers)``
-    (one hidden layer is the thesis' model, section 4.1.1), and ``residual_init``, ``reset_optimizer`` and
-    ``shrinkage`` join it: the sampled ``policy_kwargs`` replace the file's. ``batch_size_pow`` becomes
+    (one hidden layer is the thesis' model, section 4.1.1), and ``residual_init``, ``reset_optimizer``,
+    ``shrinkage`` and ``layer_norm`` join it: the sampled ``policy_kwargs`` replace the file's. ``batch_size_pow`` becomes
     ``batch_size`` and ``learning_starts`` (learning starts once one batch is collected, section 4.2);
     ``one_minus_gamma`` becomes ``gamma``; a sampled ``exploration_decay`` selects the exponential schedule;
     ``gradient_ratio`` becomes ``gradient_steps = max(1, round(train_freq * gradient_ratio))`` (``train_freq``
@@ -183,8 +184,9 @@ def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     dimensions of boosting in :data:`BOOSTING_CHOICES`: the residual's depth (``n_layers`` hidden layers of
     ``n_hidden``), how often it trains and how many gradient steps it takes per environment step (``train_freq``,
     ``gradient_ratio``), how each residual starts (``residual_init``, including ``warm_start``), whether the optimizer
-    state starts afresh with each residual (``reset_optimizer``), the merge's step size (``shrinkage``) and a cap on
-    the number of members (``max_members``). The other hyperparameters come from the file's block.
+    state starts afresh with each residual (``reset_optimizer``), the merge's step size (``shrinkage``), a cap on
+    the number of members (``max_members``) and a LayerNorm in each member's hidden layers (``layer_norm``). The other
+    hyperparameters come from the file's block.
 
     :param trial: The Optuna trial
     :param n_actions: Size of a continuous action space (unused: BDQN's actions are discrete)

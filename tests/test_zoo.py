@@ -277,6 +277,7 @@ def test_bdqn_sampler_covers_boosting() -> None:
             "residual_init": params["residual_init"],
             "reset_optimizer": params["reset_optimizer"],
             "shrinkage": params["shrinkage"],
+            "layer_norm": params["layer_norm"],
         }
         assert hyperparams["train_freq"] == params["train_freq"]
         assert hyperparams["gradient_steps"] == max(1, round(params["train_freq"] * params["gradient_ratio"]))
@@ -287,6 +288,7 @@ def test_bdqn_sampler_covers_boosting() -> None:
         model = BDQN("MlpPolicy", "CartPole-v1", buffer_size=10, **hyperparams)
         assert model.policy.residual_init == params["residual_init"]
         assert model.policy.shrinkage == params["shrinkage"]
+        assert model.policy.layer_norm == params["layer_norm"] == model.q_net_target.ensemble.layer_norm
         assert model.gradient_steps == hyperparams["gradient_steps"]
         study.tell(trial, 0.0)
     # every choice of every boosting dimension is reached
