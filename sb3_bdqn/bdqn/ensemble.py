@@ -319,7 +319,8 @@ class FusedEnsemble(GrowableEnsemble):
         :param weight: The members' weights, broadcastable to ``hidden``
         :param bias: The members' biases, broadcastable to ``hidden``
         """
-        return th.addcmul(bias, F.layer_norm(hidden, (self.net_arch[index],), eps=self.norm_eps), weight)
+        # in place on layer_norm's output (which its backward does not use): a fraction of a broadcast addcmul's cost
+        return F.layer_norm(hidden, (self.net_arch[index],), eps=self.norm_eps).mul_(weight).add_(bias)
 
     def forward(self, features: th.Tensor) -> th.Tensor:
         """

@@ -284,9 +284,9 @@ class FusedMemberEnsemble(GrowableEnsemble):
             elif kind == "norm":
                 # [members, batch, units]: each member normalised over its own units, then its own weight and bias
                 _, weight_index, bias_index, normalized_shape, eps = step
-                hidden = F.layer_norm(hidden, normalized_shape, eps=eps) * params[weight_index].unsqueeze(1)
+                hidden = F.layer_norm(hidden, normalized_shape, eps=eps).mul_(params[weight_index].unsqueeze(1))
                 if bias_index is not None:
-                    hidden = hidden + params[bias_index].unsqueeze(1)
+                    hidden = hidden.add_(params[bias_index].unsqueeze(1))
             elif kind == "conv":
                 _, weight_index, bias_index, stride, padding, dilation = step
                 weight = params[weight_index]
