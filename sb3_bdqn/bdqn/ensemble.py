@@ -195,9 +195,9 @@ class FusedEnsemble(GrowableEnsemble):
     and only ``output_weight`` ``[M * D, A]`` is stored.
 
     With ``layer_norm=True`` every hidden layer of a member is ``Linear``, ``LayerNorm``, activation (see
-    :func:`member_mlp`), and ``norm_weights[i]`` ``[M, h_{i+1}]`` and ``norm_biases[i]`` ``[M, h_{i+1}]`` store the
-    members' affine parameters of the ``LayerNorm`` of hidden layer ``i + 1``: the fused pass normalises each member
-    over its own hidden units and applies its own weight and bias.
+    :func:`~sb3_bdqn.bdqn.ensemble.member_mlp`), and ``norm_weights[i]`` ``[M, h_{i+1}]`` and ``norm_biases[i]``
+    ``[M, h_{i+1}]`` store the members' affine parameters of the ``LayerNorm`` of hidden layer ``i + 1``: the fused
+    pass normalises each member over its own hidden units and applies its own weight and bias.
 
     The parameters are views of storages with spare capacity (grown by
     :data:`~sb3_bdqn.bdqn.ensemble.CAPACITY_GROWTH` when full), so a merge copies one member, not the whole ensemble
