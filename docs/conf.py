@@ -48,6 +48,7 @@ _EXTERNAL = {
         "torch.device",
         "torch.nn.modules.container.Sequential",
         "torch.nn.modules.linear.Linear",
+        "torch.nn.modules.normalization.LayerNorm",
         "torch.nn.modules.module.Module",
         "torch.nn.parameter.Parameter",
         "torch.optim.optimizer.Optimizer",
