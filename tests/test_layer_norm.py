@@ -12,6 +12,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.envs import FakeImageEnv, SimpleMultiObsEnv
 from stable_baselines3.common.utils import set_random_seed
 from torch import nn
 
@@ -206,3 +207,41 @@ def test_layer_norm_needs_a_hidden_layer(make_bdqn: Callable[..., BDQN]) -> None
         CnnPolicy(image, spaces.Discrete(2), lambda _: 1e-3, layer_norm="on")
     with pytest.raises(ValueError, match="layer_norm must be a bool"):
         MultiInputPolicy(spaces.Dict({"x": spaces.Box(-1, 1, (3,))}), spaces.Discrete(2), lambda _: 1e-3, layer_norm=1)
+
+
+@pytest.mark.parametrize(
+    "policy, env, policy_kwargs",
+    [
+        ("CnnPolicy", FakeImageEnv(3, 36, 36, channel_first=True), dict(features_extractor_kwargs=dict(features_dim=16))),
+        ("CnnPolicy", FakeImageEnv(3, 36, 36, channel_first=True), dict(share_features_extractor=True)),
+        ("MultiInputPolicy", SimpleMultiObsEnv(), {}),
+    ],
+    ids=["cnn", "cnn_shared_extractor", "dict_with_image"],
+)
+def test_image_and_dict_policies(
+    make_bdqn: Callable[..., BDQN], tmp_path, policy: str, env: gym.Env, policy_kwargs: dict[str, Any]
+) -> None:
+    model = make_bdqn(
+        env,
+        policy=policy,
+        buffer_size=300,
+        learning_starts=30,
+        train_freq=2,
+        target_update_interval=40,
+        policy_kwargs=dict(net_arch=[8, 6], layer_norm=True, **policy_kwargs),
+    )
+    assert len(norm_layers(model.policy.residual)) == 2
+    model.learn(130)
+    assert model.n_members == 3
+    head = model.policy.residual.head
+    ensemble = model.q_net_target.ensemble
+    assert ensemble.member_numel == sum(
+        param.numel()
+        for param in (head if policy_kwargs.get("share_features_extractor") else model.policy.residual).parameters()
+    )
+    model.save(tmp_path / "model.zip")
+    loaded = BDQN.load(tmp_path / "model.zip", env=env)
+    assert loaded.policy.layer_norm and ensemble.fingerprint == loaded.q_net_target.ensemble.fingerprint
+    obs = model.replay_buffer.sample(9).observations
+    with th.no_grad():
+        assert th.equal(loaded.q_net(obs), model.q_net(obs))
