@@ -245,3 +245,23 @@ def test_image_and_dict_policies(
     obs = model.replay_buffer.sample(9).observations
     with th.no_grad():
         assert th.equal(loaded.q_net(obs), model.q_net(obs))
+
+
+def test_residual_schedule_save_load(make_model: Callable[..., BDQN], tmp_path) -> None:
+    # a saved residual of another width (LayerNorm weights are 1-D: not taken for Linear layers) rebuilds the residual
+    schedule = {"type": "geometric", "factor": 0.6, "min": 3}
+    model = make_model(residual_schedule=schedule)
+    model.learn(200)
+    assert model.q_net.residual_arch == scheduled_arch(schedule, [16, 8], 3) != [16, 8]
+    model.save(tmp_path / "model.zip")
+    loaded = BDQN.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"))
+    assert loaded.q_net.residual_arch == model.q_net.residual_arch
+    assert [norm.normalized_shape for norm in norm_layers(loaded.policy.residual)] == [
+        norm.normalized_shape for norm in norm_layers(model.policy.residual)
+    ]
+    assert loaded.q_net_target.ensemble.member_widths == model.q_net_target.ensemble.member_widths
+    obs = _observations(model)
+    with th.no_grad():
+        assert th.equal(loaded.q_net(obs), model.q_net(obs))
+    loaded.learn(60, reset_num_timesteps=False)
+    assert loaded.n_members == 4 and loaded.q_net.residual_arch == scheduled_arch(schedule, [16, 8], 4)
