@@ -42,6 +42,8 @@ def _hidden_layers(residual: nn.Sequential) -> list[tuple[nn.Linear, nn.LayerNor
     modules = list(residual)
     if not modules or type(modules[-1]) is not nn.Linear:
         return "the residual does not end with an nn.Linear"
+    if any(type(module) is nn.Linear and module.bias is None for module in modules):
+        return "a Linear layer of the residual has no bias"
     layers: list[tuple[nn.Linear, nn.LayerNorm | None, nn.Module]] = []
     position = 0
     while position < len(modules) - 1:
