@@ -277,6 +277,7 @@ def test_bdqn_sampler_covers_boosting() -> None:
             "residual_init": params["residual_init"],
             "reset_optimizer": params["reset_optimizer"],
             "shrinkage": params["shrinkage"],
+            "layer_norm": params["layer_norm"],
         }
         assert hyperparams["train_freq"] == params["train_freq"]
         assert hyperparams["gradient_steps"] == max(1, round(params["train_freq"] * params["gradient_ratio"]))
@@ -289,6 +290,7 @@ def test_bdqn_sampler_covers_boosting() -> None:
         model = BDQN("MlpPolicy", "CartPole-v1", buffer_size=10, **hyperparams)
         assert model.policy.residual_init == params["residual_init"]
         assert model.policy.shrinkage == params["shrinkage"]
+        assert model.policy.layer_norm == params["layer_norm"] == model.q_net_target.ensemble.layer_norm
         assert model.gradient_steps == hyperparams["gradient_steps"]
         assert (model.residual_target, model.merge_trigger) == (params["residual_target"], params["merge_trigger"])
         assert (model.merge_fit_threshold, model.merge_max_periods) == (
