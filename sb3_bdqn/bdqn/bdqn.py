@@ -39,9 +39,16 @@ from sb3_bdqn.bdqn.guards import (
     warn_memory_budget,
 )
 from sb3_bdqn.bdqn.target_cache import TargetCache
-from sb3_bdqn.bdqn.options import check_bdqn_options, check_residual_schedule_policy, check_spaces, takes_images
+from sb3_bdqn.bdqn.options import (
+    check_bdqn_options,
+    check_residual_schedule_policy,
+    check_spaces,
+    check_trainable_members_policy,
+    takes_images,
+)
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
 from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings, TrainSummary
+from sb3_bdqn.bdqn.window import ChainStep
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork
 from sb3_bdqn.bdqn.policies import BoostedQPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 
@@ -121,6 +128,12 @@ class BDQN(OffPolicyAlgorithm):
         policy's ``net_arch``, as in the thesis), see :func:`~sb3_bdqn.bdqn.boosting.scheduled_arch`
     :param boosting_stop: Early stopping of boosting (``None``, the default: boost until the end or ``max_members``),
         see :class:`~sb3_bdqn.bdqn.boosting.BoostingStop`; ``boosting_stopped_at`` holds the step
+    :param trainable_members: The corrective window: the number of members that train, the residual and the
+        ``trainable_members - 1`` latest merged members (1, the default: a member freezes at its merge, Algorithm 2).
+        Each fits the Bellman residual of the sum of the members before it (the chain of i-DQN, see
+        :mod:`sb3_bdqn.bdqn.window`), and ``q_net_target``, the sum of every member but the residual, changes between
+        merges. Above 1: an MLP residual, autograd (not the NumPy update) and no cached targets (``cache_targets``
+        ``"auto"`` does not cache, ``True`` is refused)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     :param exploration_schedule: Not an option (refused with an error naming ``exploration_schedule_type``): SB3's name
         of the schedule callable that the model builds
@@ -174,6 +187,7 @@ class BDQN(OffPolicyAlgorithm):
         numpy_update: bool = True,
         residual_schedule: dict[str, Any] | None = None,
         boosting_stop: dict[str, Any] | None = None,
+        trainable_members: int = 1,
         _init_setup_model: bool = True,
         *,
         exploration_schedule: None = None,
@@ -226,6 +240,7 @@ class BDQN(OffPolicyAlgorithm):
         # copies (plain data, saved with the model); anything else is refused by _validate_hyperparameters
         self.residual_schedule = dict(residual_schedule) if isinstance(residual_schedule, Mapping) else residual_schedule
         self.boosting_stop = dict(boosting_stop) if isinstance(boosting_stop, Mapping) else boosting_stop
+        self.trainable_members = trainable_members
         # When to merge: the current residual's counters, early stopping (built by _setup_model, kept by save and load)
         self._boosting = Boosting()
         # num_timesteps at the end of the last completed environment step (see save)
@@ -236,6 +251,8 @@ class BDQN(OffPolicyAlgorithm):
         self.exploration_rate = 0.0
         # The gradient step of the residual (autograd or NumPy)
         self._residual_step = ResidualStep()
+        # The gradient step of the residual and the window's members (trainable_members > 1)
+        self._chain_step = ChainStep()
 
         if _init_setup_model:
             self._setup_model()
@@ -267,6 +284,7 @@ class BDQN(OffPolicyAlgorithm):
             super()._setup_model()
         self._create_aliases()
         check_residual_schedule_policy(self.residual_schedule, self.policy)
+        check_trainable_members_policy(self.trainable_members, self.policy)
         # Early stopping of boosting (a loaded model keeps its state)
         self._boosting.set_boosting_stop(self.boosting_stop)
         self._setup_target_cache()
@@ -290,10 +308,21 @@ class BDQN(OffPolicyAlgorithm):
     def _setup_target_cache(self) -> None:
         """Decide whether targets are cached (see ``cache_targets``) and attach the cache to the replay buffer."""
         self._use_target_cache = False
+        cache_targets = self.cache_targets
+        if self._trains_window and cache_targets:
+            # the window's members keep training: Q^T is evaluated on every batch (True is refused by the checks)
+            cache_targets = False
+            if self.verbose >= 1:
+                print("BDQN: cached targets off (cache_targets='auto'): trainable_members > 1; Q^T is evaluated on every batch")
         cache = TargetCache.setup(
-            self.cache_targets, self.replay_buffer, self._vec_normalize_env, self.q_net_target, self.device, self.verbose
+            cache_targets, self.replay_buffer, self._vec_normalize_env, self.q_net_target, self.device, self.verbose
         )
         self._use_target_cache = cache is not None
+
+    @property
+    def _trains_window(self) -> bool:
+        """Whether merged members train too (``trainable_members > 1``, or a loaded window not yet frozen)."""
+        return self.trainable_members > 1 or len(self.policy.window) > 0
 
     @property
     def target_cache(self) -> TargetCache | None:
@@ -388,7 +417,7 @@ class BDQN(OffPolicyAlgorithm):
             # Q^T + nu * Q^R for every stored transition: only the new member's outputs are computed
             member, shrinkage = self.q_net.residual_forward, self.policy.shrinkage
             cache.add_member(self.replay_buffer, self.q_net_target, member, self.device, shrinkage)
-        self.policy.merge()
+        self.policy.merge(self.trainable_members)
         arch = self._boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_members)
         if arch is not None:
             self.policy.set_residual_arch(arch)
@@ -414,7 +443,7 @@ class BDQN(OffPolicyAlgorithm):
         prioritized = isinstance(self.replay_buffer, PrioritizedReplayBuffer)
         if prioritized:
             self.replay_buffer.update_beta(self._current_progress_remaining)  # type: ignore[union-attr]
-        step = self._residual_step
+        step = self._chain_step if self._trains_window else self._residual_step
         settings = StepSettings(self.loss, self.double_q, self.max_grad_norm, self.check_finite, cache is not None)
         step.prepare(self.policy, settings, self.device, self.numpy_update)
         summary = TrainSummary()
@@ -668,6 +697,9 @@ class BDQN(OffPolicyAlgorithm):
         :param device: Device on which the code should run.
         """
         super().set_parameters(load_path_or_dict, exact_match, device)
+        if len(self.policy.window) and self.replay_buffer is not None:
+            # a loaded window of trainable members: its Q^T is not cached
+            self._setup_target_cache()
         if self.check_finite:
             check_loaded_parameters(self.policy)
 
@@ -679,6 +711,7 @@ class BDQN(OffPolicyAlgorithm):
             "exploration_schedule",
             "_completed_timesteps",
             "_residual_step",
+            "_chain_step",
             "_use_target_cache",
         ]
 

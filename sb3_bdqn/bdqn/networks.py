@@ -64,19 +64,34 @@ class BoostedTargetNetwork(BasePolicy):
         self.ensemble: Any = (
             FusedEnsemble(features_dim, int(action_space.n), net_arch, activation_fn) if ensemble is None else ensemble
         )
+        #: The merged members that still train (BDQN's ``trainable_members > 1``), oldest first; they leave it for
+        #: the frozen ``ensemble``. Empty with ``trainable_members=1``
+        self.window = nn.ModuleList()
+        #: The factor on each window member's output (the policy's ``shrinkage``, set by :class:`BoostedQNetwork`)
+        self.window_scale = 1.0
         self.set_training_mode(False)
 
     @property
     def n_members(self) -> int:
-        """Number of merged members."""
-        return self.ensemble.n_members
+        """Number of merged members (the frozen ones and those of the window)."""
+        return self.ensemble.n_members + len(self.window)
+
+    def members_sum(self, features: th.Tensor) -> th.Tensor:
+        """
+        :param features: Features ``[batch, features_dim]``
+        :return: The sum of every merged member, ``ensemble(features) + window_scale * sum(window(features))``
+        """
+        values = self.ensemble(features)
+        for member in self.window:
+            values = values + self.window_scale * member(features)
+        return values
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         """
         :param obs: Observation
         :return: ``Q^T(obs, .)``, ``[batch, n_actions]``
         """
-        return self.ensemble(self.extract_features(obs, self.features_extractor))
+        return self.members_sum(self.extract_features(obs, self.features_extractor))
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         return self(observation).argmax(dim=1).reshape(-1)
@@ -131,6 +146,7 @@ class BoostedQNetwork(BasePolicy):
         self.features_dim = features_dim
         self.residual_init = residual_init
         self._build_networks(features_extractor, normalize_images)
+        self.target.window_scale = self.shrinkage
         self.reset_residual(initial=True)
         #: Vector observations through a FlattenExtractor: the features are the observations as float
         self.features_are_obs = (
@@ -223,7 +239,7 @@ class BoostedQNetwork(BasePolicy):
         :return: ``Q~(obs, .) = Q^T(obs, .) + Q^R(obs, .)``, ``[batch, n_actions]``
         """
         features = self.features(obs)
-        return self.target.ensemble(features) + self.residual(features)
+        return self.target.members_sum(features) + self.residual(features)
 
     def residual_forward(self, obs: PyTorchObs) -> th.Tensor:
         """
@@ -247,6 +263,39 @@ class BoostedQNetwork(BasePolicy):
         else:
             ensemble.append(self.residual, scale=self.shrinkage)
         self.reset_residual()
+
+    def merge_into_window(self, trainable_members: int) -> nn.Module:
+        """
+        ``Q^T <- Q^T + nu * Q^R`` with a corrective window (``trainable_members > 1``): a copy of the residual joins the
+        window of trainable members; the oldest members beyond ``trainable_members - 1`` leave it for the frozen
+        ensemble. Then a new residual according to ``residual_init``.
+
+        :param trainable_members: The number of trainable members, the residual included
+        :return: The copy of the residual that joined the window
+        """
+        window = self.target.window
+        member = copy.deepcopy(self.residual).requires_grad_(True)
+        window.append(member)
+        while len(window) > max(trainable_members - 1, 0):
+            leaving = window[0]
+            del window[0]
+            # its hidden sizes may differ from net_arch (residual_schedule)
+            self.target.ensemble.append(leaving, scale=self.shrinkage, other_widths=True)
+        self.reset_residual()
+        return member
+
+    def add_window_member(self, net_arch: list[int]) -> nn.Module:
+        """
+        Append an empty window member with these hidden sizes (to load a saved window into).
+
+        :param net_arch: Its hidden sizes
+        :return: The new member
+        """
+        reference = next(self.residual.parameters())
+        member = nn.Sequential(*create_mlp(self.features_dim, int(self.action_space.n), net_arch, self.activation_fn))
+        member = member.to(device=reference.device, dtype=reference.dtype)
+        self.target.window.append(member)
+        return member
 
     def set_training_mode(self, mode: bool) -> None:
         # Only the residual (and the features extractor) switch; the merged members stay in evaluation mode.

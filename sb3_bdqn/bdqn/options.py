@@ -77,6 +77,23 @@ def check_residual_schedule_policy(schedule: Mapping[str, Any] | None, policy: A
         )
 
 
+def check_trainable_members_policy(trainable_members: int, policy: Any) -> None:
+    """
+    Check that the policy's members can stay trainable after their merge (``trainable_members > 1``).
+
+    :param trainable_members: The model's ``trainable_members``
+    :param policy: The model's policy (a :class:`~sb3_bdqn.BoostedQPolicy`)
+    :raises ValueError: For a residual that is not an MLP on vector features (``CnnPolicy``, image ``Dict``
+        observations), naming ``trainable_members``
+    """
+    if trainable_members > 1 and not policy.residual_is_mlp:
+        raise ValueError(
+            f"BDQN: trainable_members={trainable_members} needs MlpPolicy or MultiInputPolicy over vector observations "
+            f"(members that are MLPs), got {type(policy).__name__} with {type(policy.q_net).__name__}; use "
+            "trainable_members=1"
+        )
+
+
 def check_boosting_stop(stop: Mapping[str, Any] | None) -> None:
     """
     :param stop: ``None`` or ``{"criterion": "bellman", "patience": p, "tol": t, "min_members": n}`` (see
@@ -136,6 +153,17 @@ def check_bdqn_options(model: Any) -> None:
         "max_members",
         "an integer >= 0, or None for no limit",
     )
+    check(
+        is_int(model.trainable_members) and model.trainable_members >= 1,
+        "trainable_members",
+        "an integer >= 1 (1: a member freezes at its merge, Algorithm 2)",
+    )
+    if model.trainable_members > 1 and not isinstance(model.cache_targets, str) and bool(model.cache_targets):
+        raise ValueError(
+            f"BDQN: cache_targets=True cannot be combined with trainable_members={model.trainable_members}: the "
+            "members of the window keep training, so Q^T cannot be cached exactly; pass cache_targets='auto' (not "
+            "cached with a window) or False"
+        )
     check(
         model.ensemble_memory_budget is None or (is_number(model.ensemble_memory_budget) and model.ensemble_memory_budget > 0),
         "ensemble_memory_budget",

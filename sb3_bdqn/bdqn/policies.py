@@ -11,9 +11,12 @@ The boosted Q-function is the additive model ``Q~ = Q^T + Q^R`` (the networks ar
   storing its zeros), and the output layers are again one concatenated product whose result is the sum over members.
 - ``Q^R`` is a fresh trainable MLP (the *residual*), the only part handed to the optimizer.
 
-:meth:`~sb3_bdqn.BoostedQPolicy.merge` adds the residual to the ensemble and starts a new one.
+:meth:`~sb3_bdqn.BoostedQPolicy.merge` adds the residual to the ensemble and starts a new one. With BDQN's
+``trainable_members > 1`` the latest merged members stay trainable in a window beside the fused ensemble
+(:attr:`~sb3_bdqn.BoostedQPolicy.window`) and join it when they leave the window.
 """
 
+import copy
 from typing import Any, ClassVar
 
 import numpy as np
@@ -25,7 +28,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Combine
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_bdqn.bdqn.ensemble import CAPACITY_GROWTH, FusedEnsemble
+from sb3_bdqn.bdqn.ensemble import CAPACITY_GROWTH, FusedEnsemble, linear_layers
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork, make_q_net
 from sb3_bdqn.bdqn.options import check_residual_options, check_spaces
 from sb3_bdqn.common.checks import UnsupportedSpaceError
@@ -158,15 +161,64 @@ class BoostedQPolicy(BasePolicy):
         """Whether the residual is a plain MLP on vector features (``BoostedQNetwork``): what ``set_residual_arch`` resizes."""
         return type(self.q_net) is BoostedQNetwork and type(self.residual) is nn.Sequential
 
-    def merge(self) -> None:
+    @property
+    def window(self) -> nn.ModuleList:
+        """The merged members that still train (``trainable_members > 1``), oldest first."""
+        return self.q_net.target.window
+
+    def trainable_parameters(self) -> list[th.nn.Parameter]:
+        """The parameters the optimizer trains: the residual's, then those of the window's members (oldest first)."""
+        return [*self.q_net.residual.parameters(), *(param for member in self.window for param in member.parameters())]
+
+    def merge(self, trainable_members: int = 1) -> None:
         """
         ``Q^T <- Q^T + nu * Q^R``; start a fresh residual and, if ``reset_optimizer``, a fresh optimizer state.
         The learning rate and other hyperparameters of the optimizer are kept.
+
+        With ``trainable_members > 1`` the residual joins the window of trainable members (the oldest beyond
+        ``trainable_members - 1`` freeze) and the optimizer is rebuilt over the residual and the window: a member
+        that stays in the window keeps its state (its moments go on with it, the merged residual's included), one
+        that leaves loses it, and the new residual's starts afresh if ``reset_optimizer`` (else it carries over, as
+        without a window).
+
+        :param trainable_members: ``trainable_members`` of the model
         """
-        self.q_net.merge()
+        if trainable_members == 1 and not len(self.window):
+            self.q_net.merge()
+            if self.reset_optimizer:
+                # Keep param groups (learning rate set by the schedule), drop moments and step counters
+                self.optimizer.state.clear()
+            return
+        old_state = self.optimizer.state
+        residual_params = list(self.q_net.residual.parameters())
+        member = self.q_net.merge_into_window(trainable_members)
+        carried = {
+            new: copy.deepcopy(old_state[old])
+            for new, old in zip(member.parameters(), residual_params, strict=True)
+            if old in old_state
+        }
         if self.reset_optimizer:
-            # Keep param groups (learning rate set by the schedule), drop moments and step counters
-            self.optimizer.state.clear()
+            for param in residual_params:
+                old_state.pop(param, None)
+        self._rebuild_optimizer(carried)
+
+    def _rebuild_optimizer(self, carried: dict[th.nn.Parameter, Any] | None = None) -> None:
+        """
+        A new optimizer (same class, keyword arguments and current learning rate) over :meth:`trainable_parameters`;
+        the state of a parameter it held before is kept, ``carried`` gives the state of others.
+
+        :param carried: The state of parameters that are new to the optimizer
+        """
+        old = self.optimizer
+        learning_rate = old.param_groups[0]["lr"]
+        params = self.trainable_parameters()
+        self.optimizer = self.optimizer_class(params, lr=learning_rate, **self._optimizer_kwargs())  # type: ignore[call-arg]
+        carried = carried or {}
+        for param in params:
+            if param in old.state:
+                self.optimizer.state[param] = old.state[param]
+            elif param in carried:
+                self.optimizer.state[param] = carried[param]
 
     def set_residual_arch(self, net_arch: list[int]) -> bool:
         """
@@ -180,6 +232,10 @@ class BoostedQPolicy(BasePolicy):
         """
         if not self.q_net.set_residual_arch(net_arch):
             return False
+        if len(self.window):
+            # the window's members keep their state
+            self._rebuild_optimizer()
+            return True
         learning_rate = self.optimizer.param_groups[0]["lr"]
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.q_net.residual.parameters(), lr=learning_rate, **self._optimizer_kwargs()
@@ -208,7 +264,27 @@ class BoostedQPolicy(BasePolicy):
             saved_arch = [int(value.shape[0]) for _, value in weights[:-1]]
             if len(saved_arch) == len(self.net_arch) and saved_arch != self.q_net.residual_arch:
                 self.set_residual_arch(saved_arch)
+        self._load_window(state_dict)
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
+
+    def _load_window(self, state_dict: Any) -> None:
+        """Give the window as many members, of the saved hidden sizes, as the state dict holds (``trainable_members``)."""
+        prefix = "q_net.target.window."
+        shapes: dict[int, dict[int, int]] = {}
+        for key, value in state_dict.items():
+            if key.startswith(prefix) and key.endswith(".weight"):
+                member, layer = (int(part) for part in key[len(prefix) :].split(".")[:2])
+                shapes.setdefault(member, {})[layer] = int(value.shape[0])
+        if not shapes and not len(self.window):
+            return
+        if not self.residual_is_mlp:
+            raise ValueError("BDQN: a saved window of trainable members (trainable_members > 1) needs an MLP residual")
+        archs = [[size for _, size in sorted(shapes[member].items())][:-1] for member in sorted(shapes)]
+        if [[linear.out_features for linear in linear_layers(member)[:-1]] for member in self.window] != archs:
+            self.q_net.target.window = nn.ModuleList()
+            for arch in archs:
+                self.q_net.add_window_member(arch)
+        self._rebuild_optimizer()
 
     def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
