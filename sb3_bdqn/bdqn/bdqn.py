@@ -313,7 +313,7 @@ class BDQN(OffPolicyAlgorithm):
             # the window's members keep training: Q^T is evaluated on every batch (True is refused by the checks)
             cache_targets = False
             if self.verbose >= 1:
-                print("BDQN: cached targets off (cache_targets='auto'): trainable_members > 1; Q^T is evaluated on every batch")
+                print("BDQN: cached targets off (cache_targets='auto'): trainable_members > 1, Q^T evaluated on every batch")
         cache = TargetCache.setup(
             cache_targets, self.replay_buffer, self._vec_normalize_env, self.q_net_target, self.device, self.verbose
         )
