@@ -185,7 +185,8 @@ def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     ``n_hidden``), how often it trains and how many gradient steps it takes per environment step (``train_freq``,
     ``gradient_ratio``), how each residual starts (``residual_init``, including ``warm_start``), whether the optimizer
     state starts afresh with each residual (``reset_optimizer``), the merge's step size (``shrinkage``), a cap on
-    the number of members (``max_members``) and the corrective window (``trainable_members``). The other hyperparameters come from the file's block.
+    the number of members (``max_members``) and the corrective window (``trainable_members``). The other
+    hyperparameters come from the file's block.
 
     :param trial: The Optuna trial
     :param n_actions: Size of a continuous action space (unused: BDQN's actions are discrete)

@@ -282,3 +282,22 @@ def test_resumed_learn_is_identical(make_model, tmp_path):
         runs.append(loaded)
     assert runs[0].n_members == 4
     assert th.equal(flat(runs[0].policy), flat(runs[1].policy))
+
+
+def test_policy_and_q_net_save_load_keep_the_window(make_model, tmp_path):
+    model = make_model(trainable_members=3, residual_schedule={"type": "geometric", "factor": 0.5, "min": 2})
+    model.learn(130)  # two merges: both members in the window, of 16 and 8 neurons
+    model.policy.save(tmp_path / "policy.zip")
+    policy = type(model.policy).load(tmp_path / "policy.zip")
+    assert [member[0].out_features for member in policy.window] == [16, 8]
+    assert policy.optimizer.param_groups[0]["params"] == policy.trainable_parameters()
+    with th.no_grad():
+        assert th.equal(policy.q_net_target(OBS), model.q_net_target(OBS))
+        assert th.equal(policy.q_net(OBS), model.q_net(OBS))
+    model = make_model(trainable_members=3)
+    model.learn(130)
+    model.q_net.save(tmp_path / "q_net.zip")
+    q_net = type(model.q_net).load(tmp_path / "q_net.zip")
+    assert len(q_net.target.window) == 2
+    with th.no_grad():
+        assert th.equal(q_net(OBS), model.q_net(OBS))

@@ -93,6 +93,22 @@ class BoostedTargetNetwork(BasePolicy):
         """
         return self.members_sum(self.extract_features(obs, self.features_extractor))
 
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
+        # A saved window (trainable_members > 1): as many MLP members, of the saved hidden sizes, before loading
+        window_prefix = prefix + "window."
+        sizes: dict[int, dict[int, int]] = {}
+        for key, value in state_dict.items():
+            if key.startswith(window_prefix) and key.endswith(".weight"):
+                member, layer = (int(part) for part in key[len(window_prefix) :].split(".")[:2])
+                sizes.setdefault(member, {})[layer] = int(value.shape[0])
+        archs = [[size for _, size in sorted(sizes[member].items())][:-1] for member in sorted(sizes)]
+        if [[linear.out_features for linear in linear_layers(member)[:-1]] for member in self.window] != archs:
+            n_actions, device = int(self.action_space.n), self.device
+            self.window = nn.ModuleList(
+                nn.Sequential(*create_mlp(self.features_dim, n_actions, arch, self.activation_fn)).to(device) for arch in archs
+            )
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         return self(observation).argmax(dim=1).reshape(-1)
 
@@ -282,19 +298,6 @@ class BoostedQNetwork(BasePolicy):
             # its hidden sizes may differ from net_arch (residual_schedule)
             self.target.ensemble.append(leaving, scale=self.shrinkage, other_widths=True)
         self.reset_residual()
-        return member
-
-    def add_window_member(self, net_arch: list[int]) -> nn.Module:
-        """
-        Append an empty window member with these hidden sizes (to load a saved window into).
-
-        :param net_arch: Its hidden sizes
-        :return: The new member
-        """
-        reference = next(self.residual.parameters())
-        member = nn.Sequential(*create_mlp(self.features_dim, int(self.action_space.n), net_arch, self.activation_fn))
-        member = member.to(device=reference.device, dtype=reference.dtype)
-        self.target.window.append(member)
         return member
 
     def set_training_mode(self, mode: bool) -> None:

@@ -28,7 +28,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Combine
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_bdqn.bdqn.ensemble import CAPACITY_GROWTH, FusedEnsemble, linear_layers
+from sb3_bdqn.bdqn.ensemble import CAPACITY_GROWTH, FusedEnsemble
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork, make_q_net
 from sb3_bdqn.bdqn.options import check_residual_options, check_spaces
 from sb3_bdqn.common.checks import UnsupportedSpaceError
@@ -252,7 +252,8 @@ class BoostedQPolicy(BasePolicy):
     def load_state_dict(self, state_dict: Any, strict: bool = True, assign: bool = False) -> Any:
         """
         ``nn.Module.load_state_dict``; a residual of other hidden sizes (saved by a model with a residual schedule)
-        first rebuilds this policy's residual and optimizer with those sizes.
+        first rebuilds this policy's residual and optimizer with those sizes, and a saved window of trainable members
+        (``trainable_members > 1``, built by the target network) gets one optimizer with the residual.
         """
         prefix = "q_net.residual."
         weights = sorted(
@@ -264,27 +265,12 @@ class BoostedQPolicy(BasePolicy):
             saved_arch = [int(value.shape[0]) for _, value in weights[:-1]]
             if len(saved_arch) == len(self.net_arch) and saved_arch != self.q_net.residual_arch:
                 self.set_residual_arch(saved_arch)
-        self._load_window(state_dict)
-        return super().load_state_dict(state_dict, strict=strict, assign=assign)
-
-    def _load_window(self, state_dict: Any) -> None:
-        """Give the window as many members, of the saved hidden sizes, as the state dict holds (``trainable_members``)."""
-        prefix = "q_net.target.window."
-        shapes: dict[int, dict[int, int]] = {}
-        for key, value in state_dict.items():
-            if key.startswith(prefix) and key.endswith(".weight"):
-                member, layer = (int(part) for part in key[len(prefix) :].split(".")[:2])
-                shapes.setdefault(member, {})[layer] = int(value.shape[0])
-        if not shapes and not len(self.window):
-            return
-        if not self.residual_is_mlp:
-            raise ValueError("BDQN: a saved window of trainable members (trainable_members > 1) needs an MLP residual")
-        archs = [[size for _, size in sorted(shapes[member].items())][:-1] for member in sorted(shapes)]
-        if [[linear.out_features for linear in linear_layers(member)[:-1]] for member in self.window] != archs:
-            self.q_net.target.window = nn.ModuleList()
-            for arch in archs:
-                self.q_net.add_window_member(arch)
-        self._rebuild_optimizer()
+        trained = [id(param) for param in self.trainable_parameters()]
+        result = super().load_state_dict(state_dict, strict=strict, assign=assign)
+        if [id(param) for param in self.trainable_parameters()] != trained:
+            # a saved window of trainable members (trainable_members > 1) was built: one optimizer over it
+            self._rebuild_optimizer()
+        return result
 
     def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
