@@ -46,6 +46,7 @@ _EXTERNAL = {
         "pandas.core.series.Series",
         "torch.Tensor",
         "torch.device",
+        "torch.nn.modules.container.ModuleList",
         "torch.nn.modules.container.Sequential",
         "torch.nn.modules.linear.Linear",
         "torch.nn.modules.module.Module",
