@@ -226,6 +226,22 @@ def test_cache_targets_true_is_refused(make_model):
         make_model(trainable_members=2, cache_targets=True)
 
 
+class ImageEnv(gym.Env):
+    observation_space = gym.spaces.Box(0, 255, (1, 36, 36), np.uint8)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, seed=None, options=None):
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+def test_cnn_policy_is_refused(make_bdqn):
+    with pytest.raises(ValueError, match="trainable_members=2 needs MlpPolicy or MultiInputPolicy over vector"):
+        make_bdqn(ImageEnv(), policy="CnnPolicy", trainable_members=2, policy_kwargs=dict(net_arch=[8]))
+
+
 def test_members_that_are_not_mlps_are_refused():
     class Policy:
         residual_is_mlp = False
@@ -301,3 +317,19 @@ def test_policy_and_q_net_save_load_keep_the_window(make_model, tmp_path):
     assert len(q_net.target.window) == 2
     with th.no_grad():
         assert th.equal(q_net(OBS), model.q_net(OBS))
+
+
+def test_load_with_a_smaller_window_freezes_at_the_next_merge(make_model, tmp_path):
+    model = make_model(trainable_members=3)
+    model.learn(130)
+    model.save(tmp_path / "model.zip")
+    loaded = BDQN.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"), trainable_members=1)
+    assert len(loaded.policy.window) == 2 and loaded.target_cache is None
+    with th.no_grad():
+        before = loaded.q_net(OBS)
+    loaded.set_logger(model.logger)
+    loaded.merge()  # the window and the residual freeze into the ensemble
+    assert (loaded.n_members, len(loaded.policy.window), loaded.q_net_target.ensemble.n_members) == (3, 0, 3)
+    with th.no_grad():
+        th.testing.assert_close(loaded.q_net_target(OBS), before)
+    assert loaded.policy.optimizer.param_groups[0]["params"] == list(loaded.policy.residual.parameters())
