@@ -89,6 +89,7 @@ BOOSTING_CHOICES: dict[str, list[Any]] = {
     "merge_fit_threshold": [0.25, 0.5, 0.75],
     "merge_max_periods": [2, 4, 8],
     "layer_norm": [False, True],
+    "trainable_members": [1, 2, 3],
 }
 
 #: Sampled parameters that become keyword arguments of the policy (``policy_kwargs``)
@@ -190,8 +191,9 @@ def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     ``gradient_ratio``), how each residual starts (``residual_init``, including ``warm_start``), whether the optimizer
     state starts afresh with each residual (``reset_optimizer``), the merge's step size (``shrinkage``), a cap on
     the number of members (``max_members``), what each residual fits (``residual_target``), when it is merged
-    (``merge_trigger``, with ``merge_fit_threshold`` and ``merge_max_periods``) and a LayerNorm in each member's hidden
-    layers (``layer_norm``). The other hyperparameters come from the file's block.
+    (``merge_trigger``, with ``merge_fit_threshold`` and ``merge_max_periods``), a LayerNorm in each member's hidden
+    layers (``layer_norm``) and the corrective window (``trainable_members``). The other hyperparameters come from the
+    file's block.
 
     :param trial: The Optuna trial
     :param n_actions: Size of a continuous action space (unused: BDQN's actions are discrete)

@@ -285,6 +285,7 @@ def test_bdqn_sampler_covers_boosting() -> None:
         assert hyperparams["max_members"] == params["max_members"]
         for name in ("residual_target", "merge_trigger", "merge_fit_threshold", "merge_max_periods"):
             assert hyperparams[name] == params[name]
+        assert hyperparams["trainable_members"] == params["trainable_members"] in (1, 2, 3)
         for name in BOOSTING_CHOICES:
             seen[name].add(params[name])
         model = BDQN("MlpPolicy", "CartPole-v1", buffer_size=10, **hyperparams)
@@ -297,6 +298,7 @@ def test_bdqn_sampler_covers_boosting() -> None:
             params["merge_fit_threshold"],
             params["merge_max_periods"],
         )
+        assert model.trainable_members == params["trainable_members"]
         study.tell(trial, 0.0)
     # every choice of every boosting dimension is reached
     assert {name: len(values) for name, values in seen.items()} == {

@@ -1,4 +1,5 @@
 import io
+import math
 import pathlib
 import time
 import warnings
@@ -46,10 +47,12 @@ from sb3_bdqn.bdqn.options import (
     check_residual_schedule_policy,
     check_residual_target_policy,
     check_spaces,
+    check_trainable_members_policy,
     takes_images,
 )
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
 from sb3_bdqn.bdqn.residual_step import MemberFit, ResidualStep, StepSettings, TrainSummary, draw_fit_batch, member_fit
+from sb3_bdqn.bdqn.window import ChainStep
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork
 from sb3_bdqn.bdqn.policies import BoostedQPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 
@@ -138,6 +141,12 @@ class BDQN(OffPolicyAlgorithm):
         on a fresh replay batch is below ``merge_fit_threshold``, at the latest after ``merge_max_periods`` intervals)
     :param merge_fit_threshold: The relative fit error (>= 0) below which ``merge_trigger="fit"`` merges
     :param merge_max_periods: The most boosting intervals (>= 1) a residual trains with ``merge_trigger="fit"``
+    :param trainable_members: The corrective window: the number of members that train, the residual and the
+        ``trainable_members - 1`` latest merged members (1, the default: a member freezes at its merge, Algorithm 2).
+        Each fits the Bellman residual of the sum of the members before it (the chain of i-DQN, see
+        :mod:`sb3_bdqn.bdqn.window`), and ``q_net_target``, the sum of every member but the residual, changes between
+        merges. Above 1: an MLP residual, autograd (not the NumPy update) and no cached targets (``cache_targets``
+        ``"auto"`` does not cache, ``True`` is refused)
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     :param exploration_schedule: Not an option (refused with an error naming ``exploration_schedule_type``): SB3's name
         of the schedule callable that the model builds
@@ -195,6 +204,7 @@ class BDQN(OffPolicyAlgorithm):
         merge_trigger: str = "steps",
         merge_fit_threshold: float = 0.5,
         merge_max_periods: int = 4,
+        trainable_members: int = 1,
         _init_setup_model: bool = True,
         *,
         exploration_schedule: None = None,
@@ -251,6 +261,7 @@ class BDQN(OffPolicyAlgorithm):
         self.merge_trigger = merge_trigger
         self.merge_fit_threshold = merge_fit_threshold
         self.merge_max_periods = merge_max_periods
+        self.trainable_members = trainable_members
         # When to merge: the current residual's counters, early stopping (built by _setup_model, kept by save and load)
         self._boosting = Boosting()
         # num_timesteps at the end of the last completed environment step (see save)
@@ -261,6 +272,8 @@ class BDQN(OffPolicyAlgorithm):
         self.exploration_rate = 0.0
         # The gradient step of the residual (autograd or NumPy)
         self._residual_step = ResidualStep()
+        # The gradient step of the residual and the window's members (trainable_members > 1)
+        self._chain_step = ChainStep()
 
         if _init_setup_model:
             self._setup_model()
@@ -293,6 +306,7 @@ class BDQN(OffPolicyAlgorithm):
         self._create_aliases()
         check_residual_schedule_policy(self.residual_schedule, self.policy)
         check_residual_target_policy(self.residual_target, self.policy)
+        check_trainable_members_policy(self.trainable_members, self.policy)
         # Early stopping of boosting (a loaded model keeps its state)
         self._boosting.set_boosting_stop(self.boosting_stop)
         self._setup_target_cache()
@@ -316,8 +330,14 @@ class BDQN(OffPolicyAlgorithm):
     def _setup_target_cache(self) -> None:
         """Decide whether targets are cached (see ``cache_targets``) and attach the cache to the replay buffer."""
         self._use_target_cache = False
+        cache_targets = self.cache_targets
+        if self._trains_window and cache_targets:
+            # the window's members keep training: Q^T is evaluated on every batch (True is refused by the checks)
+            cache_targets = False
+            if self.verbose >= 1:
+                print("BDQN: cached targets off (cache_targets='auto'): trainable_members > 1, Q^T evaluated on every batch")
         cache = TargetCache.setup(
-            self.cache_targets,
+            cache_targets,
             self.replay_buffer,
             self._vec_normalize_env,
             self.q_net_target,
@@ -326,6 +346,11 @@ class BDQN(OffPolicyAlgorithm):
             previous=self.residual_target == "target_difference",
         )
         self._use_target_cache = cache is not None
+
+    @property
+    def _trains_window(self) -> bool:
+        """Whether merged members train too (``trainable_members > 1``, or a loaded window not yet frozen)."""
+        return self.trainable_members > 1 or len(self.policy.window) > 0
 
     @property
     def target_cache(self) -> TargetCache | None:
@@ -395,8 +420,14 @@ class BDQN(OffPolicyAlgorithm):
         return StepSettings(self.loss, self.double_q, self.max_grad_norm, self.check_finite, cached, self.residual_target)
 
     def _member_fit(self) -> MemberFit:
-        """The residual's fit to its regression target on a fresh replay batch (:func:`member_fit`)."""
+        """
+        The residual's fit to its regression target on a fresh replay batch (:func:`member_fit`); NaN for both values
+        when the replay buffer is empty (e.g. a loaded model without its buffer), which a fit-triggered merge reads as
+        not fitted yet.
+        """
         assert self.replay_buffer is not None
+        if self.replay_buffer.size() == 0:
+            return MemberFit(math.nan, math.nan)
         replay_data = draw_fit_batch(
             self.replay_buffer, self.batch_size, self.seed, self.num_timesteps, self._vec_normalize_env
         )
@@ -445,15 +476,16 @@ class BDQN(OffPolicyAlgorithm):
             return False
         check_residual_parameters(self.policy.residual, self.num_timesteps, self.n_members)
         fit = boosting.measure_fit(self._member_fit, self.num_timesteps)
-        self.logger.record("train/relative_fit_error", fit.relative_fit_error)
-        self.logger.record("train/residual_rms", fit.residual_rms)
+        if not math.isnan(fit.residual_rms):
+            self.logger.record("train/relative_fit_error", fit.relative_fit_error)
+            self.logger.record("train/residual_rms", fit.residual_rms)
         start = time.perf_counter()
         cache = self.target_cache
         if cache is not None:
             # Q^T + nu * Q^R for every stored transition: only the new member's outputs are computed
             member, shrinkage = self.q_net.residual_forward, self.policy.shrinkage
             cache.add_member(self.replay_buffer, self.q_net_target, member, self.device, shrinkage)
-        self.policy.merge()
+        self.policy.merge(self.trainable_members)
         arch = self._boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_members)
         if arch is not None:
             self.policy.set_residual_arch(arch)
@@ -479,7 +511,7 @@ class BDQN(OffPolicyAlgorithm):
         prioritized = isinstance(self.replay_buffer, PrioritizedReplayBuffer)
         if prioritized:
             self.replay_buffer.update_beta(self._current_progress_remaining)  # type: ignore[union-attr]
-        step = self._residual_step
+        step = self._chain_step if self._trains_window else self._residual_step
         settings = self._step_settings()
         step.prepare(self.policy, settings, self.device, self.numpy_update)
         summary = TrainSummary()
@@ -735,6 +767,9 @@ class BDQN(OffPolicyAlgorithm):
         :param device: Device on which the code should run.
         """
         super().set_parameters(load_path_or_dict, exact_match, device)
+        if len(self.policy.window) and self.replay_buffer is not None:
+            # a loaded window of trainable members: its Q^T is not cached
+            self._setup_target_cache()
         if self.check_finite:
             check_loaded_parameters(self.policy)
 
@@ -746,6 +781,7 @@ class BDQN(OffPolicyAlgorithm):
             "exploration_schedule",
             "_completed_timesteps",
             "_residual_step",
+            "_chain_step",
             "_use_target_cache",
         ]
 

@@ -63,24 +63,57 @@ class BoostedTargetNetwork(BasePolicy):
         self.net_arch = net_arch
         self.activation_fn = activation_fn
         self.features_dim = features_dim
+        self.layer_norm = bool(layer_norm)
         self.ensemble: Any = (
             FusedEnsemble(features_dim, int(action_space.n), net_arch, activation_fn, layer_norm)
             if ensemble is None
             else ensemble
         )
+        #: The merged members that still train (BDQN's ``trainable_members > 1``), oldest first; they leave it for
+        #: the frozen ``ensemble``. Empty with ``trainable_members=1``
+        self.window = nn.ModuleList()
+        #: The factor on each window member's output (the policy's ``shrinkage``, set by :class:`BoostedQNetwork`)
+        self.window_scale = 1.0
         self.set_training_mode(False)
 
     @property
     def n_members(self) -> int:
-        """Number of merged members."""
-        return self.ensemble.n_members
+        """Number of merged members (the frozen ones and those of the window)."""
+        return self.ensemble.n_members + len(self.window)
+
+    def members_sum(self, features: th.Tensor) -> th.Tensor:
+        """
+        :param features: Features ``[batch, features_dim]``
+        :return: The sum of every merged member, ``ensemble(features) + window_scale * sum(window(features))``
+        """
+        values = self.ensemble(features)
+        for member in self.window:
+            values = values + self.window_scale * member(features)
+        return values
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         """
         :param obs: Observation
         :return: ``Q^T(obs, .)``, ``[batch, n_actions]``
         """
-        return self.ensemble(self.extract_features(obs, self.features_extractor))
+        return self.members_sum(self.extract_features(obs, self.features_extractor))
+
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
+        # A saved window (trainable_members > 1): as many MLP members, of the saved hidden sizes, before loading
+        window_prefix = prefix + "window."
+        sizes: dict[int, dict[int, int]] = {}
+        for key, value in state_dict.items():
+            # the Linear layers' weights (a LayerNorm's weight is 1-D)
+            if key.startswith(window_prefix) and key.endswith(".weight") and value.dim() == 2:
+                member, layer = (int(part) for part in key[len(window_prefix) :].split(".")[:2])
+                sizes.setdefault(member, {})[layer] = int(value.shape[0])
+        archs = [[size for _, size in sorted(sizes[member].items())][:-1] for member in sorted(sizes)]
+        if [[linear.out_features for linear in linear_layers(member)[:-1]] for member in self.window] != archs:
+            n_actions, activation_fn, layer_norm = int(self.action_space.n), self.activation_fn, self.layer_norm
+            self.window = nn.ModuleList(
+                member_mlp(self.features_dim, n_actions, arch, activation_fn, layer_norm).to(self.device) for arch in archs
+            )
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def previous_values(self, features: th.Tensor, values: th.Tensor) -> th.Tensor:
         """
@@ -157,6 +190,7 @@ class BoostedQNetwork(BasePolicy):
         self.residual_init = residual_init
         self.layer_norm = bool(layer_norm)
         self._build_networks(features_extractor, normalize_images)
+        self.target.window_scale = self.shrinkage
         self.reset_residual(initial=True)
         #: Vector observations through a FlattenExtractor: the features are the observations as float
         self.features_are_obs = (
@@ -254,7 +288,7 @@ class BoostedQNetwork(BasePolicy):
         :return: ``Q~(obs, .) = Q^T(obs, .) + Q^R(obs, .)``, ``[batch, n_actions]``
         """
         features = self.features(obs)
-        return self.target.ensemble(features) + self.residual(features)
+        return self.target.members_sum(features) + self.residual(features)
 
     def residual_forward(self, obs: PyTorchObs) -> th.Tensor:
         """
@@ -278,6 +312,26 @@ class BoostedQNetwork(BasePolicy):
         else:
             ensemble.append(self.residual, scale=self.shrinkage)
         self.reset_residual()
+
+    def merge_into_window(self, trainable_members: int) -> nn.Module:
+        """
+        ``Q^T <- Q^T + nu * Q^R`` with a corrective window (``trainable_members > 1``): a copy of the residual joins the
+        window of trainable members; the oldest members beyond ``trainable_members - 1`` leave it for the frozen
+        ensemble. Then a new residual according to ``residual_init``.
+
+        :param trainable_members: The number of trainable members, the residual included
+        :return: The copy of the residual that joined the window
+        """
+        window = self.target.window
+        member = copy.deepcopy(self.residual).requires_grad_(True)
+        window.append(member)
+        while len(window) > max(trainable_members - 1, 0):
+            leaving = window[0]
+            del window[0]
+            # its hidden sizes may differ from net_arch (residual_schedule)
+            self.target.ensemble.append(leaving, scale=self.shrinkage, other_widths=True)
+        self.reset_residual()
+        return member
 
     def set_training_mode(self, mode: bool) -> None:
         # Only the residual (and the features extractor) switch; the merged members stay in evaluation mode.
