@@ -14,7 +14,7 @@ from sb3_bdqn.bdqn import (
     NonFiniteError,
 )
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
-from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer
+from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedNStepReplayBuffer, IndexedReplayBuffer
 from sb3_bdqn.common.torch_layers import MinAtarCNN
 from sb3_bdqn.dqn import BaselineDQN
 from sb3_bdqn.version import __version__
@@ -27,6 +27,7 @@ __all__ = [
     "EnsembleMemoryWarning",
     "FusedEnsemble",
     "IndexedDictReplayBuffer",
+    "IndexedNStepReplayBuffer",
     "IndexedReplayBuffer",
     "MinAtarCNN",
     "MlpPolicy",

@@ -5,7 +5,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer, NStepReplayBuffer, ReplayBuffer
 
 from sb3_bdqn.bdqn.target_cache import TargetCache
-from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedReplayBuffer
+from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedNStepReplayBuffer, IndexedReplayBuffer
 
 OBS_SPACE = spaces.Box(-10, 10, (3,), np.float32)
 ACTION_SPACE = spaces.Discrete(4)
@@ -51,10 +51,11 @@ def test_same_batches_as_sb3_replay_buffer(n_envs, n_add, optimize_memory_usage)
     assert got.discounts is None and got.weights is None and got.target_q is None
 
 
+@pytest.mark.parametrize("buffer_class", [IndexedReplayBuffer, IndexedNStepReplayBuffer])
 @pytest.mark.parametrize("n_envs", [1, 2])
 @pytest.mark.parametrize("n_add", [30, 90])
-def test_same_batches_as_sb3_n_step_buffer(n_envs, n_add):
-    ours = IndexedReplayBuffer(40 * n_envs, OBS_SPACE, ACTION_SPACE, "cpu", n_envs, n_steps=3, gamma=0.9)
+def test_same_batches_as_sb3_n_step_buffer(buffer_class, n_envs, n_add):
+    ours = buffer_class(40 * n_envs, OBS_SPACE, ACTION_SPACE, "cpu", n_envs, n_steps=3, gamma=0.9)
     sb3 = NStepReplayBuffer(40 * n_envs, OBS_SPACE, ACTION_SPACE, "cpu", n_envs, n_steps=3, gamma=0.9)
     _fill([ours, sb3], n_envs, n_add)
     np.random.seed(5)

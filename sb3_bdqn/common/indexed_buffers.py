@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+from stable_baselines3.common.buffers import DictReplayBuffer, NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
 
@@ -313,6 +313,52 @@ class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):  # type: ignore[m
         return self.next_observations[positions]
 
 
+class IndexedNStepReplayBuffer(IndexedReplayBuffer, NStepReplayBuffer):  # type: ignore[misc]
+    """
+    SB3's ``NStepReplayBuffer`` whose samples carry their storage indices and cached target values: BDQN's default
+    buffer for ``n_steps > 1`` with non-Dict observations. The n-step returns, discounts and batches are those of
+    :class:`IndexedReplayBuffer` with the same ``n_steps`` (and, for a seed, of SB3's ``NStepReplayBuffer``), bit for bit.
+
+    :param buffer_size: Max number of element in the buffer
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param device: PyTorch device
+    :param n_envs: Number of parallel environments
+    :param optimize_memory_usage: Not supported (as SB3's ``NStepReplayBuffer``)
+    :param handle_timeout_termination: Handle timeout termination (due to timelimit)
+        separately and treat the task as infinite horizon task.
+    :param n_steps: Number of steps to accumulate rewards for n-step returns (SB3's default: 3)
+    :param gamma: Discount factor of the n-step returns
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_steps: int = 3,
+        gamma: float = 0.99,
+    ) -> None:
+        if optimize_memory_usage:
+            # before SB3's NotImplementedError: the message of the other indexed buffers
+            raise ValueError("n_steps > 1 is not supported with optimize_memory_usage=True")
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+            n_steps=n_steps,
+            gamma=gamma,
+        )
+
+
 class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):  # type: ignore[misc]
     """
     SB3's ``DictReplayBuffer`` whose samples carry their storage indices and cached target values,
@@ -383,7 +429,8 @@ def select_replay_buffer(
 ) -> tuple[type[ReplayBuffer], dict[str, Any], bool]:
     """
     BDQN's replay buffer: the indexed buffers by default (their samples carry indices, needed for cached targets, and
-    they compute n-step returns also for Dict observations), and ``n_steps`` and ``gamma`` handed to any indexed buffer
+    they compute n-step returns also for Dict observations; for ``n_steps > 1`` and other observations,
+    :class:`IndexedNStepReplayBuffer`, a subclass of SB3's ``NStepReplayBuffer``), and ``n_steps`` and ``gamma`` handed to any indexed buffer
     class (e.g. ``PrioritizedReplayBuffer``) unless its kwargs set them.
 
     :param replay_buffer_class: The algorithm's ``replay_buffer_class`` (``None``: the default)
@@ -395,8 +442,11 @@ def select_replay_buffer(
         about custom buffers, ``N_STEPS_IGNORED_WARNING``, does not apply then)
     """
     if replay_buffer_class is None:
-        is_dict = isinstance(observation_space, spaces.Dict)
-        replay_buffer_class = IndexedDictReplayBuffer if is_dict else IndexedReplayBuffer
+        if isinstance(observation_space, spaces.Dict):
+            replay_buffer_class = IndexedDictReplayBuffer
+        else:
+            # n-step returns: a subclass of SB3's NStepReplayBuffer (the same batches as IndexedReplayBuffer's)
+            replay_buffer_class = IndexedNStepReplayBuffer if n_steps > 1 else IndexedReplayBuffer
     if issubclass(replay_buffer_class, IndexedSamplingMixin):
         return replay_buffer_class, with_n_step_returns(replay_buffer_kwargs, n_steps, gamma), True
     return replay_buffer_class, replay_buffer_kwargs, False
