@@ -39,7 +39,7 @@ from sb3_bdqn.bdqn.guards import (
     warn_memory_budget,
 )
 from sb3_bdqn.bdqn.target_cache import TargetCache
-from sb3_bdqn.bdqn.options import check_bdqn_options, check_residual_schedule_policy, check_spaces, takes_images
+from sb3_bdqn.bdqn.options import check_bdqn_options, check_residual_schedule_policy, check_spaces, check_tau, takes_images
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
 from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings, TrainSummary
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork
@@ -64,7 +64,10 @@ class BDQN(OffPolicyAlgorithm):
     :param buffer_size: size of the replay buffer
     :param learning_starts: how many steps of the model to collect transitions for before learning starts
     :param batch_size: Minibatch size for each gradient update
-    :param tau: Only ``1.0`` (SB3's DQN's parameter): a merge is a hard update ``Q^T <- Q^T + Q^R``
+    :param tau: The fraction of the residual that a merge moves into the target, in ``[0, 1]`` (SB3's soft update
+        coefficient, in function space): ``Q^T <- Q^T + tau * Q^R``, the residual going on as ``(1 - tau) * Q^R`` so
+        that ``Q~`` is unchanged; ``1`` (the default) is the thesis' merge, which starts a new residual; ``0`` keeps
+        the target as it is (no member is added). Not with ``shrinkage`` other than 1
     :param gamma: the discount factor
     :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
         like ``(5, "step")`` or ``(2, "episode")``.
@@ -186,7 +189,7 @@ class BDQN(OffPolicyAlgorithm):
             buffer_size,
             learning_starts,
             batch_size,
-            tau,  # only 1.0 (checked in _validate_hyperparameters): a merge is not a soft update
+            tau,  # the fraction of the residual a merge moves into the target (checked in _validate_hyperparameters)
             gamma,
             train_freq,
             gradient_steps,
@@ -370,12 +373,18 @@ class BDQN(OffPolicyAlgorithm):
     def merge(self) -> bool:
         """
         ``Q^T <- Q^T + nu * Q^R`` and start a fresh residual (and optimizer state), of the sizes ``residual_schedule``
-        gives. Called every ``target_update_interval`` environment steps; a residual without any gradient step is not
-        merged, and none is once ``max_members`` is reached or ``boosting_stop`` has stopped boosting.
+        gives; with ``tau < 1``, ``Q^T <- Q^T + tau * Q^R`` and the residual goes on as ``(1 - tau) * Q^R``; with
+        ``tau`` 0 nothing is merged. Called every ``target_update_interval`` environment steps; a residual without any
+        gradient step is not merged, and none is once ``max_members`` is reached or ``boosting_stop`` has stopped boosting.
 
         :return: Whether a member was added
         :raises NonFiniteError: If a parameter of the residual is NaN or inf (always checked: a merged member stays)
         """
+        # tau may have been set after construction (as SB3's tests do)
+        check_tau(self.tau, self.policy.shrinkage, self.residual_schedule)
+        if self.tau == 0.0:
+            # Q^T + 0 * Q^R: the target stays as it is and the residual goes on
+            return False
         refusal = self._boosting.refusal(self.n_members, self.max_members, self.num_timesteps, self.boosting_stop)
         if refusal is not None:
             if refusal != "untrained":
@@ -386,9 +395,9 @@ class BDQN(OffPolicyAlgorithm):
         cache = self.target_cache
         if cache is not None:
             # Q^T + nu * Q^R for every stored transition: only the new member's outputs are computed
-            member, shrinkage = self.q_net.residual_forward, self.policy.shrinkage
-            cache.add_member(self.replay_buffer, self.q_net_target, member, self.device, shrinkage)
-        self.policy.merge()
+            member, scale = self.q_net.residual_forward, self.policy.shrinkage * self.tau
+            cache.add_member(self.replay_buffer, self.q_net_target, member, self.device, scale)
+        self.policy.merge(self.tau)
         arch = self._boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_members)
         if arch is not None:
             self.policy.set_residual_arch(arch)

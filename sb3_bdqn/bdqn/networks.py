@@ -235,18 +235,36 @@ class BoostedQNetwork(BasePolicy):
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         return self(observation).argmax(dim=1).reshape(-1)
 
-    def merge(self) -> None:
+    def merge(self, tau: float = 1.0) -> None:
         """
         ``Q^T <- Q^T + nu * Q^R``, then a new residual according to ``residual_init``.
         With ``shrinkage`` 1, ``Q~`` before equals ``Q^T`` after.
+        With ``tau < 1`` (and ``shrinkage`` 1): ``Q^T <- Q^T + tau * Q^R`` and the residual keeps training as
+        ``(1 - tau) * Q^R`` (its output layer scaled), so ``Q~`` is unchanged, as by SB3's soft target update.
+
+        :param tau: Fraction of the residual moved into the target, in ``(0, 1]``
         """
         ensemble = self.target.ensemble
         if isinstance(ensemble, FusedEnsemble):
             # the residual may have other hidden sizes than net_arch (BDQN's residual_schedule)
-            ensemble.append(self.residual, scale=self.shrinkage, other_widths=True)
+            ensemble.append(self.residual, scale=self.shrinkage * tau, other_widths=True)
         else:
-            ensemble.append(self.residual, scale=self.shrinkage)
-        self.reset_residual()
+            ensemble.append(self.residual, scale=self.shrinkage * tau)
+        self._after_merge(tau)
+
+    @th.no_grad()
+    def _after_merge(self, tau: float) -> None:
+        """The residual after a merge: a new one (``tau`` 1), or the rest ``(1 - tau) * Q^R`` of the merged one."""
+        if tau == 1.0:
+            self.reset_residual()
+            return
+        output = self._residual_output_layer()
+        output.weight.mul_(1.0 - tau)
+        output.bias.mul_(1.0 - tau)
+
+    def _residual_output_layer(self) -> nn.Linear:
+        """The residual's output layer."""
+        return linear_layers(self.residual)[-1]
 
     def set_training_mode(self, mode: bool) -> None:
         # Only the residual (and the features extractor) switch; the merged members stay in evaluation mode.
@@ -352,6 +370,9 @@ class MemberBoostedQNetwork(BoostedQNetwork):
         data["features_extractor"] = copy.deepcopy(self.residual.extractor).requires_grad_(True)
         return data
 
+    def _residual_output_layer(self) -> nn.Linear:
+        return self.residual.get_submodule(last_linear_name(self.residual))  # type: ignore[return-value]
+
     @th.no_grad()
     def reset_residual(self, initial: bool = False) -> None:
         """
@@ -396,11 +417,15 @@ class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
         shared = self.target.ensemble.shared_features(features)  # type: ignore[operator]
         return self.target.ensemble.heads(shared) + self.residual.head(shared)  # type: ignore[operator]
 
-    def merge(self) -> None:
-        """``Q^T <- Q^T + nu * Q^R``; at the first merge the residual's extractor is frozen and shared."""
-        self.target.ensemble.append(self.residual, scale=self.shrinkage)  # type: ignore[operator]
+    def merge(self, tau: float = 1.0) -> None:
+        """
+        ``Q^T <- Q^T + nu * tau * Q^R``; at the first merge the residual's extractor is frozen and shared.
+
+        :param tau: Fraction of the residual moved into the target (see :meth:`BoostedQNetwork.merge`)
+        """
+        self.target.ensemble.append(self.residual, scale=self.shrinkage * tau)  # type: ignore[operator]
         self._freeze_extractor()
-        self.reset_residual()
+        self._after_merge(tau)
 
     def _freeze_extractor(self) -> None:
         if self.shared and self.residual.extractor is not self.target.ensemble.extractor:

@@ -114,7 +114,7 @@ def check_bdqn_options(model: Any) -> None:
             raise ValueError(f"BDQN: {name} must be {allowed}, got {getattr(model, name)!r}")
 
     check_dqn_options(model, "BDQN", interval="the boosting interval C, in environment steps")
-    check(is_number(model.tau) and model.tau == 1.0, "tau", "1.0: a merge is a hard update Q^T <- Q^T + Q^R, not a soft one")
+    check_tau(model.tau, (model.policy_kwargs or {}).get("shrinkage", 1.0), model.residual_schedule)
     check(
         model.max_grad_norm is None or (is_number(model.max_grad_norm) and model.max_grad_norm > 0),
         "max_grad_norm",
@@ -141,6 +141,34 @@ def check_bdqn_options(model: Any) -> None:
         "ensemble_memory_budget",
         "a positive number of bytes, or None for half of the device's memory",
     )
+
+
+def check_tau(tau: Any, shrinkage: Any, residual_schedule: Any = None) -> None:
+    """
+    ``tau``, the fraction of the residual that a merge moves into the target (``Q^T <- Q^T + tau * Q^R``, the
+    residual keeping ``(1 - tau) * Q^R``): SB3's soft update in function space.
+
+    :param tau: The model's ``tau``, in ``[0, 1]``
+    :param shrinkage: The policy's ``shrinkage`` (only one of the two may differ from 1)
+    :param residual_schedule: The model's ``residual_schedule`` (``None`` with ``tau < 1``: a schedule replaces the
+        residual that a soft merge keeps)
+    :raises ValueError: Naming the option and the allowed values
+    """
+    if not (is_number(tau) and 0.0 <= tau <= 1.0):
+        raise ValueError(
+            "BDQN: tau must be a number in [0, 1] (the fraction of the residual that a merge moves into the target: "
+            f"Q^T <- Q^T + tau * Q^R; 1, the default, is the thesis' merge; 0 keeps the target), got {tau!r}"
+        )
+    if tau != 1.0 and shrinkage != 1.0:
+        raise ValueError(
+            f"BDQN: tau={tau!r} and shrinkage={shrinkage!r} cannot both differ from 1: shrinkage discards (1 - nu) * Q^R at "
+            "each merge and starts a new residual, tau < 1 keeps (1 - tau) * Q^R in the residual; set one of them"
+        )
+    if tau != 1.0 and residual_schedule is not None:
+        raise ValueError(
+            f"BDQN: tau={tau!r} needs residual_schedule=None: a merge with tau < 1 keeps the residual, which a "
+            "residual_schedule would replace"
+        )
 
 
 def check_residual_options(residual_init: str, shrinkage: float) -> None:

@@ -158,13 +158,17 @@ class BoostedQPolicy(BasePolicy):
         """Whether the residual is a plain MLP on vector features (``BoostedQNetwork``): what ``set_residual_arch`` resizes."""
         return type(self.q_net) is BoostedQNetwork and type(self.residual) is nn.Sequential
 
-    def merge(self) -> None:
+    def merge(self, tau: float = 1.0) -> None:
         """
         ``Q^T <- Q^T + nu * Q^R``; start a fresh residual and, if ``reset_optimizer``, a fresh optimizer state.
         The learning rate and other hyperparameters of the optimizer are kept.
+        With ``tau < 1``: ``Q^T <- Q^T + tau * Q^R``, and the residual (with its optimizer state) goes on as
+        ``(1 - tau) * Q^R`` (see :meth:`~sb3_bdqn.bdqn.networks.BoostedQNetwork.merge`).
+
+        :param tau: Fraction of the residual moved into the target, in ``(0, 1]``
         """
-        self.q_net.merge()
-        if self.reset_optimizer:
+        self.q_net.merge(tau)
+        if self.reset_optimizer and tau == 1.0:
             # Keep param groups (learning rate set by the schedule), drop moments and step counters
             self.optimizer.state.clear()
 
