@@ -4,10 +4,10 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-LINT_PATHS := sb3_bdqn tests benchmarks examples
+LINT_PATHS := sb3_bdqn tests benchmarks examples scripts
 PYTEST_ARGS ?=
 
-.PHONY: setup pendulum test lint format type docs clean
+.PHONY: setup pendulum test sb3-tests lint format type docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ pendulum: $(STAMP)
 ## The test suite (what CI runs)
 test: $(STAMP)
 	$(PY) -m pytest -n 2 $(PYTEST_ARGS)
+
+## SB3's own DQN tests with BDQN in DQN's place (downloads SB3's source distribution once; not part of `test`)
+sb3-tests: $(STAMP)
+	$(PY) scripts/run_sb3_suite.py -- $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(PY) -m ruff check $(LINT_PATHS)

@@ -428,11 +428,11 @@ def test_enjoy_without_full_replay_buffer(tmp_path: Path, monkeypatch: pytest.Mo
     assert rl_zoo3.ALGOS["bdqn"] is BDQN  # restored after enjoy
 
 
-def test_tau_other_than_one_is_a_clear_error(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match=r"tau must be 1.0: a merge is a hard update"):
-        train(tmp_path, "CartPole-v1", params=(*TINY, "tau:0.5"))
-    run = train(tmp_path, "CartPole-v1", params=(*TINY, "tau:1.0"))
-    assert BDQN.load(model_path(run, "CartPole-v1")).tau == 1.0
+def test_tau_outside_zero_one_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"tau must be a number in \[0, 1\]"):
+        train(tmp_path, "CartPole-v1", params=(*TINY, "tau:1.5"))
+    run = train(tmp_path, "CartPole-v1", params=(*TINY, "tau:0.5"))
+    assert BDQN.load(model_path(run, "CartPole-v1")).tau == 0.5
 
 
 def test_record_video(tmp_path: Path) -> None:

@@ -430,8 +430,8 @@ def select_replay_buffer(
     """
     BDQN's replay buffer: the indexed buffers by default (their samples carry indices, needed for cached targets, and
     they compute n-step returns also for Dict observations; for ``n_steps > 1`` and other observations,
-    :class:`IndexedNStepReplayBuffer`, a subclass of SB3's ``NStepReplayBuffer``), and ``n_steps`` and ``gamma`` handed to any indexed buffer
-    class (e.g. ``PrioritizedReplayBuffer``) unless its kwargs set them.
+    :class:`IndexedNStepReplayBuffer`, a subclass of SB3's ``NStepReplayBuffer``), and ``n_steps`` and ``gamma``
+    handed to any indexed buffer class (e.g. ``PrioritizedReplayBuffer``) unless its kwargs set them.
 
     :param replay_buffer_class: The algorithm's ``replay_buffer_class`` (``None``: the default)
     :param replay_buffer_kwargs: The algorithm's ``replay_buffer_kwargs``
