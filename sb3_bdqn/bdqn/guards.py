@@ -385,12 +385,6 @@ def check_replay_buffer_settings(
     :raises ValueError: Naming the first setting that differs, and both values
     """
     start = f"BDQN: the replay buffer {path!r} "
-    if type(buffer) is not buffer_class:
-        raise ValueError(
-            f"{start}is a {type(buffer).__name__}, the model uses {buffer_class.__name__} (replay_buffer_class): "
-            f"training would follow the buffer's class; load it into a model built with "
-            f"replay_buffer_class={type(buffer).__name__}, or start a new buffer"
-        )
     if buffer.buffer_size != max(buffer_size // n_envs, 1):
         raise ValueError(
             f"{start}holds {buffer.buffer_size * n_envs} transitions (buffer_size), the model has buffer_size={buffer_size}: "
@@ -414,6 +408,13 @@ def check_replay_buffer_settings(
                 f"would follow the buffer's setting; load it into a model with {name}={getattr(buffer, name)!r}, or "
                 "start a new buffer"
             )
+    # after the settings: n_steps > 1 and 1 are also two classes (IndexedNStepReplayBuffer, IndexedReplayBuffer)
+    if type(buffer) is not buffer_class:
+        raise ValueError(
+            f"{start}is a {type(buffer).__name__}, the model uses {buffer_class.__name__} (replay_buffer_class): "
+            f"training would follow the buffer's class; load it into a model built with "
+            f"replay_buffer_class={type(buffer).__name__}, or start a new buffer"
+        )
 
 
 def unreadable_replay_buffer(path: Any, error: Exception) -> ValueError:
