@@ -64,6 +64,7 @@ _EXTERNAL = {
         # Stable-Baselines3
         "stable_baselines3.common.base_class.BaseAlgorithm",
         "stable_baselines3.common.buffers.DictReplayBuffer",
+        "stable_baselines3.common.buffers.NStepReplayBuffer",
         "stable_baselines3.common.buffers.ReplayBuffer",
         "stable_baselines3.common.callbacks.BaseCallback",
         "stable_baselines3.common.logger.Logger",
