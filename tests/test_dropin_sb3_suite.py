@@ -6,6 +6,10 @@ of the SB3 tests whose premise contradicts BDQN (``scripts/sb3_suite_conftest.py
 
 import copy
 import functools
+import importlib.util
+import io
+import pathlib
+import tarfile
 from collections.abc import Callable
 from typing import Any
 
@@ -309,3 +313,27 @@ def test_cnn_target_and_residual_updates(make_bdqn):
     model.train(gradient_steps=1, batch_size=16)
     assert all_equal(residual, model.q_net.residual.parameters())
     assert not all_equal(target, member_state(model))
+
+
+# --- the runner of SB3's suite (scripts/run_sb3_suite.py), on a local source distribution ---
+
+
+def test_sb3_suite_runner_unpacks_only_the_tests(tmp_path):
+    path = pathlib.Path(__file__).resolve().parent.parent / "scripts" / "run_sb3_suite.py"
+    spec = importlib.util.spec_from_file_location("run_sb3_suite", path)
+    assert spec is not None and spec.loader is not None
+    runner = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(runner)
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    with tarfile.open(cache / "stable_baselines3-9.9.9.tar.gz", "w:gz") as tar:
+        for name in ("tests/test_a.py", "pyproject.toml", "stable_baselines3/__init__.py", "setup.py"):
+            data = f"# {name}\n".encode()
+            info = tarfile.TarInfo(f"stable_baselines3-9.9.9/{name}")
+            info.size = len(data)
+            tar.addfile(info, io.BytesIO(data))
+    folder = runner.sb3_tests("9.9.9", cache)
+    # the tests and pytest's settings, not SB3's package: the installed SB3 is the one tested
+    assert sorted(str(p.relative_to(folder)) for p in folder.rglob("*")) == ["pyproject.toml", "tests", "tests/test_a.py"]
+    (cache / "stable_baselines3-9.9.9.tar.gz").unlink()
+    assert runner.sb3_tests("9.9.9", cache) == folder  # unpacked once
