@@ -263,6 +263,10 @@ def test_batch_norm_save_load(make_model, tmp_path):
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
 
+def target_state(model: BDQN) -> list[th.Tensor]:
+    return clones(model.q_net_target.state_dict().values())
+
+
 # --- SB3's test_features_extractor_target_net, its premise (paired parameters) set aside ---
 
 
@@ -282,21 +286,22 @@ class SmallImageEnv(gym.Env):
         return self.observation_space.sample(), float(action == 1), False, self._steps >= 20, {}
 
 
-def test_cnn_target_and_residual_updates(make_bdqn):
+@pytest.mark.parametrize("share_features_extractor", [False, True], ids=["own_extractors", "shared_extractor"])
+def test_cnn_target_and_residual_updates(make_bdqn, share_features_extractor):
     kwargs = dict(
         buffer_size=100,
         learning_starts=50,
-        policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=8)),
+        policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=8), share_features_extractor=share_features_extractor),
         learning_rate=1e-3,
         target_update_interval=10,
         batch_size=16,
     )
     model = make_bdqn(SmallImageEnv(), "CnnPolicy", **kwargs).learn(10)
-    residual, target = clones(model.q_net.residual.parameters()), member_state(model)
+    residual, target = clones(model.q_net.residual.parameters()), target_state(model)
     # tau=0: a gradient step changes the residual, not the target
     model.tau = 0.0
     model.train(gradient_steps=1, batch_size=16)
-    assert all_equal(target, member_state(model))
+    assert all_equal(target, target_state(model))
     assert not all_equal(residual, model.q_net.residual.parameters())
     # learning rate 0 and a merge with tau=0.01: the target changes (one member more), the residual's training does not
     model.lr_schedule = lambda _: 0.0
@@ -312,7 +317,7 @@ def test_cnn_target_and_residual_updates(make_bdqn):
     residual = clones(model.q_net.residual.parameters())
     model.train(gradient_steps=1, batch_size=16)
     assert all_equal(residual, model.q_net.residual.parameters())
-    assert not all_equal(target, member_state(model))
+    assert not all_equal(target, target_state(model))
 
 
 # --- the runner of SB3's suite (scripts/run_sb3_suite.py), on a local source distribution ---
