@@ -159,7 +159,13 @@ def check_bdqn_options(model: Any) -> None:
     )
     if getattr(model, "n_envs", None) is not None:  # (set from the environment, or restored by load)
         check(is_int(model.n_envs) and model.n_envs >= 1, "n_envs", "an integer >= 1")
-    check(is_number(model.tau) and model.tau == 1.0, "tau", "1.0: a merge is a hard update Q^T <- Q^T + Q^R, not a soft one")
+    check_tau(
+        model.tau,
+        (model.policy_kwargs or {}).get("shrinkage", 1.0),
+        model.residual_schedule,
+        getattr(model, "trainable_members", 1),
+        getattr(model, "residual_target", "bellman"),
+    )
     check(
         model.max_grad_norm is None or (is_number(model.max_grad_norm) and model.max_grad_norm > 0),
         "max_grad_norm",
@@ -224,6 +230,50 @@ def check_bdqn_options(model: Any) -> None:
         "ensemble_memory_budget",
         "a positive number of bytes, or None for half of the device's memory",
     )
+
+
+def check_tau(
+    tau: Any, shrinkage: Any, residual_schedule: Any = None, trainable_members: Any = 1, residual_target: Any = "bellman"
+) -> None:
+    """
+    ``tau``, the fraction of the residual that a merge moves into the target (``Q^T <- Q^T + tau * Q^R``, the
+    residual keeping ``(1 - tau) * Q^R``): SB3's soft update in function space.
+
+    :param tau: The model's ``tau``, in ``[0, 1]``
+    :param shrinkage: The policy's ``shrinkage`` (only one of the two may differ from 1)
+    :param residual_schedule: The model's ``residual_schedule`` (``None`` with ``tau < 1``: a schedule replaces the
+        residual that a soft merge keeps)
+    :param trainable_members: The model's ``trainable_members`` (1 with ``tau < 1``: the window's members are merged
+        whole)
+    :param residual_target: The model's ``residual_target`` (``"bellman"`` with ``tau < 1``: a target difference
+        needs each member merged whole)
+    :raises ValueError: Naming the option and the allowed values
+    """
+    if not (is_number(tau) and 0.0 <= tau <= 1.0):
+        raise ValueError(
+            "BDQN: tau must be a number in [0, 1] (the fraction of the residual that a merge moves into the target: "
+            f"Q^T <- Q^T + tau * Q^R; 1, the default, is the thesis' merge; 0 keeps the target), got {tau!r}"
+        )
+    if tau != 1.0 and shrinkage != 1.0:
+        raise ValueError(
+            f"BDQN: tau={tau!r} and shrinkage={shrinkage!r} cannot both differ from 1: shrinkage discards (1 - nu) * Q^R at "
+            "each merge and starts a new residual, tau < 1 keeps (1 - tau) * Q^R in the residual; set one of them"
+        )
+    if tau != 1.0 and residual_schedule is not None:
+        raise ValueError(
+            f"BDQN: tau={tau!r} needs residual_schedule=None: a merge with tau < 1 keeps the residual, which a "
+            "residual_schedule would replace"
+        )
+    if tau != 1.0 and trainable_members != 1:
+        raise ValueError(
+            f"BDQN: tau={tau!r} needs trainable_members=1 (got {trainable_members!r}): the corrective window takes each "
+            "merged residual whole"
+        )
+    if tau != 1.0 and residual_target != "bellman":
+        raise ValueError(
+            f"BDQN: tau={tau!r} needs residual_target='bellman' (got {residual_target!r}): a target difference "
+            "needs the previous target, which a residual kept in part after its merge does not give"
+        )
 
 
 def check_residual_options(residual_init: str, shrinkage: float) -> None:

@@ -178,10 +178,13 @@ class BoostedQPolicy(BasePolicy):
         """The parameters the optimizer trains: the residual's, then those of the window's members (oldest first)."""
         return [*self.q_net.residual.parameters(), *(param for member in self.window for param in member.parameters())]
 
-    def merge(self, trainable_members: int = 1) -> None:
+    def merge(self, trainable_members: int = 1, tau: float = 1.0) -> None:
         """
         ``Q^T <- Q^T + nu * Q^R``; start a fresh residual and, if ``reset_optimizer``, a fresh optimizer state.
         The learning rate and other hyperparameters of the optimizer are kept.
+        With ``tau < 1``: ``Q^T <- Q^T + tau * Q^R``, and the residual (with its optimizer state) goes on as
+        ``(1 - tau) * Q^R`` (see :meth:`~sb3_bdqn.bdqn.networks.BoostedQNetwork.merge`; only with
+        ``trainable_members=1``).
 
         With ``trainable_members > 1`` the residual joins the window of trainable members (the oldest beyond
         ``trainable_members - 1`` freeze) and the optimizer is rebuilt over the residual and the window: a member
@@ -190,13 +193,15 @@ class BoostedQPolicy(BasePolicy):
         without a window).
 
         :param trainable_members: ``trainable_members`` of the model
+        :param tau: Fraction of the residual moved into the target, in ``(0, 1]``
         """
         if trainable_members == 1 and not len(self.window):
-            self.q_net.merge()
-            if self.reset_optimizer:
+            self.q_net.merge(tau)
+            if self.reset_optimizer and tau == 1.0:
                 # Keep param groups (learning rate set by the schedule), drop moments and step counters
                 self.optimizer.state.clear()
             return
+        assert tau == 1.0, "a soft merge (tau < 1) is refused with trainable_members > 1 (check_tau)"
         old_state = self.optimizer.state
         residual_params = list(self.q_net.residual.parameters())
         member = self.q_net.merge_into_window(trainable_members)
