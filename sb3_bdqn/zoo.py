@@ -75,7 +75,8 @@ BDQN_SEARCH_SPACE: dict[str, tuple[float, float]] = {
 
 #: The choices of :func:`sample_bdqn_params`'s boosting dimensions (categorical): how each residual is made, fitted
 #: and merged. ``gradient_ratio`` is the number of gradient steps per environment step (``gradient_steps =
-#: max(1, round(train_freq * gradient_ratio))``); ``max_members`` ``None`` is no limit.
+#: max(1, round(train_freq * gradient_ratio))``); ``max_members`` ``None`` is no limit; ``consolidate_every`` ``None`` is
+#: no consolidation.
 BOOSTING_CHOICES: dict[str, list[Any]] = {
     "n_layers": [1, 2],
     "train_freq": [1, 4, 16, 64, 256],
@@ -84,6 +85,7 @@ BOOSTING_CHOICES: dict[str, list[Any]] = {
     "reset_optimizer": [True, False],
     "shrinkage": [0.25, 0.5, 1.0],
     "max_members": [None, 50, 100, 200, 400],
+    "consolidate_every": [None, 10, 25],
 }
 
 #: Sampled parameters that become keyword arguments of the policy (``policy_kwargs``)
@@ -183,8 +185,9 @@ def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     dimensions of boosting in :data:`BOOSTING_CHOICES`: the residual's depth (``n_layers`` hidden layers of
     ``n_hidden``), how often it trains and how many gradient steps it takes per environment step (``train_freq``,
     ``gradient_ratio``), how each residual starts (``residual_init``, including ``warm_start``), whether the optimizer
-    state starts afresh with each residual (``reset_optimizer``), the merge's step size (``shrinkage``) and a cap on
-    the number of members (``max_members``). The other hyperparameters come from the file's block.
+    state starts afresh with each residual (``reset_optimizer``), the merge's step size (``shrinkage``), a cap on
+    the number of merges (``max_members``) and consolidation (``consolidate_every``). The other hyperparameters come
+    from the file's block.
 
     :param trial: The Optuna trial
     :param n_actions: Size of a continuous action space (unused: BDQN's actions are discrete)

@@ -121,3 +121,37 @@ def test_fingerprint_tracks_content():
     for member in reversed(members):
         other.append(member)
     assert other.fingerprint != a.fingerprint
+
+
+@pytest.mark.parametrize("net_arch", ARCHS)
+def test_reset_to_replaces_every_member(net_arch):
+    th.manual_seed(0)
+    ensemble = FusedEnsemble(3, 2, net_arch)
+    other = [w + 2 for w in net_arch]  # another width: a group (none without hidden layers)
+    for _ in range(5):
+        ensemble.append(_mlp(3, 2, other if net_arch else net_arch), other_widths=True)
+    replacements = [_mlp(3, 2, other), _mlp(3, 2, net_arch)] if net_arch else [_mlp(3, 2, net_arch)]
+    ensemble.reset_to(replacements)
+    x = th.randn(7, 3)
+    with th.no_grad():
+        th.testing.assert_close(ensemble(x), sum(member(x) for member in replacements), rtol=1e-5, atol=1e-5)
+        # the members as independent MLPs
+        for index, member in enumerate(replacements):
+            th.testing.assert_close(ensemble.member(index)(x), member(x))
+    # as if grown from empty by merging them: the same fingerprint, and a state dict that loads exactly
+    grown = FusedEnsemble(3, 2, net_arch)
+    for member in replacements:
+        grown.append(member, other_widths=True)
+    assert ensemble.n_members == len(replacements) and ensemble.fingerprint == grown.fingerprint
+    fresh = FusedEnsemble(3, 2, net_arch)
+    fresh.load_state_dict(ensemble.state_dict())
+    assert th.equal(fresh(x), ensemble(x)) and fresh.fingerprint == ensemble.fingerprint
+    assert ensemble.nbytes == sum(sum(p.numel() * 4 for p in member.parameters()) for member in replacements)
+    # a refused network leaves the ensemble as it was
+    before = ensemble(x).clone()
+    bad = _mlp(3, 2, net_arch)
+    with th.no_grad():
+        next(bad.parameters()).fill_(float("nan"))
+    with pytest.raises(ValueError, match="non-finite"):
+        ensemble.reset_to([_mlp(3, 2, net_arch), bad])
+    assert th.equal(ensemble(x), before) and ensemble.fingerprint == grown.fingerprint

@@ -282,12 +282,14 @@ def test_bdqn_sampler_covers_boosting() -> None:
         assert hyperparams["gradient_steps"] == max(1, round(params["train_freq"] * params["gradient_ratio"]))
         assert trial.user_attrs["gradient_steps"] == hyperparams["gradient_steps"]
         assert hyperparams["max_members"] == params["max_members"]
+        assert hyperparams["consolidate_every"] == params["consolidate_every"]
         for name in BOOSTING_CHOICES:
             seen[name].add(params[name])
         model = BDQN("MlpPolicy", "CartPole-v1", buffer_size=10, **hyperparams)
         assert model.policy.residual_init == params["residual_init"]
         assert model.policy.shrinkage == params["shrinkage"]
         assert model.gradient_steps == hyperparams["gradient_steps"]
+        assert model.consolidate_every == params["consolidate_every"]
         study.tell(trial, 0.0)
     # every choice of every boosting dimension is reached
     assert {name: len(values) for name, values in seen.items()} == {

@@ -38,8 +38,15 @@ from sb3_bdqn.bdqn.guards import (
     readable_replay_buffer,
     warn_memory_budget,
 )
+from sb3_bdqn.bdqn.consolidation import consolidate
 from sb3_bdqn.bdqn.target_cache import TargetCache
-from sb3_bdqn.bdqn.options import check_bdqn_options, check_residual_schedule_policy, check_spaces, takes_images
+from sb3_bdqn.bdqn.options import (
+    check_bdqn_options,
+    check_consolidation_policy,
+    check_residual_schedule_policy,
+    check_spaces,
+    takes_images,
+)
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
 from sb3_bdqn.bdqn.residual_step import ResidualStep, StepSettings, TrainSummary
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork
@@ -112,7 +119,8 @@ class BDQN(OffPolicyAlgorithm):
         transitions, the training values or a loaded model or buffer, before it reaches the ensemble
         (:doc:`/reliability`); ``False`` turns the checks off (a merge still refuses a non-finite member)
     :param max_members: Largest number of members of ``Q^T`` (``None``: no limit); once reached, merges stop and the
-        residual keeps training against the final target
+        residual keeps training against the final target. With ``consolidate_every`` it counts merges (boosting
+        iterations, :attr:`n_merges`), not the members held
     :param ensemble_memory_budget: Bytes that the members' parameters may take: ``learn`` warns when the ensemble it
         will grow to exceeds it. ``None``: half of the device's memory (the physical memory on the CPU)
     :param numpy_update: On the CPU, train a residual that is a plain MLP with ``th.optim.Adam`` by a hand-written
@@ -121,6 +129,14 @@ class BDQN(OffPolicyAlgorithm):
         policy's ``net_arch``, as in the thesis), see :func:`~sb3_bdqn.bdqn.boosting.scheduled_arch`
     :param boosting_stop: Early stopping of boosting (``None``, the default: boost until the end or ``max_members``),
         see :class:`~sb3_bdqn.bdqn.boosting.BoostingStop`; ``boosting_stopped_at`` holds the step
+    :param consolidate_every: Consolidation (``None``, the default: none): every ``consolidate_every`` merges,
+        ``Q^T`` is distilled into one network, which then replaces the members it sums up, so ``n_members`` is 1 plus
+        the members merged since (see :mod:`sb3_bdqn.bdqn.consolidation`; logged: ``train/distillation_error``, the
+        relative error on fresh replay states, and ``train/n_consolidations``)
+    :param consolidation_steps: Gradient steps of each distillation (batches of ``batch_size`` replay states, the
+        current learning rate, a fresh optimizer of the policy's ``optimizer_class``)
+    :param consolidation_arch: Hidden sizes of the distilled network (``None``, the default: a member's, the
+        distillation then starts from a copy of the first member); as many layers as ``net_arch``, MLP members only
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     :param exploration_schedule: Not an option (refused with an error naming ``exploration_schedule_type``): SB3's name
         of the schedule callable that the model builds
@@ -174,6 +190,9 @@ class BDQN(OffPolicyAlgorithm):
         numpy_update: bool = True,
         residual_schedule: dict[str, Any] | None = None,
         boosting_stop: dict[str, Any] | None = None,
+        consolidate_every: int | None = None,
+        consolidation_steps: int = 1000,
+        consolidation_arch: list[int] | None = None,
         _init_setup_model: bool = True,
         *,
         exploration_schedule: None = None,
@@ -226,6 +245,9 @@ class BDQN(OffPolicyAlgorithm):
         # copies (plain data, saved with the model); anything else is refused by _validate_hyperparameters
         self.residual_schedule = dict(residual_schedule) if isinstance(residual_schedule, Mapping) else residual_schedule
         self.boosting_stop = dict(boosting_stop) if isinstance(boosting_stop, Mapping) else boosting_stop
+        self.consolidate_every = consolidate_every
+        self.consolidation_steps = consolidation_steps
+        self.consolidation_arch = list(consolidation_arch) if isinstance(consolidation_arch, tuple) else consolidation_arch
         # When to merge: the current residual's counters, early stopping (built by _setup_model, kept by save and load)
         self._boosting = Boosting()
         # num_timesteps at the end of the last completed environment step (see save)
@@ -267,6 +289,7 @@ class BDQN(OffPolicyAlgorithm):
             super()._setup_model()
         self._create_aliases()
         check_residual_schedule_policy(self.residual_schedule, self.policy)
+        check_consolidation_policy(self.consolidate_every, self.consolidation_arch, self.policy)
         # Early stopping of boosting (a loaded model keeps its state)
         self._boosting.set_boosting_stop(self.boosting_stop)
         self._setup_target_cache()
@@ -347,8 +370,18 @@ class BDQN(OffPolicyAlgorithm):
 
     @property
     def n_members(self) -> int:
-        """Number of merged members in the target ``Q^T``."""
+        """Number of members held in the target ``Q^T`` (after a consolidation: 1 plus the members merged since)."""
         return self.policy.n_members
+
+    @property
+    def n_merges(self) -> int:
+        """Number of merges made (boosting iterations): ``n_members`` unless ``consolidate_every`` consolidated them."""
+        return self._boosting.n_merges(self.n_members)
+
+    @property
+    def n_consolidations(self) -> int:
+        """Number of consolidations made (``consolidate_every``)."""
+        return self._boosting.consolidations
 
     def _current_exploration_rate(self) -> float:
         return self.exploration_schedule(self._current_progress_remaining)
@@ -376,7 +409,7 @@ class BDQN(OffPolicyAlgorithm):
         :return: Whether a member was added
         :raises NonFiniteError: If a parameter of the residual is NaN or inf (always checked: a merged member stays)
         """
-        refusal = self._boosting.refusal(self.n_members, self.max_members, self.num_timesteps, self.boosting_stop)
+        refusal = self._boosting.refusal(self.n_merges, self.max_members, self.num_timesteps, self.boosting_stop)
         if refusal is not None:
             if refusal != "untrained":
                 self.logger.record(f"train/{refusal}", 1)
@@ -389,15 +422,39 @@ class BDQN(OffPolicyAlgorithm):
             member, shrinkage = self.q_net.residual_forward, self.policy.shrinkage
             cache.add_member(self.replay_buffer, self.q_net_target, member, self.device, shrinkage)
         self.policy.merge()
-        arch = self._boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_members)
+        arch = self._boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_merges)
         if arch is not None:
             self.policy.set_residual_arch(arch)
             self.logger.record("train/residual_width", sum(arch))
         if cache is not None:
             cache.merged(self.q_net_target)
         self.logger.record("train/merge_time_ms", 1000 * (time.perf_counter() - start))
+        if self._boosting.consolidation_due(self.consolidate_every, self.n_members):
+            self._consolidate()
         self.logger.record("train/n_members", self.n_members)
         return True
+
+    def _consolidate(self) -> None:
+        """Distil ``Q^T`` into one network that replaces its members (``consolidate_every``); the cache follows."""
+        start = time.perf_counter()
+        n_members = self.n_members
+        error = consolidate(
+            self.policy,
+            self.replay_buffer,
+            self._vec_normalize_env,
+            self.consolidation_arch,
+            self.consolidation_steps,
+            self.batch_size,
+            self.lr_schedule(self._current_progress_remaining),
+        )
+        self._boosting.consolidated(n_members)
+        cache = self.target_cache
+        if cache is not None:
+            # Q^T changed as a whole: every stored transition's values are computed again
+            cache.sync(self.replay_buffer, self.q_net_target, self.device)
+        self.logger.record("train/distillation_error", error)
+        self.logger.record("train/n_consolidations", self.n_consolidations)
+        self.logger.record("train/consolidation_time_ms", 1000 * (time.perf_counter() - start))
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         if gradient_steps == 0:
@@ -530,6 +587,7 @@ class BDQN(OffPolicyAlgorithm):
             self.target_update_interval,
             self.max_members,
             budget if budget is not None else default_memory_budget(self.device),
+            None if self.consolidate_every is None else self.consolidate_every + 1,
         )
         return super().learn(
             total_timesteps=total_timesteps,

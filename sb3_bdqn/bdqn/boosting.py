@@ -107,8 +107,16 @@ class Boosting:
     its batches' mean absolute Bellman residuals), the first merged residual's mean, ``max_members``, early stopping
     (:class:`BoostingStop`) and ``residual_schedule`` (:func:`scheduled_arch`). Saved with the model.
 
+    With ``consolidate_every``, it also counts the consolidations and the merges that the distilled member sums up
+    (:meth:`n_merges`, :meth:`consolidation_due`, :meth:`consolidated`).
+
     :param boosting_stop: ``boosting_stop`` (``None``: no early stopping)
     """
+
+    #: Consolidations made (class attributes: the defaults of a model saved before consolidation existed)
+    consolidations: int = 0
+    #: Merges that the distilled member of the last consolidation sums up (0 before the first)
+    merges_consolidated: int = 0
 
     def __init__(self, boosting_stop: Mapping[str, Any] | None = None) -> None:
         #: Gradient steps of the current residual (a merge needs at least one)
@@ -123,6 +131,35 @@ class Boosting:
         self.stopped_at: int | None = None
         #: Whether the warning about ``max_members`` was given (again after loading: the model resets it)
         self.max_members_warned = False
+        self.consolidations = 0
+        self.merges_consolidated = 0
+
+    def n_merges(self, n_members: int) -> int:
+        """
+        Merges made so far (boosting iterations): ``n_members`` without consolidation, otherwise the merges that the
+        distilled member sums up plus the members merged since.
+
+        :param n_members: Members held now
+        """
+        return n_members + self.merges_consolidated - (1 if self.consolidations else 0)
+
+    def consolidation_due(self, consolidate_every: int | None, n_members: int) -> bool:
+        """
+        Whether ``consolidate_every`` merges were made since the last consolidation (or the start).
+
+        :param consolidate_every: ``consolidate_every`` (``None``: never)
+        :param n_members: Members held now
+        """
+        return consolidate_every is not None and self.n_merges(n_members) - self.merges_consolidated >= consolidate_every
+
+    def consolidated(self, n_members: int) -> None:
+        """
+        A consolidation replaced the members by one distilled member.
+
+        :param n_members: Members held before it
+        """
+        self.merges_consolidated = self.n_merges(n_members)
+        self.consolidations += 1
 
     def set_boosting_stop(self, boosting_stop: Mapping[str, Any] | None) -> None:
         """Follow ``boosting_stop``: none without it, a new early stopping if it had none (a loaded one is kept)."""

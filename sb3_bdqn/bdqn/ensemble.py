@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from typing import Any, cast
 
 import torch as th
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 
@@ -134,6 +135,31 @@ class GrowableEnsemble(nn.Module):
 
     def _add_state(self, state_dict: dict[str, Any], prefix: str) -> None:
         """Add entries to the ensemble's ``state_dict`` (none here)."""
+
+    def _append_member(self, member: nn.Module) -> None:
+        """Add a copy of a network as a new member (for :meth:`reset_to`)."""
+        raise NotImplementedError
+
+    @th.no_grad()
+    def reset_to(self, members: Sequence[nn.Module]) -> None:
+        """
+        Replace every member by copies of these networks, in this order: the ensemble becomes their sum (e.g. one
+        network distilled from the sum, see ``BDQN(consolidate_every=...)``). The storages are released, the
+        fingerprint is the chain of the new members (as for an ensemble grown from empty by merging them, so
+        ``state_dict`` and loading stay exact). If a network is refused (another architecture, a non-finite
+        parameter), the ensemble is left as it was.
+
+        :param members: The networks, each of a kind that a merge takes
+        """
+        state = self.state_dict()
+        try:
+            self._make_empty()
+            self._fingerprint = ""
+            for member in members:
+                self._append_member(member)
+        except BaseException:
+            self.load_state_dict(state)
+            raise
 
     def _make_empty(self) -> None:
         """Remove every member (zero-size parameters)."""
@@ -408,6 +434,26 @@ class FusedEnsemble(GrowableEnsemble):
                 f"Cannot merge a network with non-finite parameters (NaN or inf) into the ensemble of {self.n_members} "
                 "members: it would corrupt every later output"
             )
+
+    def _append_member(self, member: nn.Module) -> None:
+        self.append(member, other_widths=True)
+
+    @th.no_grad()
+    def member(self, index: int) -> nn.Sequential:
+        """
+        A copy of one member as an independent MLP (``create_mlp`` of its hidden sizes, trainable).
+
+        :param index: Index of the member, in merge order
+        :return: The member, on the ensemble's device and in its dtype
+        """
+        layers = self.member_state(index)
+        widths = [weight.shape[0] for weight, _ in layers[:-1]]
+        mlp = nn.Sequential(*create_mlp(self.input_dim, self.n_outputs, widths, type(self.activation)))
+        mlp = mlp.to(device=self.output_bias.device, dtype=self.output_bias.dtype)
+        for linear, (weight, bias) in zip(linear_layers(mlp), layers, strict=True):
+            linear.weight.copy_(weight)
+            linear.bias.copy_(bias)
+        return mlp
 
     def member_state(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
         """

@@ -580,6 +580,7 @@ def warn_memory_budget(
     target_update_interval: int,
     max_members: int | None,
     budget: int | float | None,
+    max_held: int | None = None,
 ) -> None:
     """
     Warn (:class:`EnsembleMemoryWarning`, at the caller of ``learn``) when the ensemble that ``learn(total_timesteps)``
@@ -591,10 +592,13 @@ def warn_memory_budget(
     :param target_update_interval: The boosting interval
     :param max_members: Largest number of members (``None``: no limit)
     :param budget: ``ensemble_memory_budget``, or the default one (``None``: unknown, no warning)
+    :param max_held: Most members held at once (``consolidate_every + 1``; ``None``: no bound but ``max_members``)
     """
     projected = n_members + max(int(total_timesteps), 0) // target_update_interval
     if max_members is not None:
         projected = min(projected, max(max_members, n_members))
+    if max_held is not None:
+        projected = min(projected, max(max_held, n_members))
     if budget is not None and projected * member_bytes > budget:
         mib = 2**20
         warnings.warn(

@@ -331,6 +331,9 @@ class FusedMemberEnsemble(GrowableEnsemble):
             self.member_buffers[i] = self._appended(f"b{i}", self.member_buffers[i], buffer.detach()[None])
         self._fingerprint = self._chain_fingerprint(self._fingerprint, self.n_members - 1)
 
+    def _append_member(self, member: nn.Module) -> None:
+        self.append(member)  # type: ignore[arg-type]
+
     def member(self, index: int) -> MemberNetwork:
         """
         A copy of one member as an independent network (for inspection and tests).

@@ -13,6 +13,7 @@ from gymnasium import spaces
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import FlattenExtractor
 
+from sb3_bdqn.bdqn.ensemble import GrowableEnsemble
 from sb3_bdqn.common.checks import UnsupportedSpaceError, check_discrete_actions, check_dqn_options, is_int, is_number
 
 #: How a new residual starts (``residual_init``)
@@ -77,6 +78,37 @@ def check_residual_schedule_policy(schedule: Mapping[str, Any] | None, policy: A
         )
 
 
+def check_consolidation_policy(consolidate_every: int | None, consolidation_arch: list[int] | None, policy: Any) -> None:
+    """
+    Check that the policy's target can be consolidated (``consolidate_every``) into a network of these sizes.
+
+    :param consolidate_every: The model's ``consolidate_every`` (``None``: nothing to check)
+    :param consolidation_arch: The model's ``consolidation_arch`` (``None``: the members' own architecture)
+    :param policy: The model's policy (a :class:`~sb3_bdqn.BoostedQPolicy`)
+    :raises ValueError: For a shared features extractor, or a ``consolidation_arch`` the ensemble cannot hold
+    """
+    if consolidate_every is None:
+        return
+    if not isinstance(policy.q_net_target.ensemble, GrowableEnsemble):
+        raise ValueError(
+            "BDQN: consolidate_every cannot be combined with CnnPolicy(share_features_extractor=True) (the members "
+            "share the first member's frozen extractor): use share_features_extractor=False or consolidate_every=None"
+        )
+    if consolidation_arch is None:
+        return
+    if not policy.residual_is_mlp:
+        raise ValueError(
+            "BDQN: consolidation_arch needs MlpPolicy or MultiInputPolicy over vector observations (members that are "
+            f"MLPs), got {type(policy).__name__} with {type(policy.q_net).__name__}: use consolidation_arch=None (a "
+            "member's architecture)"
+        )
+    if len(consolidation_arch) != len(policy.net_arch):
+        raise ValueError(
+            f"BDQN: consolidation_arch must have as many hidden layers as net_arch ({len(policy.net_arch)}: the fused "
+            f"ensemble holds members of one depth), got {consolidation_arch!r}"
+        )
+
+
 def check_boosting_stop(stop: Mapping[str, Any] | None) -> None:
     """
     :param stop: ``None`` or ``{"criterion": "bellman", "patience": p, "tol": t, "min_members": n}`` (see
@@ -135,6 +167,22 @@ def check_bdqn_options(model: Any) -> None:
         model.max_members is None or (is_int(model.max_members) and model.max_members >= 0),
         "max_members",
         "an integer >= 0, or None for no limit",
+    )
+    check(
+        model.consolidate_every is None or (is_int(model.consolidate_every) and model.consolidate_every >= 1),
+        "consolidate_every",
+        "an integer >= 1 (merges between two consolidations), or None for no consolidation",
+    )
+    check(
+        is_int(model.consolidation_steps) and model.consolidation_steps >= 1,
+        "consolidation_steps",
+        "an integer >= 1 (gradient steps of each distillation)",
+    )
+    check(
+        model.consolidation_arch is None
+        or (isinstance(model.consolidation_arch, (list, tuple)) and all(is_int(s) and s >= 1 for s in model.consolidation_arch)),
+        "consolidation_arch",
+        "a list of positive hidden sizes (as many as net_arch), or None for a member's architecture",
     )
     check(
         model.ensemble_memory_budget is None or (is_number(model.ensemble_memory_budget) and model.ensemble_memory_budget > 0),

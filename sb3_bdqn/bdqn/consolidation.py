@@ -1,0 +1,158 @@
+"""
+Consolidation (``BDQN(consolidate_every=N)``): every ``N`` merges, the target ``Q^T`` is distilled into one network,
+which then replaces the members it sums up, so the number of members held, the ensemble's memory and the cost of
+acting stay bounded.
+
+The distillation is policy distillation's regression of all action values at once (Rusu et al., *Policy
+Distillation*, ICLR 2016, its MSE variant): ``consolidation_steps`` gradient steps of the mean squared error between
+the network's ``Q(s, .)`` and ``Q^T(s, .)`` on batches of states drawn uniformly from the replay buffer, with the
+policy's optimizer class (a fresh optimizer, not saved: a consolidation is complete within one merge). The network
+starts as a copy of the first member of ``Q^T`` (after the first consolidation: the previous distilled network), or
+from PyTorch's initialisation where ``consolidation_arch`` gives it other hidden sizes. Its error is measured after
+the distillation on fresh replay states, relative to the size of ``Q^T``:
+``mean((Q_distilled - Q^T)^2) / mean((Q^T)^2)`` (:func:`distillation_error`).
+"""
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.type_aliases import PyTorchObs
+from stable_baselines3.common.utils import obs_as_tensor
+from stable_baselines3.common.vec_env import VecNormalize
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_bdqn.bdqn.ensemble import FusedEnsemble
+
+#: Replay states on which the distillation error is measured (drawn afresh after the distillation)
+DISTILLATION_ERROR_STATES = 1024
+
+
+def replay_states(buffer: Any, n_states: int, vec_normalize_env: VecNormalize | None, device: th.device) -> PyTorchObs:
+    """
+    Stored observations drawn uniformly over positions and environments (NumPy's global generator, as SB3's
+    ``sample``), normalized as SB3's samples are.
+
+    :param buffer: The replay buffer (SB3's layout, ``observations[position, env]``)
+    :param n_states: How many
+    :param vec_normalize_env: The model's ``VecNormalize`` wrapper, if any
+    :param device: Where the tensor goes
+    :return: The observations, a tensor or (``Dict`` spaces) a dict of tensors
+    """
+    positions = np.random.randint(0, buffer.size(), size=n_states)
+    envs = np.random.randint(0, buffer.n_envs, size=n_states)
+    stored = buffer.observations
+    if isinstance(stored, dict):
+        picked: Any = {key: value[positions, envs] for key, value in stored.items()}
+    else:
+        picked = stored[positions, envs]
+    return obs_as_tensor(buffer._normalize_obs(picked, vec_normalize_env), device)  # type: ignore[arg-type]
+
+
+def initial_network(ensemble: Any, arch: list[int] | None, activation_fn: type[nn.Module]) -> nn.Module:
+    """
+    The network that the distillation starts from: a trainable copy of the first member of ``Q^T`` if it has the
+    wanted hidden sizes, otherwise (another ``consolidation_arch``) a fresh MLP.
+
+    :param ensemble: The ensemble of ``Q^T`` (at least one member)
+    :param arch: Hidden sizes of the distilled network (``None``: those of the first member)
+    :param activation_fn: Activation of a fresh MLP
+    """
+    if isinstance(ensemble, FusedEnsemble) and arch is not None and ensemble.member_widths[0] != list(arch):
+        reference = ensemble.output_bias
+        mlp = nn.Sequential(*create_mlp(ensemble.input_dim, ensemble.n_outputs, list(arch), activation_fn))
+        return mlp.to(device=reference.device, dtype=reference.dtype)
+    return ensemble.member(0).requires_grad_(True).train()
+
+
+def distil(
+    network: nn.Module,
+    features: Callable[[PyTorchObs], th.Tensor],
+    target: Callable[[th.Tensor], th.Tensor],
+    sample: Callable[[int], PyTorchObs],
+    steps: int,
+    batch_size: int,
+    optimizer: th.optim.Optimizer,
+) -> None:
+    """
+    Regress ``network(features(s))`` on ``target(features(s))`` (all actions at once, mean squared error).
+
+    :param network: The network to train (in place)
+    :param features: Observations to the members' input
+    :param target: ``Q^T`` on the members' input
+    :param sample: ``n`` replay observations
+    :param steps: Gradient steps
+    :param batch_size: States per gradient step
+    :param optimizer: Over ``network``'s parameters
+    """
+    for _ in range(steps):
+        with th.no_grad():
+            inputs = features(sample(batch_size))
+            values = target(inputs)
+        loss = F.mse_loss(network(inputs), values)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+
+@th.no_grad()
+def distillation_error(network: nn.Module, inputs: th.Tensor, target: Callable[[th.Tensor], th.Tensor]) -> float:
+    """
+    ``mean((network - Q^T)^2) / mean((Q^T)^2)`` over the inputs and all actions (0 for two zero functions, inf for a
+    non-zero network fitted to a zero ``Q^T``).
+
+    :param network: The distilled network
+    :param inputs: The members' input ``[batch, ...]``
+    :param target: ``Q^T`` on the members' input
+    """
+    values = target(inputs)
+    error = float((network(inputs) - values).pow(2).mean())
+    size = float(values.pow(2).mean())
+    if size > 0:
+        return error / size
+    return 0.0 if error == 0 else math.inf
+
+
+def consolidate(
+    policy: Any,
+    buffer: Any,
+    vec_normalize_env: VecNormalize | None,
+    arch: list[int] | None,
+    steps: int,
+    batch_size: int,
+    learning_rate: float,
+) -> float:
+    """
+    Distil the policy's ``Q^T`` into one network on replay states and make it the only member.
+
+    :param policy: The model's policy (:class:`~sb3_bdqn.BoostedQPolicy`; ``Q^T`` has at least one member)
+    :param buffer: The replay buffer the states come from
+    :param vec_normalize_env: The model's ``VecNormalize`` wrapper, if any
+    :param arch: ``consolidation_arch``
+    :param steps: ``consolidation_steps``
+    :param batch_size: States per gradient step
+    :param learning_rate: The learning rate of the distillation
+    :return: The distillation error (:func:`distillation_error`) on :data:`DISTILLATION_ERROR_STATES` fresh states
+    :raises ValueError: If the distilled network has a non-finite parameter (``Q^T`` is then left as it was)
+    """
+    q_net, ensemble = policy.q_net, policy.q_net_target.ensemble
+    network = initial_network(ensemble, arch, policy.activation_fn)
+    optimizer = policy.optimizer_class(network.parameters(), lr=learning_rate, **policy._optimizer_kwargs())
+
+    def sample(n_states: int) -> PyTorchObs:
+        return replay_states(buffer, n_states, vec_normalize_env, policy.device)
+
+    distil(network, q_net.features, ensemble, sample, steps, batch_size, optimizer)
+    network.eval()
+    error = distillation_error(network, q_net.features(sample(DISTILLATION_ERROR_STATES)), ensemble)
+    if not all(bool(th.isfinite(param).all()) for param in network.parameters()):
+        raise ValueError(
+            f"BDQN: the network distilled from the {ensemble.n_members} members of Q^T (consolidate_every) has "
+            "non-finite parameters (NaN or inf); Q^T is kept: lower the learning rate or consolidation_steps"
+        )
+    ensemble.reset_to([network])
+    return error
