@@ -126,7 +126,7 @@ def test_same_training_with_and_without_cache(make_model, double_q):
 
 @pytest.mark.parametrize("value", [0, -1, 1.5, "2", True])
 def test_bad_consolidate_every(make_model, value):
-    with pytest.raises(ValueError, match="consolidate_every must be an integer >= 1 .* or None"):
+    with pytest.raises(ValueError, match=r"consolidate_every must be an integer >= 1 .* or None"):
         make_model(consolidate_every=value)
 
 
@@ -225,9 +225,32 @@ def test_save_load_after_a_consolidation_continues_identically(make_model, tmp_p
         assert th.equal(a, b)
 
 
-def test_cnn_policy_consolidates(make_bdqn):
-    from tests.test_cnn_policy import SMALL_CNN, BrightnessEnv
+class BrightnessEnv(gym.Env):
+    """Random 2x36x36 images; reward 1 for action 1 on a bright image and action 0 on a dark one."""
 
+    observation_space = gym.spaces.Box(0, 255, (2, 36, 36), np.uint8)
+    action_space = gym.spaces.Discrete(2)
+
+    def _obs(self) -> np.ndarray:
+        self._bright = bool(self.np_random.random() < 0.5)
+        low = 128 if self._bright else 0
+        return self.np_random.integers(low, low + 128, self.observation_space.shape, np.uint8)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self._steps = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        reward = float(int(action) == int(self._bright))
+        self._steps += 1
+        return self._obs(), reward, False, self._steps >= 20, {}
+
+
+SMALL_CNN = dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=16))
+
+
+def test_cnn_policy_consolidates(make_bdqn):
     kwargs = dict(policy_kwargs=SMALL_CNN, buffer_size=300, learning_starts=40, train_freq=2, target_update_interval=40)
     model = make_bdqn(BrightnessEnv(), "CnnPolicy", consolidate_every=2, consolidation_steps=30, **kwargs)
     model.learn(170)  # merges at 80, 120 (consolidation) and 160
@@ -236,8 +259,9 @@ def test_cnn_policy_consolidates(make_bdqn):
     data = model.replay_buffer.sample(8)
     with th.no_grad():
         th.testing.assert_close(data.target_q, model.q_net_target(data.observations), rtol=1e-5, atol=1e-5)
-    with pytest.raises(ValueError, match="consolidate_every cannot be combined with CnnPolicy\\(share_features_extractor"):
-        make_bdqn(BrightnessEnv(), "CnnPolicy", consolidate_every=2, policy_kwargs=dict(SMALL_CNN, share_features_extractor=True))
+    shared = dict(SMALL_CNN, share_features_extractor=True)
+    with pytest.raises(ValueError, match=r"consolidate_every cannot be combined with CnnPolicy\(share_features_extractor"):
+        make_bdqn(BrightnessEnv(), "CnnPolicy", consolidate_every=2, policy_kwargs=shared)
     with pytest.raises(ValueError, match="consolidation_arch needs MlpPolicy"):
         make_bdqn(BrightnessEnv(), "CnnPolicy", consolidate_every=2, consolidation_arch=[8], policy_kwargs=SMALL_CNN)
 

@@ -178,9 +178,9 @@ def check_bdqn_options(model: Any) -> None:
         "consolidation_steps",
         "an integer >= 1 (gradient steps of each distillation)",
     )
+    arch = model.consolidation_arch
     check(
-        model.consolidation_arch is None
-        or (isinstance(model.consolidation_arch, (list, tuple)) and all(is_int(s) and s >= 1 for s in model.consolidation_arch)),
+        arch is None or (isinstance(arch, (list, tuple)) and all(is_int(size) and size >= 1 for size in arch)),
         "consolidation_arch",
         "a list of positive hidden sizes (as many as net_arch), or None for a member's architecture",
     )
