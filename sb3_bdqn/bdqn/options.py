@@ -13,7 +13,6 @@ from gymnasium import spaces
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import FlattenExtractor
 
-from sb3_bdqn.bdqn.ensemble import GrowableEnsemble
 from sb3_bdqn.common.checks import UnsupportedSpaceError, check_discrete_actions, check_dqn_options, is_int, is_number
 
 #: How a new residual starts (``residual_init``)
@@ -89,7 +88,8 @@ def check_consolidation_policy(consolidate_every: int | None, consolidation_arch
     """
     if consolidate_every is None:
         return
-    if not isinstance(policy.q_net_target.ensemble, GrowableEnsemble):
+    if not callable(getattr(policy.q_net_target.ensemble, "reset_to", None)):
+        # SharedExtractorEnsemble: its members are Q heads on the first member's extractor
         raise ValueError(
             "BDQN: consolidate_every cannot be combined with CnnPolicy(share_features_extractor=True) (the members "
             "share the first member's frozen extractor): use share_features_extractor=False or consolidate_every=None"
