@@ -54,8 +54,8 @@ def _watch_consolidations(seconds: list[float], errors: list[float]) -> None:
 def cost(args: argparse.Namespace) -> None:
     print(machine())
     print(
-        "| consolidate_every | learn (s) | learn CPU (s) | members held, max / last | ensemble KiB, max / last | predict (ms) | "
-        "consolidations | s each |\n|---|---|---|---|---|---|---|---|"
+        "| consolidate_every | learn (s) | learn CPU (s) | members held, max / last | ensemble KiB, max / last | "
+        "predict (ms) | consolidations | s each |\n|---|---|---|---|---|---|---|---|"
     )
     for every in (None, args.consolidate_every):
         seconds: list[float] = []
@@ -86,12 +86,13 @@ def cost(args: argparse.Namespace) -> None:
             model.predict(obs, deterministic=True)
             durations.append(time.perf_counter() - begin)
         each = f"{statistics.mean(seconds):.2f}" if seconds else "-"
+        kib = f"{max(sizes) / 1024:.0f} / {sizes[-1] / 1024:.0f}"
         print(
-            f"| {every} | {learn_seconds:.1f} | {learn_cpu:.1f} | {max(held)} / {held[-1]} | {max(sizes) / 1024:.0f} / {sizes[-1] / 1024:.0f} "
+            f"| {every} | {learn_seconds:.1f} | {learn_cpu:.1f} | {max(held)} / {held[-1]} | {kib} "
             f"| {1000 * statistics.median(durations):.3f} | {len(seconds)} | {each} |"
         )
         if errors:
-            print(f"distillation errors: {[round(error, 4) for error in errors]}")
+            print("distillation errors: " + ", ".join(f"{error:.2e}" for error in errors))
 
 
 def acrobot(args: argparse.Namespace) -> None:
@@ -136,7 +137,9 @@ def acrobot(args: argparse.Namespace) -> None:
     start = time.perf_counter()
     model.learn(30_000)
     seconds = time.perf_counter() - start
-    scores, _ = evaluate_policy(model, gym.make("Acrobot-v1"), n_eval_episodes=10, deterministic=True, return_episode_rewards=True)
+    scores, _ = evaluate_policy(
+        model, gym.make("Acrobot-v1"), n_eval_episodes=10, deterministic=True, return_episode_rewards=True
+    )
     third = max(1, len(fits) // 3)
     first, last = np.array(fits[:third]), np.array(fits[-third:])
     print(

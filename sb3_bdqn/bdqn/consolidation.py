@@ -27,6 +27,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_bdqn.bdqn.ensemble import FusedEnsemble
+from sb3_bdqn.bdqn.target_cache import observation_chunk_rows
 
 #: Replay states on which the distillation error is measured (drawn afresh after the distillation)
 DISTILLATION_ERROR_STATES = 1024
@@ -77,9 +78,11 @@ def distil(
     steps: int,
     batch_size: int,
     optimizer: th.optim.Optimizer,
+    chunk_steps: int = 1,
 ) -> None:
     """
-    Regress ``network(features(s))`` on ``target(features(s))`` (all actions at once, mean squared error).
+    Regress ``network(features(s))`` on ``target(features(s))`` (all actions at once, mean squared error). The
+    states of ``chunk_steps`` gradient steps are drawn, and their targets computed, in one pass.
 
     :param network: The network to train (in place)
     :param features: Observations to the members' input
@@ -88,15 +91,18 @@ def distil(
     :param steps: Gradient steps
     :param batch_size: States per gradient step
     :param optimizer: Over ``network``'s parameters
+    :param chunk_steps: Gradient steps per pass
     """
-    for _ in range(steps):
+    for first in range(0, steps, chunk_steps):
+        n_steps = min(chunk_steps, steps - first)
         with th.no_grad():
-            inputs = features(sample(batch_size))
+            inputs = features(sample(n_steps * batch_size))
             values = target(inputs)
-        loss = F.mse_loss(network(inputs), values)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
+        for batch, batch_values in zip(inputs.split(batch_size), values.split(batch_size), strict=True):
+            loss = F.mse_loss(network(batch), batch_values)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
 
 
 @th.no_grad()
@@ -146,7 +152,9 @@ def consolidate(
     def sample(n_states: int) -> PyTorchObs:
         return replay_states(buffer, n_states, vec_normalize_env, policy.device)
 
-    distil(network, q_net.features, ensemble, sample, steps, batch_size, optimizer)
+    # as many states per pass as the target cache's passes over stored observations take
+    chunk_steps = max(1, observation_chunk_rows(buffer.observation_space) // batch_size)
+    distil(network, q_net.features, ensemble, sample, steps, batch_size, optimizer, chunk_steps)
     network.eval()
     error = distillation_error(network, q_net.features(sample(DISTILLATION_ERROR_STATES)), ensemble)
     if not all(bool(th.isfinite(param).all()) for param in network.parameters()):
