@@ -1,6 +1,7 @@
 """Consolidation (consolidate_every): member counts, the distillation, the cached targets, save/load, interactions."""
 
 import functools
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -12,6 +13,7 @@ from stable_baselines3.common.logger import configure
 import sb3_bdqn.bdqn.bdqn as bdqn_module
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
 from sb3_bdqn.bdqn.consolidation import distillation_error
+from sb3_bdqn.bdqn.guards import EnsembleMemoryWarning, warn_memory_budget
 
 
 @pytest.fixture
@@ -144,7 +146,7 @@ def test_consolidation_arch_needs_the_depth_of_net_arch(make_model):
         make_model(consolidate_every=2, consolidation_arch=[8, 8])
 
 
-def test_wider_distilled_network(make_model):
+def test_wider_distilled_network(make_model, tmp_path):
     model = make_model(consolidate_every=2, consolidation_arch=[32])
     model.learn(450)
     ensemble = model.q_net_target.ensemble
@@ -156,6 +158,36 @@ def test_wider_distilled_network(make_model):
     with th.no_grad():
         expected = sum(ensemble.member(index)(obs) for index in range(2))
         th.testing.assert_close(ensemble(obs), expected, rtol=1e-5, atol=1e-5)
+    model.save(tmp_path / "model.zip")
+    loaded = BDQN.load(tmp_path / "model.zip")
+    assert loaded.consolidation_arch == [32] and loaded.q_net_target.ensemble.member_widths == [[32], [16]]
+    assert loaded.q_net_target.ensemble.fingerprint == ensemble.fingerprint
+    assert th.equal(loaded.q_net(obs), model.q_net(obs))
+
+
+def test_merge_under_no_grad(make_model):
+    model = make_model(consolidate_every=1)
+    model.learn(150)
+    assert model.n_consolidations == 1
+    with th.no_grad():
+        model._boosting.updates = max(model._boosting.updates, 1)
+        assert model.merge()
+    assert (model.n_merges, model.n_consolidations, model.n_members) == (2, 2, 1)
+
+
+def test_memory_budget_counts_the_members_held(make_model, monkeypatch):
+    member_nbytes = 1000
+    with pytest.warns(EnsembleMemoryWarning, match="about 20 members"):
+        warn_memory_budget(2000, 0, member_nbytes, 100, None, 5 * member_nbytes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # at most consolidate_every + 1 members held
+        warn_memory_budget(2000, 0, member_nbytes, 100, None, 5 * member_nbytes, max_held=4)
+    calls = []
+    monkeypatch.setattr(bdqn_module, "warn_memory_budget", lambda *args: calls.append(args))
+    make_model(consolidate_every=3).learn(1)
+    make_model().learn(1)
+    assert [args[-1] for args in calls] == [4, None]
 
 
 def test_memory_and_members_stay_bounded(make_model):

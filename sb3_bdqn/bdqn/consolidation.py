@@ -98,11 +98,12 @@ def distil(
         with th.no_grad():
             inputs = features(sample(n_steps * batch_size))
             values = target(inputs)
-        for batch, batch_values in zip(inputs.split(batch_size), values.split(batch_size), strict=True):
-            loss = F.mse_loss(network(batch), batch_values)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
+        with th.enable_grad():  # also where the caller turned gradients off
+            for batch, batch_values in zip(inputs.split(batch_size), values.split(batch_size), strict=True):
+                loss = F.mse_loss(network(batch), batch_values)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
 
 
 @th.no_grad()
