@@ -85,6 +85,10 @@ BOOSTING_CHOICES: dict[str, list[Any]] = {
     "reset_optimizer": [True, False],
     "shrinkage": [0.25, 0.5, 1.0],
     "max_members": [None, 50, 100, 200, 400],
+    "residual_target": ["bellman", "target_difference"],
+    "merge_trigger": ["steps", "fit"],
+    "merge_fit_threshold": [0.25, 0.5, 0.75],
+    "merge_max_periods": [2, 4, 8],
     "consolidate_every": [None, 10, 25],
 }
 
@@ -186,8 +190,9 @@ def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     ``n_hidden``), how often it trains and how many gradient steps it takes per environment step (``train_freq``,
     ``gradient_ratio``), how each residual starts (``residual_init``, including ``warm_start``), whether the optimizer
     state starts afresh with each residual (``reset_optimizer``), the merge's step size (``shrinkage``), a cap on
-    the number of merges (``max_members``) and consolidation (``consolidate_every``). The other hyperparameters come
-    from the file's block.
+    the number of merges (``max_members``), what each residual fits (``residual_target``), when it is merged
+    (``merge_trigger``, with ``merge_fit_threshold`` and ``merge_max_periods``) and consolidation
+    (``consolidate_every``). The other hyperparameters come from the file's block.
 
     :param trial: The Optuna trial
     :param n_actions: Size of a continuous action space (unused: BDQN's actions are discrete)

@@ -185,8 +185,10 @@ def test_memory_budget_counts_the_members_held(make_model, monkeypatch):
         warn_memory_budget(2000, 0, member_nbytes, 100, None, 5 * member_nbytes, max_held=4)
     calls = []
     monkeypatch.setattr(bdqn_module, "warn_memory_budget", lambda *args: calls.append(args))
-    make_model(consolidate_every=3).learn(1)
-    make_model().learn(1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # learn(1) merges nothing, and says so
+        make_model(consolidate_every=3).learn(1)
+        make_model().learn(1)
     assert [args[-1] for args in calls] == [4, None]
 
 
@@ -306,3 +308,42 @@ def test_dict_observations(make_model):
     model = make_model(env=env, policy="MultiInputPolicy", consolidate_every=2)
     model.learn(250)
     assert (model.n_merges, model.n_consolidations, model.n_members) == (2, 1, 1)
+
+
+@pytest.mark.parametrize("cache_targets", [True, False])
+def test_target_difference_keeps_the_last_member(make_model, monkeypatch, cache_targets):
+    model = make_model(consolidate_every=2, residual_target="target_difference", cache_targets=cache_targets)
+    seen = []
+    original = bdqn_module.consolidate
+
+    def spy(policy, *args):
+        obs = _stored_obs(model)
+        ensemble = policy.q_net_target.ensemble
+        with th.no_grad():
+            last = ensemble.member_output(obs, -1)
+            before = policy.q_net_target(obs) - last
+        error = original(policy, *args)
+        with th.no_grad():
+            # Q^T_{k-1} is distilled, the last member kept as it was
+            assert th.equal(ensemble.member_output(obs, -1), last)
+            seen.append((before, policy.q_net_target.previous_values(obs, policy.q_net_target(obs)), error))
+        return error
+
+    monkeypatch.setattr(bdqn_module, "consolidate", spy)
+    model.learn(450)  # consolidations at merges 2 (of one member: a copy) and 4
+    assert (model.n_merges, model.n_consolidations, model.n_members) == (4, 2, 2)
+    model.learn(100, reset_num_timesteps=False)
+    assert (model.n_merges, model.n_consolidations, model.n_members) == (5, 2, 3)
+    for before, after, error in seen:
+        relative = float((after - before).pow(2).mean() / before.pow(2).mean())
+        assert relative < 0.05 and error < 0.05
+    if cache_targets:
+        model.refresh_target_cache()
+        cache, buffer = model.target_cache, model.replay_buffer
+        obs = th.as_tensor(buffer.stored_observations(True).reshape(-1, 4))
+        with th.no_grad():
+            next_values = model.q_net_target(obs)
+            previous = model.q_net_target.previous_values(obs, next_values)
+        size = buffer.size()
+        np.testing.assert_allclose(cache.next_values[:size].reshape(-1, 2), next_values.numpy(), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(cache.previous_next_values[:size].reshape(-1, 2), previous.numpy(), rtol=1e-5, atol=1e-5)

@@ -132,9 +132,12 @@ def consolidate(
     steps: int,
     batch_size: int,
     learning_rate: float,
+    keep_last: bool = False,
 ) -> float:
     """
-    Distil the policy's ``Q^T`` into one network on replay states and make it the only member.
+    Distil the policy's ``Q^T`` into one network on replay states and make it the only member; with ``keep_last``,
+    distil ``Q^T`` without its last member (``Q^T_{k-1}``, which target differences need) and keep that member
+    beside the distilled network.
 
     :param policy: The model's policy (:class:`~sb3_bdqn.BoostedQPolicy`; ``Q^T`` has at least one member)
     :param buffer: The replay buffer the states come from
@@ -143,11 +146,18 @@ def consolidate(
     :param steps: ``consolidation_steps``
     :param batch_size: States per gradient step
     :param learning_rate: The learning rate of the distillation
+    :param keep_last: Keep the last merged member (a :class:`~sb3_bdqn.bdqn.ensemble.FusedEnsemble` of at least two)
     :return: The distillation error (:func:`distillation_error`) on :data:`DISTILLATION_ERROR_STATES` fresh states
     :raises ValueError: If the distilled network has a non-finite parameter (``Q^T`` is then left as it was)
     """
     q_net, ensemble = policy.q_net, policy.q_net_target.ensemble
     network = initial_network(ensemble, arch, policy.activation_fn)
+    kept = [ensemble.member(-1)] if keep_last else []
+
+    def target(features: th.Tensor) -> th.Tensor:
+        values = ensemble(features)
+        return values - ensemble.member_output(features, -1) if keep_last else values
+
     optimizer = policy.optimizer_class(network.parameters(), lr=learning_rate, **policy._optimizer_kwargs())
 
     def sample(n_states: int) -> PyTorchObs:
@@ -155,13 +165,13 @@ def consolidate(
 
     # as many states per pass as the target cache's passes over stored observations take
     chunk_steps = max(1, observation_chunk_rows(buffer.observation_space) // batch_size)
-    distil(network, q_net.features, ensemble, sample, steps, batch_size, optimizer, chunk_steps)
+    distil(network, q_net.features, target, sample, steps, batch_size, optimizer, chunk_steps)
     network.eval()
-    error = distillation_error(network, q_net.features(sample(DISTILLATION_ERROR_STATES)), ensemble)
+    error = distillation_error(network, q_net.features(sample(DISTILLATION_ERROR_STATES)), target)
     if not all(bool(th.isfinite(param).all()) for param in network.parameters()):
         raise ValueError(
             f"BDQN: the network distilled from the {ensemble.n_members} members of Q^T (consolidate_every) has "
             "non-finite parameters (NaN or inf); Q^T is kept: lower the learning rate or consolidation_steps"
         )
-    ensemble.reset_to([network])
+    ensemble.reset_to([network, *kept])
     return error

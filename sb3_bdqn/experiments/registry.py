@@ -9,7 +9,6 @@ shared between experiments run once when they share an output directory, tidy re
 
 import json
 import math
-import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -19,7 +18,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_bdqn.common.io import atomic_write
+from sb3_bdqn.common.io import atomic_copy, atomic_write
 from sb3_bdqn.experiments.backends import code_commit, machine, run_specs
 from sb3_bdqn.experiments.data import tidy_rows, write_data
 from sb3_bdqn.experiments.learning_quality import LEARNING_QUALITY
@@ -103,9 +102,51 @@ def publish(name: str, directory: str | Path, docs: str | Path, subset: bool = F
         for source in matches:
             destination = docs / target / source.name if target.endswith("/") else docs / target
             destination.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(source, destination)
+            atomic_copy(source, destination)
             written.append(destination)
     return written
+
+
+#: The profiles whose runs are published (``--publish``, ``--publish-rerun``): the documentation reports the full
+#: protocol; a smoke run checks the pipeline in seconds and never replaces what the pages read
+PUBLISHED_PROFILES = ("full",)
+
+
+def published_meta(name: str, docs: str | Path) -> dict[str, Any] | None:
+    """The ``summary.json`` that an experiment published into ``docs`` (``None`` where none is there)."""
+    target = EXPERIMENTS[name].publish.get("summary.json")
+    path = Path(docs) / target if target is not None else None
+    if path is None or not path.exists():
+        return None
+    return json.loads(path.read_text())
+
+
+def check_replacing(name: str, docs: str | Path, profile: str, n_runs: int | None) -> None:
+    """
+    Refuse to publish over an experiment's published data of another profile, or of more runs (e.g. ``--seeds 1``
+    over the reported seeds): what the results pages read is replaced only on request (``--force``).
+
+    :param name: One of :data:`EXPERIMENTS`
+    :param docs: The documentation folder
+    :param profile: The profile of the runs to publish
+    :param n_runs: Their number of runs (``None``: not known yet, only the profile is compared)
+    :raises ValueError: Naming the published file, its profile and runs, and ``--force``
+    """
+    meta = published_meta(name, docs)
+    if meta is None:
+        return
+    where = Path(docs) / EXPERIMENTS[name].publish["summary.json"]
+    old_profile, old_runs = meta.get("profile"), meta.get("n_runs")
+    problem = None
+    if old_profile is not None and old_profile != profile:
+        problem = f"profile {old_profile!r}, these runs are of profile {profile!r}"
+    elif isinstance(old_runs, int) and n_runs is not None and n_runs < old_runs:
+        problem = f"{old_runs} runs, these are {n_runs}"
+    if problem is not None:
+        raise ValueError(
+            f"{name}: {where} (commit {meta.get('commit', 'unknown')}, {meta.get('date', 'no date')}) holds published "
+            f"data of {problem}: publishing would replace it. Publish into another folder, or pass --force to replace it"
+        )
 
 
 def publish_rerun(name: str, directory: str | Path, docs: str | Path) -> list[Path]:
@@ -133,7 +174,7 @@ def publish_rerun(name: str, directory: str | Path, docs: str | Path) -> list[Pa
     written = []
     for source, suffix in (("data.csv", ".csv"), ("summary.json", ".json")):
         destination = target / f"{name}-{commit}{suffix}"
-        shutil.copyfile(directory / source, destination)
+        atomic_copy(directory / source, destination)
         written.append(destination)
     return written
 
