@@ -347,3 +347,20 @@ def test_target_difference_keeps_the_last_member(make_model, monkeypatch, cache_
         size = buffer.size()
         np.testing.assert_allclose(cache.next_values[:size].reshape(-1, 2), next_values.numpy(), rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(cache.previous_next_values[:size].reshape(-1, 2), previous.numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_layer_norm_members(make_model, monkeypatch):
+    model = make_model(consolidate_every=2, policy_kwargs=dict(net_arch=[16], layer_norm=True), consolidation_steps=500)
+    seen = _spy_on_consolidations(model, monkeypatch)
+    model.learn(450)
+    assert (model.n_merges, model.n_consolidations, model.n_members) == (4, 2, 1)
+    ensemble = model.q_net_target.ensemble
+    obs = _stored_obs(model)
+    with th.no_grad():
+        # the distilled member is a LayerNorm MLP like the others, its copy exact
+        th.testing.assert_close(ensemble.member(0)(obs), ensemble(obs))
+        for before, after, error in seen:
+            assert float((after - before).pow(2).mean() / before.pow(2).mean()) < 0.05 and error < 0.05
+    model.refresh_target_cache()
+    size = model.replay_buffer.size()
+    np.testing.assert_allclose(model.target_cache.values[:size, 0], ensemble(obs).numpy(), rtol=1e-5, atol=1e-5)

@@ -19,14 +19,13 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_bdqn.bdqn.ensemble import FusedEnsemble
+from sb3_bdqn.bdqn.ensemble import FusedEnsemble, member_mlp
 from sb3_bdqn.bdqn.target_cache import observation_chunk_rows
 
 #: Replay states on which the distillation error is measured (drawn afresh after the distillation)
@@ -65,7 +64,7 @@ def initial_network(ensemble: Any, arch: list[int] | None, activation_fn: type[n
     """
     if isinstance(ensemble, FusedEnsemble) and arch is not None and ensemble.member_widths[0] != list(arch):
         reference = ensemble.output_bias
-        mlp = nn.Sequential(*create_mlp(ensemble.input_dim, ensemble.n_outputs, list(arch), activation_fn))
+        mlp = member_mlp(ensemble.input_dim, ensemble.n_outputs, list(arch), activation_fn, ensemble.layer_norm)
         return mlp.to(device=reference.device, dtype=reference.dtype)
     return ensemble.member(0).requires_grad_(True).train()
 
