@@ -536,8 +536,8 @@ class FusedEnsemble(GrowableEnsemble):
     @th.no_grad()
     def member(self, index: int) -> nn.Sequential:
         """
-        A copy of one member as an independent MLP (:func:`member_mlp` of its hidden sizes, its ``LayerNorm`` layers
-        included, trainable).
+        A copy of one member as an independent MLP (:func:`~sb3_bdqn.bdqn.ensemble.member_mlp` of its hidden sizes,
+        its ``LayerNorm`` layers included, trainable).
 
         :param index: Index of the member, in merge order
         :return: The member, on the ensemble's device and in its dtype
