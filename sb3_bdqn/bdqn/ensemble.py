@@ -546,8 +546,8 @@ class FusedEnsemble(GrowableEnsemble):
         widths = [weight.shape[0] for weight, _ in layers[:-1]]
         mlp = member_mlp(self.input_dim, self.n_outputs, widths, type(self.activation), self.layer_norm)
         mlp = mlp.to(device=self.output_bias.device, dtype=self.output_bias.dtype)
-        pairs = zip([*linear_layers(mlp), *norm_layers(mlp)], [*layers, *self.member_norms(index)], strict=True)
-        for module, (weight, bias) in pairs:
+        modules: list[nn.Linear | nn.LayerNorm] = [*linear_layers(mlp), *norm_layers(mlp)]
+        for module, (weight, bias) in zip(modules, [*layers, *self.member_norms(index)], strict=True):
             module.weight.copy_(weight)
             module.bias.copy_(bias)
         return mlp
