@@ -40,10 +40,12 @@ from sb3_bdqn.bdqn.guards import (
     warn_memory_budget,
     warn_no_merge,
 )
+from sb3_bdqn.bdqn.consolidation import consolidate
 from sb3_bdqn.bdqn.loaded_state import check_loaded_state
 from sb3_bdqn.bdqn.target_cache import TargetCache
 from sb3_bdqn.bdqn.options import (
     check_bdqn_options,
+    check_consolidation_policy,
     check_residual_schedule_policy,
     check_residual_target_policy,
     check_spaces,
@@ -127,7 +129,8 @@ class BDQN(OffPolicyAlgorithm):
         transitions, the training values or a loaded model or buffer, before it reaches the ensemble
         (:doc:`/reliability`); ``False`` turns the checks off (a merge still refuses a non-finite member)
     :param max_members: Largest number of members of ``Q^T`` (``None``: no limit); once reached, merges stop and the
-        residual keeps training against the final target
+        residual keeps training against the final target. With ``consolidate_every`` it counts merges (boosting
+        iterations, :attr:`n_merges`), not the members held
     :param ensemble_memory_budget: Bytes that the members' parameters may take: ``learn`` warns when the ensemble it
         will grow to exceeds it. ``None``: half of the device's memory (the physical memory on the CPU)
     :param numpy_update: On the CPU, train a residual that is a plain MLP with ``th.optim.Adam`` by a hand-written
@@ -151,6 +154,16 @@ class BDQN(OffPolicyAlgorithm):
         :mod:`sb3_bdqn.bdqn.window`), and ``q_net_target``, the sum of every member but the residual, changes between
         merges. Above 1: an MLP residual, autograd (not the NumPy update) and no cached targets (``cache_targets``
         ``"auto"`` does not cache, ``True`` is refused)
+    :param consolidate_every: Consolidation (``None``, the default: none): every ``consolidate_every`` merges,
+        ``Q^T`` is distilled into one network, which then replaces the members it sums up, so ``n_members`` is 1 plus
+        the members merged since (see :mod:`sb3_bdqn.bdqn.consolidation`; logged: ``train/distillation_error``, the
+        relative error on fresh replay states, and ``train/n_consolidations``). With
+        ``residual_target="target_difference"`` the last merged member is kept beside the distilled network (2 plus
+        those merged since), so that ``Q^T_{k-1}`` stays the sum without it
+    :param consolidation_steps: Gradient steps of each distillation (batches of ``batch_size`` replay states, the
+        current learning rate, a fresh optimizer of the policy's ``optimizer_class``)
+    :param consolidation_arch: Hidden sizes of the distilled network (``None``, the default: a member's, the
+        distillation then starts from a copy of the first member); as many layers as ``net_arch``, MLP members only
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     :param exploration_schedule: Not an option (refused with an error naming ``exploration_schedule_type``): SB3's name
         of the schedule callable that the model builds
@@ -209,6 +222,9 @@ class BDQN(OffPolicyAlgorithm):
         merge_fit_threshold: float = 0.5,
         merge_max_periods: int = 4,
         trainable_members: int = 1,
+        consolidate_every: int | None = None,
+        consolidation_steps: int = 1000,
+        consolidation_arch: list[int] | None = None,
         _init_setup_model: bool = True,
         *,
         exploration_schedule: None = None,
@@ -266,6 +282,9 @@ class BDQN(OffPolicyAlgorithm):
         self.merge_fit_threshold = merge_fit_threshold
         self.merge_max_periods = merge_max_periods
         self.trainable_members = trainable_members
+        self.consolidate_every = consolidate_every
+        self.consolidation_steps = consolidation_steps
+        self.consolidation_arch = list(consolidation_arch) if isinstance(consolidation_arch, tuple) else consolidation_arch
         # When to merge: the current residual's counters, early stopping (built by _setup_model, kept by save and load)
         self._boosting = Boosting()
         # num_timesteps at the end of the last completed environment step (see save)
@@ -311,6 +330,7 @@ class BDQN(OffPolicyAlgorithm):
         check_residual_schedule_policy(self.residual_schedule, self.policy)
         check_residual_target_policy(self.residual_target, self.policy)
         check_trainable_members_policy(self.trainable_members, self.policy)
+        check_consolidation_policy(self.consolidate_every, self.consolidation_arch, self.policy)
         # Early stopping of boosting (a loaded model keeps its state)
         self._boosting.set_boosting_stop(self.boosting_stop)
         self._setup_target_cache()
@@ -408,8 +428,18 @@ class BDQN(OffPolicyAlgorithm):
 
     @property
     def n_members(self) -> int:
-        """Number of merged members in the target ``Q^T``."""
+        """Number of members held in the target ``Q^T`` (after a consolidation: 1 plus the members merged since)."""
         return self.policy.n_members
+
+    @property
+    def n_merges(self) -> int:
+        """Number of merges made (boosting iterations): ``n_members`` unless ``consolidate_every`` consolidated them."""
+        return self._boosting.n_merges(self.n_members)
+
+    @property
+    def n_consolidations(self) -> int:
+        """Number of consolidations made (``consolidate_every``)."""
+        return self._boosting.consolidations
 
     @property
     def last_fit(self) -> MemberFit | None:
@@ -476,7 +506,7 @@ class BDQN(OffPolicyAlgorithm):
         trigger = FitTrigger(self.merge_fit_threshold, self.merge_max_periods) if self.merge_trigger == "fit" else None
         boosting = self._boosting
         refusal = boosting.refusal(
-            self.n_members, self.max_members, self.num_timesteps, self.boosting_stop, trigger, self._member_fit
+            self.n_merges, self.max_members, self.num_timesteps, self.boosting_stop, trigger, self._member_fit
         )
         if refusal is not None:
             if refusal != "untrained":
@@ -496,15 +526,45 @@ class BDQN(OffPolicyAlgorithm):
             member, scale = self.q_net.residual_forward, self.policy.shrinkage * self.tau
             cache.add_member(self.replay_buffer, self.q_net_target, member, self.device, scale)
         self.policy.merge(self.trainable_members, self.tau)
-        arch = self._boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_members)
+        arch = self._boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_merges)
         if arch is not None:
             self.policy.set_residual_arch(arch)
             self.logger.record("train/residual_width", sum(arch))
         if cache is not None:
             cache.merged(self.q_net_target)
         self.logger.record("train/merge_time_ms", 1000 * (time.perf_counter() - start))
+        if self._boosting.consolidation_due(self.consolidate_every, self.n_members, self._keeps_last_member):
+            self._consolidate()
         self.logger.record("train/n_members", self.n_members)
         return True
+
+    @property
+    def _keeps_last_member(self) -> bool:
+        """Whether a consolidation keeps the last merged member (target differences need ``Q^T_{k-1}``)."""
+        return self.residual_target == "target_difference"
+
+    def _consolidate(self) -> None:
+        """Distil ``Q^T`` into one network that replaces its members (``consolidate_every``); the cache follows."""
+        start = time.perf_counter()
+        n_members = self.n_members
+        error = consolidate(
+            self.policy,
+            self.replay_buffer,
+            self._vec_normalize_env,
+            self.consolidation_arch,
+            self.consolidation_steps,
+            self.batch_size,
+            self.lr_schedule(self._current_progress_remaining),
+            self._keeps_last_member,
+        )
+        self._boosting.consolidated(n_members, self.n_members)
+        cache = self.target_cache
+        if cache is not None:
+            # Q^T changed as a whole: every stored transition's values are computed again
+            cache.sync(self.replay_buffer, self.q_net_target, self.device)
+        self.logger.record("train/distillation_error", error)
+        self.logger.record("train/n_consolidations", self.n_consolidations)
+        self.logger.record("train/consolidation_time_ms", 1000 * (time.perf_counter() - start))
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         if gradient_steps == 0:
@@ -637,6 +697,7 @@ class BDQN(OffPolicyAlgorithm):
             self.target_update_interval,
             self.max_members,
             budget if budget is not None else default_memory_budget(self.device),
+            None if self.consolidate_every is None else self.consolidate_every + 1,
         )
         warn_no_merge(self, total_timesteps, reset_num_timesteps)
         return super().learn(

@@ -117,6 +117,9 @@ class Boosting:
     its batches' mean absolute Bellman residuals), the first merged residual's mean, ``max_members``, early stopping
     (:class:`BoostingStop`) and ``residual_schedule`` (:func:`scheduled_arch`). Saved with the model.
 
+    With ``consolidate_every``, it also counts the consolidations and the merges that the distilled member sums up
+    (:meth:`n_merges`, :meth:`consolidation_due`, :meth:`consolidated`).
+
     :param boosting_stop: ``boosting_stop`` (``None``: no early stopping)
     """
 
@@ -126,6 +129,13 @@ class Boosting:
     fit: MemberFit | None = None
     #: The step at which ``fit`` was measured for the current residual (``None``: not yet)
     fit_step: int | None = None
+    #: Consolidations made (class attributes: the defaults of a model saved before consolidation existed)
+    consolidations: int = 0
+    #: Merges made when the last consolidation was (0 before the first)
+    merges_consolidated: int = 0
+    #: Members held right after the last consolidation (0 before the first): the distilled one, and with
+    #: ``residual_target="target_difference"`` the last merged member kept beside it
+    kept: int = 0
 
     def __init__(self, boosting_stop: Mapping[str, Any] | None = None) -> None:
         #: Gradient steps of the current residual (a merge needs at least one)
@@ -140,6 +150,42 @@ class Boosting:
         self.stopped_at: int | None = None
         #: Whether the warning about ``max_members`` was given (again after loading: the model resets it)
         self.max_members_warned = False
+        self.consolidations = 0
+        self.merges_consolidated = 0
+        self.kept = 0
+
+    def n_merges(self, n_members: int) -> int:
+        """
+        Merges made so far (boosting iterations): ``n_members`` without consolidation, otherwise the merges made at
+        the last consolidation plus the members merged since.
+
+        :param n_members: Members held now
+        """
+        return n_members - self.kept + self.merges_consolidated
+
+    def consolidation_due(self, consolidate_every: int | None, n_members: int, keep_last: bool = False) -> bool:
+        """
+        Whether ``consolidate_every`` merges were made since the last consolidation (or the start), with at least
+        one member to distil.
+
+        :param consolidate_every: ``consolidate_every`` (``None``: never)
+        :param n_members: Members held now
+        :param keep_last: Whether the last merged member is kept beside the distilled one
+        """
+        if consolidate_every is None:
+            return False
+        return n_members - self.kept >= consolidate_every and n_members > int(keep_last)
+
+    def consolidated(self, n_members: int, kept: int) -> None:
+        """
+        A consolidation replaced the members by one distilled member (and the last merged one, if kept).
+
+        :param n_members: Members held before it
+        :param kept: Members held after it
+        """
+        self.merges_consolidated = self.n_merges(n_members)
+        self.kept = kept
+        self.consolidations += 1
 
     def set_boosting_stop(self, boosting_stop: Mapping[str, Any] | None) -> None:
         """Follow ``boosting_stop``: none without it, a new early stopping if it had none (a loaded one is kept)."""

@@ -52,6 +52,9 @@ BOOSTING_STATE: tuple[tuple[str, Any, str], ...] = (
     ("stopped_at", lambda value: value is None or (is_int(value) and value >= 0), "None or an integer >= 0"),
     ("periods", _at_least(0, integer=True), "an integer >= 0 (boosting intervals the residual waited, merge_trigger='fit')"),
     ("fit_step", lambda value: value is None or (is_int(value) and value >= 0), "None or an integer >= 0"),
+    ("consolidations", _at_least(0, integer=True), "an integer >= 0 (consolidations made, consolidate_every)"),
+    ("merges_consolidated", _at_least(0, integer=True), "an integer >= 0 (merges made at the last consolidation)"),
+    ("kept", _at_least(0, integer=True), "an integer >= 0 (members held after the last consolidation)"),
 )
 #: The state of early stopping (:class:`~sb3_bdqn.bdqn.boosting.BoostingStop`), as for :data:`LOADED_STATE`
 STOPPER_STATE: tuple[tuple[str, Any, str], ...] = (

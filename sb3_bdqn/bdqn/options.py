@@ -82,6 +82,38 @@ def check_residual_schedule_policy(schedule: Mapping[str, Any] | None, policy: A
         )
 
 
+def check_consolidation_policy(consolidate_every: int | None, consolidation_arch: list[int] | None, policy: Any) -> None:
+    """
+    Check that the policy's target can be consolidated (``consolidate_every``) into a network of these sizes.
+
+    :param consolidate_every: The model's ``consolidate_every`` (``None``: nothing to check)
+    :param consolidation_arch: The model's ``consolidation_arch`` (``None``: the members' own architecture)
+    :param policy: The model's policy (a :class:`~sb3_bdqn.BoostedQPolicy`)
+    :raises ValueError: For a shared features extractor, or a ``consolidation_arch`` the ensemble cannot hold
+    """
+    if consolidate_every is None:
+        return
+    if not callable(getattr(policy.q_net_target.ensemble, "reset_to", None)):
+        # SharedExtractorEnsemble: its members are Q heads on the first member's extractor
+        raise ValueError(
+            "BDQN: consolidate_every cannot be combined with CnnPolicy(share_features_extractor=True) (the members "
+            "share the first member's frozen extractor): use share_features_extractor=False or consolidate_every=None"
+        )
+    if consolidation_arch is None:
+        return
+    if not policy.residual_is_mlp:
+        raise ValueError(
+            "BDQN: consolidation_arch needs MlpPolicy or MultiInputPolicy over vector observations (members that are "
+            f"MLPs), got {type(policy).__name__} with {type(policy.q_net).__name__}: use consolidation_arch=None (a "
+            "member's architecture)"
+        )
+    if len(consolidation_arch) != len(policy.net_arch):
+        raise ValueError(
+            f"BDQN: consolidation_arch must have as many hidden layers as net_arch ({len(policy.net_arch)}: the fused "
+            f"ensemble holds members of one depth), got {consolidation_arch!r}"
+        )
+
+
 def check_residual_target_policy(residual_target: str, policy: Any) -> None:
     """
     Check that the policy's ensemble can give the previous target ``Q^T_{k-1}`` that target differences need.
@@ -224,6 +256,28 @@ def check_bdqn_options(model: Any) -> None:
             f"{model.trainable_members}: each member of the window fits the Bellman residual of the members before it "
             "(the chain), while target differences need frozen members; use residual_target='bellman' or "
             "trainable_members=1"
+        )
+    check(
+        model.consolidate_every is None or (is_int(model.consolidate_every) and model.consolidate_every >= 1),
+        "consolidate_every",
+        "an integer >= 1 (merges between two consolidations), or None for no consolidation",
+    )
+    check(
+        is_int(model.consolidation_steps) and model.consolidation_steps >= 1,
+        "consolidation_steps",
+        "an integer >= 1 (gradient steps of each distillation)",
+    )
+    arch = model.consolidation_arch
+    check(
+        arch is None or (isinstance(arch, (list, tuple)) and all(is_int(size) and size >= 1 for size in arch)),
+        "consolidation_arch",
+        "a list of positive hidden sizes (as many as net_arch), or None for a member's architecture",
+    )
+    if model.consolidate_every is not None and model.trainable_members > 1:
+        raise ValueError(
+            f"BDQN: consolidate_every={model.consolidate_every!r} cannot be combined with trainable_members="
+            f"{model.trainable_members}: a consolidation distils frozen members, and the window's members still train; "
+            "use consolidate_every=None or trainable_members=1"
         )
     check(
         model.ensemble_memory_budget is None or (is_number(model.ensemble_memory_budget) and model.ensemble_memory_budget > 0),
