@@ -2,16 +2,24 @@
 The ``conftest.py`` that ``scripts/run_sb3_suite.py`` writes into SB3's ``tests/``: SB3's tests with
 ``stable_baselines3.DQN`` replaced by ``sb3_bdqn.BDQN`` (nothing else of SB3 is changed).
 
+A test that counts every warning (``recwarn``) sees ``NoMergeWarning`` set aside: SB3's tests learn for a few hundred
+steps at DQN's default ``target_update_interval`` of 10,000, where BDQN warns that no member can be merged
+(``test_save_load.py::test_warn_buffer`` asserts that a 50-step ``learn`` warns of nothing); the warning is
+tested by the project's own tests, and every other warning is still counted.
+
 The tests whose premise contradicts BDQN are marked as expected failures, strictly (one that passes is reported
 as a failure), with the reason; ``docs/modules/bdqn.md`` ("Differences from DQN") has the details, and
 ``tests/test_dropin_sb3_suite.py`` checks their other assertions on BDQN.
 """
+
+import warnings
 
 import pytest
 import stable_baselines3
 import stable_baselines3.dqn
 
 from sb3_bdqn import BDQN
+from sb3_bdqn.bdqn.guards import NoMergeWarning
 
 stable_baselines3.DQN = BDQN  # type: ignore[misc]
 stable_baselines3.dqn.DQN = BDQN  # type: ignore[misc]
@@ -44,3 +52,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         reason = PREMISE_CONTRADICTIONS.get(item.nodeid)
         if reason is not None:
             item.add_marker(pytest.mark.xfail(reason=f"premise contradicts BDQN: {reason}", strict=True))
+
+
+@pytest.fixture(autouse=True)
+def _no_merge_warning_set_aside(request: pytest.FixtureRequest) -> None:
+    if "recwarn" in request.fixturenames:
+        request.getfixturevalue("recwarn")  # its filters first: this one goes in front of them
+        warnings.filterwarnings("ignore", category=NoMergeWarning)
