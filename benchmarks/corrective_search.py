@@ -71,7 +71,7 @@ def table(data: Path) -> str:
     ]
     for (env_id, arm), group in frame.groupby(["env_id", "arm"], sort=True):
         scores = {int(seed): float(score) for seed, score in zip(group.seed, group.final_mean, strict=True)}
-        cells = [f"{scores[seed]:.1f}" if seed in scores else "–" for seed in seeds]
+        cells = [f"{scores[seed]:.1f}" if seed in scores else "not run" for seed in seeds]
         mean = f"{np.mean(list(scores.values())):.1f}" if len(scores) == len(seeds) else f"({len(scores)} seeds)"
         steps = f"{int(group.gradient_steps.iloc[0]):,}"
         lines.append(
