@@ -93,6 +93,9 @@ BOOSTING_CHOICES: dict[str, list[Any]] = {
     "trainable_members": [1, 2, 3],
     "consolidate_every": [None, 10, 25],
 }
+#: The dimensions of :data:`BOOSTING_CHOICES` sampled only where the others allow them: ``trainable_members`` with
+#: ``residual_target="bellman"`` and no consolidation (otherwise the model's default, 1)
+CONDITIONAL_CHOICES = frozenset({"trainable_members"})
 
 #: Sampled parameters that become keyword arguments of the policy (``policy_kwargs``)
 _POLICY_PARAMS = ("residual_init", "reset_optimizer", "shrinkage", "layer_norm")
@@ -194,8 +197,9 @@ def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     state starts afresh with each residual (``reset_optimizer``), the merge's step size (``shrinkage``), a cap on
     the number of merges (``max_members``), what each residual fits (``residual_target``), when it is merged
     (``merge_trigger``, with ``merge_fit_threshold`` and ``merge_max_periods``), a LayerNorm in each member's hidden
-    layers (``layer_norm``), the corrective window (``trainable_members``) and consolidation (``consolidate_every``).
-    The other hyperparameters come from the file's block.
+    layers (``layer_norm``), the corrective window (``trainable_members``, sampled only with ``"bellman"`` residuals
+    and no consolidation: :data:`CONDITIONAL_CHOICES`) and consolidation (``consolidate_every``). The other
+    hyperparameters come from the file's block.
 
     :param trial: The Optuna trial
     :param n_actions: Size of a continuous action space (unused: BDQN's actions are discrete)
@@ -205,7 +209,11 @@ def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     """
     sampled = _sample_shared(trial)
     for name, choices in BOOSTING_CHOICES.items():
-        sampled[name] = trial.suggest_categorical(name, choices)
+        if name not in CONDITIONAL_CHOICES:
+            sampled[name] = trial.suggest_categorical(name, choices)
+    if sampled["residual_target"] == "bellman" and sampled["consolidate_every"] is None:
+        # the window's chain needs Bellman residuals and members that no consolidation replaces (the options' checks)
+        sampled["trainable_members"] = trial.suggest_categorical("trainable_members", BOOSTING_CHOICES["trainable_members"])
     return _converted(trial, sampled)
 
 

@@ -24,6 +24,7 @@ from sb3_bdqn.cli import main, train_arguments
 from sb3_bdqn.envs import LUNAR_LANDER_ID, MOUNTAIN_CAR_ID, PENDULUM_SWING_UP_ID
 from sb3_bdqn.zoo import (
     BOOSTING_CHOICES,
+    CONDITIONAL_CHOICES,
     EVAL_ENV_KWARGS,
     ZOO_ALGORITHMS,
     ReplayFreeLoader,
@@ -266,12 +267,14 @@ def test_baseline_sampler_and_converter() -> None:
 def test_bdqn_sampler_covers_boosting() -> None:
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     seen: dict[str, set] = {name: set() for name in BOOSTING_CHOICES}
-    for _ in range(40):
+    for _ in range(60):
         trial = study.ask()
         hyperparams = sample_bdqn_params(trial, 0, 1, {})
         params = trial.params
-        assert set(params) == SHARED_PARAMS | set(BOOSTING_CHOICES)
-        assert hyperparams == convert_bdqn_params(params)
+        window_allowed = params["residual_target"] == "bellman" and params["consolidate_every"] is None
+        assert set(params) == SHARED_PARAMS | set(BOOSTING_CHOICES) - (set() if window_allowed else CONDITIONAL_CHOICES)
+        params = {"trainable_members": 1, **params}
+        assert hyperparams == convert_bdqn_params(trial.params)
         assert hyperparams["policy_kwargs"] == {
             "net_arch": [params["n_hidden"]] * params["n_layers"],
             "residual_init": params["residual_init"],
@@ -285,7 +288,7 @@ def test_bdqn_sampler_covers_boosting() -> None:
         assert hyperparams["max_members"] == params["max_members"]
         for name in ("residual_target", "merge_trigger", "merge_fit_threshold", "merge_max_periods"):
             assert hyperparams[name] == params[name]
-        assert hyperparams["trainable_members"] == params["trainable_members"] in (1, 2, 3)
+        assert hyperparams.get("trainable_members", 1) == params["trainable_members"] in (1, 2, 3)
         assert hyperparams["consolidate_every"] == params["consolidate_every"]
         for name in BOOSTING_CHOICES:
             seen[name].add(params[name])
