@@ -226,3 +226,36 @@ def test_members_table_and_figure(tmp_path: Path) -> None:
     assert f"| CartPole-v1 | bdqn | 2 | 20 | 1.00 | 1.000 | 0.750 / {last:.3f} | 0.750 / {last:.3f} | 0.10 / 0.10 |" in text
     classic_report.plot_members(members, tmp_path / "members.png")
     assert (tmp_path / "members.png").stat().st_size > 10_000
+
+
+def test_corrective_search_page_recomputes_from_its_data(tmp_path: Path) -> None:
+    import corrective_search
+
+    page = tmp_path / "bdqn.md"
+    page.write_text(corrective_search.PAGE.read_text())
+    corrective_search.report(corrective_search.DATA, page)
+    assert page.read_text() == corrective_search.PAGE.read_text()
+    frame = pd.read_csv(corrective_search.DATA)
+    # the screen ran on the search seeds only: no reporting seed (0-9) chose anything
+    assert set(frame.seed) <= {100, 101, 102}
+    section = corrective_search.table(corrective_search.DATA)
+    for (env_id, arm), group in frame.groupby(["env_id", "arm"]):
+        if len(group) == 3:
+            assert f"| {env_id} | `{arm.split('/')[-1]}` |" in section
+            assert f"| {group.final_mean.mean():.1f} |" in section
+
+
+def test_corrective_search_collects_a_row_per_run(tmp_path: Path) -> None:
+    import corrective_search
+
+    for seed in (100, 101):
+        folder = tmp_path / "runs" / "screen" / "bdqn_x" / f"Acrobot-v1_{seed}"
+        folder.mkdir(parents=True)
+        record = {key: 0 for key in corrective_search.COLUMNS}
+        record.update(arm="screen/bdqn_x", algo="bdqn", env_id="Acrobot-v1", seed=seed, final_mean=-100.0 - seed)
+        record.update(commit="abc1234", date="2026-12-23", hyperparams={"residual_target": "target_difference"})
+        (folder / "run.json").write_text(json.dumps(record))
+    corrective_search.collect(tmp_path / "runs", tmp_path / "data.csv")
+    frame = pd.read_csv(tmp_path / "data.csv")
+    assert list(frame.seed) == [100, 101] and list(frame.final_mean) == [-200.0, -201.0]
+    assert json.loads(frame.hyperparams[0]) == {"residual_target": "target_difference"}

@@ -50,7 +50,8 @@ def _hidden_layers(residual: nn.Sequential) -> list[tuple[nn.Linear, nn.LayerNor
         linear = modules[position]
         if type(linear) is not nn.Linear:
             return f"layer {position} of the residual is a {type(linear).__name__}, not one of ['Linear']"
-        norm = modules[position + 1] if type(modules[position + 1]) is nn.LayerNorm else None
+        following = modules[position + 1]
+        norm = following if isinstance(following, nn.LayerNorm) and type(following) is nn.LayerNorm else None
         if norm is not None:
             if not (
                 norm.elementwise_affine and norm.bias is not None and tuple(norm.normalized_shape) == (linear.out_features,)
@@ -132,7 +133,9 @@ class NumpyResidualUpdate:
         layers = _hidden_layers(residual)
         if isinstance(layers, str):
             raise ValueError(f"the NumPy step cannot train this residual: {layers}")
-        self._linears: list[nn.Linear] = [linear for linear, _, _ in layers] + [list(residual)[-1]]
+        output = list(residual)[-1]
+        assert isinstance(output, nn.Linear), "the residual ends with its output Linear (checked by _hidden_layers)"
+        self._linears: list[nn.Linear] = [linear for linear, _, _ in layers] + [output]
         self._tanh = [type(activation) is nn.Tanh for _, _, activation in layers]
         self.params: list[nn.Parameter] = list(residual.parameters())
         # NumPy views of the parameters ([out, in] weights, [out] biases), in the order of residual.parameters()

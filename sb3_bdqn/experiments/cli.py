@@ -341,13 +341,13 @@ def _run_one(name: str, args: argparse.Namespace, only: dict[str, str] | None) -
             return
         print(f"{name}: its parts hold all its runs; writing the whole experiment from them")
         summary = run_experiment(name, only=None, parts_from=args.publish, **options)
-    subset = only is not None and not as_part
-    if not subset and not args.force:
+    published_subset = only is not None and not as_part
+    if not published_subset and not args.force:
         try:  # the runs made (a follow-up's included), before anything is copied
             check_replacing(name, args.publish, args.profile, int(summary["n_runs"]))
         except ValueError as error:
             sys.exit(f"{PROG}: error: --publish: {error} (the runs are kept in {where})")
-    _publish_whole(name, where, args.publish, subset=subset)
+    _publish_whole(name, where, args.publish, subset=published_subset)
 
 
 def _publish_whole(name: str, where: str, docs: str, subset: bool) -> None:
