@@ -236,11 +236,13 @@ def test_corrective_search_page_recomputes_from_its_data(tmp_path: Path) -> None
     corrective_search.report(corrective_search.DATA, page)
     assert page.read_text() == corrective_search.PAGE.read_text()
     frame = pd.read_csv(corrective_search.DATA)
-    # the screen ran on the search seeds only: no reporting seed (0-9) chose anything
-    assert set(frame.seed) <= {100, 101, 102}
+    search = frame[frame.arm.str.startswith(corrective_search.SEARCH)]
+    # every choice was made on the search seeds; the reporting seeds chose nothing
+    assert set(search.seed) <= {100, 101, 102}
+    assert set(frame.seed) - set(search.seed) <= set(range(10))
     section = corrective_search.table(corrective_search.DATA)
     for (env_id, arm), group in frame.groupby(["env_id", "arm"]):
-        if len(group) == 3:
+        if len(group) == len(set(group.seed)) and len(group) >= 3:
             assert f"| {env_id} | `{arm.split('/')[-1]}` |" in section
             assert f"| {group.final_mean.mean():.1f} |" in section
 
