@@ -198,7 +198,7 @@ def sample_bdqn_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     the number of merges (``max_members``), what each residual fits (``residual_target``), when it is merged
     (``merge_trigger``, with ``merge_fit_threshold`` and ``merge_max_periods``), a LayerNorm in each member's hidden
     layers (``layer_norm``), the corrective window (``trainable_members``, sampled only with ``"bellman"`` residuals
-    and no consolidation: :data:`CONDITIONAL_CHOICES`) and consolidation (``consolidate_every``). The other
+    and no consolidation: ``CONDITIONAL_CHOICES``) and consolidation (``consolidate_every``). The other
     hyperparameters come from the file's block.
 
     :param trial: The Optuna trial
