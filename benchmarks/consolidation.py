@@ -32,10 +32,12 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from _common import machine
+from classic_suite import arm_settings
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_bdqn.bdqn.bdqn as bdqn_module
 from sb3_bdqn import BDQN
+from sb3_bdqn.zoo_config import model_kwargs
 
 
 def _watch_consolidations(seconds: list[float], errors: list[float]) -> None:
@@ -99,20 +101,12 @@ def acrobot(args: argparse.Namespace) -> None:
     th.set_num_threads(1)
     errors: list[float] = []
     _watch_consolidations([], errors)
+    # RL Zoo's DQN block for Acrobot-v1 with one hidden layer of 64, as the classic suite loads it (n_timesteps: below)
+    kwargs = model_kwargs(arm_settings("bdqn_zoo", "Acrobot-v1", {"policy_kwargs": "dict(net_arch=[64])"})[1])
     model = BDQN(
-        "MlpPolicy",
+        kwargs.pop("policy"),
         "Acrobot-v1",
-        learning_rate=6.3e-4,
-        batch_size=128,
-        buffer_size=50_000,
-        learning_starts=0,
-        gamma=0.99,
-        target_update_interval=250,
-        train_freq=4,
-        gradient_steps=-1,
-        exploration_fraction=0.12,
-        exploration_final_eps=0.1,
-        policy_kwargs=dict(net_arch=[64]),
+        **kwargs,
         consolidate_every=args.consolidate_every,
         consolidation_steps=args.consolidation_steps,
         seed=args.seed,
