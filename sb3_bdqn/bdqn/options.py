@@ -82,6 +82,20 @@ def check_residual_schedule_policy(schedule: Mapping[str, Any] | None, policy: A
         )
 
 
+def _refuse_non_mlp_members(setting: str, instead: str, policy: Any) -> None:
+    """
+    :param setting: The option as the user set it (e.g. ``"trainable_members=2"``)
+    :param instead: The setting that works with any members
+    :param policy: The model's policy (a :class:`~sb3_bdqn.BoostedQPolicy`)
+    :raises ValueError: If the policy's members are not MLPs on vector features (``CnnPolicy``, image observations)
+    """
+    if not policy.residual_is_mlp:
+        raise ValueError(
+            f"BDQN: {setting} needs MlpPolicy or MultiInputPolicy over vector observations (members that are MLPs), got "
+            f"{type(policy).__name__} with {type(policy.q_net).__name__}: use {instead}"
+        )
+
+
 def check_consolidation_policy(consolidate_every: int | None, consolidation_arch: list[int] | None, policy: Any) -> None:
     """
     Check that the policy's target can be consolidated (``consolidate_every``) into a network of these sizes.
@@ -101,12 +115,7 @@ def check_consolidation_policy(consolidate_every: int | None, consolidation_arch
         )
     if consolidation_arch is None:
         return
-    if not policy.residual_is_mlp:
-        raise ValueError(
-            "BDQN: consolidation_arch needs MlpPolicy or MultiInputPolicy over vector observations (members that are "
-            f"MLPs), got {type(policy).__name__} with {type(policy.q_net).__name__}: use consolidation_arch=None (a "
-            "member's architecture)"
-        )
+    _refuse_non_mlp_members("consolidation_arch", "consolidation_arch=None (a member's architecture)", policy)
     if len(consolidation_arch) != len(policy.net_arch):
         raise ValueError(
             f"BDQN: consolidation_arch must have as many hidden layers as net_arch ({len(policy.net_arch)}: the fused "
@@ -122,12 +131,8 @@ def check_residual_target_policy(residual_target: str, policy: Any) -> None:
     :param policy: The model's policy (a :class:`~sb3_bdqn.BoostedQPolicy`)
     :raises ValueError: For ``"target_difference"`` with members that are not MLPs (``CnnPolicy``, image observations)
     """
-    if residual_target == "target_difference" and not policy.residual_is_mlp:
-        raise ValueError(
-            "BDQN: residual_target='target_difference' needs MlpPolicy or MultiInputPolicy over vector observations "
-            f"(members that are MLPs), got {type(policy).__name__} with {type(policy.q_net).__name__}: use "
-            "residual_target='bellman'"
-        )
+    if residual_target == "target_difference":
+        _refuse_non_mlp_members("residual_target='target_difference'", "residual_target='bellman'", policy)
 
 
 def check_trainable_members_policy(trainable_members: int, policy: Any) -> None:
@@ -139,12 +144,8 @@ def check_trainable_members_policy(trainable_members: int, policy: Any) -> None:
     :raises ValueError: For a residual that is not an MLP on vector features (``CnnPolicy``, image ``Dict``
         observations), naming ``trainable_members``
     """
-    if trainable_members > 1 and not policy.residual_is_mlp:
-        raise ValueError(
-            f"BDQN: trainable_members={trainable_members} needs MlpPolicy or MultiInputPolicy over vector observations "
-            f"(members that are MLPs), got {type(policy).__name__} with {type(policy.q_net).__name__}; use "
-            "trainable_members=1"
-        )
+    if trainable_members > 1:
+        _refuse_non_mlp_members(f"trainable_members={trainable_members}", "trainable_members=1", policy)
 
 
 def check_boosting_stop(stop: Mapping[str, Any] | None) -> None:
