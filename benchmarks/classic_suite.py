@@ -166,6 +166,7 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
 
     every = n_timesteps // N_CURVE_POINTS
     curve: dict[str, list[Any]] = dict(timesteps=[], results=[], ep_lengths=[])
+    fits: list[list[float] | None] = []  # at each curve point, the last merge's fit (relative fit error, residual RMS)
     eval_time = [0.0, 0.0]  # wall, CPU
 
     class Curve(BaseCallback):
@@ -176,6 +177,8 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
                 curve["timesteps"].append(self.num_timesteps)
                 curve["results"].append(returns)
                 curve["ep_lengths"].append(lengths)
+                fit = getattr(self.model, "last_fit", None)
+                fits.append(None if fit is None else [round(float(value), 5) for value in fit])
                 eval_time[0] += time.perf_counter() - start
                 eval_time[1] += time.process_time() - start_cpu
             return True
@@ -205,6 +208,8 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
         final_std=float(np.std(returns)),
         final_returns=[round(value, 2) for value in returns],
         final_lengths=lengths,
+        # BDQN: the last merge's fit at each curve point (``model.last_fit``), None before the first merge and for DQN
+        curve_fit=fits,
         # value accuracy on the first state of each final episode: max_a Q(s_0, a) and the discounted return
         start_value_predicted=float(np.mean(predicted)),
         start_value_returned=float(np.mean(discounted)),
