@@ -261,3 +261,36 @@ def test_corrective_search_collects_a_row_per_run(tmp_path: Path) -> None:
     frame = pd.read_csv(tmp_path / "data.csv")
     assert list(frame.seed) == [100, 101] and list(frame.final_mean) == [-200.0, -201.0]
     assert json.loads(frame.hyperparams[0]) == {"residual_target": "target_difference"}
+
+
+def test_corrective_search_collect_keeps_other_rows_and_reads_the_fit(tmp_path: Path) -> None:
+    import corrective_search
+
+    def write(seed: int, score: float, arm: str = "screen_block/bdqn_ln") -> None:
+        folder = tmp_path / "runs" / arm / f"LunarLander-v3_{seed}"
+        folder.mkdir(parents=True, exist_ok=True)
+        record = {key: 0 for key in corrective_search.COLUMNS}
+        record.update(arm=arm, algo="bdqn", env_id="LunarLander-v3", seed=seed, final_mean=score)
+        record.update(commit="abc1234", date="2026-12-23", hyperparams={}, curve_fit=[None, [0.5, 2.0], [0.25, 1.5]])
+        (folder / "run.json").write_text(json.dumps(record))
+
+    data = tmp_path / "data.csv"
+    write(100, 10.0)
+    write(101, 20.0)
+    corrective_search.collect(tmp_path / "runs", data)
+    # a second collection from another folder: the rows of other runs stay, a run of the same key is replaced
+    (tmp_path / "runs").rename(tmp_path / "old")
+    write(101, 30.0)
+    write(102, 40.0)
+    write(100, 0.0, arm="screen_block/bdqn")
+    write(101, 0.0, arm="screen_block/bdqn")
+    write(102, 0.0, arm="screen_block/bdqn")
+    corrective_search.collect(tmp_path / "runs", data)
+    frame = pd.read_csv(data)
+    ln = frame[frame.arm == "screen_block/bdqn_ln"]
+    assert list(ln.seed) == [100, 101, 102] and list(ln.final_mean) == [10.0, 30.0, 40.0]
+    # the last non-empty curve point's fit
+    assert set(frame.final_fit_error) == {0.25} and set(frame.final_residual_rms) == {1.5}
+    rows = "\n".join(corrective_search._block_rows(frame))
+    assert "| LunarLander-v3 | `bdqn_ln` | 10.0 | 30.0 | 40.0 | 26.7 | 0.25 | 1.5 |" in rows
+    assert "LunarLander-v3: `bdqn_ln` (26.7), against `bdqn` 0.0" in rows
