@@ -4,7 +4,8 @@ environment steps of RL Zoo's DQN blocks.
 
 Protocol of every run (one process, one torch thread):
 
-- settings: an arm of :data:`ARMS` — a Zoo block (RL Zoo's own ``dqn.yml`` or this package's ``hyperparams/bdqn.yml``)
+- settings: an arm of :data:`ARMS` (``research/studies/classic_suite.yml``) — a Zoo block (RL Zoo's own ``dqn.yml``
+  or this package's ``hyperparams/bdqn.yml``)
   and the arm's overrides; the block's ``n_timesteps`` environment steps;
 - training environment ``make_vec_env(env_id, n_envs, seed=seed)``; model seed ``seed``;
 - learning curve: the greedy policy every ``n_timesteps / 10`` steps over 10 episodes of a separate environment
@@ -19,7 +20,7 @@ Subcommands::
 
     python benchmarks/classic_suite.py run ARM ENV_ID --seed S [--out runs/classic]
     python benchmarks/classic_suite.py queue ARM[,ARM...] ENV_ID[,ENV_ID...] --seeds 0-4 [--jobs 2] [--out ...]
-    python benchmarks/classic_suite.py batch RUNS.json [--jobs 2] [--out ...]
+    python benchmarks/classic_suite.py batch --study research/studies/NAME.yml --stage STAGE [--jobs 2] [--out ...]
     python benchmarks/classic_suite.py table [--out runs/classic]
     python benchmarks/classic_suite.py collect [--out runs/classic] [--data docs/data]
 
@@ -44,43 +45,59 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 import numpy as np
 import yaml
 
-ENVS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "LunarLander-v3")
-N_CURVE_POINTS = 10
-CURVE_EPISODES = 10
-FINAL_EPISODES = 100
-CURVE_SEED_OFFSET = 10_000
-FINAL_SEED_OFFSET = 20_000
+ROOT = Path(__file__).resolve().parent.parent
+#: The suite's settings: environments, arms, protocol, seeds and claims (one RL Zoo-style YAML file)
+SUITE_FILE = ROOT / "research" / "studies" / "classic_suite.yml"
+SUITE: dict[str, Any] = yaml.safe_load(SUITE_FILE.read_text())
+
+ENVS = tuple(SUITE["envs"])
+N_CURVE_POINTS = int(SUITE["protocol"]["curve_points"])
+CURVE_EPISODES = int(SUITE["protocol"]["curve_episodes"])
+FINAL_EPISODES = int(SUITE["protocol"]["final_episodes"])
+CURVE_SEED_OFFSET = int(SUITE["protocol"]["curve_seed_offset"])
+FINAL_SEED_OFFSET = int(SUITE["protocol"]["final_seed_offset"])
 
 #: RL Zoo's published DQN scores (its benchmark table, one run each; LunarLander: v2) and the goal for BDQN
-ZOO_DQN_SCORE = {"CartPole-v1": 500.0, "Acrobot-v1": -76.6, "MountainCar-v0": -100.8, "LunarLander-v3": 154.4}
-GOAL = {"CartPole-v1": 475.0, "Acrobot-v1": -80.0, "MountainCar-v0": -110.0, "LunarLander-v3": 150.0}
+ZOO_DQN_SCORE: dict[str, float] = {key: float(value) for key, value in SUITE["claims"]["zoo_dqn_score"].items()}
+GOAL: dict[str, float] = {key: float(value) for key, value in SUITE["claims"]["goal"].items()}
 #: A uniformly random policy's mean return over the 100 final-evaluation episodes (seeds 20000-20099, actions seeded 0):
 #: the zero of the normalised score, whose one is RL Zoo's published DQN score
-RANDOM_SCORE = {"CartPole-v1": 23.37, "Acrobot-v1": -498.91, "MountainCar-v0": -200.0, "LunarLander-v3": -183.35}
+RANDOM_SCORE: dict[str, float] = {key: float(value) for key, value in SUITE["claims"]["random_score"].items()}
 #: Seeds that report (no choice was made on them); the searches ran on seeds from 100 on
-REPORT_SEEDS = (0, 1, 2, 3, 4)
+REPORT_SEEDS = tuple(SUITE["seeds"]["report"])
 
 #: arm -> (algorithm, block source, overrides per env id ("*": every env))
 #: block source: "zoo_dqn" (RL Zoo's dqn.yml) or "bdqn" (hyperparams/bdqn.yml)
 ARMS: dict[str, tuple[str, str, dict[str, dict[str, Any]]]] = {
-    # SB3's DQN with RL Zoo's block: the bar
-    "dqn": ("dqn", "zoo_dqn", {}),
-    # BDQN with RL Zoo's DQN block, as a user who swaps the class would run it
-    "bdqn_zoo": ("bdqn", "zoo_dqn", {}),
-    # BDQN with this package's block for the env id
-    "bdqn": ("bdqn", "bdqn", {}),
-    # SB3's DQN with RL Zoo's block at the gradient steps per environment step of the bdqn arm, where they differ
-    "dqn_gs": (
-        "dqn",
-        "zoo_dqn",
-        {
-            "CartPole-v1": {"gradient_steps": 512},
-            "Acrobot-v1": {"gradient_steps": 16},
-            "MountainCar-v0": {"gradient_steps": 32},
-            "LunarLander-v3": {"gradient_steps": 16},
-        },
-    ),
+    name: (arm["algo"], arm["block"], arm.get("overrides", {})) for name, arm in SUITE["arms"].items()
 }
+
+#: One run: (arm, env id, seed, JSON of the block entries that replace the arm's or None, label or None)
+Run = tuple[str, str, int, str | None, str | None]
+
+
+def expand(study: Path, stage: str) -> list[Run]:
+    """
+    The runs of one stage of a study file (``research/studies/*.yml``): for each of its groups, every env id, arm and
+    seed of the stage's seed set (the suite's ``seeds``), in that order; an arm starts from the suite's arm it names
+    (``arm``), with the group's ``overrides`` and then its own entries; a run's label is ``STAGE/ARM``.
+    """
+    settings = yaml.safe_load(study.read_text())
+    stages = settings["stages"]
+    if stage not in stages:
+        raise SystemExit(f"{study}: no stage {stage!r}; its stages: {', '.join(stages)}")
+    seeds = [int(seed) for seed in SUITE["seeds"][stages[stage]["seeds"]]]
+    runs: list[Run] = []
+    for group in stages[stage]["groups"]:
+        for env_id in group["envs"]:
+            for name, arm in group["arms"].items():
+                extra = {**group.get("overrides", {}), **{key: value for key, value in arm.items() if key != "arm"}}
+                if arm["arm"] not in ARMS:
+                    raise SystemExit(
+                        f"{study}: stage {stage!r}, arm {name!r}: no suite arm {arm['arm']!r} ({', '.join(ARMS)})"
+                    )
+                runs += [(arm["arm"], env_id, seed, json.dumps(extra), f"{stage}/{name}") for seed in seeds]
+    return runs
 
 
 def _zoo_dqn_block(env_id: str) -> dict[str, Any]:
@@ -235,22 +252,12 @@ def queue(
     _run_all([(arm, env_id, seed, extra, label) for seed, env_id, arm in itertools.product(seeds, envs, arms)], jobs, out)
 
 
-def batch(path: Path, jobs: int, out: Path) -> None:
-    """The runs listed in a JSON file: ``[{"arm": ..., "env_id": ..., "seed": ..., "extra": {...}, "label": ...}]``."""
-    todo = [
-        (
-            item["arm"],
-            item["env_id"],
-            int(item["seed"]),
-            json.dumps(item["extra"]) if item.get("extra") else None,
-            item.get("label"),
-        )
-        for item in json.loads(path.read_text())
-    ]
-    _run_all(todo, jobs, out)
+def batch(study: Path, stage: str, jobs: int, out: Path) -> None:
+    """The runs of one stage of a study file (:func:`expand`)."""
+    _run_all(expand(study, stage), jobs, out)
 
 
-def _run_all(todo: list[tuple[str, str, int, str | None, str | None]], jobs: int, out: Path) -> None:
+def _run_all(todo: list[Run], jobs: int, out: Path) -> None:
     """Each run that has not finished, in its own process, ``jobs`` at a time."""
     todo = [item for item in todo if not (out / (item[4] or item[0]) / f"{item[1]}_{item[2]}" / "run.json").exists()]
     running: list[subprocess.Popen] = []
@@ -331,11 +338,12 @@ def main(argv: list[str] | None = None) -> None:
     queue_parser.add_argument("--seeds", default="0-4")
     queue_parser.add_argument("--jobs", type=int, default=2)
     batch_parser = sub.add_parser("batch")
-    batch_parser.add_argument("file", type=Path)
+    batch_parser.add_argument("--study", type=Path, required=True, help="a study file, research/studies/NAME.yml")
+    batch_parser.add_argument("--stage", required=True, help="one of its stages")
     batch_parser.add_argument("--jobs", type=int, default=2)
     table_parser = sub.add_parser("table")
     collect_parser = sub.add_parser("collect")
-    collect_parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "data")
+    collect_parser.add_argument("--data", type=Path, default=ROOT / "docs" / "data")
     for each in (run_parser, queue_parser):
         each.add_argument("--extra", default=None, help="JSON object of block entries that replace the arm's")
         each.add_argument("--label", default=None, help="folder name of the runs (default: the arm)")
@@ -345,7 +353,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.command == "run":
         run(args.arm, args.env_id, args.seed, args.out, json.loads(args.extra) if args.extra else None, args.label)
     elif args.command == "batch":
-        batch(args.file, args.jobs, args.out)
+        batch(args.study, args.stage, args.jobs, args.out)
     elif args.command == "queue":
         queue(args.arms.split(","), args.envs.split(","), _seeds(args.seeds), args.jobs, args.out, args.extra, args.label)
     elif args.command == "collect":

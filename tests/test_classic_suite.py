@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 sys.path.insert(0, str(BENCHMARKS))
@@ -294,3 +295,40 @@ def test_corrective_search_collect_keeps_other_rows_and_reads_the_fit(tmp_path: 
     rows = "\n".join(corrective_search._block_rows(frame))
     assert "| LunarLander-v3 | `bdqn_ln` | 10.0 | 30.0 | 40.0 | 26.7 | 0.25 | 1.5 |" in rows
     assert "LunarLander-v3: `bdqn_ln` (26.7), against `bdqn` 0.0" in rows
+
+
+def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
+    import classic_suite
+
+    suite = yaml.safe_load(classic_suite.SUITE_FILE.read_text())
+    assert classic_suite.ENVS == tuple(suite["envs"]) and classic_suite.GOAL["LunarLander-v3"] == 150.0
+    assert classic_suite.ARMS["dqn_gs"] == ("dqn", "zoo_dqn", suite["arms"]["dqn_gs"]["overrides"])
+    assert classic_suite.REPORT_SEEDS == (0, 1, 2, 3, 4) and classic_suite.FINAL_EPISODES == 100
+    study = classic_suite.ROOT / "research" / "studies" / "corrective_boosting.yml"
+    runs = {stage: classic_suite.expand(study, stage) for stage in yaml.safe_load(study.read_text())["stages"]}
+    assert {stage: len(each) for stage, each in runs.items()} == {
+        "screen_dropin": 30,
+        "report_dropin": 10,
+        "heldout_dropin": 10,
+        "screen_block": 39,
+    }
+    # the search stages run on search seeds only, the others on the reporting or the held-out seeds
+    assert {seed for stage in ("screen_dropin", "screen_block") for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
+    assert {seed for _, _, seed, _, _ in runs["report_dropin"]} == {0, 1, 2, 3, 4}
+    assert {seed for _, _, seed, _, _ in runs["heldout_dropin"]} == {5, 6, 7, 8, 9}
+    first = runs["screen_block"][0]
+    assert first == ("bdqn", "LunarLander-v3", 100, json.dumps({"policy_kwargs": "dict(net_arch=[256])"}), "screen_block/bdqn")
+    chosen = next(run for run in runs["report_dropin"] if run[4] == "report_dropin/bdqn_ln_td_cons")
+    assert json.loads(chosen[3]) == {
+        "n_timesteps": 30000,
+        "policy_kwargs": "dict(net_arch=[64], layer_norm=True)",
+        "residual_target": "target_difference",
+        "consolidate_every": 10,
+    }
+    # every run's settings are a valid arm on its env (the block with the overrides applied)
+    for stage in runs.values():
+        for arm, env_id, _, extra, _ in stage:
+            _, block = classic_suite.arm_settings(arm, env_id, json.loads(extra))
+            assert block["policy"] == "MlpPolicy"
+    with pytest.raises(SystemExit, match="no stage 'nope'; its stages: screen_dropin"):
+        classic_suite.expand(study, "nope")

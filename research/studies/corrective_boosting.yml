@@ -1,0 +1,82 @@
+# The corrective-boosting options (residual_target, merge_trigger, layer_norm, trainable_members, consolidate_every)
+# screened in stages on the classic suite's protocol, arms and blocks (research/studies/classic_suite.yml).
+# Each stage expands to its runs (every group: env x arm x seed), run by
+#   python benchmarks/classic_suite.py batch --study research/studies/corrective_boosting.yml --stage STAGE --jobs 2
+# and collected and reported by benchmarks/corrective_search.py (docs/data/corrective_search.csv, the BDQN page).
+# A run's label is STAGE/ARM; an arm here names the classic suite's arm it starts from (`arm`) and its overrides of
+# that arm's RL Zoo block (the group's `overrides` first, then the arm's own).
+name: corrective-boosting
+suite: classic_suite.yml
+
+stages:
+  screen_dropin:
+    what: every option alone and three combinations, with RL Zoo's DQN block for Acrobot-v1, net_arch=[64] and 30,000 steps
+    seeds: search
+    chose: bdqn_ln_td_cons (the best mean of the search seeds, -122.2)
+    groups:
+      - envs: [Acrobot-v1]
+        overrides: {n_timesteps: 30000, policy_kwargs: "dict(net_arch=[64])"}
+        arms:
+          dqn: {arm: dqn}
+          bdqn: {arm: bdqn_zoo}
+          bdqn_td: {arm: bdqn_zoo, residual_target: target_difference}
+          bdqn_ln: {arm: bdqn_zoo, policy_kwargs: "dict(net_arch=[64], layer_norm=True)"}
+          bdqn_w2: {arm: bdqn_zoo, trainable_members: 2}
+          bdqn_fit: {arm: bdqn_zoo, merge_trigger: fit}
+          bdqn_ln_td: {arm: bdqn_zoo, policy_kwargs: "dict(net_arch=[64], layer_norm=True)", residual_target: target_difference}
+          bdqn_cons: {arm: bdqn_zoo, consolidate_every: 10}
+          bdqn_ln_cons: {arm: bdqn_zoo, policy_kwargs: "dict(net_arch=[64], layer_norm=True)", consolidate_every: 10}
+          bdqn_ln_td_cons:
+            arm: bdqn_zoo
+            policy_kwargs: "dict(net_arch=[64], layer_norm=True)"
+            residual_target: target_difference
+            consolidate_every: 10
+  report_dropin:
+    what: the setting screen_dropin chose, against SB3's DQN
+    seeds: report
+    chose: nothing
+    groups:
+      - &dropin_chosen
+        envs: [Acrobot-v1]
+        overrides: {n_timesteps: 30000, policy_kwargs: "dict(net_arch=[64])"}
+        arms:
+          bdqn_ln_td_cons:
+            arm: bdqn_zoo
+            policy_kwargs: "dict(net_arch=[64], layer_norm=True)"
+            residual_target: target_difference
+            consolidate_every: 10
+          dqn: {arm: dqn}
+  heldout_dropin:
+    what: the same two arms on the held-out seeds
+    seeds: held_out
+    chose: nothing
+    groups:
+      - *dropin_chosen
+  screen_block:
+    what: >-
+      the options on this package's blocks where BDQN is behind (LunarLander-v3) or diverges (MountainCar-v0: layer
+      norm and target differences)
+    seeds: search
+    chose: not yet (the stage is running)
+    groups:
+      - envs: [LunarLander-v3, MountainCar-v0]
+        overrides: {policy_kwargs: "dict(net_arch=[256])"}
+        arms:
+          bdqn: {arm: bdqn}
+          bdqn_ln: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)"}
+          bdqn_td: {arm: bdqn, residual_target: target_difference}
+          bdqn_ln_td: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)", residual_target: target_difference}
+      - envs: [LunarLander-v3, MountainCar-v0]
+        overrides: {policy_kwargs: "dict(net_arch=[256])"}
+        arms:
+          bdqn_ln_td_cons:
+            arm: bdqn
+            policy_kwargs: "dict(net_arch=[256], layer_norm=True)"
+            residual_target: target_difference
+            consolidate_every: 10
+      - envs: [LunarLander-v3]
+        overrides: {policy_kwargs: "dict(net_arch=[256])"}
+        arms:
+          bdqn_cons: {arm: bdqn, consolidate_every: 10}
+          bdqn_fit: {arm: bdqn, merge_trigger: fit}
+          bdqn_w2: {arm: bdqn, trainable_members: 2}
