@@ -4,10 +4,10 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-LINT_PATHS := sb3_bdqn tests benchmarks examples scripts
+LINT_PATHS := sb3_bdqn tests research benchmarks examples scripts
 PYTEST_ARGS ?=
 
-.PHONY: setup pendulum test sb3-tests lint format type docs clean
+.PHONY: setup pendulum test study sb3-tests lint format type docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,11 @@ pendulum: $(STAMP)
 ## The test suite (what CI runs)
 test: $(STAMP)
 	$(PY) -m pytest -n 2 $(PYTEST_ARGS)
+
+## A study of the research from this clone: make study ARGS="model-complexity --profile smoke" (python -m research)
+ARGS ?= --list
+study: $(STAMP)
+	$(PY) -m research $(ARGS)
 
 ## SB3's own DQN tests with BDQN in DQN's place (downloads SB3's source distribution once; not part of `test`)
 sb3-tests: $(STAMP)

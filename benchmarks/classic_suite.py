@@ -103,8 +103,12 @@ def arm_settings(arm: str, env_id: str, extra: dict[str, Any] | None = None) -> 
 
 
 def _commit() -> str:
-    """The commit of the imported ``sb3_bdqn`` (the code that runs): :func:`~sb3_bdqn.experiments.backends.code_commit`."""
-    from sb3_bdqn.experiments.backends import code_commit
+    """The commit of the imported ``sb3_bdqn`` (the code that runs): :func:`~research.harness.backends.code_commit`."""
+    # The research is no installed package: the repository root on the path (a script's own is benchmarks/)
+    root = str(Path(__file__).resolve().parents[1])
+    if root not in sys.path:
+        sys.path.append(root)
+    from research.harness.backends import code_commit
 
     return code_commit()
 

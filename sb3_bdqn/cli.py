@@ -25,14 +25,13 @@ off-policy algorithms without a full-size replay buffer, as RL Zoo does for its 
 with moviepy and the ffmpeg binary of imageio-ffmpeg (both come with RL Zoo) and says so where one is missing. The plot
 commands need the ``plots`` extra (:mod:`sb3_bdqn.extras`).
 
-``sb3-bdqn experiment NAME`` is this package's own: it reproduces a figure of the thesis
-(:mod:`sb3_bdqn.experiments.cli`).
+The experiments that reproduce the thesis' figures are not part of the package: they run from a clone of the
+repository with ``python -m research`` (``sb3-bdqn experiment`` says so and exits with status 2).
 """
 
 import argparse
 import importlib
 import importlib.util
-import os
 import runpy
 import sys
 from collections.abc import Callable, Sequence
@@ -54,15 +53,19 @@ commands (RL Zoo's; '{PROG} COMMAND --help' lists the flags):
   all_plots       compare the evaluations of several runs
                   (the plot commands need the plots extra: pip install 'sb3-bdqn[plots]')
 
-this package's:
-  experiment      reproduce a thesis figure: '{PROG} experiment NAME [--profile smoke|full] [--seeds N]
-                  [--first-seed N] [--jobs N] [--out DIR] [--backend local|ray [--address ADDR]] [--publish DOCS]'
-                  ('--list' names them); '{PROG} experiment report' rewrites the results pages from the data files
+the experiments that reproduce the thesis' figures run from a clone of the repository: 'python -m research --list'
 
 options:
   -h, --help      show this message and exit
   --version       show the versions of sb3-bdqn and RL Zoo and exit
 """
+
+
+#: What ``sb3-bdqn experiment`` says (exit status 2): the experiments left the package for the repository
+RESEARCH_MOVED = (
+    f"{PROG}: the experiments are not part of the installed package: they run from a clone of the repository with "
+    "'python -m research' (e.g. 'python -m research --list')"
+)
 
 
 class _PeekError(Exception):
@@ -104,7 +107,7 @@ def _check_train(args: Sequence[str]) -> None:
     known = _peek(args)
     if known is not None and known.optimize_hyperparameters:
         # RL Zoo writes the study's report with pandas
-        _require_extra("experiments", f"{PROG} train -optimize", ("pandas",))
+        _require_extra("plots", f"{PROG} train -optimize", ("pandas",))
 
 
 def _require_extra(extra: str, feature: str, modules: tuple[str, ...] | None = None) -> None:
@@ -233,17 +236,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     command, args = ALIASES.get(argv[0], argv[0]), argv[1:]
     if command == "experiment":
-        _require_extra("experiments", f"{PROG} experiment")
-        from sb3_bdqn.experiments.cli import main as experiment_main
-
-        try:
-            status = experiment_main(args)
-            sys.stdout.flush()  # a closed pipe fails here, not at exit
-        except BrokenPipeError:
-            # The reader stopped early (``sb3-bdqn experiment --list | head``): Python's recipe, no traceback
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            return 0
-        return status
+        print(RESEARCH_MOVED, file=sys.stderr)
+        return 2
 
     from sb3_bdqn.zoo import register_zoo, replay_free_loading, resumable_checkpoints
 

@@ -10,9 +10,9 @@ __all__ = ["EXTRAS", "MissingExtraError", "is_installed", "missing_modules", "re
 
 #: Each extra and the modules whose presence shows that it is installed
 EXTRAS: dict[str, tuple[str, ...]] = {
-    # sb3-bdqn experiment, sb3_bdqn.experiments and train -optimize's report (Ray only for --backend ray)
-    "experiments": ("pandas", "scipy"),
-    # RL Zoo's plot commands
+    # the research of a clone of the repository (python -m research; Ray only for --backend ray)
+    "research": ("pandas", "scipy"),
+    # RL Zoo's plot commands and train -optimize's report (pandas)
     "plots": ("seaborn", "pandas", "scipy"),
     # Lunar Lander
     "box2d": ("Box2D",),
@@ -45,7 +45,7 @@ def require_extra(extra: str, feature: str, modules: tuple[str, ...] | None = No
     Fail with one line naming the extra if ``feature`` cannot work without it.
 
     :param extra: A key of :data:`EXTRAS`
-    :param feature: What needs it, for the message (e.g. ``"sb3-bdqn experiment"``)
+    :param feature: What needs it, for the message (e.g. ``"sb3-bdqn plot_train"``)
     :param modules: The modules ``feature`` needs (default: all of :data:`EXTRAS` ``[extra]``)
     :raises MissingExtraError: If one of them is missing
     """

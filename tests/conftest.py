@@ -1,7 +1,6 @@
 """Fixtures shared by the tests: small models of both algorithms and the settings they start from."""
 
-import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import pytest
@@ -93,19 +92,3 @@ def make_algorithm(algorithm: type, make_bdqn: Callable, make_baseline_dqn: Call
 def identity_env() -> IdentityEnv:
     """SB3's ``IdentityEnv`` with 4 actions: the reward is 1 for the action equal to the observation."""
     return IdentityEnv(4)
-
-
-@contextlib.contextmanager
-def _smoke_publishing() -> Iterator[None]:
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr("sb3_bdqn.experiments.registry.PUBLISHED_PROFILES", ("smoke", "full"))
-        yield
-
-
-@pytest.fixture(scope="session")
-def smoke_publishes() -> Callable[[], contextlib.AbstractContextManager[None]]:
-    """
-    ``with smoke_publishes(): ...``: the smoke profile publishes like the full one (the command refuses it otherwise),
-    so that the tests publish seconds-long runs into their own folders.
-    """
-    return _smoke_publishing

@@ -1,7 +1,7 @@
 """
 A plain install as a new user gets it: the wheel of this checkout in a new virtual environment (after torch, the CPU
 build), no extras. ``sb3-bdqn train``, ``enjoy`` and ``record-video`` and the quickstart work there; the heavy
-dependencies of the experiments and of Box2D are not installed, and what needs them says which extra to install.
+dependencies of the research and of Box2D are not installed, and what needs them says which extra to install.
 """
 
 import json
@@ -37,6 +37,8 @@ def venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (wheel,) = work.glob("sb3_bdqn-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert any(name.endswith(".dist-info/licenses/LICENSE") for name in names), names
+    # the algorithm only: the research (research/, its tests) stays in the repository
+    assert not [name for name in names if name.startswith(("research/", "tests/")) or "/experiments/" in name], names
     _run(sys.executable, "-m", "venv", work / "venv", cwd=work)
     pip = [work / "venv" / "bin" / "python", "-m", "pip", "install", "-q"]
     _run(*pip, "torch==2.13.0", cwd=work)  # the CPU build, before anything can ask for another one
@@ -68,10 +70,10 @@ def test_train_enjoy_record_video(venv: Path, tmp_path: Path) -> None:
     _run(command, "record-video", *common, "-n", "20", "-o", tmp_path / "videos", cwd=tmp_path)
     (video,) = (tmp_path / "videos").glob("*.mp4")
     assert video.stat().st_size > 1000
-    # What needs an extra says which, in one line
+    # The experiments run from a clone of the repository: one line that says so
     result = _run(command, "experiment", "--list", cwd=tmp_path, check=False)
-    assert result.returncode != 0
-    assert result.stderr.strip().splitlines()[-1].endswith("pip install 'sb3-bdqn[experiments]'")
+    assert result.returncode == 2 and result.stderr.count("\n") == 1 and "python -m research" in result.stderr
+    # What needs an extra says which, in one line
     result = _run(command, "plot_train", *common, cwd=tmp_path, check=False)
     assert result.stderr.strip().splitlines()[-1].endswith("pip install 'sb3-bdqn[plots]'")
 

@@ -1,7 +1,6 @@
 """Tests for the RL Zoo integration: the ``sb3-bdqn`` command, registration, hyperparameter files, samplers."""
 
 import csv
-import os
 import re
 import subprocess
 import sys
@@ -344,17 +343,13 @@ def test_train_each_env(tmp_path: Path, env_id: str) -> None:
     assert config["conf_file"] == str(hyperparams_dir() / "bdqn.yml")
 
 
-def test_experiment_list_into_a_closed_pipe(tmp_path: Path) -> None:
-    # `sb3-bdqn experiment --list | head -1`: the reader is gone before the listing is written
-    read_end, write_end = os.pipe()
-    os.close(read_end)
-    try:
-        result = subprocess.run(
-            [sys.executable, "-m", "sb3_bdqn", "experiment", "--list"], stdout=write_end, stderr=subprocess.PIPE, timeout=120
-        )
-    finally:
-        os.close(write_end)
-    assert result.returncode == 0 and b"BrokenPipeError" not in result.stderr, result.stderr.decode()
+def test_experiment_verb_points_to_the_repository(capsys: pytest.CaptureFixture[str]) -> None:
+    # the experiments run from a clone (python -m research): one line, exit status 2, no traceback
+    assert main(["experiment", "--list"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "python -m research" in err and "clone of the repository" in err
+    done = subprocess.run([sys.executable, "-m", "sb3_bdqn", "experiment"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "Traceback" not in done.stderr and "python -m research" in done.stderr
 
 
 def test_train_exit_status_as_a_command(tmp_path: Path) -> None:
@@ -534,7 +529,7 @@ def test_optimize_needs_pandas(monkeypatch: pytest.MonkeyPatch) -> None:
 
     monkeypatch.setattr(sb3_bdqn.extras, "is_installed", lambda name: name != "pandas")
     with pytest.raises(
-        SystemExit, match=re.escape("needs the 'experiments' extra (no module 'pandas'): pip install 'sb3-bdqn[experiments]'")
+        SystemExit, match=re.escape("needs the 'plots' extra (no module 'pandas'): pip install 'sb3-bdqn[plots]'")
     ):
         main(["train", "--algo", "bdqn", "-optimize"])
 
@@ -542,7 +537,6 @@ def test_optimize_needs_pandas(monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.mark.parametrize(
     "argv, extra, module",
     [
-        (["experiment", "--list"], "experiments", "scipy"),
         (["plot_train", "-a", "bdqn", "-e", "CartPole-v1", "-f", "logs"], "plots", "seaborn"),
         (["all_plots", "-a", "bdqn", "-e", "CartPole-v1", "-f", "logs"], "plots", "seaborn"),
     ],
@@ -560,7 +554,7 @@ def test_a_missing_extra_is_one_line(monkeypatch: pytest.MonkeyPatch, argv: list
 def test_require_extra() -> None:
     from sb3_bdqn.extras import EXTRAS, MissingExtraError, missing_modules, require_extra
 
-    require_extra("experiments", "the experiments")  # the tests' install has it
+    require_extra("research", "the research")  # the tests' install has it
     assert missing_modules("box2d") == []
     with pytest.raises(MissingExtraError, match=r"^The feature needs the 'atari' extra \(no module 'no_such_module'\)"):
         require_extra("atari", "The feature", ("no_such_module",))

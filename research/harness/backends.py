@@ -24,8 +24,8 @@ import pandas as pd
 
 from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.zoo_config import hyperparams_dir
-from sb3_bdqn.experiments.execution import RunResult, execute
-from sb3_bdqn.experiments.runner import ROW_COLUMNS, RunSpec, resolve_hyperparams, settings_digest
+from research.harness.execution import RunResult, execute
+from research.harness.runner import ROW_COLUMNS, RunSpec, resolve_hyperparams, settings_digest
 
 BACKENDS = ("local", "ray")
 
@@ -165,7 +165,7 @@ _Outcome = tuple[RunSpec, _Result | None, BaseException | None]
 def zoo_folder(spec: RunSpec) -> str:
     """
     A run's folder in RL Zoo's layout, ``<algo>/<env>_<n>``: ``<env>`` is the env id with ``/`` written ``-`` (as
-    RL Zoo names its run folders), ``<n>`` the digest at the end of :attr:`~sb3_bdqn.experiments.runner.RunSpec.run_id`
+    RL Zoo names its run folders), ``<n>`` the digest at the end of :attr:`~research.harness.runner.RunSpec.run_id`
     read as a hexadecimal number, so the folder is the same wherever and whenever the run is written, and distinct
     for distinct runs.
     """
@@ -294,7 +294,7 @@ def run_specs(
     Execute runs in parallel (local processes or Ray tasks); runs already finished in ``runs_dir`` are read, not
     rerun.
 
-    :param specs: The runs; specs with equal :attr:`~sb3_bdqn.experiments.runner.RunSpec.run_id` run once (each keeps
+    :param specs: The runs; specs with equal :attr:`~research.harness.runner.RunSpec.run_id` run once (each keeps
         its own ``variant`` label in the returned rows)
     :param out: Output directory of the combined CSV (and, by default, of ``runs/``)
     :param jobs: Number of local worker processes (each uses one torch thread; 1: runs one after the other in this
@@ -309,11 +309,11 @@ def run_specs(
         ``<run_id>.evaluations.npz`` (the greedy episodes of each evaluation, if any), ``<run_id>.episodes.npz``
         (the training episodes), ``<run_id>.final.json`` (final evaluations, if any) and ``<run_id>.zip`` (the
         final model, if asked for) per finished run, ``<run_id>.error`` for a failed one. A run found there is reused
-        while its settings are those the spec resolves to now (:func:`~sb3_bdqn.experiments.runner.settings_digest`),
+        while its settings are those the spec resolves to now (:func:`~research.harness.runner.settings_digest`),
         else it runs again
     :param zoo_logs: Folder under ``out`` for the evaluations of ``specs`` in RL Zoo's layout
         (:func:`write_zoo_logs`), ``None`` for none
-    :return: The rows of all ``specs`` (columns :data:`~sb3_bdqn.experiments.runner.ROW_COLUMNS`)
+    :return: The rows of all ``specs`` (columns :data:`~research.harness.runner.ROW_COLUMNS`)
     :raises RuntimeError: If a run failed (after all others finished; its traceback is in its ``.error`` file)
     """
     from tqdm.auto import tqdm

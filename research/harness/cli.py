@@ -1,27 +1,27 @@
 """
-``sb3-bdqn experiment``: reproduce a figure of the thesis' chapter 4 (:mod:`sb3_bdqn.experiments.thesis`) or a study
-that the documentation reports (:mod:`sb3_bdqn.experiments.registry`).
+``python -m research``: reproduce a figure of the thesis' chapter 4 (:mod:`research.studies.thesis`) or a study
+that the documentation reports (:mod:`research.harness.registry`).
 
 ::
 
-    sb3-bdqn experiment --list
-    sb3-bdqn experiment model-complexity --profile smoke
-    sb3-bdqn experiment model-complexity --profile full --jobs 2 --out runs/thesis-full
-    sb3-bdqn experiment all --profile full --backend ray --address auto
-    sb3-bdqn experiment sparse-rewards --profile full --seeds 2 --only hidden=50 C=500
-    sb3-bdqn experiment model-complexity --profile full --publish docs       # + its figures and per-run data into docs/
-    sb3-bdqn experiment update-rate --profile full --only C=50 --publish docs  # one part of it (docs/data/parts/update-rate/)
-    sb3-bdqn experiment report --data docs/data --page docs/results.md docs/beyond_the_thesis.md
+    python -m research --list
+    python -m research model-complexity --profile smoke
+    python -m research model-complexity --profile full --jobs 2 --out runs/thesis-full
+    python -m research all --profile full --backend ray --address auto
+    python -m research sparse-rewards --profile full --seeds 2 --only hidden=50 C=500
+    python -m research model-complexity --profile full --publish docs       # + its figures and per-run data into docs/
+    python -m research update-rate --profile full --only C=50 --publish docs  # one part of it (docs/data/parts/update-rate/)
+    python -m research report --data docs/data --page docs/results.md docs/beyond_the_thesis.md
 
 A run names its profile (``--profile smoke`` or ``--profile full``: a bare command would start every run of the full
 protocol) and runs one run at a time unless ``--jobs`` says more. ``--publish`` never replaces published data of another
 profile, or of more runs, without ``--force``, and a smoke profile never publishes.
 
 Finished runs under ``--out`` are reused (resumption); runs shared by two experiments run once. An experiment that lands
-in parts (:mod:`~sb3_bdqn.experiments.parts`) publishes a subset with ``--only ... --publish``; the part that
+in parts (:mod:`~research.harness.parts`) publishes a subset with ``--only ... --publish``; the part that
 completes it writes the whole. ``report`` rewrites
 the generated sections of the results pages from the per-run data files alone
-(:mod:`~sb3_bdqn.experiments.results_page`).
+(:mod:`~research.report.results_page`).
 """
 
 import argparse
@@ -33,15 +33,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from sb3_bdqn.experiments.runner import Experiment
+    from research.harness.runner import Experiment
 
-PROG = "sb3-bdqn experiment"
+PROG = "python -m research"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The parser of ``sb3-bdqn experiment``."""
-    from sb3_bdqn.experiments.registry import EXPERIMENTS
-    from sb3_bdqn.experiments.runner import PROFILES
+    """The parser of ``python -m research``."""
+    from research.harness.registry import EXPERIMENTS
+    from research.harness.runner import PROFILES
 
     listing = "\n".join(f"  {name:20s} {_source(e):20s} {e.title}" for name, e in EXPERIMENTS.items())
     parser = argparse.ArgumentParser(
@@ -112,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def build_report_parser() -> argparse.ArgumentParser:
-    """The parser of ``sb3-bdqn experiment report``."""
+    """The parser of ``python -m research report``."""
     parser = argparse.ArgumentParser(
         prog=f"{PROG} report",
         description=(
@@ -133,13 +133,13 @@ def build_report_parser() -> argparse.ArgumentParser:
 
 def report_main(argv: Sequence[str]) -> int:
     """
-    Run ``sb3-bdqn experiment report``.
+    Run ``python -m research report``.
 
     :param argv: Arguments after ``report``
     :return: Exit status
     """
-    from sb3_bdqn.experiments.lunar_lander_report import draw_lunar_lander_search
-    from sb3_bdqn.experiments.results_page import render, update_page
+    from research.report.lunar_lander_report import draw_lunar_lander_search
+    from research.report.results_page import render, update_page
 
     args = build_report_parser().parse_args(list(argv))
     if args.print:
@@ -166,7 +166,7 @@ def _source(experiment: "Experiment") -> str:
 
 def _print_list(args: argparse.Namespace) -> None:
     """``--list``: each experiment, where it comes from, its runs per profile and its title."""
-    from sb3_bdqn.experiments.registry import EXPERIMENTS
+    from research.harness.registry import EXPERIMENTS
 
     for name, experiment in EXPERIMENTS.items():
         runs = {
@@ -180,14 +180,14 @@ def _print_list(args: argparse.Namespace) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """
-    Run ``sb3-bdqn experiment``.
+    Run ``python -m research``.
 
-    :param argv: Arguments after ``experiment`` (``sys.argv[2:]`` when ``None``)
+    :param argv: Arguments after ``python -m research`` (``sys.argv[1:]`` when ``None``)
     :return: Exit status
     """
-    from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
+    from research.studies.thesis import THESIS_EXPERIMENTS
 
-    argv = sys.argv[2:] if argv is None else list(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["report"]:
         return report_main(argv[1:])
     parser = build_parser()
@@ -219,7 +219,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _profile_required(names: Sequence[str], args: argparse.Namespace) -> str:
     """The error of a command without ``--profile``: what each profile would run."""
-    from sb3_bdqn.experiments.registry import EXPERIMENTS
+    from research.harness.registry import EXPERIMENTS
 
     counts = {
         profile: len({spec.run_id for name in names for spec in EXPERIMENTS[name].specs(profile, args.seeds, args.first_seed)})
@@ -241,9 +241,9 @@ def _check_publishing(
     not published (smoke), and (before any run, without ``--force``) where the runs would replace published data of
     another profile or of more runs.
     """
-    from sb3_bdqn.experiments.parts import check_part
-    from sb3_bdqn.experiments.registry import EXPERIMENTS, PUBLISHED_PROFILES, check_replacing, select_specs
-    from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
+    from research.harness.parts import check_part
+    from research.harness.registry import EXPERIMENTS, PUBLISHED_PROFILES, check_replacing, select_specs
+    from research.studies.thesis import THESIS_EXPERIMENTS
 
     if args.publish_rerun is not None and (
         args.publish is not None or only is not None or args.name not in THESIS_EXPERIMENTS
@@ -299,9 +299,9 @@ def _check_publishing(
 
 
 def _run_one(name: str, args: argparse.Namespace, only: dict[str, str] | None) -> None:
-    """Run one experiment of ``sb3-bdqn experiment`` (or a subset of it) and publish it as ``args`` say."""
-    from sb3_bdqn.experiments.parts import is_complete, load_parts, write_part
-    from sb3_bdqn.experiments.registry import EXPERIMENTS, check_replacing, default_out, run_experiment, select_specs
+    """Run one experiment of ``python -m research`` (or a subset of it) and publish it as ``args`` say."""
+    from research.harness.parts import is_complete, load_parts, write_part
+    from research.harness.registry import EXPERIMENTS, check_replacing, default_out, run_experiment, select_specs
 
     experiment = EXPERIMENTS[name]
     options = dict(
@@ -326,7 +326,7 @@ def _run_one(name: str, args: argparse.Namespace, only: dict[str, str] | None) -
     )
     print(json.dumps(summary["headline"], default=str)[:2000])
     if args.publish_rerun is not None:
-        from sb3_bdqn.experiments.registry import publish_rerun
+        from research.harness.registry import publish_rerun
 
         written = publish_rerun(name, where, args.publish_rerun)
         print(f"{name}: copied the rerun {', '.join(str(path) for path in written)}")
@@ -352,8 +352,8 @@ def _run_one(name: str, args: argparse.Namespace, only: dict[str, str] | None) -
 
 def _publish_whole(name: str, where: str, docs: str, subset: bool) -> None:
     """Copy an experiment's published files into ``docs``; for all its runs also retire what they replace."""
-    from sb3_bdqn.experiments.parts import remove_parts
-    from sb3_bdqn.experiments.registry import publish, retire
+    from research.harness.parts import remove_parts
+    from research.harness.registry import publish, retire
 
     written = publish(name, where, docs, subset=subset)
     print(f"{name}: copied {', '.join(str(path) for path in written)}")

@@ -1,10 +1,10 @@
 """
 The per-run data file of an experiment: :func:`tidy_rows` reduces the runner's rows (one per run and iteration,
-training episode or evaluation, :data:`~sb3_bdqn.experiments.runner.ROW_COLUMNS`) to the columns a report needs, one
+training episode or evaluation, :data:`~research.harness.runner.ROW_COLUMNS`) to the columns a report needs, one
 row per run and point, with the run's ``arm`` (its variant label) and ``seed``; :func:`write_data` writes it as CSV
 (floats rounded per column, :data:`DECIMALS`, so that the published files stay small) and :func:`read_data` reads it
-back. ``sb3-bdqn experiment NAME --publish docs`` copies it to ``docs/data/NAME.csv``, from which
-``sb3-bdqn experiment report`` recomputes the results page (:mod:`~sb3_bdqn.experiments.results_page`).
+back. ``python -m research NAME --publish docs`` copies it to ``docs/data/NAME.csv``, from which
+``python -m research report`` recomputes the results page (:mod:`~research.report.results_page`).
 """
 
 from collections.abc import Sequence
@@ -14,7 +14,7 @@ from typing import Any
 import pandas as pd
 
 from sb3_bdqn.common.io import atomic_write
-from sb3_bdqn.experiments.runner import ROW_COLUMNS, RunSpec
+from research.harness.runner import ROW_COLUMNS, RunSpec
 
 #: Columns taken from a run's overrides rather than its rows: column -> override
 SPEC_COLUMNS: dict[str, str] = {"batch": "batch_size", "device": "device"}
@@ -55,10 +55,10 @@ def tidy_rows(rows: pd.DataFrame, specs: Sequence[RunSpec], columns: Sequence[st
     """
     The rows of a data file: ``arm`` (the run's variant label) and ``columns``, one row per run and point.
 
-    :param rows: The runner's rows of the runs (:data:`~sb3_bdqn.experiments.runner.ROW_COLUMNS`, ``run_id``
+    :param rows: The runner's rows of the runs (:data:`~research.harness.runner.ROW_COLUMNS`, ``run_id``
         included)
     :param specs: The runs (for the columns of :data:`SPEC_COLUMNS`)
-    :param columns: Columns of :data:`~sb3_bdqn.experiments.runner.ROW_COLUMNS` or :data:`SPEC_COLUMNS`, e.g.
+    :param columns: Columns of :data:`~research.harness.runner.ROW_COLUMNS` or :data:`SPEC_COLUMNS`, e.g.
         ``("hidden", "C", "gradient_steps", "seed", "iteration", "score")``; ``arm`` comes first whatever the order
     :return: The table, sorted by arm, the run's columns and the point
     :raises ValueError: If a column is neither a row column nor a spec column, or a spec column is missing from a

@@ -4,16 +4,16 @@ One run of the thesis' evaluation protocol.
 :func:`execute_run` trains on the Zoo block's environment (with its ``env_wrapper``, e.g. the training-only reward
 scale) and, after every iteration of ``C = target_update_interval`` steps, scores the greedy policy on an unwrapped
 evaluation environment (thesis section 4.2: 5 episodes, unscaled rewards summed per episode, averaged over the
-episodes). It returns tidy rows, one per iteration. With :attr:`~sb3_bdqn.experiments.runner.RunSpec.n_episodes` it
+episodes). It returns tidy rows, one per iteration. With :attr:`~research.harness.runner.RunSpec.n_episodes` it
 trains until that many training episodes have finished instead (Mountain Car, Lunar Lander) and returns one row per
 finished episode (its length and unscaled return, and the greedy score after it when ``n_eval_episodes > 0``); with
-:attr:`~sb3_bdqn.experiments.runner.RunSpec.eval_every` it evaluates every that many environment steps instead (one
+:attr:`~research.harness.runner.RunSpec.eval_every` it evaluates every that many environment steps instead (one
 row per evaluation; several training environments allowed); with ``n_eval_episodes=0`` nothing is evaluated (time
-per iteration only, thesis Fig. 4.11); with :attr:`~sb3_bdqn.experiments.runner.RunSpec.value_grid` it also records
+per iteration only, thesis Fig. 4.11); with :attr:`~research.harness.runner.RunSpec.value_grid` it also records
 ``max_a Q(s, a)`` over a grid of Pendulum states (thesis Fig. 4.9). Every run also keeps its finished training
-episodes (:func:`load_episodes`); with :attr:`~sb3_bdqn.experiments.runner.RunSpec.final_eval_episodes` the final
+episodes (:func:`load_episodes`); with :attr:`~research.harness.runner.RunSpec.final_eval_episodes` the final
 model is scored on new evaluation environments (:func:`load_final_evaluations`), with
-:attr:`~sb3_bdqn.experiments.runner.RunSpec.save_model` it is saved (:func:`load_model`).
+:attr:`~research.harness.runner.RunSpec.save_model` it is saved (:func:`load_model`).
 
 The evaluation runs inside training, at the step where the ``k``-th iteration ends: callbacks are called after the
 environment step and before BDQN's merge at that step, so BDQN is scored with ``Q~ = Q^T + Q^R``, which is exactly
@@ -37,7 +37,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_bdqn.zoo_config import env_wrapper
-from sb3_bdqn.experiments.runner import ROW_COLUMNS, RunSpec, algo_class, resolve_hyperparams
+from research.harness.runner import ROW_COLUMNS, RunSpec, algo_class, resolve_hyperparams
 
 VALUE_GRID_RANGES = ((-math.pi, math.pi), (-8.0, 8.0))
 
@@ -337,8 +337,8 @@ _META_COLUMNS = ("run_id", "algo", "variant", "env_id", "hidden", "C", "gradient
 def execute_run(spec: RunSpec) -> pd.DataFrame:
     """
     Train one run and score the greedy policy after every iteration (thesis section 4.2), after every finished
-    training episode with :attr:`~sb3_bdqn.experiments.runner.RunSpec.n_episodes`, or every so many environment
-    steps with :attr:`~sb3_bdqn.experiments.runner.RunSpec.eval_every`.
+    training episode with :attr:`~research.harness.runner.RunSpec.n_episodes`, or every so many environment
+    steps with :attr:`~research.harness.runner.RunSpec.eval_every`.
 
     The training environment is the Zoo block's (``env_wrapper`` applied outside ``Monitor``, so the training-only
     reward scale never reaches the scores or ``episode_return``), the evaluation environments are the plain
@@ -347,7 +347,7 @@ def execute_run(spec: RunSpec) -> pd.DataFrame:
 
     :param spec: The run
     :return: One row per iteration, evaluation or finished training episode (columns
-        :data:`~sb3_bdqn.experiments.runner.ROW_COLUMNS`); ``iteration`` is the number of finished iterations;
+        :data:`~research.harness.runner.ROW_COLUMNS`); ``iteration`` is the number of finished iterations;
         ``n_members`` is the number of members of BDQN's ``Q^T`` before the merge at that step (NaN for DQN);
         ``wall_time_s`` the time since training started, ``train_time_s`` the same without the evaluations,
         ``iteration_time_s`` the training time since the previous row (the time between target updates, thesis
@@ -360,10 +360,10 @@ def execute_run(spec: RunSpec) -> pd.DataFrame:
 
 def load_values(out: str | Path, spec: RunSpec) -> np.ndarray:
     """
-    The value grids of a finished run with :attr:`~sb3_bdqn.experiments.runner.RunSpec.value_grid`
+    The value grids of a finished run with :attr:`~research.harness.runner.RunSpec.value_grid`
     (:func:`value_grid_states` gives the axes).
 
-    :param out: The ``out`` directory of :func:`~sb3_bdqn.experiments.backends.run_specs`
+    :param out: The ``out`` directory of :func:`~research.harness.backends.run_specs`
     :param spec: The run
     :return: ``[n_rows, G, G]``: ``max_a Q`` after each recorded row (iteration), velocity along axis 1, angle
         along axis 2
@@ -376,7 +376,7 @@ def load_episodes(out: str | Path, spec: RunSpec) -> pd.DataFrame:
     """
     The finished training episodes of a finished run.
 
-    :param out: The ``out`` directory of :func:`~sb3_bdqn.experiments.backends.run_specs`
+    :param out: The ``out`` directory of :func:`~research.harness.backends.run_specs`
     :param spec: The run
     :return: One row per episode (columns :data:`EPISODE_COLUMNS`): the step it ended at (of all training
         environments together), its length, its unscaled return and the reward of its last step as the algorithm
@@ -388,9 +388,9 @@ def load_episodes(out: str | Path, spec: RunSpec) -> pd.DataFrame:
 
 def load_final_evaluations(out: str | Path, spec: RunSpec) -> dict[int, dict[str, np.ndarray]]:
     """
-    The final evaluations of a finished run with :attr:`~sb3_bdqn.experiments.runner.RunSpec.final_eval_episodes`.
+    The final evaluations of a finished run with :attr:`~research.harness.runner.RunSpec.final_eval_episodes`.
 
-    :param out: The ``out`` directory of :func:`~sb3_bdqn.experiments.backends.run_specs`
+    :param out: The ``out`` directory of :func:`~research.harness.backends.run_specs`
     :param spec: The run
     :return: Per evaluation (its number of episodes): ``returns`` and ``lengths`` of its episodes ``[episodes]``
     """
@@ -400,9 +400,9 @@ def load_final_evaluations(out: str | Path, spec: RunSpec) -> dict[int, dict[str
 
 def load_model(out: str | Path, spec: RunSpec, device: str = "cpu") -> BaseAlgorithm:
     """
-    The final model of a finished run with :attr:`~sb3_bdqn.experiments.runner.RunSpec.save_model`.
+    The final model of a finished run with :attr:`~research.harness.runner.RunSpec.save_model`.
 
-    :param out: The ``out`` directory of :func:`~sb3_bdqn.experiments.backends.run_specs`
+    :param out: The ``out`` directory of :func:`~research.harness.backends.run_specs`
     :param spec: The run
     :param device: Device to load it on
     :return: The model (:class:`~sb3_bdqn.BDQN` or :class:`~sb3_bdqn.BaselineDQN`)

@@ -1,14 +1,14 @@
 """
 Experiments that land in parts. An experiment too long for one sitting (e.g. ``update-rate``, 1,200 runs) publishes a
-subset of its runs at a time: ``sb3-bdqn experiment NAME --only C=50 --publish docs`` writes the part
+subset of its runs at a time: ``python -m research NAME --only C=50 --publish docs`` writes the part
 ``docs/data/parts/NAME/C=50.csv`` (the data file's columns and ``run_id``, the subset's rows) and ``C=50.json`` (its runs'
 ids and settings digests, their wall times, the commit, date and command). The whole experiment published into the same
 folder takes the runs of its parts from them instead of running them again, and publishing it removes the parts; the
 subset that completes the parts assembles the whole at once. Until then the results page names the part's runs and
-gives no verdict (:func:`~sb3_bdqn.experiments.published.incomplete`).
+gives no verdict (:func:`~research.report.published.incomplete`).
 
 A part's runs are reused only while their settings are the ones they resolve to now
-(:func:`~sb3_bdqn.experiments.runner.settings_digest`), as the run cache reuses its runs.
+(:func:`~research.harness.runner.settings_digest`), as the run cache reuses its runs.
 """
 
 import json
@@ -22,8 +22,8 @@ from typing import Any
 import pandas as pd
 
 from sb3_bdqn.common.io import atomic_copy, atomic_write
-from sb3_bdqn.experiments.data import read_data, tidy_rows
-from sb3_bdqn.experiments.runner import ROW_COLUMNS, Experiment, RunSpec, settings_digest
+from research.harness.data import read_data, tidy_rows
+from research.harness.runner import ROW_COLUMNS, Experiment, RunSpec, settings_digest
 
 #: Where the parts of experiment ``NAME`` live under the documentation folder: ``<docs>/data/parts/NAME/``
 PARTS = Path("data") / "parts"
@@ -98,7 +98,7 @@ def load_parts(name: str, docs: str | Path) -> list[Part]:
 
 
 def part_table(rows: pd.DataFrame, specs: Sequence[RunSpec], experiment: Experiment) -> pd.DataFrame:
-    """The rows of a part: the data file's (:func:`~sb3_bdqn.experiments.data.tidy_rows`) with each row's ``run_id``."""
+    """The rows of a part: the data file's (:func:`~research.harness.data.tidy_rows`) with each row's ``run_id``."""
     return tidy_rows(rows, specs, ("run_id", *experiment.data_columns))
 
 
@@ -141,7 +141,7 @@ def write_part(
     """
     Publish a subset's runs as a part of the experiment: its ``part.csv`` and what the run cache says of its runs.
 
-    :param experiment: The experiment (one whose ``in_parts`` is true, :class:`~sb3_bdqn.experiments.runner.Experiment`)
+    :param experiment: The experiment (one whose ``in_parts`` is true, :class:`~research.harness.runner.Experiment`)
     :param only: The ``--only`` the subset ran with
     :param specs: The subset's runs
     :param directory: The experiment's folder (``<out>/<name>``, with ``part.csv`` and ``summary.json``)
@@ -175,7 +175,7 @@ def write_part(
 
 def reused_rows(parts: Sequence[Part], specs: Sequence[RunSpec]) -> pd.DataFrame:
     """
-    The runner's rows (:data:`~sb3_bdqn.experiments.runner.ROW_COLUMNS`) of the runs of ``specs`` that the parts hold:
+    The runner's rows (:data:`~research.harness.runner.ROW_COLUMNS`) of the runs of ``specs`` that the parts hold:
     the data columns from the parts, ``algo`` and ``env_id`` from the specs, the other columns empty.
 
     :param parts: The experiment's parts (:func:`load_parts`)

@@ -1,9 +1,9 @@
 """
-The experiments of ``sb3-bdqn experiment NAME`` (:data:`EXPERIMENTS`) and how one runs (:func:`run_experiment`): the
-thesis' figures of chapter 4 (:mod:`~sb3_bdqn.experiments.thesis`) and the studies beyond the thesis that the
-documentation reports: the learning-quality study on the Pendulum (:mod:`~sb3_bdqn.experiments.learning_quality`) and
-the Lunar Lander search (:mod:`~sb3_bdqn.experiments.lunar_lander_search`).
-Every experiment runs through the one runner (:func:`~sb3_bdqn.experiments.backends.run_specs`): resumable, runs
+The experiments of ``python -m research NAME`` (:data:`EXPERIMENTS`) and how one runs (:func:`run_experiment`): the
+thesis' figures of chapter 4 (:mod:`~research.studies.thesis`) and the studies beyond the thesis that the
+documentation reports: the learning-quality study on the Pendulum (:mod:`~research.studies.learning_quality`) and
+the Lunar Lander search (:mod:`~research.studies.lunar_lander_search`).
+Every experiment runs through the one runner (:func:`~research.harness.backends.run_specs`): resumable, runs
 shared between experiments run once when they share an output directory, tidy results.
 """
 
@@ -19,14 +19,14 @@ import numpy as np
 import pandas as pd
 
 from sb3_bdqn.common.io import atomic_copy, atomic_write
-from sb3_bdqn.experiments.backends import code_commit, machine, run_specs
-from sb3_bdqn.experiments.data import tidy_rows, write_data
-from sb3_bdqn.experiments.learning_quality import LEARNING_QUALITY
-from sb3_bdqn.experiments.lunar_lander_search import LUNAR_LANDER_SEARCH
-from sb3_bdqn.experiments.parts import PART_FILE, load_parts, part_table, parts_summary, reused_rows, run_wall_times
-from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
-from sb3_bdqn.experiments.statistics import wall_times_per_arm
-from sb3_bdqn.experiments.thesis import THESIS_EXPERIMENTS
+from research.harness.backends import code_commit, machine, run_specs
+from research.harness.data import tidy_rows, write_data
+from research.studies.learning_quality import LEARNING_QUALITY
+from research.studies.lunar_lander_search import LUNAR_LANDER_SEARCH
+from research.harness.parts import PART_FILE, load_parts, part_table, parts_summary, reused_rows, run_wall_times
+from research.harness.runner import Context, Experiment, RunSpec
+from research.harness.statistics import wall_times_per_arm
+from research.studies.thesis import THESIS_EXPERIMENTS
 
 # Every experiment by name: the thesis' figures in the thesis' order, then the studies beyond the thesis
 EXPERIMENTS: dict[str, Experiment] = {
@@ -75,7 +75,7 @@ def select_specs(specs: Sequence[RunSpec], only: dict[str, str]) -> list[RunSpec
 def publish(name: str, directory: str | Path, docs: str | Path, subset: bool = False) -> list[Path]:
     """
     Copy the files of an experiment's folder that the documentation shows (the ``publish`` and ``publish_runs`` of its
-    :class:`~sb3_bdqn.experiments.runner.Experiment`) into the documentation folder.
+    :class:`~research.harness.runner.Experiment`) into the documentation folder.
 
     :param name: One of :data:`EXPERIMENTS`
     :param directory: The experiment's folder (``<out>/<name>``)
@@ -153,7 +153,7 @@ def publish_rerun(name: str, directory: str | Path, docs: str | Path) -> list[Pa
     """
     Copy an experiment's per-run data file and summary into ``docs/data/reruns/<name>-<commit>.csv`` (and ``.json``):
     a rerun of the runs published in ``docs/data/<name>.csv``, which the results page compares with them
-    (:func:`~sb3_bdqn.experiments.results_page.rerun_text`). The published files are left as they are.
+    (:func:`~research.report.results_page.rerun_text`). The published files are left as they are.
 
     :param name: One of :data:`EXPERIMENTS`
     :param directory: The experiment's folder (``<out>/<name>``) after a run of all its runs
@@ -182,7 +182,7 @@ def publish_rerun(name: str, directory: str | Path, docs: str | Path) -> list[Pa
 def retire(name: str, docs: str | Path) -> list[Path]:
     """
     Remove the files under the documentation folder that an experiment's published data replace
-    (:attr:`Experiment.replaces <sb3_bdqn.experiments.runner.Experiment>`, e.g. a table of seed means).
+    (:attr:`Experiment.replaces <research.harness.runner.Experiment>`, e.g. a table of seed means).
 
     :param name: One of :data:`EXPERIMENTS`
     :param docs: The documentation folder
@@ -197,7 +197,7 @@ def retire(name: str, docs: str | Path) -> list[Path]:
     return removed
 
 
-#: Options of ``sb3-bdqn experiment`` that say where files go or how progress shows, not which runs are made: the
+#: Options of ``python -m research`` that say where files go or how progress shows, not which runs are made: the
 #: command kept in ``summary.json`` leaves them out (with their values), so that no published file names a folder of
 #: the machine the runs ran on
 LOCATION_OPTIONS = {"--out": True, "--publish": True, "--publish-rerun": True, "--address": True, "--no-progress": False}
@@ -207,7 +207,7 @@ def reproducing_command(command: str, whole: bool = False) -> str:
     """
     The command of a run's summary without :data:`LOCATION_OPTIONS`.
 
-    :param command: ``sb3-bdqn experiment NAME ...`` as it was typed
+    :param command: ``python -m research NAME ...`` as it was typed
     :param whole: The summary is of all the experiment's runs (e.g. written when its last part landed, by a call
         with ``--only``): leave ``--only`` and its values out too
     :return: The command with the options that choose the runs only
@@ -250,7 +250,7 @@ def run_experiment(
 
     Under ``out``: ``runs/`` (one CSV per run, shared by all experiments written there), and ``<name>/`` with
     ``results.csv`` (tidy rows, one per run and evaluation point), ``data.csv`` (the experiment's per-run data file,
-    :attr:`Experiment.data_columns <sb3_bdqn.experiments.runner.Experiment>`), ``summary.csv`` (the figure's numbers),
+    :attr:`Experiment.data_columns <research.harness.runner.Experiment>`), ``summary.csv`` (the figure's numbers),
     ``summary.json`` (headline numbers, settings, the seeds that chose its settings and those that report them, wall
     time, compute time, each arm's wall time, machine, commit) and the PNG figures.
 
@@ -267,8 +267,8 @@ def run_experiment(
     :param progress: Progress bar over runs
     :param only: Run and report a subset of the runs (:func:`select_specs`), e.g. ``{"hidden": "50"}``; the
         figure's panels over ``hidden`` or ``C`` shrink to the selected value; for an experiment that lands in parts
-        (:attr:`Experiment.in_parts <sb3_bdqn.experiments.runner.Experiment>`) also its ``part.csv``
-    :param parts_from: A documentation folder whose parts of this experiment (:mod:`~sb3_bdqn.experiments.parts`)
+        (:attr:`Experiment.in_parts <research.harness.runner.Experiment>`) also its ``part.csv``
+    :param parts_from: A documentation folder whose parts of this experiment (:mod:`~research.harness.parts`)
         hold runs it does not run again, taking their rows from the parts; ``None`` (and for a subset): none
     :return: The contents of ``summary.json``
     """
@@ -335,8 +335,8 @@ def run_experiment(
         machine=machine(),
         commit=code_commit(),
         date=time.strftime("%Y-%m-%d", time.gmtime()),
-        command=reproducing_command(" ".join(["sb3-bdqn", *sys.argv[1:]]), whole=not only)
-        if Path(sys.argv[0]).name in ("sb3-bdqn", "__main__.py")
+        command=reproducing_command(" ".join(["python -m research", *sys.argv[1:]]), whole=not only)
+        if Path(sys.argv[0]).name == "__main__.py"
         else None,
         figures=sorted(path.name for path in directory.glob("*.png")),
     )

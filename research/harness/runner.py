@@ -4,13 +4,13 @@ Run specs for the thesis' evaluation protocol: :class:`RunSpec` names one traini
 boosting iterations and the evaluation settings); its :attr:`RunSpec.run_id` is derived from all of these (not from
 the ``variant`` label), so the same run requested by two parts of a study runs once. :func:`resolve_hyperparams`
 gives the Zoo block and the constructor arguments a run resolves to, :func:`settings_digest` a digest of them.
-:class:`Experiment` names the runs of one experiment of ``sb3-bdqn experiment`` per profile and its report
-(the experiments: :mod:`~sb3_bdqn.experiments.registry`).
+:class:`Experiment` names the runs of one experiment of ``python -m research`` per profile and its report
+(the experiments: :mod:`~research.harness.registry`).
 
-The other rooms of the runner: :mod:`~sb3_bdqn.experiments.execution` (one run: training and the scores after every
-iteration), :mod:`~sb3_bdqn.experiments.backends` (many runs in local processes or Ray tasks, their files),
-:mod:`~sb3_bdqn.experiments.statistics` (per-run metrics, means over seeds, bootstrap intervals) and
-:mod:`~sb3_bdqn.experiments.plots`.
+The other rooms of the runner: :mod:`~research.harness.execution` (one run: training and the scores after every
+iteration), :mod:`~research.harness.backends` (many runs in local processes or Ray tasks, their files),
+:mod:`~research.harness.statistics` (per-run metrics, means over seeds, bootstrap intervals) and
+:mod:`~research.report.plots`.
 """
 
 import hashlib
@@ -82,8 +82,8 @@ class RunSpec:
     :param eval_env_id: Environment of the evaluation (e.g. Lunar Lander's 500-step variant); ``None``: ``env_id``
     :param value_grid: With ``G > 0`` (Pendulum only), ``max_a Q(s, a)`` of the network that acts greedily (BDQN's
         ``Q~``, DQN's online network) on a ``G x G`` grid of angle and angular velocity
-        (:data:`~sb3_bdqn.experiments.execution.VALUE_GRID_RANGES`) at every evaluation point, saved in
-        ``runs/<run_id>.npz`` (:func:`~sb3_bdqn.experiments.execution.load_values`)
+        (:data:`~research.harness.execution.VALUE_GRID_RANGES`) at every evaluation point, saved in
+        ``runs/<run_id>.npz`` (:func:`~research.harness.execution.load_values`)
     :param eval_every: Evaluate every this many environment steps (of all training environments together) for
         ``max_steps`` steps (``None``: the block's ``n_timesteps``), one row per evaluation, instead of once per
         iteration; the only mode in which the block may step several training environments (``n_envs``), and then
@@ -91,13 +91,13 @@ class RunSpec:
     :param eval_env_kwargs: Keyword arguments of ``gym.make`` for the evaluation environments only, on top of
         ``env_kwargs`` (e.g. ``max_episode_steps=500`` for Lunar Lander's evaluation episodes)
     :param final_eval_episodes: Greedy evaluations of the final model, one per entry, over that many episodes
-        (unscaled returns, :func:`~sb3_bdqn.experiments.execution.load_final_evaluations`): on as many evaluation
+        (unscaled returns, :func:`~research.harness.execution.load_final_evaluations`): on as many evaluation
         environments as the first entry, environment ``i`` seeded ``seed + final_eval_seed_offset + i``; every entry
         is a multiple of the first, so a longer evaluation extends the first one (the same environments, more
         episodes each)
     :param final_eval_seed_offset: Offset of the seeds of the final evaluations' environments
     :param save_model: Save the final model as ``runs/<run_id>.zip`` (SB3's ``save``, no replay buffer;
-        :func:`~sb3_bdqn.experiments.execution.load_model`)
+        :func:`~research.harness.execution.load_model`)
     :param n_envs: Number of training environments stepped together (``None``: the block's ``n_envs``, default 1);
         more than one needs ``eval_every``
     """
@@ -364,7 +364,7 @@ Report = Callable[[pd.DataFrame, Context], tuple[pd.DataFrame, dict[str, Any]]]
 
 class Experiment:
     """
-    One experiment of ``sb3-bdqn experiment`` (a thesis figure, or a study beyond the thesis): its runs per profile,
+    One experiment of ``python -m research`` (a thesis figure, or a study beyond the thesis): its runs per profile,
     the runs chosen from their results, if any, and its report.
 
     :param name: Command-line name
@@ -385,14 +385,14 @@ class Experiment:
     :param chosen: What studies chose among the settings it reports, on which seeds (:class:`Choice`); its profiles'
         ``first_seed`` (default 0) is the first of its reporting seeds
     :param data_columns: The columns of its per-run data file ``data.csv`` (one row per run and iteration, episode or
-        evaluation; :func:`~sb3_bdqn.experiments.data.tidy_rows`), empty for none
+        evaluation; :func:`~research.harness.data.tidy_rows`), empty for none
     :param replaces: Files under the documentation folder that its published data replace (removed by
-        :func:`~sb3_bdqn.experiments.registry.retire`)
+        :func:`~research.harness.registry.retire`)
     :param publish_runs: Files of single runs that the documentation keeps (pattern -> folder, as in ``publish``):
         published with the others, and alone for a subset of the runs (``--only``), whose data, tables and figures
         would replace the whole experiment's
     :param in_parts: Its report needs nothing but the columns of its data file, so it can land a subset of its runs at a
-        time (:mod:`~sb3_bdqn.experiments.parts`)
+        time (:mod:`~research.harness.parts`)
     """
 
     def __init__(

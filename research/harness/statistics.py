@@ -129,8 +129,8 @@ def run_metrics(rows: pd.DataFrame, late: tuple[int, int] = (20, 30)) -> pd.Data
     One row per run (and variant label): the score after the last iteration (``final``), the mean over iterations
     ``late[0]..late[1]`` inclusive (``late_mean``), the best score and the run's wall time.
 
-    :param rows: Tidy rows from :func:`~sb3_bdqn.experiments.backends.run_specs` or
-        :func:`~sb3_bdqn.experiments.execution.execute_run`
+    :param rows: Tidy rows from :func:`~research.harness.backends.run_specs` or
+        :func:`~research.harness.execution.execute_run`
     :param late: First and last iteration of the late window
     :return: Per-run metrics
     """

@@ -1,7 +1,7 @@
 """
 The generated section of the Lunar Lander search (``docs/beyond_the_thesis.md``, and its summary on
 ``docs/results.md``) and its two figures, recomputed from the runs' own files in ``docs/data/lunar_lander_search/``
-(:func:`~sb3_bdqn.experiments.lunar_lander_search.write_run_files`) by ``sb3-bdqn experiment report``: per part
+(:func:`~research.studies.lunar_lander_search.write_run_files`) by ``python -m research report``: per part
 (the reporting seeds 0-4, the held-out seeds 5-9) the final models' seed mean and its interval from
 :data:`LUNAR_MIN_INTERVAL_SEEDS` seeds on, whether the goal of 200 is reached (the interval at 200 or above), the
 differences to both DQNs, and the learning curves.
@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sb3_bdqn.experiments.lunar_lander_search import CHOSEN, HELD_OUT, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED, plot_goal
-from sb3_bdqn.experiments.runner import seed_text
-from sb3_bdqn.experiments.statistics import bootstrap_ci
-from sb3_bdqn.experiments.verdicts import difference, mean_text, number, table_markdown
+from research.studies.lunar_lander_search import CHOSEN, HELD_OUT, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED, plot_goal
+from research.harness.runner import seed_text
+from research.harness.statistics import bootstrap_ci
+from research.report.verdicts import difference, mean_text, number, table_markdown
 
 #: The goal of Lunar Lander (RL Zoo's and Gymnasium's "solved")
 LUNAR_GOAL = 200.0
@@ -34,7 +34,7 @@ LUNAR_SEARCH_PARTS = {"reporting": (REPORTED, tuple(range(5))), "held-out": (HEL
 def _lunar_search_data(data: Path) -> tuple[pd.DataFrame, pd.DataFrame, str] | None:
     """
     The evaluations and final scores of the Lunar Lander search's reported runs, from the runs' own files in
-    ``lunar_lander_search/`` (:func:`~sb3_bdqn.experiments.lunar_lander_search.write_run_files`): the reported
+    ``lunar_lander_search/`` (:func:`~research.studies.lunar_lander_search.write_run_files`): the reported
     configurations on the reporting seeds 0-4, the held-out ones on the held-out seeds, whichever of them are there.
 
     :return: Evaluations (part, arm, seed, steps, score), final scores (part, arm, seed, final: the mean return over the

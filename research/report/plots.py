@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_bdqn.experiments.statistics import aggregate
+from research.harness.statistics import aggregate
 
 
 def pyplot() -> Any:

@@ -14,13 +14,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_bdqn.experiments.arms import Arm, arm_label
-from sb3_bdqn.experiments.data import describe, read_data, run_keys
-from sb3_bdqn.experiments.parts import PARTS, Part, held_runs, run_wall_times
-from sb3_bdqn.experiments.registry import EXPERIMENTS, reproducing_command, spec_value
-from sb3_bdqn.experiments.runner import seed_text
-from sb3_bdqn.experiments.statistics import wall_times_per_arm
-from sb3_bdqn.experiments.verdicts import (
+from research.harness.arms import Arm, arm_label
+from research.harness.data import describe, read_data, run_keys
+from research.harness.parts import PARTS, Part, held_runs, run_wall_times
+from research.harness.registry import EXPERIMENTS, reproducing_command, spec_value
+from research.harness.runner import seed_text
+from research.harness.statistics import wall_times_per_arm
+from research.report.verdicts import (
     MINUS,
     number,
     plural,
@@ -60,7 +60,7 @@ def comparison_label(bdqn: Arm, dqn: Arm) -> str:
 
 
 def per_run(table: pd.DataFrame, value: str, reduce: str, where: pd.Series | None = None) -> pd.Series:
-    """One value per run (:func:`~sb3_bdqn.experiments.data.run_keys`) of ``value`` reduced by ``reduce`` (a pandas
+    """One value per run (:func:`~research.harness.data.run_keys`) of ``value`` reduced by ``reduce`` (a pandas
     aggregation: ``"mean"``, ``"last"``, ...) over its rows (those of ``where``)."""
     rows = table if where is None else table[where]
     return rows.groupby(run_keys(table), sort=False)[value].agg(reduce)
@@ -118,7 +118,7 @@ def arm_times_line(
 ) -> str:
     """
     The wall time of each arm's runs (``arm_wall_time_s`` of a data file's ``.json``,
-    :func:`~sb3_bdqn.experiments.statistics.wall_times_per_arm`), to read beside the gradient steps of a comparison.
+    :func:`~research.harness.statistics.wall_times_per_arm`), to read beside the gradient steps of a comparison.
 
     :param times: arm -> ``runs``, ``total_s``, ``median_s``, ``min_s``, ``max_s``; ``None``: not recorded
     :param machine: The machine that made the runs
@@ -238,7 +238,7 @@ def incomplete(name: str, parts: Sequence[Part]) -> str:
     machines = sorted({str(part.meta.get("machine")) for part in parts if part.meta.get("machine")})
     text += arm_times_line(times, "; ".join(machines) or None, so_far=True) + " "
     if todo:
-        example = f"sb3-bdqn experiment {name} --profile {profile} --only {labels[0].replace(',', ' ')} --publish docs"
+        example = f"python -m research {name} --profile {profile} --only {labels[0].replace(',', ' ')} --publish docs"
         text += (
             f"Still to run: {len(todo):,} runs, the parts {', '.join(f'`{label}`' for label in labels)} (e.g. `{example}`). "
             f"The part that completes the set writes `docs/data/{name}.csv`, the figures and the verdicts; until then no "
@@ -251,7 +251,7 @@ def missing(name: str) -> str:
     """The notice of a section without a per-run data file."""
     return (
         f"**No per-run data on disk yet.** `docs/data/{name}.csv` is written by "
-        f"`sb3-bdqn experiment {name} --profile full --publish docs`; until then no table, interval or verdict of this "
+        f"`python -m research {name} --profile full --publish docs`; until then no table, interval or verdict of this "
         "section can be recomputed, and none is given."
     )
 

@@ -1,7 +1,7 @@
 """
 The sections of the thesis' figures on the results page (``docs/results.md``), one renderer per experiment
 (:data:`RENDERERS`): each recomputes its tables and the verdicts of the thesis' claims from the experiment's data file
-alone (:class:`~sb3_bdqn.experiments.published.Published`), per arm and per comparison of equal gradient steps.
+alone (:class:`~research.report.published.Published`), per arm and per comparison of equal gradient steps.
 """
 
 import math
@@ -11,11 +11,11 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from sb3_bdqn.experiments.arms import Arm, arm_label, comparisons
-from sb3_bdqn.experiments.data import run_keys
-from sb3_bdqn.experiments.published import Published, comparison_label, data_arms, header, per_run, select
-from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
-from sb3_bdqn.experiments.verdicts import (
+from research.harness.arms import Arm, arm_label, comparisons
+from research.harness.data import run_keys
+from research.report.published import Published, comparison_label, data_arms, header, per_run, select
+from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
+from research.report.verdicts import (
     MINUS,
     Claim,
     Difference,
@@ -51,7 +51,7 @@ SLIGHTLY = 50.0
 
 
 def _pairs(table: pd.DataFrame) -> list[tuple[Arm, Arm]]:
-    """The comparisons of a data file's arms (:func:`~sb3_bdqn.experiments.arms.comparisons`), as arms."""
+    """The comparisons of a data file's arms (:func:`~research.harness.arms.comparisons`), as arms."""
     arms = {arm.key: arm for arm in data_arms(table)}
     return [(arms[bdqn], arms[dqn]) for bdqn, dqn, _ in comparisons(list(arms.values()))]
 
@@ -806,7 +806,7 @@ def render_timing(published: Published) -> Section:
             Claim(
                 "The GPU speeds BDQN up by almost 7 times",
                 "not shown",
-                "The data file has no CUDA runs (`sb3-bdqn experiment timing --profile full` adds them where a GPU is "
+                "The data file has no CUDA runs (`python -m research timing --profile full` adds them where a GPU is "
                 "available).",
             )
         )

@@ -2,8 +2,8 @@
 How the results pages write numbers and verdicts: a number, an interval, the side of a difference of two arms, the mean
 of per-run values, and a claim of the thesis with its outcome (**reproduced**, **not shown** or **contradicted**) and
 the evidence for it. Intervals: 95% percentile bootstrap over the seeds
-(:func:`~sb3_bdqn.experiments.statistics.bootstrap_ci`); a difference resamples each arm's seeds on its own
-(:func:`~sb3_bdqn.experiments.statistics.bootstrap_difference_ci`).
+(:func:`~research.harness.statistics.bootstrap_ci`); a difference resamples each arm's seeds on its own
+(:func:`~research.harness.statistics.bootstrap_difference_ci`).
 """
 
 import math
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
+from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 
 #: Outcomes of a claim, in the order the page lists them
 OUTCOMES = ("contradicted", "not shown", "reproduced")

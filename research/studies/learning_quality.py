@@ -1,5 +1,5 @@
 """
-The learning-quality study on the thesis' Swing-Up Pendulum (``sb3-bdqn experiment learning-quality``, reported on
+The learning-quality study on the thesis' Swing-Up Pendulum (``python -m research learning-quality``, reported on
 the documentation's learning-quality page): which design of BDQN's residual makes it at least as good as DQN with
 fewer hidden neurons (thesis section 4.2.1).
 
@@ -18,7 +18,7 @@ Parts:
    of :func:`choose_best`), DQN, and DQN with the best variant's gradient steps if they differ.
 
 The grid reports the best variant on the seeds that chose it (0-9, :data:`PENDULUM_DEFAULTS`); the thesis' figures
-(:mod:`~sb3_bdqn.experiments.thesis`) report the chosen defaults on seeds 10-19.
+(:mod:`~research.studies.thesis`) report the chosen defaults on seeds 10-19.
 
 Runs that two parts share run once; finished runs under ``--out`` are not rerun. The experiment's folder gets
 ``results.csv``, ``per_run.csv``, ``summary.csv`` (per variant and hidden size), ``curves.csv`` (seed means per
@@ -34,9 +34,9 @@ import numpy as np
 import pandas as pd
 
 from sb3_bdqn.envs import PENDULUM_SWING_UP_ID
-from sb3_bdqn.experiments.plots import plot_heatmaps, plot_learning_curves, pyplot
-from sb3_bdqn.experiments.runner import Choice, Context, Experiment, RunSpec
-from sb3_bdqn.experiments.statistics import aggregate, bootstrap_ci, bootstrap_difference_ci, run_metrics
+from research.report.plots import plot_heatmaps, plot_learning_curves, pyplot
+from research.harness.runner import Choice, Context, Experiment, RunSpec
+from research.harness.statistics import aggregate, bootstrap_ci, bootstrap_difference_ci, run_metrics
 
 #: Algorithm 2 as written: a default-initialised residual, a fresh Adam, SB3's clipping at norm 10, Huber, 1 step
 LITERAL: dict[str, Any] = dict(
@@ -139,7 +139,7 @@ def choose_best(summary: pd.DataFrame, variants: Sequence[str], hidden_sizes: Se
     (the seed mean of each run's mean over iterations 20-30). It was committed together with the study's results, so
     the history does not show whether it was fixed before them.
 
-    :param summary: :func:`~sb3_bdqn.experiments.statistics.aggregate` of the per-run metrics by variant and hidden
+    :param summary: :func:`~research.harness.statistics.aggregate` of the per-run metrics by variant and hidden
         size (``late_mean_mean``)
     :param variants: The BDQN variants to choose from
     :param hidden_sizes: The ablation's hidden sizes
@@ -244,7 +244,7 @@ def target_checks(per_run: pd.DataFrame, best: str, late: Sequence[int]) -> dict
     with 1 gradient step, and with the best variant's gradient steps), and a mean score of -200 or better after the
     last iteration at 20 neurons. Differences come with bootstrap 95% intervals over the seeds.
 
-    :param per_run: :func:`~sb3_bdqn.experiments.statistics.run_metrics` of the study's runs
+    :param per_run: :func:`~research.harness.statistics.run_metrics` of the study's runs
     :param best: The best variant
     :param late: The late window
     :return: One entry per target, with ``met``

@@ -1,5 +1,5 @@
 """
-BDQN on Lunar Lander beyond the thesis (``sb3-bdqn experiment lunar-lander-search``, reported on the documentation's
+BDQN on Lunar Lander beyond the thesis (``python -m research lunar-lander-search``, reported on the documentation's
 "Beyond the thesis" page): why the thesis' BDQN failed, and a configuration that lands.
 
 Protocol: greedy evaluation every 10,000 environment steps over 5 episodes of at most 500 steps (thesis section
@@ -34,10 +34,10 @@ import numpy as np
 import pandas as pd
 
 from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID
-from sb3_bdqn.experiments.data import write_data
-from sb3_bdqn.experiments.execution import load_episodes, load_final_evaluations, load_model
-from sb3_bdqn.experiments.plots import pyplot
-from sb3_bdqn.experiments.runner import Choice, Context, Experiment, RunSpec, seed_text
+from research.harness.data import write_data
+from research.harness.execution import load_episodes, load_final_evaluations, load_model
+from research.report.plots import pyplot
+from research.harness.runner import Choice, Context, Experiment, RunSpec, seed_text
 
 #: The environment of the runs beyond the thesis' settings (1000-step training episodes, 4 stepped together)
 GOAL_ENV_ID = "LunarLander-v3"
@@ -338,7 +338,7 @@ def contributions(model: Any, landings: np.ndarray, data: dict[str, np.ndarray])
     Test of the thesis' hypothesis (section 5): how much each member contributes to ``Q`` on the states of landings
     (the heuristic's), and how the value of states ``t`` steps before a landing builds up as members are added.
 
-    :param model: A trained model (:func:`~sb3_bdqn.experiments.execution.load_model`)
+    :param model: A trained model (:func:`~research.harness.execution.load_model`)
     :param landings: The training steps at which its training episodes landed
     :param data: :func:`heuristic_trajectories`
     :return: ``kind="member"`` rows (per member: mean ``|Q_m|`` over actions on states at most 10 and at least 100
@@ -617,7 +617,7 @@ def write_run_files(run: pd.DataFrame, finals: dict[int, dict[str, np.ndarray]],
     episodes' returns and lengths.
 
     :param run: The run's rows of the report (one per evaluation, with ``part``, ``config`` and ``seed``)
-    :param finals: Its final evaluations (:func:`~sb3_bdqn.experiments.execution.load_final_evaluations`)
+    :param finals: Its final evaluations (:func:`~research.harness.execution.load_final_evaluations`)
     :param folder: Where the files go
     :return: The files written
     """

@@ -18,22 +18,22 @@ name                    thesis figure   what
 
 Every run takes its settings from the Zoo files (``hyperparams/bdqn.yml``, ``hyperparams/dqn_baseline.yml``) and
 the experiment's explicit overrides (hidden neurons, C, batch size, ``double_q``, prioritized replay), through
-:class:`~sb3_bdqn.experiments.runner.RunSpec`. The figures that compare BDQN with DQN (4.3-4.7) run the arms of
-:func:`~sb3_bdqn.experiments.arms.comparison_arms`: Algorithm 2 as written (``bdqn_alg2``), BDQN with the project's
+:class:`~research.harness.runner.RunSpec`. The figures that compare BDQN with DQN (4.3-4.7) run the arms of
+:func:`~research.harness.arms.comparison_arms`: Algorithm 2 as written (``bdqn_alg2``), BDQN with the project's
 defaults (``bdqn``), DQN at BDQN's gradient steps per environment step where they differ from DQN's (``dqn_gs2`` on
 the Pendulum) and DQN as the thesis ran it (``dqn``); the arm is the runs' variant. The Pendulum figures report on
 seeds 10-19: the project's defaults were chosen on seeds 0-9
-(:data:`~sb3_bdqn.experiments.learning_quality.PENDULUM_DEFAULTS`); ``--first-seed 0`` runs the seeds of the
+(:data:`~research.studies.learning_quality.PENDULUM_DEFAULTS`); ``--first-seed 0`` runs the seeds of the
 earlier figures, with their run ids. Each experiment
-writes its per-run data file (``data.csv``, :mod:`~sb3_bdqn.experiments.data`), and ``--publish docs`` copies it,
+writes its per-run data file (``data.csv``, :mod:`~research.harness.data`), and ``--publish docs`` copies it,
 its ``summary.json`` and its figures where the results page takes them from
-(:mod:`~sb3_bdqn.experiments.results_page`). Each experiment has a ``full`` profile (the thesis' protocol) and a
+(:mod:`~research.report.results_page`). Each experiment has a ``full`` profile (the thesis' protocol) and a
 ``smoke`` profile (seconds, for the tests). Pendulum runs record the value grid (``value_grid``), so that runs that
 two experiments share (e.g. BDQN with 15 neurons and C = 400 in ``double`` and ``value-function``) run once when the
 experiments share an output directory.
 
-Run with ``sb3-bdqn experiment NAME`` (:mod:`sb3_bdqn.experiments.cli`) or
-:func:`~sb3_bdqn.experiments.registry.run_experiment`.
+Run with ``python -m research NAME`` (:mod:`research.harness.cli`) or
+:func:`~research.harness.registry.run_experiment`.
 """
 
 import math
@@ -45,13 +45,13 @@ import numpy as np
 import pandas as pd
 
 from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID, MOUNTAIN_CAR_ID, PENDULUM_SWING_UP_ID
-from sb3_bdqn.experiments.arms import Arm, arm_label, comparison_arms, comparisons
-from sb3_bdqn.experiments.backends import machine
-from sb3_bdqn.experiments.execution import load_values, value_grid_states
-from sb3_bdqn.experiments.learning_quality import PENDULUM_DEFAULTS
-from sb3_bdqn.experiments.plots import plot_heatmaps, pyplot
-from sb3_bdqn.experiments.runner import Context, Experiment, RunSpec
-from sb3_bdqn.experiments.statistics import aggregate, bootstrap_difference_ci, run_metrics
+from research.harness.arms import Arm, arm_label, comparison_arms, comparisons
+from research.harness.backends import machine
+from research.harness.execution import load_values, value_grid_states
+from research.studies.learning_quality import PENDULUM_DEFAULTS
+from research.report.plots import plot_heatmaps, pyplot
+from research.harness.runner import Context, Experiment, RunSpec
+from research.harness.statistics import aggregate, bootstrap_difference_ci, run_metrics
 
 #: Points per axis of the value grid that every Pendulum run records
 VALUE_GRID = 41
@@ -695,7 +695,7 @@ def _published(name: str, figures: str, replaces: Sequence[str] = ()) -> dict[st
     )
 
 
-# The thesis' figures by name, in the order of the thesis (``sb3-bdqn experiment all`` runs them in this order)
+# The thesis' figures by name, in the order of the thesis (``python -m research all`` runs them in this order)
 THESIS_EXPERIMENTS: dict[str, Experiment] = {
     experiment.name: experiment
     for experiment in (

@@ -10,10 +10,10 @@ import pytest
 import torch as th
 
 from sb3_bdqn import BDQN
-from sb3_bdqn.experiments import RunSpec, aggregate, bootstrap_ci, resolve_hyperparams, run_metrics, run_specs
-from sb3_bdqn.experiments.backends import is_finished, write_zoo_logs, zoo_folder
-from sb3_bdqn.experiments.execution import EPISODE_COLUMNS, load_episodes, load_final_evaluations, load_model, make_envs
-from sb3_bdqn.experiments.runner import ROW_COLUMNS
+from research import RunSpec, aggregate, bootstrap_ci, resolve_hyperparams, run_metrics, run_specs
+from research.harness.backends import is_finished, write_zoo_logs, zoo_folder
+from research.harness.execution import EPISODE_COLUMNS, load_episodes, load_final_evaluations, load_model, make_envs
+from research.harness.runner import ROW_COLUMNS
 
 # Tiny runs: C = 50 steps, learning after one batch of 32
 TINY = dict(target_update_interval=50, learning_starts=32, batch_size=32)
@@ -320,7 +320,7 @@ def test_run_metrics_and_aggregate():
 
 
 def test_heatmap_colour_range_and_ticks():
-    from sb3_bdqn.experiments.plots import heatmap_figure, pyplot
+    from research.report.plots import heatmap_figure, pyplot
 
     # smoke-scale scores: all far below 0 and close together
     matrix_a = np.array([[-1500.0, -1450.0, -1400.0], [-1480.0, math.nan, -1380.0]])
@@ -351,7 +351,7 @@ def test_machine_names_the_processor_model_and_numpy(tmp_path, monkeypatch):
     import builtins
     import platform
 
-    from sb3_bdqn.experiments import backends
+    from research.harness import backends
 
     cpuinfo = tmp_path / "cpuinfo"
     cpuinfo.write_text("processor\t: 0\nvendor_id\t: X\nmodel name\t: Test CPU 9000 @ 1.0GHz\nflags\t\t: sse\n")
@@ -377,8 +377,8 @@ def test_machine_names_the_processor_model_and_numpy(tmp_path, monkeypatch):
 
 @pytest.fixture
 def no_runs(monkeypatch):
-    """``sb3-bdqn experiment`` without its runs: each call's name and options, and the folders it would publish."""
-    from sb3_bdqn.experiments import registry
+    """``python -m research`` without its runs: each call's name and options, and the folders it would publish."""
+    from research.harness import registry
 
     calls: dict[str, list] = {"runs": [], "published": []}
 
@@ -404,8 +404,8 @@ def _published(docs, file, **meta):
 
 
 def test_experiment_needs_a_profile_and_runs_one_job_by_default(no_runs, capsys):
-    from sb3_bdqn.experiments.cli import build_parser, main
-    from sb3_bdqn.experiments.registry import EXPERIMENTS
+    from research.harness.cli import build_parser, main
+    from research.harness.registry import EXPERIMENTS
 
     full = len({spec.run_id for spec in EXPERIMENTS["model-complexity"].specs("full")})
     smoke = len({spec.run_id for spec in EXPERIMENTS["model-complexity"].specs("smoke")})
@@ -428,7 +428,7 @@ def test_experiment_needs_a_profile_and_runs_one_job_by_default(no_runs, capsys)
 
 
 def test_smoke_never_publishes(no_runs, tmp_path, capsys):
-    from sb3_bdqn.experiments.cli import main
+    from research.harness.cli import main
 
     for option in ("--publish", "--publish-rerun"):
         with pytest.raises(SystemExit):
@@ -442,7 +442,7 @@ def test_smoke_never_publishes(no_runs, tmp_path, capsys):
 
 
 def test_publish_never_replaces_other_or_larger_published_data(no_runs, tmp_path, capsys):
-    from sb3_bdqn.experiments.cli import main
+    from research.harness.cli import main
 
     docs = tmp_path / "docs"
     meta = _published(docs, "per.json", profile="full", n_runs=80)
@@ -474,7 +474,7 @@ def test_publish_never_replaces_other_or_larger_published_data(no_runs, tmp_path
 
 def test_publish_checks_the_runs_made_by_a_follow_up(no_runs, tmp_path, capsys):
     # learning-quality's grid is chosen from its first runs: the runs are counted once made, before anything is copied
-    from sb3_bdqn.experiments.cli import main
+    from research.harness.cli import main
 
     docs = tmp_path / "docs"
     _published(docs, "learning_quality_study.json", profile="full", n_runs=290)
@@ -488,7 +488,7 @@ def test_publish_checks_the_runs_made_by_a_follow_up(no_runs, tmp_path, capsys):
 
 
 def test_published_files_are_not_replaced_where_writing_in_place_would_be_refused(tmp_path):
-    from sb3_bdqn.experiments.registry import publish_rerun
+    from research.harness.registry import publish_rerun
 
     folder, docs = tmp_path / "per", tmp_path / "docs"
     folder.mkdir()

@@ -1,4 +1,4 @@
-"""``sb3-bdqn experiment learning-quality`` (docs/learning_quality.md): the ablation, the grid it chooses, the report."""
+"""``python -m research learning-quality`` (docs/learning_quality.md): the ablation, the grid it chooses, the report."""
 
 import json
 
@@ -6,8 +6,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sb3_bdqn.cli import main as sb3_bdqn_main
-from sb3_bdqn.experiments.learning_quality import (
+from research.harness.cli import main as research_main
+from research.studies.learning_quality import (
     BDQN_VARIANTS,
     LEARNING_QUALITY,
     LITERAL,
@@ -15,7 +15,7 @@ from sb3_bdqn.experiments.learning_quality import (
     grid_specs,
     target_checks,
 )
-from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
+from research.harness.registry import EXPERIMENTS, run_experiment
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -105,10 +105,10 @@ def test_smoke_report_files(smoke):
 
 def test_publish_copies_what_the_docs_show(smoke, tmp_path, capsys, smoke_publishes):
     out, summary, _ = smoke
-    args = ["experiment", "learning-quality", "--profile", "smoke", "--jobs", "1", "--out", str(out), "--no-progress"]
+    args = ["learning-quality", "--profile", "smoke", "--jobs", "1", "--out", str(out), "--no-progress"]
     # finished: read back, not run again; the figures and tables go where the docs page takes them from
     with smoke_publishes():
-        assert sb3_bdqn_main([*args, "--publish", str(tmp_path)]) == 0
+        assert research_main([*args, "--publish", str(tmp_path)]) == 0
     assert f"learning-quality: {summary['n_runs']} runs" in capsys.readouterr().out
     assert sorted(path.name for path in (tmp_path / "images").iterdir()) == sorted(summary["figures"])
     names = sorted(path.name for path in (tmp_path / "data").iterdir())
@@ -155,6 +155,6 @@ def test_choose_best_and_targets():
 
 
 def test_listed_with_its_follow_up(capsys):
-    assert sb3_bdqn_main(["experiment", "--list"]) == 0
+    assert research_main(["--list"]) == 0
     line = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("learning-quality"))
     assert "learning_quality.md" in line and "smoke 5, full 290 + a follow-up" in line

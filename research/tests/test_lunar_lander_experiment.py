@@ -1,5 +1,5 @@
 """
-``sb3-bdqn experiment lunar-lander-search`` (docs/beyond_the_thesis.md): the smoke profile's runs, final evaluations,
+``python -m research lunar-lander-search`` (docs/beyond_the_thesis.md): the smoke profile's runs, final evaluations,
 member contributions and report; the full profile's protocol and configurations.
 """
 
@@ -10,9 +10,9 @@ import pandas as pd
 import pytest
 
 from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID
-from sb3_bdqn.experiments import RunSpec, resolve_hyperparams
-from sb3_bdqn.experiments.execution import load_final_evaluations, load_model
-from sb3_bdqn.experiments.lunar_lander_search import (
+from research import RunSpec, resolve_hyperparams
+from research.harness.execution import load_final_evaluations, load_model
+from research.studies.lunar_lander_search import (
     CHOSEN,
     CONFIGS,
     GOAL_N_ENVS,
@@ -27,8 +27,8 @@ from sb3_bdqn.experiments.lunar_lander_search import (
     summarize,
     summary_table,
 )
-from sb3_bdqn.cli import main as sb3_bdqn_main
-from sb3_bdqn.experiments.registry import EXPERIMENTS, publish, run_experiment
+from research.harness.cli import main as research_main
+from research.harness.registry import EXPERIMENTS, publish, run_experiment
 
 pytest.importorskip("Box2D")
 
@@ -140,7 +140,7 @@ def test_a_subset_publishes_its_runs_files_only(smoke, tmp_path, capsys, smoke_p
     with pytest.raises(ValueError, match="a subset of its runs"):
         publish("per", out / "per", tmp_path, subset=True)
     with smoke_publishes(), pytest.raises(SystemExit):
-        sb3_bdqn_main(["experiment", "per", "--profile", "smoke", "--only", "batch=8", "--publish", str(tmp_path)])
+        research_main(["per", "--profile", "smoke", "--only", "batch=8", "--publish", str(tmp_path)])
     assert "publishes the data file and figures of all its runs, not of a subset" in capsys.readouterr().err
 
 

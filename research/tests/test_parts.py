@@ -6,12 +6,12 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from sb3_bdqn.cli import main as sb3_bdqn_main
-from sb3_bdqn.experiments.data import run_keys, tidy_rows
-from sb3_bdqn.experiments.parts import held_runs, load_parts, part_label, parts_folder, reused_rows
-from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
-from sb3_bdqn.experiments.results_page import render, render_section
-from sb3_bdqn.experiments.runner import Experiment
+from research.harness.cli import main as research_main
+from research.harness.data import run_keys, tidy_rows
+from research.harness.parts import held_runs, load_parts, part_label, parts_folder, reused_rows
+from research.harness.registry import EXPERIMENTS, run_experiment
+from research.report.results_page import render, render_section
+from research.harness.runner import Experiment
 
 NAME = "lunar-lander"  # smoke: one run per arm
 
@@ -25,7 +25,6 @@ def _smoke_publishes(smoke_publishes):
 
 def experiment(out, docs, *only):
     argv = [
-        "experiment",
         NAME,
         "--profile",
         "smoke",
@@ -37,7 +36,7 @@ def experiment(out, docs, *only):
         "--publish",
         str(docs),
     ]
-    return sb3_bdqn_main([*argv, *(["--only", *only] if only else [])])
+    return research_main([*argv, *(["--only", *only] if only else [])])
 
 
 @pytest.fixture(scope="module")
@@ -137,13 +136,13 @@ def test_what_cannot_land_in_parts(tmp_path):
     # a figure whose report reads more than its data file publishes no subset
     assert not EXPERIMENTS["value-function"].in_parts
     with pytest.raises(SystemExit):
-        sb3_bdqn_main(["experiment", "value-function", "--profile", "smoke", "--only", "seed=10", "--publish", str(tmp_path)])
+        research_main(["value-function", "--profile", "smoke", "--only", "seed=10", "--publish", str(tmp_path)])
     assert {name for name, e in EXPERIMENTS.items() if e.in_parts} == {"update-rate", "sparse-rewards", "lunar-lander"}
 
 
 def test_the_committed_parts_give_back_their_rows():
     # the parts on disk still resolve to their runs' settings, and the whole would take exactly their rows
-    docs = Path(__file__).resolve().parent.parent / "docs"
+    docs = Path(__file__).resolve().parents[2] / "docs"
     for name, experiment in EXPERIMENTS.items():
         parts = load_parts(name, docs)
         if not parts:
@@ -164,7 +163,7 @@ def test_the_commit_of_the_runs_is_dirty_for_changes_to_the_package_only(tmp_pat
     import subprocess
 
     import sb3_bdqn
-    from sb3_bdqn.experiments.backends import code_commit
+    from research.harness.backends import code_commit
 
     def git(*args: str) -> str:
         return subprocess.run(["git", *args], cwd=tmp_path, capture_output=True, text=True, check=True).stdout.strip()

@@ -1,6 +1,6 @@
 """
 The results page's arms, seeds and data: what each arm's constructor gets, the held-out reporting seeds, the per-run
-data files, and ``sb3-bdqn experiment report`` recomputing the page's sections from them.
+data files, and ``python -m research report`` recomputing the page's sections from them.
 """
 
 import json
@@ -16,19 +16,19 @@ import pandas as pd
 import pytest
 
 from sb3_bdqn import BDQN, BaselineDQN
-from sb3_bdqn.cli import main as sb3_bdqn_main
+from research.harness.cli import main as research_main
 from sb3_bdqn.envs import LUNAR_LANDER_ID, MOUNTAIN_CAR_ID, PENDULUM_SWING_UP_ID
-from sb3_bdqn.experiments import arms as arms_module
-from sb3_bdqn.experiments import resolve_hyperparams
-from sb3_bdqn.experiments.arms import ALGORITHM_2, arm_label, comparison_arms, comparisons
-from sb3_bdqn.experiments.data import read_data, tidy_rows, write_data
-from sb3_bdqn.experiments.learning_quality import PENDULUM_DEFAULTS
-from sb3_bdqn.experiments.lunar_lander_report import LUNAR_SEARCH_FIGURES, draw_lunar_lander_search
-from sb3_bdqn.experiments.lunar_lander_search import write_run_files
-from sb3_bdqn.experiments.cli import main as experiment_main
-from sb3_bdqn.experiments.published import Published
-from sb3_bdqn.experiments.registry import EXPERIMENTS, publish_rerun, reproducing_command, run_experiment
-from sb3_bdqn.experiments.results_page import (
+from research.harness import arms as arms_module
+from research import resolve_hyperparams
+from research.harness.arms import ALGORITHM_2, arm_label, comparison_arms, comparisons
+from research.harness.data import read_data, tidy_rows, write_data
+from research.studies.learning_quality import PENDULUM_DEFAULTS
+from research.report.lunar_lander_report import LUNAR_SEARCH_FIGURES, draw_lunar_lander_search
+from research.studies.lunar_lander_search import write_run_files
+from research.harness.cli import main as experiment_main
+from research.report.published import Published
+from research.harness.registry import EXPERIMENTS, publish_rerun, reproducing_command, run_experiment
+from research.report.results_page import (
     BEGIN,
     END,
     render,
@@ -37,12 +37,12 @@ from sb3_bdqn.experiments.results_page import (
     section_names,
     update_page,
 )
-from sb3_bdqn.experiments.runner import ROW_COLUMNS, RunSpec, seed_text
-from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci, wall_times_per_arm
-from sb3_bdqn.experiments.verdicts import interval, mean_text
+from research.harness.runner import ROW_COLUMNS, RunSpec, seed_text
+from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci, wall_times_per_arm
+from research.report.verdicts import interval, mean_text
 
-DOCS = Path(__file__).resolve().parent.parent / "docs"
-DOCS = Path(__file__).resolve().parent.parent / "docs"
+DOCS = Path(__file__).resolve().parents[2] / "docs"
+DOCS = Path(__file__).resolve().parents[2] / "docs"
 PENDULUM_FIGURES = ("model-complexity", "update-rate", "double", "value-function", "per")
 
 
@@ -557,7 +557,7 @@ def test_report_command_rewrites_the_page(tmp_path, capsys):
     _model_complexity_data(data / "model-complexity.csv")
     page = tmp_path / "results.md"
     page.write_text(_page(["model-complexity", "update-rate"]))
-    assert sb3_bdqn_main(["experiment", "report", "--data", str(data), "--page", str(page)]) == 0
+    assert research_main(["report", "--data", str(data), "--page", str(page)]) == 0
     assert "status, model-complexity, update-rate" in capsys.readouterr().out
     text = page.read_text()
     assert text.startswith("# Results\n") and text.endswith("the end\n") and text.count("hand-written") == 2
@@ -673,7 +673,7 @@ def test_lunar_lander_search_figures_come_from_the_run_files(tmp_path):
     page = tmp_path / "docs" / "beyond.md"
     (page.parent / "images").mkdir(parents=True)
     page.write_text(_page(["lunar-lander-search"]))
-    assert sb3_bdqn_main(["experiment", "report", "--data", str(tmp_path), "--page", str(page)]) == 0
+    assert research_main(["report", "--data", str(tmp_path), "--page", str(page)]) == 0
     assert sorted(path.name for path in (page.parent / "images").iterdir()) == sorted(LUNAR_SEARCH_FIGURES.values())
     # the held-out part alone: its figure only
     shutil.rmtree(tmp_path / "lunar_lander_search")
@@ -693,14 +693,14 @@ def test_pages_are_what_their_data_give(tmp_path):
 
 
 def test_the_page_names_the_command_without_its_folders():
-    command = "sb3-bdqn experiment per --profile full --jobs 2 --out /tmp/x/runs --publish=/tmp/x/docs --no-progress"
-    assert reproducing_command(command) == "sb3-bdqn experiment per --profile full --jobs 2"
-    assert reproducing_command("sb3-bdqn experiment per --only hidden=15") == "sb3-bdqn experiment per --only hidden=15"
+    command = "python -m research per --profile full --jobs 2 --out /tmp/x/runs --publish=/tmp/x/docs --no-progress"
+    assert reproducing_command(command) == "python -m research per --profile full --jobs 2"
+    assert reproducing_command("python -m research per --only hidden=15") == "python -m research per --only hidden=15"
     # the whole written when the last part landed: its command is that of all the runs
-    command = "sb3-bdqn experiment lunar-lander --profile full --only variant=dqn hidden=25 --publish docs --jobs 2"
-    assert reproducing_command(command, whole=True) == "sb3-bdqn experiment lunar-lander --profile full --jobs 2"
-    command = "sb3-bdqn experiment per --only=C=50 --seeds 2"
-    assert reproducing_command(command, whole=True) == "sb3-bdqn experiment per --seeds 2"
+    command = "python -m research lunar-lander --profile full --only variant=dqn hidden=25 --publish docs --jobs 2"
+    assert reproducing_command(command, whole=True) == "python -m research lunar-lander --profile full --jobs 2"
+    command = "python -m research per --only=C=50 --seeds 2"
+    assert reproducing_command(command, whole=True) == "python -m research per --seeds 2"
 
 
 def test_published_files_name_no_folder_of_a_machine(tmp_path, monkeypatch):
@@ -708,15 +708,15 @@ def test_published_files_name_no_folder_of_a_machine(tmp_path, monkeypatch):
     for path in sorted((DOCS / "data").rglob("*.json")):
         assert not re.search(r'[" =]/\w', path.read_text()), path
     # and so does a new one
-    monkeypatch.setattr("sys.argv", ["sb3-bdqn", "experiment", "per", "--out", str(tmp_path), "--publish=/x/docs"])
+    monkeypatch.setattr("sys.argv", ["research/__main__.py", "per", "--out", str(tmp_path), "--publish=/x/docs"])
     summary = run_experiment("per", profile="smoke", out=tmp_path, progress=False, only={"batch_size": "8", "seed": "10"})
-    assert summary["command"] == "sb3-bdqn experiment per"
+    assert summary["command"] == "python -m research per"
 
 
 def _rerun(data: Path, commit: str, rows: list[dict[str, Any]], date: str, **meta: Any) -> None:
     (data / "reruns").mkdir(exist_ok=True)
     write_data(pd.DataFrame(rows), data / "reruns" / f"per-{commit}.csv")
-    meta.update(commit=commit, date=date, machine="x86_64 Test CPU, 2 cores", command="sb3-bdqn experiment per --jobs 1")
+    meta.update(commit=commit, date=date, machine="x86_64 Test CPU, 2 cores", command="python -m research per --jobs 1")
     (data / "reruns" / f"per-{commit}.json").write_text(json.dumps(meta))
 
 
@@ -734,7 +734,7 @@ def test_a_rerun_names_the_verdicts_it_changes(tmp_path):
     same, moved = [paragraph for paragraph in text.split("\n\n") if paragraph.startswith("Rerun: ")]
     assert same == (
         "Rerun: `docs/data/reruns/per-aaaaaaa.csv`, the same 80 runs (seeds and settings) made at commit `aaaaaaa` "
-        "(2026-12-20) on x86_64 Test CPU, 2 cores, `sb3-bdqn experiment per --jobs 1`; 0 of the 80 runs score "
+        "(2026-12-20) on x86_64 Test CPU, 2 cores, `python -m research per --jobs 1`; 0 of the 80 runs score "
         "otherwise than those above. So every verdict is the same."
     )
     assert (

@@ -1,4 +1,4 @@
-"""``sb3-bdqn experiment``: the smoke profile of every thesis experiment, resumption, the Ray backend, the CLI."""
+"""``python -m research``: the smoke profile of every thesis experiment, resumption, the Ray backend, the CLI."""
 
 import json
 import math
@@ -7,12 +7,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sb3_bdqn.cli import main as sb3_bdqn_main
-from sb3_bdqn.experiments import RunSpec, bootstrap_ci, bootstrap_difference_ci, load_values, value_grid_states
-from sb3_bdqn.experiments.data import read_data
-from sb3_bdqn.experiments.runner import ROW_COLUMNS, Context
-from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
-from sb3_bdqn.experiments.thesis import TIMING_VARIANTS, VALUE_GRID, plot_panels
+from research.harness.cli import main as research_main
+from research import RunSpec, bootstrap_ci, bootstrap_difference_ci, load_values, value_grid_states
+from research.harness.data import read_data
+from research.harness.runner import ROW_COLUMNS, Context
+from research.harness.registry import EXPERIMENTS, run_experiment
+from research.studies.thesis import TIMING_VARIANTS, VALUE_GRID, plot_panels
 
 #: The arms of the BDQN-against-DQN figures on the Pendulum (the BDQN block takes 2 gradient steps, DQN's 1)
 PENDULUM_ARMS = {"bdqn_alg2", "bdqn", "dqn_gs2", "dqn"}
@@ -311,32 +311,32 @@ def test_run_ids_of_the_earlier_figures_unchanged():
 
 
 def test_cli(capsys, tmp_path):
-    assert sb3_bdqn_main(["experiment", "--list"]) == 0
+    assert research_main(["--list"]) == 0
     listing = capsys.readouterr().out
     assert all(name in listing for name in EXPERIMENTS)
     with pytest.raises(SystemExit):
-        sb3_bdqn_main(["experiment", "no-such-figure"])
+        research_main(["no-such-figure"])
     out = tmp_path / "cli"
-    args = ["experiment", "value-function", "--profile", "smoke", "--seeds", "1", "--jobs", "1", "--out", str(out)]
-    assert sb3_bdqn_main([*args, "--no-progress"]) == 0
+    args = ["value-function", "--profile", "smoke", "--seeds", "1", "--jobs", "1", "--out", str(out)]
+    assert research_main([*args, "--no-progress"]) == 0
     assert "value-function: 3 runs" in capsys.readouterr().out
     assert (out / "value-function" / "results_value_function.png").exists()
     # the Pendulum figures report on seeds from 10 on (the defaults were chosen on 0-9); --first-seed moves them
     assert pd.read_csv(out / "value-function" / "results.csv")["seed"].unique().tolist() == [10]
-    assert sb3_bdqn_main([*args, "--first-seed", "0", "--no-progress"]) == 0
+    assert research_main([*args, "--first-seed", "0", "--no-progress"]) == 0
     assert pd.read_csv(out / "value-function" / "results.csv")["seed"].unique().tolist() == [0]
     summary = json.loads((out / "value-function" / "summary.json").read_text())
     assert summary["reporting_seeds"] == [0] and not summary["held_out"]
     assert summary["chosen"][0]["seeds"] == list(range(10)) and not summary["chosen"][0]["held_out"]
     with pytest.raises(SystemExit):
-        sb3_bdqn_main([*args, "--first-seed", "-1"])
+        research_main([*args, "--first-seed", "-1"])
 
 
 def test_only_selects_a_subset(tmp_path, capsys):
     out = tmp_path / "only"
-    args = ["experiment", "sparse-rewards", "--profile", "smoke", "--jobs", "1", "--out", str(out), "--no-progress"]
+    args = ["sparse-rewards", "--profile", "smoke", "--jobs", "1", "--out", str(out), "--no-progress"]
     # the two BDQN arms (Algorithm 2 and the project's defaults) at C = 25
-    assert sb3_bdqn_main([*args, "--only", "C=25", "algo=bdqn"]) == 0
+    assert research_main([*args, "--only", "C=25", "algo=bdqn"]) == 0
     assert "sparse-rewards: 4 runs" in capsys.readouterr().out
     rows = pd.read_csv(out / "sparse-rewards" / "results.csv")
     assert set(rows["C"]) == {25} and set(rows["algo"]) == {"bdqn"} and rows["seed"].nunique() == 2
@@ -344,7 +344,7 @@ def test_only_selects_a_subset(tmp_path, capsys):
     summary = json.loads((out / "sparse-rewards" / "summary.json").read_text())
     assert summary["only"] == {"C": "25", "algo": "bdqn"} and summary["settings"]["C"] == [25]
     # one arm
-    assert sb3_bdqn_main([*args, "--only", "C=25", "variant=bdqn_alg2"]) == 0
+    assert research_main([*args, "--only", "C=25", "variant=bdqn_alg2"]) == 0
     assert "sparse-rewards: 2 runs" in capsys.readouterr().out
     with pytest.raises(ValueError, match="no run"):
         run_experiment("sparse-rewards", profile="smoke", out=out, only={"hidden": "999"})
@@ -355,4 +355,4 @@ def test_only_selects_a_subset(tmp_path, capsys):
     assert set(table["panel"]) == {"C = 25"} and set(table["hidden"]) == {2} and set(table["variant"]) == PENDULUM_ARMS
     assert not list((out / "update-rate").glob("results_update_rate_heatmaps*.png"))
     with pytest.raises(SystemExit):
-        sb3_bdqn_main([*args, "--only", "C25"])
+        research_main([*args, "--only", "C25"])
