@@ -45,7 +45,7 @@ format: $(STAMP)
 	$(PY) -m ruff check --fix $(LINT_PATHS)
 
 type: $(STAMP)
-	$(PY) -m mypy sb3_bdqn
+	$(PY) -m mypy sb3_bdqn research --exclude research/tests/
 
 docs: $(STAMP)
 	$(PY) -m sphinx -n -W --keep-going -b html docs docs/_build/html
