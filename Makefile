@@ -4,10 +4,10 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-LINT_PATHS := sb3_bdqn tests benchmarks examples scripts
+LINT_PATHS := sb3_bdqn tests research benchmarks examples scripts
 PYTEST_ARGS ?=
 
-.PHONY: setup pendulum test sb3-tests lint format type docs clean
+.PHONY: setup pendulum test study sb3-tests lint format type docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,11 @@ pendulum: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -n 2 $(PYTEST_ARGS)
 
+## A study of the research from this clone: make study ARGS="model-complexity --profile smoke" (python -m research)
+ARGS ?= --list
+study: $(STAMP)
+	$(PY) -m research $(ARGS)
+
 ## SB3's own DQN tests with BDQN in DQN's place (downloads SB3's source distribution once; not part of `test`)
 sb3-tests: $(STAMP)
 	$(PY) scripts/run_sb3_suite.py -- $(PYTEST_ARGS)
@@ -40,7 +45,7 @@ format: $(STAMP)
 	$(PY) -m ruff check --fix $(LINT_PATHS)
 
 type: $(STAMP)
-	$(PY) -m mypy sb3_bdqn
+	$(PY) -m mypy sb3_bdqn research --exclude research/tests/
 
 docs: $(STAMP)
 	$(PY) -m sphinx -n -W --keep-going -b html docs docs/_build/html
