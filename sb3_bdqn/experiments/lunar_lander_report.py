@@ -16,15 +16,15 @@ import pandas as pd
 from sb3_bdqn.experiments.lunar_lander_search import CHOSEN, HELD_OUT, HELD_OUT_SEEDS, REPORTED, SEARCH_SEED, plot_goal
 from sb3_bdqn.experiments.runner import seed_text
 from sb3_bdqn.experiments.statistics import bootstrap_ci
-from sb3_bdqn.experiments.verdicts import difference, mean_text, number, table_markdown
+from sb3_bdqn.experiments.verdicts import MIN_INTERVAL_SEEDS, difference, mean_text, number, table_markdown
 
 #: The goal of Lunar Lander (RL Zoo's and Gymnasium's "solved")
 LUNAR_GOAL = 200.0
 
 #: The fewest seeds of a configuration that get an interval in the search's tables and differences: with two, a
 #: percentile bootstrap of the mean only sees three resampled means and its "95%" interval is the two values' range
-#: (Fig. 4.7 calls its 2 seeds too few for intervals for the same reason)
-LUNAR_MIN_INTERVAL_SEEDS = 3
+#: (Fig. 4.7 calls its 2 seeds too few for intervals for the same reason): the verdicts' own fewest seeds
+LUNAR_MIN_INTERVAL_SEEDS = MIN_INTERVAL_SEEDS
 
 
 #: The runs each reported part of the Lunar Lander search holds when complete: its configurations and seeds

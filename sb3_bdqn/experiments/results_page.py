@@ -16,7 +16,9 @@ arm's seeds on its own (:func:`~sb3_bdqn.experiments.statistics.bootstrap_differ
 or "behind" where the interval of the difference excludes 0, else "not distinguishable". A claim of the thesis is
 **reproduced** where the data support it under the thesis' protocol (Algorithm 2 against DQN, each with one gradient
 step per environment step), **not shown** where the interval leaves it open, and **contradicted** where the interval
-excludes it; the page lists contradicted claims first.
+excludes it; a null claim whose interval includes 0 is **not contradicted**, never reproduced, and a claim on fewer
+seeds than an interval needs is not shown (:mod:`~sb3_bdqn.experiments.verdicts`); the page lists contradicted
+claims first.
 
 A rerun of an experiment's published runs (``docs/data/reruns/<experiment>-<commit>.csv``, the same seeds and settings,
 e.g. on another machine; ``sb3-bdqn experiment NAME --publish-rerun docs``) is compared with them

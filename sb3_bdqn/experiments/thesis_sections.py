@@ -27,6 +27,7 @@ from sb3_bdqn.experiments.verdicts import (
     interval,
     mean_text,
     number,
+    on_seeds,
     plural,
     table_markdown,
     threshold,
@@ -490,6 +491,7 @@ def render_lunar_lander(published: Published) -> Section:
             + (f"; outside: {'; '.join(outside)}." if outside else "."),
         )
     )
+    claims = [on_seeds(claim, seeds) for claim in claims]
     text = "\n\n".join(
         [
             header(published),
@@ -547,7 +549,7 @@ def render_double(published: Published) -> Section:
             'BDQN and Double BDQN "performed rather similar" at every C and model size',
             combine(outcomes),
             f"The interval of Double BDQN - BDQN over iterations 20-30 contains 0 in "
-            f"{outcomes.count('reproduced')} of {len(outcomes)} panels (similar: no difference detected).",
+            f"{outcomes.count('not contradicted')} of {len(outcomes)} panels (similar: no difference detected).",
         )
     ]
     text = "\n\n".join(

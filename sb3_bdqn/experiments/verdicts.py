@@ -1,7 +1,11 @@
 """
 How the results pages write numbers and verdicts: a number, an interval, the side of a difference of two arms, the mean
-of per-run values, and a claim of the thesis with its outcome (**reproduced**, **not shown** or **contradicted**) and
-the evidence for it. Intervals: 95% percentile bootstrap over the seeds
+of per-run values, and a claim of the thesis with its outcome (**reproduced**, **not contradicted**, **not shown** or
+**contradicted**) and the evidence for it. The outcome follows the interval: a claim that a difference is there is
+reproduced where the interval excludes 0 on its side; a null claim ("no difference", "rather similar", "did not
+improve") whose interval includes 0 is only not contradicted, never reproduced (an interval that includes 0 does not
+show that there is no difference); a claim on fewer seeds than an interval needs (:data:`MIN_INTERVAL_SEEDS`) is not
+shown (:func:`on_seeds`). Intervals: 95% percentile bootstrap over the seeds
 (:func:`~sb3_bdqn.experiments.statistics.bootstrap_ci`); a difference resamples each arm's seeds on its own
 (:func:`~sb3_bdqn.experiments.statistics.bootstrap_difference_ci`).
 """
@@ -15,7 +19,15 @@ import numpy as np
 from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci
 
 #: Outcomes of a claim, in the order the page lists them
-OUTCOMES = ("contradicted", "not shown", "reproduced")
+OUTCOMES = ("contradicted", "not shown", "not contradicted", "reproduced")
+
+#: The outcomes that leave a claim standing: reproduced (the interval supports it), not contradicted (a null claim
+#: whose interval includes 0)
+STANDING = ("not contradicted", "reproduced")
+
+#: The fewest seeds that give a claim a verdict: with two, a percentile bootstrap over the seeds has three distinct
+#: resampled means, too few for an interval
+MIN_INTERVAL_SEEDS = 3
 
 MINUS = "\u2212"
 
@@ -114,23 +126,44 @@ class Claim:
 def claim_outcome(low: float, high: float, expected: str = "ahead") -> str:
     """
     The outcome of a claim that a difference is ``expected`` (``"ahead"``: above 0, ``"behind"``: below 0,
-    ``"level"``: no difference detected) from its interval; ``"not shown"`` without an interval.
+    ``"level"``: a null claim, no difference) from its interval; ``"not shown"`` without an interval. A null claim is
+    never reproduced: ``"not contradicted"`` where the interval includes 0, ``"contradicted"`` where it excludes 0.
     """
     if not (np.isfinite(low) and np.isfinite(high)):
         return "not shown"
     found = side(low, high)
     if expected == "level":
-        return "reproduced" if found == "not distinguishable" else "contradicted"
+        return "not contradicted" if found == "not distinguishable" else "contradicted"
     if found == expected:
         return "reproduced"
     return "not shown" if found == "not distinguishable" else "contradicted"
 
 
 def combine(outcomes: Sequence[str]) -> str:
-    """The outcome of a claim made of several: contradicted if one is, reproduced if all are, else not shown."""
+    """
+    The outcome of a claim made of several: contradicted if one is, reproduced if all are, not contradicted if all
+    are reproduced or not contradicted (and one is not contradicted), else not shown.
+    """
     if "contradicted" in outcomes:
         return "contradicted"
-    return "reproduced" if outcomes and all(outcome == "reproduced" for outcome in outcomes) else "not shown"
+    if not outcomes or any(outcome not in STANDING for outcome in outcomes):
+        return "not shown"
+    return "reproduced" if all(outcome == "reproduced" for outcome in outcomes) else "not contradicted"
+
+
+def on_seeds(claim: Claim, seeds: int) -> Claim:
+    """
+    A claim whose data hold ``seeds`` seeds: as it is from :data:`MIN_INTERVAL_SEEDS` seeds on, else ``"not shown"``
+    whatever its numbers say, with its evidence saying why.
+
+    :param claim: The claim with the outcome its numbers give
+    :param seeds: The seeds of the runs behind it
+    :return: The claim with the outcome the seeds allow
+    """
+    if seeds >= MIN_INTERVAL_SEEDS:
+        return claim
+    evidence = f"{claim.evidence} {plural(seeds, 'seed')}: too few for an interval (at least {MIN_INTERVAL_SEEDS}), so no verdict."
+    return Claim(claim.text, "not shown", evidence)
 
 
 def within(value: float, low: float, high: float) -> str:
@@ -165,7 +198,7 @@ def plural(count: int, word: str) -> str:
 
 
 def claims_markdown(claims: Sequence[Claim]) -> str:
-    """The claims as a list, contradicted first, then not shown, then reproduced."""
+    """The claims as a list, contradicted first, then not shown, then not contradicted, then reproduced."""
     ordered = sorted(claims, key=lambda claim: OUTCOMES.index(claim.outcome))
     return "\n".join(f"- **{claim.outcome.capitalize()}**: {claim.text}. {claim.evidence}" for claim in ordered)
 
@@ -179,7 +212,9 @@ def table_markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 __all__ = [
     "MINUS",
+    "MIN_INTERVAL_SEEDS",
     "OUTCOMES",
+    "STANDING",
     "Claim",
     "Difference",
     "claim_outcome",
@@ -190,6 +225,7 @@ __all__ = [
     "interval",
     "mean_text",
     "number",
+    "on_seeds",
     "plural",
     "side",
     "table_markdown",
