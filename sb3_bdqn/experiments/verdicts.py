@@ -162,7 +162,8 @@ def on_seeds(claim: Claim, seeds: int) -> Claim:
     """
     if seeds >= MIN_INTERVAL_SEEDS:
         return claim
-    evidence = f"{claim.evidence} {plural(seeds, 'seed')}: too few for an interval (at least {MIN_INTERVAL_SEEDS}), so no verdict."
+    evidence = f"{claim.evidence} {plural(seeds, 'seed')}: too few for an interval (at least {MIN_INTERVAL_SEEDS}), so no "
+    evidence += "verdict."
     return Claim(claim.text, "not shown", evidence)
 
 
