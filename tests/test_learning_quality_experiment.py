@@ -1,6 +1,8 @@
 """``sb3-bdqn experiment learning-quality`` (docs/learning_quality.md): the ablation, the grid it chooses, the report."""
 
 import json
+import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -14,10 +16,12 @@ from sb3_bdqn.experiments.learning_quality import (
     choose_best,
     grid_specs,
     target_checks,
+    target_met,
 )
 from sb3_bdqn.experiments.registry import EXPERIMENTS, run_experiment
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+STUDY = Path(__file__).resolve().parent.parent / "docs" / "data" / "learning_quality_study.json"
 
 
 @pytest.fixture(scope="module")
@@ -152,6 +156,27 @@ def test_choose_best_and_targets():
     assert checks[f"h8_late_{best}_minus_dqn"]["met"] and not checks[f"h10_late_{best}_minus_dqn_gs2"]["met"]
     assert checks[f"h20_final_{best}"]["mean"] == pytest.approx(-189.0) and checks[f"h20_final_{best}"]["met"]
     assert checks["h20_final_best_of_all_variants"]["variant"] == best
+    # a higher mean whose interval includes 0 is not met: DQN at 2 steps 51 behind, with seeds 200 apart
+    per_run.loc[per_run["variant"] == "dqn_gs2", "late_mean"] = [-350.0 + 100 * (seed - 1) for seed in range(3)] * 3
+    check = target_checks(per_run, best, (20, 30))[f"h8_late_{best}_minus_dqn_gs2"]
+    low, high = check["difference_ci95"]
+    assert check["difference"] == pytest.approx(51.0) and low < 0 < high and not check["met"]
+
+
+def test_a_target_is_met_only_where_its_interval_says_so():
+    assert target_met(0.0, 0.0) and target_met(-150.0, -200.0)
+    assert not target_met(-0.5, 0.0) and not target_met(math.nan, 0.0) and not target_met(-201.0, -200.0)
+    # the published study: each target's met follows from the interval it records (none without one)
+    targets = json.loads(STUDY.read_text())["targets"]
+    assert len(targets) == 6
+    for name, target in targets.items():
+        low = target.get("difference_ci95", target.get("ci95", [math.nan]))[0]
+        bound = 0.0 if "difference_ci95" in target else target["threshold"]
+        assert target["met"] == target_met(low, bound), name
+    # the three differences whose mean is above 0 have intervals that include 0: not met
+    above = {name: target for name, target in targets.items() if target.get("difference", -1) > 0}
+    assert len(above) == 3 and all(t["difference_ci95"][0] < 0 < t["difference_ci95"][1] for t in above.values())
+    assert not any(target["met"] for target in targets.values())
 
 
 def test_listed_with_its_follow_up(capsys):

@@ -238,11 +238,24 @@ def plot_final_vs_hidden(summary: pd.DataFrame, labels: list[str], path: Path, l
     plt.close(fig)
 
 
+def target_met(low: float, bound: float) -> bool:
+    """
+    Whether a target is met: only where the interval says so, its lower bound at ``bound`` or above (a mean above the
+    bound whose interval reaches below it is not met); never without an interval.
+
+    :param low: The lower bound of the 95% interval (NaN without one)
+    :param bound: The target: 0 for a difference that must be at least 0, the score to reach otherwise
+    :return: Whether the target is met
+    """
+    return bool(np.isfinite(low) and low >= bound)
+
+
 def target_checks(per_run: pd.DataFrame, best: str, late: Sequence[int]) -> dict[str, Any]:
     """
     The study's targets for the best variant: its mean late-window score at 8 and 10 hidden neurons at least DQN's (DQN
     with 1 gradient step, and with the best variant's gradient steps), and a mean score of -200 or better after the
-    last iteration at 20 neurons. Differences come with bootstrap 95% intervals over the seeds.
+    last iteration at 20 neurons. Differences come with bootstrap 95% intervals over the seeds; a target is ``met``
+    only where its interval says so (:func:`target_met`).
 
     :param per_run: :func:`~sb3_bdqn.experiments.statistics.run_metrics` of the study's runs
     :param best: The best variant
@@ -264,10 +277,10 @@ def target_checks(per_run: pd.DataFrame, best: str, late: Sequence[int]) -> dict
                 dqn=float(np.mean(dqn_values)) if len(dqn_values) else None,
                 difference=difference,
                 difference_ci95=[low, high],
-                met=bool(difference >= 0),
+                met=target_met(low, 0.0),
             )
     mean, low, high = bootstrap_ci(sample(best, 20, "final"))
-    checks[f"h20_final_{best}"] = dict(mean=mean, ci95=[low, high], threshold=-200.0, met=bool(mean >= -200))
+    checks[f"h20_final_{best}"] = dict(mean=mean, ci95=[low, high], threshold=-200.0, met=target_met(low, -200.0))
     finals = {
         label: float(np.mean(sample(label, 20, "final")))
         for label in per_run["variant"].unique()
@@ -275,8 +288,9 @@ def target_checks(per_run: pd.DataFrame, best: str, late: Sequence[int]) -> dict
     }
     if finals:
         best_final = max(finals, key=finals.__getitem__)
+        mean, low, high = bootstrap_ci(sample(best_final, 20, "final"))
         checks["h20_final_best_of_all_variants"] = dict(
-            variant=best_final, mean=finals[best_final], threshold=-200.0, met=bool(finals[best_final] >= -200)
+            variant=best_final, mean=mean, ci95=[low, high], threshold=-200.0, met=target_met(low, -200.0)
         )
     return checks
 
@@ -374,4 +388,5 @@ __all__ = [
     "dqn_label",
     "grid_specs",
     "target_checks",
+    "target_met",
 ]
