@@ -139,9 +139,19 @@ def report_main(argv: Sequence[str]) -> int:
     :return: Exit status
     """
     from sb3_bdqn.experiments.lunar_lander_report import draw_lunar_lander_search
-    from sb3_bdqn.experiments.results_page import render, update_page
+    from sb3_bdqn.experiments.results_page import page_sections, render, update_page
 
-    args = build_report_parser().parse_args(list(argv))
+    parser = build_report_parser()
+    args = parser.parse_args(list(argv))
+    if not Path(args.data).is_dir():
+        parser.error(f"--data {args.data}: no such folder (the folder of the per-run data files, e.g. docs/data)")
+    if not args.print:
+        # every page checked before any is written
+        for page in args.page:
+            try:
+                page_sections(page)
+            except ValueError as error:
+                parser.error(f"--page: {error}")
     if args.print:
         for name, content in render(args.data).items():
             print(f"## {name}\n\n{content}\n")

@@ -332,6 +332,35 @@ def render(data: str | Path, names: Sequence[str] | None = None) -> dict[str, st
     return {"status": render_status(figures, data), **sections}
 
 
+def page_sections(page: str | Path) -> list[str]:
+    """
+    The generated sections of a page that ``report`` can rewrite, checked before anything is written.
+
+    :param page: The page (``docs/results.md``)
+    :return: Its section names, in their order
+    :raises ValueError: If the page is not a file, has no generated section, or names a section that is not among
+        ``status``, :data:`~sb3_bdqn.experiments.thesis_sections.RENDERERS` and :data:`EXTRA_SECTIONS`; the message
+        names the page and what it lacks
+    """
+    page = Path(page)
+    if not page.is_file():
+        raise ValueError(
+            f"{page}: no such page (report rewrites pages with generated sections, by default docs/results.md and "
+            "docs/beyond_the_thesis.md of the repository's root: run it there, or name the pages with --page)"
+        )
+    names = section_names(page.read_text())
+    if not names:
+        raise ValueError(
+            f"{page}: the page has no generated section (no line {BEGIN.format(name='NAME')!r} with its "
+            f"{END.format(name='NAME')!r}), so report has nothing to rewrite in it"
+        )
+    known = ["status", *RENDERERS, *EXTRA_SECTIONS]
+    unknown = [name for name in names if name not in known]
+    if unknown:
+        raise ValueError(f"{page}: generated sections must be among {known}, found {unknown}")
+    return names
+
+
 def update_page(page: str | Path, data: str | Path) -> list[str]:
     """
     Rewrite the generated sections of a page from the data folder (the sections the page has: ``status``, those of
@@ -340,15 +369,11 @@ def update_page(page: str | Path, data: str | Path) -> list[str]:
     :param page: The page (``docs/results.md``)
     :param data: The data folder
     :return: The sections rewritten
-    :raises ValueError: If the page has no generated section or names an unknown one
+    :raises ValueError: If the page is missing, has no generated section or names an unknown one (:func:`page_sections`)
     """
     page = Path(page)
+    names = page_sections(page)
     text = page.read_text()
-    names = section_names(text)
-    known = ["status", *RENDERERS, *EXTRA_SECTIONS]
-    unknown = [name for name in names if name not in known]
-    if not names or unknown:
-        raise ValueError(f"{page}: generated sections must be among {known}, found {names}")
     sections = render(data, [name for name in names if name != "status"])
     sections = {name: content for name, content in sections.items() if name in names}
     page.write_text(replace_sections(text, sections))
@@ -361,6 +386,7 @@ __all__ = [
     "END",
     "EXTRA_SECTIONS",
     "load_reruns",
+    "page_sections",
     "render",
     "replace_sections",
     "rerun_text",
