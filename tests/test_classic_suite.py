@@ -261,3 +261,28 @@ def test_corrective_search_collects_a_row_per_run(tmp_path: Path) -> None:
     frame = pd.read_csv(tmp_path / "data.csv")
     assert list(frame.seed) == [100, 101] and list(frame.final_mean) == [-200.0, -201.0]
     assert json.loads(frame.hyperparams[0]) == {"residual_target": "target_difference"}
+
+
+def test_the_pages_cost_ratios_are_those_of_the_data() -> None:
+    # the page's ranges of CPU-time ratios and wall-time ratios, recomputed from the data files, and the runs they use
+    page = (BENCHMARKS.parent / "docs" / "benchmark.md").read_text()
+    text = " ".join(page.split())
+    data = BENCHMARKS.parent / "docs" / "data"
+    runs = pd.read_csv(data / "classic_suite_runs.csv")
+    runs = runs[runs.seed.isin(classic_suite.REPORT_SEEDS)]
+    cpu = runs.groupby(["env_id", "arm"]).train_cpu_s.mean().unstack()
+    against_dqn, against_bdqn = cpu.dqn_gs / cpu.dqn, cpu.dqn_gs / cpu.bdqn
+    assert len(cpu) == 4 and against_dqn.notna().all() and against_bdqn.notna().all()
+    assert (
+        f"`dqn_gs` takes {against_dqn.min():.1f} to {against_dqn.max():.1f} times the CPU time of DQN's block and "
+        f"{against_bdqn.min():.1f} to {against_bdqn.max():.1f} times BDQN's" in text
+    )
+    assert f"BDQN takes {against_bdqn.min():.1f} to {against_bdqn.max():.1f} times less CPU time" in text
+    # the runs with a CPU time: all 5 but the two blocks the page names
+    recorded = runs.groupby(["env_id", "arm"]).train_cpu_s.count()
+    assert runs.groupby(["env_id", "arm"]).seed.nunique().eq(5).all()
+    assert recorded[recorded < 5].to_dict() == {("CartPole-v1", "bdqn"): 4, ("CartPole-v1", "dqn"): 1}
+    assert "on CartPole-v1, where BDQN's block has it for 4 of its 5 runs and DQN's block for 1 of 5" in text
+    timing = pd.read_csv(data / "classic_suite_timing.csv").groupby(["env_id", "arm"]).train_wall_s.mean().unstack()
+    wall = timing.bdqn / timing.dqn
+    assert f"BDQN's blocks take {wall.min():.2f} to {wall.max():.2f} of DQN's wall time in the timing sitting" in text
