@@ -7,6 +7,7 @@ import json
 import math
 import re
 import shutil
+from collections import Counter
 from pathlib import Path
 from collections.abc import Sequence
 from typing import Any
@@ -26,7 +27,7 @@ from sb3_bdqn.experiments.learning_quality import PENDULUM_DEFAULTS
 from sb3_bdqn.experiments.lunar_lander_report import LUNAR_SEARCH_FIGURES, draw_lunar_lander_search
 from sb3_bdqn.experiments.lunar_lander_search import write_run_files
 from sb3_bdqn.experiments.cli import main as experiment_main
-from sb3_bdqn.experiments.published import Published
+from sb3_bdqn.experiments.published import Published, load, missing
 from sb3_bdqn.experiments.registry import EXPERIMENTS, publish_rerun, reproducing_command, run_experiment
 from sb3_bdqn.experiments.results_page import (
     BEGIN,
@@ -39,7 +40,19 @@ from sb3_bdqn.experiments.results_page import (
 )
 from sb3_bdqn.experiments.runner import ROW_COLUMNS, RunSpec, seed_text
 from sb3_bdqn.experiments.statistics import bootstrap_ci, bootstrap_difference_ci, wall_times_per_arm
-from sb3_bdqn.experiments.verdicts import interval, mean_text
+from sb3_bdqn.experiments.thesis_sections import RENDERERS
+from sb3_bdqn.experiments.verdicts import (
+    MIN_INTERVAL_SEEDS,
+    OUTCOMES,
+    Claim,
+    claim_outcome,
+    combine,
+    inside,
+    interval,
+    mean_text,
+    side,
+    within,
+)
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 DOCS = Path(__file__).resolve().parent.parent / "docs"
@@ -214,36 +227,88 @@ def _page(names):
     return f"# Results\n\n{BEGIN.format(name='status')}\nold\n{END.format(name='status')}\n\n{sections}\n\nthe end\n"
 
 
+#: An interval as the pages write it, ``mean [low, high]``: thousands separators, true minus signs, signs
+INTERVAL = re.compile(r"([+\u2212]?\d[\d,]*(?:\.\d+)?) \[([+\u2212]?[\d.,e+-]+), ([+\u2212]?[\d.,e+-]+)\]")
+#: A number as the pages write it (a true minus sign for negatives, so "20-30" is two numbers)
+NUMBER = re.compile(r"[+\u2212]?\d[\d,]*(?:\.\d+)?(?:e[+-]\d+)?")
+
+
+def _value(text: str) -> float:
+    return float(text.replace(",", "").replace("\u2212", "-"))
+
+
+def _intervals(text: str) -> list[tuple[float, ...]]:
+    """Every interval a text states, as numbers, in its order."""
+    return [tuple(_value(group) for group in found) for found in INTERVAL.findall(text)]
+
+
+def _numbers(text: str) -> list[float]:
+    """Every number a text states, in its order."""
+    return [_value(found.rstrip(",")) for found in NUMBER.findall(text)]
+
+
+def _shown(mean: float, low: float, high: float, digits: int = 0, sign: bool = False) -> tuple[float, ...]:
+    """An interval recomputed from the data, rounded as the page rounds it."""
+    return _intervals(interval(mean, low, high, digits, sign))[0]
+
+
+def _claims(data: Path, name: str) -> list[Claim]:
+    """A section's claims in its renderer's order, with the outcomes and evidence the page states."""
+    published = load(name, data)
+    assert published is not None
+    return RENDERERS[name](published).claims
+
+
+def _outcomes(text: str) -> list[str]:
+    """The outcomes of a section's verdict lines, in the page's order."""
+    return [line.split("**")[1].lower() for line in text.splitlines() if line.startswith("- **")]
+
+
+def _table(text: str, first: str) -> list[list[str]]:
+    """The rows of the Markdown table whose header begins with ``first``, as cells."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first} |"))
+    rows = []
+    for line in lines[start + 2 :]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip() for cell in line.strip("|").split("|")])
+    return rows
+
+
 def test_report_recomputes_model_complexity_from_a_data_file(tmp_path):
-    _model_complexity_data(tmp_path / "model-complexity.csv")
+    table = _model_complexity_data(tmp_path / "model-complexity.csv")
     text = render(tmp_path, ["model-complexity"])["model-complexity"]
+    shown = _intervals(text)
     # the window (8-10 neurons, iterations 9-15): per run the mean over the window, Algorithm 2 - DQN = +200 exactly
     window = {arm: np.array([base + 10 * (seed - 12) + 12.0 for seed in SEEDS for _ in (8, 10)]) for arm, base in BASE.items()}
-    difference, low, high = bootstrap_difference_ci(window["bdqn_alg2"], window["dqn"])
-    assert difference == pytest.approx(200.0)
-    row = f"| +200 [+{low:.0f}, +{high:.0f}] | ahead |"
-    assert (
-        f"| BDQN, Algorithm 2 as written \u2212 DQN as the thesis ran it (same gradient steps, 1 per env step) {row}" in text
+    ahead = bootstrap_difference_ci(window["bdqn_alg2"], window["dqn"])
+    assert ahead[0] == pytest.approx(200.0) and _shown(*ahead, sign=True) in shown
+    # the project's defaults and DQN at their 2 steps score the same: +0, its interval 0 wide
+    level = bootstrap_difference_ci(window["bdqn"], window["dqn_gs2"])
+    assert level[0] == 0 and _shown(*level, sign=True) in shown
+    # the score after the last iteration per arm and size (3 sizes), and the same runs' best cell (iteration 15, in the
+    # table of peaks and in the claim on the peak)
+    finals = table[(table["arm"] == "bdqn_alg2") & (table["iteration"] == 15) & (table["hidden"] == 10)]["score"]
+    final = bootstrap_ci(finals.to_numpy())
+    assert final[0] == pytest.approx(-485.0) and shown.count(_shown(*final)) == 3 + 2
+    # verdicts from the recomputed numbers, by the rule: contradicted claims first
+    strongly, peak, slightly = _claims(tmp_path, "model-complexity")
+    assert strongly.outcome == claim_outcome(ahead[1], ahead[2], "ahead") == "reproduced"
+    assert _intervals(strongly.evidence) == [_shown(*ahead, sign=True)]
+    assert peak.outcome == within(-150, final[1], final[2]) == "contradicted" and _intervals(peak.evidence)[0] == _shown(
+        *final
     )
-    assert (
-        "| BDQN, project defaults \u2212 DQN, 2 gradient steps per env step (same gradient steps, 2 per env step) | +0 ["
-        in text
-    )
-    # the score after the last iteration per arm and size: mean over the seeds with its bootstrap interval
-    mean, low, high = bootstrap_ci(np.array([-500.0 + 10 * (seed - 12) + 15 for seed in SEEDS]))
-    final = f"\u2212{-mean:.0f} [\u2212{-low:.0f}, \u2212{-high:.0f}]"
-    assert f"| BDQN, Algorithm 2 as written | {final} | {final} | {final} |" in text
-    # verdicts: contradicted claims first (the peak is -485, not about -150; DQN's peak is lower), then reproduced
-    verdicts = [line for line in text.splitlines() if line.startswith("- **")]
-    assert [line.split("**")[1] for line in verdicts] == ["Contradicted", "Contradicted", "Reproduced"]
-    assert "strongly outperformed" in verdicts[2] and "about -150" in verdicts[0]
-    assert "Seeds: reporting seeds 10-14" in text and "held out" in text
+    # DQN's best cell of seed means: -700 + 15, 200 below Algorithm 2's, not "slightly higher"
+    assert slightly.outcome == "contradicted" and _numbers(slightly.evidence) == [-685.0, 2, -485.0, 200.0]
+    assert _outcomes(text) == ["contradicted", "contradicted", "reproduced"]
+    assert seed_text(sorted(table["seed"].unique())) in text
 
 
 def test_the_data_line_states_each_arms_wall_time(tmp_path):
-    _model_complexity_data(tmp_path / "model-complexity.csv")  # 15 runs per arm
-    text = render(tmp_path, ["model-complexity"])["model-complexity"]
-    assert "Wall time per arm: not recorded with these runs" in text
+    table = _model_complexity_data(tmp_path / "model-complexity.csv")  # 15 runs per arm
+    line = next(line for line in render(tmp_path, ["model-complexity"])["model-complexity"].splitlines() if "per arm" in line)
+    assert not _numbers(line)  # no time recorded: no number
     # two arms timed over all their runs, one over 14 of its 15, one not at all
     times = wall_times_per_arm(
         [("bdqn_alg2", 100.0 + run) for run in range(15)] + [("bdqn", 50.0)] * 14 + [("dqn", 10.0)] * 14 + [("dqn", 2000.0)]
@@ -251,12 +316,18 @@ def test_the_data_line_states_each_arms_wall_time(tmp_path):
     meta = dict(commit="abc1234", date="2026-12-22", profile="full", machine="x86_64, 2 cores", arm_wall_time_s=times)
     (tmp_path / "model-complexity.json").write_text(json.dumps(meta))
     text = render(tmp_path, ["model-complexity"])["model-complexity"]
-    line = next(line for line in text.splitlines() if line.startswith("Wall time per arm"))
-    assert "each run on one thread of x86_64, 2 cores;" in line
-    assert "`bdqn_alg2` 1,605 s over 15 runs (median 107 s, 100-114)" in line
-    assert "`bdqn` 700 s over 14 of its 15 runs (median 50 s, 50-50)" in line
-    assert "`dqn` 2,140 s over 15 runs (median 10 s, 10-2,000)" in line and "`dqn_gs2` not recorded" in line
-    assert line.index("`bdqn_alg2`") < line.index("`bdqn` ") < line.index("`dqn_gs2`") < line.index("`dqn` ")
+    line = next(line for line in text.splitlines() if "per arm" in line)
+    assert meta["machine"] in line
+    # per arm, in the data file's order: its total, the runs timed (and the arm's runs where they are more), the median
+    # and the range, each from the recorded times
+    runs = table.drop_duplicates(["arm", "hidden", "seed"]).groupby("arm").size()
+    stated = dict(re.findall(r"`(\w+)` ([^;`]*)", line.split("range):")[1]))
+    assert list(stated) == ["bdqn_alg2", "bdqn", "dqn_gs2", "dqn"] and not _numbers(stated["dqn_gs2"])
+    for arm, time in times.items():
+        timed = [time["runs"]] + ([runs[arm]] if time["runs"] < runs[arm] else [])
+        expected = [round(time["total_s"]), *timed, round(time["median_s"]), round(time["min_s"]), round(time["max_s"])]
+        assert _numbers(stated[arm]) == expected, arm
+    assert times["bdqn_alg2"]["total_s"] == sum(100.0 + run for run in range(15)) and times["dqn"]["max_s"] == 2000.0
 
 
 def test_wall_times_per_arm():
@@ -289,36 +360,46 @@ def test_report_of_update_rate_states_each_verdict_per_pair_of_equal_steps(tmp_p
         for seed in SEEDS
         for k in range(1, 31)
     ]
-    write_data(pd.DataFrame(records), tmp_path / "update-rate.csv")
+    frame = pd.DataFrame(records)
+    write_data(frame, tmp_path / "update-rate.csv")
     text = render(tmp_path, ["update-rate"])["update-rate"]
-    verdicts = {
-        line.split("**")[1] + line.split("**: ")[1].split(". ")[0]: line
-        for line in text.splitlines()
-        if line.startswith("- **")
-    }
-    thesis = "(BDQN, Algorithm 2 as written against DQN as the thesis ran it)"
-    matched = "(BDQN, project defaults against DQN, 2 gradient steps per env step)"
-    similar = 'At 10 neurons the two are "rather similar" for C above 200 '
-    improved = "BDQN improved upon DQN at every C, especially with less complex models "
-    assert set(verdicts) == {
-        f"Contradicted{similar}{thesis}",
-        f"Not shown{improved}{thesis}",
-        f"Reproduced{similar}{matched}",
-        f"Contradicted{improved}{matched}",
-        "ContradictedWith slower updates both need fewer neurons to reach scores up to -100",
-        "Not shownExcept for C = 50 both algorithms learned stable policies given enough hidden neurons",
-    }
-    # no threshold for "stable": no verdict, each arm's best size per C (the seed means: base + 30 at both sizes)
-    stable = verdicts["Not shownExcept for C = 50 both algorithms learned stable policies given enough hidden neurons"]
-    assert "The thesis gives no threshold for a stable policy, so no verdict is drawn." in stable
-    assert "DQN, 2 gradient steps per env step: C = 200: \u2212170, C = 400: \u2212270, C = 800: \u2212270;" in stable
-    line = verdicts[f"Contradicted{similar}{thesis}"]
-    assert "(similar where the interval contains 0, else ahead or behind): C = 400: +0 [" in line
-    assert "], similar; C = 800: +100 [" in line and line.endswith("], BDQN ahead.")
-    assert "ahead in 2 of 6 cells, behind in 0; at every C ahead somewhere: no." in verdicts[f"Not shown{improved}{thesis}"]
-    assert "ahead in 0 of 6 cells, behind in 2;" in verdicts[f"Contradicted{improved}{matched}"]
-    # the best seed mean after iteration 30: DQN at 2 steps, C = 200 (-200 + 30)
-    assert "reach -100 in 0 of 24 cells of all arms; the best is \u2212170." in text
+    claims = _claims(tmp_path, "update-rate")
+    # per pair of equal gradient steps (Algorithm 2 and the thesis' DQN, the defaults and DQN at 2 steps): "rather
+    # similar" above C = 200, then "improved at every C"; then the two claims over all arms
+    (similar_thesis, improved_thesis, similar_matched, improved_matched, reach, stable) = claims
+
+    def runs(arm, C, hidden, iterations):
+        rows = frame[(frame.arm == arm) & (frame.C == C) & (frame.hidden == hidden) & frame.iteration.isin(iterations)]
+        return rows.groupby("seed")["score"].mean().to_numpy()
+
+    for similar, (bdqn, dqn) in ((similar_thesis, ("bdqn_alg2", "dqn")), (similar_matched, ("bdqn", "dqn_gs2"))):
+        late = {
+            C: bootstrap_difference_ci(runs(bdqn, C, 10, range(20, 31)), runs(dqn, C, 10, range(20, 31))) for C in (400, 800)
+        }
+        assert _intervals(similar.evidence) == [_shown(*late[C], sign=True) for C in (400, 800)]
+        # a null claim: not contradicted where every interval includes 0, never reproduced
+        assert similar.outcome == combine([claim_outcome(low, high, "level") for _, low, high in late.values()])
+    assert similar_thesis.outcome == "contradicted" and similar_matched.outcome == "not contradicted"
+    # after the last iteration, per cell (C, hidden): how many BDQN is ahead of and behind
+    for improved, (bdqn, dqn) in ((improved_thesis, ("bdqn_alg2", "dqn")), (improved_matched, ("bdqn", "dqn_gs2"))):
+        cells = [
+            side(*bootstrap_difference_ci(runs(bdqn, C, hidden, [30]), runs(dqn, C, hidden, [30]))[1:])
+            for C in (200, 400, 800)
+            for hidden in (4, 10)
+        ]
+        assert _numbers(improved.evidence)[-3:] == [cells.count("ahead"), len(cells), cells.count("behind")]
+    assert (improved_thesis.outcome, improved_matched.outcome) == ("not shown", "contradicted")
+    # seed means after iteration 30: none reaches -100 (the page's "-100" is the thesis' text); the best is DQN at 2
+    # steps, C = 200 (-200 + 30)
+    means = frame[frame.iteration == 30].groupby(["arm", "C", "hidden"])["score"].mean()
+    assert _numbers(reach.evidence) == [100.0, float((means >= -100).sum()), float(len(means)), means.max()]
+    assert reach.outcome == "contradicted" and means.max() == -170
+    # no threshold for "stable": no verdict; each arm's best size per C
+    best = {arm: [(C, means[arm, C].max()) for C in (200, 400, 800)] for arm in base}
+    stated = re.findall(r"C = (\d+): ([\u2212\d,]+)", stable.evidence)
+    assert [(int(C), _value(value)) for C, value in stated] == [pair for arm in STEPS for pair in best[arm]]
+    assert stable.outcome == "not shown"
+    assert sorted(_outcomes(text)) == sorted(claim.outcome for claim in claims)
 
 
 def _sparse_rewards_data(path: Path) -> None:
@@ -358,39 +439,38 @@ def _sparse_rewards_data(path: Path) -> None:
 def test_report_of_sparse_rewards_states_each_claim_per_arm(tmp_path):
     _sparse_rewards_data(tmp_path / "sparse-rewards.csv")
     text = render(tmp_path, ["sparse-rewards"])["sparse-rewards"]
-    verdicts = {
-        line.split("**")[1] + line.split("**: ")[1].split(". ")[0] for line in text.splitlines() if line.startswith("- **")
-    }
-    labels = {arm: arm_label(arm) for arm in ("bdqn_alg2", "bdqn", "dqn")}
-    fewer = "With 10 hidden neurons BDQN required fewer steps overall than DQN ({})"
-    slower = "With the slower update rate both did better (fewer steps) with less variance ({})"
-    solve = "With 50 hidden neurons both solve the task in about 300-500 steps after episode 20 ({})"
-    overfit = 'In the last episodes BDQN "slightly overfits": more steps again ({})'
-    assert verdicts == {
-        "ReproducedEvery agent took around 10,000 steps to finish its first episode",
-        "Reproduced" + fewer.format(labels["bdqn_alg2"]),
-        "Reproduced" + fewer.format(labels["bdqn"]),
-        "Contradicted" + slower.format(labels["bdqn_alg2"]),
-        "Not shown" + slower.format(labels["bdqn"]),
-        "Reproduced" + slower.format(labels["dqn"]),
-        "Not shown" + solve.format(labels["bdqn_alg2"]),
-        "Reproduced" + solve.format(labels["bdqn"]),
-        "Contradicted" + solve.format(labels["dqn"]),
-        "Not shown" + overfit.format(labels["bdqn_alg2"]),
-        "Reproduced" + overfit.format(labels["bdqn"]),
-    }
+    claims = _claims(tmp_path, "sparse-rewards")
+    # in the renderer's order: the first episode; fewer steps at 10 hidden per BDQN arm; the slower update rate per
+    # arm; 300-500 steps at 50 hidden per arm; "slightly overfits" per BDQN arm
+    assert [claim.outcome for claim in claims] == [
+        "reproduced",
+        *("reproduced", "reproduced"),
+        *("contradicted", "not shown", "reproduced"),
+        *("not shown", "reproduced", "contradicted"),
+        *("not shown", "reproduced"),
+    ]
+    assert sorted(_outcomes(text)) == sorted(claim.outcome for claim in claims)
+    first, slower_dqn, solve_bdqn = claims[0], claims[5], claims[7]
+    # the first episode: 10,000 + 100 per seed from the middle, in every arm and panel
+    firsts = np.array([10_000 + 100 * (seed - 4.5) for _ in range(12) for seed in range(10)])
+    assert _intervals(first.evidence) == [_shown(*bootstrap_ci(firsts))] and first.outcome == "reproduced"
     # DQN at C = 1000: 49 episodes 100 steps shorter each, and less spread over the seeds
-    line = next(line for line in text.splitlines() if slower.format(labels["dqn"]) in line)
     offsets = {1000: 100 + 2.0 * 49, 500: 100 + 10.0 * 49}  # per seed from the middle: the first episode and the rest
     totals = {C: np.array([(seed - 4.5) * offset for seed in range(10)]) for C, offset in offsets.items()}
-    spread, low, high = bootstrap_difference_ci(totals[1000], totals[500], statistic="std")
-    assert spread == pytest.approx((offsets[1000] / offsets[500] - 1) * np.std(totals[500], ddof=1)) and high < 0
-    assert "C = 1000 \u2212 C = 500: 10 hidden: \u22124,900 [" in line
-    assert f"standard deviation {interval(spread, low, high, sign=True)}; 50 hidden:" in line
+    spread = bootstrap_difference_ci(totals[1000], totals[500], statistic="std")
+    assert spread[0] == pytest.approx((offsets[1000] / offsets[500] - 1) * np.std(totals[500], ddof=1)) and spread[2] < 0
+    # at 10 hidden: C = 1000 - C = 500 of the steps for 50 episodes, and of their standard deviation over the seeds
+    late = {C: sum(1_000 if episode <= 20 else 600 for episode in range(2, 51)) for C in (500, 1000)}
+    steps = bootstrap_difference_ci(totals[1000] + late[1000] - 100 * 49 + 10_000, totals[500] + late[500] + 10_000)
+    assert steps[0] == pytest.approx(-4_900.0)
+    assert _intervals(slower_dqn.evidence)[:2] == [_shown(*steps, sign=True), _shown(*spread, sign=True)]
     # the project's defaults at 50 hidden: each run's median after episode 20 is 400 + 25 + its seed's shift
-    line = next(line for line in text.splitlines() if solve.format(labels["bdqn"]) in line)
-    assert "both C: 425 [" in line
-    assert "| 50 / 1000 | BDQN, project defaults | 10 of 10 | 10,000 [" in text
+    medians = np.array([400 + 25 + 10.0 * (seed - 4.5) for _ in (500, 1000) for seed in range(10)])
+    assert _intervals(solve_bdqn.evidence) == [_shown(*bootstrap_ci(medians))]
+    assert solve_bdqn.outcome == inside(*bootstrap_ci(medians)[1:], 300, 500) == "reproduced"
+    # the table: per panel and arm the runs that finished, and the first episode's mean over the seeds
+    row = next(row for row in _table(text, "hidden / C") if row[:2] == ["50 / 1000", arm_label("bdqn")])
+    assert _numbers(row[2]) == [10.0, 10.0] and _intervals(row[3]) == [_shown(*bootstrap_ci(firsts[:10]))]
 
 
 def test_bootstrap_difference_of_standard_deviations():
@@ -401,15 +481,6 @@ def test_bootstrap_difference_of_standard_deviations():
     assert all(math.isnan(value) for value in bootstrap_difference_ci([1.0], b, statistic="std"))
     with pytest.raises(ValueError, match=r"statistic must be one of \['mean', 'std'\], got 'median'"):
         bootstrap_difference_ci(a, b, statistic="median")
-
-
-def _verdicts(text: str) -> dict[str, str]:
-    """The page's verdict lines by outcome and claim (e.g. ``"Reproduced" + claim``)."""
-    return {
-        line.split("**")[1] + line.split("**: ")[1].split(". ")[0]: line
-        for line in text.splitlines()
-        if line.startswith("- **")
-    }
 
 
 def _per_rows(ahead_by: float = 100.0) -> list[dict[str, Any]]:
@@ -438,19 +509,24 @@ def _per_rows(ahead_by: float = 100.0) -> list[dict[str, Any]]:
 def test_report_of_per_states_the_variance_of_the_last_iterations(tmp_path):
     spread = {("prioritized", 32, 200): 10.0, ("uniform", 32, 200): 40.0}
     write_data(pd.DataFrame(_per_rows()), tmp_path / "per.csv")
-    verdicts = _verdicts(render(tmp_path, ["per"])["per"])
-    less = "With C = 200 and batch 32 prioritized replay gave less variance in the last iterations"
-    assert set(verdicts) == {
-        "Reproduced" + less,
-        "ReproducedWith C = 200 and batch 32 prioritized replay did not improve the results",
-        "ReproducedWith batch 16 and the faster C = 100 it improved learning slightly",
-    }
+    text = render(tmp_path, ["per"])["per"]
+    did_not_improve, less_variance, improved = _claims(tmp_path, "per")
+    # batch 32, C = 200: the same mean; a null claim whose interval includes 0 is not contradicted, never reproduced
     scores = {
         arm: np.array([spread[arm, 32, 200] * (seed - 14.5) for seed in range(10, 20)]) for arm in ("prioritized", "uniform")
     }
+    level = bootstrap_difference_ci(scores["prioritized"] - 500, scores["uniform"] - 500)
+    assert level[1] < 0 < level[2] and _intervals(did_not_improve.evidence) == [_shown(*level, sign=True)]
+    assert did_not_improve.outcome == claim_outcome(level[1], level[2], "level") == "not contradicted"
+    # its standard deviation over the seeds: a quarter of uniform's
     found = bootstrap_difference_ci(scores["prioritized"], scores["uniform"], statistic="std")
     assert found[0] == pytest.approx(-0.75 * np.std(scores["uniform"], ddof=1)) and found[2] < 0
-    assert f"prioritized \u2212 uniform: {interval(*found, sign=True)}." in verdicts["Reproduced" + less]
+    assert _intervals(less_variance.evidence) == [_shown(*found, sign=True)] and less_variance.outcome == "reproduced"
+    # batch 16, C = 100: 100 ahead
+    wiggle = 5.0 * (np.arange(10, 20) - 14.5)
+    ahead = bootstrap_difference_ci(-400.0 + wiggle, -500.0 + wiggle)
+    assert _intervals(improved.evidence) == [_shown(*ahead, sign=True)] and improved.outcome == "reproduced"
+    assert _outcomes(text) == ["not contradicted", "reproduced", "reproduced"]
 
 
 def test_report_of_timing_states_the_start_and_growth_of_prioritized_replay(tmp_path):
@@ -472,34 +548,39 @@ def test_report_of_timing_states_the_start_and_growth_of_prioritized_replay(tmp_
         for k in range(1, 11)
     ]
     write_data(pd.DataFrame(rows), tmp_path / "timing.csv")
-    verdicts = _verdicts(render(tmp_path, ["timing"])["timing"])
-    assert set(verdicts) == {
-        'ReproducedBDQN takes much more time than DQN (CPU; DQN "almost twice as fast")',
-        "ReproducedBDQN's time per iteration keeps growing with every merge (CPU)",
-        "ReproducedDouble BDQN needs more time than BDQN (CPU)",
-        "ReproducedPrioritized replay is the slowest at the start (CPU)",
-        "ReproducedPrioritized replay's time per iteration grows more slowly than BDQN's (CPU)",
-        "Not shownThe GPU speeds BDQN up by almost 7 times",
+    text = render(tmp_path, ["timing"])["timing"]
+    much_more, growing, double, slowest, slower_growth, gpu = _claims(tmp_path, "timing")
+    assert [claim.outcome for claim in (much_more, growing, double, slowest, slower_growth)] == ["reproduced"] * 5
+    assert gpu.outcome == "not shown" and not _numbers(gpu.evidence.split("(")[0])  # no CUDA run: no number
+    assert sorted(_outcomes(text)) == sorted(["reproduced"] * 5 + ["not shown"])
+    # at iteration 2, BDQN + PER minus each other arm (the seeds' offsets cancel)
+    seconds = {arm: np.array([start[arm] + 0.01 * seed for seed in range(5)]) for arm in start}
+    expected = {
+        arm: _shown(*bootstrap_difference_ci(seconds["BDQN + PER"], seconds[arm]), 2, sign=True)
+        for arm in start
+        if arm != "BDQN + PER"
     }
-    line = verdicts["ReproducedPrioritized replay is the slowest at the start (CPU)"]
-    assert "iteration 2: DQN: +0.20 [" in line and "BDQN, cached targets: +0.60 [" in line
-    line = verdicts["ReproducedPrioritized replay's time per iteration grows more slowly than BDQN's (CPU)"]
-    assert "\u22120.10 [\u22120.10, \u22120.10] s (their growths: 0.10 and 0.20 s)." in line
+    stated = re.findall(r"(?:iteration 2: |; )([^:;]+): ([^;]+) s", slowest.evidence)
+    assert {arm: _intervals(value)[0] for arm, value in stated} == expected and expected["DQN"][0] == pytest.approx(0.2)
+    # the growth from iteration 2 to 10: BDQN + PER 0.10 s, BDQN with cached targets 0.20 s
+    assert _intervals(slower_growth.evidence) == [(-0.1, -0.1, -0.1)] and _numbers(slower_growth.evidence)[-2:] == [0.1, 0.2]
     # DQN the slowest at the start instead: contradicted
     table = read_data(tmp_path / "timing.csv")
     table.loc[table["arm"] == "DQN", "iteration_time_s"] += 1.0
     write_data(table, tmp_path / "timing.csv")
-    verdicts = _verdicts(render(tmp_path, ["timing"])["timing"])
-    assert "DQN: \u22120.80 [" in verdicts["ContradictedPrioritized replay is the slowest at the start (CPU)"]
+    slowest = _claims(tmp_path, "timing")[3]
+    found = bootstrap_difference_ci(seconds["BDQN + PER"], seconds["DQN"] + 1.0)
+    assert slowest.outcome == "contradicted" and _intervals(slowest.evidence)[0] == _shown(*found, 2, sign=True)
+    assert found[2] < 0
 
 
-def test_report_of_lunar_lander_names_the_cells_outside_the_claim(tmp_path):
-    # step-shaped score curves (seeds 0, 1; 250 episodes): -60 everywhere but Algorithm 2 at 100 hidden (-300), DQN at
-    # 100 hidden from episode 201 on (150) and BDQN with its defaults at 25 hidden from episode 51 on (10)
+def _lunar_records(seeds: Sequence[int]) -> pd.DataFrame:
+    # step-shaped score curves (250 episodes): -60 everywhere but Algorithm 2 at 100 hidden (-300), DQN at 100 hidden
+    # from episode 201 on (150) and BDQN with its defaults at 25 hidden from episode 51 on (10)
     records = []
     for arm in ("bdqn_alg2", "bdqn", "dqn"):
         for hidden in (25, 100):
-            for seed in (0, 1):
+            for seed in seeds:
                 for episode in range(1, 251):
                     score = -300.0 if (arm, hidden) == ("bdqn_alg2", 100) else -60.0
                     if (arm, hidden) == ("dqn", 100) and episode > 200:
@@ -509,30 +590,65 @@ def test_report_of_lunar_lander_names_the_cells_outside_the_claim(tmp_path):
                     C = 600 if arm == "dqn" else 10_000
                     row = dict(arm=arm, hidden=hidden, C=C, gradient_steps=1, seed=seed, episode=episode, steps=100 * episode)
                     records.append(dict(row, episode_length=100, episode_return=score, score=score))
-    write_data(pd.DataFrame(records), tmp_path / "lunar-lander.csv")
+    return pd.DataFrame(records)
+
+
+def _lunar_curve(frame: pd.DataFrame, arm: str, hidden: int) -> pd.Series:
+    """The mean over the seeds of each run's 5-episode moving average of the score, per episode."""
+    runs = frame[(frame["arm"] == arm) & (frame["hidden"] == hidden)].sort_values(["seed", "episode"])
+    moving = runs.groupby("seed")["score"].transform(lambda score: score.rolling(5, min_periods=1).mean())
+    return runs.assign(moving=moving).groupby("episode")["moving"].mean()
+
+
+def test_report_of_lunar_lander_names_the_cells_outside_the_claim(tmp_path):
+    frame = _lunar_records((0, 1))
+    write_data(frame, tmp_path / "lunar-lander.csv")
     text = render(tmp_path, ["lunar-lander"])["lunar-lander"]
-    lines = [line.split("**") for line in text.splitlines() if line.startswith("- **")]
-    verdicts = {verdict + claim.split(".")[0] for _, verdict, claim in lines}
-    assert "Contradicted: DQN with the largest model (100 hidden) eventually collects about 200 points" in verdicts
+    claims = _claims(tmp_path, "lunar-lander")
+    # 2 seeds are fewer than an interval needs: every claim is not shown, whatever its numbers say
+    assert MIN_INTERVAL_SEEDS == 3 and [claim.outcome for claim in claims] == ["not shown"] * 6
+    assert _outcomes(text) == ["not shown"] * 6 and all(_numbers(claim.evidence)[-2:] == [2, 3] for claim in claims)
+    curves = {(arm, hidden): _lunar_curve(frame, arm, hidden) for arm in ("bdqn_alg2", "bdqn", "dqn") for hidden in (25, 100)}
+    # per arm and size: Algorithm 2's sizes, then the defaults', then DQN's "about 200" at its largest, then "about -60"
+    positive = {key: float((curve.loc[50:] > 0).mean()) for key, curve in curves.items()}
+    about_200, about_60 = claims[4], claims[-1]
+    dqn = curves["dqn", 100]
     # (the 5-episode moving average of the last 50 episodes: -18, 24, 66, 108, then 150)
-    assert "averages 142 over its last 50 episodes (about 200: 180 or more); its peak is 150" in text
-    assert "Contradicted: Both algorithms reach a score of about -60 (hovering) reasonably fast" in verdicts
-    outside = "BDQN, Algorithm 2 as written, 100 hidden (\u2212300); BDQN, project defaults, 25 hidden (10)"
-    assert f"for 4 of the 6 arms and sizes; outside: {outside}." in text
-    # BDQN's defaults at 25 hidden are positive from episode 55 on (196 of the 201 from 50 on): not "never consistently"
-    assert "Contradicted: BDQN never achieves positive scores consistently (BDQN, project defaults, 25 hidden)" in verdicts
-    assert "Reproduced: BDQN never achieves positive scores consistently (BDQN, project defaults, 100 hidden)" in verdicts
-    assert "| BDQN, project defaults | 25 | 10 | 10 (episode 55) | 10 | 98% | 0 |" in text
-    assert "has ended some of its runs" not in text
+    assert round(dqn.iloc[-50:].mean()) == 142
+    assert _numbers(about_200.evidence) == [5, round(dqn.iloc[-50:].mean()), 50, 200, 180, dqn.max(), 2, 3]
+    for claim, key in zip(claims[:4], [("bdqn_alg2", 25), ("bdqn_alg2", 100), ("bdqn", 25), ("bdqn", 100)], strict=True):
+        assert _numbers(claim.evidence)[0] == round(100 * positive[key]), key
+    plateaus = {key: float(curve.loc[20:200].median()) for key, curve in curves.items()}
+    outside = [value for value in plateaus.values() if not -100 <= value <= -20]
+    assert outside == [-300.0, 10.0]
+    after = about_60.evidence.split(" for ")[1]
+    assert _numbers(after.split("outside")[0]) == [len(plateaus) - len(outside), len(plateaus)]
+    assert [_value(value) for value in re.findall(r"\(([\u2212\d,.]+)\)", after)] == outside
+    # the table: per arm and size the median of episodes 20-200, the peak and its episode, the mean of the last 50,
+    # the share of positive episodes from 50 on and the episodes at 200 or more
+    for row in _table(text, "arm"):
+        key = next(arm for arm in ("bdqn_alg2", "bdqn", "dqn") if arm_label(arm) == row[0]), int(row[1])
+        curve = curves[key]
+        expected = [
+            plateaus[key],
+            curve.max(),
+            curve.idxmax(),
+            curve.iloc[-50:].mean(),
+            100 * positive[key],
+            (curve >= 200).sum(),
+        ]
+        assert _numbers(" ".join(row[2:])) == [round(value) for value in expected], key
+    # a third seed: the thresholds decide (DQN's 142 is not about 200; the defaults at 25 hidden are positive at 98% of
+    # the episodes from 50 on; two of the six plateaus are outside -100 to -20)
+    write_data(_lunar_records((0, 1, 2)), tmp_path / "lunar-lander.csv")
+    outcomes = [claim.outcome for claim in _claims(tmp_path, "lunar-lander")]
+    assert outcomes == ["reproduced", "reproduced", "contradicted", "reproduced", "contradicted", "contradicted"]
     # the budget of steps ends DQN's seed-0 run at 100 hidden after episode 230: the claim says what its curve averages
-    frame = pd.DataFrame(records)
     early = (frame["arm"] == "dqn") & (frame["hidden"] == 100) & (frame["seed"] == 0) & (frame["episode"] > 230)
     write_data(frame[~early], tmp_path / "lunar-lander.csv")
-    text = render(tmp_path, ["lunar-lander"])["lunar-lander"]
-    assert (
-        "its peak is 150. From episode 231 on the budget of steps has ended some of its runs: it averages 1 of the 2 "
-        "seeds at its last episode." in text
-    )
+    about_200 = _claims(tmp_path, "lunar-lander")[4]
+    # from episode 231 on it averages 1 of the 2 seeds
+    assert _numbers(about_200.evidence.split("its peak is")[1]) == [150, 231, 1, 2, 2, 3]
 
 
 def test_replace_sections():
@@ -554,20 +670,28 @@ def test_replace_sections():
 def test_report_command_rewrites_the_page(tmp_path, capsys):
     data = tmp_path / "data"
     data.mkdir()
-    _model_complexity_data(data / "model-complexity.csv")
+    table = _model_complexity_data(data / "model-complexity.csv")
     page = tmp_path / "results.md"
     page.write_text(_page(["model-complexity", "update-rate"]))
     assert sb3_bdqn_main(["experiment", "report", "--data", str(data), "--page", str(page)]) == 0
-    assert "status, model-complexity, update-rate" in capsys.readouterr().out
+    assert ", ".join(section_names(page.read_text())) in capsys.readouterr().out
     text = page.read_text()
-    assert text.startswith("# Results\n") and text.endswith("the end\n") and text.count("hand-written") == 2
+    # the text outside the markers is as it was
+    restored = re.sub(r"( begin -->\n).*?(\n<!-- generated: )", r"\1old\2", text, flags=re.DOTALL)
+    assert restored == _page(["model-complexity", "update-rate"])
     status = text.split(BEGIN.format(name="status"))[1].split(END.format(name="status"))[0]
-    rows = {line.split(" | ")[0]: line for line in status.splitlines() if line.startswith("| `")}
-    assert "`data/model-complexity.csv` (60 runs)" in rows["| `model-complexity`"]
-    assert "| 10-14 |" in rows["| `model-complexity`"] and "`learning-quality`, seeds 0-9 (held out)" in status
-    assert "**none yet**" in rows["| `update-rate`"] and "10-19 (to run)" in rows["| `update-rate`"]
+    rows = {row[0]: row for row in _table(status, "experiment")}
+    # model-complexity: its runs and reporting seeds from the data file, its claims counted by outcome
+    runs = len(table.drop_duplicates(["arm", "hidden", "seed"]))
+    row = rows["`model-complexity`"]
+    assert _numbers(row[5].split("(")[1]) == [runs] and row[4] == seed_text(sorted(table["seed"].unique()))
+    counts = Counter(claim.outcome for claim in _claims(data, "model-complexity"))
+    assert row[6] == ", ".join(f"{counts[outcome]} {outcome}" for outcome in OUTCOMES if counts[outcome])
+    # update-rate has no data file: the seeds its full profile will run, and no number in its section
+    full = sorted({spec.seed for spec in EXPERIMENTS["update-rate"].specs("full")})
+    assert rows["`update-rate`"][4].startswith(seed_text(full)) and rows["`update-rate`"][5] == "**none yet**"
     update_rate = text.split(BEGIN.format(name="update-rate"))[1].split(END.format(name="update-rate"))[0]
-    assert "No per-run data on disk yet" in update_rate and "[" not in update_rate
+    assert update_rate.strip() == missing("update-rate") and not _intervals(update_rate)
     page.write_text(_page(["no-such-figure"]))
     with pytest.raises(ValueError, match="generated sections must be"):
         update_page(page, data)
@@ -723,6 +847,7 @@ def _rerun(data: Path, commit: str, rows: list[dict[str, Any]], date: str, **met
 def test_a_rerun_names_the_verdicts_it_changes(tmp_path):
     write_data(pd.DataFrame(_per_rows()), tmp_path / "per.csv")
     published = render(tmp_path, ["per"])["per"]
+    claims = _claims(tmp_path, "per")
     # a rerun of the same scores: every verdict the same; one where batch 16, C = 100 is level: that verdict moves
     times = {arm: dict(runs=40, total_s=400.0, median_s=10.0, min_s=5.0, max_s=20.0) for arm in ("prioritized", "uniform")}
     _rerun(tmp_path, "bbbbbbb", _per_rows(ahead_by=0.0), "2026-12-21", arm_wall_time_s=times)
@@ -732,25 +857,34 @@ def test_a_rerun_names_the_verdicts_it_changes(tmp_path):
     text = sections["per"]
     assert text.startswith(published.split("\n\n![")[0])  # the published verdicts and tables stay as they were
     same, moved = [paragraph for paragraph in text.split("\n\n") if paragraph.startswith("Rerun: ")]
-    assert same == (
-        "Rerun: `docs/data/reruns/per-aaaaaaa.csv`, the same 80 runs (seeds and settings) made at commit `aaaaaaa` "
-        "(2026-12-20) on x86_64 Test CPU, 2 cores, `sb3-bdqn experiment per --jobs 1`; 0 of the 80 runs score "
-        "otherwise than those above. So every verdict is the same."
-    )
-    assert (
-        "; 10 of the 80 runs score otherwise than those above. The rerun's wall time per arm (the sum of its runs' own "
-        "wall times, each run on one thread of that machine; the median run and the range): `prioritized` 400 s over 40 "
-        "runs (median 10 s, 5-20); `uniform` 400 s over 40 runs (median 10 s, 5-20). 2 verdicts of 3 hold on the rerun;"
-    ) in moved
+    # oldest first; each names its file, commit, date, machine and command from its own .json
+    runs = len(pd.DataFrame(_per_rows()).drop_duplicates(["arm", "batch", "C", "seed"]))
+    for paragraph, commit, date in ((same, "aaaaaaa", "2026-12-20"), (moved, "bbbbbbb", "2026-12-21")):
+        meta = json.loads((tmp_path / "reruns" / f"per-{commit}.json").read_text())
+        assert meta["machine"] in paragraph and meta["command"] in paragraph and f"per-{commit}.csv" in paragraph
+        assert date in paragraph and meta["date"] == date
+    # the runs that score otherwise: none, then the 10 seeds of batch 16, C = 100 for prioritized replay
+    for paragraph, changed in ((same, 0), (moved, 10)):
+        assert _numbers(paragraph.split("`; ")[1].split(".")[0]) == [changed, runs]
+    # its wall time per arm, then how many of the verdicts hold
+    wall = moved.split("range): ")[1]
+    assert _numbers(wall.split(". ")[0]) == [400, 40, 10, 5, 20] * 2
+    rerun = RENDERERS["per"](Published("per", read_data(tmp_path / "reruns" / "per-bbbbbbb.csv"), {})).claims
+    held = sum(first.outcome == second.outcome for first, second in zip(claims, rerun, strict=True))
+    assert held == 2 and _numbers(wall.split(". ")[1])[:2] == [held, len(claims)]
+    # the verdict that moves: with batch 16 and C = 100, reproduced above (+100), not shown on the rerun (+0)
     line = next(line for line in text.splitlines() if line.startswith("- **differs on the rerun**"))
-    assert line.startswith(
-        "- **differs on the rerun**: With batch 16 and the faster C = 100 it improved learning slightly: reproduced above "
-        "(prioritized \u2212 uniform over iterations 20-30: +100 ["
-    )
-    assert "), not shown on the rerun (prioritized \u2212 uniform over iterations 20-30: +0 [" in line
+    wiggle = 5.0 * (np.arange(10, 20) - 14.5)
+    above, again = (bootstrap_difference_ci(-500.0 + ahead + wiggle, -500.0 + wiggle) for ahead in (100.0, 0.0))
+    assert _intervals(line) == [_shown(*above, sign=True), _shown(*again, sign=True)]
+    assert claims[2].outcome == claim_outcome(above[1], above[2], "ahead") == "reproduced"
+    assert claim_outcome(again[1], again[2], "ahead") == "not shown"
     # the page's first table counts the claims of the published runs, and the one a rerun changes
-    row = next(row for row in sections["status"].splitlines() if row.startswith("| `per` "))
-    assert row.endswith("| 3 reproduced; 1 differs on the rerun |")
+    row = next(row for row in _table(sections["status"], "experiment") if row[0] == "`per`")
+    counts = Counter(claim.outcome for claim in claims)
+    expected = ", ".join(f"{counts[outcome]} {outcome}" for outcome in OUTCOMES if counts[outcome])
+    assert row[6] == f"{expected}; {len(claims) - held} differs on the rerun"
+    assert counts == {"not contradicted": 1, "reproduced": 2}
 
 
 def test_a_rerun_must_be_of_the_published_runs(tmp_path):
@@ -793,7 +927,11 @@ def test_a_rerun_of_any_thesis_figure_is_compared(tmp_path):
     write_data(table, tmp_path / "reruns" / "model-complexity-abcdef1.csv")
     text = render(tmp_path, ["model-complexity"])["model-complexity"]
     runs = len(table.drop_duplicates(["arm", "hidden", "seed"]))
-    assert f"; 0 of the {runs} runs score otherwise than those above. So every verdict is the same." in text
+    paragraph = next(paragraph for paragraph in text.split("\n\n") if paragraph.startswith("Rerun: "))
+    # the same runs, none of which scores otherwise: no verdict differs
+    assert _numbers(paragraph.split("the same")[1].split("runs")[0]) == [runs]
+    assert _numbers(paragraph.split(";")[-1].split(".")[0]) == [0, runs]
+    assert not any(line.startswith("- **differs on the rerun**") for line in text.splitlines())
 
 
 def test_a_bound_that_is_not_zero_never_reads_zero():
