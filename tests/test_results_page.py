@@ -35,6 +35,7 @@ from sb3_bdqn.experiments.results_page import (
     render,
     replace_sections,
     rerun_text,
+    page_sections,
     section_names,
     update_page,
 )
@@ -46,10 +47,12 @@ from sb3_bdqn.experiments.verdicts import (
     OUTCOMES,
     Claim,
     claim_outcome,
+    claims_markdown,
     combine,
     inside,
     interval,
     mean_text,
+    on_seeds,
     side,
     within,
 )
@@ -651,6 +654,93 @@ def test_report_of_lunar_lander_names_the_cells_outside_the_claim(tmp_path):
     assert _numbers(about_200.evidence.split("its peak is")[1]) == [150, 231, 1, 2, 2, 3]
 
 
+def test_verdict_words_follow_the_interval():
+    # a claim that a difference is there: reproduced on its side, contradicted on the other, else not shown
+    assert [claim_outcome(*bounds, "ahead") for bounds in ((1, 5), (-5, -1), (-1, 5))] == [
+        "reproduced",
+        "contradicted",
+        "not shown",
+    ]
+    # a null claim ("no difference"): not contradicted where the interval includes 0, never reproduced
+    assert [claim_outcome(*bounds, "level") for bounds in ((-1, 5), (0, 0), (1, 5), (-5, -1))] == [
+        "not contradicted",
+        "not contradicted",
+        "contradicted",
+        "contradicted",
+    ]
+    assert claim_outcome(math.nan, math.nan, "level") == "not shown"
+    # several: contradicted if one is, reproduced if all are, not contradicted if all stand and one is only that
+    assert combine(["reproduced", "not contradicted"]) == "not contradicted" and combine(["reproduced"] * 2) == "reproduced"
+    assert (
+        combine(["not contradicted", "not shown"]) == "not shown" and combine(["contradicted", "reproduced"]) == "contradicted"
+    )
+    assert combine([]) == "not shown"
+    # fewer seeds than an interval needs: not shown whatever the numbers say, and the evidence says why
+    claim = Claim("a claim", "reproduced", "Its numbers.")
+    assert on_seeds(claim, MIN_INTERVAL_SEEDS) is claim
+    few = on_seeds(claim, MIN_INTERVAL_SEEDS - 1)
+    assert few.outcome == "not shown" and few.text == claim.text and few.evidence.startswith("Its numbers.")
+    assert _numbers(few.evidence) == [MIN_INTERVAL_SEEDS - 1, MIN_INTERVAL_SEEDS]
+    # the page lists contradicted claims first, then not shown, not contradicted and reproduced
+    listed = claims_markdown([Claim(outcome, outcome, "") for outcome in reversed(OUTCOMES)])
+    assert _outcomes(listed) == list(OUTCOMES)
+
+
+def test_the_published_verdicts_follow_their_intervals():
+    data = DOCS / "data"
+    # the null claims of the published data: their intervals recomputed from the data files include 0, so they are not
+    # contradicted, not reproduced
+    double = load("double", data).table
+    late = double[double["iteration"].between(20, 30)].groupby(["arm", "hidden", "C", "seed"])["score"].mean()
+    (similar,) = _claims(data, "double")
+    cells = sorted({key[1:3] for key in late.index})
+    found = [bootstrap_difference_ci(late["Double BDQN", h, C].to_numpy(), late["BDQN", h, C].to_numpy()) for h, C in cells]
+    assert all(low < 0 < high for _, low, high in found) and similar.outcome == "not contradicted"
+    assert _numbers(similar.evidence)[-2:] == [len(found), len(found)]
+    per = load("per", data).table
+    late = per[per["iteration"].between(20, 30)].groupby(["arm", "batch", "C", "seed"])["score"].mean()
+    did_not_improve = _claims(data, "per")[0]
+    batch, C = per["batch"].max(), per["C"].max()
+    level = bootstrap_difference_ci(late["prioritized", batch, C].to_numpy(), late["uniform", batch, C].to_numpy())
+    assert level[1] < 0 < level[2] and _intervals(did_not_improve.evidence) == [_shown(*level, sign=True)]
+    assert did_not_improve.outcome == "not contradicted"
+    # Lunar Lander: its seeds are fewer than an interval needs, so none of its claims is shown either way
+    seeds = load("lunar-lander", data).table["seed"].nunique()
+    assert seeds < MIN_INTERVAL_SEEDS and {claim.outcome for claim in _claims(data, "lunar-lander")} == {"not shown"}
+    # the first table of the page (current: test_pages_are_what_their_data_give) counts each figure's claims by outcome
+    status = (DOCS / "results.md").read_text().split(BEGIN.format(name="status"))[1]
+    for row in _table(status, "experiment"):
+        counts = Counter(claim.outcome for claim in _claims(data, row[0].strip("`")))
+        assert row[6].split(";")[0] == ", ".join(f"{counts[outcome]} {outcome}" for outcome in OUTCOMES if counts[outcome])
+
+
+def test_report_stops_with_a_message_where_it_cannot_rewrite(tmp_path, monkeypatch, capsys):
+    # the default pages, in a folder without them; a page without generated sections; a data folder that is not there
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "data").mkdir()
+    for argv, named in (
+        ([], "--data docs/data"),
+        (["--data", "data"], "docs/results.md"),
+        (["--data", "data", "--page", "page.md"], "page.md"),
+        (["--data", "data", "--page", "page.md", "other.md"], "page.md"),
+    ):
+        (tmp_path / "page.md").write_text("# A page\n\nno generated section\n")
+        (tmp_path / "other.md").write_text(_page(["per"]))
+        with pytest.raises(SystemExit) as stopped:
+            experiment_main(["report", *argv])
+        error = capsys.readouterr().err
+        assert stopped.value.code == 2 and named in error and "Traceback" not in error
+        # nothing written: every page is checked before any is rewritten
+        assert (tmp_path / "other.md").read_text() == _page(["per"]) and sorted(p.name for p in tmp_path.iterdir()) == [
+            "data",
+            "other.md",
+            "page.md",
+        ]
+    assert "has no generated section" in error
+    with pytest.raises(ValueError, match=r"no such page"):
+        page_sections(tmp_path / "missing.md")
+
+
 def test_replace_sections():
     page = _page(["a", "b"])
     replaced = replace_sections(page, {"a": "new a"})
@@ -832,9 +922,14 @@ def test_published_files_name_no_folder_of_a_machine(tmp_path, monkeypatch):
     for path in sorted((DOCS / "data").rglob("*.json")):
         assert not re.search(r'[" =]/\w', path.read_text()), path
     # and so does a new one
-    monkeypatch.setattr("sys.argv", ["sb3-bdqn", "experiment", "per", "--out", str(tmp_path), "--publish=/x/docs"])
-    summary = run_experiment("per", profile="smoke", out=tmp_path, progress=False, only={"batch_size": "8", "seed": "10"})
+    out, elsewhere = tmp_path / "out", tmp_path / "cwd"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    monkeypatch.setattr("sys.argv", ["sb3-bdqn", "experiment", "per", "--out", str(out), "--publish=/x/docs"])
+    summary = run_experiment("per", profile="smoke", out=out, progress=False, only={"batch_size": "8", "seed": "10"})
     assert summary["command"] == "sb3-bdqn experiment per"
+    # a run writes under its output folder only: nothing in the working folder, nothing beside the output folder
+    assert not any(elsewhere.iterdir()) and sorted(path.name for path in tmp_path.iterdir()) == ["cwd", "out"]
 
 
 def _rerun(data: Path, commit: str, rows: list[dict[str, Any]], date: str, **meta: Any) -> None:
