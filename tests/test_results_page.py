@@ -805,61 +805,84 @@ def _lunar_search_files(data: Path, chosen: float, held_out_seeds: Sequence[int]
                 write_run_files(run, finals, folder)
 
 
+def _search_finals(level: float, seeds: Sequence[int]) -> np.ndarray:
+    """Per seed of :func:`_lunar_search_files` the mean return of its final evaluation over 100 episodes."""
+    return np.array([level + seed - 5 + np.mean([k % 11 for k in range(1, 101)]) for seed in seeds])
+
+
+def _search_paragraph(part: str) -> tuple[str, list[list[str]]]:
+    """A part of the search's section: its verdict paragraph (code spans removed) and its table."""
+    return re.sub(r"`[^`]*`", "", part.split("\n\n")[1]), _table(part, "config")
+
+
 def test_report_of_the_lunar_lander_search(tmp_path):
-    _lunar_search_files(tmp_path, chosen=190.0)
-    text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
-    # the final score of a run: the mean over its longest final evaluation (100 episodes), then over the seeds
-    per_seed = np.array([190.0 + seed - 5 + np.mean([k % 11 for k in range(1, 101)]) for seed in range(5, 10)])
-    mean, low, high = bootstrap_ci(per_seed)
-    held_out = text.split("Held-out seeds 5-9 (they chose nothing):")[1]
-    assert f"by the chosen BDQN (`bdqn_c2500_g16`): its final models score {mean:.0f} [{low:.0f}, {high:.0f}]" in held_out
-    assert held_out.startswith("\n\n**Goal of 200 not reached**") and "Against `dqn_g16`" in held_out
-    assert "| `bdqn_c2500_g16` | 5-9 |" in held_out and "| 0 of 2 | 0 of 2 |" in held_out
-    assert "Reporting seeds 0-4 (they also served the choice of `bdqn_c2500_g16`)" in text
-    _lunar_search_files(tmp_path, chosen=260.0)
-    text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
-    assert text.count("**Goal of 200 reached**") == 2 and "BDQN is ahead" in text
-    assert text.count("over 100 new episodes, the whole interval at the goal or above.") == 2
-    # a mean above 200 whose interval reaches below it has not reached the goal
-    _lunar_search_files(tmp_path, chosen=193.5)
-    mean, low, high = bootstrap_ci(per_seed + 3.5)
-    assert low < 200 <= mean
-    held_out = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"].split("Held-out seeds 5-9")[1]
-    assert f"**Goal of 200 not reached** by the chosen BDQN (`bdqn_c2500_g16`): its final models score {mean:.0f} " in held_out
-    assert "over 100 new episodes: the mean is above the goal, but the interval reaches below it." in held_out
+    levels = {"bdqn_c2500_g16": 190.0, "bdqn_c2500_g8": 150.0, "dqn_g4": 150.0, "dqn_g16": 170.0}
+    for chosen in (190.0, 260.0, 193.5):
+        levels["bdqn_c2500_g16"] = chosen
+        _lunar_search_files(tmp_path, chosen=chosen)
+        text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
+        reporting, held_out = text.split("Held-out seeds")
+        for part, seeds in ((reporting.split("Reporting seeds")[1], range(5)), (held_out, range(5, 10))):
+            paragraph, table = _search_paragraph(part)
+            # the final score of a run: the mean over its longest final evaluation (100 episodes), then over the seeds;
+            # the chosen BDQN, then each DQN with its difference
+            finals = {config: _search_finals(level, seeds) for config, level in levels.items()}
+            found = bootstrap_ci(finals["bdqn_c2500_g16"])
+            expected = [_shown(*found)]
+            for dqn in ("dqn_g16", "dqn_g4"):
+                against = bootstrap_difference_ci(finals["bdqn_c2500_g16"], finals[dqn])
+                expected += [_shown(*bootstrap_ci(finals[dqn])), _shown(*against, sign=True)]
+                assert side(*against[1:]) == "ahead"
+            assert _intervals(paragraph) == expected
+            # the goal is reached where the whole interval lies at 200 or above, not where the mean alone does
+            reached = found[1] >= 200
+            assert paragraph.startswith("**Goal of 200 reached**" if reached else "**Goal of 200 not reached**")
+            if chosen == 193.5 and seeds == range(5, 10):
+                assert found[1] < 200 <= found[0] and not reached  # the mean above the goal, its interval not
+            # per configuration: its seeds, its final models, the curve (each seed at level + seed at both points)
+            for row in table:
+                config = row[0].strip("`")
+                curve = levels[config] + np.mean(list(seeds))
+                assert row[1] == seed_text(seeds) and _intervals(row[2]) == [_shown(*bootstrap_ci(finals[config]))]
+                assert _numbers(row[3]) == [2 * (curve >= 200), 2] and _numbers(row[5]) == [round(curve), 10_000]
+            assert [row[0].strip("`") for row in table] == [c for c in levels if seeds == range(5) or c != "bdqn_c2500_g8"]
 
 
 def test_lunar_lander_search_runs_add_up(tmp_path):
     # runs made at different times add up in the folder: the page reads whichever of them are there
     _lunar_search_files(tmp_path, chosen=190.0, held_out_seeds=())
     text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
-    assert "**Held-out seeds 5-9: not run yet**" in text
-    _lunar_search_files(tmp_path, chosen=260.0, held_out_seeds=(5, 6))
-    text = render(tmp_path, ["lunar-lander-search"])["lunar-lander-search"]
-    held_out = text.split("Held-out seeds 5, 6 (they chose nothing):")[1]
-    assert "| `bdqn_c2500_g16` | 5, 6 |" in held_out
-    # no verdict on the goal from 2 of the 5 seeds, and the runs still missing named
-    assert held_out.startswith("\n\n**Goal of 200: no verdict yet**: the chosen BDQN (`bdqn_c2500_g16`) has run on 2 of")
-    missing = "Not run yet: `bdqn_c2500_g16` (seeds 7-9), `dqn_g4` (seeds 7-9), `dqn_g16` (seeds 7-9)"
-    assert f"{missing}; the numbers here are of 6 of the part's 15 runs." in held_out
-    # two seeds are too few for an interval: no bound on the curve, and a difference without a side
-    assert "| n/a (2 seeds) |" in held_out and "no interval yet (2 seeds on a side)." in held_out
-    assert "BDQN is" not in held_out and "[" not in held_out.split("|")[0]
-    # the reporting part is complete: nothing missing there
-    assert "Not run yet" not in text.split("Held-out seeds")[0]
-    # one seed still to run is named in the singular
-    _lunar_search_files(tmp_path / "four", chosen=260.0, held_out_seeds=(5, 6, 7, 8))
-    text = render(tmp_path / "four", ["lunar-lander-search"])["lunar-lander-search"]
-    assert "Not run yet: `bdqn_c2500_g16` (seed 9), `dqn_g4` (seed 9), `dqn_g16` (seed 9);" in text
-    # one held-out seed: no interval, so no curve's lower bound
-    _lunar_search_files(tmp_path / "one", chosen=260.0, held_out_seeds=(5,))
-    text = render(tmp_path / "one", ["lunar-lander-search"])["lunar-lander-search"]
-    held_out = text.split("Held-out seed 5 (it chose nothing):")[1]
-    assert "has run on 1 of the part's 5 seeds; its final model scores 265 over 100 new episodes" in held_out
-    assert "| `bdqn_c2500_g16` | 5 | 265 | 2 of 2 | n/a (one seed) |" in held_out
-    # one seed on each side: the difference, and no interval (not "not distinguishable")
-    assert "Against `dqn_g16` (DQN with the same gradient steps; " in held_out
-    assert "no interval yet (one seed on a side)." in held_out and "not distinguishable" not in held_out
+    assert "**Held-out seeds 5-9: not run yet**" in text and not _intervals(text.split("Held-out")[1])
+    configs = ("bdqn_c2500_g16", "dqn_g4", "dqn_g16")
+    levels = {"bdqn_c2500_g16": 260.0, "dqn_g4": 150.0, "dqn_g16": 170.0}
+    for folder, seeds in (("two", (5, 6)), ("four", (5, 6, 7, 8)), ("one", (5,))):
+        _lunar_search_files(tmp_path / folder, chosen=260.0, held_out_seeds=seeds)
+        text = render(tmp_path / folder, ["lunar-lander-search"])["lunar-lander-search"]
+        reporting, held_out = text.split("Held-out seed")
+        paragraph, table = _search_paragraph(held_out)
+        # no verdict on the goal before all of the part's 5 seeds have run: the seeds run, then the final score
+        finals = {config: _search_finals(levels[config], seeds) for config in configs}
+        few = len(seeds) < MIN_INTERVAL_SEEDS
+        assert paragraph.startswith("**Goal of 200: no verdict yet**")
+        assert _numbers(paragraph)[:4] == [200, len(seeds), 5, round(finals["bdqn_c2500_g16"].mean())]
+        # each DQN's final score and the difference, with no interval (and no side) from fewer than 3 seeds
+        for dqn in ("dqn_g16", "dqn_g4"):
+            against = finals["bdqn_c2500_g16"].mean() - finals[dqn].mean()
+            assert round(finals[dqn].mean()) in _numbers(paragraph) and round(against) in _numbers(paragraph)
+        assert bool(_intervals(paragraph)) is not few and ("ahead" in paragraph) is not few
+        assert "distinguishable" not in paragraph
+        # the runs still to make, per configuration, and how many of the part's runs the numbers are of
+        left = seed_text(sorted(set(range(5, 10)) - set(seeds)))
+        missing_runs = held_out.split("\n\n")[1].split("Not run yet: ")[1]
+        assert re.findall(r"`(\w+)` \(seeds? ([^)]*)\)", missing_runs) == [(config, left) for config in configs]
+        assert _numbers(missing_runs.split(";")[-1]) == [len(configs) * len(seeds), len(configs) * 5]
+        # the table: the seeds run; the curve's lower bound only from 3 seeds on
+        for row in table:
+            assert row[1] == seed_text(seeds) and _numbers(row[2])[0] == round(finals[row[0].strip("`")].mean())
+            assert (row[4].startswith("n/a")) is few
+            assert not few or _numbers(row[4]) == ([len(seeds)] if len(seeds) > 1 else [])
+        # the reporting part is complete: nothing missing there
+        assert "Not run yet" not in reporting
 
 
 def test_mean_text_gives_an_interval_from_min_seeds_on():
