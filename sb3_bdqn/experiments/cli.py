@@ -21,7 +21,9 @@ Finished runs under ``--out`` are reused (resumption); runs shared by two experi
 in parts (:mod:`~sb3_bdqn.experiments.parts`) publishes a subset with ``--only ... --publish``; the part that
 completes it writes the whole. ``report`` rewrites
 the generated sections of the results pages from the per-run data files alone
-(:mod:`~sb3_bdqn.experiments.results_page`).
+(:mod:`~sb3_bdqn.experiments.results_page`), and writes nothing but those pages and the figures of their sections
+(``images/`` beside a page with the Lunar Lander search); it checks every page before it writes any, and a missing
+data folder or page, or a page without generated sections, stops it with a message naming what is missing (exit 2).
 """
 
 import argparse
