@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from sb3_bdqn import BDQN
@@ -69,3 +70,44 @@ def test_first_example_learns_cartpole(tmp_path: Path) -> None:
     # CartPole-v1's greedy policy holds the pole for at least 200 of 500 steps; the README prints its own run's score
     assert score >= 200 and expected >= 200, result.stdout
     assert (tmp_path / "runs" / "tb").is_dir()
+
+
+def _readme_example_script():
+    sys.path.insert(0, str(REPO / "scripts"))
+    try:
+        import readme_example
+    finally:
+        sys.path.pop(0)
+    return readme_example
+
+
+def test_readme_example_script_runs_the_example_on_each_seed() -> None:
+    script = _readme_example_script()
+    code = script.example(README)
+    assert code == _first_example()
+    # only the model's seed changes; the evaluation environment keeps its own
+    on_three = script.with_seed(code, 3)
+    assert on_three.replace("    seed=3,\n", "    seed=0,\n") == code and 'make_vec_env("CartPole-v1", seed=1)' in on_three
+    with pytest.raises(ValueError, match="one line 'seed=0,'"):
+        script.with_seed(code.replace("    seed=0,\n", ""), 3)
+    assert script.SEEDS == (0, 1, 2, 3, 4)
+    assert script.COLUMNS == ("seed", "score", "std", "n_members", "wall_s", "cpu_s", "commit", "date")
+
+
+def test_the_readme_quotes_the_runs_of_its_example() -> None:
+    # the README's numbers are those of docs/data/readme_example.csv (scripts/readme_example.py, seeds 0-4)
+    script = _readme_example_script()
+    runs = pd.read_csv(script.DATA)
+    assert list(runs.columns) == list(script.COLUMNS) and runs["seed"].tolist() == list(script.SEEDS)
+    seed0 = runs.set_index("seed").loc[0]
+    # the example's own comment: seed 0's score, and its members below
+    comment = re.search(r"# greedy score ([\d.]+) \+- ([\d.]+) \(seed 0", _first_example())
+    assert comment is not None and (float(comment[1]), float(comment[2])) == (round(seed0.score, 1), round(seed0["std"], 1))
+    text = " ".join(README.split())
+    assert f"{int(seed0.n_members)} members after 50,000 steps; about two minutes on a CPU" in text
+    assert runs["n_members"].eq(seed0.n_members).all() and 90 <= runs["cpu_s"].median() <= 150
+    # seeds 0 to 4: each seed's score in order, then their mean
+    quoted = re.search(r"over seeds 0 to 4 this example scores ([^(]*)\(", text)
+    assert quoted is not None
+    numbers = [float(value) for value in re.findall(r"\d+\.\d", quoted[1])]
+    assert numbers == [*runs["score"].round(1), round(runs["score"].mean(), 1)]
