@@ -21,7 +21,9 @@ Finished runs under ``--out`` are reused (resumption); runs shared by two experi
 in parts (:mod:`~research.harness.parts`) publishes a subset with ``--only ... --publish``; the part that
 completes it writes the whole. ``report`` rewrites
 the generated sections of the results pages from the per-run data files alone
-(:mod:`~research.report.results_page`).
+(:mod:`~research.report.results_page`), and writes nothing but those pages and the figures of their sections
+(``images/`` beside a page with the Lunar Lander search); it checks every page before it writes any, and a missing
+data folder or page, or a page without generated sections, stops it with a message naming what is missing (exit 2).
 """
 
 import argparse
@@ -139,9 +141,19 @@ def report_main(argv: Sequence[str]) -> int:
     :return: Exit status
     """
     from research.report.lunar_lander_report import draw_lunar_lander_search
-    from research.report.results_page import render, update_page
+    from research.report.results_page import page_sections, render, update_page
 
-    args = build_report_parser().parse_args(list(argv))
+    parser = build_report_parser()
+    args = parser.parse_args(list(argv))
+    if not Path(args.data).is_dir():
+        parser.error(f"--data {args.data}: no such folder (the folder of the per-run data files, e.g. docs/data)")
+    if not args.print:
+        # every page checked before any is written
+        for page in args.page:
+            try:
+                page_sections(page)
+            except ValueError as error:
+                parser.error(f"--page: {error}")
     if args.print:
         for name, content in render(args.data).items():
             print(f"## {name}\n\n{content}\n")
