@@ -45,7 +45,7 @@ def grown_model(
     for _ in range(n_members):
         model.policy.merge()  # members with random (default-initialised) weights: the cost is what matters
     if cache_targets:
-        model.target_cache.sync(model.replay_buffer, model.q_net_target, model.device)  # type: ignore[union-attr]
+        model.target_cache.sync()  # type: ignore[union-attr]
     return model
 
 

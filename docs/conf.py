@@ -36,6 +36,7 @@ _EXTERNAL = {
         "collections.abc.Iterator",
         "collections.abc.Mapping",
         "collections.abc.Sequence",
+        "typing.Protocol",
         "argparse.ArgumentParser",
         "io.BufferedIOBase",
         "os.PathLike",

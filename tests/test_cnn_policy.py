@@ -322,7 +322,7 @@ def test_target_cache_is_exact_with_images(grown_model, monkeypatch):
     # a full recomputation in chunks gives the same values
     values = cache.values.copy()
     cache.version = None
-    cache.sync(grown_model.replay_buffer, grown_model.q_net_target, grown_model.device)
+    cache.sync()
     np.testing.assert_allclose(cache.values, values, rtol=1e-5, atol=1e-5)
 
 

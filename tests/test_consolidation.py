@@ -11,6 +11,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 
 import sb3_bdqn.bdqn.bdqn as bdqn_module
+import sb3_bdqn.bdqn.consolidation as consolidation_module
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
 from sb3_bdqn.bdqn.consolidation import distillation_error
 from sb3_bdqn.bdqn.guards import EnsembleMemoryWarning, warn_memory_budget
@@ -34,7 +35,7 @@ def _stored_obs(model: BDQN) -> th.Tensor:
 def _spy_on_consolidations(model: BDQN, monkeypatch: pytest.MonkeyPatch) -> list[tuple[th.Tensor, th.Tensor, float]]:
     """``Q^T`` on the stored states just before and after each consolidation, and the error it returned."""
     seen = []
-    original = bdqn_module.consolidate
+    original = consolidation_module.consolidate
 
     def spy(policy, buffer, *args):
         obs = _stored_obs(model)
@@ -45,7 +46,7 @@ def _spy_on_consolidations(model: BDQN, monkeypatch: pytest.MonkeyPatch) -> list
             seen.append((before, policy.q_net_target(obs), error))
         return error
 
-    monkeypatch.setattr(bdqn_module, "consolidate", spy)
+    monkeypatch.setattr(consolidation_module, "consolidate", spy)
     return seen
 
 
@@ -314,7 +315,7 @@ def test_dict_observations(make_model):
 def test_target_difference_keeps_the_last_member(make_model, monkeypatch, cache_targets):
     model = make_model(consolidate_every=2, residual_target="target_difference", cache_targets=cache_targets)
     seen = []
-    original = bdqn_module.consolidate
+    original = consolidation_module.consolidate
 
     def spy(policy, *args):
         obs = _stored_obs(model)
@@ -329,7 +330,7 @@ def test_target_difference_keeps_the_last_member(make_model, monkeypatch, cache_
             seen.append((before, policy.q_net_target.previous_values(obs, policy.q_net_target(obs)), error))
         return error
 
-    monkeypatch.setattr(bdqn_module, "consolidate", spy)
+    monkeypatch.setattr(consolidation_module, "consolidate", spy)
     model.learn(450)  # consolidations at merges 2 (of one member: a copy) and 4
     assert (model.n_merges, model.n_consolidations, model.n_members) == (4, 2, 2)
     model.learn(100, reset_num_timesteps=False)

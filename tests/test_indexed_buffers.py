@@ -1,11 +1,20 @@
+import ast
+import dataclasses
+import pathlib
+
 import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer, NStepReplayBuffer, ReplayBuffer
 
-from sb3_bdqn.bdqn.target_cache import TargetCache
-from sb3_bdqn.common.indexed_buffers import IndexedDictReplayBuffer, IndexedNStepReplayBuffer, IndexedReplayBuffer
+import sb3_bdqn.common
+from sb3_bdqn.common.indexed_buffers import (
+    CachedTargets,
+    IndexedDictReplayBuffer,
+    IndexedNStepReplayBuffer,
+    IndexedReplayBuffer,
+)
 
 OBS_SPACE = spaces.Box(-10, 10, (3,), np.float32)
 ACTION_SPACE = spaces.Discrete(4)
@@ -85,17 +94,45 @@ def test_same_batches_as_sb3_dict_buffer():
         assert th.equal(getattr(got, name), getattr(expected, name)), name
 
 
+@dataclasses.dataclass
+class _Targets:
+    """Cached target values of the buffer's protocol (:class:`CachedTargets`), without the algorithm's cache."""
+
+    values: np.ndarray
+    next_values: np.ndarray
+    previous_next_values: np.ndarray | None = None
+
+
+@pytest.mark.parametrize("previous", [False, True])
 @pytest.mark.parametrize("n_steps", [1, 3])
-def test_cached_values_follow_the_indices(n_steps):
+def test_cached_values_follow_the_indices(n_steps, previous):
     buffer = IndexedReplayBuffer(40, OBS_SPACE, ACTION_SPACE, "cpu", 2, n_steps=n_steps)
     _fill([buffer], 2, 30)
-    cache = TargetCache(buffer.buffer_size, 2, 4)
-    cache.values[:] = np.random.default_rng(0).normal(size=cache.values.shape)
-    cache.next_values[:] = np.random.default_rng(1).normal(size=cache.values.shape)
+    rng = np.random.default_rng(0)
+    shape = (buffer.buffer_size, 2, 4)
+    values, next_values, previous_values = (rng.normal(size=shape).astype(np.float32) for _ in range(3))
+    cache: CachedTargets = _Targets(values, next_values, previous_values if previous else None)
     buffer.target_cache = cache
     data = buffer.sample(50)
-    assert np.array_equal(data.target_q.numpy(), cache.values.reshape(-1, 4)[data.indices])
-    assert np.array_equal(data.next_target_q.numpy(), cache.next_values.reshape(-1, 4)[data.next_indices])
+    assert np.array_equal(data.target_q.numpy(), values.reshape(-1, 4)[data.indices])
+    assert np.array_equal(data.next_target_q.numpy(), next_values.reshape(-1, 4)[data.next_indices])
+    if previous:
+        assert np.array_equal(data.previous_next_target_q.numpy(), previous_values.reshape(-1, 4)[data.next_indices])
+    else:
+        assert data.previous_next_target_q is None
+
+
+def test_common_imports_nothing_of_the_algorithm():
+    # common/ defines the protocols it reads (CachedTargets); bdqn/ implements them
+    imported = {
+        node.module if isinstance(node, ast.ImportFrom) else alias.name
+        for path in pathlib.Path(sb3_bdqn.common.__file__).parent.glob("*.py")
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.ImportFrom | ast.Import)
+        for alias in node.names
+    }
+    assert "sb3_bdqn.common.indexed_buffers" in imported
+    assert not [name for name in imported if name and name.startswith(("sb3_bdqn.bdqn", "sb3_bdqn.dqn"))]
 
 
 def test_stored_observations():

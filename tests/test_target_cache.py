@@ -1,4 +1,5 @@
 import functools
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -165,3 +166,39 @@ def test_training_never_uses_stale_values(make_model, monkeypatch):
     monkeypatch.setattr(residual_step, "bellman_residual_numpy", check)
     model.learn(300, reset_num_timesteps=False)
     assert len(checked) == 300
+
+
+def test_merge_is_one_call(make_model):
+    model = make_model()
+    model.learn(450)  # the last transitions wait for a refresh; a residual has trained since the last merge
+    cache, policy = model.target_cache, model.policy
+    assert cache.n_stale > 0 and cache.buffer is model.replay_buffer and cache.target is model.q_net_target
+    merged = []
+
+    def merge_target():
+        merged.append(policy.n_members)
+        policy.merge(1, 1.0)
+
+    n_members = policy.n_members
+    cache.merge(model.q_net.residual_forward, policy.shrinkage, merge_target)
+    assert merged == [n_members] and policy.n_members == n_members + 1
+    assert cache.n_stale == 0 and cache.version == model.q_net_target.ensemble.fingerprint
+    size = model.replay_buffer.size()
+    for cached, expected in zip(
+        (cache.values[:size].reshape(-1, 2), cache.next_values[:size].reshape(-1, 2)), _expected_cache(model), strict=True
+    ):
+        np.testing.assert_allclose(cached, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_pickled_cache_leaves_out_what_it_serves(make_model):
+    model = make_model()
+    model.learn(300)
+    model.refresh_target_cache()
+    copy = pickle.loads(pickle.dumps(model.replay_buffer)).target_cache
+    assert not {"_buffer", "_target", "_device"} & set(vars(copy))
+    assert np.array_equal(copy.values, model.target_cache.values) and copy.version == model.target_cache.version
+    copy.stored()
+    with pytest.raises(AssertionError, match="bind"):
+        copy.refresh()
+    copy.bind(model.replay_buffer, model.q_net_target, model.device).refresh()  # bound, it serves the model's buffer
+    assert copy.n_stale == 0 and copy.stale_start == model.replay_buffer.pos

@@ -13,8 +13,21 @@ import warnings
 from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
+from stable_baselines3.common.logger import Logger
+
 from sb3_bdqn.bdqn.options import check_boosting_stop
 from sb3_bdqn.bdqn.residual_step import MemberFit
+
+
+def warn_merge_every_step(n_envs: int, target_update_interval: int) -> None:
+    """Warn where more environments step at once than the boosting interval: every ``env.step()`` then merges."""
+    if n_envs > 1 and n_envs > target_update_interval:
+        warnings.warn(
+            "The number of environments used is greater than the boosting interval "
+            f"({n_envs} > {target_update_interval}), "
+            "therefore the residual will be merged after each call to env.step() "
+            f"which corresponds to {n_envs} steps."
+        )
 
 
 class FitTrigger(NamedTuple):
@@ -267,6 +280,47 @@ class Boosting:
             return "boosting_stopped"
         return None
 
+    def decide(
+        self,
+        n_members: int,
+        max_members: int | None,
+        step: int,
+        boosting_stop: Any,
+        fit_trigger: FitTrigger | None,
+        measure: Callable[[], MemberFit],
+        logger: Logger,
+    ) -> bool:
+        """
+        Whether a merge is made now (:meth:`refusal`); a refusal other than ``"untrained"`` is logged as
+        ``train/<refusal>`` (and, for ``"merge_skipped"``, the fit that skipped it as ``train/relative_fit_error``).
+
+        :param n_members: Members merged so far
+        :param max_members: ``max_members``
+        :param step: The environment step
+        :param boosting_stop: ``boosting_stop``
+        :param fit_trigger: The fit trigger (``None``: ``merge_trigger="steps"``, every interval)
+        :param measure: Measures the residual's fit (on a fresh replay batch)
+        :param logger: The model's logger
+        """
+        refusal = self.refusal(n_members, max_members, step, boosting_stop, fit_trigger, measure)
+        if refusal is None:
+            return True
+        if refusal != "untrained":
+            logger.record(f"train/{refusal}", 1)
+        if refusal == "merge_skipped" and self.fit is not None:
+            logger.record("train/relative_fit_error", self.fit.relative_fit_error)
+        return False
+
+    def record_fit(self, measure: Callable[[], MemberFit], step: int, logger: Logger) -> None:
+        """
+        The merged residual's fit (:meth:`measure_fit`), logged as ``train/relative_fit_error`` and
+        ``train/residual_rms`` where it could be measured.
+        """
+        fit = self.measure_fit(measure, step)
+        if not math.isnan(fit.residual_rms):
+            logger.record("train/relative_fit_error", fit.relative_fit_error)
+            logger.record("train/residual_rms", fit.residual_rms)
+
     @property
     def bellman_residual(self) -> float:
         """The current residual's mean absolute Bellman residual over its gradient steps."""
@@ -293,3 +347,40 @@ class Boosting:
         self.periods = 0
         self.fit_step = None
         return arch
+
+
+class BoostingCounts:
+    """
+    What a model shows of its boosting (a base of :class:`~sb3_bdqn.BDQN`): the counts that its :class:`Boosting`
+    (``_boosting``) keeps, read beside the number of members it holds (``n_members``, given by the model).
+    """
+
+    _boosting: Boosting
+
+    @property
+    def n_members(self) -> int:
+        """Number of members held in the target ``Q^T`` (after a consolidation: 1 plus the members merged since)."""
+        raise NotImplementedError  # pragma: no cover
+
+    @property
+    def boosting_stopped_at(self) -> int | None:
+        """Step at which ``boosting_stop`` stopped boosting (``None`` while it goes on)."""
+        return self._boosting.stopped_at
+
+    @property
+    def n_merges(self) -> int:
+        """Number of merges made (boosting iterations): ``n_members`` unless ``consolidate_every`` consolidated them."""
+        return self._boosting.n_merges(self.n_members)
+
+    @property
+    def n_consolidations(self) -> int:
+        """Number of consolidations made (``consolidate_every``)."""
+        return self._boosting.consolidations
+
+    @property
+    def last_fit(self) -> MemberFit | None:
+        """
+        The last measured fit of a residual to its regression target (``relative_fit_error``, ``residual_rms``; logged
+        as ``train/relative_fit_error`` and ``train/residual_rms`` at every merge); ``None`` before the first.
+        """
+        return self._boosting.fit

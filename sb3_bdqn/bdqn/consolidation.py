@@ -14,19 +14,22 @@ the distillation on fresh replay states, relative to the size of ``Q^T``:
 """
 
 import math
+import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_bdqn.bdqn.boosting import Boosting
 from sb3_bdqn.bdqn.ensemble import FusedEnsemble, member_mlp
-from sb3_bdqn.bdqn.target_cache import observation_chunk_rows
+from sb3_bdqn.bdqn.target_cache import TargetCache, observation_chunk_rows
 
 #: Replay states on which the distillation error is measured (drawn afresh after the distillation)
 DISTILLATION_ERROR_STATES = 1024
@@ -50,7 +53,7 @@ def replay_states(buffer: Any, n_states: int, vec_normalize_env: VecNormalize | 
         picked: Any = {key: value[positions, envs] for key, value in stored.items()}
     else:
         picked = stored[positions, envs]
-    return obs_as_tensor(buffer._normalize_obs(picked, vec_normalize_env), device)  # type: ignore[arg-type]
+    return obs_as_tensor(buffer._normalize_obs(picked, vec_normalize_env), device)
 
 
 def initial_network(ensemble: Any, arch: list[int] | None, activation_fn: type[nn.Module]) -> nn.Module:
@@ -174,3 +177,52 @@ def consolidate(
         )
     ensemble.reset_to([network, *kept])
     return error
+
+
+class Distillation(NamedTuple):
+    """The settings of one consolidation (the model's options and the current learning rate)."""
+
+    #: ``consolidation_arch``
+    arch: list[int] | None
+    #: ``consolidation_steps``
+    steps: int
+    #: States per gradient step (the model's ``batch_size``)
+    batch_size: int
+    #: The learning rate of the distillation (the model's current one)
+    learning_rate: float
+    #: Whether the last merged member is kept beside the distilled one (``residual_target="target_difference"``)
+    keep_last: bool
+
+
+def consolidate_target(
+    policy: Any,
+    buffer: Any,
+    vec_normalize_env: VecNormalize | None,
+    settings: Distillation,
+    boosting: Boosting,
+    cache: TargetCache | None,
+    logger: Logger,
+) -> None:
+    """
+    One consolidation of a model (``consolidate_every``): :func:`consolidate`, the boosting counts
+    (:meth:`~sb3_bdqn.bdqn.boosting.Boosting.consolidated`), the cached targets recomputed for the new ``Q^T``, and the
+    logs ``train/distillation_error``, ``train/n_consolidations`` and ``train/consolidation_time_ms``.
+
+    :param policy: The model's policy (:class:`~sb3_bdqn.BoostedQPolicy`)
+    :param buffer: The replay buffer the states come from
+    :param vec_normalize_env: The model's ``VecNormalize`` wrapper, if any
+    :param settings: The settings of the distillation
+    :param boosting: The model's boosting state
+    :param cache: The model's target cache (``None`` where targets are not cached)
+    :param logger: The model's logger
+    """
+    start = time.perf_counter()
+    n_members = policy.n_members
+    error = consolidate(policy, buffer, vec_normalize_env, *settings)
+    boosting.consolidated(n_members, policy.n_members)
+    if cache is not None:
+        # Q^T changed as a whole: every stored transition's values are computed again
+        cache.sync()
+    logger.record("train/distillation_error", error)
+    logger.record("train/n_consolidations", boosting.consolidations)
+    logger.record("train/consolidation_time_ms", 1000 * (time.perf_counter() - start))

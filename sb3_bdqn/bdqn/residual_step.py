@@ -14,6 +14,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.logger import Logger
 from torch.nn import functional as F
 
 from sb3_bdqn.bdqn.guards import check_training_values
@@ -68,6 +69,13 @@ class TrainSummary:
             return self.stats[0]
         loss, bellman_residual, q_value = np.mean(self.stats, axis=0).tolist()
         return loss, bellman_residual, q_value
+
+    def record(self, logger: Logger) -> None:
+        """Log the means: ``train/loss``, ``train/bellman_residual`` and ``train/q_value``."""
+        loss, bellman_residual, q_value = self.means
+        logger.record("train/loss", loss)
+        logger.record("train/bellman_residual", bellman_residual)
+        logger.record("train/q_value", q_value)
 
     def check_finite(self, first_update: int, step: int, n_members: int, hint: Callable[[], str] | None = None) -> None:
         """

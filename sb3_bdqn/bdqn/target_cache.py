@@ -10,25 +10,33 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.preprocessing import get_flattened_obs_dim
+from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs
 from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_bdqn.common.indexed_buffers import IndexedSamplingMixin
+from sb3_bdqn.common.indexed_buffers import IndexedReplayBufferSamples, IndexedSamplingMixin
+
+from sb3_bdqn.bdqn.networks import BoostedTargetNetwork
+from sb3_bdqn.bdqn.policies import BoostedQPolicy
 
 #: Bytes of preprocessed (float32) observations per pass over stored observations: bounds the memory of those passes
 #: for image observations
 OBSERVATION_CHUNK_BYTES = 64 * 2**20
 
 
-def observation_chunk_rows(observation_space: spaces.Space) -> int:
+def observation_chunk_rows(observation_space: spaces.Space[Any]) -> int:
     """Observations per pass over stored observations: at most 8192, and :data:`OBSERVATION_CHUNK_BYTES` of them."""
     obs_spaces = observation_space.spaces.values() if isinstance(observation_space, spaces.Dict) else [observation_space]
     row_bytes = 4 * sum(get_flattened_obs_dim(subspace) for subspace in obs_spaces)
     return max(1, min(8192, OBSERVATION_CHUNK_BYTES // max(row_bytes, 1)))
 
 
-def _stored_observation_chunks(buffer: Any, next_obs: bool, device: th.device) -> Iterator[tuple[slice, Any]]:
+def _stored_observation_chunks(
+    buffer: IndexedSamplingMixin, next_obs: bool, device: th.device
+) -> Iterator[tuple[slice, PyTorchObs]]:
     """Yield ``(rows, tensor)`` over all stored (next) observations, flattened over ``[position, env]``."""
     chunk_size = observation_chunk_rows(buffer.observation_space)
     stored = buffer.stored_observations(next_obs)
@@ -42,10 +50,10 @@ def _stored_observation_chunks(buffer: Any, next_obs: bool, device: th.device) -
     for start in range(0, n_rows, chunk_size):
         rows = slice(start, min(start + chunk_size, n_rows))
         chunk = {key: value[rows] for key, value in flat.items()} if isinstance(flat, dict) else flat[rows]
-        yield rows, obs_as_tensor(chunk, device)  # type: ignore[arg-type]
+        yield rows, obs_as_tensor(chunk, device)
 
 
-def target_cache_inexact(buffer: Any, vec_normalize_env: VecNormalize | None) -> str | None:
+def target_cache_inexact(buffer: object, vec_normalize_env: VecNormalize | None) -> str | None:
     """
     Why cached targets could not be exact with this replay buffer and environment.
 
@@ -66,22 +74,22 @@ def target_cache_inexact(buffer: Any, vec_normalize_env: VecNormalize | None) ->
 class TargetCache:
     """
     Per-transition cache of the frozen target's outputs, ``Q^T(s, .)`` and ``Q^T(s', .)``, aligned with a replay
-    buffer's storage ``[position, env]``. The buffer holds it (``buffer.target_cache``, read by its ``sample``) and
-    pickles it, so ``save_replay_buffer`` keeps it.
+    buffer's storage ``[position, env]``. The buffer holds it (``buffer.target_cache``, the
+    :class:`~sb3_bdqn.common.indexed_buffers.CachedTargets` that its ``sample`` reads) and pickles it, so
+    ``save_replay_buffer`` keeps it.
 
-    It is kept exact: at every merge the new member's outputs are added to all stored transitions
-    (:meth:`add_member`), and positions written since the last refresh (``n_stale`` positions from ``stale_start``,
-    all environments) get the whole target's outputs in one batched pass before any of them is used (:meth:`refresh`,
-    :meth:`fresh_batch`). ``version`` names the state of the ensemble the values belong to, so a cache that no longer
-    matches (e.g. after loading other parameters) is recomputed (:meth:`sync`).
+    It serves one replay buffer, target network ``Q^T`` (whose ``ensemble.fingerprint`` names its state) and device,
+    given once (:meth:`bind`, done by :meth:`setup`); they are not pickled with it. It is kept exact: a merge adds the
+    new member's outputs to all stored transitions (:meth:`merge`), and positions written since the last refresh
+    (``n_stale`` positions from ``stale_start``, all environments) get the whole target's outputs in one batched pass
+    before any of them is used (:meth:`refresh`, :meth:`fresh_batch`). ``version`` names the state of the ensemble the
+    values belong to, so a cache that no longer matches (e.g. after loading other parameters) is recomputed
+    (:meth:`sync`).
 
     With :meth:`track_previous` it also keeps ``previous_next_values``, ``Q^T_{k-1}(s', .)`` of the ensemble before the
     last merge (the target differences of ``residual_target="target_difference"``): at a merge it is a copy of
     ``next_values``; new transitions get ``Q^T_k(s', .)`` minus the last member's output
     (:meth:`~sb3_bdqn.bdqn.networks.BoostedTargetNetwork.previous_values`).
-
-    The methods take the replay buffer (one of the package's indexed buffers), the target network ``Q^T`` (whose
-    ``ensemble.fingerprint`` names its state) and the device the networks run on.
 
     :param buffer_size: Number of positions of the buffer (per environment)
     :param n_envs: Number of parallel environments
@@ -90,14 +98,44 @@ class TargetCache:
 
     #: ``Q^T_{k-1}(s', .)`` of every stored transition (:meth:`track_previous`; ``None``: not kept)
     previous_next_values: np.ndarray | None = None
+    # What it serves (bind; class defaults for a cache just unpickled)
+    _buffer: IndexedSamplingMixin | None = None
+    _target: BoostedTargetNetwork | None = None
+    _device: th.device = th.device("cpu")
 
     def __init__(self, buffer_size: int, n_envs: int, n_actions: int) -> None:
         self.values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
         self.next_values = np.zeros((buffer_size, n_envs, n_actions), dtype=np.float32)
         self.previous_next_values = None
-        self.version: Any = None
+        self.version: str | None = None
         self.stale_start = 0
         self.n_stale = 0
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The buffer, the target network and the device are the model's: not pickled with the buffer
+        state = self.__dict__.copy()
+        for name in ("_buffer", "_target", "_device"):
+            state.pop(name, None)
+        return state
+
+    def bind(self, buffer: IndexedSamplingMixin, target: BoostedTargetNetwork, device: th.device) -> "TargetCache":
+        """
+        Serve ``buffer`` (whose storage it is aligned with), the target network ``Q^T`` and the device they run on.
+
+        :return: This cache
+        """
+        self._buffer, self._target, self._device = buffer, target, device
+        return self
+
+    @property
+    def buffer(self) -> IndexedSamplingMixin:
+        assert self._buffer is not None, "the target cache serves no buffer yet (bind)"
+        return self._buffer
+
+    @property
+    def target(self) -> BoostedTargetNetwork:
+        assert self._target is not None, "the target cache serves no target network yet (bind)"
+        return self._target
 
     def track_previous(self, enabled: bool) -> None:
         """
@@ -111,27 +149,21 @@ class TargetCache:
             self.version = None
 
     @classmethod
-    def attach(cls, buffer: Any, n_actions: int) -> "TargetCache":
-        """The buffer's cache; a new (empty) one if it has none."""
-        if buffer.target_cache is None:
-            buffer.target_cache = cls(buffer.buffer_size, buffer.n_envs, n_actions)
-        return buffer.target_cache
-
-    @classmethod
     def setup(
         cls,
         cache_targets: bool | str,
-        buffer: Any,
+        buffer: object,
         vec_normalize_env: VecNormalize | None,
-        target: Any,
+        target: BoostedTargetNetwork,
         device: th.device,
         verbose: int = 0,
         previous: bool = False,
+        trains_window: bool = False,
     ) -> "TargetCache | None":
         """
-        Decide whether targets are cached (BDQN's ``cache_targets``) with this buffer and environment; if so, attach
-        the buffer's cache and bring it up to date with ``target``, otherwise detach any cache from an indexed buffer
-        (values kept while off would miss the transitions stored meanwhile).
+        Decide whether targets are cached (BDQN's ``cache_targets``) with this buffer and environment; if so, bind the
+        buffer's cache (a new one if it has none) and bring it up to date with ``target``, otherwise detach any cache
+        from an indexed buffer (values kept while off would miss the transitions stored meanwhile).
 
         :param cache_targets: ``"auto"`` (cached where exact, see :func:`target_cache_inexact`), ``True`` or ``False``
         :param buffer: The model's replay buffer (of the model's action space)
@@ -140,9 +172,15 @@ class TargetCache:
         :param device: The device the networks run on
         :param verbose: The model's verbosity (``>= 1``: say in one line why ``"auto"`` does not cache)
         :param previous: Whether to keep ``Q^T_{k-1}(s', .)`` too (:meth:`track_previous`)
+        :param trains_window: Whether merged members train too (``trainable_members > 1``): ``Q^T`` is then evaluated
+            on every batch (``cache_targets=True`` is refused by the option checks)
         :return: The buffer's cache, ``None`` where targets are not cached
         :raises ValueError: For ``cache_targets=True`` where cached targets cannot be exact
         """
+        if trains_window and cache_targets:
+            cache_targets = False
+            if verbose >= 1:
+                print("BDQN: cached targets off (cache_targets='auto'): trainable_members > 1, Q^T evaluated on every batch")
         reason = target_cache_inexact(buffer, vec_normalize_env) if cache_targets else None
         if reason is not None and not isinstance(cache_targets, str):
             raise ValueError(
@@ -155,9 +193,14 @@ class TargetCache:
             if isinstance(buffer, IndexedSamplingMixin):
                 buffer.target_cache = None
             return None
-        cache = cls.attach(buffer, int(buffer.action_space.n))
+        assert isinstance(buffer, IndexedSamplingMixin)  # target_cache_inexact refuses other buffers
+        cache = buffer.target_cache
+        if not isinstance(cache, cls):
+            n_actions = int(buffer.action_space.n)  # type: ignore[attr-defined]
+            cache = buffer.target_cache = cls(buffer.buffer_size, buffer.n_envs, n_actions)
+        cache.bind(buffer, target, device)
         cache.track_previous(previous)
-        cache.sync(buffer, target, device)
+        cache.sync()
         return cache
 
     def stale_positions(self) -> np.ndarray:
@@ -173,22 +216,23 @@ class TargetCache:
         n_positions, n_envs = self.values.shape[:2]
         if self.n_stale >= n_positions:
             return np.ones(len(indices), dtype=bool)
-        return (indices // n_envs - self.stale_start) % n_positions < self.n_stale
+        stale: np.ndarray = (indices // n_envs - self.stale_start) % n_positions < self.n_stale
+        return stale
 
     @property
     def n_actions(self) -> int:
-        return self.values.shape[-1]
+        return int(self.values.shape[-1])
 
     def stored(self) -> None:
         """A transition was stored at the buffer's next position: its values are computed before they are used."""
         self.n_stale += 1
 
     @th.no_grad()
-    def apply(self, buffer: Any, network: Callable[[Any], th.Tensor], device: th.device, replace: bool) -> None:
+    def _apply(self, network: Callable[[PyTorchObs], th.Tensor], replace: bool) -> None:
         """Set (``replace``) or add ``network``'s outputs for all stored transitions."""
         for target, next_obs in ((self.values, False), (self.next_values, True)):
             flat = target.reshape(-1, self.n_actions)
-            for rows, obs in _stored_observation_chunks(buffer, next_obs, device):
+            for rows, obs in _stored_observation_chunks(self.buffer, next_obs, self._device):
                 values = network(obs).cpu().numpy()
                 if replace:
                     flat[rows] = values
@@ -196,41 +240,44 @@ class TargetCache:
                     flat[rows] += values
 
     @th.no_grad()
-    def _apply_previous(self, buffer: Any, target: Any, device: th.device) -> None:
+    def _apply_previous(self) -> None:
         """``previous_next_values`` of all stored transitions from their ``next_values``."""
-        previous = self.previous_next_values
+        previous, target, device = self.previous_next_values, self.target, self._device
         assert previous is not None
         flat_previous, flat_next = previous.reshape(-1, self.n_actions), self.next_values.reshape(-1, self.n_actions)
-        for rows, obs in _stored_observation_chunks(buffer, True, device):
+        for rows, obs in _stored_observation_chunks(self.buffer, True, device):
             values = th.as_tensor(flat_next[rows], device=device)
             flat_previous[rows] = target.previous_values(target.features_of(obs), values).cpu().numpy()
 
-    def sync(self, buffer: Any, target: Any, device: th.device) -> None:
-        """Recompute all values if they do not belong to ``target``'s current ensemble (e.g. after loading)."""
+    def sync(self) -> None:
+        """Recompute all values if they do not belong to the target's current ensemble (e.g. after loading)."""
+        target = self.target
         if self.version != target.ensemble.fingerprint:
-            self.apply(buffer, target, device, replace=True)
+            self._apply(target, replace=True)
             if self.previous_next_values is not None:
-                self._apply_previous(buffer, target, device)
+                self._apply_previous()
             self.version = target.ensemble.fingerprint
-            self.stale_start, self.n_stale = buffer.pos, 0
+            self.stale_start, self.n_stale = self.buffer.pos, 0
 
     @th.no_grad()
-    def refresh(self, buffer: Any, target: Any, device: th.device) -> None:
+    def refresh(self) -> None:
         """Compute the values of the transitions stored since the last refresh, in one batched pass."""
         if self.n_stale == 0:
             return
-        self.sync(buffer, target, device)
+        self.sync()
+        buffer, target = self.buffer, self.target
         positions = self.stale_positions()
         if len(positions) > 0 and target.n_members > 0:
             chunk_size = max(1, observation_chunk_rows(buffer.observation_space) // buffer.n_envs)
             for values_of, next_obs in ((self.values, False), (self.next_values, True)):
                 for chunk in np.split(positions, range(chunk_size, len(positions), chunk_size)):
                     stored = buffer.stored_observations(next_obs, chunk)
+                    obs: np.ndarray | dict[str, np.ndarray]
                     if isinstance(stored, dict):
                         obs = {key: value.reshape(-1, *value.shape[2:]) for key, value in stored.items()}
                     else:
                         obs = stored.reshape(-1, *stored.shape[2:])
-                    features = target.features_of(obs_as_tensor(obs, device))  # type: ignore[arg-type]
+                    features = target.features_of(obs_as_tensor(obs, self._device))
                     values = target.ensemble(features)
                     values_of[chunk] = values.cpu().numpy().reshape(len(chunk), buffer.n_envs, -1)
                     if next_obs and self.previous_next_values is not None:
@@ -244,43 +291,107 @@ class TargetCache:
                 self.previous_next_values[positions] = 0.0
         self.stale_start, self.n_stale = buffer.pos, 0
 
-    def add_member(
-        self, buffer: Any, target: Any, member: Callable[[Any], th.Tensor], device: th.device, shrinkage: float = 1.0
-    ) -> None:
+    def merge(self, member: Callable[[PyTorchObs], th.Tensor], shrinkage: float, merge_target: Callable[[], None]) -> None:
         """
-        Before a merge: bring the values up to date and add the new member's outputs (``nu * Q^R``) to every stored
-        transition, so that they are ``Q^T + nu * Q^R``; :meth:`merged` then marks them as the merged ensemble's.
+        A merge, ``Q^T <- Q^T + nu * Q^R``, with the cache following it: bring the values up to date, add the new
+        member's outputs (``nu * Q^R``) to every stored transition (only the member is evaluated), let
+        ``merge_target`` merge the member into the target network, and mark the values as the merged ensemble's.
         ``previous_next_values``, if kept, become the ``next_values`` before the merge.
 
         :param member: The residual ``Q^R`` (observations to ``[batch, n_actions]``)
         :param shrinkage: ``nu``, the factor of the member's outputs
+        :param merge_target: Merges the member into the target network (e.g. ``BoostedQPolicy.merge``)
         """
-        self.sync(buffer, target, device)
-        self.refresh(buffer, target, device)
+        self.sync()
+        self.refresh()
         if self.previous_next_values is not None:
             np.copyto(self.previous_next_values, self.next_values)
         scaled = member if shrinkage == 1.0 else lambda obs: shrinkage * member(obs)
-        self.apply(buffer, scaled, device, replace=False)
+        self._apply(scaled, replace=False)
+        merge_target()
+        self.version = self.target.ensemble.fingerprint
 
-    def merged(self, target: Any) -> None:
-        """After a merge: the values belong to ``target``'s new ensemble."""
-        self.version = target.ensemble.fingerprint
-
-    def fresh_batch(self, replay_data: Any, buffer: Any, target: Any, device: th.device) -> Any:
+    def fresh_batch(self, replay_data: IndexedReplayBufferSamples) -> IndexedReplayBufferSamples:
         """A batch, with its cached values recomputed if any of them waited for a refresh."""
-        if self.n_stale == 0 or not (
-            self.is_stale(replay_data.indices).any() or self.is_stale(replay_data.next_indices).any()
-        ):
+        indices, next_indices = replay_data.indices, replay_data.next_indices
+        assert indices is not None and next_indices is not None
+        if self.n_stale == 0 or not (self.is_stale(indices).any() or self.is_stale(next_indices).any()):
             return replay_data
-        self.refresh(buffer, target, device)
+        self.refresh()
+        device = self._device
         flat_values = self.values.reshape(-1, self.n_actions)
         flat_next_values = self.next_values.reshape(-1, self.n_actions)
         previous = None
         if self.previous_next_values is not None:
             flat_previous = self.previous_next_values.reshape(-1, self.n_actions)
-            previous = th.as_tensor(flat_previous[replay_data.next_indices], device=device)
+            previous = th.as_tensor(flat_previous[next_indices], device=device)
         return replay_data._replace(
-            target_q=th.as_tensor(flat_values[replay_data.indices], device=device),
-            next_target_q=th.as_tensor(flat_next_values[replay_data.next_indices], device=device),
+            target_q=th.as_tensor(flat_values[indices], device=device),
+            next_target_q=th.as_tensor(flat_next_values[next_indices], device=device),
             previous_next_target_q=previous,
         )
+
+
+class TargetCaching(OffPolicyAlgorithm):
+    """
+    The model's side of cached targets (a base of :class:`~sb3_bdqn.BDQN`): whether targets are cached
+    (``cache_targets``, decided for the buffer and the environment, again after ``set_env`` and
+    ``load_replay_buffer``), the buffer's :class:`TargetCache` (:attr:`target_cache`) and the transitions it is told of.
+    """
+
+    policy: BoostedQPolicy
+    q_net_target: BoostedTargetNetwork
+    cache_targets: bool | str
+    residual_target: str
+    trainable_members: int
+    #: Whether targets are cached: ``cache_targets``, decided for the buffer and the environment
+    _use_target_cache: bool
+
+    def _setup_target_cache(self) -> None:
+        """Decide whether targets are cached (see ``cache_targets``) and bind the buffer's cache (``TargetCache.setup``)."""
+        self._use_target_cache = False
+        previous = self.residual_target == "target_difference"
+        buffer, vec_normalize_env, target = self.replay_buffer, self._vec_normalize_env, self.q_net_target
+        cache = TargetCache.setup(
+            self.cache_targets, buffer, vec_normalize_env, target, self.device, self.verbose, previous, self._trains_window
+        )
+        self._use_target_cache = cache is not None
+
+    @property
+    def _trains_window(self) -> bool:
+        """Whether merged members train too (``trainable_members > 1``, or a loaded window not yet frozen)."""
+        return self.trainable_members > 1 or len(self.policy.window) > 0
+
+    @property
+    def target_cache(self) -> TargetCache | None:
+        """The cached target values of the replay buffer (``None`` where targets are not cached, see ``cache_targets``)."""
+        cache = getattr(self.replay_buffer, "target_cache", None)
+        return cache if self.cache_targets and self._use_target_cache and isinstance(cache, TargetCache) else None
+
+    def refresh_target_cache(self) -> None:
+        """
+        Compute the cached target values of the transitions stored since the last refresh, in one batched pass.
+        Training does this by itself before a batch uses any of them; call it before reading the cache directly.
+        """
+        cache = self.target_cache
+        if cache is not None:
+            cache.refresh()
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """
+        Set the environment (see SB3's ``BaseAlgorithm.set_env``); whether targets are cached is decided again for it
+        (``cache_targets``: e.g. a ``VecNormalize`` that normalizes observations).
+
+        :param env: The environment for learning a policy
+        :param force_reset: Force call to ``reset()`` before training to avoid unexpected behavior
+        """
+        super().set_env(env, force_reset)
+        if self.replay_buffer is not None:
+            self._setup_target_cache()
+
+    def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any, **kwargs: Any) -> None:
+        super()._store_transition(replay_buffer, *args, **kwargs)
+        cache = self.target_cache
+        if cache is not None:
+            # The new position's values are computed in a batch with the others before they are used
+            cache.stored()

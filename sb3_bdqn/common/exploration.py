@@ -6,6 +6,8 @@ function of the remaining progress): SB3's linear schedule or the thesis' expone
 import math
 from typing import Any
 
+import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.utils import LinearSchedule
 
@@ -76,3 +78,20 @@ def refuse_schedule_keyword(algorithm: str, value: Any) -> None:
             f"model.exploration_schedule(progress_remaining)), not an option: choose the kind with "
             f"exploration_schedule_type, one of {EXPLORATION_SCHEDULES} (got exploration_schedule={value!r})"
         )
+
+
+def random_actions(
+    action_space: spaces.Space[Any], observation: np.ndarray | dict[str, np.ndarray], vectorized: bool
+) -> np.ndarray:
+    """
+    The random actions of ε-greedy exploration, drawn as SB3's DQN draws them: one per observation of a vectorized
+    batch, or one action.
+
+    :param action_space: The action space
+    :param observation: The observation (a dict of them for ``Dict`` spaces)
+    :param vectorized: Whether the observation is a batch (``policy.is_vectorized_observation``)
+    """
+    if not vectorized:
+        return np.array(action_space.sample())
+    n_batch = observation[next(iter(observation.keys()))].shape[0] if isinstance(observation, dict) else observation.shape[0]
+    return np.array([action_space.sample() for _ in range(n_batch)])

@@ -8,13 +8,16 @@ field, including per-transition extras, at those indices:
 
 - ``indices``: flat storage index ``position * n_envs + env`` of each sampled transition;
 - ``next_indices``: flat index of the transition whose ``next_observation`` is used (differs for n-step returns);
-- ``target_q`` / ``next_target_q``: cached ``Q^T(s, .)`` and ``Q^T(s', .)``, when the buffer holds a
-  :class:`~sb3_bdqn.bdqn.target_cache.TargetCache`;
-- ``previous_next_target_q``: cached ``Q^T_{k-1}(s', .)``, when that cache keeps it (target differences);
+- ``target_q`` / ``next_target_q``: cached ``Q^T(s, .)`` and ``Q^T(s', .)``, when the buffer holds
+  :class:`CachedTargets` (the algorithm that caches them implements it);
+- ``previous_next_target_q``: cached ``Q^T_{k-1}(s', .)``, when those keep it (target differences);
 - ``weights``: importance-sampling weights (prioritized replay; ``None`` here).
 """
 
-from typing import Any, NamedTuple
+import contextlib
+import warnings
+from collections.abc import Iterator
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 import torch as th
@@ -28,6 +31,18 @@ from stable_baselines3.common.vec_env import VecNormalize
 N_STEPS_IGNORED_WARNING = r"`n_steps=.*` is ignored because a custom `replay_buffer_class`"
 
 
+@contextlib.contextmanager
+def without_n_steps_warning(buffer_takes_n_steps: bool) -> Iterator[None]:
+    """
+    Around SB3's ``_setup_model``: SB3's note that a custom buffer ignores ``n_steps`` is left out where ``n_steps``
+    goes to one of this package's buffers (:func:`select_replay_buffer`'s third value).
+    """
+    with warnings.catch_warnings():
+        if buffer_takes_n_steps:
+            warnings.filterwarnings("ignore", message=N_STEPS_IGNORED_WARNING)
+        yield
+
+
 def with_n_step_returns(replay_buffer_kwargs: dict[str, Any], n_steps: int, gamma: float) -> dict[str, Any]:
     """
     The keyword arguments of one of this package's buffers with the algorithm's ``n_steps`` and ``gamma`` unless they
@@ -39,6 +54,21 @@ def with_n_step_returns(replay_buffer_kwargs: dict[str, Any], n_steps: int, gamm
     :return: A new dict
     """
     return {"n_steps": n_steps, "gamma": gamma, **replay_buffer_kwargs}
+
+
+class CachedTargets(Protocol):
+    """
+    Target values kept beside a buffer's storage, each ``[buffer_size, n_envs, n_actions]`` and aligned with it, that
+    the buffer's samples carry (``target_q``, ``next_target_q``, ``previous_next_target_q``). The algorithm that
+    caches them implements it and keeps them up to date; the buffer only reads them (and pickles them with itself).
+    """
+
+    #: ``Q^T(s, .)`` of every stored transition
+    values: np.ndarray
+    #: ``Q^T(s', .)`` of every stored transition
+    next_values: np.ndarray
+    #: ``Q^T_{k-1}(s', .)`` of every stored transition, or ``None`` where they are not kept
+    previous_next_values: np.ndarray | None
 
 
 class IndexedReplayBufferSamples(NamedTuple):
@@ -77,10 +107,12 @@ class IndexedSamplingMixin:
     timeouts: np.ndarray
     device: th.device
 
+    observation_space: spaces.Space[Any]
+
     n_steps: int
     gamma: float
-    #: Cached target values (:class:`~sb3_bdqn.bdqn.target_cache.TargetCache`: ``values``, ``next_values``), or ``None``
-    target_cache: Any
+    #: Cached target values that the samples carry (:class:`CachedTargets`), or ``None``
+    target_cache: CachedTargets | None
     _row_views: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]]
 
     def _init_indexing(self, n_steps: int, gamma: float) -> None:
@@ -115,6 +147,17 @@ class IndexedSamplingMixin:
             self.timeouts[last][running] = 1.0
 
     def _observations_at(self, indices: np.ndarray, next_obs: bool, env: VecNormalize | None) -> Any:  # pragma: no cover
+        raise NotImplementedError
+
+    def stored_observations(
+        self, next_obs: bool, positions: np.ndarray | None = None
+    ) -> np.ndarray | dict[str, np.ndarray]:  # pragma: no cover
+        """
+        Stored (next) observations, ``[n_positions, n_envs, *obs_shape]`` (a dict of them for ``Dict`` spaces).
+
+        :param next_obs: Next observations instead of observations
+        :param positions: Buffer positions to read (default: all stored, in storage order)
+        """
         raise NotImplementedError
 
     def _gather_rows(self, array: np.ndarray, indices: np.ndarray) -> np.ndarray:
@@ -193,10 +236,11 @@ class IndexedSamplingMixin:
             next_indices, rewards, dones, discounts = self._n_step_returns(indices, env)
 
         target_q = next_target_q = previous_next_target_q = None
-        if self.target_cache is not None:
-            target_q = self._tensor(self._gather_rows(self.target_cache.values, indices))
-            next_target_q = self._tensor(self._gather_rows(self.target_cache.next_values, next_indices))
-            previous = self.target_cache.previous_next_values
+        cached = self.target_cache
+        if cached is not None:
+            target_q = self._tensor(self._gather_rows(cached.values, indices))
+            next_target_q = self._tensor(self._gather_rows(cached.next_values, next_indices))
+            previous = cached.previous_next_values
             if previous is not None:
                 previous_next_target_q = self._tensor(self._gather_rows(previous, next_indices))
         return IndexedReplayBufferSamples(
@@ -252,7 +296,7 @@ class IndexedSamplingMixin:
 class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):  # type: ignore[misc]
     """
     SB3's ``ReplayBuffer`` whose samples carry their storage indices (and cached target values when the buffer
-    holds a :class:`~sb3_bdqn.bdqn.target_cache.TargetCache`), with optional n-step returns (SB3's
+    holds :class:`~sb3_bdqn.common.indexed_buffers.CachedTargets`), with optional n-step returns (SB3's
     ``NStepReplayBuffer`` semantics).
     BDQN's default buffer.
 
