@@ -17,6 +17,7 @@ from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.bdqn.guards import check_loaded_replay_buffer, readable_checkpoint, readable_replay_buffer
 from sb3_bdqn.bdqn.loaded_state import check_loaded_state
 
+#: The model that :func:`checked_load` loads (its class: ``BDQN.load`` gives a BDQN)
 Model = TypeVar("Model", bound=BaseAlgorithm)
 
 #: Attributes of a model that ``save`` leaves out besides SB3's: the aliases of the policy's networks, what
