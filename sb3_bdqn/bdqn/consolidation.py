@@ -20,6 +20,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.utils import obs_as_tensor
@@ -29,13 +30,16 @@ from torch.nn import functional as F
 
 from sb3_bdqn.bdqn.boosting import Boosting
 from sb3_bdqn.bdqn.ensemble import FusedEnsemble, member_mlp
+from sb3_bdqn.bdqn.policies import BoostedQPolicy
 from sb3_bdqn.bdqn.target_cache import TargetCache, observation_chunk_rows
 
 #: Replay states on which the distillation error is measured (drawn afresh after the distillation)
 DISTILLATION_ERROR_STATES = 1024
 
 
-def replay_states(buffer: Any, n_states: int, vec_normalize_env: VecNormalize | None, device: th.device) -> PyTorchObs:
+def replay_states(
+    buffer: ReplayBuffer, n_states: int, vec_normalize_env: VecNormalize | None, device: th.device
+) -> PyTorchObs:
     """
     Stored observations drawn uniformly over positions and environments (NumPy's global generator, as SB3's
     ``sample``), normalized as SB3's samples are.
@@ -127,8 +131,8 @@ def distillation_error(network: nn.Module, inputs: th.Tensor, target: Callable[[
 
 
 def consolidate(
-    policy: Any,
-    buffer: Any,
+    policy: BoostedQPolicy,
+    buffer: ReplayBuffer,
     vec_normalize_env: VecNormalize | None,
     arch: list[int] | None,
     steps: int,
@@ -160,7 +164,7 @@ def consolidate(
         values = ensemble(features)
         return values - ensemble.member_output(features, -1) if keep_last else values
 
-    optimizer = policy.optimizer_class(network.parameters(), lr=learning_rate, **policy._optimizer_kwargs())
+    optimizer = policy.optimizer_class(network.parameters(), lr=learning_rate, **policy._optimizer_kwargs())  # type: ignore[call-arg]
 
     def sample(n_states: int) -> PyTorchObs:
         return replay_states(buffer, n_states, vec_normalize_env, policy.device)
@@ -195,8 +199,8 @@ class Distillation(NamedTuple):
 
 
 def consolidate_target(
-    policy: Any,
-    buffer: Any,
+    policy: BoostedQPolicy,
+    buffer: ReplayBuffer | None,
     vec_normalize_env: VecNormalize | None,
     settings: Distillation,
     boosting: Boosting,
@@ -216,6 +220,7 @@ def consolidate_target(
     :param cache: The model's target cache (``None`` where targets are not cached)
     :param logger: The model's logger
     """
+    assert buffer is not None, "a consolidation distils Q^T on replay states"
     start = time.perf_counter()
     n_members = policy.n_members
     error = consolidate(policy, buffer, vec_normalize_env, *settings)
