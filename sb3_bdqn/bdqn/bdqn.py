@@ -482,13 +482,13 @@ class BDQN(TargetCaching, CheckedLearning, BoostingCounts):
         if self.check_finite:
             check_loaded_parameters(self.policy)
 
-    def save_replay_buffer(self, path: Any) -> None:
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """SB3's ``save_replay_buffer`` (with its cached targets, complete), written atomically (:doc:`/reliability`)."""
         assert self.replay_buffer is not None, "The replay buffer is not defined"
         self.refresh_target_cache()
         atomic_write(path, "pkl", super().save_replay_buffer)
 
-    def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """SB3's ``load_replay_buffer``, checked against the model (kept on an error, :doc:`/reliability`)."""
         previous, previous_cached = self.replay_buffer, self._use_target_cache
         try:

@@ -285,7 +285,7 @@ class Boosting:
         n_members: int,
         max_members: int | None,
         step: int,
-        boosting_stop: Any,
+        boosting_stop: Mapping[str, Any] | None,
         fit_trigger: FitTrigger | None,
         measure: Callable[[], MemberFit],
         logger: Logger,

@@ -72,7 +72,9 @@ def checked_load(path: str | pathlib.Path | io.BufferedIOBase, load: Callable[[]
     return model
 
 
-def load_checked_replay_buffer(model: OffPolicyAlgorithm, path: Any, load: Callable[[], None]) -> None:
+def load_checked_replay_buffer(
+    model: OffPolicyAlgorithm, path: str | pathlib.Path | io.BufferedIOBase, load: Callable[[], None]
+) -> None:
     """
     Load a replay buffer into ``model`` by ``load`` (SB3's ``load_replay_buffer`` of ``path``), with the clear error of
     :func:`~sb3_bdqn.bdqn.guards.readable_replay_buffer` for a file that holds none, and check it against the model
