@@ -319,7 +319,8 @@ class BDQN(TargetCaching, CheckedLearning, BoostingCounts):
             # Q^T + 0 * Q^R: the target stays as it is and the residual goes on
             return False
         trigger = FitTrigger(self.merge_fit_threshold, self.merge_max_periods) if self.merge_trigger == "fit" else None
-        boosting, step, fit = self._boosting, self.num_timesteps, self._member_fit
+        boosting = self._boosting
+        step, fit = self.num_timesteps, self._member_fit
         if not boosting.decide(self.n_merges, self.max_members, step, self.boosting_stop, trigger, fit, self.logger):
             return False
         check_residual_parameters(self.policy.residual, step, self.n_members)
