@@ -23,7 +23,9 @@ import argparse
 import json
 import os
 import statistics
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -32,12 +34,14 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from _common import machine
-from classic_suite import arm_settings
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_bdqn.bdqn.bdqn as bdqn_module
 from sb3_bdqn import BDQN
 from sb3_bdqn.zoo_config import model_kwargs
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the research harness lives in the repository
+from research.harness.classic_suite import arm_settings
 
 
 def _watch_consolidations(seconds: list[float], errors: list[float]) -> None:

@@ -1,5 +1,5 @@
 # RL Zoo's classic suite: BDQN against SB3's DQN at the environment steps of RL Zoo's DQN blocks
-# (docs/benchmark.md). Runs: python benchmarks/classic_suite.py queue ARMS ENVS --seeds ... (or batch --study ...).
+# (docs/benchmark.md). Runs: python -m research.harness.classic_suite queue ARMS ENVS --seeds ... (or batch --study ...).
 name: classic-suite
 envs: [CartPole-v1, Acrobot-v1, MountainCar-v0, LunarLander-v3]
 

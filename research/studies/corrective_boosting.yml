@@ -1,8 +1,8 @@
 # The corrective-boosting options (residual_target, merge_trigger, layer_norm, trainable_members, consolidate_every)
 # screened in stages on the classic suite's protocol, arms and blocks (research/studies/classic_suite.yml).
 # Each stage expands to its runs (every group: env x arm x seed), run by
-#   python benchmarks/classic_suite.py batch --study research/studies/corrective_boosting.yml --stage STAGE --jobs 2
-# and collected and reported by benchmarks/corrective_search.py (docs/data/corrective_search.csv, the BDQN page).
+#   python -m research.harness.classic_suite batch --study research/studies/corrective_boosting.yml --stage STAGE --jobs 2
+# and collected and reported by research/report/corrective_search.py (docs/data/corrective_search.csv, the BDQN page).
 # A run's label is STAGE/ARM; an arm here names the classic suite's arm it starts from (`arm`) and its overrides of
 # that arm's RL Zoo block (the group's `overrides` first, then the arm's own).
 name: corrective-boosting

@@ -1,7 +1,6 @@
 """The classic-suite benchmark's scripts: a run's record, the tidy data files and the page recomputed from them."""
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -9,11 +8,10 @@ import pandas as pd
 import pytest
 import yaml
 
-BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
-sys.path.insert(0, str(BENCHMARKS))
+from research.harness import classic_members, classic_suite
+from research.report import classic_report, corrective_search
 
-import classic_report  # noqa: E402
-import classic_suite  # noqa: E402
+ROOT = Path(__file__).resolve().parents[2]
 
 TINY = {"n_timesteps": 400, "learning_starts": 64, "buffer_size": 1000, "train_freq": 16, "gradient_steps": 4}
 
@@ -170,7 +168,6 @@ def test_collect_separates_reporting_search_and_timing_runs(tmp_path: Path) -> N
 def test_member_rows_measure_each_member_against_the_residual_it_fits() -> None:
     import torch as th
 
-    import classic_members
     from sb3_bdqn import BDQN
 
     model = BDQN(
@@ -230,8 +227,6 @@ def test_members_table_and_figure(tmp_path: Path) -> None:
 
 
 def test_corrective_search_page_recomputes_from_its_data(tmp_path: Path) -> None:
-    import corrective_search
-
     page = tmp_path / "bdqn.md"
     page.write_text(corrective_search.PAGE.read_text())
     corrective_search.report(corrective_search.DATA, page)
@@ -249,8 +244,6 @@ def test_corrective_search_page_recomputes_from_its_data(tmp_path: Path) -> None
 
 
 def test_corrective_search_collects_a_row_per_run(tmp_path: Path) -> None:
-    import corrective_search
-
     for seed in (100, 101):
         folder = tmp_path / "runs" / "screen" / "bdqn_x" / f"Acrobot-v1_{seed}"
         folder.mkdir(parents=True)
@@ -265,8 +258,6 @@ def test_corrective_search_collects_a_row_per_run(tmp_path: Path) -> None:
 
 
 def test_corrective_search_collect_keeps_other_rows_and_reads_the_fit(tmp_path: Path) -> None:
-    import corrective_search
-
     def write(seed: int, score: float, arm: str = "screen_block/bdqn_ln") -> None:
         folder = tmp_path / "runs" / arm / f"LunarLander-v3_{seed}"
         folder.mkdir(parents=True, exist_ok=True)
@@ -298,8 +289,6 @@ def test_corrective_search_collect_keeps_other_rows_and_reads_the_fit(tmp_path: 
 
 
 def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
-    import classic_suite
-
     suite = yaml.safe_load(classic_suite.SUITE_FILE.read_text())
     assert classic_suite.ENVS == tuple(suite["envs"]) and classic_suite.GOAL["LunarLander-v3"] == 150.0
     assert classic_suite.ARMS["dqn_gs"] == ("dqn", "zoo_dqn", suite["arms"]["dqn_gs"]["overrides"])
@@ -336,9 +325,9 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
 
 def test_the_pages_cost_ratios_are_those_of_the_data() -> None:
     # the page's ranges of CPU-time ratios and wall-time ratios, recomputed from the data files, and the runs they use
-    page = (BENCHMARKS.parent / "docs" / "benchmark.md").read_text()
+    page = (ROOT / "docs" / "benchmark.md").read_text()
     text = " ".join(page.split())
-    data = BENCHMARKS.parent / "docs" / "data"
+    data = ROOT / "docs" / "data"
     runs = pd.read_csv(data / "classic_suite_runs.csv")
     runs = runs[runs.seed.isin(classic_suite.REPORT_SEEDS)]
     cpu = runs.groupby(["env_id", "arm"]).train_cpu_s.mean().unstack()

@@ -1,7 +1,7 @@
 """
 What each member of a trained BDQN model contributes, and how well it fits the Bellman residual it was fitted to:
 the member diagnostics of the classic suite (``docs/benchmark.md``), measured on the final models of
-``benchmarks/classic_suite.py``.
+``research/harness/classic_suite.py``.
 
 For a model with members ``m_1 ... m_K`` (``Q^T_k = m_1 + ... + m_k``, ``Q^T_0 = 0``) and the transitions
 ``(s, a, r, s')`` of 3 greedy episodes of the final model (environment seeds ``seed + 30000`` ...), member ``k``'s row
@@ -22,7 +22,7 @@ Q(s, a)|`` (``residual``), against which ``contribution`` is ``|Q(s, a)|``.
 The states are those the final greedy policy visits, not the replay data each member was fitted on: a member that
 fits its own data well can still fit these poorly (the measure of a member's generalisation to the final policy).
 
-    python benchmarks/classic_members.py [--out runs/classic] [--data docs/data]
+    python -m research.harness.classic_members [--out runs/classic] [--data docs/data]
 
 writes ``docs/data/classic_suite_members.csv``: a row per model and member (labels as in ``classic_suite_*.csv``:
 ``bdqn``/``dqn``/``dqn_gs`` for the reporting runs, ``search/NAME`` for the search runs).
@@ -170,7 +170,7 @@ def _write(rows: list[dict[str, Any]], target: Path) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument("--out", type=Path, default=Path("runs/classic"))
-    parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "data")
+    parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[2] / "docs" / "data")
     args = parser.parse_args(argv)
     collect(args.out, args.data)
 

@@ -18,11 +18,11 @@ Protocol of every run (one process, one torch thread):
 
 Subcommands::
 
-    python benchmarks/classic_suite.py run ARM ENV_ID --seed S [--out runs/classic]
-    python benchmarks/classic_suite.py queue ARM[,ARM...] ENV_ID[,ENV_ID...] --seeds 0-4 [--jobs 2] [--out ...]
-    python benchmarks/classic_suite.py batch --study research/studies/NAME.yml --stage STAGE [--jobs 2] [--out ...]
-    python benchmarks/classic_suite.py table [--out runs/classic]
-    python benchmarks/classic_suite.py collect [--out runs/classic] [--data docs/data]
+    python -m research.harness.classic_suite run ARM ENV_ID --seed S [--out runs/classic]
+    python -m research.harness.classic_suite queue ARM[,ARM...] ENV_ID[,ENV_ID...] --seeds 0-4 [--jobs 2] [--out ...]
+    python -m research.harness.classic_suite batch --study research/studies/NAME.yml --stage STAGE [--jobs 2] [--out ...]
+    python -m research.harness.classic_suite table [--out runs/classic]
+    python -m research.harness.classic_suite collect [--out runs/classic] [--data docs/data]
 
 ``run`` writes ``<out>/<arm>/<env_id>_<seed>/`` (``evaluations.npz``, ``run.json``); a finished run (its
 ``run.json`` exists) is not rerun. ``queue`` runs the missing runs of a product of arms, environments and seeds,
@@ -45,7 +45,7 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 import numpy as np
 import yaml
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 #: The suite's settings: environments, arms, protocol, seeds and claims (one RL Zoo-style YAML file)
 SUITE_FILE = ROOT / "research" / "studies" / "classic_suite.yml"
 SUITE: dict[str, Any] = yaml.safe_load(SUITE_FILE.read_text())
@@ -121,10 +121,6 @@ def arm_settings(arm: str, env_id: str, extra: dict[str, Any] | None = None) -> 
 
 def _commit() -> str:
     """The commit of the imported ``sb3_bdqn`` (the code that runs): :func:`~research.harness.backends.code_commit`."""
-    # The research is no installed package: the repository root on the path (a script's own is benchmarks/)
-    root = str(Path(__file__).resolve().parents[1])
-    if root not in sys.path:
-        sys.path.append(root)
     from research.harness.backends import code_commit
 
     return code_commit()
@@ -269,13 +265,14 @@ def _run_all(todo: list[Run], jobs: int, out: Path) -> None:
         while len(running) >= jobs:
             running = [process for process in running if process.poll() is None]
             time.sleep(1)
-        command = [sys.executable, __file__, "run", arm, env_id, "--seed", str(seed), "--out", str(out)]
+        command = [sys.executable, "-m", __name__ if __name__ != "__main__" else __spec__.name, "run", arm, env_id]
+        command += ["--seed", str(seed), "--out", str(out.resolve())]
         if extra:
             command += ["--extra", extra]
         if label:
             command += ["--label", label]
         print(" ".join(command), flush=True)
-        running.append(subprocess.Popen(command))
+        running.append(subprocess.Popen(command, cwd=ROOT))
     for process in running:
         process.wait()
 
