@@ -27,7 +27,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from throughput import SETTINGS
 
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
-from sb3_bdqn.bdqn.guards import check_residual_parameters, check_stored_transition, check_training_values
+from sb3_bdqn.bdqn.non_finite import check_residual_parameters, check_stored_transition, check_training_values
 
 MIB = 2**20
 

@@ -19,7 +19,7 @@ import stable_baselines3
 import stable_baselines3.dqn
 
 from sb3_bdqn import BDQN
-from sb3_bdqn.bdqn.guards import NoMergeWarning
+from sb3_bdqn.bdqn.options import NoMergeWarning
 
 stable_baselines3.DQN = BDQN  # type: ignore[misc]
 stable_baselines3.dqn.DQN = BDQN  # type: ignore[misc]

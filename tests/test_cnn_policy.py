@@ -19,8 +19,9 @@ from torch import nn
 import sb3_bdqn.bdqn.target_cache as target_cache_module
 import sb3_bdqn.bdqn.member_ensemble as member_ensemble_module
 from sb3_bdqn import BDQN, MinAtarCNN
-from sb3_bdqn.bdqn.cnn import CnnPolicy, FusedMemberEnsemble, MemberBoostedQNetwork
-from sb3_bdqn.bdqn.policies import MultiInputPolicy
+from sb3_bdqn.bdqn.member_ensemble import FusedMemberEnsemble
+from sb3_bdqn.bdqn.networks import MemberBoostedQNetwork
+from sb3_bdqn.bdqn.policies import CnnPolicy, MultiInputPolicy
 
 IMAGE = spaces.Box(0, 255, (2, 36, 36), np.uint8)
 DICT = spaces.Dict({"image": IMAGE, "vector": spaces.Box(-1, 1, (3,), np.float32)})

@@ -13,7 +13,7 @@ from stable_baselines3.common.logger import configure
 import sb3_bdqn.bdqn.bdqn as bdqn_module
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
 from sb3_bdqn.bdqn.consolidation import distillation_error
-from sb3_bdqn.bdqn.guards import EnsembleMemoryWarning, warn_memory_budget
+from sb3_bdqn.bdqn.memory_budget import EnsembleMemoryWarning, warn_memory_budget
 
 
 @pytest.fixture

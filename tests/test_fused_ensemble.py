@@ -9,7 +9,7 @@ from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 from sb3_bdqn import FusedEnsemble
-from sb3_bdqn.bdqn.cnn import CnnPolicy
+from sb3_bdqn.bdqn.policies import CnnPolicy
 from sb3_bdqn.bdqn.ensemble import member_mlp, norm_layers
 
 ARCHS = [[], [5], [5, 7], [6, 4, 3]]

@@ -35,7 +35,8 @@ from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 
 from sb3_bdqn import BDQN, FusedEnsemble, PrioritizedReplayBuffer
-from sb3_bdqn.bdqn.guards import EnsembleMemoryWarning, NoMergeWarning, NonFiniteError
+from sb3_bdqn.bdqn import EnsembleMemoryWarning, NonFiniteError
+from sb3_bdqn.bdqn.options import NoMergeWarning
 
 REPO = Path(__file__).resolve().parent.parent
 #: This file's networks: one hidden layer of 8

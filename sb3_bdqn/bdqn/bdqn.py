@@ -24,22 +24,17 @@ from sb3_bdqn.common.io import atomic_write
 from sb3_bdqn.common.indexed_buffers import N_STEPS_IGNORED_WARNING, IndexedSamplingMixin, select_replay_buffer
 
 from sb3_bdqn.bdqn.boosting import Boosting, FitTrigger
-from sb3_bdqn.bdqn.guards import (
-    ObservationGuard,
+from sb3_bdqn.bdqn.observation_guard import ObservationGuard, observation_misfit
+from sb3_bdqn.bdqn.non_finite import (
     check_finite_observation,
-    check_loaded_parameters,
-    check_loaded_replay_buffer,
     check_residual_parameters,
     check_stored_transition,
-    default_memory_budget,
     huge_reward_hint,
     non_finite_training_error,
-    observation_misfit,
-    readable_checkpoint,
-    readable_replay_buffer,
-    warn_memory_budget,
-    warn_no_merge,
 )
+from sb3_bdqn.bdqn.loaded_buffer import check_loaded_replay_buffer, readable_replay_buffer
+from sb3_bdqn.bdqn.checkpoint import check_loaded_parameters, readable_checkpoint
+from sb3_bdqn.bdqn.memory_budget import default_memory_budget, warn_memory_budget
 from sb3_bdqn.bdqn.consolidation import consolidate
 from sb3_bdqn.bdqn.loaded_state import check_loaded_state
 from sb3_bdqn.bdqn.target_cache import TargetCache
@@ -52,6 +47,7 @@ from sb3_bdqn.bdqn.options import (
     check_tau,
     check_trainable_members_policy,
     takes_images,
+    warn_no_merge,
 )
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
 from sb3_bdqn.bdqn.residual_step import MemberFit, ResidualStep, StepSettings, TrainSummary, draw_fit_batch, member_fit

@@ -1,10 +1,12 @@
 """
 Every check of BDQN's options and spaces: a clear error naming the parameter and the allowed values for anything SB3
-would accept silently or fail on later (nothing is clamped). The options it shares with SB3's DQN are checked by
-:mod:`sb3_bdqn.common.checks`, which the DQN baseline uses too.
+would accept silently or fail on later (nothing is clamped), and :class:`NoMergeWarning` for options that keep
+``learn`` from any merge. The options it shares with SB3's DQN are checked by :mod:`sb3_bdqn.common.checks`, which the
+DQN baseline uses too.
 """
 
 import inspect
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -381,3 +383,80 @@ def takes_images(policy_class: type, policy_kwargs: dict[str, Any]) -> bool:
     parameter = inspect.signature(policy_class).parameters.get("features_extractor_class")
     default = FlattenExtractor if parameter is None else parameter.default
     return policy_kwargs.get("features_extractor_class", default) is not FlattenExtractor
+
+
+class NoMergeWarning(UserWarning):
+    """``learn`` cannot merge any residual within its steps (:func:`warn_no_merge`)."""
+
+
+def _no_merge_reason(model: Any, steps: int, start: int) -> str | None:
+    """What keeps ``learn`` (``steps`` environment steps from step ``start``) from any merge; ``None`` if one can happen."""
+    n_envs, interval_steps = int(model.n_envs), int(model.target_update_interval)
+    boosting = model._boosting
+    if model.gradient_steps == 0 and boosting.updates == 0:
+        return (
+            "gradient_steps=0 collects transitions only: the residual gets no gradient step, and an untrained residual "
+            "is not merged. Set gradient_steps >= 1 (or -1: as many as environment steps)"
+        )
+    frequency, unit = model.train_freq.frequency, model.train_freq.unit.value
+    if unit != "step":
+        return None  # rollouts of whole episodes: their lengths are not known in advance
+    # env.step calls of this learn: whole rollouts of train_freq calls until the steps are done
+    step_calls = -(-steps // n_envs)
+    calls = -(-step_calls // frequency) * frequency
+    interval = max(interval_steps // n_envs, 1)
+    first = interval - model._n_calls % interval  # calls until the next scheduled merge
+    if first > calls:
+        return (
+            f"target_update_interval={interval_steps} schedules the next merge at step {start + first * n_envs}, beyond "
+            f"the {calls * n_envs} steps of this learn (to step {start + calls * n_envs}). Set target_update_interval <= "
+            f"{steps}, or learn for more steps"
+        )
+    if boosting.updates > 0:
+        return None  # the residual already trained merges at the next scheduled merge
+    last = first + (calls - first) // interval * interval  # the call of the last scheduled merge
+    # the first gradient step follows the first rollout that ends after step learning_starts (and after step 0)
+    rollouts = max(1, (int(model.learning_starts) - start) // (frequency * n_envs) + 1)
+    if rollouts * frequency < last:
+        return None
+    trained_by = (last - 1) // frequency * frequency  # the last rollout end before the last merge
+    fix = (
+        f"Set learning_starts < {start + trained_by * n_envs}"
+        if trained_by > 0
+        else f"Set train_freq < {last} (a gradient step before the merge)"
+    )
+    cause = f"learning_starts={model.learning_starts}" if rollouts > 1 else f"train_freq={frequency}"
+    return (
+        f"{cause} puts the first gradient step after step "
+        f"{start + rollouts * frequency * n_envs}, not before the last merge this learn schedules (at step "
+        f"{start + last * n_envs}), and an untrained residual is not merged. {fix}, a smaller target_update_interval, "
+        "or learn for more steps"
+    )
+
+
+def warn_no_merge(model: Any, total_timesteps: int, reset_num_timesteps: bool) -> None:
+    """
+    Warn (:class:`NoMergeWarning`, at the caller of ``learn``) when ``learn(total_timesteps)`` cannot merge any residual,
+    and say what to change: ``gradient_steps=0`` (nothing trains), a ``target_update_interval`` beyond the steps of
+    ``learn`` (no merge is scheduled, e.g. DQN's default of 10,000 on a 3,000-step run), or a ``learning_starts`` that
+    puts the first gradient step after the last scheduled merge (an untrained residual is not merged). No warning where
+    merging has ended by design (``max_members`` reached, ``boosting_stop``), nor for ``learn(0)``; with
+    ``train_freq`` in episodes only ``gradient_steps=0`` is known in advance.
+
+    :param model: The BDQN model (its options, ``num_timesteps``, the merge counter ``_n_calls``, ``_boosting``)
+    :param total_timesteps: ``learn``'s steps
+    :param reset_num_timesteps: ``learn``'s ``reset_num_timesteps`` (whether the steps start from 0)
+    """
+    steps = int(total_timesteps)
+    if steps <= 0 or model._boosting.stopped_at is not None:
+        return
+    if model.max_members is not None and model.n_members >= model.max_members:
+        return
+    start = 0 if reset_num_timesteps else int(model.num_timesteps)
+    reason = _no_merge_reason(model, steps, start)
+    if reason is not None:
+        warnings.warn(
+            f"BDQN: learn({total_timesteps}) cannot merge any residual, so no member is added: {reason}",
+            NoMergeWarning,
+            stacklevel=3,
+        )

@@ -63,7 +63,7 @@ class BoostedQPolicy(BasePolicy):
     :param features_extractor_class: Features extractor to use. One without trainable parameters
         (``FlattenExtractor``, ``CombinedExtractor`` over vector observations) is shared by all members; one with
         trainable parameters (``NatureCNN``, ``CombinedExtractor`` with image keys, ...) is part of every member and of
-        the residual (see :mod:`sb3_bdqn.bdqn.cnn`)
+        the residual (see :mod:`sb3_bdqn.bdqn.member_ensemble`)
     :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
     :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
     :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
@@ -321,7 +321,7 @@ class BoostedQPolicy(BasePolicy):
 class MultiInputBoostedQPolicy(BoostedQPolicy):
     """
     Boosted Q policy for ``Dict`` observations: vector entries are flattened and concatenated; with image entries,
-    every member has its own ``CombinedExtractor`` (a ``NatureCNN`` per image key, see :mod:`sb3_bdqn.bdqn.cnn`).
+    every member has its own ``CombinedExtractor`` (a ``NatureCNN`` per image key, see :mod:`sb3_bdqn.bdqn.member_ensemble`).
     See :class:`~sb3_bdqn.BoostedQPolicy` for the parameters.
     """
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch as th
 from torch.nn import functional as F
 
-from sb3_bdqn.bdqn.guards import check_training_values
+from sb3_bdqn.bdqn.non_finite import check_training_values
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
 
 #: The regression losses of the residual (``loss``)
@@ -76,7 +76,7 @@ class TrainSummary:
         :param n_members: The number of merged members
         :param hint: What else is known of the cause (called only for the error)
         :raises NonFiniteError: Naming the first gradient step with a non-finite value
-            (:func:`~sb3_bdqn.bdqn.guards.check_training_values`)
+            (:func:`~sb3_bdqn.bdqn.non_finite.check_training_values`)
         """
         loss, bellman_residual, q_value = self.means
         check_training_values(
