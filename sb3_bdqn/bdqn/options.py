@@ -7,13 +7,13 @@ DQN baseline uses too.
 
 import inspect
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.preprocessing import is_image_space
-from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, NatureCNN
 
 from sb3_bdqn.common.checks import UnsupportedSpaceError, check_discrete_actions, check_dqn_options, is_int, is_number
 
@@ -32,8 +32,46 @@ RESIDUAL_SCHEDULES = ("geometric", "bellman")
 #: Criteria of ``boosting_stop``
 BOOSTING_STOP_CRITERIA = ("bellman",)
 
-_SCHEDULE_KEYS = {"geometric": {"type", "factor", "min"}, "bellman": {"type", "power", "min"}}
-_STOP_KEYS = {"criterion", "patience", "tol", "min_members"}
+#: A rule of an entry of a dict option: its key, its default, what its value must be, and the allowed values in words
+EntryRule = tuple[str, Any, Callable[[Any], bool], str]
+
+_MIN_RULE: EntryRule = ("min", 1, lambda value: is_int(value) and value >= 1, "an integer >= 1")
+#: The entries of each kind of ``residual_schedule`` besides its ``"type"``, in the order they are checked
+_SCHEDULE_RULES: dict[str, tuple[EntryRule, ...]] = {
+    "geometric": (("factor", None, lambda value: is_number(value) and 0.0 < value <= 1.0, "a number in (0, 1]"), _MIN_RULE),
+    "bellman": (("power", 1.0, lambda value: is_number(value) and value > 0, "a positive number"), _MIN_RULE),
+}
+#: The entries of ``boosting_stop`` besides its ``"criterion"``, in the order they are checked
+_STOP_RULES: tuple[EntryRule, ...] = (
+    ("patience", 3, lambda value: is_int(value) and value >= 1, "an integer >= 1"),
+    ("tol", 0.0, lambda value: is_number(value) and 0.0 <= value < 1.0, "a number in [0, 1)"),
+    ("min_members", 1, lambda value: is_int(value) and value >= 0, "an integer >= 0"),
+)
+
+
+def _check_kind(option: str, value: Any, kind_key: str, kinds: tuple[str, ...]) -> None:
+    """:raises ValueError: Unless ``value`` is a dict whose ``kind_key`` is one of ``kinds``"""
+    if not isinstance(value, Mapping) or value.get(kind_key) not in kinds:
+        raise ValueError(f"BDQN: {option} must be None or a dict with {kind_key!r} one of {kinds}, got {value!r}")
+
+
+def _check_entries(option: str, label: str, value: Mapping[str, Any], kind_key: str, rules: tuple[EntryRule, ...]) -> None:
+    """
+    :param option: The option's name (``value[key]`` is named ``option[key]``)
+    :param label: What takes the keys, for the message on unknown keys
+    :param value: The option's dict
+    :param kind_key: Its key that says its kind
+    :param rules: Its other entries
+    :raises ValueError: For a key that is not among ``kind_key`` and the rules' keys, or the first entry that breaks its
+        rule (a missing entry takes its default)
+    """
+    keys = {kind_key, *(key for key, _, _, _ in rules)}
+    unknown = set(value) - keys
+    if unknown:
+        raise ValueError(f"BDQN: {label} takes the keys {sorted(keys)}, got {sorted(unknown)}")
+    for key, default, ok, allowed in rules:
+        if not ok(value.get(key, default)):
+            raise ValueError(f"BDQN: {option}[{key!r}] must be {allowed}, got {value.get(key)!r}")
 
 
 def check_residual_schedule(schedule: Mapping[str, Any] | None) -> None:
@@ -44,22 +82,9 @@ def check_residual_schedule(schedule: Mapping[str, Any] | None) -> None:
     """
     if schedule is None:
         return
-    if not isinstance(schedule, Mapping) or schedule.get("type") not in RESIDUAL_SCHEDULES:
-        raise ValueError(
-            f"BDQN: residual_schedule must be None or a dict with 'type' one of {RESIDUAL_SCHEDULES}, got {schedule!r}"
-        )
+    _check_kind("residual_schedule", schedule, "type", RESIDUAL_SCHEDULES)
     kind = schedule["type"]
-    unknown = set(schedule) - _SCHEDULE_KEYS[kind]
-    if unknown:
-        raise ValueError(
-            f"BDQN: residual_schedule of type {kind!r} takes the keys {sorted(_SCHEDULE_KEYS[kind])}, got {sorted(unknown)}"
-        )
-    if kind == "geometric" and not (is_number(schedule.get("factor")) and 0.0 < schedule["factor"] <= 1.0):
-        raise ValueError(f"BDQN: residual_schedule['factor'] must be a number in (0, 1], got {schedule.get('factor')!r}")
-    if kind == "bellman" and not (is_number(schedule.get("power", 1.0)) and schedule.get("power", 1.0) > 0):
-        raise ValueError(f"BDQN: residual_schedule['power'] must be a positive number, got {schedule.get('power')!r}")
-    if not (is_int(schedule.get("min", 1)) and schedule.get("min", 1) >= 1):
-        raise ValueError(f"BDQN: residual_schedule['min'] must be an integer >= 1, got {schedule.get('min')!r}")
+    _check_entries("residual_schedule", f"residual_schedule of type {kind!r}", schedule, "type", _SCHEDULE_RULES[kind])
 
 
 def check_residual_schedule_policy(schedule: Mapping[str, Any] | None, policy: Any) -> None:
@@ -158,19 +183,83 @@ def check_boosting_stop(stop: Mapping[str, Any] | None) -> None:
     """
     if stop is None:
         return
-    if not isinstance(stop, Mapping) or stop.get("criterion") not in BOOSTING_STOP_CRITERIA:
-        raise ValueError(
-            f"BDQN: boosting_stop must be None or a dict with 'criterion' one of {BOOSTING_STOP_CRITERIA}, got {stop!r}"
-        )
-    unknown = set(stop) - _STOP_KEYS
-    if unknown:
-        raise ValueError(f"BDQN: boosting_stop takes the keys {sorted(_STOP_KEYS)}, got {sorted(unknown)}")
-    if not (is_int(stop.get("patience", 3)) and stop.get("patience", 3) >= 1):
-        raise ValueError(f"BDQN: boosting_stop['patience'] must be an integer >= 1, got {stop.get('patience')!r}")
-    if not (is_number(stop.get("tol", 0.0)) and 0.0 <= stop.get("tol", 0.0) < 1.0):
-        raise ValueError(f"BDQN: boosting_stop['tol'] must be a number in [0, 1), got {stop.get('tol')!r}")
-    if not (is_int(stop.get("min_members", 1)) and stop.get("min_members", 1) >= 0):
-        raise ValueError(f"BDQN: boosting_stop['min_members'] must be an integer >= 0, got {stop.get('min_members')!r}")
+    _check_kind("boosting_stop", stop, "criterion", BOOSTING_STOP_CRITERIA)
+    _check_entries("boosting_stop", "boosting_stop", stop, "criterion", _STOP_RULES)
+
+
+def _is_bool(value: Any) -> bool:
+    return isinstance(value, (bool, np.bool_))
+
+
+#: A rule of an option: the model's name, what its value must be, and the allowed values in words
+Rule = tuple[str, Callable[[Any], bool], str]
+
+#: The rules of BDQN's own options, in the order :func:`check_bdqn_options` checks them (with the options that depend
+#: on others between them)
+SEED_RULES: tuple[Rule, ...] = (
+    ("seed", lambda value: value is None or (is_int(value) and 0 <= value < 2**32), "None or an integer in [0, 2**32)"),
+)
+TRAINING_RULES: tuple[Rule, ...] = (
+    (
+        "max_grad_norm",
+        lambda value: value is None or (is_number(value) and value > 0),
+        "a positive number, or None for no clipping",
+    ),
+    (
+        "cache_targets",
+        lambda value: _is_bool(value) or (isinstance(value, str) and value == "auto"),
+        "True, False or 'auto'",
+    ),
+    ("loss", lambda value: value in LOSS_NAMES, f"one of {LOSS_NAMES}"),
+    ("check_finite", _is_bool, "a bool"),
+    ("numpy_update", _is_bool, "a bool"),
+    ("residual_target", lambda value: isinstance(value, str) and value in RESIDUAL_TARGETS, f"one of {RESIDUAL_TARGETS}"),
+    ("merge_trigger", lambda value: isinstance(value, str) and value in MERGE_TRIGGERS, f"one of {MERGE_TRIGGERS}"),
+    (
+        "merge_fit_threshold",
+        lambda value: is_number(value) and value >= 0,
+        "a number >= 0 (merge_trigger='fit' merges once the relative fit error is below it)",
+    ),
+    (
+        "merge_max_periods",
+        lambda value: is_int(value) and value >= 1,
+        "an integer >= 1 (merge_trigger='fit' merges at the latest after this many boosting intervals)",
+    ),
+)
+MEMBER_RULES: tuple[Rule, ...] = (
+    ("max_members", lambda value: value is None or (is_int(value) and value >= 0), "an integer >= 0, or None for no limit"),
+    (
+        "trainable_members",
+        lambda value: is_int(value) and value >= 1,
+        "an integer >= 1 (1: a member freezes at its merge, Algorithm 2)",
+    ),
+)
+CONSOLIDATION_RULES: tuple[Rule, ...] = (
+    (
+        "consolidate_every",
+        lambda value: value is None or (is_int(value) and value >= 1),
+        "an integer >= 1 (merges between two consolidations), or None for no consolidation",
+    ),
+    (
+        "consolidation_steps",
+        lambda value: is_int(value) and value >= 1,
+        "an integer >= 1 (gradient steps of each distillation)",
+    ),
+    (
+        "consolidation_arch",
+        lambda value: (
+            value is None or (isinstance(value, (list, tuple)) and all(is_int(size) and size >= 1 for size in value))
+        ),
+        "a list of positive hidden sizes (as many as net_arch), or None for a member's architecture",
+    ),
+)
+BUDGET_RULES: tuple[Rule, ...] = (
+    (
+        "ensemble_memory_budget",
+        lambda value: value is None or (is_number(value) and value > 0),
+        "a positive number of bytes, or None for half of the device's memory",
+    ),
+)
 
 
 def check_bdqn_options(model: Any) -> None:
@@ -182,18 +271,20 @@ def check_bdqn_options(model: Any) -> None:
     :raises ValueError: Naming the first bad option and its allowed values
     """
 
-    def check(ok: bool, name: str, allowed: str) -> None:
-        if not ok:
-            raise ValueError(f"BDQN: {name} must be {allowed}, got {getattr(model, name)!r}")
+    def check(rules: tuple[Rule, ...]) -> None:
+        for name, ok, allowed in rules:
+            if not ok(getattr(model, name)):
+                raise ValueError(f"BDQN: {name} must be {allowed}, got {getattr(model, name)!r}")
+
+    def refuse_with_window(conflict: bool, setting: str, reason: str) -> None:
+        """The corrective window (``trainable_members > 1``) cannot be combined with ``setting``."""
+        if conflict:
+            raise ValueError(f"BDQN: {setting} cannot be combined with trainable_members={model.trainable_members}: {reason}")
 
     check_dqn_options(model, "BDQN", interval="the boosting interval C, in environment steps")
-    check(
-        model.seed is None or (is_int(model.seed) and 0 <= model.seed < 2**32),
-        "seed",
-        "None or an integer in [0, 2**32)",
-    )
+    check(SEED_RULES)
     if getattr(model, "n_envs", None) is not None:  # (set from the environment, or restored by load)
-        check(is_int(model.n_envs) and model.n_envs >= 1, "n_envs", "an integer >= 1")
+        check((("n_envs", lambda value: is_int(value) and value >= 1, "an integer >= 1"),))
     check_tau(
         model.tau,
         (model.policy_kwargs or {}).get("shrinkage", 1.0),
@@ -201,92 +292,31 @@ def check_bdqn_options(model: Any) -> None:
         getattr(model, "trainable_members", 1),
         getattr(model, "residual_target", "bellman"),
     )
-    check(
-        model.max_grad_norm is None or (is_number(model.max_grad_norm) and model.max_grad_norm > 0),
-        "max_grad_norm",
-        "a positive number, or None for no clipping",
-    )
-    check(
-        isinstance(model.cache_targets, (bool, np.bool_))
-        or (isinstance(model.cache_targets, str) and model.cache_targets == "auto"),
-        "cache_targets",
-        "True, False or 'auto'",
-    )
-    check(model.loss in LOSS_NAMES, "loss", f"one of {LOSS_NAMES}")
-    check(isinstance(model.check_finite, (bool, np.bool_)), "check_finite", "a bool")
-    check(isinstance(model.numpy_update, (bool, np.bool_)), "numpy_update", "a bool")
-    check(
-        isinstance(model.residual_target, str) and model.residual_target in RESIDUAL_TARGETS,
-        "residual_target",
-        f"one of {RESIDUAL_TARGETS}",
-    )
-    check(
-        isinstance(model.merge_trigger, str) and model.merge_trigger in MERGE_TRIGGERS,
-        "merge_trigger",
-        f"one of {MERGE_TRIGGERS}",
-    )
-    check(
-        is_number(model.merge_fit_threshold) and model.merge_fit_threshold >= 0,
-        "merge_fit_threshold",
-        "a number >= 0 (merge_trigger='fit' merges once the relative fit error is below it)",
-    )
-    check(
-        is_int(model.merge_max_periods) and model.merge_max_periods >= 1,
-        "merge_max_periods",
-        "an integer >= 1 (merge_trigger='fit' merges at the latest after this many boosting intervals)",
-    )
+    check(TRAINING_RULES)
     check_residual_schedule(model.residual_schedule)
     check_boosting_stop(model.boosting_stop)
-    check(
-        model.max_members is None or (is_int(model.max_members) and model.max_members >= 0),
-        "max_members",
-        "an integer >= 0, or None for no limit",
+    check(MEMBER_RULES)
+    window = model.trainable_members > 1
+    refuse_with_window(
+        window and not isinstance(model.cache_targets, str) and bool(model.cache_targets),
+        "cache_targets=True",
+        "the members of the window keep training, so Q^T cannot be cached exactly; pass cache_targets='auto' (not "
+        "cached with a window) or False",
     )
-    check(
-        is_int(model.trainable_members) and model.trainable_members >= 1,
-        "trainable_members",
-        "an integer >= 1 (1: a member freezes at its merge, Algorithm 2)",
+    refuse_with_window(
+        window and model.residual_target != "bellman",
+        f"residual_target={model.residual_target!r}",
+        "each member of the window fits the Bellman residual of the members before it (the chain), while target "
+        "differences need frozen members; use residual_target='bellman' or trainable_members=1",
     )
-    if model.trainable_members > 1 and not isinstance(model.cache_targets, str) and bool(model.cache_targets):
-        raise ValueError(
-            f"BDQN: cache_targets=True cannot be combined with trainable_members={model.trainable_members}: the "
-            "members of the window keep training, so Q^T cannot be cached exactly; pass cache_targets='auto' (not "
-            "cached with a window) or False"
-        )
-    if model.trainable_members > 1 and model.residual_target != "bellman":
-        raise ValueError(
-            f"BDQN: residual_target={model.residual_target!r} cannot be combined with trainable_members="
-            f"{model.trainable_members}: each member of the window fits the Bellman residual of the members before it "
-            "(the chain), while target differences need frozen members; use residual_target='bellman' or "
-            "trainable_members=1"
-        )
-    check(
-        model.consolidate_every is None or (is_int(model.consolidate_every) and model.consolidate_every >= 1),
-        "consolidate_every",
-        "an integer >= 1 (merges between two consolidations), or None for no consolidation",
+    check(CONSOLIDATION_RULES)
+    refuse_with_window(
+        window and model.consolidate_every is not None,
+        f"consolidate_every={model.consolidate_every!r}",
+        "a consolidation distils frozen members, and the window's members still train; use consolidate_every=None or "
+        "trainable_members=1",
     )
-    check(
-        is_int(model.consolidation_steps) and model.consolidation_steps >= 1,
-        "consolidation_steps",
-        "an integer >= 1 (gradient steps of each distillation)",
-    )
-    arch = model.consolidation_arch
-    check(
-        arch is None or (isinstance(arch, (list, tuple)) and all(is_int(size) and size >= 1 for size in arch)),
-        "consolidation_arch",
-        "a list of positive hidden sizes (as many as net_arch), or None for a member's architecture",
-    )
-    if model.consolidate_every is not None and model.trainable_members > 1:
-        raise ValueError(
-            f"BDQN: consolidate_every={model.consolidate_every!r} cannot be combined with trainable_members="
-            f"{model.trainable_members}: a consolidation distils frozen members, and the window's members still train; "
-            "use consolidate_every=None or trainable_members=1"
-        )
-    check(
-        model.ensemble_memory_budget is None or (is_number(model.ensemble_memory_budget) and model.ensemble_memory_budget > 0),
-        "ensemble_memory_budget",
-        "a positive number of bytes, or None for half of the device's memory",
-    )
+    check(BUDGET_RULES)
 
 
 def check_tau(
@@ -345,6 +375,15 @@ def check_residual_options(residual_init: str, shrinkage: float) -> None:
         raise ValueError(f"shrinkage must be a number in (0, 1], got {shrinkage!r}")
 
 
+def check_net_arch(net_arch: list[int]) -> None:
+    """
+    :param net_arch: The hidden layer sizes of the residual and of every member
+    :raises ValueError: Unless every size is a positive integer
+    """
+    if any(not isinstance(size, int) or size <= 0 for size in net_arch):
+        raise ValueError(f"net_arch must be a list of positive layer sizes, got {net_arch!r}")
+
+
 def check_layer_norm(layer_norm: Any, net_arch: list[int]) -> None:
     """
     :param layer_norm: Whether the members have a ``LayerNorm`` after each hidden layer, a bool
@@ -376,6 +415,51 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, im
                 f"BDQN's MlpPolicy does not take image observations (got {space}): use policy='CnnPolicy' "
                 "(a fused ensemble of per-member CNNs), or flatten the observation with a wrapper."
             )
+
+
+def check_cnn_policy(
+    observation_space: spaces.Space,
+    features_extractor_class: type[BaseFeaturesExtractor],
+    features_extractor_kwargs: dict[str, Any] | None,
+    normalize_images: bool,
+    share_features_extractor: Any,
+) -> None:
+    """
+    Check the options of ``CnnPolicy`` (:class:`~sb3_bdqn.bdqn.policies.CnnBoostedQPolicy`).
+
+    :param observation_space: Observation space
+    :param features_extractor_class: The members' features extractor (a ``NatureCNN`` needs image observations)
+    :param features_extractor_kwargs: Its keyword arguments (``normalized_image``)
+    :param normalize_images: The policy's ``normalize_images`` (``False``: the images are already normalized)
+    :param share_features_extractor: A bool
+    :raises ValueError: For a ``share_features_extractor`` that is not a bool; an ``UnsupportedSpaceError`` for a
+        ``NatureCNN`` on observations that are not images
+    """
+    if not isinstance(share_features_extractor, (bool, np.bool_)):
+        raise ValueError(f"share_features_extractor must be a bool, got {share_features_extractor!r}")
+    # As SB3's policies: normalize_images=False means the images are already normalized (any dtype and bounds)
+    normalized_image = bool((features_extractor_kwargs or {}).get("normalized_image")) or not normalize_images
+    if issubclass(features_extractor_class, NatureCNN) and not is_image_space(
+        observation_space, check_channels=False, normalized_image=normalized_image
+    ):
+        raise UnsupportedSpaceError(
+            f"BDQN's CnnPolicy with features_extractor_class={features_extractor_class.__name__} needs image observations "
+            f"(uint8 in [0, 255], shape [channels, height, width] or [height, width, channels]), got {observation_space}; "
+            "for images that are already normalized (e.g. float) pass policy_kwargs=dict(normalize_images=False); "
+            "use MlpPolicy for vectors or MultiInputPolicy for Dict observations"
+        )
+
+
+def check_trainable_extractor(features_extractor: BaseFeaturesExtractor) -> None:
+    """
+    :param features_extractor: The features extractor of ``CnnPolicy``'s residual
+    :raises ValueError: If it has no trainable parameters (it is part of every member)
+    """
+    if not any(param.requires_grad for param in features_extractor.parameters()):
+        raise ValueError(
+            f"BDQN's CnnPolicy needs a features extractor with trainable parameters, got "
+            f"{type(features_extractor).__name__}; use MlpPolicy"
+        )
 
 
 def takes_images(policy_class: type, policy_kwargs: dict[str, Any]) -> bool:

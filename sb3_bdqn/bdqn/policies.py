@@ -19,19 +19,23 @@ The boosted Q-function is the additive model ``Q~ = Q^T + Q^R`` (the networks ar
 import copy
 from typing import Any, ClassVar
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_bdqn.bdqn.ensemble import CAPACITY_GROWTH, FusedEnsemble
 from sb3_bdqn.bdqn.networks import BoostedQNetwork, BoostedTargetNetwork, make_q_net
-from sb3_bdqn.bdqn.options import check_layer_norm, check_residual_options, check_spaces
-from sb3_bdqn.common.checks import UnsupportedSpaceError
+from sb3_bdqn.bdqn.options import (
+    check_cnn_policy,
+    check_layer_norm,
+    check_net_arch,
+    check_residual_options,
+    check_spaces,
+    check_trainable_extractor,
+)
 
 __all__ = [
     "CAPACITY_GROWTH",
@@ -114,8 +118,7 @@ class BoostedQPolicy(BasePolicy):
         )
         if net_arch is None:
             net_arch = [64, 64]
-        if any(not isinstance(size, int) or size <= 0 for size in net_arch):
-            raise ValueError(f"net_arch must be a list of positive layer sizes, got {net_arch!r}")
+        check_net_arch(net_arch)
         check_residual_options(residual_init, shrinkage)
         check_layer_norm(layer_norm, net_arch)
         self.net_arch = list(net_arch)
@@ -408,21 +411,11 @@ class CnnBoostedQPolicy(BoostedQPolicy):
         share_features_extractor: bool = False,
         layer_norm: bool = False,
     ) -> None:
-        if not isinstance(share_features_extractor, (bool, np.bool_)):
-            raise ValueError(f"share_features_extractor must be a bool, got {share_features_extractor!r}")
+        check_cnn_policy(
+            observation_space, features_extractor_class, features_extractor_kwargs, normalize_images, share_features_extractor
+        )
         # read by _make_q_net, which the base class' __init__ calls
         self.share_features_extractor = bool(share_features_extractor)
-        # As SB3's policies: normalize_images=False means the images are already normalized (any dtype and bounds)
-        normalized_image = bool((features_extractor_kwargs or {}).get("normalized_image")) or not normalize_images
-        if issubclass(features_extractor_class, NatureCNN) and not is_image_space(
-            observation_space, check_channels=False, normalized_image=normalized_image
-        ):
-            raise UnsupportedSpaceError(
-                f"BDQN's CnnPolicy with features_extractor_class={features_extractor_class.__name__} needs image observations "
-                f"(uint8 in [0, 255], shape [channels, height, width] or [height, width, channels]), got {observation_space}; "
-                "for images that are already normalized (e.g. float) pass policy_kwargs=dict(normalize_images=False); "
-                "use MlpPolicy for vectors or MultiInputPolicy for Dict observations"
-            )
         super().__init__(
             observation_space,
             action_space,
@@ -441,11 +434,7 @@ class CnnBoostedQPolicy(BoostedQPolicy):
         )
 
     def _make_q_net(self, net_args: dict[str, Any]) -> BoostedQNetwork:
-        if not any(param.requires_grad for param in net_args["features_extractor"].parameters()):
-            raise ValueError(
-                f"BDQN's CnnPolicy needs a features extractor with trainable parameters, got "
-                f"{type(net_args['features_extractor']).__name__}; use MlpPolicy"
-            )
+        check_trainable_extractor(net_args["features_extractor"])
         return make_q_net(net_args, self.share_features_extractor)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
