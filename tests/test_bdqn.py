@@ -13,7 +13,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from sb3_bdqn import BDQN
-from sb3_bdqn.bdqn.residual_step import bellman_residual, bellman_residual_numpy
+from sb3_bdqn.bdqn.residual_step import bellman_residual
 
 
 @pytest.fixture
@@ -169,7 +169,7 @@ def test_numpy_bellman_residual_equals_torch(make_model, double_q, n_step_discou
             discounts,
         )
         numpy_args = (data, *(values.numpy() for values in args[1:4]), discounts, double_q)
-        for expected, got in zip(bellman_residual(*args, double_q), bellman_residual_numpy(*numpy_args), strict=True):
+        for expected, got in zip(bellman_residual(*args, double_q), bellman_residual(*numpy_args), strict=True):
             th.testing.assert_close(th.from_numpy(got), expected)
 
 

@@ -13,7 +13,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
 from sb3_bdqn.bdqn import residual_step
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
-from sb3_bdqn.bdqn.residual_step import fit_of, target_difference, target_difference_numpy
+from sb3_bdqn.bdqn.residual_step import fit_of, target_difference
 
 
 @pytest.fixture
@@ -112,9 +112,7 @@ def test_target_difference_formula():
     assert th.equal(double, th.tensor([[0.5 * (3.0 - 1.0)], [0.0]]))
     numpy_batch = type("Batch", (), {"rewards": batch.rewards, "dones": batch.dones})()
     for double_q, expected in ((False, plain), (True, double)):
-        values = target_difference_numpy(
-            numpy_batch, next_target.numpy(), previous.numpy(), residual.numpy(), 0.5, double_q, False
-        )
+        values = target_difference(numpy_batch, next_target.numpy(), previous.numpy(), residual.numpy(), 0.5, double_q, False)
         np.testing.assert_array_equal(values, expected.numpy())
 
 

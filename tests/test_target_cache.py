@@ -149,19 +149,20 @@ def test_training_never_uses_stale_values(make_model, monkeypatch):
     model = make_model()
     model.learn(250)
     checked = []
-    bellman = residual_step.bellman_residual_numpy  # the path train() takes on the CPU (NumPy step or autograd)
+    bellman = residual_step.bellman_residual
 
     def check(replay_data, target_values, next_target_values, *args):
-        with th.no_grad():
-            np.testing.assert_allclose(
-                target_values, model.q_net_target(replay_data.observations).numpy(), rtol=1e-5, atol=1e-5
-            )
-            np.testing.assert_allclose(
-                next_target_values, model.q_net_target(replay_data.next_observations).numpy(), rtol=1e-5, atol=1e-5
-            )
-        checked.append(True)
+        if isinstance(target_values, np.ndarray):  # the path train() takes on the CPU (NumPy step or autograd)
+            with th.no_grad():
+                np.testing.assert_allclose(
+                    target_values, model.q_net_target(replay_data.observations).numpy(), rtol=1e-5, atol=1e-5
+                )
+                np.testing.assert_allclose(
+                    next_target_values, model.q_net_target(replay_data.next_observations).numpy(), rtol=1e-5, atol=1e-5
+                )
+            checked.append(True)
         return bellman(replay_data, target_values, next_target_values, *args)
 
-    monkeypatch.setattr(residual_step, "bellman_residual_numpy", check)
+    monkeypatch.setattr(residual_step, "bellman_residual", check)
     model.learn(300, reset_num_timesteps=False)
     assert len(checked) == 300

@@ -33,16 +33,16 @@ RESIDUAL_SCHEDULES = ("geometric", "bellman")
 BOOSTING_STOP_CRITERIA = ("bellman",)
 
 #: A rule of an entry of a dict option: its key, its default, what its value must be, and the allowed values in words
-EntryRule = tuple[str, Any, Callable[[Any], bool], str]
+_EntryRule = tuple[str, Any, Callable[[Any], bool], str]
 
-_MIN_RULE: EntryRule = ("min", 1, lambda value: is_int(value) and value >= 1, "an integer >= 1")
+_MIN_RULE: _EntryRule = ("min", 1, lambda value: is_int(value) and value >= 1, "an integer >= 1")
 #: The entries of each kind of ``residual_schedule`` besides its ``"type"``, in the order they are checked
-_SCHEDULE_RULES: dict[str, tuple[EntryRule, ...]] = {
+_SCHEDULE_RULES: dict[str, tuple[_EntryRule, ...]] = {
     "geometric": (("factor", None, lambda value: is_number(value) and 0.0 < value <= 1.0, "a number in (0, 1]"), _MIN_RULE),
     "bellman": (("power", 1.0, lambda value: is_number(value) and value > 0, "a positive number"), _MIN_RULE),
 }
 #: The entries of ``boosting_stop`` besides its ``"criterion"``, in the order they are checked
-_STOP_RULES: tuple[EntryRule, ...] = (
+_STOP_RULES: tuple[_EntryRule, ...] = (
     ("patience", 3, lambda value: is_int(value) and value >= 1, "an integer >= 1"),
     ("tol", 0.0, lambda value: is_number(value) and 0.0 <= value < 1.0, "a number in [0, 1)"),
     ("min_members", 1, lambda value: is_int(value) and value >= 0, "an integer >= 0"),
@@ -55,7 +55,7 @@ def _check_kind(option: str, value: Any, kind_key: str, kinds: tuple[str, ...]) 
         raise ValueError(f"BDQN: {option} must be None or a dict with {kind_key!r} one of {kinds}, got {value!r}")
 
 
-def _check_entries(option: str, label: str, value: Mapping[str, Any], kind_key: str, rules: tuple[EntryRule, ...]) -> None:
+def _check_entries(option: str, label: str, value: Mapping[str, Any], kind_key: str, rules: tuple[_EntryRule, ...]) -> None:
     """
     :param option: The option's name (``value[key]`` is named ``option[key]``)
     :param label: What takes the keys, for the message on unknown keys
@@ -192,14 +192,14 @@ def _is_bool(value: Any) -> bool:
 
 
 #: A rule of an option: the model's name, what its value must be, and the allowed values in words
-Rule = tuple[str, Callable[[Any], bool], str]
+_Rule = tuple[str, Callable[[Any], bool], str]
 
 #: The rules of BDQN's own options, in the order :func:`check_bdqn_options` checks them (with the options that depend
 #: on others between them)
-SEED_RULES: tuple[Rule, ...] = (
+_SEED_RULES: tuple[_Rule, ...] = (
     ("seed", lambda value: value is None or (is_int(value) and 0 <= value < 2**32), "None or an integer in [0, 2**32)"),
 )
-TRAINING_RULES: tuple[Rule, ...] = (
+_TRAINING_RULES: tuple[_Rule, ...] = (
     (
         "max_grad_norm",
         lambda value: value is None or (is_number(value) and value > 0),
@@ -226,7 +226,7 @@ TRAINING_RULES: tuple[Rule, ...] = (
         "an integer >= 1 (merge_trigger='fit' merges at the latest after this many boosting intervals)",
     ),
 )
-MEMBER_RULES: tuple[Rule, ...] = (
+_MEMBER_RULES: tuple[_Rule, ...] = (
     ("max_members", lambda value: value is None or (is_int(value) and value >= 0), "an integer >= 0, or None for no limit"),
     (
         "trainable_members",
@@ -234,7 +234,7 @@ MEMBER_RULES: tuple[Rule, ...] = (
         "an integer >= 1 (1: a member freezes at its merge, Algorithm 2)",
     ),
 )
-CONSOLIDATION_RULES: tuple[Rule, ...] = (
+_CONSOLIDATION_RULES: tuple[_Rule, ...] = (
     (
         "consolidate_every",
         lambda value: value is None or (is_int(value) and value >= 1),
@@ -253,7 +253,7 @@ CONSOLIDATION_RULES: tuple[Rule, ...] = (
         "a list of positive hidden sizes (as many as net_arch), or None for a member's architecture",
     ),
 )
-BUDGET_RULES: tuple[Rule, ...] = (
+_BUDGET_RULES: tuple[_Rule, ...] = (
     (
         "ensemble_memory_budget",
         lambda value: value is None or (is_number(value) and value > 0),
@@ -271,7 +271,7 @@ def check_bdqn_options(model: Any) -> None:
     :raises ValueError: Naming the first bad option and its allowed values
     """
 
-    def check(rules: tuple[Rule, ...]) -> None:
+    def check(rules: tuple[_Rule, ...]) -> None:
         for name, ok, allowed in rules:
             if not ok(getattr(model, name)):
                 raise ValueError(f"BDQN: {name} must be {allowed}, got {getattr(model, name)!r}")
@@ -282,7 +282,7 @@ def check_bdqn_options(model: Any) -> None:
             raise ValueError(f"BDQN: {setting} cannot be combined with trainable_members={model.trainable_members}: {reason}")
 
     check_dqn_options(model, "BDQN", interval="the boosting interval C, in environment steps")
-    check(SEED_RULES)
+    check(_SEED_RULES)
     if getattr(model, "n_envs", None) is not None:  # (set from the environment, or restored by load)
         check((("n_envs", lambda value: is_int(value) and value >= 1, "an integer >= 1"),))
     check_tau(
@@ -292,10 +292,10 @@ def check_bdqn_options(model: Any) -> None:
         getattr(model, "trainable_members", 1),
         getattr(model, "residual_target", "bellman"),
     )
-    check(TRAINING_RULES)
+    check(_TRAINING_RULES)
     check_residual_schedule(model.residual_schedule)
     check_boosting_stop(model.boosting_stop)
-    check(MEMBER_RULES)
+    check(_MEMBER_RULES)
     window = model.trainable_members > 1
     refuse_with_window(
         window and not isinstance(model.cache_targets, str) and bool(model.cache_targets),
@@ -309,14 +309,14 @@ def check_bdqn_options(model: Any) -> None:
         "each member of the window fits the Bellman residual of the members before it (the chain), while target "
         "differences need frozen members; use residual_target='bellman' or trainable_members=1",
     )
-    check(CONSOLIDATION_RULES)
+    check(_CONSOLIDATION_RULES)
     refuse_with_window(
         window and model.consolidate_every is not None,
         f"consolidate_every={model.consolidate_every!r}",
         "a consolidation distils frozen members, and the window's members still train; use consolidate_every=None or "
         "trainable_members=1",
     )
-    check(BUDGET_RULES)
+    check(_BUDGET_RULES)
 
 
 def check_tau(

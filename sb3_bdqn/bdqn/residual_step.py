@@ -124,17 +124,87 @@ def clip_grad_norm(parameters: Any, max_norm: float) -> th.Tensor:
     return total_norm
 
 
+def regression_loss(
+    loss_fn: Callable[..., th.Tensor], q_values: th.Tensor, targets: th.Tensor, weights: th.Tensor | None
+) -> th.Tensor:
+    """
+    :param loss_fn: One of :data:`LOSSES`
+    :param q_values: ``Q(s, a)`` of the network that is fitted ``[batch, 1]``
+    :param targets: Its regression targets ``[batch, 1]``
+    :param weights: The importance-sampling weights of a prioritized batch ``[batch, 1]`` (``None``: unweighted)
+    :return: The loss of the batch: the mean of each sample's loss, weighted by its importance-sampling weight
+    """
+    if weights is not None:
+        return (weights * loss_fn(q_values, targets, reduction="none")).mean()
+    return loss_fn(q_values, targets)
+
+
+def optimizer_step(loss: th.Tensor, params: list[th.nn.Parameter], max_grad_norm: float | None, optimizer: Any) -> None:
+    """
+    One step of ``optimizer`` on ``loss``: the gradients of ``params`` set to ``None`` (``zero_grad(set_to_none=True)``
+    without the optimizer's hooks), backpropagation, clipping to ``max_grad_norm`` (:func:`clip_grad_norm`, ``None``:
+    no clipping).
+    """
+    for param in params:
+        param.grad = None
+    loss.backward()
+    if max_grad_norm is not None:
+        clip_grad_norm(params, max_grad_norm)
+    optimizer.step()
+
+
+def batch_td_errors(errors: th.Tensor) -> th.Tensor | np.ndarray:
+    """The TD errors of a prioritized batch, for the buffer: NumPy on the CPU (its cheapest input, no conversion)."""
+    return errors.numpy() if errors.device.type == "cpu" else errors
+
+
+def _values_at(values: th.Tensor | np.ndarray, chooser: th.Tensor | np.ndarray) -> th.Tensor | np.ndarray:
+    """``values(s', argmax_a' chooser(s', a'))`` ``[batch, 1]``, in PyTorch or NumPy as the values are."""
+    if isinstance(values, np.ndarray):
+        return np.take_along_axis(values, chooser.argmax(axis=1)[:, None], axis=1)
+    return values.gather(1, chooser.argmax(dim=1, keepdim=True))
+
+
+def _max_values(values: th.Tensor | np.ndarray) -> th.Tensor | np.ndarray:
+    """``max_a' values(s', a')`` ``[batch, 1]``, in PyTorch or NumPy as the values are."""
+    if isinstance(values, np.ndarray):
+        return values.max(axis=1, keepdims=True)
+    return values.max(dim=1, keepdim=True)[0]
+
+
+def _numpy_discount(discounts: th.Tensor | float) -> np.ndarray | np.float32:
+    return discounts.numpy() if isinstance(discounts, th.Tensor) else np.float32(discounts)
+
+
+def next_state_values(
+    next_target_values: th.Tensor | np.ndarray, next_residual_values: th.Tensor | np.ndarray | None, double_q: bool
+) -> th.Tensor | np.ndarray:
+    """
+    :param next_target_values: ``Q^T(s', .)`` ``[batch, n_actions]`` (a tensor or a NumPy array)
+    :param next_residual_values: ``Q^R(s', .)`` ``[batch, n_actions]``, needed with ``double_q``
+    :param double_q: Double BDQN: the next action is chosen by ``Q~`` and evaluated by ``Q^T``
+    :return: ``V^T(s') = max_a' Q^T(s', a')``, or ``Q^T(s', argmax_a' Q~(s', a'))`` with ``double_q`` ``[batch, 1]``
+    """
+    if double_q:
+        assert next_residual_values is not None, "double_q needs Q^R(s', .)"
+        # Choose with Q~ = Q^T + Q^R, evaluate with Q^T
+        return _values_at(next_target_values, next_target_values + next_residual_values)
+    return _max_values(next_target_values)
+
+
 def bellman_residual(
     replay_data: Any,
-    target_values: th.Tensor,
-    next_target_values: th.Tensor,
-    next_residual_values: th.Tensor | None,
+    target_values: th.Tensor | np.ndarray,
+    next_target_values: th.Tensor | np.ndarray,
+    next_residual_values: th.Tensor | np.ndarray | None,
     discounts: th.Tensor | float,
     double_q: bool,
-) -> tuple[th.Tensor, th.Tensor]:
+) -> tuple[th.Tensor, th.Tensor] | tuple[np.ndarray, np.ndarray]:
     """
     The regression target of the residual (Algorithm 2, line 9), with SB3's done / timeout semantics
-    (``dones`` is 0 for a time-limit truncation, which therefore bootstraps).
+    (``dones`` is 0 for a time-limit truncation, which therefore bootstraps). On NumPy arrays of Q-values
+    (``replay_data`` holding CPU tensors) the same formula in NumPy, the same float32 results, at a fraction of
+    PyTorch's per-operation cost.
 
     :param replay_data: A batch from the replay buffer (``actions``, ``rewards``, ``dones`` are used)
     :param target_values: ``Q^T(s, .)`` ``[batch, n_actions]``
@@ -143,52 +213,26 @@ def bellman_residual(
     :param discounts: ``gamma`` or, for n-step returns, the per-sample discount ``[batch, 1]``
     :param double_q: Double BDQN: the next action is chosen by ``Q~`` and evaluated by ``Q^T``
     :return: ``Q^T(s, a)`` and the Bellman residual ``y = r + discount * (1 - done) * V^T(s') - Q^T(s, a)``,
-        both ``[batch, 1]``, where ``V^T(s') = max_a' Q^T(s', a')``, or ``Q^T(s', argmax_a' Q~(s', a'))``
-        with ``double_q``
+        both ``[batch, 1]``, where ``V^T(s')`` is :func:`next_state_values`
     """
-    if double_q:
-        assert next_residual_values is not None, "double_q needs Q^R(s', .)"
-        # Choose with Q~ = Q^T + Q^R, evaluate with Q^T
-        next_actions = (next_target_values + next_residual_values).argmax(dim=1, keepdim=True)
-        next_q = next_target_values.gather(1, next_actions)
-    else:
-        next_q = next_target_values.max(dim=1, keepdim=True)[0]
+    next_q = next_state_values(next_target_values, next_residual_values, double_q)
+    if isinstance(target_values, np.ndarray):
+        target_q = np.take_along_axis(target_values, replay_data.actions.numpy().astype(np.int64, copy=False), axis=1)
+        discount = _numpy_discount(discounts)
+        return target_q, replay_data.rewards.numpy() + (1 - replay_data.dones.numpy()) * discount * next_q - target_q
     target_q = target_values.gather(1, replay_data.actions.long())
-    residual = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q - target_q
-    return target_q, residual
-
-
-def bellman_residual_numpy(
-    replay_data: Any,
-    target_values: np.ndarray,
-    next_target_values: np.ndarray,
-    next_residual_values: np.ndarray | None,
-    discounts: th.Tensor | float,
-    double_q: bool,
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`bellman_residual` on NumPy arrays (``replay_data`` holds CPU tensors): the same formula, the same float32
-    results, at a fraction of PyTorch's per-operation cost."""
-    if double_q:
-        assert next_residual_values is not None, "double_q needs Q^R(s', .)"
-        next_actions = (next_target_values + next_residual_values).argmax(axis=1)[:, None]
-        next_q = np.take_along_axis(next_target_values, next_actions, axis=1)
-    else:
-        next_q = next_target_values.max(axis=1, keepdims=True)
-    target_q = np.take_along_axis(target_values, replay_data.actions.numpy().astype(np.int64, copy=False), axis=1)
-    discount = discounts.numpy() if isinstance(discounts, th.Tensor) else np.float32(discounts)
-    residual = replay_data.rewards.numpy() + (1 - replay_data.dones.numpy()) * discount * next_q - target_q
-    return target_q, residual
+    return target_q, replay_data.rewards + (1 - replay_data.dones) * discounts * next_q - target_q
 
 
 def target_difference(
     replay_data: Any,
-    next_target_values: th.Tensor,
-    previous_next_values: th.Tensor | None,
-    next_residual_values: th.Tensor | None,
+    next_target_values: th.Tensor | np.ndarray,
+    previous_next_values: th.Tensor | np.ndarray | None,
+    next_residual_values: th.Tensor | np.ndarray | None,
     discounts: th.Tensor | float,
     double_q: bool,
     first: bool,
-) -> th.Tensor:
+) -> th.Tensor | np.ndarray:
     """
     The regression target of ``residual_target="target_difference"`` (Boosted FQI, Tosatto et al. 2017, as MushroomRL's
     ``BoostedFQI`` computes it): member ``k`` fits ``y_k - y_{k-1}``, the difference of consecutive Bellman targets
@@ -196,7 +240,8 @@ def target_difference(
     The first member fits ``y_0 = r`` (``Q^T_0 = 0``, ``y_{-1} = 0``); later ones
     ``discount * (1 - done) * (V^T_k(s') - V^T_{k-1}(s'))``, the reward cancelling. With ``double_q``, ``V^T_k(s')`` is
     ``Q^T_k(s', argmax Q~(s', .))`` and ``y_{k-1}`` is the previous member's double target at its merge:
-    ``Q^T_{k-1}(s', argmax Q^T_k(s', .))``, ``Q^T_k`` being what ``Q~`` was then.
+    ``Q^T_{k-1}(s', argmax Q^T_k(s', .))``, ``Q^T_k`` being what ``Q~`` was then. On NumPy arrays of Q-values
+    (``replay_data`` holding CPU tensors) the same float32 arithmetic in NumPy, returning an array.
 
     :param replay_data: A batch from the replay buffer (``rewards``, ``dones`` are used)
     :param next_target_values: ``Q^T_k(s', .)`` ``[batch, n_actions]``
@@ -207,42 +252,15 @@ def target_difference(
     :param first: Whether no member is merged yet (``k = 0``)
     :return: The target ``[batch, 1]``
     """
+    numpy = isinstance(next_target_values, np.ndarray)
     if first:
-        return replay_data.rewards
+        return replay_data.rewards.numpy() if numpy else replay_data.rewards
     assert previous_next_values is not None, "target differences need Q^T_{k-1}(s', .)"
-    if double_q:
-        assert next_residual_values is not None, "double_q needs Q^R(s', .)"
-        next_q = next_target_values.gather(1, (next_target_values + next_residual_values).argmax(dim=1, keepdim=True))
-        previous_q = previous_next_values.gather(1, next_target_values.argmax(dim=1, keepdim=True))
-    else:
-        next_q = next_target_values.max(dim=1, keepdim=True)[0]
-        previous_q = previous_next_values.max(dim=1, keepdim=True)[0]
+    next_q = next_state_values(next_target_values, next_residual_values, double_q)
+    previous_q = _values_at(previous_next_values, next_target_values) if double_q else _max_values(previous_next_values)
+    if numpy:
+        return (1 - replay_data.dones.numpy()) * _numpy_discount(discounts) * (next_q - previous_q)
     return (1 - replay_data.dones) * discounts * (next_q - previous_q)
-
-
-def target_difference_numpy(
-    replay_data: Any,
-    next_target_values: np.ndarray,
-    previous_next_values: np.ndarray | None,
-    next_residual_values: np.ndarray | None,
-    discounts: th.Tensor | float,
-    double_q: bool,
-    first: bool,
-) -> np.ndarray:
-    """:func:`target_difference` on NumPy arrays (``replay_data`` holds CPU tensors)."""
-    if first:
-        return replay_data.rewards.numpy()
-    assert previous_next_values is not None, "target differences need Q^T_{k-1}(s', .)"
-    if double_q:
-        assert next_residual_values is not None, "double_q needs Q^R(s', .)"
-        next_actions = (next_target_values + next_residual_values).argmax(axis=1)[:, None]
-        next_q = np.take_along_axis(next_target_values, next_actions, axis=1)
-        previous_q = np.take_along_axis(previous_next_values, next_target_values.argmax(axis=1)[:, None], axis=1)
-    else:
-        next_q = next_target_values.max(axis=1, keepdims=True)
-        previous_q = previous_next_values.max(axis=1, keepdims=True)
-    discount = discounts.numpy() if isinstance(discounts, th.Tensor) else np.float32(discounts)
-    return (1 - replay_data.dones.numpy()) * discount * (next_q - previous_q)
 
 
 class MemberFit(NamedTuple):
@@ -441,7 +459,7 @@ def _autograd_gradient_step(
             )
         if target_values.device.type == "cpu":
             # The same arithmetic in NumPy, on the same memory: a fraction of PyTorch's per-operation cost
-            target_q_array, residual_array = bellman_residual_numpy(
+            target_q_array, residual_array = bellman_residual(
                 replay_data,
                 target_values.numpy(),
                 next_target_values.numpy(),
@@ -451,7 +469,7 @@ def _autograd_gradient_step(
             )
             target_q, y = th.from_numpy(target_q_array), th.from_numpy(residual_array)
             if differences:
-                difference = target_difference_numpy(
+                difference = target_difference(
                     replay_data,
                     next_target_values.numpy(),
                     None if previous is None else previous.numpy(),
@@ -476,27 +494,13 @@ def _autograd_gradient_step(
             bellman = y
 
     residual_q = residual_values.gather(1, replay_data.actions.long())
-    if prioritized:
-        # loss of each sample weighted by its importance-sampling weight
-        loss = (replay_data.weights * loss_fn(residual_q, y, reduction="none")).mean()
-    else:
-        loss = loss_fn(residual_q, y)
-
-    for param in residual_params:  # zero_grad(set_to_none=True) without the optimizer's hooks
-        param.grad = None
-    loss.backward()
-    if settings.max_grad_norm is not None:
-        clip_grad_norm(residual_params, settings.max_grad_norm)
-    policy.optimizer.step()
+    loss = regression_loss(loss_fn, residual_q, y, replay_data.weights if prioritized else None)
+    optimizer_step(loss, residual_params, settings.max_grad_norm, policy.optimizer)
 
     with th.no_grad():
         residual_sum = residual_values.detach().sum() if settings.check_finite else None
-        td_errors: th.Tensor | np.ndarray | None = None
-        if prioritized:
-            # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7)
-            errors = residual_q - y
-            # NumPy on the CPU: the buffer's cheapest input (no tensor conversion)
-            td_errors = errors.numpy() if errors.device.type == "cpu" else errors
+        # |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y| of this batch (thesis section 4.2.7)
+        td_errors = batch_td_errors(residual_q - y) if prioritized else None
         return StepResult(
             loss.item(), bellman.abs().mean().item(), (target_q + residual_q).mean().item(), residual_sum, td_errors
         )
@@ -530,7 +534,7 @@ def _numpy_gradient_step(
                 th.cat([replay_data.observations.float(), replay_data.next_observations.float()])
             ).numpy()
         target_values, next_target_values = all_values[:batch_size], all_values[batch_size:]
-    target_q, y = bellman_residual_numpy(
+    target_q, y = bellman_residual(
         replay_data, target_values, next_target_values, next_residual_values, discounts, settings.double_q
     )
     bellman = y
@@ -541,7 +545,7 @@ def _numpy_gradient_step(
             with th.no_grad():
                 next_features = None if settings.cached else replay_data.next_observations.float()
                 previous = _previous_next_values(policy, replay_data, next_features, th.from_numpy(next_target_values)).numpy()
-        y = target_difference_numpy(
+        y = target_difference(
             replay_data, next_target_values, previous, next_residual_values, discounts, settings.double_q, first
         )
     residual_values = activations[-1][:batch_size]

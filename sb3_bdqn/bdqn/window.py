@@ -22,10 +22,18 @@ the window's members move with them, so they are not cached: ``cache_targets="au
 
 from typing import Any
 
-import numpy as np
 import torch as th
 
-from sb3_bdqn.bdqn.residual_step import LOSSES, ResidualStep, StepResult, StepSettings, bellman_residual, clip_grad_norm
+from sb3_bdqn.bdqn.residual_step import (
+    LOSSES,
+    ResidualStep,
+    StepResult,
+    StepSettings,
+    batch_td_errors,
+    bellman_residual,
+    optimizer_step,
+    regression_loss,
+)
 
 
 def chain_targets(
@@ -118,29 +126,14 @@ class ChainStep(ResidualStep):
             )
 
         chosen = [value.gather(1, actions) for value in values]
-        losses = []
-        for member_q, y in zip(chosen, targets, strict=True):
-            if weights is not None:
-                losses.append((weights * loss_fn(member_q, y, reduction="none")).mean())
-            else:
-                losses.append(loss_fn(member_q, y))
+        losses = [regression_loss(loss_fn, member_q, y, weights) for member_q, y in zip(chosen, targets, strict=True)]
         loss = th.stack(losses).sum() if len(losses) > 1 else losses[0]
-
-        params = self._residual_params
-        for param in params:
-            param.grad = None
-        loss.backward()
-        if settings.max_grad_norm is not None:
-            clip_grad_norm(params, settings.max_grad_norm)
-        policy.optimizer.step()
+        optimizer_step(loss, self._residual_params, settings.max_grad_norm, policy.optimizer)
 
         with th.no_grad():
             residual_q, y = chosen[-1].detach(), targets[-1]
             residual_sum = sum(value.detach().sum() for value in values) if settings.check_finite else None
-            td_errors: th.Tensor | np.ndarray | None = None
-            if weights is not None:
-                # the current residual's TD error |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y_K|
-                errors = residual_q - y
-                td_errors = errors.numpy() if errors.device.type == "cpu" else errors
+            # the current residual's TD error |Q~(s, a) - t(s, a)| = |Q^R(s, a) - y_K|
+            td_errors = batch_td_errors(residual_q - y) if weights is not None else None
             q_value = (prefixes[-1] + residual_q).mean().item()
             return StepResult(loss.item(), y.abs().mean().item(), q_value, residual_sum, td_errors)
