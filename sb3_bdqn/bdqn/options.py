@@ -418,7 +418,7 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, im
 
 
 def check_cnn_policy(
-    observation_space: spaces.Space,
+    observation_space: spaces.Space[Any],
     features_extractor_class: type[BaseFeaturesExtractor],
     features_extractor_kwargs: dict[str, Any] | None,
     normalize_images: bool,

@@ -10,7 +10,7 @@ replay batch (:func:`draw_fit_batch`): the relative fit error logged at every me
 import functools
 import math
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 import torch as th
@@ -21,6 +21,8 @@ from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsuppo
 
 #: The regression losses of the residual (``loss``)
 LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
+#: Q-values as PyTorch tensors or NumPy arrays (the regression targets are computed in either)
+QValues = TypeVar("QValues", th.Tensor, np.ndarray)
 
 
 class StepResult(NamedTuple):
@@ -158,14 +160,14 @@ def batch_td_errors(errors: th.Tensor) -> th.Tensor | np.ndarray:
     return errors.numpy() if errors.device.type == "cpu" else errors
 
 
-def _values_at(values: th.Tensor | np.ndarray, chooser: th.Tensor | np.ndarray) -> th.Tensor | np.ndarray:
+def _values_at(values: QValues, chooser: QValues) -> QValues:
     """``values(s', argmax_a' chooser(s', a'))`` ``[batch, 1]``, in PyTorch or NumPy as the values are."""
     if isinstance(values, np.ndarray):
         return np.take_along_axis(values, chooser.argmax(axis=1)[:, None], axis=1)
     return values.gather(1, chooser.argmax(dim=1, keepdim=True))
 
 
-def _max_values(values: th.Tensor | np.ndarray) -> th.Tensor | np.ndarray:
+def _max_values(values: QValues) -> QValues:
     """``max_a' values(s', a')`` ``[batch, 1]``, in PyTorch or NumPy as the values are."""
     if isinstance(values, np.ndarray):
         return values.max(axis=1, keepdims=True)
@@ -176,9 +178,7 @@ def _numpy_discount(discounts: th.Tensor | float) -> np.ndarray | np.float32:
     return discounts.numpy() if isinstance(discounts, th.Tensor) else np.float32(discounts)
 
 
-def next_state_values(
-    next_target_values: th.Tensor | np.ndarray, next_residual_values: th.Tensor | np.ndarray | None, double_q: bool
-) -> th.Tensor | np.ndarray:
+def next_state_values(next_target_values: QValues, next_residual_values: QValues | None, double_q: bool) -> QValues:
     """
     :param next_target_values: ``Q^T(s', .)`` ``[batch, n_actions]`` (a tensor or a NumPy array)
     :param next_residual_values: ``Q^R(s', .)`` ``[batch, n_actions]``, needed with ``double_q``
@@ -194,12 +194,12 @@ def next_state_values(
 
 def bellman_residual(
     replay_data: Any,
-    target_values: th.Tensor | np.ndarray,
-    next_target_values: th.Tensor | np.ndarray,
-    next_residual_values: th.Tensor | np.ndarray | None,
+    target_values: QValues,
+    next_target_values: QValues,
+    next_residual_values: QValues | None,
     discounts: th.Tensor | float,
     double_q: bool,
-) -> tuple[th.Tensor, th.Tensor] | tuple[np.ndarray, np.ndarray]:
+) -> tuple[QValues, QValues]:
     """
     The regression target of the residual (Algorithm 2, line 9), with SB3's done / timeout semantics
     (``dones`` is 0 for a time-limit truncation, which therefore bootstraps). On NumPy arrays of Q-values
@@ -226,13 +226,13 @@ def bellman_residual(
 
 def target_difference(
     replay_data: Any,
-    next_target_values: th.Tensor | np.ndarray,
-    previous_next_values: th.Tensor | np.ndarray | None,
-    next_residual_values: th.Tensor | np.ndarray | None,
+    next_target_values: QValues,
+    previous_next_values: QValues | None,
+    next_residual_values: QValues | None,
     discounts: th.Tensor | float,
     double_q: bool,
     first: bool,
-) -> th.Tensor | np.ndarray:
+) -> QValues:
     """
     The regression target of ``residual_target="target_difference"`` (Boosted FQI, Tosatto et al. 2017, as MushroomRL's
     ``BoostedFQI`` computes it): member ``k`` fits ``y_k - y_{k-1}``, the difference of consecutive Bellman targets
@@ -252,13 +252,12 @@ def target_difference(
     :param first: Whether no member is merged yet (``k = 0``)
     :return: The target ``[batch, 1]``
     """
-    numpy = isinstance(next_target_values, np.ndarray)
     if first:
-        return replay_data.rewards.numpy() if numpy else replay_data.rewards
+        return replay_data.rewards.numpy() if isinstance(next_target_values, np.ndarray) else replay_data.rewards
     assert previous_next_values is not None, "target differences need Q^T_{k-1}(s', .)"
     next_q = next_state_values(next_target_values, next_residual_values, double_q)
     previous_q = _values_at(previous_next_values, next_target_values) if double_q else _max_values(previous_next_values)
-    if numpy:
+    if isinstance(next_target_values, np.ndarray):
         return (1 - replay_data.dones.numpy()) * _numpy_discount(discounts) * (next_q - previous_q)
     return (1 - replay_data.dones) * discounts * (next_q - previous_q)
 
