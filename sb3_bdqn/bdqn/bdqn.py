@@ -29,14 +29,9 @@ from sb3_bdqn.common.indexed_buffers import (
 from sb3_bdqn.common.io import atomic_write
 
 from sb3_bdqn.bdqn.boosting import Boosting, BoostingCounts, FitTrigger, warn_merge_every_step
-from sb3_bdqn.bdqn.guards import (
-    check_finite_observation,
-    check_loaded_parameters,
-    check_residual_parameters,
-    default_memory_budget,
-    warn_memory_budget,
-    warn_no_merge,
-)
+from sb3_bdqn.bdqn.non_finite import check_finite_observation, check_residual_parameters
+from sb3_bdqn.bdqn.checkpoint import check_loaded_parameters
+from sb3_bdqn.bdqn.memory_budget import default_memory_budget, warn_memory_budget
 from sb3_bdqn.bdqn.consolidation import Distillation, consolidate_target
 from sb3_bdqn.bdqn.model_io import EXCLUDED_SAVE_PARAMS, checked_load, load_checked_replay_buffer, save_at_completed_step
 from sb3_bdqn.bdqn.target_cache import TargetCaching
@@ -50,6 +45,7 @@ from sb3_bdqn.bdqn.options import (
     check_tau,
     check_trainable_members_policy,
     takes_images,
+    warn_no_merge,
 )
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate
 from sb3_bdqn.bdqn.residual_step import MemberFit, ResidualStep, StepSettings, TrainSummary, draw_fit_batch, member_fit

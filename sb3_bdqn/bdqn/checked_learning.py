@@ -1,6 +1,6 @@
 """
 The checks a BDQN model makes while it learns, around SB3's hooks (a base of :class:`~sb3_bdqn.BDQN`): the
-environment's observations (:class:`~sb3_bdqn.bdqn.guards.ObservationGuard`, and a clear error for one that does not
+environment's observations (:class:`~sb3_bdqn.bdqn.observation_guard.ObservationGuard`, and a clear error for one that does not
 fit the buffer's storage), every stored transition and the TD errors given to a prioritized buffer (``check_finite``,
 :doc:`/reliability`).
 """
@@ -18,13 +18,8 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv, RolloutReturn, TrainFreq
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_bdqn.bdqn.guards import (
-    ObservationGuard,
-    check_stored_transition,
-    huge_reward_hint,
-    non_finite_training_error,
-    observation_misfit,
-)
+from sb3_bdqn.bdqn.non_finite import check_stored_transition, huge_reward_hint, non_finite_training_error
+from sb3_bdqn.bdqn.observation_guard import ObservationGuard, observation_misfit
 from sb3_bdqn.bdqn.policies import BoostedQPolicy
 
 

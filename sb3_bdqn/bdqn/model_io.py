@@ -14,7 +14,8 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_bdqn.common.io import atomic_write
 
-from sb3_bdqn.bdqn.guards import check_loaded_replay_buffer, readable_checkpoint, readable_replay_buffer
+from sb3_bdqn.bdqn.checkpoint import readable_checkpoint
+from sb3_bdqn.bdqn.loaded_buffer import check_loaded_replay_buffer, readable_replay_buffer
 from sb3_bdqn.bdqn.loaded_state import check_loaded_state
 
 #: The model that :func:`checked_load` loads (its class: ``BDQN.load`` gives a BDQN)
@@ -63,7 +64,7 @@ def save_at_completed_step(
 def checked_load(path: str | pathlib.Path | io.BufferedIOBase, load: Callable[[], Model]) -> Model:
     """
     A model loaded by ``load`` (SB3's ``load`` of ``path``), with the clear error of
-    :func:`~sb3_bdqn.bdqn.guards.readable_checkpoint` for a file that is no complete checkpoint and the checks of what
+    :func:`~sb3_bdqn.bdqn.checkpoint.readable_checkpoint` for a file that is no complete checkpoint and the checks of what
     it restores (:func:`~sb3_bdqn.bdqn.loaded_state.check_loaded_state`).
     """
     with readable_checkpoint(path):
@@ -77,8 +78,8 @@ def load_checked_replay_buffer(
 ) -> None:
     """
     Load a replay buffer into ``model`` by ``load`` (SB3's ``load_replay_buffer`` of ``path``), with the clear error of
-    :func:`~sb3_bdqn.bdqn.guards.readable_replay_buffer` for a file that holds none, and check it against the model
-    (:func:`~sb3_bdqn.bdqn.guards.check_loaded_replay_buffer`). The caller restores its buffer on an error.
+    :func:`~sb3_bdqn.bdqn.loaded_buffer.readable_replay_buffer` for a file that holds none, and check it against the model
+    (:func:`~sb3_bdqn.bdqn.loaded_buffer.check_loaded_replay_buffer`). The caller restores its buffer on an error.
     """
     with readable_replay_buffer(path):
         load()
