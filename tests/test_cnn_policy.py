@@ -294,19 +294,6 @@ def grown_model(make_model) -> BDQN:
     return model
 
 
-def test_model_save_load(grown_model, tmp_path):
-    grown_model.save(tmp_path / "model.zip")
-    loaded = BDQN.load(tmp_path / "model.zip", env=BrightnessEnv())
-    assert loaded.n_members == 3 and isinstance(loaded.policy, CnnPolicy)
-    obs = _obs(IMAGE)
-    with th.no_grad():
-        assert th.equal(loaded.q_net(obs), grown_model.q_net(obs))
-        assert th.equal(loaded.q_net_target(obs), grown_model.q_net_target(obs))
-    # training goes on from the loaded ensemble
-    loaded.learn(60, reset_num_timesteps=False)
-    assert loaded.n_members == 4
-
-
 def test_target_cache_is_exact_with_images(grown_model, monkeypatch):
     # small chunks: the passes over stored observations are split
     monkeypatch.setattr(target_cache_module, "OBSERVATION_CHUNK_BYTES", 50 * 4 * 2 * 36 * 36)

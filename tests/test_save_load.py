@@ -5,6 +5,7 @@ import pytest
 import torch as th
 
 from sb3_bdqn import BDQN, BoostedQPolicy
+from test_cnn_policy import SMALL_CNN, BrightnessEnv  # the image policy's small members and learnable environment
 
 
 @pytest.fixture(params=[[8], [8, 6]], ids=["one_hidden", "two_hidden"])
@@ -23,11 +24,28 @@ def _q_values(model_or_policy, obs: th.Tensor) -> th.Tensor:
 OBS = th.randn(32, 4, generator=th.Generator().manual_seed(0))
 
 
-def test_model_save_load(grown_model, tmp_path):
+@pytest.fixture(params=["mlp_one_hidden", "mlp_two_hidden", "cnn"])
+def saved_model(make_bdqn, request) -> tuple[BDQN, th.Tensor]:
+    """A grown model of each policy kind and observations to compare its values on."""
+    if request.param == "cnn":
+        settings = dict(buffer_size=600, learning_starts=40, train_freq=2, target_update_interval=60)
+        model = make_bdqn(BrightnessEnv(), policy="CnnPolicy", policy_kwargs=SMALL_CNN, **settings)
+        model.learn(200)
+        assert model.n_members == 3  # merges at 60, 120, 180
+        return model, th.randint(0, 256, (7, 2, 36, 36), generator=th.Generator().manual_seed(0), dtype=th.uint8)
+    model = make_bdqn(policy_kwargs=dict(net_arch=[8] if request.param == "mlp_one_hidden" else [8, 6]))
+    model.learn(750)
+    assert model.n_members == 7
+    return model, OBS
+
+
+def test_model_save_load(saved_model, tmp_path):
+    """One save/load test for every policy: the values, the optimizer's state, and learning that goes on merging."""
+    grown_model, obs = saved_model
     grown_model.save(tmp_path / "model.zip")
-    loaded = BDQN.load(tmp_path / "model.zip")
-    assert loaded.n_members == grown_model.n_members
-    for a, b in zip(_q_values(loaded, OBS), _q_values(grown_model, OBS), strict=True):
+    loaded = BDQN.load(tmp_path / "model.zip", env=grown_model.get_env())
+    assert loaded.n_members == grown_model.n_members and type(loaded.policy) is type(grown_model.policy)
+    for a, b in zip(_q_values(loaded, obs), _q_values(grown_model, obs), strict=True):
         assert th.equal(a, b)
     # optimizer state restored too
     state = grown_model.policy.optimizer.state_dict()
@@ -35,6 +53,9 @@ def test_model_save_load(grown_model, tmp_path):
     assert state["param_groups"] == loaded_state["param_groups"]
     for key, value in state["state"].items():
         assert th.equal(value["exp_avg"], loaded_state["state"][key]["exp_avg"])
+    # training goes on from the loaded ensemble: one more member after one more interval
+    loaded.learn(loaded.target_update_interval, reset_num_timesteps=False)
+    assert loaded.n_members == grown_model.n_members + 1
 
 
 def test_save_to_file_like(grown_model):
