@@ -85,7 +85,7 @@ def member_rows(model: Any, env_id: str, seed: int) -> list[dict[str, Any]]:
     action = th.as_tensor(data["action"]).long()
     reward = th.as_tensor(data["reward"]).float()
     not_done = 1.0 - th.as_tensor(data["terminated"]).float()
-    rows = []
+    rows: list[dict[str, Any]] = []
     with th.no_grad():
         q, q_next = model.q_net(obs), model.q_net(next_obs)
         taken = q.gather(1, action[:, None]).squeeze(1)

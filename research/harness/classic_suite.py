@@ -206,7 +206,8 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
     cpu = time.process_time() - start_cpu - eval_time[1]
     returns, lengths, discounted, predicted = _greedy(model, env_id, FINAL_EPISODES, seed + FINAL_SEED_OFFSET)
     model.save(folder / "model.zip")
-    np.savez(folder / "evaluations.npz", **{key: np.asarray(value) for key, value in curve.items()})
+    arrays: dict[str, Any] = {key: np.asarray(value) for key, value in curve.items()}
+    np.savez(folder / "evaluations.npz", **arrays)
     record = dict(
         arm=label or arm,
         algo=algo,
