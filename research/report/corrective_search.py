@@ -71,7 +71,7 @@ def collect(runs: Path, data: Path) -> None:
         rows.append(row)
     frame = pd.DataFrame(rows, columns=list(COLUMNS))
     if data.exists():
-        kept = pd.read_csv(data).reindex(columns=list(COLUMNS))
+        kept = pd.read_csv(data, float_precision="round_trip").reindex(columns=list(COLUMNS))
         key = ["arm", "env_id", "seed"]
         new = frame.set_index(key).index
         frame = pd.concat([kept[~kept.set_index(key).index.isin(new)], frame], ignore_index=True)

@@ -57,7 +57,7 @@ stages:
       the options on this package's blocks where BDQN is behind (LunarLander-v3) or diverges (MountainCar-v0: layer
       norm and target differences)
     seeds: search
-    chose: not yet (the stage is running)
+    chose: not yet (17 of its 39 runs made, at d81d84b; the table of the BDQN page)
     groups:
       - envs: [LunarLander-v3, MountainCar-v0]
         overrides: {policy_kwargs: "dict(net_arch=[256])"}
