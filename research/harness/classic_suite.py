@@ -5,8 +5,7 @@ environment steps of RL Zoo's DQN blocks.
 Protocol of every run (one process, one torch thread):
 
 - settings: an arm of :data:`ARMS` (``research/studies/classic_suite.yml``) — a Zoo block (RL Zoo's own ``dqn.yml``
-  or this package's ``hyperparams/bdqn.yml``)
-  and the arm's overrides; the block's ``n_timesteps`` environment steps;
+  or this package's ``hyperparams/bdqn.yml``) and the arm's overrides; the block's ``n_timesteps`` environment steps;
 - training environment ``make_vec_env(env_id, n_envs, seed=seed)``; model seed ``seed``;
 - learning curve: the greedy policy every ``n_timesteps / 10`` steps over 10 episodes of a separate environment
   (seed ``seed + 10000``), written as RL Zoo's ``evaluations.npz`` (``timesteps``, ``results``, ``ep_lengths``);
@@ -89,13 +88,12 @@ def expand(study: Path, stage: str) -> list[Run]:
     seeds = [int(seed) for seed in SUITE["seeds"][stages[stage]["seeds"]]]
     runs: list[Run] = []
     for group in stages[stage]["groups"]:
+        for name, arm in group["arms"].items():
+            if arm["arm"] not in ARMS:
+                raise SystemExit(f"{study}: stage {stage!r}, arm {name!r}: no suite arm {arm['arm']!r} ({', '.join(ARMS)})")
         for env_id in group["envs"]:
             for name, arm in group["arms"].items():
                 extra = {**group.get("overrides", {}), **{key: value for key, value in arm.items() if key != "arm"}}
-                if arm["arm"] not in ARMS:
-                    raise SystemExit(
-                        f"{study}: stage {stage!r}, arm {name!r}: no suite arm {arm['arm']!r} ({', '.join(ARMS)})"
-                    )
                 runs += [(arm["arm"], env_id, seed, json.dumps(extra), f"{stage}/{name}") for seed in seeds]
     return runs
 
@@ -266,7 +264,7 @@ def _run_all(todo: list[Run], jobs: int, out: Path) -> None:
         while len(running) >= jobs:
             running = [process for process in running if process.poll() is None]
             time.sleep(1)
-        command = [sys.executable, "-m", __name__ if __name__ != "__main__" else __spec__.name, "run", arm, env_id]
+        command = [sys.executable, "-m", "research.harness.classic_suite", "run", arm, env_id]
         command += ["--seed", str(seed), "--out", str(out.resolve())]
         if extra:
             command += ["--extra", extra]
