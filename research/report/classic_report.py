@@ -4,7 +4,8 @@ The tables, intervals, verdicts and figures of ``docs/benchmark.md``, recomputed
 
     python -m research.report.classic_report            # rewrites the generated part of docs/benchmark.md and its PNGs
 
-Intervals: percentile bootstrap over seeds (10,000 resamples, a generator of seed 0 for each interval) of the mean of
+Intervals: the harness's percentile bootstrap over seeds (:mod:`research.harness.statistics`: 10,000 resamples,
+seed 0 for each interval) of the mean of
 the per-seed scores (each the mean greedy return of the final model over 100 episodes); the aggregate is rliable's
 interquartile mean (IQM) of the normalised scores with rliable's stratified bootstrap, and its performance profile.
 """
@@ -16,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from research.harness.classic_suite import ENVS, GOAL, RANDOM_SCORE, REPORT_SEEDS, ZOO_DQN_SCORE
+from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO / "docs" / "data"
@@ -37,25 +39,6 @@ ARM_LABELS = {
 SHORT_LABELS = {"dqn": "DQN", "bdqn": "BDQN", "dqn_gs": "DQN at BDQN's grad. steps", "bdqn_zoo": "BDQN, Zoo's DQN block"}
 
 
-def bootstrap_mean_ci(values: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
-    """95% percentile-bootstrap interval of the mean."""
-    if len(values) < 2:
-        return float("nan"), float("nan")
-    means = rng.choice(values, size=(RESAMPLES, len(values)), replace=True).mean(axis=1)
-    low, high = np.percentile(means, [2.5, 97.5])
-    return float(low), float(high)
-
-
-def bootstrap_difference_ci(a: np.ndarray, b: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
-    """95% percentile-bootstrap interval of ``mean(a) - mean(b)``, independent resamples of each (NaN below 2 seeds)."""
-    if min(len(a), len(b)) < 2:
-        return float("nan"), float("nan")
-    means_a = rng.choice(a, size=(RESAMPLES, len(a)), replace=True).mean(axis=1)
-    means_b = rng.choice(b, size=(RESAMPLES, len(b)), replace=True).mean(axis=1)
-    low, high = np.percentile(means_a - means_b, [2.5, 97.5])
-    return float(low), float(high)
-
-
 def normalised(env_id: str, score: np.ndarray) -> np.ndarray:
     """0: a random policy, 1: RL Zoo's published DQN score."""
     return (score - RANDOM_SCORE[env_id]) / (ZOO_DQN_SCORE[env_id] - RANDOM_SCORE[env_id])
@@ -70,7 +53,7 @@ def score_table(runs: pd.DataFrame) -> pd.DataFrame:
             if group.empty:
                 continue
             scores = group.final_mean.to_numpy()
-            low, high = bootstrap_mean_ci(scores, np.random.default_rng(0))
+            _, low, high = bootstrap_ci(scores)
             rows.append(
                 dict(
                     algo=arm,
@@ -117,7 +100,6 @@ def verdicts(runs: pd.DataFrame, table: pd.DataFrame, wall_ratios: dict[str, flo
     side by side with other processes).
     """
     wall_ratios = wall_ratios or {}
-    rng = np.random.default_rng(1)
     lines = []
     for env_id in ENVS:
         bdqn = table[(table.env_id == env_id) & (table.algo == "bdqn")]
@@ -136,8 +118,8 @@ def verdicts(runs: pd.DataFrame, table: pd.DataFrame, wall_ratios: dict[str, flo
             dqn_runs = runs[(runs.env_id == env_id) & (runs.arm == "dqn")].set_index("seed").final_mean
             seeds = sorted(set(bdqn_runs.index) & set(dqn_runs.index))
             a, b = bdqn_runs.loc[seeds].to_numpy(), dqn_runs.loc[seeds].to_numpy()
-            b_low, b_high = bootstrap_mean_ci(b, np.random.default_rng(0))
-            low, high = bootstrap_difference_ci(a, b, rng)
+            _, b_low, b_high = bootstrap_ci(b)
+            _, low, high = bootstrap_difference_ci(a, b)
             side = "ahead of" if low > 0 else "behind" if high < 0 else "not distinguishable from"
             text += f"; DQN {b.mean():.1f} [{_fmt(b_low)}, {_fmt(b_high)}] on the same {len(seeds)} seeds; "
             if np.isnan(low):

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from research.report.classic_report import bootstrap_difference_ci, bootstrap_mean_ci
+from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
+
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "docs" / "data" / "corrective_search.csv"
@@ -167,7 +168,6 @@ def _block_rows(frame: pd.DataFrame) -> list[str]:
 
 def _verdict(report: pd.DataFrame, prefix: str) -> str:
     """The chosen setting against SB3's DQN on the reporting seeds, and the bar :data:`GOAL` (95% bootstrap intervals)."""
-    rng = np.random.default_rng(0)
     arms = sorted(report.arm.unique())
     dqn = report[report.arm == f"{prefix}dqn"].sort_values("seed").final_mean.to_numpy()
     sentences = []
@@ -175,8 +175,8 @@ def _verdict(report: pd.DataFrame, prefix: str) -> str:
         if arm == f"{prefix}dqn":
             continue
         bdqn = report[report.arm == arm].sort_values("seed").final_mean.to_numpy()
-        low, high = bootstrap_mean_ci(bdqn, rng)
-        d_low, d_high = bootstrap_difference_ci(bdqn, dqn, rng)
+        _, low, high = bootstrap_ci(bdqn)
+        _, d_low, d_high = bootstrap_difference_ci(bdqn, dqn)
         difference = bdqn.mean() - dqn.mean()
         goal = "reached" if low >= GOAL else "not reached"
         if d_low > 0:

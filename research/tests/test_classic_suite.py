@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from research.harness import classic_members, classic_suite
+from research.harness.statistics import bootstrap_ci
 from research.report import classic_report, corrective_search
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -139,12 +140,14 @@ def test_report_takes_wall_times_from_the_timing_sitting(tmp_path: Path, monkeyp
     assert text.count("on the shared machine") == 2  # MountainCar-v0 and LunarLander-v3
 
 
-def test_bootstrap_interval_covers_the_mean() -> None:
-    rng = np.random.default_rng(0)
-    values = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
-    low, high = classic_report.bootstrap_mean_ci(values, rng)
-    assert low < 3.0 < high and 1.0 <= low and high <= 5.0
-    assert np.isnan(classic_report.bootstrap_mean_ci(values[:1], rng)[0])
+def test_score_table_intervals_are_the_harness_bootstrap() -> None:
+    runs, _ = _synthetic_runs(np.random.default_rng(0))
+    table = classic_report.score_table(runs)
+    for row in table.itertuples():
+        scores = runs[(runs.arm == row.algo) & (runs.env_id == row.env_id)]
+        mean, low, high = bootstrap_ci(scores.final_mean.to_numpy())
+        assert row.n_seeds == len(scores) and row.mean == pytest.approx(mean)
+        assert (row.ci_low, row.ci_high) == (low, high) and low < mean < high
 
 
 def test_collect_separates_reporting_search_and_timing_runs(tmp_path: Path) -> None:
