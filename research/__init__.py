@@ -10,30 +10,35 @@ protocol, in parallel (local processes or Ray tasks) and resumable, and aggregat
 Needs the ``research`` extra (``pip install -e '.[research]'`` in a clone: pandas, scipy, Ray).
 """
 
+import importlib
+from typing import Any
+
 from sb3_bdqn.extras import require_extra
 
-require_extra("research", "python -m research")
+#: The names this package lends from its modules, imported on first use (so that ``python -m research`` can say what
+#: is missing before anything needs the extra's libraries)
+_EXPORTS = {
+    "ALGOS": "research.harness.runner",
+    "BACKENDS": "research.harness.backends",
+    "RunSpec": "research.harness.runner",
+    "aggregate": "research.harness.statistics",
+    "bootstrap_ci": "research.harness.statistics",
+    "bootstrap_difference_ci": "research.harness.statistics",
+    "execute_run": "research.harness.execution",
+    "load_values": "research.harness.execution",
+    "plot_heatmaps": "research.report.plots",
+    "plot_learning_curves": "research.report.plots",
+    "resolve_hyperparams": "research.harness.runner",
+    "run_metrics": "research.harness.statistics",
+    "run_specs": "research.harness.backends",
+    "value_grid_states": "research.harness.execution",
+}
 
-# The extra's modules are there: the rest imports them
-from research.harness.backends import BACKENDS, run_specs  # noqa: E402
-from research.harness.execution import execute_run, load_values, value_grid_states  # noqa: E402
-from research.report.plots import plot_heatmaps, plot_learning_curves  # noqa: E402
-from research.harness.runner import ALGOS, RunSpec, resolve_hyperparams  # noqa: E402
-from research.harness.statistics import aggregate, bootstrap_ci, bootstrap_difference_ci, run_metrics  # noqa: E402
+__all__ = sorted(_EXPORTS)
 
-__all__ = [
-    "ALGOS",
-    "BACKENDS",
-    "RunSpec",
-    "aggregate",
-    "bootstrap_ci",
-    "bootstrap_difference_ci",
-    "execute_run",
-    "load_values",
-    "plot_heatmaps",
-    "plot_learning_curves",
-    "resolve_hyperparams",
-    "run_metrics",
-    "run_specs",
-    "value_grid_states",
-]
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'research' has no attribute {name!r}")
+    require_extra("research", "the research package")
+    return getattr(importlib.import_module(_EXPORTS[name]), name)

@@ -12,11 +12,21 @@ documentation) or rewrite the results pages from the data files (:mod:`research.
 import os
 import sys
 
-from research.harness.cli import main
+from sb3_bdqn.extras import MissingExtraError, require_extra
 
 
 def run() -> int:
-    """:return: The exit status of :func:`research.harness.cli.main` (0 where the reader of the output stopped early)"""
+    """
+    :return: The exit status of :func:`research.harness.cli.main` (0 where the reader of the output stopped early; 2,
+        with the one-line message, where the extra ``research`` is not installed)
+    """
+    try:
+        require_extra("research", "python -m research")
+    except MissingExtraError as error:
+        print(f"{error} (or make study, which sets up .venv)", file=sys.stderr)
+        return 2
+    from research.harness.cli import main
+
     try:
         status = main(sys.argv[1:])
         sys.stdout.flush()  # a closed pipe fails here, not at exit

@@ -79,11 +79,16 @@ def machine() -> str:
     )
 
 
+#: What runs, relative to the checkout's top: the package, its Zoo files and the harness with the studies' settings
+CODE_PATHS = ("sb3_bdqn", "hyperparams", "research/harness", "research/studies")
+
+
 def code_commit() -> str:
     """
-    The commit of the imported ``sb3_bdqn`` (the code that runs), with ``-dirty`` where the package's tracked files
-    (its modules and ``hyperparams/``) have changes; ``"unknown"`` outside a git checkout. Changes elsewhere in the
-    checkout (e.g. ``docs/`` after a part was published into it) do not change what runs.
+    The commit of the checkout of the imported ``sb3_bdqn`` (the code that runs), with ``-dirty`` where the tracked
+    files of :data:`CODE_PATHS` (the package, ``hyperparams/``, the harness and the studies' settings) have changes;
+    ``"unknown"`` outside a git checkout. Changes elsewhere in the checkout (e.g. ``docs/`` after a part was published
+    into it, or the report generators) do not change what runs.
     """
     import subprocess
 
@@ -91,12 +96,15 @@ def code_commit() -> str:
 
     where = Path(sb3_bdqn.__file__).resolve().parent
     try:
+        top = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel"], cwd=where, capture_output=True, text=True, check=True
+        ).stdout.strip()
         commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=where, capture_output=True, text=True, check=True
+            ["git", "rev-parse", "--short", "HEAD"], cwd=top, capture_output=True, text=True, check=True
         ).stdout.strip()
         changes = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", "."],
-            cwd=where,
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS],
+            cwd=top,
             capture_output=True,
             text=True,
             check=True,

@@ -28,3 +28,18 @@ def test_list_into_a_closed_pipe() -> None:
     finally:
         os.close(write_end)
     assert result.returncode == 0 and b"BrokenPipeError" not in result.stderr, result.stderr.decode()
+
+
+def test_without_the_research_extra_a_message_and_status_2(tmp_path: Path) -> None:
+    # pandas hidden, as where the extra is not installed
+    blocker = tmp_path / "sitecustomize.py"
+    blocker.write_text("import sys\nsys.modules['pandas'] = None\n")  # find_spec sees no pandas, import fails
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{ROOT}"}
+    done = subprocess.run(
+        [sys.executable, "-m", "research", "--list"], cwd=ROOT, capture_output=True, text=True, timeout=120, env=env
+    )
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    assert done.stderr.strip() == (
+        "python -m research needs the 'research' extra (no module 'pandas'): pip install 'sb3-bdqn[research]' "
+        "(or make study, which sets up .venv)"
+    )

@@ -158,8 +158,9 @@ def test_the_committed_parts_give_back_their_rows():
         pd.testing.assert_frame_equal(again, expected, check_dtype=False)
 
 
-def test_the_commit_of_the_runs_is_dirty_for_changes_to_the_package_only(tmp_path, monkeypatch):
-    # a part published into the checkout's docs/ does not make the next runs' commit "-dirty"; a change to the code does
+def test_the_commit_of_the_runs_is_dirty_for_changes_to_the_code_only(tmp_path, monkeypatch):
+    # a part published into the checkout's docs/ or a report generator's change does not make the next runs' commit
+    # "-dirty"; a change to the package, to the Zoo files (behind the package's link) or to the harness does
     import subprocess
 
     import sb3_bdqn
@@ -168,9 +169,12 @@ def test_the_commit_of_the_runs_is_dirty_for_changes_to_the_package_only(tmp_pat
     def git(*args: str) -> str:
         return subprocess.run(["git", *args], cwd=tmp_path, capture_output=True, text=True, check=True).stdout.strip()
 
-    (tmp_path / "sb3_bdqn" / "hyperparams").mkdir(parents=True)
-    (tmp_path / "docs").mkdir()
-    for path in ("sb3_bdqn/__init__.py", "sb3_bdqn/hyperparams/bdqn.yml", "docs/results.md"):
+    for folder in ("sb3_bdqn", "hyperparams", "docs", "research/harness", "research/report"):
+        (tmp_path / folder).mkdir(parents=True)
+    (tmp_path / "sb3_bdqn" / "hyperparams").symlink_to("../hyperparams")
+    paths = ("sb3_bdqn/__init__.py", "hyperparams/bdqn.yml", "docs/results.md", "research/harness/run.py")
+    paths += ("research/report/page.py",)
+    for path in paths:
         (tmp_path / path).write_text("a\n")
     git("init", "-q")
     git("add", ".")
@@ -178,9 +182,13 @@ def test_the_commit_of_the_runs_is_dirty_for_changes_to_the_package_only(tmp_pat
     monkeypatch.setattr(sb3_bdqn, "__file__", str(tmp_path / "sb3_bdqn" / "__init__.py"))
     commit = git("rev-parse", "--short", "HEAD")
     assert code_commit() == commit
-    (tmp_path / "docs" / "results.md").write_text("b\n")
+    for path in ("docs/results.md", "research/report/page.py"):
+        (tmp_path / path).write_text("b\n")
+        assert code_commit() == commit
+    for path in ("hyperparams/bdqn.yml", "research/harness/run.py", "sb3_bdqn/__init__.py"):
+        (tmp_path / path).write_text("b\n")
+        assert code_commit() == f"{commit}-dirty"
+        git("checkout", "--", path)
     assert code_commit() == commit
-    (tmp_path / "sb3_bdqn" / "hyperparams" / "bdqn.yml").write_text("b\n")
-    assert code_commit() == f"{commit}-dirty"
     monkeypatch.setattr(sb3_bdqn, "__file__", str(tmp_path.parent / "elsewhere" / "sb3_bdqn" / "__init__.py"))
     assert code_commit() == "unknown"
