@@ -115,6 +115,30 @@ class IndexedSamplingMixin:
     target_cache: CachedTargets | None
     _row_views: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]]
 
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_steps: int = 1,
+        gamma: float = 0.99,
+    ) -> None:
+        # SB3's ReplayBuffer or DictReplayBuffer: the base after this mixin in each subclass, unknown to the checker here
+        super().__init__(  # type: ignore[call-arg]
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        self._init_indexing(n_steps, gamma)
+
     def _init_indexing(self, n_steps: int, gamma: float) -> None:
         if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
             raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
@@ -312,29 +336,6 @@ class IndexedReplayBuffer(IndexedSamplingMixin, ReplayBuffer):  # type: ignore[m
     :param gamma: Discount factor of the n-step returns
     """
 
-    def __init__(
-        self,
-        buffer_size: int,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        device: th.device | str = "auto",
-        n_envs: int = 1,
-        optimize_memory_usage: bool = False,
-        handle_timeout_termination: bool = True,
-        n_steps: int = 1,
-        gamma: float = 0.99,
-    ) -> None:
-        super().__init__(
-            buffer_size,
-            observation_space,
-            action_space,
-            device=device,
-            n_envs=n_envs,
-            optimize_memory_usage=optimize_memory_usage,
-            handle_timeout_termination=handle_timeout_termination,
-        )
-        self._init_indexing(n_steps, gamma)
-
     def _observations_at(self, indices: np.ndarray, next_obs: bool, env: VecNormalize | None) -> th.Tensor:
         if not next_obs:
             obs = self._gather_rows(self.observations, indices)
@@ -425,29 +426,6 @@ class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):  # type: 
     :param n_steps: Number of steps to accumulate rewards for n-step returns
     :param gamma: Discount factor of the n-step returns
     """
-
-    def __init__(
-        self,
-        buffer_size: int,
-        observation_space: spaces.Dict,
-        action_space: spaces.Space,
-        device: th.device | str = "auto",
-        n_envs: int = 1,
-        optimize_memory_usage: bool = False,
-        handle_timeout_termination: bool = True,
-        n_steps: int = 1,
-        gamma: float = 0.99,
-    ) -> None:
-        super().__init__(
-            buffer_size,
-            observation_space,
-            action_space,
-            device=device,
-            n_envs=n_envs,
-            optimize_memory_usage=optimize_memory_usage,
-            handle_timeout_termination=handle_timeout_termination,
-        )
-        self._init_indexing(n_steps, gamma)
 
     def _observations_at(self, indices: np.ndarray, next_obs: bool, env: VecNormalize | None) -> dict[str, th.Tensor]:
         store: dict[str, np.ndarray] = self.next_observations if next_obs else self.observations  # type: ignore[assignment]
