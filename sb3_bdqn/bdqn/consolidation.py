@@ -16,7 +16,7 @@ the distillation on fresh replay states, relative to the size of ``Q^T``:
 import math
 import time
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -73,7 +73,8 @@ def initial_network(ensemble: Any, arch: list[int] | None, activation_fn: type[n
         reference = ensemble.output_bias
         mlp = member_mlp(ensemble.input_dim, ensemble.n_outputs, list(arch), activation_fn, ensemble.layer_norm)
         return mlp.to(device=reference.device, dtype=reference.dtype)
-    return ensemble.member(0).requires_grad_(True).train()
+    first: nn.Module = ensemble.member(0)
+    return first.requires_grad_(True).train()
 
 
 def distil(
@@ -104,11 +105,12 @@ def distil(
         with th.no_grad():
             inputs = features(sample(n_steps * batch_size))
             values = target(inputs)
+        # torch leaves Tensor.split and Tensor.backward unannotated
         with th.enable_grad():  # also where the caller turned gradients off
-            for batch, batch_values in zip(inputs.split(batch_size), values.split(batch_size), strict=True):
+            for batch, batch_values in zip(inputs.split(batch_size), values.split(batch_size), strict=True):  # type: ignore[no-untyped-call]
                 loss = F.mse_loss(network(batch), batch_values)
                 optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                loss.backward()  # type: ignore[no-untyped-call]
                 optimizer.step()
 
 
@@ -161,8 +163,8 @@ def consolidate(
     kept = [ensemble.member(-1)] if keep_last else []
 
     def target(features: th.Tensor) -> th.Tensor:
-        values = ensemble(features)
-        return values - ensemble.member_output(features, -1) if keep_last else values
+        values: th.Tensor = ensemble(features)
+        return values - cast(th.Tensor, ensemble.member_output(features, -1)) if keep_last else values
 
     optimizer = policy.optimizer_class(network.parameters(), lr=learning_rate, **policy._optimizer_kwargs())  # type: ignore[call-arg]
 

@@ -7,7 +7,7 @@ extractor are in :mod:`sb3_bdqn.bdqn.member_ensemble`).
 import hashlib
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, cast
 
 import torch as th
@@ -92,9 +92,9 @@ class GrowableEnsemble(nn.Module):
         self._fingerprint = ""
         # Storages with spare capacity behind the parameters, by parameter name (not part of the state)
         self._storages: dict[str, th.Tensor] = {}
-        # after the whole ensemble (children included) is loaded
-        self.register_load_state_dict_post_hook(_recompute_fingerprint_hook)
-        self.register_state_dict_post_hook(_compact_state_dict_hook)
+        # after the whole ensemble (children included) is loaded (torch leaves the hooks' registration unannotated)
+        self.register_load_state_dict_post_hook(_recompute_fingerprint_hook)  # type: ignore[no-untyped-call]
+        self.register_state_dict_post_hook(_compact_state_dict_hook)  # type: ignore[no-untyped-call]
 
     @property
     def n_members(self) -> int:
@@ -153,10 +153,11 @@ class GrowableEnsemble(nn.Module):
         storage[n_rows : n_rows + n_new] = rows
         return frozen(storage[: n_rows + n_new])
 
-    def _apply(self, fn: Any, recurse: bool = True) -> "GrowableEnsemble":
+    def _apply(self, fn: Callable[[th.Tensor], th.Tensor], recurse: bool = True) -> "GrowableEnsemble":
         # Moved or converted parameters are no longer views of the storages: new ones are made at the next merge
         self._storages.clear()
-        return super()._apply(fn, recurse)
+        # torch leaves Module._apply unannotated; it returns the module
+        return cast(GrowableEnsemble, super()._apply(fn, recurse))  # type: ignore[no-untyped-call]
 
     def _add_state(self, state_dict: dict[str, Any], prefix: str) -> None:
         """Add entries to the ensemble's ``state_dict`` (none here)."""
@@ -591,7 +592,7 @@ class FusedEnsemble(GrowableEnsemble):
         layers.append((self.output_weight[rows].t(), self.output_bias[index]))
         return layers
 
-    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:
         # Resize to the stored member count before loading, so a checkpoint of a grown ensemble loads into a fresh one.
         # Shapes other than the member dimension are left alone: a different architecture still fails loudly.
         self._load_empty(state_dict, prefix)

@@ -19,7 +19,7 @@ from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 def check_replay_buffer(
     buffer: Any,
     path: Any,
-    observation_space: spaces.Space,
+    observation_space: spaces.Space[Any],
     action_space: spaces.Discrete,
     n_envs: int,
     check_finite: bool,

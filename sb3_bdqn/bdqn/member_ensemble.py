@@ -27,7 +27,8 @@ observations; each member unpacks them to the shapes its extractor expects.
 import copy
 import hashlib
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import Any, cast
 
 import torch as th
 from gymnasium import spaces
@@ -53,7 +54,7 @@ class PackedObservations(BaseFeaturesExtractor):
     :param observation_space: Observation space
     """
 
-    def __init__(self, observation_space: spaces.Space) -> None:
+    def __init__(self, observation_space: spaces.Space[Any]) -> None:
         subspaces = (
             list(observation_space.spaces.items())
             if isinstance(observation_space, spaces.Dict)
@@ -79,7 +80,7 @@ class PackedObservations(BaseFeaturesExtractor):
         """
         if self.keys == [None]:
             return features.view(-1, *self.shapes[0])
-        parts = features.split(self.sizes, dim=1)
+        parts = features.split(self.sizes, dim=1)  # type: ignore[no-untyped-call]  # torch leaves Tensor.split unannotated
         return {key: part.view(-1, *shape) for key, part, shape in zip(self.keys, parts, self.shapes, strict=True)}
 
 
@@ -103,7 +104,7 @@ class MemberNetwork(nn.Module):
         :param features: Packed observations ``[batch, D]``
         :return: Q-values ``[batch, n_actions]``
         """
-        return self.head(self.extractor(self.packing.unpack(features)))
+        return cast(th.Tensor, self.head(self.extractor(self.packing.unpack(features))))
 
     def buffer_names_of(self) -> list[str]:
         """Names of the network's buffers (e.g. batch-norm statistics)."""
@@ -222,7 +223,8 @@ class FusedMemberEnsemble(GrowableEnsemble):
     @property
     def n_members(self) -> int:
         """Number of merged members."""
-        return self.member_params[0].shape[0]
+        first: th.Tensor = self.member_params[0]
+        return first.shape[0]
 
     @property
     def member_numel(self) -> int:
@@ -245,7 +247,7 @@ class FusedMemberEnsemble(GrowableEnsemble):
 
     def _members_output(self, params: tuple[th.Tensor, ...], buffers: tuple[th.Tensor, ...], features: th.Tensor) -> th.Tensor:
         state = {**dict(zip(self.param_names, params, strict=True)), **dict(zip(self.buffer_names, buffers, strict=True))}
-        return functional_call(self._template, state, (features,))
+        return cast(th.Tensor, functional_call(self._template, state, (features,)))
 
     def forward(self, features: th.Tensor) -> th.Tensor:
         """
@@ -259,12 +261,14 @@ class FusedMemberEnsemble(GrowableEnsemble):
             return features.new_zeros(features.shape[0], self.n_outputs)
         params, buffers = tuple(self.member_params), tuple(self.member_buffers)
         if self._plan is not None:
-            members_output: Any = self._planned_output
+            members_output: Callable[[tuple[th.Tensor, ...], tuple[th.Tensor, ...], th.Tensor], th.Tensor] = (
+                self._planned_output
+            )
         else:
             members_output = vmap(self._members_output, in_dims=(0, 0, None))
         chunk = max(1, MAX_MEMBER_ROWS // n_members)
         # [n_members, rows, n_outputs] summed over members, chunk by chunk of rows
-        outputs = [members_output(params, buffers, rows).sum(dim=0) for rows in features.split(chunk)]
+        outputs = [members_output(params, buffers, rows).sum(dim=0) for rows in features.split(chunk)]  # type: ignore[no-untyped-call]
         return outputs[0] if len(outputs) == 1 else th.cat(outputs)
 
     def _planned_output(self, params: tuple[th.Tensor, ...], buffers: tuple[th.Tensor, ...], features: th.Tensor) -> th.Tensor:
@@ -365,7 +369,7 @@ class FusedMemberEnsemble(GrowableEnsemble):
         network.load_state_dict(state)
         return network.eval()
 
-    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:
         # Resize to the stored member count before loading (a checkpoint of a grown ensemble loads into a fresh one)
         self._load_empty(state_dict, prefix)
         key = prefix + "member_params.0"
@@ -418,7 +422,8 @@ class SharedExtractorEnsemble(nn.Module):
         self.heads = FusedEnsemble(features_dim, n_outputs, net_arch, activation_fn, layer_norm)
         self.n_outputs = n_outputs
         self._extractor_digest = ""
-        self.register_load_state_dict_post_hook(_recompute_extractor_digest_hook)
+        # torch leaves this method unannotated
+        self.register_load_state_dict_post_hook(_recompute_extractor_digest_hook)  # type: ignore[no-untyped-call]
 
     @property
     def n_members(self) -> int:
@@ -456,7 +461,7 @@ class SharedExtractorEnsemble(nn.Module):
         :param features: Packed observations ``[batch, D]``
         :return: The shared extractor's features ``[batch, features_dim]``
         """
-        return self.extractor(self.packing.unpack(features))
+        return cast(th.Tensor, self.extractor(self.packing.unpack(features)))
 
     def forward(self, features: th.Tensor) -> th.Tensor:
         """
@@ -465,7 +470,7 @@ class SharedExtractorEnsemble(nn.Module):
         """
         if self.n_members == 0:
             return features.new_zeros(features.shape[0], self.n_outputs)
-        return self.heads(self.shared_features(features))
+        return cast(th.Tensor, self.heads(self.shared_features(features)))
 
     @th.no_grad()
     def append(self, member: MemberNetwork, scale: float = 1.0) -> None:

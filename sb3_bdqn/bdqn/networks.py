@@ -5,7 +5,7 @@ parameter-free features extractor or (``Member...``) one extractor per member; :
 """
 
 import copy
-from typing import Any
+from typing import Any, cast
 
 import torch as th
 from gymnasium import spaces
@@ -47,7 +47,7 @@ class BoostedTargetNetwork(BasePolicy):
 
     def __init__(
         self,
-        observation_space: spaces.Space,
+        observation_space: spaces.Space[Any],
         action_space: spaces.Discrete,
         features_extractor: BaseFeaturesExtractor,
         features_dim: int,
@@ -79,14 +79,15 @@ class BoostedTargetNetwork(BasePolicy):
     @property
     def n_members(self) -> int:
         """Number of merged members (the frozen ones and those of the window)."""
-        return self.ensemble.n_members + len(self.window)
+        n_frozen: int = self.ensemble.n_members
+        return n_frozen + len(self.window)
 
     def members_sum(self, features: th.Tensor) -> th.Tensor:
         """
         :param features: Features ``[batch, features_dim]``
         :return: The sum of every merged member, ``ensemble(features) + window_scale * sum(window(features))``
         """
-        values = self.ensemble(features)
+        values: th.Tensor = self.ensemble(features)
         for member in self.window:
             values = values + self.window_scale * member(features)
         return values
@@ -98,7 +99,7 @@ class BoostedTargetNetwork(BasePolicy):
         """
         return self.members_sum(self.extract_features(obs, self.features_extractor))
 
-    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:
         # A saved window (trainable_members > 1): as many MLP members, of the saved hidden sizes, before loading
         window_prefix = prefix + "window."
         sizes: dict[int, dict[int, int]] = {}
@@ -127,14 +128,15 @@ class BoostedTargetNetwork(BasePolicy):
         """
         if self.n_members <= 1:
             return th.zeros_like(values)
-        return values - self.ensemble.member_output(features, -1)
+        last: th.Tensor = self.ensemble.member_output(features, -1)
+        return values - last
 
     def features_of(self, obs: PyTorchObs) -> th.Tensor:
         """:return: The features the ensemble takes for these observations"""
         return self.extract_features(obs, self.features_extractor)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
-        return self(observation).argmax(dim=1).reshape(-1)
+        return cast(th.Tensor, self(observation)).argmax(dim=1).reshape(-1)
 
     def set_training_mode(self, mode: bool) -> None:
         # Merged members never train: always in evaluation mode
@@ -165,7 +167,7 @@ class BoostedQNetwork(BasePolicy):
 
     def __init__(
         self,
-        observation_space: spaces.Space,
+        observation_space: spaces.Space[Any],
         action_space: spaces.Discrete,
         features_extractor: BaseFeaturesExtractor,
         features_dim: int,
@@ -200,7 +202,9 @@ class BoostedQNetwork(BasePolicy):
         )
 
     @staticmethod
-    def _input_extractor(observation_space: spaces.Space, features_extractor: BaseFeaturesExtractor) -> BaseFeaturesExtractor:
+    def _input_extractor(
+        observation_space: spaces.Space[Any], features_extractor: BaseFeaturesExtractor
+    ) -> BaseFeaturesExtractor:
         """The extractor in front of the networks (``features_extractor`` itself: it has no trainable parameters)."""
         return features_extractor
 
@@ -288,17 +292,17 @@ class BoostedQNetwork(BasePolicy):
         :return: ``Q~(obs, .) = Q^T(obs, .) + Q^R(obs, .)``, ``[batch, n_actions]``
         """
         features = self.features(obs)
-        return self.target.members_sum(features) + self.residual(features)
+        return self.target.members_sum(features) + cast(th.Tensor, self.residual(features))
 
     def residual_forward(self, obs: PyTorchObs) -> th.Tensor:
         """
         :param obs: Observation
         :return: ``Q^R(obs, .)``, ``[batch, n_actions]``
         """
-        return self.residual(self.features(obs))
+        return cast(th.Tensor, self.residual(self.features(obs)))
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
-        return self(observation).argmax(dim=1).reshape(-1)
+        return cast(th.Tensor, self(observation)).argmax(dim=1).reshape(-1)
 
     def merge(self, tau: float = 1.0) -> None:
         """
@@ -403,7 +407,7 @@ class MemberTargetNetwork(BoostedTargetNetwork):
 
     def __init__(
         self,
-        observation_space: spaces.Space,
+        observation_space: spaces.Space[Any],
         action_space: spaces.Discrete,
         packing: PackedObservations,
         template: MemberNetwork,
@@ -437,7 +441,9 @@ class MemberBoostedQNetwork(BoostedQNetwork):
     target: MemberTargetNetwork
 
     @staticmethod
-    def _input_extractor(observation_space: spaces.Space, features_extractor: BaseFeaturesExtractor) -> BaseFeaturesExtractor:
+    def _input_extractor(
+        observation_space: spaces.Space[Any], features_extractor: BaseFeaturesExtractor
+    ) -> BaseFeaturesExtractor:
         """Packed observations: every member (and the residual) has its own extractor behind them."""
         return PackedObservations(observation_space)
 
@@ -480,16 +486,17 @@ class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.target.ensemble = SharedExtractorEnsemble(  # type: ignore[assignment]
+        self.target.ensemble = SharedExtractorEnsemble(
             self.residual.packing,
             self.residual.extractor,
             self.features_dim,
-            int(self.action_space.n),  # type: ignore[attr-defined]
+            int(self.action_space.n),
             self.net_arch,
             self.activation_fn,
             self.layer_norm,
         )
-        self.register_load_state_dict_post_hook(_freeze_shared_extractor_hook)
+        # torch leaves this method unannotated
+        self.register_load_state_dict_post_hook(_freeze_shared_extractor_hook)  # type: ignore[no-untyped-call]
 
     @property
     def shared(self) -> bool:
@@ -499,10 +506,10 @@ class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         features = self.features(obs)
         if not self.shared:
-            return self.residual(features)
+            return cast(th.Tensor, self.residual(features))
         # one extractor pass for Q^T and Q^R
-        shared = self.target.ensemble.shared_features(features)  # type: ignore[operator]
-        return self.target.ensemble.heads(shared) + self.residual.head(shared)  # type: ignore[operator]
+        shared = self.target.ensemble.shared_features(features)
+        return cast(th.Tensor, self.target.ensemble.heads(shared) + self.residual.head(shared))
 
     def merge(self, tau: float = 1.0) -> None:
         """
@@ -510,14 +517,14 @@ class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
 
         :param tau: Fraction of the residual moved into the target (see :meth:`BoostedQNetwork.merge`)
         """
-        self.target.ensemble.append(self.residual, scale=self.shrinkage * tau)  # type: ignore[operator]
+        self.target.ensemble.append(self.residual, scale=self.shrinkage * tau)
         self._freeze_extractor()
         self._after_merge(tau)
 
     def _freeze_extractor(self) -> None:
         if self.shared and self.residual.extractor is not self.target.ensemble.extractor:
             # the residual uses the frozen shared module itself (in evaluation mode, see set_training_mode)
-            self.residual.extractor = self.target.ensemble.extractor  # type: ignore[assignment]
+            self.residual.extractor = self.target.ensemble.extractor
             self.__dict__.pop("_mode_modules", None)
 
     def set_training_mode(self, mode: bool) -> None:

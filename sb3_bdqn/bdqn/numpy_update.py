@@ -24,6 +24,7 @@ extractor) is refused by :func:`numpy_update_unsupported` and trained by autogra
 """
 
 import math
+from typing import cast
 
 import numpy as np
 import torch as th
@@ -64,12 +65,12 @@ def _hidden_layers(residual: nn.Sequential) -> list[tuple[nn.Linear, nn.LayerNor
                 f"layer {position + 1} of the residual is a {type(activation).__name__}, not one of "
                 f"{[t.__name__ for t in _ACTIVATIONS]}"
             )
-        layers.append((linear, norm, activation))  # type: ignore[arg-type]
+        layers.append((linear, norm, activation))
         position += 2
     return layers
 
 
-class Activations(list):
+class Activations(list[np.ndarray]):
     """
     The input and the output of every layer of a forward pass (see :meth:`NumpyResidualUpdate.forward`), with, for
     each hidden layer, its ``LayerNorm``'s normalised input ``xhat`` and ``1 / std`` (``None`` without one).
@@ -332,7 +333,8 @@ class NumpyResidualUpdate:
         grads = self._grad_views
         np.add.reduce(delta * xhat, axis=0, out=grads[weight_index])
         np.add.reduce(delta, axis=0, out=grads[bias_index])
-        delta = delta * self._param_arrays[weight_index]
+        # NumPy types the product of arrays of unknown dtype as Any
+        delta = cast(np.ndarray, delta * self._param_arrays[weight_index])
         projection = np.mean(delta * xhat, axis=1, keepdims=True)
         delta -= delta.mean(axis=1, keepdims=True)
         delta -= xhat * projection

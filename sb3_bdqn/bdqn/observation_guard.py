@@ -30,7 +30,7 @@ def _layout_changed(reference: Any, layout: Any) -> bool:
     return bool(reference != layout)
 
 
-def discrete_bounds(space: spaces.Space) -> tuple[Any, Any] | None:
+def discrete_bounds(space: spaces.Space[Any]) -> tuple[Any, Any] | None:
     """The smallest and largest valid values of a ``Discrete``, ``MultiDiscrete`` or ``MultiBinary`` space (else ``None``)."""
     if isinstance(space, spaces.Discrete):
         return int(space.start), int(space.start + space.n - 1)
@@ -41,7 +41,7 @@ def discrete_bounds(space: spaces.Space) -> tuple[Any, Any] | None:
     return None
 
 
-def outside_space(space: spaces.Space, value: Any) -> bool:
+def outside_space(space: spaces.Space[Any], value: Any) -> bool:
     """Whether an observation of a discrete space (see :func:`discrete_bounds`) is outside it."""
     bounds = discrete_bounds(space)
     if bounds is None:
@@ -110,7 +110,7 @@ class ObservationGuard(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def observation_misfit(error: Exception, step: int, n_members: int, observation_space: spaces.Space) -> Exception:
+def observation_misfit(error: Exception, step: int, n_members: int, observation_space: spaces.Space[Any]) -> Exception:
     """
     The clear error for NumPy's "could not broadcast" or "setting an array element with a sequence" from a VecEnv's or
     the buffer's storage, and for the ``KeyError`` of a ``Dict`` observation without a key of its space (the error

@@ -396,7 +396,7 @@ def check_layer_norm(layer_norm: Any, net_arch: list[int]) -> None:
         raise ValueError("layer_norm=True needs at least one hidden layer (net_arch=[] has none to normalise)")
 
 
-def check_spaces(observation_space: spaces.Space, action_space: spaces.Space, images: bool = False) -> None:
+def check_spaces(observation_space: spaces.Space[Any], action_space: spaces.Space[Any], images: bool = False) -> None:
     """
     Clear errors for spaces BDQN cannot handle (SB3 would fail later or silently).
 

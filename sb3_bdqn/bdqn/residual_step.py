@@ -10,7 +10,7 @@ replay batch (:func:`draw_fit_batch`): the relative fit error logged at every me
 import functools
 import math
 from collections.abc import Callable
-from typing import Any, NamedTuple, TypeVar
+from typing import Any, NamedTuple, Protocol, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -24,6 +24,19 @@ from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsuppo
 LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
 #: Q-values as PyTorch tensors or NumPy arrays (the regression targets are computed in either)
 QValues = TypeVar("QValues", th.Tensor, np.ndarray)
+
+
+class ReplayBatch(Protocol):
+    """The fields of a replay batch that the regression targets read (SB3's ``ReplayBufferSamples`` has them)."""
+
+    @property
+    def actions(self) -> th.Tensor: ...
+
+    @property
+    def rewards(self) -> th.Tensor: ...
+
+    @property
+    def dones(self) -> th.Tensor: ...
 
 
 class StepResult(NamedTuple):
@@ -120,7 +133,7 @@ def clip_grad_norm(parameters: Any, max_norm: float) -> th.Tensor:
     grads = [param.grad for param in parameters if param.grad is not None]
     if not grads:
         return th.tensor(0.0)
-    total_norm = th.linalg.vector_norm(th.cat([grad.reshape(-1) for grad in grads]))
+    total_norm: th.Tensor = th.linalg.vector_norm(th.cat([grad.reshape(-1) for grad in grads]))
     if total_norm.device.type == "cpu":
         if total_norm > max_norm:
             scale = max_norm / (float(total_norm) + 1e-6)
@@ -157,7 +170,7 @@ def optimizer_step(loss: th.Tensor, params: list[th.nn.Parameter], max_grad_norm
     """
     for param in params:
         param.grad = None
-    loss.backward()
+    loss.backward()  # type: ignore[no-untyped-call]  # torch leaves Tensor.backward unannotated
     if max_grad_norm is not None:
         clip_grad_norm(params, max_grad_norm)
     optimizer.step()
@@ -178,7 +191,7 @@ def _values_at(values: QValues, chooser: QValues) -> QValues:
 def _max_values(values: QValues) -> QValues:
     """``max_a' values(s', a')`` ``[batch, 1]``, in PyTorch or NumPy as the values are."""
     if isinstance(values, np.ndarray):
-        return values.max(axis=1, keepdims=True)
+        return cast(np.ndarray, values.max(axis=1, keepdims=True))
     return values.max(dim=1, keepdim=True)[0]
 
 
@@ -201,7 +214,7 @@ def next_state_values(next_target_values: QValues, next_residual_values: QValues
 
 
 def bellman_residual(
-    replay_data: Any,
+    replay_data: ReplayBatch,
     target_values: QValues,
     next_target_values: QValues,
     next_residual_values: QValues | None,
@@ -233,7 +246,7 @@ def bellman_residual(
 
 
 def target_difference(
-    replay_data: Any,
+    replay_data: ReplayBatch,
     next_target_values: QValues,
     previous_next_values: QValues | None,
     next_residual_values: QValues | None,
@@ -266,7 +279,7 @@ def target_difference(
     next_q = next_state_values(next_target_values, next_residual_values, double_q)
     previous_q = _values_at(previous_next_values, next_target_values) if double_q else _max_values(previous_next_values)
     if isinstance(next_target_values, np.ndarray):
-        return (1 - replay_data.dones.numpy()) * _numpy_discount(discounts) * (next_q - previous_q)
+        return cast(np.ndarray, (1 - replay_data.dones.numpy()) * _numpy_discount(discounts) * (next_q - previous_q))
     return (1 - replay_data.dones) * discounts * (next_q - previous_q)
 
 
@@ -319,11 +332,12 @@ def draw_fit_batch(buffer: Any, batch_size: int, seed: int | None, step: int, en
 
 def _previous_next_values(policy: Any, replay_data: Any, next_features: Any, next_target_values: th.Tensor) -> th.Tensor:
     """``Q^T_{k-1}(s', .)``: cached, or computed from ``Q^T_k(s', .)`` and the last member."""
-    cached = getattr(replay_data, "previous_next_target_q", None)
+    cached: th.Tensor | None = getattr(replay_data, "previous_next_target_q", None)
     if cached is not None:
         return cached
     assert next_features is not None, "cached targets without Q^T_{k-1}(s', .)"
-    return policy.q_net_target.previous_values(next_features, next_target_values)
+    previous: th.Tensor = policy.q_net_target.previous_values(next_features, next_target_values)
+    return previous
 
 
 @th.no_grad()
