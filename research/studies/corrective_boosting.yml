@@ -80,3 +80,18 @@ stages:
           bdqn_cons: {arm: bdqn, consolidate_every: 10}
           bdqn_fit: {arm: bdqn, merge_trigger: fit}
           bdqn_w2: {arm: bdqn, trainable_members: 2}
+  screen_block_small:
+    what: >-
+      layer norm on this package's Acrobot-v1 and CartPole-v1 blocks (screen_block ran it on the other two), beside
+      the block alone on the same seeds and commit, before one combination runs on all four environments
+    seeds: search
+    chose: not yet
+    groups:
+      - envs: [Acrobot-v1]
+        arms:
+          bdqn: {arm: bdqn}
+          bdqn_ln: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], residual_init='warm_start', layer_norm=True)"}
+      - envs: [CartPole-v1]
+        arms:
+          bdqn: {arm: bdqn}
+          bdqn_ln: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)"}
