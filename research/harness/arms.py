@@ -15,6 +15,7 @@ and, where that is not DQN as the thesis ran it, with that one too. Arms read th
 when the runs are built, so a changed block changes the arms with it.
 """
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -83,20 +84,35 @@ def _count(value: float) -> str:
     return f"{value:g}"
 
 
-def comparison_arms(env_id: str) -> tuple[Arm, ...]:
+#: The arms a comparison states (key -> algorithm and overrides); the DQN arms at BDQN's gradient steps are added
+STATED_ARMS: dict[str, tuple[str, dict[str, Any]]] = {
+    "bdqn_alg2": ("bdqn", ALGORITHM_2),
+    "bdqn": ("bdqn", {}),
+    "dqn": ("dqn_baseline", {}),
+}
+
+
+def comparison_arms(env_id: str, stated: Mapping[str, tuple[str, dict[str, Any]]] | None = None) -> tuple[Arm, ...]:
     """
     The arms of a BDQN-against-DQN figure on ``env_id``, in the order of the tables: Algorithm 2, the project's BDQN,
     a DQN at each BDQN arm's gradient steps per environment step where the DQN block's differ, DQN as the thesis ran it.
 
     :param env_id: Environment id (its blocks in ``hyperparams/bdqn.yml`` and ``hyperparams/dqn_baseline.yml``)
+    :param stated: The BDQN arms and the one DQN arm as the experiment's study file states them (key -> algorithm and
+        overrides of its block); ``None``: :data:`STATED_ARMS`
     :return: The arms
     """
+    stated = STATED_ARMS if stated is None else stated
     bdqn_block, dqn_block = load_hyperparams("bdqn", env_id), load_hyperparams("dqn_baseline", env_id)
-    bdqn_arms = (
-        Arm("bdqn_alg2", "bdqn", ALGORITHM_2, _steps_per_env_step(bdqn_block, ALGORITHM_2)),
-        Arm("bdqn", "bdqn", {}, _steps_per_env_step(bdqn_block, {})),
+    bdqn_arms = tuple(
+        Arm(key, algo, dict(overrides), _steps_per_env_step(bdqn_block, dict(overrides)))
+        for key, (algo, overrides) in stated.items()
+        if algo == "bdqn"
     )
-    thesis_dqn = Arm("dqn", "dqn_baseline", {}, _steps_per_env_step(dqn_block, {}))
+    dqn_arms = [(key, dict(overrides)) for key, (algo, overrides) in stated.items() if algo == "dqn_baseline"]
+    if len(dqn_arms) != 1 or not bdqn_arms:
+        raise ValueError(f"a comparison states BDQN arms and one DQN arm, got {dict(stated)}")
+    thesis_dqn = Arm(dqn_arms[0][0], "dqn_baseline", dqn_arms[0][1], _steps_per_env_step(dqn_block, dqn_arms[0][1]))
     matched: list[Arm] = []
     for arm in bdqn_arms:
         if arm.gradient_steps == thesis_dqn.gradient_steps or any(m.gradient_steps == arm.gradient_steps for m in matched):
@@ -131,4 +147,4 @@ def comparisons(arms: tuple[Arm, ...] | list[Arm]) -> list[tuple[str, str, bool]
     return pairs
 
 
-__all__ = ["ALGORITHM_2", "ARM_LABELS", "Arm", "arm_label", "comparison_arms", "comparisons"]
+__all__ = ["ALGORITHM_2", "ARM_LABELS", "STATED_ARMS", "Arm", "arm_label", "comparison_arms", "comparisons"]

@@ -33,60 +33,35 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_bdqn.envs import PENDULUM_SWING_UP_ID
 from research.report.plots import plot_heatmaps, plot_learning_curves, pyplot
-from research.harness.runner import Choice, Context, Experiment, RunSpec
+from research.harness.runner import Choice, Context, RunSpec
 from research.harness.statistics import aggregate, bootstrap_ci, bootstrap_difference_ci, run_metrics
+from research.harness.study_file import read_study, study_experiment, study_path
 
-#: Algorithm 2 as written: a default-initialised residual, a fresh Adam, SB3's clipping at norm 10, Huber, 1 step
-LITERAL: dict[str, Any] = dict(
-    policy_kwargs=dict(residual_init="default", reset_optimizer=True, shrinkage=1.0),
-    max_grad_norm=10,
-    loss="huber",
-    gradient_steps=1,
-)
+#: The study's settings (``research/studies/learning_quality.yml``, :mod:`~research.harness.study_file`)
+STUDY_FILE = study_path("learning-quality")
+STUDY: dict[str, Any] = read_study(STUDY_FILE)
 
-
-def _variant(policy_kwargs: dict[str, Any] | None = None, **kwargs: Any) -> dict[str, Any]:
-    """LITERAL with some options changed: every variant states all studied options, whatever the defaults."""
-    return {**LITERAL, **kwargs, "policy_kwargs": {**LITERAL["policy_kwargs"], **(policy_kwargs or {})}}
-
-
-# BDQN variants (label -> constructor overrides)
+#: BDQN variants (label -> constructor overrides of ``hyperparams/bdqn.yml``): every variant states all studied options
 BDQN_VARIANTS: dict[str, dict[str, Any]] = {
-    "literal": _variant(),
-    "literal_gs2": _variant(gradient_steps=2),
-    "zero_output": _variant(dict(residual_init="zero_output")),
-    "zero_output_noclip": _variant(dict(residual_init="zero_output"), max_grad_norm=None),
-    "zero_output_keep_adam": _variant(dict(residual_init="zero_output", reset_optimizer=False)),
-    "warm_start": _variant(dict(residual_init="warm_start")),
-    "zero_output_shrink0.5": _variant(dict(residual_init="zero_output", shrinkage=0.5)),
-    "zero_output_mse": _variant(dict(residual_init="zero_output"), loss="mse"),
-    "zero_output_noclip_gs2": _variant(dict(residual_init="zero_output"), max_grad_norm=None, gradient_steps=2),
-    "zero_output_keep_adam_noclip_gs2": _variant(
-        dict(residual_init="zero_output", reset_optimizer=False), max_grad_norm=None, gradient_steps=2
-    ),
-    # Round 2, added after round 1 (the variants above) showed the squared loss helping at 20 neurons:
-    # is clipping active with the squared loss, and does it add to 2 gradient steps?
-    "zero_output_mse_noclip": _variant(dict(residual_init="zero_output"), loss="mse", max_grad_norm=None),
-    "zero_output_mse_noclip_gs2": _variant(
-        dict(residual_init="zero_output"), loss="mse", max_grad_norm=None, gradient_steps=2
-    ),
+    label: dict(arm.get("overrides", {})) for label, arm in STUDY["arms"].items() if arm["algo"] == "bdqn"
 }
+#: DQN baselines (label -> overrides of ``hyperparams/dqn_baseline.yml``)
+DQN_VARIANTS: dict[str, dict[str, Any]] = {
+    label: dict(arm.get("overrides", {})) for label, arm in STUDY["arms"].items() if arm["algo"] == "dqn_baseline"
+}
+#: Algorithm 2 as written: a default-initialised residual, a fresh Adam, SB3's clipping at norm 10, Huber, 1 step
+LITERAL: dict[str, Any] = BDQN_VARIANTS["literal"]
 
-#: What the study chose, on which seeds: the defaults of BDQN and of the Pendulum block of ``hyperparams/bdqn.yml``
-#: (the best variant of the ablation, ``zero_output_noclip_gs2``); every figure that reports them reports them on
-#: other seeds
+#: What the study chose, on which seeds (its study file's ``seeds.chosen``): the defaults of BDQN and of the Pendulum
+#: block of ``hyperparams/bdqn.yml`` (the best variant of the ablation, ``zero_output_noclip_gs2``); every figure that
+#: reports them reports them on other seeds
 PENDULUM_DEFAULTS = Choice(
-    "BDQN's defaults residual_init='zero_output' and max_grad_norm=None, and the 2 gradient steps per environment step "
-    "of the Pendulum block of hyperparams/bdqn.yml",
-    "learning-quality",
-    PENDULUM_SWING_UP_ID,
-    tuple(range(10)),
+    STUDY["seeds"]["chosen"][0]["chose"],
+    STUDY["seeds"]["chosen"][0]["study"],
+    STUDY["seeds"]["chosen"][0]["env_id"],
+    tuple(STUDY["seeds"]["chosen"][0]["seeds"]),
 )
-
-#: DQN baselines (label -> overrides of hyperparams/dqn_baseline.yml)
-DQN_VARIANTS: dict[str, dict[str, Any]] = {"dqn": dict(gradient_steps=1), "dqn_gs2": dict(gradient_steps=2)}
 
 
 def _spec(variant: str, hidden: int, seed: int, settings: dict[str, Any]) -> RunSpec:
@@ -338,44 +313,8 @@ def _report(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[st
     return summary, headline
 
 
-LEARNING_QUALITY = Experiment(
-    "learning-quality",
-    "",
-    "Pendulum: BDQN's residual designs against DQN at 10 and 20 hidden, then the best one's Fig. 4.3 grid against DQN",
-    full=dict(
-        seeds=10,
-        iterations=30,
-        late=(20, 30),
-        ablation_hidden=(10, 20),
-        dqn_hidden=(5, 10, 20),
-        grid_hidden=(2, 4, 6, 8, 10, 12, 15, 20),
-        variants=tuple(BDQN_VARIANTS),
-    ),
-    smoke=dict(
-        seeds=1,
-        iterations=3,
-        late=(2, 3),
-        ablation_hidden=(10,),
-        dqn_hidden=(10,),
-        grid_hidden=(4, 10),
-        variants=("literal", "zero_output", "zero_output_noclip_gs2"),
-    ),
-    build=ablation_specs,
-    report=_report,
-    follow_up=_grid_after_ablation,
-    page="learning_quality.md",
-    out="ablation",
-    publish={
-        "learning_quality_*.png": "images/",
-        "summary.csv": "data/learning_quality_summary.csv",
-        "learning_quality_grid.csv": "data/",
-        "summary.json": "data/learning_quality_study.json",
-        "data.csv": "data/learning-quality.csv",
-    },
-    # the study reports the grid of its choice on the seeds it chose on; the figures of the thesis report it on others
-    chosen=(PENDULUM_DEFAULTS,),
-    data_columns=("hidden", "C", "gradient_steps", "seed", "iteration", "score"),
-)
+#: The study, built from its study file
+LEARNING_QUALITY = study_experiment(STUDY, STUDY_FILE, globals())
 
 __all__ = [
     "BDQN_VARIANTS",
@@ -383,6 +322,7 @@ __all__ = [
     "LEARNING_QUALITY",
     "LITERAL",
     "PENDULUM_DEFAULTS",
+    "STUDY",
     "ablation_specs",
     "choose_best",
     "dqn_label",

@@ -44,27 +44,60 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID, MOUNTAIN_CAR_ID, PENDULUM_SWING_UP_ID
+from sb3_bdqn.envs import LUNAR_LANDER_ID, MOUNTAIN_CAR_ID, PENDULUM_SWING_UP_ID
 from research.harness.arms import Arm, arm_label, comparison_arms, comparisons
 from research.harness.backends import machine
 from research.harness.execution import load_values, value_grid_states
-from research.studies.learning_quality import PENDULUM_DEFAULTS
 from research.report.plots import plot_heatmaps, pyplot
 from research.harness.runner import Context, Experiment, RunSpec
 from research.harness.statistics import aggregate, bootstrap_difference_ci, run_metrics
+from research.harness.study_file import read_study, study_experiment, study_path
+
+#: The thesis' figures by name, in the order of the thesis (``python -m research all`` runs them in this order)
+THESIS_NAMES = (
+    "model-complexity",
+    "update-rate",
+    "sparse-rewards",
+    "lunar-lander",
+    "double",
+    "value-function",
+    "per",
+    "timing",
+)
+#: Their study files (``research/studies/<name>.yml``, :mod:`~research.harness.study_file`): the settings
+STUDY_FILES: dict[str, dict[str, Any]] = {name: read_study(study_path(name)) for name in THESIS_NAMES}
+_PENDULUM_NAMES = ("model-complexity", "update-rate", "double", "value-function", "per")
+
+
+def _shared_protocol(key: str, names: Sequence[str] = _PENDULUM_NAMES) -> Any:
+    """A protocol value that the study files of ``names`` state alike (their runs are shared)."""
+    values = {name: STUDY_FILES[name]["protocol"][key] for name in names}
+    if any(value != values[names[0]] for value in values.values()):
+        raise ValueError(f"the study files of {', '.join(names)} must state protocol.{key} alike, got {values}")
+    return values[names[0]]
+
+
+def _arms(name: str) -> dict[str, tuple[str, dict[str, Any]]]:
+    """The arms of an experiment's study file: label -> algorithm and overrides of its block."""
+    return {label: (arm["algo"], dict(arm.get("overrides", {}))) for label, arm in STUDY_FILES[name]["arms"].items()}
+
+
+def _comparison(name: str, env_id: str) -> tuple[Arm, ...]:
+    """The arms of a comparison figure: those its study file states, and DQN at their gradient steps."""
+    return comparison_arms(env_id, _arms(name))
+
 
 #: Points per axis of the value grid that every Pendulum run records
-VALUE_GRID = 41
+VALUE_GRID: int = _shared_protocol("value_grid")
+#: Greedy episodes of every Pendulum evaluation, and the offset of their seeds
+_EVAL_EPISODES: int = _shared_protocol("eval_episodes")
+_EVAL_SEED_OFFSET: int = _shared_protocol("eval_seed_offset")
 
 #: Prioritized replay of thesis section 4.2.7 (eps = 0.01, alpha = 0.3), as JSON-able overrides
-PER_OVERRIDES: dict[str, Any] = dict(
-    replay_buffer_class="sb3_bdqn.PrioritizedReplayBuffer", replay_buffer_kwargs=dict(alpha=0.3, eps=0.01)
-)
+PER_OVERRIDES: dict[str, Any] = _arms("per")["prioritized"][1]
 
 # Smoke profiles: learning starts after one small batch
-_SMOKE_PENDULUM: dict[str, Any] = dict(learning_starts=16, batch_size=16)
-
-_DQN, _BDQN, _DOUBLE = "DQN", "BDQN", "Double BDQN"
+_SMOKE_PENDULUM: dict[str, Any] = dict(_shared_protocol("smoke_overrides", (*_PENDULUM_NAMES, "timing")))
 
 
 def pendulum_spec(
@@ -85,7 +118,15 @@ def pendulum_spec(
     """
     settings = {**(_SMOKE_PENDULUM if smoke else {}), "target_update_interval": C, **overrides}
     return RunSpec(
-        algo, seed=seed, hidden=hidden, overrides=settings, variant=variant, n_iterations=n_iterations, value_grid=VALUE_GRID
+        algo,
+        seed=seed,
+        hidden=hidden,
+        overrides=settings,
+        variant=variant,
+        n_iterations=n_iterations,
+        n_eval_episodes=_EVAL_EPISODES,
+        eval_seed_offset=_EVAL_SEED_OFFSET,
+        value_grid=VALUE_GRID,
     )
 
 
@@ -214,7 +255,7 @@ def _arm_order(rows: pd.DataFrame, arms: Sequence[Arm]) -> list[str]:
 def _build_model_complexity(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
     return [
         pendulum_spec(arm.algo, hidden, settings["C"], seed, settings["iterations"], arm.key, smoke, **arm.overrides)
-        for arm in comparison_arms(PENDULUM_SWING_UP_ID)
+        for arm in _comparison("model-complexity", PENDULUM_SWING_UP_ID)
         for hidden in settings["hidden"]
         for seed in seeds
     ]
@@ -286,7 +327,7 @@ def _heatmap_report(
 
 def _report_model_complexity(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
     settings = context.settings
-    arms = comparison_arms(PENDULUM_SWING_UP_ID)
+    arms = _comparison("model-complexity", PENDULUM_SWING_UP_ID)
     headline = _heatmap_report(rows, context, "hidden", settings["hidden"], "results_model_complexity", arms)
     window_hidden = [h for h in settings["hidden"] if settings["window"][0] <= h <= settings["window"][1]]
     headline["thesis_window"] = [
@@ -301,7 +342,7 @@ def _report_model_complexity(rows: pd.DataFrame, context: Context) -> tuple[pd.D
 
 def _build_update_rate(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
     specs = []
-    for arm in comparison_arms(PENDULUM_SWING_UP_ID):
+    for arm in _comparison("update-rate", PENDULUM_SWING_UP_ID):
         for C in settings["C"]:
             for hidden in sorted({settings["heatmap_hidden"], *settings["hidden"]}):
                 specs += [
@@ -313,7 +354,7 @@ def _build_update_rate(settings: dict[str, Any], seeds: Sequence[int], smoke: bo
 
 def _report_update_rate(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
     settings = context.settings
-    arms = comparison_arms(PENDULUM_SWING_UP_ID)
+    arms = _comparison("update-rate", PENDULUM_SWING_UP_ID)
     at_hidden = rows[rows["hidden"] == settings["heatmap_hidden"]]
     # a subset (``--only hidden=...``) without the heat-maps' size has no heat-maps, only Fig. 4.5's panels
     headline = (
@@ -342,7 +383,8 @@ def _report_update_rate(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFr
 
 
 def _build_sparse_rewards(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
-    overrides = dict(learning_starts=16, batch_size=16) if smoke else {}
+    protocol = STUDY_FILES["sparse-rewards"]["protocol"]
+    overrides = dict(protocol["smoke_overrides"]) if smoke else {}
     return [
         RunSpec(
             arm.algo,
@@ -354,9 +396,9 @@ def _build_sparse_rewards(settings: dict[str, Any], seeds: Sequence[int], smoke:
             n_episodes=settings["episodes"],
             max_steps=settings.get("max_steps"),
             env_kwargs=settings.get("env_kwargs", {}),
-            n_eval_episodes=0,  # thesis: "without any evaluation policy"
+            n_eval_episodes=protocol["eval_episodes"],  # thesis: "without any evaluation policy"
         )
-        for arm in comparison_arms(MOUNTAIN_CAR_ID)
+        for arm in _comparison("sparse-rewards", MOUNTAIN_CAR_ID)
         for hidden in settings["hidden"]
         for C in settings["C"]
         for seed in seeds
@@ -365,7 +407,7 @@ def _build_sparse_rewards(settings: dict[str, Any], seeds: Sequence[int], smoke:
 
 def _report_sparse_rewards(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
     settings = context.settings
-    arms = comparison_arms(MOUNTAIN_CAR_ID)
+    arms = _comparison("sparse-rewards", MOUNTAIN_CAR_ID)
     panels = [(f"{h} hidden, C = {C}", {"hidden": h, "C": C}) for h in settings["hidden"] for C in settings["C"]]
     table = plot_panels(
         rows,
@@ -403,7 +445,7 @@ def _build_lunar_lander(settings: dict[str, Any], seeds: Sequence[int], smoke: b
             seed=seed,
             hidden=hidden,
             env_id=LUNAR_LANDER_ID,
-            eval_env_id=LUNAR_LANDER_EVAL_ID,
+            eval_env_id=STUDY_FILES["lunar-lander"]["protocol"]["eval_env_id"],
             overrides={**overrides, **arm.overrides},
             variant=arm.key,
             n_episodes=settings["episodes"],
@@ -411,7 +453,7 @@ def _build_lunar_lander(settings: dict[str, Any], seeds: Sequence[int], smoke: b
             env_kwargs=settings.get("env_kwargs", {}),
             n_eval_episodes=settings["eval_episodes"],
         )
-        for arm in comparison_arms(LUNAR_LANDER_ID)
+        for arm in _comparison("lunar-lander", LUNAR_LANDER_ID)
         for hidden in settings["hidden"]
         for seed in seeds
     ]
@@ -419,7 +461,7 @@ def _build_lunar_lander(settings: dict[str, Any], seeds: Sequence[int], smoke: b
 
 def _report_lunar_lander(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
     settings = context.settings
-    arms = comparison_arms(LUNAR_LANDER_ID)
+    arms = _comparison("lunar-lander", LUNAR_LANDER_ID)
     n_seeds = rows["seed"].nunique()
     # a bootstrap band over two seeds is the range of the two
     band = "the range of the 2" if n_seeds == 2 else "bootstrap 95% CI"
@@ -455,8 +497,10 @@ def _build_double(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -
     for hidden in settings["hidden"]:
         for C in settings["C"]:
             for seed in seeds:
-                specs.append(pendulum_spec("bdqn", hidden, C, seed, settings["iterations"], _BDQN, smoke))
-                specs.append(pendulum_spec("bdqn", hidden, C, seed, settings["iterations"], _DOUBLE, smoke, double_q=True))
+                specs += [
+                    pendulum_spec(algo, hidden, C, seed, settings["iterations"], label, smoke, **overrides)
+                    for label, (algo, overrides) in _arms("double").items()
+                ]
     return specs
 
 
@@ -469,17 +513,18 @@ def _report_double(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, 
         panels,
         x="iteration",
         y="score",
-        hues=(_BDQN, _DOUBLE),
+        hues=tuple(_arms("double")),
         xlabel="iteration",
         ylabel="greedy score (95% CI)",
         title="Pendulum, BDQN vs Double BDQN (thesis Fig. 4.8)",
         ncols=len(settings["C"]),
     )
     metrics = run_metrics(rows, late=settings["late"])
+    single_label, double_label = _arms("double")
     differences = []
     for (hidden, C), group in metrics.groupby(["hidden", "C"]):
-        double = group[group["variant"] == _DOUBLE]["late_mean"]
-        single = group[group["variant"] == _BDQN]["late_mean"]
+        double = group[group["variant"] == double_label]["late_mean"]
+        single = group[group["variant"] == single_label]["late_mean"]
         difference, low, high = bootstrap_difference_ci(double.to_numpy(), single.to_numpy())
         differences.append(dict(hidden=hidden, C=C, double_minus_bdqn=difference, low=low, high=high))
     headline = dict(late_window=list(settings["late"]), late_mean_difference=differences)
@@ -491,12 +536,11 @@ def _report_double(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, 
 
 def _build_value_function(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
     hidden, C, n = settings["hidden"], settings["C"], settings["iterations"]
-    specs = []
-    for seed in seeds:
-        specs.append(pendulum_spec("dqn_baseline", hidden, C, seed, n, _DQN, smoke))
-        specs.append(pendulum_spec("bdqn", hidden, C, seed, n, _BDQN, smoke))
-        specs.append(pendulum_spec("bdqn", hidden, C, seed, n, _DOUBLE, smoke, double_q=True))
-    return specs
+    return [
+        pendulum_spec(algo, hidden, C, seed, n, label, smoke, **overrides)
+        for seed in seeds
+        for label, (algo, overrides) in _arms("value-function").items()
+    ]
 
 
 def _report_value_function(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[str, Any]]:
@@ -506,7 +550,7 @@ def _report_value_function(rows: pd.DataFrame, context: Context) -> tuple[pd.Dat
     plt = pyplot()
     shown = [k for k in settings["shown_iterations"] if k <= rows["iteration"].max()]
     by_variant = {spec.variant: spec for spec in context.specs if spec.seed == min(s.seed for s in context.specs)}
-    order = [v for v in (_DQN, _BDQN, _DOUBLE) if v in by_variant]
+    order = [v for v in _arms("value-function") if v in by_variant]
     grids = {v: load_values(context.out.parent, by_variant[v]) for v in order}
     low = min(float(grids[v][[k - 1 for k in shown]].min()) for v in order)
     high = max(float(grids[v][[k - 1 for k in shown]].max()) for v in order)
@@ -552,11 +596,11 @@ def _build_per(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> l
     for batch in settings["batch"]:
         for C in settings["C"]:
             for seed in seeds:
-                for variant, per in (("uniform", {}), ("prioritized", PER_OVERRIDES)):
+                for variant, (algo, per) in _arms("per").items():
                     # learning starts once one batch is collected (thesis section 4.2)
                     specs.append(
                         pendulum_spec(
-                            "bdqn",
+                            algo,
                             settings["hidden"],
                             C,
                             seed,
@@ -581,7 +625,7 @@ def _report_per(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dic
         panels,
         x="iteration",
         y="score",
-        hues=("uniform", "prioritized"),
+        hues=tuple(_arms("per")),
         xlabel="iteration",
         ylabel="greedy score (95% CI)",
         title=f"Pendulum, BDQN, prioritized replay (alpha 0.3, eps 0.01), {settings['hidden']} hidden (thesis Fig. 4.10)",
@@ -601,14 +645,8 @@ def _report_per(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dic
 
 # ----------------------------------------------------------------------------------------------------------- timing
 
-#: Variants of the timing experiment (label -> algorithm and overrides), thesis Fig. 4.11
-TIMING_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
-    "DQN": ("dqn_baseline", {}),
-    "BDQN, cached targets": ("bdqn", {}),
-    "BDQN, uncached (thesis)": ("bdqn", {"cache_targets": False}),
-    "Double BDQN": ("bdqn", {"double_q": True}),
-    "BDQN + PER": ("bdqn", PER_OVERRIDES),
-}
+#: Variants of the timing experiment (label -> algorithm and overrides), thesis Fig. 4.11 (``timing.yml``'s arms)
+TIMING_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = _arms("timing")
 
 
 def timing_devices() -> list[str]:
@@ -619,15 +657,16 @@ def timing_devices() -> list[str]:
 
 
 def _build_timing(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -> list[RunSpec]:
+    protocol = STUDY_FILES["timing"]["protocol"]
     specs = []
     for device in settings.get("devices") or timing_devices():
         for label, (algo, overrides) in TIMING_VARIANTS.items():
             # One gradient step per environment step, as in the thesis' Algorithms 1 and 2 (the Pendulum block of
             # bdqn.yml takes two): equal update counts for all variants
             settings_ = {
-                **(_SMOKE_PENDULUM if smoke else {}),
+                **(dict(protocol["smoke_overrides"]) if smoke else {}),
                 "target_update_interval": settings["C"],
-                "gradient_steps": 1,
+                **protocol["overrides"],
                 "device": device,
                 **overrides,
             }
@@ -639,7 +678,7 @@ def _build_timing(settings: dict[str, Any], seeds: Sequence[int], smoke: bool) -
                     overrides=settings_,
                     variant=label,
                     n_iterations=settings["iterations"],
-                    n_eval_episodes=0,  # thesis: "No evaluation took place during training"
+                    n_eval_episodes=protocol["eval_episodes"],  # thesis: "No evaluation took place during training"
                 )
                 for seed in seeds
             ]
@@ -672,157 +711,9 @@ def _report_timing(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, 
 
 # ------------------------------------------------------------------------------------------------------- registry
 
-# The Pendulum figures report the defaults that the learning-quality study chose on seeds 0-9 (PENDULUM_DEFAULTS):
-# their reporting seeds start at 10
-_PENDULUM_FULL = dict(seeds=10, first_seed=10, iterations=30)
-_PENDULUM_SMOKE = dict(seeds=2, first_seed=10, iterations=3)
-
-_PENDULUM_COLUMNS = ("hidden", "C", "gradient_steps", "seed", "iteration", "score")
-_EPISODE_COLUMNS = ("hidden", "C", "gradient_steps", "seed", "episode", "steps", "episode_length")
-
-
-def _published(name: str, figures: str, replaces: Sequence[str] = ()) -> dict[str, Any]:
-    """
-    What ``--publish docs`` copies for a thesis experiment and what its data replace: its figures (``figures``, a glob
-    of its folder) into ``images/``, its data file to ``data/<name>.csv`` and its ``summary.json`` to
-    ``data/<name>.json``; the files it replaces (``replaces``, under the documentation folder: seed-mean tables and
-    figures of earlier names) are removed.
-    """
-    return dict(
-        page="results.md",
-        publish={figures: "images/", "data.csv": f"data/{name}.csv", "summary.json": f"data/{name}.json"},
-        replaces=tuple(replaces),
-    )
-
-
-# The thesis' figures by name, in the order of the thesis (``python -m research all`` runs them in this order)
+# The thesis' figures by name, in the order of the thesis, each built from its study file
 THESIS_EXPERIMENTS: dict[str, Experiment] = {
-    experiment.name: experiment
-    for experiment in (
-        Experiment(
-            "model-complexity",
-            "4.3",
-            "Pendulum: score over hidden neurons x iterations for Algorithm 2, BDQN and DQN at its gradient steps",
-            full=dict(
-                _PENDULUM_FULL,
-                hidden=(2, 4, 6, 8, 10, 12, 15, 20),
-                C=200,
-                window=(8, 10),
-                window_iterations=(9, 15),
-                caption="C = 200",
-            ),
-            smoke=dict(_PENDULUM_SMOKE, hidden=(2, 4), C=50, window=(2, 4), window_iterations=(2, 3), caption="C = 50"),
-            build=_build_model_complexity,
-            report=_report_model_complexity,
-            chosen=(PENDULUM_DEFAULTS,),
-            data_columns=_PENDULUM_COLUMNS,
-            **_published(
-                "model-complexity",
-                "results_model_complexity_*.png",
-                ["data/results_model_complexity.csv", "images/results_model_complexity.png"],
-            ),
-        ),
-        Experiment(
-            "update-rate",
-            "4.4, 4.5",
-            "Pendulum: score over C x iterations (10 hidden) and the score after 30 iterations vs hidden neurons per C",
-            full=dict(
-                _PENDULUM_FULL,
-                C=(50, 100, 200, 400, 800),
-                heatmap_hidden=10,
-                hidden=(2, 4, 6, 10, 15, 20),
-                caption="10 hidden",
-            ),
-            smoke=dict(_PENDULUM_SMOKE, C=(25, 50), heatmap_hidden=4, hidden=(2,), caption="4 hidden"),
-            build=_build_update_rate,
-            report=_report_update_rate,
-            chosen=(PENDULUM_DEFAULTS,),
-            data_columns=_PENDULUM_COLUMNS,
-            in_parts=True,
-            **_published("update-rate", "results_update_rate_*.png", ["images/results_update_rate_heatmaps.png"]),
-        ),
-        Experiment(
-            "sparse-rewards",
-            "4.6",
-            "Mountain Car: steps per training episode over 50 finished episodes, 10 and 50 hidden neurons, two C",
-            full=dict(seeds=10, episodes=50, hidden=(10, 50), C=(500, 1000), late_after=20),
-            smoke=dict(seeds=2, episodes=3, hidden=(4,), C=(25, 50), late_after=1, env_kwargs=dict(max_episode_steps=40)),
-            build=_build_sparse_rewards,
-            report=_report_sparse_rewards,
-            chosen=(PENDULUM_DEFAULTS,),
-            data_columns=_EPISODE_COLUMNS,
-            in_parts=True,
-            **_published("sparse-rewards", "results_sparse_rewards.png", ["data/results_sparse_rewards.csv"]),
-        ),
-        Experiment(
-            "lunar-lander",
-            "4.7",
-            "Lunar Lander: greedy score after each of 250 training episodes, three model sizes, 5-episode average",
-            full=dict(seeds=2, episodes=250, hidden=(25, 50, 100), eval_episodes=1),
-            smoke=dict(
-                seeds=1,
-                episodes=3,
-                hidden=(4,),
-                eval_episodes=1,
-                env_kwargs=dict(max_episode_steps=30),
-                overrides=dict(learning_starts=16, batch_size=16, target_update_interval=40),
-            ),
-            build=_build_lunar_lander,
-            report=_report_lunar_lander,
-            chosen=(PENDULUM_DEFAULTS,),
-            data_columns=(*_EPISODE_COLUMNS, "episode_return", "score"),
-            in_parts=True,
-            **_published("lunar-lander", "results_lunar_lander.png"),
-        ),
-        Experiment(
-            "double",
-            "4.8",
-            "Pendulum: BDQN vs Double BDQN over C and hidden neurons",
-            full=dict(_PENDULUM_FULL, hidden=(10, 15), C=(200, 400), late=(20, 30)),
-            smoke=dict(_PENDULUM_SMOKE, hidden=(4,), C=(25, 50), late=(2, 3)),
-            build=_build_double,
-            report=_report_double,
-            chosen=(PENDULUM_DEFAULTS,),
-            data_columns=_PENDULUM_COLUMNS,
-            **_published("double", "results_double.png", ["data/results_double.csv"]),
-        ),
-        Experiment(
-            "value-function",
-            "4.9",
-            "Pendulum: max_a Q over (angle, velocity) for DQN, BDQN and Double BDQN, 15 hidden, C = 400",
-            full=dict(_PENDULUM_FULL, hidden=15, C=400, shown_iterations=(1, 5, 10, 20, 30)),
-            smoke=dict(_PENDULUM_SMOKE, hidden=4, C=50, shown_iterations=(1, 3)),
-            build=_build_value_function,
-            report=_report_value_function,
-            chosen=(PENDULUM_DEFAULTS,),
-            data_columns=(*_PENDULUM_COLUMNS, "q_max", "q_min"),
-            **_published("value-function", "results_value_function.png", ["data/results_value_function.csv"]),
-        ),
-        Experiment(
-            "per",
-            "4.10",
-            "Pendulum: BDQN with prioritized vs uniform replay, batch 16 and 32, eps = 0.01, alpha = 0.3, 15 hidden",
-            full=dict(_PENDULUM_FULL, hidden=15, batch=(16, 32), C=(100, 200), late=(20, 30)),
-            smoke=dict(_PENDULUM_SMOKE, hidden=4, batch=(8, 16), C=(25, 50), late=(2, 3)),
-            build=_build_per,
-            report=_report_per,
-            chosen=(PENDULUM_DEFAULTS,),
-            data_columns=("hidden", "batch", "C", "seed", "iteration", "score"),
-            **_published("per", "results_per.png", ["data/results_per.csv"]),
-        ),
-        Experiment(
-            "timing",
-            "4.11",
-            "Pendulum: time between target updates over 50 iterations, 200 hidden, C = 1000, CPU (and GPU)",
-            # what it measures (time) depends on no setting that a study chose on seeds: seeds 0-4
-            full=dict(seeds=5, iterations=50, hidden=200, C=1000),
-            smoke=dict(seeds=1, iterations=3, hidden=8, C=50),
-            build=_build_timing,
-            report=_report_timing,
-            data_columns=("device", "hidden", "C", "seed", "iteration", "iteration_time_s"),
-            **_published("timing", "results_timing.png", ["data/results_timing.csv"]),
-        ),
-    )
+    name: study_experiment(STUDY_FILES[name], study_path(name), globals()) for name in THESIS_NAMES
 }
 
 
@@ -833,7 +724,9 @@ def ci_text(mean: float, low: float, high: float, digits: int = 0) -> str:
 
 __all__ = [
     "PER_OVERRIDES",
+    "STUDY_FILES",
     "THESIS_EXPERIMENTS",
+    "THESIS_NAMES",
     "TIMING_VARIANTS",
     "VALUE_GRID",
     "ci_text",
