@@ -11,7 +11,9 @@ A study file's keys (:data:`KEYS`; ``?``: optional):
   there (``settings``: a function that completes a profile's settings from the file, e.g. seeds named by their role);
 - ``blocks``: the RL Zoo blocks its runs start from, per algorithm: ``file`` (``hyperparams/<algo>.yml``) and
   ``keys`` (the env ids of its blocks there, each checked to exist);
-- ``arms``?: each arm's algorithm and overrides of its block (``why``? says what the arm is for);
+- ``shared``?: settings that arms share (YAML anchors, merged with ``<<: *name``);
+- ``arms``?: each arm's algorithm, its environment (``env_id``?, where the experiment has several) and overrides of
+  its block (``why``? says what the arm is for);
 - ``seeds``: ``report`` (the reporting seeds of each profile: consecutive, the profile's ``seeds`` and ``first_seed``),
   ``search``? and ``held_out``? (seeds that chose, and seeds that chose nothing), ``chosen``? (what was chosen on
   which seeds: ``chose`` (what it chose, in words), ``study``, ``env_id``, ``seeds``, ``why``?; or ``{from: STUDY}``,
@@ -51,6 +53,7 @@ KEYS: dict[str, tuple[type | tuple[type, ...], bool]] = dict(
     follow_up=(str, False),
     settings=(str, False),
     blocks=(dict, True),
+    shared=(dict, False),
     arms=(dict, False),
     seeds=(dict, True),
     protocol=(dict, False),
@@ -64,7 +67,7 @@ _NESTED: dict[str, dict[str, tuple[type | tuple[type, ...], bool]]] = dict(
     seeds=dict(report=(dict, True), search=(list, False), held_out=(list, False), chosen=(list, False), why=(str, False)),
     publish=dict(page=(str, True), out=(str, True), files=(dict, True), runs=(dict, False), replaces=(list, False)),
     block=dict(file=(str, True), keys=(list, True)),
-    arm=dict(algo=(str, True), overrides=(dict, False), why=(str, False)),
+    arm=dict(algo=(str, True), env_id=(str, False), overrides=(dict, False), why=(str, False)),
     choice=dict(chose=(str, True), study=(str, True), env_id=(str, True), seeds=(list, True), why=(str, False)),
 )
 

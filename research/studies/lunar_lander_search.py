@@ -33,143 +33,80 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_bdqn.envs import LUNAR_LANDER_EVAL_ID, LUNAR_LANDER_ID
+from sb3_bdqn.envs import LUNAR_LANDER_ID
 from research.harness.data import write_data
 from research.harness.execution import load_episodes, load_final_evaluations, load_model
 from research.report.plots import pyplot
-from research.harness.runner import Choice, Context, Experiment, RunSpec, seed_text
+from research.harness.runner import Choice, Context, RunSpec, seed_text
+from research.harness.study_file import read_study, study_experiment, study_path
+
+#: The study's settings (``research/studies/lunar_lander_search.yml``, :mod:`~research.harness.study_file`)
+STUDY_FILE = study_path("lunar-lander-search")
+STUDY: dict[str, Any] = read_study(STUDY_FILE)
+_PROTOCOL: dict[str, Any] = STUDY["protocol"]
 
 #: The environment of the runs beyond the thesis' settings (1000-step training episodes, 4 stepped together)
 GOAL_ENV_ID = "LunarLander-v3"
 #: Steps of an evaluation episode (thesis section 4.2.4)
-EVAL_MAX_STEPS = 500
-
+EVAL_MAX_STEPS: int = _PROTOCOL["eval_max_steps"]
 #: Training environments of the goal runs, stepped together (the thesis run: one)
-GOAL_N_ENVS = 4
+GOAL_N_ENVS: int = _PROTOCOL["n_envs"]
 
-# Algorithm 2 as the thesis ran it on Lunar Lander (section 4.2.4, Table 4.1, hyperparams/bdqn.yml's thesis block):
-# a default-initialised residual of 50 neurons, a fresh Adam every merge, no clipping, C = 10000
-THESIS = dict(policy_kwargs=dict(residual_init="default", reset_optimizer=True, shrinkage=1.0), max_grad_norm=None)
-
-# Shared by the goal runs (LunarLander-v3, 1000-step training episodes, GOAL_N_ENVS environments stepped together:
-# C and the step budget count environment steps of all of them): RL Zoo's DQN values for Lunar Lander (lr 6.3e-4,
-# batch 128, 50k buffer, gamma 0.99, linear exploration to 0.1 over 12%), one hidden layer of 256, 2 gradient steps
-# per 4 environment steps (RL Zoo: 4)
-_BASE: dict[str, Any] = dict(
-    learning_rate=6.3e-4,
-    batch_size=128,
-    buffer_size=50_000,
-    learning_starts=1000,
-    gamma=0.99,
-    train_freq=1,
-    gradient_steps=2,
-    exploration_schedule_type="linear",
-    exploration_fraction=0.12,
-    exploration_final_eps=0.1,
-    policy_kwargs=dict(net_arch=[256]),
-)
-
-
-def _with(policy_kwargs: dict[str, Any] | None = None, **kwargs: Any) -> dict[str, Any]:
-    return {**_BASE, **kwargs, "policy_kwargs": {**_BASE["policy_kwargs"], **(policy_kwargs or {})}}
-
-
-# label -> (algorithm, environment of the Zoo block and of training, constructor overrides)
+#: label -> (algorithm, environment of the Zoo block and of training, constructor overrides): the study file's arms,
+#: each with the reason it was run (``why``)
 CONFIGS: dict[str, tuple[str, str, dict[str, Any]]] = {
-    # The thesis' failure, on the thesis' environment (2000-step training episodes)
-    "thesis_bdqn": ("bdqn", LUNAR_LANDER_ID, THESIS),
-    # this package's DQN (SB3's DQN with the thesis' options) with RL Zoo's target update interval for Lunar Lander
-    "dqn": ("dqn_baseline", GOAL_ENV_ID, _with(target_update_interval=250)),
-    "bdqn_c2500": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500)),
-    # 3-step Bellman residuals: each merge backs values up 3 steps instead of 1
-    "bdqn_c2500_n3": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500, n_steps=3)),
-    # as many merges as DQN's target updates (C = 250: 2000 merges), residuals shrinking from 256 to 16 neurons
-    "bdqn_c250_geo": (
-        "bdqn",
-        GOAL_ENV_ID,
-        _with(target_update_interval=250, residual_schedule={"type": "geometric", "factor": 0.99, "min": 16}),
-    ),
-    # twice the merges of bdqn_c2500 (C = 1250: 400 members of 256): the horizon limit of the thesis' failure
-    "bdqn_c1250": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=1250)),
-    # bdqn_c2500 with the learning rate decayed linearly to 0 over training: later residuals, fitting ever smaller
-    # corrections, take ever smaller Adam steps (Adam's step does not shrink with the loss)
-    "bdqn_c2500_lin": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500, learning_rate="lin_6.3e-4")),
-    # twice the gradient steps per residual (2500 instead of 1250: 4 per 4 environment steps, RL Zoo's value)
-    "bdqn_c2500_g4": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500, gradient_steps=4)),
-    # each residual starts from the hidden layers of the one just merged (its features), output layer zero
-    "bdqn_c2500_g4_warm": (
-        "bdqn",
-        GOAL_ENV_ID,
-        _with(policy_kwargs=dict(residual_init="warm_start"), target_update_interval=2500, gradient_steps=4),
-    ),
-    # four times the gradient steps per residual of bdqn_c2500 (5000: 8 per 4 environment steps)
-    "bdqn_c2500_g8": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500, gradient_steps=8)),
-    # the underfitting finding pushed one step further: 16 gradient steps per 4 environment steps (10,000 per
-    # residual), run on the search seed and, chosen beforehand, on the reporting seeds (hyperparams/bdqn.yml's
-    # LunarLander-v3 block until that became the classic suite's 1e5-step block)
-    "bdqn_c2500_g16": ("bdqn", GOAL_ENV_ID, _with(target_update_interval=2500, gradient_steps=16)),
-    # the DQN baseline of the reporting seeds: RL Zoo's gradient steps for DQN on Lunar Lander (1 per environment
-    # step), the other values as every run here
-    "dqn_g4": ("dqn_baseline", GOAL_ENV_ID, _with(target_update_interval=250, gradient_steps=4)),
-    # DQN at bdqn_c2500_g16's gradient steps (16 per 4 environment steps): the compute-matched baseline
-    "dqn_g16": ("dqn_baseline", GOAL_ENV_ID, _with(target_update_interval=250, gradient_steps=16)),
-    # tanh members: a ReLU member extrapolates linearly away from the states it was fitted on, and 200 of them add up
-    # their extrapolations where the policy goes next; a tanh member's output stays bounded there
-    "bdqn_c2500_tanh": (
-        "bdqn",
-        GOAL_ENV_ID,
-        _with(policy_kwargs=dict(activation_fn="torch.nn.Tanh"), target_update_interval=2500),
-    ),
-    # more, smaller members: C = 1000 with residuals shrinking from 256 to 32 neurons (factor 0.99 per merge)
-    "bdqn_c1000_geo": (
-        "bdqn",
-        GOAL_ENV_ID,
-        _with(target_update_interval=1000, residual_schedule={"type": "geometric", "factor": 0.99, "min": 32}),
-    ),
+    label: (arm["algo"], arm["env_id"], dict(arm["overrides"])) for label, arm in STUDY["arms"].items()
 }
 
 #: The seed the configurations were chosen on
-SEARCH_SEED = 100
+SEARCH_SEED: int = STUDY["seeds"]["search"][0]
+#: Seeds that chose nothing: the chosen BDQN and both DQNs are reported on them as well
+HELD_OUT_SEEDS: tuple[int, ...] = tuple(STUDY["seeds"]["held_out"])
+#: The choice of bdqn_c2500_g16 and the seeds it was made on (the study file's ``seeds.chosen``)
+CHOSEN = Choice(
+    STUDY["seeds"]["chosen"][0]["chose"],
+    STUDY["seeds"]["chosen"][0]["study"],
+    STUDY["seeds"]["chosen"][0]["env_id"],
+    tuple(STUDY["seeds"]["chosen"][0]["seeds"]),
+)
+#: The seed roles a run of a profile may name instead of a list of seeds (``report``: the profile's reporting seeds)
+SEED_ROLES: dict[str, tuple[int, ...] | None] = dict(search=(SEARCH_SEED,), held_out=HELD_OUT_SEEDS, report=None)
+
+
+def _settings(settings: dict[str, Any], study: dict[str, Any]) -> dict[str, Any]:
+    """A profile's settings with its runs' seeds resolved: ``(part, config, seeds, steps)``, seeds ``None``: reporting."""
+    runs = []
+    for run in settings["runs"]:
+        part, config, seeds, steps = run
+        if config not in CONFIGS:
+            raise ValueError(f"{STUDY_FILE}: profiles: run {list(run)}: no configuration {config!r} ({', '.join(CONFIGS)})")
+        if isinstance(seeds, str):
+            if seeds not in SEED_ROLES:
+                raise ValueError(
+                    f"{STUDY_FILE}: profiles: run {list(run)}: seeds {seeds!r} is none of {', '.join(SEED_ROLES)}"
+                )
+            seeds = SEED_ROLES[seeds]
+        runs.append((part, config, seeds, steps))
+    return {**settings, "runs": tuple(runs)}
+
+
+def _configs_of(part: str) -> tuple[str, ...]:
+    """The configurations of a part of the full profile, in its order."""
+    return tuple(dict.fromkeys(config for name, config, _, _ in RUNS if name == part))
+
+
+# The parts of the full profile: (part, config, seeds, steps); seeds None: the reporting seeds
+RUNS: tuple[tuple[str, str, tuple[int, ...] | None, int], ...] = _settings(dict(STUDY["profiles"]["full"]), STUDY)["runs"]
 #: The configurations reported on the reporting seeds: the chosen BDQN (first), the earlier choice bdqn_c2500_g8,
 #: this package's DQN with the same values and RL Zoo's gradient steps, and the same DQN at the chosen BDQN's gradient
 #: steps. bdqn_c2500_g16 was run on them after bdqn_c2500_g8 fell short there, so they served its choice too
-REPORTED = ("bdqn_c2500_g16", "bdqn_c2500_g8", "dqn_g4", "dqn_g16")
-#: Seeds that chose nothing: the chosen BDQN and both DQNs are reported on them as well
-HELD_OUT_SEEDS = (5, 6, 7, 8, 9)
+REPORTED = _configs_of("reporting")
 #: The configurations run on :data:`HELD_OUT_SEEDS`
-HELD_OUT = ("bdqn_c2500_g16", "dqn_g4", "dqn_g16")
-#: The choice of bdqn_c2500_g16 and the seeds it was made on
-CHOSEN = Choice(
-    "bdqn_c2500_g16, chosen on the search seed and, after bdqn_c2500_g8 fell short on the reporting seeds 0-4, on those",
-    "lunar-lander-search",
-    GOAL_ENV_ID,
-    (SEARCH_SEED, 0, 1, 2, 3, 4),
-)
+HELD_OUT = _configs_of("held-out")
 #: The second search on the search seed, one change at a time against ``bdqn_c2500``
-SEARCH = (
-    "bdqn_c2500",
-    "bdqn_c1250",
-    "bdqn_c2500_lin",
-    "bdqn_c2500_tanh",
-    "bdqn_c2500_g4",
-    "bdqn_c2500_g4_warm",
-    "bdqn_c2500_g8",
-    "bdqn_c2500_g16",
-)
-# The parts of the full profile: (part, config, seeds, steps); seeds None: the reporting seeds
-RUNS: tuple[tuple[str, str, tuple[int, ...] | None, int], ...] = (
-    ("thesis", "thesis_bdqn", (0,), 150_000),
-    ("first search", "bdqn_c2500", (0, 1), 500_000),
-    ("first search", "bdqn_c2500_n3", (SEARCH_SEED,), 500_000),
-    ("first search", "bdqn_c1000_geo", (0,), 500_000),
-    ("first search", "bdqn_c250_geo", (SEARCH_SEED,), 500_000),
-    ("first search", "dqn", (0,), 500_000),
-    *(("search", config, (SEARCH_SEED,), 500_000) for config in SEARCH),
-    *(("reporting", config, None, 500_000) for config in REPORTED),
-    *(("held-out", config, HELD_OUT_SEEDS, 500_000) for config in HELD_OUT),
-)
+SEARCH = _configs_of("search")
 #: The parts whose runs get the contribution analysis (:func:`contributions`)
-CONTRIBUTION_PARTS = ("thesis", "first search", "search")
+CONTRIBUTION_PARTS: tuple[str, ...] = tuple(_PROTOCOL["contribution_parts"])
 
 
 def config_spec(config: str, seed: int, steps: int, settings: dict[str, Any]) -> RunSpec:
@@ -193,10 +130,10 @@ def config_spec(config: str, seed: int, steps: int, settings: dict[str, Any]) ->
         overrides={**overrides, **settings.get("overrides", {})},
         variant=config,
         env_id=env_id,
-        eval_env_id=LUNAR_LANDER_EVAL_ID if thesis else None,
+        eval_env_id=_PROTOCOL["thesis_eval_env_id"] if thesis else None,
         eval_env_kwargs={**({} if thesis else dict(max_episode_steps=EVAL_MAX_STEPS)), **settings.get("eval_env_kwargs", {})},
         env_kwargs=settings.get("env_kwargs", {}),
-        n_eval_episodes=5,
+        n_eval_episodes=_PROTOCOL["eval_episodes"],
         eval_every=settings["eval_every"],
         max_steps=steps,
         final_eval_episodes=tuple(settings["final_eval_episodes"]),
@@ -749,50 +686,8 @@ def _report(rows: pd.DataFrame, context: Context) -> tuple[pd.DataFrame, dict[st
     return pd.concat(tables, ignore_index=True), headline
 
 
-LUNAR_LANDER_SEARCH = Experiment(
-    "lunar-lander-search",
-    "",
-    "Lunar Lander beyond the thesis: its BDQN's failure, two searches on seed 100, the chosen BDQN and DQN on seeds 0-9",
-    full=dict(
-        seeds=5,
-        runs=RUNS,
-        eval_every=10_000,
-        final_eval_episodes=(20, 100),
-        heuristic_episodes=30,
-    ),
-    smoke=dict(
-        seeds=2,
-        runs=(
-            ("thesis", "thesis_bdqn", (0,), 800),
-            ("search", "bdqn_c1000_geo", (SEARCH_SEED,), 2000),
-            *(("reporting", config, None, 800) for config in ("bdqn_c2500_g16", "dqn_g4")),
-            ("held-out", "bdqn_c2500_g16", (5,), 800),
-        ),
-        eval_every=400,
-        final_eval_episodes=(2, 4),
-        heuristic_episodes=3,
-        overrides=dict(learning_starts=200, batch_size=32, gradient_steps=1),
-        env_kwargs=dict(max_episode_steps=100),
-        eval_env_kwargs=dict(max_episode_steps=50),
-    ),
-    build=_build,
-    report=_report,
-    page="beyond_the_thesis.md",
-    out="lunar",
-    chosen=(CHOSEN,),
-    # each run's own files: the page's data, published also for a subset of the runs (runs made at different times
-    # add up in the documentation's folder)
-    publish_runs={f"{RUN_FILES}/*": "data/lunar_lander_search/"},
-    publish={
-        "beyond_lunar_lander_held_out.png": "images/",
-        "beyond_thesis_failure.png": "images/",
-        "beyond_lunar_search.png": "images/",
-        "beyond_lunar_lander.png": "images/",
-        "beyond_contributions_thesis_bdqn_s0.png": "images/",
-        "beyond_contributions_bdqn_c2500_s100.png": "images/",
-        "beyond_contributions_bdqn_c2500_g16_s100.png": "images/",
-    },
-)
+#: The study, built from its study file
+LUNAR_LANDER_SEARCH = study_experiment(STUDY, STUDY_FILE, globals())
 
 __all__ = [
     "CHOSEN",
@@ -806,6 +701,7 @@ __all__ = [
     "RUN_FILES",
     "SEARCH",
     "SEARCH_SEED",
+    "STUDY",
     "config_spec",
     "contributions",
     "heuristic_trajectories",
