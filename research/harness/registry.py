@@ -2,7 +2,9 @@
 The experiments of ``python -m research NAME`` (:data:`EXPERIMENTS`) and how one runs (:func:`run_experiment`): the
 thesis' figures of chapter 4 (:mod:`~research.studies.thesis`) and the studies beyond the thesis that the
 documentation reports: the learning-quality study on the Pendulum (:mod:`~research.studies.learning_quality`) and
-the Lunar Lander search (:mod:`~research.studies.lunar_lander_search`).
+the Lunar Lander search (:mod:`~research.studies.lunar_lander_search`). Every experiment's settings are one study
+file, ``research/studies/<name>.yml`` (:mod:`~research.harness.study_file`); those modules hold the code that
+builds and reports its runs.
 Every experiment runs through the one runner (:func:`~research.harness.backends.run_specs`): resumable, runs
 shared between experiments run once when they share an output directory, tidy results.
 """

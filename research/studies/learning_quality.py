@@ -20,6 +20,10 @@ Parts:
 The grid reports the best variant on the seeds that chose it (0-9, :data:`PENDULUM_DEFAULTS`); the thesis' figures
 (:mod:`~research.studies.thesis`) report the chosen defaults on seeds 10-19.
 
+The settings (the variants and their overrides, the seeds and what the study chose on them, the profiles) are the
+study file ``research/studies/learning_quality.yml`` (:data:`STUDY`); this module holds the code that builds the
+runs, chooses the best variant and reports.
+
 Runs that two parts share run once; finished runs under ``--out`` are not rerun. The experiment's folder gets
 ``results.csv``, ``per_run.csv``, ``summary.csv`` (per variant and hidden size), ``curves.csv`` (seed means per
 iteration), ``learning_quality_grid.csv`` (the grid's curves), the two Markdown tables, the figures and

@@ -10,7 +10,10 @@ the 100 episodes extend the 20). One torch thread per run. The configurations (:
 seed (:data:`SEARCH_SEED`), the reported configurations (:data:`REPORTED`) on the reporting seeds 0-4 (500,000 steps
 each), and the chosen BDQN with both DQNs on the held-out seeds 5-9 (:data:`HELD_OUT_SEEDS`). ``bdqn_c2500_g16`` was
 run on the reporting seeds after ``bdqn_c2500_g8`` had fallen short there (:data:`CHOSEN`), so only the held-out
-seeds chose nothing.
+seeds chose nothing. The settings are the study file ``research/studies/lunar_lander_search.yml`` (:data:`STUDY`):
+the configurations with the reason for each, the parts' runs (their seeds a list or a role: ``search``,
+``held_out``, ``report``), the seeds and what was chosen on them, the protocol and how the settings came about
+(``history``); this module holds the code.
 
 The report: ``summary.md`` (one table per part, so that a configuration run on the search seed and on the reporting
 seeds is never averaged over both; the thesis run's evaluations and training landings; the depth of the values along

@@ -16,21 +16,23 @@ name                    thesis figure   what
 ``timing``              4.11            Pendulum, time between target updates, 200 neurons, C = 1000
 ======================  ==============  ==========================================================================
 
-Every run takes its settings from the Zoo files (``hyperparams/bdqn.yml``, ``hyperparams/dqn_baseline.yml``) and
-the experiment's explicit overrides (hidden neurons, C, batch size, ``double_q``, prioritized replay), through
-:class:`~research.harness.runner.RunSpec`. The figures that compare BDQN with DQN (4.3-4.7) run the arms of
-:func:`~research.harness.arms.comparison_arms`: Algorithm 2 as written (``bdqn_alg2``), BDQN with the project's
-defaults (``bdqn``), DQN at BDQN's gradient steps per environment step where they differ from DQN's (``dqn_gs2`` on
-the Pendulum) and DQN as the thesis ran it (``dqn``); the arm is the runs' variant. The Pendulum figures report on
-seeds 10-19: the project's defaults were chosen on seeds 0-9
-(:data:`~research.studies.learning_quality.PENDULUM_DEFAULTS`); ``--first-seed 0`` runs the seeds of the
-earlier figures, with their run ids. Each experiment
-writes its per-run data file (``data.csv``, :mod:`~research.harness.data`), and ``--publish docs`` copies it,
-its ``summary.json`` and its figures where the results page takes them from
-(:mod:`~research.report.results_page`). Each experiment has a ``full`` profile (the thesis' protocol) and a
-``smoke`` profile (seconds, for the tests). Pendulum runs record the value grid (``value_grid``), so that runs that
-two experiments share (e.g. BDQN with 15 neurons and C = 400 in ``double`` and ``value-function``) run once when the
-experiments share an output directory.
+The settings of each figure are its study file, ``research/studies/<name>.yml`` (``model_complexity.yml`` ...
+``timing.yml``, read by :mod:`~research.harness.study_file`): the Zoo blocks its runs start from
+(``hyperparams/bdqn.yml``, ``hyperparams/dqn_baseline.yml``), its arms and their overrides (``double_q``, prioritized
+replay, ...), its seeds, its protocol, the grids of its ``full`` profile (the thesis' protocol) and ``smoke`` profile
+(seconds, for the tests), and what ``--publish`` copies. This module holds the code only: the functions that build
+each figure's runs (:class:`~research.harness.runner.RunSpec`) and report them, which the files name. The figures
+that compare BDQN with DQN (4.3-4.7) run the arms their files state, Algorithm 2 as written (``bdqn_alg2``), BDQN
+with the project's defaults (``bdqn``) and DQN as the thesis ran it (``dqn``), and the DQN at BDQN's gradient steps
+per environment step where they differ from DQN's (``dqn_gs2`` on the Pendulum) that
+:func:`~research.harness.arms.comparison_arms` adds; the arm is the runs' variant. The Pendulum figures report on
+seeds 10-19 (their files' ``seeds.report``): the project's defaults were chosen on seeds 0-9
+(:data:`~research.studies.learning_quality.PENDULUM_DEFAULTS`, stated in ``learning_quality.yml``); ``--first-seed 0``
+runs the seeds of the earlier figures, with their run ids. Each experiment writes its per-run data file
+(``data.csv``, :mod:`~research.harness.data`), and ``--publish docs`` copies it, its ``summary.json`` and its
+figures where the results page takes them from (:mod:`~research.report.results_page`). Pendulum runs record the
+value grid (``value_grid`` of the files' protocol), so that runs that two experiments share (e.g. BDQN with 15
+neurons and C = 400 in ``double`` and ``value-function``) run once when the experiments share an output directory.
 
 Run with ``python -m research NAME`` (:mod:`research.harness.cli`) or
 :func:`~research.harness.registry.run_experiment`.
