@@ -22,7 +22,10 @@ A study file's keys (:data:`KEYS`; ``?``: optional):
 - ``profiles``: the settings of ``full`` and ``smoke`` (YAML lists become tuples);
 - ``publish``: ``page``, ``out`` (``runs/<out>-<profile>``), ``files`` (glob -> where under the documentation folder),
   ``runs``? (the files of single runs), ``replaces``?;
-- ``data_columns``, ``in_parts``?, ``history``? (how the settings came about, as data).
+- ``data_columns``, ``in_parts``?, ``history``? (how the settings came about, as data);
+- ``claims``?: the thesis' claims that the results page gives a verdict on, by key: ``claim`` (the words, ``{...}``
+  filled in from the data), ``compares``? (arms), ``expect``? (the side the thesis puts the first arm on:
+  :data:`EXPECTED_SIDES`), ``values``? (the thesis' numbers it is tested against), ``why``?.
 
 A file with an unknown key, a missing one or a value of the wrong type is refused with an error that names the file,
 the key and what it allows.
@@ -62,14 +65,20 @@ KEYS: dict[str, tuple[type | tuple[type, ...], bool]] = dict(
     data_columns=(list, True),
     in_parts=(bool, False),
     history=(list, False),
+    claims=(dict, False),
 )
 _NESTED: dict[str, dict[str, tuple[type | tuple[type, ...], bool]]] = dict(
     seeds=dict(report=(dict, True), search=(list, False), held_out=(list, False), chosen=(list, False), why=(str, False)),
     publish=dict(page=(str, True), out=(str, True), files=(dict, True), runs=(dict, False), replaces=(list, False)),
     block=dict(file=(str, True), keys=(list, True)),
     arm=dict(algo=(str, True), env_id=(str, False), overrides=(dict, False), why=(str, False)),
+    claim=dict(claim=(str, True), compares=(list, False), expect=(str, False), values=(dict, False), why=(str, False)),
     choice=dict(chose=(str, True), study=(str, True), env_id=(str, True), seeds=(list, True), why=(str, False)),
 )
+
+
+#: The sides a claim may put the first arm it compares on (:func:`~research.report.verdicts.claim_outcome`)
+EXPECTED_SIDES = ("ahead", "behind", "level")
 
 
 class StudyFileError(ValueError):
@@ -167,6 +176,16 @@ def read_study(path: str | Path) -> dict[str, Any]:
         _check_keys(path, f"arms.{arm}.", settings, _NESTED["arm"])
         if settings["algo"] not in ALGOS:
             raise StudyFileError(f"{path}: arms.{arm}.algo must be one of {', '.join(ALGOS)}, got {settings['algo']!r}")
+    for key, claim in study.get("claims", {}).items():
+        _check_keys(path, f"claims.{key}.", claim, _NESTED["claim"])
+        if claim.get("expect", "ahead") not in EXPECTED_SIDES:
+            raise StudyFileError(
+                f"{path}: claims.{key}.expect must be one of {', '.join(EXPECTED_SIDES)}, got {claim['expect']!r}"
+            )
+        arms = set(study.get("arms", {}))
+        unknown = [arm for arm in claim.get("compares", []) if arm not in arms and not str(arm).startswith("dqn_gs")]
+        if arms and unknown:
+            raise StudyFileError(f"{path}: claims.{key}.compares: no arm {unknown[0]!r}; the arms: {', '.join(arms)}")
     profiles = _check_keys(path, "profiles.", study["profiles"], {profile: (dict, True) for profile in PROFILES})
     _check_seeds(path, study["seeds"], profiles)
     if not all(isinstance(column, str) for column in study["data_columns"]):
@@ -276,6 +295,7 @@ def load_experiment(name: str, namespace: Mapping[str, Any] | None = None) -> Ex
 
 
 __all__ = [
+    "EXPECTED_SIDES",
     "KEYS",
     "STUDIES",
     "StudyFileError",

@@ -1,12 +1,16 @@
 """
 The sections of the thesis' figures on the results page (``docs/results.md``), one renderer per experiment
 (:data:`RENDERERS`): each recomputes its tables and the verdicts of the thesis' claims from the experiment's data file
-alone (:class:`~research.report.published.Published`), per arm and per comparison of equal gradient steps.
+alone (:class:`~research.report.published.Published`), per arm and per comparison of equal gradient steps. The
+claims (their words, the arms they compare, the side the thesis puts the first on and the thesis' numbers) are the
+``claims`` of each experiment's study file (``research/studies/<name>.yml``); how a verdict is drawn is here.
 """
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -15,6 +19,7 @@ from research.harness.arms import Arm, arm_label, comparisons
 from research.harness.data import run_keys
 from research.report.published import Published, comparison_label, data_arms, header, per_run, select
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
+from research.harness.study_file import read_study, study_path
 from research.report.verdicts import (
     MINUS,
     Claim,
@@ -43,12 +48,41 @@ class Section:
     claims: list[Claim]
 
 
+@functools.cache
+def _claims(name: str) -> dict[str, dict[str, Any]]:
+    """The claims of a thesis figure's study file, by key."""
+    return dict(read_study(study_path(name))["claims"])
+
+
+def claim(name: str, key: str) -> dict[str, Any]:
+    """
+    A claim of a thesis figure's study file.
+
+    :param name: The experiment
+    :param key: The claim's key in its file's ``claims``
+    :return: ``claim`` (the words), ``compares``, ``expect`` (the side, ``"ahead"`` by default) and ``values``
+    """
+    entry = _claims(name)[key]
+    return dict(
+        entry,
+        compares=list(entry.get("compares", [])),
+        expect=entry.get("expect", "ahead"),
+        values=dict(entry.get("values", {})),
+    )
+
+
+def stated(name: str, key: str, **filled: Any) -> str:
+    """The words of a claim, its ``{...}`` filled in from its ``values`` and ``filled``."""
+    entry = claim(name, key)
+    return str(entry["claim"]).format(**{**entry["values"], **filled})
+
+
 # -------------------------------------------------------------------------------------------- model-complexity
 
 #: The thesis' protocol: Algorithm 2 against DQN, one gradient step each
-THESIS_PAIR = ("bdqn_alg2", "dqn")
+THESIS_PAIR = tuple(claim("model-complexity", "strongly_outperformed")["compares"])
 #: "Slightly higher" (Fig. 4.3): a peak higher by at most this many points, a third of the thesis' peak of -150
-SLIGHTLY = 50.0
+SLIGHTLY = float(claim("model-complexity", "slightly_higher")["values"]["slightly"])
 
 
 def _pairs(table: pd.DataFrame) -> list[tuple[Arm, Arm]]:
@@ -97,21 +131,27 @@ def render_model_complexity(published: Published) -> Section:
         if (bdqn.key, dqn.key) == THESIS_PAIR:
             claims.append(
                 Claim(
-                    f'BDQN "strongly outperformed" DQN at {window_hidden[0]}-{window_hidden[-1]} neurons and '
-                    f"iterations {window_iterations[0]}-{window_iterations[1]} (Algorithm 2 against DQN, one gradient "
-                    "step each)",
-                    claim_outcome(found.low, found.high, "ahead"),
+                    stated(
+                        "model-complexity",
+                        "strongly_outperformed",
+                        low=window_hidden[0],
+                        high=window_hidden[-1],
+                        first=window_iterations[0],
+                        last=window_iterations[1],
+                    ),
+                    claim_outcome(found.low, found.high, claim("model-complexity", "strongly_outperformed")["expect"]),
                     f"Difference of the window means {found.text()} ({number(found.a)} against {number(found.b)}).",
                 )
             )
     by_key = {arm.key: row for arm, row in zip(arms, peak_rows, strict=True)}
     others = [f"{arm_label(arm.key)}: {by_key[arm.key][2]}" for arm in arms if arm.algo == "bdqn" and arm.key != "bdqn_alg2"]
+    peak = claim("model-complexity", "peak")
     if "bdqn_alg2" in by_key:
         mean, low, high, h, k = _peak(table, "bdqn_alg2", "hidden")
-        outcome = within(-150, low, high)
+        outcome = within(peak["values"]["peak"], low, high)
         claims.append(
             Claim(
-                "BDQN peaks at about -150",
+                stated("model-complexity", "peak"),
                 outcome,
                 f"Algorithm 2's best cell of seed means is {interval(mean, low, high)} ({h} neurons, iteration {k})"
                 + (f"; {'; '.join(others)}." if others else "."),
@@ -122,8 +162,7 @@ def render_model_complexity(published: Published) -> Section:
         gap = peak_dqn - peak_alg2
         claims.append(
             Claim(
-                f'DQN peaks "slightly higher" than BDQN (slightly: higher by at most {number(SLIGHTLY)} points, a third '
-                "of the thesis' -150; the thesis gives no number)",
+                stated("model-complexity", "slightly_higher", slightly=number(SLIGHTLY)),
                 threshold(gap, 0 < gap <= SLIGHTLY),
                 f"Best cells of seed means: DQN {number(peak_dqn)}, Algorithm 2 {number(peak_alg2)}, DQN "
                 f"{'higher' if gap > 0 else 'lower'} by {number(abs(gap))} (maxima of noisy means, no interval).",
@@ -187,7 +226,8 @@ def _update_rate_claims(
     steps (Algorithm 2 against the thesis' DQN, the project's defaults against DQN at their steps); ``cells_by_pair``:
     ``(bdqn arm, dqn arm, its cells)`` per pair, the cells of :func:`_cell_differences` after the last iteration."""
     claims: list[Claim] = []
-    slow = [C for C in Cs if C > 200]
+    similar = claim("update-rate", "rather_similar")
+    slow = [C for C in Cs if C > similar["values"]["above"]]
     for bdqn, dqn, cells in cells_by_pair:
         if bdqn.gradient_steps != dqn.gradient_steps:
             continue
@@ -200,8 +240,8 @@ def _update_rate_claims(
             )
             claims.append(
                 Claim(
-                    f'At {size} neurons the two are "rather similar" for C above 200 ({pair})',
-                    combine([claim_outcome(found.low, found.high, "level") for found in level.values()]),
+                    stated("update-rate", "rather_similar", size=size, pair=pair),
+                    combine([claim_outcome(found.low, found.high, similar["expect"]) for found in level.values()]),
                     f"BDQN {MINUS} DQN, mean of iterations 20-30 at the heat-maps' size (similar where the interval "
                     f"contains 0, else ahead or behind): {evidence}.",
                 )
@@ -210,7 +250,7 @@ def _update_rate_claims(
         counts = _side_counts(cells)
         claims.append(
             Claim(
-                f"BDQN improved upon DQN at every C, especially with less complex models ({pair})",
+                stated("update-rate", "improved_at_every_C", pair=pair),
                 "contradicted" if counts["behind"] else ("reproduced" if ahead_everywhere else "not shown"),
                 f"BDQN {MINUS} DQN after the last iteration: ahead in {counts['ahead']} of {len(cells)} cells, behind in "
                 f"{counts['behind']}; at every C ahead somewhere: {'yes' if ahead_everywhere else 'no'}.",
@@ -218,12 +258,13 @@ def _update_rate_claims(
         )
     means = table[table["iteration"] == table["iteration"].max()].groupby(["arm", "C", "hidden"])["score"].mean()
     best = float(means.max())
-    reached = means[means >= -100]
+    score = claim("update-rate", "fewer_neurons")["values"]["score"]
+    reached = means[means >= score]
     claims.append(
         Claim(
-            "With slower updates both need fewer neurons to reach scores up to -100",
+            stated("update-rate", "fewer_neurons"),
             "reproduced" if len(reached) else "contradicted",
-            f"Seed means after the last iteration reach -100 in {len(reached)} of {len(means)} cells of all arms; "
+            f"Seed means after the last iteration reach {score} in {len(reached)} of {len(means)} cells of all arms; "
             f"the best is {number(best)}.",
         )
     )
@@ -234,7 +275,7 @@ def _update_rate_claims(
     )
     claims.append(
         Claim(
-            "Except for C = 50 both algorithms learned stable policies given enough hidden neurons",
+            stated("update-rate", "stable_policies"),
             "not shown",
             "The thesis gives no threshold for a stable policy, so no verdict is drawn. The best size's seed mean after "
             f"the last iteration per C: {each}.",
@@ -310,8 +351,8 @@ def _sparse_claims(metrics: pd.DataFrame) -> list[Claim]:
     mean, low, high = bootstrap_ci(first)
     claims.append(
         Claim(
-            "Every agent took around 10,000 steps to finish its first episode",
-            within(10_000, low, high),
+            stated("sparse-rewards", "first_episode"),
+            within(claim("sparse-rewards", "first_episode")["values"]["steps"], low, high),
             f"First episode over all arms and panels: {interval(mean, low, high)} steps.",
         )
     )
@@ -323,12 +364,11 @@ def _sparse_claims(metrics: pd.DataFrame) -> list[Claim]:
             )
             for C in sorted(small["C"].unique())
         }
-        outcomes = [claim_outcome(f.low, f.high, "behind") for f in found.values()]
+        outcomes = [claim_outcome(f.low, f.high, claim("sparse-rewards", "fewer_steps")["expect"]) for f in found.values()]
         evidence = "; ".join(f"C = {C}: {f.text()}" for C, f in found.items())
         claims.append(
             Claim(
-                f"With {int(small['hidden'].iloc[0])} hidden neurons BDQN required fewer steps overall than DQN "
-                f"({arm_label(bdqn)})",
+                stated("sparse-rewards", "fewer_steps", hidden=int(small["hidden"].iloc[0]), arm=arm_label(bdqn)),
                 combine(outcomes),
                 f"Steps for 50 episodes, BDQN {MINUS} DQN: {evidence}.",
             )
@@ -336,39 +376,40 @@ def _sparse_claims(metrics: pd.DataFrame) -> list[Claim]:
     Cs = sorted(metrics["C"].unique())
     if len(Cs) > 1:
         slow, fast = Cs[-1], Cs[0]
+        side = claim("sparse-rewards", "slower_is_better")["expect"]
         for arm in [arm.key for arm in data_arms(metrics)]:
             outcomes, said = [], []
             for hidden, runs in metrics[metrics["arm"] == arm].groupby("hidden"):
                 steps = [runs[runs["C"] == C]["total"].to_numpy() for C in (slow, fast)]
                 better = difference(steps[0], steps[1])
                 spread, low, high = bootstrap_difference_ci(steps[0], steps[1], statistic="std")
-                outcomes += [claim_outcome(better.low, better.high, "behind"), claim_outcome(low, high, "behind")]
+                outcomes += [claim_outcome(better.low, better.high, side), claim_outcome(low, high, side)]
                 said.append(f"{hidden} hidden: {better.text()}, standard deviation {interval(spread, low, high, sign=True)}")
             claims.append(
                 Claim(
-                    f"With the slower update rate both did better (fewer steps) with less variance ({arm_label(arm)})",
+                    stated("sparse-rewards", "slower_is_better", arm=arm_label(arm)),
                     combine(outcomes),
                     f"Steps for 50 episodes over the seeds, C = {slow} {MINUS} C = {fast}: {'; '.join(said)}.",
                 )
             )
     large = metrics[metrics["hidden"] == metrics["hidden"].max()]
+    solved = claim("sparse-rewards", "solved")["values"]
     for arm in [arm.key for arm in data_arms(large)]:
         mean, low, high = bootstrap_ci(large[large["arm"] == arm]["late"].to_numpy())
         claims.append(
             Claim(
-                f"With {int(large['hidden'].iloc[0])} hidden neurons both solve the task in about 300-500 steps after "
-                f"episode 20 ({arm_label(arm)})",
-                inside(low, high, 300, 500),
+                stated("sparse-rewards", "solved", hidden=int(large["hidden"].iloc[0]), arm=arm_label(arm)),
+                inside(low, high, solved["low"], solved["high"]),
                 f"Median episode length after episode 20, both C: {interval(mean, low, high)} (reproduced where the "
-                "interval lies in 300-500, contradicted where it misses that range).",
+                f"interval lies in {solved['low']}-{solved['high']}, contradicted where it misses that range).",
             )
         )
     for bdqn in [arm.key for arm in data_arms(metrics) if arm.algo == "bdqn"]:
         mean, low, high = bootstrap_ci(metrics[metrics["arm"] == bdqn]["drift"].to_numpy())
         claims.append(
             Claim(
-                f'In the last episodes BDQN "slightly overfits": more steps again ({arm_label(bdqn)})',
-                claim_outcome(low, high, "ahead"),
+                stated("sparse-rewards", "overfits", arm=arm_label(bdqn)),
+                claim_outcome(low, high, claim("sparse-rewards", "overfits")["expect"]),
                 f"Median of episodes 36-50 minus that of 21-35, per run: {interval(mean, low, high, sign=True)}.",
             )
         )
@@ -455,38 +496,42 @@ def render_lunar_lander(published: Published) -> Section:
     table = _moving(published.table)
     rows, claims, plateaus = [], [], []
     seeds, largest = table["seed"].nunique(), int(table["hidden"].max())
+    dqn_200, never = claim("lunar-lander", "dqn_collects_200"), claim("lunar-lander", "bdqn_never_positive")["values"]
     for arm in data_arms(table):
         for hidden in sorted(table[table["arm"] == arm.key]["hidden"].unique()):
             group = table[(table["arm"] == arm.key) & (table["hidden"] == hidden)]
             row, values = _lunar_row(arm.key, int(hidden), group.groupby("episode")["moving"].mean())
             rows.append(row)
             plateaus.append((f"{arm_label(arm.key)}, {hidden} hidden", values["plateau"]))
-            if arm.key == "dqn" and hidden == largest:
+            if [arm.key] == dqn_200["compares"] and hidden == largest:
+                at_least = dqn_200["values"]["at_least"]
                 claims.append(
                     Claim(
-                        f"DQN with the largest model ({hidden} hidden) eventually collects about 200 points",
-                        threshold(values["last"], values["last"] >= 180),
+                        stated("lunar-lander", "dqn_collects_200", hidden=hidden),
+                        threshold(values["last"], values["last"] >= at_least),
                         f"Its mean curve (5-episode moving average) averages {number(values['last'])} over its last 50 "
-                        f"episodes (about 200: 180 or more); its peak is {number(values['peak'])}."
-                        + _fewer_seeds(group, seeds),
+                        f"episodes (about {dqn_200['values']['score']}: {at_least} or more); its peak is "
+                        f"{number(values['peak'])}." + _fewer_seeds(group, seeds),
                     )
                 )
             if arm.algo == "bdqn":
                 claims.append(
                     Claim(
-                        f"BDQN never achieves positive scores consistently ({arm_label(arm.key)}, {hidden} hidden)",
-                        threshold(values["positive"], values["positive"] < 0.5),
+                        stated("lunar-lander", "bdqn_never_positive", arm=arm_label(arm.key), hidden=hidden),
+                        threshold(values["positive"], values["positive"] < never["consistently"]),
                         f"Its mean curve is positive at {number(100 * values['positive'])}% of the episodes from 50 on "
                         "(consistently: half of them or more).",
                     )
                 )
     finite = [value for value in plateaus if np.isfinite(value[1])]
-    outside = [f"{label} ({number(value)})" for label, value in finite if not -100 <= value <= -20]
+    hovering = claim("lunar-lander", "hovering")["values"]
+    outside = [f"{label} ({number(value)})" for label, value in finite if not hovering["low"] <= value <= hovering["high"]]
     claims.append(
         Claim(
-            "Both algorithms reach a score of about -60 (hovering) reasonably fast",
+            stated("lunar-lander", "hovering"),
             threshold(float(np.mean([value for _, value in finite])) if finite else math.nan, bool(finite) and not outside),
-            "The median of the mean curve over episodes 20-200 is about -60 (between -100 and -20) for "
+            f"The median of the mean curve over episodes 20-200 is about {hovering['score']} (between {hovering['low']} "
+            f"and {hovering['high']}) for "
             f"{len(finite) - len(outside)} of the {len(finite)} arms and sizes"
             + (f"; outside: {'; '.join(outside)}." if outside else "."),
         )
@@ -529,24 +574,24 @@ def _final_and_late(table: pd.DataFrame) -> tuple[int, pd.Series, pd.Series]:
 def render_double(published: Published) -> Section:
     table = published.table
     last, final, late = _final_and_late(table)
+    similar = claim("double", "rather_similar")
+    double, single = similar["compares"]
     rows, outcomes = [], []
     for hidden in sorted(table["hidden"].unique()):
         for C in sorted(table["C"].unique()):
-            found = difference(
-                select(late, arm="Double BDQN", hidden=hidden, C=C), select(late, arm="BDQN", hidden=hidden, C=C)
-            )
-            outcomes.append(claim_outcome(found.low, found.high, "level"))
+            found = difference(select(late, arm=double, hidden=hidden, C=C), select(late, arm=single, hidden=hidden, C=C))
+            outcomes.append(claim_outcome(found.low, found.high, similar["expect"]))
             rows.append(
                 [
                     f"{hidden}, {C}",
-                    mean_text(select(final, arm="BDQN", hidden=hidden, C=C)),
-                    mean_text(select(final, arm="Double BDQN", hidden=hidden, C=C)),
+                    mean_text(select(final, arm=single, hidden=hidden, C=C)),
+                    mean_text(select(final, arm=double, hidden=hidden, C=C)),
                     found.text(),
                 ]
             )
     claims = [
         Claim(
-            'BDQN and Double BDQN "performed rather similar" at every C and model size',
+            stated("double", "rather_similar"),
             combine(outcomes),
             f"The interval of Double BDQN - BDQN over iterations 20-30 contains 0 in "
             f"{outcomes.count('not contradicted')} of {len(outcomes)} panels (similar: no difference detected).",
@@ -580,6 +625,7 @@ def render_value_function(published: Published) -> Section:
     at_last = table[table["iteration"] == last]
     overall = per_run(table, "q_max", "max")
     rows, claims = [], []
+    overestimates, below = claim("value-function", "overestimates"), claim("value-function", "only_double_below_zero")
     for arm in dict.fromkeys(table["arm"]):
         q_last = at_last[at_last["arm"] == arm]["q_max"].to_numpy()
         q_all = select(overall, arm=arm)
@@ -594,20 +640,20 @@ def render_value_function(published: Published) -> Section:
             ]
         )
         mean, low, high = bootstrap_ci(q_all)
-        if arm in ("DQN", "BDQN"):
+        if arm in overestimates["compares"]:
             claims.append(
                 Claim(
-                    f"{arm} overestimates (values up to 6 where every true value is at most 0)",
-                    claim_outcome(low, high, "ahead"),
+                    stated("value-function", "overestimates", arm=arm),
+                    claim_outcome(low, high, overestimates["expect"]),
                     f"Its largest value on the grid over all iterations: {interval(mean, low, high, 2)} (overestimation: "
-                    "the interval above 0; the thesis' 6 is the size, not tested).",
+                    f"the interval above 0; the thesis' {overestimates['values']['size']} is the size, not tested).",
                 )
             )
-        if arm == "Double BDQN":
+        if arm in below["compares"]:
             positive = int((q_all > 0).sum())
             claims.append(
                 Claim(
-                    "Only Double BDQN stays below 0 with all its values",
+                    stated("value-function", "only_double_below_zero"),
                     "reproduced" if positive == 0 else "contradicted",
                     f"{positive} of {len(q_all)} Double BDQN runs have a positive value on the grid at some iteration.",
                 )
@@ -654,27 +700,28 @@ def _per_claims(table: pd.DataFrame, final: pd.Series, found: dict[tuple[int, in
     cell = found[big, slow]
     claims.append(
         Claim(
-            f"With C = {slow} and batch {big} prioritized replay did not improve the results",
-            claim_outcome(cell.low, cell.high, "level"),
+            stated("per", "no_improvement", slow=slow, big=big),
+            claim_outcome(cell.low, cell.high, claim("per", "no_improvement")["expect"]),
             f"Prioritized {MINUS} uniform over iterations 20-30: {cell.text()}.",
         )
     )
     cell = found[small, fast]
+    per, uniform = claim("per", "less_variance")["compares"]
     variance = bootstrap_difference_ci(
-        select(final, arm="prioritized", batch=big, C=slow), select(final, arm="uniform", batch=big, C=slow), statistic="std"
+        select(final, arm=per, batch=big, C=slow), select(final, arm=uniform, batch=big, C=slow), statistic="std"
     )
     claims.append(
         Claim(
-            f"With C = {slow} and batch {big} prioritized replay gave less variance in the last iterations",
-            claim_outcome(variance[1], variance[2], "behind"),
+            stated("per", "less_variance", slow=slow, big=big),
+            claim_outcome(variance[1], variance[2], claim("per", "less_variance")["expect"]),
             f"Standard deviation over the seeds of the score after iteration {last}, prioritized {MINUS} uniform: "
             f"{interval(*variance, sign=True)}.",
         )
     )
     claims.append(
         Claim(
-            f"With batch {small} and the faster C = {fast} it improved learning slightly",
-            claim_outcome(cell.low, cell.high, "ahead"),
+            stated("per", "improved_slightly", small=small, fast=fast),
+            claim_outcome(cell.low, cell.high, claim("per", "improved_slightly")["expect"]),
             f"Prioritized {MINUS} uniform over iterations 20-30: {cell.text()}.",
         )
     )
@@ -728,43 +775,46 @@ def _timing_claims(totals: pd.Series, growth: pd.Series, second: pd.Series, devi
     def compare(a: str, b: str, series: pd.Series) -> Difference:
         return difference(select(series, arm=a, device=device), select(series, arm=b, device=device))
 
-    uncached, dqn = "BDQN, uncached (thesis)", "DQN"
+    slower, grows = claim("timing", "bdqn_slower"), claim("timing", "bdqn_grows")
+    uncached, dqn = slower["compares"]
     arms = set(totals.index.get_level_values("arm"))
     if {uncached, dqn} <= arms:
         found = compare(uncached, dqn, totals)
         claims.append(
             Claim(
-                f'BDQN takes much more time than DQN ({device.upper()}; DQN "almost twice as fast")',
-                claim_outcome(found.low, found.high, "ahead"),
+                stated("timing", "bdqn_slower", device=device.upper()),
+                claim_outcome(found.low, found.high, slower["expect"]),
                 f"Uncached BDQN {MINUS} DQN over all iterations: {found.text(1)} s (ratio {number(found.a / found.b, 2)}).",
             )
         )
-        growing = select(growth, arm=uncached, device=device)
+        growing = select(growth, arm=grows["compares"][0], device=device)
         mean, low, high = bootstrap_ci(growing)
         claims.append(
             Claim(
-                f"BDQN's time per iteration keeps growing with every merge ({device.upper()})",
-                claim_outcome(low, high, "ahead"),
+                stated("timing", "bdqn_grows", device=device.upper()),
+                claim_outcome(low, high, grows["expect"]),
                 f"Uncached BDQN, last iteration minus the second: {interval(mean, low, high, 2, sign=True)} s.",
             )
         )
-    if {"Double BDQN", "BDQN, cached targets"} <= arms:
-        found = compare("Double BDQN", "BDQN, cached targets", totals)
+    double = claim("timing", "double_slower")
+    if set(double["compares"]) <= arms:
+        found = compare(double["compares"][0], double["compares"][1], totals)
         claims.append(
             Claim(
-                f"Double BDQN needs more time than BDQN ({device.upper()})",
-                claim_outcome(found.low, found.high, "ahead"),
+                stated("timing", "double_slower", device=device.upper()),
+                claim_outcome(found.low, found.high, double["expect"]),
                 f"Double BDQN {MINUS} BDQN (both with cached targets) over all iterations: {found.text(1)} s.",
             )
         )
-    per, cached = "BDQN + PER", "BDQN, cached targets"
+    slowest, slower_growth = claim("timing", "per_slowest_at_start"), claim("timing", "per_grows_slower")
+    per, cached = slower_growth["compares"]
     if per in arms and len(arms) > 1:
         others = [arm for arm in dict.fromkeys(totals.index.get_level_values("arm")) if arm != per]
         start = {arm: compare(per, arm, second) for arm in others}
         claims.append(
             Claim(
-                f"Prioritized replay is the slowest at the start ({device.upper()})",
-                combine([claim_outcome(found.low, found.high, "ahead") for found in start.values()]),
+                stated("timing", "per_slowest_at_start", device=device.upper()),
+                combine([claim_outcome(found.low, found.high, slowest["expect"]) for found in start.values()]),
                 f"BDQN + PER {MINUS} each other arm at iteration 2: "
                 + "; ".join(f"{arm}: {found.text(2)} s" for arm, found in start.items())
                 + ".",
@@ -774,8 +824,8 @@ def _timing_claims(totals: pd.Series, growth: pd.Series, second: pd.Series, devi
         found = compare(per, cached, growth)
         claims.append(
             Claim(
-                f"Prioritized replay's time per iteration grows more slowly than BDQN's ({device.upper()})",
-                claim_outcome(found.low, found.high, "behind"),
+                stated("timing", "per_grows_slower", device=device.upper()),
+                claim_outcome(found.low, found.high, slower_growth["expect"]),
                 f"Last iteration minus the second, BDQN + PER {MINUS} BDQN (both with cached targets, as the package "
                 f"runs them): {found.text(2)} s (their growths: {number(found.a, 2)} and {number(found.b, 2)} s).",
             )
@@ -806,7 +856,7 @@ def render_timing(published: Published) -> Section:
     if "cuda" not in set(table["device"]):
         claims.append(
             Claim(
-                "The GPU speeds BDQN up by almost 7 times",
+                stated("timing", "gpu_speed_up"),
                 "not shown",
                 "The data file has no CUDA runs (`python -m research timing --profile full` adds them where a GPU is "
                 "available).",

@@ -47,3 +47,10 @@ publish:
     summary.json: data/double.json
   replaces: [data/results_double.csv]
 data_columns: [hidden, C, gradient_steps, seed, iteration, score]
+
+# The thesis' claim (section 4.2.5) that the results page gives a verdict on (research/report/thesis_sections.py)
+claims:
+  rather_similar:
+    claim: 'BDQN and Double BDQN "performed rather similar" at every C and model size'
+    compares: [Double BDQN, BDQN]
+    expect: level

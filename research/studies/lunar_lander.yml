@@ -55,3 +55,18 @@ publish:
     summary.json: data/lunar-lander.json
 data_columns: [hidden, C, gradient_steps, seed, episode, steps, episode_length, episode_return, score]
 in_parts: true
+
+# The thesis' claims (section 4.2.4) that the results page gives a verdict on (research/report/thesis_sections.py):
+# the claim, in the page's words ({...}: filled in from the data), the arms it compares and the thesis' numbers with
+# the bounds the verdict takes for "about" (values)
+claims:
+  dqn_collects_200:
+    claim: "DQN with the largest model ({hidden} hidden) eventually collects about {score} points"
+    compares: [dqn]
+    values: {score: 200, at_least: 180}
+  bdqn_never_positive:
+    claim: "BDQN never achieves positive scores consistently ({arm}, {hidden} hidden)"
+    values: {consistently: 0.5}
+  hovering:
+    claim: "Both algorithms reach a score of about {score} (hovering) reasonably fast"
+    values: {score: -60, low: -100, high: -20}

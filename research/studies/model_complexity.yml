@@ -63,3 +63,21 @@ publish:
     summary.json: data/model-complexity.json
   replaces: [data/results_model_complexity.csv, images/results_model_complexity.png]
 data_columns: [hidden, C, gradient_steps, seed, iteration, score]
+
+# The thesis' claims (section 4.2.1) that the results page gives a verdict on (research/report/thesis_sections.py):
+# the claim, in the page's words ({...}: filled in from the data), the arms it compares (BDQN's first), the side the
+# thesis puts the first on (expect: ahead, behind or level) and the thesis' numbers it is tested against (values)
+claims:
+  strongly_outperformed:
+    claim: 'BDQN "strongly outperformed" DQN at {low}-{high} neurons and iterations {first}-{last} (Algorithm 2 against DQN, one gradient step each)'
+    compares: [bdqn_alg2, dqn]
+    expect: ahead
+  peak:
+    claim: "BDQN peaks at about {peak}"
+    compares: [bdqn_alg2]
+    values: {peak: -150}
+  slightly_higher:
+    claim: "DQN peaks \"slightly higher\" than BDQN (slightly: higher by at most {slightly} points, a third of the thesis' {peak}; the thesis gives no number)"
+    compares: [dqn, bdqn_alg2]
+    expect: ahead
+    values: {slightly: 50, peak: -150}

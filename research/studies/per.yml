@@ -55,3 +55,20 @@ publish:
     summary.json: data/per.json
   replaces: [data/results_per.csv]
 data_columns: [hidden, batch, C, seed, iteration, score]
+
+# The thesis' claims (section 4.2.7) that the results page gives a verdict on (research/report/thesis_sections.py):
+# the claim ({...}: filled in from the data: the largest and smallest C and batch), the arms it compares and the side
+# the thesis puts prioritized replay on (expect: ahead, behind or level)
+claims:
+  no_improvement:
+    claim: "With C = {slow} and batch {big} prioritized replay did not improve the results"
+    compares: [prioritized, uniform]
+    expect: level
+  less_variance:
+    claim: "With C = {slow} and batch {big} prioritized replay gave less variance in the last iterations"
+    compares: [prioritized, uniform]
+    expect: behind
+  improved_slightly:
+    claim: "With batch {small} and the faster C = {fast} it improved learning slightly"
+    compares: [prioritized, uniform]
+    expect: ahead

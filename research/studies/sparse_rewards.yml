@@ -58,3 +58,23 @@ publish:
   replaces: [data/results_sparse_rewards.csv]
 data_columns: [hidden, C, gradient_steps, seed, episode, steps, episode_length]
 in_parts: true
+
+# The thesis' claims (section 4.2.3) that the results page gives a verdict on (research/report/thesis_sections.py):
+# the claim, in the page's words ({...}: filled in from the data; stated per arm, or per BDQN arm against dqn), the
+# side the thesis puts it on (expect: ahead, behind or level; of the steps, fewer is better) and the thesis' numbers
+claims:
+  first_episode:
+    claim: "Every agent took around {steps:,} steps to finish its first episode"
+    values: {steps: 10000}
+  fewer_steps:
+    claim: "With {hidden} hidden neurons BDQN required fewer steps overall than DQN ({arm})"
+    expect: behind
+  slower_is_better:
+    claim: "With the slower update rate both did better (fewer steps) with less variance ({arm})"
+    expect: behind
+  solved:
+    claim: "With {hidden} hidden neurons both solve the task in about {low}-{high} steps after episode 20 ({arm})"
+    values: {low: 300, high: 500}
+  overfits:
+    claim: 'In the last episodes BDQN "slightly overfits": more steps again ({arm})'
+    expect: ahead

@@ -55,3 +55,31 @@ publish:
     summary.json: data/timing.json
   replaces: [data/results_timing.csv]
 data_columns: [device, hidden, C, seed, iteration, iteration_time_s]
+
+# The thesis' claims (section 4.2.8) that the results page gives a verdict on, per device
+# (research/report/thesis_sections.py): the claim ({...}: filled in), the arms it compares (the first is the one the
+# claim is about) and the side the thesis puts it on (expect: ahead, behind or level)
+claims:
+  bdqn_slower:
+    claim: 'BDQN takes much more time than DQN ({device}; DQN "almost twice as fast")'
+    compares: ["BDQN, uncached (thesis)", DQN]
+    expect: ahead
+  bdqn_grows:
+    claim: "BDQN's time per iteration keeps growing with every merge ({device})"
+    compares: ["BDQN, uncached (thesis)"]
+    expect: ahead
+  double_slower:
+    claim: "Double BDQN needs more time than BDQN ({device})"
+    compares: [Double BDQN, "BDQN, cached targets"]
+    expect: ahead
+  per_slowest_at_start:
+    claim: "Prioritized replay is the slowest at the start ({device})"
+    compares: [BDQN + PER]
+    expect: ahead
+  per_grows_slower:
+    claim: "Prioritized replay's time per iteration grows more slowly than BDQN's ({device})"
+    compares: [BDQN + PER, "BDQN, cached targets"]
+    expect: behind
+  gpu_speed_up:
+    claim: "The GPU speeds BDQN up by almost 7 times"
+    why: "shown only with CUDA runs in the data file"

@@ -63,3 +63,21 @@ publish:
   replaces: [images/results_update_rate_heatmaps.png]
 data_columns: [hidden, C, gradient_steps, seed, iteration, score]
 in_parts: true
+
+# The thesis' claims (section 4.2.2) that the results page gives a verdict on (research/report/thesis_sections.py):
+# the claim, in the page's words ({...}: filled in from the data; stated per pair of arms of equal gradient steps),
+# the side the thesis puts BDQN on (expect: ahead, behind or level) and the thesis' numbers
+claims:
+  rather_similar:
+    claim: 'At {size} neurons the two are "rather similar" for C above {above} ({pair})'
+    expect: level
+    values: {above: 200}
+  improved_at_every_C:
+    claim: "BDQN improved upon DQN at every C, especially with less complex models ({pair})"
+    expect: ahead
+  fewer_neurons:
+    claim: "With slower updates both need fewer neurons to reach scores up to {score}"
+    values: {score: -100}
+  stable_policies:
+    claim: "Except for C = 50 both algorithms learned stable policies given enough hidden neurons"
+    why: "the thesis gives no threshold for a stable policy: no verdict"

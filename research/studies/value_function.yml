@@ -50,3 +50,16 @@ publish:
     summary.json: data/value-function.json
   replaces: [data/results_value_function.csv]
 data_columns: [hidden, C, gradient_steps, seed, iteration, score, q_max, q_min]
+
+# The thesis' claims (section 4.2.6) that the results page gives a verdict on (research/report/thesis_sections.py):
+# the claim ({...}: filled in from the data), the arms it is stated for, the side of 0 the thesis puts their largest
+# value on (expect) and the thesis' numbers
+claims:
+  overestimates:
+    claim: "{arm} overestimates (values up to {size} where every true value is at most 0)"
+    compares: [DQN, BDQN]
+    expect: ahead
+    values: {size: 6}
+  only_double_below_zero:
+    claim: "Only Double BDQN stays below 0 with all its values"
+    compares: [Double BDQN]

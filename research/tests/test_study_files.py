@@ -238,6 +238,55 @@ def test_a_run_names_a_seed_role_of_the_file() -> None:
         _settings(dict(runs=(("reporting", "dqn_g5", "report", 800),)), STUDY)
 
 
+def _claim_pattern(template: str, values: dict[str, Any]) -> str:
+    """A claim's words as a regular expression: its values filled in, the rest (filled from the data) any text."""
+    import re
+    import string
+
+    pattern = ""
+    for literal, field, spec, _ in string.Formatter().parse(template):
+        pattern += re.escape(literal)
+        if field is not None:
+            pattern += re.escape(format(values[field], spec or "")) if field in values else ".+?"
+    return pattern
+
+
+def test_the_results_page_states_the_claims_of_the_study_files() -> None:
+    import re
+
+    from research.report.thesis_sections import stated
+    from research.studies.thesis import STUDY_FILES
+
+    page = (Path(__file__).resolve().parents[2] / "docs" / "results.md").read_text()
+    for name, study in STUDY_FILES.items():
+        assert study["claims"], name
+        for key, entry in study["claims"].items():
+            assert re.search(_claim_pattern(entry["claim"], entry.get("values", {})), page), (name, key)
+    assert stated("model-complexity", "peak") == "BDQN peaks at about -150"
+    assert stated("sparse-rewards", "first_episode") == "Every agent took around 10,000 steps to finish its first episode"
+    assert stated("timing", "bdqn_grows", device="CPU") == "BDQN's time per iteration keeps growing with every merge (CPU)"
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (
+            lambda c: c.update(expect="better"),
+            r"claims.rather_similar.expect must be one of ahead, behind, level, got 'better'",
+        ),
+        (lambda c: c.update(compares=["Triple BDQN"]), r"claims.rather_similar.compares: no arm 'Triple BDQN'"),
+        (lambda c: c.pop("claim"), r"missing key claims.rather_similar.'claim'"),
+        (lambda c: c.update(verdict="x"), r"unknown key claims.rather_similar.'verdict'; allowed: claim, compares, expect"),
+    ],
+)
+def test_a_bad_claim_names_its_key(tmp_path: Path, double_study: dict[str, Any], change: Any, message: str) -> None:
+    from research.harness.study_file import StudyFileError, read_study
+
+    change(double_study["claims"]["rather_similar"])
+    with pytest.raises(StudyFileError, match=message):
+        read_study(_write(tmp_path, double_study))
+
+
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
     RECORD.parent.mkdir(exist_ok=True)
