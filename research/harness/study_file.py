@@ -44,8 +44,11 @@ from research.harness.runner import ALGOS, PROFILES, Choice, Experiment
 #: The folder of the study files
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
 
-# key -> (type, required); a type of dict is checked key by key where :data:`_NESTED` lists the keys
-KEYS: dict[str, tuple[type | tuple[type, ...], bool]] = dict(
+#: The keys of a mapping: key -> (type, required)
+Keys = dict[str, tuple[type | tuple[type, ...], bool]]
+
+#: The keys of a study file
+KEYS: Keys = dict(
     name=(str, True),
     figure=(str, True),
     title=(str, True),
@@ -67,9 +70,12 @@ KEYS: dict[str, tuple[type | tuple[type, ...], bool]] = dict(
     history=(list, False),
     claims=(dict, False),
 )
-_NESTED: dict[str, dict[str, tuple[type | tuple[type, ...], bool]]] = dict(
+# The keys of the file's sections (``seeds``, ``publish``) and of its entries (a block, an arm, a claim, a choice)
+_SECTIONS: dict[str, Keys] = dict(
     seeds=dict(report=(dict, True), search=(list, False), held_out=(list, False), chosen=(list, False), why=(str, False)),
     publish=dict(page=(str, True), out=(str, True), files=(dict, True), runs=(dict, False), replaces=(list, False)),
+)
+_ENTRIES: dict[str, Keys] = dict(
     block=dict(file=(str, True), keys=(list, True)),
     arm=dict(algo=(str, True), env_id=(str, False), overrides=(dict, False), why=(str, False)),
     claim=dict(claim=(str, True), compares=(list, False), expect=(str, False), values=(dict, False), why=(str, False)),
@@ -91,24 +97,24 @@ def _type_name(kind: type | tuple[type, ...]) -> str:
     return " or ".join(names.get(k, k.__name__) for k in kinds)
 
 
-def _check_keys(path: Path, where: str, data: Any, keys: Mapping[str, tuple[type | tuple[type, ...], bool]]) -> dict[str, Any]:
+def _check_keys(path: Path, where: str, data: Any, keys: Keys) -> dict[str, Any]:
     """``data`` as a mapping with the allowed ``keys`` only, the required ones present, each of its type."""
     if not isinstance(data, dict):
         raise StudyFileError(f"{path}: {where or 'the file'} must be a mapping of {', '.join(keys)}, got {data!r}")
     for key in data:
         if key not in keys:
-            raise StudyFileError(f"{path}: unknown key {where}{key!r}; allowed: {', '.join(keys)}")
+            raise StudyFileError(f"{path}: unknown key '{where}{key}'; allowed: {', '.join(keys)}")
     for key, (kind, required) in keys.items():
         if key not in data:
             if required:
                 raise StudyFileError(
-                    f"{path}: missing key {where}{key!r} (required: {', '.join(k for k, (_, r) in keys.items() if r)})"
+                    f"{path}: missing key '{where}{key}' (required: {', '.join(k for k, (_, r) in keys.items() if r)})"
                 )
             continue
         value = data[key]
         # YAML's true/false are not integers here
         if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
-            raise StudyFileError(f"{path}: {where}{key!r} must be {_type_name(kind)}, got {value!r}")
+            raise StudyFileError(f"{path}: '{where}{key}' must be {_type_name(kind)}, got {value!r}")
     return data
 
 
@@ -125,8 +131,8 @@ def _seed_list(path: Path, where: str, value: Any) -> list[int]:
 def _check_blocks(path: Path, blocks: dict[str, Any]) -> None:
     for algo, reference in blocks.items():
         if algo not in ALGOS:
-            raise StudyFileError(f"{path}: unknown key blocks.{algo!r}; allowed: {', '.join(ALGOS)}")
-        _check_keys(path, f"blocks.{algo}.", reference, _NESTED["block"])
+            raise StudyFileError(f"{path}: unknown key 'blocks.{algo}'; allowed: {', '.join(ALGOS)}")
+        _check_keys(path, f"blocks.{algo}.", reference, _ENTRIES["block"])
         if reference["file"] != f"hyperparams/{algo}.yml":
             raise StudyFileError(f"{path}: blocks.{algo}.file must be 'hyperparams/{algo}.yml', got {reference['file']!r}")
         for env_id in reference["keys"]:
@@ -153,7 +159,7 @@ def _check_seeds(path: Path, seeds: dict[str, Any], profiles: dict[str, Any]) ->
             _seed_list(path, f"seeds.{key}", seeds[key])
     for index, choice in enumerate(seeds.get("chosen", [])):
         if not (isinstance(choice, dict) and set(choice) == {"from"}):
-            _check_keys(path, f"seeds.chosen[{index}].", choice, _NESTED["choice"])
+            _check_keys(path, f"seeds.chosen[{index}].", choice, _ENTRIES["choice"])
             _seed_list(path, f"seeds.chosen[{index}].seeds", choice["seeds"])
 
 
@@ -168,16 +174,16 @@ def read_study(path: str | Path) -> dict[str, Any]:
     """
     path = Path(path)
     study = _check_keys(path, "", yaml.safe_load(path.read_text()), KEYS)
-    for key, keys in _NESTED.items():
+    for key, keys in _SECTIONS.items():
         if key in study:
             _check_keys(path, f"{key}.", study[key], keys)
     _check_blocks(path, study["blocks"])
     for arm, settings in study.get("arms", {}).items():
-        _check_keys(path, f"arms.{arm}.", settings, _NESTED["arm"])
+        _check_keys(path, f"arms.{arm}.", settings, _ENTRIES["arm"])
         if settings["algo"] not in ALGOS:
             raise StudyFileError(f"{path}: arms.{arm}.algo must be one of {', '.join(ALGOS)}, got {settings['algo']!r}")
     for key, claim in study.get("claims", {}).items():
-        _check_keys(path, f"claims.{key}.", claim, _NESTED["claim"])
+        _check_keys(path, f"claims.{key}.", claim, _ENTRIES["claim"])
         if claim.get("expect", "ahead") not in EXPECTED_SIDES:
             raise StudyFileError(
                 f"{path}: claims.{key}.expect must be one of {', '.join(EXPECTED_SIDES)}, got {claim['expect']!r}"
@@ -298,6 +304,7 @@ __all__ = [
     "EXPECTED_SIDES",
     "KEYS",
     "STUDIES",
+    "Keys",
     "StudyFileError",
     "as_tuples",
     "load_experiment",
