@@ -1,6 +1,7 @@
 """
 ``policy_kwargs=dict(layer_norm=True)``: a LayerNorm after each hidden Linear of every member and of the residual
-(docs/modules/bdqn.md, "Corrective boosting"): the networks, merges, the target cache, save/load and the options.
+(docs/modules/bdqn.md, "Corrective boosting"): the networks, merges, the target cache, the options, and save/load of
+the image and dict policies (the round trip of the MLP ones: tests/test_save_load.py).
 """
 
 from collections.abc import Callable
@@ -13,13 +14,12 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import FakeImageEnv, SimpleMultiObsEnv
-from stable_baselines3.common.utils import set_random_seed
 from torch import nn
 
 from sb3_bdqn import BDQN, PrioritizedReplayBuffer
 from sb3_bdqn.bdqn.boosting import scheduled_arch
 from sb3_bdqn.bdqn.ensemble import norm_layers
-from sb3_bdqn.bdqn.policies import BoostedQPolicy, CnnPolicy, MultiInputPolicy
+from sb3_bdqn.bdqn.policies import CnnPolicy, MultiInputPolicy
 
 
 @pytest.fixture
@@ -160,39 +160,6 @@ def test_vec_env(make_model: Callable[..., BDQN]) -> None:
     np.testing.assert_allclose(runs[0].numpy(), runs[1].numpy(), atol=1e-5)
 
 
-def test_save_load_exact_and_resumed_learn(make_model: Callable[..., BDQN], tmp_path) -> None:
-    model = make_model()
-    model.learn(200)  # 3 members, 20 steps into the 4th residual
-    model.save(tmp_path / "model.zip")
-    model.save_replay_buffer(tmp_path / "buffer.pkl")
-    loaded = BDQN.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"))
-    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
-    assert loaded.policy.layer_norm and loaded.q_net_target.ensemble.layer_norm
-    saved, restored = _parameters(model), _parameters(loaded)
-    assert saved.keys() == restored.keys() and "q_net.target.ensemble.norm_weights.1" in saved
-    assert all(th.equal(saved[key], restored[key]) for key in saved)
-    assert loaded.q_net_target.ensemble.fingerprint == model.q_net_target.ensemble.fingerprint
-    # the same continuation: both reseeded, both environments reset
-    for current in (model, loaded):
-        current.set_random_seed(5)
-        set_random_seed(5)
-        current.learn(150, reset_num_timesteps=True)
-    assert model.n_members == loaded.n_members == 5
-    after, after_loaded = _parameters(model), _parameters(loaded)
-    assert all(th.equal(after[key], after_loaded[key]) for key in after)
-
-
-def test_policy_save_load(make_model: Callable[..., BDQN], tmp_path) -> None:
-    model = make_model()
-    model.learn(150)
-    model.policy.save(tmp_path / "policy.pt")
-    policy = BoostedQPolicy.load(tmp_path / "policy.pt")
-    assert policy.layer_norm and policy.n_members == 2
-    obs = th.randn(9, 4)
-    with th.no_grad():
-        assert th.equal(policy.q_net(obs), model.q_net(obs))
-
-
 @pytest.mark.parametrize("value", ["yes", 1, None, 0.0])
 def test_bad_layer_norm(make_bdqn: Callable[..., BDQN], value: Any) -> None:
     with pytest.raises(ValueError, match=r"layer_norm must be a bool .*got"):
@@ -245,23 +212,3 @@ def test_image_and_dict_policies(
     obs = model.replay_buffer.sample(9).observations
     with th.no_grad():
         assert th.equal(loaded.q_net(obs), model.q_net(obs))
-
-
-def test_residual_schedule_save_load(make_model: Callable[..., BDQN], tmp_path) -> None:
-    # a saved residual of another width (LayerNorm weights are 1-D: not taken for Linear layers) rebuilds the residual
-    schedule = {"type": "geometric", "factor": 0.6, "min": 3}
-    model = make_model(residual_schedule=schedule)
-    model.learn(200)
-    assert model.q_net.residual_arch == scheduled_arch(schedule, [16, 8], 3) != [16, 8]
-    model.save(tmp_path / "model.zip")
-    loaded = BDQN.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"))
-    assert loaded.q_net.residual_arch == model.q_net.residual_arch
-    assert [norm.normalized_shape for norm in norm_layers(loaded.policy.residual)] == [
-        norm.normalized_shape for norm in norm_layers(model.policy.residual)
-    ]
-    assert loaded.q_net_target.ensemble.member_widths == model.q_net_target.ensemble.member_widths
-    obs = _observations(model)
-    with th.no_grad():
-        assert th.equal(loaded.q_net(obs), model.q_net(obs))
-    loaded.learn(60, reset_num_timesteps=False)
-    assert loaded.n_members == 4 and loaded.q_net.residual_arch == scheduled_arch(schedule, [16, 8], 4)

@@ -500,12 +500,12 @@ def test_model_save_load(make_bdqn, tmp_path: Path, name: str) -> None:
             assert value.items() <= loaded.replay_buffer_kwargs.items()
         else:
             assert getattr(loaded, key) == (TrainFreq(value, TrainFrequencyUnit.STEP) if key == "train_freq" else value), key
-    for key, value in setting.kwargs.get("policy_kwargs", {}).items():
-        assert getattr(loaded.policy, key) == value, key
     # (b) the networks, bit for bit; the policy and q_net saved on their own too
     _assert_same_networks(model, loaded, obs)
     model.policy.save(tmp_path / "policy.pt")
     policy = type(model.policy).load(tmp_path / "policy.pt")
+    for key, value in setting.kwargs.get("policy_kwargs", {}).items():
+        assert getattr(loaded.policy, key) == getattr(policy, key) == value, key
     _assert_same(model.policy.state_dict(), policy.state_dict(), "policy")
     assert policy.n_members == model.n_members and len(policy.window) == len(model.policy.window)
     assert all(a is b for a, b in zip(policy.optimizer.param_groups[0]["params"], policy.trainable_parameters(), strict=True))

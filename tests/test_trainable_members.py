@@ -1,6 +1,7 @@
 """
 The corrective window (``trainable_members``): the chain of targets, which members train, ``q_net_target`` between
-merges, the optimizer state, refusals, save/load, and the combinations with PER, double Q, n-step and vec envs.
+merges, the optimizer state, refusals, loading with a smaller window, and the combinations with PER, double Q,
+n-step and vec envs (the window's save/load round trip: tests/test_save_load.py).
 """
 
 import copy
@@ -252,71 +253,7 @@ def test_members_that_are_not_mlps_are_refused():
     check_trainable_members_policy(1, Policy())
 
 
-# ------------------------------------------------------------------ save and load
-
-
-@pytest.mark.parametrize("reset_optimizer", [True, False])
-def test_save_load_continues_identically(make_model, tmp_path, reset_optimizer):
-    model = make_model(trainable_members=3, policy_kwargs=dict(net_arch=[16], reset_optimizer=reset_optimizer))
-    model.learn(230)  # four merges: two frozen members, two in the window
-    assert (model.q_net_target.ensemble.n_members, len(model.policy.window)) == (2, 2)
-    model.save(tmp_path / "model.zip")
-    model.save_replay_buffer(tmp_path / "buffer.pkl")
-    loaded = BDQN.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"))
-    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
-    assert loaded.trainable_members == 3 and len(loaded.policy.window) == 2
-    with th.no_grad():
-        assert th.equal(loaded.q_net_target(OBS), model.q_net_target(OBS))
-        assert th.equal(loaded.q_net(OBS), model.q_net(OBS))
-    ours, theirs = model.policy.optimizer.state_dict(), loaded.policy.optimizer.state_dict()
-    assert ours["state"].keys() == theirs["state"].keys() and len(ours["param_groups"][0]["params"]) == 12
-    for index, state in ours["state"].items():
-        for key, value in state.items():
-            assert th.equal(value, theirs["state"][index][key])
-    # the same continuation: gradient steps, a merge (a member leaves the window), more steps
-    loaded.set_logger(model.logger)
-    for current in (model, loaded):
-        th.manual_seed(5)
-        np.random.seed(5)
-        current.train(gradient_steps=20, batch_size=32)
-        current.merge()
-        current.train(gradient_steps=20, batch_size=32)
-    assert th.equal(flat(model.policy), flat(loaded.policy))
-    assert (loaded.q_net_target.ensemble.n_members, len(loaded.policy.window)) == (3, 2)
-
-
-def test_resumed_learn_is_identical(make_model, tmp_path):
-    model = make_model(trainable_members=2)
-    model.learn(130)
-    model.save(tmp_path / "model.zip")
-    model.save_replay_buffer(tmp_path / "buffer.pkl")
-    runs = []
-    for _ in range(2):
-        loaded = BDQN.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"), seed=4)
-        loaded.load_replay_buffer(tmp_path / "buffer.pkl")
-        loaded.learn(100, reset_num_timesteps=False)
-        runs.append(loaded)
-    assert runs[0].n_members == 4
-    assert th.equal(flat(runs[0].policy), flat(runs[1].policy))
-
-
-def test_policy_and_q_net_save_load_keep_the_window(make_model, tmp_path):
-    model = make_model(trainable_members=3, residual_schedule={"type": "geometric", "factor": 0.5, "min": 2})
-    model.learn(130)  # two merges: both members in the window, of 16 and 8 neurons
-    model.policy.save(tmp_path / "policy.zip")
-    policy = type(model.policy).load(tmp_path / "policy.zip")
-    assert [member[0].out_features for member in policy.window] == [16, 8]
-    assert policy.optimizer.param_groups[0]["params"] == policy.trainable_parameters()
-    with th.no_grad():
-        assert th.equal(policy.q_net_target(OBS), model.q_net_target(OBS))
-        assert th.equal(policy.q_net(OBS), model.q_net(OBS))
-    model = make_model(trainable_members=3)
-    model.learn(130)
-    model.q_net.save(tmp_path / "q_net.zip")
-    q_net = type(model.q_net).load(tmp_path / "q_net.zip")
-    assert len(q_net.target.window) == 2
-    with th.no_grad():
-        assert th.equal(q_net(OBS), model.q_net(OBS))
+# ------------------------------------------------------------------ loading with another window
 
 
 def test_load_with_a_smaller_window_freezes_at_the_next_merge(make_model, tmp_path):
@@ -338,16 +275,3 @@ def test_load_with_a_smaller_window_freezes_at_the_next_merge(make_model, tmp_pa
 def test_window_refuses_target_differences() -> None:
     with pytest.raises(ValueError, match=r"residual_target='target_difference' cannot be combined with trainable_members=2"):
         BDQN("MlpPolicy", "CartPole-v1", trainable_members=2, residual_target="target_difference")
-
-
-def test_window_with_layer_norm_saves_and_loads(make_model, tmp_path):
-    model = make_model(trainable_members=3, policy_kwargs=dict(net_arch=[16, 8], layer_norm=True))
-    model.learn(230)
-    assert len(model.policy.window) == 2
-    assert any(isinstance(module, th.nn.LayerNorm) for module in model.policy.window[0])
-    model.save(tmp_path / "model.zip")
-    loaded = BDQN.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"))
-    assert [type(module) for module in loaded.policy.window[0]] == [type(module) for module in model.policy.window[0]]
-    with th.no_grad():
-        assert th.equal(loaded.q_net_target(OBS), model.q_net_target(OBS))
-        assert th.equal(loaded.q_net(OBS), model.q_net(OBS))
