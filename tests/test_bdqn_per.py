@@ -7,7 +7,6 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from sb3_bdqn import BDQN
 from sb3_bdqn.bdqn.residual_step import bellman_residual
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 
@@ -89,18 +88,3 @@ def test_bdqn_per_multi_env_n_step_and_cache(make_model, n_envs):
         th.testing.assert_close(data.next_target_q, model.q_net_target(data.next_observations), rtol=1e-5, atol=1e-5)
     # every stored (position, env) pair has a priority
     assert np.all(model.replay_buffer.priorities[: model.replay_buffer.size()] > 0)
-
-
-def test_bdqn_per_save_load_replay_buffer(make_model, tmp_path):
-    model = make_model()
-    model.learn(300)
-    model.save(tmp_path / "model.zip")
-    model.save_replay_buffer(tmp_path / "buffer.pkl")
-    loaded = BDQN.load(tmp_path / "model.zip", env=model.get_env())
-    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
-    assert isinstance(loaded.replay_buffer, PrioritizedReplayBuffer)
-    assert np.array_equal(loaded.replay_buffer.priorities, model.replay_buffer.priorities)
-    assert loaded.replay_buffer.max_priority == model.replay_buffer.max_priority
-    assert np.array_equal(loaded.target_cache.values, model.target_cache.values)
-    loaded.learn(200, reset_num_timesteps=False)
-    assert loaded.n_members == 5

@@ -1,9 +1,8 @@
 """
 Residual schedules, early stopping of boosting and shrinkage (docs/beyond_the_thesis.md): mechanics, exactness,
-save/load, smoke runs.
+smoke runs (their save/load round trips: tests/test_save_load.py).
 """
 
-import math
 import warnings
 
 import gymnasium as gym
@@ -13,7 +12,6 @@ import torch as th
 from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
-from sb3_bdqn import BDQN
 from sb3_bdqn.bdqn.boosting import BoostingStop, scheduled_arch
 from sb3_bdqn.bdqn.policies import FusedEnsemble
 
@@ -194,27 +192,6 @@ def test_bdqn_geometric_schedule_members_and_cache_exact(make_model):
     np.testing.assert_allclose(model.target_cache.values[:size, 0], expected, rtol=1e-5, atol=1e-5)
 
 
-def test_bdqn_schedule_save_load(make_model, tmp_path):
-    schedule = {"type": "geometric", "factor": 0.6, "min": 3}
-    model = make_model(residual_schedule=schedule)
-    model.learn(300)
-    path = tmp_path / "model.zip"
-    model.save(path)
-    loaded = BDQN.load(path, env=gym.make("CartPole-v1"))
-    assert loaded.residual_schedule == schedule
-    ensemble, loaded_ensemble = model.q_net_target.ensemble, loaded.q_net_target.ensemble
-    assert loaded_ensemble.member_widths == ensemble.member_widths
-    assert loaded_ensemble.fingerprint == ensemble.fingerprint
-    assert loaded.q_net.residual_arch == model.q_net.residual_arch
-    obs = th.randn(13, 4)
-    th.testing.assert_close(loaded.q_net(obs), model.q_net(obs))
-    # the loaded optimizer trains the loaded residual, with the saved Adam state
-    assert loaded.policy.optimizer.state_dict()["state"].keys() == model.policy.optimizer.state_dict()["state"].keys()
-    loaded.learn(200, reset_num_timesteps=False)
-    widths = loaded.q_net_target.ensemble.member_widths
-    assert widths == [scheduled_arch(schedule, [32, 16], k) for k in range(loaded.n_members)]
-
-
 def test_bdqn_bellman_schedule_shrinks_with_the_bellman_residual(make_model, monkeypatch):
     model = make_model(residual_schedule={"type": "bellman", "min": 2}, policy_kwargs=dict(net_arch=[40]))
     model.learn(100)  # learning, one merge
@@ -245,26 +222,20 @@ def test_boosting_stop_criterion():
     assert stop.history == [10.0, 20.0, 8.9, 8.5, 7.0, 6.5, 6.4]
 
 
-def test_bdqn_stops_boosting_and_keeps_training(make_model, tmp_path):
+def test_bdqn_stops_boosting_and_keeps_training(make_model):
     # tol 0.99: a merge must cut the Bellman residual a hundredfold, so the second scheduled merge stops boosting
     model = make_model(boosting_stop={"criterion": "bellman", "patience": 1, "tol": 0.99, "min_members": 1})
     with pytest.warns(UserWarning, match="boosting stopped"):
         model.learn(300)
     assert model.n_members == 1
-    stopped_at = model.boosting_stopped_at
-    assert stopped_at == 80  # merges at steps 40 (the first: no criterion yet) and 80 (fails, stops)
+    assert model.boosting_stopped_at == 80  # merges at steps 40 (the first: no criterion yet) and 80 (fails, stops)
     residual_before = [p.detach().clone() for p in model.policy.residual.parameters()]
     updates = model._n_updates
-    path = tmp_path / "stopped.zip"
-    model.save(path)
-    loaded = BDQN.load(path, env=gym.make("CartPole-v1"))
-    assert loaded.boosting_stopped_at == stopped_at
-    assert loaded._boosting.stopper.stopped
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no second warning
-        loaded.learn(100, reset_num_timesteps=False)
-    assert loaded.n_members == 1 and loaded._n_updates == updates + 100
-    changed = [not th.equal(a, b) for a, b in zip(residual_before, loaded.policy.residual.parameters(), strict=True)]
+        model.learn(100, reset_num_timesteps=False)
+    assert model.n_members == 1 and model._n_updates == updates + 100 and model.boosting_stopped_at == 80
+    changed = [not th.equal(a, b) for a, b in zip(residual_before, model.policy.residual.parameters(), strict=True)]
     assert any(changed)
 
 
@@ -279,7 +250,7 @@ def test_no_early_stop_by_default(make_model):
 
 
 @pytest.mark.parametrize("shrinkage", [0.3, 1.0])
-def test_shrinkage_exact_in_the_cache_and_saved(make_model, tmp_path, shrinkage):
+def test_shrinkage_exact_in_the_cache(make_model, shrinkage):
     model = make_model(policy_kwargs=dict(net_arch=[16], shrinkage=shrinkage))
     model.learn(120)
     obs = stored_observations(model)
@@ -291,9 +262,3 @@ def test_shrinkage_exact_in_the_cache_and_saved(make_model, tmp_path, shrinkage)
     th.testing.assert_close(model.q_net_target.ensemble.member_outputs(obs)[-1], shrinkage * residual, rtol=1e-6, atol=1e-6)
     model.refresh_target_cache()
     np.testing.assert_allclose(model.target_cache.values[: len(obs), 0], model.q_net_target(obs).numpy(), rtol=1e-5, atol=1e-5)
-    path = tmp_path / "shrunk.zip"
-    model.save(path)
-    loaded = BDQN.load(path)
-    assert loaded.policy.shrinkage == shrinkage and loaded.q_net.shrinkage == shrinkage
-    th.testing.assert_close(loaded.q_net_target(obs), model.q_net_target(obs))
-    assert math.isclose(loaded.policy.shrinkage, shrinkage)

@@ -1,4 +1,7 @@
-"""Consolidation (consolidate_every): member counts, the distillation, the cached targets, save/load, interactions."""
+"""
+Consolidation (consolidate_every): member counts, the distillation, the cached targets, interactions (the save/load
+round trip: tests/test_save_load.py).
+"""
 
 import functools
 import warnings
@@ -235,29 +238,6 @@ def test_residual_schedule_follows_the_merges(make_model):
     assert model.q_net_target.ensemble.member_widths == [[16], [round(16 * 0.8**4)]]
     assert model.q_net.residual_arch == [round(16 * 0.8**5)]
     assert model._numpy_step() is not None  # the NumPy update trains the residual as before
-
-
-def test_save_load_after_a_consolidation_continues_identically(make_model, tmp_path):
-    model = make_model(consolidate_every=2)
-    model.learn(350)
-    assert (model.n_merges, model.n_consolidations, model.n_members) == (3, 1, 2)
-    model.save(tmp_path / "model.zip")
-    model.save_replay_buffer(tmp_path / "buffer.pkl")
-    loaded = BDQN.load(tmp_path / "model.zip", env=make_vec_env("CartPole-v1", seed=3))
-    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
-    assert (loaded.consolidate_every, loaded.consolidation_steps, loaded.consolidation_arch) == (2, 200, None)
-    assert (loaded.n_merges, loaded.n_consolidations, loaded.n_members) == (3, 1, 2)
-    assert loaded.q_net_target.ensemble.fingerprint == model.q_net_target.ensemble.fingerprint
-    assert loaded.target_cache.version == model.target_cache.version
-    for a, b in zip(_parameters(loaded), _parameters(model), strict=True):
-        assert th.equal(a, b)
-    model.set_env(make_vec_env("CartPole-v1", seed=3))
-    for current in (model, loaded):
-        current.set_random_seed(5)
-        current.learn(300, reset_num_timesteps=False)  # merges 4 (a consolidation), 5 and 6 (another)
-    assert (loaded.n_merges, loaded.n_consolidations, loaded.n_members) == (6, 3, 1)
-    for a, b in zip(_parameters(loaded), _parameters(model), strict=True):
-        assert th.equal(a, b)
 
 
 class BrightnessEnv(gym.Env):

@@ -1,6 +1,7 @@
 """
 Target-difference residuals (``residual_target``), fit-triggered merges (``merge_trigger``) and the fit metric logged at
-every merge (``train/relative_fit_error``, ``train/residual_rms``): values, exactness, save/load, combinations.
+every merge (``train/relative_fit_error``, ``train/residual_rms``): values, exactness, combinations (the save/load round
+trip: tests/test_save_load.py).
 """
 
 import gymnasium as gym
@@ -82,14 +83,6 @@ def test_target_difference_refuses_cnn_members():
     )
     with pytest.raises(ValueError, match="residual_target='target_difference' needs MlpPolicy"):
         BDQN("CnnPolicy", image_env, residual_target="target_difference", buffer_size=100)
-
-
-def test_options_are_saved(make_model, tmp_path):
-    model = make_model(residual_target="target_difference", merge_trigger="fit", merge_fit_threshold=0.3, merge_max_periods=7)
-    model.save(tmp_path / "model.zip")
-    loaded = BDQN.load(tmp_path / "model.zip")
-    assert (loaded.residual_target, loaded.merge_trigger) == ("target_difference", "fit")
-    assert (loaded.merge_fit_threshold, loaded.merge_max_periods) == (0.3, 7)
 
 
 # ------------------------------------------------------------------ target differences
@@ -342,39 +335,3 @@ def test_postponed_merges_are_logged(make_model):
     assert model.n_members == 0 and model._boosting.periods == 1
     assert model.logger.name_to_value["train/merge_skipped"] == 1
     assert model.logger.name_to_value["train/relative_fit_error"] == model.last_fit.relative_fit_error
-
-
-def _resumed(path, env, seed):
-    model = BDQN.load(path / "model.zip", env=env, seed=seed)
-    model.load_replay_buffer(path / "buffer.pkl")
-    return model
-
-
-@pytest.mark.parametrize("vec", [False, True])
-def test_save_load_keeps_the_period_counter_and_resumes(make_model, tmp_path, vec):
-    def env():
-        return make_vec_env("CartPole-v1", n_envs=2, seed=0) if vec else gym.make("CartPole-v1")
-
-    settings = dict(
-        residual_target="target_difference", merge_trigger="fit", merge_fit_threshold=0.0, merge_max_periods=4, double_q=True
-    )
-    model = make_model(env(), **settings)
-    model.learn(650)
-    assert model.n_members == 1 and model._boosting.periods == 2
-    model.save(tmp_path / "model.zip")
-    model.save_replay_buffer(tmp_path / "buffer.pkl")
-    runs = []
-    for _ in range(2):
-        loaded = _resumed(tmp_path, env(), seed=3)
-        assert loaded._boosting.periods == 2 and loaded.last_fit == model.last_fit
-        assert loaded._boosting.fit_step == model._boosting.fit_step
-        np.testing.assert_array_equal(loaded.target_cache.previous_next_values, model.target_cache.previous_next_values)
-        saved, restored = _parameters(model), _parameters(loaded)
-        assert all(th.equal(saved[name], restored[name]) for name in saved)
-        steps = _merge_steps(loaded)
-        loaded.learn(250, reset_num_timesteps=False)
-        # the counter goes on: the fourth interval since the last merge (at 400) merges at 800, not at 1000
-        assert steps == [800] and loaded.n_members == 2
-        runs.append(_parameters(loaded))
-    for name in runs[0]:
-        assert th.equal(runs[0][name], runs[1][name]), name

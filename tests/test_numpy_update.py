@@ -2,7 +2,6 @@
 
 import copy
 import functools
-import io
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -168,30 +167,6 @@ def test_switching_to_autograd_continues_the_same_optimizer_state(make_model: Ca
         model.learn(200, reset_num_timesteps=False)
     assert fast._numpy_step() is None
     np.testing.assert_allclose(_parameters(fast).numpy(), _parameters(reference).numpy(), atol=1e-5)
-
-
-def test_save_load_continues_identically(make_model: Callable[..., BDQN], tmp_path) -> None:
-    model = make_model()
-    model.learn(200)  # 140 NumPy steps into the second residual: Adam's state matters
-    assert model._numpy_step() is not None
-    model.save(tmp_path / "model.zip")
-    model.save_replay_buffer(tmp_path / "buffer.pkl")
-    loaded = BDQN.load(tmp_path / "model.zip", env=model.get_env())
-    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
-    steps = [float(loaded.policy.optimizer.state[param]["step"]) for param in loaded.policy.residual.parameters()]
-    assert steps == [float(model.policy.optimizer.state[param]["step"]) for param in model.policy.residual.parameters()]
-    assert steps[0] > 50
-    loaded.set_logger(model.logger)
-    for current in (model, loaded):
-        th.manual_seed(5)
-        np.random.seed(5)
-        current.train(gradient_steps=20, batch_size=16)
-    np.testing.assert_allclose(_parameters(model).numpy(), _parameters(loaded).numpy(), atol=1e-6)
-    # The saved optimizer state holds no view of the live buffers
-    buffer = io.BytesIO()
-    th.save(loaded.policy.optimizer.state_dict(), buffer)
-    buffer.seek(0)
-    assert th.load(buffer)["state"][0]["exp_avg"].shape == loaded.policy.residual[0].weight.shape
 
 
 def test_merge_with_reset_optimizer_restarts_the_moments(make_model: Callable[..., BDQN]) -> None:
