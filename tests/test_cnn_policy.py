@@ -465,7 +465,8 @@ def test_shared_extractor_pass_equals_reference_and_merges_exactly():
     assert policy.n_members == 3 and ensemble.member_numel == sum(p.numel() for p in first.head.parameters())
 
 
-def test_shared_extractor_training_and_save_load(make_model, tmp_path):
+def test_shared_extractor_training(make_model):
+    # (its save/load round trip: tests/test_save_load.py)
     model = make_model(BrightnessEnv(), policy_kwargs=SHARED)
     model.learn(70)  # one merge at 60
     extractor = copy.deepcopy(model.policy.residual.extractor)
@@ -479,21 +480,16 @@ def test_shared_extractor_training_and_save_load(make_model, tmp_path):
     with th.no_grad():
         expected = model.q_net_target(stored).numpy()
     np.testing.assert_allclose(model.target_cache.values[: len(stored), 0], expected, rtol=1e-5, atol=1e-5)
-    model.save(tmp_path / "shared.zip")
-    loaded = BDQN.load(tmp_path / "shared.zip", env=BrightnessEnv())
-    assert loaded.policy.share_features_extractor and loaded.n_members == 3
-    assert loaded.policy.residual.extractor is loaded.q_net_target.ensemble.extractor
-    assert loaded.q_net_target.ensemble.fingerprint == model.q_net_target.ensemble.fingerprint
-    with th.no_grad():  # another shared extractor is another ensemble (cached targets are recomputed)
-        next(loaded.q_net_target.ensemble.extractor.parameters()).add_(1.0)
-    loaded.q_net_target.ensemble._recompute_extractor_digest()
-    assert loaded.q_net_target.ensemble.fingerprint != model.q_net_target.ensemble.fingerprint
-    loaded.set_parameters(model.get_parameters())
-    assert loaded.q_net_target.ensemble.fingerprint == model.q_net_target.ensemble.fingerprint
-    obs = _obs(IMAGE)
-    with th.no_grad():
-        assert th.equal(loaded.q_net(obs), model.q_net(obs))
-        assert th.equal(loaded.q_net_target(obs), model.q_net_target(obs))
+
+
+@pytest.mark.xfail(strict=True, reason="the first merge shares the extractor in the network, not in the optimizer")
+def test_shared_extractor_optimizer_holds_the_trainable_parameters(make_model):
+    # after the first merge the optimizer should hold the trainable parameters (the residual's head), as a loaded
+    # model's does; it holds the first residual's own extractor (out of the network) and steps it with its last gradient
+    model = make_model(BrightnessEnv(), policy_kwargs=SHARED)
+    model.learn(130)
+    params = [param for group in model.policy.optimizer.param_groups for param in group["params"]]
+    assert all(a is b for a, b in zip(params, model.policy.trainable_parameters(), strict=True))
 
 
 def test_bad_share_features_extractor():
