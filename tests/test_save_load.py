@@ -539,7 +539,8 @@ def test_model_save_load(make_bdqn, tmp_path: Path, name: str) -> None:
     changed = [not th.equal(a, b) for a, b in zip(trained, loaded.policy.trainable_parameters(), strict=False)]
     assert any(changed), "the residual trains on"
     _assert_same(model.policy.state_dict(), loaded.policy.state_dict(), "policy")
-    # the optimizer state of the trainable parameters (the model that was not saved may hold other tensors)
+    # the optimizer state of the trainable parameters (with a shared extractor the model that was not saved also holds
+    # tensors out of its network: test_cnn_policy.py's test_shared_extractor_optimizer_holds_the_trainable_parameters)
     _assert_same_optimizer(model, loaded, whole=False)
     _assert_same_buffer(model, loaded)
     _assert_same(model._boosting, loaded._boosting, "_boosting")
