@@ -482,10 +482,9 @@ def test_shared_extractor_training(make_model):
     np.testing.assert_allclose(model.target_cache.values[: len(stored), 0], expected, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.xfail(strict=True, reason="the first merge shares the extractor in the network, not in the optimizer")
 def test_shared_extractor_optimizer_holds_the_trainable_parameters(make_model):
-    # after the first merge the optimizer should hold the trainable parameters (the residual's head), as a loaded
-    # model's does; it holds the first residual's own extractor (out of the network) and steps it with its last gradient
+    # after the first merge the optimizer holds the trainable parameters (the residual's head), as a loaded model's
+    # does, not the first residual's own extractor (out of the network)
     model = make_model(BrightnessEnv(), policy_kwargs=SHARED)
     model.learn(130)
     params = [param for group in model.policy.optimizer.param_groups for param in group["params"]]

@@ -421,14 +421,13 @@ def _assert_same_buffer(model: BDQN, loaded: BDQN) -> None:
         assert loaded.target_cache.version == loaded.q_net_target.ensemble.fingerprint
 
 
-def _assert_same_optimizer(model: BDQN, loaded: BDQN, whole: bool = True) -> None:
+def _assert_same_optimizer(model: BDQN, loaded: BDQN) -> None:
     """
     The optimizers have the same settings and the same state for every trainable parameter, and the loaded one trains
-    the loaded policy's trainable parameters; ``whole``: their whole state dicts are the same too.
+    the loaded policy's trainable parameters; their whole state dicts are the same too.
     """
     optimizer, other = model.policy.optimizer, loaded.policy.optimizer
-    if whole:
-        _assert_same(optimizer.state_dict(), other.state_dict(), "optimizer")
+    _assert_same(optimizer.state_dict(), other.state_dict(), "optimizer")
     settings = [{key: value for key, value in group.items() if key != "params"} for group in optimizer.param_groups]
     assert settings == [{key: value for key, value in group.items() if key != "params"} for group in other.param_groups]
     trained, loaded_trained = (
@@ -539,9 +538,7 @@ def test_model_save_load(make_bdqn, tmp_path: Path, name: str) -> None:
     changed = [not th.equal(a, b) for a, b in zip(trained, loaded.policy.trainable_parameters(), strict=False)]
     assert any(changed), "the residual trains on"
     _assert_same(model.policy.state_dict(), loaded.policy.state_dict(), "policy")
-    # the optimizer state of the trainable parameters (with a shared extractor the model that was not saved also holds
-    # tensors out of its network: test_cnn_policy.py's test_shared_extractor_optimizer_holds_the_trainable_parameters)
-    _assert_same_optimizer(model, loaded, whole=False)
+    _assert_same_optimizer(model, loaded)
     _assert_same_buffer(model, loaded)
     _assert_same(model._boosting, loaded._boosting, "_boosting")
     if setting.check_resumed is not None:

@@ -203,6 +203,12 @@ class BoostedQPolicy(BasePolicy):
             if self.reset_optimizer and tau == 1.0:
                 # Keep param groups (learning rate set by the schedule), drop moments and step counters
                 self.optimizer.state.clear()
+            held = [param for group in self.optimizer.param_groups for param in group["params"]]
+            trainable = self.trainable_parameters()
+            if len(held) != len(trainable) or any(a is not b for a, b in zip(held, trainable, strict=True)):
+                # the residual's parameters changed with the merge (the first merge of a shared extractor drops the
+                # residual's own): an optimizer over those that train now, as a loaded model has
+                self._rebuild_optimizer()
             return
         assert tau == 1.0, "a soft merge (tau < 1) is refused with trainable_members > 1 (check_tau)"
         old_state = self.optimizer.state
