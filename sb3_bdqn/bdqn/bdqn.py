@@ -4,7 +4,7 @@ import pathlib
 import time
 from collections.abc import Iterable, Mapping
 from functools import partial
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -347,7 +347,8 @@ class BDQN(TargetCaching, CheckedLearning, BoostingCounts):
             return MemberFit(math.nan, math.nan)  # e.g. a loaded model without its buffer: a fit trigger waits
         batch = draw_fit_batch(self.replay_buffer, self.batch_size, self.seed, self.num_timesteps, self._vec_normalize_env)
         cache = self.target_cache
-        return member_fit(self.policy, batch if cache is None else cache.fresh_batch(batch), self.gamma, self._step_settings())
+        batch = batch if cache is None else cache.fresh_batch(cast(IndexedReplayBufferSamples, batch))
+        return member_fit(self.policy, batch, self.gamma, self._step_settings())
 
     def _step_settings(self) -> StepSettings:
         cached = self.target_cache is not None

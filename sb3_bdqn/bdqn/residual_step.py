@@ -9,21 +9,32 @@ replay batch (:func:`draw_fit_batch`): the relative fit error logged at every me
 
 import functools
 import math
-from collections.abc import Callable
-from typing import Any, NamedTuple, Protocol, TypeVar, cast
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING, NamedTuple, Protocol, TypeAlias, TypeVar, cast
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.type_aliases import DictReplayBufferSamples, ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
 from torch.nn import functional as F
+
+from sb3_bdqn.common.indexed_buffers import IndexedReplayBufferSamples
 
 from sb3_bdqn.bdqn.non_finite import check_training_values
 from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
+
+if TYPE_CHECKING:  # the policy's module is above this one (it imports the networks, which the steps train)
+    from sb3_bdqn.bdqn.policies import BoostedQPolicy
 
 #: The regression losses of the residual (``loss``)
 LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
 #: Q-values as PyTorch tensors or NumPy arrays (the regression targets are computed in either)
 QValues = TypeVar("QValues", th.Tensor, np.ndarray)
+#: A batch of the replay buffer: an indexed buffer's (this package's, with cached targets and importance weights where
+#: the buffer gives them) or SB3's (a ``replay_buffer_class`` of SB3)
+ReplaySamples: TypeAlias = IndexedReplayBufferSamples | ReplayBufferSamples | DictReplayBufferSamples
 
 
 class ReplayBatch(Protocol):
@@ -37,6 +48,23 @@ class ReplayBatch(Protocol):
 
     @property
     def dones(self) -> th.Tensor: ...
+
+
+class CachedSamples(Protocol):
+    """A batch with its cached target values (``StepSettings.cached``: an indexed buffer's, completed by the cache)."""
+
+    @property
+    def target_q(self) -> th.Tensor: ...
+
+    @property
+    def next_target_q(self) -> th.Tensor: ...
+
+
+class WeightedSamples(Protocol):
+    """A batch of a prioritized buffer: with the importance-sampling weights of its samples."""
+
+    @property
+    def weights(self) -> th.Tensor: ...
 
 
 class StepResult(NamedTuple):
@@ -120,7 +148,7 @@ class StepSettings(NamedTuple):
     residual_target: str = "bellman"
 
 
-def clip_grad_norm(parameters: Any, max_norm: float) -> th.Tensor:
+def clip_grad_norm(parameters: Iterable[th.Tensor], max_norm: float) -> th.Tensor:
     """
     Scale gradients so that their joint norm is at most ``max_norm``: the result of ``th.nn.utils.clip_grad_norm_``,
     at a fraction of its cost for small networks (one concatenated norm; on the CPU, no multiplication when the
@@ -162,7 +190,9 @@ def regression_loss(
     return loss_fn(q_values, targets)
 
 
-def optimizer_step(loss: th.Tensor, params: list[th.nn.Parameter], max_grad_norm: float | None, optimizer: Any) -> None:
+def optimizer_step(
+    loss: th.Tensor, params: list[th.nn.Parameter], max_grad_norm: float | None, optimizer: th.optim.Optimizer
+) -> None:
     """
     One step of ``optimizer`` on ``loss``: the gradients of ``params`` set to ``None`` (``zero_grad(set_to_none=True)``
     without the optimizer's hooks), backpropagation, clipping to ``max_grad_norm`` (:func:`clip_grad_norm`, ``None``:
@@ -309,7 +339,9 @@ def fit_of(residual_q: np.ndarray, target: np.ndarray) -> MemberFit:
     return MemberFit(relative, math.sqrt(square_target))
 
 
-def draw_fit_batch(buffer: Any, batch_size: int, seed: int | None, step: int, env: Any = None) -> Any:
+def draw_fit_batch(
+    buffer: ReplayBuffer, batch_size: int, seed: int | None, step: int, env: VecNormalize | None = None
+) -> ReplaySamples:
     """
     A fresh replay batch for :func:`member_fit`, drawn by the buffer's own ``sample`` from NumPy's global generator
     seeded by ``(seed, step)`` for the draw; the generator's state is restored afterwards, so training draws the same
@@ -330,7 +362,9 @@ def draw_fit_batch(buffer: Any, batch_size: int, seed: int | None, step: int, en
         np.random.set_state(state)
 
 
-def _previous_next_values(policy: Any, replay_data: Any, next_features: Any, next_target_values: th.Tensor) -> th.Tensor:
+def _previous_next_values(
+    policy: "BoostedQPolicy", replay_data: ReplaySamples, next_features: th.Tensor | None, next_target_values: th.Tensor
+) -> th.Tensor:
     """``Q^T_{k-1}(s', .)``: cached, or computed from ``Q^T_k(s', .)`` and the last member."""
     cached: th.Tensor | None = getattr(replay_data, "previous_next_target_q", None)
     if cached is not None:
@@ -341,7 +375,7 @@ def _previous_next_values(policy: Any, replay_data: Any, next_features: Any, nex
 
 
 @th.no_grad()
-def member_fit(policy: Any, replay_data: Any, gamma: float, settings: StepSettings) -> MemberFit:
+def member_fit(policy: "BoostedQPolicy", replay_data: ReplaySamples, gamma: float, settings: StepSettings) -> MemberFit:
     """
     The residual's fit (:class:`MemberFit`) to its regression target (the Bellman residual or the target difference,
     as the gradient steps compute it) on a batch.
@@ -358,7 +392,8 @@ def member_fit(policy: Any, replay_data: Any, gamma: float, settings: StepSettin
     next_features = q_net.features(replay_data.next_observations)
     residual_values, next_residual_values = q_net.residual(th.cat([features, next_features])).split(batch_size)
     if settings.cached:
-        target_values, next_target_values = replay_data.target_q, replay_data.next_target_q
+        cached = cast(CachedSamples, replay_data)
+        target_values, next_target_values = cached.target_q, cached.next_target_q
     else:
         target_values, next_target_values = policy.q_net_target.ensemble(th.cat([features, next_features])).split(batch_size)
     _, y = bellman_residual(replay_data, target_values, next_target_values, next_residual_values, discounts, settings.double_q)
@@ -382,12 +417,12 @@ class ResidualStep:
     def __init__(self) -> None:
         self._numpy_step: NumpyResidualUpdate | None = None
         self._refused: tuple[int, int, str] | None = None
-        self._policy: Any = None
+        self._policy: BoostedQPolicy | None = None
         self._settings: StepSettings | None = None
         self._chosen: NumpyResidualUpdate | None = None
         self._residual_params: list[th.nn.Parameter] = []
 
-    def numpy_step(self, policy: Any, loss: str, device: th.device, enabled: bool) -> NumpyResidualUpdate | None:
+    def numpy_step(self, policy: "BoostedQPolicy", loss: str, device: th.device, enabled: bool) -> NumpyResidualUpdate | None:
         """
         The NumPy gradient step for the policy's current residual and optimizer, or ``None`` if autograd trains it.
 
@@ -415,7 +450,7 @@ class ResidualStep:
         self._numpy_step = NumpyResidualUpdate(residual, optimizer, loss)
         return self._numpy_step
 
-    def prepare(self, policy: Any, settings: StepSettings, device: th.device, numpy_update: bool) -> None:
+    def prepare(self, policy: "BoostedQPolicy", settings: StepSettings, device: th.device, numpy_update: bool) -> None:
         """
         Choose the step for the coming batches.
 
@@ -428,7 +463,7 @@ class ResidualStep:
         self._chosen = self.numpy_step(policy, settings.loss, device, numpy_update)
         self._residual_params = list(policy.residual.parameters()) if self._chosen is None else []
 
-    def __call__(self, replay_data: Any, discounts: th.Tensor | float) -> StepResult:
+    def __call__(self, replay_data: ReplaySamples, discounts: th.Tensor | float) -> StepResult:
         """
         One gradient step of the residual on a batch.
 
@@ -436,14 +471,15 @@ class ResidualStep:
         :param discounts: ``gamma`` or, for n-step returns, the per-sample discount ``[batch, 1]``
         """
         assert self._settings is not None, "prepare() first"
+        policy = cast("BoostedQPolicy", self._policy)  # set with the settings by prepare()
         if self._chosen is not None:
-            return _numpy_gradient_step(self._chosen, self._policy, replay_data, discounts, self._settings)
-        return _autograd_gradient_step(self._policy, replay_data, discounts, self._residual_params, self._settings)
+            return _numpy_gradient_step(self._chosen, policy, replay_data, discounts, self._settings)
+        return _autograd_gradient_step(policy, replay_data, discounts, self._residual_params, self._settings)
 
 
 def _autograd_gradient_step(
-    policy: Any,
-    replay_data: Any,
+    policy: "BoostedQPolicy",
+    replay_data: ReplaySamples,
     discounts: th.Tensor | float,
     residual_params: list[th.nn.Parameter],
     settings: StepSettings,
@@ -464,7 +500,8 @@ def _autograd_gradient_step(
         residual_values, next_residual_values = residual(features), None
     with th.no_grad():
         if settings.cached:
-            target_values, next_target_values = replay_data.target_q, replay_data.next_target_q
+            cached = cast(CachedSamples, replay_data)
+            target_values, next_target_values = cached.target_q, cached.next_target_q
         else:
             # Q^T(s, .) and Q^T(s', .) in one fused pass
             next_features = q_net.features(replay_data.next_observations)
@@ -515,7 +552,7 @@ def _autograd_gradient_step(
             bellman = y
 
     residual_q = residual_values.gather(1, replay_data.actions.long())
-    loss = regression_loss(loss_fn, residual_q, y, replay_data.weights if prioritized else None)
+    loss = regression_loss(loss_fn, residual_q, y, cast(WeightedSamples, replay_data).weights if prioritized else None)
     optimizer_step(loss, residual_params, settings.max_grad_norm, policy.optimizer)
 
     with th.no_grad():
@@ -529,8 +566,8 @@ def _autograd_gradient_step(
 
 def _numpy_gradient_step(
     numpy_step: NumpyResidualUpdate,
-    policy: Any,
-    replay_data: Any,
+    policy: "BoostedQPolicy",
+    replay_data: ReplaySamples,
     discounts: th.Tensor | float,
     settings: StepSettings,
 ) -> StepResult:
@@ -539,21 +576,22 @@ def _numpy_gradient_step(
     loss, clipping and result) without autograd.
     """
     batch_size = len(replay_data.actions)
-    observations = replay_data.observations.float().numpy()
+    # vector observations (the NumPy step trains an MLP on them): tensors
+    obs, next_obs = cast(th.Tensor, replay_data.observations), cast(th.Tensor, replay_data.next_observations)
+    observations = obs.float().numpy()
     if settings.double_q:
         # Q^R(s, .) and Q^R(s', .) in one pass
-        activations = numpy_step.forward(np.concatenate([observations, replay_data.next_observations.float().numpy()]))
+        activations = numpy_step.forward(np.concatenate([observations, next_obs.float().numpy()]))
         next_residual_values = activations[-1][batch_size:]
     else:
         activations, next_residual_values = numpy_step.forward(observations), None
     if settings.cached:
-        target_values, next_target_values = replay_data.target_q.numpy(), replay_data.next_target_q.numpy()
+        cached = cast(CachedSamples, replay_data)
+        target_values, next_target_values = cached.target_q.numpy(), cached.next_target_q.numpy()
     else:
         with th.no_grad():
             # Q^T(s, .) and Q^T(s', .) in one fused pass
-            all_values = policy.q_net_target.ensemble(
-                th.cat([replay_data.observations.float(), replay_data.next_observations.float()])
-            ).numpy()
+            all_values = policy.q_net_target.ensemble(th.cat([obs.float(), next_obs.float()])).numpy()
         target_values, next_target_values = all_values[:batch_size], all_values[batch_size:]
     target_q, y = bellman_residual(
         replay_data, target_values, next_target_values, next_residual_values, discounts, settings.double_q
@@ -564,7 +602,7 @@ def _numpy_gradient_step(
         previous = None
         if not first:
             with th.no_grad():
-                next_features = None if settings.cached else replay_data.next_observations.float()
+                next_features = None if settings.cached else next_obs.float()
                 previous = _previous_next_values(policy, replay_data, next_features, th.from_numpy(next_target_values)).numpy()
         y = target_difference(
             replay_data, next_target_values, previous, next_residual_values, discounts, settings.double_q, first
@@ -578,7 +616,7 @@ def _numpy_gradient_step(
         activations,
         actions,
         y,
-        replay_data.weights.numpy() if prioritized else None,
+        cast(WeightedSamples, replay_data).weights.numpy() if prioritized else None,
         settings.max_grad_norm,
     )
     residual_q += target_q

@@ -20,12 +20,13 @@ The step uses autograd (the NumPy update trains one plain MLP) and evaluates ``Q
 the window's members move with them, so they are not cached: ``cache_targets="auto"`` does not cache).
 """
 
-from typing import Any
+from typing import TYPE_CHECKING, cast
 
 import torch as th
 
 from sb3_bdqn.bdqn.residual_step import (
     LOSSES,
+    ReplaySamples,
     ResidualStep,
     StepResult,
     StepSettings,
@@ -35,9 +36,12 @@ from sb3_bdqn.bdqn.residual_step import (
     regression_loss,
 )
 
+if TYPE_CHECKING:  # the policy's module is above this one (it imports the networks, which the step trains)
+    from sb3_bdqn.bdqn.policies import BoostedQPolicy
+
 
 def chain_targets(
-    replay_data: Any,
+    replay_data: ReplaySamples,
     frozen_values: th.Tensor,
     next_frozen_values: th.Tensor,
     member_values: list[th.Tensor],
@@ -81,7 +85,7 @@ class ChainStep(ResidualStep):
     :meth:`~sb3_bdqn.BoostedQPolicy.trainable_parameters`), on the chain of targets of :func:`chain_targets`.
     """
 
-    def prepare(self, policy: Any, settings: StepSettings, device: th.device, numpy_update: bool) -> None:
+    def prepare(self, policy: "BoostedQPolicy", settings: StepSettings, device: th.device, numpy_update: bool) -> None:
         """
         :param policy: The :class:`~sb3_bdqn.bdqn.policies.BoostedQPolicy`
         :param settings: The model's options (``cached`` must be ``False``)
@@ -92,10 +96,10 @@ class ChainStep(ResidualStep):
         self._policy, self._settings, self._chosen = policy, settings, None
         self._residual_params = policy.trainable_parameters()
 
-    def __call__(self, replay_data: Any, discounts: th.Tensor | float) -> StepResult:
+    def __call__(self, replay_data: ReplaySamples, discounts: th.Tensor | float) -> StepResult:
         settings = self._settings
         assert settings is not None, "prepare() first"
-        policy = self._policy
+        policy = cast("BoostedQPolicy", self._policy)  # set with the settings by prepare()
         q_net, target = policy.q_net, policy.q_net_target
         members = [*target.window, q_net.residual]
         batch_size = len(replay_data.actions)
