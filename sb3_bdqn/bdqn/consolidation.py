@@ -30,6 +30,7 @@ from torch.nn import functional as F
 
 from sb3_bdqn.bdqn.boosting import Boosting
 from sb3_bdqn.bdqn.ensemble import FusedEnsemble, member_mlp
+from sb3_bdqn.bdqn.member_ensemble import FusedMemberEnsemble
 from sb3_bdqn.bdqn.policies import BoostedQPolicy
 from sb3_bdqn.bdqn.target_cache import TargetCache, observation_chunk_rows
 
@@ -60,7 +61,9 @@ def replay_states(
     return obs_as_tensor(buffer._normalize_obs(picked, vec_normalize_env), device)
 
 
-def initial_network(ensemble: Any, arch: list[int] | None, activation_fn: type[nn.Module]) -> nn.Module:
+def initial_network(
+    ensemble: FusedEnsemble | FusedMemberEnsemble, arch: list[int] | None, activation_fn: type[nn.Module]
+) -> nn.Module:
     """
     The network that the distillation starts from: a trainable copy of the first member of ``Q^T`` if it has the
     wanted hidden sizes, otherwise (another ``consolidation_arch``) a fresh MLP.
@@ -158,13 +161,16 @@ def consolidate(
     :return: The distillation error (:func:`distillation_error`) on :data:`DISTILLATION_ERROR_STATES` fresh states
     :raises ValueError: If the distilled network has a non-finite parameter (``Q^T`` is then left as it was)
     """
-    q_net, ensemble = policy.q_net, policy.q_net_target.ensemble
+    q_net = policy.q_net
+    # members of their own (check_consolidation_policy refuses the ensemble of a shared extractor)
+    ensemble = cast(FusedEnsemble | FusedMemberEnsemble, policy.q_net_target.ensemble)
     network = initial_network(ensemble, arch, policy.activation_fn)
     kept = [ensemble.member(-1)] if keep_last else []
 
     def target(features: th.Tensor) -> th.Tensor:
         values: th.Tensor = ensemble(features)
-        return values - cast(th.Tensor, ensemble.member_output(features, -1)) if keep_last else values
+        # keep_last: target differences, which need MLP members (fused)
+        return values - cast(FusedEnsemble, ensemble).member_output(features, -1) if keep_last else values
 
     optimizer = policy.optimizer_class(network.parameters(), lr=learning_rate, **policy._optimizer_kwargs())  # type: ignore[call-arg]
 

@@ -5,7 +5,7 @@ parameter-free features extractor or (``Member...``) one extractor per member; :
 """
 
 import copy
-from typing import Any, cast
+from typing import Any, TypeAlias, cast
 
 import torch as th
 from gymnasium import spaces
@@ -23,6 +23,11 @@ from sb3_bdqn.bdqn.member_ensemble import (
     last_linear_name,
 )
 from sb3_bdqn.bdqn.options import check_residual_options
+
+#: The ensemble of the merged members that a target network holds: MLP members fused (:class:`FusedEnsemble`), whole
+#: members with their own extractors (:class:`FusedMemberEnsemble`) or Q heads on one shared frozen extractor
+#: (:class:`SharedExtractorEnsemble`)
+MemberEnsemble: TypeAlias = FusedEnsemble | FusedMemberEnsemble | SharedExtractorEnsemble
 
 
 class BoostedTargetNetwork(BasePolicy):
@@ -54,7 +59,7 @@ class BoostedTargetNetwork(BasePolicy):
         net_arch: list[int],
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
-        ensemble: nn.Module | None = None,
+        ensemble: MemberEnsemble | None = None,
         layer_norm: bool = False,
     ) -> None:
         super().__init__(
@@ -64,7 +69,7 @@ class BoostedTargetNetwork(BasePolicy):
         self.activation_fn = activation_fn
         self.features_dim = features_dim
         self.layer_norm = bool(layer_norm)
-        self.ensemble: Any = (
+        self.ensemble: MemberEnsemble = (
             FusedEnsemble(features_dim, int(action_space.n), net_arch, activation_fn, layer_norm)
             if ensemble is None
             else ensemble
@@ -128,7 +133,7 @@ class BoostedTargetNetwork(BasePolicy):
         """
         if self.n_members <= 1:
             return th.zeros_like(values)
-        last: th.Tensor = self.ensemble.member_output(features, -1)
+        last = cast(FusedEnsemble, self.ensemble).member_output(features, -1)
         return values - last
 
     def features_of(self, obs: PyTorchObs) -> th.Tensor:
@@ -317,8 +322,8 @@ class BoostedQNetwork(BasePolicy):
         if isinstance(ensemble, FusedEnsemble):
             # the residual may have other hidden sizes than net_arch (BDQN's residual_schedule)
             ensemble.append(self.residual, scale=self.shrinkage * tau, other_widths=True)
-        else:
-            ensemble.append(self.residual, scale=self.shrinkage * tau)
+        else:  # a MemberBoostedQNetwork's: its residual is a MemberNetwork
+            ensemble.append(cast(MemberNetwork, self.residual), scale=self.shrinkage * tau)
         self._after_merge(tau)
 
     @th.no_grad()
@@ -350,8 +355,8 @@ class BoostedQNetwork(BasePolicy):
         while len(window) > max(trainable_members - 1, 0):
             leaving = window[0]
             del window[0]
-            # its hidden sizes may differ from net_arch (residual_schedule)
-            self.target.ensemble.append(leaving, scale=self.shrinkage, other_widths=True)
+            # its hidden sizes may differ from net_arch (residual_schedule); a window holds MLP members (fused)
+            cast(FusedEnsemble, self.target.ensemble).append(leaving, scale=self.shrinkage, other_widths=True)
         self.reset_residual()
         return member
 
@@ -508,8 +513,9 @@ class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
         if not self.shared:
             return cast(th.Tensor, self.residual(features))
         # one extractor pass for Q^T and Q^R
-        shared = self.target.ensemble.shared_features(features)
-        return cast(th.Tensor, self.target.ensemble.heads(shared) + self.residual.head(shared))
+        ensemble = cast(SharedExtractorEnsemble, self.target.ensemble)  # set by __init__
+        shared = ensemble.shared_features(features)
+        return cast(th.Tensor, ensemble.heads(shared) + self.residual.head(shared))
 
     def merge(self, tau: float = 1.0) -> None:
         """
@@ -522,9 +528,10 @@ class SharedExtractorBoostedQNetwork(MemberBoostedQNetwork):
         self._after_merge(tau)
 
     def _freeze_extractor(self) -> None:
-        if self.shared and self.residual.extractor is not self.target.ensemble.extractor:
+        ensemble = cast(SharedExtractorEnsemble, self.target.ensemble)  # set by __init__
+        if self.shared and self.residual.extractor is not ensemble.extractor:
             # the residual uses the frozen shared module itself (in evaluation mode, see set_training_mode)
-            self.residual.extractor = self.target.ensemble.extractor
+            self.residual.extractor = ensemble.extractor
             self.__dict__.pop("_mode_modules", None)
 
     def set_training_mode(self, mode: bool) -> None:
