@@ -75,6 +75,8 @@ _EXTERNAL = {
         "stable_baselines3.common.off_policy_algorithm.OffPolicyAlgorithm",
         "stable_baselines3.common.policies.BasePolicy",
         "stable_baselines3.common.torch_layers.BaseFeaturesExtractor",
+        "stable_baselines3.common.type_aliases.DictReplayBufferSamples",
+        "stable_baselines3.common.type_aliases.ReplayBufferSamples",
         "stable_baselines3.common.type_aliases.RolloutReturn",
         "stable_baselines3.common.type_aliases.TrainFreq",
         "stable_baselines3.common.vec_env.base_vec_env.VecEnv",

@@ -28,7 +28,7 @@ import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -322,13 +322,13 @@ def member_outputs(model: Any, observations: np.ndarray) -> np.ndarray:
     """``[members + 1, batch, actions]``: each merged member's (scaled) output, then the residual's; DQN: its network."""
     import torch as th
 
-    from sb3_bdqn import BDQN
+    from sb3_bdqn import BDQN, FusedEnsemble
 
     with th.no_grad():
         features = th.as_tensor(observations, dtype=th.float32)
         if not isinstance(model, BDQN):
             return model.q_net(features).numpy()[None]
-        members = model.q_net_target.ensemble.member_outputs(features).numpy()
+        members = cast(FusedEnsemble, model.q_net_target.ensemble).member_outputs(features).numpy()
         residual = model.policy.residual(features).numpy()[None]
     return np.concatenate([members, residual])
 

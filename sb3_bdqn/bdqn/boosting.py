@@ -232,7 +232,7 @@ class Boosting:
         n_members: int,
         max_members: int | None,
         step: int,
-        boosting_stop: Any,
+        boosting_stop: Mapping[str, Any] | None,
         fit_trigger: FitTrigger | None = None,
         measure: Callable[[], MemberFit] | None = None,
     ) -> str | None:

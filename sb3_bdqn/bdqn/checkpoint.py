@@ -4,12 +4,12 @@ The checks of a loaded checkpoint: the clear errors for a file that is not a com
 """
 
 import contextlib
+import io
 import os
 import pickle
 import zipfile
 import zlib
 from collections.abc import Iterator
-from typing import Any
 
 import torch as th
 
@@ -20,7 +20,7 @@ from sb3_bdqn.bdqn.non_finite import NonFiniteError
 CORRUPT_CHECKPOINT_ERRORS = (zipfile.BadZipFile, EOFError, pickle.UnpicklingError, RuntimeError)
 
 
-def check_checkpoint_archive(path: Any) -> None:
+def check_checkpoint_archive(path: str | os.PathLike[str] | io.BufferedIOBase) -> None:
     """
     Check that a checkpoint is a complete zip archive holding SB3's ``data`` (every member's CRC is read), before SB3's
     ``load`` opens it: a file cut inside its last members or its central directory can otherwise look like the archive
@@ -36,7 +36,7 @@ def check_checkpoint_archive(path: Any) -> None:
             file_path = f"{file_path}.zip"
         if not os.path.isfile(file_path):
             return  # SB3's error for a missing file
-        source: Any = open(file_path, "rb")  # closed below
+        source: io.BufferedIOBase = open(file_path, "rb")  # closed below
         position = None
     elif hasattr(path, "seekable") and path.seekable():
         source, position = path, path.tell()
@@ -58,7 +58,7 @@ def check_checkpoint_archive(path: Any) -> None:
         raise ValueError(f"BDQN: cannot load {path!r}: the checkpoint is truncated or corrupted ({problem})")
 
 
-def unreadable_checkpoint(path: Any, error: Exception) -> Exception:
+def unreadable_checkpoint(path: str | os.PathLike[str] | io.BufferedIOBase, error: Exception) -> Exception:
     """
     The clear error for a checkpoint that SB3's ``load`` cannot read (the error itself if it is another one).
 
@@ -77,7 +77,7 @@ def unreadable_checkpoint(path: Any, error: Exception) -> Exception:
 
 
 @contextlib.contextmanager
-def readable_checkpoint(path: Any) -> Iterator[None]:
+def readable_checkpoint(path: str | os.PathLike[str] | io.BufferedIOBase) -> Iterator[None]:
     """
     Around SB3's ``load`` of a checkpoint: :func:`check_checkpoint_archive` first, then what loading a file that is
     not a complete checkpoint raises becomes the clear error of :func:`unreadable_checkpoint`.

@@ -6,19 +6,23 @@ that loads it (its spaces, contents and the settings it was built with).
 
 import contextlib
 import inspect
+import io
+import os
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_bdqn.bdqn.non_finite import NonFiniteError
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
+from sb3_bdqn.common.indexed_buffers import IndexedSamplingMixin
 
 
 def check_replay_buffer(
-    buffer: Any,
-    path: Any,
+    buffer: ReplayBuffer,
+    path: str | os.PathLike[str] | io.BufferedIOBase,
     observation_space: spaces.Space[Any],
     action_space: spaces.Discrete,
     n_envs: int,
@@ -58,7 +62,7 @@ def check_replay_buffer(
             raise ValueError(f"BDQN: the sum tree of the prioritized replay buffer {path!r} is inconsistent with it")
     cache = getattr(buffer, "target_cache", None)
     if cache is not None and cache.values.shape != (buffer.buffer_size, buffer.n_envs, n_actions):
-        buffer.target_cache = None  # recomputed with the model's target cache
+        cast(IndexedSamplingMixin, buffer).target_cache = None  # recomputed with the model's target cache
     if check_finite and size:
         stored = [("reward", buffer.rewards[:size])]
         # (optimize_memory_usage: no next_observations, the observations hold them)
@@ -78,7 +82,12 @@ BUFFER_SETTINGS = ("n_steps", "gamma", "alpha")
 
 
 def check_replay_buffer_settings(
-    buffer: Any, path: Any, buffer_class: type[Any], buffer_kwargs: dict[str, Any], buffer_size: int, n_envs: int
+    buffer: ReplayBuffer,
+    path: str | os.PathLike[str] | io.BufferedIOBase,
+    buffer_class: type[ReplayBuffer],
+    buffer_kwargs: dict[str, Any],
+    buffer_size: int,
+    n_envs: int,
 ) -> None:
     """
     Check that a loaded replay buffer was built with the model's settings: the class (prioritized or not, ...), the
@@ -126,7 +135,7 @@ def check_replay_buffer_settings(
         )
 
 
-def unreadable_replay_buffer(path: Any, error: Exception) -> ValueError:
+def unreadable_replay_buffer(path: str | os.PathLike[str] | io.BufferedIOBase, error: Exception) -> ValueError:
     """The error for a replay buffer file that cannot be unpickled."""
     return ValueError(
         f"BDQN: cannot read the replay buffer {path!r}: the file is truncated or corrupted, or holds no replay "
@@ -135,7 +144,7 @@ def unreadable_replay_buffer(path: Any, error: Exception) -> ValueError:
 
 
 @contextlib.contextmanager
-def readable_replay_buffer(path: Any) -> Iterator[None]:
+def readable_replay_buffer(path: str | os.PathLike[str] | io.BufferedIOBase) -> Iterator[None]:
     """
     Around the unpickling of a replay buffer: what a file that holds no complete replay buffer raises becomes the
     clear error of :func:`unreadable_replay_buffer` (an ``OSError``, e.g. a missing file, is raised as it is).
@@ -150,7 +159,7 @@ def readable_replay_buffer(path: Any) -> Iterator[None]:
         raise unreadable_replay_buffer(path, error) from error
 
 
-def check_loaded_replay_buffer(buffer: Any, path: Any, model: Any) -> None:
+def check_loaded_replay_buffer(buffer: ReplayBuffer, path: str | os.PathLike[str] | io.BufferedIOBase, model: Any) -> None:
     """
     Check a loaded replay buffer against the model that loads it: :func:`check_replay_buffer` (its environment and
     contents) and :func:`check_replay_buffer_settings` (the settings it was built with).

@@ -7,9 +7,10 @@ file that holds no complete checkpoint or buffer of this model, :doc:`/reliabili
 import io
 import pathlib
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_bdqn.common.io import atomic_write
@@ -83,4 +84,4 @@ def load_checked_replay_buffer(
     """
     with readable_replay_buffer(path):
         load()
-    check_loaded_replay_buffer(model.replay_buffer, path, model)
+    check_loaded_replay_buffer(cast(ReplayBuffer, model.replay_buffer), path, model)  # the one load() set

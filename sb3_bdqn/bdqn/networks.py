@@ -24,9 +24,10 @@ from sb3_bdqn.bdqn.member_ensemble import (
 )
 from sb3_bdqn.bdqn.options import check_residual_options
 
-#: The ensemble of the merged members that a target network holds: MLP members fused (:class:`FusedEnsemble`), whole
-#: members with their own extractors (:class:`FusedMemberEnsemble`) or Q heads on one shared frozen extractor
-#: (:class:`SharedExtractorEnsemble`)
+#: The ensemble of the merged members that a target network holds: MLP members fused
+#: (:class:`~sb3_bdqn.bdqn.ensemble.FusedEnsemble`), whole members with their own extractors
+#: (:class:`~sb3_bdqn.bdqn.member_ensemble.FusedMemberEnsemble`) or Q heads on one shared frozen extractor
+#: (:class:`~sb3_bdqn.bdqn.member_ensemble.SharedExtractorEnsemble`)
 MemberEnsemble: TypeAlias = FusedEnsemble | FusedMemberEnsemble | SharedExtractorEnsemble
 
 

@@ -4,7 +4,8 @@ observations given to ``predict``, of the values of each gradient step and of th
 """
 
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -32,7 +33,7 @@ def check_stored_transition(
     :param step: The environment step (for the messages)
     :param n_members: The number of merged members (for the messages)
     """
-    stored: Any = replay_buffer.observations
+    stored: Any = replay_buffer.observations  # an array, or a dict of arrays (a DictReplayBuffer's)
     if replay_buffer.optimize_memory_usage:
         # no next_observations: the next observation is stored at the next position
         next_stored, next_position = stored, (position + 1) % replay_buffer.buffer_size
@@ -81,7 +82,7 @@ def check_stored_transition(
         )
 
 
-def check_finite_observation(observation: Any) -> None:
+def check_finite_observation(observation: np.ndarray | dict[str, np.ndarray]) -> None:
     """
     :param observation: An observation given to ``predict`` (an array, or a dict of arrays)
     :raises NonFiniteError: If a float entry is NaN or inf (one ``np.isfinite`` pass per array)
@@ -133,7 +134,7 @@ def non_finite_training_error(what: str, update: int, step: int, n_members: int,
 HUGE_REWARD = 1e15
 
 
-def huge_reward_hint(replay_buffer: Any, step: int, n_envs: int) -> str:
+def huge_reward_hint(replay_buffer: ReplayBuffer | None, step: int, n_envs: int) -> str:
     """
     The part of a non-finite training error that names a huge (finite) reward in the replay buffer, its likely cause.
 
@@ -145,12 +146,13 @@ def huge_reward_hint(replay_buffer: Any, step: int, n_envs: int) -> str:
     size = replay_buffer.size() if replay_buffer is not None else 0
     if not size:
         return ""
-    rewards = replay_buffer.rewards[:size]
+    buffer = cast(ReplayBuffer, replay_buffer)  # it holds transitions
+    rewards = buffer.rewards[:size]
     position, env = np.unravel_index(int(np.argmax(np.abs(rewards))), rewards.shape)
     value = float(rewards[position, env])
     if not abs(value) > HUGE_REWARD:
         return ""
-    stored_at = step - ((replay_buffer.pos - 1 - int(position)) % replay_buffer.buffer_size) * n_envs
+    stored_at = step - ((buffer.pos - 1 - int(position)) % buffer.buffer_size) * n_envs
     return (
         f"; the replay buffer holds a reward of {value:.3g} (env index {int(env)}, stored at about step {stored_at}): "
         "rewards of this magnitude overflow float32 arithmetic in the loss, scale them (e.g. gymnasium's TransformReward)"
@@ -158,13 +160,13 @@ def huge_reward_hint(replay_buffer: Any, step: int, n_envs: int) -> str:
 
 
 def check_training_values(
-    stats: list[Any],
+    stats: list[tuple[float, float, float]],
     residual_sums: list[th.Tensor | float],
     stats_sum: float,
     first_update: int,
     step: int,
     n_members: int,
-    hint: Any = None,
+    hint: Callable[[], str] | None = None,
 ) -> None:
     """
     :param stats: ``(loss, mean |Bellman residual|, mean Q~(s, a))`` of each gradient step of this ``train`` call

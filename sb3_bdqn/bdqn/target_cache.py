@@ -40,7 +40,7 @@ def _stored_observation_chunks(
     """Yield ``(rows, tensor)`` over all stored (next) observations, flattened over ``[position, env]``."""
     chunk_size = observation_chunk_rows(buffer.observation_space)
     stored = buffer.stored_observations(next_obs)
-    flat: Any
+    flat: np.ndarray | dict[str, np.ndarray]
     if isinstance(stored, dict):
         n_rows = next(iter(stored.values())).shape[0] * buffer.n_envs
         flat = {key: value.reshape(n_rows, *value.shape[2:]) for key, value in stored.items()}
