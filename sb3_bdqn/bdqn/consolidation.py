@@ -16,7 +16,7 @@ the distillation on fresh replay states, relative to the size of ``Q^T``:
 import math
 import time
 from collections.abc import Callable
-from typing import Any, NamedTuple, cast
+from typing import NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -55,7 +55,7 @@ def replay_states(
     envs = np.random.randint(0, buffer.n_envs, size=n_states)
     stored = buffer.observations
     if isinstance(stored, dict):
-        picked: Any = {key: value[positions, envs] for key, value in stored.items()}
+        picked: np.ndarray | dict[str, np.ndarray] = {key: value[positions, envs] for key, value in stored.items()}
     else:
         picked = stored[positions, envs]
     return obs_as_tensor(buffer._normalize_obs(picked, vec_normalize_env), device)

@@ -3,7 +3,9 @@ What loading restores besides the options: the step and update counters, the exp
 ``train_freq``, the boosting counters and early stopping's state, each checked before a loaded model trains or acts.
 """
 
+import io
 import math
+import os
 from typing import Any
 
 import numpy as np
@@ -79,7 +81,7 @@ def _non_finite_floats(value: Any) -> bool:
     return all(isinstance(item, float) for item in values) and not all(math.isfinite(item) for item in values)
 
 
-def check_loaded_state(model: Any, path: Any) -> None:
+def check_loaded_state(model: Any, path: str | os.PathLike[str] | io.BufferedIOBase) -> None:
     """
     Check every number that loading restores besides the options, which ``_setup_model`` checks with the parameters
     (:func:`~sb3_bdqn.bdqn.options.check_bdqn_options`: also ``seed``, ``n_envs`` and the learning rate's schedule at
@@ -95,7 +97,7 @@ def check_loaded_state(model: Any, path: Any) -> None:
     :raises ValueError: Naming the first bad value and the allowed values
     """
 
-    def check(owner: Any, prefix: str, table: tuple[tuple[str, Any, str], ...]) -> None:
+    def check(owner: object, prefix: str, table: tuple[tuple[str, Any, str], ...]) -> None:
         for name, ok, allowed in table:
             value = getattr(owner, name, None)
             if not model.check_finite and name in MEASURED and _non_finite_floats(value):

@@ -17,6 +17,7 @@ The boosted Q-function is the additive model ``Q~ = Q^T + Q^R`` (the networks ar
 """
 
 import copy
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import torch as th
@@ -265,7 +266,7 @@ class BoostedQPolicy(BasePolicy):
             optimizer_kwargs["fused"] = True
         return optimizer_kwargs
 
-    def load_state_dict(self, state_dict: Any, strict: bool = True, assign: bool = False) -> Any:
+    def load_state_dict(self, state_dict: Mapping[str, Any], strict: bool = True, assign: bool = False) -> Any:
         """
         ``nn.Module.load_state_dict``; a residual of other hidden sizes (saved by a model with a residual schedule)
         first rebuilds this policy's residual and optimizer with those sizes, and a saved window of trainable members
