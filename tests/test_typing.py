@@ -24,14 +24,13 @@ COLLABORATORS = {
     "replay_buffer",
     "replay_data",
 }
-#: Where one stays ``Any``: the model or the policy that a module below theirs reads (``options.py`` is the lowest
-#: module, which the policy's and the algorithm's import; a type-only import back would close a circle) or checks
-#: after ``load``, before its attributes can be trusted
+#: Where one stays ``Any``: the model (a BDQN) in the modules below ``bdqn.py`` that read its options and state, many
+#: of them checked there before they can be trusted (also after ``load``); ``bdqn.py`` imports these modules, so a
+#: type-only import of the model's class would close a circle
 ANY_COLLABORATORS = {
     ("loaded_buffer.py", "model"),
     ("loaded_state.py", "model"),
     ("options.py", "model"),
-    ("options.py", "policy"),
 }
 
 

@@ -8,7 +8,7 @@ DQN baseline uses too.
 import inspect
 import warnings
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from gymnasium import spaces
@@ -87,7 +87,36 @@ def check_residual_schedule(schedule: Mapping[str, Any] | None) -> None:
     _check_entries("residual_schedule", f"residual_schedule of type {kind!r}", schedule, "type", _SCHEDULE_RULES[kind])
 
 
-def check_residual_schedule_policy(schedule: Mapping[str, Any] | None, policy: Any) -> None:
+class CheckedTarget(Protocol):
+    """What the checks read of a policy's target network (:class:`~sb3_bdqn.bdqn.networks.BoostedTargetNetwork` has it)."""
+
+    @property
+    def ensemble(self) -> object: ...
+
+
+class CheckedPolicy(Protocol):
+    """
+    What the checks of the options against the policy read (:class:`~sb3_bdqn.BoostedQPolicy` has it; its module
+    imports this one).
+    """
+
+    @property
+    def residual_is_mlp(self) -> bool: ...
+
+    @property
+    def residual_init(self) -> str: ...
+
+    @property
+    def net_arch(self) -> list[int]: ...
+
+    @property
+    def q_net(self) -> object: ...
+
+    @property
+    def q_net_target(self) -> CheckedTarget: ...
+
+
+def check_residual_schedule_policy(schedule: Mapping[str, Any] | None, policy: CheckedPolicy) -> None:
     """
     Check that the policy's residual can take the sizes of a ``residual_schedule``.
 
@@ -109,7 +138,7 @@ def check_residual_schedule_policy(schedule: Mapping[str, Any] | None, policy: A
         )
 
 
-def _refuse_non_mlp_members(setting: str, instead: str, policy: Any) -> None:
+def _refuse_non_mlp_members(setting: str, instead: str, policy: CheckedPolicy) -> None:
     """
     :param setting: The option as the user set it (e.g. ``"trainable_members=2"``)
     :param instead: The setting that works with any members
@@ -123,7 +152,9 @@ def _refuse_non_mlp_members(setting: str, instead: str, policy: Any) -> None:
         )
 
 
-def check_consolidation_policy(consolidate_every: int | None, consolidation_arch: list[int] | None, policy: Any) -> None:
+def check_consolidation_policy(
+    consolidate_every: int | None, consolidation_arch: list[int] | None, policy: CheckedPolicy
+) -> None:
     """
     Check that the policy's target can be consolidated (``consolidate_every``) into a network of these sizes.
 
@@ -150,7 +181,7 @@ def check_consolidation_policy(consolidate_every: int | None, consolidation_arch
         )
 
 
-def check_residual_target_policy(residual_target: str, policy: Any) -> None:
+def check_residual_target_policy(residual_target: str, policy: CheckedPolicy) -> None:
     """
     Check that the policy's ensemble can give the previous target ``Q^T_{k-1}`` that target differences need.
 
@@ -162,7 +193,7 @@ def check_residual_target_policy(residual_target: str, policy: Any) -> None:
         _refuse_non_mlp_members("residual_target='target_difference'", "residual_target='bellman'", policy)
 
 
-def check_trainable_members_policy(trainable_members: int, policy: Any) -> None:
+def check_trainable_members_policy(trainable_members: int, policy: CheckedPolicy) -> None:
     """
     Check that the policy's members can stay trainable after their merge (``trainable_members > 1``).
 
