@@ -306,7 +306,8 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_small": 12,
     }
     # the search stages run on search seeds only, the others on the reporting or the held-out seeds
-    assert {seed for stage in ("screen_dropin", "screen_block", "screen_block_small") for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
+    search = ("screen_dropin", "screen_block", "screen_block_small")
+    assert {seed for stage in search for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
     assert {seed for _, _, seed, _, _ in runs["report_dropin"]} == {0, 1, 2, 3, 4}
     assert {seed for _, _, seed, _, _ in runs["heldout_dropin"]} == {5, 6, 7, 8, 9}
     first = runs["screen_block"][0]
