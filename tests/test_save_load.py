@@ -509,12 +509,11 @@ def test_model_save_load(make_bdqn, tmp_path: Path, name: str) -> None:
     assert policy.n_members == model.n_members and len(policy.window) == len(model.policy.window)
     assert all(a is b for a, b in zip(policy.optimizer.param_groups[0]["params"], policy.trainable_parameters(), strict=True))
     _assert_same_values(model, policy, obs)
-    if "residual_schedule" not in setting.kwargs:  # see test_q_net_save_load_with_a_scheduled_residual
-        model.q_net.save(tmp_path / "q_net.pt")
-        q_net = type(model.q_net).load(tmp_path / "q_net.pt")
-        assert q_net.n_members == model.n_members and len(q_net.target.window) == len(model.policy.window)
-        with th.no_grad():
-            assert th.equal(q_net(obs), model.q_net(obs))
+    model.q_net.save(tmp_path / "q_net.pt")
+    q_net = type(model.q_net).load(tmp_path / "q_net.pt")
+    assert q_net.n_members == model.n_members and len(q_net.target.window) == len(model.policy.window)
+    with th.no_grad():
+        assert th.equal(q_net(obs), model.q_net(obs))
     # (c) the optimizer, the replay buffer, the cached targets and the boosting state
     _assert_same_optimizer(model, loaded)
     _assert_same_buffer(model, loaded)
@@ -545,9 +544,8 @@ def test_model_save_load(make_bdqn, tmp_path: Path, name: str) -> None:
         setting.check_resumed(model, loaded)
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError, reason="q_net's load builds the residual of net_arch's sizes")
 def test_q_net_save_load_with_a_scheduled_residual(make_bdqn, tmp_path: Path) -> None:
-    # the policy's load rebuilds a residual of the saved sizes (test_model_save_load), q_net's own load does not
+    # q_net's own load rebuilds a residual of the saved sizes, as the policy's does (test_model_save_load)
     model = make_bdqn(residual_schedule=SCHEDULE, policy_kwargs=dict(net_arch=[16]))
     model.learn(150)
     assert model.q_net.residual_arch == scheduled_arch(SCHEDULE, [16], 1) != [16]

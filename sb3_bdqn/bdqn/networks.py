@@ -5,6 +5,7 @@ parameter-free features extractor or (``Member...``) one extractor per member; :
 """
 
 import copy
+from collections.abc import Mapping
 from typing import Any, TypeAlias, cast
 
 import torch as th
@@ -269,6 +270,33 @@ class BoostedQNetwork(BasePolicy):
     def residual_arch(self) -> list[int]:
         """Hidden layer sizes of the current residual (``net_arch`` unless a residual schedule changed them)."""
         return [linear.out_features for linear in linear_layers(self.residual)[:-1]]
+
+    def saved_residual_arch(self, state_dict: Mapping[str, Any], prefix: str = "residual.") -> list[int] | None:
+        """
+        :param state_dict: A saved state dict (of this network, or of a module that holds it under ``prefix``)
+        :param prefix: Where the residual's entries start
+        :return: The hidden sizes of the saved residual where they differ from this residual's (a model with a
+            residual schedule saved it), else ``None``
+        """
+        weights = sorted(
+            (int(key[len(prefix) :].split(".")[0]), value)
+            for key, value in state_dict.items()
+            if key.startswith(prefix)
+            and key.endswith(".weight")
+            and key[len(prefix) :].split(".")[0].isdigit()
+            and value.dim() == 2  # Linear layers (not LayerNorm)
+        )
+        if not weights or type(self.residual) is not nn.Sequential:
+            return None
+        saved_arch = [int(value.shape[0]) for _, value in weights[:-1]]
+        return saved_arch if len(saved_arch) == len(self.net_arch) and saved_arch != self.residual_arch else None
+
+    def load_state_dict(self, state_dict: Mapping[str, Any], strict: bool = True, assign: bool = False) -> Any:
+        """``nn.Module.load_state_dict``; a residual of other hidden sizes first rebuilds this one with those sizes."""
+        saved_arch = self.saved_residual_arch(state_dict)
+        if saved_arch is not None:
+            self.set_residual_arch(saved_arch)
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     def set_residual_arch(self, net_arch: list[int]) -> bool:
         """

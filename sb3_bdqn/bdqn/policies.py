@@ -278,19 +278,11 @@ class BoostedQPolicy(BasePolicy):
         first rebuilds this policy's residual and optimizer with those sizes, and a saved window of trainable members
         (``trainable_members > 1``, built by the target network) gets one optimizer with the residual.
         """
-        prefix = "q_net.residual."
-        weights = sorted(
-            (int(key[len(prefix) :].split(".")[0]), value)
-            for key, value in state_dict.items()
-            if key.startswith(prefix)
-            and key.endswith(".weight")
-            and key[len(prefix) :].split(".")[0].isdigit()
-            and value.dim() == 2  # Linear layers (not LayerNorm)
-        )
-        if weights and isinstance(self.q_net, BoostedQNetwork) and type(self.q_net.residual) is nn.Sequential:
-            saved_arch = [int(value.shape[0]) for _, value in weights[:-1]]
-            if len(saved_arch) == len(self.net_arch) and saved_arch != self.q_net.residual_arch:
-                self.set_residual_arch(saved_arch)
+        saved_arch = None
+        if isinstance(self.q_net, BoostedQNetwork):
+            saved_arch = self.q_net.saved_residual_arch(state_dict, "q_net.residual.")
+        if saved_arch is not None:
+            self.set_residual_arch(saved_arch)
         trained = [id(param) for param in self.trainable_parameters()]
         result = super().load_state_dict(state_dict, strict=strict, assign=assign)
         if [id(param) for param in self.trainable_parameters()] != trained:
