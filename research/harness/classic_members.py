@@ -38,6 +38,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 
+from research.harness.classic_suite import model_path
+
 #: Greedy episodes per model, and their environment seeds' offset from the run's seed
 N_EPISODES = 3
 SEED_OFFSET = 30_000
@@ -129,8 +131,8 @@ def member_rows(model: Any, env_id: str, seed: int) -> list[dict[str, Any]]:
 
 def collect(out: Path, data: Path) -> None:
     """
-    Every model of ``out`` (folders with ``run.json`` and ``model.zip``) -> ``classic_suite_members.csv`` in ``data``;
-    models already in that file are kept as they are, not measured again.
+    Every model of ``out`` (folders with ``run.json`` and a model, :func:`~research.harness.classic_suite.model_path`)
+    -> ``classic_suite_members.csv`` in ``data``; models already in that file are kept as they are, not measured again.
     """
     import pandas as pd
     import torch as th
@@ -146,12 +148,13 @@ def collect(out: Path, data: Path) -> None:
     for path in sorted(out.rglob("run.json")):
         record = json.loads(path.read_text())
         skip = record["arm"].startswith("timing/") or (record["arm"], record["env_id"], int(record["seed"])) in done
-        if skip or not (path.parent / "model.zip").exists():
+        saved = model_path(path.parent)
+        if skip or saved is None:
             continue
         cls = DQN if record["algo"] == "dqn" else BDQN
         # files saved before the exploration kind was named exploration_schedule_type hold it under SB3's name of
         # the schedule callable; the greedy policy does not use it
-        model = cls.load(path.parent / "model.zip", device="cpu", custom_objects={"exploration_schedule": None})
+        model = cls.load(saved, device="cpu", custom_objects={"exploration_schedule": None})
         rows.extend(dict(arm=record["arm"], **row) for row in member_rows(model, record["env_id"], int(record["seed"])))
         _write(rows, target)  # after every model: an interrupted collection keeps what it measured
         print(f"{record['arm']:28s} {record['env_id']:16s} s{record['seed']}: {int(record.get('n_members', 0))} members")

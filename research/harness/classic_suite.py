@@ -2,18 +2,21 @@
 BDQN against SB3's DQN on RL Zoo's classic suite (CartPole-v1, Acrobot-v1, MountainCar-v0, LunarLander-v3), at the
 environment steps of RL Zoo's DQN blocks.
 
-Protocol of every run (one process, one torch thread):
+Protocol of every run (one process, one torch thread): an RL Zoo train run, ``sb3-bdqn train --algo ALGO --env ENV_ID
+--seed S --conf-file FOLDER/hyperparams.yml -f FOLDER/logs --eval-freq -1 --num-threads 1``, of
 
 - settings: an arm of :data:`ARMS` (``research/studies/classic_suite.yml``) — a Zoo block (RL Zoo's own ``dqn.yml``
-  or this package's ``hyperparams/bdqn.yml``) and the arm's overrides; the block's ``n_timesteps`` environment steps;
-- training environment ``make_vec_env(env_id, n_envs, seed=seed)``; model seed ``seed``;
+  or this package's ``hyperparams/bdqn.yml``) and the arm's overrides; the block's ``n_timesteps`` environment steps
+  (the run's ``hyperparams.yml``, whose ``callback`` entry, :class:`~research.harness.suite_record.SuiteRecord`,
+  measures what follows);
+- training environment: RL Zoo's (``make_vec_env(env_id, n_envs, seed=seed)``); model seed ``seed``;
 - learning curve: the greedy policy every ``n_timesteps / 10`` steps over 10 episodes of a separate environment
   (seed ``seed + 10000``), written as RL Zoo's ``evaluations.npz`` (``timesteps``, ``results``, ``ep_lengths``);
 - score: the final model's greedy return over 100 episodes (seed ``seed + 20000``);
 - compute: gradient steps (``model._n_updates``), the wall time and the process's CPU time of ``learn`` without
   the evaluations (on a shared machine the CPU time is the steadier measure);
 - value accuracy: ``max_a Q(s_0, a)`` against the discounted return, on the first state of each final episode;
-- the final model, ``model.zip`` (not committed).
+- the final model, RL Zoo's in ``logs/`` (not committed; ``model.zip`` in runs made before the runs were RL Zoo's).
 
 Subcommands::
 
@@ -32,6 +35,7 @@ import argparse
 import itertools
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -124,88 +128,32 @@ def _commit() -> str:
     return code_commit()
 
 
-def _greedy(model: Any, env_id: str, n_episodes: int, seed: int) -> tuple[list[float], list[int], list[float], list[float]]:
-    """
-    Greedy episodes of a model.
-
-    :return: Each episode's return and length, and for its first state the discounted return (``model.gamma``) and
-        ``max_a Q(s_0, a)`` of the network that acts (the value-accuracy diagnostic)
-    """
-    import gymnasium as gym
-    import torch as th
-
-    env = gym.make(env_id)
-    returns, lengths, discounted, predicted = [], [], [], []
-    for episode in range(n_episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        with th.no_grad():
-            predicted.append(float(model.q_net(model.policy.obs_to_tensor(obs)[0]).max()))
-        done, total, length, value = False, 0.0, 0, 0.0
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = env.step(int(action))
-            total += float(reward)
-            value += model.gamma**length * float(reward)
-            length += 1
-            done = terminated or truncated
-        returns.append(total)
-        lengths.append(length)
-        discounted.append(value)
-    env.close()
-    return returns, lengths, discounted, predicted
+def model_path(folder: Path) -> Path | None:
+    """The final model of a run's folder: RL Zoo's (``logs/ALGO/ENV_1/ENV.zip``), or ``model.zip`` of a run made before
+    the runs were RL Zoo train runs; ``None`` if there is none."""
+    if (folder / "model.zip").exists():
+        return folder / "model.zip"
+    found = sorted(folder.glob("logs/*/*/*.zip"))
+    return found[0] if found else None
 
 
 def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | None = None, label: str | None = None) -> Path:
-    """One run of the protocol; :return: its folder"""
-    import torch as th
-    from stable_baselines3 import DQN
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.env_util import make_vec_env
+    """
+    One run of the protocol: RL Zoo's train run (``sb3-bdqn train``) of the arm's block with its overrides, written as
+    the run's hyperparameter file ``hyperparams.yml``, whose ``callback`` entry
+    (:class:`~research.harness.suite_record.SuiteRecord`) records the curve, the compute and the final score.
 
-    from sb3_bdqn import BDQN
-    from sb3_bdqn.zoo_config import model_kwargs
+    :return: The run's folder: ``hyperparams.yml``, ``evaluations.npz``, ``run.json`` and RL Zoo's log folder ``logs/``
+        (the model, the monitor files, the settings RL Zoo used)
+    """
+    from sb3_bdqn.cli import main as sb3_bdqn_command
 
-    th.set_num_threads(1)
     folder = out / (label or arm) / f"{env_id}_{seed}"
     if (folder / "run.json").exists():
         return folder
     folder.mkdir(parents=True, exist_ok=True)
     commit = _commit()  # of the code imported now, before the tree can change under a long run
     algo, block = arm_settings(arm, env_id, extra)
-    n_timesteps = int(float(block["n_timesteps"]))
-    kwargs = model_kwargs(block)
-    policy = kwargs.pop("policy")
-    env = make_vec_env(env_id, n_envs=int(block.get("n_envs", 1)), seed=seed)
-    cls = DQN if algo == "dqn" else BDQN
-    model = cls(policy, env, seed=seed, verbose=0, **kwargs)
-
-    every = n_timesteps // N_CURVE_POINTS
-    curve: dict[str, list[Any]] = dict(timesteps=[], results=[], ep_lengths=[])
-    fits: list[list[float] | None] = []  # at each curve point, the last merge's fit (relative fit error, residual RMS)
-    eval_time = [0.0, 0.0]  # wall, CPU
-
-    class Curve(BaseCallback):
-        def _on_step(self) -> bool:
-            if self.num_timesteps % every < self.training_env.num_envs and self.num_timesteps >= every:
-                start, start_cpu = time.perf_counter(), time.process_time()
-                returns, lengths, _, _ = _greedy(self.model, env_id, CURVE_EPISODES, seed + CURVE_SEED_OFFSET)
-                curve["timesteps"].append(self.num_timesteps)
-                curve["results"].append(returns)
-                curve["ep_lengths"].append(lengths)
-                fit = getattr(self.model, "last_fit", None)
-                fits.append(None if fit is None else [round(float(value), 5) for value in fit])
-                eval_time[0] += time.perf_counter() - start
-                eval_time[1] += time.process_time() - start_cpu
-            return True
-
-    start, start_cpu = time.perf_counter(), time.process_time()
-    model.learn(n_timesteps, callback=Curve())
-    wall = time.perf_counter() - start - eval_time[0]
-    cpu = time.process_time() - start_cpu - eval_time[1]
-    returns, lengths, discounted, predicted = _greedy(model, env_id, FINAL_EPISODES, seed + FINAL_SEED_OFFSET)
-    model.save(folder / "model.zip")
-    arrays: dict[str, Any] = {key: np.asarray(value) for key, value in curve.items()}
-    np.savez(folder / "evaluations.npz", **arrays)
     record = dict(
         arm=label or arm,
         algo=algo,
@@ -215,24 +163,28 @@ def run(arm: str, env_id: str, seed: int, out: Path, extra: dict[str, Any] | Non
             key: (value if isinstance(value, (int, float, str, bool, type(None))) else repr(value))
             for key, value in block.items()
         },
-        env_steps=int(model.num_timesteps),
-        gradient_steps=int(model._n_updates),
-        train_wall_s=round(wall, 2),
-        train_cpu_s=round(cpu, 2),
-        n_members=int(getattr(model, "n_members", 0)),
-        final_mean=float(np.mean(returns)),
-        final_std=float(np.std(returns)),
-        final_returns=[round(value, 2) for value in returns],
-        final_lengths=lengths,
-        # BDQN: the last merge's fit at each curve point (``model.last_fit``), None before the first merge and for DQN
-        curve_fit=fits,
-        # value accuracy on the first state of each final episode: max_a Q(s_0, a) and the discounted return
-        start_value_predicted=float(np.mean(predicted)),
-        start_value_returned=float(np.mean(discounted)),
-        commit=commit,
-        date=time.strftime("%Y-%m-%d"),
     )
-    (folder / "run.json").write_text(json.dumps(record, indent=1))
+    protocol = dict(
+        folder=str(folder.resolve()),
+        env_id=env_id,
+        seed=seed,
+        n_timesteps=int(float(block["n_timesteps"])),
+        curve_points=N_CURVE_POINTS,
+        curve_episodes=CURVE_EPISODES,
+        curve_seed_offset=CURVE_SEED_OFFSET,
+        final_episodes=FINAL_EPISODES,
+        final_seed_offset=FINAL_SEED_OFFSET,
+        record=record,
+        commit=commit,
+    )
+    settings = {env_id: {**block, "callback": [{"research.harness.suite_record.SuiteRecord": protocol}]}}
+    (folder / "hyperparams.yml").write_text(yaml.safe_dump(settings, sort_keys=False))
+    shutil.rmtree(folder / "logs", ignore_errors=True)  # an interrupted run starts again
+    command = ["train", "--algo", algo, "--env", env_id, "--seed", str(seed), "--conf-file", str(folder / "hyperparams.yml")]
+    command += ["-f", str(folder / "logs"), "--eval-freq", "-1", "--num-threads", "1", "--verbose", "0"]
+    status = sb3_bdqn_command(command)
+    if status != 0 or not (folder / "run.json").exists():
+        raise SystemExit(f"sb3-bdqn {' '.join(command)}: exit status {status}, no run.json in {folder}")
     return folder
 
 

@@ -38,6 +38,42 @@ def test_run_records_scores_compute_and_curve(tmp_path: Path, arm: str) -> None:
     mtime = (folder / "run.json").stat().st_mtime_ns
     classic_suite.run(arm, "CartPole-v1", 3, tmp_path, extra=extra)
     assert (folder / "run.json").stat().st_mtime_ns == mtime
+    # an RL Zoo train run of the arm's settings: its hyperparameter file, RL Zoo's logs and model, and the same final
+    # parameters as the model that the block and the seed make without RL Zoo
+    import torch as th
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_bdqn import BDQN
+    from sb3_bdqn.zoo_config import model_kwargs
+
+    algo, block = classic_suite.arm_settings(arm, "CartPole-v1", extra)
+    settings = yaml.safe_load((folder / "hyperparams.yml").read_text())["CartPole-v1"]
+    assert {key: value for key, value in settings.items() if key != "callback"} == block
+    zoo = folder / "logs" / algo / "CartPole-v1_1"
+    assert (zoo / "0.monitor.csv").exists() and classic_suite.model_path(folder) == zoo / "CartPole-v1.zip"
+    kwargs = model_kwargs(block)
+    direct = (DQN if algo == "dqn" else BDQN)(kwargs.pop("policy"), make_vec_env("CartPole-v1", seed=3), seed=3, **kwargs)
+    direct.learn(400)
+    loaded = type(direct).load(zoo / "CartPole-v1.zip")
+    for (name, ours), theirs in zip(direct.policy.state_dict().items(), loaded.policy.state_dict().values(), strict=True):
+        assert th.equal(ours, theirs), name
+
+
+def test_the_record_is_written_once_and_only_for_a_whole_run(tmp_path: Path) -> None:
+    from sb3_bdqn import BDQN
+    from research.harness.suite_record import SuiteRecord
+
+    protocol = dict(curve_points=2, curve_episodes=1, curve_seed_offset=10, final_episodes=2, final_seed_offset=20)
+    record = SuiteRecord(str(tmp_path), "CartPole-v1", 0, 200, **protocol, record=dict(arm="bdqn"), commit="abc")
+    model = BDQN("MlpPolicy", "CartPole-v1", learning_starts=50, target_update_interval=50, seed=0)
+    model.learn(100, callback=record)  # interrupted at half its steps (as a KeyboardInterrupt leaves it)
+    assert not (tmp_path / "run.json").exists()
+    model.learn(100, callback=record, reset_num_timesteps=False)
+    written = (tmp_path / "run.json").read_text()
+    assert json.loads(written)["env_steps"] == 200 and json.loads(written)["commit"] == "abc"
+    record.on_training_end()  # RL Zoo calls it once more after learn
+    assert (tmp_path / "run.json").read_text() == written
 
 
 def test_arm_settings_apply_overrides() -> None:
