@@ -1,5 +1,16 @@
 """
-One run of the thesis' evaluation protocol.
+One run of the thesis' evaluation protocol, as RL Zoo's train run: the same ``sb3-bdqn train`` a user types.
+
+:func:`execute` writes the run's settings (:func:`zoo_settings`: the Zoo block with the spec's overrides, as the
+constructor receives them, its ``env_wrapper``, ``n_envs``, ``env_kwargs`` and steps) as ``hyperparams.yml`` in a
+temporary folder, with a ``callback`` entry naming :class:`~research.harness.run_record.RunRecord` (the protocol, its
+keyword arguments JSON values), and runs ``sb3-bdqn train --algo ALGO --env ENV_ID --seed S --conf-file ... -f ...
+--eval-freq -1 --verbose 0`` in this process (:func:`train_command`). RL Zoo makes the training environment, builds
+the model and trains it; the callback scores the greedy policy on evaluation environments of its own (RL Zoo's
+evaluation environment carries the training ``env_wrapper`` and the training seed, the thesis' is the plain
+environment seeded ``seed + eval_seed_offset``), stops a run of ``n_episodes`` episodes, records the value grid and,
+at the end, the final evaluations on new environments; the final model is the one RL Zoo saves. The rows, files and
+models are those of the model built and trained directly from the same settings (a test compares the two).
 
 :func:`execute_run` trains on the Zoo block's environment (with its ``env_wrapper``, e.g. the training-only reward
 scale) and, after every iteration of ``C = target_update_interval`` steps, scores the greedy policy on an unwrapped
@@ -20,166 +31,29 @@ environment step and before BDQN's merge at that step, so BDQN is scored with ``
 the ``Q^T`` after the merge ("score after iteration ``k``"); DQN is scored with its online network.
 """
 
-import io
+import contextlib
 import json
-import math
-import time
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
+import yaml
+from rl_zoo3.utils import SimpleLinearSchedule
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_bdqn.zoo_config import env_wrapper
+from research.harness.run_record import VALUE_GRID_RANGES, RunRecord, evaluation_envs, read_record, value_grid_states
 from research.harness.runner import ROW_COLUMNS, RunSpec, algo_class, resolve_hyperparams
 
-VALUE_GRID_RANGES = ((-math.pi, math.pi), (-8.0, 8.0))
-
-
-def value_grid_states(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """
-    Pendulum observations on a grid of angle and angular velocity (thesis Fig. 4.9).
-
-    :param size: Points per axis
-    :return: The angles ``[size]``, the angular velocities ``[size]`` and the observations
-        ``[size * size, 3]`` (``cos, sin, velocity``), velocity-major: row ``i * size + j`` has velocity ``i``
-        and angle ``j``
-    """
-    (theta_low, theta_high), (velocity_low, velocity_high) = VALUE_GRID_RANGES
-    theta = np.linspace(theta_low, theta_high, size)
-    velocity = np.linspace(velocity_low, velocity_high, size)
-    velocity_grid, theta_grid = np.meshgrid(velocity, theta, indexing="ij")
-    observations = np.stack([np.cos(theta_grid), np.sin(theta_grid), velocity_grid], axis=-1).reshape(-1, 3)
-    return theta, velocity, observations.astype(np.float32)
-
+__all__ = ["VALUE_GRID_RANGES", "value_grid_states"]
 
 #: Columns of a run's training episodes (:func:`load_episodes`)
 EPISODE_COLUMNS = ("steps", "episode_length", "episode_return", "last_reward")
-
-
-class _Recorder(BaseCallback):
-    """
-    Record a row after every iteration of ``interval`` calls, after every ``eval_every`` environment steps when that
-    is set, or after every finished training episode when ``n_episodes`` is set (then stop training after
-    ``n_episodes``): the greedy score (after the step, before BDQN's merge at that step), times, episode statistics
-    and, with a value grid, ``max_a Q`` on the grid. Every finished training episode is kept in :attr:`episodes`.
-    """
-
-    def __init__(
-        self,
-        interval: int,
-        eval_env: VecEnv | None,
-        n_eval_episodes: int,
-        n_episodes: int | None = None,
-        value_grid: int = 0,
-        eval_every: int | None = None,
-    ) -> None:
-        super().__init__()
-        self.interval = interval
-        self.eval_env = eval_env
-        self.n_eval_episodes = n_eval_episodes
-        self.n_episodes = n_episodes
-        self.eval_every = eval_every
-        self.value_states = value_grid_states(value_grid)[2] if value_grid else None
-        self.records: list[dict[str, Any]] = []
-        # Per finished training episode: the step it ended at, its length, its unscaled return (Monitor's) and the
-        # reward of its last step as the algorithm received it (e.g. Lunar Lander's +100 for coming to rest)
-        self.episodes: list[tuple[int, int, float, float]] = []
-        self.values: list[np.ndarray] = []
-        # Per evaluation: the step, the greedy episodes' returns and lengths (RL Zoo's evaluations.npz)
-        self.evaluations: list[tuple[int, np.ndarray, np.ndarray]] = []
-        self._start = 0.0
-        self._eval_time = 0.0
-        self._last_train_time = 0.0
-        self._episodes = 0
-
-    def _on_training_start(self) -> None:
-        self._start = time.perf_counter()
-
-    def _on_step(self) -> bool:
-        infos, rewards = self.locals.get("infos", []), self.locals.get("rewards")
-        finished = []
-        for index, info in enumerate(infos):
-            if "episode" in info:
-                finished.append(info["episode"])
-                last_reward = float(rewards[index]) if rewards is not None else math.nan
-                self.episodes.append(
-                    (int(self.num_timesteps), int(info["episode"]["l"]), float(info["episode"]["r"]), last_reward)
-                )
-        if self.eval_every is not None:
-            self._episodes += len(finished)
-            if self.num_timesteps // self.eval_every > len(self.records):
-                self._record(math.nan, math.nan)
-            return True
-        if self.n_episodes is None:
-            self._episodes += len(finished)
-            if self.n_calls % self.interval == 0:
-                self._record(math.nan, math.nan)
-            return True
-        for episode in finished:
-            self._episodes += 1
-            self._record(float(episode["l"]), float(episode["r"]))
-            if self._episodes >= self.n_episodes:
-                return False
-        return True
-
-    def _evaluate(self) -> dict[str, float]:
-        if self.eval_env is None or self.n_eval_episodes == 0:
-            return dict(score=math.nan, score_std=math.nan, score_min=math.nan, score_max=math.nan)
-        episode_rewards, episode_lengths = evaluate_policy(
-            self.model,  # type: ignore[arg-type]
-            self.eval_env,
-            n_eval_episodes=self.n_eval_episodes,
-            deterministic=True,
-            return_episode_rewards=True,
-            warn=False,
-        )
-        rewards = np.asarray(episode_rewards, dtype=float)
-        self.evaluations.append((int(self.num_timesteps), rewards, np.asarray(episode_lengths, dtype=int)))
-        return dict(score=rewards.mean(), score_std=rewards.std(), score_min=rewards.min(), score_max=rewards.max())
-
-    def _greedy_values(self) -> tuple[float, float]:
-        if self.value_states is None:
-            return math.nan, math.nan
-        import torch as th
-
-        with th.no_grad():
-            observations = th.as_tensor(self.value_states, device=self.model.device)
-            values = self.model.q_net(observations).max(dim=1).values.cpu().numpy()  # type: ignore[attr-defined]
-        size = round(math.sqrt(len(values)))
-        self.values.append(values.reshape(size, size))
-        return float(values.max()), float(values.min())
-
-    def _record(self, episode_length: float, episode_return: float) -> None:
-        eval_start = time.perf_counter()
-        train_time = eval_start - self._start - self._eval_time
-        scores = self._evaluate()
-        q_max, q_min = self._greedy_values()
-        now = time.perf_counter()
-        self._eval_time += now - eval_start
-        self.records.append(
-            dict(
-                steps=int(self.num_timesteps),
-                **{key: float(value) for key, value in scores.items()},
-                n_members=getattr(self.model, "n_members", math.nan),
-                exploration_rate=float(self.model.exploration_rate),  # type: ignore[attr-defined]
-                wall_time_s=now - self._start,
-                train_time_s=train_time,
-                iteration_time_s=train_time - self._last_train_time,
-                episode=self._episodes,
-                episode_length=episode_length,
-                episode_return=episode_return,
-                q_max=q_max,
-                q_min=q_min,
-            )
-        )
-        self._last_train_time = train_time
 
 
 def _eval_env_kwargs(spec: RunSpec, block: Mapping[str, Any]) -> dict[str, Any] | None:
@@ -197,24 +71,15 @@ def make_eval_env(spec: RunSpec, block: Mapping[str, Any], n_envs: int, seed_off
     :param seed_offset: Offset of the seeds
     :return: The environments
     """
-    return make_vec_env(
-        spec.eval_env_id or spec.env_id, n_envs=n_envs, seed=spec.seed + seed_offset, env_kwargs=_eval_env_kwargs(spec, block)
-    )
+    return evaluation_envs(spec.eval_env_id or spec.env_id, n_envs, spec.seed + seed_offset, _eval_env_kwargs(spec, block))
 
 
-def make_envs(spec: RunSpec, block: Mapping[str, Any] | None = None) -> tuple[VecEnv, VecEnv | None]:
+def run_n_envs(spec: RunSpec, block: Mapping[str, Any]) -> int:
     """
-    The training and evaluation environments of a run.
+    The number of training environments of a run: the spec's ``n_envs``, else the block's (default 1).
 
-    :param spec: The run
-    :param block: Its Zoo block (read when ``None``)
-    :return: The training environment (``n_envs`` copies: the spec's, else the block's; the block's ``env_wrapper`` outside
-        ``Monitor``, seeded ``seed``) and the evaluation environment (``None`` when ``n_eval_episodes == 0``):
-        :func:`make_eval_env` with one copy per evaluation episode and the seed offset ``eval_seed_offset``, with
-        ``eval_env_kwargs`` on top of ``env_kwargs``
+    :raises ValueError: If it is not 1 without ``eval_every``, or ``eval_every`` is not a multiple of it
     """
-    if block is None:
-        block = resolve_hyperparams(spec)[0]
     n_envs = spec.n_envs if spec.n_envs is not None else int(block.get("n_envs", 1))
     if n_envs != 1 and spec.eval_every is None:
         raise ValueError(
@@ -223,9 +88,29 @@ def make_envs(spec: RunSpec, block: Mapping[str, Any] | None = None) -> tuple[Ve
         )
     if spec.eval_every is not None and spec.eval_every % n_envs:
         raise ValueError(f"eval_every must be a multiple of the run's n_envs={n_envs}, got {spec.eval_every}")
-    env_kwargs = {**(block.get("env_kwargs") or {}), **spec.env_kwargs} or None
+    return n_envs
+
+
+def _env_kwargs(spec: RunSpec, block: Mapping[str, Any]) -> dict[str, Any] | None:
+    return {**(block.get("env_kwargs") or {}), **spec.env_kwargs} or None
+
+
+def make_envs(spec: RunSpec, block: Mapping[str, Any] | None = None) -> tuple[VecEnv, VecEnv | None]:
+    """
+    The training and evaluation environments of a run, equal to those of its RL Zoo train run (:func:`execute`).
+
+    :param spec: The run
+    :param block: Its Zoo block (read when ``None``)
+    :return: The training environment (:func:`run_n_envs` copies, the block's ``env_wrapper`` outside ``Monitor``,
+        seeded ``seed``) and the evaluation environment (``None`` when ``n_eval_episodes == 0``): :func:`make_eval_env`
+        with one copy per evaluation episode and the seed offset ``eval_seed_offset``, with ``eval_env_kwargs`` on top
+        of ``env_kwargs``
+    """
+    if block is None:
+        block = resolve_hyperparams(spec)[0]
+    n_envs = run_n_envs(spec, block)
     train_env = make_vec_env(
-        spec.env_id, n_envs=n_envs, seed=spec.seed, wrapper_class=env_wrapper(dict(block)), env_kwargs=env_kwargs
+        spec.env_id, n_envs=n_envs, seed=spec.seed, wrapper_class=env_wrapper(dict(block)), env_kwargs=_env_kwargs(spec, block)
     )
     if spec.n_eval_episodes == 0:
         return train_env, None
@@ -250,62 +135,139 @@ class RunResult(NamedTuple):
     model: bytes | None
 
 
-def _final_evaluations(model: BaseAlgorithm, spec: RunSpec, block: Mapping[str, Any]) -> dict[int, dict[str, list]] | None:
-    if not spec.final_eval_episodes:
-        return None
-    results: dict[int, dict[str, list]] = {}
-    for episodes in spec.final_eval_episodes:
-        # fresh environments for each: a longer evaluation repeats the shorter one's first episodes
-        env = make_eval_env(spec, block, spec.final_eval_episodes[0], spec.final_eval_seed_offset)
-        returns, lengths = evaluate_policy(
-            model,  # type: ignore[arg-type]
-            env,
-            n_eval_episodes=episodes,
-            deterministic=True,
-            return_episode_rewards=True,
-            warn=False,
-        )
-        env.close()
-        results[episodes] = dict(returns=[float(r) for r in returns], lengths=[int(n) for n in lengths])  # type: ignore[union-attr]
-    return results
+def _python_expression(value: Any) -> str:
+    """``value`` as a Python expression that RL Zoo's ``eval`` of ``policy_kwargs`` or ``replay_buffer_class`` rebuilds."""
+    if isinstance(value, type):
+        module, name = value.__module__, value.__qualname__
+        return f"__import__({module!r}, fromlist=[{name!r}]).{name}"
+    if isinstance(value, Mapping):
+        return "dict(" + ", ".join(f"{key}={_python_expression(item)}" for key, item in value.items()) + ")"
+    if isinstance(value, (list, tuple)):
+        items = ", ".join(_python_expression(item) for item in value)
+        return f"[{items}]" if isinstance(value, list) else f"({items},)" if len(value) == 1 else f"({items})"
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return repr(value)
+    raise ValueError(f"cannot write {value!r} in a hyperparameter file")
 
 
-def execute(spec: RunSpec) -> RunResult:
+def _plain(value: Any) -> bool:
+    """Whether ``value`` is YAML as RL Zoo reads it back unchanged (numbers, strings, None, lists and dicts of them)."""
+    if isinstance(value, Mapping):
+        return all(isinstance(key, str) and _plain(item) for key, item in value.items())
+    if isinstance(value, list):
+        return all(_plain(item) for item in value)
+    return value is None or isinstance(value, (bool, int, float, str))
+
+
+def _zoo_entry(key: str, value: Any) -> Any:
+    """A constructor argument as RL Zoo's hyperparameter file writes it (RL Zoo turns it back into ``value``)."""
+    if key == "learning_rate" and isinstance(value, SimpleLinearSchedule):
+        return f"lin_{value.initial_value!r}"
+    if key == "train_freq" and isinstance(value, tuple):
+        return list(value)
+    if key in ("policy_kwargs", "replay_buffer_class", "replay_buffer_kwargs") and not _plain(value):
+        return _python_expression(value)  # RL Zoo evaluates a string here
+    if not _plain(value):
+        raise ValueError(f"{key}={value!r} cannot be written in RL Zoo's hyperparameter file")
+    return value
+
+
+def zoo_settings(spec: RunSpec, folder: str | Path) -> tuple[dict[str, Any], str | None]:
     """
-    :func:`execute_run`, with everything else a run records (:class:`RunResult`): the value grids
-    (:func:`load_values`), the evaluations in the keys and shapes of RL Zoo's ``evaluations.npz`` (``timesteps
-    [n_evals]``, ``results`` and ``ep_lengths [n_evals, n_eval_episodes]``: the greedy episodes' unscaled returns and
-    lengths; ``None`` with ``n_eval_episodes=0``), the training episodes, the final evaluations and the final model.
+    The hyperparameter block of a run's RL Zoo train run: the constructor arguments the run resolves to
+    (:func:`~research.harness.runner.resolve_hyperparams`: the Zoo block with the spec's overrides), the block's
+    ``env_wrapper``, the run's ``n_envs`` and ``env_kwargs``, its steps as ``n_timesteps`` and the protocol as the
+    ``callback`` (:class:`~research.harness.run_record.RunRecord`, writing into ``folder``; it replaces the block's
+    callbacks, e.g. Mountain Car's ``StopTrainingOnMaxEpisodes``: the spec says when a run ends).
+
+    :param spec: The run
+    :param folder: Where the callback writes its record
+    :return: The block and the ``device`` override (RL Zoo's ``--device``; ``None``: RL Zoo's default, ``auto``)
     """
     block, kwargs, _ = resolve_hyperparams(spec)
+    kwargs = dict(kwargs)
+    device = kwargs.pop("device", None)
     interval = int(kwargs["target_update_interval"])
-    train_env, eval_env = make_envs(spec, block)
-    model = algo_class(spec.algo)(env=train_env, seed=spec.seed, verbose=0, **kwargs)
-    callback = _Recorder(
-        interval,
-        eval_env,
-        spec.n_eval_episodes,
-        n_episodes=spec.n_episodes,
-        value_grid=spec.value_grid,
-        eval_every=spec.eval_every,
-    )
+    n_envs = run_n_envs(spec, block)
     if spec.n_episodes is None and spec.eval_every is None:
         total_steps = spec.n_iterations * interval
     else:
         total_steps = int(spec.max_steps if spec.max_steps is not None else float(block["n_timesteps"]))
-    model.learn(total_steps, callback=callback)
-    train_env.close()
-    if eval_env is not None:
-        eval_env.close()
-    final_evaluations = _final_evaluations(model, spec, block)
-    model_bytes = None
-    if spec.save_model:
-        buffer = io.BytesIO()
-        model.save(buffer)
-        model_bytes = buffer.getvalue()
+    eval_env_kwargs = _eval_env_kwargs(spec, block)
+    record = dict(
+        folder=str(folder),
+        interval=interval,
+        total_steps=total_steps,
+        eval_env_id=spec.eval_env_id or spec.env_id,
+        eval_seed=spec.seed + spec.eval_seed_offset,
+        n_eval_episodes=spec.n_eval_episodes,
+        eval_env_kwargs=eval_env_kwargs,
+        n_episodes=spec.n_episodes,
+        value_grid=spec.value_grid,
+        eval_every=spec.eval_every,
+        final_eval_episodes=list(spec.final_eval_episodes),
+        final_eval_seed=spec.seed + spec.final_eval_seed_offset,
+    )
+    settings: dict[str, Any] = dict(n_timesteps=total_steps, n_envs=n_envs)
+    if block.get("env_wrapper") is not None:
+        settings["env_wrapper"] = block["env_wrapper"]
+    env_kwargs = _env_kwargs(spec, block)
+    if env_kwargs:
+        settings["env_kwargs"] = env_kwargs
+    settings.update({key: _zoo_entry(key, value) for key, value in kwargs.items()})
+    settings["callback"] = [{f"{RunRecord.__module__}.{RunRecord.__name__}": record}]
+    return settings, None if device is None else str(device)
 
+
+def train_command(spec: RunSpec, conf_file: str | Path, log_folder: str | Path, device: str | None = None) -> list[str]:
+    """
+    The ``sb3-bdqn`` arguments of a run's RL Zoo train run: ``train --algo ALGO --env ENV_ID --seed S --conf-file
+    CONF_FILE -f LOG_FOLDER --eval-freq -1 --verbose 0`` (``--device DEVICE`` with a ``device`` override). RL Zoo's own
+    evaluation is off (the callback scores the run); torch's thread count is left as the caller set it.
+    """
+    command = ["train", "--algo", spec.algo, "--env", spec.env_id, "--seed", str(spec.seed), "--conf-file", str(conf_file)]
+    command += ["-f", str(log_folder), "--eval-freq", "-1", "--verbose", "0"]
+    return command + (["--device", device] if device is not None else [])
+
+
+def execute(spec: RunSpec) -> RunResult:
+    """
+    One run as RL Zoo's train run (``sb3-bdqn train``, in this process): its settings (:func:`zoo_settings`) are
+    written as ``hyperparams.yml`` in a temporary folder (removed afterwards), whose ``callback`` entry
+    (:class:`~research.harness.run_record.RunRecord`) records the rows, the evaluations, the training episodes, the
+    value grids and the final evaluations; the final model is RL Zoo's.
+
+    :return: :func:`execute_run`'s rows with everything else a run records (:class:`RunResult`): the value grids
+        (:func:`load_values`), the evaluations in the keys and shapes of RL Zoo's ``evaluations.npz`` (``timesteps
+        [n_evals]``, ``results`` and ``ep_lengths [n_evals, n_eval_episodes]``: the greedy episodes' unscaled returns
+        and lengths; ``None`` with ``n_eval_episodes=0``), the training episodes, the final evaluations and the final
+        model
+    :raises RuntimeError: If the train run ended before the run's end (e.g. interrupted) or RL Zoo saved no model
+    """
+    from sb3_bdqn.cli import main as sb3_bdqn_command
+
+    _, kwargs, _ = resolve_hyperparams(spec)
+    with tempfile.TemporaryDirectory(prefix="sb3-bdqn-run-") as temporary:
+        folder = Path(temporary)
+        settings, device = zoo_settings(spec, folder)
+        (folder / "hyperparams.yml").write_text(yaml.safe_dump({spec.env_id: settings}, sort_keys=False))
+        command = train_command(spec, folder / "hyperparams.yml", folder / "logs", device)
+        with open(folder / "train.log", "w") as log, contextlib.redirect_stdout(log):
+            status = sb3_bdqn_command(command)
+        try:
+            record = read_record(folder)
+        except FileNotFoundError as error:
+            raise RuntimeError(f"sb3-bdqn {' '.join(command)}: exit status {status}, {error}") from None
+        model_bytes = None
+        if spec.save_model:
+            saved = sorted((folder / "logs").glob("*/*/*.zip"))
+            if not saved:
+                raise RuntimeError(f"sb3-bdqn {' '.join(command)}: no model saved")
+            model_bytes = saved[0].read_bytes()
+
+    interval = int(kwargs["target_update_interval"])
     net_arch = kwargs["policy_kwargs"].get("net_arch", [])
-    rows = pd.DataFrame(callback.records, columns=[c for c in ROW_COLUMNS if c not in (*_META_COLUMNS, "iteration")])
+    rows = pd.DataFrame(record["records"], columns=[c for c in ROW_COLUMNS if c not in (*_META_COLUMNS, "iteration")])
     if spec.n_episodes is None and spec.eval_every is None:
         rows.insert(0, "iteration", np.arange(1, len(rows) + 1))
     else:
@@ -322,13 +284,13 @@ def execute(spec: RunSpec) -> RunResult:
     )
     for position, (key, value) in enumerate(meta.items()):
         rows.insert(position, key, value)
-    values = np.stack(callback.values).astype(np.float32) if callback.values else None
+    values = np.stack(record["values"]).astype(np.float32) if record["values"] else None
     evaluations = None
-    if callback.evaluations:
-        timesteps, results, lengths = zip(*callback.evaluations, strict=True)
+    if record["evaluations"]:
+        timesteps, results, lengths = zip(*record["evaluations"], strict=True)
         evaluations = dict(timesteps=np.array(timesteps), results=np.stack(results), ep_lengths=np.stack(lengths))
-    episodes = pd.DataFrame(callback.episodes, columns=list(EPISODE_COLUMNS))
-    return RunResult(rows[list(ROW_COLUMNS)], values, evaluations, episodes, final_evaluations, model_bytes)
+    episodes = pd.DataFrame(record["episodes"], columns=list(EPISODE_COLUMNS))
+    return RunResult(rows[list(ROW_COLUMNS)], values, evaluations, episodes, record["final_evaluations"], model_bytes)
 
 
 _META_COLUMNS = ("run_id", "algo", "variant", "env_id", "hidden", "C", "gradient_steps", "seed")

@@ -8,12 +8,22 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch as th
+import yaml
 
 from sb3_bdqn import BDQN
 from research import RunSpec, aggregate, bootstrap_ci, resolve_hyperparams, run_metrics, run_specs
 from research.harness.backends import is_finished, write_zoo_logs, zoo_folder
-from research.harness.execution import EPISODE_COLUMNS, load_episodes, load_final_evaluations, load_model, make_envs
-from research.harness.runner import ROW_COLUMNS
+from research.harness.execution import (
+    EPISODE_COLUMNS,
+    execute,
+    load_episodes,
+    load_final_evaluations,
+    load_model,
+    make_envs,
+    zoo_settings,
+)
+from research.harness.run_record import RunRecord, read_record
+from research.harness.runner import ROW_COLUMNS, algo_class
 
 # Tiny runs: C = 50 steps, learning after one batch of 32
 TINY = dict(target_update_interval=50, learning_starts=32, batch_size=32)
@@ -217,6 +227,95 @@ def test_eval_every_several_envs_final_evaluations_and_model(tmp_path):
     model = load_model(tmp_path, spec)
     assert isinstance(model, BDQN) and model.n_members == 5  # the merge at step 200 too
     assert model.num_timesteps == 200
+
+
+def _direct_record(spec: RunSpec, folder) -> dict:
+    """The run without RL Zoo: the model built from the resolved settings, the envs of make_envs, learn with RunRecord."""
+    block, kwargs, _ = resolve_hyperparams(spec)
+    train_env, eval_env = make_envs(spec, block)
+    if eval_env is not None:
+        eval_env.close()  # RunRecord makes its own, as in the RL Zoo run
+    model = algo_class(spec.algo)(env=train_env, seed=spec.seed, verbose=0, **kwargs)
+    settings, _ = zoo_settings(spec, folder)
+    (record_kwargs,) = settings["callback"][0].values()
+    model.learn(record_kwargs["total_steps"], callback=RunRecord(**record_kwargs))
+    return read_record(folder)
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        # per iteration; the values RL Zoo's file writes as expressions or schedule strings; grid, finals, model
+        RunSpec(
+            "bdqn",
+            hidden=4,
+            overrides=dict(
+                TINY,
+                learning_rate="lin_0.003",
+                policy_kwargs=dict(activation_fn="torch.nn.Tanh"),
+                replay_buffer_class="sb3_bdqn.PrioritizedReplayBuffer",
+                replay_buffer_kwargs=dict(alpha=0.3, eps=0.01),
+                train_freq=[1, "step"],
+            ),
+            n_iterations=2,
+            n_eval_episodes=2,
+            value_grid=3,
+            final_eval_episodes=(2, 4),
+            save_model=True,
+        ),
+        # per finished training episode, stopped by the callback after 3 (the block's own callback left out)
+        RunSpec(
+            "dqn_baseline",
+            seed=1,
+            hidden=4,
+            overrides=TINY,
+            env_id="sb3_bdqn/MountainCarThesis-v0",
+            env_kwargs=dict(max_episode_steps=40),
+            n_episodes=3,
+            max_steps=400,
+            n_eval_episodes=1,
+        ),
+    ],
+    ids=["iterations", "episodes"],
+)
+def test_execute_is_an_rl_zoo_train_run_equal_to_a_direct_learn(spec, tmp_path, monkeypatch):
+    import sb3_bdqn.cli
+
+    calls = []
+    train = sb3_bdqn.cli.main
+
+    def spy(argv):
+        conf = argv[argv.index("--conf-file") + 1]
+        settings = yaml.safe_load(open(conf))[spec.env_id]
+        status = train(argv)
+        logs = os.path.join(argv[argv.index("-f") + 1], spec.algo)
+        calls.append((argv, settings, sorted(os.listdir(os.path.join(logs, os.listdir(logs)[0])))))
+        return status
+
+    monkeypatch.setattr(sb3_bdqn.cli, "main", spy)
+    result = execute(spec)
+    ((argv, settings, logged),) = calls
+    assert argv[:7] == ["train", "--algo", spec.algo, "--env", spec.env_id, "--seed", str(spec.seed)]
+    assert list(settings["callback"][0]) == ["research.harness.run_record.RunRecord"]
+    # RL Zoo's training environment (its Monitor file) and its saved model
+    assert "0.monitor.csv" in logged and f"{spec.env_id.replace('/', '-')}.zip" in logged
+    direct = _direct_record(spec, tmp_path)
+    timing = ["wall_time_s", "train_time_s", "iteration_time_s"]
+    expected = pd.DataFrame(direct["records"]).drop(columns=timing)
+    pd.testing.assert_frame_equal(result.rows[expected.columns].reset_index(drop=True), expected, check_dtype=False)
+    assert len(result.rows) == (2 if spec.n_episodes is None else 3)
+    assert result.episodes.values.tolist() == [list(episode) for episode in direct["episodes"]]
+    assert result.final_evaluations == direct["final_evaluations"]
+    assert np.array_equal(result.evaluations["results"], np.stack([results for _, results, _ in direct["evaluations"]]))
+    if spec.value_grid:
+        assert np.array_equal(result.values, np.stack(direct["values"]))
+        assert isinstance(load_model_bytes(result.model), BDQN)
+
+
+def load_model_bytes(data: bytes) -> BDQN:
+    import io
+
+    return BDQN.load(io.BytesIO(data))
 
 
 def test_protocol_options_refused():

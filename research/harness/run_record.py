@@ -1,0 +1,259 @@
+"""
+The thesis' evaluation protocol as a callback of an RL Zoo train run (``sb3-bdqn train``), named by the run's
+hyperparameter file (RL Zoo's ``callback`` entry, see :func:`research.harness.execution.execute`).
+
+:class:`RunRecord` records a row after every iteration of ``C = target_update_interval`` environment steps, after
+every ``eval_every`` steps, or after every finished training episode (then it stops training after ``n_episodes``):
+the greedy score on evaluation environments of its own (the plain environment, unscaled rewards, seeds from
+``seed + eval_seed_offset``: RL Zoo's evaluation environment is the training one, wrapped and seeded like it), times,
+episode statistics and, with a value grid, ``max_a Q`` on a grid of Pendulum states. At the end of a whole run it
+scores the final model on new evaluation environments and writes everything it recorded as :data:`RECORD_FILE` in
+its folder (:func:`read_record`).
+"""
+
+import math
+import pickle
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecEnv
+
+VALUE_GRID_RANGES = ((-math.pi, math.pi), (-8.0, 8.0))
+
+#: What :class:`RunRecord` writes in its folder at the end of a whole run (:func:`read_record`)
+RECORD_FILE = "record.pkl"
+
+
+def value_grid_states(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Pendulum observations on a grid of angle and angular velocity (thesis Fig. 4.9).
+
+    :param size: Points per axis
+    :return: The angles ``[size]``, the angular velocities ``[size]`` and the observations
+        ``[size * size, 3]`` (``cos, sin, velocity``), velocity-major: row ``i * size + j`` has velocity ``i``
+        and angle ``j``
+    """
+    (theta_low, theta_high), (velocity_low, velocity_high) = VALUE_GRID_RANGES
+    theta = np.linspace(theta_low, theta_high, size)
+    velocity = np.linspace(velocity_low, velocity_high, size)
+    velocity_grid, theta_grid = np.meshgrid(velocity, theta, indexing="ij")
+    observations = np.stack([np.cos(theta_grid), np.sin(theta_grid), velocity_grid], axis=-1).reshape(-1, 3)
+    return theta, velocity, observations.astype(np.float32)
+
+
+def evaluation_envs(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None) -> VecEnv:
+    """
+    Evaluation environments: the plain environment (no ``env_wrapper``: unscaled rewards), ``n_envs`` copies stepped
+    together, copy ``i`` seeded ``seed + i``.
+    """
+    return make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs or None)
+
+
+class RunRecord(BaseCallback):
+    """
+    The rows of one run of the thesis' protocol (:func:`~research.harness.execution.execute_run`), recorded during an
+    RL Zoo train run. Its keyword arguments are JSON values, so that the run's ``hyperparams.yml`` names it.
+
+    :param folder: Where :data:`RECORD_FILE` goes
+    :param interval: ``C``: a row after every ``interval`` calls (environment steps of the one training environment)
+    :param total_steps: The run's environment steps (its end: a run stopped before it, or before ``n_episodes``
+        episodes, writes nothing)
+    :param eval_env_id: Environment of the evaluations
+    :param eval_seed: Seed of the first evaluation environment
+    :param n_eval_episodes: Greedy episodes per evaluation (one environment each); 0 evaluates nothing (score NaN)
+    :param eval_env_kwargs: Keyword arguments of ``gym.make`` for the evaluation environments
+    :param n_episodes: A row after every finished training episode instead, and stop training after this many
+    :param value_grid: With ``G > 0``, ``max_a Q`` on a ``G x G`` grid (:func:`value_grid_states`) at every row
+    :param eval_every: A row after every this many environment steps (of all training environments together) instead
+    :param final_eval_episodes: Greedy evaluations of the final model, one per entry, over that many episodes, each on
+        new environments (as many as the first entry)
+    :param final_eval_seed: Seed of the first environment of the final evaluations
+    """
+
+    def __init__(
+        self,
+        folder: str,
+        interval: int,
+        total_steps: int,
+        eval_env_id: str,
+        eval_seed: int,
+        n_eval_episodes: int,
+        eval_env_kwargs: dict[str, Any] | None = None,
+        n_episodes: int | None = None,
+        value_grid: int = 0,
+        eval_every: int | None = None,
+        final_eval_episodes: list[int] | None = None,
+        final_eval_seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self.folder = Path(folder)
+        self.interval = int(interval)
+        self.total_steps = int(total_steps)
+        self.eval_env_id = eval_env_id
+        self.eval_seed = int(eval_seed)
+        self.n_eval_episodes = int(n_eval_episodes)
+        self.eval_env_kwargs = dict(eval_env_kwargs or {})
+        self.n_episodes = n_episodes
+        self.eval_every = eval_every
+        self.final_eval_episodes = list(final_eval_episodes or [])
+        self.final_eval_seed = int(final_eval_seed)
+        self.value_states = value_grid_states(value_grid)[2] if value_grid else None
+        self.eval_env: VecEnv | None = None
+        self.records: list[dict[str, Any]] = []
+        # Per finished training episode: the step it ended at, its length, its unscaled return (Monitor's) and the
+        # reward of its last step as the algorithm received it (e.g. Lunar Lander's +100 for coming to rest)
+        self.episodes: list[tuple[int, int, float, float]] = []
+        self.values: list[np.ndarray] = []
+        # Per evaluation: the step, the greedy episodes' returns and lengths (RL Zoo's evaluations.npz)
+        self.evaluations: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.written = False
+        self._start = 0.0
+        self._eval_time = 0.0
+        self._last_train_time = 0.0
+        self._episodes = 0
+
+    def _init_callback(self) -> None:
+        if self.n_eval_episodes > 0:
+            # Stepping the n_eval_episodes episodes together: the same protocol, n_eval_episodes times fewer predicts
+            self.eval_env = evaluation_envs(self.eval_env_id, self.n_eval_episodes, self.eval_seed, self.eval_env_kwargs)
+
+    def _on_training_start(self) -> None:
+        self._start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        infos, rewards = self.locals.get("infos", []), self.locals.get("rewards")
+        finished = []
+        for index, info in enumerate(infos):
+            if "episode" in info:
+                finished.append(info["episode"])
+                last_reward = float(rewards[index]) if rewards is not None else math.nan
+                self.episodes.append(
+                    (int(self.num_timesteps), int(info["episode"]["l"]), float(info["episode"]["r"]), last_reward)
+                )
+        if self.eval_every is not None:
+            self._episodes += len(finished)
+            if self.num_timesteps // self.eval_every > len(self.records):
+                self._record(math.nan, math.nan)
+            return True
+        if self.n_episodes is None:
+            self._episodes += len(finished)
+            if self.n_calls % self.interval == 0:
+                self._record(math.nan, math.nan)
+            return True
+        for episode in finished:
+            self._episodes += 1
+            self._record(float(episode["l"]), float(episode["r"]))
+            if self._episodes >= self.n_episodes:
+                return False
+        return True
+
+    def _evaluate(self) -> dict[str, float]:
+        if self.eval_env is None:
+            return dict(score=math.nan, score_std=math.nan, score_min=math.nan, score_max=math.nan)
+        episode_rewards, episode_lengths = evaluate_policy(
+            self.model,  # type: ignore[arg-type]
+            self.eval_env,
+            n_eval_episodes=self.n_eval_episodes,
+            deterministic=True,
+            return_episode_rewards=True,
+            warn=False,
+        )
+        rewards = np.asarray(episode_rewards, dtype=float)
+        self.evaluations.append((int(self.num_timesteps), rewards, np.asarray(episode_lengths, dtype=int)))
+        return dict(score=rewards.mean(), score_std=rewards.std(), score_min=rewards.min(), score_max=rewards.max())
+
+    def _greedy_values(self) -> tuple[float, float]:
+        if self.value_states is None:
+            return math.nan, math.nan
+        import torch as th
+
+        with th.no_grad():
+            observations = th.as_tensor(self.value_states, device=self.model.device)
+            values = self.model.q_net(observations).max(dim=1).values.cpu().numpy()  # type: ignore[attr-defined]
+        size = round(math.sqrt(len(values)))
+        self.values.append(values.reshape(size, size))
+        return float(values.max()), float(values.min())
+
+    def _record(self, episode_length: float, episode_return: float) -> None:
+        eval_start = time.perf_counter()
+        train_time = eval_start - self._start - self._eval_time
+        scores = self._evaluate()
+        q_max, q_min = self._greedy_values()
+        now = time.perf_counter()
+        self._eval_time += now - eval_start
+        self.records.append(
+            dict(
+                steps=int(self.num_timesteps),
+                **{key: float(value) for key, value in scores.items()},
+                n_members=getattr(self.model, "n_members", math.nan),
+                exploration_rate=float(self.model.exploration_rate),  # type: ignore[attr-defined]
+                wall_time_s=now - self._start,
+                train_time_s=train_time,
+                iteration_time_s=train_time - self._last_train_time,
+                episode=self._episodes,
+                episode_length=episode_length,
+                episode_return=episode_return,
+                q_max=q_max,
+                q_min=q_min,
+            )
+        )
+        self._last_train_time = train_time
+
+    def _final_evaluations(self) -> dict[int, dict[str, list]] | None:
+        if not self.final_eval_episodes:
+            return None
+        results: dict[int, dict[str, list]] = {}
+        for episodes in self.final_eval_episodes:
+            # fresh environments for each: a longer evaluation repeats the shorter one's first episodes
+            env = evaluation_envs(self.eval_env_id, self.final_eval_episodes[0], self.final_eval_seed, self.eval_env_kwargs)
+            returns, lengths = evaluate_policy(
+                self.model,  # type: ignore[arg-type]
+                env,
+                n_eval_episodes=episodes,
+                deterministic=True,
+                return_episode_rewards=True,
+                warn=False,
+            )
+            env.close()
+            results[episodes] = dict(returns=[float(r) for r in returns], lengths=[int(n) for n in lengths])  # type: ignore[union-attr]
+        return results
+
+    def _on_training_end(self) -> None:
+        # RL Zoo calls this once more after learn (and after an interrupted one): the record is of a whole run, once
+        if self.written:
+            return
+        if self.eval_env is not None:
+            self.eval_env.close()
+        finished = self.n_episodes is not None and self._episodes >= self.n_episodes
+        if not finished and self.model.num_timesteps < self.total_steps:
+            return
+        self.written = True
+        record = dict(
+            records=self.records,
+            episodes=self.episodes,
+            values=self.values,
+            evaluations=self.evaluations,
+            final_evaluations=self._final_evaluations(),
+        )
+        self.folder.mkdir(parents=True, exist_ok=True)
+        (self.folder / RECORD_FILE).write_bytes(pickle.dumps(record))
+
+
+def read_record(folder: str | Path) -> dict[str, Any]:
+    """
+    What :class:`RunRecord` wrote in ``folder``.
+
+    :return: ``records`` (one dict per row), ``episodes`` (per finished training episode: the step, its length, its
+        unscaled return, its last reward), ``values`` (the value grids), ``evaluations`` (per evaluation: the step,
+        the episodes' returns and lengths) and ``final_evaluations`` (``None`` without any)
+    :raises FileNotFoundError: If there is none (the run stopped before its end)
+    """
+    path = Path(folder) / RECORD_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: the run stopped before its end (interrupted?), no record")
+    return pickle.loads(path.read_bytes())
