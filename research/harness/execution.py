@@ -50,7 +50,23 @@ from sb3_bdqn.zoo_config import env_wrapper
 from research.harness.run_record import VALUE_GRID_RANGES, RunRecord, evaluation_envs, read_record, value_grid_states
 from research.harness.runner import ROW_COLUMNS, RunSpec, algo_class, resolve_hyperparams
 
-__all__ = ["VALUE_GRID_RANGES", "value_grid_states"]
+__all__ = [
+    "EPISODE_COLUMNS",
+    "VALUE_GRID_RANGES",
+    "RunResult",
+    "execute",
+    "execute_run",
+    "load_episodes",
+    "load_final_evaluations",
+    "load_model",
+    "load_values",
+    "make_envs",
+    "make_eval_env",
+    "run_n_envs",
+    "train_command",
+    "value_grid_states",
+    "zoo_settings",
+]
 
 #: Columns of a run's training episodes (:func:`load_episodes`)
 EPISODE_COLUMNS = ("steps", "episode_length", "episode_return", "last_reward")

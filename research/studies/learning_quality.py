@@ -44,6 +44,7 @@ from research.harness.study_file import read_study, study_experiment, study_path
 
 #: The study's settings (``research/studies/learning_quality.yml``, :mod:`~research.harness.study_file`)
 STUDY_FILE = study_path("learning-quality")
+#: The study file's contents, checked (:func:`~research.harness.study_file.read_study`)
 STUDY: dict[str, Any] = read_study(STUDY_FILE)
 
 #: BDQN variants (label -> constructor overrides of ``hyperparams/bdqn.yml``): every variant states all studied options

@@ -45,6 +45,7 @@ from research.harness.study_file import read_study, study_experiment, study_path
 
 #: The study's settings (``research/studies/lunar_lander_search.yml``, :mod:`~research.harness.study_file`)
 STUDY_FILE = study_path("lunar-lander-search")
+#: The study file's contents, checked (:func:`~research.harness.study_file.read_study`)
 STUDY: dict[str, Any] = read_study(STUDY_FILE)
 _PROTOCOL: dict[str, Any] = STUDY["protocol"]
 
