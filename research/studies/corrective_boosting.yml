@@ -57,7 +57,10 @@ stages:
       the options on this package's blocks where BDQN is behind (LunarLander-v3) or diverges (MountainCar-v0: layer
       norm and target differences)
     seeds: search
-    chose: not yet (17 of its 39 runs made, at d81d84b; the table of the BDQN page)
+    chose: >-
+      layer_norm=True for LunarLander-v3 (the one option ahead of the block alone on the search seeds' mean, 151.4
+      against 110.6); nothing for MountainCar-v0 (the block alone, -142.3, ahead of every option run). 30 of its 39
+      runs made, at d81d84b: the window (bdqn_w2) was stopped for its cost, and bdqn_ln_td_cons is not run.
     groups:
       - envs: [LunarLander-v3, MountainCar-v0]
         overrides: {policy_kwargs: "dict(net_arch=[256])"}
@@ -85,7 +88,9 @@ stages:
       layer norm on this package's Acrobot-v1 and CartPole-v1 blocks (screen_block ran it on the other two), beside
       the block alone on the same seeds and commit, before one combination runs on all four environments
     seeds: search
-    chose: not yet
+    chose: >-
+      layer_norm=True for CartPole-v1 (500.0 on every search seed, against 298.3); on Acrobot-v1 the two are level
+      (-79.3 against -79.8), so the block with layer_norm goes on as the simpler one setting across three environments
     groups:
       - envs: [Acrobot-v1]
         arms:
