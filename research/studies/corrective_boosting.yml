@@ -100,3 +100,42 @@ stages:
         arms:
           bdqn: {arm: bdqn}
           bdqn_ln: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)"}
+  report_block:
+    what: >-
+      the setting the search stages chose, per environment (layer_norm=True on the CartPole-v1, Acrobot-v1 and
+      LunarLander-v3 blocks; MountainCar-v0's block alone, which the classic suite ran on these seeds), on the
+      reporting seeds; the classic suite's bdqn and dqn runs on the same seeds (classic_suite_runs.csv) stand beside it
+    seeds: report
+    chose: nothing
+    groups:
+      - envs: [CartPole-v1]
+        arms:
+          bdqn_ln: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)"}
+      - envs: [Acrobot-v1]
+        arms:
+          bdqn_ln: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], residual_init='warm_start', layer_norm=True)"}
+      - envs: [LunarLander-v3]
+        arms:
+          bdqn_ln: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)"}
+  heldout_block:
+    what: >-
+      the chosen setting per environment and RL Zoo's DQN block on the held-out seeds, the cheapest environments first
+    seeds: held_out
+    chose: nothing
+    groups:
+      - envs: [CartPole-v1]
+        arms:
+          bdqn_ln: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)"}
+          dqn: {arm: dqn}
+      - envs: [MountainCar-v0]
+        arms:
+          bdqn: {arm: bdqn}
+          dqn: {arm: dqn}
+      - envs: [Acrobot-v1]
+        arms:
+          bdqn_ln: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], residual_init='warm_start', layer_norm=True)"}
+          dqn: {arm: dqn}
+      - envs: [LunarLander-v3]
+        arms:
+          bdqn_ln: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)"}
+          dqn: {arm: dqn}
