@@ -184,7 +184,7 @@ def aggregate(runs: pd.DataFrame, arms: list[str]) -> tuple[str, dict[str, np.nd
         else:
             matrices[arm] = np.stack(columns, axis=1)  # [seeds, envs]
     if not matrices:
-        return "No arm has all reporting seeds on all four environments yet.", matrices
+        return "No arm has every seed on all four environments yet.", matrices
     np.random.seed(0)  # rliable's bootstrap draws from NumPy's global generator: the same intervals on every rerun
     estimates, intervals = rly.get_interval_estimates(
         matrices, lambda scores: np.array([metrics.aggregate_iqm(scores)]), reps=RESAMPLES

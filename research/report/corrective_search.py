@@ -2,8 +2,10 @@
 The corrective-boosting options screened on the search seeds, and the chosen setting on the reporting seeds: the
 per-run rows of ``research/harness/classic_suite.py`` runs (labels ``screen_dropin/ARM`` for the search seeds,
 ``report_dropin/ARM`` for the reporting seeds, ``heldout_dropin/ARM`` for the held-out seeds, ``screen_block/ARM`` and
-``screen_block_small/ARM`` for the package's blocks; the stages of ``research/studies/corrective_boosting.yml``) as one
-tidy CSV, and the tables and verdicts of the BDQN page's "First screen" section from it.
+``screen_block_small/ARM`` for the package's blocks, ``report_block/ARM`` and ``heldout_block/ARM`` for the setting
+chosen per environment; the stages of ``research/studies/corrective_boosting.yml``) as one tidy CSV, and the tables and
+verdicts of the BDQN page's corrective-boosting section from it (with the classic suite's reporting runs,
+``classic_suite_runs.csv`` beside it, for the block alone and DQN on the reporting seeds).
 
 Subcommands::
 
@@ -21,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from research.harness.classic_suite import ENVS, GOAL as ZOO_BAR
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 
 
@@ -33,6 +36,9 @@ SEARCH, REPORT, HELD_OUT = "screen_dropin/", "report_dropin/", "heldout_dropin/"
 #: The options screened one at a time (and combined) on the package's own blocks (the stages ``screen_block`` and
 #: ``screen_block_small``)
 BLOCKS = ("screen_block/", "screen_block_small/")
+#: The setting chosen per environment on the reporting and the held-out seeds (the stages ``report_block`` and
+#: ``heldout_block``); where ``report_block`` has no run of an environment, the chosen setting there is the block alone
+CHOSEN_REPORT, CHOSEN_HELD_OUT = "report_block/", "heldout_block/"
 #: The bar of the drop-in check: BDQN with RL Zoo's DQN block for Acrobot-v1, ``net_arch=[64]``, 30,000 steps
 GOAL = -150.0
 COLUMNS = (
@@ -99,6 +105,9 @@ def table(data: Path) -> str:
         part = frame[frame.arm.str.startswith(prefix)]
         if len(part):
             lines += [f"**{title}** (no choice was made on them):", "", *_score_rows(part), "", _verdict(part, prefix), ""]
+    suite_file = data.parent / "classic_suite_runs.csv"
+    suite = pd.read_csv(suite_file) if suite_file.exists() else None
+    lines += _chosen_rows(frame, suite)
     commits = ", ".join(sorted(frame.commit.unique()))
     dates = ", ".join(sorted(frame.date.unique()))
     lines.append(f"{len(frame)} runs, made at commits {commits} on {dates}.")
@@ -193,6 +202,91 @@ def _verdict(report: pd.DataFrame, prefix: str) -> str:
             f"difference {difference:+.1f} [{d_low:+.1f}, {d_high:+.1f}]: {against}."
         )
     return " ".join(sentences)
+
+
+def chosen_runs(frame: pd.DataFrame, suite: pd.DataFrame | None) -> dict[str, pd.DataFrame]:
+    """
+    The runs of the setting chosen per environment, beside DQN (and, on the reporting seeds, the block alone), as rows
+    with the arms ``chosen``, ``dqn`` and ``bdqn``.
+
+    :param frame: The rows of ``corrective_search.csv``
+    :param suite: The rows of ``classic_suite_runs.csv`` (its ``bdqn`` and ``dqn`` arms on the reporting seeds), or
+        ``None``
+    :return: ``{"report": ..., "held_out": ...}``, each empty where its stage has no run
+    """
+    parts: dict[str, list[pd.DataFrame]] = {"report": [], "held_out": []}
+    chosen = frame[frame.arm.str.startswith(CHOSEN_REPORT)]
+    if len(chosen) and suite is not None:
+        report_seeds = sorted(chosen.seed.unique())
+        for env_id in ENVS:
+            block = suite[(suite.arm == "bdqn") & (suite.env_id == env_id) & suite.seed.isin(report_seeds)]
+            dqn = suite[(suite.arm == "dqn") & (suite.env_id == env_id) & suite.seed.isin(report_seeds)]
+            mine = chosen[chosen.env_id == env_id]
+            parts["report"] += [(mine if len(mine) else block).assign(arm="chosen"), block, dqn]
+    held_out = frame[frame.arm.str.startswith(CHOSEN_HELD_OUT)]
+    if len(held_out):
+        arms = np.where(held_out.arm.str.endswith("/dqn"), "dqn", "chosen")
+        parts["held_out"].append(held_out.assign(arm=arms))
+    return {key: pd.concat(each, ignore_index=True) if each else pd.DataFrame() for key, each in parts.items()}
+
+
+def _chosen_rows(frame: pd.DataFrame, suite: pd.DataFrame | None) -> list[str]:
+    """
+    The chosen setting per environment against DQN (:func:`chosen_runs`), on the reporting and the held-out seeds: the
+    scores with 95% bootstrap intervals, the difference, RL Zoo's bar, the compute, and rliable's IQM over the four
+    environments where every seed of both arms ran.
+    """
+    from research.report.classic_report import aggregate
+
+    lines: list[str] = []
+    for key, title in (("report", "Reporting seeds"), ("held_out", "Held-out seeds")):
+        runs = chosen_runs(frame, suite)[key]
+        if runs.empty:
+            continue
+        seeds = sorted(runs.seed.unique())
+        lines += [
+            f"**The chosen setting on the {title.lower()}** ({', '.join(str(seed) for seed in seeds)}; no choice was made "
+            "on them): `chosen` is `layer_norm=True` on the block where the search chose it, the block alone on "
+            "MountainCar-v0; " + ("`bdqn` the block alone; " if key == "report" else "") + "`dqn` RL Zoo's DQN block. "
+            "Each score is the mean greedy return of the final model over 100 episodes; the difference's interval is a "
+            "95% bootstrap interval over the seeds:",
+            "",
+            "| env | arm | mean | 95% CI | n seeds | gradient steps | wall time of learn | chosen - DQN | RL Zoo's bar |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        ]
+        verdicts = []
+        for env_id in ENVS:
+            env_runs = runs[runs.env_id == env_id]
+            if env_runs.empty:
+                verdicts.append(f"{env_id}: not run")
+                continue
+            scores = {arm: group.sort_values("seed") for arm, group in env_runs.groupby("arm")}
+            complete = all(len(scores.get(arm, ())) == len(seeds) for arm in ("chosen", "dqn"))
+            for arm in ("chosen", "bdqn", "dqn"):
+                if arm not in scores:
+                    continue
+                group = scores[arm]
+                values = group.final_mean.to_numpy()
+                _, low, high = bootstrap_ci(values) if len(values) > 1 else (0.0, float("nan"), float("nan"))
+                difference = bar = ""
+                if arm == "chosen":
+                    bar = f"{ZOO_BAR[env_id]:g}: " + ("reached" if values.mean() >= ZOO_BAR[env_id] else "not reached")
+                    if complete:
+                        dqn = scores["dqn"].final_mean.to_numpy()
+                        _, d_low, d_high = bootstrap_difference_ci(values, dqn)
+                        side = "ahead" if d_low > 0 else "behind" if d_high < 0 else "not separated"
+                        difference = f"{values.mean() - dqn.mean():+.1f} [{d_low:+.1f}, {d_high:+.1f}]: {side}"
+                        verdicts.append(f"{env_id}: {side} ({values.mean() - dqn.mean():+.1f}), bar {bar.split(': ')[1]}")
+                    else:
+                        difference = f"{len(values)} of {len(seeds)} seeds run"
+                        verdicts.append(f"{env_id}: {len(values)} of {len(seeds)} seeds run")
+                lines.append(
+                    f"| {env_id} | `{arm}` | {values.mean():.1f} | [{low:.1f}, {high:.1f}] | {len(values)} | "
+                    f"{int(group.gradient_steps.mean()):,} | {group.train_wall_s.mean():.0f} s | {difference} | {bar} |"
+                )
+        iqm, _ = aggregate(runs, ["chosen", "bdqn", "dqn"])
+        lines += ["", "Against DQN: " + "; ".join(verdicts) + ".", "", iqm, ""]
+    return lines
 
 
 def report(data: Path, page: Path) -> None:

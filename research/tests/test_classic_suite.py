@@ -1,6 +1,7 @@
 """The classic-suite benchmark's scripts: a run's record, the tidy data files and the page recomputed from them."""
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -399,3 +400,49 @@ def test_the_pages_cost_ratios_are_those_of_the_data() -> None:
     timing = pd.read_csv(data / "classic_suite_timing.csv").groupby(["env_id", "arm"]).train_wall_s.mean().unstack()
     wall = timing.bdqn / timing.dqn
     assert f"BDQN's blocks take {wall.min():.2f} to {wall.max():.2f} of DQN's wall time in the timing sitting" in text
+
+
+def test_the_chosen_setting_is_compared_with_dqn_on_each_seed_set() -> None:
+    def rows(arm: str, env_id: str, seeds: range, score: float) -> list[dict]:
+        return [
+            dict(arm=arm, env_id=env_id, seed=seed, final_mean=score + seed, gradient_steps=100, train_wall_s=10.0)
+            for seed in seeds
+        ]
+
+    report, held_out = range(5), range(5, 10)
+    frame = pd.DataFrame(
+        rows("report_block/bdqn_ln", "CartPole-v1", report, 490.0)
+        + rows("heldout_block/bdqn_ln", "CartPole-v1", held_out, 300.0)
+        + rows("heldout_block/dqn", "CartPole-v1", held_out, 400.0)
+        + rows("heldout_block/bdqn", "MountainCar-v0", range(5, 7), -150.0)
+        + rows("screen_block/bdqn_ln", "CartPole-v1", range(100, 103), 0.0)
+    )
+    suite_rows = rows("dqn", "CartPole-v1", range(100, 101), 0.0)  # a search seed: left out
+    for env_id in classic_suite.ENVS:
+        suite_rows += rows("bdqn", env_id, report, -100.0) + rows("dqn", env_id, report, -90.0)
+    suite = pd.DataFrame(suite_rows)
+    runs = corrective_search.chosen_runs(frame, suite)
+    chosen = runs["report"][runs["report"].arm == "chosen"]
+    # layer norm where report_block ran it, the block alone elsewhere; DQN and the block on the same seeds only
+    assert chosen.groupby("env_id").final_mean.mean().to_dict() == {
+        "Acrobot-v1": -98.0,
+        "CartPole-v1": 492.0,
+        "LunarLander-v3": -98.0,
+        "MountainCar-v0": -98.0,
+    }
+    assert set(runs["report"].seed) == set(report) and len(runs["report"]) == 3 * 4 * 5
+    assert runs["held_out"].groupby(["env_id", "arm"]).size().to_dict() == {
+        ("CartPole-v1", "chosen"): 5,
+        ("CartPole-v1", "dqn"): 5,
+        ("MountainCar-v0", "chosen"): 2,
+    }
+    text = "\n".join(corrective_search._chosen_rows(frame, suite))
+    assert re.search(r"\| CartPole-v1 \| `chosen` \| 492.0 \| .* \| \+580.0 \[.*\]: ahead \| 475: reached \|", text)
+    assert re.search(r"\| MountainCar-v0 \| `chosen` \| -98.0 \| .* \| -10.0 \[.*\]: behind \| -110: reached \|", text)
+    assert "Against DQN: CartPole-v1: ahead (+580.0), bar reached; Acrobot-v1: behind (-10.0), bar not reached;" in text
+    # held-out: behind DQN by 100 on every seed; MountainCar-v0 incomplete, the two others not run
+    assert "Against DQN: CartPole-v1: behind (-100.0), bar not reached; Acrobot-v1: not run;" in text
+    assert "MountainCar-v0: 2 of 5 seeds run; LunarLander-v3: not run." in text
+    # rliable's IQM: on the reporting seeds only, where the arms have every seed on every environment
+    assert len(re.findall(r"^\| (chosen|bdqn|dqn) \| [0-9.]+ \| \[", text, re.MULTILINE)) == 3
+    assert "No arm has every seed on all four environments yet." in text
