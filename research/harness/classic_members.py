@@ -22,10 +22,11 @@ Q(s, a)|`` (``residual``), against which ``contribution`` is ``|Q(s, a)|``.
 The states are those the final greedy policy visits, not the replay data each member was fitted on: a member that
 fits its own data well can still fit these poorly (the measure of a member's generalisation to the final policy).
 
-    python -m research.harness.classic_members [--out runs/classic] [--data docs/data]
+    python -m research.harness.classic_members [--out runs/classic] [--data docs/data] [--name classic_suite_members.csv]
 
 writes ``docs/data/classic_suite_members.csv``: a row per model and member (labels as in ``classic_suite_*.csv``:
-``bdqn``/``dqn``/``dqn_gs`` for the reporting runs, ``search/NAME`` for the search runs).
+``bdqn``/``dqn``/``dqn_gs`` for the reporting runs, ``search/NAME`` for the search runs). The corrective study's
+models go to ``--name corrective_members.csv`` (labels ``STAGE/ARM``).
 """
 
 import argparse
@@ -129,10 +130,10 @@ def member_rows(model: Any, env_id: str, seed: int) -> list[dict[str, Any]]:
     return rows
 
 
-def collect(out: Path, data: Path) -> None:
+def collect(out: Path, data: Path, name: str = "classic_suite_members.csv") -> None:
     """
     Every model of ``out`` (folders with ``run.json`` and a model, :func:`~research.harness.classic_suite.model_path`)
-    -> ``classic_suite_members.csv`` in ``data``; models already in that file are kept as they are, not measured again.
+    -> the file ``name`` in ``data``; models already in that file are kept as they are, not measured again.
     """
     import pandas as pd
     import torch as th
@@ -141,7 +142,7 @@ def collect(out: Path, data: Path) -> None:
     from sb3_bdqn import BDQN
 
     th.set_num_threads(1)
-    target = data / "classic_suite_members.csv"
+    target = data / name
     previous = pd.read_csv(target) if target.exists() else pd.DataFrame(columns=["arm", "env_id", "seed"])
     done = set(zip(previous.arm, previous.env_id, previous.seed.astype(int), strict=True))
     rows = previous.to_dict("records")
@@ -174,8 +175,9 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument("--out", type=Path, default=Path("runs/classic"))
     parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[2] / "docs" / "data")
+    parser.add_argument("--name", default="classic_suite_members.csv", help="the file in --data")
     args = parser.parse_args(argv)
-    collect(args.out, args.data)
+    collect(args.out, args.data, args.name)
 
 
 if __name__ == "__main__":

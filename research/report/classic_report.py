@@ -315,25 +315,30 @@ def _tenths(group: pd.DataFrame, column: str) -> tuple[float, float]:
     )
 
 
-def members_table(members: pd.DataFrame) -> str:
+def members_table(members: pd.DataFrame, arms: list[str] | None = None) -> str:
     """
     The member diagnostics (``classic_suite_members.csv``, ``research/harness/classic_members.py``) per environment and arm:
     the Bellman error of the acting network and, for BDQN, the residual each member was fitted to, its fit and its size
     over the first and the last tenth of the members; means over the models (the reporting seeds, or one search run).
+
+    :param members: The rows of the models
+    :param arms: The arms to show, in this order, with every model of theirs; ``None``: the reporting arms on the
+        reporting seeds (:data:`ARM_LABELS`) and the search runs of :data:`MEMBER_SEARCH_RUNS`
     """
     lines = [
         r"| env | arm | models | members | \|Q(s, a)\| | Bellman error of Q | \|y_k\| first / last tenth "
         r"| \|m_k\| first / last tenth | relative fit error first / last tenth |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    shown = members[~members.arm.str.startswith("search/") & members.seed.isin(REPORT_SEEDS)]
-    extra = [members[members.arm.isin(runs) & (members.env_id == env)] for env, runs in MEMBER_SEARCH_RUNS.items()]
-    frame = pd.concat([shown, *extra])
+    if arms is None:
+        shown = members[~members.arm.str.startswith("search/") & members.seed.isin(REPORT_SEEDS)]
+        extra = [members[members.arm.isin(runs) & (members.env_id == env)] for env, runs in MEMBER_SEARCH_RUNS.items()]
+        frame = pd.concat([shown, *extra])
+    else:
+        frame = members[members.arm.isin(arms)]
     for env_id in ENVS:
-        arms = [
-            arm for arm in [*ARM_LABELS, *MEMBER_SEARCH_RUNS.get(env_id, ())] if arm in set(frame[frame.env_id == env_id].arm)
-        ]
-        for arm in arms:
+        order = [*ARM_LABELS, *MEMBER_SEARCH_RUNS.get(env_id, ())] if arms is None else arms
+        for arm in [arm for arm in order if arm in set(frame[frame.env_id == env_id].arm)]:
             group = frame[(frame.env_id == env_id) & (frame.arm == arm)]
             acting = group[group.member == 0]
             cells = [

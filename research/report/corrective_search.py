@@ -108,6 +108,7 @@ def table(data: Path) -> str:
     suite_file = data.parent / "classic_suite_runs.csv"
     suite = pd.read_csv(suite_file) if suite_file.exists() else None
     lines += _chosen_rows(frame, suite)
+    lines += _member_rows(data.parent)
     commits = ", ".join(sorted(frame.commit.unique()))
     dates = ", ".join(sorted(frame.date.unique()))
     lines.append(f"{len(frame)} runs, made at commits {commits} on {dates}.")
@@ -287,6 +288,34 @@ def _chosen_rows(frame: pd.DataFrame, suite: pd.DataFrame | None) -> list[str]:
         iqm, _ = aggregate(runs, ["chosen", "bdqn", "dqn"])
         lines += ["", "Against DQN: " + "; ".join(verdicts) + ".", "", iqm, ""]
     return lines
+
+
+def _member_rows(folder: Path) -> list[str]:
+    """
+    The member diagnostics of the chosen setting's models on the reporting seeds (``corrective_members.csv``, written
+    by ``python -m research.harness.classic_members --name corrective_members.csv``) beside the block alone's
+    (``classic_suite_members.csv``, arm ``bdqn``): whether the residual shrinks, late members fit and the sum stays
+    bounded.
+    """
+    from research.report.classic_report import members_table
+
+    chosen_file, suite_file = folder / "corrective_members.csv", folder / "classic_suite_members.csv"
+    if not chosen_file.exists() or not suite_file.exists():
+        return []
+    chosen = pd.read_csv(chosen_file)
+    chosen = chosen[chosen.arm.str.startswith(CHOSEN_REPORT)]
+    suite = pd.read_csv(suite_file)
+    members = pd.concat([chosen, suite[(suite.arm == "bdqn") & suite.seed.isin(chosen.seed.unique())]], ignore_index=True)
+    arms = [*sorted(chosen.arm.unique()), "bdqn"]
+    return [
+        "**Member diagnostics of the chosen setting** (reporting seeds; `bdqn` the block alone; measured on 3 greedy "
+        "episodes of each final model by `python -m research.harness.classic_members`, as on the benchmark page: "
+        "`|y_k|` the Bellman residual member k was fitted to, `|m_k|` the member, their relative fit error, over the "
+        "first and the last tenth of the members):",
+        "",
+        members_table(members, arms),
+        "",
+    ]
 
 
 def report(data: Path, page: Path) -> None:

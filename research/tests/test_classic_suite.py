@@ -446,3 +446,22 @@ def test_the_chosen_setting_is_compared_with_dqn_on_each_seed_set() -> None:
     # rliable's IQM: on the reporting seeds only, where the arms have every seed on every environment
     assert len(re.findall(r"^\| (chosen|bdqn|dqn) \| [0-9.]+ \| \[", text, re.MULTILINE)) == 3
     assert "No arm has every seed on all four environments yet." in text
+
+
+def test_the_chosen_setting_s_members_beside_the_block_alone(tmp_path: Path) -> None:
+    def member(arm: str, seed: int, k: int, residual: float, fit: float) -> dict:
+        return dict(arm=arm, env_id="CartPole-v1", seed=seed, n_members=10, n_transitions=50, member=k, contribution=1.0,
+                    residual=residual, fit_error=fit * residual, relative_fit_error=fit)  # fmt: skip
+
+    chosen = [member("report_block/bdqn_ln", 0, k, 1.0 / (k + 1), 0.1) for k in range(12)]
+    block = [member("bdqn", seed, k, 1.0, 0.9) for seed in (0, 7) for k in range(12)]  # seed 7: not a reporting seed
+    assert corrective_search._member_rows(tmp_path) == []
+    pd.DataFrame(chosen).to_csv(tmp_path / "corrective_members.csv", index=False)
+    pd.DataFrame([*block, member("search/x", 0, 1, 5.0, 0.5)]).to_csv(tmp_path / "classic_suite_members.csv", index=False)
+    rows = "\n".join(corrective_search._member_rows(tmp_path)).splitlines()
+    table = [row for row in rows if row.startswith("| CartPole-v1")]
+    # chosen first, then the block alone, on the chosen setting's seeds only; first / last tenth (one member each)
+    assert table[0].startswith("| CartPole-v1 | report_block/bdqn_ln | 1 | 10 | 1.00 | 1.000 | 0.500 / 0.091 |")
+    assert table[0].endswith("| 0.10 / 0.10 |")
+    assert table[1].startswith("| CartPole-v1 | bdqn | 1 | 10 |") and table[1].endswith("| 0.90 / 0.90 |")
+    assert len(table) == 2
