@@ -84,17 +84,19 @@ def expand(study: Path, stage: str) -> list[Run]:
     The runs of one stage of a study file (``research/studies/*.yml``): for each of its groups, every env id, arm and
     seed of the stage's seed set (the suite's ``seeds``), in that order; an arm starts from the suite's arm it names
     (``arm``), with the group's ``overrides`` and then its own entries; a run's label is ``STAGE/ARM``.
+
+    :raises ~research.harness.study_file.StudyFileError: For a file that does not hold what a staged study must
+        (:func:`~research.harness.study_file.read_stages`)
+    :raises SystemExit: For a stage the file does not have
     """
-    settings = yaml.safe_load(study.read_text())
-    stages = settings["stages"]
+    from research.harness.study_file import read_stages
+
+    stages = read_stages(study, ENVS, tuple(ARMS), tuple(SUITE["seeds"]))["stages"]
     if stage not in stages:
         raise SystemExit(f"{study}: no stage {stage!r}; its stages: {', '.join(stages)}")
     seeds = [int(seed) for seed in SUITE["seeds"][stages[stage]["seeds"]]]
     runs: list[Run] = []
     for group in stages[stage]["groups"]:
-        for name, arm in group["arms"].items():
-            if arm["arm"] not in ARMS:
-                raise SystemExit(f"{study}: stage {stage!r}, arm {name!r}: no suite arm {arm['arm']!r} ({', '.join(ARMS)})")
         for env_id in group["envs"]:
             for name, arm in group["arms"].items():
                 extra = {**group.get("overrides", {}), **{key: value for key, value in arm.items() if key != "arm"}}
@@ -302,6 +304,15 @@ def main(argv: list[str] | None = None) -> None:
     for each in (run_parser, queue_parser, batch_parser, table_parser, collect_parser):
         each.add_argument("--out", type=Path, default=Path("runs/classic"))
     args = parser.parse_args(argv)
+    from research.harness.study_file import StudyFileError
+
+    try:
+        _command(args)
+    except StudyFileError as error:
+        raise SystemExit(str(error)) from None
+
+
+def _command(args: argparse.Namespace) -> None:
     if args.command == "run":
         run(args.arm, args.env_id, args.seed, args.out, json.loads(args.extra) if args.extra else None, args.label)
     elif args.command == "batch":

@@ -83,6 +83,14 @@ _ENTRIES: dict[str, Keys] = dict(
 )
 
 
+# A staged study of the classic suite (research/studies/corrective_boosting.yml): its stages, their groups
+_STAGED: dict[str, Keys] = dict(
+    file=dict(name=(str, True), suite=(str, True), stages=(dict, True)),
+    stage=dict(what=(str, True), seeds=(str, True), chose=(str, True), groups=(list, True)),
+    group=dict(envs=(list, True), overrides=(dict, False), arms=(dict, True)),
+)
+
+
 #: The sides a claim may put the first arm it compares on (:func:`~research.report.verdicts.claim_outcome`)
 EXPECTED_SIDES = ("ahead", "behind", "level")
 
@@ -196,6 +204,40 @@ def read_study(path: str | Path) -> dict[str, Any]:
     _check_seeds(path, study["seeds"], profiles)
     if not all(isinstance(column, str) for column in study["data_columns"]):
         raise StudyFileError(f"{path}: data_columns must be a list of column names, got {study['data_columns']!r}")
+    return study
+
+
+def read_stages(path: str | Path, envs: tuple[str, ...], arms: tuple[str, ...], seed_sets: tuple[str, ...]) -> dict[str, Any]:
+    """
+    Read and check a staged study of the classic suite (``research/studies/corrective_boosting.yml``): ``name``,
+    ``suite`` and ``stages``; each stage has ``what``, ``seeds`` (one of the suite's seed sets), ``chose`` and
+    ``groups``; each group ``envs`` (the suite's environments), ``arms`` (each a mapping with the suite's ``arm`` it
+    starts from and its overrides) and optional ``overrides``.
+
+    :param path: The file
+    :param envs: The suite's environments
+    :param arms: The suite's arms
+    :param seed_sets: The suite's seed sets
+    :return: Its contents
+    :raises StudyFileError: Naming the file, the key and what it allows
+    """
+    path = Path(path)
+    study = _check_keys(path, "", yaml.safe_load(path.read_text()), _STAGED["file"])
+    for stage, entry in study["stages"].items():
+        where = f"stages.{stage}."
+        _check_keys(path, where, entry, _STAGED["stage"])
+        if entry["seeds"] not in seed_sets:
+            raise StudyFileError(f"{path}: '{where}seeds' must be one of {', '.join(seed_sets)}, got {entry['seeds']!r}")
+        for index, group in enumerate(entry["groups"]):
+            at = f"{where}groups[{index}]."
+            _check_keys(path, at, group, _STAGED["group"])
+            for env_id in group["envs"]:
+                if env_id not in envs:
+                    raise StudyFileError(f"{path}: '{at}envs' must hold the suite's {', '.join(envs)}; got {env_id!r}")
+            for name, arm in group["arms"].items():
+                if not isinstance(arm, dict) or arm.get("arm") not in arms:
+                    got = arm.get("arm") if isinstance(arm, dict) else arm
+                    raise StudyFileError(f"{path}: '{at}arms.{name}.arm' must be one of {', '.join(arms)}, got {got!r}")
     return study
 
 

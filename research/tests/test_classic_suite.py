@@ -11,6 +11,7 @@ import yaml
 
 from research.harness import classic_members, classic_suite
 from research.harness.statistics import bootstrap_ci
+from research.harness.study_file import StudyFileError
 from research.report import classic_report, corrective_search
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -465,3 +466,50 @@ def test_the_chosen_setting_s_members_beside_the_block_alone(tmp_path: Path) -> 
     assert table[0].endswith("| 0.10 / 0.10 |")
     assert table[1].startswith("| CartPole-v1 | bdqn | 1 | 10 |") and table[1].endswith("| 0.90 / 0.90 |")
     assert len(table) == 2
+
+
+_BAD_STAGES = {
+    "seed set": (
+        ("screen_dropin", "seeds"),
+        "reporting",
+        r"'stages.screen_dropin.seeds' must be one of search, report, held_out, got 'reporting'",
+    ),
+    "key": (("screen_dropin", "seed"), "search", r"unknown key 'stages.screen_dropin.seed'; allowed: what, seeds, chose"),
+    "missing key": (("report_block", "chose"), None, r"missing key 'stages.report_block.chose'"),
+    "env": (
+        ("report_block", "groups", 0, "envs"),
+        ["Pong-v5"],
+        r"'stages.report_block.groups\[0\].envs' must hold the suite's CartPole-v1, .*; got 'Pong-v5'",
+    ),
+    "arm": (
+        ("report_block", "groups", 1, "arms", "bdqn_ln", "arm"),
+        "bdqnn",
+        r"'stages.report_block.groups\[1\].arms.bdqn_ln.arm' must be one of dqn, .*, got 'bdqnn'",
+    ),
+    "group key": (
+        ("report_block", "groups", 0, "arm"),
+        {},
+        r"unknown key 'stages.report_block.groups\[0\].arm'; allowed: envs, overrides, arms",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(_BAD_STAGES))
+def test_a_bad_staged_study_file_names_the_key_and_the_allowed_values(tmp_path: Path, case: str) -> None:
+    keys, value, message = _BAD_STAGES[case]
+    study = classic_suite.ROOT / "research" / "studies" / "corrective_boosting.yml"
+    settings = yaml.safe_load(study.read_text())
+    entry = settings["stages"]
+    for key in keys[:-1]:
+        entry = entry[key]
+    if value is None:
+        del entry[keys[-1]]
+    else:
+        entry[keys[-1]] = value
+    bad = tmp_path / "bad.yml"
+    bad.write_text(yaml.safe_dump(settings))
+    with pytest.raises(StudyFileError, match=rf"^{bad}: {message}"):
+        classic_suite.expand(bad, "report_block")
+    # the command line says it in one line, without a traceback
+    with pytest.raises(SystemExit, match=message):
+        classic_suite.main(["batch", "--study", str(bad), "--stage", "report_block", "--out", str(tmp_path / "runs")])
