@@ -18,10 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
+
+from research.harness.whole_run import WholeRunRecord
 
 VALUE_GRID_RANGES = ((-math.pi, math.pi), (-8.0, 8.0))
 
@@ -54,7 +55,7 @@ def evaluation_envs(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, A
     return make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs or None)
 
 
-class RunRecord(BaseCallback):
+class RunRecord(WholeRunRecord):
     """
     The rows of one run of the thesis' protocol (:func:`~research.harness.execution.execute_run`), recorded during an
     RL Zoo train run. Its keyword arguments are JSON values, so that the run's ``hyperparams.yml`` names it.
@@ -111,7 +112,6 @@ class RunRecord(BaseCallback):
         self.values: list[np.ndarray] = []
         # Per evaluation: the step, the greedy episodes' returns and lengths (RL Zoo's evaluations.npz)
         self.evaluations: list[tuple[int, np.ndarray, np.ndarray]] = []
-        self.written = False
         self._start = 0.0
         self._eval_time = 0.0
         self._last_train_time = 0.0
@@ -224,15 +224,15 @@ class RunRecord(BaseCallback):
         return results
 
     def _on_training_end(self) -> None:
-        # RL Zoo calls this once more after learn (and after an interrupted one): the record is of a whole run, once
-        if self.written:
-            return
-        if self.eval_env is not None:
+        if self.eval_env is not None and not self.written:
             self.eval_env.close()
+        super()._on_training_end()
+
+    def _whole(self) -> bool:
         finished = self.n_episodes is not None and self._episodes >= self.n_episodes
-        if not finished and self.model.num_timesteps < self.total_steps:
-            return
-        self.written = True
+        return finished or self.model.num_timesteps >= self.total_steps
+
+    def _write(self) -> None:
         record = dict(
             records=self.records,
             episodes=self.episodes,

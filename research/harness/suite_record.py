@@ -20,7 +20,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3.common.callbacks import BaseCallback
+
+from research.harness.whole_run import WholeRunRecord
 
 
 def greedy_episodes(
@@ -53,7 +54,7 @@ def greedy_episodes(
     return returns, lengths, discounted, predicted
 
 
-class SuiteRecord(BaseCallback):
+class SuiteRecord(WholeRunRecord):
     """
     The classic suite's curve, compute and final score of one RL Zoo train run.
 
@@ -100,7 +101,6 @@ class SuiteRecord(BaseCallback):
         self.fits: list[list[float] | None] = []  # at each curve point, the last merge's fit (relative error, RMS)
         self.eval_time = [0.0, 0.0]  # wall, CPU
         self.start = (0.0, 0.0)
-        self.written = False
 
     def _on_training_start(self) -> None:
         self.start = (time.perf_counter(), time.process_time())
@@ -118,11 +118,10 @@ class SuiteRecord(BaseCallback):
             self.eval_time[1] += time.process_time() - start_cpu
         return True
 
-    def _on_training_end(self) -> None:
-        # RL Zoo calls this once more after learn (and after an interrupted one): the record is of a whole run, once
-        if self.written or self.model.num_timesteps < self.n_timesteps:
-            return
-        self.written = True
+    def _whole(self) -> bool:
+        return self.model.num_timesteps >= self.n_timesteps
+
+    def _write(self) -> None:
         wall = time.perf_counter() - self.start[0] - self.eval_time[0]
         cpu = time.process_time() - self.start[1] - self.eval_time[1]
         model = self.model

@@ -78,6 +78,24 @@ def test_the_record_is_written_once_and_only_for_a_whole_run(tmp_path: Path) -> 
     assert (tmp_path / "run.json").read_text() == written
 
 
+def test_the_thesis_protocol_s_record_is_written_once_and_only_for_a_whole_run(tmp_path: Path) -> None:
+    from sb3_bdqn import BDQN
+    from research.harness.run_record import RECORD_FILE, RunRecord, read_record
+
+    def record(folder: Path) -> RunRecord:
+        return RunRecord(str(folder), interval=50, total_steps=200, eval_env_id="CartPole-v1", eval_seed=0, n_eval_episodes=1)
+
+    model = BDQN("MlpPolicy", "CartPole-v1", learning_starts=50, target_update_interval=50, seed=0)
+    model.learn(100, callback=record(tmp_path / "short"))  # stopped at half the run's steps
+    assert not (tmp_path / "short" / RECORD_FILE).exists()
+    whole = record(tmp_path / "whole")
+    model.learn(200, callback=whole)
+    written = (tmp_path / "whole" / RECORD_FILE).read_bytes()
+    assert len(read_record(tmp_path / "whole")["records"]) == 4  # a row per iteration of 50 steps
+    whole.on_training_end()  # RL Zoo calls it once more after learn
+    assert (tmp_path / "whole" / RECORD_FILE).read_bytes() == written
+
+
 def test_arm_settings_apply_overrides() -> None:
     algo, block = classic_suite.arm_settings("dqn_gs", "CartPole-v1")
     assert algo == "dqn" and block["gradient_steps"] == 512 and block["policy_kwargs"] == "dict(net_arch=[256, 256])"
