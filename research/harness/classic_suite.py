@@ -25,10 +25,12 @@ Subcommands::
     python -m research.harness.classic_suite batch --study research/studies/NAME.yml --stage STAGE [--jobs 2] [--out ...]
     python -m research.harness.classic_suite table [--out runs/classic]
     python -m research.harness.classic_suite collect [--out runs/classic] [--data docs/data]
+    python -m research.harness.classic_suite promote LABEL [--out runs/classic] [--data docs/data]
 
 ``run`` writes ``<out>/<arm>/<env_id>_<seed>/`` (``evaluations.npz``, ``run.json``); a finished run (its
 ``run.json`` exists) is not rerun. ``queue`` runs the missing runs of a product of arms, environments and seeds,
-``--jobs`` processes at a time. ``table`` prints one line per arm and environment.
+``--jobs`` processes at a time. ``table`` prints one line per arm and environment. ``promote`` makes a study stage's
+runs of a changed block the suite's ``bdqn`` rows (:func:`promote`).
 """
 
 import argparse
@@ -279,6 +281,64 @@ def collect(out: Path, data: Path) -> None:
     print(f"{len(frame)} runs -> {data}")
 
 
+#: The label that :func:`promote` gives the rows of the block a promoted stage replaces
+PREVIOUS = "bdqn_previous"
+
+
+def promote(out: Path, label: str, data: Path, arm: str = "bdqn") -> list[str]:
+    """
+    Make the reporting runs of a study stage's arm (``label``, e.g. ``report_block/bdqn_ln``: the runs of a block
+    changed in ``hyperparams/bdqn.yml``) the suite's ``arm`` rows of their environments in ``data``, where
+    ``docs/benchmark.md`` reads them. The rows they replace, of the block before, stay as :data:`PREVIOUS` in each
+    file: the runs, the curves, the timing sitting and the member diagnostics (the promoted models' are the rows of
+    ``label`` in ``corrective_members.csv``, measured first by ``python -m research.harness.classic_members --out
+    OUT --name corrective_members.csv``).
+
+    :param out: The runs' folder (``run.json`` and ``evaluations.npz`` of each)
+    :param label: The arm label of the runs to promote
+    :param data: The data folder (``classic_suite_*.csv``)
+    :param arm: The suite's arm they become
+    :return: The environments promoted
+    :raises SystemExit: If there is no such run, an environment was promoted before, or its members are not measured
+    """
+    import pandas as pd
+
+    records = [json.loads(path.read_text()) | {"folder": path.parent} for path in sorted(out.rglob("run.json"))]
+    records = [record for record in records if record["arm"] == label]
+    if not records:
+        raise SystemExit(f"{out}: no run labelled {label!r}")
+    envs = sorted({record["env_id"] for record in records})
+    files = {name: data / f"classic_suite_{name}.csv" for name in ("runs", "curves", "timing", "members")}
+    frames = {name: pd.read_csv(path) for name, path in files.items()}
+    for env_id in envs:
+        if ((frames["runs"].arm == PREVIOUS) & (frames["runs"].env_id == env_id)).any():
+            raise SystemExit(f"{files['runs']}: {env_id} was promoted before (it has {PREVIOUS!r} rows)")
+    measured = data / "corrective_members.csv"
+    members = pd.read_csv(measured) if measured.exists() else pd.DataFrame(columns=["arm", "env_id", "seed"])
+    members = members[members.arm == label]
+    missing = sorted({(r["env_id"], int(r["seed"])) for r in records} - set(zip(members.env_id, members.seed, strict=True)))
+    if missing:
+        raise SystemExit(f"{measured}: no member diagnostics of {label!r} on {missing} (run classic_members first)")
+    for frame in frames.values():
+        frame.loc[(frame.arm == arm) & frame.env_id.isin(envs), "arm"] = PREVIOUS
+    rows = []
+    curves = []
+    for record in records:
+        row = {key: value for key, value in record.items() if key not in ("hyperparams", "final_returns", "final_lengths")}
+        rows.append(dict(row, arm=arm, hyperparams=json.dumps(record["hyperparams"], sort_keys=True)))
+        evaluations = np.load(record["folder"] / "evaluations.npz")
+        for timestep, returns in zip(evaluations["timesteps"], evaluations["results"], strict=True):
+            curves.append(dict(arm=arm, env_id=record["env_id"], seed=record["seed"], timestep=int(timestep),
+                               mean_return=float(np.mean(returns))))  # fmt: skip
+    new = {"runs": pd.DataFrame(rows), "curves": pd.DataFrame(curves), "members": members.assign(arm=arm)}
+    for name, frame in frames.items():
+        if name in new:
+            frame = pd.concat([frame, new[name].reindex(columns=frame.columns)], ignore_index=True)
+        frame.to_csv(files[name], index=False, **({"float_format": "%.4g"} if name == "members" else {}))
+    print(f"{label} -> {arm} on {', '.join(envs)} ({len(records)} runs); the rows replaced are {PREVIOUS!r}")
+    return envs
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -297,11 +357,14 @@ def main(argv: list[str] | None = None) -> None:
     batch_parser.add_argument("--jobs", type=int, default=2)
     table_parser = sub.add_parser("table")
     collect_parser = sub.add_parser("collect")
-    collect_parser.add_argument("--data", type=Path, default=ROOT / "docs" / "data")
+    promote_parser = sub.add_parser("promote", help="a study stage's runs of a changed block become the bdqn rows")
+    promote_parser.add_argument("label", help="their arm label, e.g. report_block/bdqn_ln")
+    for each in (collect_parser, promote_parser):
+        each.add_argument("--data", type=Path, default=ROOT / "docs" / "data")
     for each in (run_parser, queue_parser):
         each.add_argument("--extra", default=None, help="JSON object of block entries that replace the arm's")
         each.add_argument("--label", default=None, help="folder name of the runs (default: the arm)")
-    for each in (run_parser, queue_parser, batch_parser, table_parser, collect_parser):
+    for each in (run_parser, queue_parser, batch_parser, table_parser, collect_parser, promote_parser):
         each.add_argument("--out", type=Path, default=Path("runs/classic"))
     args = parser.parse_args(argv)
     from research.harness.study_file import StudyFileError
@@ -321,6 +384,8 @@ def _command(args: argparse.Namespace) -> None:
         queue(args.arms.split(","), args.envs.split(","), _seeds(args.seeds), args.jobs, args.out, args.extra, args.label)
     elif args.command == "collect":
         collect(args.out, args.data)
+    elif args.command == "promote":
+        promote(args.out, args.label, args.data)
     else:
         table(args.out)
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from research.harness.classic_suite import ENVS, GOAL, RANDOM_SCORE, REPORT_SEEDS, ZOO_DQN_SCORE
+from research.harness.classic_suite import ENVS, GOAL, PREVIOUS, RANDOM_SCORE, REPORT_SEEDS, ZOO_DQN_SCORE
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 
 REPO = Path(__file__).resolve().parents[2]
@@ -34,9 +34,17 @@ ARM_LABELS = {
     "bdqn": "BDQN (hyperparams/bdqn.yml)",
     "dqn_gs": "DQN at BDQN's gradient steps",
     "bdqn_zoo": "BDQN with RL Zoo's DQN block",
+    # the rows of a block that a study's choice replaced (research.harness.classic_suite.promote)
+    PREVIOUS: "BDQN, the block before the corrective study's choice",
 }
 #: The same, short, for the legends of the learning curves (one per panel: each its own seed counts)
-SHORT_LABELS = {"dqn": "DQN", "bdqn": "BDQN", "dqn_gs": "DQN at BDQN's grad. steps", "bdqn_zoo": "BDQN, Zoo's DQN block"}
+SHORT_LABELS = {
+    "dqn": "DQN",
+    "bdqn": "BDQN",
+    "dqn_gs": "DQN at BDQN's grad. steps",
+    "bdqn_zoo": "BDQN, Zoo's DQN block",
+    PREVIOUS: "BDQN, previous block",
+}
 
 
 def normalised(env_id: str, score: np.ndarray) -> np.ndarray:

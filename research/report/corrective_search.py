@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from research.harness.classic_suite import ENVS, GOAL as ZOO_BAR
+from research.harness.classic_suite import ENVS, GOAL as ZOO_BAR, PREVIOUS
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 
 
@@ -211,8 +211,8 @@ def chosen_runs(frame: pd.DataFrame, suite: pd.DataFrame | None) -> dict[str, pd
     with the arms ``chosen``, ``dqn`` and ``bdqn``.
 
     :param frame: The rows of ``corrective_search.csv``
-    :param suite: The rows of ``classic_suite_runs.csv`` (its ``bdqn`` and ``dqn`` arms on the reporting seeds), or
-        ``None``
+    :param suite: The rows of ``classic_suite_runs.csv`` (its ``dqn`` arm and the block alone, :func:`_block_alone`, on
+        the reporting seeds), or ``None``
     :return: ``{"report": ..., "held_out": ...}``, each empty where its stage has no run
     """
     parts: dict[str, list[pd.DataFrame]] = {"report": [], "held_out": []}
@@ -220,7 +220,8 @@ def chosen_runs(frame: pd.DataFrame, suite: pd.DataFrame | None) -> dict[str, pd
     if len(chosen) and suite is not None:
         report_seeds = sorted(chosen.seed.unique())
         for env_id in ENVS:
-            block = suite[(suite.arm == "bdqn") & (suite.env_id == env_id) & suite.seed.isin(report_seeds)]
+            block = _block_alone(suite, env_id)
+            block = block[block.seed.isin(report_seeds)].assign(arm="bdqn")
             dqn = suite[(suite.arm == "dqn") & (suite.env_id == env_id) & suite.seed.isin(report_seeds)]
             mine = chosen[chosen.env_id == env_id]
             parts["report"] += [(mine if len(mine) else block).assign(arm="chosen"), block, dqn]
@@ -229,6 +230,16 @@ def chosen_runs(frame: pd.DataFrame, suite: pd.DataFrame | None) -> dict[str, pd
         arms = np.where(held_out.arm.str.endswith("/dqn"), "dqn", "chosen")
         parts["held_out"].append(held_out.assign(arm=arms))
     return {key: pd.concat(each, ignore_index=True) if each else pd.DataFrame() for key, each in parts.items()}
+
+
+def _block_alone(suite: pd.DataFrame, env_id: str) -> pd.DataFrame:
+    """
+    The classic suite's rows of the package's block before the corrective options on an environment: its ``bdqn``
+    rows, or the :data:`~research.harness.classic_suite.PREVIOUS` rows where the chosen setting became the block
+    (:func:`~research.harness.classic_suite.promote`).
+    """
+    rows = suite[suite.env_id == env_id]
+    return rows[rows.arm == (PREVIOUS if (rows.arm == PREVIOUS).any() else "bdqn")]
 
 
 def _chosen_rows(frame: pd.DataFrame, suite: pd.DataFrame | None) -> list[str]:
@@ -305,7 +316,8 @@ def _member_rows(folder: Path) -> list[str]:
     chosen = pd.read_csv(chosen_file)
     chosen = chosen[chosen.arm.str.startswith(CHOSEN_REPORT)]
     suite = pd.read_csv(suite_file)
-    members = pd.concat([chosen, suite[(suite.arm == "bdqn") & suite.seed.isin(chosen.seed.unique())]], ignore_index=True)
+    block = pd.concat([_block_alone(suite, env_id) for env_id in ENVS]).assign(arm="bdqn")
+    members = pd.concat([chosen, block[block.seed.isin(chosen.seed.unique())]], ignore_index=True)
     arms = [*sorted(chosen.arm.unique()), "bdqn"]
     return [
         "**Member diagnostics of the chosen setting** (reporting seeds; `bdqn` the block alone; measured on 3 greedy "
