@@ -440,7 +440,7 @@ def test_the_chosen_setting_is_compared_with_dqn_on_each_seed_set() -> None:
     for env_id in classic_suite.ENVS:
         suite_rows += rows("bdqn", env_id, report, -100.0) + rows("dqn", env_id, report, -90.0)
     suite = pd.DataFrame(suite_rows)
-    runs = corrective_search.chosen_runs(frame, suite)
+    runs = corrective_search.chosen_runs(frame, suite, changed={"CartPole-v1"})
     chosen = runs["report"][runs["report"].arm == "chosen"]
     # layer norm where report_block ran it, the block alone elsewhere; DQN and the block on the same seeds only
     assert chosen.groupby("env_id").final_mean.mean().to_dict() == {
@@ -455,7 +455,7 @@ def test_the_chosen_setting_is_compared_with_dqn_on_each_seed_set() -> None:
         ("CartPole-v1", "dqn"): 5,
         ("MountainCar-v0", "chosen"): 2,
     }
-    text = "\n".join(corrective_search._chosen_rows(frame, suite))
+    text = "\n".join(corrective_search._chosen_rows(frame, suite, changed={"CartPole-v1"}))
     assert re.search(r"\| CartPole-v1 \| `chosen` \| 492.0 \| .* \| \+580.0 \[.*\]: ahead \| 475: reached \|", text)
     assert re.search(r"\| MountainCar-v0 \| `chosen` \| -98.0 \| .* \| -10.0 \[.*\]: behind \| -110: reached \|", text)
     assert "Against DQN: CartPole-v1: ahead (+580.0), bar reached; Acrobot-v1: behind (-10.0), bar not reached;" in text
@@ -465,6 +465,10 @@ def test_the_chosen_setting_is_compared_with_dqn_on_each_seed_set() -> None:
     # rliable's IQM: on the reporting seeds only, where the arms have every seed on every environment
     assert len(re.findall(r"^\| (chosen|bdqn|dqn) \| [0-9.]+ \| \[", text, re.MULTILINE)) == 3
     assert "No arm has every seed on all four environments yet." in text
+    # the study's own choice: layer norm on three environments, of which only CartPole-v1 has runs here
+    assert corrective_search.changed_envs() == {"CartPole-v1", "Acrobot-v1", "LunarLander-v3"}
+    text = "\n".join(corrective_search._chosen_rows(frame, suite))
+    assert "| Acrobot-v1 | `chosen` | not run yet |" in text and "Acrobot-v1: the chosen setting not run yet" in text
 
 
 def test_the_chosen_setting_s_members_beside_the_block_alone(tmp_path: Path) -> None:
@@ -480,7 +484,7 @@ def test_the_chosen_setting_s_members_beside_the_block_alone(tmp_path: Path) -> 
     rows = "\n".join(corrective_search._member_rows(tmp_path)).splitlines()
     table = [row for row in rows if row.startswith("| CartPole-v1")]
     # chosen first, then the block alone, on the chosen setting's seeds only; first / last tenth (one member each)
-    assert table[0].startswith("| CartPole-v1 | report_block/bdqn_ln | 1 | 10 | 1.00 | 1.000 | 0.500 / 0.091 |")
+    assert table[0].startswith("| CartPole-v1 | chosen | 1 | 10 | 1.00 | 1.000 | 0.500 / 0.091 |")
     assert table[0].endswith("| 0.10 / 0.10 |")
     assert table[1].startswith("| CartPole-v1 | bdqn | 1 | 10 |") and table[1].endswith("| 0.90 / 0.90 |")
     assert len(table) == 2
