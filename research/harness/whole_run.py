@@ -1,5 +1,5 @@
 """
-The base of the harness' callbacks that record a whole RL Zoo train run (:class:`~research.harness.suite_record.SuiteRecord`,
+The base of the harness' callbacks that record a whole RL Zoo train run (``research.harness.suite_record.SuiteRecord``,
 :class:`~research.harness.run_record.RunRecord`): what they recorded is written once, at the end of a run that reached
 its end.
 """
@@ -11,7 +11,7 @@ class WholeRunRecord(BaseCallback):
     """
     A callback that writes its record once, at the end of a whole run: RL Zoo calls ``on_training_end`` a second time
     after ``learn`` (and after an interrupted one), and a run stopped before its end writes nothing.
-    Subclasses say when a run is whole (:meth:`_whole`) and write the record (:meth:`_write`).
+    Subclasses say when a run is whole (``_whole``) and write the record (``_write``).
     """
 
     def __init__(self) -> None:
