@@ -70,6 +70,29 @@ def _hidden_layers(residual: nn.Sequential) -> list[tuple[nn.Linear, nn.LayerNor
     return layers
 
 
+def _row_mean(values: np.ndarray) -> np.ndarray:
+    """
+    ``values.mean(axis=1, keepdims=True)`` by the same two operations (``np.add.reduce``, then ``true_divide`` by the
+    count), so the same bits, without ``np.mean``'s dispatch, which costs more than the sum on a batch's rows.
+    """
+    total = np.add.reduce(values, axis=1, keepdims=True)
+    return np.true_divide(total, np.intp(values.shape[1]), out=total, casting="unsafe")
+
+
+def take_actions(values: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """
+    ``np.take_along_axis(values, actions, axis=1)`` (``values [batch, n_actions]``, ``actions [batch, 1]``): the value
+    of each row's action ``[batch, 1]``, a copy, by one fancy index (``take_along_axis`` builds its index arrays on
+    every call).
+    """
+    return values[np.arange(len(values)), actions[:, 0]][:, None]
+
+
+def scalar_mean(values: np.ndarray) -> float:
+    """``float(values.mean())`` of a float32 array, by ``np.mean``'s own operations (the same bits), without its dispatch."""
+    return float(values.dtype.type(np.add.reduce(values, axis=None) / np.intp(values.size)))
+
+
 class Activations(list[np.ndarray]):
     """
     The input and the output of every layer of a forward pass (see :meth:`NumpyResidualUpdate.forward`), with, for
@@ -157,6 +180,7 @@ class NumpyResidualUpdate:
         self._exp_avg_sq = np.zeros(n_total, dtype=np.float32)
         self._scratch = np.zeros(n_total, dtype=np.float32)
         self._scratch2 = np.zeros(n_total, dtype=np.float32)
+        self._row_index = np.arange(0)
         self._grad_views = [
             self._grad[a:b].reshape(param.shape) for (a, b), param in zip(self._bounds, self.params, strict=True)
         ]
@@ -232,14 +256,14 @@ class NumpyResidualUpdate:
                 norm_index = self._norm_index[index]
                 if norm_index is not None:
                     # LayerNorm over the units of each row: xhat = (h - mean) / sqrt(var + eps), h = g * xhat + b
-                    h -= h.mean(axis=1, keepdims=True)
-                    rstd = np.mean(h * h, axis=1, keepdims=True)
+                    h -= _row_mean(h)
+                    rstd = _row_mean(h * h)
                     rstd += self._norm_eps[index]
                     np.sqrt(rstd, out=rstd)
                     np.reciprocal(rstd, out=rstd)
                     h *= rstd
-                    activations.norms.append((h.copy(), rstd))
-                    h *= arrays[norm_index[0]]
+                    activations.norms.append((h, rstd))
+                    h = h * arrays[norm_index[0]]  # a new array: xhat stays for the backward pass
                     h += arrays[norm_index[1]]
                 else:
                     activations.norms.append(None)
@@ -272,7 +296,9 @@ class NumpyResidualUpdate:
         batch_size = len(actions)
         q_values = activations[-1][:batch_size]
         actions = actions.astype(np.int64, copy=False)
-        diff = np.take_along_axis(q_values, actions, axis=1)
+        rows = self._rows(batch_size)
+        taken = actions[:, 0]
+        diff = q_values[rows, taken][:, None]
         diff -= bellman_residual  # [batch, 1] = Q^R(s, a) - y
         if self.loss == "huber":
             abs_diff = np.abs(diff)
@@ -289,7 +315,7 @@ class NumpyResidualUpdate:
 
         # Back-propagation: delta is the gradient of the loss at a layer's output
         delta = np.zeros(q_values.shape, dtype=np.float32)
-        np.put_along_axis(delta, actions, grad_q, axis=1)
+        delta[rows, taken] = grad_q[:, 0]
         grads = self._grad_views
         arrays = self._param_arrays
         for index in range(len(self._linears) - 1, -1, -1):
@@ -315,6 +341,12 @@ class NumpyResidualUpdate:
         self._adam(grad)
         return loss, diff
 
+    def _rows(self, batch_size: int) -> np.ndarray:
+        """``arange(batch_size)``, kept between steps (the row index of the taken actions' gather and scatter)."""
+        if len(self._row_index) != batch_size:
+            self._row_index = np.arange(batch_size)
+        return self._row_index
+
     def _norm_backward(
         self, delta: np.ndarray, norm: tuple[np.ndarray, np.ndarray] | None, norm_index: tuple[int, int], batch_size: int
     ) -> np.ndarray:
@@ -335,8 +367,8 @@ class NumpyResidualUpdate:
         np.add.reduce(delta, axis=0, out=grads[bias_index])
         # NumPy types the product of arrays of unknown dtype as Any
         delta = cast(np.ndarray, delta * self._param_arrays[weight_index])
-        projection = np.mean(delta * xhat, axis=1, keepdims=True)
-        delta -= delta.mean(axis=1, keepdims=True)
+        projection = _row_mean(delta * xhat)
+        delta -= _row_mean(delta)
         delta -= xhat * projection
         delta *= rstd
         return delta

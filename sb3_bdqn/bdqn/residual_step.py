@@ -23,7 +23,7 @@ from torch.nn import functional as F
 from sb3_bdqn.common.indexed_buffers import IndexedReplayBufferSamples
 
 from sb3_bdqn.bdqn.non_finite import check_training_values
-from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported
+from sb3_bdqn.bdqn.numpy_update import NumpyResidualUpdate, numpy_update_unsupported, scalar_mean, take_actions
 
 if TYPE_CHECKING:  # the policy's module is above this one (it imports the networks, which the steps train)
     from sb3_bdqn.bdqn.policies import BoostedQPolicy
@@ -214,7 +214,7 @@ def batch_td_errors(errors: th.Tensor) -> th.Tensor | np.ndarray:
 def _values_at(values: QValues, chooser: QValues) -> QValues:
     """``values(s', argmax_a' chooser(s', a'))`` ``[batch, 1]``, in PyTorch or NumPy as the values are."""
     if isinstance(values, np.ndarray):
-        return np.take_along_axis(values, chooser.argmax(axis=1)[:, None], axis=1)
+        return take_actions(values, chooser.argmax(axis=1)[:, None])
     return values.gather(1, chooser.argmax(dim=1, keepdim=True))
 
 
@@ -268,7 +268,7 @@ def bellman_residual(
     """
     next_q = next_state_values(next_target_values, next_residual_values, double_q)
     if isinstance(target_values, np.ndarray):
-        target_q = np.take_along_axis(target_values, replay_data.actions.numpy().astype(np.int64, copy=False), axis=1)
+        target_q = take_actions(target_values, replay_data.actions.numpy().astype(np.int64, copy=False))
         discount = _numpy_discount(discounts)
         return target_q, replay_data.rewards.numpy() + (1 - replay_data.dones.numpy()) * discount * next_q - target_q
     target_q = target_values.gather(1, replay_data.actions.long())
@@ -609,7 +609,7 @@ def _numpy_gradient_step(
         )
     residual_values = activations[-1][:batch_size]
     actions = replay_data.actions.numpy().astype(np.int64, copy=False)
-    residual_q = np.take_along_axis(residual_values, actions, axis=1)
+    residual_q = take_actions(residual_values, actions)
     residual_sum = float(np.add.reduce(residual_values, axis=None)) if settings.check_finite else None
     prioritized = getattr(replay_data, "weights", None) is not None
     loss, td_errors = numpy_step.step(
@@ -621,5 +621,5 @@ def _numpy_gradient_step(
     )
     residual_q += target_q
     return StepResult(
-        loss, float(np.abs(bellman).mean()), float(residual_q.mean()), residual_sum, td_errors if prioritized else None
+        loss, scalar_mean(np.abs(bellman)), scalar_mean(residual_q), residual_sum, td_errors if prioritized else None
     )
