@@ -75,6 +75,7 @@ def score_table(runs: pd.DataFrame) -> pd.DataFrame:
                     gradient_steps=int(group.gradient_steps.mean()),
                     gradient_steps_per_env_step=group.gradient_steps.mean() / group.env_steps.mean(),
                     wall_s=group.train_wall_s.mean(),
+                    cpu_s=group.train_cpu_s.mean(),
                     members=int(group.n_members.mean()),
                     value_error=(group.start_value_predicted - group.start_value_returned).mean(),
                 )
@@ -101,13 +102,19 @@ def markdown_table(table: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def verdicts(runs: pd.DataFrame, table: pd.DataFrame, wall_ratios: dict[str, float] | None = None) -> str:
+def verdicts(
+    runs: pd.DataFrame,
+    table: pd.DataFrame,
+    wall_ratios: dict[str, float] | None = None,
+    previous_ratios: dict[str, float] | None = None,
+) -> str:
     """
     One line per environment: the goal, DQN on the same seeds and the difference, DQN at BDQN's gradient steps, and
-    the wall time: from the timing sitting where ``wall_ratios`` has the environment, else the reporting runs' (run
-    side by side with other processes).
+    the cost: the wall time of the timing sitting where ``wall_ratios`` has the environment, else the CPU time of the
+    reporting runs (made in other sittings, beside other processes), with the timing sitting's ratio of the block
+    before where ``previous_ratios`` has it (:data:`~research.harness.classic_suite.PREVIOUS`).
     """
-    wall_ratios = wall_ratios or {}
+    wall_ratios, previous_ratios = wall_ratios or {}, previous_ratios or {}
     lines = []
     for env_id in ENVS:
         bdqn = table[(table.env_id == env_id) & (table.algo == "bdqn")]
@@ -149,8 +156,11 @@ def verdicts(runs: pd.DataFrame, table: pd.DataFrame, wall_ratios: dict[str, flo
                 text += f"; wall time of learn {ratio:.2f}x DQN's in the timing sitting {per_step}, {within} the allowance"
                 text += f" of {WALL_ALLOWANCE:g}x"
             else:
-                ratio = row.wall_s / dqn.iloc[0].wall_s
-                text += f"; wall time {ratio:.2f}x DQN's on the shared machine {per_step}"
+                ratio = row.cpu_s / dqn.iloc[0].cpu_s
+                text += f"; not timed in the timing sitting: CPU time of learn {ratio:.2f}x DQN's over the reporting runs"
+                text += f" (other sittings, a shared machine) {per_step}"
+                if env_id in previous_ratios:
+                    text += f"; the block before, in the timing sitting: wall time {previous_ratios[env_id]:.2f}x DQN's"
         lines.append(text + ".")
     return "\n".join(lines)
 
@@ -278,36 +288,39 @@ def search_table(search: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def timing_table(timing: pd.DataFrame, runs: pd.DataFrame) -> tuple[str, dict[str, float]]:
+def timing_table(timing: pd.DataFrame, runs: pd.DataFrame) -> tuple[str, dict[str, float], dict[str, float]]:
     """
     The timing sitting: both arms' gradient steps and wall and CPU time of learn per environment, BDQN's wall time over
-    DQN's, and whether each timing run scored what the reporting run of the same arm and seed did.
+    DQN's, and whether each timing run scored what the reporting run of the same arm and seed did; where the block
+    changed since, its timing run is the block before's (:data:`~research.harness.classic_suite.PREVIOUS`).
 
-    :return: The Markdown table and BDQN's wall-time ratio per environment where both arms ran
+    :return: The Markdown table, and the wall-time ratio over DQN's per environment of BDQN's block and of the block
+        before, where it and DQN ran
     """
     lines = [
         "| env | seed | arm | gradient steps (per env step) | wall of learn (s) | CPU of learn (s) | score "
         "| reporting run's score | BDQN / DQN wall |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    ratios: dict[str, float] = {}
+    ratios: dict[str, dict[str, float]] = {"bdqn": {}, PREVIOUS: {}}
     reporting = runs.set_index(["arm", "env_id", "seed"]).final_mean
     for env_id in ENVS:
         group = timing[timing.env_id == env_id].set_index("arm")
-        if {"bdqn", "dqn"} <= set(group.index):
-            ratios[env_id] = float(group.loc["bdqn", "train_wall_s"] / group.loc["dqn", "train_wall_s"])
-        for arm in ("dqn", "bdqn"):
+        for arm in ratios:
+            if {arm, "dqn"} <= set(group.index):
+                ratios[arm][env_id] = float(group.loc[arm, "train_wall_s"] / group.loc["dqn", "train_wall_s"])
+        for arm in ("dqn", "bdqn", PREVIOUS):
             if arm not in group.index:
                 continue
             row = group.loc[arm]
             same = reporting.get((arm, env_id, int(row.seed)), float("nan"))
-            ratio = f"{ratios[env_id]:.2f}x" if arm == "bdqn" and env_id in ratios else ""
+            ratio = f"{ratios[arm][env_id]:.2f}x" if arm in ratios and env_id in ratios[arm] else ""
             lines.append(
                 f"| {env_id} | {int(row.seed)} | {arm} | {int(row.gradient_steps):,} "
                 f"({row.gradient_steps / row.env_steps:.2f}) | {row.train_wall_s:.0f} | {row.train_cpu_s:.0f} "
                 f"| {row.final_mean:.1f} | {_fmt(same)} | {ratio} |"
             )
-    return "\n".join(lines), ratios
+    return "\n".join(lines), ratios["bdqn"], ratios[PREVIOUS]
 
 
 #: Search runs shown beside the reporting runs in the member figure: Lunar Lander with 400 members (values that run away)
@@ -416,11 +429,12 @@ def generated(data: Path) -> tuple[str, str]:
     table = score_table(runs)
     timing_path = data / "classic_suite_timing.csv"
     timing_runs = pd.read_csv(timing_path) if timing_path.exists() else pd.DataFrame()
-    timing, ratios = timing_table(timing_runs, runs) if not timing_runs.empty else ("", {})
+    timing, ratios, previous_ratios = timing_table(timing_runs, runs) if not timing_runs.empty else ("", {}, {})
     iqm, matrices = aggregate(runs, [arm for arm in ARM_LABELS if arm in set(runs.arm)])
     images = REPO / "docs" / "images"
     plot_curves(curves, images / "benchmark_curves.png")
-    parts = ["### Verdicts", "", verdicts(runs, table, ratios), "", "### Scores and compute", "", markdown_table(table), ""]
+    parts = ["### Verdicts", "", verdicts(runs, table, ratios, previous_ratios), ""]
+    parts += ["### Scores and compute", "", markdown_table(table), ""]
     if timing:
         parts += ["### Timing sitting (both arms on one seed, two runs at a time, nothing else running)", "", timing, ""]
     head = status(table)

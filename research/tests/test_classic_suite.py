@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from research.harness import classic_members, classic_suite
+from research.harness.classic_suite import PREVIOUS
 from research.harness.statistics import bootstrap_ci
 from research.harness.study_file import StudyFileError
 from research.report import classic_report, corrective_search
@@ -161,8 +162,9 @@ def test_report_recomputes_the_page_from_the_data(tmp_path: Path, monkeypatch: p
     assert iqm["dqn"] == pytest.approx(1.0, abs=0.02) and iqm["bdqn"] == pytest.approx(0.5, abs=0.02)
     for image in ("benchmark_curves.png", "benchmark_profile.png"):
         assert (tmp_path / "docs" / "images" / image).stat().st_size > 10_000
-    # without a timing sitting the verdicts give the reporting runs' wall times, said to be from a shared machine
-    assert text.count("wall time 1.00x DQN's on the shared machine") == 4 and "Timing sitting" not in text
+    # without a timing sitting the verdicts give the reporting runs' CPU times, said to be from other sittings
+    assert text.count("not timed in the timing sitting: CPU time of learn 1.00x DQN's over the reporting runs") == 4
+    assert "Timing sitting" not in text
 
 
 def test_report_takes_wall_times_from_the_timing_sitting(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -178,8 +180,8 @@ def test_report_takes_wall_times_from_the_timing_sitting(tmp_path: Path, monkeyp
         ]
     )
     timing.to_csv(tmp_path / "classic_suite_timing.csv", index=False)
-    table, ratios = classic_report.timing_table(timing, runs)
-    assert ratios == {"CartPole-v1": pytest.approx(1.2), "Acrobot-v1": pytest.approx(2.0)}
+    table, ratios, previous = classic_report.timing_table(timing, runs)
+    assert ratios == {"CartPole-v1": pytest.approx(1.2), "Acrobot-v1": pytest.approx(2.0)} and previous == {}
     bdqn_acrobot = next(line for line in table.splitlines() if line.startswith("| Acrobot-v1 | 0 | bdqn |"))
     reported = runs[(runs.arm == "bdqn") & (runs.env_id == "Acrobot-v1") & (runs.seed == 0)].final_mean.iloc[0]
     assert bdqn_acrobot.split("|")[7:10] == [" -90.0 ", f" {reported:.1f} ", " 2.00x "]
@@ -193,7 +195,19 @@ def test_report_takes_wall_times_from_the_timing_sitting(tmp_path: Path, monkeyp
     text = page.read_text()
     assert "wall time of learn 1.20x DQN's in the timing sitting" in text and "within the allowance of 1.5x" in text
     assert "wall time of learn 2.00x DQN's in the timing sitting" in text and "over the allowance of 1.5x" in text
-    assert text.count("on the shared machine") == 2  # MountainCar-v0 and LunarLander-v3
+    # MountainCar-v0 and LunarLander-v3: the CPU time of the reporting runs (9 s each)
+    assert text.count("not timed in the timing sitting: CPU time of learn 1.00x DQN's over the reporting runs") == 2
+    # a block changed since the timing sitting: its timing run is the block before's, shown and said as such
+    changed = timing.assign(arm=np.where((timing.env_id == "CartPole-v1") & (timing.arm == "bdqn"), PREVIOUS, timing.arm))
+    table, ratios, previous = classic_report.timing_table(changed, runs)
+    assert ratios == {"Acrobot-v1": pytest.approx(2.0)} and previous == {"CartPole-v1": pytest.approx(1.2)}
+    row = next(line for line in table.splitlines() if line.startswith("| CartPole-v1 | 0 | bdqn_previous |"))
+    assert row.endswith("| 1.20x |")
+    changed.to_csv(tmp_path / "classic_suite_timing.csv", index=False)
+    classic_report.main(["--data", str(tmp_path), "--page", str(page)])
+    cartpole = next(line for line in page.read_text().splitlines() if line.startswith("- **CartPole-v1"))
+    assert "not timed in the timing sitting" in cartpole
+    assert cartpole.endswith("; the block before, in the timing sitting: wall time 1.20x DQN's.")
 
 
 def test_score_table_intervals_are_the_harness_bootstrap() -> None:
