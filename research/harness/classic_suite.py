@@ -285,7 +285,7 @@ def collect(out: Path, data: Path) -> None:
 PREVIOUS = "bdqn_previous"
 
 
-def promote(out: Path, label: str, data: Path, arm: str = "bdqn") -> list[str]:
+def promote(out: Path, label: str, data: Path, arm: str = "bdqn", envs: list[str] | None = None) -> list[str]:
     """
     Make the reporting runs of a study stage's arm (``label``, e.g. ``report_block/bdqn_ln``: the runs of a block
     changed in ``hyperparams/bdqn.yml``) the suite's ``arm`` rows of their environments in ``data``, where
@@ -298,16 +298,20 @@ def promote(out: Path, label: str, data: Path, arm: str = "bdqn") -> list[str]:
     :param label: The arm label of the runs to promote
     :param data: The data folder (``classic_suite_*.csv``)
     :param arm: The suite's arm they become
+    :param envs: Only these environments (``None``: every one ``label`` ran on)
     :return: The environments promoted
     :raises SystemExit: If there is no such run, an environment was promoted before, or its members are not measured
     """
     import pandas as pd
 
     records = [json.loads(path.read_text()) | {"folder": path.parent} for path in sorted(out.rglob("run.json"))]
-    records = [record for record in records if record["arm"] == label]
+    records = [record for record in records if record["arm"] == label and (envs is None or record["env_id"] in envs)]
     if not records:
         raise SystemExit(f"{out}: no run labelled {label!r}")
     envs = sorted({record["env_id"] for record in records})
+    incomplete = {env_id: n for env_id in envs if (n := sum(r["env_id"] == env_id for r in records)) != len(REPORT_SEEDS)}
+    if incomplete:
+        raise SystemExit(f"{out}: {label!r} has not run every reporting seed ({len(REPORT_SEEDS)}): {incomplete}")
     files = {name: data / f"classic_suite_{name}.csv" for name in ("runs", "curves", "timing", "members")}
     frames = {name: pd.read_csv(path) for name, path in files.items()}
     for env_id in envs:
@@ -359,6 +363,7 @@ def main(argv: list[str] | None = None) -> None:
     collect_parser = sub.add_parser("collect")
     promote_parser = sub.add_parser("promote", help="a study stage's runs of a changed block become the bdqn rows")
     promote_parser.add_argument("label", help="their arm label, e.g. report_block/bdqn_ln")
+    promote_parser.add_argument("--envs", default=None, help="only these environments, comma-separated")
     for each in (collect_parser, promote_parser):
         each.add_argument("--data", type=Path, default=ROOT / "docs" / "data")
     for each in (run_parser, queue_parser):
@@ -385,7 +390,7 @@ def _command(args: argparse.Namespace) -> None:
     elif args.command == "collect":
         collect(args.out, args.data)
     elif args.command == "promote":
-        promote(args.out, args.label, args.data)
+        promote(args.out, args.label, args.data, envs=args.envs.split(",") if args.envs else None)
     else:
         table(args.out)
 

@@ -568,24 +568,26 @@ def test_promote_makes_a_stage_s_runs_the_block_s_rows_and_keeps_the_previous_on
     pd.DataFrame([curve, dict(curve, arm="dqn")]).to_csv(data / "classic_suite_curves.csv", index=False)
     member = dict(arm="bdqn", env_id="CartPole-v1", seed=0, n_members=1, n_transitions=9, member=0, residual=1.0)
     pd.DataFrame([member, dict(member, env_id="Acrobot-v1")]).to_csv(data / "classic_suite_members.csv", index=False)
-    for seed in (0, 1):
-        folder = out / label / f"CartPole-v1_{seed}"
+    for env_id, seed in [("CartPole-v1", seed) for seed in range(5)] + [("Acrobot-v1", 0)]:  # Acrobot-v1: one seed
+        folder = out / label / f"{env_id}_{seed}"
         folder.mkdir(parents=True)
-        record = row(label, "CartPole-v1", seed, 500.0 - seed) | {"hyperparams": {"policy_kwargs": "dict(layer_norm=True)"}}
+        record = row(label, env_id, seed, 500.0 - seed) | {"hyperparams": {"policy_kwargs": "dict(layer_norm=True)"}}
         (folder / "run.json").write_text(json.dumps(record | {"final_returns": [500.0], "curve_fit": [None]}))
         curve_points = dict(timesteps=np.array([10, 20]), results=np.full((2, 3), 7.0), ep_lengths=np.ones((2, 3)))
         np.savez(folder / "evaluations.npz", **curve_points)
-    with pytest.raises(SystemExit, match=r"no member diagnostics of 'report_block/bdqn_ln' on \[\('CartPole-v1', 0\)"):
+    with pytest.raises(SystemExit, match=r"has not run every reporting seed \(5\): \{'Acrobot-v1': 1\}"):
         classic_suite.promote(out, label, data)
-    pd.DataFrame([dict(member, arm=label, seed=seed, residual=0.5) for seed in (0, 1)]).to_csv(
+    with pytest.raises(SystemExit, match=r"no member diagnostics of 'report_block/bdqn_ln' on \[\('CartPole-v1', 0\)"):
+        classic_suite.promote(out, label, data, envs=["CartPole-v1"])
+    pd.DataFrame([dict(member, arm=label, seed=seed, residual=0.5) for seed in range(5)]).to_csv(
         data / "corrective_members.csv", index=False
     )
-    assert classic_suite.promote(out, label, data) == ["CartPole-v1"]
+    assert classic_suite.promote(out, label, data, envs=["CartPole-v1"]) == ["CartPole-v1"]
     runs = pd.read_csv(data / "classic_suite_runs.csv")
     scores = runs.groupby(["arm", "env_id"]).final_mean.apply(list).to_dict()
     assert scores == {
         ("bdqn", "Acrobot-v1"): [-1.0, -1.0],
-        ("bdqn", "CartPole-v1"): [500.0, 499.0],
+        ("bdqn", "CartPole-v1"): [500.0, 499.0, 498.0, 497.0, 496.0],
         ("bdqn_previous", "CartPole-v1"): [-1.0, -1.0],
         ("dqn", "Acrobot-v1"): [-1.0, -1.0],
         ("dqn", "CartPole-v1"): [-1.0, -1.0],
@@ -593,17 +595,17 @@ def test_promote_makes_a_stage_s_runs_the_block_s_rows_and_keeps_the_previous_on
     assert json.loads(runs[runs.final_mean == 500.0].hyperparams.iloc[0]) == {"policy_kwargs": "dict(layer_norm=True)"}
     assert list(pd.read_csv(data / "classic_suite_timing.csv").arm) == ["bdqn_previous", "dqn"]
     curves = pd.read_csv(data / "classic_suite_curves.csv")
-    assert curves.groupby("arm").size().to_dict() == {"bdqn": 4, "bdqn_previous": 1, "dqn": 1}
+    assert curves.groupby("arm").size().to_dict() == {"bdqn": 10, "bdqn_previous": 1, "dqn": 1}
     assert set(curves[curves.arm == "bdqn"].mean_return) == {7.0}
     members = pd.read_csv(data / "classic_suite_members.csv")
     assert members.groupby(["arm", "env_id"]).residual.apply(list).to_dict() == {
         ("bdqn", "Acrobot-v1"): [1.0],
-        ("bdqn", "CartPole-v1"): [0.5, 0.5],
+        ("bdqn", "CartPole-v1"): [0.5] * 5,
         ("bdqn_previous", "CartPole-v1"): [1.0],
     }
     # the corrective page's block alone is the previous block where it was promoted
     assert set(corrective_search._block_alone(runs, "CartPole-v1").final_mean) == {-1.0}
     with pytest.raises(SystemExit, match="CartPole-v1 was promoted before"):
-        classic_suite.promote(out, label, data)
+        classic_suite.promote(out, label, data, envs=["CartPole-v1"])
     with pytest.raises(SystemExit, match="no run labelled 'nope'"):
         classic_suite.promote(out, "nope", data)
