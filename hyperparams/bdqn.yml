@@ -77,7 +77,7 @@ sb3_bdqn/LunarLanderThesis-v0:
 CartPole-v1:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[256])"
+  policy_kwargs: "dict(net_arch=[256], layer_norm=True)"  # without LayerNorm: 298.3 on seeds 100-102 against 500.0 (research/studies/corrective_boosting.yml)
   learning_rate: !!float 2.3e-3
   batch_size: 64
   buffer_size: 100000
