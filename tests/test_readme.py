@@ -104,8 +104,8 @@ def test_the_readme_quotes_the_runs_of_its_example() -> None:
     comment = re.search(r"# greedy score ([\d.]+) \+- ([\d.]+) \(seed 0", _first_example())
     assert comment is not None and (float(comment[1]), float(comment[2])) == (round(seed0.score, 1), round(seed0["std"], 1))
     text = " ".join(README.split())
-    assert f"{int(seed0.n_members)} members after 50,000 steps; about two minutes on a CPU" in text
-    assert runs["n_members"].eq(seed0.n_members).all() and 90 <= runs["cpu_s"].median() <= 150
+    assert f"{int(seed0.n_members)} members after 50,000 steps; about three minutes on a CPU" in text
+    assert runs["n_members"].eq(seed0.n_members).all() and 150 <= runs["cpu_s"].median() <= 210
     # seeds 0 to 4: each seed's score in order, then their mean
     quoted = re.search(r"over seeds 0 to 4 this example scores ([^(]*)\(", text)
     assert quoted is not None
