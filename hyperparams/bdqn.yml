@@ -92,7 +92,9 @@ CartPole-v1:
 Acrobot-v1:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[256], residual_init='warm_start')"  # zero_output: -352.8, default: -497.0 on seed 100
+  # zero_output: -352.8, default: -497.0 on seed 100; layer_norm level with none on seeds 100-102 (-79.3 against -79.8),
+  # kept as the one setting of three blocks (research/studies/corrective_boosting.yml)
+  policy_kwargs: "dict(net_arch=[256], residual_init='warm_start', layer_norm=True)"
   learning_rate: !!float 6.3e-4
   batch_size: 128
   buffer_size: 50000

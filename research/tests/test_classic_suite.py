@@ -418,7 +418,9 @@ def test_the_pages_cost_ratios_are_those_of_the_data() -> None:
     runs = pd.read_csv(data / "classic_suite_runs.csv")
     runs = runs[runs.seed.isin(classic_suite.REPORT_SEEDS)]
     cpu = runs.groupby(["env_id", "arm"]).train_cpu_s.mean().unstack()
-    against_dqn, against_bdqn = cpu.dqn_gs / cpu.dqn, cpu.dqn_gs / cpu.bdqn
+    # the blocks beside which dqn_gs and the timing sitting ran: those before layer_norm where a block changed
+    block = cpu[PREVIOUS].fillna(cpu.bdqn) if PREVIOUS in cpu else cpu.bdqn
+    against_dqn, against_bdqn = cpu.dqn_gs / cpu.dqn, cpu.dqn_gs / block
     assert len(cpu) == 4 and against_dqn.notna().all() and against_bdqn.notna().all()
     assert (
         f"`dqn_gs` takes {against_dqn.min():.1f} to {against_dqn.max():.1f} times the CPU time of DQN's block and "
@@ -428,10 +430,10 @@ def test_the_pages_cost_ratios_are_those_of_the_data() -> None:
     # the runs with a CPU time: all 5 but the two blocks the page names
     recorded = runs.groupby(["env_id", "arm"]).train_cpu_s.count()
     assert runs.groupby(["env_id", "arm"]).seed.nunique().eq(5).all()
-    assert recorded[recorded < 5].to_dict() == {("CartPole-v1", "bdqn"): 4, ("CartPole-v1", "dqn"): 1}
+    assert recorded[recorded < 5].to_dict() == {("CartPole-v1", PREVIOUS): 4, ("CartPole-v1", "dqn"): 1}
     assert "on CartPole-v1, where BDQN's block has it for 4 of its 5 runs and DQN's block for 1 of 5" in text
     timing = pd.read_csv(data / "classic_suite_timing.csv").groupby(["env_id", "arm"]).train_wall_s.mean().unstack()
-    wall = timing.bdqn / timing.dqn
+    wall = (timing[PREVIOUS].fillna(timing.bdqn) if PREVIOUS in timing else timing.bdqn) / timing.dqn
     assert f"BDQN's blocks take {wall.min():.2f} to {wall.max():.2f} of DQN's wall time in the timing sitting" in text
 
 
