@@ -124,7 +124,9 @@ MountainCar-v0:
 LunarLander-v3:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
-  policy_kwargs: "dict(net_arch=[256])"  # zero output layer (the default); warm_start: 64.5 (C = 250) on seed 100
+  # zero output layer (the default); warm_start: 64.5 (C = 250) on seed 100; layer_norm: 151.4 on seeds 100-102
+  # against 110.6 without (research/studies/corrective_boosting.yml)
+  policy_kwargs: "dict(net_arch=[256], layer_norm=True)"
   learning_rate: !!float 6.3e-4
   batch_size: 128
   buffer_size: 50000

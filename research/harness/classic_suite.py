@@ -319,7 +319,7 @@ def promote(out: Path, label: str, data: Path, arm: str = "bdqn", envs: list[str
             raise SystemExit(f"{files['runs']}: {env_id} was promoted before (it has {PREVIOUS!r} rows)")
     measured = data / "corrective_members.csv"
     members = pd.read_csv(measured) if measured.exists() else pd.DataFrame(columns=["arm", "env_id", "seed"])
-    members = members[members.arm == label]
+    members = members[(members.arm == label) & members.env_id.isin(envs)]
     missing = sorted({(r["env_id"], int(r["seed"])) for r in records} - set(zip(members.env_id, members.seed, strict=True)))
     if missing:
         raise SystemExit(f"{measured}: no member diagnostics of {label!r} on {missing} (run classic_members first)")

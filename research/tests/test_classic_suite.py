@@ -581,9 +581,9 @@ def test_promote_makes_a_stage_s_runs_the_block_s_rows_and_keeps_the_previous_on
         classic_suite.promote(out, label, data)
     with pytest.raises(SystemExit, match=r"no member diagnostics of 'report_block/bdqn_ln' on \[\('CartPole-v1', 0\)"):
         classic_suite.promote(out, label, data, envs=["CartPole-v1"])
-    pd.DataFrame([dict(member, arm=label, seed=seed, residual=0.5) for seed in range(5)]).to_csv(
-        data / "corrective_members.csv", index=False
-    )
+    measured = [dict(member, arm=label, seed=seed, residual=0.5) for seed in range(5)]
+    measured.append(dict(member, arm=label, env_id="Acrobot-v1", residual=0.25))  # not promoted: stays out
+    pd.DataFrame(measured).to_csv(data / "corrective_members.csv", index=False)
     assert classic_suite.promote(out, label, data, envs=["CartPole-v1"]) == ["CartPole-v1"]
     runs = pd.read_csv(data / "classic_suite_runs.csv")
     scores = runs.groupby(["arm", "env_id"]).final_mean.apply(list).to_dict()
