@@ -11,6 +11,9 @@ build: _build
 report: _report
 settings: _settings
 
+# The LunarLander-v3 block has had layer_norm=True since 2026-12-24 (the corrective study's choice), so the BDQN
+# arms below resolve to it now; the published runs of this study were made before, without it (each run's data
+# record its settings, and a run whose settings changed is run again, not reused).
 blocks:
   bdqn: {file: hyperparams/bdqn.yml, keys: [sb3_bdqn/LunarLanderThesis-v0, LunarLander-v3]}
   dqn_baseline: {file: hyperparams/dqn_baseline.yml, keys: [LunarLander-v3]}

@@ -210,10 +210,12 @@ def test_reported_configurations():
     # the compute-matched DQN: the chosen BDQN's 16 gradient steps per 4 environment steps, DQN's other values
     matched = resolve_hyperparams(config_spec("dqn_g16", 0, 500_000, settings))[1]
     assert {**matched, "gradient_steps": 4} == dqn and matched["gradient_steps"] == bdqn["gradient_steps"] == 16
-    shared = ("learning_rate", "batch_size", "buffer_size", "learning_starts", "gamma", "train_freq", "policy_kwargs")
+    shared = ("learning_rate", "batch_size", "buffer_size", "learning_starts", "gamma", "train_freq")
     shared += ("exploration_schedule_type", "exploration_fraction", "exploration_final_eps")
     assert {key: bdqn[key] for key in shared} == {key: dqn[key] for key in shared}
-    assert bdqn["learning_starts"] == 1000 and bdqn["train_freq"] == 1 and bdqn["policy_kwargs"] == dict(net_arch=[256])
+    assert bdqn["learning_starts"] == 1000 and bdqn["train_freq"] == 1 and dqn["policy_kwargs"] == dict(net_arch=[256])
+    # BDQN's arms take the LunarLander-v3 block's LayerNorm (since 2026-12-24; the published runs were made without)
+    assert bdqn["policy_kwargs"] == dict(net_arch=[256], layer_norm=True)
 
 
 def test_summary_table_of_evaluations():

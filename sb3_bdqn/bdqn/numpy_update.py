@@ -85,7 +85,8 @@ def take_actions(values: np.ndarray, actions: np.ndarray) -> np.ndarray:
     of each row's action ``[batch, 1]``, a copy, by one fancy index (``take_along_axis`` builds its index arrays on
     every call).
     """
-    return values[np.arange(len(values)), actions[:, 0]][:, None]
+    taken: np.ndarray = values[np.arange(len(values)), actions[:, 0]]
+    return taken[:, None]
 
 
 def scalar_mean(values: np.ndarray) -> float:
