@@ -60,11 +60,13 @@ def _pair(
 def test_same_training_as_autograd(make_model: Callable[..., BDQN], kwargs: dict) -> None:
     prioritized = "replay_buffer_class" in kwargs
     # Prioritized sampling is chaotic: a rounding difference in one priority can move a stratified draw to a
-    # neighbouring transition, after which the runs differ (here between steps 130 and 160); compare it over a
-    # shorter run, to one merge
-    fast, reference = _pair(make_model, steps=125 if prioritized else 500, **kwargs)
+    # neighbouring transition, after which the runs differ (from step 118 on with the releases installed on 2026-12-24,
+    # from step 130 with those before); compare it over a shorter run, 40 steps of learning with merges every 20 steps
+    if prioritized:
+        kwargs = dict(kwargs, target_update_interval=20)
+    fast, reference = _pair(make_model, steps=100 if prioritized else 500, **kwargs)
     assert fast._numpy_step() is not None and reference._numpy_step() is None
-    assert fast.n_members == reference.n_members >= (1 if prioritized else 3)
+    assert fast.n_members == reference.n_members >= (2 if prioritized else 3)
     assert fast._n_updates == reference._n_updates
     np.testing.assert_allclose(_parameters(fast).numpy(), _parameters(reference).numpy(), atol=1e-4 if prioritized else 1e-5)
     if prioritized:
