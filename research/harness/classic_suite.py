@@ -26,11 +26,13 @@ Subcommands::
     python -m research.harness.classic_suite table [--out runs/classic]
     python -m research.harness.classic_suite collect [--out runs/classic] [--data docs/data]
     python -m research.harness.classic_suite promote LABEL [--out runs/classic] [--data docs/data]
+    python -m research.harness.classic_suite add-timing [--out runs/timing] [--data docs/data]
 
 ``run`` writes ``<out>/<arm>/<env_id>_<seed>/`` (``evaluations.npz``, ``run.json``); a finished run (its
 ``run.json`` exists) is not rerun. ``queue`` runs the missing runs of a product of arms, environments and seeds,
 ``--jobs`` processes at a time. ``table`` prints one line per arm and environment. ``promote`` makes a study stage's
-runs of a changed block the suite's ``bdqn`` rows (:func:`promote`).
+runs of a changed block the suite's ``bdqn`` rows (:func:`promote`); ``add-timing`` adds a new timing sitting
+(:func:`add_timing`).
 """
 
 import argparse
@@ -281,6 +283,51 @@ def collect(out: Path, data: Path) -> None:
     print(f"{len(frame)} runs -> {data}")
 
 
+def _rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows of the data files of runs' records (``run.json``): their returns left out, their hyperparameters JSON."""
+    return [
+        {key: value for key, value in record.items() if key not in ("hyperparams", "final_returns", "final_lengths")}
+        | {"hyperparams": json.dumps(record["hyperparams"], sort_keys=True)}
+        for record in records
+    ]
+
+
+def add_timing(out: Path, data: Path) -> int:
+    """
+    Add a new timing sitting to ``classic_suite_timing.csv``: the runs labelled ``timing/ARM`` under ``out`` (both arms
+    on one seed, two runs at a time on an otherwise idle machine) as the next ``sitting``. The rows of the sittings
+    before stay, with their numbers (1 for rows of a file without the column); the report takes a BDQN / DQN ratio only
+    within one sitting (:func:`research.report.classic_report.timing_table`).
+
+    :param out: The sitting's runs' folder
+    :param data: The data folder
+    :return: The new sitting's number
+    :raises SystemExit: If ``out`` has no timing run, two runs of one arm on one environment, or a run already added
+    """
+    import pandas as pd
+
+    records = [json.loads(path.read_text()) for path in sorted(out.rglob("run.json"))]
+    records = [record for record in records if record["arm"].startswith("timing/")]
+    if not records:
+        raise SystemExit(f"{out}: no run labelled timing/ARM")
+    new = pd.DataFrame(_rows(records))
+    new["arm"] = new.arm.str.removeprefix("timing/")
+    if new.duplicated(["arm", "env_id"]).any():
+        pairs = sorted(zip(new.arm, new.env_id, strict=True))
+        raise SystemExit(f"{out}: a sitting runs each arm once per environment, got {pairs}")
+    path = data / "classic_suite_timing.csv"
+    old = pd.read_csv(path) if path.exists() else pd.DataFrame(columns=[*new.columns, "sitting"])
+    old["sitting"] = old.sitting.fillna(1).astype(int) if "sitting" in old else 1
+    key = ["arm", "env_id", "seed", "commit", "train_wall_s"]
+    if not old.empty and not new[key].merge(old[key]).empty:
+        raise SystemExit(f"{path}: the runs of {out} were added before")
+    sitting = int(old.sitting.max()) + 1 if not old.empty else 1
+    new = new.reindex(columns=[column for column in old.columns if column != "sitting"]).assign(sitting=sitting)
+    pd.concat([old, new], ignore_index=True).to_csv(path, index=False)
+    print(f"{len(new)} runs of {out} -> {path}, sitting {sitting}")
+    return sitting
+
+
 #: The label that :func:`promote` gives the rows of the block a promoted stage replaces
 PREVIOUS = "bdqn_previous"
 
@@ -364,12 +411,13 @@ def main(argv: list[str] | None = None) -> None:
     promote_parser = sub.add_parser("promote", help="a study stage's runs of a changed block become the bdqn rows")
     promote_parser.add_argument("label", help="their arm label, e.g. report_block/bdqn_ln")
     promote_parser.add_argument("--envs", default=None, help="only these environments, comma-separated")
-    for each in (collect_parser, promote_parser):
+    timing_parser = sub.add_parser("add-timing", help="a new timing sitting's runs (labels timing/ARM) join the timing data")
+    for each in (collect_parser, promote_parser, timing_parser):
         each.add_argument("--data", type=Path, default=ROOT / "docs" / "data")
     for each in (run_parser, queue_parser):
         each.add_argument("--extra", default=None, help="JSON object of block entries that replace the arm's")
         each.add_argument("--label", default=None, help="folder name of the runs (default: the arm)")
-    for each in (run_parser, queue_parser, batch_parser, table_parser, collect_parser, promote_parser):
+    for each in (run_parser, queue_parser, batch_parser, table_parser, collect_parser, promote_parser, timing_parser):
         each.add_argument("--out", type=Path, default=Path("runs/classic"))
     args = parser.parse_args(argv)
     from research.harness.study_file import StudyFileError
@@ -391,6 +439,8 @@ def _command(args: argparse.Namespace) -> None:
         collect(args.out, args.data)
     elif args.command == "promote":
         promote(args.out, args.label, args.data, envs=args.envs.split(",") if args.envs else None)
+    elif args.command == "add-timing":
+        add_timing(args.out, args.data)
     else:
         table(args.out)
 

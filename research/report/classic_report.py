@@ -288,38 +288,62 @@ def search_table(search: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def _sittings(timing: pd.DataFrame) -> pd.Series:
+    """The sitting of each timing run (the ``sitting`` column; 1 where the file has none: the first sitting's rows)."""
+    if "sitting" not in timing:
+        return pd.Series(1, index=timing.index)
+    return timing.sitting.fillna(1).astype(int)
+
+
 def timing_table(timing: pd.DataFrame, runs: pd.DataFrame) -> tuple[str, dict[str, float], dict[str, float]]:
     """
-    The timing sitting: both arms' gradient steps and wall and CPU time of learn per environment, BDQN's wall time over
-    DQN's, and whether each timing run scored what the reporting run of the same arm and seed did; where the block
-    changed since, its timing run is the block before's (:data:`~research.harness.classic_suite.PREVIOUS`).
+    The timing sittings: both arms' gradient steps and wall and CPU time of learn per environment, BDQN's wall time over
+    DQN's of the same sitting, and whether each timing run scored what the reporting run of the same arm and seed did;
+    where the block changed since a sitting, that sitting's timing run is the block before's
+    (:data:`~research.harness.classic_suite.PREVIOUS`). Each sitting (the ``sitting`` column: 1, 2, ...) ran both arms
+    side by side on an otherwise idle machine; a ratio is only taken within one.
 
     :return: The Markdown table, and the wall-time ratio over DQN's per environment of BDQN's block and of the block
-        before, where it and DQN ran
+        before, where it and DQN ran in one sitting (the latest such sitting)
     """
     lines = [
-        "| env | seed | arm | gradient steps (per env step) | wall of learn (s) | CPU of learn (s) | score "
+        "| env | sitting | seed | arm | gradient steps (per env step) | wall of learn (s) | CPU of learn (s) | score "
         "| reporting run's score | BDQN / DQN wall |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     ratios: dict[str, dict[str, float]] = {"bdqn": {}, PREVIOUS: {}}
     reporting = runs.set_index(["arm", "env_id", "seed"]).final_mean
+    timing = timing.assign(sitting=_sittings(timing))
     for env_id in ENVS:
-        group = timing[timing.env_id == env_id].set_index("arm")
-        for arm in ratios:
-            if {arm, "dqn"} <= set(group.index):
-                ratios[arm][env_id] = float(group.loc[arm, "train_wall_s"] / group.loc["dqn", "train_wall_s"])
-        for arm in ("dqn", "bdqn", PREVIOUS):
-            if arm not in group.index:
-                continue
-            row = group.loc[arm]
-            same = reporting.get((arm, env_id, int(row.seed)), float("nan"))
-            ratio = f"{ratios[arm][env_id]:.2f}x" if arm in ratios and env_id in ratios[arm] else ""
-            lines.append(
-                f"| {env_id} | {int(row.seed)} | {arm} | {int(row.gradient_steps):,} "
-                f"({row.gradient_steps / row.env_steps:.2f}) | {row.train_wall_s:.0f} | {row.train_cpu_s:.0f} "
-                f"| {row.final_mean:.1f} | {_fmt(same)} | {ratio} |"
-            )
+        for sitting, rows in timing[timing.env_id == env_id].groupby("sitting", sort=True):
+            group = rows.set_index("arm")
+            if group.index.has_duplicates:
+                raise ValueError(f"timing sitting {sitting} has two runs of one arm on {env_id}: {list(group.index)}")
+            sitting_ratios = {
+                arm: float(group.loc[arm, "train_wall_s"] / group.loc["dqn", "train_wall_s"])
+                for arm in ratios
+                if {arm, "dqn"} <= set(group.index)
+            }
+            for arm, ratio in sitting_ratios.items():
+                ratios[arm][env_id] = ratio
+            for arm in ("dqn", "bdqn", PREVIOUS):
+                if arm not in group.index:
+                    continue
+                row = group.loc[arm]
+                same = reporting.get((arm, env_id, int(row.seed)), float("nan"))
+                ratio = f"{sitting_ratios[arm]:.2f}x" if arm in sitting_ratios else ""
+                lines.append(
+                    f"| {env_id} | {sitting} | {int(row.seed)} | {arm} | {int(row.gradient_steps):,} "
+                    f"({row.gradient_steps / row.env_steps:.2f}) | {row.train_wall_s:.0f} | {row.train_cpu_s:.0f} "
+                    f"| {row.final_mean:.1f} | {_fmt(same)} | {ratio} |"
+                )
+    if {"date", "commit"} <= set(timing.columns):
+        described = [
+            f"sitting {sitting}: {', '.join(sorted(set(rows.date.astype(str))))} at "
+            f"{', '.join(sorted(set(rows.commit.astype(str))))}"
+            for sitting, rows in timing.groupby("sitting", sort=True)
+        ]
+        lines += ["", "The sittings (date and commit of their runs): " + "; ".join(described) + "."]
     return "\n".join(lines), ratios["bdqn"], ratios[PREVIOUS]
 
 
@@ -436,7 +460,7 @@ def generated(data: Path) -> tuple[str, str]:
     parts = ["### Verdicts", "", verdicts(runs, table, ratios, previous_ratios), ""]
     parts += ["### Scores and compute", "", markdown_table(table), ""]
     if timing:
-        parts += ["### Timing sitting (both arms on one seed, two runs at a time, nothing else running)", "", timing, ""]
+        parts += ["### Timing sittings (both arms on one seed, two runs at a time, nothing else running)", "", timing, ""]
     head = status(table)
     parts += ["### Aggregate over the four environments", "", iqm, ""]
     if matrices:

@@ -182,9 +182,9 @@ def test_report_takes_wall_times_from_the_timing_sitting(tmp_path: Path, monkeyp
     timing.to_csv(tmp_path / "classic_suite_timing.csv", index=False)
     table, ratios, previous = classic_report.timing_table(timing, runs)
     assert ratios == {"CartPole-v1": pytest.approx(1.2), "Acrobot-v1": pytest.approx(2.0)} and previous == {}
-    bdqn_acrobot = next(line for line in table.splitlines() if line.startswith("| Acrobot-v1 | 0 | bdqn |"))
+    bdqn_acrobot = next(line for line in table.splitlines() if line.startswith("| Acrobot-v1 | 1 | 0 | bdqn |"))
     reported = runs[(runs.arm == "bdqn") & (runs.env_id == "Acrobot-v1") & (runs.seed == 0)].final_mean.iloc[0]
-    assert bdqn_acrobot.split("|")[7:10] == [" -90.0 ", f" {reported:.1f} ", " 2.00x "]
+    assert bdqn_acrobot.split("|")[8:11] == [" -90.0 ", f" {reported:.1f} ", " 2.00x "]
     page = tmp_path / "benchmark.md"
     page.write_text(
         f"{classic_report.STATUS_BEGIN}\n{classic_report.STATUS_END}\n{classic_report.BEGIN}\n{classic_report.END}\n"
@@ -201,13 +201,46 @@ def test_report_takes_wall_times_from_the_timing_sitting(tmp_path: Path, monkeyp
     changed = timing.assign(arm=np.where((timing.env_id == "CartPole-v1") & (timing.arm == "bdqn"), PREVIOUS, timing.arm))
     table, ratios, previous = classic_report.timing_table(changed, runs)
     assert ratios == {"Acrobot-v1": pytest.approx(2.0)} and previous == {"CartPole-v1": pytest.approx(1.2)}
-    row = next(line for line in table.splitlines() if line.startswith("| CartPole-v1 | 0 | bdqn_previous |"))
+    row = next(line for line in table.splitlines() if line.startswith("| CartPole-v1 | 1 | 0 | bdqn_previous |"))
     assert row.endswith("| 1.20x |")
     changed.to_csv(tmp_path / "classic_suite_timing.csv", index=False)
     classic_report.main(["--data", str(tmp_path), "--page", str(page)])
     cartpole = next(line for line in page.read_text().splitlines() if line.startswith("- **CartPole-v1"))
     assert "not timed in the timing sitting" in cartpole
     assert cartpole.endswith("; the block before, in the timing sitting: wall time 1.20x DQN's.")
+    # a second sitting of the changed block beside DQN again: its ratio is taken within it, the first one's stays
+    second = timing[timing.env_id == "CartPole-v1"].assign(sitting=2, train_wall_s=[20.0, 10.0])
+    table, ratios, previous = classic_report.timing_table(pd.concat([changed.assign(sitting=1), second]), runs)
+    assert ratios == {"CartPole-v1": pytest.approx(0.5), "Acrobot-v1": pytest.approx(2.0)}
+    assert previous == {"CartPole-v1": pytest.approx(1.2)}
+    assert next(line for line in table.splitlines() if line.startswith("| CartPole-v1 | 2 | 0 | bdqn |")).endswith("| 0.50x |")
+    assert next(line for line in table.splitlines() if line.startswith("| CartPole-v1 | 1 | 0 | dqn |")).endswith("|  |")
+    with pytest.raises(ValueError, match="timing sitting 1 has two runs of one arm on CartPole-v1"):
+        classic_report.timing_table(pd.concat([changed, second.assign(sitting=1)]), runs)
+
+
+def test_add_timing_appends_a_sitting_and_keeps_the_ones_before(tmp_path: Path) -> None:
+    data, out = tmp_path / "data", tmp_path / "timing"
+    data.mkdir()
+    before = dict(algo="bdqn", env_id="CartPole-v1", seed=0, final_mean=500.0, train_wall_s=2.0, commit="a", hyperparams="{}")
+    pd.DataFrame([dict(before, arm=PREVIOUS), dict(before, arm="dqn", algo="dqn")]).to_csv(
+        data / "classic_suite_timing.csv", index=False
+    )
+    with pytest.raises(SystemExit, match="no run labelled timing/ARM"):
+        classic_suite.add_timing(out, data)
+    for arm, wall in (("bdqn", 3.0), ("dqn", 4.0)):
+        folder = out / "timing" / arm / "CartPole-v1_0"
+        folder.mkdir(parents=True)
+        record = dict(before, arm=f"timing/{arm}", train_wall_s=wall, commit="b", hyperparams={"gamma": 0.99})
+        (folder / "run.json").write_text(json.dumps(record | {"final_returns": [500.0]}))
+    assert classic_suite.add_timing(out, data) == 2
+    timing = pd.read_csv(data / "classic_suite_timing.csv")
+    assert list(zip(timing.sitting, timing.arm, timing.train_wall_s, strict=True)) == [
+        (1, PREVIOUS, 2.0), (1, "dqn", 2.0), (2, "bdqn", 3.0), (2, "dqn", 4.0)
+    ]  # fmt: skip
+    assert json.loads(timing.hyperparams.iloc[2]) == {"gamma": 0.99} and "final_returns" not in timing
+    with pytest.raises(SystemExit, match="were added before"):
+        classic_suite.main(["add-timing", "--out", str(out), "--data", str(data)])
 
 
 def test_score_table_intervals_are_the_harness_bootstrap() -> None:
