@@ -106,6 +106,7 @@ def table(data: Path) -> str:
         part = frame[frame.arm.str.startswith(prefix)]
         if len(part):
             lines += [f"**{title}** (no choice was made on them):", "", *_score_rows(part), "", _verdict(part, prefix), ""]
+    lines += _pooled_verdict(frame)
     suite_file = data.parent / "classic_suite_runs.csv"
     suite = pd.read_csv(suite_file) if suite_file.exists() else None
     lines += _chosen_rows(frame, suite)
@@ -182,6 +183,8 @@ def _verdict(report: pd.DataFrame, prefix: str) -> str:
     """The chosen setting against SB3's DQN on the reporting seeds, and the bar :data:`GOAL` (95% bootstrap intervals)."""
     arms = sorted(report.arm.unique())
     dqn = report[report.arm == f"{prefix}dqn"].sort_values("seed").final_mean.to_numpy()
+    _, dqn_low, dqn_high = bootstrap_ci(dqn)
+    dqn_goal = "reached" if dqn_low >= GOAL else "not reached"
     sentences = []
     for arm in arms:
         if arm == f"{prefix}dqn":
@@ -200,10 +203,29 @@ def _verdict(report: pd.DataFrame, prefix: str) -> str:
         name = arm.split("/")[-1]
         sentences.append(
             f"`{name}`: {bdqn.mean():.1f} [{low:.1f}, {high:.1f}] over {len(bdqn)} seeds, the bar of {GOAL:.0f} {goal} "
-            f"(reached only where the interval lies at or above it); DQN {dqn.mean():.1f} over {len(dqn)} seeds; "
-            f"difference {difference:+.1f} [{d_low:+.1f}, {d_high:+.1f}]: {against}."
+            f"(reached only where the interval lies at or above it); DQN {dqn.mean():.1f} [{dqn_low:.1f}, {dqn_high:.1f}] "
+            f"over {len(dqn)} seeds, the bar {dqn_goal}; difference {difference:+.1f} [{d_low:+.1f}, {d_high:+.1f}]: "
+            f"{against}."
         )
     return " ".join(sentences)
+
+
+def _pooled_verdict(frame: pd.DataFrame) -> list[str]:
+    """
+    The verdict over the reporting and the held-out seeds together (no choice was made on either), for the arms that ran
+    on both: the bar of :data:`GOAL` came from one DQN run, and ten seeds say where DQN itself lies.
+    """
+    parts = [
+        frame[frame.arm.str.startswith(prefix)].assign(arm=lambda f, p=prefix: f.arm.str.removeprefix(p))
+        for prefix in (REPORT, HELD_OUT)
+    ]
+    arms = set(parts[0].arm) & set(parts[1].arm)
+    if "dqn" not in arms or len(arms) < 2:
+        return []
+    pooled = pd.concat(parts)
+    pooled = pooled[pooled.arm.isin(arms)]
+    seeds = sorted(pooled.seed.unique())
+    return [f"**Both seed sets together** (seeds {seeds[0]}-{seeds[-1]}): {_verdict(pooled, '')}", ""]
 
 
 def changed_envs(study: Path = STUDY) -> set[str]:

@@ -11,7 +11,7 @@ import yaml
 
 from research.harness import classic_members, classic_suite
 from research.harness.classic_suite import PREVIOUS
-from research.harness.statistics import bootstrap_ci
+from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 from research.harness.study_file import StudyFileError
 from research.report import classic_report, corrective_search
 
@@ -347,6 +347,17 @@ def test_corrective_search_page_recomputes_from_its_data(tmp_path: Path) -> None
         if len(group) == len(set(group.seed)) and len(group) >= 3:
             assert f"| {env_id} | `{arm.split('/')[-1]}` |" in section
             assert f"| {group.final_mean.mean():.1f} |" in section
+    # the drop-in arms over both seed sets: the ten seeds' means and the paired difference's interval
+    pooled = {}
+    for arm in ("bdqn_ln_td_cons", "dqn"):
+        rows = frame[frame.arm.isin([f"{corrective_search.REPORT}{arm}", f"{corrective_search.HELD_OUT}{arm}"])]
+        pooled[arm] = rows.sort_values("seed").final_mean.to_numpy()
+        assert sorted(rows.seed) == list(range(10))
+    low, high = bootstrap_ci(pooled["dqn"])[1:]
+    _, d_low, d_high = bootstrap_difference_ci(pooled["bdqn_ln_td_cons"], pooled["dqn"])
+    line = next(line for line in section.splitlines() if line.startswith("**Both seed sets together** (seeds 0-9)"))
+    assert f"DQN {pooled['dqn'].mean():.1f} [{low:.1f}, {high:.1f}] over 10 seeds" in line
+    assert f"difference {pooled['bdqn_ln_td_cons'].mean() - pooled['dqn'].mean():+.1f} [{d_low:+.1f}, {d_high:+.1f}]" in line
 
 
 def test_corrective_search_collects_a_row_per_run(tmp_path: Path) -> None:
