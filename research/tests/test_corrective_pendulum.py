@@ -107,3 +107,14 @@ def test_a_run_and_its_data_file(tmp_path: Path, study: dict) -> None:
     assert sorted(table.arm) == ["bdqn", "bdqn_ln", "dqn", "dqn_gs2"] and set(table.iteration) == {1}
     assert table.score.between(-2000.0, 0.0).all() and table.commit.notna().all()
     assert pd.read_csv(tmp_path / "data.csv").shape == table.shape
+
+
+def test_the_page_recomputes_from_the_committed_data(tmp_path: Path, study: dict) -> None:
+    page = tmp_path / "bdqn.md"
+    page.write_text(corrective_pendulum.PAGE.read_text())
+    corrective_pendulum.report(corrective_pendulum.DATA, page, study)
+    assert page.read_text() == corrective_pendulum.PAGE.read_text()
+    table = pd.read_csv(corrective_pendulum.DATA)
+    # every arm at both hidden sizes on the ten seeds, 30 iterations each, at one commit
+    assert table.groupby(["arm", "hidden"]).seed.nunique().eq(10).all() and set(table.iteration) == set(range(1, 31))
+    assert len(table) == 80 * 30 and table.commit.nunique() == 1
