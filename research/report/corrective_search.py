@@ -327,10 +327,12 @@ def _chosen_rows(frame: pd.DataFrame, suite: pd.DataFrame | None, changed: set[s
                         difference = f"{values.mean() - dqn.mean():+.1f} [{d_low:+.1f}, {d_high:+.1f}]: {side}"
                         verdicts.append(f"{env_id}: {side} ({values.mean() - dqn.mean():+.1f}), bar {bar.split(': ')[1]}")
                     else:
-                        difference = f"{len(values)} of {len(seeds)} seeds run"
-                        verdicts.append(f"{env_id}: {len(values)} of {len(seeds)} seeds run")
+                        made = f"chosen {len(values)}, DQN {len(scores.get('dqn', ()))} of {len(seeds)} seeds run"
+                        difference = f"not yet: {made}"
+                        verdicts.append(f"{env_id}: not yet ({made})")
+                interval = f"[{low:.1f}, {high:.1f}]" if len(values) > 1 else "none (one seed)"
                 lines.append(
-                    f"| {env_id} | `{arm}` | {values.mean():.1f} | [{low:.1f}, {high:.1f}] | {len(values)} | "
+                    f"| {env_id} | `{arm}` | {values.mean():.1f} | {interval} | {len(values)} | "
                     f"{int(group.gradient_steps.mean()):,} | {group.train_wall_s.mean():.0f} s | {difference} | {bar} |"
                 )
         iqm, _ = aggregate(runs, ["chosen", "bdqn", "dqn"])

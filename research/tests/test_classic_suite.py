@@ -521,7 +521,10 @@ def test_the_chosen_setting_is_compared_with_dqn_on_each_seed_set() -> None:
     assert "Against DQN: CartPole-v1: ahead (+580.0), bar reached; Acrobot-v1: behind (-10.0), bar not reached;" in text
     # held-out: behind DQN by 100 on every seed; MountainCar-v0 incomplete, the two others not run
     assert "Against DQN: CartPole-v1: behind (-100.0), bar not reached; Acrobot-v1: not run;" in text
-    assert "MountainCar-v0: 2 of 5 seeds run; LunarLander-v3: not run." in text
+    assert "MountainCar-v0: not yet (chosen 2, DQN 0 of 5 seeds run); LunarLander-v3: not run." in text
+    # an arm on one seed has no interval
+    one = corrective_search._chosen_rows(frame[~((frame.seed > 5) & frame.arm.str.startswith("heldout_block/"))], suite)
+    assert any(re.search(r"\| CartPole-v1 \| `dqn` \| [-0-9.]+ \| none \(one seed\) \| 1 \|", line) for line in one)
     # rliable's IQM: on the reporting seeds only, where the arms have every seed on every environment
     assert len(re.findall(r"^\| (chosen|bdqn|dqn) \| [0-9.]+ \| \[", text, re.MULTILINE)) == 3
     assert "No arm has every seed on all four environments yet." in text
