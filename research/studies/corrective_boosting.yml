@@ -52,6 +52,24 @@ stages:
     chose: nothing
     groups:
       - *dropin_chosen
+  screen_dropin_nstep:
+    what: >-
+      n-step returns (n_steps=3) at DQN's settings, against cause 2 (120 merges bound propagation to 120 steps with
+      one-step targets, to 360 with three), on the default BDQN, LayerNorm and the setting chosen above, and on DQN
+    seeds: search
+    chose: nothing yet
+    groups:
+      - envs: [Acrobot-v1]
+        overrides: {n_timesteps: 30000, policy_kwargs: "dict(net_arch=[64])", n_steps: 3}
+        arms:
+          dqn_n3: {arm: dqn}
+          bdqn_n3: {arm: bdqn_zoo}
+          bdqn_ln_n3: {arm: bdqn_zoo, policy_kwargs: "dict(net_arch=[64], layer_norm=True)"}
+          bdqn_ln_td_cons_n3:
+            arm: bdqn_zoo
+            policy_kwargs: "dict(net_arch=[64], layer_norm=True)"
+            residual_target: target_difference
+            consolidate_every: 10
   screen_block:
     what: >-
       the options on this package's blocks where BDQN is behind (LunarLander-v3) or diverges (MountainCar-v0: layer
