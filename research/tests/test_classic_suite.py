@@ -416,18 +416,21 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_dropin": 30,
         "report_dropin": 10,
         "heldout_dropin": 10,
+        "screen_dropin_nstep": 12,
         "screen_block": 39,
         "screen_block_small": 12,
         "report_block": 15,
         "heldout_block": 40,
     }
     # the search stages run on search seeds only, the others on the reporting or the held-out seeds
-    search = ("screen_dropin", "screen_block", "screen_block_small")
+    search = ("screen_dropin", "screen_dropin_nstep", "screen_block", "screen_block_small")
     assert {seed for stage in search for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
     assert {seed for _, _, seed, _, _ in runs["report_dropin"]} == {0, 1, 2, 3, 4}
     assert {seed for _, _, seed, _, _ in runs["heldout_dropin"]} == {5, 6, 7, 8, 9}
     assert {seed for _, _, seed, _, _ in runs["report_block"]} == {0, 1, 2, 3, 4}
     assert {seed for _, _, seed, _, _ in runs["heldout_block"]} == {5, 6, 7, 8, 9}
+    # n-step returns on every arm of their screen, DQN's included
+    assert all(json.loads(extra)["n_steps"] == 3 for _, _, _, extra, _ in runs["screen_dropin_nstep"])
     # the chosen setting per environment: layer norm on three blocks, MountainCar-v0's block alone
     held_out = {(env_id, label, extra) for _, env_id, _, extra, label in runs["heldout_block"]}
     assert ("MountainCar-v0", "heldout_block/bdqn", "{}") in held_out
