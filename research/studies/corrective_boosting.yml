@@ -57,7 +57,9 @@ stages:
       n-step returns (n_steps=3) at DQN's settings, against cause 2 (120 merges bound propagation to 120 steps with
       one-step targets, to 360 with three), on the default BDQN, LayerNorm and the setting chosen above, and on DQN
     seeds: search
-    chose: nothing yet
+    chose: >-
+      bdqn_ln_td_cons_n3 (the best mean of the search seeds, -104.8); bdqn_ln_n3 (-108.6, the same without target
+      differences and consolidation) and dqn_n3 (-119.9) are reported beside it
     groups:
       - envs: [Acrobot-v1]
         overrides: {n_timesteps: 30000, policy_kwargs: "dict(net_arch=[64])", n_steps: 3}
@@ -70,6 +72,30 @@ stages:
             policy_kwargs: "dict(net_arch=[64], layer_norm=True)"
             residual_target: target_difference
             consolidate_every: 10
+  report_dropin_nstep:
+    what: >-
+      the setting screen_dropin_nstep chose, the same without target differences and consolidation, and DQN with
+      n-step returns, beside report_dropin's runs (RL Zoo's DQN block as it is)
+    seeds: report
+    chose: nothing
+    groups:
+      - &dropin_nstep
+        envs: [Acrobot-v1]
+        overrides: {n_timesteps: 30000, policy_kwargs: "dict(net_arch=[64])", n_steps: 3}
+        arms:
+          bdqn_ln_td_cons_n3:
+            arm: bdqn_zoo
+            policy_kwargs: "dict(net_arch=[64], layer_norm=True)"
+            residual_target: target_difference
+            consolidate_every: 10
+          bdqn_ln_n3: {arm: bdqn_zoo, policy_kwargs: "dict(net_arch=[64], layer_norm=True)"}
+          dqn_n3: {arm: dqn}
+  heldout_dropin_nstep:
+    what: the same three arms on the held-out seeds, beside heldout_dropin's runs
+    seeds: held_out
+    chose: nothing
+    groups:
+      - *dropin_nstep
   screen_block:
     what: >-
       the options on this package's blocks where BDQN is behind (LunarLander-v3) or diverges (MountainCar-v0: layer

@@ -417,6 +417,8 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "report_dropin": 10,
         "heldout_dropin": 10,
         "screen_dropin_nstep": 12,
+        "report_dropin_nstep": 15,
+        "heldout_dropin_nstep": 15,
         "screen_block": 39,
         "screen_block_small": 12,
         "report_block": 15,
@@ -427,6 +429,8 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
     assert {seed for stage in search for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
     assert {seed for _, _, seed, _, _ in runs["report_dropin"]} == {0, 1, 2, 3, 4}
     assert {seed for _, _, seed, _, _ in runs["heldout_dropin"]} == {5, 6, 7, 8, 9}
+    assert {seed for _, _, seed, _, _ in runs["report_dropin_nstep"]} == {0, 1, 2, 3, 4}
+    assert {seed for _, _, seed, _, _ in runs["heldout_dropin_nstep"]} == {5, 6, 7, 8, 9}
     assert {seed for _, _, seed, _, _ in runs["report_block"]} == {0, 1, 2, 3, 4}
     assert {seed for _, _, seed, _, _ in runs["heldout_block"]} == {5, 6, 7, 8, 9}
     # n-step returns on every arm of their screen, DQN's included
