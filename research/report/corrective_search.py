@@ -36,7 +36,10 @@ END = "<!-- corrective search: end -->"
 #: The drop-in check's stages (RL Zoo's DQN block for Acrobot-v1): its screens on the search seeds (the options, then
 #: n-step returns), the chosen setting on the reporting and on the held-out seeds
 SEARCH: tuple[str, ...] = ("screen_dropin/", "screen_dropin_nstep/")
-REPORT, HELD_OUT = "report_dropin/", "heldout_dropin/"
+REPORT: tuple[str, ...] = ("report_dropin/", "report_dropin_nstep/")
+HELD_OUT: tuple[str, ...] = ("heldout_dropin/", "heldout_dropin_nstep/")
+#: The DQN arms of the drop-in check: RL Zoo's block as it is (the bar's), and with the n-step returns of the ``_n3`` arms
+DQN, DQN_N3 = "dqn", "dqn_n3"
 #: The options screened one at a time (and combined) on the package's own blocks (the stages ``screen_block`` and
 #: ``screen_block_small``)
 BLOCKS = ("screen_block/", "screen_block_small/")
@@ -105,10 +108,10 @@ def table(data: Path) -> str:
     block = frame[frame.arm.str.startswith(BLOCKS)]
     if len(block):
         lines += _block_rows(block)
-    for prefix, title in ((REPORT, "Reporting seeds"), (HELD_OUT, "Held-out seeds")):
-        part = frame[frame.arm.str.startswith(prefix)]
+    for prefixes, title in ((REPORT, "Reporting seeds"), (HELD_OUT, "Held-out seeds")):
+        part = _seed_set(frame, prefixes)
         if len(part):
-            lines += [f"**{title}** (no choice was made on them):", "", *_score_rows(part), "", _verdict(part, prefix), ""]
+            lines += [f"**{title}** (no choice was made on them):", "", *_score_rows(part), "", _verdict(part), ""]
     lines += _pooled_verdict(frame)
     suite_file = data.parent / "classic_suite_runs.csv"
     suite = pd.read_csv(suite_file) if suite_file.exists() else None
@@ -182,34 +185,42 @@ def _block_rows(frame: pd.DataFrame) -> list[str]:
     return lines
 
 
-def _verdict(report: pd.DataFrame, prefix: str) -> str:
-    """The chosen setting against SB3's DQN on the reporting seeds, and the bar :data:`GOAL` (95% bootstrap intervals)."""
-    arms = sorted(report.arm.unique())
-    dqn = report[report.arm == f"{prefix}dqn"].sort_values("seed").final_mean.to_numpy()
-    _, dqn_low, dqn_high = bootstrap_ci(dqn)
-    dqn_goal = "reached" if dqn_low >= GOAL else "not reached"
+def _seed_set(frame: pd.DataFrame, prefixes: tuple[str, ...]) -> pd.DataFrame:
+    """The drop-in runs of the stages ``prefixes`` (one seed set), each arm named without its stage."""
+    part = frame[frame.arm.str.startswith(prefixes)]
+    return part.assign(arm=part.arm.str.split("/").str[-1])
+
+
+def _verdict(runs: pd.DataFrame) -> str:
+    """
+    Each BDQN arm of one seed set (:func:`_seed_set`) against SB3's DQN with RL Zoo's block (:data:`DQN`) and, for an
+    arm with n-step returns (``_n3``), against DQN with the same returns (:data:`DQN_N3`), and the bar :data:`GOAL`
+    (95% bootstrap intervals).
+    """
     sentences = []
-    for arm in arms:
-        if arm == f"{prefix}dqn":
+    scores = {arm: group.sort_values("seed").final_mean.to_numpy() for arm, group in runs.groupby("arm")}
+    for arm, bdqn in scores.items():
+        if arm in (DQN, DQN_N3):
             continue
-        bdqn = report[report.arm == arm].sort_values("seed").final_mean.to_numpy()
         _, low, high = bootstrap_ci(bdqn)
-        _, d_low, d_high = bootstrap_difference_ci(bdqn, dqn)
-        difference = bdqn.mean() - dqn.mean()
         goal = "reached" if low >= GOAL else "not reached"
-        if d_low > 0:
-            against = "ahead of DQN"
-        elif d_high < 0:
-            against = "behind DQN"
-        else:
-            against = "not distinguishable from DQN"
-        name = arm.split("/")[-1]
-        sentences.append(
-            f"`{name}`: {bdqn.mean():.1f} [{low:.1f}, {high:.1f}] over {len(bdqn)} seeds, the bar of {GOAL:.0f} {goal} "
-            f"(reached only where the interval lies at or above it); DQN {dqn.mean():.1f} [{dqn_low:.1f}, {dqn_high:.1f}] "
-            f"over {len(dqn)} seeds, the bar {dqn_goal}; difference {difference:+.1f} [{d_low:+.1f}, {d_high:+.1f}]: "
-            f"{against}."
+        text = (
+            f"`{arm}`: {bdqn.mean():.1f} [{low:.1f}, {high:.1f}] over {len(bdqn)} seeds, the bar of {GOAL:.0f} {goal} "
+            "(reached only where the interval lies at or above it)"
         )
+        for dqn_arm in (DQN, DQN_N3) if arm.endswith("_n3") else (DQN,):
+            if dqn_arm not in scores:
+                continue
+            dqn = scores[dqn_arm]
+            _, dqn_low, dqn_high = bootstrap_ci(dqn)
+            _, d_low, d_high = bootstrap_difference_ci(bdqn, dqn)
+            against = "ahead of" if d_low > 0 else "behind" if d_high < 0 else "not distinguishable from"
+            dqn_goal = "reached" if dqn_low >= GOAL else "not reached"
+            text += (
+                f"; `{dqn_arm}` {dqn.mean():.1f} [{dqn_low:.1f}, {dqn_high:.1f}] over {len(dqn)} seeds, the bar {dqn_goal}; "
+                f"difference {bdqn.mean() - dqn.mean():+.1f} [{d_low:+.1f}, {d_high:+.1f}]: {against} `{dqn_arm}`"
+            )
+        sentences.append(text + ".")
     return " ".join(sentences)
 
 
@@ -218,17 +229,14 @@ def _pooled_verdict(frame: pd.DataFrame) -> list[str]:
     The verdict over the reporting and the held-out seeds together (no choice was made on either), for the arms that ran
     on both: the bar of :data:`GOAL` came from one DQN run, and ten seeds say where DQN itself lies.
     """
-    parts = [
-        frame[frame.arm.str.startswith(prefix)].assign(arm=lambda f, p=prefix: f.arm.str.removeprefix(p))
-        for prefix in (REPORT, HELD_OUT)
-    ]
+    parts = [_seed_set(frame, prefixes) for prefixes in (REPORT, HELD_OUT)]
     arms = set(parts[0].arm) & set(parts[1].arm)
-    if "dqn" not in arms or len(arms) < 2:
+    if DQN not in arms or len(arms) < 2:
         return []
     pooled = pd.concat(parts)
     pooled = pooled[pooled.arm.isin(arms)]
     seeds = sorted(pooled.seed.unique())
-    return [f"**Both seed sets together** (seeds {seeds[0]}-{seeds[-1]}): {_verdict(pooled, '')}", ""]
+    return [f"**Both seed sets together** (seeds {seeds[0]}-{seeds[-1]}): {_verdict(pooled)}", ""]
 
 
 def changed_envs(study: Path = STUDY) -> set[str]:

@@ -350,14 +350,39 @@ def test_corrective_search_page_recomputes_from_its_data(tmp_path: Path) -> None
     # the drop-in arms over both seed sets: the ten seeds' means and the paired difference's interval
     pooled = {}
     for arm in ("bdqn_ln_td_cons", "dqn"):
-        rows = frame[frame.arm.isin([f"{corrective_search.REPORT}{arm}", f"{corrective_search.HELD_OUT}{arm}"])]
+        rows = frame[frame.arm.isin([f"{corrective_search.REPORT[0]}{arm}", f"{corrective_search.HELD_OUT[0]}{arm}"])]
         pooled[arm] = rows.sort_values("seed").final_mean.to_numpy()
         assert sorted(rows.seed) == list(range(10))
     low, high = bootstrap_ci(pooled["dqn"])[1:]
     _, d_low, d_high = bootstrap_difference_ci(pooled["bdqn_ln_td_cons"], pooled["dqn"])
     line = next(line for line in section.splitlines() if line.startswith("**Both seed sets together** (seeds 0-9)"))
-    assert f"DQN {pooled['dqn'].mean():.1f} [{low:.1f}, {high:.1f}] over 10 seeds" in line
+    assert f"`dqn` {pooled['dqn'].mean():.1f} [{low:.1f}, {high:.1f}] over 10 seeds" in line
     assert f"difference {pooled['bdqn_ln_td_cons'].mean() - pooled['dqn'].mean():+.1f} [{d_low:+.1f}, {d_high:+.1f}]" in line
+
+
+def test_a_drop_in_arm_with_n_step_returns_is_compared_with_both_dqn_arms() -> None:
+    rows = [
+        dict(arm=f"{stage}{arm}", env_id="Acrobot-v1", seed=seed, final_mean=score + seed)
+        for stage, arms in (
+            (corrective_search.REPORT[0], {"dqn": -200.0, "bdqn_ln": -180.0}),
+            (corrective_search.REPORT[1], {"dqn_n3": -120.0, "bdqn_ln_n3": -100.0}),
+        )
+        for arm, score in arms.items()
+        for seed in range(5)
+    ]
+    runs = corrective_search._seed_set(pd.DataFrame(rows), corrective_search.REPORT)
+    assert sorted(runs.arm.unique()) == ["bdqn_ln", "bdqn_ln_n3", "dqn", "dqn_n3"]
+    text = corrective_search._verdict(runs)
+    ln, ln_n3 = text.split("`bdqn_ln`: ")[1].split(". `bdqn_ln_n3`: ")
+    assert (
+        "`dqn` -198.0" in ln
+        and "`dqn_n3`" not in ln
+        and re.search(r"difference \+20.0 \[[+.0-9]+, [+.0-9]+\]: ahead of `dqn`$", ln)
+    )
+    _, low, high = bootstrap_ci(np.arange(5) - 100.0)
+    assert f"-98.0 [{low:.1f}, {high:.1f}] over 5 seeds, the bar of -150 reached" in ln_n3
+    assert re.search(r"difference \+100.0 \[[+.0-9]+, [+.0-9]+\]: ahead of `dqn`;", ln_n3)
+    assert re.search(r"`dqn_n3` -118.0 \[.*\] over 5 seeds, the bar reached; difference \+20.0 .*: ahead of `dqn_n3`.$", ln_n3)
 
 
 def test_corrective_search_collects_a_row_per_run(tmp_path: Path) -> None:
