@@ -60,8 +60,8 @@ def _pair(
 def test_same_training_as_autograd(make_model: Callable[..., BDQN], kwargs: dict) -> None:
     prioritized = "replay_buffer_class" in kwargs
     # Prioritized sampling is chaotic: a rounding difference in one priority can move a stratified draw to a
-    # neighbouring transition, after which the runs differ (from step 118 on with the releases installed on 2026-12-24,
-    # from step 130 with those before); compare it over a shorter run, 40 steps of learning with merges every 20 steps
+    # neighbouring transition, after which the runs differ (from step 118 on on an AMD EPYC on 2026-12-24, from step
+    # 130 on the machines before); compare it over a shorter run, 40 steps of learning with merges every 20 steps
     if prioritized:
         kwargs = dict(kwargs, target_update_interval=20)
     fast, reference = _pair(make_model, steps=100 if prioritized else 500, **kwargs)

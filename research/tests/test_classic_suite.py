@@ -508,9 +508,18 @@ def test_the_pages_cost_ratios_are_those_of_the_data() -> None:
     assert runs.groupby(["env_id", "arm"]).seed.nunique().eq(5).all()
     assert recorded[recorded < 5].to_dict() == {("CartPole-v1", PREVIOUS): 4, ("CartPole-v1", "dqn"): 1}
     assert "on CartPole-v1, where BDQN's block has it for 4 of its 5 runs and DQN's block for 1 of 5" in text
-    timing = pd.read_csv(data / "classic_suite_timing.csv").groupby(["env_id", "arm"]).train_wall_s.mean().unstack()
-    wall = (timing[PREVIOUS].fillna(timing.bdqn) if PREVIOUS in timing else timing.bdqn) / timing.dqn
-    assert f"BDQN's blocks take {wall.min():.2f} to {wall.max():.2f} of DQN's wall time in the timing sitting" in text
+    sittings = pd.read_csv(data / "classic_suite_timing.csv")
+    first = sittings[sittings.sitting == 1].set_index(["env_id", "arm"]).train_wall_s.unstack()
+    wall = (first[PREVIOUS].fillna(first.bdqn) if PREVIOUS in first else first.bdqn) / first.dqn
+    assert f"BDQN's blocks take {wall.min():.2f} to {wall.max():.2f} of DQN's wall time in the first timing sitting" in text
+    # the second sitting: the blocks with layer_norm beside DQN again
+    second = sittings[sittings.sitting == 2].set_index(["env_id", "arm"]).train_wall_s.unstack()
+    ratios = (second.bdqn / second.dqn).to_dict()
+    assert set(ratios) == {"CartPole-v1", "Acrobot-v1", "LunarLander-v3"}
+    assert (
+        f"{ratios['CartPole-v1']:.2f} (CartPole-v1), {ratios['Acrobot-v1']:.2f} (Acrobot-v1) and "
+        f"{ratios['LunarLander-v3']:.2f} (LunarLander-v3) of DQN's wall time" in text
+    )
 
 
 def test_the_chosen_setting_is_compared_with_dqn_on_each_seed_set() -> None:
