@@ -183,3 +183,14 @@ stages:
         arms:
           bdqn_ln: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)"}
           dqn: {arm: dqn}
+  screen_block_nstep:
+    what: >-
+      n-step returns (n_steps=3) on this package's blocks as they are now (layer_norm=True on CartPole-v1, Acrobot-v1
+      and LunarLander-v3), against cause 2, beside the blocks' runs of screen_block and screen_block_small on the same
+      seeds
+    seeds: search
+    chose: nothing yet
+    groups:
+      - envs: [CartPole-v1, MountainCar-v0, Acrobot-v1, LunarLander-v3]
+        arms:
+          bdqn_n3: {arm: bdqn, n_steps: 3}
