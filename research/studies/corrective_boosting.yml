@@ -191,6 +191,15 @@ stages:
     seeds: search
     chose: nothing yet
     groups:
-      - envs: [CartPole-v1, MountainCar-v0, Acrobot-v1, LunarLander-v3]
+      - envs: [CartPole-v1]
+        arms:
+          bdqn_ln_n3: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)", n_steps: 3}
+      - envs: [MountainCar-v0]
         arms:
           bdqn_n3: {arm: bdqn, n_steps: 3}
+      - envs: [Acrobot-v1]
+        arms:
+          bdqn_ln_n3: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], residual_init='warm_start', layer_norm=True)", n_steps: 3}
+      - envs: [LunarLander-v3]
+        arms:
+          bdqn_ln_n3: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)", n_steps: 3}
