@@ -25,6 +25,7 @@ import pandas as pd
 
 from research.harness.classic_suite import ENVS, GOAL as ZOO_BAR, PREVIOUS
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
+from research.report.pages import rewrite_section
 
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -382,12 +383,7 @@ def _member_rows(folder: Path) -> list[str]:
 
 def report(data: Path, page: Path) -> None:
     """Rewrite the generated section of ``page`` from ``data``."""
-    text = page.read_text()
-    if BEGIN not in text or END not in text:
-        raise SystemExit(f"{page} has no generated section ({BEGIN} ... {END})")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    page.write_text(f"{head}{BEGIN}\n{table(data)}\n{END}{tail}")
+    rewrite_section(page, BEGIN, END, table(data))
     print(f"{page}: corrective search section rewritten")
 
 
