@@ -151,7 +151,8 @@ def _block_rows(frame: pd.DataFrame) -> list[str]:
     lines = [
         "**On the package's blocks** (search seeds; `bdqn` is the block alone, the other arms add the options their "
         'names list: `ln` `layer_norm=True`, `td` `residual_target="target_difference"`, `cons` `consolidate_every=10`, '
-        '`fit` `merge_trigger="fit"`, `w2` `trainable_members=2`). Diagnostics at the end of training, means over '
+        '`fit` `merge_trigger="fit"`, `w2` `trainable_members=2`, `n3` `n_steps=3`). Diagnostics at the end of training, '
+        "means over "
         "the seeds: the last merge's relative fit error (0 a perfect fit, 1 no better than a zero member) and the "
         "size of its target (RMS), and `max_a Q(s_0, a)` against the discounted return on the first state of the "
         "final episodes (a bounded sum keeps them close):",

@@ -189,7 +189,9 @@ stages:
       and LunarLander-v3), against cause 2, beside the blocks' runs of screen_block and screen_block_small on the same
       seeds
     seeds: search
-    chose: nothing yet
+    chose: >-
+      nothing: behind the blocks alone on every environment's mean (CartPole-v1 257.2 against 500.0, MountainCar-v0
+      -171.2 against -142.3, Acrobot-v1 -81.6 against -79.3, LunarLander-v3 115.7 against 151.4)
     groups:
       - envs: [CartPole-v1]
         arms:
