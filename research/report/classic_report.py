@@ -324,8 +324,8 @@ def timing_table(timing: pd.DataFrame, runs: pd.DataFrame) -> tuple[str, dict[st
                 for arm in ratios
                 if {arm, "dqn"} <= set(group.index)
             }
-            for arm, ratio in sitting_ratios.items():
-                ratios[arm][env_id] = ratio
+            for arm, value in sitting_ratios.items():
+                ratios[arm][env_id] = value
             for arm in ("dqn", "bdqn", PREVIOUS):
                 if arm not in group.index:
                     continue
