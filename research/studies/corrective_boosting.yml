@@ -96,6 +96,23 @@ stages:
     chose: nothing
     groups:
       - *dropin_nstep
+  screen_dropin_envs:
+    what: >-
+      the drop-in setting (layer norm, target differences, consolidation, n_steps=3) with RL Zoo's DQN blocks of
+      MountainCar-v0 and LunarLander-v3 as they are (two-layer members), beside DQN with the same n-step returns: does
+      the setting that reaches the bar on Acrobot-v1 carry over, as a default would have to
+    seeds: search
+    chose: nothing yet
+    groups:
+      - envs: [MountainCar-v0, LunarLander-v3]
+        overrides: {n_steps: 3}
+        arms:
+          bdqn_ln_td_cons_n3:
+            arm: bdqn_zoo
+            policy_kwargs: "dict(net_arch=[256, 256], layer_norm=True)"
+            residual_target: target_difference
+            consolidate_every: 10
+          dqn_n3: {arm: dqn}
   screen_block:
     what: >-
       the options on this package's blocks where BDQN is behind (LunarLander-v3) or diverges (MountainCar-v0: layer

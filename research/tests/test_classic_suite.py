@@ -444,6 +444,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_dropin_nstep": 12,
         "report_dropin_nstep": 15,
         "heldout_dropin_nstep": 15,
+        "screen_dropin_envs": 12,
         "screen_block": 39,
         "screen_block_small": 12,
         "report_block": 15,
@@ -451,7 +452,14 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_nstep": 12,
     }
     # the search stages run on search seeds only, the others on the reporting or the held-out seeds
-    search = ("screen_dropin", "screen_dropin_nstep", "screen_block", "screen_block_small", "screen_block_nstep")
+    search = (
+        "screen_dropin",
+        "screen_dropin_nstep",
+        "screen_dropin_envs",
+        "screen_block",
+        "screen_block_small",
+        "screen_block_nstep",
+    )
     assert {seed for stage in search for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
     assert {seed for _, _, seed, _, _ in runs["report_dropin"]} == {0, 1, 2, 3, 4}
     assert {seed for _, _, seed, _, _ in runs["heldout_dropin"]} == {5, 6, 7, 8, 9}
