@@ -102,7 +102,9 @@ stages:
       MountainCar-v0 and LunarLander-v3 as they are (two-layer members), beside DQN with the same n-step returns: does
       the setting that reaches the bar on Acrobot-v1 carry over, as a default would have to
     seeds: search
-    chose: nothing yet
+    chose: >-
+      nothing: it does not carry over (MountainCar-v0 -200.0 on every seed, LunarLander-v3 -502.3, against DQN with
+      n_steps=3 at -99.4 and 178.9), so it is not made the default
     groups:
       - envs: [MountainCar-v0, LunarLander-v3]
         overrides: {n_steps: 3}
