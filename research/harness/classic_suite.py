@@ -243,6 +243,12 @@ def table(out: Path) -> None:
         )
 
 
+def _row(record: dict[str, Any]) -> dict[str, Any]:
+    """A run's row of the data files, from its record (``run.json``): its returns left out, its hyperparameters JSON."""
+    row = {key: value for key, value in record.items() if key not in ("hyperparams", "final_returns", "final_lengths")}
+    return row | {"hyperparams": json.dumps(record["hyperparams"], sort_keys=True)}
+
+
 def collect(out: Path, data: Path) -> None:
     """
     The per-run data of ``out`` as four tidy CSV files in ``data``: ``classic_suite_runs.csv`` (a row per reporting
@@ -256,9 +262,7 @@ def collect(out: Path, data: Path) -> None:
     runs, curves = [], []
     for path in sorted(out.rglob("run.json")):
         record = json.loads(path.read_text())
-        row = {key: value for key, value in record.items() if key not in ("hyperparams", "final_returns", "final_lengths")}
-        row["hyperparams"] = json.dumps(record["hyperparams"], sort_keys=True)
-        runs.append(row)
+        runs.append(_row(record))
         evaluations = np.load(path.parent / "evaluations.npz")
         for timestep, returns in zip(evaluations["timesteps"], evaluations["results"], strict=True):
             curves.append(
@@ -283,15 +287,6 @@ def collect(out: Path, data: Path) -> None:
     print(f"{len(frame)} runs -> {data}")
 
 
-def _rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The rows of the data files of runs' records (``run.json``): their returns left out, their hyperparameters JSON."""
-    return [
-        {key: value for key, value in record.items() if key not in ("hyperparams", "final_returns", "final_lengths")}
-        | {"hyperparams": json.dumps(record["hyperparams"], sort_keys=True)}
-        for record in records
-    ]
-
-
 def add_timing(out: Path, data: Path) -> int:
     """
     Add a new timing sitting to ``classic_suite_timing.csv``: the runs labelled ``timing/ARM`` under ``out`` (both arms
@@ -310,7 +305,7 @@ def add_timing(out: Path, data: Path) -> int:
     records = [record for record in records if record["arm"].startswith("timing/")]
     if not records:
         raise SystemExit(f"{out}: no run labelled timing/ARM")
-    new = pd.DataFrame(_rows(records))
+    new = pd.DataFrame([_row(record) for record in records])
     new["arm"] = new.arm.str.removeprefix("timing/")
     if new.duplicated(["arm", "env_id"]).any():
         pairs = sorted(zip(new.arm, new.env_id, strict=True))
@@ -375,8 +370,7 @@ def promote(out: Path, label: str, data: Path, arm: str = "bdqn", envs: list[str
     rows = []
     curves = []
     for record in records:
-        row = {key: value for key, value in record.items() if key not in ("hyperparams", "final_returns", "final_lengths")}
-        rows.append(dict(row, arm=arm, hyperparams=json.dumps(record["hyperparams"], sort_keys=True)))
+        rows.append(_row(record) | {"arm": arm})
         evaluations = np.load(record["folder"] / "evaluations.npz")
         for timestep, returns in zip(evaluations["timesteps"], evaluations["results"], strict=True):
             curves.append(dict(arm=arm, env_id=record["env_id"], seed=record["seed"], timestep=int(timestep),
