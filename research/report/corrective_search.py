@@ -26,6 +26,7 @@ import pandas as pd
 from research.harness.classic_suite import ENVS, GOAL as ZOO_BAR, PREVIOUS
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 from research.report.pages import rewrite_section
+from research.report.verdicts import side
 
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -47,6 +48,10 @@ BLOCKS = ("screen_block/", "screen_block_small/", "screen_block_nstep/")
 #: The setting chosen per environment on the reporting and the held-out seeds (the stages ``report_block`` and
 #: ``heldout_block``); where ``report_block`` has no run of an environment, the chosen setting there is the block alone
 CHOSEN_REPORT, CHOSEN_HELD_OUT = "report_block/", "heldout_block/"
+#: The words of a difference's side (:func:`~research.report.verdicts.side`) in the drop-in verdicts and in the chosen
+#: setting's table
+AGAINST = {"ahead": "ahead of", "behind": "behind", "not distinguishable": "not distinguishable from"}
+SEPARATED = {"ahead": "ahead", "behind": "behind", "not distinguishable": "not separated"}
 #: The bar of the drop-in check: BDQN with RL Zoo's DQN block for Acrobot-v1, ``net_arch=[64]``, 30,000 steps
 GOAL = -150.0
 COLUMNS = (
@@ -216,7 +221,7 @@ def _verdict(runs: pd.DataFrame) -> str:
             dqn = scores[dqn_arm]
             _, dqn_low, dqn_high = bootstrap_ci(dqn)
             _, d_low, d_high = bootstrap_difference_ci(bdqn, dqn)
-            against = "ahead of" if d_low > 0 else "behind" if d_high < 0 else "not distinguishable from"
+            against = AGAINST[side(d_low, d_high)]
             dqn_goal = "reached" if dqn_low >= GOAL else "not reached"
             text += (
                 f"; `{dqn_arm}` {dqn.mean():.1f} [{dqn_low:.1f}, {dqn_high:.1f}] over {len(dqn)} seeds, the bar {dqn_goal}; "
@@ -336,9 +341,9 @@ def _chosen_rows(frame: pd.DataFrame, suite: pd.DataFrame | None, changed: set[s
                     if complete:
                         dqn = scores["dqn"].final_mean.to_numpy()
                         _, d_low, d_high = bootstrap_difference_ci(values, dqn)
-                        side = "ahead" if d_low > 0 else "behind" if d_high < 0 else "not separated"
-                        difference = f"{values.mean() - dqn.mean():+.1f} [{d_low:+.1f}, {d_high:+.1f}]: {side}"
-                        verdicts.append(f"{env_id}: {side} ({values.mean() - dqn.mean():+.1f}), bar {bar.split(': ')[1]}")
+                        outcome = SEPARATED[side(d_low, d_high)]
+                        difference = f"{values.mean() - dqn.mean():+.1f} [{d_low:+.1f}, {d_high:+.1f}]: {outcome}"
+                        verdicts.append(f"{env_id}: {outcome} ({values.mean() - dqn.mean():+.1f}), bar {bar.split(': ')[1]}")
                     else:
                         made = f"chosen {len(values)}, DQN {len(scores.get('dqn', ()))} of {len(seeds)} seeds run"
                         difference = f"not yet: {made}"

@@ -30,6 +30,7 @@ from research.harness.runner import RunSpec
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 from research.report import corrective_search
 from research.report.pages import rewrite_section
+from research.report.verdicts import side
 from research.studies.thesis import pendulum_spec
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -117,11 +118,6 @@ def per_run(table: pd.DataFrame, late: Sequence[int]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def side(low: float, high: float) -> str:
-    """Where an interval of a difference puts the first arm: ahead, behind, or not separated from the second."""
-    return "ahead" if low > 0 else "behind" if high < 0 else "not separated"
-
-
 def section(table: pd.DataFrame, study: dict[str, Any]) -> str:
     """The page's generated section: the table per hidden size and arm, then the comparison's verdict per hidden size."""
     late = study["protocol"]["late"]
@@ -197,4 +193,4 @@ if __name__ == "__main__":
     main()
 
 
-__all__ = ["COLUMNS", "STUDY_FILE", "arms", "collect", "per_run", "read_study", "report", "run", "section", "side", "specs"]
+__all__ = ["COLUMNS", "STUDY_FILE", "arms", "collect", "per_run", "read_study", "report", "run", "section", "specs"]

@@ -77,9 +77,8 @@ def test_the_section_gives_each_arm_s_interval_and_the_verdict_the_interval_says
     a, b = (runs[(runs.arm == arm) & (runs.hidden == 10)].sort_values("seed").late_mean.to_numpy() for arm in study["compare"])
     difference, low, high = bootstrap_difference_ci(a, b)
     assert low > 0 and f"at 10 hidden {difference:+.1f} [{low:+.1f}, {high:+.1f}]: `bdqn_ln` ahead" in text
-    assert "at 20 hidden" in text and "`bdqn_ln` not separated." in text
+    assert "at 20 hidden" in text and "`bdqn_ln` not distinguishable." in text
     assert "80 runs on seeds 10-19, made at abc" in text
-    assert corrective_pendulum.side(-1.0, -0.5) == "behind"
 
 
 def test_report_rewrites_only_the_generated_section(tmp_path: Path, study: dict) -> None:

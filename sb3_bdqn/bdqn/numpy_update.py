@@ -79,13 +79,15 @@ def _row_mean(values: np.ndarray) -> np.ndarray:
     return np.true_divide(total, np.intp(values.shape[1]), out=total, casting="unsafe")
 
 
-def take_actions(values: np.ndarray, actions: np.ndarray) -> np.ndarray:
+def take_actions(values: np.ndarray, actions: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
     """
     ``np.take_along_axis(values, actions, axis=1)`` (``values [batch, n_actions]``, ``actions [batch, 1]``): the value
     of each row's action ``[batch, 1]``, a copy, by one fancy index (``take_along_axis`` builds its index arrays on
     every call).
+
+    :param rows: ``arange(batch)``, where the caller keeps one; ``None``: made here
     """
-    taken: np.ndarray = values[np.arange(len(values)), actions[:, 0]]
+    taken: np.ndarray = values[np.arange(len(values)) if rows is None else rows, actions[:, 0]]
     return taken[:, None]
 
 
@@ -298,8 +300,7 @@ class NumpyResidualUpdate:
         q_values = activations[-1][:batch_size]
         actions = actions.astype(np.int64, copy=False)
         rows = self._rows(batch_size)
-        taken = actions[:, 0]
-        diff = q_values[rows, taken][:, None]
+        diff = take_actions(q_values, actions, rows)
         diff -= bellman_residual  # [batch, 1] = Q^R(s, a) - y
         if self.loss == "huber":
             abs_diff = np.abs(diff)
@@ -316,7 +317,7 @@ class NumpyResidualUpdate:
 
         # Back-propagation: delta is the gradient of the loss at a layer's output
         delta = np.zeros(q_values.shape, dtype=np.float32)
-        delta[rows, taken] = grad_q[:, 0]
+        delta[rows, actions[:, 0]] = grad_q[:, 0]
         grads = self._grad_views
         arrays = self._param_arrays
         for index in range(len(self._linears) - 1, -1, -1):
