@@ -85,10 +85,17 @@ def run(out: Path, jobs: int, study: dict[str, Any]) -> pd.DataFrame:
 
 
 def collect(out: Path, data: Path, study: dict[str, Any]) -> pd.DataFrame:
-    """The finished runs under ``out`` as the data file ``data``: a row per run and iteration, with the run's commit."""
-    from research.harness.backends import run_specs
+    """
+    The finished runs under ``out`` as the data file ``data``: a row per run and iteration, with the run's commit.
+
+    :raises SystemExit: If a run of the study has not finished under ``out`` (``collect`` reads, it does not run)
+    """
+    from research.harness.backends import is_finished, run_specs
 
     todo = specs(study)
+    missing = [spec.run_id for spec in todo if not is_finished(spec, out / "runs")]
+    if missing:
+        raise SystemExit(f"{out}: {len(missing)} of {len(todo)} runs not finished (run first): {missing[:3]} ...")
     rows = run_specs(todo, out, jobs=1, progress=False, combined_csv=None, zoo_logs=None)
     table = tidy_rows(rows, todo, COLUMNS)
     commits = {spec.run_id: json.loads((out / "runs" / f"{spec.run_id}.json").read_text())["commit"] for spec in todo}

@@ -100,6 +100,8 @@ def test_a_run_and_its_data_file(tmp_path: Path, study: dict) -> None:
     small = copy.deepcopy(study)
     small["protocol"] = dict(C=200, iterations=1, late=[1, 1])
     small["hidden"], small["seeds"]["held_out"] = [4], [10]
+    with pytest.raises(SystemExit, match=r"4 of 4 runs not finished \(run first\)"):
+        corrective_pendulum.collect(tmp_path / "runs", tmp_path / "data.csv", small)
     corrective_pendulum.run(tmp_path / "runs", 1, small)
     table = corrective_pendulum.collect(tmp_path / "runs", tmp_path / "data.csv", small)
     assert list(table.columns) == ["arm", *corrective_pendulum.COLUMNS, "commit"]
