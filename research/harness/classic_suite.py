@@ -287,6 +287,18 @@ def collect(out: Path, data: Path) -> None:
     print(f"{len(frame)} runs -> {data}")
 
 
+def sittings(timing: Any) -> Any:
+    """
+    The sitting of each row of ``classic_suite_timing.csv`` (a pandas frame): its ``sitting`` column, 1 where the file
+    has none or a row lacks it (the first sitting's rows predate the column).
+    """
+    import pandas as pd
+
+    if "sitting" not in timing:
+        return pd.Series(1, index=timing.index)
+    return timing.sitting.fillna(1).astype(int)
+
+
 def add_timing(out: Path, data: Path) -> int:
     """
     Add a new timing sitting to ``classic_suite_timing.csv``: the runs labelled ``timing/ARM`` under ``out`` (both arms
@@ -312,7 +324,7 @@ def add_timing(out: Path, data: Path) -> int:
         raise SystemExit(f"{out}: a sitting runs each arm once per environment, got {pairs}")
     path = data / "classic_suite_timing.csv"
     old = pd.read_csv(path) if path.exists() else pd.DataFrame(columns=[*new.columns, "sitting"])
-    old["sitting"] = old.sitting.fillna(1).astype(int) if "sitting" in old else 1
+    old["sitting"] = sittings(old)
     key = ["arm", "env_id", "seed", "commit", "train_wall_s"]
     if not old.empty and not new[key].merge(old[key]).empty:
         raise SystemExit(f"{path}: the runs of {out} were added before")

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from research.harness.classic_suite import ENVS, GOAL, PREVIOUS, RANDOM_SCORE, REPORT_SEEDS, ZOO_DQN_SCORE
+from research.harness.classic_suite import ENVS, GOAL, PREVIOUS, RANDOM_SCORE, REPORT_SEEDS, ZOO_DQN_SCORE, sittings
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 
 REPO = Path(__file__).resolve().parents[2]
@@ -288,13 +288,6 @@ def search_table(search: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def _sittings(timing: pd.DataFrame) -> pd.Series:
-    """The sitting of each timing run (the ``sitting`` column; 1 where the file has none: the first sitting's rows)."""
-    if "sitting" not in timing:
-        return pd.Series(1, index=timing.index)
-    return timing.sitting.fillna(1).astype(int)
-
-
 def timing_table(timing: pd.DataFrame, runs: pd.DataFrame) -> tuple[str, dict[str, float], dict[str, float]]:
     """
     The timing sittings: both arms' gradient steps and wall and CPU time of learn per environment, BDQN's wall time over
@@ -313,7 +306,7 @@ def timing_table(timing: pd.DataFrame, runs: pd.DataFrame) -> tuple[str, dict[st
     ]
     ratios: dict[str, dict[str, float]] = {"bdqn": {}, PREVIOUS: {}}
     reporting = runs.set_index(["arm", "env_id", "seed"]).final_mean
-    timing = timing.assign(sitting=_sittings(timing))
+    timing = timing.assign(sitting=sittings(timing))
     for env_id in ENVS:
         for sitting, rows in timing[timing.env_id == env_id].groupby("sitting", sort=True):
             group = rows.set_index("arm")
