@@ -115,6 +115,22 @@ stages:
             residual_target: target_difference
             consolidate_every: 10
           dqn_n3: {arm: dqn}
+  screen_dropin_envs_ln:
+    what: >-
+      the same without target differences (layer norm, consolidation, n_steps=3), as bdqn_ln_n3 reached the Acrobot-v1
+      bar without them and target differences lose on this package's LunarLander-v3 and MountainCar-v0 blocks;
+      consolidation stays, as two-layer members are not affordable by the hundred. Compared with screen_dropin_envs'
+      dqn_n3 runs on the same seeds
+    seeds: search
+    chose: pending
+    groups:
+      - envs: [MountainCar-v0, LunarLander-v3]
+        overrides: {n_steps: 3}
+        arms:
+          bdqn_ln_cons_n3:
+            arm: bdqn_zoo
+            policy_kwargs: "dict(net_arch=[256, 256], layer_norm=True)"
+            consolidate_every: 10
   screen_block:
     what: >-
       the options on this package's blocks where BDQN is behind (LunarLander-v3) or diverges (MountainCar-v0: layer
