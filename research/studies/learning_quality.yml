@@ -104,4 +104,4 @@ publish:
     learning_quality_grid.csv: data/
     summary.json: data/learning_quality_study.json
     data.csv: data/learning-quality.csv
-data_columns: [hidden, C, gradient_steps, seed, iteration, score]
+data_columns: [hidden, C, gradient_steps, seed, iteration, score, wall_time_s]

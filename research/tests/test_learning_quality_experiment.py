@@ -125,7 +125,7 @@ def test_publish_copies_what_the_docs_show(smoke, tmp_path, capsys, smoke_publis
     # the per-run data: one row per run and iteration; the study reports its grid on the seeds that chose it
     data = pd.read_csv(tmp_path / "data" / "learning-quality.csv")
     assert len(data) == summary["n_runs"] * LEARNING_QUALITY.settings("smoke")["iterations"]
-    assert list(data.columns) == ["arm", "hidden", "C", "gradient_steps", "seed", "iteration", "score"]
+    assert list(data.columns) == ["arm", "hidden", "C", "gradient_steps", "seed", "iteration", "score", "wall_time_s"]
     assert not summary["held_out"] and summary["chosen"][0]["study"] == "learning-quality"
     published = pd.read_csv(tmp_path / "data" / "learning_quality_summary.csv")
     pd.testing.assert_frame_equal(published, pd.read_csv(out / "learning-quality" / "summary.csv"))
