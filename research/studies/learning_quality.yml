@@ -76,6 +76,24 @@ protocol:
   evaluation: "after every iteration of C = 200 steps the greedy policy over 5 episodes of 200 steps from random states, unscaled rewards summed, averaged over the episodes; means over seeds with bootstrap 95% intervals"
   criterion: "the highest mean, over ablation_hidden, of the seed mean of each run's mean score over the late window"
   targets: "the best variant's late-window mean at 8 and 10 hidden at least DQN's (1 step, and the best variant's steps), and a final score of -200 or better at 20 hidden; met only where the 95% interval says so"
+  # The pairs the page compares (docs/learning_quality.md's generated comparisons): a - b of the late-window mean per
+  # ablation hidden size, with its 95% interval (each arm's seeds resampled on their own)
+  comparisons:
+    - {a: zero_output, b: literal, tests: "a zero output layer against PyTorch's initialisation of a new residual (1 step)"}
+    - {a: zero_output_noclip_gs2, b: literal_gs2, tests: "the same with 2 gradient steps (and no clipping)"}
+    - {a: warm_start, b: zero_output, tests: "the merged residual's hidden layers as the start of the next"}
+    - {a: zero_output_keep_adam, b: zero_output, tests: "Adam's state kept across a merge (1 step)"}
+    - {a: zero_output_keep_adam_noclip_gs2, b: zero_output_noclip_gs2, tests: "Adam's state kept across a merge (2 steps)"}
+    - {a: zero_output_noclip, b: zero_output, tests: "no gradient clipping, Huber loss"}
+    - {a: zero_output_mse_noclip, b: zero_output_mse, tests: "no gradient clipping, squared loss"}
+    - {a: zero_output_mse, b: zero_output, tests: "the squared loss against Huber (1 step)"}
+    - {a: zero_output_mse_noclip_gs2, b: zero_output_noclip_gs2, tests: "the squared loss against Huber (2 steps)"}
+    - {a: zero_output_shrink0.5, b: zero_output, tests: "shrinkage 0.5 against 1"}
+    - {a: zero_output_noclip_gs2, b: zero_output_noclip, tests: "2 gradient steps per environment step against 1"}
+    - {a: dqn_gs2, b: dqn, tests: "the same for DQN"}
+    - {a: zero_output, b: dqn, tests: "BDQN against DQN, both 1 step"}
+    - {a: zero_output_noclip_gs2, b: dqn_gs2, tests: "BDQN against DQN, both 2 steps (equal gradient steps)"}
+    - {a: zero_output_noclip_gs2, b: dqn, tests: "the 2-step BDQN against the thesis' 1-step DQN (twice its gradient steps)"}
 
 profiles:
   full:

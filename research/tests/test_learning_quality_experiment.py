@@ -183,3 +183,43 @@ def test_listed_with_its_follow_up(capsys):
     assert research_main(["--list"]) == 0
     line = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("learning-quality"))
     assert "learning_quality.md" in line and "smoke 5, full 290 + a follow-up" in line
+
+
+def _data(shift: dict[str, float], seeds: int = 3) -> pd.DataFrame:
+    """A data file of every run of the full profile on ``seeds`` seeds: each arm's score is one curve + its shift."""
+    settings = LEARNING_QUALITY.settings("full")
+    runs = {(variant, hidden) for variant in settings["variants"] for hidden in settings["ablation_hidden"]}
+    runs |= {("dqn", hidden) for hidden in (*settings["dqn_hidden"], *settings["grid_hidden"])}
+    runs |= {("dqn_gs2", hidden) for hidden in settings["ablation_hidden"]}
+    runs |= {(label, hidden) for label in ("zero_output_noclip_gs2", "dqn_gs2") for hidden in settings["grid_hidden"]}
+    steps = {**{key: value["gradient_steps"] for key, value in BDQN_VARIANTS.items()}, "dqn": 1, "dqn_gs2": 2}
+    rows = [
+        dict(arm=arm, hidden=hidden, C=200, gradient_steps=steps[arm], seed=seed, iteration=iteration,
+             score=-1000.0 + 10 * iteration + shift.get(arm, 0.0), wall_time_s=0.5 * iteration + seed)
+        for arm, hidden in sorted(runs) for seed in range(seeds) for iteration in range(1, 31)
+    ]  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def test_page_sections_are_computed_from_the_data():
+    from research.studies.learning_quality import page_sections
+
+    sections = page_sections(_data({"zero_output_noclip_gs2": 300.0, "dqn_gs2": 100.0, "warm_start": -50.0}))
+    # the page writes a true minus sign; the test reads it as "-"
+    lines = sections["comparisons"].replace("\u2212", "-").splitlines()[2:]
+    comparisons = {line.split(" | ")[0].lstrip("| "): line.split(" | ") for line in lines}
+    # a constant shift: the difference is the shift at every hidden size, its interval a point
+    assert comparisons["`warm_start` - `zero_output`"][2:4] == ["-50 [-50, -50]: behind"] * 2
+    assert comparisons["`zero_output_noclip_gs2` - `dqn_gs2`"][2:4] == ["+200 [+200, +200]: ahead"] * 2
+    # arms with the same curves: no difference, and every run counted as scoring the same
+    assert comparisons["`zero_output_noclip` - `zero_output`"][2:5] == ["+0 [+0, +0]: not distinguishable"] * 2 + ["6 of 6 |"]
+    assert comparisons["`warm_start` - `zero_output`"][4] == "0 of 6 |"
+    # the best variant (the highest shift) is the grid's, and its targets are met against both DQNs
+    assert sections["grid"].splitlines()[0].startswith("| hidden | zero_output_noclip_gs2 it 20-30 |")
+    targets = sections["targets"].splitlines()[2:]
+    assert [line.rsplit(" | ", 1)[1] for line in targets] == ["yes |"] * 4 + ["no |"] * 2
+    assert "+300 [+300, +300]" in targets[0] and "+200 [+200, +200]" in targets[1]
+    # compute: runs per arm, their median and total wall time (seeds 0-2: 15, 16, 17 s)
+    compute = {line.split(" | ")[0].lstrip("| "): line.split(" | ") for line in sections["compute"].splitlines()[2:-2]}
+    assert compute["`literal`"][1:] == ["1", "6", "16.0 s", "96 s |"]
+    assert compute["`dqn`"][1:3] == ["1", str(3 * 9)]  # hidden 2, 4, 5, 6, 8, 10, 12, 15, 20
