@@ -119,8 +119,10 @@ stages:
     what: >-
       the same without target differences (layer norm, consolidation, n_steps=3), as bdqn_ln_n3 reached the Acrobot-v1
       bar without them and target differences lose on this package's LunarLander-v3 and MountainCar-v0 blocks;
-      consolidation stays, as two-layer members are not affordable by the hundred. Compared with screen_dropin_envs'
-      dqn_n3 runs on the same seeds
+      consolidation stays, as two-layer members are not affordable by the hundred. On MountainCar-v0 and
+      LunarLander-v3 compared with screen_dropin_envs' dqn_n3 runs on the same seeds; on CartPole-v1 (RL Zoo's DQN
+      block as it is: target_update_interval=10, but an untrained residual is not merged, so one merge per rollout)
+      beside DQN with n_steps=3; on Acrobot-v1 at the drop-in check's settings, beside screen_dropin_nstep's runs
     seeds: search
     chose: pending
     groups:
@@ -131,6 +133,18 @@ stages:
             arm: bdqn_zoo
             policy_kwargs: "dict(net_arch=[256, 256], layer_norm=True)"
             consolidate_every: 10
+      - envs: [CartPole-v1]
+        overrides: {n_steps: 3}
+        arms:
+          bdqn_ln_cons_n3:
+            arm: bdqn_zoo
+            policy_kwargs: "dict(net_arch=[256, 256], layer_norm=True)"
+            consolidate_every: 10
+          dqn_n3: {arm: dqn}
+      - envs: [Acrobot-v1]
+        overrides: {n_timesteps: 30000, policy_kwargs: "dict(net_arch=[64])", n_steps: 3}
+        arms:
+          bdqn_ln_cons_n3: {arm: bdqn_zoo, policy_kwargs: "dict(net_arch=[64], layer_norm=True)", consolidate_every: 10}
   screen_block:
     what: >-
       the options on this package's blocks where BDQN is behind (LunarLander-v3) or diverges (MountainCar-v0: layer

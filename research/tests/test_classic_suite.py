@@ -445,7 +445,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "report_dropin_nstep": 15,
         "heldout_dropin_nstep": 15,
         "screen_dropin_envs": 12,
-        "screen_dropin_envs_ln": 6,
+        "screen_dropin_envs_ln": 15,
         "screen_block": 39,
         "screen_block_small": 12,
         "report_block": 15,

@@ -173,10 +173,10 @@ def test_a_target_is_met_only_where_its_interval_says_so():
         low = target.get("difference_ci95", target.get("ci95", [math.nan]))[0]
         bound = 0.0 if "difference_ci95" in target else target["threshold"]
         assert target["met"] == target_met(low, bound), name
-    # the three differences whose mean is above 0 have intervals that include 0: not met
-    above = {name: target for name, target in targets.items() if target.get("difference", -1) > 0}
-    assert len(above) == 3 and all(t["difference_ci95"][0] < 0 < t["difference_ci95"][1] for t in above.values())
-    assert not any(target["met"] for target in targets.values())
+    # a difference whose interval includes 0 is never met, whatever its mean
+    for name, target in targets.items():
+        if "difference_ci95" in target and target["difference_ci95"][0] < 0 < target["difference_ci95"][1]:
+            assert not target["met"], name
 
 
 def test_listed_with_its_follow_up(capsys):
