@@ -124,7 +124,11 @@ stages:
       block as it is: target_update_interval=10, but an untrained residual is not merged, so one merge per rollout)
       beside DQN with n_steps=3; on Acrobot-v1 at the drop-in check's settings, beside screen_dropin_nstep's runs
     seeds: search
-    chose: pending
+    chose: >-
+      nothing as a default: it learns on all four environments, but is behind DQN with n_steps=3 on CartPole-v1 (234.0
+      against 473.1), MountainCar-v0 (-135.0 against -99.4) and LunarLander-v3 (33.6 against 178.9). On Acrobot-v1
+      it has the best mean of the drop-in settings (-94.6, against -104.8 with target differences), so it is run on
+      the reporting and held-out seeds (report_dropin_ln_cons, heldout_dropin_ln_cons)
     groups:
       - envs: [MountainCar-v0, LunarLander-v3]
         overrides: {n_steps: 3}
@@ -145,6 +149,24 @@ stages:
         overrides: {n_timesteps: 30000, policy_kwargs: "dict(net_arch=[64])", n_steps: 3}
         arms:
           bdqn_ln_cons_n3: {arm: bdqn_zoo, policy_kwargs: "dict(net_arch=[64], layer_norm=True)", consolidate_every: 10}
+  report_dropin_ln_cons:
+    what: >-
+      the drop-in setting without target differences (layer norm, consolidation, n_steps=3: the best mean of
+      screen_dropin_envs_ln on Acrobot-v1), beside report_dropin_nstep's runs
+    seeds: report
+    chose: nothing
+    groups:
+      - &dropin_ln_cons
+        envs: [Acrobot-v1]
+        overrides: {n_timesteps: 30000, policy_kwargs: "dict(net_arch=[64])", n_steps: 3}
+        arms:
+          bdqn_ln_cons_n3: {arm: bdqn_zoo, policy_kwargs: "dict(net_arch=[64], layer_norm=True)", consolidate_every: 10}
+  heldout_dropin_ln_cons:
+    what: the same on the held-out seeds, beside heldout_dropin_nstep's runs
+    seeds: held_out
+    chose: nothing
+    groups:
+      - *dropin_ln_cons
   screen_block:
     what: >-
       the options on this package's blocks where BDQN is behind (LunarLander-v3) or diverges (MountainCar-v0: layer

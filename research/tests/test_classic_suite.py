@@ -446,6 +446,8 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "heldout_dropin_nstep": 15,
         "screen_dropin_envs": 12,
         "screen_dropin_envs_ln": 15,
+        "report_dropin_ln_cons": 5,
+        "heldout_dropin_ln_cons": 5,
         "screen_block": 39,
         "screen_block_small": 12,
         "report_block": 15,
@@ -467,6 +469,8 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
     assert {seed for _, _, seed, _, _ in runs["heldout_dropin"]} == {5, 6, 7, 8, 9}
     assert {seed for _, _, seed, _, _ in runs["report_dropin_nstep"]} == {0, 1, 2, 3, 4}
     assert {seed for _, _, seed, _, _ in runs["heldout_dropin_nstep"]} == {5, 6, 7, 8, 9}
+    assert {seed for _, _, seed, _, _ in runs["report_dropin_ln_cons"]} == {0, 1, 2, 3, 4}
+    assert {seed for _, _, seed, _, _ in runs["heldout_dropin_ln_cons"]} == {5, 6, 7, 8, 9}
     assert {seed for _, _, seed, _, _ in runs["report_block"]} == {0, 1, 2, 3, 4}
     assert {seed for _, _, seed, _, _ in runs["heldout_block"]} == {5, 6, 7, 8, 9}
     # n-step returns on every arm of their screen, DQN's included
