@@ -118,16 +118,16 @@ def build_report_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=f"{PROG} report",
         description=(
-            "Rewrite the generated sections of the results page (tables, intervals, verdicts) from the per-run data "
-            "files alone."
+            "Rewrite the generated sections of the results pages and the learning-quality page (tables, intervals, "
+            "verdicts) from the per-run data files alone."
         ),
     )
     parser.add_argument("--data", default="docs/data", help="the folder of the data files (default: docs/data)")
     parser.add_argument(
         "--page",
         nargs="+",
-        default=["docs/results.md", "docs/beyond_the_thesis.md"],
-        help="the pages to rewrite (default: docs/results.md docs/beyond_the_thesis.md)",
+        default=["docs/results.md", "docs/beyond_the_thesis.md", "docs/learning_quality.md"],
+        help="the pages to rewrite (default: docs/results.md docs/beyond_the_thesis.md docs/learning_quality.md)",
     )
     parser.add_argument("--print", action="store_true", help="print the sections instead of rewriting the page")
     return parser

@@ -20,12 +20,17 @@ excludes it; a null claim whose interval includes 0 is **not contradicted**, nev
 seeds than an interval needs is not shown (:mod:`~research.report.verdicts`); the page lists contradicted
 claims first.
 
+The same command writes the sections of pages beyond the thesis' figures (:data:`EXTRA_SECTIONS`): the Lunar Lander
+search's (``docs/beyond_the_thesis.md``) and the learning-quality study's tables (``docs/learning_quality.md``, from
+``docs/data/learning-quality.csv``: :func:`~research.studies.learning_quality.page_section`).
+
 A rerun of an experiment's published runs (``docs/data/reruns/<experiment>-<commit>.csv``, the same seeds and settings,
 e.g. on another machine; ``python -m research NAME --publish-rerun docs``) is compared with them
 (:func:`rerun_text`): the section names each verdict the rerun changes, and keeps those of the published runs.
 """
 
 import fnmatch
+import functools
 import json
 import re
 from collections.abc import Callable, Sequence
@@ -41,6 +46,7 @@ from research.report.published import Published, arm_times_line, data_arms, inco
 from research.harness.registry import EXPERIMENTS
 from research.harness.runner import seed_text
 from research.report.thesis_sections import RENDERERS
+from research.studies import learning_quality
 from research.report.verdicts import (
     OUTCOMES,
     Claim,
@@ -313,7 +319,13 @@ def _data_stand(names: Sequence[str], data: Path) -> str:
 
 
 #: Generated sections beyond the thesis' figures (not in the status table): name -> renderer of the data folder
-EXTRA_SECTIONS: dict[str, Callable[[Path], str]] = {"lunar-lander-search": render_lunar_lander_search}
+EXTRA_SECTIONS: dict[str, Callable[[Path], str]] = {
+    "lunar-lander-search": render_lunar_lander_search,
+    **{
+        f"learning-quality-{name}": functools.partial(learning_quality.page_section, name)
+        for name in learning_quality.SECTION_NAMES
+    },
+}
 
 
 def render(data: str | Path, names: Sequence[str] | None = None) -> dict[str, str]:
@@ -345,8 +357,9 @@ def page_sections(page: str | Path) -> list[str]:
     page = Path(page)
     if not page.is_file():
         raise ValueError(
-            f"{page}: no such page (report rewrites pages with generated sections, by default docs/results.md and "
-            "docs/beyond_the_thesis.md of the repository's root: run it there, or name the pages with --page)"
+            f"{page}: no such page (report rewrites pages with generated sections, by default docs/results.md, "
+            "docs/beyond_the_thesis.md and docs/learning_quality.md of the repository's root: run it there, or name the "
+            "pages with --page)"
         )
     names = section_names(page.read_text())
     if not names:

@@ -76,6 +76,8 @@ protocol:
   evaluation: "after every iteration of C = 200 steps the greedy policy over 5 episodes of 200 steps from random states, unscaled rewards summed, averaged over the episodes; means over seeds with bootstrap 95% intervals"
   criterion: "the highest mean, over ablation_hidden, of the seed mean of each run's mean score over the late window"
   targets: "the best variant's late-window mean at 8 and 10 hidden at least DQN's (1 step, and the best variant's steps), and a final score of -200 or better at 20 hidden; met only where the 95% interval says so"
+  # Where the thesis saw BDQN ahead of DQN in Fig. 4.3 (section 4.2.1): the page's grid section compares seed means there
+  thesis_region: {hidden: [8, 10], iterations: [9, 15]}
   # The pairs the page compares (docs/learning_quality.md's generated comparisons): a - b of the late-window mean per
   # ablation hidden size, with its 95% interval (each arm's seeds resampled on their own)
   comparisons:

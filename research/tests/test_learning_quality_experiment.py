@@ -167,7 +167,7 @@ def test_a_target_is_met_only_where_its_interval_says_so():
     assert target_met(0.0, 0.0) and target_met(-150.0, -200.0)
     assert not target_met(-0.5, 0.0) and not target_met(math.nan, 0.0) and not target_met(-201.0, -200.0)
     # the published study: each target's met follows from the interval it records (none without one)
-    targets = json.loads(STUDY.read_text())["targets"]
+    targets = json.loads(STUDY.read_text())["headline"]["targets"]
     assert len(targets) == 6
     for name, target in targets.items():
         low = target.get("difference_ci95", target.get("ci95", [math.nan]))[0]

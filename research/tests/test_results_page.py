@@ -921,7 +921,7 @@ def test_lunar_lander_search_figures_come_from_the_run_files(tmp_path):
 
 def test_pages_are_what_their_data_give(tmp_path):
     # the pages in the repository are current: regenerating them from docs/data changes nothing
-    for name in ("results.md", "beyond_the_thesis.md"):
+    for name in ("results.md", "beyond_the_thesis.md", "learning_quality.md"):
         page = tmp_path / name
         shutil.copyfile(DOCS / name, page)
         update_page(page, DOCS / "data")
