@@ -45,7 +45,7 @@ HELD_OUT: tuple[str, ...] = ("heldout_dropin/", "heldout_dropin_nstep/", "heldou
 DQN, DQN_N3 = "dqn", "dqn_n3"
 #: The options screened one at a time (and combined) on the package's own blocks (the stages ``screen_block`` and
 #: ``screen_block_small``), and n-step returns on the blocks as they are now (``screen_block_nstep``)
-BLOCKS = ("screen_block/", "screen_block_small/", "screen_block_nstep/")
+BLOCKS = ("screen_block/", "screen_block_small/", "screen_block_nstep/", "screen_block_two_layer/")
 #: The setting chosen per environment on the reporting and the held-out seeds (the stages ``report_block`` and
 #: ``heldout_block``); where ``report_block`` has no run of an environment, the chosen setting there is the block alone
 CHOSEN_REPORT, CHOSEN_HELD_OUT = "report_block/", "heldout_block/"

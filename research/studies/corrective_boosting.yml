@@ -276,3 +276,15 @@ stages:
       - envs: [LunarLander-v3]
         arms:
           bdqn_ln_n3: {arm: bdqn, policy_kwargs: "dict(net_arch=[256], layer_norm=True)", n_steps: 3}
+  screen_block_two_layer:
+    what: >-
+      two-layer members (net_arch=[256, 256], DQN's network) on this package's LunarLander-v3 block, where BDQN is
+      furthest behind DQN on the held-out seeds (-161.7), against cause 1: does a member that can fit more fit its
+      Bellman residual better than a zero member (the last merge's relative fit error, 0.97 with one layer)? Beside
+      screen_block's bdqn_ln runs (the block as it is now) on the same seeds
+    seeds: search
+    chose: pending
+    groups:
+      - envs: [LunarLander-v3]
+        arms:
+          bdqn_ln_2l: {arm: bdqn, policy_kwargs: "dict(net_arch=[256, 256], layer_norm=True)"}

@@ -453,6 +453,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "report_block": 15,
         "heldout_block": 40,
         "screen_block_nstep": 12,
+        "screen_block_two_layer": 3,
     }
     # the search stages run on search seeds only, the others on the reporting or the held-out seeds
     search = (
@@ -463,6 +464,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block",
         "screen_block_small",
         "screen_block_nstep",
+        "screen_block_two_layer",
     )
     assert {seed for stage in search for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
     assert {seed for _, _, seed, _, _ in runs["report_dropin"]} == {0, 1, 2, 3, 4}
