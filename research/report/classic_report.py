@@ -18,6 +18,7 @@ import pandas as pd
 
 from research.harness.classic_suite import ENVS, GOAL, PREVIOUS, RANDOM_SCORE, REPORT_SEEDS, ZOO_DQN_SCORE, sittings
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
+from research.report.verdicts import AGAINST, side
 
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO / "docs" / "data"
@@ -135,12 +136,12 @@ def verdicts(
             a, b = bdqn_runs.loc[seeds].to_numpy(), dqn_runs.loc[seeds].to_numpy()
             _, b_low, b_high = bootstrap_ci(b)
             _, low, high = bootstrap_difference_ci(a, b)
-            side = "ahead of" if low > 0 else "behind" if high < 0 else "not distinguishable from"
+            against = AGAINST[side(low, high)]
             text += f"; DQN {b.mean():.1f} [{_fmt(b_low)}, {_fmt(b_high)}] on the same {len(seeds)} seeds; "
             if np.isnan(low):
                 text += f"difference {a.mean() - b.mean():+.1f}, too few seeds for an interval"
             else:
-                text += f"difference {a.mean() - b.mean():+.1f} [{low:+.1f}, {high:+.1f}]: BDQN is {side} DQN"
+                text += f"difference {a.mean() - b.mean():+.1f} [{low:+.1f}, {high:+.1f}]: BDQN is {against} DQN"
             gs = table[(table.env_id == env_id) & (table.algo == "dqn_gs")]
             if not gs.empty:
                 gs_row = gs.iloc[0]

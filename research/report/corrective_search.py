@@ -26,7 +26,7 @@ import pandas as pd
 from research.harness.classic_suite import ENVS, GOAL as ZOO_BAR, PREVIOUS
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 from research.report.pages import rewrite_section
-from research.report.verdicts import side
+from research.report.verdicts import AGAINST, side
 
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -49,9 +49,8 @@ BLOCKS = ("screen_block/", "screen_block_small/", "screen_block_nstep/", "screen
 #: The setting chosen per environment on the reporting and the held-out seeds (the stages ``report_block`` and
 #: ``heldout_block``); where ``report_block`` has no run of an environment, the chosen setting there is the block alone
 CHOSEN_REPORT, CHOSEN_HELD_OUT = "report_block/", "heldout_block/"
-#: The words of a difference's side (:func:`~research.report.verdicts.side`) in the drop-in verdicts and in the chosen
-#: setting's table
-AGAINST = {"ahead": "ahead of", "behind": "behind", "not distinguishable": "not distinguishable from"}
+#: The words of a difference's side (:func:`~research.report.verdicts.side`) in the chosen setting's table (the drop-in
+#: verdicts use :data:`~research.report.verdicts.AGAINST`)
 SEPARATED = {"ahead": "ahead", "behind": "behind", "not distinguishable": "not separated"}
 #: The bar of the drop-in check: BDQN with RL Zoo's DQN block for Acrobot-v1, ``net_arch=[64]``, 30,000 steps
 GOAL = -150.0

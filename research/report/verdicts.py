@@ -71,6 +71,10 @@ def side(low: float, high: float) -> str:
     return "not distinguishable"
 
 
+#: The side of a difference (:func:`side`) as the words between two arms' names: "BDQN is ahead of DQN"
+AGAINST = {"ahead": "ahead of", "behind": "behind", "not distinguishable": "not distinguishable from"}
+
+
 @dataclass(frozen=True)
 class Difference:
     """``mean(a) - mean(b)`` over seeds with its interval, and the two means."""
@@ -212,6 +216,7 @@ def table_markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 
 __all__ = [
+    "AGAINST",
     "MINUS",
     "MIN_INTERVAL_SEEDS",
     "OUTCOMES",
