@@ -283,7 +283,10 @@ stages:
       Bellman residual better than a zero member (the last merge's relative fit error, 0.97 with one layer)? Beside
       screen_block's bdqn_ln runs (the block as it is now) on the same seeds
     seeds: search
-    chose: pending
+    chose: >-
+      nothing: the members fit a little better (a relative fit error of 0.89 at the last merge, against 0.97), but the
+      mean falls to 57.2 against 151.4 and the sum overestimates the start state's value (91.4 against a discounted
+      return of 26.3)
     groups:
       - envs: [LunarLander-v3]
         arms:
