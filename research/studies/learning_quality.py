@@ -331,7 +331,7 @@ SECTION_NAMES = ("ablation", "comparisons", "grid", "targets", "compute")
 
 def data_runs(table: pd.DataFrame, late: tuple[int, int]) -> tuple[pd.DataFrame, pd.DataFrame]:
     """
-    The data file's rows in the runner's columns and their per-run metrics (:func:`run_metrics`).
+    The data file's rows in the runner's columns and their per-run metrics (:func:`~research.harness.statistics.run_metrics`).
 
     :param table: The data file (a row per run and iteration: ``arm``, ``hidden``, ``seed``, ``iteration``, ...)
     :param late: The late window
@@ -353,7 +353,7 @@ def comparisons_markdown(
     scored exactly as ``b``'s run of the same hidden size and seed after every iteration.
 
     :param rows: The runs' rows (:func:`data_runs`)
-    :param per_run: :func:`run_metrics` of the runs
+    :param per_run: :func:`~research.harness.statistics.run_metrics` of the runs
     :param comparisons: ``a``, ``b`` and ``tests`` (what the pair tests) of each
     :param hidden_sizes: The hidden sizes (a column each)
     :return: The Markdown table
@@ -501,6 +501,7 @@ __all__ = [
     "LEARNING_QUALITY",
     "LITERAL",
     "PENDULUM_DEFAULTS",
+    "SECTION_NAMES",
     "STUDY",
     "ablation_specs",
     "choose_best",
