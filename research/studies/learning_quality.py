@@ -430,7 +430,7 @@ def targets_markdown(targets: dict[str, Any], best: str) -> str:
     return table_markdown(["target (every seed of the data)", "result", "met?"], rows)
 
 
-def compute_markdown(rows: pd.DataFrame, per_run: pd.DataFrame) -> str:
+def compute_markdown(per_run: pd.DataFrame) -> str:
     """Per arm: gradient steps per environment step, runs, and the median and total wall time of a run."""
     lines = []
     for label, group in per_run.groupby("variant", sort=False):
@@ -455,6 +455,7 @@ def page_sections(table: pd.DataFrame) -> dict[str, str]:
 
     :param table: The data file (``docs/data/learning-quality.csv``)
     :return: Section name (:data:`SECTION_NAMES`) -> its Markdown
+    :raises ValueError: If the data hold no run of a BDQN variant of the ablation
     """
     settings = LEARNING_QUALITY.settings("full")
     late = (int(settings["late"][0]), int(settings["late"][1]))
@@ -463,7 +464,8 @@ def page_sections(table: pd.DataFrame) -> dict[str, str]:
     curves = aggregate(rows, ["variant", "hidden", "iteration"], ["score"], n_resamples=2000)
     variants = [v for v in settings["variants"] if v in set(rows["variant"])]
     best, _ = choose_best(summary, variants, settings["ablation_hidden"])
-    assert best is not None, "the data hold no BDQN variant of the ablation"
+    if best is None:
+        raise ValueError(f"the data hold no run of the ablation's BDQN variants {list(settings['variants'])}")
     hidden_sizes = tuple(sorted({*settings["dqn_hidden"], *settings["ablation_hidden"]}))
     labels = [best, *_grid_dqn_labels(best)]
     return dict(
@@ -471,7 +473,7 @@ def page_sections(table: pd.DataFrame) -> dict[str, str]:
         comparisons=comparisons_markdown(rows, per_run, STUDY["protocol"]["comparisons"], settings["ablation_hidden"]),
         grid=grid_markdown(summary, curves, labels, settings["grid_hidden"]) + "\n" + region_markdown(curves, labels),
         targets=targets_markdown(target_checks(per_run, best, late), best),
-        compute=compute_markdown(rows, per_run),
+        compute=compute_markdown(per_run),
     )
 
 

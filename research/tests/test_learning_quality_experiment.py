@@ -223,3 +223,6 @@ def test_page_sections_are_computed_from_the_data():
     compute = {line.split(" | ")[0].lstrip("| "): line.split(" | ") for line in sections["compute"].splitlines()[2:-2]}
     assert compute["`literal`"][1:] == ["1", "6", "16.0 s", "96 s |"]
     assert compute["`dqn`"][1:3] == ["1", str(3 * 9)]  # hidden 2, 4, 5, 6, 8, 10, 12, 15, 20
+    # data without the ablation's variants: a clear error, not a page without a grid
+    with pytest.raises(ValueError, match="no run of the ablation's BDQN variants"):
+        page_sections(_data({})[lambda frame: frame["arm"].isin(["dqn", "dqn_gs2"])])
