@@ -44,9 +44,9 @@ HELD_OUT: tuple[str, ...] = ("heldout_dropin/", "heldout_dropin_nstep/", "heldou
 #: The DQN arms of the drop-in check: RL Zoo's block as it is (the bar's), and with the n-step returns of the ``_n3`` arms
 DQN, DQN_N3 = "dqn", "dqn_n3"
 #: The options screened one at a time (and combined) on the package's own blocks (the stages ``screen_block`` and
-#: ``screen_block_small``), n-step returns on the blocks as they are now (``screen_block_nstep``), and two-layer members
-#: on the LunarLander-v3 block (``screen_block_two_layer``)
-BLOCKS = ("screen_block/", "screen_block_small/", "screen_block_nstep/", "screen_block_two_layer/")
+#: ``screen_block_small``), n-step returns on the blocks as they are now (``screen_block_nstep``), two-layer members
+#: on the LunarLander-v3 block (``screen_block_two_layer``) and Double BDQN on two blocks (``screen_block_double``)
+BLOCKS = ("screen_block/", "screen_block_small/", "screen_block_nstep/", "screen_block_two_layer/", "screen_block_double/")
 #: The setting chosen per environment on the reporting and the held-out seeds (the stages ``report_block`` and
 #: ``heldout_block``); where ``report_block`` has no run of an environment, the chosen setting there is the block alone
 CHOSEN_REPORT, CHOSEN_HELD_OUT = "report_block/", "heldout_block/"

@@ -291,3 +291,15 @@ stages:
       - envs: [LunarLander-v3]
         arms:
           bdqn_ln_2l: {arm: bdqn, policy_kwargs: "dict(net_arch=[256, 256], layer_norm=True)"}
+  screen_block_double:
+    what: >-
+      Double BDQN (double_q=True: the greedy action of the next state by Q~, its value by Q^T) on this package's
+      blocks of the two environments where BDQN is behind DQN on the held-out seeds (LunarLander-v3 -161.7, Acrobot-v1
+      -9.2), against the overestimation that the start-state diagnostic shows where members fit better. Beside the
+      blocks' runs of screen_block (bdqn_ln) and screen_block_small on the same seeds
+    seeds: search
+    chose: pending
+    groups:
+      - envs: [LunarLander-v3, Acrobot-v1]
+        arms:
+          bdqn_double: {arm: bdqn, double_q: true}

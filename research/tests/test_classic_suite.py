@@ -454,6 +454,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "heldout_block": 40,
         "screen_block_nstep": 12,
         "screen_block_two_layer": 3,
+        "screen_block_double": 6,
     }
     # the search stages run on search seeds only, the others on the reporting or the held-out seeds
     search = (
@@ -465,6 +466,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_small",
         "screen_block_nstep",
         "screen_block_two_layer",
+        "screen_block_double",
     )
     assert {seed for stage in search for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
     assert {seed for _, _, seed, _, _ in runs["report_dropin"]} == {0, 1, 2, 3, 4}
