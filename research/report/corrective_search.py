@@ -50,9 +50,6 @@ BLOCKS = ("screen_block/", "screen_block_small/", "screen_block_nstep/", "screen
 #: The setting chosen per environment on the reporting and the held-out seeds (the stages ``report_block`` and
 #: ``heldout_block``); where ``report_block`` has no run of an environment, the chosen setting there is the block alone
 CHOSEN_REPORT, CHOSEN_HELD_OUT = "report_block/", "heldout_block/"
-#: The words of a difference's side (:func:`~research.report.verdicts.side`) in the chosen setting's table (the drop-in
-#: verdicts use :data:`~research.report.verdicts.AGAINST`)
-SEPARATED = {"ahead": "ahead", "behind": "behind", "not distinguishable": "not separated"}
 #: The bar of the drop-in check: BDQN with RL Zoo's DQN block for Acrobot-v1, ``net_arch=[64]``, 30,000 steps
 GOAL = -150.0
 COLUMNS = (
@@ -342,7 +339,7 @@ def _chosen_rows(frame: pd.DataFrame, suite: pd.DataFrame | None, changed: set[s
                     if complete:
                         dqn = scores["dqn"].final_mean.to_numpy()
                         _, d_low, d_high = bootstrap_difference_ci(values, dqn)
-                        outcome = SEPARATED[side(d_low, d_high)]
+                        outcome = side(d_low, d_high)
                         difference = f"{values.mean() - dqn.mean():+.1f} [{d_low:+.1f}, {d_high:+.1f}]: {outcome}"
                         verdicts.append(f"{env_id}: {outcome} ({values.mean() - dqn.mean():+.1f}), bar {bar.split(': ')[1]}")
                     else:
