@@ -298,7 +298,9 @@ stages:
       -9.2), against the overestimation that the start-state diagnostic shows where members fit better. Beside the
       blocks' runs of screen_block (bdqn_ln) and screen_block_small on the same seeds
     seeds: search
-    chose: pending
+    chose: >-
+      nothing: behind the blocks alone on both (LunarLander-v3 44.9 against 151.4, Acrobot-v1 -85.6 against -79.3);
+      the start-state values are no closer to the returns than without it (61.5 against 46.6 on LunarLander-v3)
     groups:
       - envs: [LunarLander-v3, Acrobot-v1]
         arms:
