@@ -385,6 +385,26 @@ def test_a_drop_in_arm_with_n_step_returns_is_compared_with_both_dqn_arms() -> N
     assert re.search(r"`dqn_n3` -118.0 \[.*\] over 5 seeds, the bar reached; difference \+20.0 .*: ahead of `dqn_n3`.$", ln_n3)
 
 
+def test_corrective_search_sorts_every_stage_by_its_arms_and_seeds() -> None:
+    from research.report import corrective_search
+
+    stages = yaml.safe_load(corrective_search.STUDY.read_text())["stages"]
+    # a stage with an arm that starts from RL Zoo's DQN block is the drop-in check's, in the file's order
+    assert corrective_search.SEARCH[:2] == ("screen_dropin/", "screen_dropin_nstep/")
+    assert corrective_search.REPORT[:2] == ("report_dropin/", "report_dropin_nstep/")
+    assert "screen_block/" in corrective_search.BLOCKS and "screen_block/" not in corrective_search.SEARCH
+    # every stage lands in exactly one place of the page: the four derived sets or the chosen blocks' two stages
+    placed = [
+        *corrective_search.SEARCH,
+        *corrective_search.REPORT,
+        *corrective_search.HELD_OUT,
+        *corrective_search.BLOCKS,
+        corrective_search.CHOSEN_REPORT,
+        corrective_search.CHOSEN_HELD_OUT,
+    ]
+    assert sorted(placed) == sorted(f"{name}/" for name in stages)
+
+
 def test_corrective_search_collects_a_row_per_run(tmp_path: Path) -> None:
     for seed in (100, 101):
         folder = tmp_path / "runs" / "screen" / "bdqn_x" / f"Acrobot-v1_{seed}"
