@@ -39,7 +39,7 @@ import numpy as np
 import pandas as pd
 
 from research.report.plots import plot_heatmaps, plot_learning_curves, pyplot
-from research.report.verdicts import MINUS, difference, interval, number, table_markdown
+from research.report.verdicts import MINUS, difference, interval, number, side, table_markdown
 from research.harness.data import read_data
 from research.harness.runner import Choice, Context, RunSpec
 from research.harness.statistics import aggregate, bootstrap_ci, bootstrap_difference_ci, run_metrics
@@ -414,7 +414,7 @@ def targets_markdown(targets: dict[str, Any], best: str) -> str:
                     f"`{best}`'s late-window mean ≥ `{dqn}`'s at {hidden} neurons",
                     f"{number(check['bdqn'])} vs {number(check['dqn'])}: difference "
                     f"{interval(check['difference'], low, high, sign=True)}",
-                    "yes" if check["met"] else "not shown" if low < 0 <= high else "no",
+                    "yes" if check["met"] else "not shown" if side(low, high) == "not distinguishable" else "no",
                 ]
             )
     for key, who in ((f"h20_final_{best}", f"`{best}`"), ("h20_final_best_of_all_variants", "the best variant")):
