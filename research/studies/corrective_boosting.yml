@@ -149,6 +149,19 @@ stages:
         overrides: {n_timesteps: 30000, policy_kwargs: "dict(net_arch=[64])", n_steps: 3}
         arms:
           bdqn_ln_cons_n3: {arm: bdqn_zoo, policy_kwargs: "dict(net_arch=[64], layer_norm=True)", consolidate_every: 10}
+  screen_dropin_envs_ln_n3:
+    what: >-
+      the simplest drop-in setting that reaches the Acrobot-v1 bar on the reporting and the held-out seeds
+      (bdqn_ln_n3: layer norm and n_steps=3, no consolidation, as a default would have it) with RL Zoo's DQN blocks of
+      CartPole-v1, MountainCar-v0 and LunarLander-v3 as they are (two-layer members), beside screen_dropin_envs' and
+      screen_dropin_envs_ln's dqn_n3 runs on the same seeds: does it carry over where the consolidated one did not
+    seeds: search
+    chose: nothing yet
+    groups:
+      - envs: [CartPole-v1, MountainCar-v0, LunarLander-v3]
+        overrides: {n_steps: 3}
+        arms:
+          bdqn_ln_n3: {arm: bdqn_zoo, policy_kwargs: "dict(net_arch=[256, 256], layer_norm=True)"}
   report_dropin_ln_cons:
     what: >-
       the drop-in setting without target differences (layer norm, consolidation, n_steps=3: the best mean of

@@ -18,6 +18,10 @@ arms:
     algo: bdqn
     why: "the corrective study's choice on the classic suite (search seeds 100-102): layer_norm=True on the Pendulum block"
     overrides: {policy_kwargs: {layer_norm: true}}
+  bdqn_ln_n3:
+    algo: bdqn
+    why: "the simplest drop-in setting reaching the Acrobot-v1 bar on both seed sets of the classic suite: layer_norm=True, n_steps=3"
+    overrides: {policy_kwargs: {layer_norm: true}, n_steps: 3}
   bdqn: {algo: bdqn, why: "the Pendulum block alone (hyperparams/bdqn.yml, the project's defaults)"}
   dqn: {algo: dqn_baseline, why: "DQN as the thesis ran it (hyperparams/dqn_baseline.yml: one gradient step)"}
 
