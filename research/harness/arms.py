@@ -95,11 +95,13 @@ STATED_ARMS: dict[str, tuple[str, dict[str, Any]]] = {
 def comparison_arms(env_id: str, stated: Mapping[str, tuple[str, dict[str, Any]]] | None = None) -> tuple[Arm, ...]:
     """
     The arms of a BDQN-against-DQN figure on ``env_id``, in the order of the tables: Algorithm 2, the project's BDQN,
-    a DQN at each BDQN arm's gradient steps per environment step where the DQN block's differ, DQN as the thesis ran it.
+    a DQN at each BDQN arm's gradient steps per environment step where the DQN block's differ, any further DQN arm the
+    study states, DQN as the thesis ran it.
 
     :param env_id: Environment id (its blocks in ``hyperparams/bdqn.yml`` and ``hyperparams/dqn_baseline.yml``)
-    :param stated: The BDQN arms and the one DQN arm as the experiment's study file states them (key -> algorithm and
-        overrides of its block); ``None``: :data:`STATED_ARMS`
+    :param stated: The BDQN arms and the DQN arms as the experiment's study file states them (key -> algorithm and
+        overrides of its block): the first DQN arm is DQN as the thesis ran it, a further one a DQN variant, kept as
+        stated; ``None``: :data:`STATED_ARMS`
     :return: The arms
     """
     stated = STATED_ARMS if stated is None else stated
@@ -110,8 +112,8 @@ def comparison_arms(env_id: str, stated: Mapping[str, tuple[str, dict[str, Any]]
         if algo == "bdqn"
     )
     dqn_arms = [(key, dict(overrides)) for key, (algo, overrides) in stated.items() if algo == "dqn_baseline"]
-    if len(dqn_arms) != 1 or not bdqn_arms:
-        raise ValueError(f"a comparison states BDQN arms and one DQN arm, got {dict(stated)}")
+    if not dqn_arms or not bdqn_arms:
+        raise ValueError(f"a comparison states BDQN arms and at least one DQN arm, got {dict(stated)}")
     thesis_dqn = Arm(dqn_arms[0][0], "dqn_baseline", dqn_arms[0][1], _steps_per_env_step(dqn_block, dqn_arms[0][1]))
     matched: list[Arm] = []
     for arm in bdqn_arms:
@@ -122,7 +124,10 @@ def comparison_arms(env_id: str, stated: Mapping[str, tuple[str, dict[str, Any]]
         if settings.get("train_freq", 1) != dqn_block.get("train_freq", 1):
             overrides["train_freq"] = settings.get("train_freq", 1)
         matched.append(Arm(f"dqn_gs{_count(arm.gradient_steps)}", "dqn_baseline", overrides, arm.gradient_steps))
-    return (*bdqn_arms, *matched, thesis_dqn)
+    variants = [
+        Arm(key, "dqn_baseline", overrides, _steps_per_env_step(dqn_block, overrides)) for key, overrides in dqn_arms[1:]
+    ]
+    return (*bdqn_arms, *matched, *variants, thesis_dqn)
 
 
 def comparisons(arms: tuple[Arm, ...] | list[Arm]) -> list[tuple[str, str, bool]]:

@@ -11,8 +11,8 @@ The settings are the study file ``research/studies/corrective_pendulum.yml`` (:d
 ``run`` goes through the harness's runner (:func:`~research.harness.backends.run_specs`: resumable, one torch thread
 per process); ``collect`` writes a row per run and iteration; ``report`` rewrites the page's generated section from
 that file alone: per hidden size and arm the mean over seeds of each run's late-window score (its mean greedy score
-over the study's ``late`` iterations) and of its final score, with 95% bootstrap intervals, and the verdict of the
-study's comparison (the chosen setting against DQN at its gradient steps) from the interval of the difference.
+over the study's ``late`` iterations) and of its final score, with 95% bootstrap intervals, and the verdict of
+each of the study's comparisons (a setting against DQN at its gradient steps) from the interval of the difference.
 """
 
 import argparse
@@ -55,8 +55,12 @@ def read_study(path: Path = STUDY_FILE) -> dict[str, Any]:
     if set(study) != _KEYS:
         raise ValueError(f"{path}: the keys must be {sorted(_KEYS)}, got {sorted(study)}")
     known = {arm.key for arm in arms(study)}
-    if not set(study["compare"]) <= known or len(study["compare"]) != 2:
-        raise ValueError(f"{path}: compare must name two of the arms {sorted(known)}, got {study['compare']!r}")
+    pairs = study["compare"]
+    if (
+        not (isinstance(pairs, list) and pairs and all(isinstance(pair, list) and len(pair) == 2 for pair in pairs))
+        or not {arm for pair in pairs for arm in pair} <= known
+    ):
+        raise ValueError(f"{path}: compare must be a list of pairs of the arms {sorted(known)}, got {pairs!r}")
     return study
 
 
@@ -146,9 +150,20 @@ def section(table: pd.DataFrame, study: dict[str, Any]) -> str:
                 f"| {final_ci[0]:.1f} [{final_ci[1]:.1f}, {final_ci[2]:.1f}] | {len(group)} "
                 f"| {group.gradient_steps.iloc[0]:g} | {group.train_time_s.mean():.1f} s |"
             )
-    first, second = study["compare"]
+    sentences = [_comparison(runs, study["hidden"], first, second) for first, second in study["compare"]]
+    seeds = sorted(set(runs.seed))
+    commits = ", ".join(sorted(set(table.commit.astype(str))))
+    lines += [line for sentence in sentences for line in ("", sentence)] + [
+        "",
+        f"{len(runs)} runs on seeds {seeds[0]}-{seeds[-1]}, made at {commits} (`docs/data/corrective_pendulum.csv`).",
+    ]
+    return "\n".join(lines)
+
+
+def _comparison(runs: pd.DataFrame, hidden_sizes: Sequence[int], first: str, second: str) -> str:
+    """The sentence of one comparison: per hidden size the difference of the late-window scores and its side."""
     verdicts = []
-    for hidden in study["hidden"]:
+    for hidden in hidden_sizes:
         a = runs[(runs.arm == first) & (runs.hidden == hidden)].sort_values("seed").late_mean.to_numpy()
         b = runs[(runs.arm == second) & (runs.hidden == hidden)].sort_values("seed").late_mean.to_numpy()
         if not (a.size and b.size):
@@ -156,16 +171,10 @@ def section(table: pd.DataFrame, study: dict[str, Any]) -> str:
             continue
         difference, low, high = bootstrap_difference_ci(a, b)
         verdicts.append(f"at {hidden} hidden {difference:+.1f} [{low:+.1f}, {high:+.1f}]: `{first}` {side(low, high)}")
-    seeds = sorted(set(runs.seed))
-    commits = ", ".join(sorted(set(table.commit.astype(str))))
-    lines += [
-        "",
+    return (
         f"`{first}` against `{second}` (equal gradient steps), the difference of the late-window scores with its 95% "
-        f"bootstrap interval over the seeds: {'; '.join(verdicts)}.",
-        "",
-        f"{len(runs)} runs on seeds {seeds[0]}-{seeds[-1]}, made at {commits} (`docs/data/corrective_pendulum.csv`).",
-    ]
-    return "\n".join(lines)
+        f"bootstrap interval over the seeds: {'; '.join(verdicts)}."
+    )
 
 
 def report(data: Path, page: Path, study: dict[str, Any]) -> None:

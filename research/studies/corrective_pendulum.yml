@@ -24,6 +24,10 @@ arms:
     overrides: {policy_kwargs: {layer_norm: true}, n_steps: 3}
   bdqn: {algo: bdqn, why: "the Pendulum block alone (hyperparams/bdqn.yml, the project's defaults)"}
   dqn: {algo: dqn_baseline, why: "DQN as the thesis ran it (hyperparams/dqn_baseline.yml: one gradient step)"}
+  dqn_gs2_n3:
+    algo: dqn_baseline
+    why: "DQN at the BDQN block's 2 gradient steps per environment step with n_steps=3, beside bdqn_ln_n3: what n-step returns give DQN"
+    overrides: {gradient_steps: 2, n_steps: 3}
 
 hidden: [10, 20]
 
@@ -37,5 +41,5 @@ protocol:
   # the score of a run: its mean greedy score over iterations 20-30 (the learning-quality study's late window)
   late: [20, 30]
 
-# The comparison the verdicts are stated for: the chosen setting against DQN at its gradient steps, per hidden size
-compare: [bdqn_ln, dqn_gs2]
+# The comparisons the verdicts are stated for, each a setting against DQN at its gradient steps, per hidden size
+compare: [[bdqn_ln, dqn_gs2], [bdqn_ln_n3, dqn_gs2], [bdqn_ln_n3, dqn_gs2_n3]]

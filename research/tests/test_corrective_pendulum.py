@@ -20,8 +20,8 @@ def study() -> dict:
 
 def test_the_runs_are_every_arm_at_equal_gradient_steps_on_seeds_that_chose_nothing(study: dict) -> None:
     specs = corrective_pendulum.specs(study)
-    assert len(specs) == len({spec.run_id for spec in specs}) == 5 * 2 * 10
-    assert {spec.variant for spec in specs} == {"bdqn_ln", "bdqn_ln_n3", "bdqn", "dqn_gs2", "dqn"}
+    assert len(specs) == len({spec.run_id for spec in specs}) == 6 * 2 * 10
+    assert {spec.variant for spec in specs} == {"bdqn_ln", "bdqn_ln_n3", "bdqn", "dqn_gs2", "dqn_gs2_n3", "dqn"}
     assert {spec.hidden for spec in specs} == {10, 20}
     seeds = {spec.seed for spec in specs}
     assert seeds == set(range(10, 20)) and not seeds & (set(range(10)) | {100, 101, 102})
@@ -30,7 +30,9 @@ def test_the_runs_are_every_arm_at_equal_gradient_steps_on_seeds_that_chose_noth
     assert chosen["policy_kwargs"] == {**block["policy_kwargs"], "layer_norm": True} == {
         "net_arch": [10], "residual_init": "zero_output", "layer_norm": True
     }  # fmt: skip
-    assert settings["bdqn_ln_n3", 10]["n_steps"] == 3 and settings["bdqn_ln_n3", 10]["policy_kwargs"] == chosen["policy_kwargs"]
+    assert (
+        settings["bdqn_ln_n3", 10]["n_steps"] == 3 and settings["bdqn_ln_n3", 10]["policy_kwargs"] == chosen["policy_kwargs"]
+    )
     # the comparison's DQN takes the BDQN block's gradient steps; the thesis' DQN one
     assert (
         chosen["gradient_steps"] == settings["dqn_gs2", 20]["gradient_steps"] == 2 == 2 * settings["dqn", 20]["gradient_steps"]
@@ -42,7 +44,11 @@ def test_the_runs_are_every_arm_at_equal_gradient_steps_on_seeds_that_chose_noth
 
 @pytest.mark.parametrize(
     ("change", "message"),
-    [({"grid": [1]}, "the keys must be"), ({"compare": ["bdqn_ln", "dqn_gs3"]}, "compare must name two of the arms")],
+    [
+        ({"grid": [1]}, "the keys must be"),
+        ({"compare": [["bdqn_ln", "dqn_gs3"]]}, "compare must be a list of pairs of the arms"),
+        ({"compare": ["bdqn_ln", "dqn_gs2"]}, "compare must be a list of pairs"),
+    ],
 )
 def test_a_bad_study_file_names_the_key(tmp_path: Path, study: dict, change: dict, message: str) -> None:
     bad = tmp_path / "bad.yml"
@@ -75,10 +81,17 @@ def test_the_section_gives_each_arm_s_interval_and_the_verdict_the_interval_says
     for (arm, hidden), group in runs.groupby(["arm", "hidden"]):
         mean, low, high = bootstrap_ci(group.late_mean.to_numpy())
         assert f"| {hidden} | `{arm}` | {mean:.1f} [{low:.1f}, {high:.1f}] |" in text
-    a, b = (runs[(runs.arm == arm) & (runs.hidden == 10)].sort_values("seed").late_mean.to_numpy() for arm in study["compare"])
+    a, b = (
+        runs[(runs.arm == arm) & (runs.hidden == 10)].sort_values("seed").late_mean.to_numpy() for arm in study["compare"][0]
+    )
     difference, low, high = bootstrap_difference_ci(a, b)
     assert low > 0 and f"at 10 hidden {difference:+.1f} [{low:+.1f}, {high:+.1f}]: `bdqn_ln` ahead" in text
     assert "at 20 hidden" in text and "`bdqn_ln` not distinguishable." in text
+    # a comparison sentence per pair of the study file: the second's arm has no runs in this table
+    assert (
+        "`bdqn_ln_n3` against `dqn_gs2` (equal gradient steps)" in text
+        and "at 10 hidden: not run; at 20 hidden: not run." in text
+    )
     assert "80 runs on seeds 10-19, made at abc" in text
 
 
@@ -101,12 +114,12 @@ def test_a_run_and_its_data_file(tmp_path: Path, study: dict) -> None:
     small = copy.deepcopy(study)
     small["protocol"] = dict(C=200, iterations=1, late=[1, 1])
     small["hidden"], small["seeds"]["held_out"] = [4], [10]
-    with pytest.raises(SystemExit, match=r"5 of 5 runs not finished \(run first\)"):
+    with pytest.raises(SystemExit, match=r"6 of 6 runs not finished \(run first\)"):
         corrective_pendulum.collect(tmp_path / "runs", tmp_path / "data.csv", small)
     corrective_pendulum.run(tmp_path / "runs", 1, small)
     table = corrective_pendulum.collect(tmp_path / "runs", tmp_path / "data.csv", small)
     assert list(table.columns) == ["arm", *corrective_pendulum.COLUMNS, "commit"]
-    assert sorted(table.arm) == ["bdqn", "bdqn_ln", "bdqn_ln_n3", "dqn", "dqn_gs2"] and set(table.iteration) == {1}
+    assert sorted(table.arm) == ["bdqn", "bdqn_ln", "bdqn_ln_n3", "dqn", "dqn_gs2", "dqn_gs2_n3"] and set(table.iteration) == {1}
     assert table.score.between(-2000.0, 0.0).all() and table.commit.notna().all()
     assert pd.read_csv(tmp_path / "data.csv").shape == table.shape
 
