@@ -113,21 +113,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The pages with generated sections, which ``report`` rewrites by default (paths from the repository's root)
+REPORT_PAGES = (
+    "docs/results.md",
+    "docs/beyond_the_thesis.md",
+    "docs/learning_quality.md",
+    "docs/benchmark.md",
+    "docs/modules/bdqn.md",
+)
+
+
 def build_report_parser() -> argparse.ArgumentParser:
     """The parser of ``python -m research report``."""
     parser = argparse.ArgumentParser(
         prog=f"{PROG} report",
         description=(
-            "Rewrite the generated sections of the results pages and the learning-quality page (tables, intervals, "
-            "verdicts) from the per-run data files alone."
+            "Rewrite the generated sections of the documentation's pages (tables, intervals, verdicts and their "
+            "figures) from the per-run data files alone."
         ),
     )
     parser.add_argument("--data", default="docs/data", help="the folder of the data files (default: docs/data)")
     parser.add_argument(
         "--page",
         nargs="+",
-        default=["docs/results.md", "docs/beyond_the_thesis.md", "docs/learning_quality.md"],
-        help="the pages to rewrite (default: docs/results.md docs/beyond_the_thesis.md docs/learning_quality.md)",
+        default=list(REPORT_PAGES),
+        help=f"the pages to rewrite (default: {' '.join(REPORT_PAGES)})",
     )
     parser.add_argument("--print", action="store_true", help="print the sections instead of rewriting the page")
     return parser
@@ -140,6 +150,7 @@ def report_main(argv: Sequence[str]) -> int:
     :param argv: Arguments after ``report``
     :return: Exit status
     """
+    from research.report import classic_report
     from research.report.lunar_lander_report import draw_lunar_lander_search
     from research.report.results_page import page_sections, render, update_page
 
@@ -168,6 +179,9 @@ def report_main(argv: Sequence[str]) -> int:
             drawn_into.add(images)
             figures = draw_lunar_lander_search(args.data, images)
             print(f"{page}: drew {', '.join(str(figure) for figure in figures) or 'no figure (no runs on disk)'}")
+        if "benchmark" in names:
+            figures = classic_report.draw(Path(args.data), images)
+            print(f"{page}: drew {', '.join(str(figure) for figure in figures)}")
     return 0
 
 

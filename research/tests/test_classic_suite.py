@@ -14,6 +14,7 @@ from research.harness.classic_suite import PREVIOUS
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 from research.harness.study_file import StudyFileError
 from research.report import classic_report, corrective_search
+from research.report.pages import BEGIN, END
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -137,11 +138,9 @@ def test_report_recomputes_the_page_from_the_data(tmp_path: Path, monkeypatch: p
     curves.to_csv(tmp_path / "classic_suite_curves.csv", index=False)
     page = tmp_path / "benchmark.md"
     page.write_text(
-        f"# head\n\n{classic_report.STATUS_BEGIN}\nold\n{classic_report.STATUS_END}\n\n"
-        f"{classic_report.BEGIN}\nold\n{classic_report.END}\n\n## Why\n"
+        f"# head\n\n{BEGIN.format(name='benchmark-status')}\nold\n{END.format(name='benchmark-status')}\n\n"
+        f"{BEGIN.format(name='benchmark')}\nold\n{END.format(name='benchmark')}\n\n## Why\n"
     )
-    monkeypatch.setattr(classic_report, "REPO", tmp_path)
-    (tmp_path / "docs" / "images").mkdir(parents=True)
     classic_report.main(["--data", str(tmp_path), "--page", str(page)])
     text = page.read_text()
     assert text.startswith("# head") and text.endswith("## Why\n") and "old" not in text
@@ -160,8 +159,9 @@ def test_report_recomputes_the_page_from_the_data(tmp_path: Path, monkeypatch: p
         if "| [" in line and "IQM" not in line and line.count("|") == 4
     }
     assert iqm["dqn"] == pytest.approx(1.0, abs=0.02) and iqm["bdqn"] == pytest.approx(0.5, abs=0.02)
+    # the figures next to the page, as python -m research report draws them
     for image in ("benchmark_curves.png", "benchmark_profile.png"):
-        assert (tmp_path / "docs" / "images" / image).stat().st_size > 10_000
+        assert (tmp_path / "images" / image).stat().st_size > 10_000
     # without a timing sitting the verdicts give the reporting runs' CPU times, said to be from other sittings
     assert text.count("not timed in the timing sitting: CPU time of learn 1.00x DQN's over the reporting runs") == 4
     assert "Timing sitting" not in text
@@ -187,10 +187,8 @@ def test_report_takes_wall_times_from_the_timing_sitting(tmp_path: Path, monkeyp
     assert bdqn_acrobot.split("|")[8:11] == [" -90.0 ", f" {reported:.1f} ", " 2.00x "]
     page = tmp_path / "benchmark.md"
     page.write_text(
-        f"{classic_report.STATUS_BEGIN}\n{classic_report.STATUS_END}\n{classic_report.BEGIN}\n{classic_report.END}\n"
+        "".join(f"{BEGIN.format(name=name)}\n{END.format(name=name)}\n" for name in ("benchmark-status", "benchmark"))
     )
-    monkeypatch.setattr(classic_report, "REPO", tmp_path)
-    (tmp_path / "docs" / "images").mkdir(parents=True)
     classic_report.main(["--data", str(tmp_path), "--page", str(page)])
     text = page.read_text()
     assert "wall time of learn 1.20x DQN's in the timing sitting" in text and "within the allowance of 1.5x" in text

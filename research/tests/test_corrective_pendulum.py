@@ -10,6 +10,7 @@ import yaml
 
 from research.harness.runner import resolve_hyperparams
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
+from research.report.pages import BEGIN, END
 from research.studies import corrective_pendulum
 
 
@@ -101,12 +102,11 @@ def test_report_rewrites_only_the_generated_section(tmp_path: Path, study: dict)
     page.write_text("before\n")
     with pytest.raises(SystemExit, match="has no generated section"):
         corrective_pendulum.report(data, page, study)
-    page.write_text(f"before\n{corrective_pendulum.BEGIN}\nold\n{corrective_pendulum.END}\nafter\n")
+    begin, end = (marker.format(name=corrective_pendulum.SECTION) for marker in (BEGIN, END))
+    page.write_text(f"before\n{begin}\nold\n{end}\nafter\n")
     corrective_pendulum.report(data, page, study)
     text = page.read_text()
-    assert text.startswith(f"before\n{corrective_pendulum.BEGIN}\n| hidden |") and text.endswith(
-        f"{corrective_pendulum.END}\nafter\n"
-    )
+    assert text.startswith(f"before\n{begin}\n| hidden |") and text.endswith(f"{end}\nafter\n")
     assert "old" not in text
 
 
@@ -119,7 +119,9 @@ def test_a_run_and_its_data_file(tmp_path: Path, study: dict) -> None:
     corrective_pendulum.run(tmp_path / "runs", 1, small)
     table = corrective_pendulum.collect(tmp_path / "runs", tmp_path / "data.csv", small)
     assert list(table.columns) == ["arm", *corrective_pendulum.COLUMNS, "commit"]
-    assert sorted(table.arm) == ["bdqn", "bdqn_ln", "bdqn_ln_n3", "dqn", "dqn_gs2", "dqn_gs2_n3"] and set(table.iteration) == {1}
+    assert sorted(table.arm) == ["bdqn", "bdqn_ln", "bdqn_ln_n3", "dqn", "dqn_gs2", "dqn_gs2_n3"] and set(table.iteration) == {
+        1
+    }
     assert table.score.between(-2000.0, 0.0).all() and table.commit.notna().all()
     assert pd.read_csv(tmp_path / "data.csv").shape == table.shape
 
@@ -130,6 +132,6 @@ def test_the_page_recomputes_from_the_committed_data(tmp_path: Path, study: dict
     corrective_pendulum.report(corrective_pendulum.DATA, page, study)
     assert page.read_text() == corrective_pendulum.PAGE.read_text()
     table = pd.read_csv(corrective_pendulum.DATA)
-    # every arm at both hidden sizes on the ten seeds, 30 iterations each, at one commit
+    # every arm at both hidden sizes on the ten seeds, 30 iterations each, each arm at one commit
     assert table.groupby(["arm", "hidden"]).seed.nunique().eq(10).all() and set(table.iteration) == set(range(1, 31))
-    assert len(table) == 80 * 30 and table.commit.nunique() == 1
+    assert len(table) == 120 * 30 and table.groupby("arm").commit.nunique().eq(1).all()

@@ -26,19 +26,11 @@ from research.harness.data import read_data, tidy_rows, write_data
 from research.studies.learning_quality import PENDULUM_DEFAULTS
 from research.report.lunar_lander_report import LUNAR_SEARCH_FIGURES, draw_lunar_lander_search
 from research.studies.lunar_lander_search import write_run_files
-from research.harness.cli import main as experiment_main
+from research.harness.cli import REPORT_PAGES, main as experiment_main
 from research.report.published import Published, load, missing
 from research.harness.registry import EXPERIMENTS, publish_rerun, reproducing_command, run_experiment
-from research.report.results_page import (
-    BEGIN,
-    END,
-    render,
-    replace_sections,
-    rerun_text,
-    page_sections,
-    section_names,
-    update_page,
-)
+from research.report.pages import BEGIN, END, replace_sections, section_names
+from research.report.results_page import render, rerun_text, page_sections, update_page
 from research.harness.runner import ROW_COLUMNS, RunSpec, seed_text
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci, wall_times_per_arm
 from research.report.thesis_sections import RENDERERS
@@ -921,11 +913,12 @@ def test_lunar_lander_search_figures_come_from_the_run_files(tmp_path):
 
 def test_pages_are_what_their_data_give(tmp_path):
     # the pages in the repository are current: regenerating them from docs/data changes nothing
-    for name in ("results.md", "beyond_the_thesis.md", "learning_quality.md"):
+    for name in REPORT_PAGES:
         page = tmp_path / name
-        shutil.copyfile(DOCS / name, page)
+        page.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(DOCS.parent / name, page)
         update_page(page, DOCS / "data")
-        assert page.read_text() == (DOCS / name).read_text(), name
+        assert page.read_text() == (DOCS.parent / name).read_text(), name
 
 
 def test_the_page_names_the_command_without_its_folders():
