@@ -88,6 +88,20 @@ class IndexedReplayBufferSamples(NamedTuple):
     previous_next_target_q: th.Tensor | None = None
 
 
+def _check_indexing(n_steps: int, gamma: float, optimize_memory_usage: bool) -> None:
+    """
+    Check an indexed buffer's n-step settings.
+
+    :raises ValueError: Naming the setting and its allowed values
+    """
+    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+    if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.number)) or not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
+    if n_steps > 1 and optimize_memory_usage:
+        raise ValueError("n_steps > 1 is not supported with optimize_memory_usage=True")
+
+
 class IndexedSamplingMixin:
     """
     Sampling by flat storage indices ``position * n_envs + env``, with optional n-step returns, for SB3 replay
@@ -127,6 +141,7 @@ class IndexedSamplingMixin:
         n_steps: int = 1,
         gamma: float = 0.99,
     ) -> None:
+        _check_indexing(n_steps, gamma, optimize_memory_usage)
         # SB3's ReplayBuffer or DictReplayBuffer: the base after this mixin in each subclass, unknown to the checker here
         super().__init__(  # type: ignore[call-arg]
             buffer_size,
@@ -140,12 +155,6 @@ class IndexedSamplingMixin:
         self._init_indexing(n_steps, gamma)
 
     def _init_indexing(self, n_steps: int, gamma: float) -> None:
-        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-            raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
-        if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.number)) or not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
-        if n_steps > 1 and self.optimize_memory_usage:
-            raise ValueError("n_steps > 1 is not supported with optimize_memory_usage=True")
         self.n_steps = int(n_steps)
         self.gamma = float(gamma)
         self.target_cache = None
@@ -382,32 +391,11 @@ class IndexedNStepReplayBuffer(IndexedReplayBuffer, NStepReplayBuffer):  # type:
     :param gamma: Discount factor of the n-step returns
     """
 
-    def __init__(
-        self,
-        buffer_size: int,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        device: th.device | str = "auto",
-        n_envs: int = 1,
-        optimize_memory_usage: bool = False,
-        handle_timeout_termination: bool = True,
-        n_steps: int = 3,
-        gamma: float = 0.99,
-    ) -> None:
-        if optimize_memory_usage:
-            # before SB3's NotImplementedError: the message of the other indexed buffers
-            raise ValueError("n_steps > 1 is not supported with optimize_memory_usage=True")
-        super().__init__(
-            buffer_size,
-            observation_space,
-            action_space,
-            device=device,
-            n_envs=n_envs,
-            optimize_memory_usage=optimize_memory_usage,
-            handle_timeout_termination=handle_timeout_termination,
-            n_steps=n_steps,
-            gamma=gamma,
-        )
+    def __init__(self, *args: Any, n_steps: int = 3, gamma: float = 0.99, **kwargs: Any) -> None:
+        # SB3's NStepReplayBuffer signature; optimize_memory_usage=True is refused before SB3's NotImplementedError,
+        # with the message of the other indexed buffers (_check_indexing). args hold at most the 7 settings before
+        # n_steps, which the checker cannot know
+        super().__init__(*args, n_steps=n_steps, gamma=gamma, **kwargs)  # type: ignore[misc]
 
 
 class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):  # type: ignore[misc]
