@@ -162,6 +162,17 @@ stages:
         overrides: {n_steps: 3}
         arms:
           bdqn_ln_n3: {arm: bdqn_zoo, policy_kwargs: "dict(net_arch=[256, 256], layer_norm=True)"}
+  screen_dropin_envs_defaults:
+    what: >-
+      BDQN's defaults as they are (no option added) with RL Zoo's DQN blocks of CartPole-v1, MountainCar-v0 and
+      LunarLander-v3 (two-layer members), beside screen_dropin_envs_ln_n3's runs on the same seeds: is layer norm with
+      n_steps=3 better than the defaults for a user who swaps DQN for BDQN, as a change of the defaults needs
+    seeds: search
+    chose: nothing yet
+    groups:
+      - envs: [CartPole-v1, MountainCar-v0, LunarLander-v3]
+        arms:
+          bdqn: {arm: bdqn_zoo}
   report_dropin_ln_cons:
     what: >-
       the drop-in setting without target differences (layer norm, consolidation, n_steps=3: the best mean of
