@@ -22,6 +22,10 @@ arms:
     algo: bdqn
     why: "the simplest drop-in setting reaching the Acrobot-v1 bar on both seed sets of the classic suite: layer_norm=True, n_steps=3"
     overrides: {policy_kwargs: {layer_norm: true}, n_steps: 3}
+  bdqn_n3:
+    algo: bdqn
+    why: "n_steps=3 without LayerNorm, beside bdqn_ln_n3: what of its gain is the n-step returns'"
+    overrides: {n_steps: 3}
   bdqn: {algo: bdqn, why: "the Pendulum block alone (hyperparams/bdqn.yml, the project's defaults)"}
   dqn: {algo: dqn_baseline, why: "DQN as the thesis ran it (hyperparams/dqn_baseline.yml: one gradient step)"}
   dqn_gs2_n3:
@@ -42,4 +46,4 @@ protocol:
   late: [20, 30]
 
 # The comparisons the verdicts are stated for, each a setting against DQN at its gradient steps, per hidden size
-compare: [[bdqn_ln, dqn_gs2], [bdqn_ln_n3, dqn_gs2], [bdqn_ln_n3, dqn_gs2_n3]]
+compare: [[bdqn_ln, dqn_gs2], [bdqn_ln_n3, dqn_gs2], [bdqn_ln_n3, dqn_gs2_n3], [bdqn_n3, dqn_gs2_n3], [bdqn_ln_n3, bdqn_n3]]

@@ -21,8 +21,8 @@ def study() -> dict:
 
 def test_the_runs_are_every_arm_at_equal_gradient_steps_on_seeds_that_chose_nothing(study: dict) -> None:
     specs = corrective_pendulum.specs(study)
-    assert len(specs) == len({spec.run_id for spec in specs}) == 6 * 2 * 10
-    assert {spec.variant for spec in specs} == {"bdqn_ln", "bdqn_ln_n3", "bdqn", "dqn_gs2", "dqn_gs2_n3", "dqn"}
+    assert len(specs) == len({spec.run_id for spec in specs}) == 7 * 2 * 10
+    assert {spec.variant for spec in specs} == {"bdqn_ln", "bdqn_ln_n3", "bdqn_n3", "bdqn", "dqn_gs2", "dqn_gs2_n3", "dqn"}
     assert {spec.hidden for spec in specs} == {10, 20}
     seeds = {spec.seed for spec in specs}
     assert seeds == set(range(10, 20)) and not seeds & (set(range(10)) | {100, 101, 102})
@@ -114,12 +114,12 @@ def test_a_run_and_its_data_file(tmp_path: Path, study: dict) -> None:
     small = copy.deepcopy(study)
     small["protocol"] = dict(C=200, iterations=1, late=[1, 1])
     small["hidden"], small["seeds"]["held_out"] = [4], [10]
-    with pytest.raises(SystemExit, match=r"6 of 6 runs not finished \(run first\)"):
+    with pytest.raises(SystemExit, match=r"7 of 7 runs not finished \(run first\)"):
         corrective_pendulum.collect(tmp_path / "runs", tmp_path / "data.csv", small)
     corrective_pendulum.run(tmp_path / "runs", 1, small)
     table = corrective_pendulum.collect(tmp_path / "runs", tmp_path / "data.csv", small)
     assert list(table.columns) == ["arm", *corrective_pendulum.COLUMNS, "commit"]
-    assert sorted(table.arm) == ["bdqn", "bdqn_ln", "bdqn_ln_n3", "dqn", "dqn_gs2", "dqn_gs2_n3"] and set(table.iteration) == {
+    assert sorted(table.arm) == ["bdqn", "bdqn_ln", "bdqn_ln_n3", "bdqn_n3", "dqn", "dqn_gs2", "dqn_gs2_n3"] and set(table.iteration) == {
         1
     }
     assert table.score.between(-2000.0, 0.0).all() and table.commit.notna().all()
