@@ -134,4 +134,4 @@ def test_the_page_recomputes_from_the_committed_data(tmp_path: Path, study: dict
     table = pd.read_csv(corrective_pendulum.DATA)
     # every arm at both hidden sizes on the ten seeds, 30 iterations each, each arm at one commit
     assert table.groupby(["arm", "hidden"]).seed.nunique().eq(10).all() and set(table.iteration) == set(range(1, 31))
-    assert len(table) == 120 * 30 and table.groupby("arm").commit.nunique().eq(1).all()
+    assert len(table) == 140 * 30 and table.groupby("arm").commit.nunique().eq(1).all()
