@@ -119,9 +119,8 @@ def test_a_run_and_its_data_file(tmp_path: Path, study: dict) -> None:
     corrective_pendulum.run(tmp_path / "runs", 1, small)
     table = corrective_pendulum.collect(tmp_path / "runs", tmp_path / "data.csv", small)
     assert list(table.columns) == ["arm", *corrective_pendulum.COLUMNS, "commit"]
-    assert sorted(table.arm) == ["bdqn", "bdqn_ln", "bdqn_ln_n3", "bdqn_n3", "dqn", "dqn_gs2", "dqn_gs2_n3"] and set(table.iteration) == {
-        1
-    }
+    assert sorted(table.arm) == ["bdqn", "bdqn_ln", "bdqn_ln_n3", "bdqn_n3", "dqn", "dqn_gs2", "dqn_gs2_n3"]
+    assert set(table.iteration) == {1}
     assert table.score.between(-2000.0, 0.0).all() and table.commit.notna().all()
     assert pd.read_csv(tmp_path / "data.csv").shape == table.shape
 
