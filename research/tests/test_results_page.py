@@ -99,6 +99,20 @@ def test_comparisons_pair_equal_gradient_steps():
     assert ALGORITHM_2["gradient_steps"] == 1
 
 
+def test_a_stated_dqn_variant_is_kept_as_stated():
+    # the first DQN arm is the thesis' DQN (last in the tables); a further one keeps its overrides, after the matched DQN
+    stated = {
+        "bdqn": ("bdqn", {}),
+        "dqn": ("dqn_baseline", {}),
+        "dqn_n3": ("dqn_baseline", {"gradient_steps": 2, "n_steps": 3}),
+    }
+    arms = comparison_arms(PENDULUM_SWING_UP_ID, stated)
+    assert [arm.key for arm in arms] == ["bdqn", "dqn_gs2", "dqn_n3", "dqn"]
+    assert arms[2].overrides == {"gradient_steps": 2, "n_steps": 3} and arms[2].gradient_steps == 2 == arms[1].gradient_steps
+    with pytest.raises(ValueError, match="at least one DQN arm"):
+        comparison_arms(PENDULUM_SWING_UP_ID, {"bdqn": ("bdqn", {})})
+
+
 def test_arms_refuse_blocks_without_integer_steps(monkeypatch):
     monkeypatch.setattr(arms_module, "load_hyperparams", lambda algo, env_id: dict(train_freq=(1, "episode")))
     with pytest.raises(ValueError, match="train_freq"):
@@ -919,6 +933,18 @@ def test_pages_are_what_their_data_give(tmp_path):
         shutil.copyfile(DOCS.parent / name, page)
         update_page(page, DOCS / "data")
         assert page.read_text() == (DOCS.parent / name).read_text(), name
+
+
+def test_report_draws_the_benchmark_figures_next_to_its_page(tmp_path):
+    # the benchmark page through the one report command: its text unchanged, its three figures next to it, PNGs of the
+    # size of those in docs/images (the bytes depend on matplotlib's version)
+    page = tmp_path / "benchmark.md"
+    shutil.copyfile(DOCS / "benchmark.md", page)
+    assert research_main(["report", "--data", str(DOCS / "data"), "--page", str(page)]) == 0
+    assert page.read_text() == (DOCS / "benchmark.md").read_text()
+    for name in ("benchmark_curves.png", "benchmark_profile.png", "benchmark_members.png"):
+        drawn, committed = ((folder / name).read_bytes()[:24] for folder in (tmp_path / "images", DOCS / "images"))
+        assert drawn[:8] == b"\x89PNG\r\n\x1a\n" and drawn[16:24] == committed[16:24], name
 
 
 def test_the_page_names_the_command_without_its_folders():
