@@ -28,7 +28,7 @@ import yaml
 from research.harness.classic_suite import ENVS, GOAL as ZOO_BAR, PREVIOUS
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 from research.report.pages import rewrite_page
-from research.report.verdicts import AGAINST, side
+from research.report.verdicts import AGAINST, plural, side
 
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -158,7 +158,7 @@ def _score_rows(frame: pd.DataFrame) -> list[str]:
     for (env_id, arm), group in frame.groupby(["env_id", "arm"], sort=True):
         scores = {int(seed): float(score) for seed, score in zip(group.seed, group.final_mean, strict=True)}
         cells = [f"{scores[seed]:.1f}" if seed in scores else "not run" for seed in seeds]
-        mean = f"{np.mean(list(scores.values())):.1f}" if len(scores) == len(seeds) else f"({len(scores)} seeds)"
+        mean = f"{np.mean(list(scores.values())):.1f}" if len(scores) == len(seeds) else f"({plural(len(scores), 'seed')})"
         steps = f"{int(group.gradient_steps.iloc[0]):,}"
         lines.append(
             f"| {env_id} | `{arm.split('/')[-1]}` | " + " | ".join(cells) + f" | {mean} | {steps} | "
@@ -196,7 +196,7 @@ def _block_rows(frame: pd.DataFrame) -> list[str]:
             complete = len(scores) == len(seeds)
             if complete:
                 means[name] = float(np.mean(list(scores.values())))
-            mean = f"{means[name]:.1f}" if complete else f"({len(scores)} seeds)"
+            mean = f"{means[name]:.1f}" if complete else f"({plural(len(scores), 'seed')})"
             lines.append(
                 f"| {env_id} | `{name}` | " + " | ".join(cells) + f" | {mean} | {group.final_fit_error.mean():.2f} | "
                 f"{group.final_residual_rms.mean():.3g} | {group.start_value_predicted.mean():.1f} / "

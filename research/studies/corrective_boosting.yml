@@ -156,7 +156,9 @@ stages:
       CartPole-v1, MountainCar-v0 and LunarLander-v3 as they are (two-layer members), beside screen_dropin_envs' and
       screen_dropin_envs_ln's dqn_n3 runs on the same seeds: does it carry over where the consolidated one did not
     seeds: search
-    chose: nothing yet
+    chose: >-
+      nothing: behind DQN with n_steps=3 on all three (CartPole-v1 248.9 against 473.1, MountainCar-v0 -143.3 against
+      -99.4, LunarLander-v3 23.8 against 178.9), at 4 to 8 times its wall time
     groups:
       - envs: [CartPole-v1, MountainCar-v0, LunarLander-v3]
         overrides: {n_steps: 3}
@@ -168,7 +170,12 @@ stages:
       LunarLander-v3 (two-layer members), beside screen_dropin_envs_ln_n3's runs on the same seeds: is layer norm with
       n_steps=3 better than the defaults for a user who swaps DQN for BDQN, as a change of the defaults needs
     seeds: search
-    chose: nothing yet
+    chose: >-
+      nothing as a default: layer norm with n_steps=3 is ahead of the defaults on CartPole-v1 (248.9 against 122.7)
+      and MountainCar-v0 (-143.3 against -200.0); LunarLander-v3 is open (7 of the 9 runs made, at 06c7361: seeds 101
+      and 102 of LunarLander-v3 were stopped unfinished; seed 100 scores 17.0). n_steps=3 as a default would refuse
+      optimize_memory_usage=True, which SB3's DQN accepts; the BDQN page tells a user who swaps DQN for BDQN what the
+      two settings give
     groups:
       - envs: [CartPole-v1, MountainCar-v0, LunarLander-v3]
         arms:
