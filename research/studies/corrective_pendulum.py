@@ -1,7 +1,8 @@
 """
-The corrective study's check on the thesis' Swing-Up Pendulum: the setting chosen on the classic suite
-(``layer_norm=True``) against DQN at equal gradient steps, at 10 and 20 hidden neurons, on seeds no choice was made
-on, with the thesis' protocol (section 4.2: after every iteration of ``C`` steps the greedy policy over 5 episodes).
+The corrective study's check on the thesis' Swing-Up Pendulum: the settings chosen on the classic suite
+(``layer_norm=True`` on the blocks; with ``n_steps=3`` for the drop-in check) against DQN at equal gradient steps, at
+10 and 20 hidden neurons, on seeds no choice was made on, with the thesis' protocol (section 4.2: after every
+iteration of ``C`` steps the greedy policy over 5 episodes).
 The settings are the study file ``research/studies/corrective_pendulum.yml`` (:data:`STUDY`)::
 
     python -m research.studies.corrective_pendulum run --jobs 2 --out runs/corrective-pendulum
