@@ -440,8 +440,12 @@ def plot_members(members: pd.DataFrame, path: Path) -> None:
     plt.close(figure)
 
 
-def _sections(data: Path) -> tuple[str, str]:
-    """The page's two generated sections (the status line, then the body), computed once per state of the data files."""
+def _sections(data: Path) -> tuple[str, str, dict[str, np.ndarray]]:
+    """
+    The page's two generated sections (the status line, then the body) and the aggregate's score matrices (for its
+    performance profile), computed once per state of the data files.
+    """
+    data = Path(data).resolve()
     files = tuple(
         (path.name, path.stat().st_mtime_ns, path.stat().st_size) for path in sorted(data.glob("classic_suite_*.csv"))
     )
@@ -449,7 +453,7 @@ def _sections(data: Path) -> tuple[str, str]:
 
 
 @functools.lru_cache(maxsize=4)
-def _computed(data: Path, files: tuple[tuple[str, int, int], ...]) -> tuple[str, str]:
+def _computed(data: Path, files: tuple[tuple[str, int, int], ...]) -> tuple[str, str, dict[str, np.ndarray]]:
     """:func:`_sections` for the data files in the state ``files`` describes."""
     runs = pd.read_csv(data / "classic_suite_runs.csv")
     runs = runs[runs.seed.isin(REPORT_SEEDS)]
@@ -484,17 +488,17 @@ def _computed(data: Path, files: tuple[tuple[str, int, int], ...]) -> tuple[str,
             "",
             search_table(pd.read_csv(search_path)),
         ]
-    return head, "\n".join(parts)
+    return head, "\n".join(parts), matrices
 
 
 def status_section(data: Path) -> str:
     """The generated section ``benchmark-status``: where the goals stand, in a paragraph."""
-    return _sections(Path(data).resolve())[0]
+    return _sections(data)[0]
 
 
 def body_section(data: Path) -> str:
     """The generated section ``benchmark``: verdicts, tables, aggregate, members and search runs."""
-    return _sections(Path(data).resolve())[1]
+    return _sections(data)[1]
 
 
 def draw(data: Path, images: Path) -> list[Path]:
@@ -504,12 +508,10 @@ def draw(data: Path, images: Path) -> list[Path]:
     :return: The figures drawn
     """
     images.mkdir(parents=True, exist_ok=True)
-    runs = pd.read_csv(data / "classic_suite_runs.csv")
-    runs = runs[runs.seed.isin(REPORT_SEEDS)]
     curves = pd.read_csv(data / "classic_suite_curves.csv")
     drawn = [images / "benchmark_curves.png"]
     plot_curves(curves[curves.seed.isin(REPORT_SEEDS)], drawn[0])
-    _, matrices = aggregate(runs, [arm for arm in ARM_LABELS if arm in set(runs.arm)])
+    matrices = _sections(data)[2]  # the aggregate the body section computed, not a second rliable bootstrap
     if matrices:
         drawn.append(images / "benchmark_profile.png")
         plot_profile(matrices, drawn[-1])
