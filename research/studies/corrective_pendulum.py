@@ -151,7 +151,8 @@ def section(table: pd.DataFrame, study: dict[str, Any]) -> str:
                 f"| {final_ci[0]:.1f} [{final_ci[1]:.1f}, {final_ci[2]:.1f}] | {len(group)} "
                 f"| {group.gradient_steps.iloc[0]:g} | {group.train_time_s.mean():.1f} s |"
             )
-    sentences = [_comparison(runs, study["hidden"], first, second) for first, second in study["compare"]]
+    steps = {arm.key: arm.gradient_steps for arm in arms(study)}
+    sentences = [_comparison(runs, study["hidden"], steps, first, second) for first, second in study["compare"]]
     seeds = sorted(set(runs.seed))
     commits = ", ".join(sorted(set(table.commit.astype(str))))
     lines += [line for sentence in sentences for line in ("", sentence)] + [
@@ -161,7 +162,7 @@ def section(table: pd.DataFrame, study: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _comparison(runs: pd.DataFrame, hidden_sizes: Sequence[int], first: str, second: str) -> str:
+def _comparison(runs: pd.DataFrame, hidden_sizes: Sequence[int], steps: dict[str, float], first: str, second: str) -> str:
     """The sentence of one comparison: per hidden size the difference of the late-window scores and its side."""
     verdicts = []
     for hidden in hidden_sizes:
@@ -172,8 +173,12 @@ def _comparison(runs: pd.DataFrame, hidden_sizes: Sequence[int], first: str, sec
             continue
         difference, low, high = bootstrap_difference_ci(a, b)
         verdicts.append(f"at {hidden} hidden {difference:+.1f} [{low:+.1f}, {high:+.1f}]: `{first}` {side(low, high)}")
+    # the compute of the two arms, as the study file states them (gradient steps per environment step)
+    compute = (
+        "equal gradient steps" if steps[first] == steps[second] else f"{steps[first]:g} and {steps[second]:g} gradient steps"
+    )
     return (
-        f"`{first}` against `{second}` (equal gradient steps), the difference of the late-window scores with its 95% "
+        f"`{first}` against `{second}` ({compute}), the difference of the late-window scores with its 95% "
         f"bootstrap interval over the seeds: {'; '.join(verdicts)}."
     )
 
