@@ -9,8 +9,10 @@ keyword arguments JSON values), and runs ``sb3-bdqn train --algo ALGO --env ENV_
 the model and trains it; the callback scores the greedy policy on evaluation environments of its own (RL Zoo's
 evaluation environment carries the training ``env_wrapper`` and the training seed, the thesis' is the plain
 environment seeded ``seed + eval_seed_offset``), stops a run of ``n_episodes`` episodes, records the value grid and,
-at the end, the final evaluations on new environments; the final model is the one RL Zoo saves. The rows, files and
-models are those of the model built and trained directly from the same settings (a test compares the two).
+at the end, the final evaluations on new environments, and writes the evaluations as RL Zoo's ``evaluations.npz``;
+the training episodes are those of the monitor files RL Zoo writes in the run's log folder, and the final model is
+the one RL Zoo saves. The rows, files and models are those of the model built and trained directly from the same
+settings (a test compares the two).
 
 :func:`execute_run` trains on the Zoo block's environment (with its ``env_wrapper``, e.g. the training-only reward
 scale) and, after every iteration of ``C = target_update_interval`` steps, scores the greedy policy on an unwrapped
@@ -47,7 +49,14 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_bdqn.zoo_config import env_wrapper
-from research.harness.run_record import VALUE_GRID_RANGES, RunRecord, evaluation_envs, read_record, value_grid_states
+from research.harness.run_record import (
+    VALUE_GRID_RANGES,
+    RunRecord,
+    evaluation_envs,
+    monitor_episodes,
+    read_record,
+    value_grid_states,
+)
 from research.harness.runner import ROW_COLUMNS, RunSpec, algo_class, resolve_hyperparams
 
 __all__ = [
@@ -250,15 +259,19 @@ def execute(spec: RunSpec) -> RunResult:
     """
     One run as RL Zoo's train run (``sb3-bdqn train``, in this process): its settings (:func:`zoo_settings`) are
     written as ``hyperparams.yml`` in a temporary folder (removed afterwards), whose ``callback`` entry
-    (:class:`~research.harness.run_record.RunRecord`) records the rows, the evaluations, the training episodes, the
-    value grids and the final evaluations; the final model is RL Zoo's.
+    (:class:`~research.harness.run_record.RunRecord`) records the rows, the evaluations (as RL Zoo's
+    ``evaluations.npz``), the value grids and the final evaluations; the training episodes are read from the monitor
+    files RL Zoo writes in the run's log folder (:func:`~research.harness.run_record.monitor_episodes`), with their
+    last rewards from the record; the final model is RL Zoo's.
 
     :return: :func:`execute_run`'s rows with everything else a run records (:class:`RunResult`): the value grids
         (:func:`load_values`), the evaluations in the keys and shapes of RL Zoo's ``evaluations.npz`` (``timesteps
         [n_evals]``, ``results`` and ``ep_lengths [n_evals, n_eval_episodes]``: the greedy episodes' unscaled returns
         and lengths; ``None`` with ``n_eval_episodes=0``), the training episodes, the final evaluations and the final
         model
-    :raises RuntimeError: If the train run ended before the run's end (e.g. interrupted) or RL Zoo saved no model
+    :raises RuntimeError: If the train run ended before the run's end (e.g. interrupted), left no monitor files or
+        RL Zoo saved no model
+    :raises ValueError: If the monitor files' training episodes are not those the record saw end
     """
     from sb3_bdqn.cli import main as sb3_bdqn_command
 
@@ -272,11 +285,13 @@ def execute(spec: RunSpec) -> RunResult:
             status = sb3_bdqn_command(command)
         try:
             record = read_record(folder)
-        except FileNotFoundError as error:
+            (log_folder,) = [path for path in (folder / "logs").glob("*/*") if path.is_dir()]
+            monitor = monitor_episodes(log_folder, int(settings["n_envs"]))
+        except (FileNotFoundError, ValueError) as error:
             raise RuntimeError(f"sb3-bdqn {' '.join(command)}: exit status {status}, {error}") from None
         model_bytes = None
         if spec.save_model:
-            saved = sorted((folder / "logs").glob("*/*/*.zip"))
+            saved = sorted(log_folder.glob("*.zip"))
             if not saved:
                 raise RuntimeError(f"sb3-bdqn {' '.join(command)}: no model saved")
             model_bytes = saved[0].read_bytes()
@@ -300,13 +315,22 @@ def execute(spec: RunSpec) -> RunResult:
     )
     for position, (key, value) in enumerate(meta.items()):
         rows.insert(position, key, value)
-    values = np.stack(record["values"]).astype(np.float32) if record["values"] else None
-    evaluations = None
-    if record["evaluations"]:
-        timesteps, results, lengths = zip(*record["evaluations"], strict=True)
-        evaluations = dict(timesteps=np.array(timesteps), results=np.stack(results), ep_lengths=np.stack(lengths))
-    episodes = pd.DataFrame(record["episodes"], columns=list(EPISODE_COLUMNS))
-    return RunResult(rows[list(ROW_COLUMNS)], values, evaluations, episodes, record["final_evaluations"], model_bytes)
+    episodes = _with_last_rewards(monitor, record["episode_ends"])
+    final = record["final_evaluations"]
+    return RunResult(rows[list(ROW_COLUMNS)], record["values"], record["evaluations"], episodes, final, model_bytes)
+
+
+def _with_last_rewards(monitor: pd.DataFrame, episode_ends: list[list[float]]) -> pd.DataFrame:
+    """
+    The training episodes of RL Zoo's monitor files (:func:`~research.harness.run_record.monitor_episodes`) with the
+    last reward of each, which the run's record holds in the same order.
+
+    :raises ValueError: If the record's episodes do not end at the monitor files' steps
+    """
+    ends = np.asarray(episode_ends, dtype=float).reshape(-1, 2)
+    if len(ends) != len(monitor) or not np.array_equal(ends[:, 0], monitor["steps"].to_numpy(dtype=float)):
+        raise ValueError(f"the monitor files' {len(monitor)} training episodes are not the {len(ends)} the run recorded")
+    return monitor.assign(last_reward=ends[:, 1])[list(EPISODE_COLUMNS)]
 
 
 _META_COLUMNS = ("run_id", "algo", "variant", "env_id", "hidden", "C", "gradient_steps", "seed")

@@ -7,17 +7,21 @@ every ``eval_every`` steps, or after every finished training episode (then it st
 the greedy score on evaluation environments of its own (the plain environment, unscaled rewards, seeds from
 ``seed + eval_seed_offset``: RL Zoo's evaluation environment is the training one, wrapped and seeded like it), times,
 episode statistics and, with a value grid, ``max_a Q`` on a grid of Pendulum states. At the end of a whole run it
-scores the final model on new evaluation environments and writes everything it recorded as :data:`RECORD_FILE` in
-its folder (:func:`read_record`).
+scores the final model on new evaluation environments and writes, in its folder, the evaluations as RL Zoo's
+``evaluations.npz`` (:data:`EVALUATIONS_FILE`), the value grids (:data:`VALUES_FILE`) and the rest as JSON
+(:data:`RECORD_FILE`; :func:`read_record` reads all three). The training episodes' lengths and returns are not
+recorded here: RL Zoo's monitor files hold them (:func:`monitor_episodes`); the record keeps what those files have no
+column for, the reward of each episode's last step as the algorithm received it.
 """
 
+import json
 import math
-import pickle
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
@@ -26,8 +30,13 @@ from research.harness.whole_run import WholeRunRecord
 
 VALUE_GRID_RANGES = ((-math.pi, math.pi), (-8.0, 8.0))
 
-#: What :class:`RunRecord` writes in its folder at the end of a whole run (:func:`read_record`)
-RECORD_FILE = "record.pkl"
+#: What :class:`RunRecord` writes in its folder at the end of a whole run (:func:`read_record`): the rows, the last
+#: rewards of the training episodes and the final evaluations, as JSON
+RECORD_FILE = "run.json"
+#: The evaluations in RL Zoo's ``evaluations.npz`` (``timesteps``, ``results``, ``ep_lengths``), if any
+EVALUATIONS_FILE = "evaluations.npz"
+#: The value grids (``values``: ``[n_rows, G, G]``), if any
+VALUES_FILE = "values.npz"
 
 
 def value_grid_states(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -106,9 +115,10 @@ class RunRecord(WholeRunRecord):
         self.value_states = value_grid_states(value_grid)[2] if value_grid else None
         self.eval_env: VecEnv | None = None
         self.records: list[dict[str, Any]] = []
-        # Per finished training episode: the step it ended at, its length, its unscaled return (Monitor's) and the
-        # reward of its last step as the algorithm received it (e.g. Lunar Lander's +100 for coming to rest)
-        self.episodes: list[tuple[int, int, float, float]] = []
+        # Per finished training episode, in the order of the environment steps and, within one, of the environments:
+        # the step it ended at and the reward of its last step as the algorithm received it (e.g. Lunar Lander's +100
+        # for coming to rest), which RL Zoo's monitor files do not hold
+        self.episodes: list[tuple[int, float]] = []
         self.values: list[np.ndarray] = []
         # Per evaluation: the step, the greedy episodes' returns and lengths (RL Zoo's evaluations.npz)
         self.evaluations: list[tuple[int, np.ndarray, np.ndarray]] = []
@@ -132,9 +142,7 @@ class RunRecord(WholeRunRecord):
             if "episode" in info:
                 finished.append(info["episode"])
                 last_reward = float(rewards[index]) if rewards is not None else math.nan
-                self.episodes.append(
-                    (int(self.num_timesteps), int(info["episode"]["l"]), float(info["episode"]["r"]), last_reward)
-                )
+                self.episodes.append((int(self.num_timesteps), last_reward))
         if self.eval_every is not None:
             self._episodes += len(finished)
             if self.num_timesteps // self.eval_every > len(self.records):
@@ -233,27 +241,73 @@ class RunRecord(WholeRunRecord):
         return finished or self.model.num_timesteps >= self.total_steps
 
     def _write(self) -> None:
+        final = self._final_evaluations()
+        self.folder.mkdir(parents=True, exist_ok=True)
+        if self.evaluations:
+            timesteps, results, lengths = zip(*self.evaluations, strict=True)
+            arrays = dict(timesteps=np.array(timesteps), results=np.stack(results), ep_lengths=np.stack(lengths))
+            np.savez(self.folder / EVALUATIONS_FILE, **arrays)  # type: ignore[arg-type]
+        if self.values:
+            np.savez_compressed(self.folder / VALUES_FILE, values=np.stack(self.values).astype(np.float32))
         record = dict(
             records=self.records,
-            episodes=self.episodes,
-            values=self.values,
-            evaluations=self.evaluations,
-            final_evaluations=self._final_evaluations(),
+            episode_ends=[[steps, last_reward] for steps, last_reward in self.episodes],
+            final_evaluations=None if final is None else {str(episodes): value for episodes, value in final.items()},
         )
-        self.folder.mkdir(parents=True, exist_ok=True)
-        (self.folder / RECORD_FILE).write_bytes(pickle.dumps(record))
+        (self.folder / RECORD_FILE).write_text(json.dumps(record))
 
 
 def read_record(folder: str | Path) -> dict[str, Any]:
     """
     What :class:`RunRecord` wrote in ``folder``.
 
-    :return: ``records`` (one dict per row), ``episodes`` (per finished training episode: the step, its length, its
-        unscaled return, its last reward), ``values`` (the value grids), ``evaluations`` (per evaluation: the step,
-        the episodes' returns and lengths) and ``final_evaluations`` (``None`` without any)
+    :return: ``records`` (one dict per row), ``episode_ends`` (per finished training episode: the step it ended at and
+        its last reward), ``values`` (the value grids ``[n_rows, G, G]``, ``None`` without a grid), ``evaluations``
+        (RL Zoo's ``evaluations.npz`` as a dict of arrays, ``None`` without evaluations) and ``final_evaluations``
+        (per evaluation, its number of episodes: the episodes' ``returns`` and ``lengths``; ``None`` without any)
     :raises FileNotFoundError: If there is none (the run stopped before its end)
     """
-    path = Path(folder) / RECORD_FILE
+    folder = Path(folder)
+    path = folder / RECORD_FILE
     if not path.exists():
         raise FileNotFoundError(f"{path}: the run stopped before its end (interrupted?), no record")
-    return pickle.loads(path.read_bytes())
+    record: dict[str, Any] = json.loads(path.read_text())
+    final = record["final_evaluations"]
+    record["final_evaluations"] = None if final is None else {int(episodes): value for episodes, value in final.items()}
+    record["evaluations"] = None
+    if (folder / EVALUATIONS_FILE).exists():
+        with np.load(folder / EVALUATIONS_FILE) as data:
+            record["evaluations"] = {key: data[key] for key in ("timesteps", "results", "ep_lengths")}
+    record["values"] = None
+    if (folder / VALUES_FILE).exists():
+        with np.load(folder / VALUES_FILE) as data:
+            record["values"] = data["values"]
+    return record
+
+
+def monitor_episodes(log_folder: str | Path, n_envs: int) -> pd.DataFrame:
+    """
+    The finished training episodes of a run from its monitor files (``RANK.monitor.csv``, SB3's ``Monitor``, which
+    RL Zoo writes in the run's log folder, one per training environment).
+
+    :param log_folder: The run's log folder (RL Zoo's ``LOG_FOLDER/ALGO/ENV_N``)
+    :param n_envs: The number of training environments (stepped together, so an episode of environment ``i`` that
+        ends at its ``k``-th step ends at the run's step ``k * n_envs``)
+    :return: One row per episode, ordered as the run finished them (by step, then environment): ``steps`` (the
+        step it ended at, of all training environments together), ``episode_length`` and ``episode_return`` (its
+        unscaled return: ``Monitor`` wraps the environment inside the block's ``env_wrapper``)
+    :raises FileNotFoundError: If an environment's monitor file is missing
+    """
+    frames = []
+    for rank in range(n_envs):
+        path = Path(log_folder) / f"{rank}.monitor.csv"
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: no monitor file of training environment {rank}")
+        monitor = pd.read_csv(path, skiprows=1)  # the first line is Monitor's JSON header
+        lengths = monitor["l"].to_numpy(dtype=int)
+        returns = monitor["r"].to_numpy(dtype=float)
+        frames.append(
+            pd.DataFrame(dict(steps=np.cumsum(lengths) * n_envs, rank=rank, episode_length=lengths, episode_return=returns))
+        )
+    episodes = pd.concat(frames, ignore_index=True).sort_values(["steps", "rank"], kind="stable")
+    return episodes.drop(columns="rank").reset_index(drop=True)

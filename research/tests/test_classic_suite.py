@@ -93,7 +93,10 @@ def test_the_thesis_protocol_s_record_is_written_once_and_only_for_a_whole_run(t
     whole = record(tmp_path / "whole")
     model.learn(200, callback=whole)
     written = (tmp_path / "whole" / RECORD_FILE).read_bytes()
-    assert len(read_record(tmp_path / "whole")["records"]) == 4  # a row per iteration of 50 steps
+    record = read_record(tmp_path / "whole")
+    assert len(record["records"]) == 4  # a row per iteration of 50 steps
+    assert record["evaluations"]["results"].shape == (4, 1)
+    assert record["evaluations"]["timesteps"].tolist() == [50, 100, 150, 200]
     whole.on_training_end()  # RL Zoo calls it once more after learn
     assert (tmp_path / "whole" / RECORD_FILE).read_bytes() == written
 

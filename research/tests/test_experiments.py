@@ -22,7 +22,7 @@ from research.harness.execution import (
     make_envs,
     zoo_settings,
 )
-from research.harness.run_record import RunRecord, read_record
+from research.harness.run_record import RunRecord, monitor_episodes, read_record
 from research.harness.runner import ROW_COLUMNS, algo_class
 
 # Tiny runs: C = 50 steps, learning after one batch of 32
@@ -304,12 +304,41 @@ def test_execute_is_an_rl_zoo_train_run_equal_to_a_direct_learn(spec, tmp_path, 
     expected = pd.DataFrame(direct["records"]).drop(columns=timing)
     pd.testing.assert_frame_equal(result.rows[expected.columns].reset_index(drop=True), expected, check_dtype=False)
     assert len(result.rows) == (2 if spec.n_episodes is None else 3)
-    assert result.episodes.values.tolist() == [list(episode) for episode in direct["episodes"]]
+    # the training episodes are RL Zoo's monitor files', with the last rewards the record saw at the same steps
+    assert result.episodes[["steps", "last_reward"]].values.tolist() == direct["episode_ends"]
+    ended = [(result.episodes["steps"] <= steps).sum() for steps in result.rows["steps"]]
+    assert ended == result.rows["episode"].tolist()
+    if spec.n_episodes is not None:  # a row per finished episode: the callback's length and return, the monitor's
+        episodes = result.episodes.iloc[: len(result.rows)]
+        assert len(episodes) == 3
+        assert episodes["episode_length"].tolist() == result.rows["episode_length"].tolist()
+        assert episodes["episode_return"].tolist() == result.rows["episode_return"].tolist()
     assert result.final_evaluations == direct["final_evaluations"]
-    assert np.array_equal(result.evaluations["results"], np.stack([results for _, results, _ in direct["evaluations"]]))
+    for key in ("timesteps", "results", "ep_lengths"):  # RL Zoo's evaluations.npz
+        assert np.array_equal(result.evaluations[key], direct["evaluations"][key])
+    assert np.allclose(result.evaluations["results"].mean(axis=1), result.rows["score"])
     if spec.value_grid:
-        assert np.array_equal(result.values, np.stack(direct["values"]))
+        assert np.array_equal(result.values, direct["values"])
         assert isinstance(load_model_bytes(result.model), BDQN)
+
+
+def test_monitor_episodes_order_the_environments_episodes_as_the_run_finished_them(tmp_path):
+    from research.harness.execution import _with_last_rewards
+
+    header = '#{"t_start": 0.0, "env_id": "CartPole-v1"}\n'
+    (tmp_path / "0.monitor.csv").write_text(header + "r,l,t\n10.0,10,0.1\n3.5,4,0.2\n")
+    (tmp_path / "1.monitor.csv").write_text(header + "r,l,t\n-2.0,7,0.1\n7.0,3,0.2\n")
+    episodes = monitor_episodes(tmp_path, n_envs=2)
+    # environment 0 ends at its steps 10 and 14, environment 1 at 7 and 10: run steps 20, 28 and 14, 20
+    assert episodes.values.tolist() == [[14, 7, -2.0], [20, 10, 10.0], [20, 3, 7.0], [28, 4, 3.5]]
+    joined = _with_last_rewards(episodes, [[14, 0.5], [20, 1.0], [20, -1.0], [28, 100.0]])
+    assert tuple(joined.columns) == EPISODE_COLUMNS and joined["last_reward"].tolist() == [0.5, 1.0, -1.0, 100.0]
+    with pytest.raises(ValueError, match="monitor files' 4 training episodes are not the 3 the run recorded"):
+        _with_last_rewards(episodes, [[14, 0.5], [20, 1.0], [28, 100.0]])
+    with pytest.raises(ValueError, match="are not the 4 the run recorded"):
+        _with_last_rewards(episodes, [[14, 0.5], [20, 1.0], [24, -1.0], [28, 100.0]])
+    with pytest.raises(FileNotFoundError, match=r"2\.monitor\.csv: no monitor file of training environment 2"):
+        monitor_episodes(tmp_path, n_envs=3)
 
 
 def load_model_bytes(data: bytes) -> BDQN:
