@@ -2,8 +2,9 @@
 Cost of the corrective window (``trainable_members``), side by side in one run: ``learn(2000)`` on CartPole-v1
 (``net_arch=[64]``, a merge every 100 steps, so 19 members) and then the time per gradient step of the grown model
 (``model.train(300, 32)``, the best of 5, this thread's CPU time), for ``trainable_members`` 1 (the default: NumPy
-step, cached targets), 1 with autograd and no cache (what a window gives up), 2 and 3; with the trainable parameters
-and the floats of the optimizer's state. Usage::
+step, cached targets), 1 with autograd and no cache, 2 and 3 (autograd, the frozen members' sum cached), and 2 and 3
+without cached targets (every batch evaluates all the frozen members); with the trainable parameters and the floats of
+the optimizer's state. Usage::
 
     python benchmarks/window_cost.py [--steps 2000] [--repeats 5]
 """
@@ -20,6 +21,8 @@ ARMS = {
     "1, numpy_update=False, cache_targets=False": dict(trainable_members=1, numpy_update=False, cache_targets=False),
     "2": dict(trainable_members=2),
     "3": dict(trainable_members=3),
+    "2, cache_targets=False": dict(trainable_members=2, cache_targets=False),
+    "3, cache_targets=False": dict(trainable_members=3, cache_targets=False),
 }
 
 

@@ -203,28 +203,50 @@ def test_per_double_q_n_steps_vec_env(make_bdqn):
     assert len(np.unique(priorities)) > 10
 
 
-def test_cache_and_numpy_update_are_off_with_a_window(make_model):
-    model = make_model(trainable_members=2)
-    assert model.target_cache is None and model.numpy_update
-    model.learn(120)
-    assert model.target_cache is None
+@pytest.mark.parametrize("trainable_members", [2, 3])
+def test_cached_targets_of_a_window_are_the_frozen_members_and_train_as_without(make_model, trainable_members):
+    cached = make_model(trainable_members=trainable_members, cache_targets=True).learn(260)
+    uncached = make_model(trainable_members=trainable_members, cache_targets=False).learn(260)
+    assert cached.target_cache is not None and uncached.target_cache is None
+    assert cached.n_members == uncached.n_members == 5 and len(cached.policy.window) == trainable_members - 1
+    # the cache holds the frozen members' sum (Q^T without the window's members) of every stored transition
+    cache, buffer = cached.target_cache, cached.replay_buffer
+    cache.refresh()
+    size = buffer.size()
+    with th.no_grad():
+        frozen = cached.q_net_target.ensemble(th.as_tensor(buffer.observations[:size, 0]))
+        next_frozen = cached.q_net_target.ensemble(th.as_tensor(buffer.next_observations[:size, 0]))
+    th.testing.assert_close(th.as_tensor(cache.values[:size, 0]), frozen, atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(th.as_tensor(cache.next_values[:size, 0]), next_frozen, atol=1e-5, rtol=1e-5)
+    # the same batches and targets, up to rounding: the same training
+    th.testing.assert_close(flat(cached.policy), flat(uncached.policy), atol=1e-4, rtol=1e-4)
     # the chain is trained with autograd (the NumPy update trains one plain MLP)
-    assert model._chain_step._chosen is None
-    # trainable_members=1 keeps the cache and the NumPy update
-    plain = make_model()
+    assert cached._chain_step._chosen is None
+    plain = make_model()  # trainable_members=1 keeps the NumPy update
     plain.learn(60)
     assert plain.target_cache is not None and plain._numpy_step() is not None
+
+
+def test_the_fit_metric_of_a_window_s_residual_is_against_the_whole_q_t(make_model):
+    from sb3_bdqn.bdqn.residual_step import fit_of, member_fit
+
+    model = make_model(trainable_members=2, cache_targets=False).learn(160)
+    batch = model.replay_buffer.sample(64)
+    fit = member_fit(model.policy, batch, model.gamma, model._step_settings())
+    with th.no_grad():  # y_K = r + gamma (1 - d) max_a' Q^T(s', a') - Q^T(s, a), Q^T with the window's member
+        target, next_target = model.q_net_target(batch.observations), model.q_net_target(batch.next_observations)
+        y = batch.rewards + model.gamma * (1 - batch.dones) * next_target.max(dim=1, keepdim=True).values
+        y = y - target.gather(1, batch.actions.long())
+        residual_q = model.policy.residual(batch.observations).gather(1, batch.actions.long())
+    expected = fit_of(residual_q.numpy(), y.numpy())
+    assert fit.relative_fit_error == pytest.approx(expected.relative_fit_error, rel=1e-5)
+    assert fit.residual_rms == pytest.approx(expected.residual_rms, rel=1e-5)
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, "2", True, None])
 def test_bad_values_are_refused(make_model, bad):
     with pytest.raises(ValueError, match="trainable_members must be an integer >= 1"):
         make_model(trainable_members=bad)
-
-
-def test_cache_targets_true_is_refused(make_model):
-    with pytest.raises(ValueError, match="cache_targets=True cannot be combined with trainable_members=2"):
-        make_model(trainable_members=2, cache_targets=True)
 
 
 class ImageEnv(gym.Env):
@@ -261,7 +283,7 @@ def test_load_with_a_smaller_window_freezes_at_the_next_merge(make_model, tmp_pa
     model.learn(130)
     model.save(tmp_path / "model.zip")
     loaded = BDQN.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"), trainable_members=1)
-    assert len(loaded.policy.window) == 2 and loaded.target_cache is None
+    assert len(loaded.policy.window) == 2 and loaded.target_cache is not None
     with th.no_grad():
         before = loaded.q_net(OBS)
     loaded.set_logger(model.logger)

@@ -336,3 +336,16 @@ stages:
       - envs: [LunarLander-v3, Acrobot-v1]
         arms:
           bdqn_double: {arm: bdqn, double_q: true}
+  screen_block_window:
+    what: >-
+      the corrective window (trainable_members=2: the last merged member keeps training, i-DQN's chain of two
+      Bellman backups at once) on this package's blocks of the two environments where BDQN is behind DQN on the
+      held-out seeds (LunarLander-v3 -161.7, Acrobot-v1 -9.2), against causes 1 and 2, now that the frozen members'
+      sum is cached with a window (screen_block stopped its bdqn_w2 run for its cost). Beside the blocks' runs of
+      screen_block (bdqn_ln) and screen_block_small on the same seeds
+    seeds: search
+    chose: not yet (runs in progress)
+    groups:
+      - envs: [LunarLander-v3, Acrobot-v1]
+        arms:
+          bdqn_w2: {arm: bdqn, trainable_members: 2}

@@ -478,6 +478,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_nstep": 12,
         "screen_block_two_layer": 3,
         "screen_block_double": 6,
+        "screen_block_window": 6,
     }
     # the search stages run on search seeds only, the others on the reporting or the held-out seeds
     search = (
@@ -492,6 +493,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_nstep",
         "screen_block_two_layer",
         "screen_block_double",
+        "screen_block_window",
     )
     assert {seed for stage in search for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
     assert {seed for _, _, seed, _, _ in runs["report_dropin"]} == {0, 1, 2, 3, 4}

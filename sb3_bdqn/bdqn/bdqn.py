@@ -85,7 +85,8 @@ class BDQN(TargetCaching, CheckedLearning, BoostingCounts):
     :param target_update_interval: the boosting interval ``C``: merge the residual into the target every
         ``target_update_interval`` environment steps (counted over all environments, as SB3's DQN does)
     :param cache_targets: Keep ``Q^T(s, .)`` and ``Q^T(s', .)`` of every stored transition, exact (thesis section 5.1):
-        ``"auto"`` wherever that is exact, ``True`` (a ``ValueError`` where it is not) or ``False``
+        ``"auto"`` wherever that is exact, ``True`` (a ``ValueError`` where it is not) or ``False``; with
+        ``trainable_members > 1`` the cache holds the frozen members' sum, without the window's members
     :param double_q: Double BDQN (thesis section 4.2.5): the next action is chosen by ``Q~`` and evaluated by ``Q^T``
     :param exploration_schedule_type: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
         ``"exponential"`` (the thesis' schedule, decaying by ``exploration_decay`` per environment step)
@@ -326,7 +327,8 @@ class BDQN(TargetCaching, CheckedLearning, BoostingCounts):
         if cache is None:
             merge_target()
         else:  # Q^T + nu * Q^R for every stored transition: only the new member's outputs are computed
-            cache.merge(self.q_net.residual_forward, self.policy.shrinkage * self.tau, merge_target)
+            joining = self.q_net.merged_outputs(self.trainable_members)
+            cache.merge(joining, self.policy.shrinkage * self.tau, merge_target)
         arch = boosting.merged(self.residual_schedule, self.policy.net_arch, self.n_merges)
         if arch is not None:
             self.policy.set_residual_arch(arch)
@@ -475,7 +477,7 @@ class BDQN(TargetCaching, CheckedLearning, BoostingCounts):
         """SB3's ``set_parameters``; with ``check_finite``, non-finite parameters are refused."""
         super().set_parameters(load_path_or_dict, exact_match, device)
         if len(self.policy.window) and self.replay_buffer is not None:
-            # a loaded window of trainable members: its Q^T is not cached
+            # a loaded window of trainable members: the cache is bound again and holds the frozen members' sum
             self._setup_target_cache()
         if self.check_finite:
             check_loaded_parameters(self.policy)

@@ -5,7 +5,7 @@ parameter-free features extractor or (``Member...``) one extractor per member; :
 """
 
 import copy
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, TypeAlias, cast
 
 import torch as th
@@ -94,7 +94,15 @@ class BoostedTargetNetwork(BasePolicy):
         :param features: Features ``[batch, features_dim]``
         :return: The sum of every merged member, ``ensemble(features) + window_scale * sum(window(features))``
         """
-        values: th.Tensor = self.ensemble(features)
+        return self.with_window(features, self.ensemble(features))
+
+    def with_window(self, features: th.Tensor, frozen_values: th.Tensor) -> th.Tensor:
+        """
+        :param features: Features ``[batch, features_dim]``
+        :param frozen_values: The frozen members' sum on them, ``ensemble(features)`` (e.g. cached targets)
+        :return: ``frozen_values + window_scale * sum(window(features))``: ``frozen_values`` itself without a window
+        """
+        values = frozen_values
         for member in self.window:
             values = values + self.window_scale * member(features)
         return values
@@ -368,6 +376,27 @@ class BoostedQNetwork(BasePolicy):
     def _residual_output_layer(self) -> nn.Linear:
         """The residual's output layer."""
         return linear_layers(self.residual)[-1]
+
+    def merged_outputs(self, trainable_members: int) -> Callable[[PyTorchObs], th.Tensor] | None:
+        """
+        What the next merge adds to the frozen ensemble, as a function of (preprocessed) observations, without the
+        shrinkage: the residual ``Q^R`` (``trainable_members=1`` and no window), else the sum of the members that
+        leave the window at that merge (:meth:`merge_into_window`), ``None`` where none leaves (the window fills).
+
+        :param trainable_members: ``trainable_members`` of the model
+        """
+        if trainable_members == 1 and not len(self.target.window):
+            return self.residual_forward
+        members = [*self.target.window, self.residual]
+        leaving = members[: max(len(members) - max(trainable_members - 1, 0), 0)]
+        if not leaving:
+            return None
+
+        def outputs(obs: PyTorchObs) -> th.Tensor:
+            features = self.features(obs)
+            return cast(th.Tensor, sum(member(features) for member in leaving))
+
+        return outputs
 
     def merge_into_window(self, trainable_members: int) -> nn.Module:
         """

@@ -329,12 +329,6 @@ def check_bdqn_options(model: Any) -> None:
     check(_MEMBER_RULES)
     window = model.trainable_members > 1
     refuse_with_window(
-        window and not isinstance(model.cache_targets, str) and bool(model.cache_targets),
-        "cache_targets=True",
-        "the members of the window keep training, so Q^T cannot be cached exactly; pass cache_targets='auto' (not "
-        "cached with a window) or False",
-    )
-    refuse_with_window(
         window and model.residual_target != "bellman",
         f"residual_target={model.residual_target!r}",
         "each member of the window fits the Bellman residual of the members before it (the chain), while target "

@@ -391,11 +391,17 @@ def member_fit(policy: "BoostedQPolicy", replay_data: ReplaySamples, gamma: floa
     features = q_net.features(replay_data.observations)
     next_features = q_net.features(replay_data.next_observations)
     residual_values, next_residual_values = q_net.residual(th.cat([features, next_features])).split(batch_size)
+    target = policy.q_net_target
     if settings.cached:
         cached = cast(CachedSamples, replay_data)
         target_values, next_target_values = cached.target_q, cached.next_target_q
     else:
-        target_values, next_target_values = policy.q_net_target.ensemble(th.cat([features, next_features])).split(batch_size)
+        target_values, next_target_values = target.ensemble(th.cat([features, next_features])).split(batch_size)
+    # Q^T: the frozen members and a corrective window's (the residual's target, y_K of the chain)
+    target_values, next_target_values = (
+        target.with_window(features, target_values),
+        target.with_window(next_features, next_target_values),
+    )
     _, y = bellman_residual(replay_data, target_values, next_target_values, next_residual_values, discounts, settings.double_q)
     if settings.residual_target == "target_difference":
         first = policy.n_members == 0

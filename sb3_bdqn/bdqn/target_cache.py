@@ -1,7 +1,8 @@
 """
 Cached targets (thesis section 5.1): the frozen target's outputs ``Q^T(s, .)`` and ``Q^T(s', .)`` of every stored
-transition, kept exact, so that a gradient step evaluates only the residual; with ``residual_target=
-"target_difference"`` also the previous target's ``Q^T_{k-1}(s', .)``.
+transition, kept exact, so that a gradient step evaluates only the residual (and a corrective window's members:
+with ``trainable_members > 1`` the values are the frozen members'); with ``residual_target="target_difference"``
+also the previous target's ``Q^T_{k-1}(s', .)``.
 """
 
 from collections.abc import Callable, Iterator
@@ -86,6 +87,11 @@ class TargetCache:
     values belong to, so a cache that no longer matches (e.g. after loading other parameters) is recomputed
     (:meth:`sync`).
 
+    With a corrective window (BDQN's ``trainable_members > 1``) the values are those of the frozen members alone,
+    ``Q^T`` without the window's members: those keep training, so the gradient step evaluates them on every batch
+    (a handful of networks, where ``Q^T`` has all the members), and a merge adds the outputs of the members that leave
+    the window.
+
     With :meth:`track_previous` it also keeps ``previous_next_values``, ``Q^T_{k-1}(s', .)`` of the ensemble before the
     last merge (the target differences of ``residual_target="target_difference"``): at a merge it is a copy of
     ``next_values``; new transitions get ``Q^T_k(s', .)`` minus the last member's output
@@ -158,7 +164,6 @@ class TargetCache:
         device: th.device,
         verbose: int = 0,
         previous: bool = False,
-        trains_window: bool = False,
     ) -> "TargetCache | None":
         """
         Decide whether targets are cached (BDQN's ``cache_targets``) with this buffer and environment; if so, bind the
@@ -172,15 +177,9 @@ class TargetCache:
         :param device: The device the networks run on
         :param verbose: The model's verbosity (``>= 1``: say in one line why ``"auto"`` does not cache)
         :param previous: Whether to keep ``Q^T_{k-1}(s', .)`` too (:meth:`track_previous`)
-        :param trains_window: Whether merged members train too (``trainable_members > 1``): ``Q^T`` is then evaluated
-            on every batch (``cache_targets=True`` is refused by the option checks)
         :return: The buffer's cache, ``None`` where targets are not cached
         :raises ValueError: For ``cache_targets=True`` where cached targets cannot be exact
         """
-        if trains_window and cache_targets:
-            cache_targets = False
-            if verbose >= 1:
-                print("BDQN: cached targets off (cache_targets='auto'): trainable_members > 1, Q^T evaluated on every batch")
         reason = target_cache_inexact(buffer, vec_normalize_env) if cache_targets else None
         if reason is not None and not isinstance(cache_targets, str):
             raise ValueError(
@@ -249,11 +248,16 @@ class TargetCache:
             values = th.as_tensor(flat_next[rows], device=device)
             flat_previous[rows] = target.previous_values(target.features_of(obs), values).cpu().numpy()
 
+    def _frozen_sum(self, obs: PyTorchObs) -> th.Tensor:
+        """The frozen members' sum, ``Q^T`` without the window's members (all of ``Q^T`` without a window)."""
+        target = self.target
+        return target.ensemble(target.features_of(obs))  # type: ignore[no-any-return]
+
     def sync(self) -> None:
         """Recompute all values if they do not belong to the target's current ensemble (e.g. after loading)."""
         target = self.target
         if self.version != target.ensemble.fingerprint:
-            self._apply(target, replace=True)
+            self._apply(self._frozen_sum, replace=True)
             if self.previous_next_values is not None:
                 self._apply_previous()
             self.version = target.ensemble.fingerprint
@@ -291,23 +295,29 @@ class TargetCache:
                 self.previous_next_values[positions] = 0.0
         self.stale_start, self.n_stale = buffer.pos, 0
 
-    def merge(self, member: Callable[[PyTorchObs], th.Tensor], shrinkage: float, merge_target: Callable[[], None]) -> None:
+    def merge(
+        self, member: Callable[[PyTorchObs], th.Tensor] | None, shrinkage: float, merge_target: Callable[[], None]
+    ) -> None:
         """
-        A merge, ``Q^T <- Q^T + nu * Q^R``, with the cache following it: bring the values up to date, add the new
-        member's outputs (``nu * Q^R``) to every stored transition (only the member is evaluated), let
-        ``merge_target`` merge the member into the target network, and mark the values as the merged ensemble's.
-        ``previous_next_values``, if kept, become the ``next_values`` before the merge.
+        A merge, ``Q^T <- Q^T + nu * Q^R``, with the cache following it: bring the values up to date, add the outputs
+        of what joins the frozen ensemble (``nu * Q^R``; with a corrective window, the members that leave it) to every
+        stored transition (only those are evaluated), let ``merge_target`` merge into the target network, and mark
+        the values as the merged ensemble's. ``previous_next_values``, if kept, become the ``next_values`` before the
+        merge.
 
-        :param member: The residual ``Q^R`` (observations to ``[batch, n_actions]``)
-        :param shrinkage: ``nu``, the factor of the member's outputs
+        :param member: What joins the frozen ensemble, unscaled (observations to ``[batch, n_actions]``; ``None``:
+            nothing, while a corrective window fills; see
+            :meth:`~sb3_bdqn.bdqn.networks.BoostedQNetwork.merged_outputs`)
+        :param shrinkage: ``nu``, the factor of its outputs
         :param merge_target: Merges the member into the target network (e.g. ``BoostedQPolicy.merge``)
         """
         self.sync()
         self.refresh()
         if self.previous_next_values is not None:
             np.copyto(self.previous_next_values, self.next_values)
-        scaled = member if shrinkage == 1.0 else lambda obs: shrinkage * member(obs)
-        self._apply(scaled, replace=False)
+        if member is not None:
+            joining = member
+            self._apply(joining if shrinkage == 1.0 else lambda obs: shrinkage * joining(obs), replace=False)
         merge_target()
         self.version = self.target.ensemble.fingerprint
 
@@ -352,9 +362,7 @@ class TargetCaching(OffPolicyAlgorithm):
         self._use_target_cache = False
         previous = self.residual_target == "target_difference"
         buffer, vec_normalize_env, target = self.replay_buffer, self._vec_normalize_env, self.q_net_target
-        cache = TargetCache.setup(
-            self.cache_targets, buffer, vec_normalize_env, target, self.device, self.verbose, previous, self._trains_window
-        )
+        cache = TargetCache.setup(self.cache_targets, buffer, vec_normalize_env, target, self.device, self.verbose, previous)
         self._use_target_cache = cache is not None
 
     @property

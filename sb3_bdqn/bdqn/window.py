@@ -16,8 +16,9 @@ the sum. The loss is the sum of the members' losses (each the mean over the batc
 each member gets the gradient it would get alone, so ``learning_rate`` keeps its meaning (i-DQN averages over heads).
 One optimizer trains the residual and the window (see :meth:`~sb3_bdqn.BoostedQPolicy.merge` for its state).
 
-The step uses autograd (the NumPy update trains one plain MLP) and evaluates ``Q^T`` on every batch (the targets of
-the window's members move with them, so they are not cached: ``cache_targets="auto"`` does not cache).
+The step uses autograd (the NumPy update trains one plain MLP). With cached targets the frozen members' sum
+``Q_{<1}`` comes from the cache (it changes only when a member leaves the window, and the cache follows it), and only
+the window's members and the residual are evaluated on a batch; without, the frozen members are evaluated too.
 """
 
 from typing import TYPE_CHECKING, cast
@@ -26,6 +27,7 @@ import torch as th
 
 from sb3_bdqn.bdqn.residual_step import (
     LOSSES,
+    CachedSamples,
     ReplaySamples,
     ResidualStep,
     StepResult,
@@ -88,11 +90,10 @@ class ChainStep(ResidualStep):
     def prepare(self, policy: "BoostedQPolicy", settings: StepSettings, device: th.device, numpy_update: bool) -> None:
         """
         :param policy: The :class:`~sb3_bdqn.bdqn.policies.BoostedQPolicy`
-        :param settings: The model's options (``cached`` must be ``False``)
+        :param settings: The model's options (with ``cached``, the batches carry the frozen members' sum)
         :param device: The model's device
         :param numpy_update: Unused: the chain is trained with autograd
         """
-        assert not settings.cached, "the window's targets are not cached"
         self._policy, self._settings, self._chosen = policy, settings, None
         self._residual_params = policy.trainable_parameters()
 
@@ -116,7 +117,11 @@ class ChainStep(ResidualStep):
             outputs.append(q_net.residual(both[:batch_size]))
         values = [output[:batch_size] for output in outputs]
         with th.no_grad():
-            frozen_values, next_frozen_values = target.ensemble(both).split(batch_size)
+            if settings.cached:
+                cached = cast(CachedSamples, replay_data)
+                frozen_values, next_frozen_values = cached.target_q, cached.next_target_q
+            else:
+                frozen_values, next_frozen_values = target.ensemble(both).split(batch_size)
             next_values = [output[batch_size:].detach() for output in outputs]
             prefixes, targets = chain_targets(
                 replay_data,
