@@ -49,14 +49,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_bdqn.zoo_config import env_wrapper
-from research.harness.run_record import (
-    VALUE_GRID_RANGES,
-    RunRecord,
-    evaluation_envs,
-    monitor_episodes,
-    read_record,
-    value_grid_states,
-)
+from research.harness.evaluation import evaluation_envs
+from research.harness.run_record import VALUE_GRID_RANGES, RunRecord, monitor_episodes, read_record, value_grid_states
 from research.harness.runner import ROW_COLUMNS, RunSpec, algo_class, resolve_hyperparams
 
 __all__ = [

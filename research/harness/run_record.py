@@ -22,10 +22,9 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
+from research.harness.evaluation import evaluation_envs, greedy_episodes
 from research.harness.whole_run import WholeRunRecord
 
 VALUE_GRID_RANGES = ((-math.pi, math.pi), (-8.0, 8.0))
@@ -54,14 +53,6 @@ def value_grid_states(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     velocity_grid, theta_grid = np.meshgrid(velocity, theta, indexing="ij")
     observations = np.stack([np.cos(theta_grid), np.sin(theta_grid), velocity_grid], axis=-1).reshape(-1, 3)
     return theta, velocity, observations.astype(np.float32)
-
-
-def evaluation_envs(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None) -> VecEnv:
-    """
-    Evaluation environments: the plain environment (no ``env_wrapper``: unscaled rewards), ``n_envs`` copies stepped
-    together, copy ``i`` seeded ``seed + i``.
-    """
-    return make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs or None)
 
 
 class RunRecord(WholeRunRecord):
@@ -163,16 +154,9 @@ class RunRecord(WholeRunRecord):
     def _evaluate(self) -> dict[str, float]:
         if self.eval_env is None:
             return dict(score=math.nan, score_std=math.nan, score_min=math.nan, score_max=math.nan)
-        episode_rewards, episode_lengths = evaluate_policy(
-            self.model,  # type: ignore[arg-type]
-            self.eval_env,
-            n_eval_episodes=self.n_eval_episodes,
-            deterministic=True,
-            return_episode_rewards=True,
-            warn=False,
-        )
-        rewards = np.asarray(episode_rewards, dtype=float)
-        self.evaluations.append((int(self.num_timesteps), rewards, np.asarray(episode_lengths, dtype=int)))
+        episodes = greedy_episodes(self.model, self.eval_env, self.n_eval_episodes)
+        rewards = np.asarray(episodes.returns, dtype=float)
+        self.evaluations.append((int(self.num_timesteps), rewards, np.asarray(episodes.lengths, dtype=int)))
         return dict(score=rewards.mean(), score_std=rewards.std(), score_min=rewards.min(), score_max=rewards.max())
 
     def _greedy_values(self) -> tuple[float, float]:
@@ -219,16 +203,9 @@ class RunRecord(WholeRunRecord):
         for episodes in self.final_eval_episodes:
             # fresh environments for each: a longer evaluation repeats the shorter one's first episodes
             env = evaluation_envs(self.eval_env_id, self.final_eval_episodes[0], self.final_eval_seed, self.eval_env_kwargs)
-            returns, lengths = evaluate_policy(
-                self.model,  # type: ignore[arg-type]
-                env,
-                n_eval_episodes=episodes,
-                deterministic=True,
-                return_episode_rewards=True,
-                warn=False,
-            )
+            final = greedy_episodes(self.model, env, episodes)
             env.close()
-            results[episodes] = dict(returns=[float(r) for r in returns], lengths=[int(n) for n in lengths])  # type: ignore[union-attr]
+            results[episodes] = dict(returns=final.returns, lengths=final.lengths)
         return results
 
     def _on_training_end(self) -> None:

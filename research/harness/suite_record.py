@@ -17,41 +17,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
-import torch as th
 
+from research.harness.evaluation import GreedyEpisodes, evaluation_envs, greedy_episodes
 from research.harness.whole_run import WholeRunRecord
-
-
-def greedy_episodes(
-    model: Any, env_id: str, n_episodes: int, seed: int
-) -> tuple[list[float], list[int], list[float], list[float]]:
-    """
-    Greedy episodes of a model.
-
-    :return: Each episode's return and length, and for its first state the discounted return (``model.gamma``) and
-        ``max_a Q(s_0, a)`` of the network that acts (the value-accuracy diagnostic)
-    """
-    env = gym.make(env_id)
-    returns, lengths, discounted, predicted = [], [], [], []
-    for episode in range(n_episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        with th.no_grad():
-            predicted.append(float(model.q_net(model.policy.obs_to_tensor(obs)[0]).max()))
-        done, total, length, value = False, 0.0, 0, 0.0
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = env.step(int(action))
-            total += float(reward)
-            value += model.gamma**length * float(reward)
-            length += 1
-            done = terminated or truncated
-        returns.append(total)
-        lengths.append(length)
-        discounted.append(value)
-    env.close()
-    return returns, lengths, discounted, predicted
 
 
 class SuiteRecord(WholeRunRecord):
@@ -108,7 +77,7 @@ class SuiteRecord(WholeRunRecord):
     def _on_step(self) -> bool:
         if self.num_timesteps % self.every < self.training_env.num_envs and self.num_timesteps >= self.every:
             start, start_cpu = time.perf_counter(), time.process_time()
-            returns, lengths, _, _ = greedy_episodes(self.model, self.env_id, self.curve_episodes, self.curve_seed)
+            returns, lengths, _, _ = self._greedy(self.curve_episodes, self.curve_seed)
             self.curve["timesteps"].append(self.num_timesteps)
             self.curve["results"].append(returns)
             self.curve["ep_lengths"].append(lengths)
@@ -118,6 +87,14 @@ class SuiteRecord(WholeRunRecord):
             self.eval_time[1] += time.process_time() - start_cpu
         return True
 
+    def _greedy(self, n_episodes: int, seed: int) -> GreedyEpisodes:
+        """``n_episodes`` greedy episodes on as many new environments, seeded from ``seed`` (one episode each)."""
+        env = evaluation_envs(self.env_id, n_episodes, seed)
+        try:
+            return greedy_episodes(self.model, env, n_episodes)
+        finally:
+            env.close()
+
     def _whole(self) -> bool:
         return self.model.num_timesteps >= self.n_timesteps
 
@@ -125,7 +102,7 @@ class SuiteRecord(WholeRunRecord):
         wall = time.perf_counter() - self.start[0] - self.eval_time[0]
         cpu = time.process_time() - self.start[1] - self.eval_time[1]
         model = self.model
-        returns, lengths, discounted, predicted = greedy_episodes(model, self.env_id, self.final_episodes, self.final_seed)
+        returns, lengths, discounted, predicted = self._greedy(self.final_episodes, self.final_seed)
         self.folder.mkdir(parents=True, exist_ok=True)
         arrays: dict[str, Any] = {key: np.asarray(value) for key, value in self.curve.items()}
         np.savez(self.folder / "evaluations.npz", **arrays)

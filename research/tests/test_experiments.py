@@ -341,6 +341,35 @@ def test_monitor_episodes_order_the_environments_episodes_as_the_run_finished_th
         monitor_episodes(tmp_path, n_envs=3)
 
 
+def test_greedy_episodes_are_evaluate_policy_s_with_discounted_returns_and_first_state_values():
+    import gymnasium as gym
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from research.harness.evaluation import evaluation_envs, greedy_episodes
+
+    model = BDQN("MlpPolicy", "CartPole-v1", learning_starts=50, target_update_interval=50, seed=0).learn(300)
+    episodes = greedy_episodes(model, evaluation_envs("CartPole-v1", 3, seed=7), 3)
+    returns, lengths = evaluate_policy(model, evaluation_envs("CartPole-v1", 3, seed=7), 3, return_episode_rewards=True)
+    assert episodes.returns == returns and episodes.lengths == lengths
+    # by hand: copy i runs the episode seeded 7 + i; evaluate_policy lists them as they end (shortest first)
+    by_hand = []
+    for i in range(3):
+        env = gym.make("CartPole-v1")
+        obs, _ = env.reset(seed=7 + i)
+        with th.no_grad():
+            value = float(model.q_net(model.policy.obs_to_tensor(obs)[0]).max())
+        done, total, discounted, length = False, 0.0, 0.0, 0
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(int(model.predict(obs, deterministic=True)[0]))
+            total, discounted, length = total + reward, discounted + model.gamma**length * reward, length + 1
+            done = terminated or truncated
+        by_hand.append((length, i, total, discounted, value))
+    by_hand.sort()
+    assert episodes.lengths == [length for length, *_ in by_hand]
+    assert episodes.discounted == pytest.approx([discounted for *_, discounted, _ in by_hand])
+    assert episodes.predicted == pytest.approx([value for *_, value in by_hand])
+
+
 def load_model_bytes(data: bytes) -> BDQN:
     import io
 
