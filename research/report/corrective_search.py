@@ -72,6 +72,13 @@ BLOCKS = stage_prefixes(STUDY, False, "search")
 #: The setting chosen per environment on the reporting and the held-out seeds (the stages ``report_block`` and
 #: ``heldout_block``); where ``report_block`` has no run of an environment, the chosen setting there is the block alone
 CHOSEN_REPORT, CHOSEN_HELD_OUT = "report_block/", "heldout_block/"
+#: The other checks of the package's blocks on the reporting and the held-out seeds (e.g. ``report_block_window``): each
+#: an option on a block, beside the chosen setting and DQN on the same seeds
+BLOCK_CHECKS = tuple(
+    prefix
+    for prefix in (*stage_prefixes(STUDY, False, "report"), *stage_prefixes(STUDY, False, "held_out"))
+    if prefix not in (CHOSEN_REPORT, CHOSEN_HELD_OUT)
+)
 #: The bar of the drop-in check: BDQN with RL Zoo's DQN block for Acrobot-v1, ``net_arch=[64]``, 30,000 steps
 GOAL = -150.0
 COLUMNS = (

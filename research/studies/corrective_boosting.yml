@@ -349,3 +349,23 @@ stages:
       - envs: [LunarLander-v3, Acrobot-v1]
         arms:
           bdqn_w2: {arm: bdqn, trainable_members: 2}
+  report_block_window:
+    what: >-
+      the corrective window (trainable_members=2) on this package's LunarLander-v3 block, on the reporting seeds,
+      beside report_block's bdqn_ln runs (the block as it is) and the classic suite's dqn runs on the same seeds.
+      Started while screen_block_window's third LunarLander-v3 search seed was still running, to fit the session;
+      reported whatever it gives, and the choice stays the search seeds' alone
+    seeds: report
+    chose: nothing
+    groups:
+      - &window_lunar_lander
+        envs: [LunarLander-v3]
+        arms:
+          bdqn_w2: {arm: bdqn, trainable_members: 2}
+  heldout_block_window:
+    what: >-
+      the same arm on the held-out seeds, beside heldout_block's bdqn_ln and dqn runs on the same seeds
+    seeds: held_out
+    chose: nothing
+    groups:
+      - *window_lunar_lander

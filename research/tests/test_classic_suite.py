@@ -400,6 +400,7 @@ def test_corrective_search_sorts_every_stage_by_its_arms_and_seeds() -> None:
         *corrective_search.REPORT,
         *corrective_search.HELD_OUT,
         *corrective_search.BLOCKS,
+        *corrective_search.BLOCK_CHECKS,
         corrective_search.CHOSEN_REPORT,
         corrective_search.CHOSEN_HELD_OUT,
     ]
@@ -479,6 +480,8 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_two_layer": 3,
         "screen_block_double": 6,
         "screen_block_window": 6,
+        "report_block_window": 5,
+        "heldout_block_window": 5,
     }
     # the search stages run on search seeds only, the others on the reporting or the held-out seeds
     search = (
