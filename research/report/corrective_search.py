@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from research.harness.classic_suite import ENVS, GOAL as ZOO_BAR, PREVIOUS
+from research.harness.classic_suite import ENVS, GOAL as ZOO_BAR, PREVIOUS, SUITE
 from research.harness.statistics import bootstrap_ci, bootstrap_difference_ci
 from research.report.pages import rewrite_page
 from research.report.verdicts import AGAINST, plural, side
@@ -149,6 +149,7 @@ def table(data: Path) -> str:
     suite_file = data.parent / "classic_suite_runs.csv"
     suite = pd.read_csv(suite_file) if suite_file.exists() else None
     lines += _chosen_rows(frame, suite)
+    lines += _block_check_rows(frame, suite)
     lines += _member_rows(data.parent)
     commits = ", ".join(sorted(frame.commit.unique()))
     dates = ", ".join(sorted(frame.date.unique()))
@@ -380,6 +381,65 @@ def _chosen_rows(frame: pd.DataFrame, suite: pd.DataFrame | None, changed: set[s
                 )
         iqm, _ = aggregate(runs, ["chosen", "bdqn", "dqn"])
         lines += ["", "Against DQN: " + "; ".join(verdicts) + ".", "", iqm, ""]
+    return lines
+
+
+def _block_check_rows(frame: pd.DataFrame, suite: pd.DataFrame | None) -> list[str]:
+    """
+    The other checks of the package's blocks on the reporting and the held-out seeds (:data:`BLOCK_CHECKS`): per stage,
+    each arm's scores beside the chosen setting and DQN on the same seeds (:func:`chosen_runs`), with the differences
+    from both (95% bootstrap intervals over the seeds, where every seed of both arms ran).
+    """
+    stages = yaml.safe_load(STUDY.read_text())["stages"]
+    chosen = chosen_runs(frame, suite)
+    lines: list[str] = []
+    for prefix in BLOCK_CHECKS:
+        runs = frame[frame.arm.str.startswith(prefix)]
+        if runs.empty:
+            continue
+        seed_set = stages[prefix.rstrip("/")]["seeds"]
+        beside = chosen["report" if seed_set == "report" else "held_out"]
+        seeds = [int(seed) for seed in SUITE["seeds"][seed_set]]  # the stage's seeds, run or not
+        title = "reporting" if seed_set == "report" else "held-out"
+        lines += [
+            f"**Stage `{prefix.rstrip('/')}`** ({title} seeds {', '.join(str(seed) for seed in seeds)}; no choice was "
+            "made on them): beside `chosen`, the setting chosen for the block, and `dqn`, RL Zoo's DQN block, on the "
+            "same seeds; each score the mean greedy return of the final model over 100 episodes:",
+            "",
+            "| env | arm | " + " | ".join(f"seed {seed}" for seed in seeds) + " | mean | 95% CI | gradient steps | "
+            "wall time of learn | - chosen | - DQN |",
+            "| --- | --- | " + " | ".join("---" for _ in seeds) + " | --- | --- | --- | --- | --- | --- |",
+        ]
+        for env_id, env_runs in runs.groupby("env_id", sort=True):
+            others = beside[(beside.env_id == env_id) & beside.seed.isin(seeds)] if len(beside) else beside
+            groups = [(arm.partition("/")[2], group) for arm, group in env_runs.groupby("arm", sort=True)]
+            groups += [(arm, others[others.arm == arm]) for arm in ("chosen", "dqn") if len(others)]
+            reference = {name: group.sort_values("seed") for name, group in groups if name in ("chosen", "dqn")}
+            for name, group in groups:
+                group = group.sort_values("seed")
+                scores = dict(zip(group.seed.astype(int), group.final_mean.astype(float), strict=True))
+                cells = [f"{scores[seed]:.1f}" if seed in scores else "not run" for seed in seeds]
+                values = group.final_mean.to_numpy()
+                _, low, high = bootstrap_ci(values) if len(values) > 1 else (0.0, float("nan"), float("nan"))
+                differences = []
+                for other in ("chosen", "dqn"):
+                    against = reference.get(other)
+                    if name in ("chosen", "dqn") or against is None:
+                        differences.append("")
+                    elif len(values) == len(seeds) and list(against.seed) == seeds:
+                        _, d_low, d_high = bootstrap_difference_ci(values, against.final_mean.to_numpy())
+                        difference = values.mean() - against.final_mean.mean()
+                        differences.append(f"{difference:+.1f} [{d_low:+.1f}, {d_high:+.1f}]: {side(d_low, d_high)}")
+                    else:
+                        differences.append(f"not yet ({len(values)} and {len(against)} of {len(seeds)} seeds)")
+                interval = f"[{low:.1f}, {high:.1f}]" if len(values) > 1 else "none"
+                lines.append(
+                    f"| {env_id} | `{name}` | " + " | ".join(cells) + f" | {values.mean():.1f} | {interval} | "
+                    f"{int(group.gradient_steps.mean()):,} | {group.train_wall_s.mean():.0f} s | "
+                    + " | ".join(differences)
+                    + " |"
+                )
+        lines.append("")
     return lines
 
 
