@@ -344,7 +344,10 @@ stages:
       sum is cached with a window (screen_block stopped its bdqn_w2 run for its cost). Beside the blocks' runs of
       screen_block (bdqn_ln) and screen_block_small on the same seeds
     seeds: search
-    chose: not yet (runs in progress)
+    chose: >-
+      nothing: behind the block on LunarLander-v3's mean (129.1 against 151.4; 175.6 and 183.3 on seeds 100 and 101,
+      28.5 on seed 102) and level on Acrobot-v1 (-79.8 against -79.3); the last merge's relative fit error stays at
+      0.98-0.99 (cause 1 stands), the targets are smaller (RMS 1.74 against 3.48 on LunarLander-v3)
     groups:
       - envs: [LunarLander-v3, Acrobot-v1]
         arms:
@@ -353,19 +356,12 @@ stages:
     what: >-
       the corrective window (trainable_members=2) on this package's LunarLander-v3 block, on the reporting seeds,
       beside report_block's bdqn_ln runs (the block as it is) and the classic suite's dqn runs on the same seeds.
-      Started while screen_block_window's third LunarLander-v3 search seed was still running, to fit the session;
-      reported whatever it gives, and the choice stays the search seeds' alone
+      Started while screen_block_window's third LunarLander-v3 search seed was still running, and reported as it came
+      out: the choice stays the search seeds' alone. That third seed then put the window behind the block on the
+      search seeds' mean, so the held-out seeds were not run
     seeds: report
     chose: nothing
     groups:
-      - &window_lunar_lander
-        envs: [LunarLander-v3]
+      - envs: [LunarLander-v3]
         arms:
           bdqn_w2: {arm: bdqn, trainable_members: 2}
-  heldout_block_window:
-    what: >-
-      the same arm on the held-out seeds, beside heldout_block's bdqn_ln and dqn runs on the same seeds
-    seeds: held_out
-    chose: nothing
-    groups:
-      - *window_lunar_lander

@@ -481,7 +481,6 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_double": 6,
         "screen_block_window": 6,
         "report_block_window": 5,
-        "heldout_block_window": 5,
     }
     # the search stages run on search seeds only, the others on the reporting or the held-out seeds
     search = (
