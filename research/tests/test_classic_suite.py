@@ -756,19 +756,19 @@ def test_a_block_check_stands_beside_the_chosen_setting_and_dqn_on_its_seeds(tmp
     frame = pd.read_csv(corrective_search.DATA)
     suite = pd.read_csv(data / "classic_suite_runs.csv")
     chosen = frame[(frame.arm == "report_block/bdqn_ln") & (frame.env_id == "LunarLander-v3")]
-    check = chosen.assign(arm="report_block_window/bdqn_w2", final_mean=chosen.final_mean + 50.0)
+    check = chosen.assign(arm="report_block_window/bdqn_check", final_mean=chosen.final_mean + 50.0)
     lines = corrective_search._block_check_rows(pd.concat([frame, check.iloc[:4]]), suite)
-    row = next(line for line in lines if "`bdqn_w2`" in line)
+    row = next(line for line in lines if "`bdqn_check`" in line)
     # four of five seeds: no difference yet; the chosen setting and DQN on the same seeds beside it
     assert row.count("not yet (4 and 5 of 5 seeds)") == 2
     lines = corrective_search._block_check_rows(pd.concat([frame, check]), suite)
     cells = {line.split(" | ")[1]: line.split(" | ") for line in lines if line.startswith("| LunarLander-v3")}
     dqn = suite[(suite.arm == "dqn") & (suite.env_id == "LunarLander-v3") & suite.seed.isin(range(5))]
-    assert cells["`bdqn_w2`"][7] == f"{check.final_mean.mean():.1f}"
+    assert cells["`bdqn_check`"][7] == f"{check.final_mean.mean():.1f}"
     assert cells["`chosen`"][7] == f"{chosen.final_mean.mean():.1f}" and cells["`dqn`"][7] == f"{dqn.final_mean.mean():.1f}"
     _, low, high = bootstrap_difference_ci(
         check.sort_values("seed").final_mean.to_numpy(), chosen.sort_values("seed").final_mean.to_numpy()
     )
-    assert cells["`bdqn_w2`"][11].startswith(f"+50.0 [{low:+.1f}, {high:+.1f}]")
+    assert cells["`bdqn_check`"][11].startswith(f"+50.0 [{low:+.1f}, {high:+.1f}]")
     difference = check.final_mean.mean() - dqn.final_mean.mean()
-    assert cells["`bdqn_w2`"][12].strip(" |").startswith(f"{difference:+.1f} [")
+    assert cells["`bdqn_check`"][12].strip(" |").startswith(f"{difference:+.1f} [")
