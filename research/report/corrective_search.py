@@ -157,12 +157,17 @@ def table(data: Path) -> str:
     return "\n".join(lines)
 
 
+def _seed_table(seeds: list[int], columns: list[str]) -> list[str]:
+    """The header of a table with a row per environment and arm: a column per seed, then ``columns``."""
+    return [
+        "| env | arm | " + " | ".join([*(f"seed {seed}" for seed in seeds), *columns]) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in [*seeds, *columns]) + " |",
+    ]
+
+
 def _score_rows(frame: pd.DataFrame) -> list[str]:
     seeds = sorted(frame.seed.unique())
-    lines = [
-        "| env | arm | " + " | ".join(f"seed {seed}" for seed in seeds) + " | mean | gradient steps | wall time of learn |",
-        "| --- | --- | " + " | ".join("---" for _ in seeds) + " | --- | --- | --- |",
-    ]
+    lines = _seed_table(seeds, ["mean", "gradient steps", "wall time of learn"])
     for (env_id, arm), group in frame.groupby(["env_id", "arm"], sort=True):
         scores = {int(seed): float(score) for seed, score in zip(group.seed, group.final_mean, strict=True)}
         cells = [f"{scores[seed]:.1f}" if seed in scores else "not run" for seed in seeds]
@@ -190,9 +195,7 @@ def _block_rows(frame: pd.DataFrame) -> list[str]:
         "size of its target (RMS), and `max_a Q(s_0, a)` against the discounted return on the first state of the "
         "final episodes (a bounded sum keeps them close):",
         "",
-        "| env | arm | " + " | ".join(f"seed {seed}" for seed in seeds) + " | mean | fit error | target RMS | "
-        "Q(s_0) / return | gradient steps | wall time of learn |",
-        "| --- | --- | " + " | ".join("---" for _ in seeds) + " | --- | --- | --- | --- | --- | --- |",
+        *_seed_table(seeds, ["mean", "fit error", "target RMS", "Q(s_0) / return", "gradient steps", "wall time of learn"]),
     ]
     better = []
     for env_id, env_rows in frame.groupby("env_id", sort=True):
@@ -406,9 +409,7 @@ def _block_check_rows(frame: pd.DataFrame, suite: pd.DataFrame | None) -> list[s
             "made on them): beside `chosen`, the setting chosen for the block, and `dqn`, RL Zoo's DQN block, on the "
             "same seeds; each score the mean greedy return of the final model over 100 episodes:",
             "",
-            "| env | arm | " + " | ".join(f"seed {seed}" for seed in seeds) + " | mean | 95% CI | gradient steps | "
-            "wall time of learn | - chosen | - DQN |",
-            "| --- | --- | " + " | ".join("---" for _ in seeds) + " | --- | --- | --- | --- | --- | --- |",
+            *_seed_table(seeds, ["mean", "95% CI", "gradient steps", "wall time of learn", "- chosen", "- DQN"]),
         ]
         for env_id, env_runs in runs.groupby("env_id", sort=True):
             others = beside[(beside.env_id == env_id) & beside.seed.isin(seeds)] if len(beside) else beside
