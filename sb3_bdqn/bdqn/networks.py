@@ -387,8 +387,7 @@ class BoostedQNetwork(BasePolicy):
         """
         if trainable_members == 1 and not len(self.target.window):
             return self.residual_forward
-        members = [*self.target.window, self.residual]
-        leaving = members[: max(len(members) - max(trainable_members - 1, 0), 0)]
+        leaving = [*self.target.window, self.residual][: self._n_leaving_window(trainable_members)]
         if not leaving:
             return None
 
@@ -397,6 +396,10 @@ class BoostedQNetwork(BasePolicy):
             return cast(th.Tensor, sum(member(features) for member in leaving))
 
         return outputs
+
+    def _n_leaving_window(self, trainable_members: int) -> int:
+        """How many of the window's members and the residual, oldest first, freeze at the next merge into the window."""
+        return max(len(self.target.window) + 1 - max(trainable_members - 1, 0), 0)
 
     def merge_into_window(self, trainable_members: int) -> nn.Module:
         """
@@ -408,9 +411,10 @@ class BoostedQNetwork(BasePolicy):
         :return: The copy of the residual that joined the window
         """
         window = self.target.window
+        n_leaving = self._n_leaving_window(trainable_members)
         member = copy.deepcopy(self.residual).requires_grad_(True)
         window.append(member)
-        while len(window) > max(trainable_members - 1, 0):
+        for _ in range(n_leaving):
             leaving = window[0]
             del window[0]
             # its hidden sizes may differ from net_arch (residual_schedule); a window holds MLP members (fused)
