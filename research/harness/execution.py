@@ -279,9 +279,12 @@ def execute(spec: RunSpec) -> RunResult:
             status = sb3_bdqn_command(command)
         try:
             record = read_record(folder)
-            (log_folder,) = [path for path in (folder / "logs").glob("*/*") if path.is_dir()]
+            log_folders = [path for path in (folder / "logs").glob("*/*") if path.is_dir()]
+            if len(log_folders) != 1:
+                raise FileNotFoundError(f"{folder / 'logs'}: {len(log_folders)} run log folders of RL Zoo's, not one")
+            log_folder = log_folders[0]
             monitor = monitor_episodes(log_folder, int(settings["n_envs"]))
-        except (FileNotFoundError, ValueError) as error:
+        except FileNotFoundError as error:
             raise RuntimeError(f"sb3-bdqn {' '.join(command)}: exit status {status}, {error}") from None
         model_bytes = None
         if spec.save_model:
