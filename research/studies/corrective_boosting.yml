@@ -365,3 +365,18 @@ stages:
       - envs: [LunarLander-v3]
         arms:
           bdqn_w2: {arm: bdqn, trainable_members: 2}
+  screen_block_acrobot:
+    what: >-
+      the options not yet screened on this package's Acrobot-v1 block, where BDQN is behind DQN on the reporting and
+      the held-out seeds (-4.0 and -9.2) and every setting screened so far ends near -80 with a last-merge relative
+      fit error of 0.97-1.00: target differences (earlier members' fit errors leave the next target), fit-triggered
+      merges (a residual trains up to four intervals while it does not fit) and consolidation (the sum distilled into
+      one network every 10 merges). Beside screen_block_small's bdqn_ln runs (the block as it is) on the same seeds
+    seeds: search
+    chose: open
+    groups:
+      - envs: [Acrobot-v1]
+        arms:
+          bdqn_td: {arm: bdqn, residual_target: target_difference}
+          bdqn_fit: {arm: bdqn, merge_trigger: fit}
+          bdqn_cons: {arm: bdqn, consolidate_every: 10}

@@ -481,6 +481,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_double": 6,
         "screen_block_window": 6,
         "report_block_window": 5,
+        "screen_block_acrobot": 9,
     }
     # the search stages run on search seeds only, the others on the reporting or the held-out seeds
     search = (
@@ -496,6 +497,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_two_layer",
         "screen_block_double",
         "screen_block_window",
+        "screen_block_acrobot",
     )
     assert {seed for stage in search for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
     assert {seed for _, _, seed, _, _ in runs["report_dropin"]} == {0, 1, 2, 3, 4}
