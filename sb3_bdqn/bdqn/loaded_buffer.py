@@ -108,14 +108,14 @@ def check_replay_buffer_settings(
             f"{start}holds {buffer.buffer_size * n_envs} transitions (buffer_size), the model has buffer_size={buffer_size}: "
             "the buffer would keep its own capacity; load it into a model with that buffer_size, or start a new buffer"
         )
-    parameters = inspect.signature(buffer_class).parameters
+    defaults = _constructor_defaults(buffer_class)
     for name in BUFFER_SETTINGS:
         if not hasattr(buffer, name):
             continue
         if name in buffer_kwargs:
             expected = buffer_kwargs[name]
-        elif name in parameters and parameters[name].default is not inspect.Parameter.empty:
-            expected = parameters[name].default
+        elif name in defaults:
+            expected = defaults[name]
         else:
             continue
         if name == "gamma" and getattr(buffer, "n_steps", 1) == 1:
@@ -174,3 +174,15 @@ def check_loaded_replay_buffer(buffer: ReplayBuffer, path: str | os.PathLike[str
     check_replay_buffer_settings(
         buffer, path, model.replay_buffer_class, model.replay_buffer_kwargs, model.buffer_size, model.n_envs
     )
+
+
+def _constructor_defaults(buffer_class: type[ReplayBuffer]) -> dict[str, Any]:
+    """The default of each ``__init__`` parameter along the class' MRO, the nearest class' winning (``**kwargs``
+    pass the rest on)."""
+    defaults: dict[str, Any] = {}
+    for cls in reversed(buffer_class.__mro__):
+        if "__init__" in vars(cls):
+            for name, parameter in inspect.signature(vars(cls)["__init__"]).parameters.items():
+                if parameter.default is not inspect.Parameter.empty:
+                    defaults[name] = parameter.default
+    return defaults

@@ -324,7 +324,12 @@ class MultiInputBoostedQPolicy(BoostedQPolicy):
     """
     Boosted Q policy for ``Dict`` observations: vector entries are flattened and concatenated; with image entries,
     every member has its own ``CombinedExtractor`` (a ``NatureCNN`` per image key, see :mod:`sb3_bdqn.bdqn.member_ensemble`).
-    See :class:`~sb3_bdqn.BoostedQPolicy` for the parameters.
+
+    :param observation_space: Observation space (a ``Dict``)
+    :param action_space: Action space
+    :param lr_schedule: Learning rate schedule (could be constant)
+    :param features_extractor_class: Features extractor (``CombinedExtractor`` by default)
+    :param kwargs: The other parameters of :class:`~sb3_bdqn.BoostedQPolicy`, with the same defaults
     """
 
     def __init__(
@@ -332,33 +337,11 @@ class MultiInputBoostedQPolicy(BoostedQPolicy):
         observation_space: spaces.Dict,
         action_space: spaces.Discrete,
         lr_schedule: Schedule,
-        net_arch: list[int] | None = None,
-        activation_fn: type[nn.Module] = nn.ReLU,
         features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor,
-        features_extractor_kwargs: dict[str, Any] | None = None,
-        normalize_images: bool = True,
-        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
-        optimizer_kwargs: dict[str, Any] | None = None,
-        residual_init: str = "zero_output",
-        shrinkage: float = 1.0,
-        reset_optimizer: bool = True,
-        layer_norm: bool = False,
+        **kwargs: Any,
     ) -> None:
         super().__init__(
-            observation_space,
-            action_space,
-            lr_schedule,
-            net_arch,
-            activation_fn,
-            features_extractor_class,
-            features_extractor_kwargs,
-            normalize_images,
-            optimizer_class,
-            optimizer_kwargs,
-            residual_init,
-            shrinkage,
-            reset_optimizer,
-            layer_norm,
+            observation_space, action_space, lr_schedule, features_extractor_class=features_extractor_class, **kwargs
         )
 
 
@@ -366,30 +349,20 @@ class CnnBoostedQPolicy(BoostedQPolicy):
     """
     Boosted Q policy for image observations: every member has its own features extractor (SB3's ``NatureCNN`` by
     default) and Q head, and the frozen members are evaluated in one fused pass
-    (:class:`~sb3_bdqn.bdqn.member_ensemble.FusedMemberEnsemble`). See :class:`~sb3_bdqn.BoostedQPolicy` for the
-    parameters; here ``net_arch`` is the Q head on top of the extractor's features and ``features_extractor_class`` any
-    extractor with trainable parameters.
+    (:class:`~sb3_bdqn.bdqn.member_ensemble.FusedMemberEnsemble`). Here ``net_arch`` is the Q head on top of the
+    extractor's features (default ``[64, 64]``, as SB3's DQN), ``features_extractor_class`` any extractor with trainable
+    parameters and ``layer_norm`` applies to the Q head of every member.
 
     :param observation_space: Observation space
     :param action_space: Action space
     :param lr_schedule: Learning rate schedule (could be constant)
-    :param net_arch: Hidden layer sizes of the Q head of every member. Default ``[64, 64]``, as SB3's DQN
-    :param activation_fn: Activation function of the Q head
     :param features_extractor_class: Features extractor of every member (``NatureCNN`` by default)
-    :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
-    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
-    :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
-    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
-    :param residual_init: How each new residual starts (``"zero_output"``, ``"default"`` or ``"warm_start"``)
-    :param shrinkage: Step size ``nu`` in ``(0, 1]`` of each merge
-    :param reset_optimizer: Whether the optimizer state starts afresh with every new residual
     :param share_features_extractor: ``False`` (default): every member has its own extractor, trained with its
         residual. ``True``: the first residual's extractor is frozen at the first merge and shared by all members,
         whose later residuals are Q heads on its features: acting and merging then cost one extractor pass whatever
         the number of members, but the features are learned in the first boosting iteration only (on its target,
         the immediate reward) and never adapt afterwards
-    :param layer_norm: Whether the Q head of every member has a ``LayerNorm`` after each hidden ``Linear``, before the
-        activation (see :class:`~sb3_bdqn.BoostedQPolicy`)
+    :param kwargs: The other parameters of :class:`~sb3_bdqn.BoostedQPolicy`, with the same defaults
     """
 
     def __init__(
@@ -397,39 +370,21 @@ class CnnBoostedQPolicy(BoostedQPolicy):
         observation_space: spaces.Space[Any],
         action_space: spaces.Discrete,
         lr_schedule: Schedule,
-        net_arch: list[int] | None = None,
-        activation_fn: type[nn.Module] = nn.ReLU,
         features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN,
-        features_extractor_kwargs: dict[str, Any] | None = None,
-        normalize_images: bool = True,
-        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
-        optimizer_kwargs: dict[str, Any] | None = None,
-        residual_init: str = "zero_output",
-        shrinkage: float = 1.0,
-        reset_optimizer: bool = True,
         share_features_extractor: bool = False,
-        layer_norm: bool = False,
+        **kwargs: Any,
     ) -> None:
         check_cnn_policy(
-            observation_space, features_extractor_class, features_extractor_kwargs, normalize_images, share_features_extractor
+            observation_space,
+            features_extractor_class,
+            kwargs.get("features_extractor_kwargs"),
+            kwargs.get("normalize_images", True),
+            share_features_extractor,
         )
         # read by _make_q_net, which the base class' __init__ calls
         self.share_features_extractor = bool(share_features_extractor)
         super().__init__(
-            observation_space,
-            action_space,
-            lr_schedule,
-            net_arch,
-            activation_fn,
-            features_extractor_class,
-            features_extractor_kwargs,
-            normalize_images,
-            optimizer_class,
-            optimizer_kwargs,
-            residual_init,
-            shrinkage,
-            reset_optimizer,
-            layer_norm,
+            observation_space, action_space, lr_schedule, features_extractor_class=features_extractor_class, **kwargs
         )
 
     def _make_q_net(self, net_args: dict[str, Any]) -> BoostedQNetwork:

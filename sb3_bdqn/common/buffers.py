@@ -51,19 +51,15 @@ class PrioritizedReplayBuffer(IndexedReplayBuffer):
     :param buffer_size: Max number of element in the buffer
     :param observation_space: Observation space (``spaces.Dict`` is not supported)
     :param action_space: Action space
-    :param device: PyTorch device
-    :param n_envs: Number of parallel environments
     :param optimize_memory_usage: Not supported (must be ``False``): the memory-efficient layout makes the
         transition at the write position invalid, which a priority cannot express
-    :param handle_timeout_termination: Handle timeout termination (due to timelimit)
-        separately and treat the task as infinite horizon task.
-        https://github.com/DLR-RM/stable-baselines3/issues/284
     :param alpha: Prioritization exponent in ``[0, 1]`` (0 = uniform sampling)
     :param beta: Initial importance-sampling exponent in ``[0, 1]`` (1 = full correction)
     :param final_beta: Value of ``beta`` at the end of training, in ``[0, 1]``, reached through :meth:`update_beta`
     :param eps: Positive constant added to ``|delta|`` so that no transition has zero priority
-    :param n_steps: Number of steps to accumulate rewards for n-step returns (1 = one-step transitions)
-    :param gamma: Discount factor for the n-step returns (only used when ``n_steps > 1``)
+    :param kwargs: SB3's ``ReplayBuffer`` parameters (``device``, ``n_envs``, ``handle_timeout_termination``) and the
+        n-step ones, ``n_steps`` (number of rewards summed, 1 by default: one-step transitions) and ``gamma`` (their
+        discount, 0.99 by default; only used when ``n_steps > 1``)
     """
 
     def __init__(
@@ -71,16 +67,12 @@ class PrioritizedReplayBuffer(IndexedReplayBuffer):
         buffer_size: int,
         observation_space: spaces.Space,
         action_space: spaces.Space,
-        device: th.device | str = "auto",
-        n_envs: int = 1,
         optimize_memory_usage: bool = False,
-        handle_timeout_termination: bool = True,
         alpha: float = 0.6,
         beta: float = 0.4,
         final_beta: float = 1.0,
         eps: float = 1e-6,
-        n_steps: int = 1,
-        gamma: float = 0.99,
+        **kwargs: Any,
     ):
         if optimize_memory_usage:
             raise ValueError(
@@ -97,17 +89,7 @@ class PrioritizedReplayBuffer(IndexedReplayBuffer):
         self.eps = float(eps)
         self.beta = self.initial_beta
 
-        super().__init__(
-            buffer_size,
-            observation_space,
-            action_space,
-            device=device,
-            n_envs=n_envs,
-            optimize_memory_usage=False,
-            handle_timeout_termination=handle_timeout_termination,
-            n_steps=n_steps,
-            gamma=gamma,
-        )
+        super().__init__(buffer_size, observation_space, action_space, optimize_memory_usage=False, **kwargs)
         # One leaf per (position, env) pair, flat index pos * n_envs + env (the C order of the storage arrays)
         self._tree = SumTree(self.buffer_size * self.n_envs)
         self._env_offsets = np.arange(self.n_envs, dtype=np.int64)

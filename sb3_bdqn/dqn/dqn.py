@@ -5,10 +5,9 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 from stable_baselines3 import DQN
-from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, MultiInputPolicy
 from torch.nn import functional as F
 
@@ -58,33 +57,7 @@ class BaselineDQN(DQN):
 
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, ...)
     :param env: The environment to learn from (if registered in Gym, can be str)
-    :param learning_rate: The learning rate, it can be a function
-        of the current progress remaining (from 1 to 0)
-    :param buffer_size: size of the replay buffer
-    :param learning_starts: how many steps of the model to collect transitions for before learning starts
-    :param batch_size: Minibatch size for each gradient update
-    :param tau: the soft update coefficient ("Polyak update", between 0 and 1) default 1 for hard update
-    :param gamma: the discount factor
-    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
-        like ``(5, "step")`` or ``(2, "episode")``.
-    :param gradient_steps: How many gradient steps to do after each rollout (see ``train_freq``)
-        Set to ``-1`` means to do as many gradient steps as steps done in the environment
-        during the rollout.
-    :param replay_buffer_class: Replay buffer class to use (for instance ``PrioritizedReplayBuffer``).
-        If ``None``, it will be automatically selected.
-    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
-        (for ``PrioritizedReplayBuffer``: ``alpha``, ``beta``, ``final_beta``, ``eps``, ``n_steps``, ``gamma``).
-    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
-        at a cost of more complexity (not supported by ``PrioritizedReplayBuffer``).
-        See https://github.com/DLR-RM/stable-baselines3/issues/37#issuecomment-637501195
-    :param n_steps: When n_step > 1, uses n-step return when updating the Q-value network
-        (SB3's ``NStepReplayBuffer`` by default, or passed on to a ``PrioritizedReplayBuffer``).
-    :param target_update_interval: update the target network every ``target_update_interval``
-        environment steps.
-    :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
-        (``"linear"`` schedule only)
-    :param exploration_initial_eps: initial value of random action probability
-    :param exploration_final_eps: final value of random action probability
+    :param args: SB3's ``DQN`` parameters after ``env``, in its order (``learning_rate``, ``buffer_size``, ...)
     :param exploration_schedule_type: ``"linear"`` (SB3's: from initial to final over ``exploration_fraction`` of
         training) or ``"exponential"`` (the thesis':
         ``eps = final + (initial - final) * exp(-exploration_decay * num_timesteps)``); ``exploration_schedule`` is
@@ -92,16 +65,9 @@ class BaselineDQN(DQN):
     :param exploration_decay: decay rate per environment step of the ``"exponential"`` schedule (>= 0; 0 keeps
         ``exploration_initial_eps``, with a warning)
     :param double_q: Use the Double DQN target ``r + gamma * Q_target(s', argmax_a' Q(s', a'))``
-    :param max_grad_norm: The maximum value for the gradient clipping (``math.inf``: no clipping)
-    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
-        the reported success rate, mean episode length, and mean reward over
-    :param tensorboard_log: the log location for tensorboard (if None, no logging)
-    :param policy_kwargs: additional arguments to be passed to the policy on creation. (SB3's ``DQNPolicy`` arguments)
-    :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
-        debug messages
-    :param seed: Seed for the pseudo random generators
-    :param device: Device (cpu, cuda, ...) on which the code should be run.
-        Setting it to auto, the code will be run on the GPU if possible.
+    :param kwargs: SB3's ``DQN`` parameters by name, with its defaults and meanings. ``replay_buffer_class`` may be
+        :class:`~sb3_bdqn.common.buffers.PrioritizedReplayBuffer` (its ``replay_buffer_kwargs``: ``alpha``, ``beta``,
+        ``final_beta``, ``eps``, ``n_steps``, ``gamma``), which does not support ``optimize_memory_usage``
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     :param exploration_schedule: Not an option (refused with an error naming ``exploration_schedule_type``): SB3's name
         of the schedule callable that the model builds
@@ -117,66 +83,17 @@ class BaselineDQN(DQN):
         self,
         policy: str | type[DQNPolicy],
         env: GymEnv | str,
-        learning_rate: float | Schedule = 1e-4,
-        buffer_size: int = 1_000_000,  # 1e6
-        learning_starts: int = 100,
-        batch_size: int = 32,
-        tau: float = 1.0,
-        gamma: float = 0.99,
-        train_freq: int | tuple[int, str] = 4,
-        gradient_steps: int = 1,
-        replay_buffer_class: type[ReplayBuffer] | None = None,
-        replay_buffer_kwargs: dict[str, Any] | None = None,
-        optimize_memory_usage: bool = False,
-        n_steps: int = 1,
-        target_update_interval: int = 10000,
-        exploration_fraction: float = 0.1,
-        exploration_initial_eps: float = 1.0,
-        exploration_final_eps: float = 0.05,
+        *args: Any,
         exploration_schedule_type: str = "linear",
         exploration_decay: float = 0.0,
         double_q: bool = False,
-        max_grad_norm: float = 10,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
         _init_setup_model: bool = True,
-        *,
         exploration_schedule: None = None,
+        **kwargs: Any,
     ) -> None:
         refuse_schedule_keyword("BaselineDQN", exploration_schedule)
-
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            target_update_interval=target_update_interval,
-            exploration_fraction=exploration_fraction,
-            exploration_initial_eps=exploration_initial_eps,
-            exploration_final_eps=exploration_final_eps,
-            max_grad_norm=max_grad_norm,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=False,
-        )
+        # positional arguments are DQN's, so none of them is _init_setup_model (mypy cannot know)
+        super().__init__(policy, env, *args, _init_setup_model=False, **kwargs)  # type: ignore[misc]
         # DQN's ``exploration_schedule`` attribute holds the schedule callable: the name of the kind lives here
         self.exploration_schedule_type = exploration_schedule_type
         self.exploration_decay = exploration_decay
@@ -298,11 +215,4 @@ class BaselineDQN(DQN):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfBaselineDQN:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
