@@ -26,7 +26,9 @@ from torch import nn
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_bdqn import BDQN, NonFiniteError, PrioritizedReplayBuffer
+from sb3_bdqn.bdqn.loaded_buffer import _constructor_defaults
 from sb3_bdqn.common.exploration import ExponentialSchedule
+from sb3_bdqn.common.indexed_buffers import IndexedNStepReplayBuffer, IndexedReplayBuffer
 
 
 @pytest.fixture(scope="module")
@@ -523,6 +525,15 @@ def test_load_replay_buffer_of_other_settings(make_model, saved, model, setting,
     same = make_model(**saved)
     same.load_replay_buffer(tmp_path / "buffer.pkl")
     assert same.replay_buffer.size() == 30
+
+
+def test_loaded_buffer_defaults_come_from_the_class_and_its_bases():
+    # PrioritizedReplayBuffer names alpha; n_steps and gamma reach it from IndexedReplayBuffer through **kwargs
+    per = _constructor_defaults(PrioritizedReplayBuffer)
+    assert (per["alpha"], per["beta"], per["n_steps"], per["gamma"], per["n_envs"]) == (0.6, 0.4, 1, 0.99, 1)
+    # the nearest class' default wins
+    assert _constructor_defaults(IndexedNStepReplayBuffer)["n_steps"] == 3
+    assert _constructor_defaults(IndexedReplayBuffer)["n_steps"] == 1
 
 
 # --- save through a symbolic link, keeping the file's permissions ---------------------------------------------------
