@@ -373,7 +373,11 @@ stages:
       merges (a residual trains up to four intervals while it does not fit) and consolidation (the sum distilled into
       one network every 10 merges). Beside screen_block_small's bdqn_ln runs (the block as it is) on the same seeds
     seeds: search
-    chose: open
+    chose: >-
+      nothing: each is behind the block on the search seeds' mean (target differences -97.2, fit-triggered merges
+      -89.7, consolidation -82.0, against -79.3). With target differences the members fit (a last-merge relative fit
+      error of 0.02-0.11), but what they fit has shrunk to an RMS of 2e-5 to 6e-5 (the block's residual: 0.6-1.4), so
+      the sum stops moving; the other two leave the fit error at 0.71-1.00
     groups:
       - envs: [Acrobot-v1]
         arms:
