@@ -357,6 +357,8 @@ class CnnBoostedQPolicy(BoostedQPolicy):
     :param action_space: Action space
     :param lr_schedule: Learning rate schedule (could be constant)
     :param features_extractor_class: Features extractor of every member (``NatureCNN`` by default)
+    :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
     :param share_features_extractor: ``False`` (default): every member has its own extractor, trained with its
         residual. ``True``: the first residual's extractor is frozen at the first merge and shared by all members,
         whose later residuals are Q heads on its features: acting and merging then cost one extractor pass whatever
@@ -371,20 +373,24 @@ class CnnBoostedQPolicy(BoostedQPolicy):
         action_space: spaces.Discrete,
         lr_schedule: Schedule,
         features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
         share_features_extractor: bool = False,
         **kwargs: Any,
     ) -> None:
         check_cnn_policy(
-            observation_space,
-            features_extractor_class,
-            kwargs.get("features_extractor_kwargs"),
-            kwargs.get("normalize_images", True),
-            share_features_extractor,
+            observation_space, features_extractor_class, features_extractor_kwargs, normalize_images, share_features_extractor
         )
         # read by _make_q_net, which the base class' __init__ calls
         self.share_features_extractor = bool(share_features_extractor)
         super().__init__(
-            observation_space, action_space, lr_schedule, features_extractor_class=features_extractor_class, **kwargs
+            observation_space,
+            action_space,
+            lr_schedule,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
+            **kwargs,
         )
 
     def _make_q_net(self, net_args: dict[str, Any]) -> BoostedQNetwork:
