@@ -384,3 +384,15 @@ stages:
           bdqn_td: {arm: bdqn, residual_target: target_difference}
           bdqn_fit: {arm: bdqn, merge_trigger: fit}
           bdqn_cons: {arm: bdqn, consolidate_every: 10}
+  screen_block_window4:
+    what: >-
+      a wider corrective window (trainable_members=4: the last three merged members keep training, i-DQN's chain of
+      four Bellman backups at once) on this package's Acrobot-v1 block, after a probe of it on seed 100 scored -75.5
+      against the block's -79.8 (the window of two: -78.8). Beside screen_block_small's bdqn_ln runs (the block as it
+      is) on the same seeds. Seed 100's run is that probe (the same commit, settings and protocol), relabelled
+    seeds: search
+    chose: open
+    groups:
+      - envs: [Acrobot-v1]
+        arms:
+          bdqn_w4: {arm: bdqn, trainable_members: 4}

@@ -482,6 +482,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_window": 6,
         "report_block_window": 5,
         "screen_block_acrobot": 9,
+        "screen_block_window4": 3,
     }
     # the search stages run on search seeds only, the others on the reporting or the held-out seeds
     search = (
@@ -498,6 +499,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_double",
         "screen_block_window",
         "screen_block_acrobot",
+        "screen_block_window4",
     )
     assert {seed for stage in search for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
     assert {seed for _, _, seed, _, _ in runs["report_dropin"]} == {0, 1, 2, 3, 4}
