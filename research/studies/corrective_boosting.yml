@@ -391,7 +391,10 @@ stages:
       against the block's -79.8 (the window of two: -78.8). Beside screen_block_small's bdqn_ln runs (the block as it
       is) on the same seeds. Seed 100's run is that probe (the same commit, settings and protocol), relabelled
     seeds: search
-    chose: open
+    chose: >-
+      nothing: behind the block on the search seeds' mean (-83.8 against -79.3: -75.5, -88.2, -87.5), as seed 100
+      alone would not have shown; the last merge's relative fit error stays at 0.99-1.01, at 799-957 CPU seconds of
+      learn (the block's held-out runs: 190-225)
     groups:
       - envs: [Acrobot-v1]
         arms:
