@@ -171,9 +171,9 @@ stages:
       n_steps=3 better than the defaults for a user who swaps DQN for BDQN, as a change of the defaults needs
     seeds: search
     chose: >-
-      nothing as a default: layer norm with n_steps=3 is ahead of the defaults on CartPole-v1 (248.9 against 122.7)
-      and MountainCar-v0 (-143.3 against -200.0); LunarLander-v3 is open (7 of the 9 runs made, at 06c7361: seeds 101
-      and 102 of LunarLander-v3 were stopped unfinished; seed 100 scores 17.0). n_steps=3 as a default would refuse
+      nothing as a default: layer norm with n_steps=3 is ahead of the defaults on CartPole-v1 (248.9 against 122.7),
+      MountainCar-v0 (-143.3 against -200.0) and LunarLander-v3 (23.8 against -10.1; 7 runs at 06c7361, seeds 101
+      and 102 of LunarLander-v3, stopped unfinished twice before, at f0ca1d2). n_steps=3 as a default would refuse
       optimize_memory_usage=True, which SB3's DQN accepts; the BDQN page tells a user who swaps DQN for BDQN what the
       two settings give
     groups:
