@@ -227,6 +227,15 @@ def test_dict_observations_refused() -> None:
         PrioritizedReplayBuffer(10, spaces.Dict({"a": OBS_SPACE}), ACTION_SPACE)
 
 
+def test_replay_buffer_parameters_in_sb3s_order() -> None:
+    # SB3's ReplayBuffer order after action_space: device, n_envs; the n-step ones by keyword
+    buffer = PrioritizedReplayBuffer(10, OBS_SPACE, ACTION_SPACE, "cpu", 2, alpha=0.5, n_steps=3, gamma=0.9)
+    assert (buffer.device.type, buffer.n_envs, buffer.alpha, buffer.n_steps, buffer.gamma) == ("cpu", 2, 0.5, 3, 0.9)
+    assert not buffer.optimize_memory_usage
+    with pytest.raises(ValueError, match="optimize_memory_usage"):
+        PrioritizedReplayBuffer(10, OBS_SPACE, ACTION_SPACE, optimize_memory_usage=True)
+
+
 def test_update_priorities_inputs() -> None:
     rng = np.random.default_rng(8)
     buffer = make_buffer(16)

@@ -57,6 +57,7 @@ class PrioritizedReplayBuffer(IndexedReplayBuffer):
     :param beta: Initial importance-sampling exponent in ``[0, 1]`` (1 = full correction)
     :param final_beta: Value of ``beta`` at the end of training, in ``[0, 1]``, reached through :meth:`update_beta`
     :param eps: Positive constant added to ``|delta|`` so that no transition has zero priority
+    :param args: SB3's ``ReplayBuffer`` parameters after ``action_space``, in its order (``device``, ``n_envs``)
     :param kwargs: SB3's ``ReplayBuffer`` parameters (``device``, ``n_envs``, ``handle_timeout_termination``) and the
         n-step ones, ``n_steps`` (number of rewards summed, 1 by default: one-step transitions) and ``gamma`` (their
         discount, 0.99 by default; only used when ``n_steps > 1``)
@@ -67,6 +68,7 @@ class PrioritizedReplayBuffer(IndexedReplayBuffer):
         buffer_size: int,
         observation_space: spaces.Space,
         action_space: spaces.Space,
+        *args: Any,
         optimize_memory_usage: bool = False,
         alpha: float = 0.6,
         beta: float = 0.4,
@@ -89,7 +91,8 @@ class PrioritizedReplayBuffer(IndexedReplayBuffer):
         self.eps = float(eps)
         self.beta = self.initial_beta
 
-        super().__init__(buffer_size, observation_space, action_space, optimize_memory_usage=False, **kwargs)
+        # positional arguments in SB3's order (device, n_envs), never as far as optimize_memory_usage (mypy cannot know)
+        super().__init__(buffer_size, observation_space, action_space, *args, optimize_memory_usage=False, **kwargs)  # type: ignore[misc]
         # One leaf per (position, env) pair, flat index pos * n_envs + env (the C order of the storage arrays)
         self._tree = SumTree(self.buffer_size * self.n_envs)
         self._env_offsets = np.arange(self.n_envs, dtype=np.int64)
