@@ -534,6 +534,17 @@ class FusedEnsemble(GrowableEnsemble):
     def _append_member(self, member: nn.Module) -> None:
         self.append(member, other_widths=True)
 
+    def new_member(self, net_arch: list[int] | None = None) -> nn.Sequential:
+        """
+        A new MLP member of this ensemble's kind (:func:`~sb3_bdqn.bdqn.ensemble.member_mlp`: its input, outputs,
+        activation and ``LayerNorm`` setting), freshly initialised, on the CPU.
+
+        :param net_arch: Its hidden layer sizes (``None``: the ensemble's ``net_arch``)
+        :return: The member
+        """
+        widths = self.net_arch if net_arch is None else net_arch
+        return member_mlp(self.input_dim, self.n_outputs, widths, type(self.activation), self.layer_norm)
+
     @th.no_grad()
     def member(self, index: int) -> nn.Sequential:
         """
@@ -545,8 +556,7 @@ class FusedEnsemble(GrowableEnsemble):
         """
         layers = self.member_state(index)
         widths = [weight.shape[0] for weight, _ in layers[:-1]]
-        mlp = member_mlp(self.input_dim, self.n_outputs, widths, type(self.activation), self.layer_norm)
-        mlp = mlp.to(device=self.output_bias.device, dtype=self.output_bias.dtype)
+        mlp = self.new_member(widths).to(device=self.output_bias.device, dtype=self.output_bias.dtype)
         modules: list[nn.Linear | nn.LayerNorm] = [*linear_layers(mlp), *norm_layers(mlp)]
         for module, (weight, bias) in zip(modules, [*layers, *self.member_norms(index)], strict=True):
             module.weight.copy_(weight)

@@ -41,13 +41,8 @@ class BoostedTargetNetwork(BasePolicy):
     :param observation_space: Observation space
     :param action_space: Action space
     :param features_extractor: Features extractor (shared with the residual; it has no trainable parameters)
-    :param features_dim: Number of features
-    :param net_arch: Hidden layer sizes of each member
-    :param activation_fn: Activation function
+    :param ensemble: The ensemble of the merged members (the members' architecture is the ensemble's)
     :param normalize_images: Whether to normalize images or not
-    :param ensemble: The ensemble of the members (``None``: a :class:`~sb3_bdqn.bdqn.ensemble.FusedEnsemble` of MLPs
-        with these ``net_arch``, ``activation_fn`` and ``layer_norm``)
-    :param layer_norm: Whether the members have a ``LayerNorm`` after each hidden ``Linear`` (before the activation)
     """
 
     action_space: spaces.Discrete
@@ -57,25 +52,13 @@ class BoostedTargetNetwork(BasePolicy):
         observation_space: spaces.Space[Any],
         action_space: spaces.Discrete,
         features_extractor: BaseFeaturesExtractor,
-        features_dim: int,
-        net_arch: list[int],
-        activation_fn: type[nn.Module] = nn.ReLU,
+        ensemble: MemberEnsemble,
         normalize_images: bool = True,
-        ensemble: MemberEnsemble | None = None,
-        layer_norm: bool = False,
     ) -> None:
         super().__init__(
             observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
         )
-        self.net_arch = net_arch
-        self.activation_fn = activation_fn
-        self.features_dim = features_dim
-        self.layer_norm = bool(layer_norm)
-        self.ensemble: MemberEnsemble = (
-            FusedEnsemble(features_dim, int(action_space.n), net_arch, activation_fn, layer_norm)
-            if ensemble is None
-            else ensemble
-        )
+        self.ensemble = ensemble
         #: The merged members that still train (BDQN's ``trainable_members > 1``), oldest first; they leave it for
         #: the frozen ``ensemble``. Empty with ``trainable_members=1``
         self.window = nn.ModuleList()
@@ -125,10 +108,9 @@ class BoostedTargetNetwork(BasePolicy):
                 sizes.setdefault(member, {})[layer] = int(value.shape[0])
         archs = [[size for _, size in sorted(sizes[member].items())][:-1] for member in sorted(sizes)]
         if [[linear.out_features for linear in linear_layers(member)[:-1]] for member in self.window] != archs:
-            n_actions, activation_fn, layer_norm = int(self.action_space.n), self.activation_fn, self.layer_norm
-            self.window = nn.ModuleList(
-                member_mlp(self.features_dim, n_actions, arch, activation_fn, layer_norm).to(self.device) for arch in archs
-            )
+            # a window holds MLP members (check_trainable_members_policy): the fused ensemble builds them
+            ensemble = cast(FusedEnsemble, self.ensemble)
+            self.window = nn.ModuleList(ensemble.new_member(arch).to(self.device) for arch in archs)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def previous_values(self, features: th.Tensor, values: th.Tensor) -> th.Tensor:
@@ -226,18 +208,9 @@ class BoostedQNetwork(BasePolicy):
     def _build_networks(self, features_extractor: BaseFeaturesExtractor, normalize_images: bool) -> None:
         """Build the target ``Q^T`` and the residual ``Q^R``."""
         observation_space, action_space = self.observation_space, self.action_space
-        features_dim, net_arch, activation_fn = self.features_dim, self.net_arch, self.activation_fn
-        self.target = BoostedTargetNetwork(
-            observation_space,
-            action_space,
-            features_extractor,
-            features_dim,
-            net_arch,
-            activation_fn,
-            normalize_images,
-            layer_norm=self.layer_norm,
-        )
-        self.residual = member_mlp(features_dim, int(action_space.n), net_arch, activation_fn, self.layer_norm)
+        ensemble = FusedEnsemble(self.features_dim, int(action_space.n), self.net_arch, self.activation_fn, self.layer_norm)
+        self.target = BoostedTargetNetwork(observation_space, action_space, features_extractor, ensemble, normalize_images)
+        self.residual = ensemble.new_member()
 
     def features(self, obs: PyTorchObs) -> th.Tensor:
         """
@@ -320,7 +293,7 @@ class BoostedQNetwork(BasePolicy):
         if len(net_arch) != len(self.net_arch) or any(size <= 0 for size in net_arch):
             raise ValueError(f"a residual needs {len(self.net_arch)} positive hidden sizes (as net_arch), got {net_arch}")
         reference = next(self.residual.parameters())
-        residual = member_mlp(self.features_dim, int(self.action_space.n), net_arch, self.activation_fn, self.layer_norm)
+        residual = cast(FusedEnsemble, self.target.ensemble).new_member(net_arch)
         self.residual = residual.to(device=reference.device, dtype=reference.dtype)
         self.reset_residual(initial=True)
         # the modules switched by set_training_mode changed
@@ -481,9 +454,7 @@ class MemberTargetNetwork(BoostedTargetNetwork):
         normalize_images: bool = True,
     ) -> None:
         ensemble = FusedMemberEnsemble(template, int(action_space.n))
-        super().__init__(
-            observation_space, action_space, packing, packing.features_dim, [], nn.ReLU, normalize_images, ensemble
-        )
+        super().__init__(observation_space, action_space, packing, ensemble, normalize_images)
 
 
 class MemberBoostedQNetwork(BoostedQNetwork):
