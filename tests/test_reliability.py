@@ -899,15 +899,3 @@ def test_resume_is_deterministic_given_the_seed(saved):
         resumed.append(_parameters(model))
     for name in resumed[0]:
         assert th.equal(resumed[0][name], resumed[1][name]), name
-
-
-def test_n_step_returns_do_not_run_across_a_reset(make_model):
-    model = make_model(n_steps=3)
-    model.learn(125)
-    buffer = model.replay_buffer
-    last = buffer.pos - 1
-    assert not buffer.dones[last - 1 : last + 1, 0].any()  # the episode is running (seed 0)
-    model.learn(5)  # the environment is reset: the stored episode ends at its last stored transition
-    assert buffer.timeouts[last, 0] == 1.0 and not buffer.dones[last, 0]
-    last_indices, *_ = buffer._n_step_returns(np.array([last - 1]), None)
-    assert last_indices[0] == last  # the 3-step return stops there and bootstraps from its next observation

@@ -135,3 +135,16 @@ def test_learn_tb_log_name(algorithm, make_algorithm, tmp_path):
     model = make_algorithm(tensorboard_log=str(tmp_path), policy_kwargs=dict(net_arch=[16]))
     model.learn(200)
     assert (tmp_path / f"{algorithm.__name__}_1").is_dir()
+
+
+def test_n_step_returns_do_not_run_across_a_reset(algorithm, make_algorithm):
+    # BaselineDQN's n-step returns with this package's buffers (SB3's own n-step buffer is not indexed)
+    model = make_algorithm(n_steps=3, replay_buffer_class=PrioritizedReplayBuffer, policy_kwargs=dict(net_arch=[16]))
+    model.learn(125)
+    buffer = model.replay_buffer
+    last = buffer.pos - 1
+    assert not buffer.dones[last - 1 : last + 1, 0].any()  # the episode is running (seed 0)
+    model.learn(5)  # the environment is reset: the stored episode ends at its last stored transition
+    assert buffer.timeouts[last, 0] == 1.0 and not buffer.dones[last, 0]
+    last_indices, *_ = buffer._n_step_returns(np.array([last - 1]), None)
+    assert last_indices[0] == last  # the 3-step return stops there and bootstraps from its next observation
