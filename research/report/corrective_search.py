@@ -189,7 +189,9 @@ def _block_rows(frame: pd.DataFrame) -> list[str]:
     lines = [
         "**On the package's blocks** (search seeds; `bdqn` is the block alone, the other arms add the options their "
         'names list: `ln` `layer_norm=True`, `td` `residual_target="target_difference"`, `cons` `consolidate_every=10`, '
-        '`fit` `merge_trigger="fit"`, `w2` `trainable_members=2`, `n3` `n_steps=3`). Diagnostics at the end of training, '
+        "`fit` `merge_trigger=\"fit\"`, `w2` `trainable_members=2`, `n3` `n_steps=3`; `dqn` is SB3's DQN with RL Zoo's "
+        "block and `dqn_blk` SB3's DQN with the block's network, C and gradient steps: references, not options). "
+        "Diagnostics at the end of training, "
         "means over "
         "the seeds: the last merge's relative fit error (0 a perfect fit, 1 no better than a zero member) and the "
         "size of its target (RMS), and `max_a Q(s_0, a)` against the discounted return on the first state of the "
@@ -205,12 +207,12 @@ def _block_rows(frame: pd.DataFrame) -> list[str]:
             scores = {int(seed): float(score) for seed, score in zip(group.seed, group.final_mean, strict=True)}
             cells = [f"{scores[seed]:.1f}" if seed in scores else "not run" for seed in seeds]
             complete = len(scores) == len(seeds)
-            if complete:
+            if complete and (group.algo == "bdqn").all():  # DQN at a block's settings is a reference, not an option
                 means[name] = float(np.mean(list(scores.values())))
-            mean = f"{means[name]:.1f}" if complete else f"({plural(len(scores), 'seed')})"
+            mean = f"{np.mean(list(scores.values())):.1f}" if complete else f"({plural(len(scores), 'seed')})"
             lines.append(
-                f"| {env_id} | `{name}` | " + " | ".join(cells) + f" | {mean} | {group.final_fit_error.mean():.2f} | "
-                f"{group.final_residual_rms.mean():.3g} | {group.start_value_predicted.mean():.1f} / "
+                f"| {env_id} | `{name}` | " + " | ".join(cells) + f" | {mean} | {_mean_cell(group.final_fit_error, '.2f')} | "
+                f"{_mean_cell(group.final_residual_rms, '.3g')} | {group.start_value_predicted.mean():.1f} / "
                 f"{group.start_value_returned.mean():.1f} | {int(group.gradient_steps.iloc[0]):,} | "
                 f"{group.train_wall_s.mean():.0f} s |"
             )
@@ -221,6 +223,11 @@ def _block_rows(frame: pd.DataFrame) -> list[str]:
             better.append(f"{env_id}: " + (", ".join(ahead) if ahead else "none") + f", against `bdqn` {means['bdqn']:.1f}")
     lines += ["", "Ahead of the block alone on the mean of the search seeds: " + "; ".join(better) + ".", ""]
     return lines
+
+
+def _mean_cell(values: pd.Series, spec: str) -> str:
+    """The mean of a diagnostic over the seeds, or a dash where the runs have none (DQN: no members)."""
+    return "—" if values.isna().all() else format(values.mean(), spec)
 
 
 def _seed_set(frame: pd.DataFrame, prefixes: tuple[str, ...]) -> pd.DataFrame:

@@ -399,3 +399,24 @@ stages:
       - envs: [Acrobot-v1]
         arms:
           bdqn_w4: {arm: bdqn, trainable_members: 4}
+  screen_dqn_at_block:
+    what: >-
+      a reference, not an option: SB3's DQN with this package's Acrobot-v1 and LunarLander-v3 blocks' network (one
+      hidden layer of 256), C and gradient steps (16 every 4 environment steps, 400,000 in all), where BDQN is behind
+      DQN with RL Zoo's block on the held-out seeds. Is the gap the boosted sum, or the settings that make members
+      affordable? Beside the blocks' runs (screen_block's bdqn_ln, screen_block_small's bdqn_ln) and, on
+      LunarLander-v3, DQN with RL Zoo's block on the same seeds. The runs ran through the suite's queue (labels
+      dqn_blk and dqn, the same commit, settings and protocol), relabelled
+    seeds: search
+    chose: >-
+      nothing (references): at the blocks' settings DQN is behind the blocks on the search seeds' mean (Acrobot-v1
+      -81.8 against -79.3, LunarLander-v3 122.9 against 151.4); with RL Zoo's block it scores 181.2 on
+      LunarLander-v3
+    groups:
+      - envs: [LunarLander-v3]
+        arms:
+          dqn_blk: {arm: dqn, policy_kwargs: "dict(net_arch=[256])", target_update_interval: 1000, gradient_steps: 16}
+          dqn: {arm: dqn}
+      - envs: [Acrobot-v1]
+        arms:
+          dqn_blk: {arm: dqn, policy_kwargs: "dict(net_arch=[256])", gradient_steps: 16}

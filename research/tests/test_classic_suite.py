@@ -422,12 +422,13 @@ def test_corrective_search_collects_a_row_per_run(tmp_path: Path) -> None:
 
 
 def test_corrective_search_collect_keeps_other_rows_and_reads_the_fit(tmp_path: Path) -> None:
-    def write(seed: int, score: float, arm: str = "screen_block/bdqn_ln") -> None:
+    def write(seed: int, score: float, arm: str = "screen_block/bdqn_ln", algo: str = "bdqn") -> None:
         folder = tmp_path / "runs" / arm / f"LunarLander-v3_{seed}"
         folder.mkdir(parents=True, exist_ok=True)
         record = {key: 0 for key in corrective_search.COLUMNS}
-        record.update(arm=arm, algo="bdqn", env_id="LunarLander-v3", seed=seed, final_mean=score)
-        record.update(commit="abc1234", date="2026-12-23", hyperparams={}, curve_fit=[None, [0.5, 2.0], [0.25, 1.5]])
+        record.update(arm=arm, algo=algo, env_id="LunarLander-v3", seed=seed, final_mean=score)
+        fits = [None, [0.5, 2.0], [0.25, 1.5]] if algo == "bdqn" else [None, None, None]  # DQN has no members
+        record.update(commit="abc1234", date="2026-12-23", hyperparams={}, curve_fit=fits)
         (folder / "run.json").write_text(json.dumps(record))
 
     data = tmp_path / "data.csv"
@@ -441,14 +442,18 @@ def test_corrective_search_collect_keeps_other_rows_and_reads_the_fit(tmp_path: 
     write(100, 0.0, arm="screen_block/bdqn")
     write(101, 0.0, arm="screen_block/bdqn")
     write(102, 0.0, arm="screen_block/bdqn")
+    for seed in (100, 101, 102):  # a reference ahead of the block: a row without member diagnostics, not an option
+        write(seed, 99.0, arm="screen_dqn_at_block/dqn_blk", algo="dqn")
     corrective_search.collect(tmp_path / "runs", data)
     frame = pd.read_csv(data)
     ln = frame[frame.arm == "screen_block/bdqn_ln"]
     assert list(ln.seed) == [100, 101, 102] and list(ln.final_mean) == [10.0, 30.0, 40.0]
     # the last non-empty curve point's fit
-    assert set(frame.final_fit_error) == {0.25} and set(frame.final_residual_rms) == {1.5}
+    bdqn = frame[frame.algo == "bdqn"]
+    assert set(bdqn.final_fit_error) == {0.25} and set(bdqn.final_residual_rms) == {1.5}
     rows = "\n".join(corrective_search._block_rows(frame))
     assert "| LunarLander-v3 | `bdqn_ln` | 10.0 | 30.0 | 40.0 | 26.7 | 0.25 | 1.5 |" in rows
+    assert "| LunarLander-v3 | `dqn_blk` | 99.0 | 99.0 | 99.0 | 99.0 | — | — |" in rows
     assert "LunarLander-v3: `bdqn_ln` (26.7), against `bdqn` 0.0" in rows
 
 
@@ -483,6 +488,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "report_block_window": 5,
         "screen_block_acrobot": 9,
         "screen_block_window4": 3,
+        "screen_dqn_at_block": 9,
     }
     # the search stages run on search seeds only, the others on the reporting or the held-out seeds
     search = (
@@ -500,6 +506,7 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
         "screen_block_window",
         "screen_block_acrobot",
         "screen_block_window4",
+        "screen_dqn_at_block",
     )
     assert {seed for stage in search for _, _, seed, _, _ in runs[stage]} == {100, 101, 102}
     assert {seed for _, _, seed, _, _ in runs["report_dropin"]} == {0, 1, 2, 3, 4}
@@ -512,6 +519,12 @@ def test_the_suite_and_the_corrective_study_are_yaml_files() -> None:
     assert {seed for _, _, seed, _, _ in runs["heldout_block"]} == {5, 6, 7, 8, 9}
     # n-step returns on every arm of their screen, DQN's included
     assert all(json.loads(extra)["n_steps"] == 3 for _, _, _, extra, _ in runs["screen_dropin_nstep"])
+    # the DQN references at the blocks' settings: SB3's DQN, the blocks' network and 16 gradient steps per rollout
+    references = runs["screen_dqn_at_block"]
+    assert {arm for arm, *_ in references} == {"dqn"}
+    at_block = [json.loads(extra) for _, _, _, extra, label in references if label.endswith("/dqn_blk")]
+    assert len(at_block) == 6
+    assert all(entries["gradient_steps"] == 16 and entries["policy_kwargs"] == "dict(net_arch=[256])" for entries in at_block)
     # the chosen setting per environment: layer norm on three blocks, MountainCar-v0's block alone
     held_out = {(env_id, label, extra) for _, env_id, _, extra, label in runs["heldout_block"]}
     assert ("MountainCar-v0", "heldout_block/bdqn", "{}") in held_out
