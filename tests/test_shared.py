@@ -10,7 +10,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.envs import IdentityEnv
 from stable_baselines3.common.utils import LinearSchedule
 
-from sb3_bdqn import PrioritizedReplayBuffer
+from sb3_bdqn import BaselineDQN, PrioritizedReplayBuffer
 
 
 class ExplorationRates(BaseCallback):
@@ -137,9 +137,12 @@ def test_learn_tb_log_name(algorithm, make_algorithm, tmp_path):
     assert (tmp_path / f"{algorithm.__name__}_1").is_dir()
 
 
-def test_n_step_returns_do_not_run_across_a_reset(algorithm, make_algorithm):
-    # BaselineDQN's n-step returns with this package's buffers (SB3's own n-step buffer is not indexed)
-    model = make_algorithm(n_steps=3, replay_buffer_class=PrioritizedReplayBuffer, policy_kwargs=dict(net_arch=[16]))
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_n_step_returns_do_not_run_across_a_reset(algorithm, make_algorithm, prioritized):
+    if algorithm is BaselineDQN and not prioritized:
+        pytest.skip("BaselineDQN's default n-step buffer is SB3's, which is not indexed")
+    buffer_class = PrioritizedReplayBuffer if prioritized else None  # None: the algorithm's default
+    model = make_algorithm(n_steps=3, replay_buffer_class=buffer_class, policy_kwargs=dict(net_arch=[16]))
     model.learn(125)
     buffer = model.replay_buffer
     last = buffer.pos - 1

@@ -206,10 +206,10 @@ def _block_rows(frame: pd.DataFrame) -> list[str]:
             name = arm.partition("/")[2]
             scores = {int(seed): float(score) for seed, score in zip(group.seed, group.final_mean, strict=True)}
             cells = [f"{scores[seed]:.1f}" if seed in scores else "not run" for seed in seeds]
-            complete = len(scores) == len(seeds)
-            if complete and (group.algo == "bdqn").all():  # DQN at a block's settings is a reference, not an option
-                means[name] = float(np.mean(list(scores.values())))
-            mean = f"{np.mean(list(scores.values())):.1f}" if complete else f"({plural(len(scores), 'seed')})"
+            seed_mean = float(np.mean(list(scores.values()))) if len(scores) == len(seeds) else None
+            if seed_mean is not None and (group.algo == "bdqn").all():  # DQN at a block's settings: a reference
+                means[name] = seed_mean
+            mean = f"{seed_mean:.1f}" if seed_mean is not None else f"({plural(len(scores), 'seed')})"
             lines.append(
                 f"| {env_id} | `{name}` | " + " | ".join(cells) + f" | {mean} | {_mean_cell(group.final_fit_error, '.2f')} | "
                 f"{_mean_cell(group.final_residual_rms, '.3g')} | {group.start_value_predicted.mean():.1f} / "

@@ -22,7 +22,7 @@ from sb3_bdqn.common.exploration import (
 )
 from sb3_bdqn.common.indexed_buffers import (
     IndexedReplayBufferSamples,
-    IndexedSamplingMixin,
+    end_stored_episodes,
     select_replay_buffer,
     without_n_steps_warning,
 )
@@ -438,9 +438,7 @@ class BDQN(TargetCaching, CheckedLearning, BoostingCounts):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
-        if (reset_num_timesteps or self._last_obs is None) and isinstance(self.replay_buffer, IndexedSamplingMixin):
-            # The environment is reset: the stored episodes do not go on
-            self.replay_buffer.truncate_last_transitions()
+        end_stored_episodes(self.replay_buffer, reset_num_timesteps or self._last_obs is None)
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         self._completed_timesteps = self.num_timesteps
         set_schedule_total_timesteps(self.exploration_schedule, self._total_timesteps)

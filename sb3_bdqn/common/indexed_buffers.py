@@ -436,6 +436,20 @@ class IndexedDictReplayBuffer(IndexedSamplingMixin, DictReplayBuffer):  # type: 
         return {key: value[positions] for key, value in store.items()}
 
 
+def end_stored_episodes(buffer: ReplayBuffer | None, environments_reset: bool) -> None:
+    """
+    At the start of a ``learn``: if it resets the environments, the stored episodes do not go on, so an indexed
+    buffer marks their last transitions as truncations (:meth:`IndexedSamplingMixin.truncate_last_transitions`: its
+    n-step returns stop there). Other buffers are left as they are.
+
+    :param buffer: The algorithm's replay buffer (``None`` before its first ``_setup_model``)
+    :param environments_reset: Whether this ``learn`` resets the environments (``reset_num_timesteps`` or no last
+        observation)
+    """
+    if environments_reset and isinstance(buffer, IndexedSamplingMixin):
+        buffer.truncate_last_transitions()
+
+
 def select_replay_buffer(
     replay_buffer_class: type[ReplayBuffer] | None,
     replay_buffer_kwargs: dict[str, Any],

@@ -13,7 +13,7 @@ from torch.nn import functional as F
 
 from sb3_bdqn.common.buffers import PrioritizedReplayBuffer
 from sb3_bdqn.common.checks import check_discrete_actions, check_dqn_options, is_number
-from sb3_bdqn.common.indexed_buffers import N_STEPS_IGNORED_WARNING, IndexedSamplingMixin, with_n_step_returns
+from sb3_bdqn.common.indexed_buffers import N_STEPS_IGNORED_WARNING, end_stored_episodes, with_n_step_returns
 from sb3_bdqn.common.exploration import (
     make_exploration_schedule,
     refuse_schedule_keyword,
@@ -136,9 +136,7 @@ class BaselineDQN(DQN):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
-        if (reset_num_timesteps or self._last_obs is None) and isinstance(self.replay_buffer, IndexedSamplingMixin):
-            # The environment is reset: the stored episodes do not go on (n-step returns stop at their last transition)
-            self.replay_buffer.truncate_last_transitions()
+        end_stored_episodes(self.replay_buffer, reset_num_timesteps or self._last_obs is None)
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         set_schedule_total_timesteps(self.exploration_schedule, self._total_timesteps)
         return result
